@@ -1,0 +1,80 @@
+"""Command line of ``python -m codegen``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from codegen.emit import check_tree, write_tree
+from codegen.generate import build_outputs
+from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
+from model.errors import ModelInputError
+from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
+
+__all__ = ["parse_args", "main"]
+
+
+def parse_args(argv: list[str] | None = None) -> GenerateSettings:
+    """Parse the command line into :class:`GenerateSettings`."""
+    parser = argparse.ArgumentParser(
+        prog="python -m codegen",
+        description="Linearise the EHA model per fault mode, derive the SMC bounds and write generated/ "
+                    "(model matrices as JSON and C99 header, and the controller's C code).",
+    )
+    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE, metavar="FILE",
+                        help="parameter file in the format of model/eha.toml (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR, metavar="DIR",
+                        help="output directory, replaced as a whole and atomically (default: %(default)s)")
+    parser.add_argument("--check", action="store_true",
+                        help="write nothing; exit 1 with a diff summary if DIR is not what the current "
+                             "sources produce, 0 if it is")
+    parser.add_argument("--build", action="store_true",
+                        help="also compile the controller's shared library into build/ (hash in its name)")
+    parser.add_argument("--quiet", action="store_true", help="do not print the matrices")
+    args = parser.parse_args(argv)
+    return GenerateSettings(args.params, args.out, args.check, args.build, args.quiet)
+
+
+def _print_models(models, document: dict) -> None:
+    with np.printoptions(precision=6, suppress=True, linewidth=100):
+        for i, name in enumerate(models.mode_names):
+            print(f"mode {name}: F =\n{models.F[i]}\n  G = {models.G[i]}")
+        print(f"F_tilde_max =\n{models.F_tilde_max}\nG_tilde_max = {models.G_tilde_max}")
+    print(f"coulomb_bound = {document['coulomb_bound']:.6g} m/s^2   source {document['source_hash']}")
+
+
+def run(settings: GenerateSettings) -> int:
+    """Generate, check or build according to ``settings``; returns the exit status."""
+    parameters = load_parameters(settings.params)
+    files, models, document = build_outputs(parameters)
+    if settings.check:
+        problems = check_tree(files, settings.out_dir)
+        if problems:
+            print(f"{settings.out_dir}: out of date ({len(problems)} file(s)); run `python -m codegen`",
+                  file=sys.stderr)
+            print("\n".join(problems), file=sys.stderr)
+            return 1
+        print(f"{settings.out_dir}: up to date ({len(files)} files, {document['source_hash']})")
+        return 0
+    write_tree(files, settings.out_dir)
+    if not settings.quiet:
+        _print_models(models, document)
+        print(f"wrote {len(files)} files to {settings.out_dir}")
+    if settings.build:
+        from smcimm.compiled import build_library
+
+        print(f"built {build_library(settings.out_dir)}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; bad input prints one line to stderr and returns 2."""
+    settings = parse_args(argv)
+    try:
+        return run(settings)
+    except ModelInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

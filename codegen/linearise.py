@@ -1,0 +1,170 @@
+"""Per-mode linearisation of the nonlinear EHA model with sympy, and the SMC uncertainty bounds.
+
+This module only builds expressions and numbers; nothing is written to disk here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import sympy
+
+from model import eha_step, coulomb_term
+from model.errors import ParameterError
+from model.parameters import PHYSICAL_SCHEMA, ParameterSet
+
+__all__ = ["LinearModels", "symbolic_step", "linearise_mode", "linearise", "uncertainty_bounds"]
+
+
+@dataclass(frozen=True)
+class LinearModels:
+    """Everything derived from one parameter file.
+
+    Attributes
+    ----------
+    mode_names : tuple of str
+        r modes, index 0 nominal.
+    F : ndarray, shape (r, 3, 3)
+        Discrete system matrices (Jacobian of (5.1)-(5.3) w.r.t. x, x2 != 0).
+    G : ndarray, shape (r, 3)
+        Input matrices (derivative w.r.t. u) [per rad/s].
+    F_tilde_max : ndarray, shape (3, 3)
+        System-matrix uncertainty bound of (2.9)-(2.10).
+    G_tilde_max : ndarray, shape (3,)
+        Input-matrix uncertainty bound.
+    coulomb_bounds : ndarray, shape (r,)
+        Half the jump of the sign(x2) term at x2 = 0, on x3 [m/s^2], per mode.
+    sliding_surface : ndarray, shape (3,)
+        C of (5.8).
+    """
+
+    mode_names: tuple[str, ...]
+    F: np.ndarray
+    G: np.ndarray
+    F_tilde_max: np.ndarray
+    G_tilde_max: np.ndarray
+    coulomb_bounds: np.ndarray
+    sliding_surface: np.ndarray
+
+
+def symbolic_step() -> tuple[sympy.Matrix, sympy.Matrix, sympy.Symbol, dict[str, sympy.Symbol]]:
+    """The step (5.1)-(5.3) as sympy expressions in symbolic states, input and parameters.
+
+    Returns
+    -------
+    f : sympy.Matrix, shape (3, 1)
+        x_{k+1} as a function of the symbols.
+    x : sympy.Matrix, shape (3, 1)
+        State symbols x1, x2, x3.
+    u : sympy.Symbol
+        Input symbol.
+    p : dict of str -> sympy.Symbol
+        Parameter symbols (Table 1 names and ``T``), all positive except where zero is allowed.
+    """
+    x = sympy.Matrix(sympy.symbols("x1 x2 x3", real=True))
+    u = sympy.Symbol("u", real=True)
+    names = [*PHYSICAL_SCHEMA, "T"]
+    p = {n: sympy.Symbol(n, nonnegative=True) for n in names}
+    f = sympy.Matrix(eha_step(list(x), u, p, sympy))
+    return f, x, u, p
+
+
+def linearise_mode(parameters: ParameterSet, mode: str,
+                   factors: Mapping[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Linearise one mode: ``F = df/dx``, ``G = df/du`` at the file's operating point.
+
+    Parameters
+    ----------
+    parameters : ParameterSet
+        Validated parameter file.
+    mode : str
+        Mode name; its multipliers are applied to the Table 1 values.
+    factors : mapping, optional
+        Extra multipliers (e.g. a modelling error) applied on top of the mode's.
+
+    Returns
+    -------
+    F : ndarray, shape (3, 3)
+    G : ndarray, shape (3,)
+    """
+    f, x, u, p = symbolic_step()
+    values = parameters.mode_parameters(mode)
+    for name, factor in (factors or {}).items():
+        values[name] *= factor
+    # sign(x2) differentiates to 2 DiracDelta(x2), which vanishes at the (non-zero velocity) point.
+    point = dict(zip(x, parameters.operating_point)) | {u: 0.0}
+    subs = {p[n]: v for n, v in values.items()} | point
+    F = np.array(f.jacobian(x).subs(subs).evalf(), dtype=float)
+    G = np.array(f.diff(u).subs(subs).evalf(), dtype=float).reshape(3)
+    return F, G
+
+
+def _coulomb_bound(parameters: ParameterSet, mode: str) -> float:
+    """Half the jump of the sign(x2) term across x2 = 0 at x3 = 0: T beta_e L B0 / (M V0) for B2 = 0."""
+    values = parameters.mode_parameters(mode)
+    above = coulomb_term([0.0, 1.0, 0.0], values | {"B2": 0.0}, np)  # sign(+) with the x2 terms removed
+    return float(abs(above))
+
+
+def uncertainty_bounds(parameters: ParameterSet, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F_tilde_max and G_tilde_max of (2.9)-(2.10) by the rule chosen in the parameter file.
+
+    ``mode_deviation``: ``factor * |X_mode - X_nominal|`` (the paper's (5.9): 0.8 |F2 - F1|).
+    ``max_deviation``: ``factor * max_i |X_i - X_nominal|``, elementwise over all modes.
+
+    Parameters
+    ----------
+    parameters : ParameterSet
+    F : ndarray, shape (r, 3, 3)
+    G : ndarray, shape (r, 3)
+
+    Returns
+    -------
+    F_tilde_max : ndarray, shape (3, 3)
+    G_tilde_max : ndarray, shape (3,)
+    """
+    names = parameters.mode_names
+    if parameters.bound_rule == "mode_deviation":
+        i = names.index(parameters.bound_mode)
+        dF, dG = np.abs(F[i] - F[0]), np.abs(G[i] - G[0])
+    else:
+        dF, dG = np.abs(F - F[0]).max(axis=0), np.abs(G - G[0]).max(axis=0)
+    # The deviations of exactly representable entries (1, T, 0) must stay exactly zero.
+    return parameters.bound_factor * dF, parameters.bound_factor * dG
+
+
+def _check_sliding_surface(parameters: ParameterSet, C: np.ndarray, G: np.ndarray) -> None:
+    """C G must be non-zero with one sign in every mode, so that any mixture G_mu keeps C G_mu != 0."""
+    cg = G @ C
+    if np.any(cg == 0) or not (np.all(cg > 0) or np.all(cg < 0)):
+        detail = ", ".join(f"{n}: {v:.6g}" for n, v in zip(parameters.mode_names, cg))
+        raise ParameterError(parameters.path, "controller.sliding_surface",
+                             f"C G non-zero and of one sign in every mode (C G = {detail})")
+
+
+def linearise(parameters: ParameterSet) -> LinearModels:
+    """Linearise every mode and derive the bounds.
+
+    Parameters
+    ----------
+    parameters : ParameterSet
+
+    Returns
+    -------
+    LinearModels
+
+    Raises
+    ------
+    ParameterError
+        If C G = 0 (or changes sign) for some mode: the SMC law (2.5) divides by C G.
+    """
+    models = [linearise_mode(parameters, name) for name in parameters.mode_names]
+    F = np.stack([m[0] for m in models])
+    G = np.stack([m[1] for m in models])
+    C = np.array(parameters.sliding_surface)
+    _check_sliding_surface(parameters, C, G)
+    F_tilde_max, G_tilde_max = uncertainty_bounds(parameters, F, G)
+    coulomb = np.array([_coulomb_bound(parameters, n) for n in parameters.mode_names])
+    return LinearModels(parameters.mode_names, F, G, F_tilde_max, G_tilde_max, coulomb, C)

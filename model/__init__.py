@@ -1,0 +1,21 @@
+"""Physics of the electrohydrostatic actuator (EHA): parameters as data, equations as pure functions.
+
+Nothing here runs at import. The equations in :mod:`model.eha` are generic over the symbolic backend:
+pass ``sympy``, ``casadi`` or ``numpy`` as ``backend``.
+"""
+
+from model.eha import INPUT, STATE, eha_step, coulomb_term
+from model.errors import ModelInputError, ParameterError
+from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet, load_parameters
+
+__all__ = [
+    "INPUT",
+    "STATE",
+    "eha_step",
+    "coulomb_term",
+    "ModelInputError",
+    "ParameterError",
+    "DEFAULT_PARAMETER_FILE",
+    "ParameterSet",
+    "load_parameters",
+]

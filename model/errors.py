@@ -1,0 +1,37 @@
+"""Exception types for validation errors in model and scenario data files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["ModelInputError", "ParameterError"]
+
+
+class ModelInputError(ValueError):
+    """A data file is malformed. The message is one line naming the file, the key and the expectation.
+
+    Parameters
+    ----------
+    path : str or Path
+        The offending file.
+    key : str
+        Dotted key inside the file, e.g. ``parameters.M.value``.
+    expected : str
+        What the key should have held.
+    got : object, optional
+        What it held; omitted from the message when not given.
+    """
+
+    def __init__(self, path: str | Path, key: str, expected: str, got: object = ...):
+        self.path = str(path)
+        self.key = key
+        self.expected = expected
+        self.got = got
+        message = f"{self.path}: key '{key}': expected {expected}"
+        if got is not ...:
+            message += f", got {got!r}"
+        super().__init__(message.replace("\n", " "))
+
+
+class ParameterError(ModelInputError):
+    """The EHA parameter file (``model/eha.toml`` or ``--params FILE``) is invalid."""

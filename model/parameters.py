@@ -1,0 +1,194 @@
+"""Load and validate the EHA parameter file (``model/eha.toml``).
+
+Validation is strict: a missing or unknown key, a wrong unit, a non-numeric or non-finite value, a
+non-positive physical parameter or a non-positive fault multiplier raises :class:`ParameterError`,
+whose one-line message names the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from model.errors import ParameterError
+
+__all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_parameters"]
+
+DEFAULT_PARAMETER_FILE = Path(__file__).with_name("eha.toml")
+
+#: name -> (unit string, lower bound kind). "positive": > 0; "non-negative": >= 0.
+PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType({
+    "A": ("m^2", "positive"),
+    "Dp": ("m^3/rad", "positive"),
+    "M": ("kg", "positive"),
+    "V0": ("m^3", "positive"),
+    "stroke": ("m", "positive"),
+    "beta_e": ("Pa", "positive"),
+    "B": ("N s/m", "non-negative"),
+    "B0": ("N s/m", "non-negative"),
+    "B2": ("N s/m", "non-negative"),
+    "L": ("N m/s", "non-negative"),
+})
+_TOP_KEYS = ("sample_time", "parameters", "modes", "linearisation", "controller", "bounds")
+_BOUND_RULES = ("mode_deviation", "max_deviation")
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    """A validated parameter file.
+
+    Attributes
+    ----------
+    path : Path
+        The file it came from.
+    source : bytes
+        The file's bytes (hashed into the generated files' banners).
+    sample_time : float
+        T [s].
+    physical : Mapping[str, float]
+        Table 1 values in SI units.
+    modes : tuple of (str, Mapping[str, float])
+        Fault modes in file order, name -> parameter multipliers; the first is the nominal model.
+    operating_point : tuple of 3 floats
+        Linearisation point [m, m/s, m/s^2], velocity non-zero.
+    sliding_surface : tuple of 3 floats
+        C of (2.3)/(5.8).
+    bound_rule, bound_mode, bound_factor : str, str or None, float
+        The F_tilde_max rule (see ``model/eha.toml``).
+    """
+
+    path: Path
+    source: bytes
+    sample_time: float
+    physical: Mapping[str, float]
+    modes: tuple[tuple[str, Mapping[str, float]], ...]
+    operating_point: tuple[float, float, float]
+    sliding_surface: tuple[float, float, float]
+    bound_rule: str
+    bound_mode: str | None
+    bound_factor: float
+
+    @property
+    def mode_names(self) -> tuple[str, ...]:
+        """Mode names in file order."""
+        return tuple(name for name, _ in self.modes)
+
+    def mode_parameters(self, mode: str) -> dict[str, float]:
+        """Physical parameters of ``mode`` (multipliers applied) plus ``T`` [s]."""
+        multipliers = dict(self.modes)[mode]
+        values = {k: v * multipliers.get(k, 1.0) for k, v in self.physical.items()}
+        values["T"] = self.sample_time
+        return values
+
+
+def _number(path: Path, key: str, value: Any, kind: str = "any") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(path, key, "a number", value)
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(path, key, "a finite number", value)
+    if kind == "positive" and value <= 0:
+        raise ParameterError(path, key, "a positive number", value)
+    if kind == "non-negative" and value < 0:
+        raise ParameterError(path, key, "a non-negative number", value)
+    return value
+
+
+def _table(path: Path, key: str, value: Any, allowed: tuple[str, ...] | None, required=()) -> dict:
+    if not isinstance(value, dict):
+        raise ParameterError(path, key, "a table", value)
+    for name in required:
+        if name not in value:
+            raise ParameterError(path, f"{key}.{name}" if key else name, "a value (key is missing)")
+    if allowed is not None:
+        for name in value:
+            if name not in allowed:
+                raise ParameterError(path, f"{key}.{name}" if key else name,
+                                     f"no such key (allowed: {', '.join(allowed)})")
+    return value
+
+
+def _quantity(path: Path, key: str, entry: Any, unit: str, kind: str) -> float:
+    entry = _table(path, key, entry, ("value", "unit", "description"), ("value", "unit"))
+    if entry["unit"] != unit:
+        raise ParameterError(path, f"{key}.unit", f"unit {unit!r}", entry["unit"])
+    return _number(path, f"{key}.value", entry["value"], kind)
+
+
+def _vector(path: Path, key: str, value: Any) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ParameterError(path, key, "a list of 3 numbers", value)
+    return tuple(_number(path, f"{key}[{i}]", v) for i, v in enumerate(value))
+
+
+def _modes(path: Path, modes: Any) -> tuple[tuple[str, Mapping[str, float]], ...]:
+    modes = _table(path, "modes", modes, None)
+    if not modes:
+        raise ParameterError(path, "modes", "at least one mode (the first is nominal)")
+    result = []
+    for name, multipliers in modes.items():
+        multipliers = _table(path, f"modes.{name}", multipliers, tuple(PHYSICAL_SCHEMA))
+        checked = {k: _number(path, f"modes.{name}.{k}", v, "positive") for k, v in multipliers.items()}
+        result.append((name, MappingProxyType(checked)))
+    return tuple(result)
+
+
+def _bounds(path: Path, bounds: Any, mode_names: tuple[str, ...]) -> tuple[str, str | None, float]:
+    bounds = _table(path, "bounds", bounds, ("rule", "mode", "factor"), ("rule", "factor"))
+    rule = bounds["rule"]
+    if rule not in _BOUND_RULES:
+        raise ParameterError(path, "bounds.rule", f"one of {', '.join(_BOUND_RULES)}", rule)
+    factor = _number(path, "bounds.factor", bounds["factor"], "positive")
+    mode = bounds.get("mode")
+    if rule == "mode_deviation" and mode not in mode_names[1:]:
+        raise ParameterError(path, "bounds.mode", f"a non-nominal mode ({', '.join(mode_names[1:])})", mode)
+    if rule == "max_deviation" and mode is not None:
+        raise ParameterError(path, "bounds.mode", "no mode with rule 'max_deviation'", mode)
+    return rule, mode, factor
+
+
+def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
+    """Read and validate an EHA parameter file.
+
+    Parameters
+    ----------
+    path : str or Path
+        TOML file in the format of ``model/eha.toml``.
+
+    Returns
+    -------
+    ParameterSet
+
+    Raises
+    ------
+    ParameterError
+        On any invalid content (one-line message naming file, key and expectation).
+    """
+    path = Path(path)
+    try:
+        source = path.read_bytes()
+    except OSError as exc:
+        raise ParameterError(path, "(file)", "a readable TOML file", exc.strerror) from None
+    try:
+        data = tomllib.loads(source.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(path, "(file)", "valid TOML", str(exc)) from None
+    _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
+    sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
+    params = _table(path, "parameters", data["parameters"], tuple(PHYSICAL_SCHEMA), tuple(PHYSICAL_SCHEMA))
+    physical = {k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k]) for k in PHYSICAL_SCHEMA}
+    modes = _modes(path, data["modes"])
+    lin = _table(path, "linearisation", data["linearisation"], ("operating_point",), ("operating_point",))
+    point = _vector(path, "linearisation.operating_point", lin["operating_point"])
+    if point[1] == 0.0:
+        raise ParameterError(path, "linearisation.operating_point[1]",
+                             "a non-zero velocity (sign(x2) is not differentiable at 0)", point[1])
+    ctrl = _table(path, "controller", data["controller"], ("sliding_surface",), ("sliding_surface",))
+    surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
+    rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
+    return ParameterSet(path, source, sample_time, MappingProxyType(physical), modes, point, surface,
+                        rule, mode, factor)
