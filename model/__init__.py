@@ -4,7 +4,7 @@ Nothing here runs at import. The equations in :mod:`model.eha` are generic over 
 pass ``sympy``, ``casadi`` or ``numpy`` as ``backend``.
 """
 
-from model.eha import INPUT, STATE, eha_step, coulomb_term
+from model.eha import INPUT, STATE, coulomb_term, eha_step, smooth_step
 from model.errors import ModelInputError, ParameterError
 from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet, load_parameters
 
@@ -13,6 +13,7 @@ __all__ = [
     "STATE",
     "eha_step",
     "coulomb_term",
+    "smooth_step",
     "ModelInputError",
     "ParameterError",
     "DEFAULT_PARAMETER_FILE",
