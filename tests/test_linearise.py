@@ -26,7 +26,7 @@ def models():
     return linearise(load_parameters())
 
 
-@pytest.mark.parametrize("index,name", enumerate(PAPER_F))
+@pytest.mark.parametrize("index,name", list(enumerate(PAPER_F)))
 def test_F_matches_paper_to_printed_precision(models, index, name):
     assert models.mode_names[index] == name
     np.testing.assert_allclose(models.F[index], PAPER_F[name], rtol=0, atol=PRINTED_HALF_UNIT)

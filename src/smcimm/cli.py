@@ -1,0 +1,179 @@
+"""Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]``.
+
+Subcommands are registered in :data:`SUBCOMMANDS` (name -> (add_arguments, run)); ``bench``, ``sweep``
+and ``report`` can be added the same way. Exit status: 0 on success, 2 on bad input (invalid scenario,
+parameter or matrices file, unavailable backend), with a one-line message on stderr and nothing
+written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
+
+_EXIT_BAD_INPUT = 2
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
+    from smcimm.scenario import DEFAULT_SCENARIO_FILE
+    from smcimm.simulate import available_backends
+
+    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
+                        help="scenario TOML file (default: model/scenarios/paper.toml)")
+    parser.add_argument("--seeds", type=_positive_int, default=1,
+                        help="number of noise seeds 0..N-1 (default: 1)")
+    parser.add_argument("--out", type=Path, default=Path("results"),
+                        help="output directory (default: results/)")
+    parser.add_argument("--backend", choices=available_backends(), default="reference",
+                        help="simulation backend (default: reference)")
+
+
+def _improvement_text(entry: Mapping[str, Any]) -> str:
+    low, high = entry["ci95"]
+    return f"{entry['mean']:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def format_summary(metrics: Mapping[str, Any]) -> str:
+    """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
+    from smcimm.metrics import STATE_NAMES
+
+    units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+    smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
+    lines = [f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
+             f"backend {metrics['backend']}",
+             f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]"]
+    for state in STATE_NAMES:
+        label = f"{state} [{units[state]}]"
+        lines.append(f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
+                     f"{_improvement_text(metrics['improvement'][state])}")
+    lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
+    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
+    lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
+    return "\n".join(lines)
+
+
+def write_outputs(out_dir: Path, writers: Mapping[str, Callable[[Path], Any]]) -> list[Path]:
+    """Write files atomically: each writer fills a staging directory next to ``out_dir``, then every
+    file is moved into ``out_dir`` with ``os.replace``. If any writer fails, nothing is moved.
+
+    Parameters
+    ----------
+    out_dir : Path
+        Destination (created if missing).
+    writers : mapping of file name -> callable(staging_dir)
+        Each callable writes its file(s) into the staging directory (figure writers may write several).
+
+    Returns
+    -------
+    list of Path
+        The files now in ``out_dir``.
+    """
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.staging-", dir=out_dir.parent))
+    try:
+        for writer in writers.values():
+            writer(staging)
+        out_dir.mkdir(exist_ok=True)
+        written = []
+        for path in sorted(staging.iterdir()):
+            os.replace(path, out_dir / path.name)
+            written.append(out_dir / path.name)
+        return written
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _run_seeds(scenario, seeds: int, backend: str) -> tuple[list[dict], dict[str, np.ndarray]]:
+    from tqdm import tqdm
+
+    from smcimm.metrics import seed_metrics
+    from smcimm.simulate import controller_models, simulate
+
+    models = controller_models(scenario)
+    per_seed, first = [], None
+    for seed in tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr):
+        timeseries = simulate(scenario, seed, backend=backend, models=models)
+        per_seed.append(seed_metrics(timeseries, seed))
+        first = timeseries if first is None else first
+    return per_seed, first
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
+    from smcimm.figures import write_figures
+    from smcimm.metrics import aggregate_metrics, dump_metrics
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import get_backend
+
+    get_backend(args.backend)  # unavailable backend: fail before any work
+    scenario = load_scenario(args.scenario)
+    per_seed, first = _run_seeds(scenario, args.seeds, args.backend)
+    metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
+    written = write_outputs(args.out, {
+        "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
+        "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time),
+    })
+    print(format_summary(metrics))
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
+
+
+#: name -> (add_arguments(parser), run(args) -> exit status, help).
+SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
+    "reproduce": (_add_reproduce_arguments, reproduce,
+                  "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry."""
+    parser = argparse.ArgumentParser(prog="smcimm", description="SMC-IMM controller for an EHA "
+                                     "(Gadsden et al. reproduction)")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
+        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        add_arguments(sub)
+        sub.set_defaults(run=run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m smcimm`` and the ``smcimm`` script.
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 2 bad input (message on stderr).
+    """
+    from model.errors import ModelInputError
+    from smcimm.matrices import MatricesError
+    from smcimm.simulate import BackendUnavailableError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (ModelInputError, MatricesError, BackendUnavailableError) as exc:
+        message = str(exc).replace("\n", " ")
+        print(f"smcimm {args.command}: error: {message}", file=sys.stderr)
+        return _EXIT_BAD_INPUT

@@ -1,0 +1,165 @@
+"""Tracking metrics of the closed-loop runs and their aggregation over seeds (``metrics.json``).
+
+Per seed and controller, on the TRUE state (not the measurement): the tracking error
+``e_k = x_{d,k} - x_k`` (the error of (2.3)), its RMS and maximum magnitude per state, the RMS of the
+input increments ``u_k - u_{k-1}`` (a smoothness measure, the paper's "smoother controller motion"),
+and for SMC-IMM the fraction of steps whose most probable mode is the true one. Over seeds: means,
+and the improvement ratio SMC rmse / SMC-IMM rmse (the paper's "nearly 4 times") with a 95%
+t-interval over the per-seed ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["STATE_NAMES", "CONTROLLERS", "controller_metrics", "seed_metrics", "improvement_interval",
+           "aggregate_metrics", "dump_metrics"]
+
+#: Names of the three states / error components, in state order.
+STATE_NAMES = ("position", "velocity", "acceleration")
+#: Timeseries prefixes of the two controllers.
+CONTROLLERS = ("smc", "smc_imm")
+
+
+def _per_state(values: np.ndarray) -> dict[str, float]:
+    return {name: float(value) for name, value in zip(STATE_NAMES, values)}
+
+
+def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+    """RMSE, max |e| per state and du_rms of one controller run.
+
+    Parameters
+    ----------
+    xd, x : ndarray, shape (N, 3)
+        Desired and true state [m, m/s, m/s^2].
+    u : ndarray, shape (N,)
+        Applied input [rad/s].
+
+    Returns
+    -------
+    dict
+        ``{"rmse": {position, velocity, acceleration}, "max_abs": {...}, "du_rms": float [rad/s]}``.
+    """
+    error = xd - x
+    increments = np.diff(u)
+    return {
+        "rmse": _per_state(np.sqrt(np.mean(error**2, axis=0))),
+        "max_abs": _per_state(np.max(np.abs(error), axis=0)),
+        "du_rms": float(np.sqrt(np.mean(increments**2))) if increments.size else 0.0,
+    }
+
+
+def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int) -> dict[str, Any]:
+    """Metrics of one seed's :func:`smcimm.simulate.simulate` output.
+
+    Returns
+    -------
+    dict
+        ``{"seed", "smc": controller_metrics, "smc_imm": controller_metrics + "mode_accuracy",
+        "improvement": {state: SMC rmse / SMC-IMM rmse}}``.
+    """
+    result: dict[str, Any] = {"seed": int(seed)}
+    for name in CONTROLLERS:
+        result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
+    estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
+    result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
+    result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
+                             for state in STATE_NAMES}
+    return result
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    return numerator / denominator if denominator != 0.0 else math.inf
+
+
+def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
+    """Mean of the per-seed improvement ratios and its 95% confidence interval.
+
+    Parameters
+    ----------
+    ratios : sequence of float
+        SMC rmse / SMC-IMM rmse, one per seed.
+
+    Returns
+    -------
+    dict
+        ``{"mean", "ci95": [lo, hi], "ci_method"}``: Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
+        for n >= 2; for n = 1 the degenerate ``[ratio, ratio]`` (``ci_method`` says so).
+    """
+    values = np.asarray(ratios, dtype=float)
+    mean = float(np.mean(values))
+    if values.size < 2:
+        return {"mean": mean, "ci95": [mean, mean],
+                "ci_method": "single seed: no interval, ci95 = [ratio, ratio]"}
+    from scipy.stats import t as student_t  # scipy comes with python-control
+
+    half_width = float(student_t.ppf(0.975, values.size - 1) * np.std(values, ddof=1) / math.sqrt(values.size))
+    return {"mean": mean, "ci95": [mean - half_width, mean + half_width],
+            "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})"}
+
+
+def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
+    first = per_seed[0][controller]
+    result: dict[str, Any] = {}
+    for key, value in first.items():
+        if isinstance(value, Mapping):
+            result[key] = {state: float(np.mean([s[controller][key][state] for s in per_seed]))
+                           for state in value}
+        else:
+            result[key] = float(np.mean([s[controller][key] for s in per_seed]))
+    return result
+
+
+def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: int,
+                      backend: str) -> dict[str, Any]:
+    """The ``metrics.json`` document.
+
+    Parameters
+    ----------
+    per_seed : sequence of dict
+        :func:`seed_metrics` of each seed (at least one).
+    scenario_name : str
+    steps : int
+        N of the runs.
+    backend : str
+
+    Returns
+    -------
+    dict
+        ``{"scenario", "steps", "seeds", "backend", "controllers": {"smc": {rmse, max_abs, du_rms},
+        "smc_imm": {..., mode_accuracy}} (means over seeds), "improvement": {state: {mean, ci95,
+        ci_method}}, "per_seed": [...]}``.
+    """
+    if not per_seed:
+        raise ValueError("aggregate_metrics needs at least one seed")
+    return {
+        "scenario": scenario_name,
+        "steps": int(steps),
+        "seeds": len(per_seed),
+        "backend": backend,
+        "controllers": {name: _mean_of(per_seed, name) for name in CONTROLLERS},
+        "improvement": {state: improvement_interval([s["improvement"][state] for s in per_seed])
+                        for state in STATE_NAMES},
+        "per_seed": list(per_seed),
+    }
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def dump_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
+    """Write ``metrics`` as strict JSON (non-finite numbers become ``null``), indented."""
+    text = json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
+    Path(path).write_text(text + "\n", encoding="utf-8")

@@ -1,0 +1,330 @@
+"""Closed-loop simulation of Section 5: standard SMC and SMC-IMM on the nonlinear EHA, identical noise.
+
+Loop ordering (spec, "Closed loop ordering"), for k = 0..N-1::
+
+    z[k]  = x[k] + v[k]
+    SMC-IMM only, k >= 1:  (IMM state, skipped[k]) = imm_cycle(IMM state, u[k-1], z[k]);  mu[k] = its mu
+    y[k]  = hold_measurement(z[k], y_hold);  y_hold = y[k]      (the IMM estimate (3.9) if input = "estimate")
+    u[k]  = smc_control(y[k], xd[k], xd[k+1], F_1, G_1)  or  smc_imm_control(..., mu[k], F, G)
+    x[k+1] = eha_step(x[k], u[k], p_plant(mode[k])) + noise_scale w[k]
+
+Backends: a rollout runs one controller over precomputed arrays (:class:`RolloutInputs`,
+:class:`ControllerModels`) so that a compiled (C) rollout can replace the numpy reference one.
+``register_backend`` adds one; ``"compiled"`` is registered as unavailable until issue 4.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from smcimm.plant import coefficient_table, draw_noise, mode_sequence, plant_step
+from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
+                              smc_control, smc_imm_control)
+from smcimm.scenario import Scenario
+from smcimm.trajectory import desired_trajectory
+
+__all__ = [
+    "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerModels", "Backend",
+    "ReferenceBackend", "register_backend", "get_backend", "available_backends", "rollout_inputs",
+    "controller_models", "simulate",
+]
+
+#: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
+TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
+                   "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
+                   "imm_mu0", "imm_x0", "imm_P0")
+
+
+class BackendUnavailableError(RuntimeError):
+    """The requested simulation backend exists in name but cannot run (yet)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutInputs:
+    """Everything about one run that does not depend on the controller (shared by both rollouts).
+
+    Attributes
+    ----------
+    desired : ndarray, shape (N+1, 3)
+        x_{d,k}, k = 0..N [m, m/s, m/s^2].
+    process_noise : ndarray, shape (N, 3)
+        Scaled w_k added to x_{k+1} (``noise_scale * W``).
+    measurement_noise : ndarray, shape (N, 3)
+        v_k, z_k = x_k + v_k.
+    mode_index : ndarray of int, shape (N,)
+        True plant mode of step k (row of ``plant_coefficients``).
+    plant_coefficients : ndarray, shape (r, 15)
+        :func:`smcimm.plant.coefficient_table`.
+    initial_state : ndarray, shape (3,)
+        x_0 of the plant.
+    initial_estimate : ndarray, shape (3,)
+        x0_est: IMM initial estimate, initial hold vector of both controllers.
+    """
+
+    desired: np.ndarray
+    process_noise: np.ndarray
+    measurement_noise: np.ndarray
+    mode_index: np.ndarray
+    plant_coefficients: np.ndarray
+    initial_state: np.ndarray
+    initial_estimate: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        """N."""
+        return len(self.mode_index)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerModels:
+    """Controller-side configuration, identical for every seed of a scenario.
+
+    Attributes
+    ----------
+    smc : SMCConfig
+        Law parameters (2.9)-(2.10), shared by SMC and SMC-IMM.
+    F, G : ndarray, shapes (r, 3, 3) and (r, 3)
+        Mode models of the IMM and SMC-IMM; the standard SMC uses F[0], G[0] (nominal).
+    imm : IMMConfig
+    initial_covariance : ndarray, shape (3, 3)
+        P_0 of every mode filter.
+    mode_probabilities0 : ndarray, shape (r,)
+        mu_0.
+    controller_input : str
+        "measurement" or "estimate" (SMC-IMM only).
+    """
+
+    smc: SMCConfig
+    F: np.ndarray
+    G: np.ndarray
+    imm: IMMConfig
+    initial_covariance: np.ndarray
+    mode_probabilities0: np.ndarray
+    controller_input: str
+
+
+class Backend(Protocol):
+    """A simulation backend: one rollout per controller, returning logged arrays of length N."""
+
+    name: str
+
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+        """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
+
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+        """SMC-IMM closed loop: keys ``x``, ``z``, ``u``, ``mu`` (N, r), ``skipped`` (N,) bool."""
+
+
+def _loop_data(inputs: RolloutInputs) -> tuple[list, list, list, list, list]:
+    """Per-step data as Python lists (list indexing is much cheaper than ndarray indexing)."""
+    return ([tuple(row) for row in inputs.plant_coefficients.tolist()], inputs.mode_index.tolist(),
+            inputs.process_noise.tolist(), inputs.measurement_noise.tolist(), list(inputs.desired))
+
+
+def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is finite)."""
+    z1, z2, z3 = x1 + v[0], x2 + v[1], x3 + v[2]
+    z = np.array((z1, z2, z3))
+    if math.isfinite(z1) and math.isfinite(z2) and math.isfinite(z3):
+        return z, z
+    return z, hold_measurement(z, y_hold)
+
+
+def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    """Standard SMC (2.5)-(2.10) on the nominal model (F_1, G_1), module docstring ordering."""
+    rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
+    F, G, config = models.F[0], models.G[0], models.smc
+    x1, x2, x3 = (float(value) for value in inputs.initial_state)
+    y_hold = inputs.initial_estimate
+    states, inputs_applied = [], []
+    for k in range(inputs.steps):
+        states.append((x1, x2, x3))
+        _, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold)
+        u = smc_control(y_hold, xd[k], xd[k + 1], F, G, config)
+        inputs_applied.append(u)
+        x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
+        w = process_noise[k]
+        x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
+    x = np.array(states).reshape(-1, 3)
+    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float)}
+
+
+def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    """SMC-IMM (4.1)-(4.2) with the IMM (3.1)-(3.10) in the loop, module docstring ordering."""
+    rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
+    state = imm_init(models.imm, inputs.initial_estimate, models.initial_covariance,
+                     models.mode_probabilities0)
+    use_estimate = models.controller_input == "estimate"
+    x1, x2, x3 = (float(value) for value in inputs.initial_state)
+    y_hold, y, u = inputs.initial_estimate, inputs.initial_estimate, 0.0
+    states, inputs_applied, probabilities = [], [], []
+    skipped = np.zeros(inputs.steps, dtype=bool)
+    for k in range(inputs.steps):
+        states.append((x1, x2, x3))
+        z, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold)
+        if k > 0:
+            state, skipped[k] = imm_cycle(state, u, z, models.imm)
+            y = imm_combine(state)[0] if use_estimate else y_hold
+        elif not use_estimate:
+            y = y_hold
+        mu = state.mode_probabilities
+        probabilities.append(mu)
+        u = smc_imm_control(y, xd[k], xd[k + 1], mu, models.F, models.G, models.smc)
+        inputs_applied.append(u)
+        x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
+        w = process_noise[k]
+        x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
+    x = np.array(states).reshape(-1, 3)
+    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float),
+            "mu": np.array(probabilities).reshape(inputs.steps, -1), "skipped": skipped}
+
+
+@contextlib.contextmanager
+def _garbage_collection_paused():
+    """Pause the cyclic GC: the loop allocates ~100 short-lived arrays per step but creates no cycles,
+    and generation-0 collections over the growing logs cost ~3% of a rollout."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+class ReferenceBackend:
+    """Pure Python/numpy rollouts on :mod:`smcimm.reference` (the correctness baseline)."""
+
+    name = "reference"
+
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+        """See :meth:`Backend.rollout_smc`."""
+        with _garbage_collection_paused():
+            return _rollout_smc_reference(inputs, models)
+
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+        """See :meth:`Backend.rollout_smc_imm`."""
+        with _garbage_collection_paused():
+            return _rollout_smc_imm_reference(inputs, models)
+
+
+def _compiled_unavailable() -> Backend:
+    raise BackendUnavailableError("compiled backend not available yet (issue 4)")
+
+
+_BACKENDS: dict[str, Callable[[], Backend]] = {"reference": ReferenceBackend,
+                                               "compiled": _compiled_unavailable}
+
+
+def register_backend(name: str, factory: Callable[[], Backend]) -> None:
+    """Register (or replace) backend ``name``; ``factory()`` returns a :class:`Backend` or raises
+    :class:`BackendUnavailableError`."""
+    _BACKENDS[name] = factory
+
+
+def available_backends() -> tuple[str, ...]:
+    """Names accepted by :func:`get_backend` (some may raise :class:`BackendUnavailableError`)."""
+    return tuple(_BACKENDS)
+
+
+def get_backend(name: str) -> Backend:
+    """Instantiate backend ``name``.
+
+    Raises
+    ------
+    ValueError
+        Unknown name.
+    BackendUnavailableError
+        Known but not runnable (``"compiled"`` until issue 4).
+    """
+    if name not in _BACKENDS:
+        raise ValueError(f"unknown backend {name!r} (known: {', '.join(_BACKENDS)})")
+    return _BACKENDS[name]()
+
+
+def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
+    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run."""
+    desired = desired_trajectory(scenario.trajectory, scenario.time.sample_time, scenario.time.steps)
+    process_noise, measurement_noise = draw_noise(scenario, seed)
+    initial_state = scenario.plant.initial_state
+    initial_estimate = scenario.imm.initial_estimate
+    return RolloutInputs(
+        desired=desired, process_noise=process_noise, measurement_noise=measurement_noise,
+        mode_index=mode_sequence(scenario.faults, scenario.time),
+        plant_coefficients=coefficient_table(scenario),
+        initial_state=desired[0].copy() if initial_state is None else np.array(initial_state),
+        initial_estimate=desired[0].copy() if initial_estimate is None else np.array(initial_estimate),
+    )
+
+
+def _mode_models(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(F, G) of the controllers: generated matrices, or re-linearised with the modelling error."""
+    error, matrices = scenario.modelling_error, scenario.matrices
+    if error.where != "controller":
+        return np.array(matrices.F), np.array(matrices.G)
+    from codegen.linearise import linearise_mode  # sympy-heavy: only for this branch
+
+    pairs = [linearise_mode(scenario.parameters, name, dict(error.factors)) for name in matrices.mode_names]
+    return np.stack([F for F, _ in pairs]), np.stack([G for _, G in pairs])
+
+
+def controller_models(scenario: Scenario) -> ControllerModels:
+    """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario)."""
+    F, G = _mode_models(scenario)
+    settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
+    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=matrices.F_tilde_max,
+                    G_tilde_max=matrices.G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
+                    epsilon=settings.epsilon)
+    imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
+                           transition=imm.transition, mu_floor=imm.mu_floor)
+    return ControllerModels(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
+                            mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input)
+
+
+def simulate(scenario: Scenario, seed: int, backend: str = "reference",
+             models: ControllerModels | None = None) -> dict[str, np.ndarray]:
+    """Run both controllers on identical noise and return the timeseries of issue 3.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int
+        Seed of ``numpy.random.default_rng`` for the noise (:func:`smcimm.plant.draw_noise`).
+    backend : str
+        A name of :func:`available_backends`.
+    models : ControllerModels, optional
+        :func:`controller_models` (scenario), passed in to reuse it across seeds.
+
+    Returns
+    -------
+    dict
+        Exactly :data:`TIMESERIES_KEYS`: ``t`` (N,) [s]; ``mode`` (N,) true mode index; ``xd`` (N, 3);
+        ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
+        ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
+        ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
+        ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
+        ``imm_x0`` (3,).
+    """
+    runner = get_backend(backend)
+    models = models if models is not None else controller_models(scenario)
+    inputs = rollout_inputs(scenario, seed)
+    smc = runner.rollout_smc(inputs, models)
+    smc_imm = runner.rollout_smc_imm(inputs, models)
+    n = inputs.steps
+    return {
+        "t": np.arange(n) * scenario.time.sample_time, "mode": inputs.mode_index.copy(),
+        "xd": inputs.desired[:n].copy(),
+        "smc_x": smc["x"], "smc_z": smc["z"], "smc_u": smc["u"],
+        "smc_imm_x": smc_imm["x"], "smc_imm_z": smc_imm["z"], "smc_imm_u": smc_imm["u"],
+        "smc_imm_mu": smc_imm["mu"], "smc_imm_skipped": smc_imm["skipped"],
+        "imm_F": np.array(models.imm.F), "imm_G": np.array(models.imm.G), "imm_Q": np.array(models.imm.Q),
+        "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
+        "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
+        "imm_P0": np.array(models.initial_covariance),
+    }

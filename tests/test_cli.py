@@ -1,0 +1,119 @@
+"""Command line (python -m smcimm reproduce): outputs, exit status, atomic writing."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+import smcimm.cli
+from smcimm.cli import main
+from smcimm.figures import FIGURE_FILES
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.simulate import TIMESERIES_KEYS
+
+STEPS = 2000
+EXPECTED_FILES = {"metrics.json", "timeseries.npz", *FIGURE_FILES.values()}
+
+
+def _write_scenario(path, **changes) -> str:
+    """The paper scenario shortened to STEPS steps (schedule compressed), plus ``changes`` per section."""
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
+    data["time"]["steps"] = STEPS
+    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1},
+                      {"mode": "friction", "start": 0.1, "end": 0.15},
+                      {"mode": "leakage", "start": 0.15, "end": 0.2}]
+    for section, values in changes.items():
+        data[section].update(values)
+    path.write_text(to_toml(data), encoding="utf-8")
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    base = tmp_path_factory.mktemp("cli")
+    scenario = _write_scenario(base / "short.toml")
+    out = base / "results"
+    status = main(["reproduce", "--scenario", scenario, "--seeds", "2", "--out", str(out)])
+    return status, base, out
+
+
+def test_reproduce_writes_every_file(reproduced):
+    status, base, out = reproduced
+    assert status == 0
+    assert {p.name for p in out.iterdir()} == EXPECTED_FILES
+    assert sorted(p.name for p in base.iterdir()) == ["results", "short.toml"]  # no staging left over
+    for name in FIGURE_FILES.values():
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_metrics_json_schema(reproduced):
+    metrics = json.loads((reproduced[2] / "metrics.json").read_text())
+    assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed"]
+    assert (metrics["scenario"], metrics["steps"], metrics["seeds"], metrics["backend"]) == (
+        "paper", STEPS, 2, "reference")
+    assert set(metrics["controllers"]["smc_imm"]) == {"rmse", "max_abs", "du_rms", "mode_accuracy"}
+    assert set(metrics["improvement"]) == {"position", "velocity", "acceleration"}
+    assert all(len(entry["ci95"]) == 2 for entry in metrics["improvement"].values())
+    assert [entry["seed"] for entry in metrics["per_seed"]] == [0, 1]
+
+
+def test_timeseries_npz_is_the_first_seed(reproduced):
+    with np.load(reproduced[2] / "timeseries.npz") as data:
+        assert set(data.files) == set(TIMESERIES_KEYS)
+        assert data["smc_x"].shape == (STEPS, 3)
+        metrics = json.loads((reproduced[2] / "metrics.json").read_text())
+        error = data["xd"][:, 0] - data["smc_x"][:, 0]
+        assert np.sqrt(np.mean(error**2)) == pytest.approx(metrics["per_seed"][0]["smc"]["rmse"]["position"])
+
+
+def test_summary_is_printed(tmp_path, capsys):
+    scenario = _write_scenario(tmp_path / "short.toml")
+    assert main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")]) == 0
+    captured = capsys.readouterr()
+    assert "position [m]" in captured.out and "mode accuracy" in captured.out
+    assert "improvement" in captured.out and "single seed" in captured.out
+
+
+def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
+    scenario = _write_scenario(tmp_path / "bad.toml", controller={"epsilon": -1.0})
+    out = tmp_path / "out"
+    assert main(["reproduce", "--scenario", scenario, "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert "bad.toml" in error and "controller.epsilon" in error and "expected a number > 0" in error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_compiled_backend_exits_2_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["reproduce", "--backend", "compiled", "--out", str(out)]) == 2
+    assert "compiled backend not available yet (issue 4)" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
+    import smcimm.figures
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(smcimm.figures, "write_figures", broken)
+    scenario = _write_scenario(tmp_path / "short.toml")
+    with pytest.raises(OSError, match="disk full"):
+        main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.toml"]
+
+
+def test_module_entry_point_and_subcommands():
+    parser = smcimm.cli.build_parser()
+    assert "reproduce" in smcimm.cli.SUBCOMMANDS
+    with pytest.raises(SystemExit):
+        parser.parse_args([])
+    result = subprocess.run([sys.executable, "-m", "smcimm", "reproduce", "--help"], capture_output=True,
+                            text=True, check=False)
+    assert result.returncode == 0 and "--backend" in result.stdout

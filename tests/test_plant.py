@@ -1,0 +1,108 @@
+"""The simulated plant (smcimm.plant): step equations, fault schedule, noise."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import tomllib
+
+import numpy as np
+import pytest
+
+import model
+from smcimm.matrices import load_matrices
+from smcimm.plant import (coefficient_table, draw_noise, mode_sequence, noise_scale, plant_coefficients,
+                          plant_parameters, plant_step)
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario, parse_scenario
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+def _random_states(count: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    states = rng.uniform([0.0, -0.1, -5.0], [0.14335, 0.1, 5.0], size=(count, 3))
+    states[0, 1] = 0.0  # sign(0) = 0: no friction
+    return states, rng.uniform(-1000.0, 1000.0, size=count)
+
+
+@pytest.mark.parametrize("mode_index", [0, 1, 2])
+def test_step_equals_linear_model_plus_friction_term(mode_index):
+    """Without modelling error the plant is F x + G u of the generated matrices plus (5.3)'s sign term."""
+    matrices, parameters = load_matrices(), model.load_parameters()
+    name = matrices.mode_names[mode_index]
+    p = plant_parameters(parameters, name)
+    coefficients = plant_coefficients(p)
+    for x, u in zip(*_random_states(50)):
+        expected = matrices.F[mode_index] @ x + matrices.G[mode_index] * u
+        expected[2] += model.coulomb_term(list(x), p, np)
+        np.testing.assert_allclose(plant_step(coefficients, *x, u), expected, rtol=1e-12, atol=1e-13)
+
+
+def test_step_equals_model_eha_step_with_modelling_error(scenario):
+    table = coefficient_table(scenario)
+    for index, name in enumerate(scenario.matrices.mode_names):
+        p = plant_parameters(scenario.parameters, name, {"B": 1.2})
+        for x, u in zip(*_random_states(50, seed=index)):
+            expected = model.eha_step(list(x), u, p, np)
+            np.testing.assert_allclose(plant_step(tuple(table[index]), *x, u), expected, rtol=1e-13,
+                                       atol=1e-14)
+
+
+def test_modelling_error_moves_to_the_controller_side(scenario):
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
+    data = copy.deepcopy(data)
+    data["modelling_error"]["where"] = "controller"
+    exact = coefficient_table(parse_scenario(data, "controller.toml"))
+    nominal = [plant_coefficients(plant_parameters(scenario.parameters, n)) for n in scenario.matrices.mode_names]
+    np.testing.assert_array_equal(exact, np.array(nominal))
+    assert not np.array_equal(exact, coefficient_table(scenario))  # paper: B x 1.2 in the plant
+
+
+def test_parameters_are_mode_multipliers_times_factors(scenario):
+    nominal = scenario.parameters.physical["B"]
+    assert plant_parameters(scenario.parameters, "friction", {"B": 1.2})["B"] == pytest.approx(nominal * 2 * 1.2)
+    assert plant_parameters(scenario.parameters, "leakage")["L"] == pytest.approx(
+        scenario.parameters.physical["L"] * 4)
+
+
+def test_coefficients_refuse_a_model_they_cannot_represent(monkeypatch):
+    p = plant_parameters(model.load_parameters(), "normal")
+    original = model.eha_step
+
+    def with_extra_term(x, u, params, backend):
+        result = original(x, u, params, backend)
+        result[2] = result[2] + 1e-3 * x[0] ** 2
+        return result
+
+    monkeypatch.setattr(model, "eha_step", with_extra_term)
+    with pytest.raises(RuntimeError, match="disagrees with model.eha_step"):
+        plant_coefficients(p)
+
+
+def test_mode_sequence_follows_the_fault_schedule(scenario):
+    modes = mode_sequence(scenario.faults, scenario.time)
+    assert modes.shape == (80000,)
+    boundaries = [0, 15000, 30000, 45000, 60000, 80000]
+    for (start, end), expected in zip(zip(boundaries, boundaries[1:]), [0, 1, 2, 1, 0]):
+        assert np.all(modes[start:end] == expected)
+
+
+def test_noise_is_drawn_up_front_w_then_v(scenario):
+    short = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=500))
+    w, v = draw_noise(short, 3)
+    rng = np.random.default_rng(3)
+    expected_w = rng.standard_normal((500, 3)) @ np.linalg.cholesky(1e-6 * np.eye(3)).T
+    expected_v = rng.standard_normal((500, 3)) @ np.linalg.cholesky(1e-6 * np.eye(3)).T
+    np.testing.assert_array_equal(w, 1e-4 * expected_w)  # "sample_time": T w_k of (5.1)-(5.3)
+    np.testing.assert_array_equal(v, expected_v)
+    w_again, v_again = draw_noise(short, 3)
+    assert np.array_equal(w, w_again) and np.array_equal(v, v_again)
+    assert not np.array_equal(v, draw_noise(short, 4)[1])
+
+
+def test_additive_noise_scaling(scenario):
+    additive = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, noise_scaling="additive"))
+    assert noise_scale(additive) == 1.0 and noise_scale(scenario) == scenario.time.sample_time

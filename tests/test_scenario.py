@@ -1,0 +1,170 @@
+"""Scenario loading and validation (smcimm.scenario), and the desired trajectory (smcimm.trajectory)."""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from model.errors import ModelInputError
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario, parse_scenario, to_toml
+from smcimm.trajectory import SineTrajectory, desired_trajectory
+
+
+@pytest.fixture(scope="module")
+def paper_data() -> dict:
+    return tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
+
+
+def test_paper_scenario_loads_with_the_spec_defaults():
+    scenario = load_scenario()
+    assert scenario.name == "paper"
+    assert scenario.time.steps == 80000 and scenario.time.sample_time == 1e-4
+    assert math.isclose(scenario.time.horizon, 8.0)
+    assert [(f.mode, f.start, f.end) for f in scenario.faults] == [
+        ("normal", 0.0, 1.5), ("friction", 1.5, 3.0), ("leakage", 3.0, 4.5), ("friction", 4.5, 6.0),
+        ("normal", 6.0, 8.0)]
+    assert scenario.trajectory == SineTrajectory(offset=0.071675, amplitude=0.05, period=4.0)
+    assert dict(scenario.modelling_error.factors) == {"B": 1.2} and scenario.modelling_error.where == "plant"
+    assert scenario.plant.noise_scaling == "sample_time" and scenario.plant.initial_state is None
+    np.testing.assert_array_equal(scenario.plant.process_noise_covariance, 1e-6 * np.eye(3))
+    np.testing.assert_array_equal(scenario.imm.mode_probabilities0, [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(np.diag(scenario.imm.transition), 0.999)
+    np.testing.assert_allclose(scenario.controller.v_max, 3 * np.sqrt(np.diag(
+        scenario.plant.measurement_noise_covariance)))
+    assert (scenario.controller.epsilon, scenario.controller.u_max) == (0.01, 1000.0)
+
+
+def test_to_toml_round_trips(paper_data):
+    assert tomllib.loads(to_toml(paper_data)) == paper_data
+
+
+def _set(data: dict, dotted: str, value) -> None:
+    """Set (or, with value=DELETE, remove) a dotted key; list indices are written [i]."""
+    *parents, last = dotted.replace("[", ".").replace("]", "").split(".")
+    node = data
+    for part in parents:
+        node = node[int(part)] if part.isdigit() else node[part]
+    key = int(last) if last.isdigit() else last
+    if value is DELETE:
+        del node[key]
+    else:
+        node[key] = value
+
+
+DELETE = object()
+_EYE = [[1e-6, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]]
+
+# (case id, dotted key to change, new value, key expected in the message)
+INVALID_CASES = [
+    ("missing-section", "imm", DELETE, "imm"),
+    ("unknown-section", "extra", 1, "extra"),
+    ("missing-key", "controller.epsilon", DELETE, "controller.epsilon"),
+    ("unknown-key", "plant.colour", "red", "plant.colour"),
+    ("empty-name", "name", "", "name"),
+    ("non-numeric", "controller.epsilon", "small", "controller.epsilon"),
+    ("boolean-is-not-a-number", "trajectory.period_s", True, "trajectory.period_s"),
+    ("non-finite-scalar", "trajectory.amplitude_m", math.nan, "trajectory.amplitude_m"),
+    ("non-finite-matrix-entry", "plant.process_noise_covariance[0][0]", math.inf,
+     "plant.process_noise_covariance[0][0]"),
+    ("matrix-wrong-shape", "imm.process_noise_covariance", [[1e-6, 0.0], [0.0, 1e-6]],
+     "imm.process_noise_covariance"),
+    ("transition-negative-entry", "imm.transition[0]", [1.1, -0.05, -0.05], "imm.transition[0][1]"),
+    ("transition-row-sum", "imm.transition[0]", [0.9, 0.05, 0.04], "imm.transition[0]"),
+    ("transition-wrong-size", "imm.transition", [[0.5, 0.5], [0.5, 0.5]], "imm.transition"),
+    ("mode-unreachable", "imm.transition", [[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, 0.5, 0.0]],
+     "imm.transition[*][2]"),
+    ("mode-unreachable-from-mu0", "imm.transition", [[1.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.5, 0.0, 0.5]],
+     "imm.mode_probabilities0"),
+    ("mu0-not-summing-to-1", "imm.mode_probabilities0", [0.5, 0.3, 0.1], "imm.mode_probabilities0"),
+    ("mu0-negative", "imm.mode_probabilities0", [1.2, -0.2, 0.0], "imm.mode_probabilities0[1]"),
+    ("mu0-wrong-length", "imm.mode_probabilities0", [1.0, 0.0], "imm.mode_probabilities0"),
+    ("covariance-not-symmetric", "plant.measurement_noise_covariance",
+     [[1e-6, 1e-7, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]], "plant.measurement_noise_covariance"),
+    ("covariance-not-positive-definite", "imm.initial_covariance",
+     [[1e-6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1e-6]], "imm.initial_covariance"),
+    ("covariance-indefinite", "imm.measurement_noise_covariance",
+     [[1e-6, 2e-6, 0.0], [2e-6, 1e-6, 0.0], [0.0, 0.0, 1e-6]], "imm.measurement_noise_covariance"),
+    ("faults-empty", "faults", [], "faults"),
+    ("fault-missing-key", "faults[1].end", DELETE, "faults[1].end"),
+    ("fault-unknown-mode", "faults[1].mode", "overheating", "faults[1].mode"),
+    ("fault-not-starting-at-0", "faults[0].start", 0.1, "faults[0].start"),
+    ("fault-not-ordered", "faults[1].end", 1.0, "faults[1].end"),
+    ("fault-not-contiguous", "faults[2].start", 3.1, "faults[2].start"),
+    ("fault-beyond-horizon", "faults[4].end", 9.0, "faults[4].end"),
+    ("fault-schedule-short-of-horizon", "faults[4].end", 7.0, "faults[4].end"),
+    ("trajectory-above-stroke", "trajectory.amplitude_m", 0.08, "trajectory"),
+    ("trajectory-below-zero", "trajectory.offset_m", 0.03, "trajectory"),
+    ("trajectory-non-positive-period", "trajectory.period_s", 0.0, "trajectory.period_s"),
+    ("sample-time-zero", "time.sample_time_s", 0.0, "time.sample_time_s"),
+    ("sample-time-negative", "time.sample_time_s", -1e-4, "time.sample_time_s"),
+    ("sample-time-not-the-matrices", "time.sample_time_s", 2e-4, "time.sample_time_s"),
+    ("horizon-zero-steps", "time.steps", 0, "time.steps"),
+    ("horizon-negative-steps", "time.steps", -5, "time.steps"),
+    ("horizon-fractional-steps", "time.steps", 80000.5, "time.steps"),
+    ("epsilon-zero", "controller.epsilon", 0.0, "controller.epsilon"),
+    ("epsilon-negative", "controller.epsilon", -0.01, "controller.epsilon"),
+    ("u-max-zero", "controller.u_max_rad_s", 0.0, "controller.u_max_rad_s"),
+    ("u-max-negative", "controller.u_max_rad_s", -1000.0, "controller.u_max_rad_s"),
+    ("v-max-negative", "controller.v_max", [3e-3, -1e-3, 3e-3], "controller.v_max[1]"),
+    ("v-max-wrong-length", "controller.v_max", [3e-3, 3e-3], "controller.v_max"),
+    ("unknown-noise-scaling", "plant.noise_scaling", "per_second", "plant.noise_scaling"),
+    ("unknown-controller-input", "controller.input", "oracle", "controller.input"),
+    ("unknown-error-location", "modelling_error.where", "everywhere", "modelling_error.where"),
+    ("unknown-error-parameter", "modelling_error.factors", {"friction": 1.2}, "modelling_error.factors.friction"),
+    ("non-positive-error-factor", "modelling_error.factors", {"B": 0.0}, "modelling_error.factors.B"),
+    ("initial-state-wrong-shape", "plant.initial_state", [0.07, 0.0], "plant.initial_state"),
+    ("initial-estimate-not-desired", "imm.initial_estimate", "xd", "imm.initial_estimate"),
+    ("mu-floor-zero", "imm.mu_floor", 0.0, "imm.mu_floor"),
+    ("mu-floor-too-large", "imm.mu_floor", 0.5, "imm.mu_floor"),
+]
+
+
+@pytest.mark.parametrize("dotted, value, key", [case[1:] for case in INVALID_CASES],
+                         ids=[case[0] for case in INVALID_CASES])
+def test_invalid_scenario_raises_one_line_error(paper_data, dotted, value, key):
+    data = copy.deepcopy(paper_data)
+    _set(data, dotted, value)
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "bad.toml")
+    message = str(info.value)
+    assert isinstance(info.value, ModelInputError)
+    assert "\n" not in message and message.startswith("bad.toml: ")
+    assert info.value.key == key, message
+    assert f"key '{key}': expected " in message
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(ScenarioError, match=r"key '\(file\)': expected a readable TOML file"):
+        load_scenario(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = [unclosed\n")
+    with pytest.raises(ScenarioError, match=r"broken.toml: key '\(file\)': expected valid TOML"):
+        load_scenario(broken)
+
+
+def test_explicit_initial_states_are_accepted(paper_data):
+    data = copy.deepcopy(paper_data)
+    data["plant"]["initial_state"] = [0.07, 0.0, 0.0]
+    data["imm"]["initial_estimate"] = [0.071, 0.0, 0.0]
+    scenario = parse_scenario(data, "ok.toml")
+    np.testing.assert_array_equal(scenario.plant.initial_state, [0.07, 0.0, 0.0])
+    np.testing.assert_array_equal(scenario.imm.initial_estimate, [0.071, 0.0, 0.0])
+
+
+def test_desired_trajectory_shape_and_exact_derivatives():
+    trajectory = SineTrajectory(offset=0.071675, amplitude=0.05, period=4.0)
+    xd = desired_trajectory(trajectory, 1e-4, 80000)
+    assert xd.shape == (80001, 3)
+    omega = 2 * math.pi / 4.0
+    t = np.arange(80001) * 1e-4
+    np.testing.assert_allclose(xd[:, 0], 0.071675 + 0.05 * np.sin(omega * t), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(xd[:, 1], 0.05 * omega * np.cos(omega * t), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(xd[:, 2], -omega**2 * (xd[:, 0] - 0.071675), rtol=0, atol=1e-14)
+    # numerical derivatives agree to O(T^2) (central differences)
+    np.testing.assert_allclose(np.gradient(xd[:, 0], 1e-4)[1:-1], xd[1:-1, 1], atol=1e-9)
+    np.testing.assert_allclose(np.gradient(xd[:, 1], 1e-4)[1:-1], xd[1:-1, 2], atol=1e-8)
+    assert abs(xd[10000, 1]) < 1e-15 and abs(xd[30000, 1]) < 1e-15  # velocity zero at t = 1 s, 3 s
