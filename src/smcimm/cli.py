@@ -18,6 +18,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from smcimm import study_cli
+
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
 
 _EXIT_BAD_INPUT = 2
@@ -143,6 +145,10 @@ def reproduce(args: argparse.Namespace) -> int:
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "reproduce": (_add_reproduce_arguments, reproduce,
                   "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
+    "sweep": (study_cli.add_sweep_arguments, study_cli.sweep,
+              "Monte Carlo sweep of scenario variants on dask (resumable results table)"),
+    "report": (study_cli.add_report_arguments, study_cli.report,
+               "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results"),
 }
 
 

@@ -1,0 +1,214 @@
+"""REPRODUCTION.md: every claim of the paper against what the sweep measured (issue 6).
+
+Reads the sweep's results table (CSV of :mod:`smcimm.sweep`) and the generated matrices, writes the
+report and its figures. Numbers come only from those two sources; each claims row names its command.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from smcimm.metrics import improvement_interval
+from smcimm.study_metrics import STATES
+
+__all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
+
+SWEEP_COMMAND = "python -m smcimm sweep --grid model/sweeps/readings.toml --seeds 100"
+MATRIX_COMMAND = "python -m codegen (pytest tests/test_linearise.py)"
+REFERENCE_VARIANT = "paper-default"
+# Printed values of (5.4)-(5.9) (third rows; the first two rows are reproduced exactly).
+_PRINTED = {"F1": (-41.0258, 0.6099), "F2": (-51.8627, 0.2226), "F3": (-73.5364, 0.6015),
+            "F_tilde_max": (8.6695, 0.3099)}
+
+
+def ci95(values) -> tuple[float, float, float]:
+    """Mean and Student-t 95% confidence interval of the mean over seeds (:mod:`smcimm.metrics`)."""
+    interval = improvement_interval(values)
+    return interval["mean"], interval["ci95"][0], interval["ci95"][1]
+
+
+def summarise(rows: list[dict]) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per variant: every numeric column as (mean, lo, hi), plus ``n`` (seeds) and ``factor``."""
+    by_variant: dict[str, list[dict]] = defaultdict(list)
+    for row in rows:
+        by_variant[row["variant"]].append(row)
+    summary = {}
+    for name, group in by_variant.items():
+        numeric = [k for k, v in group[0].items() if isinstance(v, float) and k not in ("seed", "steps")]
+        summary[name] = {k: ci95([g[k] for g in group]) for k in numeric}
+        summary[name]["n"] = len(group)
+        summary[name]["factor"] = group[0]["factor"]
+    return summary
+
+
+def matrix_claims() -> list[tuple[str, str, str, str, str]]:
+    """Claims rows for (5.4)-(5.9): (claim, paper, measured, holds, command)."""
+    from codegen.linearise import linearise_mode
+    from model import load_parameters
+    from smcimm.matrices import load_matrices
+
+    m = load_matrices()
+    ours = {"F1": m.F[0][2, 1:], "F2": m.F[1][2, 1:], "F3": m.F[2][2, 1:], "F_tilde_max": m.F_tilde_max[2, 1:]}
+    rows = []
+    for key, printed in _PRINTED.items():
+        value = ours[key]
+        holds = np.all(np.abs(value - printed) <= 0.5e-4)
+        rows.append((f"{key} third row ({'5.9' if key == 'F_tilde_max' else '5.' + str(3 + int(key[1]))})",
+                     f"{printed[0]}, {printed[1]}", f"{value[0]:.4f}, {value[1]:.4f}",
+                     "holds" if holds else "does not hold", MATRIX_COMMAND))
+    tripled, _ = linearise_mode(load_parameters(), "normal", {"B": 3.0})
+    rows.append(("friction fault = friction 'increased 3 times' gives (5.5)", "-51.8627, 0.2226",
+                 f"3 x B: {tripled[2, 1]:.4f}, {tripled[2, 2]:.4f}; 2 x B reproduces (5.5)", "does not hold",
+                 MATRIX_COMMAND))
+    rows.append(("G (5.7) from Table 1", "0.0135", f"{m.G[0][2]:.7f}", "does not hold (Dp = 6.8e-7 gives 0.01351)",
+                 MATRIX_COMMAND))
+    return rows
+
+
+def _fmt(stat: tuple[float, float, float], digits: int = 3) -> str:
+    mean, lo, hi = stat
+    return f"{mean:.{digits}g} [{lo:.{digits}g}, {hi:.{digits}g}]"
+
+
+def _verdict(ok: bool) -> str:
+    return "holds" if ok else "does not hold"
+
+
+def simulation_claims(summary: dict) -> list[tuple[str, str, str, str, str]]:
+    """Claims rows measured by the sweep's reference variant (mean [95% CI] over seeds)."""
+    ref = summary[REFERENCE_VARIANT]
+    n, cmd = ref["n"], f"{SWEEP_COMMAND} && python -m smcimm report"
+    imp = ref["improvement_position"]
+    acc, near, mae = ref["mode_accuracy"], ref["misclassified_near_3s"], ref["normal_probability_mae"]
+    smc_peak, imm_peak = ref["smc_switch_peak_position"], ref["smc_imm_switch_peak_position"]
+    return [
+        ("Fig. 6: estimated normal-mode probability closely follows the truth", "qualitative",
+         f"mode accuracy {_fmt(acc)}, mean abs(mu_normal - truth) {_fmt(mae)} (n = {n})",
+         _verdict(acc[1] > 0.9), cmd),
+        ("Fig. 6: normal mode misclassified around 3 s", "qualitative",
+         f"misclassified fraction in 2.8-3.3 s {_fmt(near)} vs overall {1 - acc[0]:.3g}",
+         _verdict(near[1] > 2 * (1 - acc[0])), cmd),
+        ("Sec. 5.2: tracking accuracy improved 'nearly 4 times'", "about 4 (3.5-4)",
+         f"position RMSE ratio {_fmt(imp)}; velocity {_fmt(ref['improvement_velocity'])}; "
+         f"acceleration {_fmt(ref['improvement_acceleration'])}", _verdict(imp[2] >= 3.5 and imp[1] <= 4.0), cmd),
+        ("Sec. 6: tracking error 'reduced by over 4 times'", "> 4", f"position RMSE ratio {_fmt(imp)}",
+         _verdict(imp[1] > 4.0), cmd),
+        ("Sec. 5.2: error spikes at the faults considerably smaller with SMC-IMM", "qualitative",
+         f"peak position error in 0.2 s after a switch: SMC {_fmt(smc_peak)} m, SMC-IMM {_fmt(imm_peak)} m",
+         _verdict(imm_peak[2] < smc_peak[1]), cmd),
+    ]
+
+
+def _table(header: tuple[str, ...], rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c).replace("|", "/") for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _sensitivity_rows(summary: dict) -> list[tuple]:
+    rows = []
+    for name, s in summary.items():
+        rows.append((s["factor"], name, s["n"], *(_fmt(s[f"improvement_{state}"]) for state in STATES),
+                     _fmt(s["mode_accuracy"])))
+    return rows
+
+
+def _sensitivity_plot(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summary)
+    means = np.array([summary[n]["improvement_position"][0] for n in names])
+    lo = means - np.array([summary[n]["improvement_position"][1] for n in names])
+    hi = np.array([summary[n]["improvement_position"][2] for n in names]) - means
+    fig, ax = plt.subplots(figsize=(8, 0.35 * len(names) + 1.5))
+    ax.barh(range(len(names)), means, xerr=[lo, hi], color="tab:blue", alpha=0.7, capsize=3)
+    ax.axvline(4.0, color="tab:red", linestyle="--", label="paper: 'nearly 4 times'")
+    ax.axvline(1.0, color="black", linewidth=0.8)
+    ax.set_yticks(range(len(names)), names)
+    ax.invert_yaxis()
+    ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _closest_to_four(summary: dict) -> str:
+    holds = [n for n, s in summary.items() if s["improvement_position"][1] <= 4.0 <= s["improvement_position"][2]]
+    best = min(summary, key=lambda n: abs(summary[n]["improvement_position"][0] - 4.0))
+    text = (f"Readings whose 95% CI of the position improvement contains 4: "
+            f"{', '.join(holds) if holds else 'none'}. Closest mean: `{best}` "
+            f"({_fmt(summary[best]['improvement_position'])}).")
+    return text
+
+
+def _beyond_rows(summary: dict) -> list[tuple]:
+    rows = []
+    for name in (REFERENCE_VARIANT, "input-imm-estimate"):
+        if name not in summary:
+            continue
+        s = summary[name]
+        for prefix, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM")):
+            rows.append((name, label, *(_fmt(s[f"{prefix}_rmse_{st}"]) for st in STATES),
+                         _fmt(s[f"{prefix}_du_rms"]), _fmt(s[f"{prefix}_u_hf_rms"]),
+                         *(_fmt(s[f"{prefix}_switch_peak_{st}"]) for st in STATES)))
+    return rows
+
+
+def write_report(results: str | Path, out: str | Path) -> Path:
+    """Write REPRODUCTION.md (and ``reproduction_sensitivity.png`` beside it) from a results table.
+
+    Parameters
+    ----------
+    results : path
+        CSV written by ``python -m smcimm sweep``; must contain the reference variant.
+    out : path
+        Markdown file to write.
+
+    Returns
+    -------
+    Path
+        The written report.
+    """
+    from smcimm.sweep import read_results
+
+    rows = read_results(results)
+    summary = summarise(rows)
+    if REFERENCE_VARIANT not in summary:
+        raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")
+    out = Path(out)
+    figure = out.with_name("reproduction_sensitivity.png")
+    _sensitivity_plot(summary, figure)
+    claims = matrix_claims() + simulation_claims(summary)
+    text = "\n".join([
+        "# Reproduction study\n",
+        f"Generated by `python -m smcimm report` from `{Path(results).as_posix()}` ({len(rows)} runs), "
+        f"which `{SWEEP_COMMAND}` wrote. Do not edit by hand. Intervals are Student-t 95% confidence "
+        "intervals of the mean over seeds. The backend and horizon of the rows: "
+        f"{sorted({r['backend'] for r in rows})}, {sorted({int(r['steps']) for r in rows})} steps.\n",
+        "## Claims of the paper\n",
+        _table(("claim", "paper", "measured", "verdict", "command"), claims),
+        "## Sensitivity of the improvement to the open choices\n",
+        "Each variant changes the reference reading (`model/scenarios/paper.toml`) as listed in "
+        "`model/sweeps/readings.toml`. Improvement = SMC RMSE / SMC-IMM RMSE.\n",
+        _table(("open choice", "variant", "seeds", "position", "velocity", "acceleration", "mode accuracy"),
+               _sensitivity_rows(summary)),
+        f"![sensitivity]({figure.name})\n",
+        "## Which reading gives about 4x\n",
+        _closest_to_four(summary) + "\n",
+        "## Beyond the paper\n",
+        "(a) SMC-IMM acting on the IMM's combined estimate (3.9) instead of the raw measurement "
+        "(`input-imm-estimate`); (b) chattering: RMS of the input increments and of the input above "
+        "50 Hz; (c) mean over fault switches of the peak tracking error in the 0.2 s after the switch.\n",
+        _table(("variant", "controller", "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
+                "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
+                "switch peak acc [m/s^2]"), _beyond_rows(summary)),
+    ])
+    out.write_text(text)
+    return out

@@ -1,0 +1,79 @@
+"""Subcommands ``sweep`` and ``report`` of ``python -m smcimm`` (the reproduction study, issue 6)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
+
+_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
+DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``sweep``."""
+    from smcimm.sweep import DEFAULT_GRID_FILE
+
+    parser.add_argument("--grid", type=Path, default=DEFAULT_GRID_FILE, metavar="FILE",
+                        help="grid of scenario variants (default: %(default)s)")
+    parser.add_argument("--seeds", type=int, default=None, metavar="N",
+                        help="Monte Carlo seeds 0..N-1 per variant (default: the grid's `seeds`)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="address of an existing dask scheduler (default: a LocalCluster on this machine)")
+    parser.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes")
+    parser.add_argument("--chunk", type=int, default=10, metavar="N", help="seeds per dask task")
+    parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
+                        help="CSV results table, appended to and resumed from (default: %(default)s)")
+    parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
+                        help="simulation backend (default: %(default)s)")
+    parser.add_argument("--variants", default=None, metavar="NAMES",
+                        help="comma-separated subset of the grid's variant names")
+
+
+def sweep(args: argparse.Namespace) -> int:
+    """Run the grid's missing cells, append them to the results table, print the wall time."""
+    from smcimm.sweep import load_grid, run_sweep
+
+    if args.seeds is not None and args.seeds < 1:
+        print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
+        return 2
+    grid = load_grid(args.grid)
+    if args.variants:
+        wanted = args.variants.split(",")
+        unknown = sorted(set(wanted) - {v.name for v in grid.variants})
+        if unknown:
+            print(f"smcimm sweep: error: {args.grid}: key 'variant.name': expected one of the grid's "
+                  f"variants, got {unknown}", file=sys.stderr)
+            return 2
+        grid = type(grid)(**{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)})
+    start = time.perf_counter()
+    appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
+                         chunk=args.chunk, backend=args.backend)
+    elapsed = time.perf_counter() - start
+    print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
+          f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")
+    return 0
+
+
+def add_report_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``report``."""
+    parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
+                        help="CSV results table written by `sweep` (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_REPORT, metavar="FILE",
+                        help="report to write (default: %(default)s); its figure is written beside it")
+
+
+def report(args: argparse.Namespace) -> int:
+    """Write REPRODUCTION.md from the results table."""
+    from smcimm.report import write_report
+
+    if not args.results.exists():
+        print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
+              file=sys.stderr)
+        return 2
+    print(f"wrote {write_report(args.results, args.out)}")
+    return 0

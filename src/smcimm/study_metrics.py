@@ -1,0 +1,79 @@
+"""Per-run measures of the reproduction study (issue 6), beyond the headline RMSEs of ``metrics``.
+
+Every function takes the timeseries dict of :func:`smcimm.simulate.simulate` and returns plain floats.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from smcimm.metrics import CONTROLLERS, STATE_NAMES as STATES, seed_metrics
+
+__all__ = ["STATES", "CONTROLLERS", "fault_switch_steps", "high_frequency_rms", "study_row"]
+#: Window after each fault switch in which the peak tracking error is taken [s].
+SWITCH_WINDOW_S = 0.2
+#: Cut-off of the chattering measure [Hz]: the trajectory has no content there (period >= 1 s).
+HIGH_FREQUENCY_HZ = 50.0
+#: Window around the 3 s fault switch in which the paper reports misclassification [s].
+NEAR_3S = (2.8, 3.3)
+
+
+def fault_switch_steps(mode: np.ndarray) -> np.ndarray:
+    """Steps k at which the true mode changes (mode[k] != mode[k-1])."""
+    return np.flatnonzero(np.diff(mode) != 0) + 1
+
+
+def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIGH_FREQUENCY_HZ) -> float:
+    """RMS of the part of ``u`` above ``cutoff_hz`` (an FFT high-pass): the input's chattering [rad/s]."""
+    spectrum = np.fft.rfft(u - u.mean())
+    freqs = np.fft.rfftfreq(len(u), sample_time)
+    spectrum[freqs < cutoff_hz] = 0.0
+    return float(np.sqrt(np.mean(np.fft.irfft(spectrum, n=len(u)) ** 2)))
+
+
+def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np.ndarray) -> dict:
+    error = ts["xd"] - ts[f"{prefix}_x"]
+    u = ts[f"{prefix}_u"]
+    window = int(round(SWITCH_WINDOW_S / sample_time))
+    row = {}
+    for i, state in enumerate(STATES):
+        peaks = [np.abs(error[k:k + window, i]).max() for k in switches]
+        row[f"{prefix}_switch_peak_{state}"] = float(np.mean(peaks)) if peaks else float("nan")
+    row[f"{prefix}_u_hf_rms"] = high_frequency_rms(u, sample_time)
+    return row
+
+
+def study_row(ts: dict) -> dict[str, float]:
+    """All measures of one run, as a flat row.
+
+    Parameters
+    ----------
+    ts : dict
+        Timeseries of :func:`smcimm.simulate.simulate` (``t``, ``mode``, ``xd``, ``*_x``, ``*_u``,
+        ``smc_imm_mu``).
+
+    Returns
+    -------
+    dict of str -> float
+        ``{smc,smc_imm}_rmse_{state}`` [m, m/s, m/s^2]; ``improvement_{state}`` (SMC RMSE / SMC-IMM
+        RMSE); ``{..}_switch_peak_{state}``: mean over fault switches of the peak |error| in the
+        0.2 s after the switch; ``{..}_du_rms`` and ``{..}_u_hf_rms`` (RMS of the input increments and
+        of its content above 50 Hz) [rad/s]; ``mode_accuracy`` (argmax mu = true mode);
+        ``misclassified_near_3s`` (fraction of 2.8-3.3 s with argmax mu != true mode);
+        ``normal_probability_mae`` (mean |mu_normal - [true mode is normal]|).
+    """
+    sample_time = float(ts["t"][1] - ts["t"][0])
+    switches = fault_switch_steps(ts["mode"])
+    headline = seed_metrics(ts, seed=0)
+    row: dict[str, float] = {}
+    for prefix in CONTROLLERS:
+        row.update({f"{prefix}_rmse_{s}": v for s, v in headline[prefix]["rmse"].items()})
+        row[f"{prefix}_du_rms"] = headline[prefix]["du_rms"]
+        row.update(_controller_measures(ts, prefix, sample_time, switches))
+    row.update({f"improvement_{s}": v for s, v in headline["improvement"].items()})
+    row["mode_accuracy"] = headline["smc_imm"]["mode_accuracy"]
+    correct = np.argmax(ts["smc_imm_mu"], axis=1) == ts["mode"]
+    near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])
+    row["misclassified_near_3s"] = float(1.0 - correct[near].mean()) if near.any() else float("nan")
+    row["normal_probability_mae"] = float(np.mean(np.abs(ts["smc_imm_mu"][:, 0] - (ts["mode"] == 0))))
+    return row

@@ -1,0 +1,235 @@
+"""Monte Carlo sweeps of scenario variants on dask.distributed, resumable from a CSV results table.
+
+A grid file (``model/sweeps/readings.toml``) names a base scenario and variants, each a set of dotted
+keys of that scenario with replacement values. Every (variant, seed) cell runs both controllers on the
+compiled backend and yields one row of :func:`smcimm.study_metrics.study_row`. Rows are appended to the
+results table as they finish; a cell already in the table (same variant content, same seed) is not
+run again, so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+from model.errors import ModelInputError
+
+__all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
+           "read_results", "DEFAULT_GRID_FILE"]
+
+DEFAULT_GRID_FILE = Path(__file__).resolve().parents[2] / "model" / "sweeps" / "readings.toml"
+_KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
+
+
+class GridError(ModelInputError):
+    """The sweep grid file is invalid (one line: file, key, expectation)."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One scenario variant: ``overrides`` maps dotted scenario keys to values."""
+
+    name: str
+    factor: str
+    overrides: dict
+    cell: str  # content hash: base scenario + overrides (+ generated matrices)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A validated grid file."""
+
+    path: Path
+    name: str
+    base_path: Path
+    base_data: dict
+    seeds: int
+    variants: tuple[Variant, ...]
+
+
+def apply_overrides(data: dict, overrides: dict, path: Path, key_prefix: str = "") -> dict:
+    """A deep copy of scenario ``data`` with each dotted key of ``overrides`` replaced.
+
+    Raises
+    ------
+    GridError
+        If a dotted key does not exist in the base scenario.
+    """
+    result = copy.deepcopy(data)
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        table = result
+        for part in parents:
+            table = table.get(part) if isinstance(table, dict) else None
+        if not isinstance(table, dict) or leaf not in table:
+            raise GridError(path, f"{key_prefix}{dotted}", "a key of the base scenario")
+        table[leaf] = copy.deepcopy(value)
+    return result
+
+
+def _cell_hash(base_source: bytes, overrides: dict, matrices_hash: str) -> str:
+    digest = hashlib.sha256(base_source + json.dumps(overrides, sort_keys=True).encode() + matrices_hash.encode())
+    return digest.hexdigest()[:16]
+
+
+def _variant(path: Path, index: int, entry: Any, base_source: bytes, matrices_hash: str) -> Variant:
+    key = f"variant[{index}]"
+    if not isinstance(entry, dict) or set(entry) - {"name", "factor", "set"} or "name" not in entry:
+        raise GridError(path, key, "a table with name, factor and set", entry)
+    overrides = entry.get("set", {})
+    if not isinstance(overrides, dict):
+        raise GridError(path, f"{key}.set", "a table of dotted scenario keys", overrides)
+    return Variant(str(entry["name"]), str(entry.get("factor", "other")), overrides,
+                   _cell_hash(base_source, overrides, matrices_hash))
+
+
+def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
+    """Read a grid file and validate every variant's scenario (so nothing runs on bad input).
+
+    Raises
+    ------
+    GridError, ScenarioError
+    """
+    from smcimm.matrices import load_matrices
+    from smcimm.scenario import parse_scenario
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise GridError(path, "(file)", "a readable TOML grid file", str(exc)) from None
+    unknown = set(data) - {"name", "base", "seeds", "variant"}
+    if unknown or "base" not in data or "variant" not in data:
+        raise GridError(path, ", ".join(sorted(unknown)) or "base/variant", "keys name, base, seeds, variant")
+    seeds = data.get("seeds", 100)
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise GridError(path, "seeds", "a positive integer", seeds)
+    base_path = (path.parent / data["base"]).resolve()
+    try:
+        base_source = base_path.read_bytes()
+    except OSError:
+        raise GridError(path, "base", "an existing scenario file", str(base_path)) from None
+    base_data = tomllib.loads(base_source.decode("utf-8"))
+    matrices = load_matrices()
+    variants = tuple(_variant(path, i, v, base_source, matrices.source_hash) for i, v in enumerate(data["variant"]))
+    names = [v.name for v in variants]
+    if len(set(names)) != len(names):
+        raise GridError(path, "variant.name", "unique variant names", names)
+    for i, variant in enumerate(variants):
+        parse_scenario(apply_overrides(base_data, variant.overrides, path, f"variant[{i}].set."), base_path,
+                       matrices)
+    return Grid(path, str(data.get("name", path.stem)), base_path, base_data, seeds, variants)
+
+
+def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str) -> list[dict]:
+    """Run ``seeds`` of one variant (a dask task); returns one row per seed."""
+    from smcimm.scenario import parse_scenario
+    from smcimm.simulate import controller_models, simulate
+    from smcimm.study_metrics import study_row
+
+    scenario = parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
+    models = controller_models(scenario)
+    rows = []
+    for seed in seeds:
+        row = {"cell": variant.cell, "variant": variant.name, "factor": variant.factor, "seed": seed,
+               "backend": backend, "steps": scenario.time.steps}
+        row.update(study_row(simulate(scenario, seed, backend, models)))
+        rows.append(row)
+    return rows
+
+
+def read_results(path: str | Path) -> list[dict]:
+    """Rows of a results table (numbers as float, key columns as written)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    with path.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        for key, value in row.items():
+            if key not in ("cell", "variant", "factor", "backend"):
+                row[key] = float(value)
+    return rows
+
+
+def _append(path: Path, rows: Iterable[dict]) -> None:
+    rows = list(rows)
+    if not rows:
+        return
+    new = not path.exists() or path.stat().st_size == 0
+    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS)
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+        handle.flush()
+
+
+def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, list[int]]]:
+    tasks = []
+    for variant in grid.variants:
+        missing = [s for s in range(seeds) if (variant.cell, s) not in done]
+        tasks += [(variant, missing[i:i + chunk]) for i in range(0, len(missing), chunk)]
+    return tasks
+
+
+def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
+              workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
+              max_tasks: int | None = None) -> int:
+    """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
+
+    Parameters
+    ----------
+    grid : Grid
+    results : path
+        CSV results table (created if absent; existing rows are kept and their cells skipped).
+    seeds : int, optional
+        Seeds 0..seeds-1 per variant (default: the grid's ``seeds``).
+    scheduler : str, optional
+        Address of an existing dask scheduler; default a LocalCluster of ``workers`` processes.
+    chunk : int
+        Seeds per dask task.
+    max_tasks : int, optional
+        Stop after this many tasks (used by the tests to simulate an interrupted sweep).
+
+    Returns
+    -------
+    int
+        Number of rows appended.
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+    from tqdm import tqdm
+
+    results = Path(results)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
+    tasks = _todo(grid, seeds or grid.seeds, done, chunk)[:max_tasks]
+    if not tasks:
+        return 0
+    if backend == "compiled":
+        from smcimm.compiled import build_library
+
+        build_library()  # once, before the workers start loading it
+    cluster = None if scheduler else LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                  dashboard_address=None, processes=True)
+    appended = 0
+    with Client(scheduler or cluster) as client:
+        futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
+                                 pure=False) for variant, seed_list in tasks]
+        bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
+        for future in as_completed(futures):
+            rows = future.result()
+            _append(results, rows)
+            appended += len(rows)
+            bar.update(len(rows))
+        bar.close()
+    if cluster is not None:
+        cluster.close()
+    return appended

@@ -1,0 +1,95 @@
+"""Reproduction sweep on a 2-worker dask LocalCluster: rows, resume after interruption, report."""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.sweep import GridError, load_grid, read_results, run_sweep
+
+STEPS = 600
+
+
+def _short_base(tmp_path):
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
+    data["time"]["steps"] = STEPS
+    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.03},
+                      {"mode": "friction", "start": 0.03, "end": STEPS * 1e-4}]
+    path = tmp_path / "short.toml"
+    path.write_text(to_toml(data))
+    return path
+
+
+def _grid(tmp_path, variants: str) -> object:
+    _short_base(tmp_path)
+    path = tmp_path / "grid.toml"
+    path.write_text(f'name = "test"\nbase = "short.toml"\nseeds = 4\n{variants}')
+    return path
+
+
+VARIANTS = """
+[[variant]]
+name = "paper-default"
+factor = "reference"
+set = {}
+
+[[variant]]
+name = "epsilon-1"
+factor = "epsilon"
+set = { "controller.epsilon" = 1.0 }
+"""
+
+
+def test_interrupted_sweep_resumes_without_redoing_cells(tmp_path):
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    results = tmp_path / "results.csv"
+    first = run_sweep(grid, results, chunk=2, backend="reference", progress=False, max_tasks=2)
+    assert first == 4
+    text_before = results.read_text()
+    second = run_sweep(grid, results, chunk=2, backend="reference", progress=False)
+    assert second == 4
+    rows = read_results(results)
+    cells = [(r["variant"], int(r["seed"])) for r in rows]
+    assert len(cells) == len(set(cells)) == 8
+    assert results.read_text().startswith(text_before)  # finished cells kept as written, not recomputed
+    assert run_sweep(grid, results, chunk=2, backend="reference", progress=False) == 0
+    by_variant = {v: [r for r in rows if r["variant"] == v] for v in ("paper-default", "epsilon-1")}
+    assert all(len(v) == 4 for v in by_variant.values())
+    for row in rows:
+        assert row["steps"] == STEPS and np.isfinite(row["improvement_position"])
+        assert 0.0 <= row["mode_accuracy"] <= 1.0
+
+
+def test_changed_variant_is_a_new_cell(tmp_path):
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    changed = load_grid(_grid(tmp_path, VARIANTS.replace("epsilon\" = 1.0", "epsilon\" = 2.0")))
+    assert grid.variants[0].cell == changed.variants[0].cell
+    assert grid.variants[1].cell != changed.variants[1].cell
+
+
+@pytest.mark.parametrize("variants,key", [
+    ('[[variant]]\nname = "x"\nset = { "controller.nope" = 1 }\n', "controller.nope"),
+    ('[[variant]]\nname = "x"\nset = { "controller.epsilon" = -1.0 }\n', "controller.epsilon"),
+])
+def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
+    with pytest.raises(Exception, match=key.split(".")[-1]) as info:
+        load_grid(_grid(tmp_path, variants))
+    assert "grid.toml" in str(info.value) or "short.toml" in str(info.value)
+    assert isinstance(info.value, (GridError, ValueError))
+
+
+def test_report_from_results(tmp_path):
+    from smcimm.report import write_report
+
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    results = tmp_path / "results.csv"
+    run_sweep(grid, results, chunk=4, backend="reference", progress=False)
+    report = write_report(results, tmp_path / "REPRODUCTION.md")
+    text = report.read_text()
+    for needle in ("## Claims of the paper", "nearly 4 times", "over 4 times", "F1 third row", "G (5.7)",
+                   "misclassified", "## Sensitivity", "epsilon-1", "## Beyond the paper"):
+        assert needle in text, needle
+    assert (tmp_path / "reproduction_sensitivity.png").stat().st_size > 1000
