@@ -1,0 +1,414 @@
+"""Interacting multiple model (IMM) estimator of Section 3, one Kalman filter per mode, H = I.
+
+Plain-numpy reference of ``spec/controller_spec.md``, "IMM cycle (3.1)-(3.10)". Everything is
+vectorised over the r modes (stacks of shape (r, 3, 3) and batched LAPACK calls), because the
+closed-loop experiment runs ~80,000 cycles: at these sizes the cost is the number of numpy
+calls, not the flops, so the cycle is written with as few calls as stays readable.
+
+Modelling / numerical choices
+-----------------------------
+* Transition matrix rows are the FROM mode: ``Pi[i, j] = P(mode j at k+1 | mode i at k)``.
+* Likelihoods (3.5)-(3.6) are evaluated only as logarithms (``nu^T S^-1 nu`` from a linear solve,
+  ``log det S`` from an LU factorisation, never ``exp`` or ``det``), and (3.7)-(3.8) are normalised
+  with log-sum-exp. An innovation 1e6 standard deviations away gives ``logL ~ -5e11``: harmless
+  in the log domain, but ``exp`` underflows to 0 for every mode (0/0 = NaN in (3.7)).
+* ``mu_floor``: after the update every probability is raised to at least ``mu_floor`` and the vector
+  renormalised. Without it a mode that has been absent for long underflows to exactly 0 and, with
+  a sparse transition matrix, can never come back (``log 0 = -inf`` in (3.7)).
+* Covariances: Joseph-form update (PSD by construction) followed by ``(P + P^T)/2``.
+* A measurement with any non-finite component is skipped entirely: prediction only, the mode
+  probabilities follow the Markov chain prediction ``cbar = Pi^T mu`` (then the floor).
+* Degenerate regime: after gross outliers (``z ~ 1e8``) the mixing spread (3.4) can make ``Pp``
+  1e20 times ``R``; float64 then keeps no correct digit in the directions ``R`` constrains (``S``
+  singular or indefinite, ``Pp`` not PSD). Above ``max Pp / lambda_min(R, Q) = 1e10`` (or if
+  LAPACK reports a singular S) the same equations are evaluated in whitened eigen-coordinates,
+  where everything is well defined (:func:`_update_whitened`). The default scenario peaks at 3e5.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from smcimm.reference.smc import _frozen_array   # the shared shape/finiteness validation
+
+__all__ = ["IMMConfig", "IMMState", "imm_combine", "imm_cycle", "imm_init"]
+
+_LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)   # the n log(2 pi) term of the Gaussian, n = 3
+# Above this max(Pp) / lambda_min(noise) the covariance-form update keeps < ~6 digits (eps * 1e10).
+_MAX_DYNAMIC_RANGE = 1e10
+
+
+class _Whitening(NamedTuple):
+    """Precomputed factors of an SPD noise matrix N = L L^T (R or Q), for the degenerate regime."""
+
+    L: np.ndarray            # Cholesky factor of N
+    L_inv: np.ndarray        # L^-1 (a constant 3x3 triangular factor, inverted once)
+    log_det: float           # log det N
+    floor: float             # lower bound on the eigenvalues of L^-1 Pp L^-T (Pp >= Q exactly)
+
+
+def _whitening(N: np.ndarray, Q: np.ndarray) -> _Whitening:
+    """:class:`_Whitening` of the SPD matrix N, with the eigenvalue floor implied by Pp >= Q."""
+    L = np.linalg.cholesky(N)
+    L_inv = np.linalg.solve(L, np.eye(3))
+    floor = float(np.linalg.eigvalsh(L_inv @ Q @ L_inv.T).min())     # Pp = F P0 F^T + Q >= Q
+    for array in (L, L_inv):
+        array.setflags(write=False)
+    return _Whitening(L, L_inv, 2.0 * float(np.log(np.diag(L)).sum()), floor)
+
+
+def _spd(value, name: str) -> np.ndarray:
+    """A symmetric positive definite (3, 3) matrix (returned exactly symmetrised) or ValueError."""
+    M = np.array(_frozen_array(value, name, (3, 3)))
+    if not np.allclose(M, M.T, rtol=1e-12, atol=1e-300):
+        raise ValueError(f"{name}: must be symmetric")
+    M = 0.5 * (M + M.T)
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{name}: must be positive definite") from None
+    M.setflags(write=False)
+    return M
+
+
+def _transition(value, r: int) -> np.ndarray:
+    """Validate the Markov transition matrix Pi (r, r), rows = FROM mode."""
+    Pi = _frozen_array(value, "transition", (r, r))
+    if np.any(Pi < 0.0):
+        raise ValueError("transition: entries must be >= 0")
+    if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0.0, atol=1e-12):
+        raise ValueError("transition: every row (from-mode) must sum to 1")
+    # cbar_j = sum_i Pi[i, j] mu_i > 0 for every j as soon as all mu_i > 0 (the floor).
+    if np.any(Pi.max(axis=0) <= 0.0):
+        raise ValueError("transition: every mode must be reachable (each column needs an entry > 0)")
+    return Pi
+
+
+# eq=False: array fields make the generated __eq__/__hash__ ambiguous; compare configs by identity.
+@dataclass(frozen=True, eq=False)
+class IMMConfig:
+    """Models and noise of the IMM (3.1)-(3.10); validated and preprocessed once, at construction.
+
+    Parameters
+    ----------
+    F : ndarray, shape (r, 3, 3)
+        Mode system matrices F_1..F_r (discrete, sample time T).
+    G : ndarray, shape (r, 3)
+        Mode input matrices [state units per rad/s].
+    Q : ndarray, shape (3, 3)
+        Process noise covariance of the filters, symmetric positive definite.
+    R : ndarray, shape (3, 3)
+        Measurement noise covariance (H = I), symmetric positive definite [m^2, ...].
+    transition : ndarray, shape (r, r)
+        Markov matrix, ``transition[i, j] = P(mode j at k+1 | mode i at k)``; rows sum to 1,
+        every column has a positive entry.
+    mu_floor : float, default 1e-6
+        Lower bound applied to the mode probabilities after each cycle, ``0 <= mu_floor < 1/r``.
+        0 disables it (then a mode can die out for good; see the module notes).
+
+    Raises
+    ------
+    ValueError
+        With a one-line message on any violated condition.
+    """
+
+    F: np.ndarray
+    G: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    transition: np.ndarray
+    mu_floor: float = 1e-6
+    _F_T: np.ndarray = field(init=False, repr=False)   # F_j^T stack, for F P F^T
+    _eye: np.ndarray = field(init=False, repr=False)   # I (3, 3), for the Joseph form
+    _transition_T: np.ndarray = field(init=False, repr=False)   # Pi^T, rows = TO mode j
+    _dense: bool = field(init=False, repr=False)        # all p_ij > 0, so cbar > 0 always
+    _R_white: _Whitening = field(init=False, repr=False)   # for the degenerate-regime update
+    _Q_white: _Whitening = field(init=False, repr=False)   # for the degenerate-regime prediction
+    _degenerate_limit: float = field(init=False, repr=False)   # max(Pp) that switches regime
+
+    def __post_init__(self) -> None:
+        F = np.asarray(self.F)
+        if F.ndim != 3 or F.shape[0] < 1:
+            raise ValueError(f"F: expected shape (r, 3, 3) with r >= 1, got {F.shape}")
+        r = F.shape[0]
+        values = {
+            "F": _frozen_array(F, "F", (r, 3, 3)),
+            "G": _frozen_array(self.G, "G", (r, 3)),
+            "Q": _spd(self.Q, "Q"),
+            "R": _spd(self.R, "R"),
+            "transition": _transition(self.transition, r),
+        }
+        try:
+            floor = float(self.mu_floor)
+        except (TypeError, ValueError):
+            raise ValueError(f"mu_floor: expected a real number, got {self.mu_floor!r}") from None
+        if not (0.0 <= floor < 1.0 / r):
+            raise ValueError(f"mu_floor: must satisfy 0 <= mu_floor < 1/r = {1.0 / r:g}, got {floor!r}")
+        values["mu_floor"] = floor
+        F_T = np.ascontiguousarray(values["F"].transpose(0, 2, 1))
+        eye = np.eye(3)
+        Pi_T = np.ascontiguousarray(values["transition"].T)
+        for array in (F_T, eye, Pi_T):
+            array.setflags(write=False)
+        smallest_noise = min(np.linalg.eigvalsh(values[name]).min() for name in ("R", "Q"))
+        values.update(_F_T=F_T, _eye=eye, _transition_T=Pi_T,
+                      _dense=bool(np.all(values["transition"] > 0.0)),
+                      _R_white=_whitening(values["R"], values["Q"]),
+                      _Q_white=_whitening(values["Q"], values["Q"]),
+                      _degenerate_limit=_MAX_DYNAMIC_RANGE * float(smallest_noise))
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_modes(self) -> int:
+        """Number of modes r."""
+        return self.F.shape[0]
+
+
+@dataclass
+class IMMState:
+    """Mode-conditioned estimates of the IMM after a cycle (time k|k).
+
+    Attributes
+    ----------
+    mode_probabilities : ndarray, shape (r,)
+        mu_{j,k} of (3.7), >= 0, summing to 1.
+    estimates : ndarray, shape (r, 3)
+        x_{j,k|k} [m, m/s, m/s^2].
+    covariances : ndarray, shape (r, 3, 3)
+        P_{j,k|k}, symmetric positive definite.
+    """
+
+    mode_probabilities: np.ndarray
+    estimates: np.ndarray
+    covariances: np.ndarray
+
+
+def _per_mode(value, name: str, shape: tuple[int, ...], r: int) -> np.ndarray:
+    """``value`` of ``shape`` (shared by the modes, repeated) or ``(r, *shape)``: a new array."""
+    array = _frozen_array(value, name, np.shape(value)) if np.ndim(value) else None
+    if array is not None and array.shape == shape:
+        return np.repeat(array[None], r, axis=0)
+    return np.array(_frozen_array(value, name, (r, *shape)))
+
+
+def imm_init(config: IMMConfig, x0, P0, mu0) -> IMMState:
+    """Initial IMM state: every mode filter starts from (x0, P0), probabilities mu0.
+
+    Parameters
+    ----------
+    config : IMMConfig
+    x0 : array_like, shape (3,) or (r, 3)
+        Initial estimate (shared by the modes, or one per mode) [m, m/s, m/s^2].
+    P0 : array_like, shape (3, 3) or (r, 3, 3)
+        Initial covariance (shared or per mode), symmetric positive definite.
+    mu0 : array_like, shape (r,)
+        Initial mode probabilities, >= 0, summing to 1 (renormalised exactly). The floor is not
+        applied here: mu[0] = mu0 is what the controller uses at step 0 (spec, closed loop).
+
+    Returns
+    -------
+    IMMState
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, non-finite entry, non-SPD P0 or invalid mu0.
+    """
+    r = config.n_modes
+    x = _per_mode(x0, "x0", (3,), r)
+    P = np.stack([_spd(P_j, "P0") for P_j in _per_mode(P0, "P0", (3, 3), r)])
+    mu = np.array(_frozen_array(mu0, "mu0", (r,)))
+    if np.any(mu < 0.0) or not math.isclose(mu.sum(), 1.0, abs_tol=1e-9):
+        raise ValueError("mu0: mode probabilities must be >= 0 and sum to 1")
+    return IMMState(mode_probabilities=mu / mu.sum(), estimates=x, covariances=P)
+
+
+def _mix(mu: np.ndarray, x: np.ndarray, P: np.ndarray, config: IMMConfig):
+    """Interaction step (3.1)-(3.4): predicted mode probabilities and mixed initial conditions.
+
+    Returns ``cbar`` (r,) of (3.2), ``x0`` (r, 3) of (3.3) and ``P0`` (r, 3, 3) of (3.4), index j.
+    """
+    r = mu.shape[0]
+    cbar = config._transition_T @ mu                   # (3.2): cbar_j = sum_i p_ij mu_i
+    if config._dense or cbar.min() > 0.0:
+        weights = config._transition_T * mu / cbar[:, None]   # (3.1): weights[j, i] = mu_{i|j}
+    else:
+        # Only with mu_floor = 0: mode j has zero prior probability and (3.1) is 0/0. Its filter
+        # mixes with the unconditional probabilities instead (its weight in (3.7) is 0 anyway).
+        joint = config._transition_T * mu
+        joint[cbar <= 0.0] = mu
+        weights = joint / joint.sum(axis=1, keepdims=True)
+    x0 = weights @ x                                   # (3.3)
+    D = x - x0[:, None, :]                             # D[j, i] = x_i - x0_j
+    spread = (weights[:, :, None] * D).transpose(0, 2, 1) @ D     # sum_i mu_{i|j} D D^T
+    P0 = (weights @ P.reshape(r, 9)).reshape(r, 3, 3) + spread    # (3.4)
+    return cbar, x0, P0
+
+
+def _matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched matrix-vector product ``A[j] @ v[j]``: (r, 3, 3), (r, 3) -> (r, 3)."""
+    return (A @ v[:, :, None])[:, :, 0]
+
+
+def _update(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
+    """Mode-matched KF update with H = I and the log-likelihood (3.5)-(3.6), batched over j.
+
+    Returns the updated estimates (r, 3), Joseph-form covariances (r, 3, 3) and logL (r,).
+    """
+    nu = z - xp                                          # innovation
+    S = Pp + config.R                                    # innovation covariance (H = I), SPD
+    try:
+        # One LU solve gives both K^T = S^-1 Pp (Pp symmetric) and S^-1 nu: no explicit inverse.
+        X = np.linalg.solve(S, np.concatenate((Pp, nu[:, :, None]), axis=2))
+    except np.linalg.LinAlgError:                        # numerically singular S
+        return _update_whitened(xp, Pp, z, config)
+    K_T = X[:, :, :3]
+    K = K_T.transpose(0, 2, 1)
+    x = xp + _matvec(K, nu)
+    A = config._eye - K
+    P = A @ Pp @ A.transpose(0, 2, 1) + K @ config.R @ K_T          # Joseph form
+    # log det S from a (batched) LU factorisation, measured cheaper here than a Cholesky factor
+    # plus three reductions; never det() itself. The sign is +1: below the dynamic-range limit
+    # (checked by the caller) rounding cannot move an eigenvalue of S = Pp + R below zero.
+    log_det = np.linalg.slogdet(S)[1]
+    mahalanobis = (nu * X[:, :, 3]).sum(axis=1)                    # nu^T S^-1 nu >= 0
+    log_lik = -0.5 * (mahalanobis + log_det + _LOG_2PI_3)          # (3.5)-(3.6)
+    return x, P, log_lik
+
+
+def _whitened_eig(P: np.ndarray, white: _Whitening):
+    """Eigen-decomposition of the whitened stack ``L^-1 P L^-T = V diag(lam) V^T``.
+
+    The eigenvalues are clipped to ``white.floor``, a bound that holds exactly for Pp (Pp >= Q) and
+    is only violated by rounding. Returns ``lam`` (r, 3), ``V`` and ``B = L V`` (r, 3, 3), so that
+    ``P = B diag(lam) B^T`` and ``N = B B^T``.
+    """
+    M = white.L_inv @ P @ white.L_inv.T
+    lam, V = np.linalg.eigh(0.5 * (M + M.transpose(0, 2, 1)))
+    return np.maximum(lam, white.floor), V, white.L @ V
+
+
+def _update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
+    """The same update as :func:`_update`, evaluated in R-whitened eigen-coordinates.
+
+    With ``R = L L^T`` and ``L^-1 Pp L^-T = V diag(lam) V^T``: ``S = B diag(1 + lam) B^T``,
+    ``K = B diag(g) B^-1`` with ``g = lam / (1 + lam)``, and the Joseph form becomes
+    ``B diag((1 - g)^2 lam + g^2) B^T``. Every factor is bounded (``0 <= g < 1``), so this stays
+    finite and positive definite whatever the dynamic range of Pp. Used only in the degenerate
+    regime (module notes); in normal operation it agrees with :func:`_update` to rounding.
+    """
+    white = config._R_white
+    lam, V, B = _whitened_eig(Pp, white)
+    c = _matvec(V.transpose(0, 2, 1), (z - xp) @ white.L_inv.T)   # c = V^T L^-1 nu
+    g = lam / (1.0 + lam)                                    # eigenvalues of the whitened gain
+    x = xp + _matvec(B, g * c)                               # xp + K nu
+    P = (B * ((1.0 - g) ** 2 * lam + g ** 2)[:, None, :]) @ B.transpose(0, 2, 1)   # Joseph form
+    log_det = white.log_det + np.log1p(lam).sum(axis=1)      # log det S = log det R + sum log(1+lam)
+    log_lik = -0.5 * ((c * c / (1.0 + lam)).sum(axis=1) + log_det + _LOG_2PI_3)   # (3.5)-(3.6)
+    return x, P, log_lik
+
+
+def _reimpose_noise_floor(Pp: np.ndarray, config: IMMConfig) -> np.ndarray:
+    """Degenerate regime: rebuild Pp with ``Pp >= Q`` (exact in theory, lost to rounding), and
+    with eigenvalues >= max / _MAX_DYNAMIC_RANGE, beyond which a float64 matrix is not reliably
+    positive definite. This only adds uncertainty (conservative), and only after gross outliers."""
+    lam, _, B = _whitened_eig(Pp, config._Q_white)           # floor 1: L_Q^-1 Pp L_Q^-T >= I
+    lam = np.maximum(lam, lam.max(axis=1, keepdims=True) / _MAX_DYNAMIC_RANGE)
+    return (B * lam[:, None, :]) @ B.transpose(0, 2, 1)
+
+
+def _mode_probabilities(cbar: list[float], log_lik: list[float] | None, mu_floor: float):
+    """(3.7)-(3.8) in the log domain (log-sum-exp), then the floor; ``log_lik=None``: skip.
+
+    Plain floats: for r ~ 3 entries Python arithmetic is cheaper than numpy calls.
+    Returns an ndarray (r,) summing to 1 with every entry >= mu_floor / (1 + r mu_floor).
+    """
+    p = cbar                                           # skipped update: Markov prediction
+    if log_lik is not None:
+        a = [math.log(c) + ll if c > 0.0 else -math.inf for c, ll in zip(cbar, log_lik)]
+        a_max = max(a)
+        # a_max = -inf only if every likelihood underflowed even in the log domain (|nu| ~ 1e150):
+        # no usable information, keep the Markov prediction rather than produce 0/0 = NaN.
+        if math.isfinite(a_max):
+            p = [math.exp(v - a_max) for v in a]     # the largest term is exactly 1
+    # Spec: mu = p / sum p; mu_j = max(mu_j, floor); mu /= sum mu. The floor is applied here to
+    # p against floor * sum(p), which is the same up to rounding and saves one pass.
+    threshold = mu_floor * sum(p)
+    floored = [v if v > threshold else threshold for v in p]
+    return np.array(floored) / sum(floored)
+
+
+def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMMState, bool]:
+    """One IMM cycle (3.1)-(3.8): mixing, mode-matched KF predict/update, probability update.
+
+    Called at step k >= 1 with u_{k-1} and z_k (spec, closed-loop ordering).
+
+    Parameters
+    ----------
+    state : IMMState
+        Mode-conditioned estimates at k-1|k-1 (not modified).
+    u_prev : float
+        u_{k-1} [rad/s], finite.
+    z : array_like, shape (3,)
+        Measurement z_k = x_k + v_k (H = I) [m, m/s, m/s^2]; any non-finite component makes the
+        cycle prediction-only.
+    config : IMMConfig
+
+    Returns
+    -------
+    new_state : IMMState
+        Estimates at k|k; probabilities floored at ``mu_floor`` and renormalised.
+    measurement_skipped : bool
+        True if ``z`` had a non-finite component (no measurement update, no likelihood).
+
+    Raises
+    ------
+    ValueError
+        If ``u_prev`` is not finite (it would silently turn every estimate into NaN).
+    """
+    u_prev = float(u_prev)
+    if not math.isfinite(u_prev):
+        raise ValueError(f"u_prev: must be finite, got {u_prev!r}")
+    z = np.asarray(z, dtype=float)
+    cbar, x0, P0 = _mix(state.mode_probabilities, state.estimates, state.covariances, config)
+    xp = _matvec(config.F, x0) + config.G * u_prev                 # KF predict
+    Pp = config.F @ P0 @ config._F_T + config.Q
+    degenerate = Pp.max() > config._degenerate_limit              # see the module notes
+    if degenerate:
+        Pp = _reimpose_noise_floor(Pp, config)
+    skipped = not all(map(math.isfinite, z.tolist()))
+    if skipped:
+        x, P, log_lik = xp, Pp, None              # prediction only
+    else:
+        update = _update_whitened if degenerate else _update
+        x, P, log_lik = update(xp, Pp, z, config)
+        log_lik = log_lik.tolist()
+    mu = _mode_probabilities(cbar.tolist(), log_lik, config.mu_floor)
+    P = 0.5 * (P + P.transpose(0, 2, 1))
+    return IMMState(mode_probabilities=mu, estimates=x, covariances=P), skipped
+
+
+def imm_combine(state: IMMState) -> tuple[np.ndarray, np.ndarray]:
+    """Combined estimate (3.9) and covariance (3.10) (outputs only, not part of the recursion).
+
+    Parameters
+    ----------
+    state : IMMState
+
+    Returns
+    -------
+    x_hat : ndarray, shape (3,)
+        sum_j mu_j x_j [m, m/s, m/s^2].
+    P_hat : ndarray, shape (3, 3)
+        sum_j mu_j (P_j + (x_j - x_hat)(x_j - x_hat)^T), symmetric.
+    """
+    mu, x, P = state.mode_probabilities, state.estimates, state.covariances
+    x_hat = mu @ x                                                   # (3.9)
+    d = x - x_hat
+    P_hat = (mu @ P.reshape(-1, 9)).reshape(3, 3) + (d.T * mu) @ d   # (3.10)
+    return x_hat, 0.5 * (P_hat + P_hat.T)
