@@ -144,6 +144,20 @@ def _check_sliding_surface(parameters: ParameterSet, C: np.ndarray, G: np.ndarra
                              f"C G non-zero and of one sign in every mode (C G = {detail})")
 
 
+def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
+    """Each mode's forward-Euler model must be stable: spectral radius of its velocity-acceleration
+    block below 1. Otherwise (5.1)-(5.3) at this T is a numerical artefact (e.g. friction x10 at
+    T = 0.1 ms gives F33 = -2.88), not the damped physics, and the simulated plant diverges."""
+    for name, F_mode in zip(parameters.mode_names, F):
+        radius = float(np.max(np.abs(np.linalg.eigvals(F_mode[1:, 1:]))))
+        if not radius < 1.0:
+            key = f"modes.{name}" if dict(parameters.modes)[name] else "parameters"
+            raise ParameterError(parameters.path, key,
+                                 f"a mode whose forward-Euler model (5.1)-(5.3) is stable at T = "
+                                 f"{parameters.sample_time:g} s (spectral radius of the velocity-acceleration "
+                                 f"block {radius:.4g} >= 1; reduce sample_time or the fault)")
+
+
 def linearise(parameters: ParameterSet) -> LinearModels:
     """Linearise every mode and derive the bounds.
 
@@ -158,11 +172,13 @@ def linearise(parameters: ParameterSet) -> LinearModels:
     Raises
     ------
     ParameterError
-        If C G = 0 (or changes sign) for some mode: the SMC law (2.5) divides by C G.
+        If C G = 0 (or changes sign) for some mode: the SMC law (2.5) divides by C G; or if a mode's
+        forward-Euler discretisation is unstable.
     """
     models = [linearise_mode(parameters, name) for name in parameters.mode_names]
     F = np.stack([m[0] for m in models])
     G = np.stack([m[1] for m in models])
+    _check_discretisation(parameters, F)
     C = np.array(parameters.sliding_surface)
     _check_sliding_surface(parameters, C, G)
     F_tilde_max, G_tilde_max = uncertainty_bounds(parameters, F, G)

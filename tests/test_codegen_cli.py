@@ -98,6 +98,7 @@ BAD_INPUTS = {
     "bad bound rule": (lambda t: t.replace('rule = "mode_deviation"', 'rule = "guess"'), "bounds.rule"),
     "bound mode unknown": (lambda t: t.replace('mode = "friction"', 'mode = "wear"'), "bounds.mode"),
     "C G = 0": (lambda t: t.replace("[2500.0, 100.0, 1.0]", "[2500.0, 100.0, 0.0]"), "controller.sliding_surface"),
+    "unstable discretisation (friction x10 at T = 0.1 ms)": (lambda t: t.replace("B = 2.0", "B = 10.0"), "modes.friction"),
     "not TOML": (lambda t: t + "\n[[[", "(file)"),
 }
 
