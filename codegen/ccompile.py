@@ -1,0 +1,116 @@
+"""Compile C sources with the system compiler: atomic outputs, clear errors.
+
+Every output is written to a temporary file beside its target and renamed into place, so a failed or
+interrupted compile never leaves a half-written library (``casadi.external`` caches libraries by path:
+a path must never change content while a process may have it loaded).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["CompileError", "CompilerNotFoundError", "CompileSettings", "find_compiler", "compile_c",
+           "STRICT_FLAGS"]
+
+#: The embedded-code warning contract of issue 4.
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
+
+
+class CompileError(RuntimeError):
+    """The C compiler failed; the message carries the command and the compiler's output."""
+
+
+class CompilerNotFoundError(CompileError):
+    """No C compiler was found (set ``CC`` or install gcc/clang)."""
+
+
+@dataclass(frozen=True)
+class CompileSettings:
+    """How to invoke the compiler.
+
+    Attributes
+    ----------
+    compiler : str or None
+        Executable; default ``$CC``, else the first of ``cc``, ``gcc``, ``clang`` on ``PATH``.
+    optimisation : str
+        E.g. ``"-O2"``.
+    extra_flags : tuple of str
+        Appended to every command (e.g. ``("-march=native",)``).
+    timeout : float
+        Seconds per compiler run.
+    """
+
+    compiler: str | None = None
+    optimisation: str = "-O2"
+    extra_flags: tuple[str, ...] = ()
+    timeout: float = 300.0
+
+
+def find_compiler(settings: CompileSettings = CompileSettings()) -> str:
+    """Path of the C compiler, or raise :class:`CompilerNotFoundError`."""
+    candidates = [settings.compiler] if settings.compiler else [os.environ.get("CC"), "cc", "gcc", "clang"]
+    for name in candidates:
+        if name:
+            path = shutil.which(name)
+            if path:
+                return path
+    tried = ", ".join(c for c in candidates if c)
+    raise CompilerNotFoundError(f"no C compiler found (tried {tried}); install gcc or set CC. "
+                                "The reference backend (--backend reference) does not need one.")
+
+
+def compile_c(sources: Sequence[Path], output: Path, *, shared: bool = False,
+              flags: Sequence[str] = (), include_dirs: Sequence[Path] = (),
+              settings: CompileSettings = CompileSettings()) -> Path:
+    """Compile and link ``sources`` into ``output`` (an executable, or a shared library if ``shared``).
+
+    Parameters
+    ----------
+    sources : sequence of Path
+    output : Path
+        Target; written atomically (temporary file in the same directory, then ``os.replace``).
+    shared : bool
+        Build a shared library (``-shared -fPIC``).
+    flags : sequence of str
+        Extra compiler flags (before the sources).
+    include_dirs : sequence of Path
+    settings : CompileSettings
+
+    Returns
+    -------
+    Path
+        ``output``.
+
+    Raises
+    ------
+    CompilerNotFoundError, CompileError
+    """
+    compiler = find_compiler(settings)
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{output.name}.", suffix=".tmp", dir=output.parent)
+    os.close(fd)
+    command = [compiler, settings.optimisation, *flags, *settings.extra_flags,
+               *(f"-I{d}" for d in include_dirs), *(["-shared", "-fPIC"] if shared else []),
+               *(str(s) for s in sources), "-o", tmp_name, "-lm"]
+    try:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=settings.timeout)
+        if result.returncode != 0:
+            raise CompileError(f"C compile failed (exit {result.returncode}): {' '.join(command)}\n"
+                               f"{result.stderr.strip() or result.stdout.strip()}")
+        os.chmod(tmp_name, 0o755)
+        os.replace(tmp_name, output)
+    except subprocess.TimeoutExpired as exc:
+        raise CompileError(f"C compile timed out after {settings.timeout} s: {' '.join(command)}") from exc
+    except OSError as exc:
+        raise CompileError(f"could not run the C compiler: {' '.join(command)}: {exc}") from exc
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return output

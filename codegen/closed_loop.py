@@ -1,0 +1,167 @@
+"""The plant step (5.1)-(5.3) and the closed-loop steps as CasADi Functions, plus a VM rollout.
+
+Plant: one row of the per-mode coefficient table of :mod:`smcimm.plant` (layout ``COEFFICIENT_NAMES``:
+``x_{k+1} = A x_k + b u_k - (k0 + k1 x2 x3 + k2 x2^2) sign(x2) e_3``), a runtime input, so
+modelling-error variants need no recompilation. The table is read from ``model.eha_step`` by
+``smcimm.plant.plant_coefficients``; the tests check this graph against ``model.eha_step`` with the
+``casadi`` backend. The arithmetic order is the one of ``smcimm.plant.plant_step``.
+
+Closed-loop conventions (spec, "Closed loop ordering"): ``z[k] = x[k] + v[k]``; ``u[k]`` is applied at
+step k; ``mu[k]`` is what SMC-IMM used at step k (``mu[0] = mu0``: :func:`closed_loop_first_function`
+runs no IMM cycle; for k >= 1 the cycle runs with ``(u[k-1], z[k])``); ``skipped[0] = 0``;
+``x[k+1] = plant(x[k], u[k], row(mode[k])) + W[k]`` with ``W`` already scaled.
+
+Layouts (column vectors):
+
+* state, SMC-IMM: ``x(3), mu(r), xs(3r), Ps(9r), u_prev, y_hold(3), started``; SMC: ``x(3), y_hold(3)``.
+* per-step inputs ``xd_k, xd_{k+1}, W_k, V_k`` (3 each) and the plant row, chosen by the caller (the
+  generated C loop indexes the table with the mode sequence); the rollouts take ``xd`` (3 x N+1),
+  ``W``, ``V`` (3 x N), i.e. numpy (N, 3) arrays without copying.
+* per-step outputs ``x_k(3), u_k`` and, for SMC-IMM, ``mu_k(r), skipped_k``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+
+from codegen import controller as ctl
+
+__all__ = [
+    "CONTROLLERS", "N_COEFFICIENTS", "state_size", "output_names", "output_rows", "plant_step_function",
+    "closed_loop_step_function", "closed_loop_first_function", "vm_rollout_function",
+]
+
+CONTROLLERS = ("smc", "smc_imm")
+#: Length of one plant-table row (``smcimm.plant.COEFFICIENT_NAMES``).
+N_COEFFICIENTS = 15
+
+
+def state_size(controller: str, n_modes: int) -> int:
+    """Length of the closed-loop state vector."""
+    _check(controller)
+    return 6 if controller == "smc" else 3 + 13 * n_modes + 5
+
+
+def output_rows(controller: str, n_modes: int) -> tuple[int, ...]:
+    """Rows of each per-step output (:func:`output_names`)."""
+    _check(controller)
+    return (3, 1) if controller == "smc" else (3, 1, n_modes, 1)
+
+
+def _check(controller: str) -> None:
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+
+
+def _plant(x: list[Any], u: Any, c: Any) -> list[Any]:
+    """``smcimm.plant.plant_step`` on symbols (same operation order)."""
+    friction = -(c[12] + c[13] * x[1] * x[2] + c[14] * x[1] * x[1]) * ca.sign(x[1])
+    return [c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[9] * u,
+            c[3] * x[0] + c[4] * x[1] + c[5] * x[2] + c[10] * u,
+            c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[11] * u + friction]
+
+
+def plant_step_function(name: str = "eha_plant_step") -> ca.Function:
+    """Noise-free plant step ``(x, u, coefficients[15]) -> x_next``, (5.1)-(5.3)."""
+    x, u, c = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("coefficients", N_COEFFICIENTS)
+    return ca.Function(name, [x, u, c], [ca.vertcat(*_plant([x[i] for i in range(3)], u, c))],
+                       ["x", "u", "coefficients"], ["x_next"])
+
+
+def _split(v: Any, sizes: tuple[int, ...]) -> list[Any]:
+    out, start = [], 0
+    for n in sizes:
+        out.append(v[start:start + n])
+        start += n
+    return out
+
+
+def output_names(controller: str) -> tuple[str, ...]:
+    """Per-step outputs of the closed-loop steps and the rollouts (after ``state_next``)."""
+    _check(controller)
+    return ("x", "u") if controller == "smc" else ("x", "u", "mu", "skipped")
+
+
+def _symbols(controller: str, model: ctl.ControllerModel) -> list[Any]:
+    r = model.n_modes
+    return [ca.SX.sym("state", state_size(controller, r)), ca.SX.sym("xd", 3), ca.SX.sym("xd_next", 3),
+            ca.SX.sym("w", 3), ca.SX.sym("v", 3), ca.SX.sym("tuning", ctl.tuning_size(r)),
+            ca.SX.sym("coefficients", N_COEFFICIENTS)]
+
+
+def _finish(name, controller, args, x, u, state_next, out) -> ca.Function:
+    x_next = ca.vertcat(*_plant([x[i] for i in range(3)], u, args[6])) + args[3]
+    return ca.Function(name, args, [ca.vertcat(x_next, *state_next), x, u, *out],
+                       ["state", "xd", "xd_next", "w", "v", "tuning", "coefficients"],
+                       ["state_next", *output_names(controller)])
+
+
+def closed_loop_step_function(model: ctl.ControllerModel, controller: str,
+                              name: str | None = None) -> ca.Function:
+    """Closed-loop step k (k >= 1 for SMC-IMM).
+
+    ``(state, xd_k, xd_{k+1}, W_k, V_k, tuning, coefficients) -> (state_next, x_k, u_k[, mu_k, skipped_k])``;
+    the controller is the SX step of :mod:`codegen.controller`, inlined.
+    """
+    _check(controller)
+    r = model.n_modes
+    args = _symbols(controller, model)
+    state, xd, xd_next, _, v, tuning, _ = args
+    if controller == "smc":
+        x, y_hold = _split(state, (3, 3))
+        u, y = ctl.smc_step_function(model)(x + v, xd, xd_next, y_hold, tuning)
+        return _finish(name or "smc_cl_step", controller, args, x, u, [y], [])
+    x, mu, xs, Ps, u_prev, y_hold, _ = _split(state, (3, r, 3 * r, 9 * r, 1, 3, 1))
+    xs, Ps, mu, _, u, y, skipped = ctl.smc_imm_step_function(model)(
+        x + v, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning)
+    return _finish(name or "smc_imm_cl_step", controller, args, x, u, [mu, xs, Ps, u, y, 1.0],
+                   [mu, skipped])
+
+
+def closed_loop_first_function(model: ctl.ControllerModel, name: str = "smc_imm_cl_first") -> ca.Function:
+    """SMC-IMM closed-loop step k = 0 (no IMM cycle, ``skipped = 0``; sets ``started``)."""
+    r = model.n_modes
+    args = _symbols("smc_imm", model)
+    state, xd, xd_next, _, v, tuning, _ = args
+    x, mu, xs, Ps, _, y_hold, _ = _split(state, (3, r, 3 * r, 9 * r, 1, 3, 1))
+    u, y, _ = ctl.smc_imm_first_function(model)(x + v, xd, xd_next, mu, xs, y_hold, tuning)
+    return _finish(name, "smc_imm", args, x, u, [mu, xs, Ps, u, y, 1.0], [mu, 0.0])
+
+
+def vm_rollout_function(model: ctl.ControllerModel, controller: str, n_steps: int,
+                        n_plant_modes: int | None = None) -> ca.Function:
+    """The N-step closed loop as one CasADi Function (for the VM; the compiled one is a C loop).
+
+    ``(state, tuning, table[15 r_p], xd[3 x N+1], W[3 x N], V[3 x N], mode[1 x N]) ->
+    (x[3 x N], u[1 x N][, mu[r x N], skipped[1 x N]], state_final)``, the signature of the generated
+    C rollouts. ``mapaccum`` over the step (plant row chosen by an exact one-hot product with the
+    table), after a separate first step for SMC-IMM.
+    """
+    _check(controller)
+    n_plant = model.n_modes if n_plant_modes is None else n_plant_modes
+    step = closed_loop_step_function(model, controller)
+    inputs = [ca.MX.sym("state", step.size1_in(0)), ca.MX.sym("tuning", step.size1_in(5)),
+              ca.MX.sym("table", N_COEFFICIENTS * n_plant), ca.MX.sym("xd", 3, n_steps + 1),
+              ca.MX.sym("W", 3, n_steps), ca.MX.sym("V", 3, n_steps), ca.MX.sym("mode", 1, n_steps)]
+    state, tuning, table, xd, W, V, mode = inputs
+    onehot = ca.vertcat(*[mode == m for m in range(n_plant)])
+    coeffs = ca.mtimes(ca.reshape(table, N_COEFFICIENTS, n_plant), onehot)  # exact: one term is 1 * c
+    outs, first = [], 0
+    if controller == "smc_imm":
+        state, *out_0 = closed_loop_first_function(model)(state, xd[:, 0], xd[:, 1], W[:, 0], V[:, 0], tuning,
+                                                          coeffs[:, 0])
+        outs.append(out_0)
+        first = 1
+    if n_steps > first:
+        n = n_steps - first
+        acc = step.mapaccum("acc", n, [0], [0], {"base": 10})
+        states, *out = acc(state, xd[:, first:n_steps], xd[:, first + 1:], W[:, first:], V[:, first:],
+                           ca.repmat(tuning, 1, n), coeffs[:, first:])
+        outs.append(out)
+        state = states[:, -1]
+    results = [ca.horzcat(*[o[i] for o in outs]) for i in range(len(output_names(controller)))]
+    return ca.Function(f"{controller}_vm_rollout_{n_steps}", inputs, [*results, state],
+                       ["state", "tuning", "table", "xd", "W", "V", "mode"],
+                       [*output_names(controller), "state_final"])

@@ -1,0 +1,394 @@
+"""CasADi SX graphs of the controller steps: standard SMC (2.3)-(2.10) and SMC-IMM (3.1)-(3.10), (4.1)-(4.2).
+
+Written from ``/work/spec/controller_spec.md`` and the paper, independently of the numpy reference
+(``smcimm.reference`` is never imported here). The model matrices ``F_i, G_i, C, F_tilde_max,
+G_tilde_max`` are baked in as constants, so CasADi folds their zeros and ones; everything a parameter
+sweep may change is a runtime input (the tuning vector, see :func:`tuning_layout`).
+
+Data layout (flat column vectors, shared by the Functions, the embedded C API and ``smcimm.compiled``):
+
+* ``mu`` (r): mode probabilities; ``xs`` (3r): per-mode estimates, ``xs[3j + a]``;
+  ``Ps`` (9r): per-mode covariances, row-major ``Ps[9j + 3a + b]``. Covariances, ``Q`` and ``R`` are
+  symmetric by contract: only their upper triangles are read, and every output covariance is exactly
+  symmetric (its upper triangle is computed and mirrored, which is the spec's ``(P + P^T)/2``).
+* ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, Pi[r*r] (row-major, rows = from),
+  Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
+
+NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then runs with the held
+vector but its gain is masked to zero, which is exactly the prediction-only branch (``x = xp``,
+``P = Pp``), and ``mu`` takes ``cbar``. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
+inf; SX folds ``x == x`` to true, so that idiom is not used). A NaN control is replaced by 0 before the
+saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
+           "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
+           "smc_imm_first_function", "controller_outputs"]
+
+_SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1))
+
+
+def tuning_layout(n_modes: int) -> dict[str, slice]:
+    """Slices of the runtime tuning vector for ``n_modes`` IMM modes (field name -> slice)."""
+    sizes = list(_SCALARS) + [("transition", n_modes * n_modes), ("Q", 9), ("R", 9)]
+    layout, start = {}, 0
+    for name, size in sizes:
+        layout[name] = slice(start, start + size)
+        start += size
+    return layout
+
+
+def tuning_size(n_modes: int) -> int:
+    """Length of the tuning vector."""
+    return tuning_layout(n_modes)["R"].stop
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """Baked constants of the controller graphs (from ``generated/eha_matrices.json``).
+
+    Attributes
+    ----------
+    mode_names : tuple of str
+    F : ndarray (r, 3, 3)
+    G : ndarray (r, 3)
+    C : ndarray (3,)
+        Sliding surface.
+    F_tilde_max : ndarray (3, 3)
+    G_tilde_max : ndarray (3,)
+    source_hash : str
+    """
+
+    mode_names: tuple[str, ...]
+    F: np.ndarray
+    G: np.ndarray
+    C: np.ndarray
+    F_tilde_max: np.ndarray
+    G_tilde_max: np.ndarray
+    source_hash: str
+
+    @property
+    def n_modes(self) -> int:
+        """Number of IMM modes r."""
+        return len(self.mode_names)
+
+    @classmethod
+    def from_document(cls, document: Any) -> "ControllerModel":
+        """Build from the matrices document (the dict of ``eha_matrices.json``) or an ``EHAMatrices``."""
+        if isinstance(document, dict):
+            modes = document["modes"]
+            names = tuple(m["name"] for m in modes)
+            F = np.array([m["F"] for m in modes], dtype=float).reshape(len(names), 3, 3)
+            G = np.array([m["G"] for m in modes], dtype=float).reshape(len(names), 3)
+            return cls(names, F, G, np.asarray(document["sliding_surface"], float).reshape(3),
+                       np.asarray(document["F_tilde_max"], float).reshape(3, 3),
+                       np.asarray(document["G_tilde_max"], float).reshape(3), str(document["source_hash"]))
+        return cls(tuple(document.mode_names), np.asarray(document.F, float), np.asarray(document.G, float),
+                   np.asarray(document.sliding_surface, float), np.asarray(document.F_tilde_max, float),
+                   np.asarray(document.G_tilde_max, float), str(document.source_hash))
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` if ``C G_i`` is zero in some mode or a bound is negative."""
+        for name, g in zip(self.mode_names, self.G):
+            if _dot(list(self.C), list(g)) == 0.0:
+                raise ValueError(f"C G is zero in mode {name!r}: the SMC law (2.5) is undefined")
+        if (self.F_tilde_max < 0).any() or (self.G_tilde_max < 0).any():
+            raise ValueError("F_tilde_max and G_tilde_max must be elementwise non-negative")
+
+
+# --------------------------------------------------------------------------------------------------
+# scalar-level helpers: lists of SX elements or Python floats; exact zeros and ones are folded.
+
+def _is_const(v: Any, value: float | None = None) -> bool:
+    return isinstance(v, (int, float, np.floating)) and (value is None or float(v) == value)
+
+
+def _mul(a: Any, b: Any) -> Any:
+    if _is_const(a, 0.0) or _is_const(b, 0.0):
+        return 0.0
+    return b if _is_const(a, 1.0) else a if _is_const(b, 1.0) else a * b
+
+
+def _add(a: Any, b: Any) -> Any:
+    return b if _is_const(a, 0.0) else a if _is_const(b, 0.0) else a + b
+
+
+def _dot(a: Sequence[Any], b: Sequence[Any]) -> Any:
+    """Left-to-right sum of products (the order numpy uses for length-3 vectors)."""
+    total: Any = 0.0
+    for x, y in zip(a, b):
+        total = _add(total, _mul(x, y))
+    return total
+
+
+def _matvec(M: Sequence[Sequence[Any]], v: Sequence[Any]) -> list[Any]:
+    return [_dot(row, v) for row in M]
+
+
+def _matmul(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    return [[_dot(A[a], [B[k][c] for k in range(3)]) for c in range(3)] for a in range(3)]
+
+
+def _sym_abt(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    """``A B^T`` for a product known to be symmetric: upper triangle computed, lower mirrored."""
+    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
+    for a in range(3):
+        for c in range(a, 3):
+            out[a][c] = out[c][a] = _dot(A[a], B[c])
+    return out
+
+
+def _sym_add(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
+    for a in range(3):
+        for c in range(a, 3):
+            out[a][c] = out[c][a] = _add(A[a][c], B[a][c])
+    return out
+
+
+def _sym_from_flat(v: Any, offset: int = 0) -> list[list[Any]]:
+    """Symmetric 3x3 view of a row-major flat vector: the upper triangle is read."""
+    return [[v[offset + 3 * min(a, c) + max(a, c)] for c in range(3)] for a in range(3)]
+
+
+def _list(v: Any) -> list[Any]:
+    """Elements of an SX column (or a Python sequence) as a list."""
+    if isinstance(v, ca.SX):
+        return [v[i] for i in range(v.numel())]
+    return list(v)
+
+
+def _const(M: np.ndarray) -> list:
+    return [_const(m) for m in M] if M.ndim > 1 else [float(x) for x in M]
+
+
+def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
+    """Split a symbolic tuning vector into named lists of elements."""
+    return {name: [tuning[i] for i in range(s.start, s.stop)] for name, s in tuning_layout(n_modes).items()}
+
+
+# --------------------------------------------------------------------------------------------------
+# the equations
+
+def smc_law(model: ControllerModel, Fh: Sequence[Sequence[Any]], Gh: Sequence[Any], y: Sequence[Any],
+            xd: Sequence[Any], xd_next: Sequence[Any], tun: dict[str, list[Any]]) -> Any:
+    """Control law (2.3)-(2.10) with model ``(Fh, Gh)``, NaN to 0, then saturation at ``u_max``."""
+    C = _const(model.C)
+    c_ft = _const(model.C @ model.F_tilde_max)  # C F_tilde_max, a constant row
+    c_gt = _dot(C, _const(model.G_tilde_max))
+    eps, u_max = tun["epsilon"][0], tun["u_max"][0]
+    xd, xd_next = _list(xd), _list(xd_next)
+    e = [xd[i] - y[i] for i in range(3)]
+    s = _dot(C, e)                                                               # (2.3)
+    cg = _dot(C, Gh)
+    u_eq = (_dot(C, xd_next) - _dot(C, _matvec(Fh, y))) / cg                     # (2.6)
+    psi = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
+                    _mul(c_gt, u_max)), _dot(C, tun["v_max"])) + eps             # (2.10)
+    k_c = psi + eps                                                              # (2.9)
+    sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)                                   # (2.8)
+    u = (u_eq - s / cg) + k_c * sat / cg                                         # (2.5)
+    return ca.if_else(u <= ca.inf, ca.fmin(ca.fmax(u, -u_max), u_max), 0.0)
+
+
+def hold_measurement(z: Any, y_hold: Any) -> tuple[list[Any], Any]:
+    """Elementwise hold of non-finite measurements; returns ``(y, all_finite)``."""
+    finite = [ca.fabs(z[i]) < ca.inf for i in range(3)]
+    y = [ca.if_else(finite[i], z[i], y_hold[i]) for i in range(3)]
+    return y, ca.logic_and(ca.logic_and(finite[0], finite[1]), finite[2])
+
+
+def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list[list[Any]]):
+    """Mixing (3.1)-(3.4): ``cbar``, mixed estimates and covariances.
+
+    The spread term of (3.4) is evaluated about mode 0's estimate: with ``dx_i = x_i - x_0`` and
+    ``delta_j = sum_i mu_ij dx_i`` (so ``x0_j = x_0 + delta_j``),
+    ``sum_i mu_ij (x_i - x0_j)(x_i - x0_j)^T = sum_i mu_ij dx_i dx_i^T - delta_j delta_j^T``
+    (an identity because ``sum_i mu_ij = 1``). ``P_i + dx_i dx_i^T`` is then formed once per mode
+    instead of once per pair, and no large values cancel (the ``dx`` are estimate differences).
+    """
+    r = len(mu)
+    dx = [[0.0] * 3] + [[xs[i][a] - xs[0][a] for a in range(3)] for i in range(1, r)]
+    M = [_sym_add(Ps[i], _sym_abt([[v] for v in dx[i]], [[v] for v in dx[i]])) for i in range(r)]
+    cbar, x0, P0 = [], [], []
+    for j in range(r):
+        cj = _dot([Pi[i][j] for i in range(r)], mu)                              # (3.2)
+        w = [Pi[i][j] * mu[i] / cj for i in range(r)]                            # (3.1)
+        delta = [_dot(w, [dx[i][a] for i in range(r)]) for a in range(3)]
+        x0.append([xs[0][a] + delta[a] for a in range(3)])                      # (3.3)
+        spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
+        P0.append([[_dot(w, [M[i][a][c] for i in range(r)]) - spread[a][c] for c in range(3)]
+                   for a in range(3)])                                           # (3.4)
+        cbar.append(cj)
+    return cbar, x0, P0
+
+
+def _update(xp, Pp, y, R, gate):
+    """Kalman update with H = I, Joseph form; returns ``(x, P, q, det S)``.
+
+    ``gate`` (1 or 0) multiplies ``1/det S`` and so the whole gain: with 0 the update is exactly the
+    prediction (``K = 0``: ``x = xp``, ``P = I Pp I^T + 0 = Pp``), the spec's skip branch.
+    """
+    S = _sym_add(Pp, R)
+    a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
+    cof = {(0, 0): d * f - e * e, (0, 1): c * e - b * f, (0, 2): b * e - c * d,
+           (1, 1): a * f - c * c, (1, 2): b * c - a * e, (2, 2): a * d - b * b}
+    det = a * cof[(0, 0)] + b * cof[(0, 1)] + c * cof[(0, 2)]
+    scale = gate / det
+    S_inv = [[cof[(min(i, k), max(i, k))] * scale for k in range(3)] for i in range(3)]
+    nu = [y[i] - xp[i] for i in range(3)]
+    K = _matmul(Pp, S_inv)
+    x = [xp[i] + _dot(K[i], nu) for i in range(3)]
+    A = [[(1.0 if i == k else 0.0) - K[i][k] for k in range(3)] for i in range(3)]
+    P = _sym_add(_sym_abt(_matmul(A, Pp), A), _sym_abt(_matmul(K, R), K))
+    return x, P, _dot(nu, _matvec(S_inv, nu)), det
+
+
+def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y: Sequence[Any],
+              all_finite: Any, tun: dict[str, list[Any]]):
+    """One IMM cycle (3.1)-(3.8) with mode-matched Kalman filters; returns ``(mu, xs, Ps)`` as lists.
+
+    ``log(cbar_j Lambda_j) = log(cbar_j / sqrt(det S_j)) - (q_j + 3 log 2 pi) / 2`` (one ``log``
+    per mode), normalised by log-sum-exp.
+    """
+    r = model.n_modes
+    Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]
+    Q, R = _sym_from_flat(tun["Q"]), _sym_from_flat(tun["R"])
+    cbar, x0, P0 = _mix([mu[j] for j in range(r)], [[xs[3 * j + a] for a in range(3)] for j in range(r)],
+                        [_sym_from_flat(Ps, 9 * j) for j in range(r)], Pi)
+    xs_new, Ps_new, a_log = [], [], []
+    for j in range(r):
+        F = _const(model.F[j])
+        xp = [_add(v, _mul(float(model.G[j][a]), u_prev)) for a, v in enumerate(_matvec(F, x0[j]))]
+        Pp = _sym_add(_sym_abt(_matmul(F, P0[j]), F), Q)                        # KF prediction
+        x, P, q, det = _update(xp, Pp, y, R, all_finite)
+        xs_new.append(x)
+        Ps_new.append(P)
+        a_log.append(ca.log(cbar[j] / ca.sqrt(det)) - 0.5 * (q + 3.0 * math.log(2.0 * math.pi)))
+    a_max = a_log[0]
+    for a in a_log[1:]:
+        a_max = ca.fmax(a_max, a)
+    ex = [ca.exp(a - a_max) for a in a_log]
+    total = _dot([1.0] * r, ex)
+    # Markov prediction cbar when skipped, or when every likelihood underflowed (a_max = -inf).
+    use = ca.logic_and(all_finite, a_max > -ca.inf)
+    mu_pre = [ca.if_else(use, ex[j] / total, cbar[j]) for j in range(r)]        # (3.7)-(3.8)
+    floored = [ca.fmax(m, tun["mu_floor"][0]) for m in mu_pre]
+    total = _dot([1.0] * r, floored)
+    return [m / total for m in floored], xs_new, Ps_new
+
+
+def combined_estimate(mu: Sequence[Any], xs: Sequence[Sequence[Any]]) -> list[Any]:
+    """(3.9): ``sum_j mu_j x_j``."""
+    return [_dot(mu, [x[a] for x in xs]) for a in range(3)]
+
+
+def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[list[Any]], list[Any]]:
+    """(4.1)-(4.2): ``F_mu = sum mu_i F_i``, ``G_mu = sum mu_i G_i`` (constants folded)."""
+    r = model.n_modes
+    Fh = [[_dot(mu, [float(model.F[i][a][c]) for i in range(r)]) for c in range(3)] for a in range(3)]
+    Gh = [_dot(mu, [float(model.G[i][a]) for i in range(r)]) for a in range(3)]
+    return Fh, Gh
+
+
+def _flat(values: Sequence[Any]) -> Any:
+    return ca.vertcat(*[ca.SX(v) if _is_const(v) else v for v in values])
+
+
+def _symbols(model: ControllerModel, names: Sequence[str]) -> dict[str, Any]:
+    r = model.n_modes
+    sizes = {"z": 3, "xd": 3, "xd_next": 3, "mu": r, "xs": 3 * r, "Ps": 9 * r, "u_prev": 1,
+             "y_hold": 3, "tuning": tuning_size(r)}
+    return {n: ca.SX.sym(n, sizes[n]) for n in names}
+
+
+def smc_step_function(model: ControllerModel, name: str = "smc_step") -> ca.Function:
+    """Standard SMC step with the nominal model ``(F_1, G_1)``.
+
+    ``(z, xd, xd_next, y_hold, tuning) -> (u, y_hold_next)``.
+    """
+    model.validate()
+    s = _symbols(model, ("z", "xd", "xd_next", "y_hold", "tuning"))
+    y, _ = hold_measurement(s["z"], s["y_hold"])
+    tun = tuning_values(s["tuning"], model.n_modes)
+    u = smc_law(model, _const(model.F[0]), _const(model.G[0]), y, s["xd"], s["xd_next"], tun)
+    return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"])
+
+
+def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") -> ca.Function:
+    """SMC-IMM step k >= 1: IMM cycle with ``(u_prev, z)``, then the law with the new ``mu``.
+
+    ``(z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning) ->
+    (xs_next, Ps_next, mu_next, xhat, u, y_hold_next, measurement_skipped)``.
+    """
+    model.validate()
+    names = ("z", "xd", "xd_next", "mu", "xs", "Ps", "u_prev", "y_hold", "tuning")
+    s = _symbols(model, names)
+    y, finite = hold_measurement(s["z"], s["y_hold"])
+    tun = tuning_values(s["tuning"], model.n_modes)
+    mu, xs, Ps = imm_cycle(model, s["mu"], s["xs"], s["Ps"], s["u_prev"], y, finite, tun)
+    xhat = combined_estimate(mu, xs)
+    u = imm_law(model, mu, y, xhat, s, tun)
+    Ps_flat = [P[a][c] for P in Ps for a in range(3) for c in range(3)]
+    # Output order puts the IMM state first: CasADi sorts the graph depth-first from the outputs, and
+    # this order keeps fewer values alive across the three filters (about 6 % fewer instructions).
+    outputs = [_flat([v for x in xs for v in x]), _flat(Ps_flat), _flat(mu), _flat(xhat), u, _flat(y),
+               1 - finite]
+    return ca.Function(name, list(s.values()), outputs, list(names),
+                       ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"])
+
+
+def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") -> ca.Function:
+    """SMC-IMM step k = 0: no IMM cycle (``mu_0`` is used as given), the law on ``y_0`` or ``xhat_0``.
+
+    ``(z, xd, xd_next, mu, xs, y_hold, tuning) -> (u, y_hold_next, xhat)``; ``xhat`` is the combined
+    estimate (3.9) of the initial IMM state.
+    """
+    model.validate()
+    names = ("z", "xd", "xd_next", "mu", "xs", "y_hold", "tuning")
+    s = _symbols(model, names)
+    r = model.n_modes
+    y, _ = hold_measurement(s["z"], s["y_hold"])
+    tun = tuning_values(s["tuning"], r)
+    mu = [s["mu"][j] for j in range(r)]
+    xhat = combined_estimate(mu, [[s["xs"][3 * j + a] for a in range(3)] for j in range(r)])
+    u = imm_law(model, mu, y, xhat, s, tun)
+    return ca.Function(name, list(s.values()), [u, _flat(y), _flat(xhat)], list(names),
+                       ["u", "y_hold_next", "xhat"])
+
+
+def imm_law(model: ControllerModel, mu: Sequence[Any], y: Sequence[Any], xhat: Sequence[Any],
+            s: dict[str, Any], tun: dict[str, list[Any]]) -> Any:
+    """SMC-IMM law (4.1)-(4.2) on ``y`` or, if ``use_estimate``, on ``xhat``; ``s`` holds xd, xd_next."""
+    use_est = tun["use_estimate"][0] > 0.5
+    target = [ca.if_else(use_est, xhat[a], y[a]) for a in range(3)]
+    Fh, Gh = _imm_model(model, mu)
+    return smc_law(model, Fh, Gh, target, s["xd"], s["xd_next"], tun)
+
+
+def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
+    """Generated controller files for ``generated/`` (called by ``codegen.generate.build_outputs``).
+
+    Parameters
+    ----------
+    document : dict
+        Content of ``eha_matrices.json``.
+    source_hash : str
+        ``sha256:...`` for the banners.
+
+    Returns
+    -------
+    dict of str -> bytes
+    """
+    from codegen.embedded import generated_files
+
+    return generated_files(ControllerModel.from_document(document), source_hash,
+                           float(document["sample_time"]))

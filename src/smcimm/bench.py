@@ -1,0 +1,269 @@
+"""Benchmark of the closed loop (plant + SMC-IMM): numpy reference, CasADi VM, compiled rollout, plain C.
+
+``run_bench`` measures, in one run and on the same inputs (the default scenario, seed 0), the time per
+closed-loop step of
+
+* ``reference``: :class:`smcimm.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
+* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``codegen.closed_loop.vm_rollout_function``,
+  the same closed-loop step Functions as the C code; timed on ``vm_steps``);
+* ``compiled_rollout``: :class:`smcimm.compiled.CompiledBackend` through ``casadi.external`` (input
+  packing and the outputs returned to numpy included);
+* ``plain_c``: a C driver, compiled here, calling the generated closed-loop steps in a loop;
+
+and, with valgrind, the instruction count (callgrind) of one SMC-IMM and one SMC controller step of the
+embedded API (a driver calling the step once more vs not, after warm-up steps; binding at load time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from codegen.ccompile import CompileSettings, compile_c
+
+__all__ = ["run_bench", "format_table"]
+
+_DRIVER = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "smcimm_step.h"
+#define NS 47
+/* usage: driver IN OUT N REPEATS
+ * IN = state[NS], tuning[34], table[45], xd[3 (N+1)], W[3 N], V[3 N], mode[N] (doubles); OUT = u[N] */
+int main(int argc, char **argv) {
+  long n, k, i, rep, repeats, sizes[7] = {NS, 34, 45, 0, 0, 0, 0};
+  double *data[7], best = 1e300, buf[2][NS], *x, *u, *mu, *skipped;
+  FILE *f;
+  const casadi_real *arg[7]; casadi_real *res[5]; casadi_real w[16]; casadi_int iw[16];
+  if (argc != 5) return 2;
+  n = atol(argv[3]); repeats = atol(argv[4]);
+  sizes[3] = 3 * (n + 1); sizes[4] = sizes[5] = 3 * n; sizes[6] = n;
+  f = fopen(argv[1], "rb"); if (!f) return 3;
+  for (i = 0; i < 7; ++i) {
+    data[i] = malloc(sizeof(double) * sizes[i]);
+    if (!data[i] || fread(data[i], sizeof(double), sizes[i], f) != (size_t)sizes[i]) return 4;
+  }
+  fclose(f);
+  x = malloc(sizeof(double) * 3 * n); u = malloc(sizeof(double) * n);
+  mu = malloc(sizeof(double) * 3 * n); skipped = malloc(sizeof(double) * n);
+  for (rep = 0; rep < repeats; ++rep) {
+    struct timespec t0, t1; double dt;
+    for (i = 0; i < NS; ++i) buf[0][i] = data[0][i];
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (k = 0; k < n; ++k) {
+      arg[0] = buf[k & 1]; arg[1] = data[3] + 3 * k; arg[2] = data[3] + 3 * (k + 1);
+      arg[3] = data[4] + 3 * k; arg[4] = data[5] + 3 * k; arg[5] = data[1];
+      arg[6] = data[2] + 15 * (int)data[6][k];
+      res[0] = buf[(k + 1) & 1]; res[1] = x + 3 * k; res[2] = u + k; res[3] = mu + 3 * k; res[4] = skipped + k;
+      if ((k ? smc_imm_cl_step : smc_imm_cl_first)(arg, res, iw, w, 0)) return 5;
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    dt = (t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec);
+    if (dt < best) best = dt;
+  }
+  f = fopen(argv[2], "wb"); if (!f) return 6;
+  if (fwrite(u, sizeof(double), n, f) != (size_t)n) return 7;
+  fclose(f);
+  printf("%.9e\n", best / n);
+  return 0;
+}
+"""
+
+_COUNT_DRIVER = r"""
+#include <stdio.h>
+#include <string.h>
+#include "smcimm_embedded.h"
+/* usage: count imm|smc 0|1 -- two warm-up steps, then one more step if the second argument is 1 */
+int main(int argc, char **argv) {
+  smcimm_tuning t; smcimm_imm_state imm; smcimm_smc_state smc; smcimm_output out;
+  double x0[3] = {0.0717, 0.0785, 0.0}, P0[9] = {1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6};
+  double mu0[SMCIMM_N_MODES] = {1.0}, z[3] = {0.0716, 0.0790, 2.6}, xd[3] = {0.0718, 0.0785, -0.004};
+  double xd_next[3] = {0.07181, 0.07849, -0.0041};
+  int k, steps, use_imm;
+  if (argc != 3) return 2;
+  use_imm = strcmp(argv[1], "imm") == 0;
+  steps = 2 + (argv[2][0] == '1');
+  smcimm_default_tuning(&t);
+  if (smcimm_imm_init(&imm, &t, x0, P0, mu0) || smcimm_smc_init(&smc, &t, x0)) return 3;
+  for (k = 0; k < steps; ++k) {
+    if (use_imm ? smcimm_imm_step(&imm, z, xd, xd_next, &out) : smcimm_smc_step(&smc, z, xd, xd_next, &out))
+      return 4;
+    z[2] += 0.01;
+  }
+  return 0;
+}
+"""
+
+
+def _inputs(steps: int, seed: int):
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import controller_models, rollout_inputs
+
+    scenario = load_scenario()
+    if scenario.time.steps < steps:
+        scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
+    inputs = rollout_inputs(scenario, seed)
+    return _truncate(inputs, steps), controller_models(scenario)
+
+
+def _truncate(inputs, n: int):
+    return dataclasses.replace(inputs, desired=inputs.desired[:n + 1], process_noise=inputs.process_noise[:n],
+                               measurement_noise=inputs.measurement_noise[:n], mode_index=inputs.mode_index[:n])
+
+
+def _best_time(function, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
+    """The rollouts' inputs (state, tuning, table, xd, W, V, mode) as float arrays, and r."""
+    from smcimm.compiled.backend import controller_model
+    from smcimm.compiled.rollout import ImmInit, Tuning, _arrays, _initial_state
+
+    r = controller_model(models).n_modes
+    imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
+    sequences = _arrays(inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index, r)
+    return [_initial_state("smc_imm", inputs.initial_state, imm, r), Tuning.from_models(models).vector(r),
+            inputs.plant_coefficients.ravel(), *sequences], r
+
+
+def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
+    from codegen.closed_loop import vm_rollout_function
+    from smcimm.compiled.backend import controller_model
+
+    arrays, _ = _rollout_arrays(_truncate(inputs, n), models)
+    args = [*arrays[:3], *(a.T for a in arrays[3:6]), arrays[6][None, :]]
+    function = vm_rollout_function(controller_model(models), "smc_imm", n)
+    return _best_time(lambda: [np.array(v) for v in function(*args)], repeats) / n
+
+
+def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats: int, settings):
+    arrays, _ = _rollout_arrays(inputs, models)
+    np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
+    (work / "driver.c").write_text(_DRIVER)
+    exe = compile_c([work / "driver.c", library_sources / "smcimm_step.c"], work / "driver", flags=["-std=c99"],
+                    include_dirs=[library_sources], settings=settings)
+    n = len(arrays[6])
+    result = subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin"), str(n), str(repeats)],
+                            capture_output=True, text=True, check=True, timeout=600)
+    return float(result.stdout.strip()), np.fromfile(work / "out.bin")
+
+
+def _callgrind(exe: Path, args: list[str]) -> int:
+    result = subprocess.run(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", str(exe), *args],
+                            capture_output=True, text=True, timeout=600)
+    if result.returncode != 0:
+        raise RuntimeError(f"valgrind failed: {result.stderr[-500:]}")
+    match = re.search(r"(?:Collected|I\s+refs)\s*:\s*([\d,]+)", result.stderr)
+    if match is None:
+        raise RuntimeError(f"no instruction count in valgrind output: {result.stderr[-500:]}")
+    return int(match.group(1).replace(",", ""))
+
+
+def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] | None:
+    if shutil.which("valgrind") is None:
+        return None
+    (work / "count.c").write_text(_COUNT_DRIVER)
+    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / "count",
+                    flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
+    return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
+            for key, arg in (("smc_imm", "imm"), ("smc", "smc"))}
+
+
+def _sources(work: Path) -> Path:
+    """The current generated C files (from the generator, so a stale generated/ cannot mislead)."""
+    from codegen.controller import controller_outputs
+    from smcimm.matrices import DEFAULT_MATRICES_FILE
+
+    document = json.loads(DEFAULT_MATRICES_FILE.read_text())
+    directory = work / "src"
+    directory.mkdir()
+    for name, content in controller_outputs(document, document["source_hash"]).items():
+        (directory / name).write_bytes(content)
+    return directory
+
+
+def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
+              vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
+              settings: CompileSettings = CompileSettings()) -> dict:
+    """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
+
+    Parameters
+    ----------
+    steps : int
+        N of the compiled and plain-C runs (default: the paper's 80,000 steps).
+    out_dir : str or Path
+    reference_steps, vm_steps : int
+        Horizons of the slow numpy reference and CasADi VM runs (capped at ``steps``).
+    repeats : int
+        Best of ``repeats`` runs is reported.
+    seed : int
+    settings : CompileSettings
+
+    Returns
+    -------
+    dict
+        The content of ``bench.json`` plus ``"table"`` (printable, with the ratios) and ``"check"``
+        (max |u| difference between the compiled rollout and the plain C loop).
+    """
+    from smcimm.compiled import CompiledBackend
+    from smcimm.simulate import ReferenceBackend
+
+    inputs, models = _inputs(steps, seed)
+    reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
+    reference_input = _truncate(inputs, reference_steps)
+    per_step = {"reference": _best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
+                                        1) / reference_steps,
+                "casadi_vm": _vm_seconds(inputs, models, vm_steps, repeats)}
+    backend = CompiledBackend(settings)
+    compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
+    per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models), repeats) / steps
+    with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
+        sources = _sources(Path(tmp))
+        per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
+        counts = _instruction_counts(sources, Path(tmp), settings)
+    result = {"per_step_seconds": per_step, "instructions_per_step": counts or {"smc_imm": None, "smc": None},
+              "steps": steps}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+    check = float(np.max(np.abs(plain - compiled["u"])))
+    return {**result, "check": check, "table": format_table(result, reference_steps, vm_steps)}
+
+
+def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
+    """The benchmark as a printable table with the ratios and the targets of issue 4."""
+    t = result["per_step_seconds"]
+    rows = [("reference (numpy)", "reference", reference_steps), ("CasADi VM", "casadi_vm", vm_steps),
+            ("compiled rollout", "compiled_rollout", result["steps"]), ("plain C loop", "plain_c", result["steps"])]
+    lines = [f"closed-loop step (plant + SMC-IMM), time per step; compiled/plain C over N = {result['steps']}",
+             f"{'backend':<20}{'steps':>8}{'us/step':>12}{'reference/x':>14}{'x/plain C':>12}"]
+    for label, key, n in rows:
+        lines.append(f"{label:<20}{(n or result['steps']):>8}{t[key] * 1e6:>12.3f}"
+                     f"{t['reference'] / t[key]:>13.1f}x{t[key] / t['plain_c']:>11.2f}x")
+    speedup, overhead = t["reference"] / t["compiled_rollout"], t["compiled_rollout"] / t["plain_c"]
+    counts = result["instructions_per_step"]
+    lines.append(f"target: compiled >= 500x reference: {speedup:.0f}x ({'met' if speedup >= 500 else 'MISSED'})")
+    lines.append(f"target: compiled <= 1.5x plain C: {overhead:.2f}x ({'met' if overhead <= 1.5 else 'MISSED'})")
+    if counts.get("smc_imm") is not None:
+        ok = "met" if counts["smc_imm"] <= 2000 else "MISSED"
+        lines.append(f"instructions per controller step (callgrind, gcc -O2, embedded API): "
+                     f"SMC-IMM {counts['smc_imm']:,} (target <= 2,000: {ok}), SMC {counts['smc']:,}")
+    else:
+        lines.append("instructions per controller step: valgrind not installed")
+    return "\n".join(lines)

@@ -1,0 +1,19 @@
+"""Compiled C backend: the generated controller code as a shared library loaded with casadi.external.
+
+* :func:`build_library` compiles ``generated/`` into ``build/libsmcimm_<hash>_<digest>.so``
+  (``python -m codegen --build``; the simulation builds on first use).
+* :func:`rollout_compiled` runs a whole N-step closed loop in C in one call per 10^k chunk.
+* :class:`CompiledBackend` / :func:`compiled_backend` implement ``smcimm.simulate``'s backend protocol.
+"""
+
+from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings
+from smcimm.compiled.backend import CompiledBackend, compiled_backend, controller_model
+from smcimm.compiled.library import (BUILD_DIR, LibraryError, build_library, library_for_model,
+                                     load_function)
+from smcimm.compiled.rollout import ImmInit, RolloutError, Tuning, default_model, rollout_compiled
+
+__all__ = [
+    "BUILD_DIR", "CompileError", "CompilerNotFoundError", "CompileSettings", "CompiledBackend",
+    "ImmInit", "LibraryError", "RolloutError", "Tuning", "build_library", "compiled_backend",
+    "controller_model", "default_model", "library_for_model", "load_function", "rollout_compiled",
+]

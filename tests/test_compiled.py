@@ -1,0 +1,194 @@
+"""The compiled library (casadi.external) against the numpy reference; build errors; the backend."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from codegen import closed_loop as cl
+from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
+                              reference_smc_imm, relative_error)
+from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
+                             library_for_model, load_function, rollout_compiled)
+from smcimm.compiled.library import library_files, library_path
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                                reason="no C compiler")
+TOLERANCE = 1e-10
+
+
+@pytest.fixture(scope="module")
+def cmodel():
+    return default_model()
+
+
+@pytest.fixture(scope="module")
+def library(cmodel) -> str:
+    return str(library_for_model(cmodel))
+
+
+def _compiled(library: str, name: str, cases, inputs) -> dict[str, np.ndarray]:
+    f = load_function(library, name)
+    outs = f.map(len(cases))(*columns(cases, inputs))
+    return {n: np.array(o).T for n, o in zip(f.name_out(), outs)}
+
+
+def test_compiled_smc_imm_step_matches_reference(cmodel, library):
+    cases = random_cases(250, cmodel, seed=21)                 # 1,250 cases in 5 categories
+    got = _compiled(library, "smc_imm_step", cases, IMM_INPUTS)
+    worst: dict[str, float] = {}
+    saturated = 0
+    for i, case in enumerate(cases):
+        for name, expected in reference_smc_imm(case, cmodel).items():
+            error = relative_error(got[name][i], expected)
+            worst[name] = max(worst.get(name, 0.0), error)
+        saturated += case.category == "saturated" and abs(got["u"][i, 0]) == case.fields["u_max"]
+    assert max(worst.values()) <= TOLERANCE, worst
+    assert saturated >= 200                                    # the category really saturates
+
+
+def test_compiled_smc_step_matches_reference(cmodel, library):
+    cases = random_cases(250, cmodel, seed=22)
+    got = _compiled(library, "smc_step", cases, SMC_INPUTS)
+    for i, case in enumerate(cases):
+        for name, expected in reference_smc(case, cmodel).items():
+            assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+
+
+def test_cases_cover_boundary_layer_and_low_velocity(cmodel):
+    from smcimm.reference import SMCConfig, boundary_layer, hold_measurement, sliding_surface
+
+    inside = 0
+    for case in random_cases(100, cmodel, seed=23):
+        if case.category == "boundary_layer":
+            smc = SMCConfig(cmodel.C, cmodel.F_tilde_max, cmodel.G_tilde_max, case.fields["u_max"],
+                            case.fields["v_max"], case.fields["epsilon"])
+            e = case.xd - hold_measurement(case.z, case.y_hold)
+            inside += abs(sliding_surface(e, cmodel.C)) <= boundary_layer(e, case.xd, smc)
+        if case.category == "low_velocity":
+            assert abs(case.z[1]) <= 1e-10
+    assert inside == 100
+    assert set(CATEGORIES) == {"generic", "saturated", "boundary_layer", "low_velocity", "non_finite"}
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_compiled_nan_policy(cmodel, library, bad):
+    """Non-finite z is held, the IMM predicts only, u is never NaN; NaN law output becomes 0."""
+    case = random_cases(1, cmodel, seed=24)[0]
+    f = load_function(library, "smc_imm_step")
+    z = np.full(3, bad)
+    args = dict(zip(IMM_INPUTS, [z, case.xd, case.xd_next, case.mu, case.xs.ravel(), case.Ps.ravel(),
+                                 case.u_prev, case.y_hold, case.tuning]))
+    out = {n: np.array(v).ravel() for n, v in zip(f.name_out(), f(*args.values()))}
+    assert np.array_equal(out["y_hold_next"], case.y_hold) and out["measurement_skipped"][0] == 1.0
+    assert np.isfinite(out["u"]).all() and np.isfinite(out["Ps_next"]).all()
+    args["xd"] = np.array([np.nan, 0.0, 0.0])                  # the law itself gives NaN -> u = 0
+    assert float(f(*args.values())[4]) == 0.0
+    smc = load_function(library, "smc_step")
+    u, y = smc(z, np.array([np.nan, 0, 0]), case.xd_next, case.y_hold, case.tuning)
+    assert float(u) == 0.0 and np.array_equal(np.array(y).ravel(), case.y_hold)
+    u, _ = smc(z, np.array([np.inf, 0, 0]), case.xd_next, case.y_hold, case.tuning)
+    assert not np.isnan(float(u)) and abs(float(u)) <= case.fields["u_max"]
+
+
+def _short_inputs(steps: int):
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import controller_models, rollout_inputs
+
+    scenario = load_scenario()
+    inputs = rollout_inputs(scenario, 7)
+    mode = np.repeat(np.arange(3), steps // 3 + 1)[:steps]     # every mode, table indexing exercised
+    measurement = inputs.measurement_noise[:steps].copy()
+    measurement[steps // 2, 2] = np.nan                         # one lost measurement
+    return dataclasses.replace(inputs, desired=inputs.desired[:steps + 1],
+                               process_noise=inputs.process_noise[:steps],
+                               measurement_noise=measurement, mode_index=mode), controller_models(scenario)
+
+
+@pytest.mark.parametrize("controller", ["smc", "smc_imm"])
+def test_rollout_matches_reference_closed_loop(controller):
+    from smcimm.simulate import ReferenceBackend
+
+    inputs, models = _short_inputs(1234)                       # chunks 1000 + 2x100 + 3x10 + 4x1
+    expected = getattr(ReferenceBackend(), f"rollout_{controller}")(inputs, models)
+    got = getattr(CompiledBackend(), f"rollout_{controller}")(inputs, models)
+    assert set(got) == set(expected)
+    for key, value in expected.items():
+        assert got[key].shape == value.shape and got[key].dtype == value.dtype, key
+        if value.dtype == bool:
+            assert np.array_equal(got[key], value), key
+        else:
+            assert relative_error(got[key], value) <= 1e-8, key
+    if controller == "smc_imm":
+        assert np.array_equal(got["mu"][0], models.mode_probabilities0) and not got["skipped"][0]
+
+
+def test_compiled_rollout_matches_vm_rollout(cmodel):
+    inputs, models = _short_inputs(23)
+    tuning = Tuning.from_models(models)
+    imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
+    got = rollout_compiled("smc_imm", inputs.desired, inputs.process_noise, inputs.measurement_noise,
+                           inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm, tuning)
+    from smcimm.compiled.rollout import _initial_state
+
+    vm = cl.vm_rollout_function(cmodel, "smc_imm", 23)
+    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, 3), tuning.vector(3),
+                        inputs.plant_coefficients.ravel(), inputs.desired.T, inputs.process_noise.T,
+                        inputs.measurement_noise.T, inputs.mode_index[None, :].astype(float))
+    assert relative_error(got["u"], np.array(u)) <= 1e-12 and relative_error(got["mu"], np.array(mu).T) <= 1e-12
+
+
+def test_rollout_rejects_bad_inputs(cmodel, library):
+    inputs, models = _short_inputs(10)
+    args = (inputs.desired, inputs.process_noise, inputs.measurement_noise)
+    imm = ImmInit(inputs.initial_estimate)
+    with pytest.raises(ValueError, match="mode_index"):
+        rollout_compiled("smc", *args, np.full(10, 3), inputs.plant_coefficients, inputs.initial_state, imm,
+                         library=library)
+    with pytest.raises(ValueError, match="xd"):
+        rollout_compiled("smc", inputs.desired[:5], *args[1:], inputs.mode_index, inputs.plant_coefficients,
+                         inputs.initial_state, imm, library=library)
+
+
+def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path):
+    variant = dataclasses.replace(cmodel, F=cmodel.F * np.array([1.0, 1.0, 1.01])[:, None])
+    path = library_for_model(variant, build_dir=tmp_path)
+    assert str(path) != library and path.parent == tmp_path
+    f = load_function(str(path), "smc_step")
+    case = random_cases(1, variant, seed=25)[0]
+    u = float(f(case.z, case.xd, case.xd_next, case.y_hold, case.tuning)[0])
+    assert relative_error(u, reference_smc(case, variant)["u"]) <= TOLERANCE
+
+
+def test_library_name_carries_hash_and_build_is_reused(tmp_path):
+    files = library_files()
+    path = build_library(files=files, build_dir=tmp_path)
+    assert path.name.startswith("libsmcimm_") and path.suffix == ".so"
+    assert default_model().source_hash[7:23] in path.name
+    mtime = path.stat().st_mtime_ns
+    assert build_library(files=files, build_dir=tmp_path) == path and path.stat().st_mtime_ns == mtime
+    changed = dict(files, **{"smcimm_rollout.c": files["smcimm_rollout.c"] + b"\n/* changed */\n"})
+    assert library_path(changed, tmp_path) != path
+    rollout = ca.external("smc_rollout_10", str(path))
+    assert rollout.name_in() == ["state", "tuning", "table", "xd", "W", "V", "mode"]
+    assert rollout.name_out() == ["x", "u", "state_final"] and rollout.size_in(3) == (3, 11)
+
+
+def test_missing_compiler_gives_clear_error(tmp_path):
+    with pytest.raises(CompilerNotFoundError, match="no C compiler found"):
+        build_library(files=library_files(), build_dir=tmp_path,
+                      settings=CompileSettings(compiler="no-such-compiler-xyz"))
+    assert not list(tmp_path.glob("*.so"))
+
+
+def test_failing_compile_carries_compiler_message(tmp_path):
+    bad = tmp_path / "bad.c"
+    bad.write_text("int main(void) { return undeclared_symbol; }\n")
+    with pytest.raises(CompileError, match="undeclared_symbol"):
+        compile_c([bad], tmp_path / "bad.so", shared=True)
+    assert not (tmp_path / "bad.so").exists() and not list(tmp_path.glob(".bad.so*"))
