@@ -55,7 +55,7 @@ def test_metrics_json_schema(reproduced):
     metrics = json.loads((reproduced[2] / "metrics.json").read_text())
     assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed"]
     assert (metrics["scenario"], metrics["steps"], metrics["seeds"], metrics["backend"]) == (
-        "paper", STEPS, 2, "reference")
+        "paper", STEPS, 2, "compiled")  # compiled is the default backend
     assert set(metrics["controllers"]["smc_imm"]) == {"rmse", "max_abs", "du_rms", "mode_accuracy"}
     assert set(metrics["improvement"]) == {"position", "velocity", "acceleration"}
     assert all(len(entry["ci95"]) == 2 for entry in metrics["improvement"].values())
@@ -89,11 +89,20 @@ def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
-def test_compiled_backend_exits_2_and_writes_nothing(tmp_path, capsys):
+def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatch, capsys):
+    import smcimm.compiled.library as library
+
+    monkeypatch.setattr(library, "BUILD_DIR", tmp_path / "empty-build")  # nothing built yet
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("PATH", str(tmp_path))                           # no cc, gcc or clang either
     out = tmp_path / "out"
     assert main(["reproduce", "--backend", "compiled", "--out", str(out)]) == 2
-    assert "compiled backend not available yet (issue 4)" in capsys.readouterr().err
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "no C compiler found" in error and "--backend reference" in error
     assert not out.exists()
+    scenario = _write_scenario(tmp_path / "short.toml")
+    assert main(["reproduce", "--backend", "reference", "--scenario", scenario, "--out", str(out)]) == 0
+    assert (out / "metrics.json").exists()
 
 
 def test_a_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):

@@ -103,9 +103,7 @@ def test_non_finite_measurements_are_held_and_skipped(scenario):
     assert np.all(np.isfinite(ReferenceBackend().rollout_smc(inputs, controller_models(scenario))["u"]))
 
 
-def test_compiled_backend_is_not_available_yet(scenario):
-    with pytest.raises(BackendUnavailableError, match=r"compiled backend not available yet \(issue 4\)"):
-        simulate(scenario, seed=0, backend="compiled")
+def test_unknown_backend(scenario):
     with pytest.raises(ValueError, match="unknown backend"):
         get_backend("quantum")
 

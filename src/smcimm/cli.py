@@ -18,7 +18,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from smcimm import study_cli
+from smcimm import subcommands
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
 
@@ -45,8 +45,9 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
                         help="number of noise seeds 0..N-1 (default: 1)")
     parser.add_argument("--out", type=Path, default=Path("results"),
                         help="output directory (default: results/)")
-    parser.add_argument("--backend", choices=available_backends(), default="reference",
-                        help="simulation backend (default: reference)")
+    parser.add_argument("--backend", choices=available_backends(), default="compiled",
+                        help="simulation backend: the generated C (compiled on first use) or the numpy "
+                             "reference (default: compiled)")
 
 
 def _improvement_text(entry: Mapping[str, Any]) -> str:
@@ -145,9 +146,11 @@ def reproduce(args: argparse.Namespace) -> int:
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "reproduce": (_add_reproduce_arguments, reproduce,
                   "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
-    "sweep": (study_cli.add_sweep_arguments, study_cli.sweep,
+    "bench": (subcommands.add_bench_arguments, subcommands.bench,
+              "benchmark: numpy reference, CasADi VM, compiled rollout and plain C, side by side (ratios)"),
+    "sweep": (subcommands.add_sweep_arguments, subcommands.sweep,
               "Monte Carlo sweep of scenario variants on dask (resumable results table)"),
-    "report": (study_cli.add_report_arguments, study_cli.report,
+    "report": (subcommands.add_report_arguments, subcommands.report,
                "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results"),
 }
 

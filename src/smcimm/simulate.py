@@ -214,12 +214,15 @@ class ReferenceBackend:
             return _rollout_smc_imm_reference(inputs, models)
 
 
-def _compiled_unavailable() -> Backend:
-    raise BackendUnavailableError("compiled backend not available yet (issue 4)")
+def _compiled() -> Backend:
+    """The generated C through casadi.external (built on first use); raises BackendUnavailableError
+    carrying the compiler's message if it cannot be built."""
+    from smcimm.compiled import compiled_backend
+
+    return compiled_backend()
 
 
-_BACKENDS: dict[str, Callable[[], Backend]] = {"reference": ReferenceBackend,
-                                               "compiled": _compiled_unavailable}
+_BACKENDS: dict[str, Callable[[], Backend]] = {"reference": ReferenceBackend, "compiled": _compiled}
 
 
 def register_backend(name: str, factory: Callable[[], Backend]) -> None:

@@ -1,4 +1,4 @@
-"""Subcommands ``sweep`` and ``report`` of ``python -m smcimm`` (the reproduction study, issue 6)."""
+"""Subcommands ``bench``, ``sweep`` and ``report`` of ``python -m smcimm`` (``reproduce`` is in :mod:`smcimm.cli`)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,35 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_bench_arguments", "bench", "add_sweep_arguments", "sweep",
+           "add_report_arguments", "report"]
 
 _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
+
+
+def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``bench``."""
+    parser.add_argument("--steps", type=int, default=80_000, metavar="N",
+                        help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
+    parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
+                        help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=_ROOT / "results", metavar="DIR",
+                        help="directory of bench.json (default: %(default)s)")
+
+
+def bench(args: argparse.Namespace) -> int:
+    """Measure reference, CasADi VM, compiled rollout and plain C side by side; print the table."""
+    from smcimm.bench import run_bench
+
+    if args.steps < 1 or args.reference_steps < 1:
+        print("smcimm bench: error: --steps, --reference-steps: expected positive integers", file=sys.stderr)
+        return 2
+    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
+    print(result["table"])
+    print(f"wrote {args.out / 'bench.json'}")
+    return 0
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
