@@ -41,8 +41,8 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
                         help="scenario TOML file (default: model/scenarios/paper.toml)")
-    parser.add_argument("--seeds", type=_positive_int, default=1,
-                        help="number of noise seeds 0..N-1 (default: 1)")
+    parser.add_argument("--seeds", type=_positive_int, default=20,
+                        help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)")
     parser.add_argument("--out", type=Path, default=Path("results"),
                         help="output directory (default: results/)")
     parser.add_argument("--backend", choices=available_backends(), default="compiled",

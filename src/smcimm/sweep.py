@@ -180,6 +180,23 @@ def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, 
     return tasks
 
 
+def _local_cluster(workers: int):
+    """A LocalCluster of single-threaded worker processes.
+
+    With dask's default ``MALLOC_TRIM_THRESHOLD_ = 65536`` (and glibc's dynamic mmap threshold in the
+    worker's executor thread) every run-sized array is returned to the kernel when freed and
+    page-faulted back in by the next run: ~25 ms of system time per run here, about a quarter of it.
+    Larger thresholds keep the memory in the process.
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    environ = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
+               "OPENBLAS_NUM_THREADS": 1}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True)
+
+
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
               max_tasks: int | None = None) -> int:
@@ -204,7 +221,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     int
         Number of rows appended.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, as_completed
     from tqdm import tqdm
 
     results = Path(results)
@@ -217,8 +234,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         from smcimm.compiled import build_library
 
         build_library()  # once, before the workers start loading it
-    cluster = None if scheduler else LocalCluster(n_workers=workers, threads_per_worker=1,
-                                                  dashboard_address=None, processes=True)
+    cluster = None if scheduler else _local_cluster(workers)
     appended = 0
     with Client(scheduler or cluster) as client:
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
