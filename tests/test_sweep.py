@@ -92,4 +92,5 @@ def test_report_from_results(tmp_path):
     for needle in ("## Claims of the paper", "nearly 4 times", "over 4 times", "F1 third row", "G (5.7)",
                    "misclassified", "## Sensitivity", "epsilon-1", "## Beyond the paper"):
         assert needle in text, needle
-    assert (tmp_path / "reproduction_sensitivity.png").stat().st_size > 1000
+    assert (tmp_path / "reproduction" / "sensitivity.png").stat().st_size > 1000
+    assert str(tmp_path) not in text

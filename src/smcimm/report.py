@@ -17,6 +17,7 @@ from smcimm.study_metrics import STATES
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
 
 SWEEP_COMMAND = "python -m smcimm sweep --grid model/sweeps/readings.toml --seeds 100"
+REPORT_COMMAND = "python -m smcimm report (runs the missing cells of the sweep first)"
 MATRIX_COMMAND = "python -m codegen (pytest tests/test_linearise.py)"
 REFERENCE_VARIANT = "paper-default"
 # Printed values of (5.4)-(5.9) (third rows; the first two rows are reproduced exactly).
@@ -80,7 +81,7 @@ def _verdict(ok: bool) -> str:
 def simulation_claims(summary: dict) -> list[tuple[str, str, str, str, str]]:
     """Claims rows measured by the sweep's reference variant (mean [95% CI] over seeds)."""
     ref = summary[REFERENCE_VARIANT]
-    n, cmd = ref["n"], f"{SWEEP_COMMAND} && python -m smcimm report"
+    n, cmd = ref["n"], REPORT_COMMAND
     imp = ref["improvement_position"]
     acc, near, mae = ref["mode_accuracy"], ref["misclassified_near_3s"], ref["normal_probability_mae"]
     smc_peak, imm_peak = ref["smc_switch_peak_position"], ref["smc_imm_switch_peak_position"]
@@ -112,7 +113,7 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
     rows = []
     for name, s in summary.items():
         rows.append((s["factor"], name, s["n"], *(_fmt(s[f"improvement_{state}"]) for state in STATES),
-                     _fmt(s["mode_accuracy"])))
+                     _fmt(s["mode_accuracy"]), PLAUSIBILITY.get(s["factor"], "")))
     return rows
 
 
@@ -130,6 +131,7 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     ax.barh(range(len(names)), means, xerr=[lo, hi], color="tab:blue", alpha=0.7, capsize=3)
     ax.axvline(4.0, color="tab:red", linestyle="--", label="paper: 'nearly 4 times'")
     ax.axvline(1.0, color="black", linewidth=0.8)
+    ax.set_xscale("log")  # ratios from ~1 to ~60
     ax.set_yticks(range(len(names)), names)
     ax.invert_yaxis()
     ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
@@ -139,12 +141,36 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
+#: How plausible each open choice's variants are as readings of the paper's text (our judgement, given
+#: with its reason so that a reader can disagree).
+PLAUSIBILITY = {
+    "reference": "our reading: every choice from the text where it speaks, the mildest assumption where not",
+    "trajectory": "plausible: the paper shows the trajectory only as Figures 3-5; any smooth profile inside "
+                  "the stroke with low velocity near 3 s fits the text",
+    "modelling_error": "open: '20% modelling error ... for both controllers' names no parameter, place or sign",
+    "controller_input": "less likely: Figure 2 feeds the measurement to the SMC; filtering is the paper's "
+                        "future work",
+    "transition": "plausible: the transition matrix is not given; 0.99-0.99999 are all common IMM priors",
+    "epsilon": "plausible: epsilon is 'an arbitrary positive constant'",
+    "u_max": "plausible but harmful: u_max is not given; 300 rad/s is a realistic pump limit but saturates "
+             "the noise-driven input",
+    "v_max": "unlikely: v_max is 'the maximum noise amplitude', and the noise is not zero",
+    "noise": "'additive' contradicts the printed T w_k of (5.1)-(5.3); R = 1e-8 contradicts the stated "
+             "R = 1e-6 I",
+}
+
+
 def _closest_to_four(summary: dict) -> str:
     holds = [n for n, s in summary.items() if s["improvement_position"][1] <= 4.0 <= s["improvement_position"][2]]
     best = min(summary, key=lambda n: abs(summary[n]["improvement_position"][0] - 4.0))
     text = (f"Readings whose 95% CI of the position improvement contains 4: "
             f"{', '.join(holds) if holds else 'none'}. Closest mean: `{best}` "
-            f"({_fmt(summary[best]['improvement_position'])}).")
+            f"({_fmt(summary[best]['improvement_position'])}); as a reading of the text it is "
+            f"{PLAUSIBILITY.get(summary[best]['factor'], 'not rated')}. The reference reading gives "
+            f"{_fmt(summary[REFERENCE_VARIANT]['improvement_position'])} in position, but only "
+            f"{_fmt(summary[REFERENCE_VARIANT]['improvement_velocity'])} in velocity and "
+            f"{_fmt(summary[REFERENCE_VARIANT]['improvement_acceleration'])} in acceleration: the paper's "
+            "factor is a position claim at best.")
     return text
 
 
@@ -161,8 +187,17 @@ def _beyond_rows(summary: dict) -> list[tuple]:
     return rows
 
 
+def _display(path: str | Path) -> str:
+    """``path`` relative to the checkout when inside it (no machine-specific prefixes in the report)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return Path(path).name
+
+
 def write_report(results: str | Path, out: str | Path) -> Path:
-    """Write REPRODUCTION.md (and ``reproduction_sensitivity.png`` beside it) from a results table.
+    """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters
     ----------
@@ -183,12 +218,13 @@ def write_report(results: str | Path, out: str | Path) -> Path:
     if REFERENCE_VARIANT not in summary:
         raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")
     out = Path(out)
-    figure = out.with_name("reproduction_sensitivity.png")
+    figure = out.parent / "reproduction" / "sensitivity.png"
+    figure.parent.mkdir(parents=True, exist_ok=True)
     _sensitivity_plot(summary, figure)
     claims = matrix_claims() + simulation_claims(summary)
     text = "\n".join([
         "# Reproduction study\n",
-        f"Generated by `python -m smcimm report` from `{Path(results).as_posix()}` ({len(rows)} runs), "
+        f"Generated by `python -m smcimm report` from `{_display(results)}` ({len(rows)} runs), "
         f"which `{SWEEP_COMMAND}` wrote. Do not edit by hand. Intervals are Student-t 95% confidence "
         "intervals of the mean over seeds. The backend and horizon of the rows: "
         f"{sorted({r['backend'] for r in rows})}, {sorted({int(r['steps']) for r in rows})} steps.\n",
@@ -197,9 +233,9 @@ def write_report(results: str | Path, out: str | Path) -> Path:
         "## Sensitivity of the improvement to the open choices\n",
         "Each variant changes the reference reading (`model/scenarios/paper.toml`) as listed in "
         "`model/sweeps/readings.toml`. Improvement = SMC RMSE / SMC-IMM RMSE.\n",
-        _table(("open choice", "variant", "seeds", "position", "velocity", "acceleration", "mode accuracy"),
-               _sensitivity_rows(summary)),
-        f"![sensitivity]({figure.name})\n",
+        _table(("open choice", "variant", "seeds", "position", "velocity", "acceleration", "mode accuracy",
+                "plausibility as a reading of the text"), _sensitivity_rows(summary)),
+        f"![sensitivity]({figure.relative_to(out.parent).as_posix()})\n",
         "## Which reading gives about 4x\n",
         _closest_to_four(summary) + "\n",
         "## Beyond the paper\n",

@@ -85,16 +85,29 @@ def sweep(args: argparse.Namespace) -> int:
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``report``."""
+    from smcimm.sweep import DEFAULT_GRID_FILE
+
     parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
                         help="CSV results table written by `sweep` (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_REPORT, metavar="FILE",
-                        help="report to write (default: %(default)s); its figure is written beside it")
+                        help="report to write (default: %(default)s); its figure goes to reproduction/ beside it")
+    parser.add_argument("--grid", type=Path, default=DEFAULT_GRID_FILE, metavar="FILE",
+                        help="grid whose missing cells are run first (default: %(default)s)")
+    parser.add_argument("--seeds", type=int, default=None, metavar="N",
+                        help="seeds per variant for those runs (default: the grid's `seeds`, 100)")
+    parser.add_argument("--no-sweep", action="store_true",
+                        help="do not run missing cells; report only what the results table holds")
 
 
 def report(args: argparse.Namespace) -> int:
-    """Write REPRODUCTION.md from the results table."""
+    """Run the grid's missing cells (resumable, so a complete table costs nothing), then write
+    REPRODUCTION.md from the results table."""
     from smcimm.report import write_report
+    from smcimm.sweep import load_grid, run_sweep
 
+    if not args.no_sweep:
+        appended = run_sweep(load_grid(args.grid), args.results, seeds=args.seeds)
+        print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
         print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
               file=sys.stderr)
