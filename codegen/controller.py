@@ -11,13 +11,16 @@ Data layout (flat column vectors, shared by the Functions, the embedded C API an
   ``Ps`` (9r): per-mode covariances, row-major ``Ps[9j + 3a + b]``. Covariances, ``Q`` and ``R`` are
   symmetric by contract: only their upper triangles are read, and every output covariance is exactly
   symmetric (its upper triangle is computed and mirrored, which is the spec's ``(P + P^T)/2``).
-* ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, Pi[r*r] (row-major, rows = from),
-  Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
+* ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, Pi[r*r] (row-major, rows =
+  from), Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
 
 NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then runs with the held
 vector but its gain is masked to zero, which is exactly the prediction-only branch (``x = xp``,
 ``P = Pp``), and ``mu`` takes ``cbar``. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
-inf; SX folds ``x == x`` to true, so that idiom is not used). A NaN control is replaced by 0 before the
+inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound (issue 5): a
+finite component with ``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a
+non-finite one (held, update masked, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
+overflowed the covariances and left NaN estimates for good. A NaN control is replaced by 0 before the
 saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
 """
 
@@ -34,7 +37,8 @@ __all__ = ["ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "
            "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_first_function", "controller_outputs"]
 
-_SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1))
+_SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1),
+            ("z_limit", 1))
 
 
 def tuning_layout(n_modes: int) -> dict[str, slice]:
@@ -199,9 +203,10 @@ def smc_law(model: ControllerModel, Fh: Sequence[Sequence[Any]], Gh: Sequence[An
     return ca.if_else(u <= ca.inf, ca.fmin(ca.fmax(u, -u_max), u_max), 0.0)
 
 
-def hold_measurement(z: Any, y_hold: Any) -> tuple[list[Any], Any]:
-    """Elementwise hold of non-finite measurements; returns ``(y, all_finite)``."""
-    finite = [ca.fabs(z[i]) < ca.inf for i in range(3)]
+def hold_measurement(z: Any, y_hold: Any, z_limit: Any) -> tuple[list[Any], Any]:
+    """Elementwise hold of invalid measurements (non-finite or ``|z_i| > z_limit``); returns
+    ``(y, all_valid)``. Both comparisons are false for NaN; ``< inf`` also rejects inf whatever z_limit."""
+    finite = [ca.logic_and(ca.fabs(z[i]) < ca.inf, ca.fabs(z[i]) <= z_limit) for i in range(3)]
     y = [ca.if_else(finite[i], z[i], y_hold[i]) for i in range(3)]
     return y, ca.logic_and(ca.logic_and(finite[0], finite[1]), finite[2])
 
@@ -221,7 +226,10 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     cbar, x0, P0 = [], [], []
     for j in range(r):
         cj = _dot([Pi[i][j] for i in range(r)], mu)                              # (3.2)
-        w = [Pi[i][j] * mu[i] / cj for i in range(r)]                            # (3.1)
+        # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
+        # zero prior probability): 0/0 there made mu, xhat and mode j's filter NaN for good. As in the
+        # reference, that filter then mixes with the unconditional mu (its weight in (3.7) is 0 anyway).
+        w = [ca.if_else(cj > 0.0, Pi[i][j] * mu[i] / cj, mu[i]) for i in range(r)]
         delta = [_dot(w, [dx[i][a] for i in range(r)]) for a in range(3)]
         x0.append([xs[0][a] + delta[a] for a in range(3)])                      # (3.3)
         spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
@@ -272,7 +280,12 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
         x, P, q, det = _update(xp, Pp, y, R, all_finite)
         xs_new.append(x)
         Ps_new.append(P)
-        a_log.append(ca.log(cbar[j] / ca.sqrt(det)) - 0.5 * (q + 3.0 * math.log(2.0 * math.pi)))
+        a = ca.log(cbar[j] / ca.sqrt(det)) - 0.5 * (q + 3.0 * math.log(2.0 * math.pi))
+        # Only where cond(S_j) exceeds float64 (max Pp > ~1e10 lambda_min(R); the reference switches to
+        # whitened eigen-coordinates there): rounding can make the cofactor det S_j <= 0, and sqrt -> NaN
+        # made every mu NaN (fmax(NaN, floor) hides the NaN, then 0/0). A mode with a non-finite
+        # log-likelihood gets likelihood 0 instead; finite values (normal operation) pass unchanged.
+        a_log.append(ca.if_else(ca.fabs(a) < ca.inf, a, -ca.inf))
     a_max = a_log[0]
     for a in a_log[1:]:
         a_max = ca.fmax(a_max, a)
@@ -317,8 +330,8 @@ def smc_step_function(model: ControllerModel, name: str = "smc_step") -> ca.Func
     """
     model.validate()
     s = _symbols(model, ("z", "xd", "xd_next", "y_hold", "tuning"))
-    y, _ = hold_measurement(s["z"], s["y_hold"])
     tun = tuning_values(s["tuning"], model.n_modes)
+    y, _ = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
     u = smc_law(model, _const(model.F[0]), _const(model.G[0]), y, s["xd"], s["xd_next"], tun)
     return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"])
 
@@ -332,8 +345,8 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") ->
     model.validate()
     names = ("z", "xd", "xd_next", "mu", "xs", "Ps", "u_prev", "y_hold", "tuning")
     s = _symbols(model, names)
-    y, finite = hold_measurement(s["z"], s["y_hold"])
     tun = tuning_values(s["tuning"], model.n_modes)
+    y, finite = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
     mu, xs, Ps = imm_cycle(model, s["mu"], s["xs"], s["Ps"], s["u_prev"], y, finite, tun)
     xhat = combined_estimate(mu, xs)
     u = imm_law(model, mu, y, xhat, s, tun)
@@ -356,8 +369,8 @@ def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") 
     names = ("z", "xd", "xd_next", "mu", "xs", "y_hold", "tuning")
     s = _symbols(model, names)
     r = model.n_modes
-    y, _ = hold_measurement(s["z"], s["y_hold"])
     tun = tuning_values(s["tuning"], r)
+    y, _ = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
     mu = [s["mu"][j] for j in range(r)]
     xhat = combined_estimate(mu, [[s["xs"][3 * j + a] for a in range(3)] for j in range(r)])
     u = imm_law(model, mu, y, xhat, s, tun)

@@ -15,6 +15,10 @@ from codegen import controller as ctl
 from codegen.emit import banner
 from codegen.example import EXAMPLE
 
+#: Largest accepted z_limit (the numpy reference's ``smcimm.reference.smc.MAX_Z_LIMIT``, not imported:
+#: the two implementations are independent; tests/test_robustness.py checks they agree).
+MAX_Z_LIMIT = 1e10
+
 __all__ = ["EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "embedded_header", "embedded_source",
            "example_source", "generated_files"]
 
@@ -40,6 +44,8 @@ typedef struct {{
     double v_max[3];                                /* measurement-noise bound of (2.10), >= 0 */
     double mu_floor;                                /* lower bound of every mode probability */
     int use_estimate;                               /* SMC-IMM acts on the IMM estimate (3.9) if 1 */
+    double z_limit;                                 /* |z_i| > z_limit is treated as non-finite, */
+                                                    /* (0, 1e10]; default 1e6 (issue 5) */
     double transition[SMCIMM_N_MODES][SMCIMM_N_MODES]; /* [i][j] = P(mode j at k+1 | mode i at k) */
     double Q[3][3];                                 /* IMM process-noise covariance (symmetric) */
     double R[3][3];                                 /* IMM measurement-noise covariance (symmetric) */
@@ -65,10 +71,11 @@ typedef struct {{
     double xhat[3];                                 /* IMM combined estimate (SMC: the held z_k) */
     double mu[SMCIMM_N_MODES];                      /* mu_k used by the law (SMC: mode 0 = 1) */
     int measurement_skipped;                        /* SMC-IMM: the IMM skipped the update of z_k */
-}} smcimm_output;                                   /* (non-finite entry; 0 at k = 0); SMC: z_k held */
+}} smcimm_output;                                   /* (non-finite or > z_limit entry; 0 at k = 0); */
+                                                    /* SMC: some entry of z_k held */
 
 /* The spec's defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
- * Q = R = 1e-6 I, act on the measurement. */
+ * Q = R = 1e-6 I, act on the measurement, z_limit 1e6. */
 void smcimm_default_tuning(smcimm_tuning *tuning);
 
 int smcimm_smc_init(smcimm_smc_state *state, const smcimm_tuning *tuning, const double x0_est[3]);
@@ -102,6 +109,9 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 #pragma GCC diagnostic pop
 #endif
 
+#define SMCIMM_Z_LIMIT_INDEX {z_limit_index} /* position of z_limit in the packed tuning vector */
+#define SMCIMM_MAX_Z_LIMIT {max_z_limit}
+
 #define SMCIMM_SZ_IW (smc_imm_step_SZ_IW + 1)
 #define SMCIMM_SZ_W (smc_imm_step_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
 """
@@ -114,6 +124,7 @@ void smcimm_default_tuning(smcimm_tuning *t) {
     t->u_max = 1000.0;
     t->mu_floor = 1e-6;
     t->use_estimate = 0;
+    t->z_limit = 1e6;
     for (i = 0; i < 3; ++i) {
         t->v_max[i] = 3e-3;
         for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6 : 0.0;
@@ -141,7 +152,8 @@ static int smcimm_pack(const smcimm_tuning *t, double v[SMCIMM_N_TUNING]) {
     double row;
     if (!t || !(t->epsilon > 0.0) || !(t->u_max > 0.0) || !smcimm_finite(t->epsilon)
         || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0) || !(t->mu_floor * SMCIMM_N_MODES < 1.0)
-        || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])) return SMCIMM_EINVAL;
+        || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])
+        || !(t->z_limit > 0.0) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) return SMCIMM_EINVAL;
     v[n++] = t->epsilon;
     v[n++] = t->u_max;
     for (i = 0; i < 3; ++i) {
@@ -150,6 +162,7 @@ static int smcimm_pack(const smcimm_tuning *t, double v[SMCIMM_N_TUNING]) {
     }
     v[n++] = t->mu_floor;
     v[n++] = t->use_estimate ? 1.0 : 0.0;
+    v[n++] = t->z_limit;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         row = 0.0;
         for (j = 0; j < SMCIMM_N_MODES; ++j) {
@@ -189,7 +202,7 @@ int smcimm_smc_step(smcimm_smc_state *s, const double z[3], const double xd[3], 
     out->u = u;
     out->measurement_skipped = 0;
     for (i = 0; i < 3; ++i) {
-        if (!smcimm_finite(z[i])) out->measurement_skipped = 1;
+        if (!(fabs(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) out->measurement_skipped = 1;  /* NaN too */
         s->y_hold[i] = out->xhat[i] = y[i];
     }
     for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0 : 0.0;
@@ -280,7 +293,8 @@ def embedded_header(model: ctl.ControllerModel, sample_time: float) -> str:
 
 def embedded_source(model: ctl.ControllerModel) -> str:
     """Text of ``smcimm_embedded.c`` (without banner)."""
-    return _SOURCE_HEAD.format(step_file=cgen.STEP_FILE) + _SOURCE_BODY
+    return _SOURCE_HEAD.format(step_file=cgen.STEP_FILE, max_z_limit=repr(MAX_Z_LIMIT),
+                               z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start) + _SOURCE_BODY
 
 
 def example_source() -> str:

@@ -51,7 +51,7 @@ def _tuning(rng, r: int, category: str) -> tuple[np.ndarray, dict]:
     Pi /= Pi.sum(axis=1, keepdims=True)
     fields = {"epsilon": rng.uniform(1e-3, 0.1), "u_max": rng.uniform(200.0, 2000.0),
               "v_max": rng.uniform(0.0, 5e-3, 3), "mu_floor": rng.choice([1e-6, 1e-4, 1e-3]),
-              "use_estimate": float(rng.random() < 0.3), "transition": Pi,
+              "use_estimate": float(rng.random() < 0.3), "z_limit": 1e6, "transition": Pi,
               "Q": _spd(rng, 10 ** rng.uniform(-4, -2)), "R": _spd(rng, 10 ** rng.uniform(-4, -2))}
     if category == "saturated":
         fields["u_max"] = rng.uniform(1.0, 30.0)
@@ -102,16 +102,16 @@ def random_cases(n_per_category: int, model: ControllerModel, seed: int = 0) -> 
 def _configs(case: Case, model: ControllerModel) -> tuple[SMCConfig, IMMConfig]:
     f = case.fields
     smc = SMCConfig(sliding_surface=model.C, F_tilde_max=model.F_tilde_max, G_tilde_max=model.G_tilde_max,
-                    u_max=f["u_max"], v_max=f["v_max"], epsilon=f["epsilon"])
+                    u_max=f["u_max"], v_max=f["v_max"], epsilon=f["epsilon"], z_limit=f["z_limit"])
     imm = IMMConfig(F=model.F, G=model.G, Q=f["Q"], R=f["R"], transition=f["transition"],
-                    mu_floor=f["mu_floor"])
+                    mu_floor=f["mu_floor"], z_limit=f["z_limit"])
     return smc, imm
 
 
 def reference_smc_imm(case: Case, model: ControllerModel) -> dict[str, np.ndarray]:
     """The numpy reference's answer for one SMC-IMM step k >= 1."""
     smc, imm = _configs(case, model)
-    y = hold_measurement(case.z, case.y_hold)
+    y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])
     state, skipped = imm_cycle(IMMState(case.mu.copy(), case.xs.copy(), case.Ps.copy()), case.u_prev,
                                case.z, imm)
     xhat = imm_combine(state)[0]
@@ -125,7 +125,7 @@ def reference_smc_imm(case: Case, model: ControllerModel) -> dict[str, np.ndarra
 def reference_smc(case: Case, model: ControllerModel) -> dict[str, np.ndarray]:
     """The numpy reference's answer for one standard-SMC step."""
     smc, _ = _configs(case, model)
-    y = hold_measurement(case.z, case.y_hold)
+    y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])
     return {"u": np.array([smc_control(y, case.xd, case.xd_next, model.F[0], model.G[0], smc)]),
             "y_hold_next": y}
 

@@ -73,10 +73,12 @@ def test_timeseries_npz_is_the_first_seed(reproduced):
 
 def test_summary_is_printed(tmp_path, capsys):
     scenario = _write_scenario(tmp_path / "short.toml")
-    assert main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")]) == 0
+    assert main(["reproduce", "--scenario", scenario, "--seeds", "1", "--out", str(tmp_path / "out")]) == 0
     captured = capsys.readouterr()
     assert "position [m]" in captured.out and "mode accuracy" in captured.out
     assert "improvement" in captured.out and "single seed" in captured.out
+    assert main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out20")]) == 0
+    assert "Student t interval over 20 per-seed ratios" in capsys.readouterr().out  # default: 20 seeds
 
 
 def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):

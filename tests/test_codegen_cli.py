@@ -129,3 +129,16 @@ def test_module_entry_point_help_documents_every_option():
                             cwd=REPOSITORY, check=True)
     for option in ("--params", "--out", "--check", "--build", "--quiet"):
         assert option in result.stdout
+
+
+def test_run_killed_between_renames_is_recovered(tmp_path):
+    """A crash after `DIR -> .DIR.previous` but before `staging -> DIR` leaves the old tree aside;
+    --check still sees it and the next run restores and replaces it."""
+    out = tmp_path / "gen"
+    assert main(["--out", str(out), "--quiet"]) == 0
+    before = _snapshot(out)
+    out.rename(tmp_path / ".gen.previous")
+    assert main(["--out", str(out), "--check"]) == 0
+    assert main(["--out", str(out), "--quiet"]) == 0
+    assert _snapshot(out) == before and not (tmp_path / ".gen.previous").exists()
+    assert (out.stat().st_mode & 0o777) != 0o700

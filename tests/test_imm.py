@@ -223,8 +223,11 @@ def measurement_sequences(draw):
     return out
 
 
-CONFIGS = {"synthetic": synthetic_config(), "eha": eha_config(),
-           "synthetic-sparse": synthetic_config(transition=np.eye(3))}
+# z_limit = 1e10 (the maximum; default 1e6): the 'huge' 1e8 measurements must still reach the update,
+# to exercise the degenerate-regime (whitened) formulation rather than the validity bound's skip.
+CONFIGS = {"synthetic": synthetic_config(z_limit=1e10),
+           "eha": dataclasses.replace(eha_config(), z_limit=1e10),
+           "synthetic-sparse": synthetic_config(transition=np.eye(3), z_limit=1e10)}
 
 
 @settings(max_examples=150, deadline=None)

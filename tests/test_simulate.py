@@ -13,7 +13,7 @@ from smcimm.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
 from smcimm.plant import coefficient_table, draw_noise, plant_step
 from smcimm.reference import imm_cycle, imm_init, smc_control, smc_imm_control
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-from smcimm.simulate import (TIMESERIES_KEYS, BackendUnavailableError, ReferenceBackend, controller_models,
+from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_models,
                              get_backend, register_backend, rollout_inputs, simulate)
 
 STEPS = 3000

@@ -37,11 +37,11 @@ _DRIVER = r"""
 #include <stdlib.h>
 #include <time.h>
 #include "smcimm_step.h"
-#define NS 47
-/* usage: driver IN OUT N REPEATS
- * IN = state[NS], tuning[34], table[45], xd[3 (N+1)], W[3 N], V[3 N], mode[N] (doubles); OUT = u[N] */
+/* NS, NT, NTAB: lengths of the state, tuning and plant-table inputs, passed as -D by the benchmark.
+ * usage: driver IN OUT N REPEATS
+ * IN = state[NS], tuning[NT], table[NTAB], xd[3 (N+1)], W[3 N], V[3 N], mode[N] (doubles); OUT = u[N] */
 int main(int argc, char **argv) {
-  long n, k, i, rep, repeats, sizes[7] = {NS, 34, 45, 0, 0, 0, 0};
+  long n, k, i, rep, repeats, sizes[7] = {NS, NT, NTAB, 0, 0, 0, 0};
   double *data[7], best = 1e300, buf[2][NS], *x, *u, *mu, *skipped;
   FILE *f;
   const casadi_real *arg[7]; casadi_real *res[5]; casadi_real w[16]; casadi_int iw[16];
@@ -156,8 +156,9 @@ def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats:
     arrays, _ = _rollout_arrays(inputs, models)
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
     (work / "driver.c").write_text(_DRIVER)
-    exe = compile_c([work / "driver.c", library_sources / "smcimm_step.c"], work / "driver", flags=["-std=c99"],
-                    include_dirs=[library_sources], settings=settings)
+    sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}"]
+    exe = compile_c([work / "driver.c", library_sources / "smcimm_step.c"], work / "driver",
+                    flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
     n = len(arrays[6])
     result = subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin"), str(n), str(repeats)],
                             capture_output=True, text=True, check=True, timeout=600)

@@ -1,4 +1,5 @@
-"""Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]``.
+"""Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]
+[--no-build]``.
 
 Subcommands are registered in :data:`SUBCOMMANDS` (name -> (add_arguments, run)); ``bench``, ``sweep``
 and ``report`` can be added the same way. Exit status: 0 on success, 2 on bad input (invalid scenario,
@@ -48,6 +49,7 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=available_backends(), default="compiled",
                         help="simulation backend: the generated C (compiled on first use) or the numpy "
                              "reference (default: compiled)")
+    subcommands.add_no_build_argument(parser)
 
 
 def _improvement_text(entry: Mapping[str, Any]) -> str:
@@ -106,7 +108,7 @@ def write_outputs(out_dir: Path, writers: Mapping[str, Callable[[Path], Any]]) -
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _run_seeds(scenario, seeds: int, backend: str) -> tuple[list[dict], dict[str, np.ndarray]]:
+def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.ndarray]]:
     from tqdm import tqdm
 
     from smcimm.metrics import seed_metrics
@@ -128,9 +130,10 @@ def reproduce(args: argparse.Namespace) -> int:
     from smcimm.scenario import load_scenario
     from smcimm.simulate import get_backend
 
-    get_backend(args.backend)  # unavailable backend: fail before any work
+    # unavailable backend (or --no-build and no library of the current sources): fail before any work
+    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     scenario = load_scenario(args.scenario)
-    per_seed, first = _run_seeds(scenario, args.seeds, args.backend)
+    per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import math
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -127,13 +126,15 @@ def _loop_data(inputs: RolloutInputs) -> tuple[list, list, list, list, list]:
             inputs.process_noise.tolist(), inputs.measurement_noise.tolist(), list(inputs.desired))
 
 
-def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is finite)."""
+def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray,
+             z_limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is valid,
+    i.e. finite with every ``|z_i| <= z_limit``, the measurement validity bound of issue 5)."""
     z1, z2, z3 = x1 + v[0], x2 + v[1], x3 + v[2]
     z = np.array((z1, z2, z3))
-    if math.isfinite(z1) and math.isfinite(z2) and math.isfinite(z3):
+    if abs(z1) <= z_limit and abs(z2) <= z_limit and abs(z3) <= z_limit:   # false for NaN and inf
         return z, z
-    return z, hold_measurement(z, y_hold)
+    return z, hold_measurement(z, y_hold, z_limit)
 
 
 def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
@@ -145,7 +146,7 @@ def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerModels) -> d
     states, inputs_applied = [], []
     for k in range(inputs.steps):
         states.append((x1, x2, x3))
-        _, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold)
+        _, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, config.z_limit)
         u = smc_control(y_hold, xd[k], xd[k + 1], F, G, config)
         inputs_applied.append(u)
         x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
@@ -167,7 +168,7 @@ def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerModels) 
     skipped = np.zeros(inputs.steps, dtype=bool)
     for k in range(inputs.steps):
         states.append((x1, x2, x3))
-        z, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold)
+        z, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, models.smc.z_limit)
         if k > 0:
             state, skipped[k] = imm_cycle(state, u, z, models.imm)
             y = imm_combine(state)[0] if use_estimate else y_hold
@@ -214,19 +215,20 @@ class ReferenceBackend:
             return _rollout_smc_imm_reference(inputs, models)
 
 
-def _compiled() -> Backend:
+def _compiled(**options) -> Backend:
     """The generated C through casadi.external (built on first use); raises BackendUnavailableError
-    carrying the compiler's message if it cannot be built."""
+    carrying the compiler's message if it cannot be built. ``options``: ``policy``, a
+    ``smcimm.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``)."""
     from smcimm.compiled import compiled_backend
 
-    return compiled_backend()
+    return compiled_backend(**options)
 
 
-_BACKENDS: dict[str, Callable[[], Backend]] = {"reference": ReferenceBackend, "compiled": _compiled}
+_BACKENDS: dict[str, Callable[..., Backend]] = {"reference": ReferenceBackend, "compiled": _compiled}
 
 
-def register_backend(name: str, factory: Callable[[], Backend]) -> None:
-    """Register (or replace) backend ``name``; ``factory()`` returns a :class:`Backend` or raises
+def register_backend(name: str, factory: Callable[..., Backend]) -> None:
+    """Register (or replace) backend ``name``; ``factory(**options)`` returns a :class:`Backend` or raises
     :class:`BackendUnavailableError`."""
     _BACKENDS[name] = factory
 
@@ -236,8 +238,8 @@ def available_backends() -> tuple[str, ...]:
     return tuple(_BACKENDS)
 
 
-def get_backend(name: str) -> Backend:
-    """Instantiate backend ``name``.
+def get_backend(name: str, **options) -> Backend:
+    """Instantiate backend ``name``; ``options`` are passed to its factory (``"compiled"``: ``policy``).
 
     Raises
     ------
@@ -248,7 +250,7 @@ def get_backend(name: str) -> Backend:
     """
     if name not in _BACKENDS:
         raise ValueError(f"unknown backend {name!r} (known: {', '.join(_BACKENDS)})")
-    return _BACKENDS[name]()
+    return _BACKENDS[name](**options)
 
 
 def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
@@ -290,7 +292,7 @@ def controller_models(scenario: Scenario) -> ControllerModels:
                             mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input)
 
 
-def simulate(scenario: Scenario, seed: int, backend: str = "reference",
+def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference",
              models: ControllerModels | None = None) -> dict[str, np.ndarray]:
     """Run both controllers on identical noise and return the timeseries of issue 3.
 
@@ -299,8 +301,8 @@ def simulate(scenario: Scenario, seed: int, backend: str = "reference",
     scenario : Scenario
     seed : int
         Seed of ``numpy.random.default_rng`` for the noise (:func:`smcimm.plant.draw_noise`).
-    backend : str
-        A name of :func:`available_backends`.
+    backend : str or Backend
+        A name of :func:`available_backends`, or a backend instance (built once by the caller).
     models : ControllerModels, optional
         :func:`controller_models` (scenario), passed in to reuse it across seeds.
 
@@ -314,7 +316,7 @@ def simulate(scenario: Scenario, seed: int, backend: str = "reference",
         ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
         ``imm_x0`` (3,).
     """
-    runner = get_backend(backend)
+    runner = get_backend(backend) if isinstance(backend, str) else backend
     models = models if models is not None else controller_models(scenario)
     inputs = rollout_inputs(scenario, seed)
     smc = runner.rollout_smc(inputs, models)

@@ -7,12 +7,29 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_bench_arguments", "bench", "add_sweep_arguments", "sweep",
-           "add_report_arguments", "report"]
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_no_build_argument", "backend_options", "add_bench_arguments",
+           "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
 _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
+
+
+def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
+    """``--no-build`` (reproduce, bench, sweep): never compile the controller library."""
+    parser.add_argument("--no-build", action="store_true",
+                        help="never invoke the C compiler for the controller library: use the library of the "
+                             "current sources in build/, or exit 2 naming the source hash found and the one "
+                             "expected (default: build it when missing or stale)")
+
+
+def backend_options(backend: str, args: argparse.Namespace) -> dict:
+    """Options of ``smcimm.simulate.get_backend(backend, **options)`` from the command line."""
+    if backend != "compiled":
+        return {}
+    from smcimm.compiled import LibraryPolicy
+
+    return {"policy": LibraryPolicy(build=not getattr(args, "no_build", False))}
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,15 +40,18 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=_ROOT / "results", metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
+    add_no_build_argument(parser)
 
 
 def bench(args: argparse.Namespace) -> int:
     """Measure reference, CasADi VM, compiled rollout and plain C side by side; print the table."""
     from smcimm.bench import run_bench
+    from smcimm.simulate import get_backend
 
     if args.steps < 1 or args.reference_steps < 1:
         print("smcimm bench: error: --steps, --reference-steps: expected positive integers", file=sys.stderr)
         return 2
+    get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
     print(result["table"])
     print(f"wrote {args.out / 'bench.json'}")
@@ -56,6 +76,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulation backend (default: %(default)s)")
     parser.add_argument("--variants", default=None, metavar="NAMES",
                         help="comma-separated subset of the grid's variant names")
+    add_no_build_argument(parser)
 
 
 def sweep(args: argparse.Namespace) -> int:
@@ -76,7 +97,8 @@ def sweep(args: argparse.Namespace) -> int:
         grid = type(grid)(**{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)})
     start = time.perf_counter()
     appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
-                         chunk=args.chunk, backend=args.backend)
+                         chunk=args.chunk, backend=args.backend,
+                         backend_options=backend_options(args.backend, args))
     elapsed = time.perf_counter() - start
     print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
           f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")

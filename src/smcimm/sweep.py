@@ -127,19 +127,22 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
     return Grid(path, str(data.get("name", path.stem)), base_path, base_data, seeds, variants)
 
 
-def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str) -> list[dict]:
-    """Run ``seeds`` of one variant (a dask task); returns one row per seed."""
+def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
+              options: dict | None = None) -> list[dict]:
+    """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
+    backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers)."""
     from smcimm.scenario import parse_scenario
-    from smcimm.simulate import controller_models, simulate
+    from smcimm.simulate import controller_models, get_backend, simulate
     from smcimm.study_metrics import study_row
 
     scenario = parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
     models = controller_models(scenario)
+    runner = get_backend(backend, **(options or {}))
     rows = []
     for seed in seeds:
         row = {"cell": variant.cell, "variant": variant.name, "factor": variant.factor, "seed": seed,
                "backend": backend, "steps": scenario.time.steps}
-        row.update(study_row(simulate(scenario, seed, backend, models)))
+        row.update(study_row(simulate(scenario, seed, runner, models)))
         rows.append(row)
     return rows
 
@@ -199,7 +202,7 @@ def _local_cluster(workers: int):
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
-              max_tasks: int | None = None) -> int:
+              max_tasks: int | None = None, backend_options: dict | None = None) -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -215,6 +218,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Seeds per dask task.
     max_tasks : int, optional
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
+    backend_options : dict, optional
+        Passed to the backend's factory on every worker (``{"policy": LibraryPolicy(build=False)}``).
 
     Returns
     -------
@@ -224,21 +229,20 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     from dask.distributed import Client, as_completed
     from tqdm import tqdm
 
+    from smcimm.simulate import get_backend
+
     results = Path(results)
-    results.parent.mkdir(parents=True, exist_ok=True)
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
     tasks = _todo(grid, seeds or grid.seeds, done, chunk)[:max_tasks]
     if not tasks:
         return 0
-    if backend == "compiled":
-        from smcimm.compiled import build_library
-
-        build_library()  # once, before the workers start loading it
+    get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
+    results.parent.mkdir(parents=True, exist_ok=True)
     cluster = None if scheduler else _local_cluster(workers)
     appended = 0
     with Client(scheduler or cluster) as client:
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
-                                 pure=False) for variant, seed_list in tasks]
+                                 backend_options, pure=False) for variant, seed_list in tasks]
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()

@@ -1,17 +1,22 @@
 """The ``"compiled"`` simulation backend (``smcimm.simulate.Backend`` protocol) on the C rollouts.
 
 Register with ``smcimm.simulate.register_backend("compiled", compiled_backend)``. The factory builds
-(or reuses) the shared library; a missing compiler or a failing compile raises
-``BackendUnavailableError`` carrying the compiler's message, and the reference backend is unaffected.
+(or reuses) the shared library of the current sources under a :class:`LibraryPolicy`
+(``smcimm.simulate.get_backend("compiled", policy=LibraryPolicy(build=False))`` for ``--no-build``);
+a missing compiler, a failing compile or a refused build raises ``BackendUnavailableError`` carrying
+the message, and the reference backend is unaffected. The same policy applies at first use (each
+model's library is resolved, and checked against the current sources, when first needed).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
 from codegen.ccompile import CompileError, CompileSettings
 from codegen.controller import ControllerModel
-from smcimm.compiled.library import LibraryError, library_for_model
+from smcimm.compiled.library import LibraryError, LibraryPolicy, library_for_model
 from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
 
 __all__ = ["CompiledBackend", "compiled_backend", "controller_model"]
@@ -36,13 +41,16 @@ class CompiledBackend:
     Parameters
     ----------
     settings : CompileSettings, optional
-        Compiler settings for the (one-time) library build.
+        Compiler settings for the (one-time) library build; overrides ``policy.settings``.
+    policy : LibraryPolicy, optional
+        Build or refuse (``--no-build``), directories; see :mod:`smcimm.compiled.library`.
     """
 
     name = "compiled"
 
-    def __init__(self, settings: CompileSettings = CompileSettings()) -> None:
-        self._settings = settings
+    def __init__(self, settings: CompileSettings | None = None, *,
+                 policy: LibraryPolicy = LibraryPolicy()) -> None:
+        self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
         self._libraries: dict[int, tuple[object, ControllerModel, str]] = {}
 
     def _library(self, models) -> tuple[ControllerModel, str]:
@@ -50,9 +58,24 @@ class CompiledBackend:
         if cached is not None and cached[0] is models:
             return cached[1], cached[2]
         model = controller_model(models)
-        library = str(library_for_model(model, settings=self._settings))
+        library = str(self.library(model))
         self._libraries[id(models)] = (models, model, library)
         return model, library
+
+    def library(self, model: ControllerModel):
+        """The library of ``model`` under this backend's policy.
+
+        Raises
+        ------
+        smcimm.simulate.BackendUnavailableError
+            No compiler, a failing compile, missing sources, or a build refused by the policy.
+        """
+        from smcimm.simulate import BackendUnavailableError
+
+        try:
+            return library_for_model(model, policy=self.policy)
+        except (CompileError, LibraryError) as exc:
+            raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
 
     def _run(self, controller: str, inputs, models) -> dict[str, np.ndarray]:
         model, library = self._library(models)
@@ -70,20 +93,27 @@ class CompiledBackend:
         return self._run("smc_imm", inputs, models)
 
 
-def compiled_backend() -> CompiledBackend:
-    """Factory for ``smcimm.simulate.register_backend``: builds the default library up front.
+def compiled_backend(policy: LibraryPolicy = LibraryPolicy()) -> CompiledBackend:
+    """Factory for ``smcimm.simulate.register_backend``: resolves (builds, unless ``policy.build`` is
+    False) the library of the generated matrices (``policy.generated/eha_matrices.json``) up front.
+
+    Parameters
+    ----------
+    policy : LibraryPolicy
 
     Raises
     ------
     smcimm.simulate.BackendUnavailableError
-        If the library cannot be built (no compiler, compile error, missing generated sources).
+        If the library cannot be had (no compiler, compile error, missing generated sources, or, with
+        ``policy.build`` False, not built for the current sources / generated/ stale).
     """
-    from smcimm.compiled.rollout import default_model
+    from smcimm.matrices import MatricesError, load_matrices
     from smcimm.simulate import BackendUnavailableError
 
-    backend = CompiledBackend()
+    backend = CompiledBackend(policy=policy)
     try:
-        library_for_model(default_model())
-    except (CompileError, LibraryError) as exc:
+        model = ControllerModel.from_document(load_matrices(policy.generated / "eha_matrices.json"))
+    except MatricesError as exc:
         raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
+    backend.library(model)
     return backend

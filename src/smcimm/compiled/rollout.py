@@ -16,6 +16,7 @@ import numpy as np
 from codegen import closed_loop as cl
 from codegen.cgen import ROLLOUT_CHUNKS, rollout_name
 from codegen.controller import ControllerModel, tuning_layout, tuning_size
+from codegen.embedded import MAX_Z_LIMIT as _MAX_Z_LIMIT   # the embedded API's bound, the same check
 from smcimm.compiled.library import library_for_model, load_function
 
 __all__ = ["RolloutError", "Tuning", "ImmInit", "rollout_compiled", "default_model"]
@@ -51,6 +52,9 @@ class Tuning:
         Markov matrix (rows = from); default 0.999 on the diagonal.
     Q, R : ndarray (3, 3)
         IMM process and measurement noise covariances (symmetric).
+    z_limit : float
+        Measurement validity bound (issue 5): a component with ``|z_i| > z_limit`` is treated like a
+        non-finite one (held, IMM update skipped, flagged); ``0 < z_limit <= 1e10``.
     """
 
     epsilon: float = 0.01
@@ -61,6 +65,7 @@ class Tuning:
     transition: np.ndarray | None = None
     Q: np.ndarray = field(default_factory=lambda: 1e-6 * np.eye(3))
     R: np.ndarray = field(default_factory=lambda: 1e-6 * np.eye(3))
+    z_limit: float = 1e6
 
     def vector(self, n_modes: int) -> np.ndarray:
         """The packed tuning vector of :func:`codegen.controller.tuning_layout`."""
@@ -69,9 +74,11 @@ class Tuning:
         values = {"epsilon": self.epsilon, "u_max": self.u_max, "v_max": self.v_max,
                   "mu_floor": self.mu_floor, "use_estimate": 1.0 if self.use_estimate else 0.0,
                   "transition": Pi.reshape(-1), "Q": np.asarray(self.Q, float).reshape(-1),
-                  "R": np.asarray(self.R, float).reshape(-1)}
+                  "R": np.asarray(self.R, float).reshape(-1), "z_limit": self.z_limit}
         for name, value in values.items():
             v[layout[name]] = value
+        if not 0.0 < self.z_limit <= _MAX_Z_LIMIT:          # first: names z_limit even if it is NaN
+            raise ValueError(f"tuning: z_limit must be in (0, {_MAX_Z_LIMIT:g}], got {self.z_limit!r}")
         if not np.isfinite(v).all() or self.epsilon <= 0 or self.u_max <= 0 or (v[layout["v_max"]] < 0).any():
             raise ValueError("tuning: epsilon and u_max must be > 0, v_max >= 0, all finite")
         if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=1e-9) or (Pi < 0).any():
@@ -81,10 +88,13 @@ class Tuning:
     @classmethod
     def from_models(cls, models) -> "Tuning":
         """From a ``smcimm.simulate.ControllerModels``."""
+        if models.smc.z_limit != models.imm.z_limit:
+            raise ValueError("tuning: the compiled steps have one z_limit; the SMC and IMM configs differ "
+                             f"({models.smc.z_limit!r} != {models.imm.z_limit!r})")
         return cls(epsilon=models.smc.epsilon, u_max=models.smc.u_max, v_max=np.array(models.smc.v_max),
                    mu_floor=models.imm.mu_floor, use_estimate=models.controller_input == "estimate",
                    transition=np.array(models.imm.transition), Q=np.array(models.imm.Q),
-                   R=np.array(models.imm.R))
+                   R=np.array(models.imm.R), z_limit=models.imm.z_limit)
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,8 +16,11 @@ Modelling / numerical choices
   renormalised. Without it a mode that has been absent for long underflows to exactly 0 and, with
   a sparse transition matrix, can never come back (``log 0 = -inf`` in (3.7)).
 * Covariances: Joseph-form update (PSD by construction) followed by ``(P + P^T)/2``.
-* A measurement with any non-finite component is skipped entirely: prediction only, the mode
-  probabilities follow the Markov chain prediction ``cbar = Pi^T mu`` (then the floor).
+* A measurement with any non-finite component, or any component with ``|z_i| > z_limit`` (the
+  measurement validity bound, default 1e6, see :mod:`smcimm.reference.smc`), is skipped entirely:
+  prediction only, the mode probabilities follow the Markov chain prediction ``cbar = Pi^T mu``
+  (then the floor). The bound keeps a finite sensor glitch (``z ~ 1e300``) from overflowing the
+  covariances, which otherwise left NaN estimates for good (or raised LinAlgError from eigh).
 * Degenerate regime: after gross outliers (``z ~ 1e8``) the mixing spread (3.4) can make ``Pp``
   1e20 times ``R``; float64 then keeps no correct digit in the directions ``R`` constrains (``S``
   singular or indefinite, ``Pp`` not PSD). Above ``max Pp / lambda_min(R, Q) = 1e10`` (or if
@@ -33,7 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from smcimm.reference.smc import _frozen_array   # the shared shape/finiteness validation
+from smcimm.reference.smc import (DEFAULT_Z_LIMIT, _frozen_array,  # shared shape/finiteness validation
+                                  measurement_valid, z_limit_value)
 
 __all__ = ["IMMConfig", "IMMState", "imm_combine", "imm_cycle", "imm_init"]
 
@@ -109,6 +113,9 @@ class IMMConfig:
     mu_floor : float, default 1e-6
         Lower bound applied to the mode probabilities after each cycle, ``0 <= mu_floor < 1/r``.
         0 disables it (then a mode can die out for good; see the module notes).
+    z_limit : float, default 1e6
+        Measurement validity bound: a cycle whose ``z`` has a component with ``|z_i| > z_limit``
+        is prediction-only (as for a non-finite one); ``0 < z_limit <= MAX_Z_LIMIT`` (1e10).
 
     Raises
     ------
@@ -122,6 +129,7 @@ class IMMConfig:
     R: np.ndarray
     transition: np.ndarray
     mu_floor: float = 1e-6
+    z_limit: float = DEFAULT_Z_LIMIT
     _F_T: np.ndarray = field(init=False, repr=False)   # F_j^T stack, for F P F^T
     _eye: np.ndarray = field(init=False, repr=False)   # I (3, 3), for the Joseph form
     _transition_T: np.ndarray = field(init=False, repr=False)   # Pi^T, rows = TO mode j
@@ -149,6 +157,7 @@ class IMMConfig:
         if not (0.0 <= floor < 1.0 / r):
             raise ValueError(f"mu_floor: must satisfy 0 <= mu_floor < 1/r = {1.0 / r:g}, got {floor!r}")
         values["mu_floor"] = floor
+        values["z_limit"] = z_limit_value(self.z_limit)
         F_T = np.ascontiguousarray(values["F"].transpose(0, 2, 1))
         eye = np.eye(3)
         Pi_T = np.ascontiguousarray(values["transition"].T)
@@ -355,8 +364,8 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
     u_prev : float
         u_{k-1} [rad/s], finite.
     z : array_like, shape (3,)
-        Measurement z_k = x_k + v_k (H = I) [m, m/s, m/s^2]; any non-finite component makes the
-        cycle prediction-only.
+        Measurement z_k = x_k + v_k (H = I) [m, m/s, m/s^2]; any non-finite component, or one with
+        ``|z_i| > config.z_limit``, makes the cycle prediction-only.
     config : IMMConfig
 
     Returns
@@ -364,7 +373,8 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
     new_state : IMMState
         Estimates at k|k; probabilities floored at ``mu_floor`` and renormalised.
     measurement_skipped : bool
-        True if ``z`` had a non-finite component (no measurement update, no likelihood).
+        True if ``z`` had a non-finite or out-of-bound component (no measurement update, no
+        likelihood).
 
     Raises
     ------
@@ -381,7 +391,8 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
     degenerate = Pp.max() > config._degenerate_limit              # see the module notes
     if degenerate:
         Pp = _reimpose_noise_floor(Pp, config)
-    skipped = not all(map(math.isfinite, z.tolist()))
+    z_limit = config.z_limit
+    skipped = not all(measurement_valid(z_i, z_limit) for z_i in z.tolist())
     if skipped:
         x, P, log_lik = xp, Pp, None              # prediction only
     else:

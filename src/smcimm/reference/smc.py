@@ -13,6 +13,11 @@ Conventions
 * The controller never returns NaN: a NaN result of (2.5) is mapped to 0, then the input is
   saturated to ``[-u_max, u_max]`` (spec, "SMC step"). This is the only non-finite guard in the
   law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
+* Measurement validity bound ``z_limit`` (issue 5): a component with ``|z_i| > z_limit`` (default
+  :data:`DEFAULT_Z_LIMIT` = 1e6 in SI units, far beyond any EHA state) is treated exactly like a
+  non-finite one: held for the controller, and the IMM skips its update and flags the step. Without
+  it a finite glitch such as ``z = [1e300, 0, 0]`` overflowed the IMM's covariances (NaN estimates
+  for good in the compiled step from ~1e100, a LinAlgError or NaN in the reference from ~1e154).
 * Arithmetic on 3-vectors is done on Python floats: one numpy call on a 3-vector costs more than
   the whole scalar expression, and the experiment calls the law 160,000 times.
 """
@@ -24,7 +29,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["SMCConfig", "boundary_layer", "hold_measurement", "sliding_surface", "smc_control"]
+__all__ = ["DEFAULT_Z_LIMIT", "MAX_Z_LIMIT", "SMCConfig", "boundary_layer", "hold_measurement",
+           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value"]
+
+#: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
+DEFAULT_Z_LIMIT = 1e6
+#: Largest accepted ``z_limit``: glitches up to this size are shown (tests/test_robustness.py) to leave
+#: both backends finite and recoverable; far above it the covariances' squares overflow float64.
+MAX_Z_LIMIT = 1e10
 
 
 def _frozen_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -52,6 +64,20 @@ def _positive_float(value, name: str) -> float:
     return number
 
 
+def z_limit_value(value) -> float:
+    """``value`` as a measurement validity bound, ``0 < z_limit <= MAX_Z_LIMIT``, or ValueError."""
+    number = _positive_float(value, "z_limit")
+    if number > MAX_Z_LIMIT:
+        raise ValueError(f"z_limit: must be <= {MAX_Z_LIMIT:g} (larger glitches overflow the IMM), "
+                         f"got {number!r}")
+    return number
+
+
+def measurement_valid(z_i: float, z_limit: float = DEFAULT_Z_LIMIT) -> bool:
+    """True if the measurement component is usable: finite and ``|z_i| <= z_limit``."""
+    return math.isfinite(z_i) and abs(z_i) <= z_limit
+
+
 # eq=False: the fields are arrays, so the generated __eq__/__hash__ would be ambiguous/unhashable;
 # configs compare by identity (they are built once per run, never per step).
 @dataclass(frozen=True, eq=False)
@@ -72,6 +98,8 @@ class SMCConfig:
         Maximum noise amplitude per state [m, m/s, m/s^2], >= 0.
     epsilon : float
         The arbitrary positive constant of (2.7)-(2.10), > 0.
+    z_limit : float, default :data:`DEFAULT_Z_LIMIT`
+        Measurement validity bound of :func:`hold_measurement`, ``0 < z_limit <= MAX_Z_LIMIT``.
 
     Raises
     ------
@@ -91,6 +119,7 @@ class SMCConfig:
     u_max: float
     v_max: np.ndarray
     epsilon: float
+    z_limit: float = DEFAULT_Z_LIMIT
     _C_floats: tuple = field(init=False, repr=False)      # C as Python floats
     _C_Ft_floats: tuple = field(init=False, repr=False)   # C @ F_tilde_max as Python floats
     _psi_const: float = field(init=False, repr=False)     # C Gt u_max + C v_max + epsilon
@@ -116,6 +145,7 @@ class SMCConfig:
         psi_const = C_Gt * u_max + C_v + epsilon
         for name, value in (("sliding_surface", C), ("F_tilde_max", Ft), ("G_tilde_max", Gt),
                             ("u_max", u_max), ("v_max", v_max), ("epsilon", epsilon),
+                            ("z_limit", z_limit_value(self.z_limit)),
                             ("_C_floats", tuple(C.tolist())),
                             ("_C_Ft_floats", tuple(C_Ft.tolist())), ("_psi_const", psi_const)):
             put(self, name, value)
@@ -233,17 +263,20 @@ def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
                     np.asarray(F, dtype=float), np.asarray(G, dtype=float), config)
 
 
-def hold_measurement(z, y_hold) -> np.ndarray:
-    """Elementwise hold of non-finite measurement components (spec, "Non-finite measurements").
+def hold_measurement(z, y_hold, z_limit: float = DEFAULT_Z_LIMIT) -> np.ndarray:
+    """Elementwise hold of invalid measurement components (spec, "Non-finite measurements").
 
-    ``y_i = z_i`` if ``z_i`` is finite else ``y_hold_i``. The caller then sets ``y_hold = y``.
+    ``y_i = z_i`` if ``z_i`` is finite and ``|z_i| <= z_limit`` (:func:`measurement_valid`), else
+    ``y_hold_i``. The caller then sets ``y_hold = y``.
 
     Parameters
     ----------
     z : array_like, shape (3,)
-        Measurement z_k [m, m/s, m/s^2]; may contain NaN or +-inf.
+        Measurement z_k [m, m/s, m/s^2]; may contain NaN, +-inf or absurd finite values.
     y_hold : array_like, shape (3,)
         Last held value (initially the initial estimate x0_est).
+    z_limit : float, default :data:`DEFAULT_Z_LIMIT`
+        Validity bound (``SMCConfig.z_limit``).
 
     Returns
     -------
@@ -251,5 +284,5 @@ def hold_measurement(z, y_hold) -> np.ndarray:
         A new array y; finite wherever ``z`` or ``y_hold`` is finite.
     """
     held = np.asarray(y_hold, dtype=float).tolist()
-    return np.array([z_i if math.isfinite(z_i) else h_i
+    return np.array([z_i if measurement_valid(z_i, z_limit) else h_i
                      for z_i, h_i in zip(np.asarray(z, dtype=float).tolist(), held)])
