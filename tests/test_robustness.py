@@ -683,18 +683,24 @@ cmodel_for_strategies = default_model()
 
 
 def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
-    """kappa = max_j cond(S_j), q = max_j nu_j^T S_j^-1 nu_j, nu/x = max_j |nu_j|_inf / |x_next|_inf
+    """kappa = max_j cond(S_j), q = max_j nu_j^T S_j^-1 nu_j (and the same over the competitive modes,
+    logL_j within 40 of the best: the others' mu are exp(-40) relative or at the floor, so their
+    logL errors do not show), nu/x = max_j |nu_j|_inf / |x_next|_inf
     (the estimates' normwise scale), Pp/P = |Pp|_inf / |P_next|_inf, and whether the reference takes its
     degenerate-regime (whitened eigen-coordinates) branch."""
     config = IMMConfig(cmodel.F, cmodel.G, case.fields["Q"], case.fields["R"], case.fields["transition"],
                        case.fields["mu_floor"])
-    _, x0, P0 = _mix(case.mu, case.xs, case.Ps, config)
+    cbar, x0, P0 = _mix(case.mu, case.xs, case.Ps, config)
     Pp = config.F @ P0 @ config._F_T + config.Q
     S = Pp + config.R
     xp = np.einsum("jab,jb->ja", config.F, x0) + config.G * case.u_prev
     nu = case.z - xp
-    q = max(float(nu[j] @ np.linalg.solve(S[j], nu[j])) for j in range(3))
-    return {"kappa": max(float(np.linalg.cond(s)) for s in S), "q": q,
+    q = np.array([float(nu[j] @ np.linalg.solve(S[j], nu[j])) for j in range(3)])
+    with np.errstate(divide="ignore"):
+        log_lik = np.log(cbar) - 0.5 * (q + np.linalg.slogdet(S)[1])
+    competitive = log_lik >= log_lik.max() - 40.0       # the others are at exp(-40) relative, or the floor
+    return {"kappa": max(float(np.linalg.cond(s)) for s in S), "q": float(q.max()),
+            "q_competitive": float(q[competitive].max()),
             "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
             "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
             "degenerate": bool(Pp.max() > config._degenerate_limit)}
@@ -722,10 +728,12 @@ def imm_law_scale(case: Case, expected: dict, cmodel) -> float:
 
 
 def _well_conditioned(info: dict) -> bool:
-    """The class compared to 1e-10: kappa (1 + |nu| / |x|) <= 3e3 and q <= 1e4. With the error model of
-    the ill-conditioned test (estimates within 60 eps kappa (1 + |nu| / |x|) at worst) this bounds the
-    differences by 4e-11."""
-    return info["kappa"] * (1.0 + info["nu_over_x"]) <= 3e3 and info["q"] <= 1e4 and not info["degenerate"]
+    """The class compared to 1e-10: kappa (1 + |nu| / |x|) <= 2e3 and kappa (1 + q) <= 2e5, q over the
+    competitive modes. By the worst-case error models fitted for the ill-conditioned test (estimates
+    within 188 eps kappa (1 + |nu| / |x|), mu within 1.8 eps kappa (1 + q)) this keeps both below
+    9e-11; the typical differences are ~1e-13."""
+    return (info["kappa"] * (1.0 + info["nu_over_x"]) <= 2e3 and info["kappa"] * (1.0 + info["q_competitive"]) <= 2e5
+            and not info["degenerate"])
 
 
 PROPERTY_SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -811,35 +819,30 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
     assert abs(got["u"][0]) <= case.fields["u_max"]
 
 
-def _cofactor_det(S: np.ndarray) -> float:
-    """det S by the first-row cofactor expansion (the formula of codegen.controller._update)."""
-    a, b, c, d, e, f = S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
-    return a * (d * f - e * e) + b * (c * e - b * f) + c * (b * e - c * d)
 
+@pytest.mark.parametrize("mu_floor", [0.0, 1e-6])
+def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_floor):
+    """Regression test of a compiled-backend defect found by the degenerate-regime property test: the C
+    takes log(cbar_j / sqrt(det S_j)) with det by cofactors, and in the degenerate regime rounding can
+    make det S_j <= 0 (or leave the covariance-form update with a slightly indefinite P, which the next
+    step turns into det S_j < 0). sqrt gave NaN and then, through C's NaN-ignoring fmax, every mu: NaN
+    (mu_floor = 0, xhat NaN too) or silently [1/3, 1/3, 1/3] whatever the data (mu_floor > 0). Fixed in
+    codegen.controller.imm_cycle: a non-finite log-likelihood counts as likelihood 0.
 
-def test_compiled_mu_is_finite_when_rounding_makes_det_s_negative(cmodel, steps):
-    """Regression test of a compiled-backend defect found by the property test above: S_j = Pp_j + R
-    is SPD but of condition ~1e15 (P eigenvalues 1e-6, 0.1, 3e8; R = Q = 1e-7 I: the degenerate
-    regime), and the cofactor determinant the C evaluates can come out <= 0 (in most of these 2,000
-    cases, in numpy's arithmetic); sqrt(det) was NaN and made every mu, and xhat, NaN. Fixed in
-    codegen.controller.imm_cycle: a non-finite log-likelihood counts as likelihood 0. Now mu is a valid
-    probability vector and all outputs are finite in every case."""
-    from controller_cases import IMM_INPUTS, columns
-
-    rng = np.random.default_rng(1)
-    cases, negative = [], 0
-    for _ in range(2000):
+    Made deterministic with an indefinite P in mode 0 (eigenvalues -1, 0.01, 1: det S_0 < 0 exactly;
+    outside the input contract, which is why the reference is not compared), transition = I (no mixing)
+    and data from mode 2: mu is valid, mode 0 at the floor and mode 2 recognised, xhat finite."""
+    rng = np.random.default_rng(2)
+    for _ in range(5):
         V = _rotation(rng)
-        P = (V * [1e-6, 1e-1, 3e8]) @ V.T
+        P = (V * [-1.0, 1e-2, 1.0]) @ V.T
         P = 0.5 * (P + P.T)
-        case = make_case(X0 + rng.standard_normal(3) * [1e-3, 1e-2, 1.0], mu=rng.dirichlet(np.ones(3)),
-                         Ps=np.tile(P, (3, 1, 1)), Q=1e-7 * np.eye(3), R=1e-7 * np.eye(3))
-        negative += any(_cofactor_det(cmodel.F[j] @ P @ cmodel.F[j].T + 2e-7 * np.eye(3)) <= 0.0
-                        for j in range(3))
-        cases.append(case)
-    assert negative >= 1000                                       # the construction reaches the defect
-    f = steps["smc_imm_step"]
-    got = {n: np.array(o).T for n, o in zip(f.name_out(), f.map(len(cases))(*columns(cases, IMM_INPUTS)))}
-    for name in ("xs_next", "Ps_next", "mu_next", "xhat", "u"):
-        assert np.isfinite(got[name]).all(), name
-    assert_valid_mu(got["mu_next"])
+        assert np.linalg.det(cmodel.F[0] @ P @ cmodel.F[0].T + 2e-6 * np.eye(3)) < 0.0
+        z = cmodel.F[2] @ X0 + cmodel.G[2] * 500.0 + 1e-4 * rng.standard_normal(3)
+        case = make_case(z, mu=np.full(3, 1 / 3), Ps=np.stack([P, 1e-6 * np.eye(3), 1e-6 * np.eye(3)]),
+                         u_prev=500.0, transition=np.eye(3), mu_floor=mu_floor)
+        got = compiled_imm(steps, case)
+        for name in ("mu_next", "xhat", "xs_next", "Ps_next", "u"):
+            assert np.isfinite(got[name]).all(), name
+        assert_valid_mu(got["mu_next"], mu_floor)
+        assert got["mu_next"][0] <= 2 * mu_floor and got["mu_next"][2] > 0.99
