@@ -11,7 +11,7 @@ import pytest
 
 from model.errors import ModelInputError
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario, parse_scenario, to_toml
-from smcimm.trajectory import SineTrajectory, desired_trajectory
+from smcimm.trajectory import DesiredTrajectory, desired_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def test_paper_scenario_loads_with_the_spec_defaults():
     assert [(f.mode, f.start, f.end) for f in scenario.faults] == [
         ("normal", 0.0, 1.5), ("friction", 1.5, 3.0), ("leakage", 3.0, 4.5), ("friction", 4.5, 6.0),
         ("normal", 6.0, 8.0)]
-    assert scenario.trajectory == SineTrajectory(offset=0.071675, amplitude=0.05, period=4.0)
+    assert scenario.trajectory == DesiredTrajectory(offset=0.071675, amplitude=0.05, period=4.0, shape="sine")
     assert dict(scenario.modelling_error.factors) == {"B": 1.2} and scenario.modelling_error.where == "plant"
     assert scenario.plant.noise_scaling == "sample_time" and scenario.plant.initial_state is None
     np.testing.assert_array_equal(scenario.plant.process_noise_covariance, 1e-6 * np.eye(3))
@@ -99,6 +99,7 @@ INVALID_CASES = [
     ("trajectory-above-stroke", "trajectory.amplitude_m", 0.08, "trajectory"),
     ("trajectory-below-zero", "trajectory.offset_m", 0.03, "trajectory"),
     ("trajectory-non-positive-period", "trajectory.period_s", 0.0, "trajectory.period_s"),
+    ("trajectory-unknown-shape", "trajectory.shape", "zigzag", "trajectory.shape"),
     ("sample-time-zero", "time.sample_time_s", 0.0, "time.sample_time_s"),
     ("sample-time-negative", "time.sample_time_s", -1e-4, "time.sample_time_s"),
     ("sample-time-not-the-matrices", "time.sample_time_s", 2e-4, "time.sample_time_s"),
@@ -156,7 +157,7 @@ def test_explicit_initial_states_are_accepted(paper_data):
 
 
 def test_desired_trajectory_shape_and_exact_derivatives():
-    trajectory = SineTrajectory(offset=0.071675, amplitude=0.05, period=4.0)
+    trajectory = DesiredTrajectory(offset=0.071675, amplitude=0.05, period=4.0)
     xd = desired_trajectory(trajectory, 1e-4, 80000)
     assert xd.shape == (80001, 3)
     omega = 2 * math.pi / 4.0
@@ -168,3 +169,18 @@ def test_desired_trajectory_shape_and_exact_derivatives():
     np.testing.assert_allclose(np.gradient(xd[:, 0], 1e-4)[1:-1], xd[1:-1, 1], atol=1e-9)
     np.testing.assert_allclose(np.gradient(xd[:, 1], 1e-4)[1:-1], xd[1:-1, 2], atol=1e-8)
     assert abs(xd[10000, 1]) < 1e-15 and abs(xd[30000, 1]) < 1e-15  # velocity zero at t = 1 s, 3 s
+
+
+def test_quintic_trajectory_is_consistent_and_turns_where_the_sine_does():
+    trajectory = DesiredTrajectory(offset=0.071675, amplitude=0.05, period=4.0, shape="quintic")
+    T, n = 1e-4, 80000
+    xd = desired_trajectory(trajectory, T, n)
+    # Exact derivatives: the finite differences of position and velocity match velocity and acceleration.
+    np.testing.assert_allclose(np.diff(xd[:, 0]) / T, 0.5 * (xd[1:, 1] + xd[:-1, 1]), atol=2e-6)
+    np.testing.assert_allclose(np.diff(xd[:, 1]) / T, 0.5 * (xd[1:, 2] + xd[:-1, 2]), atol=2e-4)
+    for turn in (1.0, 3.0, 5.0, 7.0):  # rests with zero velocity and acceleration at the turning points
+        k = int(round(turn / T))
+        assert abs(xd[k, 1]) < 1e-9 and abs(xd[k, 2]) < 1e-6
+        assert abs(abs(xd[k, 0] - 0.071675) - 0.05) < 1e-12
+    assert xd[:, 0].min() >= 0.071675 - 0.05 - 1e-12 and xd[:, 0].max() <= 0.071675 + 0.05 + 1e-12
+    np.testing.assert_allclose(xd[0], [0.071675, 0.05 * 2 * 1.875 / 2.0, 0.0], atol=1e-12)

@@ -20,7 +20,7 @@ import numpy as np
 import model
 from model.errors import ModelInputError
 from smcimm.matrices import EHAMatrices, load_matrices
-from smcimm.trajectory import SineTrajectory, desired_trajectory
+from smcimm.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
 
 __all__ = [
     "DEFAULT_SCENARIO_FILE", "ScenarioError", "TimeGrid", "FaultInterval", "PlantSettings",
@@ -116,7 +116,7 @@ class Scenario:
     path: Path
     source: bytes
     time: TimeGrid
-    trajectory: SineTrajectory
+    trajectory: DesiredTrajectory
     faults: tuple[FaultInterval, ...]
     plant: PlantSettings
     modelling_error: ModellingError
@@ -206,12 +206,15 @@ def _time(read: _Reader, data: Any, matrices: EHAMatrices) -> TimeGrid:
     return TimeGrid(sample_time, steps)
 
 
-def _trajectory(read: _Reader, data: Any, time: TimeGrid, stroke: float) -> SineTrajectory:
-    data = read.table("trajectory", data, ("offset_m", "amplitude_m", "period_s"))
-    trajectory = SineTrajectory(
+def _trajectory(read: _Reader, data: Any, time: TimeGrid, stroke: float) -> DesiredTrajectory:
+    data = read.table("trajectory", data, ("shape", "offset_m", "amplitude_m", "period_s"))
+    if data["shape"] not in SHAPES:
+        raise read.fail("trajectory.shape", f"one of {', '.join(SHAPES)}", data["shape"])
+    trajectory = DesiredTrajectory(
         offset=read.number("trajectory.offset_m", data["offset_m"]),
         amplitude=read.number("trajectory.amplitude_m", data["amplitude_m"]),
         period=read.number("trajectory.period_s", data["period_s"], 0.0, strict=True),
+        shape=data["shape"],
     )
     position = desired_trajectory(trajectory, time.sample_time, time.steps)[:, 0]
     if position.min() < 0.0 or position.max() > stroke:
