@@ -87,10 +87,15 @@ def test_report_from_results(tmp_path):
     grid = load_grid(_grid(tmp_path, VARIANTS))
     results = tmp_path / "results.csv"
     run_sweep(grid, results, chunk=4, backend="reference", progress=False)
-    report = write_report(results, tmp_path / "REPRODUCTION.md")
+    first_row = results.read_text().splitlines()[1]
+    stale = "0" * 16 + first_row[16:]  # the same row under a cell hash of no current variant
+    with results.open("a") as handle:  # a row of an older cell must not be counted
+        handle.write(stale + "\n")
+    report = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants})
     text = report.read_text()
     for needle in ("## Claims of the paper", "nearly 4 times", "over 4 times", "F1 third row", "G (5.7)",
                    "misclassified", "## Sensitivity", "epsilon-1", "## Beyond the paper"):
         assert needle in text, needle
     assert (tmp_path / "reproduction" / "sensitivity.png").stat().st_size > 1000
     assert str(tmp_path) not in text
+    assert "(8 runs)" in text

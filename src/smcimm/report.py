@@ -196,7 +196,7 @@ def _display(path: str | Path) -> str:
         return Path(path).name
 
 
-def write_report(results: str | Path, out: str | Path) -> Path:
+def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters
@@ -205,6 +205,9 @@ def write_report(results: str | Path, out: str | Path) -> Path:
         CSV written by ``python -m smcimm sweep``; must contain the reference variant.
     out : path
         Markdown file to write.
+    cells : set of str, optional
+        Cell hashes of the current grid; rows of other cells (a changed variant, older sources) are
+        left out. Default: every row.
 
     Returns
     -------
@@ -213,7 +216,7 @@ def write_report(results: str | Path, out: str | Path) -> Path:
     """
     from smcimm.sweep import read_results
 
-    rows = read_results(results)
+    rows = [r for r in read_results(results) if cells is None or r["cell"] in cells]
     summary = summarise(rows)
     if REFERENCE_VARIANT not in summary:
         raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")

@@ -127,12 +127,13 @@ def report(args: argparse.Namespace) -> int:
     from smcimm.report import write_report
     from smcimm.sweep import load_grid, run_sweep
 
+    grid = load_grid(args.grid)
     if not args.no_sweep:
-        appended = run_sweep(load_grid(args.grid), args.results, seeds=args.seeds)
+        appended = run_sweep(grid, args.results, seeds=args.seeds)
         print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
         print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
               file=sys.stderr)
         return 2
-    print(f"wrote {write_report(args.results, args.out)}")
+    print(f"wrote {write_report(args.results, args.out, cells={v.cell for v in grid.variants})}")
     return 0
