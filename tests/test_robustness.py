@@ -846,3 +846,18 @@ def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_fl
             assert np.isfinite(got[name]).all(), name
         assert_valid_mu(got["mu_next"], mu_floor)
         assert got["mu_next"][0] <= 2 * mu_floor and got["mu_next"][2] > 0.99
+
+
+def test_scenario_z_limit_reaches_both_backends(tmp_path):
+    """``controller.z_limit`` of the scenario file is the bound both laws and the IMM apply."""
+    import tomllib
+
+    from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+    from smcimm.simulate import controller_models
+
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
+    data["controller"]["z_limit"] = 123.0
+    models = controller_models(parse_scenario(data, "z.toml"))
+    assert models.smc.z_limit == 123.0 and models.imm.z_limit == 123.0
+    from smcimm.compiled import Tuning
+    assert Tuning.from_models(models).z_limit == 123.0

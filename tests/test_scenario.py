@@ -100,6 +100,8 @@ INVALID_CASES = [
     ("trajectory-below-zero", "trajectory.offset_m", 0.03, "trajectory"),
     ("trajectory-non-positive-period", "trajectory.period_s", 0.0, "trajectory.period_s"),
     ("trajectory-unknown-shape", "trajectory.shape", "zigzag", "trajectory.shape"),
+    ("z-limit-zero", "controller.z_limit", 0.0, "controller.z_limit"),
+    ("z-limit-above-max", "controller.z_limit", 1e11, "controller.z_limit"),
     ("sample-time-zero", "time.sample_time_s", 0.0, "time.sample_time_s"),
     ("sample-time-negative", "time.sample_time_s", -1e-4, "time.sample_time_s"),
     ("sample-time-not-the-matrices", "time.sample_time_s", 2e-4, "time.sample_time_s"),

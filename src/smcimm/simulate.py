@@ -285,9 +285,9 @@ def controller_models(scenario: Scenario) -> ControllerModels:
     settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
     smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=matrices.F_tilde_max,
                     G_tilde_max=matrices.G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
-                    epsilon=settings.epsilon)
+                    epsilon=settings.epsilon, z_limit=settings.z_limit)
     imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
-                           transition=imm.transition, mu_floor=imm.mu_floor)
+                           transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
     return ControllerModels(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
                             mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input)
 
