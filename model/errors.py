@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
-__all__ = ["ModelInputError", "ParameterError"]
+__all__ = ["ModelInputError", "ParameterError", "read_toml"]
 
 
 class ModelInputError(ValueError):
@@ -35,3 +36,33 @@ class ModelInputError(ValueError):
 
 class ParameterError(ModelInputError):
     """The EHA parameter file (``model/eha.toml`` or ``--params FILE``) is invalid."""
+
+
+def read_toml(path: str | Path, error: type[ModelInputError]) -> tuple[bytes, dict]:
+    """The bytes and parsed content of a TOML data file.
+
+    Parameters
+    ----------
+    path : str or Path
+    error : type
+        The :class:`ModelInputError` subclass to raise (it names the kind of file).
+
+    Returns
+    -------
+    source : bytes
+    data : dict
+
+    Raises
+    ------
+    ModelInputError
+        ``error`` with key ``(file)`` if the file is unreadable or not valid UTF-8 TOML.
+    """
+    path = Path(path)
+    try:
+        source = path.read_bytes()
+    except OSError as exc:
+        raise error(path, "(file)", "a readable TOML file", exc.strerror) from None
+    try:
+        return source, tomllib.loads(source.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise error(path, "(file)", "valid TOML", str(exc)) from None

@@ -8,13 +8,12 @@ whose one-line message names the file, the key and what was expected.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-from model.errors import ParameterError
+from model.errors import ParameterError, read_toml
 
 __all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_parameters"]
 
@@ -169,14 +168,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         On any invalid content (one-line message naming file, key and expectation).
     """
     path = Path(path)
-    try:
-        source = path.read_bytes()
-    except OSError as exc:
-        raise ParameterError(path, "(file)", "a readable TOML file", exc.strerror) from None
-    try:
-        data = tomllib.loads(source.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(path, "(file)", "valid TOML", str(exc)) from None
+    source, data = read_toml(path, ParameterError)
     _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
     params = _table(path, "parameters", data["parameters"], tuple(PHYSICAL_SCHEMA), tuple(PHYSICAL_SCHEMA))

@@ -9,8 +9,8 @@ checked against the generated matrices, parameter names and the stroke against `
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -18,7 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 import model
-from model.errors import ModelInputError
+from model.errors import ModelInputError, read_toml
 from smcimm.matrices import EHAMatrices, load_matrices
 from smcimm.reference.smc import MAX_Z_LIMIT
 from smcimm.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
@@ -127,6 +127,14 @@ class Scenario:
     imm: IMMSettings
     matrices: EHAMatrices = field(repr=False, compare=False)
     parameters: model.ParameterSet = field(repr=False, compare=False)
+
+    @cached_property
+    def desired_states(self) -> np.ndarray:
+        """x_{d,k}, k = 0..N, shape (N+1, 3) [m, m/s, m/s^2]: sampled once per scenario, not per seed
+        (read-only)."""
+        desired = desired_trajectory(self.trajectory, self.time.sample_time, self.time.steps)
+        desired.setflags(write=False)
+        return desired
 
 
 class _Reader:
@@ -378,15 +386,7 @@ def load_scenario(path: str | Path = DEFAULT_SCENARIO_FILE, matrices: EHAMatrice
     ScenarioError
         If the file is unreadable, not TOML, or any key is invalid.
     """
-    path = Path(path)
-    try:
-        source = path.read_bytes()
-    except OSError as exc:
-        raise ScenarioError(path, "(file)", "a readable TOML file", exc.strerror) from None
-    try:
-        data = tomllib.loads(source.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(path, "(file)", "valid TOML", str(exc)) from None
+    source, data = read_toml(path, ScenarioError)
     return parse_scenario(data, path, matrices, parameters, source)
 
 

@@ -26,7 +26,6 @@ from smcimm.plant import coefficient_table, draw_noise, mode_sequence, plant_ste
 from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
                               smc_control, smc_imm_control)
 from smcimm.scenario import Scenario
-from smcimm.trajectory import desired_trajectory
 
 __all__ = [
     "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerModels", "Backend",
@@ -255,7 +254,7 @@ def get_backend(name: str, **options) -> Backend:
 
 def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
     """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run."""
-    desired = desired_trajectory(scenario.trajectory, scenario.time.sample_time, scenario.time.steps)
+    desired = scenario.desired_states
     process_noise, measurement_noise = draw_noise(scenario, seed)
     initial_state = scenario.plant.initial_state
     initial_estimate = scenario.imm.initial_estimate

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from model.errors import ModelInputError
+from model.errors import ModelInputError, read_toml
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
            "read_results", "DEFAULT_GRID_FILE"]
@@ -100,10 +100,7 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
     from smcimm.scenario import parse_scenario
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise GridError(path, "(file)", "a readable TOML grid file", str(exc)) from None
+    _, data = read_toml(path, GridError)
     unknown = set(data) - {"name", "base", "seeds", "variant"}
     if unknown or "base" not in data or "variant" not in data:
         raise GridError(path, ", ".join(sorted(unknown)) or "base/variant", "keys name, base, seeds, variant")
