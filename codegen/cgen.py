@@ -19,8 +19,8 @@ import casadi as ca
 from codegen import closed_loop as cl
 from codegen import controller as ctl
 
-__all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "step_functions",
-           "casadi_sources", "rollout_source", "rollout_name"]
+__all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "IN_PLACE", "step_functions",
+           "check_in_place", "casadi_sources", "rollout_source", "rollout_name"]
 
 STEP_FILE = "smcimm_step"
 ROLLOUT_FILE = "smcimm_rollout"
@@ -30,6 +30,14 @@ ROLLOUT_CHUNKS = (10000, 1000, 100, 10, 1)
 #: points keep unused ``iw``, ``w`` and ``mem`` parameters (see codegen.embedded for how the
 #: embedded translation unit includes it warning-free).
 CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "double"}
+#: Output -> input pairs that the embedded API passes as the same array (the state is updated in place,
+#: no copy). Valid only because every read of the input precedes every write of the output in the
+#: emitted code; :func:`check_in_place` proves that from the algorithm before anything is written.
+IN_PLACE = {
+    "smc_imm_step": (("xs_next", "xs"), ("Ps_next", "Ps"), ("mu_next", "mu"), ("y_hold_next", "y_hold")),
+    "smc_imm_first": (("y_hold_next", "y_hold"),),
+    "smc_step": (("y_hold_next", "y_hold"),),
+}
 
 
 def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
@@ -45,10 +53,35 @@ def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
     ]
 
 
+def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) -> None:
+    """Raise ``RuntimeError`` unless, for each ``(output, input)`` pair, the last read of the input comes
+    before the first write of the output in ``function``'s SX algorithm (the order of the emitted C).
+
+    Then calling the generated C with the output and the input on the same array is exact.
+    """
+    reads: dict[int, int] = {}
+    writes: dict[int, int] = {}
+    for k in range(function.n_instructions()):
+        op = function.instruction_id(k)
+        if op == ca.OP_INPUT:
+            reads[function.instruction_input(k)[0]] = k
+        elif op == ca.OP_OUTPUT:
+            writes.setdefault(function.instruction_output(k)[0], k)
+    for output, input_ in pairs:
+        i, o = function.index_in(input_), function.index_out(output)
+        if o in writes and reads.get(i, -1) > writes[o]:
+            raise RuntimeError(f"{function.name()}: {output} is written before the last read of {input_} "
+                               f"(instructions {writes[o]} < {reads[i]}); it cannot share its array")
+
+
 def casadi_sources(model: ctl.ControllerModel) -> dict[str, str]:
-    """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free."""
+    """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free.
+
+    Checks :data:`IN_PLACE` on every Function it emits (``RuntimeError`` if an aliasing would be wrong).
+    """
     generator = ca.CodeGenerator(f"{STEP_FILE}.c", CODEGEN_OPTIONS)
     for function in step_functions(model):
+        check_in_place(function, IN_PLACE.get(function.name(), ()))
         generator.add(function)
     with tempfile.TemporaryDirectory() as tmp:
         generator.generate(str(Path(tmp)) + "/")
@@ -195,7 +228,7 @@ def rollout_source(model: ctl.ControllerModel) -> str:
         '#pragma GCC diagnostic ignored "-Wunused-parameter"', "#endif", f'#include "{STEP_FILE}.c"',
         "#if defined(__GNUC__)", "#pragma GCC diagnostic pop", "#endif", "",
         f"#define SMCIMM_NS_SMC {ns['smc']}", f"#define SMCIMM_NS_IMM {ns['smc_imm']}",
-        f"#define SMCIMM_NS_MAX {max(ns.values())}", f"#define SMCIMM_STARTED {ns['smc_imm'] - 1}",
+        f"#define SMCIMM_NS_MAX {max(ns.values())}", f"#define SMCIMM_STARTED {cl.imm_state_slices(r)['started'].start}",
         f"#define SMCIMM_N_COEFFICIENTS {cl.N_COEFFICIENTS}", f"#define SMCIMM_N_MODES {r}",
         f"#define SMCIMM_N_PLANT_MODES {r}", f"#define SMCIMM_STEP_SZ_ARG {sizes['arg']}",
         f"#define SMCIMM_STEP_SZ_RES {sizes['res']}", f"#define SMCIMM_STEP_SZ_IW {sizes['iw']}",

@@ -33,9 +33,14 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
+__all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
            "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_first_function", "controller_outputs"]
+
+#: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
+#: scalar-level construction builds twice (e.g. both halves of a symmetric product's operands); exact,
+#: since merged nodes are the same operation on the same operands (about 5 % fewer instructions).
+FUNCTION_OPTIONS = {"cse": True}
 
 _SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1),
             ("z_limit", 1))
@@ -183,9 +188,10 @@ def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
 # --------------------------------------------------------------------------------------------------
 # the equations
 
-def smc_law(model: ControllerModel, Fh: Sequence[Sequence[Any]], Gh: Sequence[Any], y: Sequence[Any],
+def smc_law(model: ControllerModel, c_f: Sequence[Any], cg: Any, y: Sequence[Any],
             xd: Sequence[Any], xd_next: Sequence[Any], tun: dict[str, list[Any]]) -> Any:
-    """Control law (2.3)-(2.10) with model ``(Fh, Gh)``, NaN to 0, then saturation at ``u_max``."""
+    """Control law (2.3)-(2.10) for a model ``(F_hat, G_hat)`` given as ``c_f = C F_hat`` (row, 3) and
+    ``cg = C G_hat``, the only forms in which (2.5)-(2.6) use it; NaN to 0, then saturation at ``u_max``."""
     C = _const(model.C)
     c_ft = _const(model.C @ model.F_tilde_max)  # C F_tilde_max, a constant row
     c_gt = _dot(C, _const(model.G_tilde_max))
@@ -193,8 +199,7 @@ def smc_law(model: ControllerModel, Fh: Sequence[Sequence[Any]], Gh: Sequence[An
     xd, xd_next = _list(xd), _list(xd_next)
     e = [xd[i] - y[i] for i in range(3)]
     s = _dot(C, e)                                                               # (2.3)
-    cg = _dot(C, Gh)
-    u_eq = (_dot(C, xd_next) - _dot(C, _matvec(Fh, y))) / cg                     # (2.6)
+    u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg                                 # (2.6)
     psi = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
                     _mul(c_gt, u_max)), _dot(C, tun["v_max"])) + eps             # (2.10)
     k_c = psi + eps                                                              # (2.9)
@@ -225,11 +230,16 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     M = [_sym_add(Ps[i], _sym_abt([[v] for v in dx[i]], [[v] for v in dx[i]])) for i in range(r)]
     cbar, x0, P0 = [], [], []
     for j in range(r):
-        cj = _dot([Pi[i][j] for i in range(r)], mu)                              # (3.2)
+        terms = [_mul(Pi[i][j], mu[i]) for i in range(r)]
+        cj = _dot([1.0] * r, terms)                                              # (3.2)
         # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
         # zero prior probability): 0/0 there made mu, xhat and mode j's filter NaN for good. As in the
         # reference, that filter then mixes with the unconditional mu (its weight in (3.7) is 0 anyway).
-        w = [ca.if_else(cj > 0.0, Pi[i][j] * mu[i] / cj, mu[i]) for i in range(r)]
+        # Written branch-free: ``empty`` is 1 exactly when cj = 0 (then every Pi_ij mu_i is 0), giving
+        # w = mu_i / 1; otherwise w = Pi_ij mu_i / cj.
+        empty = cj <= 0.0
+        scale = 1.0 / (cj + empty)
+        w = [(terms[i] + empty * mu[i]) * scale for i in range(r)]
         delta = [_dot(w, [dx[i][a] for i in range(r)]) for a in range(3)]
         x0.append([xs[0][a] + delta[a] for a in range(3)])                      # (3.3)
         spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
@@ -239,11 +249,14 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     return cbar, x0, P0
 
 
-def _update(xp, Pp, y, R, gate):
-    """Kalman update with H = I, Joseph form; returns ``(x, P, q, det S)``.
+def _update(xp, Pp, y, R, gate, hold):
+    """Kalman update with H = I; returns ``(x, P, q, det S)``.
 
-    ``gate`` (1 or 0) multiplies ``1/det S`` and so the whole gain: with 0 the update is exactly the
-    prediction (``K = 0``: ``x = xp``, ``P = I Pp I^T + 0 = Pp``), the spec's skip branch.
+    ``P = K R``, which equals ``(I - K) Pp`` for H = I (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike
+    it, has no cancellation when ``K -> I`` (``Pp >> R``); its upper triangle is computed and mirrored.
+    ``gate`` (1 or 0) multiplies ``1/det S`` and so the whole gain, ``hold = 1 - gate``: with gate 0 the
+    update is exactly the prediction (``K = 0``: ``x = xp``, ``P = 0 R + 1 Pp = Pp``), the spec's skip
+    branch; with gate 1 it adds ``0 Pp = 0``.
     """
     S = _sym_add(Pp, R)
     a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
@@ -255,8 +268,8 @@ def _update(xp, Pp, y, R, gate):
     nu = [y[i] - xp[i] for i in range(3)]
     K = _matmul(Pp, S_inv)
     x = [xp[i] + _dot(K[i], nu) for i in range(3)]
-    A = [[(1.0 if i == k else 0.0) - K[i][k] for k in range(3)] for i in range(3)]
-    P = _sym_add(_sym_abt(_matmul(A, Pp), A), _sym_abt(_matmul(K, R), K))
+    held = [[hold * v for v in row] for row in Pp]
+    P = _sym_add(_sym_abt(K, R), held)
     return x, P, _dot(nu, _matvec(S_inv, nu)), det
 
 
@@ -264,36 +277,46 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
               all_finite: Any, tun: dict[str, list[Any]]):
     """One IMM cycle (3.1)-(3.8) with mode-matched Kalman filters; returns ``(mu, xs, Ps)`` as lists.
 
-    ``log(cbar_j Lambda_j) = log(cbar_j / sqrt(det S_j)) - (q_j + 3 log 2 pi) / 2`` (one ``log``
-    per mode), normalised by log-sum-exp.
+    Likelihoods (3.5)-(3.6) without a ``log``: ``cbar_j Lambda_j`` is proportional to
+    ``cbar_j / sqrt(det S_j) * exp(-(q_j - q_min) / 2)`` (log-sum-exp shift of the exponents by the
+    smallest innovation distance ``q_min``); the reference computes the same in the log domain.
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]
     Q, R = _sym_from_flat(tun["Q"]), _sym_from_flat(tun["R"])
     cbar, x0, P0 = _mix([mu[j] for j in range(r)], [[xs[3 * j + a] for a in range(3)] for j in range(r)],
                         [_sym_from_flat(Ps, 9 * j) for j in range(r)], Pi)
-    xs_new, Ps_new, a_log = [], [], []
+    xs_new, Ps_new, prefactor, q = [], [], [], []
+    hold = 1 - all_finite
     for j in range(r):
         F = _const(model.F[j])
         xp = [_add(v, _mul(float(model.G[j][a]), u_prev)) for a, v in enumerate(_matvec(F, x0[j]))]
         Pp = _sym_add(_sym_abt(_matmul(F, P0[j]), F), Q)                        # KF prediction
-        x, P, q, det = _update(xp, Pp, y, R, all_finite)
+        x, P, q_j, det = _update(xp, Pp, y, R, all_finite, hold)
         xs_new.append(x)
         Ps_new.append(P)
-        a = ca.log(cbar[j] / ca.sqrt(det)) - 0.5 * (q + 3.0 * math.log(2.0 * math.pi))
-        # Only where cond(S_j) exceeds float64 (max Pp > ~1e10 lambda_min(R); the reference switches to
-        # whitened eigen-coordinates there): rounding can make the cofactor det S_j <= 0, and sqrt -> NaN
-        # made every mu NaN (fmax(NaN, floor) hides the NaN, then 0/0). A mode with a non-finite
-        # log-likelihood gets likelihood 0 instead; finite values (normal operation) pass unchanged.
-        a_log.append(ca.if_else(ca.fabs(a) < ca.inf, a, -ca.inf))
-    a_max = a_log[0]
-    for a in a_log[1:]:
-        a_max = ca.fmax(a_max, a)
-    ex = [ca.exp(a - a_max) for a in a_log]
-    total = _dot([1.0] * r, ex)
-    # Markov prediction cbar when skipped, or when every likelihood underflowed (a_max = -inf).
-    use = ca.logic_and(all_finite, a_max > -ca.inf)
-    mu_pre = [ca.if_else(use, ex[j] / total, cbar[j]) for j in range(r)]        # (3.7)-(3.8)
+        # cbar_j / sqrt|S_j|: at most cbar_j / sqrt(DBL_TRUE_MIN) ~ 4.5e161, so it needs no log. It is
+        # not finite only where cond(S_j) exceeds float64 (max Pp > ~1e10 lambda_min(R); the reference
+        # switches to whitened eigen-coordinates there) and rounding makes the cofactor det S_j <= 0
+        # (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the shift below, nor
+        # does a mode with cbar_j = 0 (possible only with mu_floor = 0).
+        rho = cbar[j] / ca.sqrt(det)
+        valid = ca.logic_and(rho > 0.0, rho < ca.inf)                            # false for NaN
+        prefactor.append(ca.if_else(valid, rho, 0.0))
+        q.append(ca.if_else(valid, q_j, ca.inf))
+    # Log-sum-exp on the exponents of (3.6): Lambda_j cbar_j is proportional to
+    # prefactor_j exp(-(q_j - q_min) / 2), whose largest exponential factor is exactly 1, so neither
+    # underflow (innovations of 1e6 standard deviations) nor overflow can make every term 0 or inf.
+    # The constant (2 pi)^(-3/2) cancels in (3.7)-(3.8).
+    q_min = q[0]
+    for v in q[1:]:
+        q_min = ca.fmin(q_min, v)
+    terms = [prefactor[j] * ca.exp(-0.5 * (q[j] - q_min)) for j in range(r)]
+    terms = [ca.if_else(t < ca.inf, t, 0.0) for t in terms]                      # NaN (inf - inf) -> 0
+    total = _dot([1.0] * r, terms)
+    # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
+    use = ca.logic_and(all_finite, total > 0.0)
+    mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]     # (3.7)-(3.8)
     floored = [ca.fmax(m, tun["mu_floor"][0]) for m in mu_pre]
     total = _dot([1.0] * r, floored)
     return [m / total for m in floored], xs_new, Ps_new
@@ -304,12 +327,15 @@ def combined_estimate(mu: Sequence[Any], xs: Sequence[Sequence[Any]]) -> list[An
     return [_dot(mu, [x[a] for x in xs]) for a in range(3)]
 
 
-def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[list[Any]], list[Any]]:
-    """(4.1)-(4.2): ``F_mu = sum mu_i F_i``, ``G_mu = sum mu_i G_i`` (constants folded)."""
+def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[Any], Any]:
+    """(4.1)-(4.2) as the law uses them: ``C F_mu = sum mu_i (C F_i)``, ``C G_mu = sum mu_i (C G_i)``.
+
+    ``C F_i`` and ``C G_i`` are constants, so this costs 4 r-term sums instead of forming F_mu.
+    """
     r = model.n_modes
-    Fh = [[_dot(mu, [float(model.F[i][a][c]) for i in range(r)]) for c in range(3)] for a in range(3)]
-    Gh = [_dot(mu, [float(model.G[i][a]) for i in range(r)]) for a in range(3)]
-    return Fh, Gh
+    c_f = [_dot(mu, [float(v) for v in (model.C @ model.F[:, :, c].T)]) for c in range(3)]
+    cg = _dot(mu, [float(v) for v in model.G @ model.C])
+    return c_f, cg
 
 
 def _flat(values: Sequence[Any]) -> Any:
@@ -332,8 +358,9 @@ def smc_step_function(model: ControllerModel, name: str = "smc_step") -> ca.Func
     s = _symbols(model, ("z", "xd", "xd_next", "y_hold", "tuning"))
     tun = tuning_values(s["tuning"], model.n_modes)
     y, _ = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
-    u = smc_law(model, _const(model.F[0]), _const(model.G[0]), y, s["xd"], s["xd_next"], tun)
-    return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"])
+    u = smc_law(model, _const(model.C @ model.F[0]), float(model.C @ model.G[0]), y, s["xd"], s["xd_next"],
+                tun)
+    return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"], FUNCTION_OPTIONS)
 
 
 def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") -> ca.Function:
@@ -356,7 +383,8 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") ->
     outputs = [_flat([v for x in xs for v in x]), _flat(Ps_flat), _flat(mu), _flat(xhat), u, _flat(y),
                1 - finite]
     return ca.Function(name, list(s.values()), outputs, list(names),
-                       ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"])
+                       ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"],
+                       FUNCTION_OPTIONS)
 
 
 def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") -> ca.Function:
@@ -375,7 +403,7 @@ def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") 
     xhat = combined_estimate(mu, [[s["xs"][3 * j + a] for a in range(3)] for j in range(r)])
     u = imm_law(model, mu, y, xhat, s, tun)
     return ca.Function(name, list(s.values()), [u, _flat(y), _flat(xhat)], list(names),
-                       ["u", "y_hold_next", "xhat"])
+                       ["u", "y_hold_next", "xhat"], FUNCTION_OPTIONS)
 
 
 def imm_law(model: ControllerModel, mu: Sequence[Any], y: Sequence[Any], xhat: Sequence[Any],
@@ -383,8 +411,8 @@ def imm_law(model: ControllerModel, mu: Sequence[Any], y: Sequence[Any], xhat: S
     """SMC-IMM law (4.1)-(4.2) on ``y`` or, if ``use_estimate``, on ``xhat``; ``s`` holds xd, xd_next."""
     use_est = tun["use_estimate"][0] > 0.5
     target = [ca.if_else(use_est, xhat[a], y[a]) for a in range(3)]
-    Fh, Gh = _imm_model(model, mu)
-    return smc_law(model, Fh, Gh, target, s["xd"], s["xd_next"], tun)
+    c_f, cg = _imm_model(model, mu)
+    return smc_law(model, c_f, cg, target, s["xd"], s["xd_next"], tun)
 
 
 def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:

@@ -235,25 +235,19 @@ int smcimm_imm_init(smcimm_imm_state *s, const smcimm_tuning *t, const double x0
 }
 
 static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const double xd[3],
-                                 const double xd_next[3], smcimm_output *out, double y[3]) {
+                                 const double xd_next[3], smcimm_output *out) {
     casadi_int iw[SMCIMM_SZ_IW];
     casadi_real w[SMCIMM_SZ_W];
     const casadi_real *arg[smc_imm_step_SZ_ARG];
     casadi_real *res[smc_imm_step_SZ_RES];
-    double mu[SMCIMM_N_MODES], x[SMCIMM_N_MODES][3], P[SMCIMM_N_MODES][3][3], skipped;
-    int i, a, b;
+    double skipped;
+    /* The IMM state is updated in place: the generator proved (codegen.cgen.check_in_place) that the
+     * step reads all of mu, x, P and y_hold before it writes any of their new values. */
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
     arg[5] = &s->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = s->y_hold; arg[8] = s->tuning;
-    res[0] = &x[0][0]; res[1] = &P[0][0][0]; res[2] = mu; res[3] = out->xhat; res[4] = &out->u;
-    res[5] = y; res[6] = &skipped;
+    res[0] = &s->x[0][0]; res[1] = &s->P[0][0][0]; res[2] = s->mu; res[3] = out->xhat; res[4] = &out->u;
+    res[5] = s->y_hold; res[6] = &skipped;
     if (smc_imm_step(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) {
-        s->mu[i] = mu[i];
-        for (a = 0; a < 3; ++a) {
-            s->x[i][a] = x[i][a];
-            for (b = 0; b < 3; ++b) s->P[i][a][b] = P[i][a][b];
-        }
-    }
     out->measurement_skipped = skipped > 0.5;
     return SMCIMM_OK;
 }
@@ -264,20 +258,18 @@ int smcimm_imm_step(smcimm_imm_state *s, const double z[3], const double xd[3], 
     casadi_real w[SMCIMM_SZ_W];
     const casadi_real *arg[smc_imm_first_SZ_ARG];
     casadi_real *res[smc_imm_first_SZ_RES];
-    double y[3];
     int i;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
     if (s->started) {
-        if (smcimm_imm_cycle_step(s, z, xd, xd_next, out, y) != SMCIMM_OK) return SMCIMM_ESTEP;
+        if (smcimm_imm_cycle_step(s, z, xd, xd_next, out) != SMCIMM_OK) return SMCIMM_ESTEP;
     } else {
         arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
         arg[5] = s->y_hold; arg[6] = s->tuning;
-        res[0] = &out->u; res[1] = y; res[2] = out->xhat;
+        res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;   /* y_hold in place, as above */
         if (smc_imm_first(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
         out->measurement_skipped = 0;
         s->started = 1;
     }
-    for (i = 0; i < 3; ++i) s->y_hold[i] = y[i];
     for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
     s->u_prev = out->u;
     return SMCIMM_OK;

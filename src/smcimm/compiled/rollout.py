@@ -116,13 +116,11 @@ def default_model() -> ControllerModel:
 def _initial_state(controller: str, x0: np.ndarray, imm: ImmInit, r: int) -> np.ndarray:
     x0_est = np.asarray(imm.x0_est, float).reshape(3)
     if controller == "smc":
-        return np.concatenate([x0, x0_est])
+        return cl.initial_state(controller, x0, x0_est)
     mu0 = np.eye(r)[0] if imm.mu0 is None else np.asarray(imm.mu0, float).reshape(r)
     if (mu0 < 0).any() or not np.isclose(mu0.sum(), 1.0, rtol=0, atol=1e-9):
         raise ValueError("mu0 must be >= 0 and sum to 1")
-    P0 = np.asarray(imm.P0, float).reshape(3, 3)
-    return np.concatenate([x0, mu0 / mu0.sum(), np.tile(x0_est, r), np.tile(P0.reshape(-1), r), [0.0],
-                           x0_est, [0.0]])
+    return cl.initial_state(controller, x0, x0_est, mu0 / mu0.sum(), imm.P0)
 
 
 def _arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]:

@@ -15,7 +15,10 @@ Modelling / numerical choices
 * ``mu_floor``: after the update every probability is raised to at least ``mu_floor`` and the vector
   renormalised. Without it a mode that has been absent for long underflows to exactly 0 and, with
   a sparse transition matrix, can never come back (``log 0 = -inf`` in (3.7)).
-* Covariances: Joseph-form update (PSD by construction) followed by ``(P + P^T)/2``.
+* Covariance update ``P = K R`` followed by ``(P + P^T)/2``. For H = I this is ``(I - K) Pp``
+  (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and ``(Pp^-1 + R^-1)^-1``; unlike ``(I - K) Pp`` it has no
+  cancellation when ``K -> I`` (``Pp >> R``), and it costs half the Joseph form's flops in the
+  generated C (README, open choices).
 * A measurement with any non-finite component, or any component with ``|z_i| > z_limit`` (the
   measurement validity bound, default 1e6, see :mod:`smcimm.reference.smc`), is skipped entirely:
   prediction only, the mode probabilities follow the Markov chain prediction ``cbar = Pi^T mu``
@@ -131,7 +134,6 @@ class IMMConfig:
     mu_floor: float = 1e-6
     z_limit: float = DEFAULT_Z_LIMIT
     _F_T: np.ndarray = field(init=False, repr=False)   # F_j^T stack, for F P F^T
-    _eye: np.ndarray = field(init=False, repr=False)   # I (3, 3), for the Joseph form
     _transition_T: np.ndarray = field(init=False, repr=False)   # Pi^T, rows = TO mode j
     _dense: bool = field(init=False, repr=False)        # all p_ij > 0, so cbar > 0 always
     _R_white: _Whitening = field(init=False, repr=False)   # for the degenerate-regime update
@@ -159,12 +161,11 @@ class IMMConfig:
         values["mu_floor"] = floor
         values["z_limit"] = z_limit_value(self.z_limit)
         F_T = np.ascontiguousarray(values["F"].transpose(0, 2, 1))
-        eye = np.eye(3)
         Pi_T = np.ascontiguousarray(values["transition"].T)
-        for array in (F_T, eye, Pi_T):
+        for array in (F_T, Pi_T):
             array.setflags(write=False)
         smallest_noise = min(np.linalg.eigvalsh(values[name]).min() for name in ("R", "Q"))
-        values.update(_F_T=F_T, _eye=eye, _transition_T=Pi_T,
+        values.update(_F_T=F_T, _transition_T=Pi_T,
                       _dense=bool(np.all(values["transition"] > 0.0)),
                       _R_white=_whitening(values["R"], values["Q"]),
                       _Q_white=_whitening(values["Q"], values["Q"]),
@@ -267,7 +268,7 @@ def _matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _update(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
     """Mode-matched KF update with H = I and the log-likelihood (3.5)-(3.6), batched over j.
 
-    Returns the updated estimates (r, 3), Joseph-form covariances (r, 3, 3) and logL (r,).
+    Returns the updated estimates (r, 3), covariances ``K R`` (r, 3, 3) and logL (r,).
     """
     nu = z - xp                                          # innovation
     S = Pp + config.R                                    # innovation covariance (H = I), SPD
@@ -279,8 +280,7 @@ def _update(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
     K_T = X[:, :, :3]
     K = K_T.transpose(0, 2, 1)
     x = xp + _matvec(K, nu)
-    A = config._eye - K
-    P = A @ Pp @ A.transpose(0, 2, 1) + K @ config.R @ K_T          # Joseph form
+    P = K @ config.R                                               # = (I - K) Pp for H = I
     # log det S from a (batched) LU factorisation, measured cheaper here than a Cholesky factor
     # plus three reductions; never det() itself. The sign is +1: below the dynamic-range limit
     # (checked by the caller) rounding cannot move an eigenvalue of S = Pp + R below zero.
@@ -306,8 +306,8 @@ def _update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMC
     """The same update as :func:`_update`, evaluated in R-whitened eigen-coordinates.
 
     With ``R = L L^T`` and ``L^-1 Pp L^-T = V diag(lam) V^T``: ``S = B diag(1 + lam) B^T``,
-    ``K = B diag(g) B^-1`` with ``g = lam / (1 + lam)``, and the Joseph form becomes
-    ``B diag((1 - g)^2 lam + g^2) B^T``. Every factor is bounded (``0 <= g < 1``), so this stays
+    ``K = B diag(g) B^-1`` with ``g = lam / (1 + lam)``, and ``K R = B diag(g) B^T`` (``R = N``,
+    ``B^-1 N = B^T``). Every factor is bounded (``0 <= g < 1``), so this stays
     finite and positive definite whatever the dynamic range of Pp. Used only in the degenerate
     regime (module notes); in normal operation it agrees with :func:`_update` to rounding.
     """
@@ -316,7 +316,7 @@ def _update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMC
     c = _matvec(V.transpose(0, 2, 1), (z - xp) @ white.L_inv.T)   # c = V^T L^-1 nu
     g = lam / (1.0 + lam)                                    # eigenvalues of the whitened gain
     x = xp + _matvec(B, g * c)                               # xp + K nu
-    P = (B * ((1.0 - g) ** 2 * lam + g ** 2)[:, None, :]) @ B.transpose(0, 2, 1)   # Joseph form
+    P = (B * g[:, None, :]) @ B.transpose(0, 2, 1)          # K R
     log_det = white.log_det + np.log1p(lam).sum(axis=1)      # log det S = log det R + sum log(1+lam)
     log_lik = -0.5 * ((c * c / (1.0 + lam)).sum(axis=1) + log_det + _LOG_2PI_3)   # (3.5)-(3.6)
     return x, P, log_lik
