@@ -7,6 +7,7 @@ a path must never change content while a process may have it loaded).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -16,10 +17,16 @@ from pathlib import Path
 from typing import Sequence
 
 __all__ = ["CompileError", "CompilerNotFoundError", "CompileSettings", "find_compiler", "compile_c",
-           "STRICT_FLAGS"]
+           "STRICT_FLAGS", "HOST_FLAGS"]
 
 #: The embedded-code warning contract of issue 4.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
+#: Extra flags for code that only ever runs on the machine that builds it (the simulation library in
+#: build/ and the benchmark's plain C loop): the build machine's instruction set with generic
+#: scheduling. The results are bit-identical to a portable build (tested): the sources are compiled
+#: with -std=c99, which turns floating-point contraction (FMA) off, and -O2 never reassociates.
+#: What it buys on x86-64 with AVX is the three-operand encoding (fewer register copies).
+HOST_FLAGS = ("-march=native", "-mtune=generic")
 
 
 class CompileError(RuntimeError):
@@ -50,6 +57,20 @@ class CompileSettings:
     optimisation: str = "-O2"
     extra_flags: tuple[str, ...] = ()
     timeout: float = 300.0
+
+    @classmethod
+    def host(cls, **changes) -> "CompileSettings":
+        """Settings with :data:`HOST_FLAGS` (the default of the simulation library's build)."""
+        return cls(extra_flags=HOST_FLAGS, **changes)
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        """Optimisation and extra flags: what, besides the sources, decides the compiled code."""
+        return (self.optimisation, *self.extra_flags)
+
+    def portable(self) -> "CompileSettings":
+        """The same settings without :data:`HOST_FLAGS`."""
+        return dataclasses.replace(self, extra_flags=tuple(f for f in self.extra_flags if f not in HOST_FLAGS))
 
 
 def find_compiler(settings: CompileSettings = CompileSettings()) -> str:

@@ -34,7 +34,8 @@ CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "dou
 #: no copy). Valid only because every read of the input precedes every write of the output in the
 #: emitted code; :func:`check_in_place` proves that from the algorithm before anything is written.
 IN_PLACE = {
-    "smc_imm_step": (("xs_next", "xs"), ("Ps_next", "Ps"), ("mu_next", "mu"), ("y_hold_next", "y_hold")),
+    "smc_imm_step_by_mode": (*((f"{v}{j}_next", f"{v}s") for j in range(16) for v in ("x", "P")),
+                             ("mu_next", "mu"), ("y_hold_next", "y_hold")),
     "smc_imm_first": (("y_hold_next", "y_hold"),),
     "smc_step": (("y_hold_next", "y_hold"),),
 }
@@ -46,6 +47,7 @@ def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
         ctl.smc_step_function(model),
         ctl.smc_imm_first_function(model),
         ctl.smc_imm_step_function(model),
+        ctl.smc_imm_step_by_mode_function(model),
         cl.plant_step_function(),
         cl.closed_loop_step_function(model, "smc"),
         cl.closed_loop_first_function(model),
@@ -68,6 +70,8 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
         elif op == ca.OP_OUTPUT:
             writes.setdefault(function.instruction_output(k)[0], k)
     for output, input_ in pairs:
+        if output not in function.name_out():
+            continue                                     # e.g. x5_next of a 3-mode step
         i, o = function.index_in(input_), function.index_out(output)
         if o in writes and reads.get(i, -1) > writes[o]:
             raise RuntimeError(f"{function.name()}: {output} is written before the last read of {input_} "

@@ -35,7 +35,7 @@ import numpy as np
 
 __all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
            "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
-           "smc_imm_first_function", "controller_outputs"]
+           "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
 #: scalar-level construction builds twice (e.g. both halves of a symmetric product's operands); exact,
@@ -384,6 +384,27 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") ->
                1 - finite]
     return ca.Function(name, list(s.values()), outputs, list(names),
                        ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"],
+                       FUNCTION_OPTIONS)
+
+
+def smc_imm_step_by_mode_function(model: ControllerModel, name: str = "smc_imm_step_by_mode") -> ca.Function:
+    """:func:`smc_imm_step_function` with each mode's filter as its own outputs (the embedded API's step).
+
+    ``(same inputs) -> (x0_next, P0_next, ..., x{r-1}_next, P{r-1}_next, mu_next, xhat, u, y_hold_next,
+    measurement_skipped)``. The same graph, so the same arithmetic (bit-identical outputs, tested); only
+    the order differs: CasADi emits the code depth-first by output, and with a mode's estimate and
+    covariance adjacent each filter is finished (its gain consumed) before the next one starts, which
+    keeps fewer values alive (measured 4 % fewer instructions, callgrind, gcc -O2).
+    """
+    step = smc_imm_step_function(model)
+    inputs = step.sx_in()
+    named = dict(zip(step.name_out(), step.call(inputs)))
+    outputs, names = [], []
+    for j in range(model.n_modes):
+        outputs += [named["xs_next"][3 * j:3 * j + 3], named["Ps_next"][9 * j:9 * j + 9]]
+        names += [f"x{j}_next", f"P{j}_next"]
+    rest = ["mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"]
+    return ca.Function(name, inputs, outputs + [named[n] for n in rest], step.name_in(), names + rest,
                        FUNCTION_OPTIONS)
 
 

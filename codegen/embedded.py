@@ -112,8 +112,8 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 #define SMCIMM_Z_LIMIT_INDEX {z_limit_index} /* position of z_limit in the packed tuning vector */
 #define SMCIMM_MAX_Z_LIMIT {max_z_limit}
 
-#define SMCIMM_SZ_IW (smc_imm_step_SZ_IW + 1)
-#define SMCIMM_SZ_W (smc_imm_step_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
+#define SMCIMM_SZ_IW (smc_imm_step_by_mode_SZ_IW + 1)
+#define SMCIMM_SZ_W (smc_imm_step_by_mode_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
 """
 
 _SOURCE_BODY = r"""
@@ -238,16 +238,22 @@ static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const d
                                  const double xd_next[3], smcimm_output *out) {
     casadi_int iw[SMCIMM_SZ_IW];
     casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_imm_step_SZ_ARG];
-    casadi_real *res[smc_imm_step_SZ_RES];
+    const casadi_real *arg[smc_imm_step_by_mode_SZ_ARG];
+    casadi_real *res[smc_imm_step_by_mode_SZ_RES];
     double skipped;
+    int i;
     /* The IMM state is updated in place: the generator proved (codegen.cgen.check_in_place) that the
      * step reads all of mu, x, P and y_hold before it writes any of their new values. */
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
     arg[5] = &s->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = s->y_hold; arg[8] = s->tuning;
-    res[0] = &s->x[0][0]; res[1] = &s->P[0][0][0]; res[2] = s->mu; res[3] = out->xhat; res[4] = &out->u;
-    res[5] = s->y_hold; res[6] = &skipped;
-    if (smc_imm_step(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) {
+        res[2 * i] = s->x[i];
+        res[2 * i + 1] = &s->P[i][0][0];
+    }
+    res[2 * SMCIMM_N_MODES] = s->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
+    res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = s->y_hold;
+    res[2 * SMCIMM_N_MODES + 4] = &skipped;
+    if (smc_imm_step_by_mode(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
     out->measurement_skipped = skipped > 0.5;
     return SMCIMM_OK;
 }

@@ -188,8 +188,9 @@ def _build_dir_with(tmp_path: Path, *libraries: tuple[Path, str]) -> Path:
 
 @pytest.fixture
 def no_compiler(tmp_path) -> CompileSettings:
-    """Settings whose compiler does not exist: a test passing them proves nothing was compiled."""
-    return CompileSettings(compiler=str(tmp_path / "no-such-cc"))
+    """Settings whose compiler does not exist (default flags, so the default library name): a test
+    passing them proves nothing was compiled."""
+    return CompileSettings.host(compiler=str(tmp_path / "no-such-cc"))
 
 
 @pytest.fixture
@@ -206,7 +207,7 @@ def copying_compiler(tmp_path, built):
         grep -o -m1 'Inputs sha256:[0-9a-f]*' "$src" >> "{log}"
         cp "{built}" "$out"
         """)
-    return CompileSettings(compiler=str(cc)), log
+    return CompileSettings.host(compiler=str(cc)), log
 
 
 def _short_rollout(model, library_file: Path) -> dict[str, np.ndarray]:
@@ -443,7 +444,7 @@ def test_failed_or_killed_compile_leaves_no_library(death, gen_current, tmp_path
     cc = _script(tmp_path / "broken-cc", _HALF_WRITTEN + death + "\n")
     directory = tmp_path / "build"
     with pytest.raises(CompileError):
-        build_library(gen_current, directory, settings=CompileSettings(compiler=str(cc)))
+        build_library(gen_current, directory, settings=CompileSettings.host(compiler=str(cc)))
     assert list(directory.iterdir()) == []                           # nothing at the final path, no temp left
 
 
@@ -453,7 +454,7 @@ def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recover
     directory = tmp_path / "build"
     code = ("import sys; from codegen.ccompile import CompileSettings; "
             "from smcimm.compiled.library import build_library; "
-            "build_library(sys.argv[1], sys.argv[2], settings=CompileSettings(compiler=sys.argv[3]))")
+            "build_library(sys.argv[1], sys.argv[2], settings=CompileSettings.host(compiler=sys.argv[3]))")
     result = subprocess.run([sys.executable, "-c", code, str(gen_current), str(directory), str(cc)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == -signal.SIGKILL, result.stderr

@@ -52,6 +52,19 @@ def test_compiled_smc_imm_step_matches_reference(cmodel, library):
     assert saturated >= 200                                    # the category really saturates
 
 
+def test_by_mode_step_is_bitwise_the_step(cmodel, library):
+    """The embedded API's step (filter outputs per mode, other emission order) computes exactly the
+    same numbers as ``smc_imm_step``: same graph, same operations on the same operands."""
+    cases = random_cases(100, cmodel, seed=27)                 # 500 cases, non-finite ones included
+    whole = _compiled(library, "smc_imm_step", cases, IMM_INPUTS)
+    by_mode = _compiled(library, "smc_imm_step_by_mode", cases, IMM_INPUTS)
+    r = cmodel.n_modes
+    joined = {"xs_next": np.hstack([by_mode[f"x{j}_next"] for j in range(r)]),
+              "Ps_next": np.hstack([by_mode[f"P{j}_next"] for j in range(r)])}
+    for name, value in whole.items():
+        assert np.array_equal(joined.get(name, by_mode.get(name)), value, equal_nan=True), name
+
+
 def test_compiled_smc_step_matches_reference(cmodel, library):
     cases = random_cases(250, cmodel, seed=22)
     got = _compiled(library, "smc_step", cases, SMC_INPUTS)

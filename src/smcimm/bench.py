@@ -10,14 +10,20 @@ closed-loop step of
   packing and the outputs returned to numpy included);
 * ``plain_c``: a C driver, compiled here, calling the generated closed-loop steps in a loop;
 
-and, with valgrind, the instruction count (callgrind) of one SMC-IMM and one SMC controller step of the
-embedded API (a driver calling the step once more vs not, after warm-up steps; binding at load time).
+the library and the plain C loop with the same compiler settings (default: -O2 and
+``codegen.ccompile.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
+more portably (``plain_c_portable``, -O2 only) to show what the host flags buy; and, with valgrind, the
+instruction count (callgrind) of one SMC-IMM and one SMC controller step of the embedded API (a driver
+calling the step once more vs not, after warm-up steps; binding at load time) at gcc -O2 for baseline
+x86-64 (the target of issue 4) and, on x86-64, for x86-64-v3 (AVX2: the same arithmetic in
+three-operand form, bit-identical results).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import platform
 import re
 import shutil
 import subprocess
@@ -180,7 +186,7 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
     if shutil.which("valgrind") is None:
         return None
     (work / "count.c").write_text(_COUNT_DRIVER)
-    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / "count",
+    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / f"count{len(settings.flags)}",
                     flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
     return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
             for key, arg in (("smc_imm", "imm"), ("smc", "smc"))}
@@ -201,7 +207,7 @@ def _sources(work: Path) -> Path:
 
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
-              settings: CompileSettings = CompileSettings()) -> dict:
+              settings: CompileSettings = CompileSettings.host()) -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -215,12 +221,15 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         Best of ``repeats`` runs is reported.
     seed : int
     settings : CompileSettings
+        Of the library and the plain C loop (default: -O2 with the host flags). The instruction counts
+        always use -O2 without them (and with ``-march=x86-64-v3``).
 
     Returns
     -------
     dict
-        The content of ``bench.json`` plus ``"table"`` (printable, with the ratios) and ``"check"``
-        (max |u| difference between the compiled rollout and the plain C loop).
+        The content of ``bench.json`` plus ``"table"`` (printable, with the ratios), ``"check"``
+        (max |u| difference between the compiled rollout and the plain C loop) and ``"check_portable"``
+        (the same between the plain C loops with and without the host flags).
     """
     from smcimm.compiled import CompiledBackend
     from smcimm.simulate import ReferenceBackend
@@ -237,14 +246,27 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
         sources = _sources(Path(tmp))
         per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
-        counts = _instruction_counts(sources, Path(tmp), settings)
-    result = {"per_step_seconds": per_step, "instructions_per_step": counts or {"smc_imm": None, "smc": None},
-              "steps": steps}
+        portable = plain
+        if settings.portable() != settings:
+            per_step["plain_c_portable"], portable = _plain_c_seconds(inputs, models, sources, Path(tmp),
+                                                                      repeats, settings.portable())
+        baseline = CompileSettings(compiler=settings.compiler)
+        counts = _instruction_counts(sources, Path(tmp), baseline)
+        counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
+            baseline, extra_flags=("-march=x86-64-v3",))) if platform.machine() == "x86_64" else None)
+    empty = {"smc_imm": None, "smc": None}
+    result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
+              "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
+              "compile_flags": {"library_and_plain_c": list(settings.flags),
+                                "plain_c_portable": list(settings.portable().flags),
+                                "instructions": list(baseline.flags)}}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
-    return {**result, "check": check, "table": format_table(result, reference_steps, vm_steps)}
+    check_portable = float(np.max(np.abs(portable - plain)))
+    return {**result, "check": check, "check_portable": check_portable,
+            "table": format_table(result, reference_steps, vm_steps)}
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
@@ -252,6 +274,8 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     t = result["per_step_seconds"]
     rows = [("reference (numpy)", "reference", reference_steps), ("CasADi VM", "casadi_vm", vm_steps),
             ("compiled rollout", "compiled_rollout", result["steps"]), ("plain C loop", "plain_c", result["steps"])]
+    if "plain_c_portable" in t:
+        rows.append(("plain C, portable", "plain_c_portable", result["steps"]))
     lines = [f"closed-loop step (plant + SMC-IMM), time per step; compiled/plain C over N = {result['steps']}",
              f"{'backend':<20}{'steps':>8}{'us/step':>12}{'reference/x':>14}{'x/plain C':>12}"]
     for label, key, n in rows:
@@ -261,10 +285,18 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     counts = result["instructions_per_step"]
     lines.append(f"target: compiled >= 500x reference: {speedup:.0f}x ({'met' if speedup >= 500 else 'MISSED'})")
     lines.append(f"target: compiled <= 1.5x plain C: {overhead:.2f}x ({'met' if overhead <= 1.5 else 'MISSED'})")
+    flags = result.get("compile_flags", {})
+    if flags:
+        lines.append(f"library and plain C loop: {' '.join(flags['library_and_plain_c'])}; portable: "
+                     f"{' '.join(flags['plain_c_portable'])}")
     if counts.get("smc_imm") is not None:
         ok = "met" if counts["smc_imm"] <= 2000 else "MISSED"
-        lines.append(f"instructions per controller step (callgrind, gcc -O2, embedded API): "
+        lines.append(f"instructions per controller step (callgrind, gcc -O2, baseline x86-64, embedded API): "
                      f"SMC-IMM {counts['smc_imm']:,} (target <= 2,000: {ok}), SMC {counts['smc']:,}")
+        v3 = result.get("instructions_per_step_x86_64_v3", {})
+        if v3.get("smc_imm") is not None:
+            lines.append(f"  the same at -O2 -march=x86-64-v3 (AVX2, same arithmetic): SMC-IMM {v3['smc_imm']:,}, "
+                         f"SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
     return "\n".join(lines)

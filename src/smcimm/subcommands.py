@@ -54,6 +54,8 @@ def bench(args: argparse.Namespace) -> int:
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
     print(result["table"])
+    print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
+          f"{result['check_portable']:.3g}")
     print(f"wrote {args.out / 'bench.json'}")
     return 0
 

@@ -41,7 +41,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from codegen.ccompile import CompileSettings, compile_c
+from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 
 __all__ = ["BUILD_DIR", "GENERATED_DIR", "LIBRARY_SOURCES", "LibraryError", "LibraryRefusedError",
            "LibraryPolicy", "current_source_hash", "generated_hashes", "library_hashes", "library_files",
@@ -75,7 +75,8 @@ class LibraryPolicy:
         Compile the library when the one of the current sources is missing (default). ``False``
         (``--no-build``): never invoke the compiler; raise :class:`LibraryRefusedError` instead.
     settings : CompileSettings
-        Compiler settings of a build.
+        Compiler settings of a build (default: -O2 with ``codegen.ccompile.HOST_FLAGS``, i.e. for this
+        machine's CPU; bit-identical results to a portable build).
     build_dir : Path or None
         Library directory (default :data:`BUILD_DIR`, read at call time).
     generated_dir : Path or None
@@ -83,7 +84,7 @@ class LibraryPolicy:
     """
 
     build: bool = True
-    settings: CompileSettings = field(default_factory=CompileSettings)
+    settings: CompileSettings = field(default_factory=CompileSettings.host)
     build_dir: Path | None = None
     generated_dir: Path | None = None
 
@@ -156,14 +157,17 @@ def library_files(generated_dir: str | Path | None = None) -> dict[str, bytes]:
     return files
 
 
-def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None) -> Path:
-    """Where the library of ``files`` lives: ``build/libsmcimm_<source hash>_<content digest>.so``."""
+def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None,
+                 flags: tuple[str, ...] = CompileSettings.host().flags) -> Path:
+    """Where the library of ``files`` lives: ``build/libsmcimm_<source hash>_<digest>.so``, the digest
+    being of the sources and the compiler ``flags`` (default those of :class:`LibraryPolicy`)."""
     match = _HASH.search(files["smcimm_step.c"])
     if match is None:
         raise LibraryError("smcimm_step.c has no source-hash banner; regenerate with `python -m codegen`")
     digest = hashlib.sha256()
     for name in sorted(files):
         digest.update(name.encode() + b"\0" + files[name])
+    digest.update(b"\0".join(flag.encode() for flag in flags))
     source = match.group(1).decode()[len("sha256:"):]
     build_dir = Path(build_dir) if build_dir is not None else BUILD_DIR
     return build_dir / f"libsmcimm_{source[:16]}_{digest.hexdigest()[:16]}.so"
@@ -171,7 +175,7 @@ def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None
 
 def build_library(generated_dir: str | Path | None = None, build_dir: str | Path | None = None, *,
                   files: Mapping[str, bytes] | None = None,
-                  settings: CompileSettings = CompileSettings()) -> Path:
+                  settings: CompileSettings = CompileSettings.host()) -> Path:
     """Compile the shared library (once: an existing library of the same content is reused).
 
     Parameters
@@ -204,7 +208,7 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
 
         return library_for_model(default_model(), build_dir, settings=settings)
     files = files if files is not None else library_files(generated_dir)
-    path = library_path(files, build_dir)
+    path = library_path(files, build_dir, settings.flags)
     if path.is_file():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -213,9 +217,18 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
             (Path(tmp) / name).write_bytes(files[name])
         # smcimm_rollout.c includes smcimm_step.c: one translation unit. -fno-semantic-interposition
         # lets gcc inline CasADi's exported helpers (fmin, fmax, ...) despite -fPIC.
-        compile_c([Path(tmp) / "smcimm_rollout.c"], path, shared=True,
-                  flags=["-std=c99", "-fno-semantic-interposition"], include_dirs=[Path(tmp)],
-                  settings=settings)
+        sources, flags = [Path(tmp) / "smcimm_rollout.c"], ["-std=c99", "-fno-semantic-interposition"]
+        try:
+            compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)], settings=settings)
+        except CompilerNotFoundError:
+            raise
+        except CompileError:
+            if settings.portable() == settings:
+                raise
+            # A compiler that rejects the host flags (HOST_FLAGS): the portable build computes the
+            # same numbers. It keeps the file name of the requested settings.
+            compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)],
+                      settings=settings.portable())
     return path
 
 
@@ -346,7 +359,7 @@ def library_for_model(model, build_dir: str | Path | None = None, *, sample_time
     if settings is not None:
         policy = dataclasses.replace(policy, settings=settings)
     files = library_sources(model, policy, sample_time=sample_time)
-    path = library_path(files, policy.library_dir)
+    path = library_path(files, policy.library_dir, policy.settings.flags)
     if path.is_file():
         return path
     if not policy.build:
