@@ -35,8 +35,9 @@ import numpy as np
 from codegen import controller as ctl
 
 __all__ = [
-    "CONTROLLERS", "N_COEFFICIENTS", "UPPER", "state_size", "imm_state_slices", "initial_state", "output_names", "output_rows", "plant_step_function",
-    "closed_loop_step_function", "closed_loop_first_function", "vm_rollout_function",
+    "CONTROLLERS", "N_COEFFICIENTS", "UPPER", "state_size", "imm_state_slices", "initial_state", "output_names",
+    "output_rows", "plant_step_function", "closed_loop_step_function", "closed_loop_first_function",
+    "vm_rollout_function",
 ]
 
 CONTROLLERS = ("smc", "smc_imm")
@@ -72,6 +73,8 @@ def initial_state(controller: str, x0: Any, x0_est: Any, mu0: Any = None, P0: An
     x0, x0_est = np.asarray(x0, float).reshape(3), np.asarray(x0_est, float).reshape(3)
     if controller == "smc":
         return np.concatenate([x0, x0_est])
+    if mu0 is None or P0 is None:
+        raise ValueError("initial_state: SMC-IMM needs mu0 and P0")
     mu0 = np.asarray(mu0, float).ravel()
     P0 = np.asarray(P0, float).reshape(3, 3)
     layout = imm_state_slices(len(mu0))

@@ -26,20 +26,24 @@ saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
 
+from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, elements as _list,
+                                 is_const as _is_const, matmul as _matmul, matvec as _matvec, mul as _mul,
+                                 sym_abt as _sym_abt, sym_add as _sym_add, sym_from_flat as _sym_from_flat)
+
 __all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
            "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
-#: scalar-level construction builds twice (e.g. both halves of a symmetric product's operands); exact,
-#: since merged nodes are the same operation on the same operands (about 5 % fewer instructions).
+#: scalar-level construction builds twice (e.g. the mirrored entries of S^-1); exact, since merged nodes
+#: are the same operation on the same operands. About 5 % fewer SX instructions for the CasADi VM; the
+#: compiled code is unchanged (gcc -O2 finds the same redundancy).
 FUNCTION_OPTIONS = {"cse": True}
 
 _SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1),
@@ -112,72 +116,6 @@ class ControllerModel:
                 raise ValueError(f"C G is zero in mode {name!r}: the SMC law (2.5) is undefined")
         if (self.F_tilde_max < 0).any() or (self.G_tilde_max < 0).any():
             raise ValueError("F_tilde_max and G_tilde_max must be elementwise non-negative")
-
-
-# --------------------------------------------------------------------------------------------------
-# scalar-level helpers: lists of SX elements or Python floats; exact zeros and ones are folded.
-
-def _is_const(v: Any, value: float | None = None) -> bool:
-    return isinstance(v, (int, float, np.floating)) and (value is None or float(v) == value)
-
-
-def _mul(a: Any, b: Any) -> Any:
-    if _is_const(a, 0.0) or _is_const(b, 0.0):
-        return 0.0
-    return b if _is_const(a, 1.0) else a if _is_const(b, 1.0) else a * b
-
-
-def _add(a: Any, b: Any) -> Any:
-    return b if _is_const(a, 0.0) else a if _is_const(b, 0.0) else a + b
-
-
-def _dot(a: Sequence[Any], b: Sequence[Any]) -> Any:
-    """Left-to-right sum of products (the order numpy uses for length-3 vectors)."""
-    total: Any = 0.0
-    for x, y in zip(a, b):
-        total = _add(total, _mul(x, y))
-    return total
-
-
-def _matvec(M: Sequence[Sequence[Any]], v: Sequence[Any]) -> list[Any]:
-    return [_dot(row, v) for row in M]
-
-
-def _matmul(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
-    return [[_dot(A[a], [B[k][c] for k in range(3)]) for c in range(3)] for a in range(3)]
-
-
-def _sym_abt(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
-    """``A B^T`` for a product known to be symmetric: upper triangle computed, lower mirrored."""
-    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
-    for a in range(3):
-        for c in range(a, 3):
-            out[a][c] = out[c][a] = _dot(A[a], B[c])
-    return out
-
-
-def _sym_add(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
-    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
-    for a in range(3):
-        for c in range(a, 3):
-            out[a][c] = out[c][a] = _add(A[a][c], B[a][c])
-    return out
-
-
-def _sym_from_flat(v: Any, offset: int = 0) -> list[list[Any]]:
-    """Symmetric 3x3 view of a row-major flat vector: the upper triangle is read."""
-    return [[v[offset + 3 * min(a, c) + max(a, c)] for c in range(3)] for a in range(3)]
-
-
-def _list(v: Any) -> list[Any]:
-    """Elements of an SX column (or a Python sequence) as a list."""
-    if isinstance(v, ca.SX):
-        return [v[i] for i in range(v.numel())]
-    return list(v)
-
-
-def _const(M: np.ndarray) -> list:
-    return [_const(m) for m in M] if M.ndim > 1 else [float(x) for x in M]
 
 
 def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
@@ -332,7 +270,6 @@ def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[Any], An
 
     ``C F_i`` and ``C G_i`` are constants, so this costs 4 r-term sums instead of forming F_mu.
     """
-    r = model.n_modes
     c_f = [_dot(mu, [float(v) for v in (model.C @ model.F[:, :, c].T)]) for c in range(3)]
     cg = _dot(mu, [float(v) for v in model.G @ model.C])
     return c_f, cg

@@ -746,8 +746,8 @@ def test_property_compiled_step_matches_reference_well_conditioned(steps, case):
     (:func:`_well_conditioned`) over the wide state domain of :func:`step_inputs` ("well"), with
     |u| <= u_max on both. Normwise relative (mu: relative to
     max mu >= 1/3, i.e. about absolute); u relative to :func:`law_scale`, the size of the law's terms.
-    Measured worst over 1,145 well-conditioned examples of this strategy: 1.4e-13 (mu), 1.1e-13
-    (estimates), 3e-15 (u). The standard SMC step is
+    Measured worst over 16,507 well-conditioned examples of this strategy (covariance update K R in both
+    backends): 6.5e-13 (mu), 4.7e-14 (estimates), 3.4e-14 (covariances), 2.8e-14 (u). The standard SMC step is
     compared on the same inputs (its law needs no conditioning assumption)."""
     cmodel = cmodel_for_strategies
     got, expected = compiled_imm(steps, case), reference_imm(case, cmodel)
@@ -773,11 +773,13 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     LU, so the gains K = Pp S^-1 differ by forward errors ~ eps kappa |K|, kappa = max_j cond(S_j) (up
     to ~1e12 here). Then (normwise relative unless said): estimates and xhat
     <= 1e3 eps kappa (1 + |nu| / |x|) (the gain error multiplies the innovation nu); covariances
-    <= 1e2 eps kappa (1 + |Pp| / |P|) (the Joseph form's error is ~ eps kappa |Pp|, and P << Pp when
-    Pp >> R); mu (absolute) <= 1e-12 + 30 eps kappa (1 + q) and u (relative to :func:`law_scale`)
+    <= 1e3 eps kappa (1 + |Pp| / |P|) (P = K R carries the gain's error, and P << Pp when Pp >> R);
+    mu (absolute) <= 1e-12 + 300 eps kappa (1 + q) and u (relative to :func:`law_scale`)
     <= 1e-11 + 10 eps kappa (1 + q) (mu depends on differences of Mahalanobis terms of size
-    q = max_j nu^T S^-1 nu; u on mu). Every bound is at least 1e-10. The coefficients are 5-35x the
-    worst ratios measured on 4,175 non-degenerate examples of this strategy (188, 40, 5.4, 1.8, 0.29).
+    q = max_j nu^T S^-1 nu; u on mu). Every bound is at least 1e-10. The coefficients are 8-17x the
+    worst ratios error / (eps kappa (1 + ...)) measured on 10,522 non-degenerate examples of this
+    strategy (estimates 57, covariances 80, mu 37, u 0.94; the distribution is heavy-tailed: three
+    runs of 1,900-4,900 examples each gave covariance worsts of 80, 7.1 and 5.8).
 
     Domain restriction: examples where the reference switches to its whitened eigen-coordinate update
     (max Pp > 1e10 lambda_min(R, Q), src/smcimm/reference/imm.py) are excluded here: there kappa > 1e10,
@@ -790,8 +792,8 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     assume(not info["degenerate"])
     scale = EPS * info["kappa"]
     estimates = 1e3 * scale * (1 + info["nu_over_x"])
-    tolerances = {"xs_next": estimates, "xhat": estimates, "Ps_next": 1e2 * scale * (1 + info["pp_over_p"]),
-                  "mu_next": 1e-12 + 30 * scale * (1 + info["q"]), "u": 1e-11 + 10 * scale * (1 + info["q"])}
+    tolerances = {"xs_next": estimates, "xhat": estimates, "Ps_next": 1e3 * scale * (1 + info["pp_over_p"]),
+                  "mu_next": 1e-12 + 300 * scale * (1 + info["q"]), "u": 1e-11 + 10 * scale * (1 + info["q"])}
     floors = {"u": imm_law_scale(case, expected, cmodel)}
     for name, tolerance in tolerances.items():
         error = relative_error(got[name], expected[name], floors.get(name, 0.0))
@@ -823,11 +825,13 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
 @pytest.mark.parametrize("mu_floor", [0.0, 1e-6])
 def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_floor):
     """Regression test of a compiled-backend defect found by the degenerate-regime property test: the C
-    takes log(cbar_j / sqrt(det S_j)) with det by cofactors, and in the degenerate regime rounding can
+    takes cbar_j / sqrt(det S_j) (then a log, at the time) with det by cofactors, and in the degenerate
+    regime rounding can
     make det S_j <= 0 (or leave the covariance-form update with a slightly indefinite P, which the next
     step turns into det S_j < 0). sqrt gave NaN and then, through C's NaN-ignoring fmax, every mu: NaN
     (mu_floor = 0, xhat NaN too) or silently [1/3, 1/3, 1/3] whatever the data (mu_floor > 0). Fixed in
-    codegen.controller.imm_cycle: a non-finite log-likelihood counts as likelihood 0.
+    codegen.controller.imm_cycle: a mode whose cbar_j / sqrt(det S_j) is not finite and positive has
+    likelihood 0 and takes no part in the shift of the exponents.
 
     Made deterministic with an indefinite P in mode 0 (eigenvalues -1, 0.01, 1: det S_0 < 0 exactly;
     outside the input contract, which is why the reference is not compared), transition = I (no mixing)
