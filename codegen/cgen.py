@@ -117,17 +117,19 @@ static int smcimm_rollout_loop(int controller, casadi_int n, const casadi_real**
   casadi_real* sres[SMCIMM_STEP_SZ_RES];
   casadi_int i, k;
   for (i = 0; i < n_state; ++i) cur[i] = arg[0] ? arg[0][i] : 0;
+  /* Every sequence input is needed (a null one would be all zeros, which is no closed loop). */
+  for (i = 2; i < 7; ++i) if (!arg[i]) return 1;
+  sarg[5] = arg[1];
   for (k = 0; k < n; ++k) {
-    casadi_real m = arg[6] ? arg[6][k] : 0;
+    casadi_real m = arg[6][k];
     int status;
     if (!(m >= 0 && m < SMCIMM_N_PLANT_MODES) || m != (casadi_real)(int)m) return 1;
     sarg[0] = cur;
-    sarg[1] = arg[3] ? arg[3] + 3 * k : 0;
-    sarg[2] = arg[3] ? arg[3] + 3 * (k + 1) : 0;
-    sarg[3] = arg[4] ? arg[4] + 3 * k : 0;
-    sarg[4] = arg[5] ? arg[5] + 3 * k : 0;
-    sarg[5] = arg[1];
-    sarg[6] = arg[2] ? arg[2] + SMCIMM_N_COEFFICIENTS * (int)m : 0;
+    sarg[1] = arg[3] + 3 * k;
+    sarg[2] = sarg[1] + 3;
+    sarg[3] = arg[4] + 3 * k;
+    sarg[4] = arg[5] + 3 * k;
+    sarg[6] = arg[2] + SMCIMM_N_COEFFICIENTS * (int)m;
     sres[0] = nxt;
     for (i = 0; i < n_res; ++i) sres[i + 1] = res[i] ? res[i] + rows[i] * k : 0;
     if (!controller) {
