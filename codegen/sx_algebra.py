@@ -19,16 +19,19 @@ __all__ = ["is_const", "mul", "add", "dot", "matvec", "matmul", "sym_abt", "sym_
 
 
 def is_const(v: Any, value: float | None = None) -> bool:
+    """``v`` is a Python/numpy number (equal to ``value`` if given), not an SX expression."""
     return isinstance(v, (int, float, np.floating)) and (value is None or float(v) == value)
 
 
 def mul(a: Any, b: Any) -> Any:
+    """``a * b``; an exact 0 gives 0.0 and an exact 1 the other factor, so no SX node is built."""
     if is_const(a, 0.0) or is_const(b, 0.0):
         return 0.0
     return b if is_const(a, 1.0) else a if is_const(b, 1.0) else a * b
 
 
 def add(a: Any, b: Any) -> Any:
+    """``a + b``; an exact 0 gives the other term."""
     return b if is_const(a, 0.0) else a if is_const(b, 0.0) else a + b
 
 
@@ -41,10 +44,12 @@ def dot(a: Sequence[Any], b: Sequence[Any]) -> Any:
 
 
 def matvec(M: Sequence[Sequence[Any]], v: Sequence[Any]) -> list[Any]:
+    """``M v`` (rows of M dotted with v)."""
     return [dot(row, v) for row in M]
 
 
 def matmul(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    """``A B`` of 3 x 3 nested lists."""
     return [[dot(A[a], [B[k][c] for k in range(3)]) for c in range(3)] for a in range(3)]
 
 
@@ -58,6 +63,7 @@ def sym_abt(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list
 
 
 def sym_add(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    """``A + B`` of symmetric 3 x 3 matrices: upper triangles added (only they are read), mirrored."""
     out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
     for a in range(3):
         for c in range(a, 3):
@@ -78,4 +84,5 @@ def elements(v: Any) -> list[Any]:
 
 
 def const(M: np.ndarray) -> list:
+    """A numpy array as nested lists of Python floats (the constants the helpers above fold)."""
     return [const(m) for m in M] if M.ndim > 1 else [float(x) for x in M]

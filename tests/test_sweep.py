@@ -99,3 +99,17 @@ def test_report_from_results(tmp_path):
     assert (tmp_path / "reproduction" / "sensitivity.png").stat().st_size > 1000
     assert str(tmp_path) not in text
     assert "(8 runs)" in text
+
+
+def test_external_scheduler_gets_a_portable_library():
+    """A dask cluster may span other machines: its library carries no host-CPU flags."""
+    import argparse
+
+    from codegen.ccompile import HOST_FLAGS
+    from smcimm.subcommands import backend_options
+
+    local = backend_options("compiled", argparse.Namespace(no_build=False, scheduler=None))["policy"]
+    remote = backend_options("compiled", argparse.Namespace(no_build=True, scheduler="tcp://10.0.0.1:8786"))["policy"]
+    assert set(HOST_FLAGS) <= set(local.settings.flags) and local.build
+    assert not set(HOST_FLAGS) & set(remote.settings.flags) and not remote.build
+    assert backend_options("reference", argparse.Namespace(scheduler="tcp://x:1")) == {}

@@ -24,12 +24,21 @@ def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
-    """Options of ``smcimm.simulate.get_backend(backend, **options)`` from the command line."""
+    """Options of ``smcimm.simulate.get_backend(backend, **options)`` from the command line.
+
+    With ``--scheduler`` (a dask cluster that may span other machines) the library is built portably
+    (-O2 without ``codegen.ccompile.HOST_FLAGS``): code for this machine's CPU could be illegal on a
+    worker's. The numbers are the same either way.
+    """
     if backend != "compiled":
         return {}
+    from codegen.ccompile import CompileSettings
     from smcimm.compiled import LibraryPolicy
 
-    return {"policy": LibraryPolicy(build=not getattr(args, "no_build", False))}
+    policy = LibraryPolicy(build=not getattr(args, "no_build", False))
+    if getattr(args, "scheduler", None):
+        policy = LibraryPolicy(build=policy.build, settings=CompileSettings())
+    return {"policy": policy}
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
