@@ -364,10 +364,14 @@ def library_for_model(model, build_dir: str | Path | None = None, *, sample_time
         return path
     if not policy.build:
         found = ", ".join(library_hashes(policy.library_dir)) or "none"
+        # `python -m codegen --build` builds with the default (host) flags only.
+        default_flags = policy.settings.flags == CompileSettings.host().flags
+        hint = "run `python -m codegen --build`, or " if default_flags else ""
         raise LibraryRefusedError(
             f"--no-build: no controller library of the current sources in {policy.library_dir}: expected "
-            f"{path.name} (source hash {_short(current_source_hash())}), found libraries of source hash: "
-            f"{found}; run `python -m codegen --build`, or drop --no-build")
+            f"{path.name} (source hash {_short(current_source_hash())}, flags "
+            f"{' '.join(policy.settings.flags)}), found libraries of source hash: {found}; "
+            f"{hint}drop --no-build")
     return build_library(files=files, build_dir=policy.library_dir, settings=policy.settings)
 
 
