@@ -36,8 +36,8 @@ from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, eleme
                                  is_const as _is_const, matmul as _matmul, matvec as _matvec, mul as _mul,
                                  sym_abt as _sym_abt, sym_add as _sym_add, sym_from_flat as _sym_from_flat)
 
-__all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law", "hold_measurement",
-           "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
+__all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
+           "hold_measurement", "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
