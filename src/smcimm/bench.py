@@ -237,8 +237,9 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     inputs, models = _inputs(steps, seed)
     reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
     reference_input = _truncate(inputs, reference_steps)
+    # Best of 3 for the reference too (it is the ratios' numerator: a single slow run would flatter them).
     per_step = {"reference": _best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
-                                        1) / reference_steps,
+                                        min(repeats, 3)) / reference_steps,
                 "casadi_vm": _vm_seconds(inputs, models, vm_steps, repeats)}
     backend = CompiledBackend(settings)
     compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
