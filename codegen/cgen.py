@@ -19,7 +19,7 @@ import casadi as ca
 from codegen import closed_loop as cl
 from codegen import controller as ctl
 
-__all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "IN_PLACE", "step_functions",
+__all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "in_place_pairs", "step_functions",
            "check_in_place", "casadi_sources", "rollout_source", "rollout_name"]
 
 STEP_FILE = "smcimm_step"
@@ -30,15 +30,19 @@ ROLLOUT_CHUNKS = (10000, 1000, 100, 10, 1)
 #: points keep unused ``iw``, ``w`` and ``mem`` parameters (see codegen.embedded for how the
 #: embedded translation unit includes it warning-free).
 CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "double"}
-#: Output -> input pairs that the embedded API passes as the same array (the state is updated in place,
-#: no copy). Valid only because every read of the input precedes every write of the output in the
-#: emitted code; :func:`check_in_place` proves that from the algorithm before anything is written.
-IN_PLACE = {
-    "smc_imm_step_by_mode": (*((f"{v}{j}_next", f"{v}s") for j in range(16) for v in ("x", "P")),
-                             ("mu_next", "mu"), ("y_hold_next", "y_hold")),
-    "smc_imm_first": (("y_hold_next", "y_hold"),),
-    "smc_step": (("y_hold_next", "y_hold"),),
-}
+
+
+def in_place_pairs(n_modes: int) -> dict[str, tuple[tuple[str, str], ...]]:
+    """Output -> input pairs that the embedded API passes as the same array, per Function name.
+
+    The embedded step updates its state in place (no copy). That is valid only because every read of
+    the input comes before every write of the output in the emitted code; :func:`check_in_place`
+    proves it from the algorithm before anything is written.
+    """
+    by_mode = tuple((f"{v}{j}_next", f"{v}s") for j in range(n_modes) for v in ("x", "P"))
+    return {"smc_imm_step_by_mode": (*by_mode, ("mu_next", "mu"), ("y_hold_next", "y_hold")),
+            "smc_imm_first": (("y_hold_next", "y_hold"),),
+            "smc_step": (("y_hold_next", "y_hold"),)}
 
 
 def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
@@ -70,8 +74,6 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
         elif op == ca.OP_OUTPUT:
             writes.setdefault(function.instruction_output(k)[0], k)
     for output, input_ in pairs:
-        if output not in function.name_out():
-            continue                                     # e.g. x5_next of a 3-mode step
         i, o = function.index_in(input_), function.index_out(output)
         if o in writes and reads.get(i, -1) > writes[o]:
             raise RuntimeError(f"{function.name()}: {output} is written before the last read of {input_} "
@@ -81,11 +83,13 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
 def casadi_sources(model: ctl.ControllerModel) -> dict[str, str]:
     """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free.
 
-    Checks :data:`IN_PLACE` on every Function it emits (``RuntimeError`` if an aliasing would be wrong).
+    Checks :func:`in_place_pairs` on every Function it emits (``RuntimeError`` if an aliasing would be
+    wrong).
     """
     generator = ca.CodeGenerator(f"{STEP_FILE}.c", CODEGEN_OPTIONS)
+    pairs = in_place_pairs(model.n_modes)
     for function in step_functions(model):
-        check_in_place(function, IN_PLACE.get(function.name(), ()))
+        check_in_place(function, pairs.get(function.name(), ()))
         generator.add(function)
     with tempfile.TemporaryDirectory() as tmp:
         generator.generate(str(Path(tmp)) + "/")

@@ -39,16 +39,18 @@ def sources(tmp_path_factory) -> Path:
 def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     import casadi as ca
 
-    from codegen.cgen import IN_PLACE, check_in_place, step_functions
+    from codegen.cgen import check_in_place, in_place_pairs, step_functions
 
     x = ca.SX.sym("x", 2)
     f = ca.Function("f", [x], [2 * x[0], x[1] + x[0]], ["x"], ["early", "late"])   # emitted in this order
     check_in_place(f, (("late", "x"),))                        # every read of x precedes it
     with pytest.raises(RuntimeError, match="early is written before the last read of x"):
         check_in_place(f, (("early", "x"),))
-    for function in step_functions(default_model()):           # what the embedded API relies on
-        check_in_place(function, IN_PLACE.get(function.name(), ()))
-    assert {"smc_imm_step_by_mode", "smc_imm_first", "smc_step"} <= set(IN_PLACE)
+    model = default_model()
+    pairs = in_place_pairs(model.n_modes)
+    for function in step_functions(model):                     # what the embedded API relies on
+        check_in_place(function, pairs.get(function.name(), ()))
+    assert {"smc_imm_step_by_mode", "smc_imm_first", "smc_step"} <= set(pairs)
 
 
 def test_checked_in_files_are_current(sources):

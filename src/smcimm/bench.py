@@ -186,7 +186,7 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
     if shutil.which("valgrind") is None:
         return None
     (work / "count.c").write_text(_COUNT_DRIVER)
-    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / f"count{len(settings.flags)}",
+    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / "count",
                     flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
     return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
             for key, arg in (("smc_imm", "imm"), ("smc", "smc"))}

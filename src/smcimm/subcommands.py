@@ -35,10 +35,8 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
     from codegen.ccompile import CompileSettings
     from smcimm.compiled import LibraryPolicy
 
-    policy = LibraryPolicy(build=not getattr(args, "no_build", False))
-    if getattr(args, "scheduler", None):
-        policy = LibraryPolicy(build=policy.build, settings=CompileSettings())
-    return {"policy": policy}
+    settings = CompileSettings() if getattr(args, "scheduler", None) else CompileSettings.host()
+    return {"policy": LibraryPolicy(build=not getattr(args, "no_build", False), settings=settings)}
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
