@@ -74,8 +74,13 @@ class CompileSettings:
 
 
 def find_compiler(settings: CompileSettings = CompileSettings()) -> str:
-    """Path of the C compiler, or raise :class:`CompilerNotFoundError`."""
-    candidates = [settings.compiler] if settings.compiler else [os.environ.get("CC"), "cc", "gcc", "clang"]
+    """Path of the C compiler, or raise :class:`CompilerNotFoundError`.
+
+    ``settings.compiler``, else ``$CC``, else the first of ``cc``, ``gcc``, ``clang``: a compiler that is
+    named and missing is an error, not a reason to quietly use another one.
+    """
+    named = settings.compiler or os.environ.get("CC")
+    candidates = [named] if named else ["cc", "gcc", "clang"]
     for name in candidates:
         if name:
             path = shutil.which(name)

@@ -205,3 +205,11 @@ def test_failing_compile_carries_compiler_message(tmp_path):
     with pytest.raises(CompileError, match="undeclared_symbol"):
         compile_c([bad], tmp_path / "bad.so", shared=True)
     assert not (tmp_path / "bad.so").exists() and not list(tmp_path.glob(".bad.so*"))
+
+
+def test_a_named_but_missing_compiler_is_an_error_not_a_fallback(tmp_path, monkeypatch):
+    from codegen.ccompile import find_compiler
+
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))            # cc is still on PATH
+    with pytest.raises(CompilerNotFoundError, match="no-such-cc"):
+        find_compiler(CompileSettings())
