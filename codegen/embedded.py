@@ -2,10 +2,16 @@
 
 ``smcimm_embedded.h/.c``: typed state structs, ``*_init`` and ``*_step`` on plain doubles; C99, no heap,
 no mutable global state, only ``<math.h>``. The ``.c`` file is one translation unit that includes
-CasADi's ``smcimm_step.c``: CasADi 3.8.2 has no CodeGenerator option that drops the unused ``iw``,
-``w`` and ``mem`` parameters of its entry points (``-Wextra`` reports them), so that include is wrapped
-in ``#pragma GCC diagnostic ignored "-Wunused-parameter"`` (scoped push/pop); everything else of
-CasADi's file, and all of ours, compiles with ``-std=c99 -Wall -Wextra -Wpedantic -Werror``.
+CasADi's ``smcimm_step.c`` with its entry points made ``static`` (``CASADI_SYMBOL_EXPORT``) and its
+internal symbols renamed (``CODEGEN_PREFIX``): the file exports only the ``smcimm_*`` API, links beside
+a separately compiled ``smcimm_step.c`` without clashes, and the compiler inlines the step into the API
+function, where the argument arrays are known and CasADi's per-element null-pointer tests on them fold
+away (measured -124 instructions per SMC-IMM step, callgrind, gcc -O2). CasADi 3.8.2 has no
+CodeGenerator option that drops the unused ``iw``, ``w`` and ``mem`` parameters of its entry points
+(``-Wextra`` reports them), and the static entry points this TU does not call are unused, so that
+include is wrapped in ``#pragma GCC diagnostic ignored "-Wunused-parameter"`` and
+``"-Wunused-function"`` (scoped push/pop); everything else of CasADi's file, and all of ours, compiles
+with ``-std=c99 -Wall -Wextra -Wpedantic -Werror``.
 """
 
 from __future__ import annotations
@@ -97,14 +103,22 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 
 #include <math.h>
 
-/* CasADi's generated entry points, in this translation unit. Their iw, w and mem parameters are unused
- * (no CodeGenerator option removes them), hence the scoped diagnostic pragma. */
+/* CasADi's generated steps, in this translation unit and private to it: static entry points (so the
+ * compiler may inline them here, where the argument arrays are known) and internal symbols renamed (so
+ * a separately compiled {step_file}.c links beside this file). Their iw, w and mem parameters are
+ * unused (no CodeGenerator option removes them), and so are the entry points not called here, hence
+ * the scoped diagnostic pragma. The header after the file: a declaration without a storage class
+ * after a static definition keeps internal linkage (C99 6.2.2). */
 #if defined(__GNUC__)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
+#pragma GCC diagnostic ignored "-Wunused-function"
 #endif
-#include "{step_file}.h"
+#define CASADI_SYMBOL_EXPORT static
+#define CASADI_CODEGEN_PREFIX
+#define CODEGEN_PREFIX smcimm_embedded_
 #include "{step_file}.c"
+#include "{step_file}.h"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
 #endif

@@ -85,6 +85,20 @@ def test_embedded_code_uses_only_math_h_and_no_mutable_globals(sources):
         assert "thread_local" not in text and "_Thread_local" not in text
 
 
+def test_embedded_file_links_beside_the_casadi_file(sources, tmp_path):
+    """The embedded TU keeps CasADi's entry points and helpers private (static or renamed), so a program
+    may link both it and a separately compiled smcimm_step.c (no duplicate symbols) and call either."""
+    driver = tmp_path / "both.c"
+    driver.write_text('#include "smcimm_embedded.h"\n#include "smcimm_step.h"\n'
+                      "int main(void) { smcimm_tuning t; smcimm_default_tuning(&t);\n"
+                      "  return smc_step_n_in() == 5 && t.u_max > 0 ? 0 : 1; }\n")
+    step_object = compile_c([sources / "smcimm_step.c"], tmp_path / "step.o",
+                            flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"])
+    exe = compile_c([driver, sources / "smcimm_embedded.c", step_object], tmp_path / "both",
+                    flags=STRICT_FLAGS, include_dirs=[sources])
+    assert subprocess.run([str(exe)], timeout=60).returncode == 0
+
+
 def _run_example(sources: Path, tmp_path: Path) -> list[list[str]]:
     exe = compile_c([sources / "example_main.c", sources / "smcimm_embedded.c"], tmp_path / "example",
                     flags=STRICT_FLAGS, include_dirs=[sources])
