@@ -1,9 +1,12 @@
 """C sources of the controller: CasADi's CodeGenerator output and the generated rollout loop.
 
-``smcimm_step.c/.h`` hold CasADi's entry points (steps and closed-loop steps, see :data:`STEP_FUNCTIONS`).
-``smcimm_rollout.c`` (which includes ``smcimm_step.c``: the shared library is this one translation
-unit) holds the N-step closed loops as C loops over those steps, exposed with CasADi's
-external-function API (``casadi.external`` loads them): one entry point per controller and chunk length
+``smcimm_step.c/.h`` hold CasADi's entry points (steps and closed-loop steps, see :func:`step_functions`).
+``smcimm_rollout.c`` holds the N-step closed loops as C loops over those steps, exposed with CasADi's
+external-function API (``casadi.external`` loads them). It includes a private copy of ``smcimm_step.c``
+(entry points ``static``, internal symbols renamed), so the compiler inlines the closed-loop step into
+the loop, where its argument arrays are known and CasADi's per-element null tests fold away (measured
+about 5 % fewer instructions per closed-loop step); the shared library is both files, ``smcimm_step.c``
+exporting CasADi's entry points. One rollout entry point per controller and chunk length
 (:data:`ROLLOUT_CHUNKS`); a horizon is run as a sequence of chunks, each continuing from the final state
 of the previous one. A loop rather than ``mapaccum``: the mapaccum graph copies the constant inputs and
 stores the accumulator history (47 doubles per step), which measured 4x slower than a plain C loop.
@@ -158,25 +161,25 @@ static const casadi_int {name}_sp_xd[3] = {{3, {n1}, 1}};
 static const casadi_int {name}_sp_3n[3] = {{3, {n}, 1}};
 static const casadi_int {name}_sp_1n[3] = {{1, {n}, 1}};
 {sp_rn}
-CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw,
-                                casadi_real* w, int mem) {{
+SMCIMM_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw,
+                         casadi_real* w, int mem) {{
   (void)mem;
   return smcimm_rollout_loop({ctrl}, {n}, arg, res, iw, w);
 }}
-CASADI_SYMBOL_EXPORT int {name}_checkout(void) {{ return 0; }}
-CASADI_SYMBOL_EXPORT void {name}_release(int mem) {{ (void)mem; }}
-CASADI_SYMBOL_EXPORT void {name}_incref(void) {{}}
-CASADI_SYMBOL_EXPORT void {name}_decref(void) {{}}
-CASADI_SYMBOL_EXPORT casadi_int {name}_n_in(void) {{ return 7; }}
-CASADI_SYMBOL_EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}
-CASADI_SYMBOL_EXPORT casadi_real {name}_default_in(casadi_int i) {{ (void)i; return 0; }}
-CASADI_SYMBOL_EXPORT const char* {name}_name_in(casadi_int i) {{
+SMCIMM_EXPORT int {name}_checkout(void) {{ return 0; }}
+SMCIMM_EXPORT void {name}_release(int mem) {{ (void)mem; }}
+SMCIMM_EXPORT void {name}_incref(void) {{}}
+SMCIMM_EXPORT void {name}_decref(void) {{}}
+SMCIMM_EXPORT casadi_int {name}_n_in(void) {{ return 7; }}
+SMCIMM_EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}
+SMCIMM_EXPORT casadi_real {name}_default_in(casadi_int i) {{ (void)i; return 0; }}
+SMCIMM_EXPORT const char* {name}_name_in(casadi_int i) {{
   return i >= 0 && i < 7 ? smcimm_rollout_names_in[i] : 0;
 }}
-CASADI_SYMBOL_EXPORT const char* {name}_name_out(casadi_int i) {{
+SMCIMM_EXPORT const char* {name}_name_out(casadi_int i) {{
   return i >= 0 && i < {n_out} ? smcimm_rollout_names_out_{controller}[i] : 0;
 }}
-CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
+SMCIMM_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
   switch (i) {{
     case 0: return {name}_sp_state;
     case 1: return smcimm_sp_tuning;
@@ -187,14 +190,14 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
     default: return 0;
   }}
 }}
-CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
+SMCIMM_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
   switch (i) {{
 {out_cases}
     default: return 0;
   }}
 }}
-CASADI_SYMBOL_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,
-                                     casadi_int* sz_w) {{
+SMCIMM_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,
+                              casadi_int* sz_w) {{
   if (sz_arg) *sz_arg = 7;
   if (sz_res) *sz_res = {n_out};
   if (sz_iw) *sz_iw = SMCIMM_STEP_SZ_IW;
@@ -231,12 +234,23 @@ def rollout_source(model: ctl.ControllerModel) -> str:
                  "{" + ", ".join(f'"{n}"' for n in (*cl.output_names(c), "state_final")) + "};"
                  for c in cl.CONTROLLERS]
     head = [
-        "/* N-step closed loops over the CasADi closed-loop steps of smcimm_step.c (C99).",
-        " * One translation unit with CasADi's file, so the steps are direct calls (no PLT) that the",
-        " * compiler may inline; its unused iw/w/mem parameters are why the include is wrapped. */",
-        f'#include "{STEP_FILE}.h"', "#if defined(__GNUC__)", "#pragma GCC diagnostic push",
-        '#pragma GCC diagnostic ignored "-Wunused-parameter"', "#endif", f'#include "{STEP_FILE}.c"',
+        f"/* N-step closed loops over the CasADi closed-loop steps of {STEP_FILE}.c (C99).",
+        f" * A private copy of {STEP_FILE}.c (static entry points, renamed internal symbols): the",
+        " * compiler inlines the step into the loop, and the library links this file beside",
+        f" * {STEP_FILE}.c, which exports CasADi's entry points. The copy's unused iw/w/mem parameters",
+        " * and entry points are why the include is wrapped. The header after the file: a declaration",
+        " * without a storage class after a static definition keeps internal linkage (C99 6.2.2). */",
+        "#if defined(__GNUC__)", "#pragma GCC diagnostic push",
+        '#pragma GCC diagnostic ignored "-Wunused-parameter"', '#pragma GCC diagnostic ignored "-Wunused-function"',
+        "#endif", "#define CASADI_SYMBOL_EXPORT static", "#define CASADI_CODEGEN_PREFIX",
+        f"#define CODEGEN_PREFIX {ROLLOUT_FILE}_", f'#include "{STEP_FILE}.c"', f'#include "{STEP_FILE}.h"',
         "#if defined(__GNUC__)", "#pragma GCC diagnostic pop", "#endif", "",
+        "/* The rollouts' entry points, exported as CasADi exports its own. */",
+        "#if defined(_WIN32) || defined(__WIN32__) || defined(__CYGWIN__)",
+        "#define SMCIMM_EXPORT __declspec(dllexport)",
+        "#elif defined(__GNUC__) && defined(GCC_HASCLASSVISIBILITY)",
+        '#define SMCIMM_EXPORT __attribute__ ((visibility ("default")))', "#else", "#define SMCIMM_EXPORT",
+        "#endif", "",
         f"#define SMCIMM_NS_SMC {ns['smc']}", f"#define SMCIMM_NS_IMM {ns['smc_imm']}",
         f"#define SMCIMM_NS_MAX {max(ns.values())}",
         f"#define SMCIMM_STARTED {cl.imm_state_slices(r)['started'].start}",

@@ -8,7 +8,8 @@ closed-loop step of
   the same closed-loop step Functions as the C code; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.compiled.CompiledBackend` through ``casadi.external`` (input
   packing and the outputs returned to numpy included);
-* ``plain_c``: a C driver, compiled here, calling the generated closed-loop steps in a loop;
+* ``plain_c``: a C driver, compiled here, calling the generated closed-loop steps in a loop (one
+  translation unit with a private copy of them, as the library's rollout has);
 
 the library and the plain C loop with the same compiler settings (default: -O2 and
 ``codegen.ccompile.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
@@ -42,6 +43,11 @@ _DRIVER = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
+/* The generated steps as the rollout library uses them: a private copy, inlined into the loop. */
+#pragma GCC diagnostic ignored "-Wunused-parameter"
+#pragma GCC diagnostic ignored "-Wunused-function"
+#define CASADI_SYMBOL_EXPORT static
+#include "smcimm_step.c"
 #include "smcimm_step.h"
 /* NS, NT, NTAB: lengths of the state, tuning and plant-table inputs, passed as -D by the benchmark.
  * usage: driver IN OUT N REPEATS
@@ -71,7 +77,7 @@ int main(int argc, char **argv) {
       arg[3] = data[4] + 3 * k; arg[4] = data[5] + 3 * k; arg[5] = data[1];
       arg[6] = data[2] + 15 * (int)data[6][k];
       res[0] = buf[(k + 1) & 1]; res[1] = x + 3 * k; res[2] = u + k; res[3] = mu + 3 * k; res[4] = skipped + k;
-      if ((k ? smc_imm_cl_step : smc_imm_cl_first)(arg, res, iw, w, 0)) return 5;
+      if (k ? smc_imm_cl_step(arg, res, iw, w, 0) : smc_imm_cl_first(arg, res, iw, w, 0)) return 5;
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
     dt = (t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec);
@@ -163,7 +169,7 @@ def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats:
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
     (work / "driver.c").write_text(_DRIVER)
     sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}"]
-    exe = compile_c([work / "driver.c", library_sources / "smcimm_step.c"], work / "driver",
+    exe = compile_c([work / "driver.c"], work / "driver",
                     flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
     n = len(arrays[6])
     result = subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin"), str(n), str(repeats)],

@@ -215,9 +215,11 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
     with tempfile.TemporaryDirectory(prefix=".sources-", dir=path.parent) as tmp:
         for name in LIBRARY_SOURCES:
             (Path(tmp) / name).write_bytes(files[name])
-        # smcimm_rollout.c includes smcimm_step.c: one translation unit. -fno-semantic-interposition
-        # lets gcc inline CasADi's exported helpers (fmin, fmax, ...) despite -fPIC.
-        sources, flags = [Path(tmp) / "smcimm_rollout.c"], ["-std=c99", "-fno-semantic-interposition"]
+        # Two translation units: smcimm_step.c exports CasADi's entry points; smcimm_rollout.c has
+        # the loops over its own private (static) copy of them, inlined. -fno-semantic-interposition
+        # lets gcc inline CasADi's exported helpers (fmin, fmax, ...) in smcimm_step.c despite -fPIC.
+        sources = [Path(tmp) / "smcimm_step.c", Path(tmp) / "smcimm_rollout.c"]
+        flags = ["-std=c99", "-fno-semantic-interposition"]
         try:
             compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)], settings=settings)
         except CompilerNotFoundError:
