@@ -23,7 +23,7 @@ from codegen import closed_loop as cl
 from codegen import controller as ctl
 
 __all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "in_place_pairs", "step_functions",
-           "check_in_place", "casadi_sources", "rollout_source", "rollout_name"]
+           "check_in_place", "casadi_sources", "private_step_include", "rollout_source", "rollout_name"]
 
 STEP_FILE = "smcimm_step"
 ROLLOUT_FILE = "smcimm_rollout"
@@ -102,6 +102,27 @@ def casadi_sources(model: ctl.ControllerModel) -> dict[str, str]:
         if tmp in text:
             raise RuntimeError(f"CasADi wrote the temporary path into {name}")
     return texts
+
+
+def private_step_include(prefix: str) -> str:
+    """C text that includes ``smcimm_step.c`` as a private copy in the including translation unit.
+
+    Entry points ``static`` (``CASADI_SYMBOL_EXPORT``), so the compiler may inline a step where its
+    argument arrays are known and CasADi's per-element null tests fold away; internal symbols renamed
+    to ``prefix`` (``CODEGEN_PREFIX``), so the file links beside a separately compiled ``smcimm_step.c``.
+    Used by the embedded API, the rollout loops and the benchmark's plain C loop.
+    """
+    return "\n".join([
+        f"/* A private copy of {STEP_FILE}.c: static entry points (inlined where they are called) and",
+        f" * internal symbols renamed (this file links beside a separately compiled {STEP_FILE}.c). Its",
+        " * unused iw/w/mem parameters and entry points are why the include is wrapped. The header after",
+        " * the file: a declaration without a storage class after a static definition keeps internal",
+        " * linkage (C99 6.2.2). */",
+        "#if defined(__GNUC__)", "#pragma GCC diagnostic push",
+        '#pragma GCC diagnostic ignored "-Wunused-parameter"', '#pragma GCC diagnostic ignored "-Wunused-function"',
+        "#endif", "#define CASADI_SYMBOL_EXPORT static", "#define CASADI_CODEGEN_PREFIX",
+        f"#define CODEGEN_PREFIX {prefix}", f'#include "{STEP_FILE}.c"', f'#include "{STEP_FILE}.h"',
+        "#if defined(__GNUC__)", "#pragma GCC diagnostic pop", "#endif", ""])
 
 
 def rollout_name(controller: str, n_steps: int) -> str:
@@ -234,17 +255,9 @@ def rollout_source(model: ctl.ControllerModel) -> str:
                  "{" + ", ".join(f'"{n}"' for n in (*cl.output_names(c), "state_final")) + "};"
                  for c in cl.CONTROLLERS]
     head = [
-        f"/* N-step closed loops over the CasADi closed-loop steps of {STEP_FILE}.c (C99).",
-        f" * A private copy of {STEP_FILE}.c (static entry points, renamed internal symbols): the",
-        " * compiler inlines the step into the loop, and the library links this file beside",
-        f" * {STEP_FILE}.c, which exports CasADi's entry points. The copy's unused iw/w/mem parameters",
-        " * and entry points are why the include is wrapped. The header after the file: a declaration",
-        " * without a storage class after a static definition keeps internal linkage (C99 6.2.2). */",
-        "#if defined(__GNUC__)", "#pragma GCC diagnostic push",
-        '#pragma GCC diagnostic ignored "-Wunused-parameter"', '#pragma GCC diagnostic ignored "-Wunused-function"',
-        "#endif", "#define CASADI_SYMBOL_EXPORT static", "#define CASADI_CODEGEN_PREFIX",
-        f"#define CODEGEN_PREFIX {ROLLOUT_FILE}_", f'#include "{STEP_FILE}.c"', f'#include "{STEP_FILE}.h"',
-        "#if defined(__GNUC__)", "#pragma GCC diagnostic pop", "#endif", "",
+        f"/* N-step closed loops over the CasADi closed-loop steps of {STEP_FILE}.c (C99), inlined into",
+        f" * the loop; the library links this file beside {STEP_FILE}.c, which exports CasADi's entry points. */",
+        private_step_include(f"{ROLLOUT_FILE}_"),
         "/* The rollouts' entry points, exported as CasADi exports its own. */",
         "#if defined(_WIN32) || defined(__WIN32__) || defined(__CYGWIN__)",
         "#define SMCIMM_EXPORT __declspec(dllexport)",

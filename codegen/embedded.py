@@ -103,26 +103,7 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 
 #include <math.h>
 
-/* CasADi's generated steps, in this translation unit and private to it: static entry points (so the
- * compiler may inline them here, where the argument arrays are known) and internal symbols renamed (so
- * a separately compiled {step_file}.c links beside this file). Their iw, w and mem parameters are
- * unused (no CodeGenerator option removes them), and so are the entry points not called here, hence
- * the scoped diagnostic pragma. The header after the file: a declaration without a storage class
- * after a static definition keeps internal linkage (C99 6.2.2). */
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wunused-parameter"
-#pragma GCC diagnostic ignored "-Wunused-function"
-#endif
-#define CASADI_SYMBOL_EXPORT static
-#define CASADI_CODEGEN_PREFIX
-#define CODEGEN_PREFIX smcimm_embedded_
-#include "{step_file}.c"
-#include "{step_file}.h"
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
-
+{private_include}
 #define SMCIMM_Z_LIMIT_INDEX {z_limit_index} /* position of z_limit in the packed tuning vector */
 #define SMCIMM_MAX_Z_LIMIT {max_z_limit}
 
@@ -305,7 +286,8 @@ def embedded_header(model: ctl.ControllerModel, sample_time: float) -> str:
 
 def embedded_source(model: ctl.ControllerModel) -> str:
     """Text of ``smcimm_embedded.c`` (without banner)."""
-    return _SOURCE_HEAD.format(step_file=cgen.STEP_FILE, max_z_limit=repr(MAX_Z_LIMIT),
+    return _SOURCE_HEAD.format(private_include=cgen.private_step_include("smcimm_embedded_"),
+                               max_z_limit=repr(MAX_Z_LIMIT),
                                z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start) + _SOURCE_BODY
 
 

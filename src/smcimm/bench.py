@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from codegen.ccompile import CompileSettings, compile_c
+from codegen.cgen import private_step_include
 
 __all__ = ["run_bench", "format_table"]
 
@@ -43,12 +44,7 @@ _DRIVER = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
-/* The generated steps as the rollout library uses them: a private copy, inlined into the loop. */
-#pragma GCC diagnostic ignored "-Wunused-parameter"
-#pragma GCC diagnostic ignored "-Wunused-function"
-#define CASADI_SYMBOL_EXPORT static
-#include "smcimm_step.c"
-#include "smcimm_step.h"
+@PRIVATE_STEP_INCLUDE@
 /* NS, NT, NTAB: lengths of the state, tuning and plant-table inputs, passed as -D by the benchmark.
  * usage: driver IN OUT N REPEATS
  * IN = state[NS], tuning[NT], table[NTAB], xd[3 (N+1)], W[3 N], V[3 N], mode[N] (doubles); OUT = u[N] */
@@ -167,7 +163,8 @@ def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
 def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats: int, settings):
     arrays, _ = _rollout_arrays(inputs, models)
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
-    (work / "driver.c").write_text(_DRIVER)
+    # The generated steps as the rollout library uses them: a private copy, inlined into the loop.
+    (work / "driver.c").write_text(_DRIVER.replace("@PRIVATE_STEP_INCLUDE@", private_step_include("smcimm_bench_")))
     sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}"]
     exe = compile_c([work / "driver.c"], work / "driver",
                     flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
