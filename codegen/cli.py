@@ -64,9 +64,15 @@ def run(settings: GenerateSettings) -> int:
         _print_models(models, document)
         print(f"wrote {len(files)} files to {settings.out_dir}")
     if settings.build:
-        from smcimm.compiled import build_library
+        from codegen.ccompile import CompileError
+        from smcimm.compiled import LibraryError, build_library
 
-        print(f"built {build_library(settings.out_dir)}")
+        try:
+            library = build_library(settings.out_dir)
+        except (CompileError, LibraryError) as exc:   # no compiler, a failing compile: its message
+            print(f"error: --build: {exc}", file=sys.stderr)
+            return 2
+        print(f"built {library}")
     return 0
 
 
