@@ -13,9 +13,8 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["is_const", "mul", "add", "dot", "matvec", "matmul", "sym_abt", "sym_add", "sym_from_flat",
+__all__ = ["is_const", "mul", "add", "dot", "matvec", "matmul", "sym_abt", "sym_add", "sym_quad", "sym_from_flat",
            "elements", "const"]
-
 
 
 def is_const(v: Any, value: float | None = None) -> bool:
@@ -69,6 +68,14 @@ def sym_add(A: Sequence[Sequence[Any]], B: Sequence[Sequence[Any]]) -> list[list
         for c in range(a, 3):
             out[a][c] = out[c][a] = add(A[a][c], B[a][c])
     return out
+
+
+def sym_quad(A: Sequence[Sequence[Any]], v: Sequence[Any]) -> Any:
+    """``v^T A v`` for a symmetric 3 x 3 ``A`` (upper triangle read): the diagonal terms plus twice the
+    off-diagonal ones, 18 operations instead of the 20 of ``v . (A v)``."""
+    diagonal = dot([A[a][a] for a in range(3)], [mul(v[a], v[a]) for a in range(3)])
+    off_diagonal = dot([A[0][1], A[0][2], A[1][2]], [mul(v[0], v[1]), mul(v[0], v[2]), mul(v[1], v[2])])
+    return add(diagonal, mul(2.0, off_diagonal))
 
 
 def sym_from_flat(v: Any, offset: int = 0) -> list[list[Any]]:

@@ -35,3 +35,16 @@ def test_dot_sums_left_to_right_and_views_read_the_upper_triangle():
     a, b, c = (ca.SX.sym(n) for n in "abc")
     assert str(sa.dot([a, b, c], [1.5, 2.5, 3.5])) == str(((1.5 * a + 2.5 * b) + 3.5 * c))
     assert sa.const(np.eye(2)) == [[1.0, 0.0], [0.0, 1.0]] and sa.elements(v)[4] is not None
+
+
+def test_symmetric_quadratic_form_reads_the_upper_triangle_only():
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((3, 3))
+    upper = np.triu(A) + np.triu(A, 1).T                          # the symmetric matrix of A's upper triangle
+    lower_garbage = np.triu(A) + np.tril(rng.standard_normal((3, 3)), -1)
+    v = rng.standard_normal(3)
+    got = sa.sym_quad(lower_garbage.tolist(), v.tolist())
+    assert abs(got - v @ upper @ v) <= 1e-14 * (np.abs(upper).sum() * np.abs(v).max() ** 2)
+    x = ca.SX.sym("x", 3)
+    identity = sa.sym_quad(sa.const(np.eye(3)), [x[0], x[1], x[2]])
+    assert str(identity) == "((sq(x_0)+sq(x_1))+sq(x_2))"       # zero off-diagonal terms folded away
