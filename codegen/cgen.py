@@ -40,10 +40,12 @@ def in_place_pairs(n_modes: int) -> dict[str, tuple[tuple[str, str], ...]]:
 
     The embedded step updates its state in place (no copy). That is valid only because every read of
     the input comes before every write of the output in the emitted code; :func:`check_in_place`
-    proves it from the algorithm before anything is written.
+    proves it from the algorithm before anything is written. The held step (rare, and without the
+    update) reads a copy of the state instead: its prediction-only outputs are written early.
     """
-    by_mode = tuple((f"{v}{j}_next", f"{v}s") for j in range(n_modes) for v in ("x", "P"))
-    return {"smc_imm_step_by_mode": (*by_mode, ("mu_next", "mu"), ("y_hold_next", "y_hold")),
+    by_mode = (*((f"{v}{j}_next", f"{v}s") for j in range(n_modes) for v in ("x", "P")), ("mu_next", "mu"),
+               ("y_hold_next", "y_hold"))
+    return {"smc_imm_step_valid": by_mode,
             "smc_imm_first": (("y_hold_next", "y_hold"),),
             "smc_step": (("y_hold_next", "y_hold"),)}
 
@@ -54,7 +56,8 @@ def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
         ctl.smc_step_function(model),
         ctl.smc_imm_first_function(model),
         ctl.smc_imm_step_function(model),
-        ctl.smc_imm_step_by_mode_function(model),
+        ctl.smc_imm_step_by_mode_function(model, "valid"),
+        ctl.smc_imm_step_by_mode_function(model, "held"),
         cl.plant_step_function(),
         cl.closed_loop_step_function(model, "smc"),
         cl.closed_loop_first_function(model),

@@ -14,12 +14,13 @@ Data layout (flat column vectors, shared by the Functions, the embedded C API an
 * ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, Pi[r*r] (row-major, rows =
   from), Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
 
-NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then runs with the held
-vector but its gain is masked to zero, which is exactly the prediction-only branch (``x = xp``,
-``P = Pp``), and ``mu`` takes ``cbar``. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
+NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
+prediction-only branch (``x = xp``, ``P = Pp``, selected entry by entry over the update), and ``mu``
+takes ``cbar``. The embedded API and the rollout loops test z in C and call the step specialised to the
+branch (:data:`MEASUREMENTS`), which computes only that branch. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
 inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound (issue 5): a
 finite component with ``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a
-non-finite one (held, update masked, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
+non-finite one (held, prediction only, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
 overflowed the covariances and left NaN estimates for good. A NaN control is replaced by 0 before the
 saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
 """
@@ -37,7 +38,7 @@ from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, eleme
                                  sym_abt as _sym_abt, sym_add as _sym_add, sym_from_flat as _sym_from_flat,
                                  sym_quad as _sym_quad)
 
-__all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
+__all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
            "hold_measurement", "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
 
@@ -46,6 +47,9 @@ __all__ = ["FUNCTION_OPTIONS", "ControllerModel", "tuning_layout", "tuning_size"
 #: are the same operation on the same operands. About 5 % fewer SX instructions for the CasADi VM; the
 #: compiled code is unchanged (gcc -O2 finds the same redundancy).
 FUNCTION_OPTIONS = {"cse": True}
+
+#: Specialisations of the SMC-IMM step by the measurement z (see :func:`smc_imm_step_function`).
+MEASUREMENTS = ("any", "valid", "held")
 
 _SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1),
             ("z_limit", 1))
@@ -192,28 +196,34 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     return cbar, x0, P0
 
 
-def _update(xp, Pp, y, R, gate, hold):
+def _update(xp, Pp, y, R):
     """Kalman update with H = I; returns ``(x, P, q, det S)``.
 
     ``P = K R``, which equals ``(I - K) Pp`` for H = I (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike
     it, has no cancellation when ``K -> I`` (``Pp >> R``); its upper triangle is computed and mirrored.
-    ``gate`` (1 or 0) multiplies ``1/det S`` and so the whole gain, ``hold = 1 - gate``: with gate 0 the
-    update is exactly the prediction (``K = 0``: ``x = xp``, ``P = 0 R + 1 Pp = Pp``), the spec's skip
-    branch; with gate 1 it adds ``0 Pp = 0``.
+    ``q = nu^T S^-1 nu``. CasADi writes ``cof * (1/det)`` as ``cof / det`` (six divisions, not one and six
+    products; measured 1 % slower on x86-64, callgrind instruction counts equal).
     """
     S = _sym_add(Pp, R)
     a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
     cof = {(0, 0): d * f - e * e, (0, 1): c * e - b * f, (0, 2): b * e - c * d,
            (1, 1): a * f - c * c, (1, 2): b * c - a * e, (2, 2): a * d - b * b}
     det = a * cof[(0, 0)] + b * cof[(0, 1)] + c * cof[(0, 2)]
-    scale = gate / det
+    scale = 1.0 / det
     S_inv = [[cof[(min(i, k), max(i, k))] * scale for k in range(3)] for i in range(3)]
     nu = [y[i] - xp[i] for i in range(3)]
     K = _matmul(Pp, S_inv)
     x = [xp[i] + _dot(K[i], nu) for i in range(3)]
-    held = [[hold * v for v in row] for row in Pp]
-    P = _sym_add(_sym_abt(K, R), held)
-    return x, P, _sym_quad(S_inv, nu), det
+    return x, _sym_abt(K, R), _sym_quad(S_inv, nu), det
+
+
+def _select(condition: Any, x: list[Any], P: list[list[Any]], xp: list[Any], Pp: list[list[Any]]):
+    """``(x, P)`` where ``condition``, else ``(xp, Pp)``, entry by entry (upper triangle, mirrored)."""
+    chosen_P = [[0.0] * 3 for _ in range(3)]
+    for a in range(3):
+        for c in range(a, 3):
+            chosen_P[a][c] = chosen_P[c][a] = ca.if_else(condition, P[a][c], Pp[a][c])
+    return [ca.if_else(condition, x[a], xp[a]) for a in range(3)], chosen_P
 
 
 def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y: Sequence[Any],
@@ -223,6 +233,12 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
     Likelihoods (3.5)-(3.6) without a ``log``: ``cbar_j Lambda_j`` is proportional to
     ``cbar_j / sqrt(det S_j) * exp(-(q_j - q_min) / 2)`` (log-sum-exp shift of the exponents by the
     smallest innovation distance ``q_min``); the reference computes the same in the log domain.
+
+    ``all_finite`` is a graph value (the spec's step: each filter's ``(x, P)`` is the update where it
+    is 1 and the prediction, the spec's skip branch, where it is 0, selected entry by entry), or the
+    constant 1.0 (update only) or 0.0 (prediction only) of the specialised steps of
+    :data:`MEASUREMENTS`. The specialised graphs are the two branches of the selection, so for such a
+    measurement they give exactly the numbers of the spec's step (tested bitwise).
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]
@@ -230,12 +246,18 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
     cbar, x0, P0 = _mix([mu[j] for j in range(r)], [[xs[3 * j + a] for a in range(3)] for j in range(r)],
                         [_sym_from_flat(Ps, 9 * j) for j in range(r)], Pi)
     xs_new, Ps_new, prefactor, q = [], [], [], []
-    hold = 1 - all_finite
+    skip_only = _is_const(all_finite, 0.0)
     for j in range(r):
         F = _const(model.F[j])
         xp = [_add(v, _mul(float(model.G[j][a]), u_prev)) for a, v in enumerate(_matvec(F, x0[j]))]
         Pp = _sym_add(_sym_abt(_matmul(F, P0[j]), F), Q)                        # KF prediction
-        x, P, q_j, det = _update(xp, Pp, y, R, all_finite, hold)
+        if skip_only:
+            xs_new.append(xp)
+            Ps_new.append(Pp)
+            continue
+        x, P, q_j, det = _update(xp, Pp, y, R)
+        if not _is_const(all_finite, 1.0):
+            x, P = _select(all_finite, x, P, xp, Pp)
         xs_new.append(x)
         Ps_new.append(P)
         # cbar_j / sqrt|S_j|: at most cbar_j / sqrt(DBL_TRUE_MIN) ~ 4.5e161, so it needs no log. It is
@@ -247,6 +269,9 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
         valid = ca.logic_and(rho > 0.0, rho < ca.inf)                            # false for NaN
         prefactor.append(ca.if_else(valid, rho, 0.0))
         q.append(ca.if_else(valid, q_j, ca.inf))
+    floor = tun["mu_floor"][0]
+    if skip_only:
+        return _floored([ca.fmax(c, floor) for c in cbar]), xs_new, Ps_new
     # Log-sum-exp on the exponents of (3.6): Lambda_j cbar_j is proportional to
     # prefactor_j exp(-(q_j - q_min) / 2), whose largest exponential factor is exactly 1, so neither
     # underflow (innovations of 1e6 standard deviations) nor overflow can make every term 0 or inf.
@@ -258,11 +283,15 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
     terms = [ca.if_else(t < ca.inf, t, 0.0) for t in terms]                      # NaN (inf - inf) -> 0
     total = _dot([1.0] * r, terms)
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
-    use = ca.logic_and(all_finite, total > 0.0)
+    use = total > 0.0 if _is_const(all_finite, 1.0) else ca.logic_and(all_finite, total > 0.0)
     mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]     # (3.7)-(3.8)
-    floored = [ca.fmax(m, tun["mu_floor"][0]) for m in mu_pre]
-    total = _dot([1.0] * r, floored)
-    return [m / total for m in floored], xs_new, Ps_new
+    return _floored([ca.fmax(m, floor) for m in mu_pre]), xs_new, Ps_new
+
+
+def _floored(floored: list[Any]) -> list[Any]:
+    """Renormalisation after the floor of ``mu``."""
+    total = _dot([1.0] * len(floored), floored)
+    return [m / total for m in floored]
 
 
 def combined_estimate(mu: Sequence[Any], xs: Sequence[Sequence[Any]]) -> list[Any]:
@@ -313,17 +342,36 @@ def smc_step_function(model: ControllerModel, name: str = "smc_step") -> ca.Func
     return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"], FUNCTION_OPTIONS)
 
 
-def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") -> ca.Function:
+def _measurement(kind: str, z: Any, y_hold: Any, z_limit: Any) -> tuple[list[Any], Any]:
+    """``(y, all_valid)`` of a step specialised by :data:`MEASUREMENTS`."""
+    if kind == "valid":
+        return [z[i] for i in range(3)], 1.0
+    y, finite = hold_measurement(z, y_hold, z_limit)
+    if kind == "held":
+        return y, 0.0
+    if kind != "any":
+        raise ValueError(f"measurement: expected one of {MEASUREMENTS}, got {kind!r}")
+    return y, finite
+
+
+def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step",
+                          measurement: str = "any") -> ca.Function:
     """SMC-IMM step k >= 1: IMM cycle with ``(u_prev, z)``, then the law with the new ``mu``.
 
     ``(z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning) ->
     (xs_next, Ps_next, mu_next, xhat, u, y_hold_next, measurement_skipped)``.
+
+    ``measurement`` (:data:`MEASUREMENTS`): ``"any"`` is the spec's step for every z. ``"valid"``
+    assumes every ``|z_i| <= z_limit`` (finite) and ``"held"`` that some is not (the prediction-only
+    cycle, per-element hold): for such a z each gives exactly the numbers of ``"any"``, with the
+    measurement test and the other branch left out. The caller chooses by testing z, as the embedded
+    API and the rollout loops do in C; ``"valid"`` given an invalid z computes with it.
     """
     model.validate()
     names = ("z", "xd", "xd_next", "mu", "xs", "Ps", "u_prev", "y_hold", "tuning")
     s = _symbols(model, names)
     tun = tuning_values(s["tuning"], model.n_modes)
-    y, finite = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
+    y, finite = _measurement(measurement, s["z"], s["y_hold"], tun["z_limit"][0])
     mu, xs, Ps = imm_cycle(model, s["mu"], s["xs"], s["Ps"], s["u_prev"], y, finite, tun)
     xhat = combined_estimate(mu, xs)
     u = imm_law(model, mu, y, xhat, s, tun)
@@ -331,14 +379,16 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step") ->
     # Output order puts the IMM state first: CasADi sorts the graph depth-first from the outputs, and
     # this order keeps fewer values alive across the three filters (about 6 % fewer instructions).
     outputs = [_flat([v for x in xs for v in x]), _flat(Ps_flat), _flat(mu), _flat(xhat), u, _flat(y),
-               1 - finite]
+               _flat([1 - finite])]
     return ca.Function(name, list(s.values()), outputs, list(names),
                        ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"],
                        FUNCTION_OPTIONS)
 
 
-def smc_imm_step_by_mode_function(model: ControllerModel, name: str = "smc_imm_step_by_mode") -> ca.Function:
-    """:func:`smc_imm_step_function` with each mode's filter as its own outputs (the embedded API's step).
+def smc_imm_step_by_mode_function(model: ControllerModel, measurement: str = "any",
+                                  name: str | None = None) -> ca.Function:
+    """:func:`smc_imm_step_function` with each mode's filter as its own outputs (the embedded API's steps,
+    ``smc_imm_step_valid`` and ``smc_imm_step_held``; ``name`` defaults to ``smc_imm_step_<measurement>``).
 
     ``(same inputs) -> (x0_next, P0_next, ..., x{r-1}_next, P{r-1}_next, mu_next, xhat, u, y_hold_next,
     measurement_skipped)``. The same graph, so the same arithmetic (bit-identical outputs, tested); only
@@ -346,7 +396,8 @@ def smc_imm_step_by_mode_function(model: ControllerModel, name: str = "smc_imm_s
     covariance adjacent each filter is finished (its gain consumed) before the next one starts, which
     keeps fewer values alive (measured 4 % fewer instructions, callgrind, gcc -O2).
     """
-    step = smc_imm_step_function(model)
+    step = smc_imm_step_function(model, measurement=measurement)
+    name = name or f"smc_imm_step_{measurement}"
     inputs = step.sx_in()
     named = dict(zip(step.name_out(), step.call(inputs)))
     outputs, names = [], []

@@ -107,8 +107,13 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 #define SMCIMM_Z_LIMIT_INDEX {z_limit_index} /* position of z_limit in the packed tuning vector */
 #define SMCIMM_MAX_Z_LIMIT {max_z_limit}
 
-#define SMCIMM_SZ_IW (smc_imm_step_by_mode_SZ_IW + 1)
-#define SMCIMM_SZ_W (smc_imm_step_by_mode_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
+#define SMCIMM_SZ_IW (smc_imm_step_valid_SZ_IW + smc_imm_step_held_SZ_IW + 1)
+#define SMCIMM_SZ_W (smc_imm_step_valid_SZ_W + smc_imm_step_held_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
+#if defined(__GNUC__)
+#define SMCIMM_NOINLINE __attribute__((noinline))
+#else
+#define SMCIMM_NOINLINE
+#endif
 """
 
 _SOURCE_BODY = r"""
@@ -229,27 +234,58 @@ int smcimm_imm_init(smcimm_imm_state *s, const smcimm_tuning *t, const double x0
     return SMCIMM_OK;
 }
 
-static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const double xd[3],
-                                 const double xd_next[3], smcimm_output *out) {
-    casadi_int iw[SMCIMM_SZ_IW];
-    casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_imm_step_by_mode_SZ_ARG];
-    casadi_real *res[smc_imm_step_by_mode_SZ_RES];
-    double skipped;
+/* Arguments of the SMC-IMM steps: old IMM state from `from`, new one into `s`. */
+static void smcimm_imm_io(const smcimm_imm_state *from, smcimm_imm_state *s, const double z[3],
+                          const double xd[3], const double xd_next[3], smcimm_output *out, double *skipped,
+                          const casadi_real **arg, casadi_real **res) {
     int i;
-    /* The IMM state is updated in place: the generator proved (codegen.cgen.check_in_place) that the
-     * step reads all of mu, x, P and y_hold before it writes any of their new values. */
-    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
-    arg[5] = &s->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = s->y_hold; arg[8] = s->tuning;
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
+    arg[5] = &from->P[0][0][0]; arg[6] = &from->u_prev; arg[7] = from->y_hold; arg[8] = from->tuning;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         res[2 * i] = s->x[i];
         res[2 * i + 1] = &s->P[i][0][0];
     }
     res[2 * SMCIMM_N_MODES] = s->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
     res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = s->y_hold;
-    res[2 * SMCIMM_N_MODES + 4] = &skipped;
-    if (smc_imm_step_by_mode(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
-    out->measurement_skipped = skipped > 0.5;
+    res[2 * SMCIMM_N_MODES + 4] = skipped;
+}
+
+/* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
+ * It writes some new values before its last read of the old ones, so it reads a copy of the state.
+ * Kept out of line: inlined beside the update step it cost that step 35 instructions (callgrind). */
+SMCIMM_NOINLINE static int smcimm_imm_held_step(smcimm_imm_state *s, const double z[3], const double xd[3],
+                                                const double xd_next[3], smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_imm_step_held_SZ_ARG];
+    casadi_real *res[smc_imm_step_held_SZ_RES];
+    smcimm_imm_state old = *s;
+    double skipped;
+    smcimm_imm_io(&old, s, z, xd, xd_next, out, &skipped, arg, res);
+    if (smc_imm_step_held(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    out->measurement_skipped = 1;
+    return SMCIMM_OK;
+}
+
+/* One IMM cycle and the law. The measurement test of the step is made here: a valid z takes the update
+ * step, which has no masking of the prediction-only branch, and the held step is taken otherwise; both
+ * give exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
+ * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). The update step updates the IMM state
+ * in place: the generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and
+ * y_hold before it writes any of their new values. */
+static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const double xd[3],
+                                 const double xd_next[3], smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_imm_step_valid_SZ_ARG];
+    casadi_real *res[smc_imm_step_valid_SZ_RES];
+    double skipped;
+    int i, valid = 1;
+    for (i = 0; i < 3; ++i) valid &= fabs(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX];
+    if (!valid) return smcimm_imm_held_step(s, z, xd, xd_next, out);
+    smcimm_imm_io(s, s, z, xd, xd_next, out, &skipped, arg, res);
+    if (smc_imm_step_valid(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    out->measurement_skipped = 0;
     return SMCIMM_OK;
 }
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from codegen import closed_loop as cl
+from codegen.controller import tuning_layout
 from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
@@ -52,17 +53,27 @@ def test_compiled_smc_imm_step_matches_reference(cmodel, library):
     assert saturated >= 200                                    # the category really saturates
 
 
-def test_by_mode_step_is_bitwise_the_step(cmodel, library):
-    """The embedded API's step (filter outputs per mode, other emission order) computes exactly the
-    same numbers as ``smc_imm_step``: same graph, same operations on the same operands."""
-    cases = random_cases(100, cmodel, seed=27)                 # 500 cases, non-finite ones included
+def test_specialised_steps_are_bitwise_the_step(cmodel, library):
+    """The embedded API's steps (``smc_imm_step_valid`` for a valid z, ``smc_imm_step_held`` otherwise;
+    filter outputs per mode, other emission order) compute exactly the numbers of ``smc_imm_step``, the
+    spec's step for every z: the same operations on the same operands, without the masking of the branch
+    not taken. Invalid cases: non-finite entries, and finite ones beyond z_limit."""
+    cases = random_cases(100, cmodel, seed=27)                 # 500 cases, 100 with a non-finite z
+    limit = tuning_layout(cmodel.n_modes)["z_limit"].start
+    for case in cases[::7]:
+        case.z[1] = 2.0 * case.tuning[limit]                    # finite but beyond the bound
+    valid = np.array([np.all(np.abs(case.z) <= case.tuning[limit]) for case in cases])
+    assert 200 <= valid.sum() <= 450
     whole = _compiled(library, "smc_imm_step", cases, IMM_INPUTS)
-    by_mode = _compiled(library, "smc_imm_step_by_mode", cases, IMM_INPUTS)
     r = cmodel.n_modes
-    joined = {"xs_next": np.hstack([by_mode[f"x{j}_next"] for j in range(r)]),
-              "Ps_next": np.hstack([by_mode[f"P{j}_next"] for j in range(r)])}
-    for name, value in whole.items():
-        assert np.array_equal(joined.get(name, by_mode.get(name)), value, equal_nan=True), name
+    for measurement, chosen in (("valid", valid), ("held", ~valid)):
+        subset = [case for case, use in zip(cases, chosen) if use]
+        by_mode = _compiled(library, f"smc_imm_step_{measurement}", subset, IMM_INPUTS)
+        joined = {"xs_next": np.hstack([by_mode[f"x{j}_next"] for j in range(r)]),
+                  "Ps_next": np.hstack([by_mode[f"P{j}_next"] for j in range(r)])}
+        for name, value in whole.items():
+            got = joined.get(name, by_mode.get(name))
+            assert np.array_equal(got, value[chosen], equal_nan=True), (measurement, name)
 
 
 def test_compiled_smc_step_matches_reference(cmodel, library):

@@ -50,7 +50,7 @@ def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     pairs = in_place_pairs(model.n_modes)
     for function in step_functions(model):                     # what the embedded API relies on
         check_in_place(function, pairs.get(function.name(), ()))
-    assert {"smc_imm_step_by_mode", "smc_imm_first", "smc_step"} <= set(pairs)
+    assert {"smc_imm_step_valid", "smc_imm_first", "smc_step"} <= set(pairs)
 
 
 def test_checked_in_files_are_current(sources):
