@@ -61,7 +61,8 @@ def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
         cl.plant_step_function(),
         cl.closed_loop_step_function(model, "smc"),
         cl.closed_loop_first_function(model),
-        cl.closed_loop_step_function(model, "smc_imm"),
+        cl.closed_loop_step_function(model, "smc_imm", measurement="valid"),
+        cl.closed_loop_step_function(model, "smc_imm", measurement="held"),
     ]
 
 
@@ -148,8 +149,8 @@ static int smcimm_rollout_loop(int controller, casadi_int n, const casadi_real**
   casadi_real* sres[SMCIMM_STEP_SZ_RES];
   casadi_int i, k;
   for (i = 0; i < n_state; ++i) cur[i] = arg[0] ? arg[0][i] : 0;
-  /* Every sequence input is needed (a null one would be all zeros, which is no closed loop). */
-  for (i = 2; i < 7; ++i) if (!arg[i]) return 1;
+  /* Every input but the state is needed (a null one would be all zeros: no closed loop, no tuning). */
+  for (i = 1; i < 7; ++i) if (!arg[i]) return 1;
   sarg[5] = arg[1];
   for (k = 0; k < n; ++k) {
     casadi_real m = arg[6][k];
@@ -166,7 +167,12 @@ static int smcimm_rollout_loop(int controller, casadi_int n, const casadi_real**
     if (!controller) {
       status = smc_cl_step(sarg, sres, iw, w_step, 0);
     } else if (cur[SMCIMM_STARTED] > 0.5) {
-      status = smc_imm_cl_step(sarg, sres, iw, w_step, 0);
+      /* z = x + V tested here, as the step would (NaN and inf fail too, z_limit <= 1e10): a valid z
+       * takes the update-only step, any other the prediction-only one. */
+      int valid = 1;
+      for (i = 0; i < 3; ++i) valid &= fabs(cur[SMCIMM_X + i] + sarg[4][i]) <= arg[1][SMCIMM_Z_LIMIT];
+      status = valid ? smc_imm_cl_step_valid(sarg, sres, iw, w_step, 0)
+                     : smc_imm_cl_step_held(sarg, sres, iw, w_step, 0);
     } else {
       status = smc_imm_cl_first(sarg, sres, iw, w_step, 0);
     }
@@ -244,7 +250,7 @@ def _entry(controller: str, n_steps: int, n_state: int) -> str:
 
 
 def _work_sizes(functions: list[ca.Function]) -> dict[str, int]:
-    closed = [f for f in functions if f.name().endswith(("_cl_step", "_cl_first"))]
+    closed = [f for f in functions if "_cl_" in f.name()]
     return {"arg": max(f.sz_arg() for f in closed), "res": max(f.sz_res() for f in closed),
             "iw": max(1, max(f.sz_iw() for f in closed)), "w": max(1, max(f.sz_w() for f in closed))}
 
@@ -270,6 +276,8 @@ def rollout_source(model: ctl.ControllerModel) -> str:
         f"#define SMCIMM_NS_SMC {ns['smc']}", f"#define SMCIMM_NS_IMM {ns['smc_imm']}",
         f"#define SMCIMM_NS_MAX {max(ns.values())}",
         f"#define SMCIMM_STARTED {cl.imm_state_slices(r)['started'].start}",
+        f"#define SMCIMM_X {cl.imm_state_slices(r)['x'].start}",
+        f"#define SMCIMM_Z_LIMIT {ctl.tuning_layout(r)['z_limit'].start}",
         f"#define SMCIMM_N_COEFFICIENTS {cl.N_COEFFICIENTS}", f"#define SMCIMM_N_MODES {r}",
         f"#define SMCIMM_N_PLANT_MODES {r}", f"#define SMCIMM_STEP_SZ_ARG {sizes['arg']}",
         f"#define SMCIMM_STEP_SZ_RES {sizes['res']}", f"#define SMCIMM_STEP_SZ_IW {sizes['iw']}",

@@ -162,11 +162,13 @@ def _finish(name, controller, args, x, u, state_next, out) -> ca.Function:
 
 
 def closed_loop_step_function(model: ctl.ControllerModel, controller: str,
-                              name: str | None = None) -> ca.Function:
+                              name: str | None = None, measurement: str = "any") -> ca.Function:
     """Closed-loop step k (k >= 1 for SMC-IMM).
 
     ``(state, xd_k, xd_{k+1}, W_k, V_k, tuning, coefficients) -> (state_next, x_k, u_k[, mu_k, skipped_k])``;
-    the controller is the SX step of :mod:`codegen.controller`, inlined.
+    the controller is the SX step of :mod:`codegen.controller`, inlined. SMC-IMM: ``measurement`` as in
+    :func:`codegen.controller.smc_imm_step_function`; the generated rollout loops test ``z = x + V`` in C
+    and call ``smc_imm_cl_step_valid`` or ``smc_imm_cl_step_held`` (default names).
     """
     _check(controller)
     r = model.n_modes
@@ -177,10 +179,10 @@ def closed_loop_step_function(model: ctl.ControllerModel, controller: str,
         u, y = ctl.smc_step_function(model)(x + v, xd, xd_next, y_hold, tuning)
         return _finish(name or "smc_cl_step", controller, args, x, u, [y], [])
     x, mu, xs, Ps, u_prev, y_hold = _imm_split(state, r)
-    xs, Ps, mu, _, u, y, skipped = ctl.smc_imm_step_function(model)(
+    xs, Ps, mu, _, u, y, skipped = ctl.smc_imm_step_function(model, measurement=measurement)(
         x + v, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning)
-    return _finish(name or "smc_imm_cl_step", controller, args, x, u, _imm_join(r, mu, xs, Ps, u, y),
-                   [mu, skipped])
+    default = "smc_imm_cl_step" + ("" if measurement == "any" else f"_{measurement}")
+    return _finish(name or default, controller, args, x, u, _imm_join(r, mu, xs, Ps, u, y), [mu, skipped])
 
 
 def closed_loop_first_function(model: ctl.ControllerModel, name: str = "smc_imm_cl_first") -> ca.Function:

@@ -24,12 +24,14 @@ def test_run_bench_writes_bench_json(tmp_path):
     assert set(written["per_step_seconds"]) == {"reference", "casadi_vm", "compiled_rollout", "plain_c",
                                                 "plain_c_portable"}
     assert all(v > 0 for v in written["per_step_seconds"].values())
-    assert set(written["instructions_per_step"]) == {"smc_imm", "smc"}
+    assert set(written["instructions_per_step"]) == {"smc_imm", "smc_imm_held", "smc"}
     assert written["compile_flags"] == {"library_and_plain_c": ["-O2", "-march=native", "-mtune=generic"],
                                         "plain_c_portable": ["-O2"], "instructions": ["-O2"]}
     if shutil.which("valgrind"):
         counts = written["instructions_per_step"]
         assert 0 < counts["smc"] < counts["smc_imm"] < 20_000
+        # a held measurement takes the prediction-only step: no update, no likelihoods
+        assert counts["smc"] < counts["smc_imm_held"] < counts["smc_imm"]
         if platform.machine() == "x86_64":                # three-operand AVX code: fewer register copies
             v3 = written["instructions_per_step_x86_64_v3"]
             assert 0 < v3["smc_imm"] < counts["smc_imm"]

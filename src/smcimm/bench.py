@@ -73,7 +73,14 @@ int main(int argc, char **argv) {
       arg[3] = data[4] + 3 * k; arg[4] = data[5] + 3 * k; arg[5] = data[1];
       arg[6] = data[2] + 15 * (int)data[6][k];
       res[0] = buf[(k + 1) & 1]; res[1] = x + 3 * k; res[2] = u + k; res[3] = mu + 3 * k; res[4] = skipped + k;
-      if (k ? smc_imm_cl_step(arg, res, iw, w, 0) : smc_imm_cl_first(arg, res, iw, w, 0)) return 5;
+      if (k) {
+        int valid = 1;                     /* the rollout loop's test of z = x + V (codegen.cgen) */
+        for (i = 0; i < 3; ++i) valid &= fabs(arg[0][SMCIMM_X + i] + arg[4][i]) <= arg[5][SMCIMM_Z_LIMIT];
+        if (valid ? smc_imm_cl_step_valid(arg, res, iw, w, 0) : smc_imm_cl_step_held(arg, res, iw, w, 0))
+          return 5;
+      } else if (smc_imm_cl_first(arg, res, iw, w, 0)) {
+        return 5;
+      }
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
     dt = (t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec);
@@ -88,10 +95,12 @@ int main(int argc, char **argv) {
 """
 
 _COUNT_DRIVER = r"""
+#include <math.h>
 #include <stdio.h>
 #include <string.h>
 #include "smcimm_embedded.h"
-/* usage: count imm|smc 0|1 -- two warm-up steps, then one more step if the second argument is 1 */
+/* usage: count imm|held|smc 0|1 -- two warm-up steps, then one more step if the second argument is 1;
+ * "held": SMC-IMM with a non-finite measurement in that step (the prediction-only step) */
 int main(int argc, char **argv) {
   smcimm_tuning t; smcimm_imm_state imm; smcimm_smc_state smc; smcimm_output out;
   double x0[3] = {0.0717, 0.0785, 0.0}, P0[9] = {1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6};
@@ -99,7 +108,7 @@ int main(int argc, char **argv) {
   double xd_next[3] = {0.07181, 0.07849, -0.0041};
   int k, steps, use_imm;
   if (argc != 3) return 2;
-  use_imm = strcmp(argv[1], "imm") == 0;
+  use_imm = strcmp(argv[1], "smc") != 0;
   steps = 2 + (argv[2][0] == '1');
   smcimm_default_tuning(&t);
   if (smcimm_imm_init(&imm, &t, x0, P0, mu0) || smcimm_smc_init(&smc, &t, x0)) return 3;
@@ -107,6 +116,7 @@ int main(int argc, char **argv) {
     if (use_imm ? smcimm_imm_step(&imm, z, xd, xd_next, &out) : smcimm_smc_step(&smc, z, xd, xd_next, &out))
       return 4;
     z[2] += 0.01;
+    if (k == 1 && strcmp(argv[1], "held") == 0) z[0] = NAN;
   }
   return 0;
 }
@@ -161,11 +171,15 @@ def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
 
 
 def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats: int, settings):
-    arrays, _ = _rollout_arrays(inputs, models)
+    from codegen.closed_loop import imm_state_slices
+    from codegen.controller import tuning_layout
+
+    arrays, r = _rollout_arrays(inputs, models)
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
     # The generated steps as the rollout library uses them: a private copy, inlined into the loop.
     (work / "driver.c").write_text(_DRIVER.replace("@PRIVATE_STEP_INCLUDE@", private_step_include("smcimm_bench_")))
-    sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}"]
+    sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}",
+             f"-DSMCIMM_X={imm_state_slices(r)['x'].start}", f"-DSMCIMM_Z_LIMIT={tuning_layout(r)['z_limit'].start}"]
     exe = compile_c([work / "driver.c"], work / "driver",
                     flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
     n = len(arrays[6])
@@ -192,7 +206,7 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
     exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / "count",
                     flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
     return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
-            for key, arg in (("smc_imm", "imm"), ("smc", "smc"))}
+            for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))}
 
 
 def _sources(work: Path) -> Path:
@@ -258,7 +272,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         counts = _instruction_counts(sources, Path(tmp), baseline)
         counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
             baseline, extra_flags=("-march=x86-64-v3",))) if platform.machine() == "x86_64" else None)
-    empty = {"smc_imm": None, "smc": None}
+    empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
     result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
               "compile_flags": {"library_and_plain_c": list(settings.flags),
@@ -296,11 +310,12 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     if counts.get("smc_imm") is not None:
         ok = "met" if counts["smc_imm"] <= 2000 else "MISSED"
         lines.append(f"instructions per controller step (callgrind, gcc -O2, baseline x86-64, embedded API): "
-                     f"SMC-IMM {counts['smc_imm']:,} (target <= 2,000: {ok}), SMC {counts['smc']:,}")
+                     f"SMC-IMM {counts['smc_imm']:,} (target <= 2,000: {ok}; with a held measurement "
+                     f"{counts['smc_imm_held']:,}), SMC {counts['smc']:,}")
         v3 = result.get("instructions_per_step_x86_64_v3", {})
         if v3.get("smc_imm") is not None:
-            lines.append(f"  the same at -O2 -march=x86-64-v3 (AVX2, same arithmetic): SMC-IMM {v3['smc_imm']:,}, "
-                         f"SMC {v3['smc']:,}")
+            lines.append(f"  the same at -O2 -march=x86-64-v3 (AVX2, same arithmetic): SMC-IMM {v3['smc_imm']:,} "
+                         f"(held {v3['smc_imm_held']:,}), SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
     return "\n".join(lines)
