@@ -22,6 +22,7 @@ from smcimm.matrices import load_matrices
 from smcimm.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
 
 TOLERANCE = 1e-10
+IMM_OUTPUTS = ("xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped")
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +74,24 @@ def test_vm_smc_step_matches_reference(cmodel):
     for i, case in enumerate(cases):
         for name, expected in reference_smc(case, cmodel).items():
             assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+
+
+def test_specialised_steps_compute_only_their_branch(cmodel):
+    """The update-only and prediction-only steps are smaller graphs than the spec's step, with no
+    measurement test and no exp in the prediction-only one; an unknown specialisation is an error."""
+    sizes = {m: ctl.smc_imm_step_function(cmodel, measurement=m).n_instructions() for m in ctl.MEASUREMENTS}
+    assert sizes["held"] < sizes["valid"] < sizes["any"]
+    held = ctl.smc_imm_step_function(cmodel, measurement="held")
+    assert not any(held.instruction_id(k) == ca.OP_EXP for k in range(held.n_instructions()))
+    case = random_cases(1, cmodel, seed=5)[0]
+    case.z[0] = np.nan
+    args = [a[:, 0] for a in columns([case], IMM_INPUTS)]
+    general = dict(zip(IMM_OUTPUTS, ctl.smc_imm_step_function(cmodel)(*args)))
+    valid = dict(zip(IMM_OUTPUTS, ctl.smc_imm_step_function(cmodel, measurement="valid")(*args)))
+    assert float(general["y_hold_next"][0]) == case.y_hold[0] and float(general["measurement_skipped"]) == 1
+    assert np.isnan(float(valid["y_hold_next"][0])) and float(valid["measurement_skipped"]) == 0  # no test
+    with pytest.raises(ValueError, match="measurement: expected one of"):
+        ctl.smc_imm_step_function(cmodel, measurement="sometimes")
 
 
 def test_first_step_uses_mu0_without_cycle(cmodel):
