@@ -174,9 +174,22 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
     with pytest.raises(ValueError, match="mode_index"):
         rollout_compiled("smc", *args, np.full(10, 3), inputs.plant_coefficients, inputs.initial_state, imm,
                          library=library)
+    for bad in (np.full(10, -1), np.full(10, 0.5), np.full(10, np.nan)):
+        with pytest.raises(ValueError, match="mode_index"):
+            rollout_compiled("smc", *args, bad, inputs.plant_coefficients, inputs.initial_state, imm,
+                             library=library)
     with pytest.raises(ValueError, match="xd"):
         rollout_compiled("smc", inputs.desired[:5], *args[1:], inputs.mode_index, inputs.plant_coefficients,
                          inputs.initial_state, imm, library=library)
+    as_int = rollout_compiled("smc_imm", *args, inputs.mode_index, inputs.plant_coefficients,
+                              inputs.initial_state, imm, library=library)
+    as_float = rollout_compiled("smc_imm", *args, inputs.mode_index.astype(float), inputs.plant_coefficients,
+                                inputs.initial_state, imm, library=library)
+    for name, value in as_int.items():                         # integral floats are accepted, same run
+        assert np.array_equal(value, as_float[name], equal_nan=True), name
+    assert np.array_equal(as_int["z"], as_int["x"] + inputs.measurement_noise, equal_nan=True)
+    as_int["x"][:] = 0.0                                        # the outputs share one block, not memory
+    assert np.array_equal(as_float["z"], as_int["z"], equal_nan=True) and as_int["u"].shape == (10,)
 
 
 def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path):

@@ -130,10 +130,27 @@ def _arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]:
     if xd.shape != (n + 1, 3) or W.shape != (n, 3) or V.shape != (n, 3) or np.shape(mode_index) != (n,):
         raise ValueError(f"expected xd (N+1, 3), W, V (N, 3), mode_index (N,); got {xd.shape}, "
                          f"{W.shape}, {V.shape}, {np.shape(mode_index)}")
-    mode = np.ascontiguousarray(mode_index, dtype=float)
-    if n and (mode.min() < 0 or mode.max() >= n_plant or (mode != np.round(mode)).any()):
+    given = np.asarray(mode_index)
+    mode = np.ascontiguousarray(given, dtype=float)
+    # Integer input needs no integrality test (the pass over N that would cost most of this check).
+    fractional = not np.issubdtype(given.dtype, np.integer) and bool((mode != np.round(mode)).any())
+    if n and (mode.min() < 0 or mode.max() >= n_plant or fractional):
         raise ValueError(f"mode_index must be integers in [0, {n_plant})")
     return xd, W, V, mode
+
+
+def _output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.ndarray]:
+    """The per-step outputs (``(n, rows)``, or ``(n,)`` for one row) and z ``(n, 3)`` as views of one
+    block. One large allocation gets transparent huge pages where the system offers them (numpy asks
+    for them from 4 MiB): the first writes then fault far fewer pages than into separate small arrays
+    (measured 0.14 ms instead of 1.8 ms for the 80,000-step outputs)."""
+    block = np.empty(n * (sum(rows) + 3))
+    views, start = [], 0
+    for size in (*rows, 3):
+        view = block[start:start + n * size]
+        views.append(view.reshape(n, size) if size > 1 else view)
+        start += n * size
+    return views[:-1], views[-1]
 
 
 def _run_chunks(library: Path, controller: str, state: np.ndarray, constants: tuple[np.ndarray, ...],
@@ -203,11 +220,12 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
     sequences = _arrays(xd, W, V, mode_index, r)
     state = _initial_state(controller, np.asarray(x0, float).reshape(3), imm, r)
     n = len(sequences[3])
-    outputs = [np.empty((n, rows)) if rows > 1 else np.empty(n) for rows in cl.output_rows(controller, r)]
+    outputs, z = _output_arrays(n, cl.output_rows(controller, r))
     if library is None:
         library = library_for_model(model)
     _run_chunks(Path(library), controller, state, (tuning.vector(r), table.reshape(-1)), sequences, outputs)
-    result = {"x": outputs[0], "z": outputs[0] + sequences[2], "u": outputs[1]}
+    np.add(outputs[0], sequences[2], out=z)
+    result = {"x": outputs[0], "z": z, "u": outputs[1]}
     if controller == "smc_imm":
         result["mu"] = outputs[2]
         result["skipped"] = outputs[3] > 0.5
