@@ -169,10 +169,10 @@ static int smcimm_rollout_loop(int controller, casadi_int n, const casadi_real**
     } else if (cur[SMCIMM_STARTED] > 0.5) {
       /* z = x + V tested here, as the step would (NaN and inf fail too, z_limit <= 1e10): a valid z
        * takes the update-only step, any other the prediction-only one. */
-      int valid = 1;
-      for (i = 0; i < 3; ++i) valid &= fabs(cur[SMCIMM_X + i] + sarg[4][i]) <= arg[1][SMCIMM_Z_LIMIT];
-      status = valid ? smc_imm_cl_step_valid(sarg, sres, iw, w_step, 0)
-                     : smc_imm_cl_step_held(sarg, sres, iw, w_step, 0);
+      const casadi_real limit = arg[1][SMCIMM_Z_LIMIT], *x = cur + SMCIMM_X, *v = sarg[4];
+      status = fabs(x[0] + v[0]) <= limit && fabs(x[1] + v[1]) <= limit && fabs(x[2] + v[2]) <= limit
+               ? smc_imm_cl_step_valid(sarg, sres, iw, w_step, 0)
+               : smc_imm_cl_step_held(sarg, sres, iw, w_step, 0);
     } else {
       status = smc_imm_cl_first(sarg, sres, iw, w_step, 0);
     }

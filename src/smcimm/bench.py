@@ -74,9 +74,10 @@ int main(int argc, char **argv) {
       arg[6] = data[2] + 15 * (int)data[6][k];
       res[0] = buf[(k + 1) & 1]; res[1] = x + 3 * k; res[2] = u + k; res[3] = mu + 3 * k; res[4] = skipped + k;
       if (k) {
-        int valid = 1;                     /* the rollout loop's test of z = x + V (codegen.cgen) */
-        for (i = 0; i < 3; ++i) valid &= fabs(arg[0][SMCIMM_X + i] + arg[4][i]) <= arg[5][SMCIMM_Z_LIMIT];
-        if (valid ? smc_imm_cl_step_valid(arg, res, iw, w, 0) : smc_imm_cl_step_held(arg, res, iw, w, 0))
+        /* the rollout loop's test of z = x + V (codegen.cgen) */
+        const double limit = arg[5][SMCIMM_Z_LIMIT], *x0 = arg[0] + SMCIMM_X, *v = arg[4];
+        if (fabs(x0[0] + v[0]) <= limit && fabs(x0[1] + v[1]) <= limit && fabs(x0[2] + v[2]) <= limit
+            ? smc_imm_cl_step_valid(arg, res, iw, w, 0) : smc_imm_cl_step_held(arg, res, iw, w, 0))
           return 5;
       } else if (smc_imm_cl_first(arg, res, iw, w, 0)) {
         return 5;
