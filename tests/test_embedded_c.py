@@ -185,3 +185,73 @@ def test_init_validates_settings(sources, tmp_path):
     exe = compile_c([driver, sources / "smcimm_embedded.c"], tmp_path / "validate", flags=STRICT_FLAGS,
                     include_dirs=[sources])
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
+
+
+_STEP_DRIVER = r"""
+#include <stdio.h>
+#include "smcimm_embedded.h"
+/* stdin: cases of z[3] xd[3] xd_next[3] mu[r] x[3r] P[9r] u_prev y_hold[3] tuning[NT] (doubles);
+ * stdout: u xhat[3] mu[r] skipped x[3r] P[9r] y_hold[3] after one smcimm_imm_step of a started state. */
+int main(void) {
+    smcimm_imm_state s; smcimm_output out;
+    double z[3], xd[3], xd_next[3], row[1 + 3 + SMCIMM_N_MODES + 1 + 12 * SMCIMM_N_MODES + 3];
+    int i, n;
+    while (fread(z, sizeof(double), 3, stdin) == 3) {
+        if (fread(xd, sizeof(double), 3, stdin) != 3 || fread(xd_next, sizeof(double), 3, stdin) != 3
+            || fread(s.mu, sizeof(double), SMCIMM_N_MODES, stdin) != SMCIMM_N_MODES
+            || fread(s.x, sizeof(double), 3 * SMCIMM_N_MODES, stdin) != 3 * SMCIMM_N_MODES
+            || fread(s.P, sizeof(double), 9 * SMCIMM_N_MODES, stdin) != 9 * SMCIMM_N_MODES
+            || fread(&s.u_prev, sizeof(double), 1, stdin) != 1 || fread(s.y_hold, sizeof(double), 3, stdin) != 3
+            || fread(s.tuning, sizeof(double), SMCIMM_N_TUNING, stdin) != SMCIMM_N_TUNING) return 2;
+        s.started = 1;
+        if (smcimm_imm_step(&s, z, xd, xd_next, &out) != SMCIMM_OK) return 3;
+        n = 0;
+        row[n++] = out.u;
+        for (i = 0; i < 3; ++i) row[n++] = out.xhat[i];
+        for (i = 0; i < SMCIMM_N_MODES; ++i) row[n++] = out.mu[i];
+        row[n++] = out.measurement_skipped;
+        for (i = 0; i < 3 * SMCIMM_N_MODES; ++i) row[n++] = (&s.x[0][0])[i];
+        for (i = 0; i < 9 * SMCIMM_N_MODES; ++i) row[n++] = (&s.P[0][0][0])[i];
+        for (i = 0; i < 3; ++i) row[n++] = s.y_hold[i];
+        if (fwrite(row, sizeof(double), n, stdout) != (size_t)n) return 4;
+    }
+    return 0;
+}
+"""
+
+
+def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sources, tmp_path):
+    """The API's measurement test in C and its choice of specialised step: over random states, with
+    valid measurements and with NaN, +-inf and finite-beyond-z_limit entries in each component, the
+    embedded step's outputs and new state are the bits of the spec step ``smc_imm_step`` (the same
+    Function in CasADi's VM, which uses the same IEEE operations and libm)."""
+    from controller_cases import IMM_INPUTS, columns, random_cases
+
+    model = default_model()
+    cases = random_cases(40, model, seed=31)                    # 200 cases, 40 of them non-finite
+    limit = ctl.tuning_layout(model.n_modes)["z_limit"].start
+    for k, case in enumerate(cases[::3]):
+        case.z[k % 3] = (2.0 * case.tuning[limit], np.inf, -np.inf, np.nan)[k % 4]
+    exe = compile_c([_write(tmp_path / "step.c", _STEP_DRIVER), sources / "smcimm_embedded.c"],
+                    tmp_path / "step", flags=STRICT_FLAGS, include_dirs=[sources])
+    stdin = np.concatenate([np.concatenate([np.ravel(getattr(c, n)) for n in IMM_INPUTS]) for c in cases])
+    result = subprocess.run([str(exe)], input=stdin.astype(float).tobytes(), capture_output=True, check=True,
+                            timeout=60)
+    r = model.n_modes
+    got = np.frombuffer(result.stdout, dtype=float).reshape(len(cases), -1)
+    step = ctl.smc_imm_step_function(model)
+    outputs = step.map(len(cases))(*columns(cases, IMM_INPUTS))
+    expected = {name: np.array(value).T for name, value in zip(step.name_out(), outputs)}
+    widths = {"u": 1, "xhat": 3, "mu_next": r, "measurement_skipped": 1, "xs_next": 3 * r, "Ps_next": 9 * r,
+              "y_hold_next": 3}
+    start = 0
+    for name, width in widths.items():
+        assert np.array_equal(got[:, start:start + width], expected[name], equal_nan=True), name
+        start += width
+    skipped = got[:, 4 + r]
+    assert 60 <= skipped.sum() < len(cases)                     # both branches taken
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
