@@ -4,12 +4,14 @@
 closed-loop step of
 
 * ``reference``: :class:`smcimm.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
-* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``codegen.closed_loop.vm_rollout_function``,
-  the same closed-loop step Functions as the C code; timed on ``vm_steps``);
+* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``codegen.closed_loop.vm_rollout_function``:
+  the spec's closed-loop step for any z, whose two branches are the C code's specialised steps, so the
+  same numbers; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.compiled.CompiledBackend` through ``casadi.external`` (input
   packing and the outputs returned to numpy included);
 * ``plain_c``: a C driver, compiled here, calling the generated closed-loop steps in a loop (one
-  translation unit with a private copy of them, as the library's rollout has);
+  translation unit with a private copy of them, and the same test of z choosing the step, as the
+  library's rollout has);
 
 the library and the plain C loop with the same compiler settings (default: -O2 and
 ``codegen.ccompile.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
