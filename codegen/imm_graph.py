@@ -134,7 +134,7 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
         q.append(ca.if_else(valid, q_j, ca.inf))
     floor = tun["mu_floor"][0]
     if skip_only:
-        return _floored([ca.fmax(c, floor) for c in cbar]), xs_new, Ps_new
+        return _normalised([ca.fmax(c, floor) for c in cbar]), xs_new, Ps_new
     # Log-sum-exp on the exponents of (3.6): Lambda_j cbar_j is proportional to
     # prefactor_j exp(-(q_j - q_min) / 2), whose largest exponential factor is exactly 1, so neither
     # underflow (innovations of 1e6 standard deviations) nor overflow can make every term 0 or inf.
@@ -148,13 +148,13 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
     use = total > 0.0 if _is_const(all_finite, 1.0) else ca.logic_and(all_finite, total > 0.0)
     mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]     # (3.7)-(3.8)
-    return _floored([ca.fmax(m, floor) for m in mu_pre]), xs_new, Ps_new
+    return _normalised([ca.fmax(m, floor) for m in mu_pre]), xs_new, Ps_new
 
 
-def _floored(floored: list[Any]) -> list[Any]:
-    """Renormalisation after the floor of ``mu``."""
-    total = _dot([1.0] * len(floored), floored)
-    return [m / total for m in floored]
+def _normalised(values: list[Any]) -> list[Any]:
+    """``values / sum(values)``: the renormalisation after the floor of ``mu``."""
+    total = _dot([1.0] * len(values), values)
+    return [v / total for v in values]
 
 
 def combined_estimate(mu: Sequence[Any], xs: Sequence[Sequence[Any]]) -> list[Any]:

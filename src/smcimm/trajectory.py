@@ -19,7 +19,8 @@ SHAPES = ("sine", "quintic")
 
 @dataclass(frozen=True)
 class DesiredTrajectory:
-    """x_{d,1}(t) = offset + amplitude sin(2 pi t / period).
+    """The desired position: ``offset + amplitude sin(2 pi t / period)`` (``"sine"``), or quintic
+    rest-to-rest strokes between ``offset -+ amplitude`` turning at the same times (``"quintic"``).
 
     Attributes
     ----------
