@@ -8,6 +8,7 @@ from pathlib import Path
 import casadi
 import sympy
 
+from codegen.ctemplate import template_files
 from codegen.linearise import LinearModels, linearise
 from codegen.render import matrices_document, render_header, render_json
 from model.parameters import ParameterSet
@@ -19,9 +20,10 @@ _CODEGEN_DIR = Path(__file__).resolve().parent
 
 
 def _input_files() -> list[tuple[str, bytes]]:
-    """Model and generator sources, named relative to the checkout so the hash is location-free."""
-    files = sorted(_MODEL_DIR.glob("*.py")) + sorted(_CODEGEN_DIR.glob("*.py"))
-    return [(f"{f.parent.name}/{f.name}", f.read_bytes()) for f in files]
+    """Model and generator sources and the C templates, named relative to the checkout so the hash is
+    location-free."""
+    files = sorted(_MODEL_DIR.glob("*.py")) + sorted(_CODEGEN_DIR.glob("*.py")) + template_files()
+    return [(f.relative_to(_CODEGEN_DIR.parent).as_posix(), f.read_bytes()) for f in files]
 
 
 def source_hash(parameters: ParameterSet) -> str:

@@ -155,3 +155,15 @@ def test_run_killed_between_renames_is_recovered(tmp_path):
     assert main(["--out", str(out), "--quiet"]) == 0
     assert _snapshot(out) == before and not (tmp_path / ".gen.previous").exists()
     assert (out.stat().st_mode & 0o777) != 0o700
+
+
+def test_templates_refuse_missing_and_unused_values_and_feed_the_source_hash():
+    from codegen.ctemplate import TemplateError, render, template_files
+    from codegen.generate import _input_files
+
+    with pytest.raises(TemplateError, match="without a value"):
+        render("example_main.c", steps=1)
+    with pytest.raises(TemplateError, match="without a placeholder"):
+        render("rollout_loop.c", surplus=1)
+    hashed = {name for name, _ in _input_files()}
+    assert {f"codegen/templates/{p.name}" for p in template_files()} <= hashed

@@ -1,0 +1,209 @@
+#include "smcimm_embedded.h"
+
+#include <math.h>
+
+${private_include}
+#define SMCIMM_Z_LIMIT_INDEX ${z_limit_index} /* position of z_limit in the packed tuning vector */
+#define SMCIMM_MAX_Z_LIMIT ${max_z_limit}
+
+#define SMCIMM_SZ_IW (smc_imm_step_valid_SZ_IW + smc_imm_step_held_SZ_IW + 1)
+#define SMCIMM_SZ_W (smc_imm_step_valid_SZ_W + smc_imm_step_held_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
+#if defined(__GNUC__)
+#define SMCIMM_NOINLINE __attribute__((noinline))
+#else
+#define SMCIMM_NOINLINE
+#endif
+
+void smcimm_default_tuning(smcimm_tuning *t) {
+    int i, j;
+    if (!t) return;
+    t->epsilon = 0.01;
+    t->u_max = 1000.0;
+    t->mu_floor = 1e-6;
+    t->use_estimate = 0;
+    t->z_limit = 1e6;
+    for (i = 0; i < 3; ++i) {
+        t->v_max[i] = 3e-3;
+        for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6 : 0.0;
+    }
+    for (i = 0; i < SMCIMM_N_MODES; ++i)
+        for (j = 0; j < SMCIMM_N_MODES; ++j)
+            t->transition[i][j] = i == j ? 0.999 : (1.0 - 0.999) / (SMCIMM_N_MODES - 1);
+}
+
+static int smcimm_finite(double v) { return fabs(v) <= 1.79769313486231570815e+308; }
+
+/* M: row-major 3x3; finite, exactly symmetric, positive diagonal. */
+static int smcimm_symmetric(const double *M) {
+    int i, j;
+    for (i = 0; i < 3; ++i) {
+        if (!(M[4 * i] > 0.0)) return 0;
+        for (j = 0; j < 3; ++j) if (M[3 * i + j] != M[3 * j + i] || !smcimm_finite(M[3 * i + j])) return 0;
+    }
+    return 1;
+}
+
+/* Validate and pack the tuning in the layout of the generated steps' tuning vector. */
+static int smcimm_pack(const smcimm_tuning *t, double v[SMCIMM_N_TUNING]) {
+    int i, j, n = 0;
+    double row;
+    if (!t || !(t->epsilon > 0.0) || !(t->u_max > 0.0) || !smcimm_finite(t->epsilon)
+        || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0) || !(t->mu_floor * SMCIMM_N_MODES < 1.0)
+        || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])
+        || !(t->z_limit > 0.0) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) return SMCIMM_EINVAL;
+    v[n++] = t->epsilon;
+    v[n++] = t->u_max;
+    for (i = 0; i < 3; ++i) {
+        if (!(t->v_max[i] >= 0.0) || !smcimm_finite(t->v_max[i])) return SMCIMM_EINVAL;
+        v[n++] = t->v_max[i];
+    }
+    v[n++] = t->mu_floor;
+    v[n++] = t->use_estimate ? 1.0 : 0.0;
+    v[n++] = t->z_limit;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) {
+        row = 0.0;
+        for (j = 0; j < SMCIMM_N_MODES; ++j) {
+            if (!(t->transition[i][j] >= 0.0)) return SMCIMM_EINVAL;
+            row += t->transition[i][j];
+            v[n++] = t->transition[i][j];
+        }
+        if (!(fabs(row - 1.0) <= 1e-9)) return SMCIMM_EINVAL;
+    }
+    for (i = 0; i < 3; ++i) for (j = 0; j < 3; ++j) v[n++] = t->Q[i][j];
+    for (i = 0; i < 3; ++i) for (j = 0; j < 3; ++j) v[n++] = t->R[i][j];
+    return SMCIMM_OK;
+}
+
+int smcimm_smc_init(smcimm_smc_state *s, const smcimm_tuning *t, const double x0_est[3]) {
+    int i;
+    if (!s || !x0_est || smcimm_pack(t, s->tuning) != SMCIMM_OK) return SMCIMM_EINVAL;
+    for (i = 0; i < 3; ++i) {
+        if (!smcimm_finite(x0_est[i])) return SMCIMM_EINVAL;
+        s->y_hold[i] = x0_est[i];
+    }
+    return SMCIMM_OK;
+}
+
+int smcimm_smc_step(smcimm_smc_state *s, const double z[3], const double xd[3], const double xd_next[3],
+                    smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_step_SZ_ARG];
+    casadi_real *res[smc_step_SZ_RES];
+    double u, y[3];
+    int i;
+    if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->y_hold; arg[4] = s->tuning;
+    res[0] = &u; res[1] = y;
+    if (smc_step(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    out->u = u;
+    out->measurement_skipped = 0;
+    for (i = 0; i < 3; ++i) {
+        if (!(fabs(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) out->measurement_skipped = 1;  /* NaN too */
+        s->y_hold[i] = out->xhat[i] = y[i];
+    }
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0 : 0.0;
+    return SMCIMM_OK;
+}
+
+int smcimm_imm_init(smcimm_imm_state *s, const smcimm_tuning *t, const double x0_est[3],
+                    const double P0[9], const double mu0[SMCIMM_N_MODES]) {
+    int i, a, b;
+    double total = 0.0;
+    if (!s || !x0_est || !P0 || !mu0 || smcimm_pack(t, s->tuning) != SMCIMM_OK || !smcimm_symmetric(P0))
+        return SMCIMM_EINVAL;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) {
+        if (!(mu0[i] >= 0.0) || !smcimm_finite(mu0[i])) return SMCIMM_EINVAL;
+        total += mu0[i];
+    }
+    if (!(total > 0.0)) return SMCIMM_EINVAL;
+    for (a = 0; a < 3; ++a) if (!smcimm_finite(x0_est[a])) return SMCIMM_EINVAL;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) {
+        s->mu[i] = mu0[i] / total;
+        for (a = 0; a < 3; ++a) {
+            s->x[i][a] = x0_est[a];
+            for (b = 0; b < 3; ++b) s->P[i][a][b] = P0[3 * a + b];
+        }
+    }
+    for (a = 0; a < 3; ++a) s->y_hold[a] = x0_est[a];
+    s->u_prev = 0.0;
+    s->started = 0;
+    return SMCIMM_OK;
+}
+
+/* Arguments of the SMC-IMM steps: old IMM state from `from`, new one into `s`. */
+static void smcimm_imm_io(const smcimm_imm_state *from, smcimm_imm_state *s, const double z[3],
+                          const double xd[3], const double xd_next[3], smcimm_output *out, double *skipped,
+                          const casadi_real **arg, casadi_real **res) {
+    int i;
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
+    arg[5] = &from->P[0][0][0]; arg[6] = &from->u_prev; arg[7] = from->y_hold; arg[8] = from->tuning;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) {
+        res[2 * i] = s->x[i];
+        res[2 * i + 1] = &s->P[i][0][0];
+    }
+    res[2 * SMCIMM_N_MODES] = s->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
+    res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = s->y_hold;
+    res[2 * SMCIMM_N_MODES + 4] = skipped;
+}
+
+/* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
+ * It writes some new values before its last read of the old ones, so it reads a copy of the state.
+ * Kept out of line: inlined beside the update step it cost that step 35 instructions (callgrind). */
+SMCIMM_NOINLINE static int smcimm_imm_held_step(smcimm_imm_state *s, const double z[3], const double xd[3],
+                                                const double xd_next[3], smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_imm_step_held_SZ_ARG];
+    casadi_real *res[smc_imm_step_held_SZ_RES];
+    smcimm_imm_state old = *s;
+    double skipped;
+    smcimm_imm_io(&old, s, z, xd, xd_next, out, &skipped, arg, res);
+    if (smc_imm_step_held(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    out->measurement_skipped = 1;
+    return SMCIMM_OK;
+}
+
+/* One IMM cycle and the law. The measurement test of the step is made here: a valid z takes the update
+ * step, which has no masking of the prediction-only branch, and the held step is taken otherwise; both
+ * give exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
+ * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). The update step updates the IMM state
+ * in place: the generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and
+ * y_hold before it writes any of their new values. */
+static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const double xd[3],
+                                 const double xd_next[3], smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_imm_step_valid_SZ_ARG];
+    casadi_real *res[smc_imm_step_valid_SZ_RES];
+    double skipped, limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
+    if (!(fabs(z[0]) <= limit && fabs(z[1]) <= limit && fabs(z[2]) <= limit))  /* 18 fewer than a loop */
+        return smcimm_imm_held_step(s, z, xd, xd_next, out);
+    smcimm_imm_io(s, s, z, xd, xd_next, out, &skipped, arg, res);
+    if (smc_imm_step_valid(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    out->measurement_skipped = 0;
+    return SMCIMM_OK;
+}
+
+int smcimm_imm_step(smcimm_imm_state *s, const double z[3], const double xd[3], const double xd_next[3],
+                    smcimm_output *out) {
+    casadi_int iw[SMCIMM_SZ_IW];
+    casadi_real w[SMCIMM_SZ_W];
+    const casadi_real *arg[smc_imm_first_SZ_ARG];
+    casadi_real *res[smc_imm_first_SZ_RES];
+    int i;
+    if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
+    if (s->started) {
+        if (smcimm_imm_cycle_step(s, z, xd, xd_next, out) != SMCIMM_OK) return SMCIMM_ESTEP;
+    } else {
+        arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
+        arg[5] = s->y_hold; arg[6] = s->tuning;
+        res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;   /* y_hold in place, as above */
+        if (smc_imm_first(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+        out->measurement_skipped = 0;
+        s->started = 1;
+    }
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
+    s->u_prev = out->u;
+    return SMCIMM_OK;
+}
