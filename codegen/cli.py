@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import traceback
 from pathlib import Path
 
 import numpy as np
 
 from codegen.emit import check_tree, write_tree
-from codegen.generate import build_outputs
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
@@ -34,8 +34,10 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     parser.add_argument("--build", action="store_true",
                         help="also compile the controller's shared library into build/ (hash in its name)")
     parser.add_argument("--quiet", action="store_true", help="do not print the matrices")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error of the generator, print its traceback, not only its summary")
     args = parser.parse_args(argv)
-    return GenerateSettings(args.params, args.out, args.check, args.build, args.quiet)
+    return GenerateSettings(args.params, args.out, args.check, args.build, args.quiet, args.debug)
 
 
 def _print_models(models, document: dict) -> None:
@@ -48,6 +50,8 @@ def _print_models(models, document: dict) -> None:
 
 def run(settings: GenerateSettings) -> int:
     """Generate, check or build according to ``settings``; returns the exit status."""
+    from codegen.generate import build_outputs  # here, so that a failing import is reported by main()
+
     parameters = load_parameters(settings.params)
     files, models, document = build_outputs(parameters)
     if settings.check:
@@ -76,11 +80,25 @@ def run(settings: GenerateSettings) -> int:
     return 0
 
 
+def _summary(exc: BaseException) -> str:
+    """One line naming the exception: its type and the first line of its message."""
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; bad input prints one line to stderr and returns 2."""
+    """Entry point. Bad input prints one line to stderr and returns 2; any other exception is a broken
+    generator: one line (the traceback with ``--debug``) and status 1. Files are built in memory and
+    written only when all are built, so neither leaves the output directory changed."""
     settings = parse_args(argv)
     try:
         return run(settings)
     except ModelInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # noqa: BLE001 - every failure of the generator is reported, none hidden
+        if settings.debug:
+            traceback.print_exc()
+        print(f"error: the generator failed: {_summary(exc)}"
+              + ("" if settings.debug else " (--debug prints the traceback)"), file=sys.stderr)
+        return 1

@@ -39,7 +39,7 @@ from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, eleme
 
 __all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
            "hold_measurement", "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
-           "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
+           "smc_imm_step_by_mode_function", "smc_imm_first_function"]
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
 #: scalar-level construction builds twice (e.g. the mirrored entries of S^-1); exact, since merged nodes
@@ -294,23 +294,3 @@ def imm_law(model: ControllerModel, mu: Sequence[Any], y: Sequence[Any], xhat: S
     target = [ca.if_else(use_est, xhat[a], y[a]) for a in range(3)]
     c_f, cg = _imm_model(model, mu)
     return smc_law(model, c_f, cg, target, s["xd"], s["xd_next"], tun)
-
-
-def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
-    """Generated controller files for ``generated/`` (called by ``codegen.generate.build_outputs``).
-
-    Parameters
-    ----------
-    document : dict
-        Content of ``eha_matrices.json``.
-    source_hash : str
-        ``sha256:...`` for the banners.
-
-    Returns
-    -------
-    dict of str -> bytes
-    """
-    from codegen.embedded import generated_files
-
-    return generated_files(ControllerModel.from_document(document), source_hash,
-                           float(document["sample_time"]))

@@ -27,7 +27,7 @@ from codegen.example import example_text
 MAX_Z_LIMIT = 1e10
 
 __all__ = ["EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "embedded_header", "embedded_source",
-           "example_source", "generated_files"]
+           "example_source", "generated_files", "controller_outputs"]
 
 EMBEDDED_HEADER = "smcimm_embedded.h"
 EMBEDDED_SOURCE = "smcimm_embedded.c"
@@ -71,3 +71,21 @@ def generated_files(model: ctl.ControllerModel, source_hash: str, sample_time: f
     texts[EXAMPLE_SOURCE] = example_source()
     head = banner(source_hash)
     return {name: (head + text).encode("utf-8") for name, text in sorted(texts.items())}
+
+
+def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
+    """Generated controller files for ``generated/`` (called by ``codegen.generate.build_outputs``).
+
+    Parameters
+    ----------
+    document : dict
+        Content of ``eha_matrices.json``.
+    source_hash : str
+        ``sha256:...`` for the banners.
+
+    Returns
+    -------
+    dict of str -> bytes
+    """
+    return generated_files(ctl.ControllerModel.from_document(document), source_hash,
+                           float(document["sample_time"]))

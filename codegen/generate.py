@@ -9,6 +9,7 @@ import casadi
 import sympy
 
 from codegen.ctemplate import template_files
+from codegen.embedded import controller_outputs
 from codegen.linearise import LinearModels, linearise
 from codegen.render import matrices_document, render_header, render_json
 from model.parameters import ParameterSet
@@ -73,14 +74,6 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
         "eha_matrices.json": render_json(document),
         "eha_matrices.h": render_header(document),
     }
-    files.update(_controller_outputs(document, digest))
+    files.update(controller_outputs(document, digest))
     return files, models, document
 
-
-def _controller_outputs(document: dict, digest: str) -> dict[str, bytes]:
-    """C code of the controller step (codegen.controller), when that generator is present."""
-    try:
-        from codegen.controller import controller_outputs
-    except ImportError:
-        return {}
-    return controller_outputs(document, digest)

@@ -30,6 +30,8 @@ class GenerateSettings:
         Also compile the controller's shared library.
     quiet : bool
         Do not print the matrices.
+    debug : bool
+        Print the traceback of a generator error.
     """
 
     params: Path = DEFAULT_PARAMETER_FILE
@@ -37,3 +39,4 @@ class GenerateSettings:
     check: bool = False
     build: bool = False
     quiet: bool = False
+    debug: bool = False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -167,3 +168,35 @@ def test_templates_refuse_missing_and_unused_values_and_feed_the_source_hash():
         render("rollout_loop.c", surplus=1)
     hashed = {name for name, _ in _input_files()}
     assert {f"codegen/templates/{p.name}" for p in template_files()} <= hashed
+
+
+def _tree_bytes(directory) -> dict[str, bytes]:
+    return {p.relative_to(directory).as_posix(): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, debug):
+    """A copy of the checkout (model/, codegen/, generated/) with an import that fails inside the graph
+    module: the run reports the exception in one line (or its traceback with --debug), exits 1 and
+    writes nothing, rather than emitting a tree without the controller files."""
+    import shutil
+
+    for name in ("model", "codegen", "generated"):
+        shutil.copytree(REPOSITORY / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    broken = tmp_path / "codegen" / "imm_graph.py"
+    text = broken.read_text().replace("from __future__ import annotations\n",
+                                      "from __future__ import annotations\nimport smcimm_no_such_module\n", 1)
+    assert "smcimm_no_such_module" in text
+    broken.write_text(text)
+    before = _tree_bytes(tmp_path / "generated")
+    result = subprocess.run([sys.executable, "-m", "codegen", "--quiet", *(["--debug"] if debug else [])],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                            env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert result.returncode == 1, result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: the generator failed: ModuleNotFoundError: No module named "
+                           "'smcimm_no_such_module'")
+    assert ("Traceback (most recent call last)" in result.stderr) == debug
+    assert len(result.stderr.strip().splitlines()) == 1 or debug
+    assert _tree_bytes(tmp_path / "generated") == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["codegen", "generated", "model"]

@@ -15,7 +15,8 @@ import pytest
 import model
 from codegen import closed_loop as cl
 from codegen import controller as ctl
-from codegen.controller import ControllerModel, controller_outputs, tuning_layout, tuning_size
+from codegen.controller import ControllerModel, tuning_layout, tuning_size
+from codegen.embedded import controller_outputs
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
 from smcimm.matrices import load_matrices

@@ -12,6 +12,7 @@ import pytest
 
 from codegen import controller as ctl
 from codegen import example
+from codegen.embedded import controller_outputs
 from codegen.ccompile import STRICT_FLAGS, compile_c
 from smcimm.compiled import Tuning, default_model
 from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
@@ -30,7 +31,7 @@ def sources(tmp_path_factory) -> Path:
 
     directory = tmp_path_factory.mktemp("c")
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
-    for name, content in ctl.controller_outputs(document, document["source_hash"]).items():
+    for name, content in controller_outputs(document, document["source_hash"]).items():
         (directory / name).write_bytes(content)
     shutil.copy(GENERATED / "eha_matrices.h", directory)
     return directory

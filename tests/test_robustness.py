@@ -535,12 +535,12 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
     EINVAL, and a 1e300 glitch is held and flagged by both embedded steps (u finite, state finite)."""
     import json
 
-    from codegen import controller as ctl
+    from codegen import embedded
     from codegen.ccompile import STRICT_FLAGS, compile_c
     from smcimm.matrices import DEFAULT_MATRICES_FILE
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
-    for name, content in ctl.controller_outputs(document, document["source_hash"]).items():
+    for name, content in embedded.controller_outputs(document, document["source_hash"]).items():
         (tmp_path / name).write_bytes(content)
     (tmp_path / "driver.c").write_text(_EMBEDDED_DRIVER)
     exe = compile_c([tmp_path / "driver.c", tmp_path / "smcimm_embedded.c"], tmp_path / "driver",

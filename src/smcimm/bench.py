@@ -217,7 +217,7 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
 
 def _sources(work: Path) -> Path:
     """The current generated C files (from the generator, so a stale generated/ cannot mislead)."""
-    from codegen.controller import controller_outputs
+    from codegen.embedded import controller_outputs
     from smcimm.matrices import DEFAULT_MATRICES_FILE
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
