@@ -4,12 +4,11 @@
 ``smcimm_rollout.c`` holds the N-step closed loops as C loops over those steps, exposed with CasADi's
 external-function API (``casadi.external`` loads them). It includes a private copy of ``smcimm_step.c``
 (entry points ``static``, internal symbols renamed), so the compiler inlines the closed-loop step into
-the loop, where its argument arrays are known and CasADi's per-element null tests fold away (measured
-about 5 % fewer instructions per closed-loop step); the shared library is both files, ``smcimm_step.c``
+the loop, where its argument arrays are known and CasADi's per-element null tests fold away; the shared library is both files, ``smcimm_step.c``
 exporting CasADi's entry points. One rollout entry point per controller and chunk length
 (:data:`ROLLOUT_CHUNKS`); a horizon is run as a sequence of chunks, each continuing from the final state
 of the previous one. A loop rather than ``mapaccum``: the mapaccum graph copies the constant inputs and
-stores the accumulator history (47 doubles per step), which measured 4x slower than a plain C loop.
+stores the accumulator history (47 doubles per step), work a plain C loop does not do.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ modelling-error variants need no recompilation. The table is read from ``model.e
 ``smcimm.plant.plant_coefficients``; the tests check this graph against ``model.eha_step`` with the
 ``casadi`` backend. The arithmetic order is the one of ``smcimm.plant.plant_step``.
 
-Closed-loop conventions (spec, "Closed loop ordering"): ``z[k] = x[k] + v[k]``; ``u[k]`` is applied at
+Closed-loop conventions: ``z[k] = x[k] + v[k]``; ``u[k]`` is applied at
 step k; ``mu[k]`` is what SMC-IMM used at step k (``mu[0] = mu0``: :func:`closed_loop_first_function`
 runs no IMM cycle; for k >= 1 the cycle runs with ``(u[k-1], z[k])``); ``skipped[0] = 0``;
 ``x[k+1] = plant(x[k], u[k], row(mode[k])) + W[k]`` with ``W`` already scaled.
@@ -16,8 +16,8 @@ Layouts (column vectors):
 * state, SMC-IMM (:func:`imm_state_slices`): per mode j the upper triangle of ``P_j`` (6, row-major:
   00, 01, 02, 11, 12, 22) then ``x_j`` (3); ``mu(r), u_prev, y_hold(3), started`` and the plant state
   ``x(3)`` last. CasADi emits ``state_next`` depth-first in this order, so each mode's filter is
-  finished (its gain consumed) before the next one starts and the plant comes after the law: measured
-  6 % fewer instructions per step than ``x, mu, xs, Ps, ...`` (callgrind, gcc -O2).
+  finished (its gain consumed) before the next one starts and the plant comes after the law, which keeps fewer
+  values alive than the order ``x, mu, xs, Ps, ...``.
   SMC: ``x(3), y_hold(3)``.
 * per-step inputs ``xd_k, xd_{k+1}, W_k, V_k`` (3 each) and the plant row, chosen by the caller (the
   generated C loop indexes the table with the mode sequence); the rollouts take ``xd`` (3 x N+1),

@@ -1,6 +1,7 @@
 """CasADi SX graphs of the controller steps: standard SMC (2.3)-(2.10) and SMC-IMM (3.1)-(3.10), (4.1)-(4.2).
 
-Written from ``/work/spec/controller_spec.md`` and the paper, independently of the numpy reference
+Written from the paper (Gadsden et al., "A Sliding Mode Controller Based on the Interacting Multiple Model
+Strategy"), independently of the numpy reference
 (``smcimm.reference`` is never imported here). The model matrices ``F_i, G_i, C, F_tilde_max,
 G_tilde_max`` are baked in as constants, so CasADi folds their zeros and ones; everything a parameter
 sweep may change is a runtime input (the tuning vector, see :func:`tuning_layout`).
@@ -10,15 +11,15 @@ Data layout (flat column vectors, shared by the Functions, the embedded C API an
 * ``mu`` (r): mode probabilities; ``xs`` (3r): per-mode estimates, ``xs[3j + a]``;
   ``Ps`` (9r): per-mode covariances, row-major ``Ps[9j + 3a + b]``. Covariances, ``Q`` and ``R`` are
   symmetric by contract: only their upper triangles are read, and every output covariance is exactly
-  symmetric (its upper triangle is computed and mirrored, which is the spec's ``(P + P^T)/2``).
+  symmetric (its upper triangle is computed and mirrored, which is ``(P + P^T)/2``).
 * ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, Pi[r*r] (row-major, rows =
   from), Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
 
-NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
+NaN policy: a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
 prediction-only branch (``x = xp``, ``P = Pp``, selected entry by entry over the update), and ``mu``
 takes ``cbar``. The embedded API and the rollout loops test z in C and call the step specialised to the
 branch (:data:`MEASUREMENTS`), which computes only that branch. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
-inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound (issue 5): a
+inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound: a
 finite component with ``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a
 non-finite one (held, prediction only, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
 overflowed the covariances and left NaN estimates for good. A NaN control is replaced by 0 before the
@@ -43,7 +44,7 @@ __all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerModel", "tuning_layout
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
 #: scalar-level construction builds twice (e.g. the mirrored entries of S^-1); exact, since merged nodes
-#: are the same operation on the same operands. About 5 % fewer SX instructions for the CasADi VM; the
+#: are the same operation on the same operands. It shortens the CasADi VM's instruction list; the
 #: compiled code is unchanged (gcc -O2 finds the same redundancy).
 FUNCTION_OPTIONS = {"cse": True}
 
@@ -165,7 +166,7 @@ def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[Any], An
     written about mode 0, ``C F_0 + sum_{i>0} mu_i (C F_i - C F_0)`` (``sum_i mu_i = 1``, as in
     :func:`_mix`): an entry that is the same in every mode (here the position column of ``C F`` and all
     of ``C G``, since the fault modes change only the pressure row of F) is then a constant, folded
-    away (measured -31 instructions per SMC-IMM step, callgrind, gcc -O2).
+    away.
     """
     rest = range(1, model.n_modes)
 
@@ -220,7 +221,7 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step",
     ``(z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning) ->
     (xs_next, Ps_next, mu_next, xhat, u, y_hold_next, measurement_skipped)``.
 
-    ``measurement`` (:data:`MEASUREMENTS`): ``"any"`` is the spec's step for every z. ``"valid"``
+    ``measurement`` (:data:`MEASUREMENTS`): ``"any"`` is the step for every z. ``"valid"``
     assumes every ``|z_i| <= z_limit`` (finite) and ``"held"`` that some is not (the prediction-only
     cycle, per-element hold): for such a z each gives exactly the numbers of ``"any"``, with the
     measurement test and the other branch left out. The caller chooses by testing z, as the embedded
@@ -236,7 +237,7 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step",
     u = imm_law(model, mu, y, xhat, s, tun)
     Ps_flat = [P[a][c] for P in Ps for a in range(3) for c in range(3)]
     # Output order puts the IMM state first: CasADi sorts the graph depth-first from the outputs, and
-    # this order keeps fewer values alive across the three filters (about 6 % fewer instructions).
+    # this order keeps fewer values alive across the three filters.
     outputs = [_flat([v for x in xs for v in x]), _flat(Ps_flat), _flat(mu), _flat(xhat), u, _flat(y),
                _flat([1 - finite])]
     return ca.Function(name, list(s.values()), outputs, list(names),
@@ -253,7 +254,7 @@ def smc_imm_step_by_mode_function(model: ControllerModel, measurement: str = "an
     measurement_skipped)``. The same graph, so the same arithmetic (bit-identical outputs, tested); only
     the order differs: CasADi emits the code depth-first by output, and with a mode's estimate and
     covariance adjacent each filter is finished (its gain consumed) before the next one starts, which
-    keeps fewer values alive (measured 4 % fewer instructions, callgrind, gcc -O2).
+    keeps fewer values alive.
     """
     step = smc_imm_step_function(model, measurement=measurement)
     name = name or f"smc_imm_step_{measurement}"

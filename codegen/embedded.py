@@ -6,7 +6,7 @@ CasADi's ``smcimm_step.c`` with its entry points made ``static`` (``CASADI_SYMBO
 internal symbols renamed (``CODEGEN_PREFIX``): the file exports only the ``smcimm_*`` API, links beside
 a separately compiled ``smcimm_step.c`` without clashes, and the compiler inlines the step into the API
 function, where the argument arrays are known and CasADi's per-element null-pointer tests on them fold
-away (measured -124 instructions per SMC-IMM step, callgrind, gcc -O2). CasADi 3.8.2 has no
+away. CasADi 3.8.2 has no
 CodeGenerator option that drops the unused ``iw``, ``w`` and ``mem`` parameters of its entry points
 (``-Wextra`` reports them), and the static entry points this TU does not call are unused, so that
 include is wrapped in ``#pragma GCC diagnostic ignored "-Wunused-parameter"`` and

@@ -1,8 +1,8 @@
 """CasADi SX graph of one IMM cycle (3.1)-(3.9): mixing, mode-matched Kalman filters with H = I,
 likelihoods and mode probabilities, and the combined estimate.
 
-Part of :mod:`codegen.controller` (data layout and NaN policy are described there), written from
-``/work/spec/controller_spec.md`` and the paper, independently of the numpy reference
+Part of :mod:`codegen.controller` (data layout and NaN policy are described there), written from the
+paper, independently of the numpy reference
 (``smcimm.reference`` is never imported here).
 """
 
@@ -31,8 +31,7 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     (an identity because ``sum_i mu_ij = 1``). ``M_i = P_i + dx_i dx_i^T`` is then formed once per mode
     instead of once per pair, and no large values cancel (the ``dx`` are estimate differences). The same
     identity gives ``sum_i mu_ij M_i = M_0 + sum_{i>0} mu_ij (M_i - M_0)`` (``M_0 = P_0``): the differences
-    are formed once, and each mixed covariance needs r - 1 weights, not r (measured -36 instructions
-    per SMC-IMM step, callgrind, gcc -O2).
+    are formed once, and each mixed covariance needs r - 1 weights, not r.
     """
     r = len(mu)
     dx = [[0.0] * 3] + [[xs[i][a] - xs[0][a] for a in range(3)] for i in range(1, r)]
@@ -65,7 +64,7 @@ def _update(xp, Pp, y, R):
     ``P = K R``, which equals ``(I - K) Pp`` for H = I (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike
     it, has no cancellation when ``K -> I`` (``Pp >> R``); its upper triangle is computed and mirrored.
     ``q = nu^T S^-1 nu``. CasADi writes ``cof * (1/det)`` as ``cof / det`` (six divisions, not one and six
-    products; measured 1 % slower on x86-64, callgrind instruction counts equal).
+    products).
     """
     S = _sym_add(Pp, R)
     a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
@@ -97,11 +96,11 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
     ``cbar_j / sqrt(det S_j) * exp(-(q_j - q_min) / 2)`` (log-sum-exp shift of the exponents by the
     smallest innovation distance ``q_min``); the reference computes the same in the log domain.
 
-    ``all_finite`` is a graph value (the spec's step: each filter's ``(x, P)`` is the update where it
-    is 1 and the prediction, the spec's skip branch, where it is 0, selected entry by entry), or the
+    ``all_finite`` is a graph value (the step for any z: each filter's ``(x, P)`` is the update where it
+    is 1 and the prediction, the skip branch, where it is 0, selected entry by entry), or the
     constant 1.0 (update only) or 0.0 (prediction only) of the specialised steps of
     :data:`codegen.controller.MEASUREMENTS`. The specialised graphs are the two branches of the selection, so for such a
-    measurement they give exactly the numbers of the spec's step (tested bitwise).
+    measurement they give exactly the numbers of that step (tested bitwise).
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]

@@ -149,7 +149,7 @@ static void smcimm_imm_io(const smcimm_imm_state *from, smcimm_imm_state *s, con
 
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
  * It writes some new values before its last read of the old ones, so it reads a copy of the state.
- * Kept out of line: inlined beside the update step it cost that step 35 instructions (callgrind). */
+ * Kept out of line, so that it does not take registers from the update step it would sit beside. */
 SMCIMM_NOINLINE static int smcimm_imm_held_step(smcimm_imm_state *s, const double z[3], const double xd[3],
                                                 const double xd_next[3], smcimm_output *out) {
     casadi_int iw[SMCIMM_SZ_IW];
@@ -177,7 +177,7 @@ static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const d
     const casadi_real *arg[smc_imm_step_valid_SZ_ARG];
     casadi_real *res[smc_imm_step_valid_SZ_RES];
     double skipped, limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
-    if (!(fabs(z[0]) <= limit && fabs(z[1]) <= limit && fabs(z[2]) <= limit))  /* 18 fewer than a loop */
+    if (!(fabs(z[0]) <= limit && fabs(z[1]) <= limit && fabs(z[2]) <= limit))  /* unrolled */
         return smcimm_imm_held_step(s, z, xd, xd_next, out);
     smcimm_imm_io(s, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smc_imm_step_valid(arg, res, iw, w, 0)) return SMCIMM_ESTEP;

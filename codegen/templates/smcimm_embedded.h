@@ -17,7 +17,7 @@ typedef struct {
     double mu_floor;                                /* lower bound of every mode probability */
     int use_estimate;                               /* SMC-IMM acts on the IMM estimate (3.9) if 1 */
     double z_limit;                                 /* |z_i| > z_limit is treated as non-finite, */
-                                                    /* (0, 1e10]; default 1e6 (issue 5) */
+                                                    /* (0, 1e10]; default 1e6 */
     double transition[SMCIMM_N_MODES][SMCIMM_N_MODES]; /* [i][j] = P(mode j at k+1 | mode i at k) */
     double Q[3][3];                                 /* IMM process-noise covariance (symmetric) */
     double R[3][3];                                 /* IMM measurement-noise covariance (symmetric) */
@@ -46,7 +46,7 @@ typedef struct {
 } smcimm_output;                                   /* (non-finite or > z_limit entry; 0 at k = 0); */
                                                     /* SMC: some entry of z_k held */
 
-/* The spec's defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
+/* Defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
  * Q = R = 1e-6 I, act on the measurement, z_limit 1e6. */
 void smcimm_default_tuning(smcimm_tuning *tuning);
 
