@@ -17,10 +17,15 @@ from pathlib import Path
 from typing import Sequence
 
 __all__ = ["CompileError", "CompilerNotFoundError", "CompileSettings", "find_compiler", "compile_c",
-           "STRICT_FLAGS", "HOST_FLAGS"]
+           "STRICT_FLAGS", "EMBEDDED_WARNINGS", "SINGLE_WARNINGS", "HOST_FLAGS"]
 
-#: The warning contract of the embedded code (every shipped C file compiles with these).
+#: The warning contract of the C the project writes itself (embedded API, rollout loops, example).
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
+#: Warnings every firmware file (the embedded API, either precision) passes on its own, with -std=c99.
+EMBEDDED_WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wmissing-prototypes")
+#: Warnings the single-precision API passes besides: no float is promoted to double, no implicit
+#: conversion loses precision (so no double operation is compiled in).
+SINGLE_WARNINGS = (*EMBEDDED_WARNINGS, "-Wdouble-promotion", "-Wfloat-conversion")
 #: Extra flags for code that only ever runs on the machine that builds it (the simulation library in
 #: build/ and the benchmark's plain C loop): the build machine's instruction set with generic
 #: scheduling. The results are bit-identical to a portable build (tested): the sources are compiled

@@ -1,7 +1,8 @@
 """C templates: the ``.c``/``.h``/``.mk``/``.cmake`` files under ``codegen/templates/``, filled in by name.
 
 A template is C text with ``${name}`` placeholders (:class:`string.Template`; ``$$`` is a literal
-``$``). :func:`render` substitutes every placeholder and refuses a missing or an unused value, so a
+``$``); the build-system fragments (``.mk``, ``.cmake``), whose languages use ``$`` themselves, take
+``@name@`` placeholders instead, as CMake's ``configure_file`` does. :func:`render` substitutes every placeholder and refuses a missing or an unused value, so a
 renamed placeholder cannot silently drop text from a generated file.
 """
 
@@ -14,6 +15,17 @@ __all__ = ["TEMPLATE_DIR", "TemplateError", "template_files", "render"]
 
 #: Directory of the C templates (shipped as package data).
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+
+
+class _AtTemplate(string.Template):
+    """``@name@`` placeholders (no escape: ``@`` occurs nowhere else in these fragments)."""
+
+    delimiter = "@"
+    pattern = r"@(?:(?P<escaped>@)|(?P<named>[_a-z][_a-z0-9]*)@|(?P<braced>(?!))|(?P<invalid>))"
+
+
+#: Template class by file suffix.
+_TEMPLATE_CLASSES = {".mk": _AtTemplate, ".cmake": _AtTemplate}
 
 
 class TemplateError(ValueError):
@@ -46,7 +58,7 @@ def render(template_name: str, /, **values: object) -> str:
     """
     path = TEMPLATE_DIR / template_name
     try:
-        template = string.Template(path.read_text(encoding="utf-8"))
+        template = _TEMPLATE_CLASSES.get(path.suffix, string.Template)(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise TemplateError(f"{path}: cannot read the template ({exc.strerror})") from exc
     wanted = set(template.get_identifiers())

@@ -1,53 +1,107 @@
-"""The embedded C API beside CasADi's entry points, the example program, and the generated file set.
+"""The embedded C API (double and single precision), the example program, the build fragments, and the
+generated file set.
 
-``smcimm_embedded.h/.c``: typed state structs, ``*_init`` and ``*_step`` on plain doubles; C99, no heap,
-no mutable global state, only ``<math.h>``. The ``.c`` file is one translation unit that includes
-CasADi's ``smcimm_step.c`` with its entry points made ``static`` (``CASADI_SYMBOL_EXPORT``) and its
-internal symbols renamed (``CODEGEN_PREFIX``): the file exports only the ``smcimm_*`` API, links beside
-a separately compiled ``smcimm_step.c`` without clashes, and the compiler inlines the step into the API
-function, where the argument arrays are known and CasADi's per-element null-pointer tests on them fold
-away. CasADi 3.8.2 has no
-CodeGenerator option that drops the unused ``iw``, ``w`` and ``mem`` parameters of its entry points
-(``-Wextra`` reports them), and the static entry points this TU does not call are unused, so that
-include is wrapped in ``#pragma GCC diagnostic ignored "-Wunused-parameter"`` and
-``"-Wunused-function"`` (scoped push/pop); everything else of CasADi's file, and all of ours, compiles
-with ``-std=c99 -Wall -Wextra -Wpedantic -Werror``.
+``smcimm_embedded.h/.c`` (double) and ``smcimm_embedded_f32.h/.c`` (single, :mod:`codegen.precision`):
+typed state structs, ``*_init`` and ``*_step``; C99, no heap, no mutable global state, only
+``<math.h>``. Each ``.c`` file is the whole firmware controller: it holds the kernels of the four
+controller steps (CasADi's C reduced to static functions by :mod:`codegen.firmware`, which the compiler
+inlines into the API functions, where the argument arrays are known and CasADi's per-element
+null-pointer tests fold away) and exports only its API. Each file compiles on its own with
+``-std=c99 -Wall -Wextra -Wpedantic -Werror -Wmissing-prototypes`` (the single one also with
+``-Wdouble-promotion -Wfloat-conversion``), with no pragma. ``smcimm.mk`` and ``smcimm.cmake`` list
+the firmware files and those flags for a Makefile or CMake build.
 """
 
 from __future__ import annotations
 
+import textwrap
+
 from codegen import cgen
 from codegen import controller as ctl
-from codegen.emit import banner
+from codegen.ccompile import EMBEDDED_WARNINGS, SINGLE_WARNINGS, STRICT_FLAGS
 from codegen.ctemplate import render
+from codegen.emit import banner
 from codegen.example import example_text
+from codegen.firmware import firmware_kernels
+from codegen.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
 
-#: Largest accepted z_limit (the numpy reference's ``smcimm.reference.smc.MAX_Z_LIMIT``, not imported:
-#: the two implementations are independent; tests/test_robustness.py checks they agree).
-MAX_Z_LIMIT = 1e10
+#: Largest accepted z_limit of the double API (the numpy reference's ``smcimm.reference.smc.MAX_Z_LIMIT``,
+#: not imported: the two implementations are independent; tests/test_robustness.py checks they agree).
+MAX_Z_LIMIT = DOUBLE.max_z_limit
 
-__all__ = ["EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "embedded_header", "embedded_source",
-           "example_source", "generated_files", "controller_outputs"]
+__all__ = ["MAX_Z_LIMIT", "EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "MAKE_FRAGMENT",
+           "CMAKE_FRAGMENT", "firmware_files", "embedded_header", "embedded_source", "example_source",
+           "generated_files", "controller_outputs"]
 
-EMBEDDED_HEADER = "smcimm_embedded.h"
-EMBEDDED_SOURCE = "smcimm_embedded.c"
+EMBEDDED_HEADER = f"{DOUBLE.stem}.h"
+EMBEDDED_SOURCE = f"{DOUBLE.stem}.c"
 EXAMPLE_SOURCE = "example_main.c"
-
-def embedded_header(model: ctl.ControllerModel, sample_time: float) -> str:
-    """Text of ``smcimm_embedded.h`` (without banner)."""
-    return render("smcimm_embedded.h", r=model.n_modes, nt=ctl.tuning_size(model.n_modes), T=repr(sample_time),
-                  modes=", ".join(model.mode_names))
+MAKE_FRAGMENT = "smcimm.mk"
+CMAKE_FRAGMENT = "smcimm.cmake"
 
 
-def embedded_source(model: ctl.ControllerModel) -> str:
-    """Text of ``smcimm_embedded.c`` (without banner)."""
-    return render("smcimm_embedded.c", private_include=cgen.private_step_include("smcimm_embedded_"),
-                  max_z_limit=repr(MAX_Z_LIMIT), z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start)
+def _wrapped(text: str, first: str = "") -> str:
+    """``first + text`` wrapped at 100 columns as the continuation lines of a ``/* ... */`` comment."""
+    return textwrap.fill(first + text, width=100, subsequent_indent=" * ", break_on_hyphens=False)[len(first):]
+
+
+def firmware_files(precision: EmbeddedPrecision = DOUBLE) -> tuple[str, str]:
+    """The generated files a firmware build of ``precision`` needs: ``(source, header)``."""
+    return f"{precision.stem}.c", f"{precision.stem}.h"
+
+
+def embedded_header(model: ctl.ControllerModel, sample_time: float, precision: EmbeddedPrecision = DOUBLE) -> str:
+    """Text of ``smcimm_embedded.h`` or ``smcimm_embedded_f32.h`` (without banner)."""
+    limits = ""
+    if precision.min_det_r:
+        limits = (f"/* Single precision also requires det R >= {precision.min_det_r[:-1]}, so that det S = "
+                  "det(P + R) >= det R stays a\n * normal float (the filters divide by it); the default "
+                  "R = 1e-6 I has det R = 1e-18. */\n")
+    return render("smcimm_embedded.h", guard=f"{precision.stem.upper()}_H", api=precision.api,
+                  real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time), r=model.n_modes,
+                  nt=ctl.tuning_size(model.n_modes), modes=", ".join(model.mode_names),
+                  files=", ".join(firmware_files(precision)), max_z_limit=f"{precision.max_z_limit:g}",
+                  default_z_limit=f"{precision.default_z_limit:g}", limits_note=limits)
+
+
+def embedded_source(model: ctl.ControllerModel, precision: EmbeddedPrecision = DOUBLE) -> str:
+    """Text of ``smcimm_embedded.c`` or ``smcimm_embedded_f32.c`` (without banner)."""
+    kernels_text, kernels = firmware_kernels(model, precision.name)
+    sizes = {k.name: (k.n_in, k.n_out) for k in kernels}
+    if sizes["smc_imm_step_valid"] != sizes["smc_imm_step_held"]:
+        raise RuntimeError("the valid and held SMC-IMM steps must share their argument layout")
+    extra_defines = extra_checks = extra_conditions = ""
+    if precision.min_det_r:
+        extra_defines = render("det_r_guard.h", min_det_r=precision.min_det_r)
+        extra_checks = render("det3.c", real=precision.real)
+        extra_conditions = "\n        || !(smcimm_det3(&t->R[0][0]) >= SMCIMM_MIN_DET_R)"
+    return render("smcimm_embedded.c", header=f"{precision.stem}.h", api=precision.api, real=precision.real,
+                  f=precision.suffix, fabs=precision.fabs, precision_note=_wrapped(precision.note, "/* "),
+                  z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start,
+                  max_z_limit=precision.constant(precision.max_z_limit),
+                  max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
+                  default_z_limit=precision.constant(precision.default_z_limit), real_max=precision.real_max,
+                  row_tolerance=precision.row_tolerance, row_tolerance_reason=_wrapped(precision.row_tolerance_reason,
+                                                                      "/* Tolerance on the sum of a transition row. "),
+                  extra_defines=extra_defines, extra_checks=extra_checks, extra_conditions=extra_conditions,
+                  smc_n_arg=sizes["smc_step"][0], smc_n_res=sizes["smc_step"][1],
+                  first_n_arg=sizes["smc_imm_first"][0], first_n_res=sizes["smc_imm_first"][1],
+                  cycle_n_arg=sizes["smc_imm_step_valid"][0], cycle_n_res=sizes["smc_imm_step_valid"][1],
+                  kernels=kernels_text)
 
 
 def example_source() -> str:
     """Text of ``example_main.c`` (without banner)."""
     return example_text()
+
+
+def build_fragments() -> dict[str, str]:
+    """``smcimm.mk`` and ``smcimm.cmake`` (without banner): the firmware files and their flags."""
+    values = {"double_sources": firmware_files(DOUBLE)[0], "double_headers": firmware_files(DOUBLE)[1],
+              "single_sources": firmware_files(SINGLE)[0], "single_headers": firmware_files(SINGLE)[1],
+              "std": " ".join(STRICT_FLAGS[:1]), "warnings": " ".join(EMBEDDED_WARNINGS),
+              "single_warnings": " ".join(SINGLE_WARNINGS), "example": EXAMPLE_SOURCE}
+    return {MAKE_FRAGMENT: render(MAKE_FRAGMENT, **values), CMAKE_FRAGMENT: render(CMAKE_FRAGMENT, **values)}
 
 
 def generated_files(model: ctl.ControllerModel, source_hash: str, sample_time: float) -> dict[str, bytes]:
@@ -66,11 +120,15 @@ def generated_files(model: ctl.ControllerModel, source_hash: str, sample_time: f
     """
     texts = {f"{name}": text for name, text in cgen.casadi_sources(model).items()}
     texts[f"{cgen.ROLLOUT_FILE}.c"] = cgen.rollout_source(model)
-    texts[EMBEDDED_HEADER] = embedded_header(model, sample_time)
-    texts[EMBEDDED_SOURCE] = embedded_source(model)
+    for precision in PRECISIONS:
+        source, header = firmware_files(precision)
+        texts[header] = embedded_header(model, sample_time, precision)
+        texts[source] = embedded_source(model, precision)
     texts[EXAMPLE_SOURCE] = example_source()
-    head = banner(source_hash)
-    return {name: (head + text).encode("utf-8") for name, text in sorted(texts.items())}
+    files = {name: (banner(source_hash) + text).encode("utf-8") for name, text in texts.items()}
+    for name, text in build_fragments().items():
+        files[name] = (banner(source_hash, comment="#") + text).encode("utf-8")
+    return dict(sorted(files.items()))
 
 
 def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:

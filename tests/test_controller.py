@@ -165,8 +165,10 @@ def test_generated_controller_files_are_deterministic_and_location_free():
     first = controller_outputs(document, document["source_hash"])
     assert first == controller_outputs(document, document["source_hash"])
     assert {"smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c",
-            "smcimm_embedded.h", "example_main.c"} <= set(first)
+            "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "example_main.c",
+            "smcimm.mk", "smcimm.cmake"} <= set(first)
     for name, content in first.items():
         text = content.decode()
-        assert text.startswith("// DO NOT EDIT") and document["source_hash"] in text.splitlines()[1], name
+        comment = "#" if name.endswith((".mk", ".cmake")) else "//"
+        assert text.startswith(f"{comment} DO NOT EDIT") and document["source_hash"] in text.splitlines()[1], name
         assert "/tmp" not in text and "/work" not in text, name

@@ -1,80 +1,97 @@
-#include "smcimm_embedded.h"
+#include "${header}"
 
 #include <math.h>
 
-${private_include}
-#define SMCIMM_Z_LIMIT_INDEX ${z_limit_index} /* position of z_limit in the packed tuning vector */
-#define SMCIMM_MAX_Z_LIMIT ${max_z_limit}
+/* ${precision_note}
+ * The kernels further down are CasADi's C of the four controller steps, reduced by the generator to
+ * static functions of (arg, res) (codegen.firmware); everything in this file but the API declared in
+ * ${header} is static, so the file links beside any other (e.g. smcimm_step.c, or the other
+ * precision's API). */
+#define casadi_real ${real}
+#define casadi_inf INFINITY
 
-#define SMCIMM_SZ_IW (smc_imm_step_valid_SZ_IW + smc_imm_step_held_SZ_IW + 1)
-#define SMCIMM_SZ_W (smc_imm_step_valid_SZ_W + smc_imm_step_held_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
+#define SMCIMM_Z_LIMIT_INDEX ${z_limit_index} /* position of z_limit in the packed tuning vector */
+/* Largest accepted z_limit. ${max_z_limit_reason} */
+#define SMCIMM_MAX_Z_LIMIT ${max_z_limit}
+/* Largest finite value: a test |v| <= SMCIMM_REAL_MAX is false for NaN and +-inf. */
+#define SMCIMM_REAL_MAX ${real_max}
+/* Tolerance on the sum of a transition row. ${row_tolerance_reason} */
+#define SMCIMM_ROW_TOLERANCE ${row_tolerance}
+${extra_defines}
+#define SMCIMM_SMC_N_ARG ${smc_n_arg}
+#define SMCIMM_SMC_N_RES ${smc_n_res}
+#define SMCIMM_FIRST_N_ARG ${first_n_arg}
+#define SMCIMM_FIRST_N_RES ${first_n_res}
+#define SMCIMM_CYCLE_N_ARG ${cycle_n_arg}
+#define SMCIMM_CYCLE_N_RES ${cycle_n_res}
 #if defined(__GNUC__)
 #define SMCIMM_NOINLINE __attribute__((noinline))
 #else
 #define SMCIMM_NOINLINE
 #endif
 
-void smcimm_default_tuning(smcimm_tuning *t) {
+${kernels}
+void ${api}_default_tuning(${api}_tuning *t) {
     int i, j;
     if (!t) return;
-    t->epsilon = 0.01;
-    t->u_max = 1000.0;
-    t->mu_floor = 1e-6;
+    t->epsilon = 0.01${f};
+    t->u_max = 1000.0${f};
+    t->mu_floor = 1e-6${f};
     t->use_estimate = 0;
-    t->z_limit = 1e6;
+    t->z_limit = ${default_z_limit};
     for (i = 0; i < 3; ++i) {
-        t->v_max[i] = 3e-3;
-        for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6 : 0.0;
+        t->v_max[i] = 3e-3${f};
+        for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6${f} : 0.0${f};
     }
     for (i = 0; i < SMCIMM_N_MODES; ++i)
         for (j = 0; j < SMCIMM_N_MODES; ++j)
-            t->transition[i][j] = i == j ? 0.999 : (1.0 - 0.999) / (SMCIMM_N_MODES - 1);
+            t->transition[i][j] = i == j ? 0.999${f} : (1.0${f} - 0.999${f}) / (SMCIMM_N_MODES - 1);
 }
 
-static int smcimm_finite(double v) { return fabs(v) <= 1.79769313486231570815e+308; }
+static int smcimm_finite(${real} v) { return ${fabs}(v) <= SMCIMM_REAL_MAX; }
 
 /* M: row-major 3x3; finite, exactly symmetric, positive diagonal. */
-static int smcimm_symmetric(const double *M) {
+static int smcimm_symmetric(const ${real} *M) {
     int i, j;
     for (i = 0; i < 3; ++i) {
-        if (!(M[4 * i] > 0.0)) return 0;
+        if (!(M[4 * i] > 0.0${f})) return 0;
         for (j = 0; j < 3; ++j) if (M[3 * i + j] != M[3 * j + i] || !smcimm_finite(M[3 * i + j])) return 0;
     }
     return 1;
 }
-
+${extra_checks}
 /* Validate and pack the tuning in the layout of the generated steps' tuning vector. */
-static int smcimm_pack(const smcimm_tuning *t, double v[SMCIMM_N_TUNING]) {
+static int smcimm_pack(const ${api}_tuning *t, ${real} v[SMCIMM_N_TUNING]) {
     int i, j, n = 0;
-    double row;
-    if (!t || !(t->epsilon > 0.0) || !(t->u_max > 0.0) || !smcimm_finite(t->epsilon)
-        || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0) || !(t->mu_floor * SMCIMM_N_MODES < 1.0)
-        || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])
-        || !(t->z_limit > 0.0) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) return SMCIMM_EINVAL;
+    ${real} row;
+    if (!t || !(t->epsilon > 0.0${f}) || !(t->u_max > 0.0${f}) || !smcimm_finite(t->epsilon)
+        || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0${f}) || !(t->mu_floor * SMCIMM_N_MODES < 1.0${f})
+        || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])${extra_conditions}
+        || !(t->z_limit > 0.0${f}) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) return SMCIMM_EINVAL;
     v[n++] = t->epsilon;
     v[n++] = t->u_max;
     for (i = 0; i < 3; ++i) {
-        if (!(t->v_max[i] >= 0.0) || !smcimm_finite(t->v_max[i])) return SMCIMM_EINVAL;
+        if (!(t->v_max[i] >= 0.0${f}) || !smcimm_finite(t->v_max[i])) return SMCIMM_EINVAL;
         v[n++] = t->v_max[i];
     }
     v[n++] = t->mu_floor;
-    v[n++] = t->use_estimate ? 1.0 : 0.0;
+    v[n++] = t->use_estimate ? 1.0${f} : 0.0${f};
     v[n++] = t->z_limit;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
-        row = 0.0;
+        row = 0.0${f};
         for (j = 0; j < SMCIMM_N_MODES; ++j) {
-            if (!(t->transition[i][j] >= 0.0)) return SMCIMM_EINVAL;
+            if (!(t->transition[i][j] >= 0.0${f})) return SMCIMM_EINVAL;
             row += t->transition[i][j];
             v[n++] = t->transition[i][j];
         }
-        if (!(fabs(row - 1.0) <= 1e-9)) return SMCIMM_EINVAL;
+        if (!(${fabs}(row - 1.0${f}) <= SMCIMM_ROW_TOLERANCE)) return SMCIMM_EINVAL;
     }
     for (i = 0; i < 3; ++i) for (j = 0; j < 3; ++j) v[n++] = t->Q[i][j];
     for (i = 0; i < 3; ++i) for (j = 0; j < 3; ++j) v[n++] = t->R[i][j];
     return SMCIMM_OK;
 }
 
-int smcimm_smc_init(smcimm_smc_state *s, const smcimm_tuning *t, const double x0_est[3]) {
+int ${api}_smc_init(${api}_smc_state *s, const ${api}_tuning *t, const ${real} x0_est[3]) {
     int i;
     if (!s || !x0_est || smcimm_pack(t, s->tuning) != SMCIMM_OK) return SMCIMM_EINVAL;
     for (i = 0; i < 3; ++i) {
@@ -84,39 +101,37 @@ int smcimm_smc_init(smcimm_smc_state *s, const smcimm_tuning *t, const double x0
     return SMCIMM_OK;
 }
 
-int smcimm_smc_step(smcimm_smc_state *s, const double z[3], const double xd[3], const double xd_next[3],
-                    smcimm_output *out) {
-    casadi_int iw[SMCIMM_SZ_IW];
-    casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_step_SZ_ARG];
-    casadi_real *res[smc_step_SZ_RES];
-    double u, y[3];
+int ${api}_smc_step(${api}_smc_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
+                    ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_SMC_N_ARG];
+    casadi_real *res[SMCIMM_SMC_N_RES];
+    ${real} u, y[3];
     int i;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->y_hold; arg[4] = s->tuning;
     res[0] = &u; res[1] = y;
-    if (smc_step(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_step(arg, res)) return SMCIMM_ESTEP;
     out->u = u;
     out->measurement_skipped = 0;
     for (i = 0; i < 3; ++i) {
-        if (!(fabs(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) out->measurement_skipped = 1;  /* NaN too */
+        if (!(${fabs}(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) out->measurement_skipped = 1;  /* NaN too */
         s->y_hold[i] = out->xhat[i] = y[i];
     }
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0 : 0.0;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0${f} : 0.0${f};
     return SMCIMM_OK;
 }
 
-int smcimm_imm_init(smcimm_imm_state *s, const smcimm_tuning *t, const double x0_est[3],
-                    const double P0[9], const double mu0[SMCIMM_N_MODES]) {
+int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x0_est[3],
+                    const ${real} P0[9], const ${real} mu0[SMCIMM_N_MODES]) {
     int i, a, b;
-    double total = 0.0;
+    ${real} total = 0.0${f};
     if (!s || !x0_est || !P0 || !mu0 || smcimm_pack(t, s->tuning) != SMCIMM_OK || !smcimm_symmetric(P0))
         return SMCIMM_EINVAL;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
-        if (!(mu0[i] >= 0.0) || !smcimm_finite(mu0[i])) return SMCIMM_EINVAL;
+        if (!(mu0[i] >= 0.0${f}) || !smcimm_finite(mu0[i])) return SMCIMM_EINVAL;
         total += mu0[i];
     }
-    if (!(total > 0.0)) return SMCIMM_EINVAL;
+    if (!(total > 0.0${f})) return SMCIMM_EINVAL;
     for (a = 0; a < 3; ++a) if (!smcimm_finite(x0_est[a])) return SMCIMM_EINVAL;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         s->mu[i] = mu0[i] / total;
@@ -126,14 +141,14 @@ int smcimm_imm_init(smcimm_imm_state *s, const smcimm_tuning *t, const double x0
         }
     }
     for (a = 0; a < 3; ++a) s->y_hold[a] = x0_est[a];
-    s->u_prev = 0.0;
+    s->u_prev = 0.0${f};
     s->started = 0;
     return SMCIMM_OK;
 }
 
 /* Arguments of the SMC-IMM steps: old IMM state from `from`, new one into `s`. */
-static void smcimm_imm_io(const smcimm_imm_state *from, smcimm_imm_state *s, const double z[3],
-                          const double xd[3], const double xd_next[3], smcimm_output *out, double *skipped,
+static void smcimm_imm_io(const ${api}_imm_state *from, ${api}_imm_state *s, const ${real} z[3],
+                          const ${real} xd[3], const ${real} xd_next[3], ${api}_output *out, ${real} *skipped,
                           const casadi_real **arg, casadi_real **res) {
     int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
@@ -150,16 +165,14 @@ static void smcimm_imm_io(const smcimm_imm_state *from, smcimm_imm_state *s, con
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
  * It writes some new values before its last read of the old ones, so it reads a copy of the state.
  * Kept out of line, so that it does not take registers from the update step it would sit beside. */
-SMCIMM_NOINLINE static int smcimm_imm_held_step(smcimm_imm_state *s, const double z[3], const double xd[3],
-                                                const double xd_next[3], smcimm_output *out) {
-    casadi_int iw[SMCIMM_SZ_IW];
-    casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_imm_step_held_SZ_ARG];
-    casadi_real *res[smc_imm_step_held_SZ_RES];
-    smcimm_imm_state old = *s;
-    double skipped;
+SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+                                                const ${real} xd_next[3], ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
+    casadi_real *res[SMCIMM_CYCLE_N_RES];
+    ${api}_imm_state old = *s;
+    ${real} skipped;
     smcimm_imm_io(&old, s, z, xd, xd_next, out, &skipped, arg, res);
-    if (smc_imm_step_held(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 1;
     return SMCIMM_OK;
 }
@@ -170,27 +183,23 @@ SMCIMM_NOINLINE static int smcimm_imm_held_step(smcimm_imm_state *s, const doubl
  * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). The update step updates the IMM state
  * in place: the generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and
  * y_hold before it writes any of their new values. */
-static int smcimm_imm_cycle_step(smcimm_imm_state *s, const double z[3], const double xd[3],
-                                 const double xd_next[3], smcimm_output *out) {
-    casadi_int iw[SMCIMM_SZ_IW];
-    casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_imm_step_valid_SZ_ARG];
-    casadi_real *res[smc_imm_step_valid_SZ_RES];
-    double skipped, limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
-    if (!(fabs(z[0]) <= limit && fabs(z[1]) <= limit && fabs(z[2]) <= limit))  /* unrolled */
+static int smcimm_imm_cycle_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+                                 const ${real} xd_next[3], ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
+    casadi_real *res[SMCIMM_CYCLE_N_RES];
+    ${real} skipped, limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
+    if (!(${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit))  /* unrolled */
         return smcimm_imm_held_step(s, z, xd, xd_next, out);
     smcimm_imm_io(s, s, z, xd, xd_next, out, &skipped, arg, res);
-    if (smc_imm_step_valid(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 0;
     return SMCIMM_OK;
 }
 
-int smcimm_imm_step(smcimm_imm_state *s, const double z[3], const double xd[3], const double xd_next[3],
-                    smcimm_output *out) {
-    casadi_int iw[SMCIMM_SZ_IW];
-    casadi_real w[SMCIMM_SZ_W];
-    const casadi_real *arg[smc_imm_first_SZ_ARG];
-    casadi_real *res[smc_imm_first_SZ_RES];
+int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
+                    ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_FIRST_N_ARG];
+    casadi_real *res[SMCIMM_FIRST_N_RES];
     int i;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
     if (s->started) {
@@ -199,7 +208,7 @@ int smcimm_imm_step(smcimm_imm_state *s, const double z[3], const double xd[3], 
         arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
         arg[5] = s->y_hold; arg[6] = s->tuning;
         res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;   /* y_hold in place, as above */
-        if (smc_imm_first(arg, res, iw, w, 0)) return SMCIMM_ESTEP;
+        if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
         out->measurement_skipped = 0;
         s->started = 1;
     }

@@ -1,0 +1,21 @@
+# Makefile fragment: the firmware files of the SMC-IMM controller and the flags they are checked with.
+#   include path/to/generated/smcimm.mk
+#   CFLAGS += $(SMCIMM_CFLAGS)      # or $(SMCIMM_F32_CFLAGS) for the single-precision API
+#   firmware.elf: main.o $(SMCIMM_SOURCES:.c=.o)
+#   LDLIBS += $(SMCIMM_LDLIBS)
+# Double precision: @double_sources@ (declares @double_headers@). Single precision (FPUs without
+# double, e.g. Cortex-M4F): @single_sources@ (declares @single_headers@). Each source is
+# self-contained: no other generated file is compiled. @example@ is a host example (double).
+
+SMCIMM_DIR := $(patsubst %/,%,$(dir $(lastword $(MAKEFILE_LIST))))
+SMCIMM_SOURCES := $(SMCIMM_DIR)/@double_sources@
+SMCIMM_HEADERS := $(SMCIMM_DIR)/@double_headers@
+SMCIMM_F32_SOURCES := $(SMCIMM_DIR)/@single_sources@
+SMCIMM_F32_HEADERS := $(SMCIMM_DIR)/@single_headers@
+SMCIMM_STD := @std@
+SMCIMM_WARNINGS := @warnings@
+SMCIMM_F32_WARNINGS := @single_warnings@
+SMCIMM_CFLAGS := $(SMCIMM_STD) $(SMCIMM_WARNINGS) -I$(SMCIMM_DIR)
+SMCIMM_F32_CFLAGS := $(SMCIMM_STD) $(SMCIMM_F32_WARNINGS) -I$(SMCIMM_DIR)
+SMCIMM_LDLIBS := -lm
+SMCIMM_EXAMPLE := $(SMCIMM_DIR)/@example@
