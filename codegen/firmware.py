@@ -170,7 +170,8 @@ def float_literal(constant: str) -> str:
     FirmwareRewriteError
         The constant overflows float.
     """
-    value = np.float32(float(constant))
+    with np.errstate(over="ignore"):
+        value = np.float32(float(constant))
     if not np.isfinite(value):
         raise FirmwareRewriteError(f"constant {constant} is not finite in single precision")
     if value == 0 or 1e-4 <= abs(value) < 1e7:

@@ -13,7 +13,7 @@ import pytest
 from codegen import controller as ctl
 from codegen import example
 from codegen.embedded import controller_outputs
-from codegen.ccompile import STRICT_FLAGS, compile_c
+from codegen.ccompile import EMBEDDED_WARNINGS, SINGLE_WARNINGS, STRICT_FLAGS, compile_c
 from smcimm.compiled import Tuning, default_model
 from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
 
@@ -21,7 +21,11 @@ GENERATED = DEFAULT_MATRICES_FILE.parent
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
 C_FILES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c", "smcimm_embedded.h",
-           "example_main.c", "eha_matrices.h")
+           "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "smcimm.mk", "smcimm.cmake", "example_main.c",
+           "eha_matrices.h")
+#: The firmware file sets and the warnings each passes on its own (codegen.embedded.firmware_files).
+FIRMWARE = {"double": (("smcimm_embedded.c", "smcimm_embedded.h"), EMBEDDED_WARNINGS),
+            "single": (("smcimm_embedded_f32.c", "smcimm_embedded_f32.h"), SINGLE_WARNINGS)}
 
 
 @pytest.fixture(scope="module")
@@ -60,9 +64,85 @@ def test_checked_in_files_are_current(sources):
             f"generated/{name} is stale: run `python -m codegen`")
 
 
-@pytest.mark.parametrize("name", ["smcimm_embedded.c", "example_main.c", "smcimm_rollout.c"])
+@pytest.mark.parametrize("name", ["smcimm_embedded.c", "smcimm_embedded_f32.c", "example_main.c",
+                                  "smcimm_rollout.c"])
 def test_strict_c99_compile(sources, name, tmp_path):
     compile_c([sources / name], tmp_path / "x.o", flags=[*STRICT_FLAGS, "-c"], include_dirs=[sources])
+
+
+@pytest.mark.parametrize("precision", sorted(FIRMWARE))
+def test_firmware_files_compile_alone_strict_and_export_only_the_api(sources, tmp_path, precision):
+    """The firmware set in a directory of its own (nothing else generated beside it), each file on its
+    own, with -std=c99 and the warnings of its precision as errors, no pragma in it; the headers alone
+    as C and (extern "C") as C++; the object defines no global symbol but the API's."""
+    files, warnings = FIRMWARE[precision]
+    for name in files:
+        shutil.copy(sources / name, tmp_path)
+        assert "#pragma" not in (tmp_path / name).read_text(), name
+    source, header = files
+    obj = compile_c([tmp_path / source], tmp_path / "api.o", flags=["-std=c99", *warnings, "-c"])
+    compile_c([tmp_path / header], tmp_path / "h.o", flags=["-std=c99", *warnings, "-x", "c", "-c"])
+    if shutil.which("c++"):
+        assert 'extern "C"' in (tmp_path / header).read_text()
+        subprocess.run(["c++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-x", "c++",
+                        str(tmp_path / header)], check=True, timeout=120)
+    names = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True, text=True,
+                           check=True).stdout.split()[2::3]
+    api = "smcimm_f32_" if precision == "single" else "smcimm_"
+    assert names and all(n.startswith(api) for n in names), names
+    assert {f"{api}imm_step", f"{api}smc_step", f"{api}imm_init", f"{api}smc_init",
+            f"{api}default_tuning"} == set(names)
+
+
+def test_matrices_header_and_example_compile_alone_strict(sources, tmp_path):
+    compile_c([sources / "eha_matrices.h"], tmp_path / "m.o",
+              flags=["-std=c99", *EMBEDDED_WARNINGS, "-x", "c", "-c"])
+    compile_c([sources / "example_main.c"], tmp_path / "e.o", flags=[*STRICT_FLAGS, "-Wmissing-prototypes", "-c"],
+              include_dirs=[sources])
+
+
+def test_single_precision_file_has_no_double_constant_or_double_math(sources):
+    text = (sources / "smcimm_embedded_f32.c").read_text()
+    code = re.sub(r"/\*.*?\*/|//[^\n]*", "", text, flags=re.S)
+    constants = re.findall(r"(?<![\w.])(\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)([fF]?)(?![\w.])", code)
+    assert constants and all(suffix == "f" for _, suffix in constants), [c for c in constants if not c[1]]
+    assert not re.search(r"(?<![\w])(fabs|sqrt|exp|fmin|fmax|pow|log)\(", code)
+    assert "double" not in code
+
+
+def test_makefile_fragment_builds_the_example_and_both_apis(sources, tmp_path):
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    (tmp_path / "Makefile").write_text(
+        f"include {sources}/smcimm.mk\n"
+        "all: example f32.o\n"
+        "example: $(SMCIMM_EXAMPLE) $(SMCIMM_SOURCES)\n"
+        "\t$(CC) $(SMCIMM_CFLAGS) $^ -o $@ $(SMCIMM_LDLIBS)\n"
+        "f32.o: $(SMCIMM_F32_SOURCES)\n"
+        "\t$(CC) $(SMCIMM_F32_CFLAGS) -c $< -o $@\n")
+    subprocess.run(["make", "-s", "-C", str(tmp_path)], check=True, timeout=300, capture_output=True)
+    result = subprocess.run([str(tmp_path / "example")], capture_output=True, text=True, check=True, timeout=60)
+    assert len(result.stdout.splitlines()) >= 2 * example.STEPS
+
+
+def test_cmake_fragment_builds_both_apis(sources, tmp_path):
+    if shutil.which("cmake") is None:
+        pytest.skip("no cmake")
+    project = tmp_path / "project"
+    project.mkdir()
+    (project / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\nproject(smcimm_fragment C)\n"
+        f'include("{sources}/smcimm.cmake")\n'
+        "add_executable(example ${SMCIMM_EXAMPLE})\ntarget_link_libraries(example PRIVATE smcimm)\n"
+        'add_executable(f32 "${CMAKE_CURRENT_SOURCE_DIR}/f32.c")\ntarget_link_libraries(f32 PRIVATE smcimm_f32)\n')
+    (project / "f32.c").write_text('#include "smcimm_embedded_f32.h"\nint main(void) { smcimm_f32_tuning t; '
+                                   "smcimm_f32_default_tuning(&t); return t.u_max > 0.0f ? 0 : 1; }\n")
+    build = tmp_path / "build"
+    for command in (["cmake", "-S", str(project), "-B", str(build)], ["cmake", "--build", str(build)]):
+        subprocess.run(command, check=True, timeout=600, capture_output=True)
+    assert subprocess.run([str(build / "f32")], timeout=60).returncode == 0
+    result = subprocess.run([str(build / "example")], capture_output=True, text=True, check=True, timeout=60)
+    assert len(result.stdout.splitlines()) >= 2 * example.STEPS
 
 
 def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
@@ -76,7 +156,8 @@ def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
 
 
 def test_embedded_code_uses_only_math_h_and_no_mutable_globals(sources):
-    for name in ("smcimm_embedded.c", "smcimm_embedded.h", "smcimm_step.c", "smcimm_step.h"):
+    for name in ("smcimm_embedded.c", "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h",
+                 "smcimm_step.c", "smcimm_step.h"):
         text = (sources / name).read_text()
         assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h"}, name
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), name
