@@ -2,12 +2,12 @@
 
 ``smcimm_step.c/.h`` hold CasADi's entry points (steps and closed-loop steps, see :func:`step_functions`).
 ``smcimm_rollout.c`` holds the N-step closed loops as C loops over those steps, exposed with CasADi's
-external-function API (``casadi.external`` loads them). It includes a private copy of ``smcimm_step.c``
-(entry points ``static``, internal symbols renamed), so the compiler inlines the closed-loop step into
-the loop, where its argument arrays are known and CasADi's per-element null tests fold away; the shared library is both files, ``smcimm_step.c``
-exporting CasADi's entry points. One rollout entry point per controller and chunk length
-(:data:`ROLLOUT_CHUNKS`); a horizon is run as a sequence of chunks, each continuing from the final state
-of the previous one. A loop rather than ``mapaccum``: the mapaccum graph copies the constant inputs and
+external-function API (``casadi.external`` loads them). It includes a private copy of ``smcimm_step.c`` (entry
+points ``static``, internal symbols renamed), so the compiler inlines the closed-loop step into the loop,
+where its argument arrays are known and CasADi's per-element null tests fold away; the shared library is both
+files, ``smcimm_step.c`` exporting CasADi's entry points. One rollout entry point per controller and chunk
+length (:data:`ROLLOUT_CHUNKS`); a horizon is run as a sequence of chunks, each continuing from the final
+state of the previous one. A loop rather than ``mapaccum``: the mapaccum graph copies the constant inputs and
 stores the accumulator history (47 doubles per step), work a plain C loop does not do.
 """
 
@@ -134,8 +134,8 @@ def _entry(controller: str, n_steps: int, n_state: int) -> str:
     cases.append(f"    case {len(outputs)}: return {name}_sp_state;")
     sp_rn = (f"static const casadi_int {name}_sp_rn[3] = {{SMCIMM_N_MODES, {n_steps}, 1}};\n"
              if "mu" in outputs else "")
-    return render("rollout_entry.c", name=name, n=n_steps, n1=n_steps + 1, ns=n_state, n_out=len(outputs) + 1, sp_rn=sp_rn,
-                         ctrl=int(controller == "smc_imm"), controller=controller, out_cases="\n".join(cases))
+    return render("rollout_entry.c", name=name, n=n_steps, n1=n_steps + 1, ns=n_state, n_out=len(outputs) + 1,
+                  sp_rn=sp_rn, ctrl=int(controller == "smc_imm"), controller=controller, out_cases="\n".join(cases))
 
 
 def _work_sizes(functions: list[ca.Function]) -> dict[str, int]:

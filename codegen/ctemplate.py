@@ -1,9 +1,10 @@
 """C templates: the ``.c``/``.h``/``.mk``/``.cmake`` files under ``codegen/templates/``, filled in by name.
 
-A template is C text with ``${name}`` placeholders (:class:`string.Template`; ``$$`` is a literal
-``$``); the build-system fragments (``.mk``, ``.cmake``), whose languages use ``$`` themselves, take
-``@name@`` placeholders instead, as CMake's ``configure_file`` does. :func:`render` substitutes every placeholder and refuses a missing or an unused value, so a
-renamed placeholder cannot silently drop text from a generated file.
+A template is C text with ``${name}`` placeholders (:class:`string.Template`; ``$$`` is a literal ``$``);
+the build-system fragments (``.mk``, ``.cmake``), whose languages use ``$`` themselves, take ``@name@``
+placeholders instead, as CMake's ``configure_file`` does. :func:`render` substitutes every placeholder
+and refuses a missing or an unused value, so a renamed placeholder cannot silently drop text from a
+generated file.
 """
 
 from __future__ import annotations

@@ -58,7 +58,8 @@ def embedded_header(model: ctl.ControllerModel, sample_time: float, precision: E
                   "det(P + R) >= det R stays a\n * normal float (the filters divide by it); the default "
                   "R = 1e-6 I has det R = 1e-18. */\n")
     return render("smcimm_embedded.h", guard=f"{precision.stem.upper()}_H", api=precision.api,
-                  real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time), r=model.n_modes,
+                  real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time),
+                  r=model.n_modes,
                   nt=ctl.tuning_size(model.n_modes), modes=", ".join(model.mode_names),
                   files=", ".join(firmware_files(precision)), max_z_limit=f"{precision.max_z_limit:g}",
                   default_z_limit=f"{precision.default_z_limit:g}", limits_note=limits)

@@ -122,7 +122,9 @@ def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y:
             x, P = _select(all_finite, x, P, xp, Pp)
         xs_new.append(x)
         Ps_new.append(P)
-        # cbar_j / sqrt|S_j|: at most cbar_j / sqrt(DBL_TRUE_MIN) ~ 4.5e161, so it needs no log. It is
+        # cbar_j / sqrt|S_j|: at most cbar_j / sqrt(DBL_TRUE_MIN) ~ 4.5e161 in double and
+        # 1 / sqrt(FLT_TRUE_MIN) ~ 2.7e22 in the single-precision kernels (both finite), so it needs no
+        # log; the embedded single API also bounds det R below (SMCIMM_MIN_DET_R). It is
         # not finite only where cond(S_j) exceeds float64 (max Pp > ~1e10 lambda_min(R); the reference
         # switches to whitened eigen-coordinates there) and rounding makes the cofactor det S_j <= 0
         # (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the shift below, nor

@@ -73,8 +73,9 @@ class EmbeddedPrecision:
 DOUBLE = EmbeddedPrecision(
     name="double", stem="smcimm_embedded", api="smcimm", real="double", suffix="", fabs="fabs",
     real_max="1.79769313486231570815e+308", max_z_limit=1e10,
-    max_z_limit_reason=("The bound of the numpy reference: larger accepted values let a glitch push the "
-                        "covariances beyond what binary64 inverts (cond(S) ~ 1e16)."),
+    max_z_limit_reason=("The bound of the numpy reference: glitches up to it leave the filters finite and "
+                        "recoverable (tests/test_robustness.py); far above it the squares in the "
+                        "covariances overflow binary64."),
     row_tolerance="1e-9",
     row_tolerance_reason="Rows written in decimal with up to 9 digits sum to 1 within it.",
     min_det_r="",
