@@ -89,8 +89,8 @@ SINGLE = EmbeddedPrecision(
                         "differently (their F differ by ~30 in the acceleration row) and the mixing adds "
                         "that spread squared to the covariances, next to R ~ 1e-6: binary32's 7 digits "
                         "do not carry that range. A one-sample glitch of 2e4 in every component left "
-                        "the float filters NaN within 10 samples (an equilibrated inversion of S did "
-                        "not prevent it: the loss is in the covariance recursion); 1e3, of either sign "
+                        "the float filters NaN within 10 samples (neither an equilibrated inversion of S "
+                        "nor the paper's form of the mixing prevented it); 1e3, of either sign "
                         "in any component, leaves them finite (tests/test_embedded_f32.py). 1e3 "
                         "[m, m/s, m/s^2] is far beyond any physical state of the actuator."),
     row_tolerance="1e-6f",
@@ -101,8 +101,8 @@ SINGLE = EmbeddedPrecision(
     note=("Single precision (IEEE-754 binary32): every real is float and every operation a float "
           "operation (float constants, fabsf/sqrtf/expf/fminf/fmaxf), for FPUs without double "
           "(e.g. Cortex-M4F); no double operation is compiled in. Limit of binary32: a measurement "
-          "that contradicts every mode model for many samples (e.g. a velocity stuck at 100 m/s for "
-          "20 ms) can make the float filters' estimates NaN for good where double stays finite; u "
+          "that contradicts every mode model for several samples (e.g. a velocity stuck at 100 m/s "
+          "for 1 ms) can make the float filters' estimates NaN for good where double stays finite; u "
           "stays finite and mu a distribution (then the Markov prediction), but re-initialise the "
           "state (smcimm_f32_imm_init) after such a sensor fault."),
 )

@@ -243,3 +243,15 @@ def test_firmware_files_compile_strict_for_cortex_m(tmp_path, name, warnings, fl
     chosen = SINGLE_WARNINGS if warnings == "single" else EMBEDDED_WARNINGS
     subprocess.run([ARM_GCC, "-std=c99", *chosen, *flags, "-c", str(GENERATED / name), "-o", str(tmp_path / "x.o")],
                    check=True, timeout=300)
+
+
+def test_a_stuck_velocity_sensor_keeps_u_finite_and_mu_a_distribution(driver):
+    """The documented limit of binary32: a velocity measurement stuck at 100 m/s for 200 samples
+    (within z_limit, contradicting every mode model) may leave the float filters' estimates NaN (the
+    header says to re-initialise after such a fault; the double filters stay finite), but u stays
+    finite and mu a distribution at every step."""
+    run = _run(driver, 100.0, 3000, 200, 2)
+    assert run["finite"].all()
+    assert np.isfinite(run["u_f32"]).all()
+    mu = run["mu_f32"]
+    assert np.isfinite(mu).all() and (mu >= 0).all() and np.abs(mu.sum(axis=1) - 1).max() <= MU_SUM_TOLERANCE
