@@ -8,16 +8,14 @@ paper, independently of the numpy reference
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 
+from codegen.controller_model import ControllerModel
 from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, is_const as _is_const,
                                  matmul as _matmul, matvec as _matvec, mul as _mul, sym_abt as _sym_abt,
                                  sym_add as _sym_add, sym_from_flat as _sym_from_flat, sym_quad as _sym_quad)
-
-if TYPE_CHECKING:
-    from codegen.controller import ControllerModel
 
 __all__ = ["imm_cycle", "combined_estimate"]
 

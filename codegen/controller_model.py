@@ -1,0 +1,69 @@
+"""The baked constants of the controller graphs: the model matrices of ``generated/eha_matrices.json``.
+
+Its own module so that the graph modules (:mod:`codegen.controller`, :mod:`codegen.imm_graph`) both use
+it without importing each other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from codegen.sx_algebra import dot as _dot
+
+__all__ = ["ControllerModel"]
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """Baked constants of the controller graphs (from ``generated/eha_matrices.json``).
+
+    Attributes
+    ----------
+    mode_names : tuple of str
+    F : ndarray (r, 3, 3)
+    G : ndarray (r, 3)
+    C : ndarray (3,)
+        Sliding surface.
+    F_tilde_max : ndarray (3, 3)
+    G_tilde_max : ndarray (3,)
+    source_hash : str
+    """
+
+    mode_names: tuple[str, ...]
+    F: np.ndarray
+    G: np.ndarray
+    C: np.ndarray
+    F_tilde_max: np.ndarray
+    G_tilde_max: np.ndarray
+    source_hash: str
+
+    @property
+    def n_modes(self) -> int:
+        """Number of IMM modes r."""
+        return len(self.mode_names)
+
+    @classmethod
+    def from_document(cls, document: Any) -> "ControllerModel":
+        """Build from the matrices document (the dict of ``eha_matrices.json``) or an ``EHAMatrices``."""
+        if isinstance(document, dict):
+            modes = document["modes"]
+            names = tuple(m["name"] for m in modes)
+            F = np.array([m["F"] for m in modes], dtype=float).reshape(len(names), 3, 3)
+            G = np.array([m["G"] for m in modes], dtype=float).reshape(len(names), 3)
+            return cls(names, F, G, np.asarray(document["sliding_surface"], float).reshape(3),
+                       np.asarray(document["F_tilde_max"], float).reshape(3, 3),
+                       np.asarray(document["G_tilde_max"], float).reshape(3), str(document["source_hash"]))
+        return cls(tuple(document.mode_names), np.asarray(document.F, float), np.asarray(document.G, float),
+                   np.asarray(document.sliding_surface, float), np.asarray(document.F_tilde_max, float),
+                   np.asarray(document.G_tilde_max, float), str(document.source_hash))
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` if ``C G_i`` is zero in some mode or a bound is negative."""
+        for name, g in zip(self.mode_names, self.G):
+            if _dot(list(self.C), list(g)) == 0.0:
+                raise ValueError(f"C G is zero in mode {name!r}: the SMC law (2.5) is undefined")
+        if (self.F_tilde_max < 0).any() or (self.G_tilde_max < 0).any():
+            raise ValueError("F_tilde_max and G_tilde_max must be elementwise non-negative")
