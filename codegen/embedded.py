@@ -45,6 +45,11 @@ def _wrapped(text: str, first: str = "") -> str:
     return textwrap.fill(first + text, width=100, subsequent_indent=" * ", break_on_hyphens=False)[len(first):]
 
 
+def _short(value: float) -> str:
+    """``1e10``, ``1e6``, ``1000``: a bound as the header's comments write it."""
+    return f"{value:g}".replace("e+0", "e").replace("e+", "e")
+
+
 def firmware_files(precision: EmbeddedPrecision = DOUBLE) -> tuple[str, str]:
     """The generated files a firmware build of ``precision`` needs: ``(source, header)``."""
     return f"{precision.stem}.c", f"{precision.stem}.h"
@@ -61,8 +66,8 @@ def embedded_header(model: ctl.ControllerModel, sample_time: float, precision: E
                   real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time),
                   r=model.n_modes,
                   nt=ctl.tuning_size(model.n_modes), modes=", ".join(model.mode_names),
-                  files=", ".join(firmware_files(precision)), max_z_limit=f"{precision.max_z_limit:g}",
-                  default_z_limit=f"{precision.default_z_limit:g}", limits_note=limits)
+                  files=", ".join(firmware_files(precision)), max_z_limit=_short(precision.max_z_limit),
+                  default_z_limit=_short(precision.default_z_limit), limits_note=limits)
 
 
 def embedded_source(model: ctl.ControllerModel, precision: EmbeddedPrecision = DOUBLE) -> str:

@@ -28,41 +28,41 @@ extern "C" {
 #define SMCIMM_ESTEP 2  /* the generated step reported an error */
 
 typedef struct {
-    ${real} epsilon;                                  /* boundary-layer constant of (2.9)-(2.10), > 0, in */
+    ${real} epsilon;                                 /* boundary-layer constant of (2.9)-(2.10), > 0, in */
                                                     /* the units of s = C e (m/s^2 for C = [c1 c2 1]) */
-    ${real} u_max;                                    /* input saturation [rad/s], > 0 */
-    ${real} v_max[3];                                 /* measurement-noise bound of (2.10), >= 0 [m, m/s, m/s^2] */
-    ${real} mu_floor;                                 /* lower bound of every mode probability, [0, 1/r) */
+    ${real} u_max;                                   /* input saturation [rad/s], > 0 */
+    ${real} v_max[3];                                /* measurement-noise bound of (2.10), >= 0 [m, m/s, m/s^2] */
+    ${real} mu_floor;                                /* lower bound of every mode probability, [0, 1/r) */
     int use_estimate;                               /* SMC-IMM acts on the IMM estimate (3.9) if 1, */
                                                     /* on the measurement if 0 */
-    ${real} z_limit;                                  /* |z_i| > z_limit is treated as non-finite, */
+    ${real} z_limit;                                 /* |z_i| > z_limit is treated as non-finite, */
                                                     /* (0, ${max_z_limit}]; default ${default_z_limit} */
     ${real} transition[SMCIMM_N_MODES][SMCIMM_N_MODES]; /* [i][j] = P(mode j at k+1 | mode i at k), rows sum to 1 */
-    ${real} Q[3][3];                                  /* IMM process-noise covariance (symmetric) [state units^2] */
-    ${real} R[3][3];                                  /* IMM measurement-noise covariance (symmetric) [state units^2] */
+    ${real} Q[3][3];                                 /* IMM process-noise covariance (symmetric) [state units^2] */
+    ${real} R[3][3];                                 /* IMM measurement-noise covariance (symmetric) [state units^2] */
 } ${api}_tuning;
 ${limits_note}
 typedef struct {
-    ${real} tuning[SMCIMM_N_TUNING];                  /* packed by the init function */
-    ${real} y_hold[3];                                /* last valid value of each measurement */
+    ${real} tuning[SMCIMM_N_TUNING];                 /* packed by the init function */
+    ${real} y_hold[3];                               /* last valid value of each measurement */
 } ${api}_smc_state;
 
 typedef struct {
     ${real} tuning[SMCIMM_N_TUNING];
-    ${real} mu[SMCIMM_N_MODES];                       /* mode probabilities */
-    ${real} x[SMCIMM_N_MODES][3];                     /* mode-matched estimates */
-    ${real} P[SMCIMM_N_MODES][3][3];                  /* mode-matched covariances (symmetric) */
-    ${real} u_prev;                                   /* u_(k-1), input of the next IMM cycle [rad/s] */
+    ${real} mu[SMCIMM_N_MODES];                      /* mode probabilities */
+    ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates */
+    ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) */
+    ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
     ${real} y_hold[3];
     int started;                                    /* 0 before the first step (no IMM cycle then) */
 } ${api}_imm_state;
 
 typedef struct {
-    ${real} u;                                        /* u_k [rad/s], saturated to +-u_max, never NaN */
-    ${real} xhat[3];                                  /* IMM combined estimate (SMC: the held z_k) */
-    ${real} mu[SMCIMM_N_MODES];                       /* mu_k used by the law (SMC: mode 0 = 1) */
+    ${real} u;                                       /* u_k [rad/s], saturated to +-u_max, never NaN */
+    ${real} xhat[3];                                 /* IMM combined estimate (SMC: the held z_k) */
+    ${real} mu[SMCIMM_N_MODES];                      /* mu_k used by the law (SMC: mode 0 = 1) */
     int measurement_skipped;                        /* SMC-IMM: the IMM skipped the update of z_k */
-} ${api}_output;                               /* (non-finite or > z_limit entry; 0 at k = 0); */
+} ${api}_output;                                    /* (non-finite or > z_limit entry; 0 at k = 0); */
                                                     /* SMC: some entry of z_k held */
 
 /* Defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
