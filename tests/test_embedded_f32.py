@@ -255,3 +255,16 @@ def test_a_stuck_velocity_sensor_keeps_u_finite_and_mu_a_distribution(driver):
     assert np.isfinite(run["u_f32"]).all()
     mu = run["mu_f32"]
     assert np.isfinite(mu).all() and (mu >= 0).all() and np.abs(mu.sum(axis=1) - 1).max() <= MU_SUM_TOLERANCE
+
+
+@pytest.mark.skipif(ARM_GCC is None, reason="arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")
+@pytest.mark.parametrize("flags", [_M4F, _M7], ids=["cortex-m4f", "cortex-m7"])
+def test_example_builds_for_cortex_m(tmp_path, flags):
+    """The example compiles strict and links bare-metal with newlib (semihosting specs) for both targets."""
+    from codegen.ccompile import EMBEDDED_WARNINGS
+
+    subprocess.run([ARM_GCC, "-std=c99", *EMBEDDED_WARNINGS, *flags, f"-I{GENERATED}", "-c",
+                    str(GENERATED / "example_main.c"), "-o", str(tmp_path / "example.o")], check=True, timeout=300)
+    subprocess.run([ARM_GCC, "-std=c99", *flags, "--specs=rdimon.specs", f"-I{GENERATED}",
+                    str(GENERATED / "example_main.c"), str(GENERATED / "smcimm_embedded.c"), "-lm", "-o",
+                    str(tmp_path / "example.elf")], check=True, timeout=300)
