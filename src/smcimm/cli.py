@@ -157,6 +157,11 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
                "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results"),
 }
 
+# Bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.target.
+from smcimm.target import cli as _target_cli  # noqa: E402
+
+SUBCOMMANDS["target"] = (_target_cli.add_target_arguments, _target_cli.target, _target_cli.HELP)
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry."""
