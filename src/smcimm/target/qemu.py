@@ -67,12 +67,13 @@ def parse_driver_output(stdout: str, real: str, n_modes: int) -> dict:
             "u_smc": values[:, -1], "marks": marks, "stack": stack}
 
 
-def count_marked_instructions(trace_log: Path, symbols: dict[str, tuple[int, int]]) -> list[int]:
+def count_marked_instructions(trace_log: Path, symbols: dict[str, tuple[int, int]]) -> list[tuple[int, dict]]:
     """Executed instructions between each return of ``drv_mark_begin`` and the next entry of
-    ``drv_mark_end``. ``symbols``: name -> (address, size) from ``nm -S`` (Thumb bit cleared)."""
+    ``drv_mark_end``, with the count per function (QEMU's symbol of each pc). ``symbols``: name ->
+    (address, size) from ``nm -S`` (Thumb bit cleared)."""
     begin_lo, begin_size = symbols["drv_mark_begin"]
     end_pc = symbols["drv_mark_end"][0]
-    counts, counting = [], None
+    counts, by_function = [], None
     with open(trace_log, encoding="utf-8", errors="replace") as log:
         for line in log:
             match = _TRACE.match(line)
@@ -80,10 +81,11 @@ def count_marked_instructions(trace_log: Path, symbols: dict[str, tuple[int, int
                 continue
             pc = int(match.group(1), 16)
             if begin_lo <= pc < begin_lo + begin_size:
-                counting = 0
-            elif pc == end_pc and counting is not None:
-                counts.append(counting)
-                counting = None
-            elif counting is not None:
-                counting += 1
+                by_function = {}
+            elif pc == end_pc and by_function is not None:
+                counts.append((sum(by_function.values()), by_function))
+                by_function = None
+            elif by_function is not None:
+                name = line.rsplit("] ", 1)[-1].strip() or "?"
+                by_function[name] = by_function.get(name, 0) + 1
     return counts

@@ -46,11 +46,13 @@ def _instruction_counts(board, tools, elf, work, api) -> tuple[dict, dict]:
     log.unlink()
     if len(counts) != len(kinds):
         raise build.TargetError(f"trace of {elf.name}: {len(counts)} counted steps, {len(kinds)} marked")
-    samples = {kind: [c for c, k in zip(counts, kinds) if k == kind] for kind in (*_KINDS, "smc_imm_first")}
+    samples = {kind: [c for (c, _), k in zip(counts, kinds) if k == kind] for kind in (*_KINDS, "smc_imm_first")}
     missing = [kind for kind in _KINDS if not samples[kind]]
     if missing:
         raise build.TargetError(f"trace of {elf.name}: no {', '.join(missing)} step traced")
-    return {kind: max(samples[kind]) for kind in _KINDS}, samples
+    worst = {kind: max((c for c, k in zip(counts, kinds) if k == kind), key=lambda c: c[0]) for kind in _KINDS}
+    by_function = {kind: dict(sorted(worst[kind][1].items(), key=lambda item: -item[1])) for kind in _KINDS}
+    return {kind: worst[kind][0] for kind in _KINDS}, {"samples": samples, "by_function": by_function}
 
 
 def _errors(target: dict, host: dict) -> dict:
@@ -123,7 +125,8 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
             "compiler_flags": [*board.cpu_flags, opt, *build.COMMON_FLAGS],
             "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
             "sources": build.generated_sources(board, api, tools, opt),
-            "instructions_per_step": counts, "instructions_per_step_samples": samples,
+            "instructions_per_step": counts, "instructions_per_step_samples": samples["samples"],
+            "instructions_by_function": samples["by_function"],
             "instruction_counting": qemu.COUNTING_METHOD,
             **sizes, "sizes_of": f"{api.source.name} compiled alone (arm-none-eabi-size; libm and libgcc not included)",
             **stack_info, "stack_bytes_painted": target_run["stack"],

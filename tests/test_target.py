@@ -1,0 +1,129 @@
+"""Bare-metal targets (python -m smcimm target cortex-m4f|cortex-m7): the embedded API built with
+arm-none-eabi-gcc and newlib, run on QEMU, and the measurements in target.json.
+
+Without the toolchain these tests are skipped outside CI and fail in CI (``.ci/run`` installs it)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from smcimm.cli import main
+from smcimm.target import BOARDS, INSTALL_HINT
+from smcimm.target.build import api_files
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")
+STEPS = 2000
+KEYS = {"target", "precision", "compiler", "compiler_flags", "sources", "instructions_per_step",
+        "instruction_counting", "text_bytes", "data_bytes", "bss_bytes", "stack_bytes", "stack_bytes_painted",
+        "max_abs_error_vs_host", "clock_hz", "step_us_at_clock", "budget_fraction"}
+#: target vs host, double: both run the same IEEE-754 operations in the same order (-std=c99: no
+#: contraction); only the math library's exp may differ (newlib's fdlibm exp on the M4 multilib, within
+#: 1 ulp of glibc's), and the closed loop carries such a difference into later steps, with gains of
+#: about 1e3 from mu to u. 1e-9 rad/s on u (|u| ~ 1e2) and 1e-12 on mu leave that room and fail on any
+#: real arithmetic difference.
+DOUBLE_U_ATOL, DOUBLE_MU_ATOL = 1e-9, 1e-12
+#: float: the same argument at float resolution (2^-24 ~ 6e-8) with the loop's gain.
+SINGLE_U_RTOL = 1e-4
+
+
+def _toolchain_missing() -> list[str]:
+    missing = [tool for tool in TOOLS if shutil.which(tool) is None]
+    if not missing:
+        specs = subprocess.run(["arm-none-eabi-gcc", "-print-file-name=rdimon.specs"], capture_output=True,
+                               text=True).stdout.strip()
+        missing += [] if os.path.isabs(specs) else ["newlib"]
+    return missing
+
+
+@pytest.fixture(scope="module")
+def toolchain():
+    missing = _toolchain_missing()
+    if missing and os.environ.get("CI"):
+        pytest.fail(f"CI without {', '.join(missing)}: .ci/run installs them ({INSTALL_HINT})")
+    if missing:
+        pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT})")
+
+
+@pytest.fixture(scope="module", params=sorted(BOARDS))
+def measured(request, toolchain, tmp_path_factory):
+    out = tmp_path_factory.mktemp(request.param)
+    assert main(["target", request.param, "--out", str(out), "--steps", str(STEPS)]) == 0
+    return json.loads((out / "target.json").read_text())
+
+
+def test_target_json_has_every_measurement(measured):
+    assert KEYS <= set(measured)
+    assert set(measured["instructions_per_step"]) == {"smc_imm_valid", "smc_imm_held", "smc"}
+    assert "arm-none-eabi-gcc" in measured["compiler"]
+    assert BOARDS[measured["target"]].cpu_flags[0] in measured["compiler_flags"]
+
+
+def test_precision_follows_the_generated_tree(measured):
+    wanted = BOARDS[measured["target"]].precision
+    expected = wanted if api_files(wanted) is not None else "double"
+    assert measured["precision"] == expected
+
+
+def test_sources_are_the_generated_firmware_files(measured):
+    sources = measured["sources"]
+    assert "generated/eha_matrices.h" in sources
+    assert any(s.startswith("generated/smcimm_embedded") and s.endswith(".c") for s in sources)
+    assert not any("rollout" in s for s in sources)  # simulation-only code stays out of the firmware
+    assert all((REPOSITORY / s).is_file() for s in sources)
+
+
+def test_instruction_counts_are_ordered(measured):
+    counts = measured["instructions_per_step"]
+    # the valid step runs the full IMM cycle, the held one prediction only, the SMC no filter
+    assert counts["smc_imm_valid"] > counts["smc_imm_held"] > counts["smc"] > 0
+
+
+def test_controller_object_has_no_mutable_globals(measured):
+    assert measured["text_bytes"] > 0
+    assert measured["data_bytes"] == 0 and measured["bss_bytes"] == 0
+
+
+def test_painted_stack_within_the_static_estimate(measured):
+    painted = measured["stack_bytes_painted"]
+    assert set(painted) >= {"smc_imm_valid", "smc_imm_held", "smc"}
+    # painting sees only written words: at most the static worst path (16 B: rounding to words and
+    # the caller's alignment)
+    assert 0 < max(painted.values()) <= measured["stack_bytes"] + 16
+
+
+def test_target_matches_the_host_build(measured):
+    err = measured["max_abs_error_vs_host"]
+    assert err["steps"] >= STEPS and err["non_finite_u_or_mu"] == 0
+    assert err["skipped_measurements"] >= 2 and err["mode_switches"] >= 2  # NaN/inf and faults exercised
+    if measured["precision"] == "double":
+        assert err["u"] <= DOUBLE_U_ATOL and err["mu"] <= DOUBLE_MU_ATOL
+    else:
+        assert err["u_relative"] <= SINGLE_U_RTOL
+
+
+def test_budget_is_the_valid_step_at_the_clock(measured):
+    step_s = measured["instructions_per_step"]["smc_imm_valid"] / measured["clock_hz"]
+    assert measured["step_us_at_clock"] == pytest.approx(step_s * 1e6, rel=1e-12)
+    sample_time = json.loads((REPOSITORY / "generated" / "eha_matrices.json").read_text())["sample_time"]
+    assert measured["budget_fraction"] == pytest.approx(step_s / sample_time, rel=1e-12)
+
+
+def test_without_the_toolchain_one_line_and_exit_2(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python").symlink_to(sys.executable)
+    env = {**os.environ, "PATH": str(bin_dir), "PYTHONPATH": os.pathsep.join(sys.path)}
+    done = subprocess.run([str(bin_dir / "python"), "-m", "smcimm", "target", "cortex-m7", "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, env=env, cwd=REPOSITORY)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and INSTALL_HINT in lines[0]
+    assert not (tmp_path / "out").exists()
