@@ -93,7 +93,8 @@ def compiler_version(compiler: str) -> str:
     return _run([compiler, "--version"]).splitlines()[0].strip()
 
 
-def _run(command: Sequence[str], cwd: Path | None = None) -> str:
+def _run(command: Sequence[str], cwd: Path | None = None, stderr_lines: list[str] | None = None) -> str:
+    """stdout of ``command``; its stderr lines appended to ``stderr_lines`` if given."""
     try:
         done = subprocess.run(list(map(str, command)), cwd=cwd, capture_output=True, text=True, check=False)
     except OSError as exc:
@@ -102,6 +103,8 @@ def _run(command: Sequence[str], cwd: Path | None = None) -> str:
         first = (done.stderr.strip() or done.stdout.strip() or "no output").splitlines()
         raise TargetError(f"{Path(str(command[0])).name} failed (exit {done.returncode}): "
                           f"{' | '.join(first[:3])}")
+    if stderr_lines is not None:
+        stderr_lines.extend(done.stderr.splitlines())
     return done.stdout
 
 
@@ -112,9 +115,10 @@ def _driver_defines(api: ApiFiles, steps: int, trace: bool, paint: bool) -> list
 
 
 def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, opt: str,
-                runs: dict[str, tuple[int, bool, bool]]) -> dict[str, Path]:
-    """Compile the controller object once (with ``-fstack-usage -fcallgraph-info=su``) and link it
-    into one driver executable per entry of ``runs`` (name -> (steps, trace, paint)).
+                runs: dict[str, tuple[int, bool, bool]], warnings: list[str]) -> dict[str, Path]:
+    """Compile the controller object once (with ``-fstack-usage``; its warnings appended to
+    ``warnings``) and link it into one driver executable per entry of ``runs`` (name -> (steps, trace,
+    paint)). The start-up, stack-painting and driver files are compiled with ``-Werror``.
 
     Returns
     -------
@@ -125,18 +129,18 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
     flags = [*board.cpu_flags, opt, *COMMON_FLAGS]
     include = ["-I", str(api.header.parent), "-I", str(GENERATED_DIR), "-I", str(PACKAGE_DIR)]
     controller = work / "controller.o"
-    _run([gcc, *flags, *api.defines, "-fstack-usage", "-fcallgraph-info=su", *include, "-c", api.source,
-          "-o", controller], cwd=work)
+    _run([gcc, *flags, *api.defines, "-fstack-usage", *include, "-c", api.source, "-o", controller], cwd=work,
+         stderr_lines=warnings)
     support = []
     for name in _SUPPORT_SOURCES:
         obj = work / (Path(name).stem + ".o")
-        _run([gcc, *flags, "-c", PACKAGE_DIR / name, "-o", obj], cwd=work)
+        _run([gcc, *flags, "-Werror", "-c", PACKAGE_DIR / name, "-o", obj], cwd=work)
         support.append(obj)
     built = {"controller": controller}
     for run, (steps, trace, paint) in runs.items():
         driver = work / f"driver_{run}.o"
-        _run([gcc, *flags, *include, *_driver_defines(api, steps, trace, paint), "-c", PACKAGE_DIR / "driver.c",
-              "-o", driver], cwd=work)
+        _run([gcc, *flags, "-Werror", *include, *_driver_defines(api, steps, trace, paint), "-c",
+              PACKAGE_DIR / "driver.c", "-o", driver], cwd=work)
         elf = work / f"driver_{run}.elf"
         _run([gcc, *flags, "--specs=rdimon.specs", "-nostartfiles", "-T", PACKAGE_DIR / board.linker_script,
               *support, driver, controller, "-lm", "-o", elf], cwd=work)

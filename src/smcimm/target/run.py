@@ -107,8 +107,10 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
     api = _choose_api(board)
     with tempfile.TemporaryDirectory(prefix=f"smcimm-target-{name}-", dir=work) as tmp:
         tmp = Path(tmp)
+        warnings: list[str] = []
         built = build.cross_build(board, api, tools, tmp, opt,
-                                  {"accuracy": (steps, False, True), "trace": (trace_steps, True, False)})
+                                  {"accuracy": (steps, False, True), "trace": (trace_steps, True, False)},
+                                  warnings)
         target_run = qemu.parse_driver_output(qemu.run_qemu(board, built["accuracy"]), api.real, 3)
         host_run = qemu.parse_driver_output(
             subprocess.run([str(build.host_build(api, tmp, steps, opt))], capture_output=True, text=True,
@@ -125,6 +127,7 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
             "compiler_flags": [*board.cpu_flags, opt, *build.COMMON_FLAGS],
             "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
             "sources": build.generated_sources(board, api, tools, opt),
+            "controller_warnings": [line for line in warnings if "warning:" in line],
             "instructions_per_step": counts, "instructions_per_step_samples": samples["samples"],
             "instructions_by_function": samples["by_function"],
             "instruction_counting": qemu.COUNTING_METHOD,

@@ -14,20 +14,21 @@ void Fault_Handler(void);
 
 #define CPACR (*(volatile uint32_t *)0xE000ED88u)
 
-__attribute__((section(".vectors"), used)) static const void *const vector_table[16] = {
-    &__stack_top,            /* initial main stack pointer */
-    (const void *)Reset_Handler,
-    (const void *)Fault_Handler, /* NMI */
-    (const void *)Fault_Handler, /* HardFault */
-    (const void *)Fault_Handler, /* MemManage */
-    (const void *)Fault_Handler, /* BusFault */
-    (const void *)Fault_Handler, /* UsageFault */
+/* Addresses as integers: ISO C has no conversion between object and function pointers. */
+__attribute__((section(".vectors"), used)) static const uintptr_t vector_table[16] = {
+    (uintptr_t)&__stack_top, /* initial main stack pointer */
+    (uintptr_t)Reset_Handler,
+    (uintptr_t)Fault_Handler, /* NMI */
+    (uintptr_t)Fault_Handler, /* HardFault */
+    (uintptr_t)Fault_Handler, /* MemManage */
+    (uintptr_t)Fault_Handler, /* BusFault */
+    (uintptr_t)Fault_Handler, /* UsageFault */
     0, 0, 0, 0,
-    (const void *)Fault_Handler, /* SVCall */
-    (const void *)Fault_Handler, /* DebugMonitor */
+    (uintptr_t)Fault_Handler, /* SVCall */
+    (uintptr_t)Fault_Handler, /* DebugMonitor */
     0,
-    (const void *)Fault_Handler, /* PendSV */
-    (const void *)Fault_Handler, /* SysTick */
+    (uintptr_t)Fault_Handler, /* PendSV */
+    (uintptr_t)Fault_Handler, /* SysTick */
 };
 
 void Reset_Handler(void) {
