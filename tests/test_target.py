@@ -91,6 +91,15 @@ def test_controller_object_has_no_mutable_globals(measured):
     assert measured["data_bytes"] == 0 and measured["bss_bytes"] == 0
 
 
+def test_single_precision_object_has_no_double_arithmetic(measured):
+    needed = measured["controller_undefined_symbols"]
+    double = [s for s in needed if s.startswith("__aeabi_d") or s in ("exp", "sqrt", "fmin", "fmax", "fabs")]
+    if measured["precision"] == "single":
+        assert double == []
+    elif measured["target"] == "cortex-m4f":  # double on a single-precision FPU: software double
+        assert any(s.startswith("__aeabi_d") for s in double)
+
+
 def test_painted_stack_within_the_static_estimate(measured):
     painted = measured["stack_bytes_painted"]
     assert set(painted) >= {"smc_imm_valid", "smc_imm_held", "smc"}

@@ -15,7 +15,7 @@ from smcimm.target.boards import Board
 
 __all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
            "REPOSITORY", "GENERATED_DIR", "COMMON_FLAGS", "find_toolchain", "api_files", "compiler_version",
-           "cross_build", "host_build", "object_sizes", "generated_sources"]
+           "cross_build", "host_build", "object_sizes", "undefined_symbols", "generated_sources"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPOSITORY = PACKAGE_DIR.parents[2]
@@ -181,3 +181,9 @@ def object_sizes(tools: dict[str, str], obj: Path) -> dict[str, int]:
     lines = _run([tools["arm-none-eabi-size"], obj]).splitlines()
     text, data, bss = (int(v) for v in re.split(r"\s+", lines[1].strip())[:3])
     return {"text_bytes": text, "data_bytes": data, "bss_bytes": bss}
+
+
+def undefined_symbols(tools: dict[str, str], obj: Path) -> list[str]:
+    """Symbols ``obj`` needs from elsewhere (libm, libgcc: ``__aeabi_d*`` is software double)."""
+    nm = Path(tools["arm-none-eabi-size"]).with_name("arm-none-eabi-nm")
+    return sorted(line.split()[-1] for line in _run([nm, "-u", obj]).splitlines() if line.strip())

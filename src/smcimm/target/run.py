@@ -117,6 +117,7 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
                            check=True).stdout, api.real, 3)
         counts, samples = _instruction_counts(board, tools, built["trace"], tmp, api)
         sizes = build.object_sizes(tools, built["controller"])
+        sizes["controller_undefined_symbols"] = build.undefined_symbols(tools, built["controller"])
         stack_info = _stack(tools, built["accuracy"], tmp)
         host_cc = os.environ.get("CC") or "cc"
         sample_time = json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["sample_time"]
