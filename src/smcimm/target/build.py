@@ -15,7 +15,7 @@ from smcimm.target.boards import Board
 
 __all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
            "REPOSITORY", "GENERATED_DIR", "COMMON_FLAGS", "find_toolchain", "api_files", "compiler_version",
-           "cross_build", "host_build", "object_sizes", "undefined_symbols", "generated_sources"]
+           "cross_build", "host_build", "run_host", "object_sizes", "undefined_symbols", "generated_sources"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPOSITORY = PACKAGE_DIR.parents[2]
@@ -148,8 +148,14 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
     return built
 
 
-def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> Path:
-    """The same driver and controller compiled with the host C compiler (``$CC``, else cc)."""
+def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> tuple[Path, str]:
+    """The same driver and controller compiled with the host C compiler (``$CC``, else cc or gcc).
+
+    Returns
+    -------
+    (Path, str)
+        The executable and the compiler used.
+    """
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler or not shutil.which(compiler):
         raise TargetError(f"no host C compiler found (CC={os.environ.get('CC')!r}) for the reference run")
@@ -157,7 +163,12 @@ def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> Path:
     _run([compiler, opt, *COMMON_FLAGS, "-ffp-contract=off", "-I", str(api.header.parent), "-I",
           str(GENERATED_DIR), *_driver_defines(api, steps, False, False), PACKAGE_DIR / "driver.c",
           api.source, "-lm", "-o", exe], cwd=work)
-    return exe
+    return exe, compiler
+
+
+def run_host(exe: Path) -> str:
+    """stdout of the host driver."""
+    return _run([exe])
 
 
 def generated_sources(board: Board, api: ApiFiles, tools: dict[str, str], opt: str) -> list[str]:

@@ -38,10 +38,10 @@ def _symbols(tools: dict[str, str], elf: Path) -> dict[str, tuple[int, int]]:
     return symbols
 
 
-def _instruction_counts(board, tools, elf, work, api) -> tuple[dict, dict]:
+def _instruction_counts(board, tools, elf, work, api, n_modes) -> tuple[dict, dict]:
     log = work / "trace.log"
     stdout = qemu.run_qemu(board, elf, trace_log=log)
-    kinds = qemu.parse_driver_output(stdout, api.real, 3)["marks"]
+    kinds = qemu.parse_driver_output(stdout, api.real, n_modes)["marks"]
     counts = qemu.count_marked_instructions(log, _symbols(tools, elf))
     log.unlink()
     if len(counts) != len(kinds):
@@ -106,45 +106,51 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
     tools = build.find_toolchain()
     api = _choose_api(board)
     with tempfile.TemporaryDirectory(prefix=f"smcimm-target-{name}-", dir=work) as tmp:
-        tmp = Path(tmp)
-        warnings: list[str] = []
-        built = build.cross_build(board, api, tools, tmp, opt,
-                                  {"accuracy": (steps, False, True), "trace": (trace_steps, True, False)},
-                                  warnings)
-        target_run = qemu.parse_driver_output(qemu.run_qemu(board, built["accuracy"]), api.real, 3)
-        host_run = qemu.parse_driver_output(
-            subprocess.run([str(build.host_build(api, tmp, steps, opt))], capture_output=True, text=True,
-                           check=True).stdout, api.real, 3)
-        counts, samples = _instruction_counts(board, tools, built["trace"], tmp, api)
-        sizes = build.object_sizes(tools, built["controller"])
-        sizes["controller_undefined_symbols"] = build.undefined_symbols(tools, built["controller"])
-        stack_info = _stack(tools, built["accuracy"], tmp)
-        host_cc = os.environ.get("CC") or "cc"
-        sample_time = json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["sample_time"]
-        step_us = counts["smc_imm_valid"] / board.clock_hz * 1e6
-        return {
-            "target": name, "machine": f"qemu-system-arm -M {board.machine}", "precision": api.precision,
-            "compiler": build.compiler_version(tools["arm-none-eabi-gcc"]),
-            "compiler_flags": [*board.cpu_flags, opt, *build.COMMON_FLAGS],
-            "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
-            "sources": build.generated_sources(board, api, tools, opt),
-            "controller_warnings": [line for line in warnings if "warning:" in line],
-            "instructions_per_step": counts, "instructions_per_step_samples": samples["samples"],
-            "instructions_by_function": samples["by_function"],
-            "instruction_counting": qemu.COUNTING_METHOD,
-            **sizes, "sizes_of": f"{api.source.name} compiled alone (arm-none-eabi-size; libm and libgcc not included)",
-            **stack_info, "stack_bytes_painted": target_run["stack"],
-            "stack_method": "worst call path from each step entry: -fstack-usage frames of the controller's "
-                            "functions, pushes and sub sp of the library functions' disassembly; painted: "
-                            "deepest word written over the accuracy run",
-            "max_abs_error_vs_host": _errors(target_run, host_run),
-            "host_reference": f"the same driver and controller compiled with {host_cc} {opt} "
-                              f"{' '.join(build.COMMON_FLAGS)} -ffp-contract=off -lm "
-                              f"({build.compiler_version(host_cc)})",
-            "clock_hz": board.clock_hz, "step_us_at_clock": step_us,
-            "step_time_assumption": "one instruction per cycle at clock_hz (instructions_per_step.smc_imm_valid)",
-            "sample_time_s": sample_time, "budget_fraction": step_us * 1e-6 / sample_time,
-        }
+        measured = _build_and_run(board, api, tools, Path(tmp), opt, steps, trace_steps)
+    return _result(board, api, tools, opt, measured)
+
+
+def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_steps: int) -> dict:
+    n_modes = len(json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["modes"])
+    warnings: list[str] = []
+    built = build.cross_build(board, api, tools, tmp, opt,
+                              {"accuracy": (steps, False, True), "trace": (trace_steps, True, False)}, warnings)
+    target_run = qemu.parse_driver_output(qemu.run_qemu(board, built["accuracy"]), api.real, n_modes)
+    host_exe, host_compiler = build.host_build(api, tmp, steps, opt)
+    host_run = qemu.parse_driver_output(build.run_host(host_exe), api.real, n_modes)
+    counts, samples = _instruction_counts(board, tools, built["trace"], tmp, api, n_modes)
+    sizes = build.object_sizes(tools, built["controller"])
+    sizes["controller_undefined_symbols"] = build.undefined_symbols(tools, built["controller"])
+    return {"target_run": target_run, "host_run": host_run, "host_compiler": host_compiler, "counts": counts,
+            "samples": samples, "sizes": sizes, "stack": _stack(tools, built["accuracy"], tmp),
+            "warnings": [line for line in warnings if "warning:" in line]}
+
+
+def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, m: dict) -> dict:
+    """The content of target.json from the measurements ``m`` of :func:`_build_and_run`."""
+    sample_time = json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["sample_time"]
+    step_us = m["counts"]["smc_imm_valid"] / board.clock_hz * 1e6
+    return {
+        "target": board.name, "machine": f"qemu-system-arm -M {board.machine}", "precision": api.precision,
+        "compiler": build.compiler_version(tools["arm-none-eabi-gcc"]),
+        "compiler_flags": [*board.cpu_flags, opt, *build.COMMON_FLAGS],
+        "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
+        "sources": build.generated_sources(board, api, tools, opt), "controller_warnings": m["warnings"],
+        "instructions_per_step": m["counts"], "instructions_per_step_samples": m["samples"]["samples"],
+        "instructions_by_function": m["samples"]["by_function"], "instruction_counting": qemu.COUNTING_METHOD,
+        **m["sizes"], "sizes_of": f"{api.source.name} compiled alone (arm-none-eabi-size; libm and libgcc not included)",
+        **m["stack"], "stack_bytes_painted": m["target_run"]["stack"],
+        "stack_method": "worst call path from each step entry: -fstack-usage frames of the controller's "
+                        "functions, pushes and sub sp of the library functions' disassembly; painted: "
+                        "deepest word written over the accuracy run",
+        "max_abs_error_vs_host": _errors(m["target_run"], m["host_run"]),
+        "host_reference": f"the same driver and controller compiled with {m['host_compiler']} {opt} "
+                          f"{' '.join(build.COMMON_FLAGS)} -ffp-contract=off -lm "
+                          f"({build.compiler_version(m['host_compiler'])})",
+        "clock_hz": board.clock_hz, "step_us_at_clock": step_us,
+        "step_time_assumption": "one instruction per cycle at clock_hz (instructions_per_step.smc_imm_valid)",
+        "sample_time_s": sample_time, "budget_fraction": step_us * 1e-6 / sample_time,
+    }
 
 
 def write_target_json(result: dict, out: Path) -> Path:
