@@ -46,6 +46,8 @@ class ApiFiles:
         The API's header and the translation unit compiled for the controller object.
     real : str
         C type of the API's reals (the driver's ``DRIVER_REAL``).
+    prefix : str
+        Prefix of the API's type and function names (the driver's ``DRIVER_API_PREFIX``).
     defines : tuple of str
         ``-D`` flags selecting the precision when one source serves both.
     """
@@ -54,6 +56,7 @@ class ApiFiles:
     header: Path
     source: Path
     real: str
+    prefix: str
     defines: tuple[str, ...] = ()
 
 
@@ -81,10 +84,10 @@ def api_files(precision: str, generated: Path = GENERATED_DIR) -> ApiFiles | Non
     """The generated embedded API of ``precision``, or None when the tree has none."""
     if precision == "double":
         header, source = generated / "smcimm_embedded.h", generated / "smcimm_embedded.c"
-        return ApiFiles("double", header, source, "double") if source.is_file() else None
+        return ApiFiles("double", header, source, "double", "smcimm_") if source.is_file() else None
     header, source = generated / "smcimm_embedded_f32.h", generated / "smcimm_embedded_f32.c"
     if source.is_file() and header.is_file():
-        return ApiFiles("single", header, source, "float")
+        return ApiFiles("single", header, source, "float", "smcimm_f32_")
     return None
 
 
@@ -109,7 +112,8 @@ def _run(command: Sequence[str], cwd: Path | None = None, stderr_lines: list[str
 
 
 def _driver_defines(api: ApiFiles, steps: int, trace: bool, paint: bool) -> list[str]:
-    return [f'-DDRIVER_API_HEADER="{api.header.name}"', f"-DDRIVER_REAL={api.real}",
+    return [f'-DDRIVER_API_HEADER="{api.header.name}"', f"-DDRIVER_API_PREFIX={api.prefix}",
+            f"-DDRIVER_REAL={api.real}",
             f"-DDRIVER_STEPS={steps}", f"-DDRIVER_TRACE={int(trace)}", f"-DDRIVER_PAINT={int(paint)}",
             *api.defines]
 

@@ -6,6 +6,8 @@
  * (its math library calls).
  *
  * Build-time settings:
+ *   DRIVER_API_HEADER, DRIVER_API_PREFIX  the API's header and the prefix of its names
+ *                   (smcimm_ for the double API, smcimm_f32_ for the single-precision one)
  *   DRIVER_REAL     the API's real type (double or float)
  *   DRIVER_STEPS    closed-loop steps
  *   DRIVER_TRACE    1: bracket every controller step by drv_mark_begin/drv_mark_end (instruction
@@ -21,6 +23,12 @@
 #include "eha_matrices.h"
 #include DRIVER_API_HEADER
 
+#ifndef DRIVER_API_PREFIX
+#define DRIVER_API_PREFIX smcimm_
+#endif
+#define DRIVER_CAT2(a, b) a##b
+#define DRIVER_CAT(a, b) DRIVER_CAT2(a, b)
+#define API(name) DRIVER_CAT(DRIVER_API_PREFIX, name)
 #ifndef DRIVER_REAL
 #define DRIVER_REAL double
 #endif
@@ -134,10 +142,10 @@ static int finite_all(const real z[3]) {
 #endif
 
 int main(void) {
-    smcimm_tuning tuning;
-    smcimm_smc_state smc;
-    smcimm_imm_state imm;
-    smcimm_output out_imm, out_smc;
+    API(tuning) tuning;
+    API(smc_state) smc;
+    API(imm_state) imm;
+    API(output) out_imm, out_smc;
     real x_imm[3], x_smc[3], xd[3], xd_next[3], z[3];
     real P0[9] = {(real)1e-6, 0, 0, 0, (real)1e-6, 0, 0, 0, (real)1e-6};
     real mu0[SMCIMM_N_MODES] = {1};
@@ -148,21 +156,21 @@ int main(void) {
             G[m][a] = (real)EHA_G[m][a];
             for (b = 0; b < 3; ++b) F[m][a][b] = (real)EHA_F[m][a][b];
         }
-    smcimm_default_tuning(&tuning);
+    API(default_tuning)(&tuning);
     desired(0, xd);
     for (a = 0; a < 3; ++a) x_imm[a] = x_smc[a] = xd[a];
-    if (smcimm_smc_init(&smc, &tuning, xd) != SMCIMM_OK) return 1;
-    if (smcimm_imm_init(&imm, &tuning, xd, P0, mu0) != SMCIMM_OK) return 1;
+    if (API(smc_init)(&smc, &tuning, xd) != SMCIMM_OK) return 1;
+    if (API(imm_init)(&imm, &tuning, xd, P0, mu0) != SMCIMM_OK) return 1;
     for (k = 0; k < DRIVER_STEPS; ++k) {
         desired(k, xd);
         desired(k + 1, xd_next);
         measure(k, x_imm, z);
         kind = k == 0 ? KIND_SMC_IMM_FIRST : (finite_all(z) ? KIND_SMC_IMM_VALID : KIND_SMC_IMM_HELD);
-        MEASURED(kind, smcimm_imm_step(&imm, z, xd, xd_next, &out_imm));
+        MEASURED(kind, API(imm_step)(&imm, z, xd, xd_next, &out_imm));
         if (rc != SMCIMM_OK) return 2;
         if (DRIVER_TRACE) printf("mark %d %s\n", marks++, kind_names[kind]);
         measure(k, x_smc, z);
-        MEASURED(KIND_SMC, smcimm_smc_step(&smc, z, xd, xd_next, &out_smc));
+        MEASURED(KIND_SMC, API(smc_step)(&smc, z, xd, xd_next, &out_smc));
         if (rc != SMCIMM_OK) return 2;
         if (DRIVER_TRACE) printf("mark %d %s\n", marks++, kind_names[KIND_SMC]);
         printf("step %d %d %d", k, mode_at(k), out_imm.measurement_skipped);
