@@ -106,6 +106,7 @@ def test_painted_stack_within_the_static_estimate(measured):
     # painting sees only written words: at most the static worst path (16 B: rounding to words and
     # the caller's alignment)
     assert 0 < max(painted.values()) <= measured["stack_bytes"] + 16
+    assert max(measured["stack_bytes_by_entry"].values()) == measured["stack_bytes"]
 
 
 def test_target_matches_the_host_build(measured):

@@ -17,7 +17,7 @@ __all__ = ["measure_target", "write_target_json", "MIN_ACCURACY_STEPS"]
 
 MIN_ACCURACY_STEPS = 2000
 _KINDS = ("smc_imm_valid", "smc_imm_held", "smc")
-_STEP_ENTRIES = ("smcimm_imm_step", "smcimm_smc_step")
+_STEP_ENTRIES = ("imm_step", "smc_step")  # after the API's prefix
 
 
 def _choose_api(board: Board) -> build.ApiFiles:
@@ -70,11 +70,13 @@ def _errors(target: dict, host: dict) -> dict:
             "u_relative_definition": "max |u_target - u_host| / max |u_host| over the run (SMC-IMM)"}
 
 
-def _stack(tools, elf, work) -> dict:
+def _stack(tools, elf, work, prefix: str) -> dict:
     su = stack.read_stack_usage(work / "controller.su")
     frames, callees, indirect = stack.disassembly_call_graph(tools["arm-none-eabi-objdump"], elf)
     by_entry, paths = {}, {}
-    for entry in _STEP_ENTRIES:
+    for entry in (prefix + name for name in _STEP_ENTRIES):
+        if entry not in su or entry not in frames:
+            raise build.TargetError(f"{elf.name}: no function {entry} (-fstack-usage or disassembly)")
         by_entry[entry], paths[entry] = stack.worst_stack_path(entry, frames, callees, su)
     return {"stack_bytes": max(by_entry.values()), "stack_bytes_by_entry": by_entry,
             "stack_worst_paths": paths,
@@ -122,7 +124,7 @@ def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_ste
     sizes = build.object_sizes(tools, built["controller"])
     sizes["controller_undefined_symbols"] = build.undefined_symbols(tools, built["controller"])
     return {"target_run": target_run, "host_run": host_run, "host_compiler": host_compiler, "counts": counts,
-            "samples": samples, "sizes": sizes, "stack": _stack(tools, built["accuracy"], tmp),
+            "samples": samples, "sizes": sizes, "stack": _stack(tools, built["accuracy"], tmp, api.prefix),
             "warnings": [line for line in warnings if "warning:" in line]}
 
 
