@@ -30,8 +30,10 @@ KEYS = {"target", "precision", "compiler", "compiler_flags", "sources", "instruc
 #: about 1e3 from mu to u. 1e-9 rad/s on u (|u| ~ 1e2) and 1e-12 on mu leave that room and fail on any
 #: real arithmetic difference.
 DOUBLE_U_ATOL, DOUBLE_MU_ATOL = 1e-9, 1e-12
-#: float: the same argument at float resolution (2^-24 ~ 6e-8) with the loop's gain.
-SINGLE_U_RTOL = 1e-4
+#: float: the same argument at float resolution (2^-24 ~ 6e-8): newlib's expf (fdlibm) and glibc's
+#: differ by an ulp on some arguments; the bound on u is the one the firmware is asked to meet, and mu
+#: (likelihood ratios of nearly equal models near a mode change) is allowed 1e-4.
+SINGLE_U_RTOL, SINGLE_MU_ATOL = 1e-6, 1e-4
 
 
 def _toolchain_missing() -> list[str]:
@@ -116,7 +118,7 @@ def test_target_matches_the_host_build(measured):
     if measured["precision"] == "double":
         assert err["u"] <= DOUBLE_U_ATOL and err["mu"] <= DOUBLE_MU_ATOL
     else:
-        assert err["u_relative"] <= SINGLE_U_RTOL
+        assert err["u_relative"] <= SINGLE_U_RTOL and err["mu"] <= SINGLE_MU_ATOL
 
 
 def test_budget_is_the_valid_step_at_the_clock(measured):
