@@ -129,12 +129,11 @@ def test_budget_is_the_valid_step_at_the_clock(measured):
 
 
 def test_without_the_toolchain_one_line_and_exit_2(tmp_path):
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    (bin_dir / "python").symlink_to(sys.executable)
-    env = {**os.environ, "PATH": str(bin_dir), "PYTHONPATH": os.pathsep.join(sys.path)}
-    done = subprocess.run([str(bin_dir / "python"), "-m", "smcimm", "target", "cortex-m7", "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True, env=env, cwd=REPOSITORY)
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    env = {**os.environ, "PATH": str(empty)}  # the interpreter by its full path, no tool on PATH
+    done = subprocess.run([sys.executable, "-m", "smcimm", "target", "cortex-m7", "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, env=env, cwd=REPOSITORY)
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and INSTALL_HINT in lines[0]
