@@ -8,6 +8,8 @@ from pathlib import Path
 import casadi
 import sympy
 
+from codegen.ctemplate import template_files
+from codegen.embedded import controller_outputs
 from codegen.linearise import LinearModels, linearise
 from codegen.render import matrices_document, render_header, render_json
 from model.parameters import ParameterSet
@@ -19,9 +21,10 @@ _CODEGEN_DIR = Path(__file__).resolve().parent
 
 
 def _input_files() -> list[tuple[str, bytes]]:
-    """Model and generator sources, named relative to the checkout so the hash is location-free."""
-    files = sorted(_MODEL_DIR.glob("*.py")) + sorted(_CODEGEN_DIR.glob("*.py"))
-    return [(f"{f.parent.name}/{f.name}", f.read_bytes()) for f in files]
+    """Model and generator sources and the C templates, named relative to the checkout so the hash is
+    location-free."""
+    files = sorted(_MODEL_DIR.glob("*.py")) + sorted(_CODEGEN_DIR.glob("*.py")) + template_files()
+    return [(f.relative_to(_CODEGEN_DIR.parent).as_posix(), f.read_bytes()) for f in files]
 
 
 def source_hash(parameters: ParameterSet) -> str:
@@ -71,14 +74,6 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
         "eha_matrices.json": render_json(document),
         "eha_matrices.h": render_header(document),
     }
-    files.update(_controller_outputs(document, digest))
+    files.update(controller_outputs(document, digest))
     return files, models, document
 
-
-def _controller_outputs(document: dict, digest: str) -> dict[str, bytes]:
-    """C code of the controller step (codegen.controller), when that generator is present."""
-    try:
-        from codegen.controller import controller_outputs
-    except ImportError:
-        return {}
-    return controller_outputs(document, digest)

@@ -15,7 +15,8 @@ import pytest
 import model
 from codegen import closed_loop as cl
 from codegen import controller as ctl
-from codegen.controller import ControllerModel, controller_outputs, tuning_layout, tuning_size
+from codegen.controller import ControllerModel, tuning_layout, tuning_size
+from codegen.embedded import controller_outputs
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
 from smcimm.matrices import load_matrices
@@ -164,8 +165,10 @@ def test_generated_controller_files_are_deterministic_and_location_free():
     first = controller_outputs(document, document["source_hash"])
     assert first == controller_outputs(document, document["source_hash"])
     assert {"smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c",
-            "smcimm_embedded.h", "example_main.c"} <= set(first)
+            "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "example_main.c",
+            "smcimm.mk", "smcimm.cmake"} <= set(first)
     for name, content in first.items():
         text = content.decode()
-        assert text.startswith("// DO NOT EDIT") and document["source_hash"] in text.splitlines()[1], name
+        comment = "#" if name.endswith((".mk", ".cmake")) else "//"
+        assert text.startswith(f"{comment} DO NOT EDIT") and document["source_hash"] in text.splitlines()[1], name
         assert "/tmp" not in text and "/work" not in text, name

@@ -34,6 +34,9 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output directory for target.json (default: results/target/BOARD)")
     parser.add_argument("--opt", choices=("-O2", "-O3", "-Os"), default="-O2",
                         help="optimisation flag of the builds (default: -O2)")
+    parser.add_argument("--precision", choices=("single", "double"), default=None,
+                        help="embedded API to build (default: single on cortex-m4f when generated/ has it, "
+                             "else double)")
     parser.add_argument("--steps", type=_step_count, default=2400,
                         help="closed-loop steps of the accuracy run (>= 2000; default 2400)")
 
@@ -45,7 +48,7 @@ def target(args: argparse.Namespace) -> int:
 
     out = args.out if args.out is not None else Path("results") / "target" / args.board
     try:
-        result = measure_target(args.board, opt=args.opt, steps=args.steps)
+        result = measure_target(args.board, opt=args.opt, steps=args.steps, precision=args.precision)
     except TargetError as exc:
         print(f"smcimm target: error: {str(exc).replace(chr(10), ' ')}", file=sys.stderr)
         return _EXIT_BAD_INPUT

@@ -20,7 +20,14 @@ _KINDS = ("smc_imm_valid", "smc_imm_held", "smc")
 _STEP_ENTRIES = ("imm_step", "smc_step")  # after the API's prefix
 
 
-def _choose_api(board: Board) -> build.ApiFiles:
+def _choose_api(board: Board, precision: str | None) -> build.ApiFiles:
+    """The API of ``precision``; by default the board's, else double when the tree has no single API."""
+    if precision is not None:
+        api = build.api_files(precision)
+        if api is None:
+            raise build.TargetError(f"{build.GENERATED_DIR}: no {precision}-precision embedded API; "
+                                    f"run python -m codegen")
+        return api
     api = build.api_files(board.precision) or build.api_files("double")
     if api is None:
         raise build.TargetError(f"{build.GENERATED_DIR}: no embedded API (smcimm_embedded.c); run python -m codegen")
@@ -85,7 +92,7 @@ def _stack(tools, elf, work, prefix: str) -> dict:
 
 
 def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: int = 8,
-                   work: Path | None = None) -> dict:
+                   precision: str | None = None, work: Path | None = None) -> dict:
     """Build the embedded API and the driver for ``name``, run it on QEMU and on the host, and measure.
 
     Parameters
@@ -98,6 +105,11 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
         Closed-loop steps of the accuracy run (>= 2000).
     trace_steps : int
         Steps of the traced run (instructions are counted on these; >= 8 covers every kind of step).
+    precision : {"single", "double"} or None
+        The embedded API to build; None: the board's (:attr:`Board.precision`), double when
+        ``generated/`` has no single-precision API.
+    work : Path or None
+        Parent of the temporary build directory.
 
     Returns
     -------
@@ -106,7 +118,7 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
     """
     board = BOARDS[name]
     tools = build.find_toolchain()
-    api = _choose_api(board)
+    api = _choose_api(board, precision)
     with tempfile.TemporaryDirectory(prefix=f"smcimm-target-{name}-", dir=work) as tmp:
         measured = _build_and_run(board, api, tools, Path(tmp), opt, steps, trace_steps)
     return _result(board, api, tools, opt, measured)
