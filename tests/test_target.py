@@ -54,11 +54,19 @@ def toolchain():
         pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT})")
 
 
-@pytest.fixture(scope="module", params=sorted(BOARDS))
+#: (board, --precision): each board's default, and the M4F's double build (software double).
+RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
+
+
+@pytest.fixture(scope="module", params=RUNS, ids=lambda run: "-".join(filter(None, run)))
 def measured(request, toolchain, tmp_path_factory):
-    out = tmp_path_factory.mktemp(request.param)
-    assert main(["target", request.param, "--out", str(out), "--steps", str(STEPS)]) == 0
-    return json.loads((out / "target.json").read_text())
+    board, precision = request.param
+    out = tmp_path_factory.mktemp(board)
+    extra = ["--precision", precision] if precision else []
+    assert main(["target", board, "--out", str(out), "--steps", str(STEPS), *extra]) == 0
+    result = json.loads((out / "target.json").read_text())
+    result["_requested_precision"] = precision
+    return result
 
 
 def test_target_json_has_every_measurement(measured):
@@ -69,7 +77,7 @@ def test_target_json_has_every_measurement(measured):
 
 
 def test_precision_follows_the_generated_tree(measured):
-    wanted = BOARDS[measured["target"]].precision
+    wanted = measured["_requested_precision"] or BOARDS[measured["target"]].precision
     expected = wanted if api_files(wanted) is not None else "double"
     assert measured["precision"] == expected
 
