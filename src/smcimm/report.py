@@ -196,7 +196,7 @@ def _display(path: str | Path) -> str:
         return Path(path).name
 
 
-def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None) -> Path:
+def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None, error_grid=None) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters
@@ -208,6 +208,9 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
     cells : set of str, optional
         Cell hashes of the current grid; rows of other cells (a changed variant, older sources) are
         left out. Default: every row.
+    error_grid : smcimm.sweep.Grid, optional
+        The modelling-error grid: adds the section of :func:`smcimm.readings_report.error_section`
+        (from its own cells' rows) and its figure.
 
     Returns
     -------
@@ -216,7 +219,8 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
     """
     from smcimm.sweep import read_results
 
-    rows = [r for r in read_results(results) if cells is None or r["cell"] in cells]
+    all_rows = read_results(results)
+    rows = [r for r in all_rows if cells is None or r["cell"] in cells]
     summary = summarise(rows)
     if REFERENCE_VARIANT not in summary:
         raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")
@@ -249,5 +253,9 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
                 "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
                 "switch peak acc [m/s^2]"), _beyond_rows(summary)),
     ])
+    if error_grid is not None:
+        from smcimm.readings_report import error_section
+
+        text += "\n" + error_section(all_rows, error_grid, out)
     out.write_text(text)
     return out

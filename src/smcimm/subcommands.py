@@ -116,6 +116,7 @@ def sweep(args: argparse.Namespace) -> int:
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``report``."""
+    from smcimm.readings_report import DEFAULT_ERROR_GRID
     from smcimm.sweep import DEFAULT_GRID_FILE
 
     parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
@@ -126,6 +127,9 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
                         help="grid whose missing cells are run first (default: %(default)s)")
     parser.add_argument("--seeds", type=int, default=None, metavar="N",
                         help="seeds per variant for those runs (default: the grid's `seeds`, 100)")
+    parser.add_argument("--error-grid", type=Path, default=DEFAULT_ERROR_GRID,
+                        metavar="FILE", help="grid of the modelling-error placements, its section 'Where the "
+                        "20%% error sits'; its missing cells are run too (default: %(default)s)")
     parser.add_argument("--no-sweep", action="store_true",
                         help="do not run missing cells; report only what the results table holds")
 
@@ -136,13 +140,14 @@ def report(args: argparse.Namespace) -> int:
     from smcimm.report import write_report
     from smcimm.sweep import load_grid, run_sweep
 
-    grid = load_grid(args.grid)
+    grid, error_grid = load_grid(args.grid), load_grid(args.error_grid)
     if not args.no_sweep:
-        appended = run_sweep(grid, args.results, seeds=args.seeds)
+        appended = sum(run_sweep(g, args.results, seeds=args.seeds) for g in (grid, error_grid))
         print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
         print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
               file=sys.stderr)
         return 2
-    print(f"wrote {write_report(args.results, args.out, cells={v.cell for v in grid.variants})}")
+    written = write_report(args.results, args.out, cells={v.cell for v in grid.variants}, error_grid=error_grid)
+    print(f"wrote {written}")
     return 0

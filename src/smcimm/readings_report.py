@@ -1,0 +1,307 @@
+"""REPRODUCTION.md section "Where the 20% error sits": every placement of the paper's modelling error
+against its two headline claims.
+
+Section 5.1 of the paper adds "a modelling error of 20% ... for both controllers" without naming the
+parameter, the place (true plant or controller model) or the sign. The grid
+``model/sweeps/modelling_error.toml`` tries each; this module turns its rows of the sweep's results
+table into one table row per reading, a scatter figure (position improvement against mode accuracy,
+the claims as a shaded region) and a verdict computed from the same numbers.
+
+The claims as tested here:
+
+- Sec. 5.2 "improves the trajectory tracking accuracy by nearly 4 times" and Sec. 6 "reduced by over 4
+  times": the position RMSE ratio SMC / SMC-IMM in :data:`IMPROVEMENT_BAND` = [3.5, 4.5], a band
+  around 4 that holds both wordings.
+- Fig. 6 "the estimated normal mode probability closely follows the true": mode accuracy (argmax mu =
+  true mode) of at least :data:`MODE_ACCURACY_MIN` = 0.9.
+
+A reading is within a claim when its 95% CI reaches the target (the benefit of the doubt goes to the
+paper). Its distance from the target region is the Euclidean norm of the two shortfalls of the CI
+from the targets, each as a fraction of the target (4 for the improvement, 0.9 for the accuracy), so
+that it is zero exactly when both claims are met.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "DEFAULT_ERROR_GRID", "ErrorReading", "error_readings",
+           "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict",
+           "worsening_factors", "scatter_figure", "scatter_plot", "error_section"]
+
+#: Position improvement the paper claims: "nearly 4 times" (Sec. 5.2) and "over 4 times" (Sec. 6).
+IMPROVEMENT_BAND = (3.5, 4.5)
+#: Mode accuracy taken as Fig. 6's "closely follows".
+MODE_ACCURACY_MIN = 0.9
+DEFAULT_ERROR_GRID = Path(__file__).resolve().parents[2] / "model" / "sweeps" / "modelling_error.toml"
+_FIGURE = "modelling_error.png"
+_GRID_COMMAND = "python -m smcimm sweep --grid model/sweeps/modelling_error.toml --seeds 100"
+
+
+@dataclass(frozen=True)
+class ErrorReading:
+    """One variant of the modelling-error grid: where the factors act and which they are."""
+
+    name: str
+    where: str
+    factors: dict
+    cell: str
+
+    @property
+    def label(self) -> str:
+        """Short plot label, e.g. ``M 0.8`` or ``all``."""
+        if len(self.factors) == 1:
+            (parameter, factor), = self.factors.items()
+            return f"{parameter} {factor:g}"
+        return "all"
+
+
+def error_readings(grid) -> list[ErrorReading]:
+    """The readings of a loaded grid (:func:`smcimm.sweep.load_grid`), with their effective place
+    and factors (the base scenario's ``modelling_error`` with the variant's overrides applied)."""
+    from smcimm.sweep import apply_overrides
+
+    readings = []
+    for variant in grid.variants:
+        error = apply_overrides(grid.base_data, variant.overrides, grid.path)["modelling_error"]
+        readings.append(ErrorReading(variant.name, str(error["where"]),
+                                     {k: float(v) for k, v in error["factors"].items()}, variant.cell))
+    return readings
+
+
+def meets_improvement(stat: tuple[float, float, float]) -> bool:
+    """The 95% CI (mean, lo, hi) of the position improvement reaches :data:`IMPROVEMENT_BAND`."""
+    return stat[2] >= IMPROVEMENT_BAND[0] and stat[1] <= IMPROVEMENT_BAND[1]
+
+
+def meets_mode_accuracy(stat: tuple[float, float, float]) -> bool:
+    """The 95% CI of the mode accuracy reaches :data:`MODE_ACCURACY_MIN`."""
+    return stat[2] >= MODE_ACCURACY_MIN
+
+
+def claim_distance(improvement: tuple[float, float, float], accuracy: tuple[float, float, float]) -> float:
+    """Distance of a reading from the target region (module docstring); 0 when it meets both claims."""
+    low, high = IMPROVEMENT_BAND
+    improvement_short = max(0.0, low - improvement[2], improvement[1] - high) / (0.5 * (low + high))
+    accuracy_short = max(0.0, MODE_ACCURACY_MIN - accuracy[2]) / MODE_ACCURACY_MIN
+    return math.hypot(improvement_short, accuracy_short)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Which readings meet which claim, and the one closest to meeting both."""
+
+    meets_both: tuple[str, ...]
+    meets_improvement: tuple[str, ...]
+    meets_mode_accuracy: tuple[str, ...]
+    closest: str
+    distance: float
+
+
+def verdict(summary: dict) -> Verdict:
+    """The verdict over ``summary`` (reading -> ``improvement_position`` and ``mode_accuracy`` as
+    (mean, lo, hi)); ties in distance go to the first reading in ``summary``'s order.
+
+    Raises
+    ------
+    ValueError
+        If ``summary`` is empty.
+    """
+    if not summary:
+        raise ValueError("no readings to judge")
+    improvement = tuple(n for n, s in summary.items() if meets_improvement(s["improvement_position"]))
+    accuracy = tuple(n for n, s in summary.items() if meets_mode_accuracy(s["mode_accuracy"]))
+    distances = {n: claim_distance(s["improvement_position"], s["mode_accuracy"]) for n, s in summary.items()}
+    closest = min(distances, key=distances.get)
+    return Verdict(tuple(n for n in improvement if n in accuracy), improvement, accuracy, closest,
+                   distances[closest])
+
+
+def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -> dict[str, float]:
+    """Per parameter, the factor of the single-parameter readings in ``where`` with the lower mean
+    position improvement (the sign that hurts SMC-IMM's advantage more); on equal means (a parameter
+    the linear models do not contain, such as B0 in the controller) the larger factor."""
+    by_parameter: dict[str, list[tuple[float, float]]] = {}
+    for reading in readings:
+        if reading.where == where and len(reading.factors) == 1 and reading.name in summary:
+            (parameter, factor), = reading.factors.items()
+            mean = summary[reading.name]["improvement_position"][0]
+            by_parameter.setdefault(parameter, []).append((mean, -factor))
+    return {p: -min(pairs)[1] for p, pairs in by_parameter.items()}
+
+
+def scatter_figure(summary: dict, readings: list[ErrorReading]):
+    """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
+    the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``; the caller closes it)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    low, high = IMPROVEMENT_BAND
+    ax.add_patch(Rectangle((low, MODE_ACCURACY_MIN), high - low, 1.02 - MODE_ACCURACY_MIN, color="tab:green",
+                           alpha=0.25, label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= "
+                                                f"{MODE_ACCURACY_MIN:g}"))
+    styles = {"plant": ("o", "tab:blue"), "controller": ("s", "tab:orange")}
+    for where, (marker, colour) in styles.items():
+        shown = [r for r in readings if r.where == where and r.name in summary]
+        for i, reading in enumerate(shown):
+            s = summary[reading.name]
+            (x, xlo, xhi), (y, ylo, yhi) = s["improvement_position"], s["mode_accuracy"]
+            combined = len(reading.factors) > 1
+            ax.errorbar(x, y, xerr=[[x - xlo], [xhi - x]], yerr=[[y - ylo], [yhi - y]], fmt="*" if combined else marker,
+                        color=colour, markersize=14 if combined else 6, capsize=2,
+                        label=f"error in the {where}" if i == 0 else None)
+            ax.annotate(reading.label, (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlabel("position improvement SMC RMSE / SMC-IMM RMSE (mean, 95% CI) [-]")
+    ax.set_ylabel("SMC-IMM mode accuracy (mean, 95% CI) [-]")
+    ax.set_ylim(top=1.02)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title("Where the 20% modelling error sits (stars: all parameters at once)")
+    fig.tight_layout()
+    return fig
+
+
+def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> None:
+    """:func:`scatter_figure` saved as a PNG at ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = scatter_figure(summary, readings)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _summary_by_reading(rows: list[dict], readings: list[ErrorReading]) -> dict:
+    """:func:`smcimm.report.summarise` of the rows of the readings' cells, keyed by reading name in
+    grid order (a cell shared with another grid may carry that grid's variant name in the table)."""
+    from smcimm.report import summarise
+
+    names = {r.cell: r.name for r in readings}
+    summary = summarise([{**row, "variant": names[row["cell"]]} for row in rows if row["cell"] in names])
+    return {r.name: summary[r.name] for r in readings if r.name in summary}
+
+
+def _misclassified_near_3s(s: dict) -> bool:
+    """The paper's "misclassified around 3 s", with the rule of the claims table: the lower CI bound of
+    the 2.8-3.3 s misclassified fraction above twice the overall misclassified fraction."""
+    return s["misclassified_near_3s"][1] > 2.0 * (1.0 - s["mode_accuracy"][0])
+
+
+def _claims_met(s: dict) -> str:
+    met = (meets_improvement(s["improvement_position"]), meets_mode_accuracy(s["mode_accuracy"]))
+    return {(True, True): "both", (True, False): "improvement", (False, True): "mode accuracy"}.get(met, "neither")
+
+
+def _factors_text(factors: dict) -> str:
+    return ", ".join(f"{p} x {f:g}" for p, f in factors.items()) or "none"
+
+
+def _table_rows(summary: dict, readings: list[ErrorReading]) -> list[tuple]:
+    from smcimm.report import _fmt
+
+    rows = []
+    for reading in readings:
+        if reading.name not in summary:
+            continue
+        s = summary[reading.name]
+        acc = s["mode_accuracy"]
+        rows.append((f"`{reading.name}`", reading.where, _factors_text(reading.factors), s["n"],
+                     *(_fmt(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
+                     _fmt(acc), _fmt(s["misclassified_near_3s"]), _fmt((1 - acc[0], 1 - acc[2], 1 - acc[1])),
+                     _claims_met(s), f"{claim_distance(s['improvement_position'], acc):.3f}"))
+    return rows
+
+
+def _seeds_text(summary: dict) -> str:
+    counts = sorted({s["n"] for s in summary.values()})
+    return str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+
+
+def _names(names) -> str:
+    return ", ".join(f"`{n}`" for n in names) if names else "none"
+
+
+def _verdict_text(summary: dict, readings: list[ErrorReading]) -> str:
+    from smcimm.report import _fmt
+
+    judged = verdict(summary)
+    best = summary[judged.closest]
+    near = [n for n, s in summary.items() if _misclassified_near_3s(s)]
+    return (f"**Readings that meet both claims: {_names(judged.meets_both)}.** Within the improvement claim: "
+            f"{_names(judged.meets_improvement)}. Within the mode-accuracy claim: "
+            f"{_names(judged.meets_mode_accuracy)}. Closest to both: `{judged.closest}` (position improvement "
+            f"{_fmt(best['improvement_position'])}, mode accuracy {_fmt(best['mode_accuracy'])}, distance "
+            f"{judged.distance:.3f}). The normal mode is misclassified mostly around 3 s, as Fig. 6 also "
+            f"reports (2.8-3.3 s fraction above twice the overall one, the rule of the claims table), in "
+            f"{len(near)} of {len(summary)} readings: {_names(near)}; of those meeting both claims: "
+            f"{_names([n for n in judged.meets_both if n in near])}.\n")
+
+
+def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
+    lines = []
+    for reading in readings:
+        if len(reading.factors) < 2:
+            continue
+        computed = worsening_factors(readings, summary, reading.where)
+        differ = sorted(p for p in set(computed) | set(reading.factors)
+                        if computed.get(p) != reading.factors.get(p))
+        state = "agree" if not differ else f"differ in {', '.join(differ)}"
+        lines.append(f"`{reading.name}` uses {_factors_text(reading.factors)}; the single-parameter readings "
+                     f"in the {reading.where} give {_factors_text(computed)}: {state}.")
+    return " ".join(lines)
+
+
+def error_section(rows: list[dict], grid, out: str | Path) -> str:
+    """The markdown of the section, and its figure ``reproduction/modelling_error.png`` beside ``out``.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of the results table (:func:`smcimm.sweep.read_results`); those of cells outside ``grid``
+        are ignored.
+    grid : smcimm.sweep.Grid
+        The modelling-error grid.
+    out : path
+        The report being written (the figure goes to ``reproduction/`` beside it).
+    """
+    from smcimm.report import _table
+
+    readings = error_readings(grid)
+    summary = _summary_by_reading(rows, readings)
+    title = "## Where the 20% error sits\n"
+    if not summary:
+        return f"{title}\nNo rows of `{grid.path.name}` in the results table; run `{_GRID_COMMAND}`.\n"
+    figure = Path(out).parent / "reproduction" / _FIGURE
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    scatter_plot(summary, readings, figure)
+    missing = [r.name for r in readings if r.name not in summary]
+    low, high = IMPROVEMENT_BAND
+    parts = [
+        title,
+        f"`model/sweeps/{grid.path.name}` places the paper's '20% modelling error' on each parameter of "
+        "Table 1 that (5.1)-(5.3) use, x 0.8 and x 1.2, in the true plant (the controllers keep the "
+        "generated matrices) or in the controllers (the plant is exact, the controllers' and the IMM's "
+        "matrices are re-linearised), and on all of them at once with, per parameter, the factor whose "
+        "single-parameter reading in the same place gave the lower mean position improvement (the sign "
+        "that hurts SMC-IMM's advantage more; on equal means the larger factor). "
+        f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
+        + (f"; not yet run: {_names(missing)}" if missing else "") + ".\n",
+        f"The claims as tested: position improvement (SMC RMSE / SMC-IMM RMSE) in [{low:g}, {high:g}], a "
+        "band about 4 that holds both 'nearly 4 times' (Sec. 5.2) and 'over 4 times' (Sec. 6); mode "
+        f"accuracy (argmax mu = true mode) >= {MODE_ACCURACY_MIN:g} for Fig. 6's 'closely follows'. A "
+        "reading is within a claim when its 95% CI reaches the target. Distance: Euclidean norm of the "
+        "two shortfalls of the CIs from the targets, each as a fraction of the target (4 and "
+        f"{MODE_ACCURACY_MIN:g}); 0 when both claims are met.\n",
+        _verdict_text(summary, readings),
+        _worsening_text(summary, readings) + "\n",
+        _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
+                "misclassified 2.8-3.3 s", "misclassified overall", "claims met", "distance"),
+               _table_rows(summary, readings)),
+        f"![modelling error]({figure.relative_to(Path(out).parent).as_posix()})\n",
+    ]
+    return "\n".join(parts)
