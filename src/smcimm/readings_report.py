@@ -37,6 +37,9 @@ IMPROVEMENT_BAND = (3.5, 4.5)
 MODE_ACCURACY_MIN = 0.9
 DEFAULT_ERROR_GRID = Path(__file__).resolve().parents[2] / "model" / "sweeps" / "modelling_error.toml"
 _FIGURE = "modelling_error.png"
+#: Relative difference of two mean improvements below which they count as equal (means of identical
+#: runs summed in another order differ by a few ulp).
+_TIE_RTOL = 1e-9
 _GRID_COMMAND = "python -m smcimm sweep --grid model/sweeps/modelling_error.toml --seeds 100"
 
 
@@ -121,15 +124,21 @@ def verdict(summary: dict) -> Verdict:
 
 def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -> dict[str, float]:
     """Per parameter, the factor of the single-parameter readings in ``where`` with the lower mean
-    position improvement (the sign that hurts SMC-IMM's advantage more); on equal means (a parameter
-    the linear models do not contain, such as B0 in the controller) the larger factor."""
+    position improvement (the sign that hurts SMC-IMM's advantage more); on equal means (to
+    :data:`_TIE_RTOL`: a parameter the linear models do not contain, such as B0 in the controllers,
+    gives identical runs) the larger factor."""
     by_parameter: dict[str, list[tuple[float, float]]] = {}
     for reading in readings:
         if reading.where == where and len(reading.factors) == 1 and reading.name in summary:
             (parameter, factor), = reading.factors.items()
             mean = summary[reading.name]["improvement_position"][0]
-            by_parameter.setdefault(parameter, []).append((mean, -factor))
-    return {p: -min(pairs)[1] for p, pairs in by_parameter.items()}
+            by_parameter.setdefault(parameter, []).append((mean, factor))
+    chosen = {}
+    for parameter, pairs in by_parameter.items():
+        lowest = min(mean for mean, _ in pairs)
+        tied = [f for mean, f in pairs if mean - lowest <= _TIE_RTOL * abs(lowest)]
+        chosen[parameter] = max(tied)
+    return chosen
 
 
 def scatter_figure(summary: dict, readings: list[ErrorReading]):
@@ -178,11 +187,13 @@ def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> Non
 
 def _summary_by_reading(rows: list[dict], readings: list[ErrorReading]) -> dict:
     """:func:`smcimm.report.summarise` of the rows of the readings' cells, keyed by reading name in
-    grid order (a cell shared with another grid may carry that grid's variant name in the table)."""
+    grid order (a cell shared with another grid may carry that grid's variant name in the table). Rows
+    are taken in seed order, so the means do not depend on the order in which the sweep's tasks ended."""
     from smcimm.report import summarise
 
     names = {r.cell: r.name for r in readings}
-    summary = summarise([{**row, "variant": names[row["cell"]]} for row in rows if row["cell"] in names])
+    ours = sorted((row for row in rows if row["cell"] in names), key=lambda row: (row["cell"], row["seed"]))
+    summary = summarise([{**row, "variant": names[row["cell"]]} for row in ours])
     return {r.name: summary[r.name] for r in readings if r.name in summary}
 
 
@@ -288,7 +299,9 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         "generated matrices) or in the controllers (the plant is exact, the controllers' and the IMM's "
         "matrices are re-linearised), and on all of them at once with, per parameter, the factor whose "
         "single-parameter reading in the same place gave the lower mean position improvement (the sign "
-        "that hurts SMC-IMM's advantage more; on equal means the larger factor). "
+        "that hurts SMC-IMM's advantage more; on equal means the larger factor). B0 multiplies only "
+        "the sign(x2) term of (5.3), which the linear models omit: in the controllers it changes nothing, "
+        "so those two readings are the error-free case. "
         f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
         + (f"; not yet run: {_names(missing)}" if missing else "") + ".\n",
         f"The claims as tested: position improvement (SMC RMSE / SMC-IMM RMSE) in [{low:g}, {high:g}], a "

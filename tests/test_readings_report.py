@@ -1,0 +1,171 @@
+"""The modelling-error grid and its report section: grid contents, verdict logic, figure, report hook."""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+
+import pytest
+
+from smcimm.readings_report import (DEFAULT_ERROR_GRID, IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading,
+                                    claim_distance, error_readings, error_section, meets_improvement,
+                                    meets_mode_accuracy, scatter_figure, verdict, worsening_factors)
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.sweep import load_grid, run_cells
+
+PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}
+
+
+def test_grid_has_every_parameter_both_signs_both_places_and_the_combined_readings():
+    grid = load_grid(DEFAULT_ERROR_GRID)
+    readings = error_readings(grid)
+    assert len(readings) >= 33 and grid.seeds == 100  # run_sweep runs grid.seeds for every variant
+    singles = {(r.where, *r.factors.items()) for r in readings if len(r.factors) == 1}
+    assert singles == {(w, (p, f)) for w in ("plant", "controller") for p in PARAMETERS for f in (0.8, 1.2)}
+    combined = [r for r in readings if len(r.factors) > 1]
+    assert {r.where for r in combined} == {"plant", "controller"}
+    for reading in combined:
+        assert set(reading.factors) == PARAMETERS and set(reading.factors.values()) <= {0.8, 1.2}
+    assert len({r.cell for r in readings}) == len(readings)
+
+
+def _summary(**readings):
+    """name -> (position improvement (mean, lo, hi), mode accuracy (mean, lo, hi))."""
+    return {n: {"improvement_position": imp, "mode_accuracy": acc} for n, (imp, acc) in readings.items()}
+
+
+def test_verdict_finds_the_readings_meeting_both_claims_and_the_closest():
+    summary = _summary(far=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)),
+                       imp_only=((3.9, 3.8, 4.0), (0.7, 0.69, 0.71)),
+                       acc_only=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
+                       edge=((3.45, 3.4, 3.5), (0.89, 0.88, 0.9)))  # both CIs just reach the targets
+    judged = verdict(summary)
+    assert judged.meets_both == ("edge",) and judged.closest == "edge" and judged.distance == 0.0
+    assert judged.meets_improvement == ("imp_only", "edge") and judged.meets_mode_accuracy == ("far", "acc_only",
+                                                                                                   "edge")
+    del summary["edge"]
+    judged = verdict(summary)
+    assert judged.meets_both == ()
+    # shortfalls as fractions of the targets: acc_only (3.5 - 3.1) / 4 = 0.1; imp_only (0.9 - 0.71) / 0.9
+    assert judged.closest == "acc_only" and judged.distance == pytest.approx(0.1)
+    assert claim_distance(*summary["imp_only"].values()) == pytest.approx(0.19 / 0.9)
+    assert claim_distance(*summary["far"].values()) == pytest.approx((9.9 - 4.5) / 4.0)
+    with pytest.raises(ValueError):
+        verdict({})
+
+
+def test_claim_checks_use_the_ci_against_the_band():
+    assert meets_improvement((4.6, 4.5, 4.7)) and not meets_improvement((4.7, 4.51, 4.8))
+    assert meets_improvement((3.45, 3.4, 3.5)) and not meets_improvement((3.4, 3.3, 3.49))
+    assert meets_mode_accuracy((0.89, 0.88, 0.9)) and not meets_mode_accuracy((0.89, 0.88, 0.8999))
+
+
+def test_worsening_factor_is_the_sign_with_the_lower_improvement_ties_to_the_larger():
+    readings = [ErrorReading(f"{w}-{p}-{f}", w, {p: f}, f"{w}{p}{f}") for w in ("plant", "controller")
+                for p in ("M", "B0") for f in (0.8, 1.2)]
+    summary = {r.name: {"improvement_position": (imp, imp, imp)} for r, imp in zip(readings, (
+        2.0, 3.0, 5.0, 5.0,     # plant: M 0.8 lower; B0 tie
+        4.0, 1.0, 2.0, 1.5))}   # controller: M 1.2 lower; B0 1.2 lower
+    assert worsening_factors(readings, summary, "plant") == {"M": 0.8, "B0": 1.2}
+    assert worsening_factors(readings, summary, "controller") == {"M": 1.2, "B0": 1.2}
+    summary["plant-B0-1.2"] = {"improvement_position": (5.0 + 2e-15,) * 3}  # identical runs, another sum order
+    assert worsening_factors(readings, summary, "plant")["B0"] == 1.2
+    summary["plant-B0-1.2"] = {"improvement_position": (5.0 + 1e-6,) * 3}
+    assert worsening_factors(readings, summary, "plant")["B0"] == 0.8
+
+
+def test_figure_shows_the_target_region_and_one_point_per_reading(tmp_path):
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    readings = [ErrorReading("a", "plant", {"M": 0.8}, "c1"), ErrorReading("b", "controller", {"B": 1.2}, "c2"),
+                ErrorReading("c", "plant", {"M": 0.8, "B": 1.2}, "c3")]
+    summary = _summary(a=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)), b=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)),
+                       c=((1.5, 1.4, 1.6), (0.4, 0.39, 0.41)))
+    fig = scatter_figure(summary, readings)
+    ax = fig.axes[0]
+    regions = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_alpha()]
+    assert len(regions) == 1
+    region = regions[0]
+    assert region.get_x() == IMPROVEMENT_BAND[0] and region.get_y() == MODE_ACCURACY_MIN
+    assert region.get_x() + region.get_width() == pytest.approx(IMPROVEMENT_BAND[1])
+    assert [t.get_text() for t in ax.texts] == ["M 0.8", "all", "B 1.2"]
+    assert len(ax.containers) == 3  # one errorbar per reading
+    fig.savefig(tmp_path / "f.png")
+    plt.close(fig)
+    assert (tmp_path / "f.png").stat().st_size > 1000
+
+
+STEPS = 400
+GRID = """name = "mini"
+base = "short.toml"
+seeds = 2
+
+[[variant]]
+name = "paper-default"
+factor = "reference"
+set = {}
+
+[[variant]]
+name = "error-plant-M-0.8"
+factor = "plant"
+set = { "modelling_error.factors" = { M = 0.8 } }
+
+[[variant]]
+name = "error-controller-M-1.2"
+factor = "controller"
+set = { "modelling_error.where" = "controller", "modelling_error.factors" = { M = 1.2 } }
+
+[[variant]]
+name = "error-plant-all-worse"
+factor = "plant"
+set = { "modelling_error.factors" = { M = 0.8, B = 1.2 } }
+"""
+
+
+def _mini_results(tmp_path):
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
+    data["time"]["steps"] = STEPS
+    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.02},
+                      {"mode": "friction", "start": 0.02, "end": STEPS * 1e-4}]
+    (tmp_path / "short.toml").write_text(to_toml(data))
+    (tmp_path / "grid.toml").write_text(GRID)
+    grid = load_grid(tmp_path / "grid.toml")
+    rows = [row for v in grid.variants for row in run_cells(grid.base_data, str(grid.base_path), v, [0, 1],
+                                                             "reference")]
+    results = tmp_path / "results.csv"
+    with results.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return grid, results
+
+
+def test_report_writes_the_section_from_the_grid_rows(tmp_path):
+    from smcimm.report import write_report
+
+    grid, results = _mini_results(tmp_path)
+    out = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
+                       error_grid=grid)
+    text = out.read_text()
+    section = text[text.index("## Where the 20% error sits"):]
+    table = [line for line in section.splitlines() if line.startswith("| `")]
+    assert len(table) == 4 and "Readings that meet both claims:" in section and "Closest to both: `" in section
+    closest = verdict_of(section)
+    assert closest in {v.name for v in grid.variants}
+    assert "`error-plant-all-worse` uses M x 0.8, B x 1.2" in section  # the computed sign check is stated
+    assert (tmp_path / "reproduction" / "modelling_error.png").stat().st_size > 1000
+    again = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
+                         error_grid=grid).read_text()
+    assert again == text  # deterministic
+
+
+def verdict_of(section: str) -> str:
+    return section.split("Closest to both: `", 1)[1].split("`", 1)[0]
+
+
+def test_section_without_rows_says_what_to_run(tmp_path):
+    grid = load_grid(DEFAULT_ERROR_GRID)
+    text = error_section([], grid, tmp_path / "REPRODUCTION.md")
+    assert "No rows of `modelling_error.toml`" in text and "--grid model/sweeps/modelling_error.toml" in text
+    assert not (tmp_path / "reproduction").exists()
