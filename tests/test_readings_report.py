@@ -9,7 +9,8 @@ import pytest
 
 from smcimm.readings_report import (DEFAULT_ERROR_GRID, IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading,
                                     claim_distance, error_readings, error_section, meets_improvement,
-                                    meets_mode_accuracy, scatter_figure, verdict, worsening_factors)
+                                    meets_mode_accuracy, scatter_figure, verdict, verdict_text,
+                                    worsening_factors)
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
 from smcimm.sweep import load_grid, run_cells
 
@@ -27,6 +28,18 @@ def test_grid_has_every_parameter_both_signs_both_places_and_the_combined_readin
     for reading in combined:
         assert set(reading.factors) == PARAMETERS and set(reading.factors.values()) <= {0.8, 1.2}
     assert len({r.cell for r in readings}) == len(readings)
+
+
+def test_cells_shared_with_the_readings_grid_carry_the_same_name_and_factor():
+    """A row names the variant and factor of the grid that ran it; a shared cell must read the same
+    in the sensitivity table whichever grid ran it first."""
+    from smcimm.sweep import DEFAULT_GRID_FILE
+
+    readings = {v.cell: v for v in load_grid(DEFAULT_GRID_FILE).variants}
+    shared = [v for v in load_grid(DEFAULT_ERROR_GRID).variants if v.cell in readings]
+    assert shared  # the four placements readings.toml already had
+    for variant in shared:
+        assert (variant.name, variant.factor) == (readings[variant.cell].name, readings[variant.cell].factor)
 
 
 def _summary(**readings):
@@ -52,6 +65,29 @@ def test_verdict_finds_the_readings_meeting_both_claims_and_the_closest():
     assert claim_distance(*summary["far"].values()) == pytest.approx((9.9 - 4.5) / 4.0)
     with pytest.raises(ValueError):
         verdict({})
+
+
+def _full(imp, acc, near):
+    """A summarise() entry with the columns the verdict text reads."""
+    return {"improvement_position": imp, "improvement_velocity": (1.1, 1.0, 1.2),
+            "improvement_acceleration": (1.0, 1.0, 1.0), "mode_accuracy": acc, "misclassified_near_3s": near}
+
+
+def test_verdict_text_names_the_readings_meeting_both_or_the_closest_with_numbers():
+    summary = {"fits": _full((3.93, 3.92, 3.95), (0.955, 0.95, 0.96), (0.2, 0.19, 0.21)),
+               "fits-too": _full((3.7, 3.6, 3.8), (0.97, 0.96, 0.98), (0.01, 0.0, 0.02)),
+               "off": _full((2.0, 1.9, 2.1), (0.5, 0.49, 0.51), (0.4, 0.39, 0.41))}
+    text = verdict_text(summary)
+    assert text.startswith("**2 of 3 readings meet both claims:** `fits` (position improvement 3.93 [3.92, 3.95]")
+    assert "`fits-too` (position improvement 3.7 [3.6, 3.8]" in text and "Closest" not in text
+    # misclassified around 3 s: 0.19 > 2 x 0.045 holds for `fits`, 0.0 > 2 x 0.03 fails for `fits-too`
+    assert text.endswith("in 1 of 3 readings: `fits`; among those meeting both claims: `fits`.\n")
+    del summary["fits"], summary["fits-too"]
+    summary["near"] = _full((3.3, 3.2, 3.4), (0.95, 0.94, 0.96), (0.0, 0.0, 0.0))
+    text = verdict_text(summary)
+    assert text.startswith("**No reading meets both claims.** Closest to both: `near` (position improvement "
+                           "3.3 [3.2, 3.4]")
+    assert "distance 0.025" in text  # (3.5 - 3.4) / 4
 
 
 def test_claim_checks_use_the_ci_against_the_band():
@@ -150,18 +186,13 @@ def test_report_writes_the_section_from_the_grid_rows(tmp_path):
     text = out.read_text()
     section = text[text.index("## Where the 20% error sits"):]
     table = [line for line in section.splitlines() if line.startswith("| `")]
-    assert len(table) == 4 and "Readings that meet both claims:" in section and "Closest to both: `" in section
-    closest = verdict_of(section)
-    assert closest in {v.name for v in grid.variants}
+    assert len(table) == 4 and ("readings meet both claims:** `" in section
+                                or "No reading meets both claims.** Closest to both: `" in section)
     assert "`error-plant-all-worse` uses M x 0.8, B x 1.2" in section  # the computed sign check is stated
     assert (tmp_path / "reproduction" / "modelling_error.png").stat().st_size > 1000
     again = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
                          error_grid=grid).read_text()
     assert again == text  # deterministic
-
-
-def verdict_of(section: str) -> str:
-    return section.split("Closest to both: `", 1)[1].split("`", 1)[0]
 
 
 def test_section_without_rows_says_what_to_run(tmp_path):

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "DEFAULT_ERROR_GRID", "ErrorReading", "error_readings",
-           "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict",
+           "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict", "verdict_text",
            "worsening_factors", "scatter_figure", "scatter_plot", "error_section"]
 
 #: Position improvement the paper claims: "nearly 4 times" (Sec. 5.2) and "over 4 times" (Sec. 6).
@@ -141,6 +141,20 @@ def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -
     return chosen
 
 
+def _joined_labels(points: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
+    """One label per group of points that coincide on the plot (within 1% in x, 0.005 in y), so that
+    identical readings (such as B0 in the controllers) do not print over each other."""
+    groups: list[list] = []
+    for x, y, label in points:
+        for group in groups:
+            if abs(math.log(x / group[0])) < 0.01 and abs(y - group[1]) < 0.005:
+                group[2].append(label)
+                break
+        else:
+            groups.append([x, y, [label]])
+    return [(x, y, ", ".join(labels)) for x, y, labels in groups]
+
+
 def scatter_figure(summary: dict, readings: list[ErrorReading]):
     """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
     the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``; the caller closes it)."""
@@ -155,22 +169,26 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
     ax.add_patch(Rectangle((low, MODE_ACCURACY_MIN), high - low, 1.02 - MODE_ACCURACY_MIN, color="tab:green",
                            alpha=0.25, label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= "
                                                 f"{MODE_ACCURACY_MIN:g}"))
-    styles = {"plant": ("o", "tab:blue"), "controller": ("s", "tab:orange")}
-    for where, (marker, colour) in styles.items():
-        shown = [r for r in readings if r.where == where and r.name in summary]
-        for i, reading in enumerate(shown):
+    # plant labels above right of their point, controller labels below right
+    styles = {"plant": ("o", "tab:blue", (4, 3)), "controller": ("s", "tab:orange", (4, -10))}
+    for where, (marker, colour, offset) in styles.items():
+        points = []
+        for i, reading in enumerate(r for r in readings if r.where == where and r.name in summary):
             s = summary[reading.name]
             (x, xlo, xhi), (y, ylo, yhi) = s["improvement_position"], s["mode_accuracy"]
             combined = len(reading.factors) > 1
-            ax.errorbar(x, y, xerr=[[x - xlo], [xhi - x]], yerr=[[y - ylo], [yhi - y]], fmt="*" if combined else marker,
-                        color=colour, markersize=14 if combined else 6, capsize=2,
-                        label=f"error in the {where}" if i == 0 else None)
-            ax.annotate(reading.label, (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
+            ax.errorbar(x, y, xerr=[[x - xlo], [xhi - x]], yerr=[[y - ylo], [yhi - y]],
+                        fmt="*" if combined else marker, color=colour, markersize=14 if combined else 6,
+                        capsize=2, label=f"error in the {where}" if i == 0 else None)
+            points.append((x, y, reading.label))
+        for x, y, label in _joined_labels(points):
+            ax.annotate(label, (x, y), textcoords="offset points", xytext=offset, fontsize=7, color=colour)
+    ax.axvline(1.0, color="black", linewidth=0.8)
     ax.set_xscale("log")
     ax.set_xlabel("position improvement SMC RMSE / SMC-IMM RMSE (mean, 95% CI) [-]")
     ax.set_ylabel("SMC-IMM mode accuracy (mean, 95% CI) [-]")
     ax.set_ylim(top=1.02)
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     ax.set_title("Where the 20% modelling error sits (stars: all parameters at once)")
     fig.tight_layout()
     return fig
@@ -237,20 +255,31 @@ def _names(names) -> str:
     return ", ".join(f"`{n}`" for n in names) if names else "none"
 
 
-def _verdict_text(summary: dict, readings: list[ErrorReading]) -> str:
+def _numbers(s: dict) -> str:
     from smcimm.report import _fmt
 
+    return (f"position improvement {_fmt(s['improvement_position'])}, velocity {_fmt(s['improvement_velocity'])}, "
+            f"acceleration {_fmt(s['improvement_acceleration'])}, mode accuracy {_fmt(s['mode_accuracy'])}, "
+            f"misclassified in 2.8-3.3 s {_fmt(s['misclassified_near_3s'])} against "
+            f"{1 - s['mode_accuracy'][0]:.3g} overall")
+
+
+def verdict_text(summary: dict) -> str:
+    """The section's verdict paragraph, computed by :func:`verdict` from ``summary`` (reading ->
+    :func:`smcimm.report.summarise` entry)."""
     judged = verdict(summary)
-    best = summary[judged.closest]
+    if judged.meets_both:
+        head = (f"**{len(judged.meets_both)} of {len(summary)} readings meet both claims:** "
+                + "; ".join(f"`{n}` ({_numbers(summary[n])})" for n in judged.meets_both) + ".")
+    else:
+        head = (f"**No reading meets both claims.** Closest to both: `{judged.closest}` "
+                f"({_numbers(summary[judged.closest])}; distance {judged.distance:.3f}).")
     near = [n for n, s in summary.items() if _misclassified_near_3s(s)]
-    return (f"**Readings that meet both claims: {_names(judged.meets_both)}.** Within the improvement claim: "
-            f"{_names(judged.meets_improvement)}. Within the mode-accuracy claim: "
-            f"{_names(judged.meets_mode_accuracy)}. Closest to both: `{judged.closest}` (position improvement "
-            f"{_fmt(best['improvement_position'])}, mode accuracy {_fmt(best['mode_accuracy'])}, distance "
-            f"{judged.distance:.3f}). The normal mode is misclassified mostly around 3 s, as Fig. 6 also "
-            f"reports (2.8-3.3 s fraction above twice the overall one, the rule of the claims table), in "
-            f"{len(near)} of {len(summary)} readings: {_names(near)}; of those meeting both claims: "
-            f"{_names([n for n in judged.meets_both if n in near])}.\n")
+    return (f"{head} Within the improvement claim: {_names(judged.meets_improvement)}. Within the "
+            f"mode-accuracy claim: {_names(judged.meets_mode_accuracy)}. The normal mode is misclassified "
+            "mostly around 3 s, as Fig. 6 also reports (2.8-3.3 s fraction above twice the overall one, the "
+            f"rule of the claims table), in {len(near)} of {len(summary)} readings: {_names(near)}; among "
+            f"those meeting both claims: {_names([n for n in judged.meets_both if n in near])}.\n")
 
 
 def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
@@ -310,7 +339,7 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         "reading is within a claim when its 95% CI reaches the target. Distance: Euclidean norm of the "
         "two shortfalls of the CIs from the targets, each as a fraction of the target (4 and "
         f"{MODE_ACCURACY_MIN:g}); 0 when both claims are met.\n",
-        _verdict_text(summary, readings),
+        verdict_text(summary),
         _worsening_text(summary, readings) + "\n",
         _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
                 "misclassified 2.8-3.3 s", "misclassified overall", "claims met", "distance"),
