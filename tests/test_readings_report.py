@@ -200,3 +200,13 @@ def test_section_without_rows_says_what_to_run(tmp_path):
     text = error_section([], grid, tmp_path / "REPRODUCTION.md")
     assert "No rows of `modelling_error.toml`" in text and "--grid model/sweeps/modelling_error.toml" in text
     assert not (tmp_path / "reproduction").exists()
+
+
+def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, capsys):
+    from smcimm.cli import main
+
+    out = tmp_path / "out" / "REPRODUCTION.md"
+    status = main(["report", "--no-sweep", "--error-grid", str(tmp_path / "missing.toml"), "--out", str(out)])
+    message = capsys.readouterr().err.strip()
+    assert status == 2 and "missing.toml" in message and len(message.splitlines()) == 1
+    assert not out.parent.exists()

@@ -62,8 +62,19 @@ class ErrorReading:
 
 
 def error_readings(grid) -> list[ErrorReading]:
-    """The readings of a loaded grid (:func:`smcimm.sweep.load_grid`), with their effective place
-    and factors (the base scenario's ``modelling_error`` with the variant's overrides applied)."""
+    """The readings of a grid, with their effective place and factors.
+
+    Parameters
+    ----------
+    grid : smcimm.sweep.Grid
+        A loaded grid (:func:`smcimm.sweep.load_grid`).
+
+    Returns
+    -------
+    list of ErrorReading
+        In grid order; ``where`` and ``factors`` are the base scenario's ``modelling_error`` with the
+        variant's overrides applied.
+    """
     from smcimm.sweep import apply_overrides
 
     readings = []
@@ -85,7 +96,18 @@ def meets_mode_accuracy(stat: tuple[float, float, float]) -> bool:
 
 
 def claim_distance(improvement: tuple[float, float, float], accuracy: tuple[float, float, float]) -> float:
-    """Distance of a reading from the target region (module docstring); 0 when it meets both claims."""
+    """Distance of a reading from the claims' target region (module docstring).
+
+    Parameters
+    ----------
+    improvement, accuracy : tuple of float
+        (mean, lo, hi) of the position improvement and of the mode accuracy [-].
+
+    Returns
+    -------
+    float
+        Norm of the CI shortfalls as fractions of the targets [-]; 0 exactly when both claims are met.
+    """
     low, high = IMPROVEMENT_BAND
     improvement_short = max(0.0, low - improvement[2], improvement[1] - high) / (0.5 * (low + high))
     accuracy_short = max(0.0, MODE_ACCURACY_MIN - accuracy[2]) / MODE_ACCURACY_MIN
@@ -104,8 +126,17 @@ class Verdict:
 
 
 def verdict(summary: dict) -> Verdict:
-    """The verdict over ``summary`` (reading -> ``improvement_position`` and ``mode_accuracy`` as
-    (mean, lo, hi)); ties in distance go to the first reading in ``summary``'s order.
+    """Which readings meet which claim, and the closest to both.
+
+    Parameters
+    ----------
+    summary : dict
+        Reading name -> ``improvement_position`` and ``mode_accuracy`` as (mean, lo, hi).
+
+    Returns
+    -------
+    Verdict
+        Names in ``summary``'s order; ties in distance go to the first.
 
     Raises
     ------
@@ -123,10 +154,23 @@ def verdict(summary: dict) -> Verdict:
 
 
 def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -> dict[str, float]:
-    """Per parameter, the factor of the single-parameter readings in ``where`` with the lower mean
-    position improvement (the sign that hurts SMC-IMM's advantage more); on equal means (to
-    :data:`_TIE_RTOL`: a parameter the linear models do not contain, such as B0 in the controllers,
-    gives identical runs) the larger factor."""
+    """The factors that worsen the nominal model, per parameter, from the single-parameter readings.
+
+    Parameters
+    ----------
+    readings : list of ErrorReading
+    summary : dict
+        Reading name -> ``improvement_position`` (mean, lo, hi).
+    where : {"plant", "controller"}
+
+    Returns
+    -------
+    dict of str -> float
+        Per parameter with single-parameter readings in ``where``: the factor whose reading has the
+        lower mean position improvement (the sign that hurts SMC-IMM's advantage more); on equal means
+        (to ``_TIE_RTOL``: a parameter the linear models do not contain, such as B0 in the controllers,
+        gives identical runs) the larger factor.
+    """
     by_parameter: dict[str, list[tuple[float, float]]] = {}
     for reading in readings:
         if reading.where == where and len(reading.factors) == 1 and reading.name in summary:
