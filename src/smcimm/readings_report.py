@@ -340,6 +340,29 @@ def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
     return " ".join(lines)
 
 
+def _method_text(grid, summary: dict, missing: list[str]) -> str:
+    """What the grid varies, how "worsens" and the claims are defined."""
+    low, high = IMPROVEMENT_BAND
+    return (
+        f"`model/sweeps/{grid.path.name}` places the paper's '20% modelling error' on each parameter of "
+        "Table 1 that (5.1)-(5.3) use, x 0.8 and x 1.2, in the true plant (the controllers keep the "
+        "generated matrices) or in the controllers (the plant is exact, the controllers' and the IMM's "
+        "matrices are re-linearised), and on all of them at once with, per parameter, the factor whose "
+        "single-parameter reading in the same place gave the lower mean position improvement (the sign "
+        "that hurts SMC-IMM's advantage more; on equal means the larger factor). B0 multiplies only "
+        "the sign(x2) term of (5.3), which the linear models omit: in the controllers it changes nothing, "
+        "so those two readings are the error-free case. "
+        f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
+        + (f"; not yet run: {_names(missing)}" if missing else "") + ". Improvement = SMC RMSE / SMC-IMM "
+        "RMSE of each state.\n\n"
+        f"The claims as tested: position improvement in [{low:g}, {high:g}], a band about 4 that holds both "
+        "'nearly 4 times' (Sec. 5.2) and 'over 4 times' (Sec. 6); mode accuracy (argmax mu = true mode) >= "
+        f"{MODE_ACCURACY_MIN:g} for Fig. 6's 'closely follows'. A reading is within a claim when its 95% CI "
+        "reaches the target. Distance: Euclidean norm of the two shortfalls of the CIs from the targets, "
+        f"each as a fraction of the target ({0.5 * (low + high):g} and {MODE_ACCURACY_MIN:g}); 0 when both "
+        "claims are met.\n")
+
+
 def error_section(rows: list[dict], grid, out: str | Path) -> str:
     """The markdown of the section, and its figure ``reproduction/modelling_error.png`` beside ``out``.
 
@@ -363,26 +386,9 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
     figure = Path(out).parent / "reproduction" / _FIGURE
     figure.parent.mkdir(parents=True, exist_ok=True)
     scatter_plot(summary, readings, figure)
-    missing = [r.name for r in readings if r.name not in summary]
-    low, high = IMPROVEMENT_BAND
     parts = [
         title,
-        f"`model/sweeps/{grid.path.name}` places the paper's '20% modelling error' on each parameter of "
-        "Table 1 that (5.1)-(5.3) use, x 0.8 and x 1.2, in the true plant (the controllers keep the "
-        "generated matrices) or in the controllers (the plant is exact, the controllers' and the IMM's "
-        "matrices are re-linearised), and on all of them at once with, per parameter, the factor whose "
-        "single-parameter reading in the same place gave the lower mean position improvement (the sign "
-        "that hurts SMC-IMM's advantage more; on equal means the larger factor). B0 multiplies only "
-        "the sign(x2) term of (5.3), which the linear models omit: in the controllers it changes nothing, "
-        "so those two readings are the error-free case. "
-        f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
-        + (f"; not yet run: {_names(missing)}" if missing else "") + ".\n",
-        f"The claims as tested: position improvement (SMC RMSE / SMC-IMM RMSE) in [{low:g}, {high:g}], a "
-        "band about 4 that holds both 'nearly 4 times' (Sec. 5.2) and 'over 4 times' (Sec. 6); mode "
-        f"accuracy (argmax mu = true mode) >= {MODE_ACCURACY_MIN:g} for Fig. 6's 'closely follows'. A "
-        "reading is within a claim when its 95% CI reaches the target. Distance: Euclidean norm of the "
-        "two shortfalls of the CIs from the targets, each as a fraction of the target (4 and "
-        f"{MODE_ACCURACY_MIN:g}); 0 when both claims are met.\n",
+        _method_text(grid, summary, [r.name for r in readings if r.name not in summary]),
         verdict_text(summary),
         _worsening_text(summary, readings) + "\n",
         _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
