@@ -7,10 +7,9 @@ import tomllib
 
 import pytest
 
-from smcimm.readings_report import (DEFAULT_ERROR_GRID, IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading,
-                                    claim_distance, error_readings, error_section, meets_improvement,
-                                    meets_mode_accuracy, scatter_figure, verdict, verdict_text,
-                                    worsening_factors)
+from smcimm.readings_report import (DEFAULT_ERROR_GRID, ErrorReading, claim_distance, error_readings,
+                                    error_section, linear_model_change, meets_improvement, meets_mode_accuracy,
+                                    verdict, verdict_text, worsening_factors)
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
 from smcimm.sweep import load_grid, run_cells
 
@@ -110,26 +109,15 @@ def test_worsening_factor_is_the_sign_with_the_lower_improvement_ties_to_the_lar
     assert worsening_factors(readings, summary, "plant")["B0"] == 0.8
 
 
-def test_figure_shows_the_target_region_and_one_point_per_reading(tmp_path):
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+def test_linear_model_change_of_the_users_parameters():
+    from model import load_parameters
 
-    readings = [ErrorReading("a", "plant", {"M": 0.8}, "c1"), ErrorReading("b", "controller", {"B": 1.2}, "c2"),
-                ErrorReading("c", "plant", {"M": 0.8, "B": 1.2}, "c3")]
-    summary = _summary(a=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)), b=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)),
-                       c=((1.5, 1.4, 1.6), (0.4, 0.39, 0.41)))
-    fig = scatter_figure(summary, readings)
-    ax = fig.axes[0]
-    regions = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_alpha()]
-    assert len(regions) == 1
-    region = regions[0]
-    assert region.get_x() == IMPROVEMENT_BAND[0] and region.get_y() == MODE_ACCURACY_MIN
-    assert region.get_x() + region.get_width() == pytest.approx(IMPROVEMENT_BAND[1])
-    assert [t.get_text() for t in ax.texts] == ["M 0.8", "all", "B 1.2"]
-    assert len(ax.containers) == 3  # one errorbar per reading
-    fig.savefig(tmp_path / "f.png")
-    plt.close(fig)
-    assert (tmp_path / "f.png").stat().st_size > 1000
+    p = load_parameters().physical
+    assert linear_model_change({"B0": 1.2}) == 0.0  # only in the sign(x2) term, absent from F and G
+    # M divides F1[2, 1] and G[2] whole: 1 / 0.8 - 1; L reaches F1[2, 1] only through B L
+    assert linear_model_change({"M": 0.8}) == pytest.approx(0.25, rel=1e-9)
+    stiffness_share = p["B"] * p["L"] / (p["A"] ** 2 + p["B"] * p["L"])
+    assert linear_model_change({"L": 1.2}) == pytest.approx(0.2 * stiffness_share, rel=1e-6)
 
 
 STEPS = 400

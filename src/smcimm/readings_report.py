@@ -27,9 +27,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "DEFAULT_ERROR_GRID", "ErrorReading", "error_readings",
            "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict", "verdict_text",
-           "worsening_factors", "scatter_figure", "scatter_plot", "error_section"]
+           "worsening_factors", "linear_model_change", "error_section"]
 
 #: Position improvement the paper claims: "nearly 4 times" (Sec. 5.2) and "over 4 times" (Sec. 6).
 IMPROVEMENT_BAND = (3.5, 4.5)
@@ -185,66 +187,28 @@ def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -
     return chosen
 
 
-def _joined_labels(points: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
-    """One label per group of points that coincide on the plot (within 1% in x, 0.005 in y), so that
-    identical readings (such as B0 in the controllers) do not print over each other."""
-    groups: list[list] = []
-    for x, y, label in points:
-        for group in groups:
-            if abs(math.log(x / group[0])) < 0.01 and abs(y - group[1]) < 0.005:
-                group[2].append(label)
-                break
-        else:
-            groups.append([x, y, [label]])
-    return [(x, y, ", ".join(labels)) for x, y, labels in groups]
+def linear_model_change(factors: dict) -> float:
+    """How much ``factors`` change the nominal linear model, the one the standard SMC uses.
 
+    Parameters
+    ----------
+    factors : dict of str -> float
+        Parameter multipliers (names of ``model/eha.toml``).
 
-def scatter_figure(summary: dict, readings: list[ErrorReading]):
-    """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
-    the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``; the caller closes it)."""
-    import matplotlib
+    Returns
+    -------
+    float
+        Largest relative change of the entries of the normal mode's F1[2, 1:] and G[2] (the only
+        entries the parameters reach) [-]; 0 for a parameter the linear model does not contain (B0).
+    """
+    from codegen.linearise import linearise_mode
+    from model import load_parameters
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    fig, ax = plt.subplots(figsize=(9, 6))
-    low, high = IMPROVEMENT_BAND
-    ax.add_patch(Rectangle((low, MODE_ACCURACY_MIN), high - low, 1.02 - MODE_ACCURACY_MIN, color="tab:green",
-                           alpha=0.25, label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= "
-                                                f"{MODE_ACCURACY_MIN:g}"))
-    # plant labels above right of their point, controller labels below right
-    styles = {"plant": ("o", "tab:blue", (4, 3)), "controller": ("s", "tab:orange", (4, -10))}
-    for where, (marker, colour, offset) in styles.items():
-        points = []
-        for i, reading in enumerate(r for r in readings if r.where == where and r.name in summary):
-            s = summary[reading.name]
-            (x, xlo, xhi), (y, ylo, yhi) = s["improvement_position"], s["mode_accuracy"]
-            combined = len(reading.factors) > 1
-            ax.errorbar(x, y, xerr=[[x - xlo], [xhi - x]], yerr=[[y - ylo], [yhi - y]],
-                        fmt="*" if combined else marker, color=colour, markersize=14 if combined else 6,
-                        capsize=2, label=f"error in the {where}" if i == 0 else None)
-            points.append((x, y, reading.label))
-        for x, y, label in _joined_labels(points):
-            ax.annotate(label, (x, y), textcoords="offset points", xytext=offset, fontsize=7, color=colour)
-    ax.axvline(1.0, color="black", linewidth=0.8)
-    ax.set_xscale("log")
-    ax.set_xlabel("position improvement SMC RMSE / SMC-IMM RMSE (mean, 95% CI) [-]")
-    ax.set_ylabel("SMC-IMM mode accuracy (mean, 95% CI) [-]")
-    ax.set_ylim(top=1.02)
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("Where the 20% modelling error sits (stars: all parameters at once)")
-    fig.tight_layout()
-    return fig
-
-
-def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> None:
-    """:func:`scatter_figure` saved as a PNG at ``path``."""
-    import matplotlib.pyplot as plt
-
-    fig = scatter_figure(summary, readings)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    parameters = load_parameters()
+    nominal, changed = (linearise_mode(parameters, "normal", f) for f in ({}, factors))
+    before = np.append(nominal[0][2, 1:], nominal[1][2])
+    after = np.append(changed[0][2, 1:], changed[1][2])
+    return float(np.max(np.abs(after - before) / np.abs(before)))
 
 
 def _summary_by_reading(rows: list[dict], readings: list[ErrorReading]) -> dict:
@@ -286,7 +250,8 @@ def _table_rows(summary: dict, readings: list[ErrorReading]) -> list[tuple]:
         rows.append((f"`{reading.name}`", reading.where, _factors_text(reading.factors), s["n"],
                      *(_fmt(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
                      _fmt(acc), _fmt(s["misclassified_near_3s"]), _fmt((1 - acc[0], 1 - acc[2], 1 - acc[1])),
-                     _claims_met(s), f"{claim_distance(s['improvement_position'], acc):.3f}"))
+                     f"{linear_model_change(reading.factors):.3f}", _claims_met(s),
+                     f"{claim_distance(s['improvement_position'], acc):.3f}"))
     return rows
 
 
@@ -354,7 +319,8 @@ def _method_text(grid, summary: dict, missing: list[str]) -> str:
         "so those two readings are the error-free case. "
         f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
         + (f"; not yet run: {_names(missing)}" if missing else "") + ". Improvement = SMC RMSE / SMC-IMM "
-        "RMSE of each state.\n\n"
+        "RMSE of each state. Linear model change: the largest relative change of the entries of the "
+        "normal mode's F1[2, 1:] and G[2] (all the parameters reach) under the reading's factors.\n\n"
         f"The claims as tested: position improvement in [{low:g}, {high:g}], a band about 4 that holds both "
         "'nearly 4 times' (Sec. 5.2) and 'over 4 times' (Sec. 6); mode accuracy (argmax mu = true mode) >= "
         f"{MODE_ACCURACY_MIN:g} for Fig. 6's 'closely follows'. A reading is within a claim when its 95% CI "
@@ -376,6 +342,7 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
     out : path
         The report being written (the figure goes to ``reproduction/`` beside it).
     """
+    from smcimm.readings_figure import scatter_plot
     from smcimm.report import _table
 
     readings = error_readings(grid)
@@ -392,7 +359,8 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         verdict_text(summary),
         _worsening_text(summary, readings) + "\n",
         _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
-                "misclassified 2.8-3.3 s", "misclassified overall", "claims met", "distance"),
+                "misclassified 2.8-3.3 s", "misclassified overall", "linear model change", "claims met",
+                "distance"),
                _table_rows(summary, readings)),
         f"![modelling error]({figure.relative_to(Path(out).parent).as_posix()})\n",
     ]
