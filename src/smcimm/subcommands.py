@@ -135,8 +135,8 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def report(args: argparse.Namespace) -> int:
-    """Run the grid's missing cells (resumable, so a complete table costs nothing), then write
-    REPRODUCTION.md from the results table."""
+    """Run the missing cells of the grid and of the modelling-error grid (resumable, so a complete table
+    costs nothing), then write REPRODUCTION.md from the results table."""
     from smcimm.report import write_report
     from smcimm.sweep import load_grid, run_sweep
 
