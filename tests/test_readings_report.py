@@ -198,3 +198,16 @@ def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, c
     message = capsys.readouterr().err.strip()
     assert status == 2 and "missing.toml" in message and len(message.splitlines()) == 1
     assert not out.parent.exists()
+
+
+def test_change_text_compares_the_readings_meeting_both_with_the_rest():
+    from smcimm.readings_report import _change_text
+
+    summary = _summary(fits=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)), weak=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
+                       strong=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)), none=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)))
+    changes = {"fits": 0.05, "weak": 0.05, "strong": 0.25, "none": 0.0}
+    text = _change_text(summary, changes)
+    assert text == ("Linear model change of the readings that meet both claims: `fits` 0.050; of the 2 other "
+                    "readings that change the linear model, 1 change it as little or less: `weak`.\n")
+    del summary["fits"]
+    assert _change_text(summary, changes) == ""

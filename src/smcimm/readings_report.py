@@ -238,7 +238,7 @@ def _factors_text(factors: dict) -> str:
     return ", ".join(f"{p} x {f:g}" for p, f in factors.items()) or "none"
 
 
-def _table_rows(summary: dict, readings: list[ErrorReading]) -> list[tuple]:
+def _table_rows(summary: dict, readings: list[ErrorReading], changes: dict[str, float]) -> list[tuple]:
     from smcimm.report import _fmt
 
     rows = []
@@ -250,7 +250,7 @@ def _table_rows(summary: dict, readings: list[ErrorReading]) -> list[tuple]:
         rows.append((f"`{reading.name}`", reading.where, _factors_text(reading.factors), s["n"],
                      *(_fmt(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
                      _fmt(acc), _fmt(s["misclassified_near_3s"]), _fmt((1 - acc[0], 1 - acc[2], 1 - acc[1])),
-                     f"{linear_model_change(reading.factors):.3f}", _claims_met(s),
+                     f"{changes[reading.name]:.3f}", _claims_met(s),
                      f"{claim_distance(s['improvement_position'], acc):.3f}"))
     return rows
 
@@ -289,6 +289,20 @@ def verdict_text(summary: dict) -> str:
             "mostly around 3 s, as Fig. 6 also reports (2.8-3.3 s fraction above twice the overall one, the "
             f"rule of the claims table), in {len(near)} of {len(summary)} readings: {_names(near)}; among "
             f"those meeting both claims: {_names([n for n in judged.meets_both if n in near])}.\n")
+
+
+def _change_text(summary: dict, changes: dict[str, float]) -> str:
+    """How far the readings that meet both claims change the nominal linear model, against the rest."""
+    meeting = verdict(summary).meets_both
+    if not meeting:
+        return ""
+    largest = max(changes[n] for n in meeting)
+    changed = [n for n in summary if n not in meeting and changes[n] > 0.0]
+    as_small = [n for n in changed if changes[n] <= largest * (1 + _TIE_RTOL)]
+    return ("Linear model change of the readings that meet both claims: "
+            + ", ".join(f"`{n}` {changes[n]:.3f}" for n in meeting)
+            + f"; of the {len(changed)} other readings that change the linear model, {len(as_small)} change it "
+            f"as little or less: {_names(as_small)}.\n")
 
 
 def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
@@ -347,6 +361,7 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
 
     readings = error_readings(grid)
     summary = _summary_by_reading(rows, readings)
+    changes = {r.name: linear_model_change(r.factors) for r in readings if r.name in summary}
     title = "## Where the 20% error sits\n"
     if not summary:
         return f"{title}\nNo rows of `{grid.path.name}` in the results table; run `{_GRID_COMMAND}`.\n"
@@ -357,11 +372,12 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         title,
         _method_text(grid, summary, [r.name for r in readings if r.name not in summary]),
         verdict_text(summary),
+        _change_text(summary, changes),
         _worsening_text(summary, readings) + "\n",
         _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
                 "misclassified 2.8-3.3 s", "misclassified overall", "linear model change", "claims met",
                 "distance"),
-               _table_rows(summary, readings)),
+               _table_rows(summary, readings, changes)),
         f"![modelling error]({figure.relative_to(Path(out).parent).as_posix()})\n",
     ]
     return "\n".join(parts)
