@@ -50,7 +50,7 @@ def in_place_pairs(n_modes: int) -> dict[str, tuple[tuple[str, str], ...]]:
             "smc_step": (("y_hold_next", "y_hold"),)}
 
 
-def step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
+def step_functions(model: ctl.ControllerConstants) -> list[ca.Function]:
     """The Functions emitted into ``smcimm_step.c``, in file order."""
     return [
         ctl.smc_step_function(model),
@@ -87,7 +87,7 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
                                f"(instructions {writes[o]} < {reads[i]}); it cannot share its array")
 
 
-def casadi_sources(model: ctl.ControllerModel) -> dict[str, str]:
+def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
     """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free.
 
     Checks :func:`in_place_pairs` on every Function it emits (``RuntimeError`` if an aliasing would be
@@ -255,7 +255,7 @@ def _work_sizes(functions: list[ca.Function]) -> dict[str, int]:
             "iw": max(1, max(f.sz_iw() for f in closed)), "w": max(1, max(f.sz_w() for f in closed))}
 
 
-def rollout_source(model: ctl.ControllerModel) -> str:
+def rollout_source(model: ctl.ControllerConstants) -> str:
     """Text of ``smcimm_rollout.c`` (without banner): the C loops and their external-function API."""
     r = model.n_modes
     sizes = _work_sizes(step_functions(model))

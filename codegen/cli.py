@@ -31,11 +31,9 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     parser.add_argument("--check", action="store_true",
                         help="write nothing; exit 1 with a diff summary if DIR is not what the current "
                              "sources produce, 0 if it is")
-    parser.add_argument("--build", action="store_true",
-                        help="also compile the controller's shared library into build/ (hash in its name)")
     parser.add_argument("--quiet", action="store_true", help="do not print the matrices")
     args = parser.parse_args(argv)
-    return GenerateSettings(args.params, args.out, args.check, args.build, args.quiet)
+    return GenerateSettings(args.params, args.out, args.check, args.quiet)
 
 
 def _print_models(models, document: dict) -> None:
@@ -47,7 +45,7 @@ def _print_models(models, document: dict) -> None:
 
 
 def run(settings: GenerateSettings) -> int:
-    """Generate, check or build according to ``settings``; returns the exit status."""
+    """Generate or check according to ``settings``; returns the exit status."""
     parameters = load_parameters(settings.params)
     files, models, document = build_outputs(parameters)
     if settings.check:
@@ -63,16 +61,6 @@ def run(settings: GenerateSettings) -> int:
     if not settings.quiet:
         _print_models(models, document)
         print(f"wrote {len(files)} files to {settings.out_dir}")
-    if settings.build:
-        from codegen.ccompile import CompileError
-        from smcimm.compiled import LibraryError, build_library
-
-        try:
-            library = build_library(settings.out_dir)
-        except (CompileError, LibraryError) as exc:   # no compiler, a failing compile: its message
-            print(f"error: --build: {exc}", file=sys.stderr)
-            return 2
-        print(f"built {library}")
     return 0
 
 

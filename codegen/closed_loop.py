@@ -35,7 +35,7 @@ import numpy as np
 from codegen import controller as ctl
 
 __all__ = [
-    "CONTROLLERS", "N_COEFFICIENTS", "UPPER", "state_size", "imm_state_slices", "initial_state", "output_names",
+    "CONTROLLERS", "N_COEFFICIENTS", "UPPER", "state_size", "smc_state_slices", "imm_state_slices", "initial_state", "output_names",
     "output_rows", "plant_step_function", "closed_loop_step_function", "closed_loop_first_function",
     "vm_rollout_function",
 ]
@@ -53,6 +53,11 @@ def state_size(controller: str, n_modes: int) -> int:
     """Length of the closed-loop state vector."""
     _check(controller)
     return 6 if controller == "smc" else 10 * n_modes + 8
+
+
+def smc_state_slices() -> dict[str, slice]:
+    """Fields of the SMC closed-loop state: ``x`` (plant), ``y_hold``."""
+    return {"x": slice(0, 3), "y_hold": slice(3, 6)}
 
 
 def imm_state_slices(n_modes: int) -> dict[str, slice]:
@@ -126,7 +131,7 @@ def output_names(controller: str) -> tuple[str, ...]:
     return ("x", "u") if controller == "smc" else ("x", "u", "mu", "skipped")
 
 
-def _symbols(controller: str, model: ctl.ControllerModel) -> list[Any]:
+def _symbols(controller: str, model: ctl.ControllerConstants) -> list[Any]:
     r = model.n_modes
     return [ca.SX.sym("state", state_size(controller, r)), ca.SX.sym("xd", 3), ca.SX.sym("xd_next", 3),
             ca.SX.sym("w", 3), ca.SX.sym("v", 3), ca.SX.sym("tuning", ctl.tuning_size(r)),
@@ -161,7 +166,7 @@ def _finish(name, controller, args, x, u, state_next, out) -> ca.Function:
                        ["state_next", *output_names(controller)], ctl.FUNCTION_OPTIONS)
 
 
-def closed_loop_step_function(model: ctl.ControllerModel, controller: str,
+def closed_loop_step_function(model: ctl.ControllerConstants, controller: str,
                               name: str | None = None, measurement: str = "any") -> ca.Function:
     """Closed-loop step k (k >= 1 for SMC-IMM).
 
@@ -185,7 +190,7 @@ def closed_loop_step_function(model: ctl.ControllerModel, controller: str,
     return _finish(name or default, controller, args, x, u, _imm_join(r, mu, xs, Ps, u, y), [mu, skipped])
 
 
-def closed_loop_first_function(model: ctl.ControllerModel, name: str = "smc_imm_cl_first") -> ca.Function:
+def closed_loop_first_function(model: ctl.ControllerConstants, name: str = "smc_imm_cl_first") -> ca.Function:
     """SMC-IMM closed-loop step k = 0 (no IMM cycle, ``skipped = 0``; sets ``started``)."""
     r = model.n_modes
     args = _symbols("smc_imm", model)
@@ -195,7 +200,7 @@ def closed_loop_first_function(model: ctl.ControllerModel, name: str = "smc_imm_
     return _finish(name, "smc_imm", args, x, u, _imm_join(r, mu, xs, Ps, u, y), [mu, 0.0])
 
 
-def vm_rollout_function(model: ctl.ControllerModel, controller: str, n_steps: int,
+def vm_rollout_function(model: ctl.ControllerConstants, controller: str, n_steps: int,
                         n_plant_modes: int | None = None) -> ca.Function:
     """The N-step closed loop as one CasADi Function (for the VM; the compiled one is a C loop).
 

@@ -37,7 +37,7 @@ from codegen.imm_graph import combined_estimate, imm_cycle
 from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, elements as _list, is_const as _is_const,
                                  mul as _mul)
 
-__all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerModel", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
+__all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerConstants", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
            "hold_measurement", "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
            "smc_imm_step_by_mode_function", "smc_imm_first_function", "controller_outputs"]
 
@@ -70,7 +70,7 @@ def tuning_size(n_modes: int) -> int:
 
 
 @dataclass(frozen=True)
-class ControllerModel:
+class ControllerConstants:
     """Baked constants of the controller graphs (from ``generated/eha_matrices.json``).
 
     Attributes
@@ -99,7 +99,7 @@ class ControllerModel:
         return len(self.mode_names)
 
     @classmethod
-    def from_document(cls, document: Any) -> "ControllerModel":
+    def from_document(cls, document: Any) -> "ControllerConstants":
         """Build from the matrices document (the dict of ``eha_matrices.json``) or an ``EHAMatrices``."""
         if isinstance(document, dict):
             modes = document["modes"]
@@ -130,7 +130,7 @@ def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
 # --------------------------------------------------------------------------------------------------
 # the equations
 
-def smc_law(model: ControllerModel, c_f: Sequence[Any], cg: Any, y: Sequence[Any],
+def smc_law(model: ControllerConstants, c_f: Sequence[Any], cg: Any, y: Sequence[Any],
             xd: Sequence[Any], xd_next: Sequence[Any], tun: dict[str, list[Any]]) -> Any:
     """Control law (2.3)-(2.10) for a model ``(F_hat, G_hat)`` given as ``c_f = C F_hat`` (row, 3) and
     ``cg = C G_hat``, the only forms in which (2.5)-(2.6) use it; NaN to 0, then saturation at ``u_max``."""
@@ -158,7 +158,7 @@ def hold_measurement(z: Any, y_hold: Any, z_limit: Any) -> tuple[list[Any], Any]
     return y, ca.logic_and(ca.logic_and(finite[0], finite[1]), finite[2])
 
 
-def _imm_model(model: ControllerModel, mu: Sequence[Any]) -> tuple[list[Any], Any]:
+def _imm_model(model: ControllerConstants, mu: Sequence[Any]) -> tuple[list[Any], Any]:
     """(4.1)-(4.2) as the law uses them: ``C F_mu = sum mu_i (C F_i)``, ``C G_mu = sum mu_i (C G_i)``.
 
     ``C F_i`` and ``C G_i`` are constants, so this costs 4 r-term sums instead of forming F_mu. They are
@@ -180,14 +180,14 @@ def _flat(values: Sequence[Any]) -> Any:
     return ca.vertcat(*[ca.SX(v) if _is_const(v) else v for v in values])
 
 
-def _symbols(model: ControllerModel, names: Sequence[str]) -> dict[str, Any]:
+def _symbols(model: ControllerConstants, names: Sequence[str]) -> dict[str, Any]:
     r = model.n_modes
     sizes = {"z": 3, "xd": 3, "xd_next": 3, "mu": r, "xs": 3 * r, "Ps": 9 * r, "u_prev": 1,
              "y_hold": 3, "tuning": tuning_size(r)}
     return {n: ca.SX.sym(n, sizes[n]) for n in names}
 
 
-def smc_step_function(model: ControllerModel, name: str = "smc_step") -> ca.Function:
+def smc_step_function(model: ControllerConstants, name: str = "smc_step") -> ca.Function:
     """Standard SMC step with the nominal model ``(F_1, G_1)``.
 
     ``(z, xd, xd_next, y_hold, tuning) -> (u, y_hold_next)``.
@@ -213,7 +213,7 @@ def _measurement(kind: str, z: Any, y_hold: Any, z_limit: Any) -> tuple[list[Any
     return y, finite
 
 
-def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step",
+def smc_imm_step_function(model: ControllerConstants, name: str = "smc_imm_step",
                           measurement: str = "any") -> ca.Function:
     """SMC-IMM step k >= 1: IMM cycle with ``(u_prev, z)``, then the law with the new ``mu``.
 
@@ -244,7 +244,7 @@ def smc_imm_step_function(model: ControllerModel, name: str = "smc_imm_step",
                        FUNCTION_OPTIONS)
 
 
-def smc_imm_step_by_mode_function(model: ControllerModel, measurement: str = "any",
+def smc_imm_step_by_mode_function(model: ControllerConstants, measurement: str = "any",
                                   name: str | None = None) -> ca.Function:
     """:func:`smc_imm_step_function` with each mode's filter as its own outputs (the embedded API's steps,
     ``smc_imm_step_valid`` and ``smc_imm_step_held``; ``name`` defaults to ``smc_imm_step_<measurement>``).
@@ -268,7 +268,7 @@ def smc_imm_step_by_mode_function(model: ControllerModel, measurement: str = "an
                        FUNCTION_OPTIONS)
 
 
-def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") -> ca.Function:
+def smc_imm_first_function(model: ControllerConstants, name: str = "smc_imm_first") -> ca.Function:
     """SMC-IMM step k = 0: no IMM cycle (``mu_0`` is used as given), the law on ``y_0`` or ``xhat_0``.
 
     ``(z, xd, xd_next, mu, xs, y_hold, tuning) -> (u, y_hold_next, xhat)``; ``xhat`` is the combined
@@ -287,7 +287,7 @@ def smc_imm_first_function(model: ControllerModel, name: str = "smc_imm_first") 
                        ["u", "y_hold_next", "xhat"], FUNCTION_OPTIONS)
 
 
-def imm_law(model: ControllerModel, mu: Sequence[Any], y: Sequence[Any], xhat: Sequence[Any],
+def imm_law(model: ControllerConstants, mu: Sequence[Any], y: Sequence[Any], xhat: Sequence[Any],
             s: dict[str, Any], tun: dict[str, list[Any]]) -> Any:
     """SMC-IMM law (4.1)-(4.2) on ``y`` or, if ``use_estimate``, on ``xhat``; ``s`` holds xd, xd_next."""
     use_est = tun["use_estimate"][0] > 0.5
@@ -312,5 +312,5 @@ def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
     """
     from codegen.embedded import generated_files
 
-    return generated_files(ControllerModel.from_document(document), source_hash,
+    return generated_files(ControllerConstants.from_document(document), source_hash,
                            float(document["sample_time"]))

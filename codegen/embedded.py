@@ -20,6 +20,7 @@ from codegen import cgen
 from codegen import controller as ctl
 from codegen.emit import banner
 from codegen.example import EXAMPLE
+from codegen.tuning import c_initialiser, default_tuning
 
 #: Largest accepted z_limit (the numpy reference's ``smcimm.reference.smc.MAX_Z_LIMIT``, not imported:
 #: the two implementations are independent; tests/test_robustness.py checks they agree).
@@ -80,8 +81,7 @@ typedef struct {{
 }} smcimm_output;                                   /* (non-finite or > z_limit entry; 0 at k = 0); */
                                                     /* SMC: some entry of z_k held */
 
-/* The spec's defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
- * Q = R = 1e-6 I, act on the measurement, z_limit 1e6. */
+/* The default tuning: the paper's scenario (model/scenarios/paper.toml, [controller] and [imm]). */
 void smcimm_default_tuning(smcimm_tuning *tuning);
 
 int smcimm_smc_init(smcimm_smc_state *state, const smcimm_tuning *tuning, const double x0_est[3]);
@@ -106,6 +106,7 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 {private_include}
 #define SMCIMM_Z_LIMIT_INDEX {z_limit_index} /* position of z_limit in the packed tuning vector */
 #define SMCIMM_MAX_Z_LIMIT {max_z_limit}
+{default_tuning}
 
 #define SMCIMM_SZ_IW (smc_imm_step_valid_SZ_IW + smc_imm_step_held_SZ_IW + 1)
 #define SMCIMM_SZ_W (smc_imm_step_valid_SZ_W + smc_imm_step_held_SZ_W + smc_imm_first_SZ_W + smc_step_SZ_W + 1)
@@ -118,20 +119,9 @@ _SOURCE_HEAD = """#include "smcimm_embedded.h"
 
 _SOURCE_BODY = r"""
 void smcimm_default_tuning(smcimm_tuning *t) {
-    int i, j;
+    static const smcimm_tuning defaults = SMCIMM_DEFAULT_TUNING;
     if (!t) return;
-    t->epsilon = 0.01;
-    t->u_max = 1000.0;
-    t->mu_floor = 1e-6;
-    t->use_estimate = 0;
-    t->z_limit = 1e6;
-    for (i = 0; i < 3; ++i) {
-        t->v_max[i] = 3e-3;
-        for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6 : 0.0;
-    }
-    for (i = 0; i < SMCIMM_N_MODES; ++i)
-        for (j = 0; j < SMCIMM_N_MODES; ++j)
-            t->transition[i][j] = i == j ? 0.999 : (1.0 - 0.999) / (SMCIMM_N_MODES - 1);
+    *t = defaults;
 }
 
 static int smcimm_finite(double v) { return fabs(v) <= 1.79769313486231570815e+308; }
@@ -313,16 +303,27 @@ int smcimm_imm_step(smcimm_imm_state *s, const double z[3], const double xd[3], 
 """
 
 
-def embedded_header(model: ctl.ControllerModel, sample_time: float) -> str:
+def embedded_header(model: ctl.ControllerConstants, sample_time: float) -> str:
     """Text of ``smcimm_embedded.h`` (without banner)."""
     return _HEADER.format(r=model.n_modes, nt=ctl.tuning_size(model.n_modes), T=repr(sample_time),
                           modes=", ".join(model.mode_names))
 
 
-def embedded_source(model: ctl.ControllerModel) -> str:
+def default_tuning_define(n_modes: int) -> str:
+    """``#define SMCIMM_DEFAULT_TUNING {...}``: the initialiser of ``smcimm_tuning`` (field order) with
+    :func:`codegen.tuning.default_tuning`."""
+    t = default_tuning(n_modes)
+    fields = [t["epsilon"], t["u_max"], t["v_max"], t["mu_floor"], None, t["z_limit"], t["transition"], t["Q"],
+              t["R"]]
+    values = [str(int(t["use_estimate"])) if v is None else c_initialiser(v) for v in fields]
+    return ("/* The default tuning, in the field order of smcimm_tuning (model/scenarios/paper.toml). */\n"
+            f"#define SMCIMM_DEFAULT_TUNING {{{', '.join(values)}}}")
+
+
+def embedded_source(model: ctl.ControllerConstants) -> str:
     """Text of ``smcimm_embedded.c`` (without banner)."""
     return _SOURCE_HEAD.format(private_include=cgen.private_step_include("smcimm_embedded_"),
-                               max_z_limit=repr(MAX_Z_LIMIT),
+                               max_z_limit=repr(MAX_Z_LIMIT), default_tuning=default_tuning_define(model.n_modes),
                                z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start) + _SOURCE_BODY
 
 
@@ -331,12 +332,12 @@ def example_source() -> str:
     return EXAMPLE
 
 
-def generated_files(model: ctl.ControllerModel, source_hash: str, sample_time: float) -> dict[str, bytes]:
+def generated_files(model: ctl.ControllerConstants, source_hash: str, sample_time: float) -> dict[str, bytes]:
     """Every controller file of ``generated/``: name -> exact bytes, each with the DO-NOT-EDIT banner.
 
     Parameters
     ----------
-    model : ControllerModel
+    model : ControllerConstants
     source_hash : str
     sample_time : float
         T [s] (documentation in the header).

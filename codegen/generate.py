@@ -10,18 +10,36 @@ import sympy
 
 from codegen.linearise import LinearModels, linearise
 from codegen.render import matrices_document, render_header, render_json
-from model.parameters import ParameterSet
+from codegen.manifest import manifest_outputs
+from codegen.tuning import DEFAULT_TUNING_FILE
+from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet
 
-__all__ = ["source_hash", "build_outputs"]
+__all__ = ["INPUT_PATTERNS", "input_files", "source_items", "source_hash", "build_outputs"]
 
-_MODEL_DIR = Path(__file__).resolve().parents[1] / "model"
-_CODEGEN_DIR = Path(__file__).resolve().parent
+_PACKAGES = {"model": DEFAULT_PARAMETER_FILE.parent, "codegen": Path(__file__).resolve().parent}
+#: Source files of the generator's inputs, relative to the checkout (or the installed packages).
+INPUT_PATTERNS = ("model/*.py", "codegen/*.py")
 
 
-def _input_files() -> list[tuple[str, bytes]]:
-    """Model and generator sources, named relative to the checkout so the hash is location-free."""
-    files = sorted(_MODEL_DIR.glob("*.py")) + sorted(_CODEGEN_DIR.glob("*.py"))
-    return [(f"{f.parent.name}/{f.name}", f.read_bytes()) for f in files]
+def input_files() -> list[tuple[str, bytes]]:
+    """Model and generator sources, named relative to the checkout so the hash is location-free; the
+    default tuning's scenario file last (``model/scenarios/paper.toml``, see :mod:`codegen.tuning`)."""
+    files = []
+    for pattern in INPUT_PATTERNS:
+        package, glob = pattern.split("/", 1)
+        files += [(f"{package}/{f.name}", f.read_bytes()) for f in sorted(_PACKAGES[package].glob(glob))]
+    tuning = DEFAULT_TUNING_FILE
+    return files + [(f"model/scenarios/{tuning.name}", tuning.read_bytes())]
+
+
+def source_items(parameters: ParameterSet) -> list[tuple[str, bytes]]:
+    """Everything :func:`source_hash` digests, in order: :func:`input_files`, the parameter file's
+    content (``"parameters"``) and the casadi and sympy versions."""
+    return input_files() + [
+        ("parameters", parameters.source),
+        ("casadi", casadi.__version__.encode()),
+        ("sympy", sympy.__version__.encode()),
+    ]
 
 
 def source_hash(parameters: ParameterSet) -> str:
@@ -38,12 +56,7 @@ def source_hash(parameters: ParameterSet) -> str:
         ``"sha256:<64 hex digits>"``.
     """
     digest = hashlib.sha256()
-    items = _input_files() + [
-        ("parameters", parameters.source),
-        ("casadi", casadi.__version__.encode()),
-        ("sympy", sympy.__version__.encode()),
-    ]
-    for name, content in items:
+    for name, content in source_items(parameters):
         digest.update(name.encode() + b"\0" + str(len(content)).encode() + b"\0" + content)
     return "sha256:" + digest.hexdigest()
 
@@ -72,6 +85,7 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
         "eha_matrices.h": render_header(document),
     }
     files.update(_controller_outputs(document, digest))
+    files.update(manifest_outputs(document, files, source_items(parameters), INPUT_PATTERNS))
     return files, models, document
 
 

@@ -17,7 +17,7 @@ from codegen.sx_algebra import (add as _add, const as _const, dot as _dot, is_co
                                  sym_add as _sym_add, sym_from_flat as _sym_from_flat, sym_quad as _sym_quad)
 
 if TYPE_CHECKING:
-    from codegen.controller import ControllerModel
+    from codegen.controller import ControllerConstants
 
 __all__ = ["imm_cycle", "combined_estimate"]
 
@@ -89,7 +89,7 @@ def _select(condition: Any, x: list[Any], P: list[list[Any]], xp: list[Any], Pp:
     return [ca.if_else(condition, x[a], xp[a]) for a in range(3)], chosen_P
 
 
-def imm_cycle(model: ControllerModel, mu: Any, xs: Any, Ps: Any, u_prev: Any, y: Sequence[Any],
+def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any, y: Sequence[Any],
               all_finite: Any, tun: dict[str, list[Any]]):
     """One IMM cycle (3.1)-(3.8) with mode-matched Kalman filters; returns ``(mu, xs, Ps)`` as lists.
 

@@ -26,8 +26,6 @@ class GenerateSettings:
         Output directory (default ``generated/``).
     check : bool
         Compare instead of writing.
-    build : bool
-        Also compile the controller's shared library.
     quiet : bool
         Do not print the matrices.
     """
@@ -35,5 +33,4 @@ class GenerateSettings:
     params: Path = DEFAULT_PARAMETER_FILE
     out_dir: Path = DEFAULT_OUT_DIR
     check: bool = False
-    build: bool = False
     quiet: bool = False

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.controller import ControllerModel, tuning_layout, tuning_size
+from codegen.controller import ControllerConstants, tuning_layout, tuning_size
 from smcimm.reference import (IMMConfig, IMMState, SMCConfig, hold_measurement, imm_combine, imm_cycle,
                               smc_control, smc_imm_control)
 
@@ -93,13 +93,13 @@ def _case(rng, model_F: np.ndarray, model_G: np.ndarray, category: str) -> Case:
     return Case(category, z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning, fields)
 
 
-def random_cases(n_per_category: int, model: ControllerModel, seed: int = 0) -> list[Case]:
+def random_cases(n_per_category: int, model: ControllerConstants, seed: int = 0) -> list[Case]:
     """``n_per_category`` cases of each of :data:`CATEGORIES` for the modes of ``model``."""
     rng = np.random.default_rng(seed)
     return [_case(rng, model.F, model.G, c) for c in CATEGORIES for _ in range(n_per_category)]
 
 
-def _configs(case: Case, model: ControllerModel) -> tuple[SMCConfig, IMMConfig]:
+def _configs(case: Case, model: ControllerConstants) -> tuple[SMCConfig, IMMConfig]:
     f = case.fields
     smc = SMCConfig(sliding_surface=model.C, F_tilde_max=model.F_tilde_max, G_tilde_max=model.G_tilde_max,
                     u_max=f["u_max"], v_max=f["v_max"], epsilon=f["epsilon"], z_limit=f["z_limit"])
@@ -108,7 +108,7 @@ def _configs(case: Case, model: ControllerModel) -> tuple[SMCConfig, IMMConfig]:
     return smc, imm
 
 
-def reference_smc_imm(case: Case, model: ControllerModel) -> dict[str, np.ndarray]:
+def reference_smc_imm(case: Case, model: ControllerConstants) -> dict[str, np.ndarray]:
     """The numpy reference's answer for one SMC-IMM step k >= 1."""
     smc, imm = _configs(case, model)
     y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])
@@ -122,7 +122,7 @@ def reference_smc_imm(case: Case, model: ControllerModel) -> dict[str, np.ndarra
             "xhat": xhat}
 
 
-def reference_smc(case: Case, model: ControllerModel) -> dict[str, np.ndarray]:
+def reference_smc(case: Case, model: ControllerConstants) -> dict[str, np.ndarray]:
     """The numpy reference's answer for one standard-SMC step."""
     smc, _ = _configs(case, model)
     y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])

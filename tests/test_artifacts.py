@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.ccompile import CompileError, CompileSettings
+from smcimm.compiled.toolchain import CompileError, CompileSettings
 from codegen.cli import main as codegen_main
-from codegen.controller import ControllerModel
+from codegen.controller import ControllerConstants
 from codegen.emit import write_tree
 from codegen.generate import build_outputs
 from conftest import REPOSITORY
@@ -88,8 +88,8 @@ def gen_stale(current, tmp_path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def model(current) -> ControllerModel:
-    return ControllerModel.from_document(current[1])
+def model(current) -> ControllerConstants:
+    return ControllerConstants.from_document(current[1])
 
 
 _BUILDER = """
@@ -452,7 +452,7 @@ def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recover
                                                                                  copying_compiler):
     cc = _script(tmp_path / "killer-cc", _HALF_WRITTEN + "kill -KILL $PPID\n")   # kills the Python builder
     directory = tmp_path / "build"
-    code = ("import sys; from codegen.ccompile import CompileSettings; "
+    code = ("import sys; from smcimm.compiled.toolchain import CompileSettings; "
             "from smcimm.compiled.library import build_library; "
             "build_library(sys.argv[1], sys.argv[2], settings=CompileSettings.host(compiler=sys.argv[3]))")
     result = subprocess.run([sys.executable, "-c", code, str(gen_current), str(directory), str(cc)],

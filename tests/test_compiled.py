@@ -11,7 +11,7 @@ import pytest
 
 from codegen import closed_loop as cl
 from codegen.controller import tuning_layout
-from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
 from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
@@ -122,7 +122,7 @@ def test_compiled_nan_policy(cmodel, library, bad):
 
 def _short_inputs(steps: int):
     from smcimm.scenario import load_scenario
-    from smcimm.simulate import controller_models, rollout_inputs
+    from smcimm.simulate import controller_setup, rollout_inputs
 
     scenario = load_scenario()
     inputs = rollout_inputs(scenario, 7)
@@ -131,7 +131,7 @@ def _short_inputs(steps: int):
     measurement[steps // 2, 2] = np.nan                         # one lost measurement
     return dataclasses.replace(inputs, desired=inputs.desired[:steps + 1],
                                process_noise=inputs.process_noise[:steps],
-                               measurement_noise=measurement, mode_index=mode), controller_models(scenario)
+                               measurement_noise=measurement, mode_index=mode), controller_setup(scenario)
 
 
 @pytest.mark.parametrize("controller", ["smc", "smc_imm"])
@@ -154,7 +154,7 @@ def test_rollout_matches_reference_closed_loop(controller):
 
 def test_compiled_rollout_matches_vm_rollout(cmodel):
     inputs, models = _short_inputs(23)
-    tuning = Tuning.from_models(models)
+    tuning = Tuning.from_setup(models)
     imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
     got = rollout_compiled("smc_imm", inputs.desired, inputs.process_noise, inputs.measurement_noise,
                            inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm, tuning)
@@ -232,7 +232,7 @@ def test_failing_compile_carries_compiler_message(tmp_path):
 
 
 def test_a_named_but_missing_compiler_is_an_error_not_a_fallback(tmp_path, monkeypatch):
-    from codegen.ccompile import find_compiler
+    from smcimm.compiled.toolchain import find_compiler
 
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))            # cc is still on PATH
     with pytest.raises(CompilerNotFoundError, match="no-such-cc"):

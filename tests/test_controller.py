@@ -15,7 +15,7 @@ import pytest
 import model
 from codegen import closed_loop as cl
 from codegen import controller as ctl
-from codegen.controller import ControllerModel, controller_outputs, tuning_layout, tuning_size
+from codegen.controller import ControllerConstants, controller_outputs, tuning_layout, tuning_size
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
 from smcimm.matrices import load_matrices
@@ -26,8 +26,8 @@ IMM_OUTPUTS = ("xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "mea
 
 
 @pytest.fixture(scope="module")
-def cmodel() -> ControllerModel:
-    return ControllerModel.from_document(load_matrices())
+def cmodel() -> ControllerConstants:
+    return ControllerConstants.from_document(load_matrices())
 
 
 def test_tuning_layout_is_contiguous():
@@ -43,7 +43,7 @@ def test_model_from_document_and_matrices_agree(cmodel):
 
     from smcimm.matrices import DEFAULT_MATRICES_FILE
 
-    other = ControllerModel.from_document(json.loads(DEFAULT_MATRICES_FILE.read_text()))
+    other = ControllerConstants.from_document(json.loads(DEFAULT_MATRICES_FILE.read_text()))
     for name in ("F", "G", "C", "F_tilde_max", "G_tilde_max"):
         assert np.array_equal(getattr(other, name), getattr(cmodel, name))
 

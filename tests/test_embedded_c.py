@@ -12,7 +12,7 @@ import pytest
 
 from codegen import controller as ctl
 from codegen import example
-from codegen.ccompile import STRICT_FLAGS, compile_c
+from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
 from smcimm.compiled import Tuning, default_model
 from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
 

@@ -35,7 +35,7 @@ from smcimm.reference import IMMConfig, SMCConfig, hold_measurement, imm_cycle, 
 from smcimm.reference.imm import _mix
 from smcimm.reference.smc import MAX_Z_LIMIT
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario, parse_scenario
-from smcimm.simulate import ReferenceBackend, controller_models, rollout_inputs
+from smcimm.simulate import ReferenceBackend, controller_setup, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -181,7 +181,7 @@ def run_steps(backend: str, steps: dict, cmodel, z: np.ndarray, u: np.ndarray, m
 def paper():
     """The paper scenario's controller models and the rollout inputs of seed 5."""
     scenario = load_scenario()
-    return rollout_inputs(scenario, 5), controller_models(scenario)
+    return rollout_inputs(scenario, 5), controller_setup(scenario)
 
 
 def short_inputs(inputs, n: int, measurement_noise: np.ndarray | None = None):
@@ -490,7 +490,7 @@ def test_largest_allowed_z_limit_accepts_glitches_without_poisoning(paper):
 
 def test_z_limit_is_validated_everywhere(paper):
     """z_limit must be in (0, 1e10] (finite): Tuning, SMCConfig and IMMConfig reject anything else with a
-    message naming it, and Tuning.from_models rejects SMC and IMM configs with different bounds (the
+    message naming it, and Tuning.from_setup rejects SMC and IMM configs with different bounds (the
     compiled steps have one)."""
     inputs, models = paper
     for bad in (0.0, -1.0, np.nan, np.inf, 2e10):
@@ -500,10 +500,10 @@ def test_z_limit_is_validated_everywhere(paper):
             dataclasses.replace(models.smc, z_limit=bad)
         with pytest.raises(ValueError, match="z_limit"):
             dataclasses.replace(models.imm, z_limit=bad)
-    assert Tuning.from_models(models).z_limit == models.smc.z_limit == models.imm.z_limit == 1e6
+    assert Tuning.from_setup(models).z_limit == models.smc.z_limit == models.imm.z_limit == 1e6
     mixed = dataclasses.replace(models, smc=dataclasses.replace(models.smc, z_limit=10.0))
     with pytest.raises(ValueError, match="z_limit"):
-        Tuning.from_models(mixed)
+        Tuning.from_setup(mixed)
 
 
 _EMBEDDED_DRIVER = r"""
@@ -536,7 +536,7 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
     import json
 
     from codegen import controller as ctl
-    from codegen.ccompile import STRICT_FLAGS, compile_c
+    from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
     from smcimm.matrices import DEFAULT_MATRICES_FILE
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
@@ -593,7 +593,7 @@ def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_
     scenario = _fault_scenario(tmp_path, T, friction_B, leakage_L, steps)
     if friction_B == 10.0:
         assert scenario.matrices.F[1, 2, 2] > 0.0                   # stable here (-2.88 at T = 1e-4)
-    inputs, models = rollout_inputs(scenario, 0), controller_models(scenario)
+    inputs, models = rollout_inputs(scenario, 0), controller_setup(scenario)
     runs = both_rollouts(inputs, models)
     for backend in runs.values():
         for run in backend.values():
@@ -857,11 +857,11 @@ def test_scenario_z_limit_reaches_both_backends(tmp_path):
     import tomllib
 
     from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-    from smcimm.simulate import controller_models
+    from smcimm.simulate import controller_setup
 
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
     data["controller"]["z_limit"] = 123.0
-    models = controller_models(parse_scenario(data, "z.toml"))
+    models = controller_setup(parse_scenario(data, "z.toml"))
     assert models.smc.z_limit == 123.0 and models.imm.z_limit == 123.0
     from smcimm.compiled import Tuning
-    assert Tuning.from_models(models).z_limit == 123.0
+    assert Tuning.from_setup(models).z_limit == 123.0

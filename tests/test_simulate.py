@@ -13,7 +13,7 @@ from smcimm.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
 from smcimm.plant import coefficient_table, draw_noise, plant_step
 from smcimm.reference import imm_cycle, imm_init, smc_control, smc_imm_control
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_models,
+from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_setup,
                              get_backend, register_backend, rollout_inputs, simulate)
 
 STEPS = 3000
@@ -67,7 +67,7 @@ def test_timeseries_convention(scenario, run):
 
 def test_first_steps_follow_the_loop_ordering(scenario, run):
     """u[k] acts at step k; mu[1] comes from the IMM cycle with u[0] and z[1]."""
-    models = controller_models(scenario)
+    models = controller_setup(scenario)
     xd = run["xd"]
     desired_1 = rollout_inputs(scenario, 0).desired[1]
     assert run["smc_u"][0] == smc_control(run["smc_z"][0], xd[0], desired_1, models.F[0], models.G[0],
@@ -97,10 +97,10 @@ def test_non_finite_measurements_are_held_and_skipped(scenario):
     noise[[5, 6, 700], 1] = np.nan
     noise[900] = np.inf
     inputs = dataclasses.replace(inputs, measurement_noise=noise)
-    result = ReferenceBackend().rollout_smc_imm(inputs, controller_models(scenario))
+    result = ReferenceBackend().rollout_smc_imm(inputs, controller_setup(scenario))
     assert np.flatnonzero(result["skipped"]).tolist() == [5, 6, 700, 900]
     assert np.all(np.isfinite(result["u"])) and np.all(np.isfinite(result["x"]))
-    assert np.all(np.isfinite(ReferenceBackend().rollout_smc(inputs, controller_models(scenario))["u"]))
+    assert np.all(np.isfinite(ReferenceBackend().rollout_smc(inputs, controller_setup(scenario))["u"]))
 
 
 def test_unknown_backend(scenario):

@@ -16,7 +16,7 @@ import pytest
 
 from smcimm.compiled import CompiledBackend
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-from smcimm.simulate import controller_models, rollout_inputs
+from smcimm.simulate import controller_setup, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -50,7 +50,7 @@ def test_soak_10_million_steps_compiled():
     and the loop does not drift: position error below 5 mm at every step and SMC-IMM's mode
     identification right on more than half of the steps (measured 0.42 mm, 1.4 mm for the SMC, 80 %)."""
     scenario = soak_scenario()
-    inputs, models = rollout_inputs(scenario, 0), controller_models(scenario)
+    inputs, models = rollout_inputs(scenario, 0), controller_setup(scenario)
     switches = np.flatnonzero(np.diff(inputs.mode_index)) + 1
     assert len(switches) == 1999 and (np.diff(switches) == 5000).all()     # every 0.5 s = 5,000 steps
     assert set(inputs.mode_index[switches].tolist()) == {0, 1, 2}

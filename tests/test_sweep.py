@@ -105,7 +105,7 @@ def test_external_scheduler_gets_a_portable_library():
     """A dask cluster may span other machines: its library carries no host-CPU flags."""
     import argparse
 
-    from codegen.ccompile import HOST_FLAGS
+    from smcimm.compiled.toolchain import HOST_FLAGS
     from smcimm.subcommands import backend_options
 
     local = backend_options("compiled", argparse.Namespace(no_build=False, scheduler=None))["policy"]

@@ -4,7 +4,7 @@
 closed-loop step of
 
 * ``reference``: :class:`smcimm.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
-* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``codegen.closed_loop.vm_rollout_function``:
+* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``smcimm.variants.vm_rollout_function``:
   the spec's closed-loop step for any z, whose two branches are the C code's specialised steps, so the
   same numbers; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.compiled.CompiledBackend` through ``casadi.external`` (input
@@ -14,7 +14,7 @@ closed-loop step of
   library's rollout has);
 
 the library and the plain C loop with the same compiler settings (default: -O2 and
-``codegen.ccompile.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
+``smcimm.compiled.toolchain.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
 more portably (``plain_c_portable``, -O2 only) to show what the host flags buy; and, with valgrind, the
 instruction count (callgrind) of one SMC-IMM and one SMC controller step of the embedded API (a driver
 calling the step once more vs not, after warm-up steps; binding at load time) at gcc -O2 for baseline
@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.ccompile import CompileSettings, compile_c
-from codegen.cgen import private_step_include
+from smcimm.compiled.toolchain import CompileSettings, compile_c
+from smcimm.manifest import check_current, load_manifest
 
 __all__ = ["run_bench", "format_table"]
 
@@ -131,13 +131,13 @@ int main(int argc, char **argv) {
 
 def _inputs(steps: int, seed: int):
     from smcimm.scenario import load_scenario
-    from smcimm.simulate import controller_models, rollout_inputs
+    from smcimm.simulate import controller_setup, rollout_inputs
 
     scenario = load_scenario()
     if scenario.time.steps < steps:
         scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
     inputs = rollout_inputs(scenario, seed)
-    return _truncate(inputs, steps), controller_models(scenario)
+    return _truncate(inputs, steps), controller_setup(scenario)
 
 
 def _truncate(inputs, n: int):
@@ -156,36 +156,35 @@ def _best_time(function, repeats: int) -> float:
 
 def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
     """The rollouts' inputs (state, tuning, table, xd, W, V, mode) as float arrays, and r."""
-    from smcimm.compiled.backend import controller_model
-    from smcimm.compiled.rollout import ImmInit, Tuning, _arrays, _initial_state
+    from smcimm.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_arrays
 
-    r = controller_model(models).n_modes
+    manifest = load_manifest()
     imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
-    sequences = _arrays(inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index, r)
-    return [_initial_state("smc_imm", inputs.initial_state, imm, r), Tuning.from_models(models).vector(r),
-            inputs.plant_coefficients.ravel(), *sequences], r
+    sequences = rollout_arrays(inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index,
+                               manifest.n_modes)
+    return [closed_loop_state(manifest, "smc_imm", inputs.initial_state, imm),
+            Tuning.from_setup(models).vector(manifest), inputs.plant_coefficients.ravel(), *sequences], manifest.n_modes
 
 
 def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
-    from codegen.closed_loop import vm_rollout_function
-    from smcimm.compiled.backend import controller_model
+    from smcimm.variants import vm_rollout_function   # the CasADi graph: built by the generator
 
     arrays, _ = _rollout_arrays(_truncate(inputs, n), models)
     args = [*arrays[:3], *(a.T for a in arrays[3:6]), arrays[6][None, :]]
-    function = vm_rollout_function(controller_model(models), "smc_imm", n)
+    function = vm_rollout_function(models.generated_dir, "smc_imm", n)
     return _best_time(lambda: [np.array(v) for v in function(*args)], repeats) / n
 
 
 def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats: int, settings):
-    from codegen.closed_loop import imm_state_slices
-    from codegen.controller import tuning_layout
-
-    arrays, r = _rollout_arrays(inputs, models)
+    manifest = load_manifest()
+    arrays, _ = _rollout_arrays(inputs, models)
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
     # The generated steps as the rollout library uses them: a private copy, inlined into the loop.
-    (work / "driver.c").write_text(_DRIVER.replace("@PRIVATE_STEP_INCLUDE@", private_step_include("smcimm_bench_")))
+    (work / "driver.c").write_text(_DRIVER.replace("@PRIVATE_STEP_INCLUDE@",
+                                                   f'#include "{manifest.private_step_header}"'))
     sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}",
-             f"-DSMCIMM_X={imm_state_slices(r)['x'].start}", f"-DSMCIMM_Z_LIMIT={tuning_layout(r)['z_limit'].start}"]
+             f"-DSMCIMM_X={manifest.state_layout('smc_imm')['x'].start}",
+             f"-DSMCIMM_Z_LIMIT={manifest.tuning_layout['z_limit'].start}"]
     exe = compile_c([work / "driver.c"], work / "driver",
                     flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
     n = len(arrays[6])
@@ -215,17 +214,11 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
             for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))}
 
 
-def _sources(work: Path) -> Path:
-    """The current generated C files (from the generator, so a stale generated/ cannot mislead)."""
-    from codegen.controller import controller_outputs
-    from smcimm.matrices import DEFAULT_MATRICES_FILE
-
-    document = json.loads(DEFAULT_MATRICES_FILE.read_text())
-    directory = work / "src"
-    directory.mkdir()
-    for name, content in controller_outputs(document, document["source_hash"]).items():
-        (directory / name).write_bytes(content)
-    return directory
+def _sources() -> Path:
+    """The generated tree, checked current (a stale one cannot mislead: it is an error)."""
+    manifest = load_manifest()
+    check_current(manifest)
+    return manifest.directory
 
 
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
@@ -268,7 +261,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
     per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models), repeats) / steps
     with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
-        sources = _sources(Path(tmp))
+        sources = _sources()
         per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
         portable = plain
         if settings.portable() != settings:

@@ -112,12 +112,14 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
     from tqdm import tqdm
 
     from smcimm.metrics import seed_metrics
-    from smcimm.simulate import controller_models, simulate
+    from smcimm.simulate import controller_setup, simulate
+    from smcimm.variants import generate_variant, needs_variant
 
-    models = controller_models(scenario)
+    # A controller-side modelling error needs the controller generated for it: an explicit step.
+    setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
     per_seed, first = [], None
     for seed in tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr):
-        timeseries = simulate(scenario, seed, backend=backend, models=models)
+        timeseries = simulate(scenario, seed, backend=backend, setup=setup)
         per_seed.append(seed_metrics(timeseries, seed))
         first = timeseries if first is None else first
     return per_seed, first
@@ -149,6 +151,8 @@ def reproduce(args: argparse.Namespace) -> int:
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "reproduce": (_add_reproduce_arguments, reproduce,
                   "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
+    "build": (subcommands.add_build_arguments, subcommands.build,
+              "compile the controller library of generated/ (checked current) into the build directory"),
     "bench": (subcommands.add_bench_arguments, subcommands.bench,
               "benchmark: numpy reference, CasADi VM, compiled rollout and plain C, side by side (ratios)"),
     "sweep": (subcommands.add_sweep_arguments, subcommands.sweep,

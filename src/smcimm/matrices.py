@@ -12,9 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm import resources
+
 __all__ = ["DEFAULT_MATRICES_FILE", "EHAMatrices", "MatricesError", "load_matrices", "state_space"]
 
-DEFAULT_MATRICES_FILE = Path(__file__).resolve().parents[2] / "generated" / "eha_matrices.json"
+#: The generated tree's matrices (:func:`smcimm.resources.generated_dir`).
+DEFAULT_MATRICES_FILE = resources.generated_dir() / "eha_matrices.json"
 
 
 class MatricesError(ValueError):

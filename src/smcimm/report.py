@@ -47,9 +47,9 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, tuple[float, float, float
 
 def matrix_claims() -> list[tuple[str, str, str, str, str]]:
     """Claims rows for (5.4)-(5.9): (claim, paper, measured, holds, command)."""
-    from codegen.linearise import linearise_mode
     from model import load_parameters
     from smcimm.matrices import load_matrices
+    from smcimm.variants import relinearised_modes
 
     m = load_matrices()
     ours = {"F1": m.F[0][2, 1:], "F2": m.F[1][2, 1:], "F3": m.F[2][2, 1:], "F_tilde_max": m.F_tilde_max[2, 1:]}
@@ -60,7 +60,7 @@ def matrix_claims() -> list[tuple[str, str, str, str, str]]:
         rows.append((f"{key} third row ({'5.9' if key == 'F_tilde_max' else '5.' + str(3 + int(key[1]))})",
                      f"{printed[0]}, {printed[1]}", f"{value[0]:.4f}, {value[1]:.4f}",
                      "holds" if holds else "does not hold", MATRIX_COMMAND))
-    tripled, _ = linearise_mode(load_parameters(), "normal", {"B": 3.0})
+    tripled = relinearised_modes(load_parameters(), ("normal",), {"B": 3.0})[0][0]
     rows.append(("friction fault = friction 'increased 3 times' gives (5.5)", "-51.8627, 0.2226",
                  f"3 x B: {tripled[2, 1]:.4f}, {tripled[2, 2]:.4f}; 2 x B reproduces (5.5)", "does not hold",
                  MATRIX_COMMAND))
@@ -189,7 +189,9 @@ def _beyond_rows(summary: dict) -> list[tuple]:
 
 def _display(path: str | Path) -> str:
     """``path`` relative to the checkout when inside it (no machine-specific prefixes in the report)."""
-    root = Path(__file__).resolve().parents[2]
+    from smcimm import resources
+
+    root = resources.output_dir()
     try:
         return Path(path).resolve().relative_to(root).as_posix()
     except ValueError:

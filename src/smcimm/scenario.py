@@ -19,6 +19,7 @@ import numpy as np
 
 import model
 from model.errors import ModelInputError, read_toml
+from smcimm import resources
 from smcimm.matrices import EHAMatrices, load_matrices
 from smcimm.reference.smc import MAX_Z_LIMIT
 from smcimm.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
@@ -29,7 +30,7 @@ __all__ = [
     "parse_scenario", "to_toml",
 ]
 
-DEFAULT_SCENARIO_FILE = Path(model.__file__).resolve().parent / "scenarios" / "paper.toml"
+DEFAULT_SCENARIO_FILE = resources.scenarios_dir() / "paper.toml"
 _PROBABILITY_TOLERANCE = 1e-9
 _SECTIONS = ("name", "time", "trajectory", "faults", "plant", "modelling_error", "controller", "imm")
 _COVARIANCES = ("process_noise_covariance", "measurement_noise_covariance")

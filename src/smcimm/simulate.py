@@ -1,6 +1,6 @@
 """Closed-loop simulation of Section 5: standard SMC and SMC-IMM on the nonlinear EHA, identical noise.
 
-Loop ordering (spec, "Closed loop ordering"), for k = 0..N-1::
+Loop ordering, for k = 0..N-1::
 
     z[k]  = x[k] + v[k]
     SMC-IMM only, k >= 1:  (IMM state, skipped[k]) = imm_cycle(IMM state, u[k-1], z[k]);  mu[k] = its mu
@@ -9,8 +9,8 @@ Loop ordering (spec, "Closed loop ordering"), for k = 0..N-1::
     x[k+1] = eha_step(x[k], u[k], p_plant(mode[k])) + noise_scale w[k]
 
 Backends: a rollout runs one controller over precomputed arrays (:class:`RolloutInputs`,
-:class:`ControllerModels`) so that a compiled (C) rollout can replace the numpy reference one.
-``register_backend`` adds one; ``"compiled"`` is registered as unavailable until issue 4.
+:class:`ControllerSetup`) so that a compiled (C) rollout can replace the numpy reference one.
+``register_backend`` adds one; ``"reference"`` (numpy) and ``"compiled"`` (the generated C) are registered.
 """
 
 from __future__ import annotations
@@ -18,29 +18,27 @@ from __future__ import annotations
 import contextlib
 import gc
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Protocol
 
 import numpy as np
 
+from smcimm.errors import BackendUnavailableError
 from smcimm.plant import coefficient_table, draw_noise, mode_sequence, plant_step
 from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
                               smc_control, smc_imm_control)
 from smcimm.scenario import Scenario
 
 __all__ = [
-    "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerModels", "Backend",
+    "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
     "ReferenceBackend", "register_backend", "get_backend", "available_backends", "rollout_inputs",
-    "controller_models", "simulate",
+    "controller_setup", "simulate",
 ]
 
 #: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
 TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
                    "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
                    "imm_mu0", "imm_x0", "imm_P0")
-
-
-class BackendUnavailableError(RuntimeError):
-    """The requested simulation backend exists in name but cannot run (yet)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,8 +78,9 @@ class RolloutInputs:
 
 
 @dataclass(frozen=True, eq=False)
-class ControllerModels:
-    """Controller-side configuration, identical for every seed of a scenario.
+class ControllerSetup:
+    """Controller-side configuration of a scenario, identical for every seed: the SMC law's parameters,
+    the mode models and IMM settings, and the generated tree the compiled controller is built from.
 
     Attributes
     ----------
@@ -96,6 +95,9 @@ class ControllerModels:
         mu_0.
     controller_input : str
         "measurement" or "estimate" (SMC-IMM only).
+    generated_dir : Path or None
+        The generated tree whose compiled controller has ``F``, ``G`` baked in (None: generated/; a
+        variant's tree for a controller-side modelling error).
     """
 
     smc: SMCConfig
@@ -105,6 +107,7 @@ class ControllerModels:
     initial_covariance: np.ndarray
     mode_probabilities0: np.ndarray
     controller_input: str
+    generated_dir: Path | None = None
 
 
 class Backend(Protocol):
@@ -112,10 +115,10 @@ class Backend(Protocol):
 
     name: str
 
-    def rollout_smc(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
         """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
 
-    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
         """SMC-IMM closed loop: keys ``x``, ``z``, ``u``, ``mu`` (N, r), ``skipped`` (N,) bool."""
 
 
@@ -128,7 +131,7 @@ def _loop_data(inputs: RolloutInputs) -> tuple[list, list, list, list, list]:
 def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray,
              z_limit: float) -> tuple[np.ndarray, np.ndarray]:
     """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is valid,
-    i.e. finite with every ``|z_i| <= z_limit``, the measurement validity bound of issue 5)."""
+    i.e. finite with every ``|z_i| <= z_limit``, the measurement validity bound)."""
     z1, z2, z3 = x1 + v[0], x2 + v[1], x3 + v[2]
     z = np.array((z1, z2, z3))
     if abs(z1) <= z_limit and abs(z2) <= z_limit and abs(z3) <= z_limit:   # false for NaN and inf
@@ -136,7 +139,7 @@ def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray,
     return z, hold_measurement(z, y_hold, z_limit)
 
 
-def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
     """Standard SMC (2.5)-(2.10) on the nominal model (F_1, G_1), module docstring ordering."""
     rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
     F, G, config = models.F[0], models.G[0], models.smc
@@ -155,7 +158,7 @@ def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerModels) -> d
     return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float)}
 
 
-def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
     """SMC-IMM (4.1)-(4.2) with the IMM (3.1)-(3.10) in the loop, module docstring ordering."""
     rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
     state = imm_init(models.imm, inputs.initial_estimate, models.initial_covariance,
@@ -203,12 +206,12 @@ class ReferenceBackend:
 
     name = "reference"
 
-    def rollout_smc(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
         """See :meth:`Backend.rollout_smc`."""
         with _garbage_collection_paused():
             return _rollout_smc_reference(inputs, models)
 
-    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerModels) -> dict[str, np.ndarray]:
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
         """See :meth:`Backend.rollout_smc_imm`."""
         with _garbage_collection_paused():
             return _rollout_smc_imm_reference(inputs, models)
@@ -245,7 +248,7 @@ def get_backend(name: str, **options) -> Backend:
     ValueError
         Unknown name.
     BackendUnavailableError
-        Known but not runnable (``"compiled"`` until issue 4).
+        Known but not runnable (``"compiled"`` without a compiler, or with a refused build).
     """
     if name not in _BACKENDS:
         raise ValueError(f"unknown backend {name!r} (known: {', '.join(_BACKENDS)})")
@@ -267,33 +270,50 @@ def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
     )
 
 
-def _mode_models(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(F, G) of the controllers: generated matrices, or re-linearised with the modelling error."""
-    error, matrices = scenario.modelling_error, scenario.matrices
-    if error.where != "controller":
+def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
+    """(F, G) of the controllers: the generated matrices, or those of the variant's generated tree."""
+    from smcimm.matrices import load_matrices
+
+    matrices = scenario.matrices
+    if generated_dir is None:
+        if scenario.modelling_error.where == "controller":
+            raise ValueError(f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
+                             "controller generated for it: pass generated_dir=smcimm.variants.generate_variant"
+                             "(scenario)")
         return np.array(matrices.F), np.array(matrices.G)
-    from codegen.linearise import linearise_mode  # sympy-heavy: only for this branch
+    variant = load_matrices(Path(generated_dir) / "eha_matrices.json")
+    if variant.mode_names != matrices.mode_names:
+        raise ValueError(f"{generated_dir}: modes {variant.mode_names} differ from the scenario's "
+                         f"{matrices.mode_names}")
+    return np.array(variant.F), np.array(variant.G)
 
-    pairs = [linearise_mode(scenario.parameters, name, dict(error.factors)) for name in matrices.mode_names]
-    return np.stack([F for F, _ in pairs]), np.stack([G for _, G in pairs])
 
+def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None) -> ControllerSetup:
+    """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario).
 
-def controller_models(scenario: Scenario) -> ControllerModels:
-    """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario)."""
-    F, G = _mode_models(scenario)
+    Parameters
+    ----------
+    scenario : Scenario
+    generated_dir : str or Path, optional
+        The generated tree of the controllers' models; required when the scenario puts the modelling
+        error in the controller (``smcimm.variants.generate_variant(scenario)``), otherwise generated/.
+    """
+    generated_dir = Path(generated_dir) if generated_dir is not None else None
+    F, G = _mode_models(scenario, generated_dir)
     settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
     smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=matrices.F_tilde_max,
                     G_tilde_max=matrices.G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
                     epsilon=settings.epsilon, z_limit=settings.z_limit)
     imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
                            transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
-    return ControllerModels(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
-                            mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input)
+    return ControllerSetup(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
+                           mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input,
+                           generated_dir=generated_dir)
 
 
 def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference",
-             models: ControllerModels | None = None) -> dict[str, np.ndarray]:
-    """Run both controllers on identical noise and return the timeseries of issue 3.
+             setup: ControllerSetup | None = None) -> dict[str, np.ndarray]:
+    """Run both controllers on identical noise and return the timeseries.
 
     Parameters
     ----------
@@ -302,8 +322,8 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         Seed of ``numpy.random.default_rng`` for the noise (:func:`smcimm.plant.draw_noise`).
     backend : str or Backend
         A name of :func:`available_backends`, or a backend instance (built once by the caller).
-    models : ControllerModels, optional
-        :func:`controller_models` (scenario), passed in to reuse it across seeds.
+    setup : ControllerSetup, optional
+        :func:`controller_setup` (scenario), passed in to reuse it across seeds.
 
     Returns
     -------
@@ -316,7 +336,7 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         ``imm_x0`` (3,).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
-    models = models if models is not None else controller_models(scenario)
+    models = setup if setup is not None else controller_setup(scenario)
     inputs = rollout_inputs(scenario, seed)
     smc = runner.rollout_smc(inputs, models)
     smc_imm = runner.rollout_smc_imm(inputs, models)

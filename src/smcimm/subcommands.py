@@ -7,10 +7,12 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_no_build_argument", "backend_options", "add_bench_arguments",
+from smcimm import resources
+
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument", "backend_options", "add_bench_arguments",
            "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
-_ROOT = Path(__file__).resolve().parents[2]
+_ROOT = resources.output_dir()
 DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
 
@@ -27,16 +29,39 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
     """Options of ``smcimm.simulate.get_backend(backend, **options)`` from the command line.
 
     With ``--scheduler`` (a dask cluster that may span other machines) the library is built portably
-    (-O2 without ``codegen.ccompile.HOST_FLAGS``): code for this machine's CPU could be illegal on a
+    (-O2 without ``smcimm.compiled.toolchain.HOST_FLAGS``): code for this machine's CPU could be illegal on a
     worker's. The numbers are the same either way.
     """
     if backend != "compiled":
         return {}
-    from codegen.ccompile import CompileSettings
+    from smcimm.compiled.toolchain import CompileSettings
     from smcimm.compiled import LibraryPolicy
 
     settings = CompileSettings() if getattr(args, "scheduler", None) else CompileSettings.host()
     return {"policy": LibraryPolicy(build=not getattr(args, "no_build", False), settings=settings)}
+
+
+def add_build_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``build``."""
+    parser.add_argument("--generated", type=Path, default=None, metavar="DIR",
+                        help="generated tree to compile (default: the installed generated/)")
+    parser.add_argument("--portable", action="store_true",
+                        help="-O2 only, without the host-CPU flags (a library for other machines' CPUs)")
+
+
+def build(args: argparse.Namespace) -> int:
+    """Compile the controller library of a current generated tree into the build directory; print its path."""
+    from smcimm.compiled import CompileError, LibraryError, build_library
+    from smcimm.compiled.toolchain import CompileSettings
+
+    settings = CompileSettings() if args.portable else CompileSettings.host()
+    try:
+        library = build_library(args.generated, settings=settings)
+    except (CompileError, LibraryError) as exc:   # no compiler, a failing compile: its message
+        print(f"smcimm build: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    print(f"built {library}")
+    return 0
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:

@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from model.errors import ModelInputError, read_toml
+from smcimm import resources
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
            "read_results", "DEFAULT_GRID_FILE"]
 
-DEFAULT_GRID_FILE = Path(__file__).resolve().parents[2] / "model" / "sweeps" / "readings.toml"
+DEFAULT_GRID_FILE = resources.sweeps_dir() / "readings.toml"
 _KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
 
 
@@ -197,6 +198,20 @@ def _local_cluster(workers: int):
         return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True)
 
 
+def _variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
+    """Generated trees of the variants among ``names`` whose modelling error is in the controller:
+    generated here, once, before any task runs (``smcimm.variants.generate_variant``)."""
+    from smcimm.variants import generate_variant, needs_variant
+
+    trees = {}
+    for variant in grid.variants:
+        if variant.name in names:
+            scenario = _variant_scenario(grid.base_data, str(grid.base_path), variant)
+            if needs_variant(scenario):
+                trees[variant.name] = str(generate_variant(scenario))
+    return trees
+
+
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
               max_tasks: int | None = None, backend_options: dict | None = None) -> int:
@@ -234,12 +249,14 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     if not tasks:
         return 0
     get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
+    trees = _variant_trees(grid, {variant.name for variant, _ in tasks})
     results.parent.mkdir(parents=True, exist_ok=True)
     cluster = None if scheduler else _local_cluster(workers)
     appended = 0
     with Client(scheduler or cluster) as client:
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
-                                 backend_options, pure=False) for variant, seed_list in tasks]
+                                 backend_options, trees.get(variant.name), pure=False)
+                   for variant, seed_list in tasks]
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()

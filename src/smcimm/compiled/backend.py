@@ -1,38 +1,27 @@
 """The ``"compiled"`` simulation backend (``smcimm.simulate.Backend`` protocol) on the C rollouts.
 
-Register with ``smcimm.simulate.register_backend("compiled", compiled_backend)``. The factory builds
-(or reuses) the shared library of the current sources under a :class:`LibraryPolicy`
-(``smcimm.simulate.get_backend("compiled", policy=LibraryPolicy(build=False))`` for ``--no-build``);
-a missing compiler, a failing compile or a refused build raises ``BackendUnavailableError`` carrying
-the message, and the reference backend is unaffected. The same policy applies at first use (each
-model's library is resolved, and checked against the current sources, when first needed).
+Registered in ``smcimm.simulate`` as ``"compiled"``. The factory resolves (builds, unless the policy
+says ``--no-build``) the library of the generated tree up front; a missing compiler, a failing compile
+or a refused build raises :class:`smcimm.errors.BackendUnavailableError` carrying the message, and the
+reference backend is unaffected. A controller setup whose constants come from another generated tree
+(a scenario variant, :func:`smcimm.variants.generate_variant`) runs that tree's library, resolved under
+the same policy when first needed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
-from codegen.ccompile import CompileError, CompileSettings
-from codegen.controller import ControllerModel
-from smcimm.compiled.library import LibraryError, LibraryPolicy, library_for_model
+from smcimm import resources
+from smcimm.compiled.library import LibraryError, LibraryPolicy, library_for
 from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
+from smcimm.compiled.toolchain import CompileError, CompileSettings
+from smcimm.errors import BackendUnavailableError
 
-__all__ = ["CompiledBackend", "compiled_backend", "controller_model"]
-
-
-def controller_model(models) -> ControllerModel:
-    """Baked constants of a ``ControllerModels`` (its F, G and the SMC bounds)."""
-    from smcimm.matrices import load_matrices
-
-    generated = load_matrices()
-    F, G = np.array(models.F, dtype=float), np.array(models.G, dtype=float)
-    names = generated.mode_names if len(generated.mode_names) == len(F) else tuple(
-        f"mode{i}" for i in range(len(F)))
-    return ControllerModel(names, F, G, np.array(models.smc.sliding_surface, dtype=float),
-                           np.array(models.smc.F_tilde_max, dtype=float),
-                           np.array(models.smc.G_tilde_max, dtype=float), generated.source_hash)
+__all__ = ["CompiledBackend", "compiled_backend"]
 
 
 class CompiledBackend:
@@ -51,69 +40,56 @@ class CompiledBackend:
     def __init__(self, settings: CompileSettings | None = None, *,
                  policy: LibraryPolicy = LibraryPolicy()) -> None:
         self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
-        self._libraries: dict[int, tuple[object, ControllerModel, str]] = {}
+        self._libraries: dict[Path, str] = {}
 
-    def _library(self, models) -> tuple[ControllerModel, str]:
-        cached = self._libraries.get(id(models))
-        if cached is not None and cached[0] is models:
-            return cached[1], cached[2]
-        model = controller_model(models)
-        library = str(self.library(model))
-        self._libraries[id(models)] = (models, model, library)
-        return model, library
-
-    def library(self, model: ControllerModel):
-        """The library of ``model`` under this backend's policy.
+    def library(self, generated_dir: str | Path | None = None) -> str:
+        """The library of a generated tree (default generated/) under this backend's policy.
 
         Raises
         ------
-        smcimm.simulate.BackendUnavailableError
+        smcimm.errors.BackendUnavailableError
             No compiler, a failing compile, missing sources, or a build refused by the policy.
+        smcimm.manifest.StaleGeneratedError
+            The tree is not generated from the current sources.
         """
-        from smcimm.simulate import BackendUnavailableError
+        directory = Path(generated_dir if generated_dir is not None else resources.generated_dir())
+        cached = self._libraries.get(directory)
+        if cached is None:
+            try:
+                cached = str(library_for(directory, self.policy))
+            except (CompileError, LibraryError) as exc:
+                raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
+            self._libraries[directory] = cached
+        return cached
 
-        try:
-            return library_for_model(model, policy=self.policy)
-        except (CompileError, LibraryError) as exc:
-            raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
-
-    def _run(self, controller: str, inputs, models) -> dict[str, np.ndarray]:
-        model, library = self._library(models)
-        imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
+    def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:
+        library = self.library(setup.generated_dir)
+        imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
         return rollout_compiled(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
                                 inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
-                                Tuning.from_models(models), model=model, library=library)
+                                Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
 
-    def rollout_smc(self, inputs, models) -> dict[str, np.ndarray]:
+    def rollout_smc(self, inputs, setup) -> dict[str, np.ndarray]:
         """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
-        return self._run("smc", inputs, models)
+        return self._run("smc", inputs, setup)
 
-    def rollout_smc_imm(self, inputs, models) -> dict[str, np.ndarray]:
+    def rollout_smc_imm(self, inputs, setup) -> dict[str, np.ndarray]:
         """SMC-IMM closed loop: keys ``x``, ``z``, ``u``, ``mu`` (N, r), ``skipped`` (N,) bool."""
-        return self._run("smc_imm", inputs, models)
+        return self._run("smc_imm", inputs, setup)
 
 
 def compiled_backend(policy: LibraryPolicy = LibraryPolicy()) -> CompiledBackend:
     """Factory for ``smcimm.simulate.register_backend``: resolves (builds, unless ``policy.build`` is
-    False) the library of the generated matrices (``policy.generated/eha_matrices.json``) up front.
-
-    Parameters
-    ----------
-    policy : LibraryPolicy
+    False) the library of the generated tree up front.
 
     Raises
     ------
-    smcimm.simulate.BackendUnavailableError
+    smcimm.errors.BackendUnavailableError
         If the library cannot be had (no compiler, compile error, missing generated sources, or, with
-        ``policy.build`` False, not built for the current sources / generated/ stale).
+        ``policy.build`` False, not built).
+    smcimm.manifest.StaleGeneratedError
+        generated/ is not generated from the current sources.
     """
-    from smcimm.matrices import MatricesError, load_matrices
-    from smcimm.simulate import BackendUnavailableError
-
     backend = CompiledBackend(policy=policy)
-    try:
-        model = ControllerModel.from_document(load_matrices(policy.generated / "eha_matrices.json"))
-    except MatricesError as exc:
-        raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
-    backend.library(model)
+    backend.library()
     return backend

@@ -1,42 +1,35 @@
-"""The whole closed loop in compiled C: :func:`rollout_compiled` and the ``"compiled"`` backend.
+"""The whole closed loop in compiled C: :func:`rollout_compiled`.
 
 One call runs N steps of plant + controller inside C (the generated loops of
 ``generated/smcimm_rollout.c``, loaded with ``casadi.external``); a horizon is split into chunks of
-10^4, 10^3, ... steps (its decimal digits), each continuing from the previous chunk's final state.
-Inputs and outputs are passed as numpy memory (no per-step Python).
+10^4, 10^3, ... steps (its decimal digits; the manifest lists them), each continuing from the previous
+chunk's final state. Inputs and outputs are passed as numpy memory (no per-step Python). Every layout
+(tuning vector, closed-loop state, per-step outputs) is read from the tree's manifest.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from codegen import closed_loop as cl
-from codegen.cgen import ROLLOUT_CHUNKS, rollout_name
-from codegen.controller import ControllerModel, tuning_layout, tuning_size
-from codegen.embedded import MAX_Z_LIMIT as _MAX_Z_LIMIT   # the embedded API's bound, the same check
-from smcimm.compiled.library import library_for_model, load_function
+from smcimm.compiled.library import library_for, load_function
+from smcimm.manifest import Manifest, load_manifest
 
-__all__ = ["RolloutError", "Tuning", "ImmInit", "rollout_compiled", "default_model"]
+__all__ = ["RolloutError", "Tuning", "ImmInit", "tuning_vector", "closed_loop_state", "rollout_arrays",
+           "rollout_compiled"]
 
 
 class RolloutError(RuntimeError):
     """The compiled rollout rejected its inputs (e.g. a mode index outside the plant table)."""
 
 
-def _default_transition(r: int) -> np.ndarray:
-    if r == 1:
-        return np.ones((1, 1))
-    Pi = np.full((r, r), (1.0 - 0.999) / (r - 1))
-    np.fill_diagonal(Pi, 0.999)
-    return Pi
-
-
 @dataclass(frozen=True, eq=False)
 class Tuning:
-    """Runtime settings of the compiled steps (no recompilation when they change).
+    """Runtime settings of the compiled steps (no recompilation when they change). A field left None
+    takes the manifest's default (``model/scenarios/paper.toml``, [controller] and [imm]).
 
     Attributes
     ----------
@@ -48,83 +41,104 @@ class Tuning:
         Mode-probability floor.
     use_estimate : bool
         SMC-IMM acts on the IMM combined estimate (3.9) instead of the held measurement.
-    transition : ndarray (r, r) or None
-        Markov matrix (rows = from); default 0.999 on the diagonal.
+    transition : ndarray (r, r)
+        Markov matrix (rows = from).
     Q, R : ndarray (3, 3)
         IMM process and measurement noise covariances (symmetric).
     z_limit : float
-        Measurement validity bound (issue 5): a component with ``|z_i| > z_limit`` is treated like a
-        non-finite one (held, IMM update skipped, flagged); ``0 < z_limit <= 1e10``.
+        Measurement validity bound: a component with ``|z_i| > z_limit`` is treated like a non-finite
+        one (held, IMM update skipped, flagged); ``0 < z_limit <=`` the manifest's ``max_z_limit``.
     """
 
-    epsilon: float = 0.01
-    u_max: float = 1000.0
-    v_max: np.ndarray = field(default_factory=lambda: np.full(3, 3e-3))
-    mu_floor: float = 1e-6
-    use_estimate: bool = False
-    transition: np.ndarray | None = None
-    Q: np.ndarray = field(default_factory=lambda: 1e-6 * np.eye(3))
-    R: np.ndarray = field(default_factory=lambda: 1e-6 * np.eye(3))
-    z_limit: float = 1e6
+    epsilon: float | None = None
+    u_max: float | None = None
+    v_max: Any = None
+    mu_floor: float | None = None
+    use_estimate: bool | None = None
+    transition: Any = None
+    Q: Any = None
+    R: Any = None
+    z_limit: float | None = None
 
-    def vector(self, n_modes: int) -> np.ndarray:
-        """The packed tuning vector of :func:`codegen.controller.tuning_layout`."""
-        layout, v = tuning_layout(n_modes), np.zeros(tuning_size(n_modes))
-        Pi = _default_transition(n_modes) if self.transition is None else np.asarray(self.transition, float)
-        values = {"epsilon": self.epsilon, "u_max": self.u_max, "v_max": self.v_max,
-                  "mu_floor": self.mu_floor, "use_estimate": 1.0 if self.use_estimate else 0.0,
-                  "transition": Pi.reshape(-1), "Q": np.asarray(self.Q, float).reshape(-1),
-                  "R": np.asarray(self.R, float).reshape(-1), "z_limit": self.z_limit}
-        for name, value in values.items():
-            v[layout[name]] = value
-        if not 0.0 < self.z_limit <= _MAX_Z_LIMIT:          # first: names z_limit even if it is NaN
-            raise ValueError(f"tuning: z_limit must be in (0, {_MAX_Z_LIMIT:g}], got {self.z_limit!r}")
-        if not np.isfinite(v).all() or self.epsilon <= 0 or self.u_max <= 0 or (v[layout["v_max"]] < 0).any():
-            raise ValueError("tuning: epsilon and u_max must be > 0, v_max >= 0, all finite")
-        if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=1e-9) or (Pi < 0).any():
-            raise ValueError("tuning: transition rows must be >= 0 and sum to 1")
-        return v
+    def values(self, manifest: Manifest) -> dict[str, Any]:
+        """Every field, None replaced by the manifest's default."""
+        defaults = manifest.default_tuning
+        return {name: defaults[name] if getattr(self, name) is None else getattr(self, name)
+                for name in manifest.tuning_layout}
+
+    def vector(self, manifest: Manifest | None = None) -> np.ndarray:
+        """The packed tuning vector of ``manifest``'s layout (default: the generated tree's)."""
+        return tuning_vector(self.values(manifest or load_manifest()), manifest or load_manifest())
 
     @classmethod
-    def from_models(cls, models) -> "Tuning":
-        """From a ``smcimm.simulate.ControllerModels``."""
-        if models.smc.z_limit != models.imm.z_limit:
+    def from_setup(cls, setup) -> "Tuning":
+        """From a ``smcimm.simulate.ControllerSetup``."""
+        if setup.smc.z_limit != setup.imm.z_limit:
             raise ValueError("tuning: the compiled steps have one z_limit; the SMC and IMM configs differ "
-                             f"({models.smc.z_limit!r} != {models.imm.z_limit!r})")
-        return cls(epsilon=models.smc.epsilon, u_max=models.smc.u_max, v_max=np.array(models.smc.v_max),
-                   mu_floor=models.imm.mu_floor, use_estimate=models.controller_input == "estimate",
-                   transition=np.array(models.imm.transition), Q=np.array(models.imm.Q),
-                   R=np.array(models.imm.R), z_limit=models.imm.z_limit)
+                             f"({setup.smc.z_limit!r} != {setup.imm.z_limit!r})")
+        return cls(epsilon=setup.smc.epsilon, u_max=setup.smc.u_max, v_max=np.array(setup.smc.v_max),
+                   mu_floor=setup.imm.mu_floor, use_estimate=setup.controller_input == "estimate",
+                   transition=np.array(setup.imm.transition), Q=np.array(setup.imm.Q),
+                   R=np.array(setup.imm.R), z_limit=setup.imm.z_limit)
+
+
+def tuning_vector(values: dict[str, Any], manifest: Manifest) -> np.ndarray:
+    """Validate and pack tuning ``values`` (every field of the layout) into the C steps' vector.
+
+    Raises
+    ------
+    ValueError
+        A value out of range (the message names it).
+    """
+    layout, v = manifest.tuning_layout, np.zeros(manifest.tuning_size)
+    for name, value in values.items():
+        if name == "use_estimate":
+            value = 1.0 if value else 0.0
+        v[layout[name]] = np.asarray(value, dtype=float).reshape(-1)
+    z_limit, limit = values["z_limit"], manifest.max_z_limit
+    if not 0.0 < z_limit <= limit:          # first: names z_limit even if it is NaN
+        raise ValueError(f"tuning: z_limit must be in (0, {limit:g}], got {z_limit!r}")
+    if (not np.isfinite(v).all() or values["epsilon"] <= 0 or values["u_max"] <= 0
+            or (v[layout["v_max"]] < 0).any()):
+        raise ValueError("tuning: epsilon and u_max must be > 0, v_max >= 0, all finite")
+    Pi = v[layout["transition"]].reshape(manifest.n_modes, manifest.n_modes)
+    if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=1e-9) or (Pi < 0).any():
+        raise ValueError("tuning: transition rows must be >= 0 and sum to 1")
+    return v
 
 
 @dataclass(frozen=True, eq=False)
 class ImmInit:
-    """Initial IMM state: every mode filter at ``(x0_est, P0)``, probabilities ``mu0``."""
+    """Initial IMM state: every mode filter at ``(x0_est, P0)``, probabilities ``mu0`` (default mode 0)."""
 
     x0_est: np.ndarray
     P0: np.ndarray = field(default_factory=lambda: 1e-6 * np.eye(3))
     mu0: np.ndarray | None = None
 
 
-def default_model() -> ControllerModel:
-    """The controller constants of ``generated/eha_matrices.json``."""
-    from smcimm.matrices import load_matrices
-
-    return ControllerModel.from_document(load_matrices())
-
-
-def _initial_state(controller: str, x0: np.ndarray, imm: ImmInit, r: int) -> np.ndarray:
+def closed_loop_state(manifest: Manifest, controller: str, x0, imm: ImmInit) -> np.ndarray:
+    """Closed-loop state at k = 0 in the manifest's layout: plant at ``x0``; SMC holds ``x0_est``;
+    SMC-IMM has every mode filter at ``(x0_est, P0)``, probabilities ``mu0``, not started."""
+    layout, r = manifest.state_layout(controller), manifest.n_modes
     x0_est = np.asarray(imm.x0_est, float).reshape(3)
+    state = np.zeros(manifest.state_size(controller))
+    state[layout["x"]], state[layout["y_hold"]] = np.asarray(x0, float).reshape(3), x0_est
     if controller == "smc":
-        return cl.initial_state(controller, x0, x0_est)
+        return state
     mu0 = np.eye(r)[0] if imm.mu0 is None else np.asarray(imm.mu0, float).reshape(r)
     if (mu0 < 0).any() or not np.isclose(mu0.sum(), 1.0, rtol=0, atol=1e-9):
         raise ValueError("mu0 must be >= 0 and sum to 1")
-    return cl.initial_state(controller, x0, x0_est, mu0 / mu0.sum(), imm.P0)
+    P0 = np.asarray(imm.P0, float).reshape(3, 3)
+    for j in range(r):
+        state[layout[f"P{j}"]] = [P0[a, c] for a, c in manifest.covariance_upper]
+        state[layout[f"x{j}"]] = x0_est
+    state[layout["mu"]] = mu0 / mu0.sum()
+    return state
 
 
-def _arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]:
-    """Validated C-contiguous float arrays: numpy (N, 3) is CasADi's column-major 3 x N, no copy."""
+def rollout_arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]:
+    """Validated C-contiguous float arrays ``(xd, W, V, mode)``: numpy (N, 3) is CasADi's column-major
+    3 x N, no copy. ``mode_index`` must hold integers in ``[0, n_plant)``."""
     xd, W, V = (np.ascontiguousarray(a, dtype=float) for a in (xd, W, V))
     n = len(W)
     if xd.shape != (n + 1, 3) or W.shape != (n, 3) or V.shape != (n, 3) or np.shape(mode_index) != (n,):
@@ -142,8 +156,7 @@ def _arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]:
 def _output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.ndarray]:
     """The per-step outputs (``(n, rows)``, or ``(n,)`` for one row) and z ``(n, 3)`` as views of one
     block. One large allocation gets transparent huge pages where the system offers them (numpy asks
-    for them from 4 MiB): the first writes then fault far fewer pages than into separate small arrays
-    (measured 0.14 ms instead of 1.8 ms for the 80,000-step outputs)."""
+    for them from 4 MiB): the first writes then fault far fewer pages than into separate small arrays."""
     block = np.empty(n * (sum(rows) + 3))
     views, start = [], 0
     for size in (*rows, 3):
@@ -153,16 +166,18 @@ def _output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.
     return views[:-1], views[-1]
 
 
-def _run_chunks(library: Path, controller: str, state: np.ndarray, constants: tuple[np.ndarray, ...],
-                sequences: tuple[np.ndarray, ...], outputs: list[np.ndarray]) -> np.ndarray:
+def _run_chunks(manifest: Manifest, library: Path, controller: str, state: np.ndarray,
+                constants: tuple[np.ndarray, ...], sequences: tuple[np.ndarray, ...],
+                outputs: list[np.ndarray]) -> np.ndarray:
     """Evaluate the chunk rollouts in place; returns the final closed-loop state."""
     xd, W, V, mode = sequences
     states = [np.array(state, dtype=float), np.empty_like(state, dtype=float)]
     k, n = 0, len(mode)
-    for size in ROLLOUT_CHUNKS:
+    for size in manifest.chunks:
         if n - k < size:
             continue
-        buffer, evaluate = load_function(str(library), rollout_name(controller, size)).buffer()
+        name = manifest.rollout_name(controller, size)
+        buffer, evaluate = load_function(str(library), name).buffer()
         for i, value in enumerate(constants, start=1):
             buffer.set_arg(i, memoryview(value))
         while n - k >= size:
@@ -174,14 +189,14 @@ def _run_chunks(library: Path, controller: str, state: np.ndarray, constants: tu
                 buffer.set_res(i, memoryview(value))
             evaluate()
             if buffer.ret() != 0:
-                raise RolloutError(f"{rollout_name(controller, size)} failed at steps {k}..{k + size - 1}")
+                raise RolloutError(f"{name} failed at steps {k}..{k + size - 1}")
             states.reverse()
             k += size
     return states[0]
 
 
 def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, x0, imm: ImmInit,
-                     tuning: Tuning = Tuning(), model: ControllerModel | None = None,
+                     tuning: Tuning = Tuning(), generated_dir: str | Path | None = None,
                      library: str | Path | None = None) -> dict[str, np.ndarray]:
     """Run the N-step closed loop (plant (5.1)-(5.3) + controller) in compiled C.
 
@@ -201,10 +216,11 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
     imm : ImmInit
         ``x0_est`` (also the initial hold vector of both controllers), ``P0``, ``mu0``.
     tuning : Tuning
-    model : ControllerModel, optional
-        Baked controller constants (default: the generated matrices); another model is compiled once.
+    generated_dir : str or Path, optional
+        The generated tree whose controller runs (default the generated/ tree; a variant's from
+        :func:`smcimm.variants.generate_variant`).
     library : str or Path, optional
-        A library built by :func:`smcimm.compiled.build_library` for ``model``.
+        The library of that tree (default :func:`smcimm.compiled.library.library_for`).
 
     Returns
     -------
@@ -212,18 +228,18 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
         ``x`` (N, 3) state at step k, ``z`` (N, 3) = x + V, ``u`` (N,); SMC-IMM also ``mu`` (N, r)
         (``mu[0] = mu0``) and ``skipped`` (N,) bool (``skipped[0] = False``).
     """
-    model = model if model is not None else default_model()
-    r = model.n_modes
+    manifest = load_manifest(generated_dir)
+    r, width = manifest.n_modes, manifest.plant_coefficients
     table = np.ascontiguousarray(plant_coefficients, dtype=float)
-    if table.ndim != 2 or table.shape != (r, cl.N_COEFFICIENTS):
-        raise ValueError(f"plant_coefficients: expected shape ({r}, {cl.N_COEFFICIENTS}), got {table.shape}")
-    sequences = _arrays(xd, W, V, mode_index, r)
-    state = _initial_state(controller, np.asarray(x0, float).reshape(3), imm, r)
-    n = len(sequences[3])
-    outputs, z = _output_arrays(n, cl.output_rows(controller, r))
+    if table.ndim != 2 or table.shape != (r, width):
+        raise ValueError(f"plant_coefficients: expected shape ({r}, {width}), got {table.shape}")
+    sequences = rollout_arrays(xd, W, V, mode_index, r)
+    state = closed_loop_state(manifest, controller, x0, imm)
+    outputs, z = _output_arrays(len(sequences[3]), manifest.output_rows(controller))
     if library is None:
-        library = library_for_model(model)
-    _run_chunks(Path(library), controller, state, (tuning.vector(r), table.reshape(-1)), sequences, outputs)
+        library = library_for(manifest.directory)
+    constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
+    _run_chunks(manifest, Path(library), controller, state, constants, sequences, outputs)
     np.add(outputs[0], sequences[2], out=z)
     result = {"x": outputs[0], "z": z, "u": outputs[1]}
     if controller == "smc_imm":

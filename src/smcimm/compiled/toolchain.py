@@ -19,7 +19,7 @@ from typing import Sequence
 __all__ = ["CompileError", "CompilerNotFoundError", "CompileSettings", "find_compiler", "compile_c",
            "STRICT_FLAGS", "HOST_FLAGS"]
 
-#: The embedded-code warning contract of issue 4.
+#: The embedded-code warning contract: C99, every warning an error.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
 #: Extra flags for code that only ever runs on the machine that builds it (the simulation library in
 #: build/ and the benchmark's plain C loop): the build machine's instruction set with generic

@@ -1,0 +1,117 @@
+"""Explicit tooling steps that call the generator: the runtime's only door to ``codegen``.
+
+The default runtime path (loading generated/, simulating, reporting) never imports ``codegen`` or
+sympy. A scenario whose modelling error sits in the controller (``modelling_error.where =
+"controller"``) needs controller matrices re-linearised with the error's parameter factors, i.e. a
+generated tree of its own: :func:`generate_variant` generates it (sympy, once) into the build
+directory and returns its path, which ``smcimm.simulate.controller_setup`` and the compiled backend
+then use like generated/. ``python -m smcimm reproduce`` and ``sweep`` call it when a scenario asks for
+it. The same module gives the report its re-linearisations and the benchmark the CasADi VM rollout.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from smcimm import resources
+from smcimm.manifest import ManifestError, load_manifest, stale_inputs
+
+__all__ = ["needs_variant", "variant_dir", "generate_variant", "relinearised_modes", "vm_rollout_function"]
+
+
+def needs_variant(scenario) -> bool:
+    """True when ``scenario`` puts its modelling error in the controller (its own generated tree)."""
+    return scenario.modelling_error.where == "controller"
+
+
+def _variant_hash(base_hash: str, factors: Mapping[str, float], parameters: bytes) -> str:
+    key = json.dumps({"of": base_hash, "factors": dict(sorted(factors.items())),
+                      "parameters": hashlib.sha256(parameters).hexdigest()}, sort_keys=True)
+    return "sha256:" + hashlib.sha256(key.encode()).hexdigest()
+
+
+def variant_dir(scenario, generated_dir: str | Path | None = None) -> Path:
+    """Where the variant tree of ``scenario`` lives: ``<build dir>/variants/<hash>`` (the hash of the
+    base tree's source hash, the factors and the parameter file)."""
+    base = load_manifest(generated_dir)
+    digest = _variant_hash(base.source_hash, scenario.modelling_error.factors, scenario.parameters.source)
+    return resources.build_dir() / "variants" / digest[len("sha256:"):len("sha256:") + 16]
+
+
+def relinearised_modes(parameters, mode_names, factors: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """F (r, 3, 3) and G (r, 3) of ``mode_names`` linearised with the parameters multiplied by ``factors``
+    (the generator's :func:`codegen.linearise.linearise_mode`; sympy)."""
+    from codegen.linearise import linearise_mode
+
+    pairs = [linearise_mode(parameters, name, dict(factors)) for name in mode_names]
+    return np.stack([F for F, _ in pairs]), np.stack([G for _, G in pairs])
+
+
+def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
+    """Generate (once; reused while current) the tree of ``scenario``'s controller-side modelling error.
+
+    The tree is generated/'s with every mode's F and G re-linearised with
+    ``scenario.modelling_error.factors`` (the bounds F̃max, G̃max and the sliding surface stay the
+    generated ones): its ``eha_matrices.json``, controller C and manifest, written atomically.
+
+    Parameters
+    ----------
+    scenario : smcimm.scenario.Scenario
+    generated_dir : str or Path, optional
+        The base tree (default generated/); must be current.
+
+    Returns
+    -------
+    Path
+        The variant's generated tree.
+
+    Raises
+    ------
+    smcimm.manifest.StaleGeneratedError
+        The base tree is stale (run ``python -m codegen``).
+    """
+    from smcimm.manifest import check_current
+
+    base = load_manifest(generated_dir)
+    check_current(base)
+    target = variant_dir(scenario, base.directory)
+    try:
+        if not stale_inputs(load_manifest(target)):
+            return target
+    except ManifestError:
+        pass
+    from codegen.controller import controller_outputs
+    from codegen.emit import write_tree
+    from codegen.generate import INPUT_PATTERNS, source_items
+    from codegen.manifest import manifest_outputs
+    from codegen.render import render_json
+
+    document = json.loads((base.directory / "eha_matrices.json").read_text(encoding="utf-8"))
+    factors = dict(scenario.modelling_error.factors)
+    F, G = relinearised_modes(scenario.parameters, base.mode_names, factors)
+    digest = _variant_hash(base.source_hash, factors, scenario.parameters.source)
+    for mode, F_i, G_i in zip(document["modes"], F, G):
+        mode["F"], mode["G"] = F_i.tolist(), [[float(v)] for v in G_i]
+    document["_do_not_edit"] = document["_do_not_edit"].replace(base.source_hash, digest)
+    document["source_hash"] = digest
+    files = {"eha_matrices.json": render_json(document), **controller_outputs(document, digest)}
+    variant = {"of": base.source_hash, "where": "controller", "factors": factors}
+    files.update(manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant))
+    write_tree(files, target)
+    return target
+
+
+def vm_rollout_function(generated_dir: str | Path | None, controller: str, n_steps: int):
+    """The CasADi VM rollout of a generated tree's controller (the generator's
+    :func:`codegen.closed_loop.vm_rollout_function` on the tree's matrices), for the benchmark."""
+    from codegen.closed_loop import vm_rollout_function as build
+    from codegen.controller import ControllerConstants
+
+    directory = load_manifest(generated_dir).directory
+    document = json.loads((directory / "eha_matrices.json").read_text(encoding="utf-8"))
+    return build(ControllerConstants.from_document(document), controller, n_steps)
