@@ -15,8 +15,15 @@ from codegen.controller import ControllerConstants, tuning_layout, tuning_size
 from smcimm.reference import (IMMConfig, IMMState, SMCConfig, hold_measurement, imm_combine, imm_cycle,
                               smc_control, smc_imm_control)
 
-__all__ = ["CATEGORIES", "Case", "random_cases", "reference_smc_imm", "reference_smc", "relative_error",
+__all__ = ["CATEGORIES", "Case", "default_constants", "random_cases", "reference_smc_imm", "reference_smc", "relative_error",
            "columns", "IMM_INPUTS", "SMC_INPUTS"]
+
+def default_constants() -> ControllerConstants:
+    """The controller constants of the generated matrices (generated/eha_matrices.json)."""
+    from smcimm.matrices import load_matrices
+
+    return ControllerConstants.from_document(load_matrices())
+
 
 CATEGORIES = ("generic", "saturated", "boundary_layer", "low_velocity", "non_finite")
 IMM_INPUTS = ("z", "xd", "xd_next", "mu", "xs", "Ps", "u_prev", "y_hold", "tuning")

@@ -1,6 +1,7 @@
-"""Artifacts (issue 5, point 3): the library carries the current source hash (stale generated/ never
-compiled, --no-build refuses), builds are atomic under concurrency and killed compiles, and a
-generation killed midway leaves the previous tree intact.
+"""Artifacts: the library carries the source hash of its generated tree; a stale tree (its manifest
+records other generator inputs than the files present) is an error, never compiled; --no-build refuses
+a missing library; builds are atomic under concurrency and killed compiles; a generation killed
+midway leaves the previous tree intact.
 
 One real compile in this file (the concurrent-build fixture, a few builder processes at once); every
 other test copies that library into its own build directory, or uses a fake compiler script.
@@ -8,7 +9,7 @@ other test copies that library into its own build directory, or uses a fake comp
 
 from __future__ import annotations
 
-import dataclasses
+import json
 import os
 import shutil
 import signal
@@ -17,7 +18,6 @@ import subprocess
 import sys
 import textwrap
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +25,16 @@ import pytest
 
 from smcimm.compiled.toolchain import CompileError, CompileSettings
 from codegen.cli import main as codegen_main
-from codegen.controller import ControllerConstants
 from codegen.emit import write_tree
 from codegen.generate import build_outputs
 from conftest import REPOSITORY
 from model.parameters import load_parameters
-from smcimm.compiled import library
-from smcimm.compiled.library import (LIBRARY_SOURCES, LibraryPolicy, LibraryRefusedError, build_library,
-                                     library_for_model, library_hashes, library_path, library_sources,
-                                     load_function)
+from smcimm import resources
+from smcimm.compiled.library import (LibraryPolicy, LibraryRefusedError, build_library, library_files,
+                                     library_for, library_hashes, library_path, load_function)
+from smcimm.manifest import MANIFEST_FILE, StaleGeneratedError, load_manifest, stale_inputs
+
+LIBRARY_SOURCES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c")
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -62,7 +63,6 @@ def _script(path: Path, body: str) -> Path:
 def current():
     """(files, document) of the current sources, exactly what `python -m codegen` writes."""
     files, _, document = build_outputs(load_parameters())
-    assert document["source_hash"] == library.current_source_hash()
     return files, document
 
 
@@ -74,22 +74,22 @@ def gen_current(current, tmp_path_factory) -> Path:
 
 
 def _stale_files(current) -> dict[str, bytes]:
+    """The tree as the generator wrote it before codegen/cgen.py was edited: another banner hash, and the
+    manifest records another digest of that file."""
     expected = current[1]["source_hash"].encode()
-    return {name: content.replace(expected, STALE.encode()) for name, content in current[0].items()}
+    files = {name: content.replace(expected, STALE.encode()) for name, content in current[0].items()}
+    manifest = json.loads(files[MANIFEST_FILE])
+    manifest["inputs"]["files"]["codegen/cgen.py"] = "sha256:" + "0" * 64
+    files[MANIFEST_FILE] = (json.dumps(manifest, indent=2) + "\n").encode()
+    return files
 
 
 @pytest.fixture
 def gen_stale(current, tmp_path) -> Path:
-    """generated/ as the generator wrote it before the sources were edited: other banner hash.
-    Function-scoped: its path is in the (once per process) warning."""
+    """generated/ as the generator wrote it before the sources were edited."""
     out = tmp_path / "stale-generated"
     write_tree(_stale_files(current), out)
     return out
-
-
-@pytest.fixture(scope="module")
-def model(current) -> ControllerConstants:
-    return ControllerConstants.from_document(current[1])
 
 
 _BUILDER = """
@@ -210,7 +210,7 @@ def copying_compiler(tmp_path, built):
     return CompileSettings.host(compiler=str(cc)), log
 
 
-def _short_rollout(model, library_file: Path) -> dict[str, np.ndarray]:
+def _short_rollout(generated: Path, library_file: Path) -> dict[str, np.ndarray]:
     from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
     from smcimm.scenario import load_scenario
     from smcimm.simulate import rollout_inputs
@@ -218,115 +218,101 @@ def _short_rollout(model, library_file: Path) -> dict[str, np.ndarray]:
     inputs, n = rollout_inputs(load_scenario(), 3), 111
     return rollout_compiled("smc_imm", inputs.desired[:n + 1], inputs.process_noise[:n],
                             inputs.measurement_noise[:n], inputs.mode_index[:n], inputs.plant_coefficients,
-                            inputs.initial_state, ImmInit(inputs.initial_estimate), Tuning(), model=model,
-                            library=library_file)
+                            inputs.initial_state, ImmInit(inputs.initial_estimate), Tuning(),
+                            generated_dir=generated, library=library_file)
 
 
-# --- 1. the library and generated/ carry the same (current) source hash ---
+# --- 1. the library carries the tree's source hash; a stale tree is an error; --no-build refuses ---
 
-def test_library_and_generated_tree_carry_the_current_source_hash(current, gen_current, model, built):
+def test_library_carries_the_source_hash_of_its_current_tree(current, gen_current, built):
     expected = current[1]["source_hash"]
-    assert library.generated_hashes(gen_current) == {name: expected for name in (*LIBRARY_SOURCES,
-                                                                               "eha_matrices.json")}
+    manifest = load_manifest(gen_current)
+    assert manifest.source_hash == expected and stale_inputs(manifest) == []
+    assert all(f"Inputs {expected}".encode() in library_files(manifest)[name] for name in LIBRARY_SOURCES)
     assert built.name.startswith(f"libsmcimm_{expected[7:23]}_")
-    policy = LibraryPolicy(build=False, build_dir=built.parent, generated_dir=gen_current)
-    assert library_sources(model, policy) == {name: current[0][name] for name in LIBRARY_SOURCES}
-    assert library_for_model(model, policy=policy) == built
+    assert library_for(gen_current, LibraryPolicy(build=False, build_dir=built.parent)) == built
 
 
 @pytest.mark.parametrize("build", [True, False], ids=["default", "no-build"])
-def test_current_library_present_is_loaded_without_compiling(build, gen_current, model, built, tmp_path,
+def test_current_library_present_is_loaded_without_compiling(build, gen_current, built, tmp_path,
                                                              no_compiler, capsys):
     directory = _build_dir_with(tmp_path, (built, built.name))
-    policy = LibraryPolicy(build=build, settings=no_compiler, build_dir=directory, generated_dir=gen_current)
-    path = library_for_model(model, policy=policy)
+    path = library_for(gen_current, LibraryPolicy(build=build, settings=no_compiler, build_dir=directory))
     assert path == directory / built.name
     assert capsys.readouterr().err == ""
-    out = _short_rollout(model, path)
-    assert np.isfinite(out["u"]).all() and out["mu"].shape == (111, model.n_modes)
+    out = _short_rollout(gen_current, path)
+    assert np.isfinite(out["u"]).all() and out["mu"].shape == (111, 3)
 
 
-def test_stale_generated_is_not_compiled_current_sources_are_with_one_warning(current, gen_stale, model, built,
-                                                                            tmp_path, no_compiler, capsys):
-    stale = library.library_files(gen_stale)
-    assert library_path(stale, built.parent) != built                 # the stale C would be another library
-    policy = LibraryPolicy(settings=no_compiler, generated_dir=gen_stale,
-                           build_dir=_build_dir_with(tmp_path, (built, built.name)))
-    sources = library_sources(model, policy)
-    assert sources == {name: current[0][name] for name in LIBRARY_SOURCES} != stale   # what codegen writes
-    path = library_for_model(model, policy=policy)                    # no compiler: nothing was built
-    assert path.name == built.name
-    assert library_for_model(model, policy=policy) == path
-    warning = capsys.readouterr().err.splitlines()
-    assert len(warning) == 1, warning                                # once, however often it is resolved
-    assert "warning" in warning[0] and "stale" in warning[0] and str(gen_stale) in warning[0]
-    assert _short(STALE) in warning[0] and _short(current[1]["source_hash"]) in warning[0]
-    assert "python -m codegen" in warning[0]
-
-
-def test_stale_generated_without_library_builds_the_current_sources(current, gen_stale, model, tmp_path,
-                                                                    copying_compiler):
+@pytest.mark.parametrize("build", [True, False], ids=["default", "no-build"])
+def test_stale_generated_is_an_error_never_compiled(build, current, gen_stale, built, tmp_path,
+                                                    copying_compiler):
     settings, log = copying_compiler
-    policy = LibraryPolicy(settings=settings, generated_dir=gen_stale, build_dir=tmp_path / "empty")
-    path = library_for_model(model, policy=policy)
-    assert log.read_text().splitlines() == [f"Inputs {current[1]['source_hash']}"]   # one compile, current C
-    assert path.name.startswith(f"libsmcimm_{current[1]['source_hash'][7:23]}_")
-    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]         # no temporary files left
+    directory = _build_dir_with(tmp_path, (built, built.name))       # even with the current library there
+    with pytest.raises(StaleGeneratedError) as info:
+        library_for(gen_stale, LibraryPolicy(build=build, settings=settings, build_dir=directory))
+    message = str(info.value)
+    assert "\n" not in message and str(gen_stale) in message and "stale" in message
+    assert "codegen/cgen.py" in message and "python -m codegen" in message
+    assert not log.exists() and sorted(p.name for p in directory.iterdir()) == [built.name]
 
 
-def test_library_of_another_hash_is_rebuilt(current, gen_current, model, built, tmp_path, copying_compiler):
+def test_stale_inputs_names_changed_new_and_missing_files_parameters_and_versions(gen_current, tmp_path):
+    """The comparison behind the staleness check, on manifests recording other inputs than the files."""
+    def stale_with(change) -> list[str]:
+        tree = tmp_path / f"tree{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(gen_current, tree)
+        document = json.loads((tree / MANIFEST_FILE).read_text())
+        change(document["inputs"])
+        (tree / MANIFEST_FILE).write_text(json.dumps(document))
+        return stale_inputs(load_manifest(tree))
+
+    assert stale_with(lambda i: None) == []
+    assert stale_with(lambda i: i["files"].update({"model/eha.py": "sha256:" + "1" * 64})) == ["model/eha.py"]
+    assert stale_with(lambda i: i["files"].pop("codegen/cgen.py")) == ["codegen/cgen.py"]     # a new file
+    assert stale_with(lambda i: i["files"].update({"codegen/gone.py": "sha256:" + "2" * 64})) == ["codegen/gone.py"]
+    assert stale_with(lambda i: i["parameters"].update({"sha256": "sha256:" + "3" * 64})) == ["model/eha.toml"]
+    assert stale_with(lambda i: i["parameters"].update({"file": None, "sha256": "x"})) == []   # --params FILE
+    changed = stale_with(lambda i: i["versions"].update({"casadi": "0.0"}))
+    assert len(changed) == 1 and changed[0].startswith("casadi 0.0 (installed: ")
+
+
+def test_library_of_another_hash_is_rebuilt(current, gen_current, built, tmp_path, copying_compiler):
     settings, log = copying_compiler
     old = library_path({name: content for name, content in _stale_files(current).items()
                         if name in LIBRARY_SOURCES})
     directory = _build_dir_with(tmp_path, (built, old.name))         # only a library of an older hash
-    path = library_for_model(model, policy=LibraryPolicy(settings=settings, build_dir=directory,
-                                                         generated_dir=gen_current))
+    path = library_for(gen_current, LibraryPolicy(settings=settings, build_dir=directory))
     assert path == directory / built.name != directory / old.name
     assert log.read_text().splitlines() == [f"Inputs {current[1]['source_hash']}"]
     assert load_function(str(path), "smc_rollout_10").name_in()[0] == "state"
 
 
-def test_no_build_refuses_a_library_of_another_hash(current, gen_current, model, built, tmp_path,
-                                                    copying_compiler):
+def test_no_build_refuses_a_library_of_another_hash(current, gen_current, built, tmp_path, copying_compiler):
     settings, log = copying_compiler
     old = library_path({name: content for name, content in _stale_files(current).items()
                         if name in LIBRARY_SOURCES})
     directory = _build_dir_with(tmp_path, (built, old.name))
     before = sorted(p.name for p in directory.iterdir())
     with pytest.raises(LibraryRefusedError) as info:
-        library_for_model(model, policy=LibraryPolicy(build=False, settings=settings, build_dir=directory,
-                                                      generated_dir=gen_current))
+        library_for(gen_current, LibraryPolicy(build=False, settings=settings, build_dir=directory))
     message = str(info.value)
-    assert "\n" not in message and "--no-build" in message
+    assert "\n" not in message and "--no-build" in message and "python -m smcimm build" in message
     assert f"found libraries of source hash: {_short(STALE)}" in message
     assert _short(current[1]["source_hash"]) in message and built.name in message
     assert not log.exists() and sorted(p.name for p in directory.iterdir()) == before
 
 
-def test_no_build_refuses_an_empty_build_directory(current, gen_current, model, tmp_path, copying_compiler):
+def test_no_build_refuses_an_empty_build_directory(current, gen_current, tmp_path, copying_compiler):
     settings, log = copying_compiler
     directory = tmp_path / "never-built"
     with pytest.raises(LibraryRefusedError, match=r"found libraries of source hash: none") as info:
-        library_for_model(model, policy=LibraryPolicy(build=False, settings=settings, build_dir=directory,
-                                                      generated_dir=gen_current))
+        library_for(gen_current, LibraryPolicy(build=False, settings=settings, build_dir=directory))
     assert _short(current[1]["source_hash"]) in str(info.value)
     assert not log.exists() and not directory.exists()
 
 
-def test_no_build_refuses_a_stale_generated_tree(current, gen_stale, model, built, tmp_path, copying_compiler,
-                                                capsys):
-    settings, log = copying_compiler
-    directory = _build_dir_with(tmp_path, (built, built.name))       # even with the current library there
-    with pytest.raises(LibraryRefusedError) as info:
-        library_for_model(model, policy=LibraryPolicy(build=False, settings=settings, build_dir=directory,
-                                                      generated_dir=gen_stale))
-    message = str(info.value)
-    assert "\n" not in message and str(gen_stale) in message and "stale" in message
-    assert f"source hash {_short(STALE)}" in message and _short(current[1]["source_hash"]) in message
-    assert not log.exists() and capsys.readouterr().err == ""
-
-
-# --- the command line: --no-build exits 2 and writes nothing; a stale generated/ warns once and runs ---
+# --- the command line: --no-build or a stale generated/ exits 2 and writes nothing ---
 
 @pytest.fixture
 def sentinel_cc(tmp_path, monkeypatch) -> Path:
@@ -339,8 +325,8 @@ def sentinel_cc(tmp_path, monkeypatch) -> Path:
 def _point_at(monkeypatch, generated: Path, build: Path) -> None:
     import smcimm.matrices
 
-    monkeypatch.setattr(library, "GENERATED_DIR", generated)
-    monkeypatch.setattr(library, "BUILD_DIR", build)
+    monkeypatch.setattr(resources, "generated_dir", lambda: generated)
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(build))
     monkeypatch.setattr(smcimm.matrices, "DEFAULT_MATRICES_FILE", generated / "eha_matrices.json")
 
 
@@ -353,65 +339,34 @@ COMMANDS = {
 
 @pytest.mark.parametrize("command", COMMANDS)
 @pytest.mark.parametrize("situation", ["no library", "stale generated"])
-def test_cli_no_build_exits_2_naming_both_hashes_and_writes_nothing(command, situation, current, gen_current,
+def test_cli_no_build_or_stale_exits_2_and_writes_nothing(command, situation, current, gen_current,
                                                                     built, tmp_path, monkeypatch, sentinel_cc,
                                                                     capsys):
     from smcimm.cli import main
 
     if situation == "no library":
-        generated, build, found = gen_current, tmp_path / "empty-build", "found libraries of source hash: none"
+        generated, build = gen_current, tmp_path / "empty-build"
+        expected = ["--no-build", "found libraries of source hash: none", _short(current[1]["source_hash"])]
     else:
         generated = tmp_path / "stale"
         write_tree(_stale_files(current), generated)
-        build, found = _build_dir_with(tmp_path, (built, built.name)), f"source hash {_short(STALE)}"
+        build = _build_dir_with(tmp_path, (built, built.name))
+        expected = [str(generated), "stale", "codegen/cgen.py", "python -m codegen"]
     _point_at(monkeypatch, generated, build)
     before = sorted(p.name for p in tmp_path.rglob("*"))
     out = tmp_path / "out"
     assert main(COMMANDS[command](out)) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1, error
-    assert error[0].startswith(f"smcimm {command}: error:") and "--no-build" in error[0]
-    assert found in error[0] and _short(current[1]["source_hash"]) in error[0]
+    assert error[0].startswith(f"smcimm {command}: error:")
+    assert all(text in error[0] for text in expected), error[0]
     assert not sentinel_cc.exists() and not out.exists()
     assert sorted(p.name for p in tmp_path.rglob("*")) == before
 
 
-def _short_scenario(path: Path) -> Path:
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
-
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
-    data["time"]["steps"] = 1000
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.05},
-                      {"mode": "friction", "start": 0.05, "end": 0.1}]
-    path.write_text(to_toml(data), encoding="utf-8")
-    return path
-
-
-def test_cli_reproduce_with_stale_generated_warns_once_and_runs_the_current_sources(built, gen_stale, current,
-                                                                                   tmp_path, monkeypatch,
-                                                                                   sentinel_cc, capsys):
-    import json
-
-    from smcimm.cli import main
-
-    build = _build_dir_with(tmp_path, (built, built.name))
-    _point_at(monkeypatch, gen_stale, build)
-    out = tmp_path / "out"
-    args = ["reproduce", "--scenario", str(_short_scenario(tmp_path / "short.toml")), "--seeds", "2",
-            "--out", str(out)]
-    assert main(args) == 0
-    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
-    assert len(warnings) == 1, warnings
-    assert "stale" in warnings[0] and _short(STALE) in warnings[0]
-    assert _short(current[1]["source_hash"]) in warnings[0]
-    assert json.loads((out / "metrics.json").read_text())["backend"] == "compiled"
-    assert not sentinel_cc.exists()                                   # the current library was there
-    assert sorted(p.name for p in build.iterdir()) == [built.name]
-
-
 # --- 2. concurrent builds and killed compiles never leave a half-written library ---
 
-def test_concurrent_builds_leave_one_complete_library(concurrent_build, gen_current, model):
+def test_concurrent_builds_leave_one_complete_library(concurrent_build, gen_current):
     build, results, (read_out, read_err, read_rc), runs = concurrent_build
     assert [rc for _, _, rc in results] == [0] * BUILDERS, results
     paths = {Path(out.strip()) for out, _, _ in results}
@@ -427,8 +382,8 @@ def test_concurrent_builds_leave_one_complete_library(concurrent_build, gen_curr
     distinct, failures = map(int, read_out.splitlines()[0].split())
     assert failures == 0, read_out                                   # never a partial file under a final name
     assert 1 <= distinct <= BUILDERS
-    assert path == library_path(library.library_files(gen_current), build)
-    out = _short_rollout(model, path)                                # the library loads and runs
+    assert path == library_path(library_files(load_manifest(gen_current)), build)
+    out = _short_rollout(gen_current, path)                                # the library loads and runs
     assert np.isfinite(out["x"]).all() and np.isfinite(out["u"]).all()
 
 
@@ -448,7 +403,7 @@ def test_failed_or_killed_compile_leaves_no_library(death, gen_current, tmp_path
     assert list(directory.iterdir()) == []                           # nothing at the final path, no temp left
 
 
-def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recovers(gen_current, model, tmp_path,
+def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recovers(current, gen_current, tmp_path,
                                                                                  copying_compiler):
     cc = _script(tmp_path / "killer-cc", _HALF_WRITTEN + "kill -KILL $PPID\n")   # kills the Python builder
     directory = tmp_path / "build"
@@ -462,9 +417,8 @@ def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recover
     assert leftovers and all(name.startswith(".") for name in leftovers)   # hidden temporaries only
     assert library_hashes(directory) == []
     settings, log = copying_compiler
-    path = library_for_model(model, policy=LibraryPolicy(settings=settings, build_dir=directory,
-                                                         generated_dir=gen_current))
-    expected = library.current_source_hash()
+    path = library_for(gen_current, LibraryPolicy(settings=settings, build_dir=directory))
+    expected = current[1]["source_hash"]
     assert log.read_text().splitlines() == [f"Inputs {expected}"] and library_hashes(directory) == [_short(expected)]
     assert path.name.startswith(f"libsmcimm_{expected[7:23]}_")
     assert load_function(str(path), "smc_step").name_out() == ["u", "y_hold_next"]
@@ -554,14 +508,3 @@ def test_generation_killed_between_the_renames_keeps_previous_tree_aside_and_nex
     assert codegen_main(["--out", str(out), "--quiet"]) == 0
     assert codegen_main(["--out", str(out), "--check"]) == 0
     assert _snapshot(out) == current[0] and not (work / ".gen.previous").exists()
-
-
-def test_in_memory_sources_carry_the_current_hash_not_the_models(current, model, gen_current):
-    """A controller-side variant (or a model read from a stale tree) is generated with the current
-    generator code and labelled with the current hash, so its library is rebuilt when the sources change."""
-    variant = dataclasses.replace(model, F=model.F * 1.001, source_hash=STALE)
-    sources = library_sources(variant, LibraryPolicy(generated_dir=gen_current))
-    expected = current[1]["source_hash"]
-    assert all(f"Inputs {expected}".encode() in sources[name] for name in LIBRARY_SOURCES)
-    assert sources != {name: current[0][name] for name in LIBRARY_SOURCES}
-    assert library_path(sources).name.startswith(f"libsmcimm_{expected[7:23]}_")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -92,9 +93,7 @@ def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatch, capsys):
-    import smcimm.compiled.library as library
-
-    monkeypatch.setattr(library, "BUILD_DIR", tmp_path / "empty-build")  # nothing built yet
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "empty-build"))  # nothing built yet
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("PATH", str(tmp_path))                           # no cc, gcc or clang either
     out = tmp_path / "out"
@@ -118,6 +117,25 @@ def test_a_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["short.toml"]
+
+
+def test_build_without_compiler_is_an_error_exit_2(tmp_path, monkeypatch, capsys):
+    """`smcimm build` with CC naming a missing compiler: one error line naming it, exit 2, no library."""
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
+    monkeypatch.setenv("CC", "no-such-cc-smcimm")
+    assert main(["build"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("smcimm build: error: ") and "no-such-cc-smcimm" in err[0]
+    assert not list((tmp_path / "build").glob("*.so"))
+
+
+def test_build_compiles_the_library_into_the_build_dir(tmp_path, monkeypatch, capsys):
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
+    assert main(["build"]) == 0
+    built = capsys.readouterr().out.strip()
+    assert built.startswith(f"built {tmp_path / 'build'}/libsmcimm_") and len(list((tmp_path / "build").glob("*.so"))) == 1
 
 
 def test_module_entry_point_and_subcommands():

@@ -124,24 +124,12 @@ def test_missing_parameter_file_exit_2(tmp_path, capsys):
     assert not (tmp_path / "gen").exists()
 
 
-def test_build_without_compiler_is_an_error_exit_2(tmp_path, monkeypatch, capsys):
-    """--build with CC naming a missing compiler: one error line naming it, exit 2; generation stands."""
-    from smcimm.compiled import library
-
-    monkeypatch.setattr(library, "BUILD_DIR", tmp_path / "build")
-    monkeypatch.setenv("CC", "no-such-cc-smcimm")
-    assert main(["--out", str(tmp_path / "gen"), "--build", "--quiet"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --build: ") and "no-such-cc-smcimm" in err[0]
-    assert (tmp_path / "gen" / "smcimm_step.c").is_file()
-    assert not list((tmp_path / "build").glob("*.so"))
-
-
 def test_module_entry_point_help_documents_every_option():
     result = subprocess.run([sys.executable, "-m", "codegen", "--help"], capture_output=True, text=True,
                             cwd=REPOSITORY, check=True)
-    for option in ("--params", "--out", "--check", "--build", "--quiet"):
+    for option in ("--params", "--out", "--check", "--quiet"):
         assert option in result.stdout
+    assert "--build" not in result.stdout      # compiling is the runtime's: `python -m smcimm build`
 
 
 def test_run_killed_between_renames_is_recovered(tmp_path):

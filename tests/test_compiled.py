@@ -12,11 +12,12 @@ import pytest
 from codegen import closed_loop as cl
 from codegen.controller import tuning_layout
 from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c
-from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
-                              reference_smc_imm, relative_error)
-from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
-                             library_for_model, load_function, rollout_compiled)
+from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, default_constants, random_cases,
+                              reference_smc, reference_smc_imm, relative_error)
+from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, library_for, load_function,
+                             rollout_compiled)
 from smcimm.compiled.library import library_files, library_path
+from smcimm.manifest import load_manifest
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -25,12 +26,12 @@ TOLERANCE = 1e-10
 
 @pytest.fixture(scope="module")
 def cmodel():
-    return default_model()
+    return default_constants()
 
 
 @pytest.fixture(scope="module")
 def library(cmodel) -> str:
-    return str(library_for_model(cmodel))
+    return str(library_for())
 
 
 def _compiled(library: str, name: str, cases, inputs) -> dict[str, np.ndarray]:
@@ -158,10 +159,10 @@ def test_compiled_rollout_matches_vm_rollout(cmodel):
     imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
     got = rollout_compiled("smc_imm", inputs.desired, inputs.process_noise, inputs.measurement_noise,
                            inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm, tuning)
-    from smcimm.compiled.rollout import _initial_state
+    from smcimm.compiled.rollout import closed_loop_state
 
     vm = cl.vm_rollout_function(cmodel, "smc_imm", 23)
-    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, 3), tuning.vector(3),
+    _, u, mu, _, _ = vm(closed_loop_state(load_manifest(), "smc_imm", inputs.initial_state, imm), tuning.vector(),
                         inputs.plant_coefficients.ravel(), inputs.desired.T, inputs.process_noise.T,
                         inputs.measurement_noise.T, inputs.mode_index[None, :].astype(float))
     assert relative_error(got["u"], np.array(u)) <= 1e-12 and relative_error(got["mu"], np.array(mu).T) <= 1e-12
@@ -192,9 +193,25 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
     assert np.array_equal(as_float["z"], as_int["z"], equal_nan=True) and as_int["u"].shape == (10,)
 
 
-def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path):
-    variant = dataclasses.replace(cmodel, F=cmodel.F * np.array([1.0, 1.0, 1.01])[:, None])
-    path = library_for_model(variant, build_dir=tmp_path)
+def test_controller_side_variant_gets_its_own_tree_and_library(cmodel, library, tmp_path, monkeypatch):
+    """generate_variant writes a tree with re-linearised F, G (bounds kept), reused while current; its
+    library computes the law of those matrices; controller_setup refuses the scenario without it."""
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import controller_setup
+    from smcimm.variants import generate_variant
+
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
+    base = load_scenario()
+    error = dataclasses.replace(base.modelling_error, where="controller", factors={"B": 1.3})
+    scenario = dataclasses.replace(base, modelling_error=error)
+    with pytest.raises(ValueError, match="generate_variant"):
+        controller_setup(scenario)
+    tree = generate_variant(scenario)
+    assert tree.parent == tmp_path / "variants" and generate_variant(scenario) == tree
+    setup = controller_setup(scenario, tree)
+    assert not np.array_equal(setup.F, cmodel.F) and np.array_equal(setup.G, cmodel.G)  # B is not in G
+    variant = dataclasses.replace(cmodel, F=setup.F)
+    path = library_for(tree)
     assert str(path) != library and path.parent == tmp_path
     f = load_function(str(path), "smc_step")
     case = random_cases(1, variant, seed=25)[0]
@@ -203,12 +220,12 @@ def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path)
 
 
 def test_library_name_carries_hash_and_build_is_reused(tmp_path):
-    files = library_files()
-    path = build_library(files=files, build_dir=tmp_path)
+    files = library_files(load_manifest())
+    path = build_library(build_dir=tmp_path)
     assert path.name.startswith("libsmcimm_") and path.suffix == ".so"
-    assert default_model().source_hash[7:23] in path.name
+    assert load_manifest().source_hash[7:23] in path.name
     mtime = path.stat().st_mtime_ns
-    assert build_library(files=files, build_dir=tmp_path) == path and path.stat().st_mtime_ns == mtime
+    assert build_library(build_dir=tmp_path) == path and path.stat().st_mtime_ns == mtime
     changed = dict(files, **{"smcimm_rollout.c": files["smcimm_rollout.c"] + b"\n/* changed */\n"})
     assert library_path(changed, tmp_path) != path
     rollout = ca.external("smc_rollout_10", str(path))
@@ -218,8 +235,7 @@ def test_library_name_carries_hash_and_build_is_reused(tmp_path):
 
 def test_missing_compiler_gives_clear_error(tmp_path):
     with pytest.raises(CompilerNotFoundError, match="no C compiler found"):
-        build_library(files=library_files(), build_dir=tmp_path,
-                      settings=CompileSettings(compiler="no-such-compiler-xyz"))
+        build_library(build_dir=tmp_path, settings=CompileSettings(compiler="no-such-compiler-xyz"))
     assert not list(tmp_path.glob("*.so"))
 
 

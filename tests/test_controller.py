@@ -142,11 +142,12 @@ def test_vm_rollout_first_step_and_ordering(cmodel):
     W, V = rng.normal(size=(n, 3)) * 1e-7, rng.normal(size=(n, 3)) * 1e-3
     V[5, 1] = np.nan
     mode = np.array([0] * 6 + [1] * 6, dtype=float)
-    from smcimm.compiled.rollout import ImmInit, Tuning, _initial_state
+    from smcimm.compiled.rollout import ImmInit, Tuning, closed_loop_state
+    from smcimm.manifest import load_manifest
 
-    state = _initial_state("smc_imm", xd[0], ImmInit(xd[0], mu0=np.array([0.6, 0.3, 0.1])), 3)
+    state = closed_loop_state(load_manifest(), "smc_imm", xd[0], ImmInit(xd[0], mu0=np.array([0.6, 0.3, 0.1])))
     f = cl.vm_rollout_function(cmodel, "smc_imm", n)
-    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(3), table.ravel(), xd.T, W.T,
+    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(), table.ravel(), xd.T, W.T,
                                                       V.T, mode[None, :]))
     mu0 = np.array([0.6, 0.3, 0.1])
     assert np.array_equal(mu[0], mu0 / mu0.sum()) and skipped[0, 0] == 0.0

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcimm.compiled import default_model
+from controller_cases import default_constants
 from smcimm.reference.degenerate import _MAX_DYNAMIC_RANGE, _reimpose_noise_floor, _update_whitened
 from smcimm.reference.imm import IMMConfig
 
 
 def _config(Q=1e-6 * np.eye(3), R=1e-6 * np.eye(3)) -> IMMConfig:
-    model = default_model()
+    model = default_constants()
     return IMMConfig(model.F, model.G, Q, R, np.full((3, 3), 1 / 3), 1e-6)
 
 

@@ -13,7 +13,8 @@ import pytest
 from codegen import controller as ctl
 from codegen import example
 from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
-from smcimm.compiled import Tuning, default_model
+from controller_cases import default_constants
+from smcimm.compiled import Tuning
 from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
@@ -46,7 +47,7 @@ def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     check_in_place(f, (("late", "x"),))                        # every read of x precedes it
     with pytest.raises(RuntimeError, match="early is written before the last read of x"):
         check_in_place(f, (("early", "x"),))
-    model = default_model()
+    model = default_constants()
     pairs = in_place_pairs(model.n_modes)
     for function in step_functions(model):                     # what the embedded API relies on
         check_in_place(function, pairs.get(function.name(), ()))
@@ -108,11 +109,11 @@ def _run_example(sources: Path, tmp_path: Path) -> list[list[str]]:
 
 def _python_example() -> list[list[float]]:
     """The example's closed loop with the CasADi VM evaluating the same step Functions."""
-    model, matrices = default_model(), load_matrices()
+    model, matrices = default_constants(), load_matrices()
     T, F, G = matrices.sample_time, matrices.F, matrices.G
     smc, first, step = (ctl.smc_step_function(model), ctl.smc_imm_first_function(model),
                         ctl.smc_imm_step_function(model))
-    tuning = Tuning().vector(model.n_modes)
+    tuning = Tuning().vector()
     x = {"smc": list(example.INITIAL_STATE), "smc_imm": list(example.INITIAL_STATE)}
     xd0 = example.desired(0, T)
     hold = {"smc": np.array(xd0), "smc_imm": np.array(xd0)}
@@ -227,7 +228,7 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
     Function in CasADi's VM, which uses the same IEEE operations and libm)."""
     from controller_cases import IMM_INPUTS, columns, random_cases
 
-    model = default_model()
+    model = default_constants()
     cases = random_cases(40, model, seed=31)                    # 200 cases, 40 of them non-finite
     limit = ctl.tuning_layout(model.n_modes)["z_limit"].start
     for k, case in enumerate(cases[::3]):

@@ -30,7 +30,8 @@ from hypothesis import strategies as st
 import model
 from codegen.controller import tuning_layout, tuning_size
 from controller_cases import Case, reference_smc, reference_smc_imm, relative_error
-from smcimm.compiled import CompiledBackend, Tuning, default_model, library_for_model, load_function
+from controller_cases import default_constants
+from smcimm.compiled import CompiledBackend, Tuning, library_for, load_function
 from smcimm.reference import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
 from smcimm.reference.imm import _mix
 from smcimm.reference.smc import MAX_Z_LIMIT
@@ -54,13 +55,13 @@ X0 = np.array([0.07, 0.01, 0.0])                                          # a mi
 
 @pytest.fixture(scope="module")
 def cmodel():
-    return default_model()
+    return default_constants()
 
 
 @pytest.fixture(scope="module")
 def steps(cmodel) -> dict:
     """The compiled per-step functions of the default library."""
-    library = str(library_for_model(cmodel))
+    library = str(library_for())
     return {name: load_function(library, name) for name in ("smc_step", "smc_imm_step")}
 
 
@@ -495,7 +496,7 @@ def test_z_limit_is_validated_everywhere(paper):
     inputs, models = paper
     for bad in (0.0, -1.0, np.nan, np.inf, 2e10):
         with pytest.raises(ValueError, match="z_limit"):
-            Tuning(z_limit=bad).vector(3)
+            Tuning(z_limit=bad).vector()
         with pytest.raises(ValueError, match="z_limit"):
             dataclasses.replace(models.smc, z_limit=bad)
         with pytest.raises(ValueError, match="z_limit"):
@@ -554,6 +555,7 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
 def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, steps: int):
     """Parameter file from model/eha.toml with the given fault multipliers and sample time, its
     generated matrices, and a scenario of ``steps`` steps cycling normal/friction/leakage/friction/normal."""
+    from codegen.emit import write_tree
     from codegen.generate import build_outputs
     from smcimm.matrices import load_matrices
 
@@ -566,8 +568,8 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     parameter_file.write_text(text)
     parameters = model.load_parameters(parameter_file)
     files, _, _ = build_outputs(parameters)
-    (tmp_path / "eha_matrices.json").write_bytes(files["eha_matrices.json"])
-    matrices = load_matrices(tmp_path / "eha_matrices.json")
+    write_tree(files, tmp_path / "generated")          # the generated tree of this parameter file
+    matrices = load_matrices(tmp_path / "generated" / "eha_matrices.json")
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
     data["time"] = {"sample_time_s": T, "steps": steps}
     horizon, names = steps * T, ("normal", "friction", "leakage", "friction", "normal")
@@ -586,14 +588,14 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     (2e-5, 10.0, 20.0, 25_000, 1e-6),
 ], ids=["leakage_x20_T1e-4", "friction_x10_leakage_x20_T2e-5"])
 def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_L, steps, agreement):
-    """Guards issue 5's "extreme faults keep every quantity finite", on both backends (the compiled one
-    through its variant-library path, which supports another sample time: T only enters F, G and the
+    """Extreme faults keep every quantity finite, on both backends (the compiled one on the tree generated
+    from the modified parameter file, which supports another sample time: T only enters F, G and the
     plant table). x, z, u, mu finite, mu valid, |u| <= u_max, bounded tracking (position error < 2 cm),
     and reference = compiled within ``agreement``."""
     scenario = _fault_scenario(tmp_path, T, friction_B, leakage_L, steps)
     if friction_B == 10.0:
         assert scenario.matrices.F[1, 2, 2] > 0.0                   # stable here (-2.88 at T = 1e-4)
-    inputs, models = rollout_inputs(scenario, 0), controller_setup(scenario)
+    inputs, models = rollout_inputs(scenario, 0), controller_setup(scenario, tmp_path / "generated")
     runs = both_rollouts(inputs, models)
     for backend in runs.values():
         for run in backend.values():
@@ -679,7 +681,7 @@ def step_inputs(draw, regime: str):
 
 
 # The strategies need the model's F and G at draw time (module import, before fixtures exist).
-cmodel_for_strategies = default_model()
+cmodel_for_strategies = default_constants()
 
 
 def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:

@@ -128,11 +128,18 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
 
 @pytest.mark.parametrize("section, key, value", [("controller", "input", "estimate"),
                                                  ("modelling_error", "where", "controller")])
-def test_scenario_variants_run(section, key, value, run):
+def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
+    from smcimm.simulate import controller_setup
+    from smcimm.variants import generate_variant, needs_variant
+
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     data = short_scenario_data(1000)
     data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1}]
     data[section][key] = value
-    variant = simulate(parse_scenario(data, "variant.toml"), seed=0)
+    scenario = parse_scenario(data, "variant.toml")
+    assert needs_variant(scenario) == (key == "where")
+    setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
+    variant = simulate(scenario, seed=0, setup=setup)
     assert not np.array_equal(variant["smc_imm_u"], run["smc_imm_u"][:1000])
     if key == "where":  # controller-side error: the IMM models are re-linearised with B x 1.2
         assert variant["imm_F"][0, 2, 2] < run["imm_F"][0, 2, 2]

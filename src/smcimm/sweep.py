@@ -125,16 +125,23 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
     return Grid(path, str(data.get("name", path.stem)), base_path, base_data, seeds, variants)
 
 
-def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
-              options: dict | None = None) -> list[dict]:
-    """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
-    backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers)."""
+def _variant_scenario(base_data: dict, base_path: str, variant: Variant):
     from smcimm.scenario import parse_scenario
-    from smcimm.simulate import controller_models, get_backend, simulate
+
+    return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
+
+
+def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
+              options: dict | None = None, generated_dir: str | None = None) -> list[dict]:
+    """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
+    backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
+    ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
+    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted)."""
+    from smcimm.simulate import controller_setup, get_backend, simulate
     from smcimm.study_metrics import study_row
 
-    scenario = parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
-    models = controller_models(scenario)
+    scenario = _variant_scenario(base_data, base_path, variant)
+    models = controller_setup(scenario, generated_dir)
     runner = get_backend(backend, **(options or {}))
     rows = []
     for seed in seeds:

@@ -20,6 +20,7 @@ from smcimm.compiled.library import LibraryError, LibraryPolicy, library_for
 from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
 from smcimm.compiled.toolchain import CompileError, CompileSettings
 from smcimm.errors import BackendUnavailableError
+from smcimm.matrices import load_matrices
 
 __all__ = ["CompiledBackend", "compiled_backend"]
 
@@ -41,6 +42,7 @@ class CompiledBackend:
                  policy: LibraryPolicy = LibraryPolicy()) -> None:
         self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
         self._libraries: dict[Path, str] = {}
+        self._checked: dict[tuple[Path, int], object] = {}   # setups checked (kept alive: ids stay unique)
 
     def library(self, generated_dir: str | Path | None = None) -> str:
         """The library of a generated tree (default generated/) under this backend's policy.
@@ -62,7 +64,20 @@ class CompiledBackend:
             self._libraries[directory] = cached
         return cached
 
+    def _check_models(self, setup) -> None:
+        """The setup's F, G are the tree's baked ones (else the C would silently run other models)."""
+        directory = setup.generated_dir if setup.generated_dir is not None else resources.generated_dir()
+        key = (Path(directory), id(setup))
+        if key in self._checked:
+            return
+        tree = load_matrices(Path(directory) / "eha_matrices.json")
+        if not (np.array_equal(tree.F, setup.F) and np.array_equal(tree.G, setup.G)):
+            raise ValueError(f"{directory}: its compiled controller has other mode models than the setup's F, G; "
+                             "pass the tree generated for them (controller_setup(scenario, generated_dir))")
+        self._checked[key] = setup
+
     def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:
+        self._check_models(setup)
         library = self.library(setup.generated_dir)
         imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
         return rollout_compiled(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
