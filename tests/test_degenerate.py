@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from controller_cases import default_constants
-from smcimm.reference.degenerate import _MAX_DYNAMIC_RANGE, _reimpose_noise_floor, _update_whitened
+from smcimm.reference.degenerate import MAX_DYNAMIC_RANGE, reimpose_noise_floor, update_whitened
 from smcimm.reference.imm import IMMConfig
 
 
@@ -17,17 +17,17 @@ def _config(Q=1e-6 * np.eye(3), R=1e-6 * np.eye(3)) -> IMMConfig:
 def test_noise_floor_restores_pp_above_q_and_bounds_the_dynamic_range():
     """After rounding damage (here an indefinite, 1e20-range stack) the rebuilt Pp is symmetric and, in
     Q-whitened coordinates (M = L^-1 Pp L^-T, Q = L L^T), has eigenvalues >= 1 (Pp >= Q) and a
-    max/min ratio <= _MAX_DYNAMIC_RANGE (both within rounding)."""
+    max/min ratio <= MAX_DYNAMIC_RANGE (both within rounding)."""
     config = _config(Q=np.diag([1e-6, 2e-6, 4e-6]))
     rng = np.random.default_rng(3)
     V = np.linalg.qr(rng.standard_normal((3, 3, 3)))[0]
     Pp = (V * np.array([1e14, 1e-6, -1e-9])[None, None, :]) @ V.transpose(0, 2, 1)
-    rebuilt = _reimpose_noise_floor(Pp, config)
+    rebuilt = reimpose_noise_floor(Pp, config)
     assert np.allclose(rebuilt, rebuilt.transpose(0, 2, 1), rtol=1e-12, atol=0)
     L_inv = np.linalg.inv(np.linalg.cholesky(config.Q))
     for P in rebuilt:
         lam = np.linalg.eigvalsh(L_inv @ P @ L_inv.T)
-        assert lam.min() >= 1 - 1e-6 and lam.max() / lam.min() <= _MAX_DYNAMIC_RANGE * (1 + 1e-6)
+        assert lam.min() >= 1 - 1e-6 and lam.max() / lam.min() <= MAX_DYNAMIC_RANGE * (1 + 1e-6)
 
 
 def test_whitened_update_stays_finite_and_positive_definite_at_huge_range():
@@ -36,7 +36,7 @@ def test_whitened_update_stays_finite_and_positive_definite_at_huge_range():
     config = _config()
     Pp = np.stack([np.diag([1e12, 1e-6, 1e-6])] * 3)
     xp, z = np.zeros((3, 3)), np.array([1.0, 1e-3, -1e-3])
-    x, P, log_lik = _update_whitened(xp, Pp, z, config)
+    x, P, log_lik = update_whitened(xp, Pp, z, config)
     assert np.isfinite(x).all() and np.isfinite(log_lik).all()
     for Pj in P:
         assert np.linalg.eigvalsh(0.5 * (Pj + Pj.T)).min() > 0

@@ -28,7 +28,7 @@ Modelling / numerical choices
   1e20 times ``R``; float64 then keeps no correct digit in the directions ``R`` constrains (``S``
   singular or indefinite, ``Pp`` not PSD). Above ``max Pp / lambda_min(R, Q) = 1e10`` (or if
   LAPACK reports a singular S) the same equations are evaluated in whitened eigen-coordinates,
-  where everything is well defined (:func:`_update_whitened`). The default scenario peaks at 3e5.
+  where everything is well defined (:func:`update_whitened`). The default scenario peaks at 3e5.
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from smcimm.reference.degenerate import (_LOG_2PI_3, _MAX_DYNAMIC_RANGE, _matvec,
-                                         _reimpose_noise_floor, _update_whitened, _Whitening, _whitening)
-from smcimm.reference.smc import (DEFAULT_Z_LIMIT, _frozen_array,  # shared shape/finiteness validation
+from smcimm.reference.degenerate import (LOG_2PI_3, MAX_DYNAMIC_RANGE, matvec,
+                                         reimpose_noise_floor, update_whitened, Whitening, whitening)
+from smcimm.reference.smc import (DEFAULT_Z_LIMIT, frozen_array,  # shared shape/finiteness validation
                                   measurement_valid, z_limit_value)
 
 __all__ = ["IMMConfig", "IMMState", "imm_combine", "imm_cycle", "imm_init"]
@@ -49,7 +49,7 @@ __all__ = ["IMMConfig", "IMMState", "imm_combine", "imm_cycle", "imm_init"]
 
 def _spd(value, name: str) -> np.ndarray:
     """A symmetric positive definite (3, 3) matrix (returned exactly symmetrised) or ValueError."""
-    M = np.array(_frozen_array(value, name, (3, 3)))
+    M = np.array(frozen_array(value, name, (3, 3)))
     if not np.allclose(M, M.T, rtol=1e-12, atol=1e-300):
         raise ValueError(f"{name}: must be symmetric")
     M = 0.5 * (M + M.T)
@@ -63,7 +63,7 @@ def _spd(value, name: str) -> np.ndarray:
 
 def _transition(value, r: int) -> np.ndarray:
     """Validate the Markov transition matrix Pi (r, r), rows = FROM mode."""
-    Pi = _frozen_array(value, "transition", (r, r))
+    Pi = frozen_array(value, "transition", (r, r))
     if np.any(Pi < 0.0):
         raise ValueError("transition: entries must be >= 0")
     if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0.0, atol=1e-12):
@@ -115,8 +115,8 @@ class IMMConfig:
     _F_T: np.ndarray = field(init=False, repr=False)   # F_j^T stack, for F P F^T
     _transition_T: np.ndarray = field(init=False, repr=False)   # Pi^T, rows = TO mode j
     _dense: bool = field(init=False, repr=False)        # all p_ij > 0, so cbar > 0 always
-    _R_white: _Whitening = field(init=False, repr=False)   # for the degenerate-regime update
-    _Q_white: _Whitening = field(init=False, repr=False)   # for the degenerate-regime prediction
+    _R_white: Whitening = field(init=False, repr=False)   # for the degenerate-regime update
+    _Q_white: Whitening = field(init=False, repr=False)   # for the degenerate-regime prediction
     _degenerate_limit: float = field(init=False, repr=False)   # max(Pp) that switches regime
 
     def __post_init__(self) -> None:
@@ -125,8 +125,8 @@ class IMMConfig:
             raise ValueError(f"F: expected shape (r, 3, 3) with r >= 1, got {F.shape}")
         r = F.shape[0]
         values = {
-            "F": _frozen_array(F, "F", (r, 3, 3)),
-            "G": _frozen_array(self.G, "G", (r, 3)),
+            "F": frozen_array(F, "F", (r, 3, 3)),
+            "G": frozen_array(self.G, "G", (r, 3)),
             "Q": _spd(self.Q, "Q"),
             "R": _spd(self.R, "R"),
             "transition": _transition(self.transition, r),
@@ -146,9 +146,9 @@ class IMMConfig:
         smallest_noise = min(np.linalg.eigvalsh(values[name]).min() for name in ("R", "Q"))
         values.update(_F_T=F_T, _transition_T=Pi_T,
                       _dense=bool(np.all(values["transition"] > 0.0)),
-                      _R_white=_whitening(values["R"], values["Q"]),
-                      _Q_white=_whitening(values["Q"], values["Q"]),
-                      _degenerate_limit=_MAX_DYNAMIC_RANGE * float(smallest_noise))
+                      _R_white=whitening(values["R"], values["Q"]),
+                      _Q_white=whitening(values["Q"], values["Q"]),
+                      _degenerate_limit=MAX_DYNAMIC_RANGE * float(smallest_noise))
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
@@ -179,10 +179,10 @@ class IMMState:
 
 def _per_mode(value, name: str, shape: tuple[int, ...], r: int) -> np.ndarray:
     """``value`` of ``shape`` (shared by the modes, repeated) or ``(r, *shape)``: a new array."""
-    array = _frozen_array(value, name, np.shape(value)) if np.ndim(value) else None
+    array = frozen_array(value, name, np.shape(value)) if np.ndim(value) else None
     if array is not None and array.shape == shape:
         return np.repeat(array[None], r, axis=0)
-    return np.array(_frozen_array(value, name, (r, *shape)))
+    return np.array(frozen_array(value, name, (r, *shape)))
 
 
 def imm_init(config: IMMConfig, x0, P0, mu0) -> IMMState:
@@ -211,7 +211,7 @@ def imm_init(config: IMMConfig, x0, P0, mu0) -> IMMState:
     r = config.n_modes
     x = _per_mode(x0, "x0", (3,), r)
     P = np.stack([_spd(P_j, "P0") for P_j in _per_mode(P0, "P0", (3, 3), r)])
-    mu = np.array(_frozen_array(mu0, "mu0", (r,)))
+    mu = np.array(frozen_array(mu0, "mu0", (r,)))
     if np.any(mu < 0.0) or not math.isclose(mu.sum(), 1.0, abs_tol=1e-9):
         raise ValueError("mu0: mode probabilities must be >= 0 and sum to 1")
     return IMMState(mode_probabilities=mu / mu.sum(), estimates=x, covariances=P)
@@ -250,17 +250,17 @@ def _update(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
         # One LU solve gives both K^T = S^-1 Pp (Pp symmetric) and S^-1 nu: no explicit inverse.
         X = np.linalg.solve(S, np.concatenate((Pp, nu[:, :, None]), axis=2))
     except np.linalg.LinAlgError:                        # numerically singular S
-        return _update_whitened(xp, Pp, z, config)
+        return update_whitened(xp, Pp, z, config)
     K_T = X[:, :, :3]
     K = K_T.transpose(0, 2, 1)
-    x = xp + _matvec(K, nu)
+    x = xp + matvec(K, nu)
     P = K @ config.R                                               # = (I - K) Pp for H = I
     # log det S from a (batched) LU factorisation, measured cheaper here than a Cholesky factor
     # plus three reductions; never det() itself. The sign is +1: below the dynamic-range limit
     # (checked by the caller) rounding cannot move an eigenvalue of S = Pp + R below zero.
     log_det = np.linalg.slogdet(S)[1]
     mahalanobis = (nu * X[:, :, 3]).sum(axis=1)                    # nu^T S^-1 nu >= 0
-    log_lik = -0.5 * (mahalanobis + log_det + _LOG_2PI_3)          # (3.5)-(3.6)
+    log_lik = -0.5 * (mahalanobis + log_det + LOG_2PI_3)          # (3.5)-(3.6)
     return x, P, log_lik
 
 
@@ -319,17 +319,17 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
         raise ValueError(f"u_prev: must be finite, got {u_prev!r}")
     z = np.asarray(z, dtype=float)
     cbar, x0, P0 = _mix(state.mode_probabilities, state.estimates, state.covariances, config)
-    xp = _matvec(config.F, x0) + config.G * u_prev                 # KF predict
+    xp = matvec(config.F, x0) + config.G * u_prev                 # KF predict
     Pp = config.F @ P0 @ config._F_T + config.Q
     degenerate = Pp.max() > config._degenerate_limit              # see the module notes
     if degenerate:
-        Pp = _reimpose_noise_floor(Pp, config)
+        Pp = reimpose_noise_floor(Pp, config)
     z_limit = config.z_limit
     skipped = not all(measurement_valid(z_i, z_limit) for z_i in z.tolist())
     if skipped:
         x, P, log_lik = xp, Pp, None              # prediction only
     else:
-        update = _update_whitened if degenerate else _update
+        update = update_whitened if degenerate else _update
         x, P, log_lik = update(xp, Pp, z, config)
         log_lik = log_lik.tolist()
     mu = _mode_probabilities(cbar.tolist(), log_lik, config.mu_floor)

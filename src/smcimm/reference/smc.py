@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["DEFAULT_Z_LIMIT", "MAX_Z_LIMIT", "SMCConfig", "boundary_layer", "hold_measurement",
-           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value"]
+           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value", "frozen_array", "floats3", "smc_law"]
 
 #: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
 DEFAULT_Z_LIMIT = 1e6
@@ -39,7 +39,7 @@ DEFAULT_Z_LIMIT = 1e6
 MAX_Z_LIMIT = 1e10
 
 
-def _frozen_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
+def frozen_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
     """Copy ``value`` to a finite, read-only float array of ``shape`` or raise ValueError."""
     try:
         array = np.array(value, dtype=float)
@@ -126,10 +126,10 @@ class SMCConfig:
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen dataclass: the normalised values are set once, here
-        C = _frozen_array(self.sliding_surface, "sliding_surface", (3,))
-        Ft = _frozen_array(self.F_tilde_max, "F_tilde_max", (3, 3))
-        Gt = _frozen_array(self.G_tilde_max, "G_tilde_max", (3,))
-        v_max = _frozen_array(self.v_max, "v_max", (3,))
+        C = frozen_array(self.sliding_surface, "sliding_surface", (3,))
+        Ft = frozen_array(self.F_tilde_max, "F_tilde_max", (3, 3))
+        Gt = frozen_array(self.G_tilde_max, "G_tilde_max", (3,))
+        v_max = frozen_array(self.v_max, "v_max", (3,))
         for name, bound in (("F_tilde_max", Ft), ("G_tilde_max", Gt), ("v_max", v_max)):
             if np.any(bound < 0.0):
                 raise ValueError(f"{name}: uncertainty/noise bounds must be >= 0 elementwise")
@@ -166,8 +166,8 @@ def sliding_surface(error, C) -> float:
     float
         s_k (NaN/inf propagate; the law maps a NaN output to 0).
     """
-    c1, c2, c3 = _floats3(C)
-    e1, e2, e3 = _floats3(error)
+    c1, c2, c3 = floats3(C)
+    e1, e2, e3 = floats3(error)
     return c1 * e1 + c2 * e2 + c3 * e3
 
 
@@ -189,10 +189,10 @@ def boundary_layer(error, xd_k, config: SMCConfig) -> float:
     float
         psi >= epsilon > 0 for finite inputs (guaranteed by :class:`SMCConfig` validation).
     """
-    return _psi(_floats3(error), _floats3(xd_k), config)
+    return _psi(floats3(error), floats3(xd_k), config)
 
 
-def _floats3(v) -> list[float]:
+def floats3(v) -> list[float]:
     """A 3-vector as a list of Python floats (see the module notes)."""
     return np.asarray(v, dtype=float).tolist()
 
@@ -204,7 +204,7 @@ def _psi(e: list[float], xd: list[float], config: SMCConfig) -> float:
             + (k1 * abs(xd[0]) + k2 * abs(xd[1]) + k3 * abs(xd[2])) + config._psi_const)
 
 
-def _smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.ndarray,
+def smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.ndarray,
              G_hat: np.ndarray, config: SMCConfig) -> float:
     """The law (2.5)-(2.10) for a given model (F_hat (3, 3), G_hat (3,)); shared by SMC and SMC-IMM.
 
@@ -259,7 +259,7 @@ def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
     ValueError
         If ``C @ G`` is zero or not finite (a model error, not a runtime condition).
     """
-    return _smc_law(_floats3(y), _floats3(xd_k), _floats3(xd_next),
+    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next),
                     np.asarray(F, dtype=float), np.asarray(G, dtype=float), config)
 
 

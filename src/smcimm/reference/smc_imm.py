@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcimm.reference.smc import SMCConfig, _floats3, _smc_law
+from smcimm.reference.smc import SMCConfig, floats3, smc_law
 
 __all__ = ["mixed_model", "smc_imm_control"]
 
@@ -68,5 +68,5 @@ def smc_imm_control(y, xd_k, xd_next, mu, F, G, config: SMCConfig) -> float:
         u_k [rad/s], finite and within ``[-u_max, u_max]``.
     """
     F_mu, G_mu = mixed_model(mu, F, G)                                   # Section 4
-    return _smc_law(_floats3(y), _floats3(xd_k), _floats3(xd_next), F_mu, G_mu,
+    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next), F_mu, G_mu,
                     config)                                                # (4.1)-(4.2)
