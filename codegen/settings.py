@@ -9,9 +9,17 @@ from model.parameters import DEFAULT_PARAMETER_FILE
 
 __all__ = ["REPOSITORY_ROOT", "DEFAULT_OUT_DIR", "GenerateSettings"]
 
-#: The checkout this package lives in (the project is used from a clone with ``pip install -e``).
-REPOSITORY_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT_DIR = REPOSITORY_ROOT / "generated"
+
+
+def _checkout() -> Path | None:
+    root = Path(__file__).resolve().parents[1]
+    return root if (root / "pyproject.toml").is_file() else None
+
+
+#: The checkout this package lives in (``pyproject.toml`` beside it), or None when installed from a wheel.
+REPOSITORY_ROOT = _checkout()
+#: The checkout's generated/, or ./generated when installed (never into the installed packages).
+DEFAULT_OUT_DIR = (REPOSITORY_ROOT or Path.cwd()) / "generated"
 
 
 @dataclass(frozen=True)
