@@ -10,7 +10,6 @@ from model.parameters import DEFAULT_PARAMETER_FILE
 __all__ = ["REPOSITORY_ROOT", "DEFAULT_OUT_DIR", "GenerateSettings"]
 
 
-
 def _checkout() -> Path | None:
     root = Path(__file__).resolve().parents[1]
     return root if (root / "pyproject.toml").is_file() else None
