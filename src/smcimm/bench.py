@@ -5,7 +5,7 @@ closed-loop step of
 
 * ``reference``: :class:`smcimm.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
 * ``casadi_vm``: the CasADi VM evaluating the rollout Function (``smcimm.variants.vm_rollout_function``:
-  the spec's closed-loop step for any z, whose two branches are the C code's specialised steps, so the
+  the closed-loop step for any z, whose two branches are the C code's specialised steps, so the
   same numbers; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.compiled.CompiledBackend` through ``casadi.external`` (input
   packing and the outputs returned to numpy included);
@@ -18,7 +18,7 @@ the library and the plain C loop with the same compiler settings (default: -O2 a
 more portably (``plain_c_portable``, -O2 only) to show what the host flags buy; and, with valgrind, the
 instruction count (callgrind) of one SMC-IMM and one SMC controller step of the embedded API (a driver
 calling the step once more vs not, after warm-up steps; binding at load time) at gcc -O2 for baseline
-x86-64 (the target of issue 4) and, on x86-64, for x86-64-v3 (AVX2: the same arithmetic in
+x86-64 (the embedded target) and, on x86-64, for x86-64-v3 (AVX2: the same arithmetic in
 three-operand form, bit-identical results).
 """
 
@@ -287,7 +287,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
-    """The benchmark as a printable table with the ratios and the targets of issue 4."""
+    """The benchmark as a printable table with the ratios and the speed targets."""
     t = result["per_step_seconds"]
     rows = [("reference (numpy)", "reference", reference_steps), ("CasADi VM", "casadi_vm", vm_steps),
             ("compiled rollout", "compiled_rollout", result["steps"]), ("plain C loop", "plain_c", result["steps"])]

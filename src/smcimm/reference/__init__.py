@@ -1,6 +1,6 @@
 """Plain-numpy reference implementation of the SMC (Section 2), IMM (Section 3) and SMC-IMM (Section 4).
 
-Written from ``spec/controller_spec.md`` and the paper, independently of the CasADi/C implementation
+Written from the paper, independently of the CasADi/C implementation
 (``codegen/``), against which it is compared.
 """
 

@@ -1,6 +1,6 @@
 """Interacting multiple model (IMM) estimator of Section 3, one Kalman filter per mode, H = I.
 
-Plain-numpy reference of ``spec/controller_spec.md``, "IMM cycle (3.1)-(3.10)". Everything is
+Plain-numpy reference of the IMM cycle (3.1)-(3.10) of the paper. Everything is
 vectorised over the r modes (stacks of shape (r, 3, 3) and batched LAPACK calls), because the
 closed-loop experiment runs ~80,000 cycles: at these sizes the cost is the number of numpy
 calls, not the flops, so the cycle is written with as few calls as stays readable.
@@ -197,7 +197,7 @@ def imm_init(config: IMMConfig, x0, P0, mu0) -> IMMState:
         Initial covariance (shared or per mode), symmetric positive definite.
     mu0 : array_like, shape (r,)
         Initial mode probabilities, >= 0, summing to 1 (renormalised exactly). The floor is not
-        applied here: mu[0] = mu0 is what the controller uses at step 0 (spec, closed loop).
+        applied here: mu[0] = mu0 is what the controller uses at step 0 (closed-loop ordering, :mod:`smcimm.simulate`).
 
     Returns
     -------
@@ -288,7 +288,7 @@ def _mode_probabilities(cbar: list[float], log_lik: list[float] | None, mu_floor
 def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMMState, bool]:
     """One IMM cycle (3.1)-(3.8): mixing, mode-matched KF predict/update, probability update.
 
-    Called at step k >= 1 with u_{k-1} and z_k (spec, closed-loop ordering).
+    Called at step k >= 1 with u_{k-1} and z_k (closed-loop ordering, :mod:`smcimm.simulate`).
 
     Parameters
     ----------

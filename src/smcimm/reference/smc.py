@@ -1,6 +1,6 @@
 """Discrete sliding mode controller of Section 2 (Misawa's law with the variable gain of [14]).
 
-Plain-numpy reference of ``spec/controller_spec.md``, "SMC step (2.3)-(2.10)". The state is
+Plain-numpy reference of the SMC step (2.3)-(2.10) of the paper. The state is
 x = [position m, velocity m/s, acceleration m/s^2] and the input u is the pump speed [rad/s].
 
 Conventions
@@ -11,9 +11,9 @@ Conventions
   state-dependent bound, so ``psi`` (boundary-layer thickness) and ``K_c`` (switching gain) are
   recomputed every step with ``K_c = psi + epsilon`` (the same sum with 2 epsilon instead of 1).
 * The controller never returns NaN: a NaN result of (2.5) is mapped to 0, then the input is
-  saturated to ``[-u_max, u_max]`` (spec, "SMC step"). This is the only non-finite guard in the
+  saturated to ``[-u_max, u_max]`` (the controller never returns NaN). This is the only non-finite guard in the
   law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
-* Measurement validity bound ``z_limit`` (issue 5): a component with ``|z_i| > z_limit`` (default
+* Measurement validity bound ``z_limit``: a component with ``|z_i| > z_limit`` (default
   :data:`DEFAULT_Z_LIMIT` = 1e6 in SI units, far beyond any EHA state) is treated exactly like a
   non-finite one: held for the controller, and the IMM skips its update and flags the step. Without
   it a finite glitch such as ``z = [1e300, 0, 0]`` overflowed the IMM's covariances (NaN estimates
@@ -226,7 +226,7 @@ def smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.n
     K_c = psi + config.epsilon                                         # (2.9) = (2.10) + epsilon
     sat = min(max(s / psi, -1.0), 1.0)                                 # (2.8); NaN stays NaN
     u = u_eq - s / CG + K_c * sat / CG                                 # (2.5)
-    if u != u:                                                         # NaN -> 0 (spec)
+    if u != u:                                                         # NaN -> 0
         u = 0.0
     return min(max(u, -config.u_max), config.u_max)                    # input saturation
 
@@ -264,7 +264,7 @@ def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
 
 
 def hold_measurement(z, y_hold, z_limit: float = DEFAULT_Z_LIMIT) -> np.ndarray:
-    """Elementwise hold of invalid measurement components (spec, "Non-finite measurements").
+    """Elementwise hold of invalid measurement components (non-finite or beyond ``z_limit``).
 
     ``y_i = z_i`` if ``z_i`` is finite and ``|z_i| <= z_limit`` (:func:`measurement_valid`), else
     ``y_hold_i``. The caller then sets ``y_hold = y``.

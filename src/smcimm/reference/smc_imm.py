@@ -1,6 +1,6 @@
 """SMC based on the IMM strategy, Section 4: the SMC law with mode-probability-weighted matrices.
 
-Plain-numpy reference of ``spec/controller_spec.md`` ("SMC-IMM (4.1)-(4.2)"). The law is exactly
+Plain-numpy reference of the SMC-IMM law (4.1)-(4.2) of the paper. The law is exactly
 the one of :func:`smcimm.reference.smc.smc_control` (same code path, so a one-hot ``mu`` reproduces
 the standard SMC of that mode bit for bit); only the model changes, to the IMM-weighted
 ``F_mu = sum_i mu_i F_i`` and ``G_mu = sum_i mu_i G_i``. The variable gain and boundary layer
@@ -54,7 +54,7 @@ def smc_imm_control(y, xd_k, xd_next, mu, F, G, config: SMCConfig) -> float:
     xd_next : array_like, shape (3,)
         Desired state x_{d,k+1}.
     mu : array_like, shape (r,)
-        Mode probabilities used at step k (spec, closed-loop ordering: mu[k] from the IMM cycle
+        Mode probabilities used at step k (closed-loop ordering of :mod:`smcimm.simulate`: mu[k] from the IMM cycle
         with z_k; mu[0] = mu0).
     F : array_like, shape (r, 3, 3)
         Mode system matrices.
