@@ -13,11 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
 
 __all__ = ["FIGURE_FILES", "mode_intervals", "write_figures"]
 
@@ -56,7 +53,8 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str]) -> None:
 
 
 def _new_axes(title: str, ylabel: str):
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=120)
+    fig = Figure(figsize=(8, 4), dpi=120)
+    ax = fig.subplots()
     ax.set_title(title)
     ax.set_xlabel("Time [s]")
     ax.set_ylabel(ylabel)
@@ -67,7 +65,6 @@ def _new_axes(title: str, ylabel: str):
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
