@@ -1,0 +1,55 @@
+"""The manifest of generated/: what the runtime reads agrees with the generator, and the default tuning
+has one source (model/scenarios/paper.toml) for the manifest, the runtime and the embedded C."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+
+import numpy as np
+
+from codegen import cgen
+from codegen import closed_loop as cl
+from codegen import controller as ctl
+from codegen.embedded import MAX_Z_LIMIT
+from smcimm.compiled import Tuning
+from smcimm.manifest import load_manifest
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from smcimm.simulate import controller_setup
+
+
+def test_layouts_are_the_generators():
+    manifest = load_manifest()
+    r = manifest.n_modes
+    assert manifest.tuning_layout == ctl.tuning_layout(r) and manifest.tuning_size == ctl.tuning_size(r)
+    assert manifest.state_layout("smc_imm") == cl.imm_state_slices(r)
+    assert manifest.state_layout("smc") == cl.smc_state_slices()
+    for controller in cl.CONTROLLERS:
+        assert manifest.state_size(controller) == cl.state_size(controller, r)
+        assert manifest.output_rows(controller) == cl.output_rows(controller, r)
+        assert all(manifest.rollout_name(controller, n) == cgen.rollout_name(controller, n) for n in cgen.ROLLOUT_CHUNKS)
+    assert manifest.chunks == cgen.ROLLOUT_CHUNKS and manifest.max_z_limit == MAX_Z_LIMIT
+    assert manifest.covariance_upper == cl.UPPER and manifest.plant_coefficients == cl.N_COEFFICIENTS
+
+
+def test_default_tuning_has_one_source():
+    """paper.toml's [controller] and [imm] values are the manifest's defaults, Tuning()'s vector (the
+    paper scenario's), and the initialiser of the embedded C's smcimm_default_tuning."""
+    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
+    controller, imm = data["controller"], data["imm"]
+    manifest = load_manifest()
+    defaults = manifest.default_tuning
+    assert (defaults["epsilon"], defaults["u_max"], defaults["z_limit"], defaults["mu_floor"]) == (
+        controller["epsilon"], controller["u_max_rad_s"], controller["z_limit"], imm["mu_floor"])
+    assert defaults["v_max"] == controller["v_max"] and defaults["transition"] == imm["transition"]
+    assert defaults["Q"] == imm["process_noise_covariance"] and defaults["R"] == imm["measurement_noise_covariance"]
+    assert defaults["use_estimate"] == (controller["input"] == "estimate")
+    paper = Tuning.from_setup(controller_setup(load_scenario())).vector(manifest)
+    assert np.array_equal(Tuning().vector(manifest), paper)
+    source = (manifest.directory / "smcimm_embedded.c").read_text(encoding="utf-8")
+    initialiser = re.search(r"#define SMCIMM_DEFAULT_TUNING (\{.*\})", source).group(1)
+    numbers = [float(v) for v in re.findall(r"[-+0-9.e]+", initialiser)]
+    # smcimm_tuning's field order: epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, transition, Q, R
+    layout = manifest.tuning_layout
+    order = ["epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R"]
+    assert numbers == [float(v) for name in order for v in paper[layout[name]]]
