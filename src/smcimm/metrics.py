@@ -96,9 +96,10 @@ def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
     if values.size < 2:
         return {"mean": mean, "ci95": [mean, mean],
                 "ci_method": "single seed: no interval, ci95 = [ratio, ratio]"}
-    from scipy.stats import t as student_t  # scipy comes with python-control
+    # The Student t quantile (what scipy.stats.t.ppf computes), without importing all of scipy.stats.
+    from scipy.special import stdtrit
 
-    half_width = float(student_t.ppf(0.975, values.size - 1) * np.std(values, ddof=1) / math.sqrt(values.size))
+    half_width = float(stdtrit(values.size - 1, 0.975) * np.std(values, ddof=1) / math.sqrt(values.size))
     return {"mean": mean, "ci95": [mean - half_width, mean + half_width],
             "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})"}
 
