@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["STATE_NAMES", "CONTROLLERS", "controller_metrics", "seed_metrics", "improvement_interval",
+__all__ = ["student_t_quantile", "STATE_NAMES", "CONTROLLERS", "controller_metrics", "seed_metrics", "improvement_interval",
            "aggregate_metrics", "dump_metrics"]
 
 #: Names of the three states / error components, in state order.
@@ -77,6 +78,55 @@ def _ratio(numerator: float, denominator: float) -> float:
     return numerator / denominator if denominator != 0.0 else math.inf
 
 
+def _t_two_sided(t: float, df: int) -> float:
+    """P(|T| <= t) of Student's t with integer ``df`` (Abramowitz and Stegun 26.7.3: finite sums in
+    theta = atan(t / sqrt(df)), every term positive)."""
+    theta = math.atan(t / math.sqrt(df))
+    c2, s = math.cos(theta) ** 2, math.sin(theta)
+    if df % 2:
+        term = math.cos(theta)
+        total = term if df > 1 else 0.0
+        for k in range(3, df - 1, 2):
+            term *= c2 * (k - 1) / k
+            total += term
+        return 2.0 / math.pi * (theta + s * total)
+    term = total = 1.0
+    for k in range(2, df - 1, 2):
+        term *= c2 * (k - 1) / k
+        total += term
+    return s * total
+
+
+def student_t_quantile(p: float, df: int) -> float:
+    """Quantile ``t_{p, df}`` of Student's t distribution (closed-form CDF, Newton to full precision).
+
+    The same number as ``scipy.stats.t.ppf(p, df)`` to about ``df`` x eps relative (tested), without
+    importing scipy.stats, which would be most of ``reproduce``'s import time.
+
+    Parameters
+    ----------
+    p : float
+        Probability in (0.5, 1).
+    df : int
+        Degrees of freedom, >= 1.
+    """
+    if not 0.5 < p < 1.0 or int(df) != df or df < 1:
+        raise ValueError(f"student_t_quantile: expected 0.5 < p < 1 and an integer df >= 1, got {p!r}, {df!r}")
+    df = int(df)
+    target = 2.0 * p - 1.0
+    log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    t = 2.0
+    for _ in range(200):
+        density = math.exp(log_norm - (df + 1) / 2 * math.log1p(t * t / df))
+        step = (_t_two_sided(t, df) - target) / (2.0 * density)
+        # The CDF is concave for t > 0: after the first step the iterates rise monotonically to the root;
+        # halving at most keeps t > 0.
+        t = max(t - step, 0.5 * t)
+        if abs(step) <= 4.0 * sys.float_info.epsilon * t:
+            break
+    return t
+
+
 def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
     """Mean of the per-seed improvement ratios and its 95% confidence interval.
 
@@ -96,10 +146,7 @@ def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
     if values.size < 2:
         return {"mean": mean, "ci95": [mean, mean],
                 "ci_method": "single seed: no interval, ci95 = [ratio, ratio]"}
-    # The Student t quantile (what scipy.stats.t.ppf computes), without importing all of scipy.stats.
-    from scipy.special import stdtrit
-
-    half_width = float(stdtrit(values.size - 1, 0.975) * np.std(values, ddof=1) / math.sqrt(values.size))
+    half_width = student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
     return {"mean": mean, "ci95": [mean - half_width, mean + half_width],
             "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})"}
 

@@ -1,0 +1,26 @@
+"""The Student t quantile of the confidence intervals against scipy.stats."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import t as student_t
+
+from smcimm.metrics import student_t_quantile
+
+
+@pytest.mark.parametrize("p", [0.975, 0.995, 0.6])
+def test_t_quantile_matches_scipy(p):
+    """Relative agreement within 64 df eps times the quantile's condition number: the CDF is a sum of about
+    df/2 positive terms, each rounded, and a CDF error dA moves t by dA / (2 pdf(t)) (large in the tail)."""
+    eps = np.finfo(float).eps
+    for df in [*range(1, 60), 99, 199, 499, 999]:
+        expected = student_t.ppf(p, df)
+        condition = (2 * p - 1) / (2 * student_t.pdf(expected, df) * expected)
+        assert abs(student_t_quantile(p, df) - expected) <= 64 * df * eps * condition * expected, df
+
+
+@pytest.mark.parametrize("p, df", [(0.5, 3), (1.0, 3), (0.9, 0), (0.9, 2.5), (float("nan"), 3)])
+def test_t_quantile_rejects_bad_arguments(p, df):
+    with pytest.raises(ValueError, match="student_t_quantile"):
+        student_t_quantile(p, df)
