@@ -113,3 +113,28 @@ def test_external_scheduler_gets_a_portable_library():
     assert set(HOST_FLAGS) <= set(local.settings.flags) and local.build
     assert not set(HOST_FLAGS) & set(remote.settings.flags) and not remote.build
     assert backend_options("reference", argparse.Namespace(scheduler="tcp://x:1")) == {}
+
+
+def test_controller_side_error_variant_runs_on_its_generated_tree(tmp_path, monkeypatch):
+    """A variant with modelling_error.where = "controller" is generated once, before the tasks, and its
+    compiled rows equal the reference's (the workers run that tree's library, not generated/'s)."""
+    import shutil
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
+    variants = """
+[[variant]]
+name = "error-controller"
+factor = "modelling_error"
+set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B = 1.3 } }
+"""
+    grid = load_grid(_grid(tmp_path, variants))
+    rows = {}
+    for backend in ("compiled", "reference"):
+        results = tmp_path / f"{backend}.csv"
+        assert run_sweep(grid, results, seeds=1, backend=backend, progress=False) == 1
+        rows[backend] = read_results(results)[0]
+    assert len(list((tmp_path / "build" / "variants").iterdir())) == 1
+    assert rows["compiled"]["improvement_position"] == pytest.approx(rows["reference"]["improvement_position"],
+                                                                      rel=1e-8)

@@ -255,8 +255,11 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     tasks = _todo(grid, seeds or grid.seeds, done, chunk)[:max_tasks]
     if not tasks:
         return 0
-    get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
+    runner = get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
     trees = _variant_trees(grid, {variant.name for variant, _ in tasks})
+    if backend == "compiled":
+        for tree in trees.values():                               # and the variants' libraries
+            runner.library(tree)
     results.parent.mkdir(parents=True, exist_ok=True)
     cluster = None if scheduler else _local_cluster(workers)
     appended = 0
