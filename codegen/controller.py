@@ -1,6 +1,6 @@
 """CasADi SX graphs of the controller steps: standard SMC (2.3)-(2.10) and SMC-IMM (3.1)-(3.10), (4.1)-(4.2).
 
-Written from ``/work/spec/controller_spec.md`` and the paper, independently of the numpy reference
+Written from the paper, independently of the numpy reference
 (``smcimm.reference`` is never imported here). The model matrices ``F_i, G_i, C, F_tilde_max,
 G_tilde_max`` are baked in as constants, so CasADi folds their zeros and ones; everything a parameter
 sweep may change is a runtime input (the tuning vector, see :func:`tuning_layout`).
@@ -10,15 +10,15 @@ Data layout (flat column vectors, shared by the Functions, the embedded C API an
 * ``mu`` (r): mode probabilities; ``xs`` (3r): per-mode estimates, ``xs[3j + a]``;
   ``Ps`` (9r): per-mode covariances, row-major ``Ps[9j + 3a + b]``. Covariances, ``Q`` and ``R`` are
   symmetric by contract: only their upper triangles are read, and every output covariance is exactly
-  symmetric (its upper triangle is computed and mirrored, which is the spec's ``(P + P^T)/2``).
+  symmetric (its upper triangle is computed and mirrored, i.e. ``(P + P^T)/2``).
 * ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, Pi[r*r] (row-major, rows =
   from), Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
 
-NaN policy (spec): a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
+NaN policy: a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
 prediction-only branch (``x = xp``, ``P = Pp``, selected entry by entry over the update), and ``mu``
 takes ``cbar``. The embedded API and the rollout loops test z in C and call the step specialised to the
 branch (:data:`MEASUREMENTS`), which computes only that branch. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
-inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound (issue 5): a
+inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound: a
 finite component with ``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a
 non-finite one (held, prediction only, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
 overflowed the covariances and left NaN estimates for good. A NaN control is replaced by 0 before the
@@ -220,7 +220,7 @@ def smc_imm_step_function(model: ControllerConstants, name: str = "smc_imm_step"
     ``(z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning) ->
     (xs_next, Ps_next, mu_next, xhat, u, y_hold_next, measurement_skipped)``.
 
-    ``measurement`` (:data:`MEASUREMENTS`): ``"any"`` is the spec's step for every z. ``"valid"``
+    ``measurement`` (:data:`MEASUREMENTS`): ``"any"`` is the step for every z. ``"valid"``
     assumes every ``|z_i| <= z_limit`` (finite) and ``"held"`` that some is not (the prediction-only
     cycle, per-element hold): for such a z each gives exactly the numbers of ``"any"``, with the
     measurement test and the other branch left out. The caller chooses by testing z, as the embedded

@@ -2,8 +2,7 @@
 likelihoods and mode probabilities, and the combined estimate.
 
 Part of :mod:`codegen.controller` (data layout and NaN policy are described there), written from
-``/work/spec/controller_spec.md`` and the paper, independently of the numpy reference
-(``smcimm.reference`` is never imported here).
+the paper, independently of the numpy reference (``smcimm.reference`` is never imported here).
 """
 
 from __future__ import annotations
@@ -97,11 +96,11 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
     ``cbar_j / sqrt(det S_j) * exp(-(q_j - q_min) / 2)`` (log-sum-exp shift of the exponents by the
     smallest innovation distance ``q_min``); the reference computes the same in the log domain.
 
-    ``all_finite`` is a graph value (the spec's step: each filter's ``(x, P)`` is the update where it
-    is 1 and the prediction, the spec's skip branch, where it is 0, selected entry by entry), or the
+    ``all_finite`` is a graph value (the general step: each filter's ``(x, P)`` is the update where it
+    is 1 and the prediction, the skip branch, where it is 0, selected entry by entry), or the
     constant 1.0 (update only) or 0.0 (prediction only) of the specialised steps of
     :data:`codegen.controller.MEASUREMENTS`. The specialised graphs are the two branches of the selection, so for such a
-    measurement they give exactly the numbers of the spec's step (tested bitwise).
+    measurement they give exactly the numbers of the general step (tested bitwise).
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]
