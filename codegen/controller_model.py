@@ -13,11 +13,11 @@ import numpy as np
 
 from codegen.sx_algebra import dot as _dot
 
-__all__ = ["ControllerModel"]
+__all__ = ["ControllerConstants"]
 
 
 @dataclass(frozen=True)
-class ControllerModel:
+class ControllerConstants:
     """Baked constants of the controller graphs (from ``generated/eha_matrices.json``).
 
     Attributes
@@ -46,7 +46,7 @@ class ControllerModel:
         return len(self.mode_names)
 
     @classmethod
-    def from_document(cls, document: Any) -> "ControllerModel":
+    def from_document(cls, document: Any) -> "ControllerConstants":
         """Build from the matrices document (the dict of ``eha_matrices.json``) or an ``EHAMatrices``."""
         if isinstance(document, dict):
             modes = document["modes"]

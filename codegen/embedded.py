@@ -18,12 +18,13 @@ import textwrap
 
 from codegen import cgen
 from codegen import controller as ctl
-from codegen.ccompile import EMBEDDED_WARNINGS, SINGLE_WARNINGS, STRICT_FLAGS
+from codegen.cflags import C_STANDARD, EMBEDDED_WARNINGS, SINGLE_WARNINGS
 from codegen.ctemplate import render
 from codegen.emit import banner
 from codegen.example import example_text
 from codegen.firmware import firmware_kernels
 from codegen.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
+from codegen.tuning import default_tuning
 
 #: Largest accepted z_limit of the double API (the numpy reference's ``smcimm.reference.smc.MAX_Z_LIMIT``,
 #: not imported: the two implementations are independent; tests/test_robustness.py checks they agree).
@@ -55,7 +56,13 @@ def firmware_files(precision: EmbeddedPrecision = DOUBLE) -> tuple[str, str]:
     return f"{precision.stem}.c", f"{precision.stem}.h"
 
 
-def embedded_header(model: ctl.ControllerModel, sample_time: float, precision: EmbeddedPrecision = DOUBLE) -> str:
+def _z_limit_note(n_modes: int, precision: EmbeddedPrecision) -> str:
+    """Why this API's default z_limit differs from the scenario's, if it does."""
+    scenario, default = default_tuning(n_modes)["z_limit"], precision_default_tuning(n_modes, precision)["z_limit"]
+    return "" if default == scenario else f" (the scenario's {_short(scenario)}, capped at the largest accepted value)"
+
+
+def embedded_header(model: ctl.ControllerConstants, sample_time: float, precision: EmbeddedPrecision = DOUBLE) -> str:
     """Text of ``smcimm_embedded.h`` or ``smcimm_embedded_f32.h`` (without banner)."""
     limits = ""
     if precision.min_det_r:
@@ -67,10 +74,34 @@ def embedded_header(model: ctl.ControllerModel, sample_time: float, precision: E
                   r=model.n_modes,
                   nt=ctl.tuning_size(model.n_modes), modes=", ".join(model.mode_names),
                   files=", ".join(firmware_files(precision)), max_z_limit=_short(precision.max_z_limit),
-                  default_z_limit=_short(precision.default_z_limit), limits_note=limits)
+                  default_z_limit=_short(precision_default_tuning(model.n_modes, precision)["z_limit"]),
+                  z_limit_note=_z_limit_note(model.n_modes, precision), limits_note=limits)
 
 
-def embedded_source(model: ctl.ControllerModel, precision: EmbeddedPrecision = DOUBLE) -> str:
+def precision_default_tuning(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> dict:
+    """The default tuning of the API of ``precision``: :func:`codegen.tuning.default_tuning` with
+    ``z_limit`` capped at the precision's largest accepted value (:meth:`EmbeddedPrecision.default_z_limit`)."""
+    tuning = default_tuning(n_modes)
+    return {**tuning, "z_limit": precision.default_z_limit(tuning["z_limit"])}
+
+
+def default_tuning_body(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> str:
+    """The statements of ``*_default_tuning``: one assignment per field of the tuning struct (a row of
+    a matrix per line) with :func:`precision_default_tuning`, in constants of ``precision``. Plain
+    stores of constants, so no ``memcpy`` is linked in (a struct copy would call it)."""
+    t = precision_default_tuning(n_modes, precision)
+    c = precision.constant
+    lines = [f"t->{name} = {c(t[name])};" for name in ("epsilon", "u_max")]
+    lines.append(" ".join(f"t->v_max[{i}] = {c(v)};" for i, v in enumerate(t["v_max"])))
+    lines += [f"t->mu_floor = {c(t['mu_floor'])};", f"t->use_estimate = {int(t['use_estimate'])};",
+              f"t->z_limit = {c(t['z_limit'])};"]
+    for name in ("transition", "Q", "R"):
+        lines += [" ".join(f"t->{name}[{i}][{j}] = {c(v)};" for j, v in enumerate(row))
+                  for i, row in enumerate(t[name])]
+    return "\n    ".join(lines)
+
+
+def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision = DOUBLE) -> str:
     """Text of ``smcimm_embedded.c`` or ``smcimm_embedded_f32.c`` (without banner)."""
     kernels_text, kernels = firmware_kernels(model, precision.name)
     sizes = {k.name: (k.n_in, k.n_out) for k in kernels}
@@ -86,7 +117,7 @@ def embedded_source(model: ctl.ControllerModel, precision: EmbeddedPrecision = D
                   z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start,
                   max_z_limit=precision.constant(precision.max_z_limit),
                   max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
-                  default_z_limit=precision.constant(precision.default_z_limit), real_max=precision.real_max,
+                  default_tuning=default_tuning_body(model.n_modes, precision), real_max=precision.real_max,
                   row_tolerance=precision.row_tolerance, row_tolerance_reason=_wrapped(precision.row_tolerance_reason,
                                                                       "/* Tolerance on the sum of a transition row. "),
                   extra_defines=extra_defines, extra_checks=extra_checks, extra_conditions=extra_conditions,
@@ -105,17 +136,17 @@ def build_fragments() -> dict[str, str]:
     """``smcimm.mk`` and ``smcimm.cmake`` (without banner): the firmware files and their flags."""
     values = {"double_sources": firmware_files(DOUBLE)[0], "double_headers": firmware_files(DOUBLE)[1],
               "single_sources": firmware_files(SINGLE)[0], "single_headers": firmware_files(SINGLE)[1],
-              "std": " ".join(STRICT_FLAGS[:1]), "warnings": " ".join(EMBEDDED_WARNINGS),
+              "std": C_STANDARD, "warnings": " ".join(EMBEDDED_WARNINGS),
               "single_warnings": " ".join(SINGLE_WARNINGS), "example": EXAMPLE_SOURCE}
     return {MAKE_FRAGMENT: render(MAKE_FRAGMENT, **values), CMAKE_FRAGMENT: render(CMAKE_FRAGMENT, **values)}
 
 
-def generated_files(model: ctl.ControllerModel, source_hash: str, sample_time: float) -> dict[str, bytes]:
+def generated_files(model: ctl.ControllerConstants, source_hash: str, sample_time: float) -> dict[str, bytes]:
     """Every controller file of ``generated/``: name -> exact bytes, each with the DO-NOT-EDIT banner.
 
     Parameters
     ----------
-    model : ControllerModel
+    model : ControllerConstants
     source_hash : str
     sample_time : float
         T [s] (documentation in the header).
@@ -151,5 +182,5 @@ def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
     -------
     dict of str -> bytes
     """
-    return generated_files(ctl.ControllerModel.from_document(document), source_hash,
+    return generated_files(ctl.ControllerConstants.from_document(document), source_hash,
                            float(document["sample_time"]))

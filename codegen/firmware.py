@@ -81,7 +81,7 @@ def kernel_name(function_name: str) -> str:
     return f"smcimm_kernel_{function_name}"
 
 
-def firmware_step_functions(model: ctl.ControllerModel) -> list[ca.Function]:
+def firmware_step_functions(model: ctl.ControllerConstants) -> list[ca.Function]:
     """The CasADi Functions of :data:`FIRMWARE_STEPS` (no plant, no closed loop)."""
     return [ctl.smc_step_function(model), ctl.smc_imm_first_function(model),
             ctl.smc_imm_step_by_mode_function(model, "valid"), ctl.smc_imm_step_by_mode_function(model, "held")]
@@ -197,7 +197,7 @@ def single_precision(text: str) -> str:
     return re.sub(r"(?<![\w])(" + "|".join(_MATH) + r")\(", lambda m: _MATH[m.group(1)] + "(", text)
 
 
-def firmware_kernels(model: ctl.ControllerModel, precision: str = "double") -> tuple[str, list[Kernel]]:
+def firmware_kernels(model: ctl.ControllerConstants, precision: str = "double") -> tuple[str, list[Kernel]]:
     """C text of the helpers and kernels of :data:`FIRMWARE_STEPS` for ``precision`` ("double" or
     "single"), and the kernels (names and ``arg``/``res`` sizes)."""
     functions = firmware_step_functions(model)

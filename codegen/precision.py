@@ -64,10 +64,10 @@ class EmbeddedPrecision:
             return float_literal(repr(float(value)))
         return repr(float(value))
 
-    @property
-    def default_z_limit(self) -> float:
-        """Default ``z_limit``: 1e6, or the largest accepted one if smaller (single: 1e3)."""
-        return min(1e6, self.max_z_limit)
+    def default_z_limit(self, scenario_z_limit: float) -> float:
+        """Default ``z_limit`` of this API: the scenario's (``model/scenarios/paper.toml``, 1e6), capped at
+        :attr:`max_z_limit` where that is smaller (single: 5e2), so that the default tuning is accepted."""
+        return min(float(scenario_z_limit), self.max_z_limit)
 
 
 DOUBLE = EmbeddedPrecision(
@@ -84,15 +84,16 @@ DOUBLE = EmbeddedPrecision(
 
 SINGLE = EmbeddedPrecision(
     name="single", stem="smcimm_embedded_f32", api="smcimm_f32", real="float", suffix="f", fabs="fabsf",
-    real_max="3.40282347e+38f", max_z_limit=1e3,
+    real_max="3.40282347e+38f", max_z_limit=5e2,
     max_z_limit_reason=("An accepted glitch of size L enters the estimates; the modes then predict "
                         "differently (their F differ by ~30 in the acceleration row) and the mixing adds "
                         "that spread squared to the covariances, next to R ~ 1e-6: binary32's 7 digits "
-                        "do not carry that range. A one-sample glitch of 2e4 in every component left "
-                        "the float filters NaN within 10 samples (neither an equilibrated inversion of S "
-                        "nor the paper's form of the mixing prevented it); 1e3, of either sign "
-                        "in any component, leaves them finite (tests/test_embedded_f32.py). 1e3 "
-                        "[m, m/s, m/s^2] is far beyond any physical state of the actuator."),
+                        "do not carry that range, and where the float filters break down depends on the "
+                        "last bits of the tuning. With the default tuning a one-sample glitch in every "
+                        "component leaves them finite up to about 7e2 and not from about 8.5e2 "
+                        "(tests/test_embedded_f32.py); 5e2, of either sign in any component, keeps a "
+                        "margin below that. 5e2 [m, m/s, m/s^2] is far beyond any physical state of "
+                        "the actuator."),
     row_tolerance="1e-6f",
     row_tolerance_reason=("A row of r float probabilities that sum to 1 in exact arithmetic sums to 1 "
                           "within r/2 ulp(1) = r * 6e-8 in float; 1e-6 covers r <= 16 (1e-9, the double "

@@ -125,24 +125,12 @@ def test_missing_parameter_file_exit_2(tmp_path, capsys):
     assert not (tmp_path / "gen").exists()
 
 
-def test_build_without_compiler_is_an_error_exit_2(tmp_path, monkeypatch, capsys):
-    """--build with CC naming a missing compiler: one error line naming it, exit 2; generation stands."""
-    from smcimm.compiled import library
-
-    monkeypatch.setattr(library, "BUILD_DIR", tmp_path / "build")
-    monkeypatch.setenv("CC", "no-such-cc-smcimm")
-    assert main(["--out", str(tmp_path / "gen"), "--build", "--quiet"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --build: ") and "no-such-cc-smcimm" in err[0]
-    assert (tmp_path / "gen" / "smcimm_step.c").is_file()
-    assert not list((tmp_path / "build").glob("*.so"))
-
-
 def test_module_entry_point_help_documents_every_option():
     result = subprocess.run([sys.executable, "-m", "codegen", "--help"], capture_output=True, text=True,
                             cwd=REPOSITORY, check=True)
-    for option in ("--params", "--out", "--check", "--build", "--quiet"):
+    for option in ("--params", "--out", "--check", "--quiet"):
         assert option in result.stdout
+    assert "--build" not in result.stdout      # compiling is the runtime's: `python -m smcimm build`
 
 
 def test_run_killed_between_renames_is_recovered(tmp_path):
@@ -160,14 +148,17 @@ def test_run_killed_between_renames_is_recovered(tmp_path):
 
 def test_templates_refuse_missing_and_unused_values_and_feed_the_source_hash():
     from codegen.ctemplate import TemplateError, render, template_files
-    from codegen.generate import _input_files
+    from codegen.generate import input_files
+    from smcimm.manifest import load_manifest
 
     with pytest.raises(TemplateError, match="without a value"):
         render("example_main.c", steps=1)
     with pytest.raises(TemplateError, match="without a placeholder"):
         render("rollout_loop.c", surplus=1)
-    hashed = {name for name, _ in _input_files()}
-    assert {f"codegen/templates/{p.name}" for p in template_files()} <= hashed
+    hashed = {name for name, _ in input_files()}
+    templates = {f"codegen/templates/{p.name}" for p in template_files()}
+    assert templates <= hashed
+    assert templates <= set(load_manifest().document["inputs"]["files"])   # the runtime's staleness check
 
 
 def _tree_bytes(directory) -> dict[str, bytes]:

@@ -15,7 +15,7 @@ import pytest
 import model
 from codegen import closed_loop as cl
 from codegen import controller as ctl
-from codegen.controller import ControllerModel, tuning_layout, tuning_size
+from codegen.controller import ControllerConstants, tuning_layout, tuning_size
 from codegen.embedded import controller_outputs
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               reference_smc_imm, relative_error)
@@ -27,8 +27,8 @@ IMM_OUTPUTS = ("xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "mea
 
 
 @pytest.fixture(scope="module")
-def cmodel() -> ControllerModel:
-    return ControllerModel.from_document(load_matrices())
+def cmodel() -> ControllerConstants:
+    return ControllerConstants.from_document(load_matrices())
 
 
 def test_tuning_layout_is_contiguous():
@@ -44,7 +44,7 @@ def test_model_from_document_and_matrices_agree(cmodel):
 
     from smcimm.matrices import DEFAULT_MATRICES_FILE
 
-    other = ControllerModel.from_document(json.loads(DEFAULT_MATRICES_FILE.read_text()))
+    other = ControllerConstants.from_document(json.loads(DEFAULT_MATRICES_FILE.read_text()))
     for name in ("F", "G", "C", "F_tilde_max", "G_tilde_max"):
         assert np.array_equal(getattr(other, name), getattr(cmodel, name))
 
@@ -143,11 +143,12 @@ def test_vm_rollout_first_step_and_ordering(cmodel):
     W, V = rng.normal(size=(n, 3)) * 1e-7, rng.normal(size=(n, 3)) * 1e-3
     V[5, 1] = np.nan
     mode = np.array([0] * 6 + [1] * 6, dtype=float)
-    from smcimm.compiled.rollout import ImmInit, Tuning, _initial_state
+    from smcimm.compiled.rollout import ImmInit, Tuning, closed_loop_state
+    from smcimm.manifest import load_manifest
 
-    state = _initial_state("smc_imm", xd[0], ImmInit(xd[0], mu0=np.array([0.6, 0.3, 0.1])), 3)
+    state = closed_loop_state(load_manifest(), "smc_imm", xd[0], ImmInit(xd[0], mu0=np.array([0.6, 0.3, 0.1])))
     f = cl.vm_rollout_function(cmodel, "smc_imm", n)
-    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(3), table.ravel(), xd.T, W.T,
+    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(), table.ravel(), xd.T, W.T,
                                                       V.T, mode[None, :]))
     mu0 = np.array([0.6, 0.3, 0.1])
     assert np.array_equal(mu[0], mu0 / mu0.sum()) and skipped[0, 0] == 0.0

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.ccompile import SINGLE_WARNINGS, STRICT_FLAGS, compile_c
+from codegen.cflags import SINGLE_WARNINGS
+from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
 from codegen.precision import SINGLE
 from smcimm.matrices import DEFAULT_MATRICES_FILE
 
@@ -189,8 +190,8 @@ int main(void) {
     int i, fails = 0;
     smcimm_f32_default_tuning(&t);
     if (smcimm_f32_imm_init(&s, &t, x0, P0, mu0) != SMCIMM_OK) return 1;
-    if (!(t.z_limit == 1000.0f)) return 2;
-    t.z_limit = 1001.0f; fails += smcimm_f32_imm_init(&s, &t, x0, P0, mu0) == SMCIMM_EINVAL;
+    if (!(t.z_limit == SINGLE_MAX_Z_LIMIT)) return 2;
+    t.z_limit = SINGLE_MAX_Z_LIMIT + 1.0f; fails += smcimm_f32_imm_init(&s, &t, x0, P0, mu0) == SMCIMM_EINVAL;
     smcimm_f32_default_tuning(&t);
     for (i = 0; i < 3; ++i) t.R[i][i] = 1e-11f;                      /* det R = 1e-33 < 1e-30 */
     fails += smcimm_f32_imm_init(&s, &t, x0, P0, mu0) == SMCIMM_EINVAL;
@@ -212,7 +213,7 @@ int main(void) {
 
 
 def test_init_validates_the_single_precision_bounds(tmp_path):
-    (tmp_path / "v.c").write_text(_VALIDATION)
+    (tmp_path / "v.c").write_text(_VALIDATION.replace("SINGLE_MAX_Z_LIMIT", f"{SINGLE.max_z_limit!r}f"))
     exe = compile_c([tmp_path / "v.c", GENERATED / "smcimm_embedded_f32.c"], tmp_path / "v", flags=STRICT_FLAGS,
                     include_dirs=[GENERATED])
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
@@ -238,7 +239,7 @@ def test_cortex_m4f_object_of_the_single_api_calls_no_double_helper(tmp_path):
                                                    ("smcimm_embedded_f32.c", "single", _M7),
                                                    ("smcimm_embedded.c", "double", _M4F)])
 def test_firmware_files_compile_strict_for_cortex_m(tmp_path, name, warnings, flags):
-    from codegen.ccompile import EMBEDDED_WARNINGS
+    from codegen.cflags import EMBEDDED_WARNINGS
 
     chosen = SINGLE_WARNINGS if warnings == "single" else EMBEDDED_WARNINGS
     subprocess.run([ARM_GCC, "-std=c99", *chosen, *flags, "-c", str(GENERATED / name), "-o", str(tmp_path / "x.o")],
@@ -261,7 +262,7 @@ def test_a_stuck_velocity_sensor_keeps_u_finite_and_mu_a_distribution(driver):
 @pytest.mark.parametrize("flags", [_M4F, _M7], ids=["cortex-m4f", "cortex-m7"])
 def test_example_builds_for_cortex_m(tmp_path, flags):
     """The example compiles strict and links bare-metal with newlib (semihosting specs) for both targets."""
-    from codegen.ccompile import EMBEDDED_WARNINGS
+    from codegen.cflags import EMBEDDED_WARNINGS
 
     subprocess.run([ARM_GCC, "-std=c99", *EMBEDDED_WARNINGS, *flags, f"-I{GENERATED}", "-c",
                     str(GENERATED / "example_main.c"), "-o", str(tmp_path / "example.o")], check=True, timeout=300)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from codegen import firmware as fw
-from smcimm.compiled import default_model
+from controller_cases import default_constants
 
 
 @pytest.fixture(scope="module")
 def casadi_output():
-    functions = fw.firmware_step_functions(default_model())
+    functions = fw.firmware_step_functions(default_constants())
     return fw.casadi_text(functions), functions
 
 

@@ -11,7 +11,7 @@ from smcimm.readings_report import (DEFAULT_ERROR_GRID, ErrorReading, claim_dist
                                     error_section, linear_model_change, meets_improvement, meets_mode_accuracy,
                                     verdict, verdict_text, worsening_factors)
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
-from smcimm.sweep import load_grid, run_cells
+from smcimm.sweep import load_grid, run_cells, variant_trees
 
 PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}
 
@@ -155,8 +155,9 @@ def _mini_results(tmp_path):
     (tmp_path / "short.toml").write_text(to_toml(data))
     (tmp_path / "grid.toml").write_text(GRID)
     grid = load_grid(tmp_path / "grid.toml")
+    trees = variant_trees(grid, {v.name for v in grid.variants})   # the controller-side readings' trees
     rows = [row for v in grid.variants for row in run_cells(grid.base_data, str(grid.base_path), v, [0, 1],
-                                                             "reference")]
+                                                             "reference", generated_dir=trees.get(v.name))]
     results = tmp_path / "results.csv"
     with results.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))

@@ -31,21 +31,11 @@ ${extra_defines}
 #endif
 
 ${kernels}
+/* The default tuning: model/scenarios/paper.toml ([controller] and [imm]), in the field order of
+ * ${api}_tuning. */
 void ${api}_default_tuning(${api}_tuning *t) {
-    int i, j;
     if (!t) return;
-    t->epsilon = 0.01${f};
-    t->u_max = 1000.0${f};
-    t->mu_floor = 1e-6${f};
-    t->use_estimate = 0;
-    t->z_limit = ${default_z_limit};
-    for (i = 0; i < 3; ++i) {
-        t->v_max[i] = 3e-3${f};
-        for (j = 0; j < 3; ++j) t->Q[i][j] = t->R[i][j] = i == j ? 1e-6${f} : 0.0${f};
-    }
-    for (i = 0; i < SMCIMM_N_MODES; ++i)
-        for (j = 0; j < SMCIMM_N_MODES; ++j)
-            t->transition[i][j] = i == j ? 0.999${f} : (1.0${f} - 0.999${f}) / (SMCIMM_N_MODES - 1);
+    ${default_tuning}
 }
 
 static int smcimm_finite(${real} v) { return ${fabs}(v) <= SMCIMM_REAL_MAX; }

@@ -65,8 +65,8 @@ typedef struct {
 } ${api}_output;                                    /* (non-finite or > z_limit entry; 0 at k = 0); */
                                                     /* SMC: some entry of z_k held */
 
-/* Defaults: epsilon 0.01, u_max 1000, v_max 3e-3, mu_floor 1e-6, Pi 0.999 diagonal,
- * Q = R = 1e-6 I, act on the measurement, z_limit ${default_z_limit}. */
+/* The default tuning: the paper's scenario (model/scenarios/paper.toml, [controller] and [imm]);
+ * z_limit ${default_z_limit}${z_limit_note}. */
 void ${api}_default_tuning(${api}_tuning *tuning);
 
 /* x0_est: initial estimate of the state [m, m/s, m/s^2], finite; also the held measurement until the

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from smcimm.readings_report import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
+from smcimm.summary import IMPROVEMENT_BAND, MODE_ACCURACY_MIN
+
+if TYPE_CHECKING:
+    from smcimm.readings_report import ErrorReading
 
 __all__ = ["scatter_figure", "scatter_plot"]
 
@@ -27,14 +31,12 @@ def _joined_labels(points: list[tuple[float, float, str]]) -> list[tuple[float, 
 
 def scatter_figure(summary: dict, readings: list[ErrorReading]):
     """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
-    the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``; the caller closes it)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``, not managed by pyplot)."""
+    from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
     from matplotlib.patches import Rectangle
 
-    fig, ax = plt.subplots(figsize=(9, 6))
+    fig = Figure(figsize=(9, 6))
+    ax = fig.subplots()
     low, high = IMPROVEMENT_BAND
     ax.add_patch(Rectangle((low, MODE_ACCURACY_MIN), high - low, 1.02 - MODE_ACCURACY_MIN, color="tab:green",
                            alpha=0.25, label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= "
@@ -66,8 +68,4 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
 
 def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> None:
     """:func:`scatter_figure` saved as a PNG at ``path``."""
-    import matplotlib.pyplot as plt
-
-    fig = scatter_figure(summary, readings)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    scatter_figure(summary, readings).savefig(path, dpi=120)

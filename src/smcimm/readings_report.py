@@ -29,15 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm import resources
+from smcimm.summary import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, format_stat, markdown_table, summarise
+
 __all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "DEFAULT_ERROR_GRID", "ErrorReading", "error_readings",
            "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict", "verdict_text",
            "worsening_factors", "linear_model_change", "error_section"]
 
-#: Position improvement the paper claims: "nearly 4 times" (Sec. 5.2) and "over 4 times" (Sec. 6).
-IMPROVEMENT_BAND = (3.5, 4.5)
-#: Mode accuracy taken as Fig. 6's "closely follows".
-MODE_ACCURACY_MIN = 0.9
-DEFAULT_ERROR_GRID = Path(__file__).resolve().parents[2] / "model" / "sweeps" / "modelling_error.toml"
+DEFAULT_ERROR_GRID = resources.sweeps_dir() / "modelling_error.toml"
 _FIGURE = "modelling_error.png"
 #: Relative difference of two mean improvements below which they count as equal (means of identical
 #: runs summed in another order differ by a few ulp).
@@ -201,22 +200,21 @@ def linear_model_change(factors: dict) -> float:
         Largest relative change of the entries of the normal mode's F1[2, 1:] and G[2] (the only
         entries the parameters reach) [-]; 0 for a parameter the linear model does not contain (B0).
     """
-    from codegen.linearise import linearise_mode
     from model import load_parameters
+    from smcimm.variants import relinearised_modes
 
     parameters = load_parameters()
-    nominal, changed = (linearise_mode(parameters, "normal", f) for f in ({}, factors))
-    before = np.append(nominal[0][2, 1:], nominal[1][2])
-    after = np.append(changed[0][2, 1:], changed[1][2])
+    (F0,), (G0,) = relinearised_modes(parameters, ("normal",), {})
+    (F1,), (G1,) = relinearised_modes(parameters, ("normal",), factors)
+    before = np.append(F0[2, 1:], G0[2])
+    after = np.append(F1[2, 1:], G1[2])
     return float(np.max(np.abs(after - before) / np.abs(before)))
 
 
 def _summary_by_reading(rows: list[dict], readings: list[ErrorReading]) -> dict:
-    """:func:`smcimm.report.summarise` of the rows of the readings' cells, keyed by reading name in
+    """:func:`smcimm.summary.summarise` of the rows of the readings' cells, keyed by reading name in
     grid order (a cell shared with another grid may carry that grid's variant name in the table). Rows
     are taken in seed order, so the means do not depend on the order in which the sweep's tasks ended."""
-    from smcimm.report import summarise
-
     names = {r.cell: r.name for r in readings}
     ours = sorted((row for row in rows if row["cell"] in names), key=lambda row: (row["cell"], row["seed"]))
     summary = summarise([{**row, "variant": names[row["cell"]]} for row in ours])
@@ -239,8 +237,6 @@ def _factors_text(factors: dict) -> str:
 
 
 def _table_rows(summary: dict, readings: list[ErrorReading], changes: dict[str, float]) -> list[tuple]:
-    from smcimm.report import _fmt
-
     rows = []
     for reading in readings:
         if reading.name not in summary:
@@ -248,8 +244,8 @@ def _table_rows(summary: dict, readings: list[ErrorReading], changes: dict[str, 
         s = summary[reading.name]
         acc = s["mode_accuracy"]
         rows.append((f"`{reading.name}`", reading.where, _factors_text(reading.factors), s["n"],
-                     *(_fmt(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
-                     _fmt(acc), _fmt(s["misclassified_near_3s"]), _fmt((1 - acc[0], 1 - acc[2], 1 - acc[1])),
+                     *(format_stat(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
+                     format_stat(acc), format_stat(s["misclassified_near_3s"]), format_stat((1 - acc[0], 1 - acc[2], 1 - acc[1])),
                      f"{changes[reading.name]:.3f}", _claims_met(s),
                      f"{claim_distance(s['improvement_position'], acc):.3f}"))
     return rows
@@ -265,17 +261,15 @@ def _names(names) -> str:
 
 
 def _numbers(s: dict) -> str:
-    from smcimm.report import _fmt
-
-    return (f"position improvement {_fmt(s['improvement_position'])}, velocity {_fmt(s['improvement_velocity'])}, "
-            f"acceleration {_fmt(s['improvement_acceleration'])}, mode accuracy {_fmt(s['mode_accuracy'])}, "
-            f"misclassified in 2.8-3.3 s {_fmt(s['misclassified_near_3s'])} against "
+    return (f"position improvement {format_stat(s['improvement_position'])}, velocity {format_stat(s['improvement_velocity'])}, "
+            f"acceleration {format_stat(s['improvement_acceleration'])}, mode accuracy {format_stat(s['mode_accuracy'])}, "
+            f"misclassified in 2.8-3.3 s {format_stat(s['misclassified_near_3s'])} against "
             f"{1 - s['mode_accuracy'][0]:.3g} overall")
 
 
 def verdict_text(summary: dict) -> str:
     """The section's verdict paragraph, computed by :func:`verdict` from ``summary`` (reading ->
-    :func:`smcimm.report.summarise` entry)."""
+    :func:`smcimm.summary.summarise` entry)."""
     judged = verdict(summary)
     if judged.meets_both:
         head = (f"**{len(judged.meets_both)} of {len(summary)} readings meet both claims:** "
@@ -357,7 +351,6 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         The report being written (the figure goes to ``reproduction/`` beside it).
     """
     from smcimm.readings_figure import scatter_plot
-    from smcimm.report import _table
 
     readings = error_readings(grid)
     summary = _summary_by_reading(rows, readings)
@@ -374,10 +367,10 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         verdict_text(summary),
         _change_text(summary, changes),
         _worsening_text(summary, readings) + "\n",
-        _table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration", "mode accuracy",
-                "misclassified 2.8-3.3 s", "misclassified overall", "linear model change", "claims met",
-                "distance"),
-               _table_rows(summary, readings, changes)),
+        markdown_table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration",
+                        "mode accuracy", "misclassified 2.8-3.3 s", "misclassified overall", "linear model change",
+                        "claims met", "distance"),
+                       _table_rows(summary, readings, changes)),
         f"![modelling error]({figure.relative_to(Path(out).parent).as_posix()})\n",
     ]
     return "\n".join(parts)

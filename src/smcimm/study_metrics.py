@@ -1,4 +1,4 @@
-"""Per-run measures of the reproduction study (issue 6), beyond the headline RMSEs of ``metrics``.
+"""Per-run measures of the reproduction study, beyond the headline RMSEs of ``metrics``.
 
 Every function takes the timeseries dict of :func:`smcimm.simulate.simulate` and returns plain floats.
 """

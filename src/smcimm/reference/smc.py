@@ -1,6 +1,6 @@
 """Discrete sliding mode controller of Section 2 (Misawa's law with the variable gain of [14]).
 
-Plain-numpy reference of ``spec/controller_spec.md``, "SMC step (2.3)-(2.10)". The state is
+Plain-numpy reference of the SMC step (2.3)-(2.10) of the paper. The state is
 x = [position m, velocity m/s, acceleration m/s^2] and the input u is the pump speed [rad/s].
 
 Conventions
@@ -11,9 +11,8 @@ Conventions
   state-dependent bound, so ``psi`` (boundary-layer thickness) and ``K_c`` (switching gain) are
   recomputed every step with ``K_c = psi + epsilon`` (the same sum with 2 epsilon instead of 1).
 * The controller never returns NaN: a NaN result of (2.5) is mapped to 0, then the input is
-  saturated to ``[-u_max, u_max]`` (spec, "SMC step"). This is the only non-finite guard in the
-  law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
-* Measurement validity bound ``z_limit`` (issue 5): a component with ``|z_i| > z_limit`` (default
+  saturated to ``[-u_max, u_max]``. This is the only non-finite guard in the law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
+* Measurement validity bound ``z_limit``: a component with ``|z_i| > z_limit`` (default
   :data:`DEFAULT_Z_LIMIT` = 1e6 in SI units, far beyond any EHA state) is treated exactly like a
   non-finite one: held for the controller, and the IMM skips its update and flags the step. Without
   it a finite glitch such as ``z = [1e300, 0, 0]`` overflowed the IMM's covariances (NaN estimates
@@ -30,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["DEFAULT_Z_LIMIT", "MAX_Z_LIMIT", "SMCConfig", "boundary_layer", "hold_measurement",
-           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value"]
+           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value", "frozen_array", "floats3", "smc_law"]
 
 #: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
 DEFAULT_Z_LIMIT = 1e6
@@ -39,7 +38,7 @@ DEFAULT_Z_LIMIT = 1e6
 MAX_Z_LIMIT = 1e10
 
 
-def _frozen_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
+def frozen_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
     """Copy ``value`` to a finite, read-only float array of ``shape`` or raise ValueError."""
     try:
         array = np.array(value, dtype=float)
@@ -126,10 +125,10 @@ class SMCConfig:
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen dataclass: the normalised values are set once, here
-        C = _frozen_array(self.sliding_surface, "sliding_surface", (3,))
-        Ft = _frozen_array(self.F_tilde_max, "F_tilde_max", (3, 3))
-        Gt = _frozen_array(self.G_tilde_max, "G_tilde_max", (3,))
-        v_max = _frozen_array(self.v_max, "v_max", (3,))
+        C = frozen_array(self.sliding_surface, "sliding_surface", (3,))
+        Ft = frozen_array(self.F_tilde_max, "F_tilde_max", (3, 3))
+        Gt = frozen_array(self.G_tilde_max, "G_tilde_max", (3,))
+        v_max = frozen_array(self.v_max, "v_max", (3,))
         for name, bound in (("F_tilde_max", Ft), ("G_tilde_max", Gt), ("v_max", v_max)):
             if np.any(bound < 0.0):
                 raise ValueError(f"{name}: uncertainty/noise bounds must be >= 0 elementwise")
@@ -166,8 +165,8 @@ def sliding_surface(error, C) -> float:
     float
         s_k (NaN/inf propagate; the law maps a NaN output to 0).
     """
-    c1, c2, c3 = _floats3(C)
-    e1, e2, e3 = _floats3(error)
+    c1, c2, c3 = floats3(C)
+    e1, e2, e3 = floats3(error)
     return c1 * e1 + c2 * e2 + c3 * e3
 
 
@@ -189,10 +188,10 @@ def boundary_layer(error, xd_k, config: SMCConfig) -> float:
     float
         psi >= epsilon > 0 for finite inputs (guaranteed by :class:`SMCConfig` validation).
     """
-    return _psi(_floats3(error), _floats3(xd_k), config)
+    return _psi(floats3(error), floats3(xd_k), config)
 
 
-def _floats3(v) -> list[float]:
+def floats3(v) -> list[float]:
     """A 3-vector as a list of Python floats (see the module notes)."""
     return np.asarray(v, dtype=float).tolist()
 
@@ -204,7 +203,7 @@ def _psi(e: list[float], xd: list[float], config: SMCConfig) -> float:
             + (k1 * abs(xd[0]) + k2 * abs(xd[1]) + k3 * abs(xd[2])) + config._psi_const)
 
 
-def _smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.ndarray,
+def smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.ndarray,
              G_hat: np.ndarray, config: SMCConfig) -> float:
     """The law (2.5)-(2.10) for a given model (F_hat (3, 3), G_hat (3,)); shared by SMC and SMC-IMM.
 
@@ -226,7 +225,7 @@ def _smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.
     K_c = psi + config.epsilon                                         # (2.9) = (2.10) + epsilon
     sat = min(max(s / psi, -1.0), 1.0)                                 # (2.8); NaN stays NaN
     u = u_eq - s / CG + K_c * sat / CG                                 # (2.5)
-    if u != u:                                                         # NaN -> 0 (spec)
+    if u != u:                                                         # NaN -> 0
         u = 0.0
     return min(max(u, -config.u_max), config.u_max)                    # input saturation
 
@@ -259,12 +258,12 @@ def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
     ValueError
         If ``C @ G`` is zero or not finite (a model error, not a runtime condition).
     """
-    return _smc_law(_floats3(y), _floats3(xd_k), _floats3(xd_next),
+    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next),
                     np.asarray(F, dtype=float), np.asarray(G, dtype=float), config)
 
 
 def hold_measurement(z, y_hold, z_limit: float = DEFAULT_Z_LIMIT) -> np.ndarray:
-    """Elementwise hold of invalid measurement components (spec, "Non-finite measurements").
+    """Elementwise hold of invalid measurement components (non-finite or beyond ``z_limit``).
 
     ``y_i = z_i`` if ``z_i`` is finite and ``|z_i| <= z_limit`` (:func:`measurement_valid`), else
     ``y_hold_i``. The caller then sets ``y_hold = y``.

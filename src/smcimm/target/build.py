@@ -11,15 +11,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from smcimm import resources
 from smcimm.target.boards import Board
 
 __all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
-           "REPOSITORY", "GENERATED_DIR", "COMMON_FLAGS", "find_toolchain", "api_files", "compiler_version",
+           "GENERATED_DIR", "COMMON_FLAGS", "find_toolchain", "api_files", "compiler_version",
            "cross_build", "host_build", "run_host", "object_sizes", "undefined_symbols", "generated_sources"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-REPOSITORY = PACKAGE_DIR.parents[2]
-GENERATED_DIR = REPOSITORY / "generated"
+#: The generated tree (:func:`smcimm.resources.generated_dir`: the checkout's generated/, or the installed
+#: package smcimm_generated).
+GENERATED_DIR = resources.generated_dir()
 INSTALL_HINT = "apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 #: Flags of every build, host and target: ISO C99 (so no FMA contraction), warnings as in the README.
 COMMON_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic")
@@ -177,7 +179,8 @@ def run_host(exe: Path) -> str:
 
 def generated_sources(board: Board, api: ApiFiles, tools: dict[str, str], opt: str) -> list[str]:
     """Generated files the firmware build reads (the controller and the driver's dependencies),
-    relative to the repository, from the compiler's ``-MM`` output."""
+    relative to the directory that holds the generated tree (in a checkout: the checkout), from the
+    compiler's ``-MM`` output."""
     files: set[str] = set()
     for source, extra in ((api.source, list(api.defines)),
                           (PACKAGE_DIR / "driver.c", [f'-DDRIVER_API_HEADER="{api.header.name}"'])):
@@ -186,8 +189,8 @@ def generated_sources(board: Board, api: ApiFiles, tools: dict[str, str], opt: s
         for token in deps.replace("\\\n", " ").split()[1:]:
             path = Path(token).resolve()
             if path.parent == GENERATED_DIR.resolve() or path.parent == api.header.parent.resolve():
-                files.add(path.relative_to(REPOSITORY).as_posix() if path.is_relative_to(REPOSITORY)
-                          else str(path))
+                base = GENERATED_DIR.resolve().parent
+                files.add(path.relative_to(base).as_posix() if path.is_relative_to(base) else str(path))
     return sorted(files)
 
 

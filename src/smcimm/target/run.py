@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm.manifest import load_manifest
 from smcimm.target import build, qemu, stack
 from smcimm.target.boards import BOARDS, Board
 
@@ -125,7 +126,7 @@ def measure_target(name: str, opt: str = "-O2", steps: int = 2400, trace_steps: 
 
 
 def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_steps: int) -> dict:
-    n_modes = len(json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["modes"])
+    n_modes = load_manifest(build.GENERATED_DIR).n_modes
     warnings: list[str] = []
     built = build.cross_build(board, api, tools, tmp, opt,
                               {"accuracy": (steps, False, True), "trace": (trace_steps, True, False)}, warnings)
@@ -142,7 +143,7 @@ def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_ste
 
 def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, m: dict) -> dict:
     """The content of target.json from the measurements ``m`` of :func:`_build_and_run`."""
-    sample_time = json.loads((build.GENERATED_DIR / "eha_matrices.json").read_text())["sample_time"]
+    sample_time = load_manifest(build.GENERATED_DIR).sample_time
     step_us = m["counts"]["smc_imm_valid"] / board.clock_hz * 1e6
     return {
         "target": board.name, "machine": f"qemu-system-arm -M {board.machine}", "precision": api.precision,
