@@ -32,7 +32,7 @@ MAX_Z_LIMIT = DOUBLE.max_z_limit
 
 __all__ = ["MAX_Z_LIMIT", "EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "MAKE_FRAGMENT",
            "CMAKE_FRAGMENT", "firmware_files", "embedded_header", "embedded_source", "example_source",
-           "generated_files", "controller_outputs"]
+           "generated_files", "controller_outputs", "precision_default_tuning", "default_tuning_body"]
 
 EMBEDDED_HEADER = f"{DOUBLE.stem}.h"
 EMBEDDED_SOURCE = f"{DOUBLE.stem}.c"
@@ -66,9 +66,12 @@ def embedded_header(model: ctl.ControllerConstants, sample_time: float, precisio
     """Text of ``smcimm_embedded.h`` or ``smcimm_embedded_f32.h`` (without banner)."""
     limits = ""
     if precision.min_det_r:
+        R = default_tuning(model.n_modes)["R"]
+        det_r = (R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
+                 + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]))
         limits = (f"/* Single precision also requires det R >= {precision.min_det_r[:-1]}, so that det S = "
                   "det(P + R) >= det R stays a\n * normal float (the filters divide by it); the default "
-                  "R = 1e-6 I has det R = 1e-18. */\n")
+                  f"R has det R = {det_r:.3g}. */\n")
     return render("smcimm_embedded.h", guard=f"{precision.stem.upper()}_H", api=precision.api,
                   real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time),
                   r=model.n_modes,
