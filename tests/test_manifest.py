@@ -62,7 +62,7 @@ def _initialiser(manifest, name: str) -> list[float]:
 
 def test_single_precision_defaults_are_the_same_values_as_floats_with_its_own_z_limit():
     """smcimm_f32_default_tuning: paper.toml's values rounded to float, but z_limit capped at the single
-    API's largest accepted value (1e3 < the scenario's 1e6); the manifest records both APIs' bounds."""
+    API's largest accepted value (5e2 < the scenario's 1e6); the manifest records both APIs' bounds."""
     manifest = load_manifest()
     layout = manifest.tuning_layout
     paper = Tuning().vector(manifest)
