@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -53,7 +54,8 @@ def test_check_reports_modified_missing_and_unexpected_files(tmp_path, capsys):
 
 
 def test_other_parameter_file_regenerates_other_matrices(tmp_path, default_params_text, write_params):
-    params = write_params(set_parameter(default_params_text, "B", "30000.0"))
+    changed_B = repr(1.05 * load_parameters().physical["B"] + 1.0)   # differs from the file's B
+    params = write_params(set_parameter(default_params_text, "B", changed_B))
     assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--quiet"]) == 0
     assert _snapshot(tmp_path / "gen")["eha_matrices.json"] != _snapshot(DEFAULT_OUT_DIR)["eha_matrices.json"]
     assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--check"]) == 0
@@ -74,31 +76,59 @@ def _bad(text, name, value):
     return set_parameter(text, name, value)
 
 
+def _sub(pattern: str, replacement: str):
+    """A mutation replacing the one line matching ``pattern`` (fails if there is not exactly one)."""
+    def mutate(text: str) -> str:
+        new, count = re.subn(pattern, replacement, text, flags=re.M)
+        assert count == 1, pattern
+        return new
+    return mutate
+
+
+def _append(section: str):
+    """A mutation appending a TOML table: written after the file's last table, valid for any model."""
+    return lambda text: text + "\n" + section
+
+
+def _bound_mode(mode: str):
+    """Switch the F_tilde_max rule to "mode_deviation" about ``mode``, whatever the file's rule."""
+    def mutate(text: str) -> str:
+        head, bounds = text.split("[bounds]", 1)
+        bounds = re.sub(r"^mode\s*=.*\n", "", bounds, flags=re.M)
+        bounds, count = re.subn(r"^rule\s*=.*$", f'rule = "mode_deviation"\nmode = "{mode}"', bounds, flags=re.M)
+        assert count == 1
+        return head + "[bounds]" + bounds
+    return mutate
+
+
+# Every mutation is written against the structure of the parameter file, not its values, so the
+# cases hold for any model the file describes (any parameters, 1 to 8 modes).
 BAD_INPUTS = {
-    "missing key": (lambda t: t.replace('M      = { value = 7.376,     unit = "kg",     description = "load mass" }\n', ""), "parameters.M"),
+    "missing key": (_sub(r"^M\s*=.*\n", ""), "parameters.M"),
     "unknown parameter": (lambda t: t.replace("[parameters]\n", "[parameters]\nC_d = { value = 1.0, unit = \"-\" }\n"), "parameters.C_d"),
     "unknown top-level key": (lambda t: "extra = 1\n" + t, "extra"),
-    "unknown key in mode": (lambda t: t.replace("[modes.leakage]\n", "[modes.leakage]\nLx = 2.0\n"), "modes.leakage.Lx"),
+    "unknown key in mode": (_append("[modes.wear]\nLx = 2.0\n"), "modes.wear.Lx"),
     "non-numeric": (lambda t: _bad(t, "B", '"lots"'), "parameters.B.value"),
     "boolean": (lambda t: _bad(t, "B", "true"), "parameters.B.value"),
     "infinite": (lambda t: _bad(t, "beta_e", "inf"), "parameters.beta_e.value"),
     "nan": (lambda t: _bad(t, "L", "nan"), "parameters.L.value"),
-    "wrong unit": (lambda t: t.replace('unit = "kg"', 'unit = "g"'), "parameters.M.unit"),
+    "wrong unit": (_sub(r'unit = "kg"', 'unit = "g"'), "parameters.M.unit"),
     "zero M": (lambda t: _bad(t, "M", "0.0"), "parameters.M.value"),
     "negative V0": (lambda t: _bad(t, "V0", "-2.1789e-4"), "parameters.V0.value"),
     "zero beta_e": (lambda t: _bad(t, "beta_e", "0"), "parameters.beta_e.value"),
     "negative A": (lambda t: _bad(t, "A", "-1.52e-3"), "parameters.A.value"),
     "zero Dp": (lambda t: _bad(t, "Dp", "0.0"), "parameters.Dp.value"),
-    "zero T": (lambda t: t.replace("value = 1.0e-4", "value = 0.0"), "sample_time.value"),
-    "negative T": (lambda t: t.replace("value = 1.0e-4", "value = -1.0e-4"), "sample_time.value"),
+    "zero T": (_sub(r"(?<=^\[sample_time\]\nvalue = ).*$", "0.0"), "sample_time.value"),
+    "negative T": (_sub(r"(?<=^\[sample_time\]\nvalue = ).*$", "-1.0e-4"), "sample_time.value"),
     "negative friction": (lambda t: _bad(t, "B", "-1.0"), "parameters.B.value"),
-    "zero fault multiplier": (lambda t: t.replace("B = 2.0", "B = 0.0"), "modes.friction.B"),
-    "negative fault multiplier": (lambda t: t.replace("L = 4.0", "L = -4.0"), "modes.leakage.L"),
-    "zero velocity operating point": (lambda t: t.replace("[0.0, 1.0e-3, 0.0]", "[0.0, 0.0, 0.0]"), "linearisation.operating_point[1]"),
-    "bad bound rule": (lambda t: t.replace('rule = "mode_deviation"', 'rule = "guess"'), "bounds.rule"),
-    "bound mode unknown": (lambda t: t.replace('mode = "friction"', 'mode = "wear"'), "bounds.mode"),
-    "C G = 0": (lambda t: t.replace("[2500.0, 100.0, 1.0]", "[2500.0, 100.0, 0.0]"), "controller.sliding_surface"),
-    "unstable discretisation (friction x10 at T = 0.1 ms)": (lambda t: t.replace("B = 2.0", "B = 10.0"), "modes.friction"),
+    "zero fault multiplier": (_append("[modes.wear]\nB = 0.0\n"), "modes.wear.B"),
+    "negative fault multiplier": (_append("[modes.wear]\nL = -4.0\n"), "modes.wear.L"),
+    "zero velocity operating point": (_sub(r"^operating_point\s*=.*$", "operating_point = [0.0, 0.0, 0.0]"), "linearisation.operating_point[1]"),
+    "bad bound rule": (_sub(r"^rule\s*=.*$", 'rule = "guess"'), "bounds.rule"),
+    "bound mode unknown": (_bound_mode("no_such_mode"), "bounds.mode"),
+    "C G = 0": (_sub(r"^sliding_surface\s*=.*$", "sliding_surface = [2500.0, 100.0, 0.0]"), "controller.sliding_surface"),
+    # friction x1000: F33 = 1 - T (1000 B / M + ...) is far below -1 for any EHA near Table 1.
+    "unstable discretisation (a friction x1000 mode)": (_append("[modes.wear]\nB = 1000.0\n"), "modes.wear"),
     "not TOML": (lambda t: t + "\n[[[", "(file)"),
 }
 
@@ -106,7 +136,9 @@ BAD_INPUTS = {
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))
 def test_bad_input_one_line_error_exit_2_nothing_written(case, tmp_path, default_params_text, write_params, capsys):
     mutate, key = BAD_INPUTS[case]
-    params = write_params(mutate(default_params_text))
+    mutated = mutate(default_params_text)
+    assert mutated != default_params_text, case
+    params = write_params(mutated)
     out = tmp_path / "gen"
     assert main(["--out", str(out), "--quiet"]) == 0
     before = _snapshot(out)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import tomllib
 
 import numpy as np
 import pytest
@@ -13,12 +11,16 @@ import model
 from smcimm.matrices import load_matrices
 from smcimm.plant import (coefficient_table, draw_noise, mode_sequence, noise_scale, plant_coefficients,
                           plant_parameters, plant_step)
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario, parse_scenario
+from smcimm.scenario import parse_scenario
+from conftest import mode_names, model_scenario, scenario_data
+
+MODE_NAMES = mode_names()
 
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario()
+    """The paper scenario, adapted to the generated modes (tests/conftest.py)."""
+    return model_scenario()
 
 
 def _random_states(count: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +30,7 @@ def _random_states(count: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
     return states, rng.uniform(-1000.0, 1000.0, size=count)
 
 
-@pytest.mark.parametrize("mode_index", [0, 1, 2])
+@pytest.mark.parametrize("mode_index", range(len(MODE_NAMES)))
 def test_step_equals_linear_model_plus_friction_term(mode_index):
     """Without modelling error the plant is F x + G u of the generated matrices plus (5.3)'s sign term."""
     matrices, parameters = load_matrices(), model.load_parameters()
@@ -52,8 +54,7 @@ def test_step_equals_model_eha_step_with_modelling_error(scenario):
 
 
 def test_modelling_error_moves_to_the_controller_side(scenario):
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
-    data = copy.deepcopy(data)
+    data = scenario_data()
     data["modelling_error"]["where"] = "controller"
     exact = coefficient_table(parse_scenario(data, "controller.toml"))
     nominal = [plant_coefficients(plant_parameters(scenario.parameters, n)) for n in scenario.matrices.mode_names]
@@ -62,10 +63,12 @@ def test_modelling_error_moves_to_the_controller_side(scenario):
 
 
 def test_parameters_are_mode_multipliers_times_factors(scenario):
-    nominal = scenario.parameters.physical["B"]
-    assert plant_parameters(scenario.parameters, "friction", {"B": 1.2})["B"] == pytest.approx(nominal * 2 * 1.2)
-    assert plant_parameters(scenario.parameters, "leakage")["L"] == pytest.approx(
-        scenario.parameters.physical["L"] * 4)
+    for name, multipliers in scenario.parameters.modes:
+        for key, nominal in scenario.parameters.physical.items():
+            expected = nominal * multipliers.get(key, 1.0)
+            assert plant_parameters(scenario.parameters, name)[key] == pytest.approx(expected, rel=1e-15)
+            assert plant_parameters(scenario.parameters, name, {key: 1.2})[key] == pytest.approx(
+                expected * 1.2, rel=1e-15)
 
 
 def test_coefficients_refuse_a_model_they_cannot_represent(monkeypatch):
@@ -84,20 +87,23 @@ def test_coefficients_refuse_a_model_they_cannot_represent(monkeypatch):
 
 def test_mode_sequence_follows_the_fault_schedule(scenario):
     modes = mode_sequence(scenario.faults, scenario.time)
-    assert modes.shape == (80000,)
-    boundaries = [0, 15000, 30000, 45000, 60000, 80000]
-    for (start, end), expected in zip(zip(boundaries, boundaries[1:]), [0, 1, 2, 1, 0]):
-        assert np.all(modes[start:end] == expected)
+    assert modes.shape == (scenario.time.steps,)
+    for fault in scenario.faults:
+        start, end = (round(t / scenario.time.sample_time) for t in (fault.start, fault.end))
+        assert np.all(modes[start:end] == fault.mode_index)
 
 
 def test_noise_is_drawn_up_front_w_then_v(scenario):
     short = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=500))
     w, v = draw_noise(short, 3)
     rng = np.random.default_rng(3)
-    expected_w = rng.standard_normal((500, 3)) @ np.linalg.cholesky(1e-6 * np.eye(3)).T
-    expected_v = rng.standard_normal((500, 3)) @ np.linalg.cholesky(1e-6 * np.eye(3)).T
-    np.testing.assert_array_equal(w, 1e-4 * expected_w)  # "sample_time": T w_k of (5.1)-(5.3)
-    np.testing.assert_array_equal(v, expected_v)
+    expected_w = rng.standard_normal((500, 3)) @ np.linalg.cholesky(short.plant.process_noise_covariance).T
+    expected_v = rng.standard_normal((500, 3)) @ np.linalg.cholesky(short.plant.measurement_noise_covariance).T
+    # Same draws in the same order; the products may round differently (BLAS kernel), hence 4 eps.
+    eps = np.finfo(float).eps
+    np.testing.assert_allclose(w, noise_scale(short) * expected_w, rtol=4 * eps, atol=4 * eps * np.abs(w).max())
+    np.testing.assert_allclose(v, expected_v, rtol=4 * eps, atol=4 * eps * np.abs(v).max())
+    assert noise_scale(short) == short.time.sample_time   # "sample_time": T w_k of (5.1)-(5.3)
     w_again, v_again = draw_noise(short, 3)
     assert np.array_equal(w, w_again) and np.array_equal(v, v_again)
     assert not np.array_equal(v, draw_noise(short, 4)[1])

@@ -9,16 +9,31 @@ import tomllib
 import numpy as np
 import pytest
 
+from model import load_parameters
 from model.errors import ModelInputError
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario, parse_scenario, to_toml
 from smcimm.trajectory import DesiredTrajectory, desired_trajectory
+from conftest import mode_names, scenario_data
+
+
+R = len(mode_names())
+
+
+def _explicit(data: dict) -> dict:
+    """``data`` with the IMM's transition and mu0 written out as arrays (r x r, r)."""
+    scenario = parse_scenario(data, "explicit.toml")
+    data["imm"]["transition"] = scenario.imm.transition.tolist()
+    data["imm"]["mode_probabilities0"] = scenario.imm.mode_probabilities0.tolist()
+    return data
 
 
 @pytest.fixture(scope="module")
 def paper_data() -> dict:
-    return tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
+    """The paper scenario adapted to the generated modes (tests/conftest.py), arrays written out."""
+    return _explicit(scenario_data())
 
 
+@pytest.mark.paper_modes
 def test_paper_scenario_loads_with_the_spec_defaults():
     scenario = load_scenario()
     assert scenario.name == "paper"
@@ -40,6 +55,40 @@ def test_paper_scenario_loads_with_the_spec_defaults():
 
 def test_to_toml_round_trips(paper_data):
     assert tomllib.loads(to_toml(paper_data)) == paper_data
+    compact = scenario_data()
+    compact["imm"]["transition"], compact["imm"]["mode_probabilities0"] = {"stay": 0.999}, "first mode"
+    assert tomllib.loads(to_toml(compact)) == compact
+
+
+@pytest.mark.parametrize("stay", [0.999, 0.5, 1.0])
+def test_compact_transition_and_first_mode(paper_data, stay):
+    """``transition = { stay = p }``: p on the diagonal, (1 - p) / (r - 1) elsewhere (rows sum to 1);
+    ``mode_probabilities0 = "first mode"``: [1, 0, ..., 0]; for any number of modes r."""
+    data = copy.deepcopy(paper_data)
+    data["imm"]["transition"], data["imm"]["mode_probabilities0"] = {"stay": stay}, "first mode"
+    if stay == 1.0 and R > 1:     # Pi = I: no other mode reachable from the first
+        with pytest.raises(ScenarioError, match="imm.mode_probabilities0"):
+            parse_scenario(data, "compact.toml")
+        return
+    imm = parse_scenario(data, "compact.toml").imm
+    expected = np.full((R, R), (1 - stay) / (R - 1)) if R > 1 else np.ones((1, 1))
+    np.fill_diagonal(expected, stay if R > 1 else 1.0)
+    np.testing.assert_array_equal(imm.transition, expected)
+    np.testing.assert_allclose(imm.transition.sum(axis=1), 1.0, rtol=0, atol=R * np.finfo(float).eps)
+    np.testing.assert_array_equal(imm.mode_probabilities0, np.eye(1, R)[0])
+
+
+@pytest.mark.parametrize("value, key", [({"stay": 1.5}, "imm.transition.stay"),
+                                        ({"stay": 0.0}, "imm.transition.stay"),
+                                        ({"stay": "high"}, "imm.transition.stay"),
+                                        ({"stay": 0.9, "rest": 0.1}, "imm.transition.rest"),
+                                        ({}, "imm.transition.stay")])
+def test_invalid_compact_transition(paper_data, value, key):
+    data = copy.deepcopy(paper_data)
+    data["imm"]["transition"] = value
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "bad.toml")
+    assert info.value.key == key and "\n" not in str(info.value)
 
 
 def _set(data: dict, dotted: str, value) -> None:
@@ -72,16 +121,19 @@ INVALID_CASES = [
      "plant.process_noise_covariance[0][0]"),
     ("matrix-wrong-shape", "imm.process_noise_covariance", [[1e-6, 0.0], [0.0, 1e-6]],
      "imm.process_noise_covariance"),
-    ("transition-negative-entry", "imm.transition[0]", [1.1, -0.05, -0.05], "imm.transition[0][1]"),
-    ("transition-row-sum", "imm.transition[0]", [0.9, 0.05, 0.04], "imm.transition[0]"),
-    ("transition-wrong-size", "imm.transition", [[0.5, 0.5], [0.5, 0.5]], "imm.transition"),
-    ("mode-unreachable", "imm.transition", [[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, 0.5, 0.0]],
-     "imm.transition[*][2]"),
-    ("mode-unreachable-from-mu0", "imm.transition", [[1.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.5, 0.0, 0.5]],
-     "imm.mode_probabilities0"),
-    ("mu0-not-summing-to-1", "imm.mode_probabilities0", [0.5, 0.3, 0.1], "imm.mode_probabilities0"),
-    ("mu0-negative", "imm.mode_probabilities0", [1.2, -0.2, 0.0], "imm.mode_probabilities0[1]"),
-    ("mu0-wrong-length", "imm.mode_probabilities0", [1.0, 0.0], "imm.mode_probabilities0"),
+    # The IMM's arrays, written for the generated number of modes r (None: the case needs r >= 2).
+    ("transition-negative-entry", "imm.transition[0]",
+     [1.1] + [-0.1 / (R - 1)] * (R - 1) if R > 1 else None, "imm.transition[0][1]"),
+    ("transition-row-sum", "imm.transition[0]", [0.99] + [0.0] * (R - 1), "imm.transition[0]"),
+    ("transition-wrong-size", "imm.transition", np.full((R + 1, R + 1), 1 / (R + 1)).tolist(), "imm.transition"),
+    ("mode-unreachable", "imm.transition",
+     [[1 / (R - 1)] * (R - 1) + [0.0]] * R if R > 1 else None, f"imm.transition[*][{R - 1}]"),
+    ("mode-unreachable-from-mu0", "imm.transition",
+     (0.5 * (np.eye(R)[0] + np.eye(R))).tolist() if R > 1 else None, "imm.mode_probabilities0"),
+    ("mu0-not-summing-to-1", "imm.mode_probabilities0", [0.9] + [0.0] * (R - 1), "imm.mode_probabilities0"),
+    ("mu0-negative", "imm.mode_probabilities0", [1.2, -0.2] + [0.0] * (R - 2) if R > 1 else None,
+     "imm.mode_probabilities0[1]"),
+    ("mu0-wrong-length", "imm.mode_probabilities0", [1.0] + [0.0] * R, "imm.mode_probabilities0"),
     ("covariance-not-symmetric", "plant.measurement_noise_covariance",
      [[1e-6, 1e-7, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]], "plant.measurement_noise_covariance"),
     ("covariance-not-positive-definite", "imm.initial_covariance",
@@ -96,7 +148,7 @@ INVALID_CASES = [
     ("fault-not-contiguous", "faults[2].start", 3.1, "faults[2].start"),
     ("fault-beyond-horizon", "faults[4].end", 9.0, "faults[4].end"),
     ("fault-schedule-short-of-horizon", "faults[4].end", 7.0, "faults[4].end"),
-    ("trajectory-above-stroke", "trajectory.amplitude_m", 0.08, "trajectory"),
+    ("trajectory-above-stroke", "trajectory.amplitude_m", load_parameters().physical["stroke"], "trajectory"),
     ("trajectory-below-zero", "trajectory.offset_m", 0.03, "trajectory"),
     ("trajectory-non-positive-period", "trajectory.period_s", 0.0, "trajectory.period_s"),
     ("trajectory-unknown-shape", "trajectory.shape", "zigzag", "trajectory.shape"),
@@ -122,13 +174,15 @@ INVALID_CASES = [
     ("initial-state-wrong-shape", "plant.initial_state", [0.07, 0.0], "plant.initial_state"),
     ("initial-estimate-not-desired", "imm.initial_estimate", "xd", "imm.initial_estimate"),
     ("mu-floor-zero", "imm.mu_floor", 0.0, "imm.mu_floor"),
-    ("mu-floor-too-large", "imm.mu_floor", 0.5, "imm.mu_floor"),
+    ("mu-floor-too-large", "imm.mu_floor", 1.0 / R, "imm.mu_floor"),
 ]
 
 
 @pytest.mark.parametrize("dotted, value, key", [case[1:] for case in INVALID_CASES],
                          ids=[case[0] for case in INVALID_CASES])
 def test_invalid_scenario_raises_one_line_error(paper_data, dotted, value, key):
+    if value is None:
+        pytest.skip("the case needs at least two modes")
     data = copy.deepcopy(paper_data)
     _set(data, dotted, value)
     with pytest.raises(ScenarioError) as info:

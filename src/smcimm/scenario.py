@@ -99,6 +99,9 @@ class ControllerSettings:
 class IMMSettings:
     """IMM configuration (3.1)-(3.10): Q, R, transition (r x r, rows = from), mu_0 (r,), x0_est, P_0, floor.
 
+    The file may give ``transition`` as ``{ stay = p }`` (p on the diagonal, the rest spread evenly)
+    and ``mode_probabilities0`` as ``"first mode"``, so one scenario serves any number of modes r.
+
     ``initial_estimate`` is None for x_d(0), else a (3,) array.
     """
 
@@ -295,8 +298,25 @@ def _controller(read: _Reader, data: Any) -> ControllerSettings:
     )
 
 
+def _stay_transition(read: _Reader, value: dict, r: int) -> np.ndarray:
+    """The compact form ``{ stay = p }``: p on the diagonal, (1 - p) / (r - 1) elsewhere ([[1]] if r = 1)."""
+    value = read.table("imm.transition", value, ("stay",))
+    stay = read.number("imm.transition.stay", value["stay"], 0.0, strict=True)
+    if stay > 1.0:
+        raise read.fail("imm.transition.stay", "a probability in (0, 1]", stay)
+    if r == 1:
+        return np.ones((1, 1))
+    matrix = np.full((r, r), (1.0 - stay) / (r - 1))
+    np.fill_diagonal(matrix, stay)
+    return matrix
+
+
 def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
-    matrix = read.array("imm.transition", value, (r, r), lower=0.0)
+    if isinstance(value, dict):
+        matrix = _stay_transition(read, value, r)
+        matrix.setflags(write=False)
+    else:
+        matrix = read.array("imm.transition", value, (r, r), lower=0.0)
     for i, row in enumerate(matrix):
         if abs(row.sum() - 1.0) > _PROBABILITY_TOLERANCE:
             raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", value[i])
@@ -312,7 +332,11 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
             "mu_floor")
     data = read.table("imm", data, keys)
     transition = _transition(read, data["transition"], r)
-    mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
+    if data["mode_probabilities0"] == "first mode":
+        mu0 = np.eye(1, r)[0]
+        mu0.setflags(write=False)
+    else:
+        mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
     if np.min(mu0 @ transition) <= 0.0:
         raise read.fail("imm.mode_probabilities0", "every mode reachable from mu0 in one step "
                         "(mu0 @ transition > 0)", data["mode_probabilities0"])
