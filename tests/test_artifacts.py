@@ -17,7 +17,6 @@ import subprocess
 import sys
 import textwrap
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ from codegen.cli import main as codegen_main
 from codegen.controller import ControllerModel
 from codegen.emit import write_tree
 from codegen.generate import build_outputs
-from conftest import REPOSITORY
+from conftest import REPOSITORY, model_scenario, scenario_data
 from model.parameters import load_parameters
 from smcimm.compiled import library
 from smcimm.compiled.library import (LIBRARY_SOURCES, LibraryPolicy, LibraryRefusedError, build_library,
@@ -212,10 +211,9 @@ def copying_compiler(tmp_path, built):
 
 def _short_rollout(model, library_file: Path) -> dict[str, np.ndarray]:
     from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
-    from smcimm.scenario import load_scenario
     from smcimm.simulate import rollout_inputs
 
-    inputs, n = rollout_inputs(load_scenario(), 3), 111
+    inputs, n = rollout_inputs(model_scenario(), 3), 111
     return rollout_compiled("smc_imm", inputs.desired[:n + 1], inputs.process_noise[:n],
                             inputs.measurement_noise[:n], inputs.mode_index[:n], inputs.plant_coefficients,
                             inputs.initial_state, ImmInit(inputs.initial_estimate), Tuning(), model=model,
@@ -344,18 +342,31 @@ def _point_at(monkeypatch, generated: Path, build: Path) -> None:
     monkeypatch.setattr(smcimm.matrices, "DEFAULT_MATRICES_FILE", generated / "eha_matrices.json")
 
 
-COMMANDS = {
-    "reproduce": lambda out: ["reproduce", "--no-build", "--seeds", "1", "--out", str(out)],
-    "bench": lambda out: ["bench", "--no-build", "--steps", "10", "--reference-steps", "10", "--out", str(out)],
-    "sweep": lambda out: ["sweep", "--no-build", "--seeds", "1", "--results", str(out / "sweep.csv")],
+COMMANDS = {   # (out, directory holding short.toml and grid.toml for the generated modes) -> arguments
+    "reproduce": lambda out, inputs: ["reproduce", "--no-build", "--seeds", "1", "--scenario",
+                                      str(inputs / "short.toml"), "--out", str(out)],
+    "bench": lambda out, inputs: ["bench", "--no-build", "--steps", "10", "--reference-steps", "10", "--out",
+                                  str(out)],
+    "sweep": lambda out, inputs: ["sweep", "--no-build", "--seeds", "1", "--grid", str(inputs / "grid.toml"),
+                                  "--results", str(out / "sweep.csv")],
 }
+
+
+@pytest.fixture(scope="module")
+def command_inputs(tmp_path_factory) -> Path:
+    """A short scenario and a one-variant grid on it, for the generated modes."""
+    directory = tmp_path_factory.mktemp("command-inputs")
+    _short_scenario(directory / "short.toml")
+    (directory / "grid.toml").write_text('name = "test"\nbase = "short.toml"\nseeds = 1\n[[variant]]\n'
+                                         'name = "paper-default"\nfactor = "reference"\nset = {}\n')
+    return directory
 
 
 @pytest.mark.parametrize("command", COMMANDS)
 @pytest.mark.parametrize("situation", ["no library", "stale generated"])
 def test_cli_no_build_exits_2_naming_both_hashes_and_writes_nothing(command, situation, current, gen_current,
                                                                     built, tmp_path, monkeypatch, sentinel_cc,
-                                                                    capsys):
+                                                                    capsys, command_inputs):
     from smcimm.cli import main
 
     if situation == "no library":
@@ -367,7 +378,7 @@ def test_cli_no_build_exits_2_naming_both_hashes_and_writes_nothing(command, sit
     _point_at(monkeypatch, generated, build)
     before = sorted(p.name for p in tmp_path.rglob("*"))
     out = tmp_path / "out"
-    assert main(COMMANDS[command](out)) == 2
+    assert main(COMMANDS[command](out, command_inputs)) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1, error
     assert error[0].startswith(f"smcimm {command}: error:") and "--no-build" in error[0]
@@ -377,12 +388,9 @@ def test_cli_no_build_exits_2_naming_both_hashes_and_writes_nothing(command, sit
 
 
 def _short_scenario(path: Path) -> Path:
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+    from smcimm.scenario import to_toml
 
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
-    data["time"]["steps"] = 1000
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.05},
-                      {"mode": "friction", "start": 0.05, "end": 0.1}]
+    data = scenario_data(1000, intervals=2)
     path.write_text(to_toml(data), encoding="utf-8")
     return path
 

@@ -3,18 +3,35 @@
 from __future__ import annotations
 
 import json
-import platform
 import shutil
 
 import pytest
 
-from smcimm.bench import run_bench
+from conftest import model_scenario
+from smcimm.bench import cpu_runs_x86_64_v3, run_bench
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
 
 
-def test_run_bench_writes_bench_json(tmp_path):
+def test_x86_64_v3_gate_reads_the_cpu_flags(tmp_path):
+    """-march=x86-64-v3 binaries run only where /proc/cpuinfo lists every x86-64-v3 flag."""
+    import platform
+
+    full = tmp_path / "v3"
+    full.write_text("processor : 0\nflags : fpu sse2 avx avx2 bmi1 bmi2 f16c fma abm movbe xsave\n")
+    short = tmp_path / "v2"
+    short.write_text("processor : 0\nflags : fpu sse2 sse4_2 popcnt\n")
+    assert cpu_runs_x86_64_v3(full) == (platform.machine() == "x86_64")
+    assert not cpu_runs_x86_64_v3(short) and not cpu_runs_x86_64_v3(tmp_path / "missing")
+
+
+def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
+    import smcimm.scenario
+
+    # The benchmark's default scenario (model/scenarios/paper.toml) needs the paper's three modes;
+    # here it runs on that scenario adapted to the generated modes.
+    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1)
     written = json.loads((tmp_path / "bench.json").read_text())
     # The issue's format, plus the x86-64-v3 counts and the compiler flags of each measurement.
@@ -25,6 +42,8 @@ def test_run_bench_writes_bench_json(tmp_path):
                                                 "plain_c_portable"}
     assert all(v > 0 for v in written["per_step_seconds"].values())
     assert set(written["instructions_per_step"]) == {"smc_imm", "smc_imm_held", "smc"}
+    if not cpu_runs_x86_64_v3():                        # no -march=x86-64-v3 binary is run here
+        assert set(written["instructions_per_step_x86_64_v3"].values()) == {None}
     assert written["compile_flags"] == {"library_and_plain_c": ["-O2", "-march=native", "-mtune=generic"],
                                         "plain_c_portable": ["-O2"], "instructions": ["-O2"]}
     if shutil.which("valgrind"):
@@ -32,7 +51,7 @@ def test_run_bench_writes_bench_json(tmp_path):
         assert 0 < counts["smc"] < counts["smc_imm"] < 20_000
         # a held measurement takes the prediction-only step: no update, no likelihoods
         assert counts["smc"] < counts["smc_imm_held"] < counts["smc_imm"]
-        if platform.machine() == "x86_64":                # three-operand AVX code: fewer register copies
+        if cpu_runs_x86_64_v3():                          # three-operand AVX code: fewer register copies
             v3 = written["instructions_per_step_x86_64_v3"]
             assert 0 < v3["smc_imm"] < counts["smc_imm"]
     assert result["check"] == 0.0                       # compiled rollout == plain C loop, bit for bit

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import tomllib
 
 import numpy as np
 import pytest
@@ -13,7 +12,8 @@ import pytest
 import smcimm.cli
 from smcimm.cli import main
 from smcimm.figures import FIGURE_FILES
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.scenario import to_toml
+from conftest import mode_names, scenario_data
 from smcimm.simulate import TIMESERIES_KEYS
 
 STEPS = 2000
@@ -21,12 +21,9 @@ EXPECTED_FILES = {"metrics.json", "timeseries.npz", *FIGURE_FILES.values()}
 
 
 def _write_scenario(path, **changes) -> str:
-    """The paper scenario shortened to STEPS steps (schedule compressed), plus ``changes`` per section."""
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
-    data["time"]["steps"] = STEPS
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1},
-                      {"mode": "friction", "start": 0.1, "end": 0.15},
-                      {"mode": "leakage", "start": 0.15, "end": 0.2}]
+    """The paper scenario adapted to the generated modes and shortened to STEPS steps (every mode in
+    turn), plus ``changes`` per section."""
+    data = scenario_data(STEPS, intervals=len(mode_names()))
     for section, values in changes.items():
         data[section].update(values)
     path.write_text(to_toml(data), encoding="utf-8")
@@ -98,11 +95,11 @@ def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatc
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("PATH", str(tmp_path))                           # no cc, gcc or clang either
     out = tmp_path / "out"
-    assert main(["reproduce", "--backend", "compiled", "--out", str(out)]) == 2
+    scenario = _write_scenario(tmp_path / "short.toml")
+    assert main(["reproduce", "--backend", "compiled", "--scenario", scenario, "--out", str(out)]) == 2
     error = capsys.readouterr().err.strip()
     assert len(error.splitlines()) == 1 and "no C compiler found" in error and "--backend reference" in error
     assert not out.exists()
-    scenario = _write_scenario(tmp_path / "short.toml")
     assert main(["reproduce", "--backend", "reference", "--scenario", scenario, "--out", str(out)]) == 0
     assert (out / "metrics.json").exists()
 

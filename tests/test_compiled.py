@@ -17,6 +17,7 @@ from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, rando
 from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
                              library_for_model, load_function, rollout_compiled)
 from smcimm.compiled.library import library_files, library_path
+from conftest import model_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -121,12 +122,12 @@ def test_compiled_nan_policy(cmodel, library, bad):
 
 
 def _short_inputs(steps: int):
-    from smcimm.scenario import load_scenario
     from smcimm.simulate import controller_models, rollout_inputs
 
-    scenario = load_scenario()
+    scenario = model_scenario()
     inputs = rollout_inputs(scenario, 7)
-    mode = np.repeat(np.arange(3), steps // 3 + 1)[:steps]     # every mode, table indexing exercised
+    r = scenario.matrices.n_modes
+    mode = np.repeat(np.arange(r), steps // r + 1)[:steps]     # every mode, table indexing exercised
     measurement = inputs.measurement_noise[:steps].copy()
     measurement[steps // 2, 2] = np.nan                         # one lost measurement
     return dataclasses.replace(inputs, desired=inputs.desired[:steps + 1],
@@ -161,7 +162,8 @@ def test_compiled_rollout_matches_vm_rollout(cmodel):
     from smcimm.compiled.rollout import _initial_state
 
     vm = cl.vm_rollout_function(cmodel, "smc_imm", 23)
-    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, 3), tuning.vector(3),
+    r = cmodel.n_modes
+    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, r), tuning.vector(r),
                         inputs.plant_coefficients.ravel(), inputs.desired.T, inputs.process_noise.T,
                         inputs.measurement_noise.T, inputs.mode_index[None, :].astype(float))
     assert relative_error(got["u"], np.array(u)) <= 1e-12 and relative_error(got["mu"], np.array(mu).T) <= 1e-12
@@ -172,7 +174,7 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
     args = (inputs.desired, inputs.process_noise, inputs.measurement_noise)
     imm = ImmInit(inputs.initial_estimate)
     with pytest.raises(ValueError, match="mode_index"):
-        rollout_compiled("smc", *args, np.full(10, 3), inputs.plant_coefficients, inputs.initial_state, imm,
+        rollout_compiled("smc", *args, np.full(10, cmodel.n_modes), inputs.plant_coefficients, inputs.initial_state, imm,
                          library=library)
     for bad in (np.full(10, -1), np.full(10, 0.5), np.full(10, np.nan)):
         with pytest.raises(ValueError, match="mode_index"):
@@ -187,6 +189,7 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
                                 inputs.initial_state, imm, library=library)
     for name, value in as_int.items():                         # integral floats are accepted, same run
         assert np.array_equal(value, as_float[name], equal_nan=True), name
+    # z = x + v is one correctly rounded addition in C as in numpy: equal on any IEEE-754 machine.
     assert np.array_equal(as_int["z"], as_int["x"] + inputs.measurement_noise, equal_nan=True)
     as_int["x"][:] = 0.0                                        # the outputs share one block, not memory
     assert np.array_equal(as_float["z"], as_int["z"], equal_nan=True) and as_int["u"].shape == (10,)

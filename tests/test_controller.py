@@ -20,6 +20,7 @@ from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, ref
                               reference_smc_imm, relative_error)
 from smcimm.matrices import load_matrices
 from smcimm.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
+from conftest import model_scenario
 
 TOLERANCE = 1e-10
 IMM_OUTPUTS = ("xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped")
@@ -132,27 +133,27 @@ def test_plant_step_matches_model_eha_step_casadi_backend():
 
 def test_vm_rollout_first_step_and_ordering(cmodel):
     """mu[0] = mu0 and skipped[0] = 0; x[k+1] from the plant with u[k] and W[k]."""
-    from smcimm.scenario import load_scenario
-
-    scenario = load_scenario()
+    scenario = model_scenario()
     table = coefficient_table(scenario)
+    r = scenario.matrices.n_modes
     n = 12
     rng = np.random.default_rng(4)
     xd = np.linspace([0.07, 0.01, 0.0], [0.0701, 0.01, 0.0], n + 1)
     W, V = rng.normal(size=(n, 3)) * 1e-7, rng.normal(size=(n, 3)) * 1e-3
     V[5, 1] = np.nan
-    mode = np.array([0] * 6 + [1] * 6, dtype=float)
+    mode = np.array([0] * 6 + [min(1, r - 1)] * 6, dtype=float)
     from smcimm.compiled.rollout import ImmInit, Tuning, _initial_state
 
-    state = _initial_state("smc_imm", xd[0], ImmInit(xd[0], mu0=np.array([0.6, 0.3, 0.1])), 3)
+    mu0 = np.arange(r, 0.0, -1.0) / np.arange(r, 0.0, -1.0).sum()     # unequal weights, sum 1
+    state = _initial_state("smc_imm", xd[0], ImmInit(xd[0], mu0=mu0), r)
     f = cl.vm_rollout_function(cmodel, "smc_imm", n)
-    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(3), table.ravel(), xd.T, W.T,
+    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(r), table.ravel(), xd.T, W.T,
                                                       V.T, mode[None, :]))
-    mu0 = np.array([0.6, 0.3, 0.1])
-    assert np.array_equal(mu[0], mu0 / mu0.sum()) and skipped[0, 0] == 0.0
-    assert skipped[5, 0] == 1.0 and skipped.sum() == 1.0
-    x_next = plant_step(tuple(table[0]), *x[3], u[3, 0])
-    assert np.allclose(x[4], np.array(x_next) + W[3], rtol=0, atol=1e-15)
+    eps = np.finfo(float).eps          # the graph may sum mu0 and evaluate the plant in another order
+    np.testing.assert_allclose(mu[0], mu0 / mu0.sum(), rtol=4 * r * eps, atol=0)
+    assert skipped[0, 0] == 0.0 and skipped[5, 0] == 1.0 and skipped.sum() == 1.0
+    x_next = np.array(plant_step(tuple(table[0]), *x[3], u[3, 0])) + W[3]
+    np.testing.assert_allclose(x[4], x_next, rtol=8 * eps, atol=8 * eps * np.abs(x_next).max())
 
 
 def test_generated_controller_files_are_deterministic_and_location_free():

@@ -116,7 +116,8 @@ def _python_example() -> list[list[float]]:
     x = {"smc": list(example.INITIAL_STATE), "smc_imm": list(example.INITIAL_STATE)}
     xd0 = example.desired(0, T)
     hold = {"smc": np.array(xd0), "smc_imm": np.array(xd0)}
-    mu, xs, Ps = np.eye(3)[0], np.tile(xd0, 3), np.tile((1e-6 * np.eye(3)).ravel(), 3)
+    r = model.n_modes
+    mu, xs, Ps = np.eye(r)[0], np.tile(xd0, r), np.tile((1e-6 * np.eye(3)).ravel(), r)
     u_prev, rows = 0.0, []
     for k in range(example.STEPS):
         mode = 0 if k < example.FAULT_STEP else 1
@@ -127,7 +128,7 @@ def _python_example() -> list[list[float]]:
                 z[1] = np.nan
             if name == "smc":
                 u, y = smc(z, xd, xd_next, hold[name], tuning)
-                shown, skipped = np.eye(3)[0], int(not np.isfinite(z).all())
+                shown, skipped = np.eye(r)[0], int(not np.isfinite(z).all())
             elif k == 0:
                 u, y, _ = first(z, xd, xd_next, mu, xs, hold[name], tuning)
                 shown, skipped = mu, 0
@@ -144,13 +145,18 @@ def _python_example() -> list[list[float]]:
 
 
 def test_example_program_matches_python(sources, tmp_path):
+    """The C example (strict flags) and the CasADi VM run the same closed loop: equal to 1e-12 relative
+    to each printed column's scale (a column can pass through 0, e.g. the velocity or a mode's mu)."""
+    if default_model().n_modes < 2:
+        pytest.skip("the example's plant switches to mode 1 at FAULT_STEP: it needs two modes")
     printed = _run_example(sources, tmp_path)
     expected = _python_example()
     assert len(printed) == len(expected) == 2 * example.STEPS
-    for line, row in zip(printed, expected):
-        values = np.array([float(v) for v in line[2:]])
-        assert int(line[0]) == row[0]
-        assert np.allclose(values, row[1:], rtol=1e-12, atol=1e-300), (line, row)
+    assert [int(line[0]) for line in printed] == [row[0] for row in expected]
+    got = np.array([[float(v) for v in line[2:]] for line in printed])
+    want = np.array([row[1:] for row in expected], dtype=float)
+    scale = np.abs(want).max(axis=0)
+    assert (np.abs(got - want) <= 1e-12 * np.abs(want) + 1e-12 * scale).all(), np.abs(got - want).max(axis=0)
     skipped = [int(line[-1]) for line in printed if int(line[0]) == example.NAN_STEP]
     assert skipped == [1, 1]
 

@@ -25,9 +25,21 @@ NOISE = 1e-4
 
 
 def markov(r: int, stay: float = 0.98) -> np.ndarray:
+    """``stay`` on the diagonal, the rest spread evenly (the scenario format's ``{ stay = p }``)."""
+    if r == 1:
+        return np.ones((1, 1))
     Pi = np.full((r, r), (1.0 - stay) / (r - 1))
     np.fill_diagonal(Pi, stay)
     return Pi
+
+
+def mode_vector(kind: str, r: int) -> np.ndarray:
+    """mu0 for r modes: "first" [1, 0, ...], "uniform" 1/r, "mixed" 0.2 on the first, 0.8 on the last."""
+    if kind == "first" or (kind == "mixed" and r == 1):
+        return np.eye(1, r)[0]
+    if kind == "uniform":
+        return np.full(r, 1.0 / r)
+    return 0.2 * np.eye(1, r)[0] + 0.8 * np.eye(1, r, r - 1)[0]
 
 
 def synthetic_config(**changes) -> IMMConfig:
@@ -232,10 +244,10 @@ CONFIGS = {"synthetic": synthetic_config(z_limit=1e10),
 
 @settings(max_examples=150, deadline=None)
 @given(sequence=measurement_sequences(), which=st.sampled_from(sorted(CONFIGS)),
-       mu0=st.sampled_from([[1.0, 0.0, 0.0], [1 / 3, 1 / 3, 1 / 3], [0.2, 0.0, 0.8]]))
+       mu0=st.sampled_from(["first", "uniform", "mixed"]))
 def test_invariants_hold_for_extreme_and_missing_measurements(sequence, which, mu0):
     config = CONFIGS[which]
-    state = imm_init(config, [0.1, 0.0, 0.0], config.R, mu0)
+    state = imm_init(config, [0.1, 0.0, 0.0], config.R, mode_vector(mu0, config.n_modes))
     for kind, value, u in sequence:
         z = value if kind in ("huge", "non-finite") else state.estimates[0] + value
         state, skipped = imm_cycle(state, u, z, config)
@@ -247,7 +259,7 @@ def test_invariants_hold_for_extreme_and_missing_measurements(sequence, which, m
 def test_extreme_measurement_then_recovery(z):
     """An outlier, then normal data again: never NaN, and the filter is usable afterwards."""
     config = eha_config()
-    state = imm_init(config, np.zeros(3), config.R, [1.0, 0.0, 0.0])
+    state = imm_init(config, np.zeros(3), config.R, mode_vector("first", config.n_modes))
     state, _ = imm_cycle(state, 0.0, z, config)
     assert_invariants(state, config)
     for _ in range(50):
@@ -323,6 +335,6 @@ def test_degenerate_regime_formulation_agrees_in_normal_operation():
     for config in (synthetic_config(), eha_config()):
         state = some_state(config, 5)
         *_, xp, Pp = loop_reference(state, 0.2, np.zeros(3), config)
-        z = xp[1] + 1e-3
+        z = xp[min(1, config.n_modes - 1)] + 1e-3
         for a, b in zip(_update(xp, Pp, z, config), _update_whitened(xp, Pp, z, config)):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(a).max())

@@ -34,19 +34,32 @@ from smcimm.compiled import CompiledBackend, Tuning, default_model, library_for_
 from smcimm.reference import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
 from smcimm.reference.imm import _mix
 from smcimm.reference.smc import MAX_Z_LIMIT
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario, parse_scenario
+from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+from conftest import model_scenario, scenario_data
 from smcimm.simulate import ReferenceBackend, controller_models, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
 
 EPS = float(np.finfo(float).eps)
-R_MODES = 3
-PI_DEFAULT = np.full((3, 3), 0.0005) + np.eye(3) * (0.999 - 0.0005)   # the paper scenario's transition
+R_MODES = default_model().n_modes                                      # the generated model's r
+_OFF = 0.001 / (R_MODES - 1) if R_MODES > 1 else 0.0
+PI_DEFAULT = np.full((R_MODES, R_MODES), _OFF) + np.eye(R_MODES) * (0.999 - _OFF)   # { stay = 0.999 }
+MODE_LAST = R_MODES - 1
+needs_two_modes = pytest.mark.skipif(R_MODES < 2, reason="needs two modes (one to leave, one to return)")
 DEFAULTS = {"epsilon": 0.01, "u_max": 1000.0, "v_max": np.full(3, 3e-3), "mu_floor": 1e-6,
             "use_estimate": 0.0, "z_limit": 1e6, "transition": PI_DEFAULT, "Q": 1e-6 * np.eye(3),
             "R": 1e-6 * np.eye(3)}
 X0 = np.array([0.07, 0.01, 0.0])                                          # a mid-stroke EHA state
+
+
+def mu_of(*weights: float) -> np.ndarray:
+    """Mode probabilities: ``weights`` on modes 0, 1, ... (zeros after); with fewer modes than weights,
+    the first r weights renormalised."""
+    if R_MODES >= len(weights):
+        return np.r_[weights, np.zeros(R_MODES - len(weights))]
+    kept = np.array(weights[:R_MODES])
+    return kept / kept.sum()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -64,7 +77,7 @@ def steps(cmodel) -> dict:
     return {name: load_function(library, name) for name in ("smc_step", "smc_imm_step")}
 
 
-def make_case(z, *, xd=None, xd_next=None, mu=(1.0, 0.0, 0.0), xs=None, Ps=None, u_prev=0.0, y_hold=None,
+def make_case(z, *, xd=None, xd_next=None, mu=None, xs=None, Ps=None, u_prev=0.0, y_hold=None,
               **changes) -> Case:
     """A step input (:class:`controller_cases.Case`) around :data:`X0` with the scenario's defaults."""
     fields = {**DEFAULTS, **changes}
@@ -72,7 +85,8 @@ def make_case(z, *, xd=None, xd_next=None, mu=(1.0, 0.0, 0.0), xs=None, Ps=None,
     for name, s in tuning_layout(R_MODES).items():
         tuning[s] = np.ravel(fields[name])
     return Case("robustness", np.array(z, dtype=float), np.array(X0 if xd is None else xd, dtype=float),
-                np.array(X0 if xd_next is None else xd_next, dtype=float), np.array(mu, dtype=float),
+                np.array(X0 if xd_next is None else xd_next, dtype=float),
+                np.array(mu_of(1.0) if mu is None else mu, dtype=float),
                 np.tile(X0, (R_MODES, 1)) if xs is None else np.array(xs, dtype=float),
                 np.tile(fields["R"], (R_MODES, 1, 1)) if Ps is None else np.array(Ps, dtype=float),
                 float(u_prev), np.array(X0 if y_hold is None else y_hold, dtype=float), tuning, fields)
@@ -180,15 +194,15 @@ def run_steps(backend: str, steps: dict, cmodel, z: np.ndarray, u: np.ndarray, m
 @pytest.fixture(scope="module")
 def paper():
     """The paper scenario's controller models and the rollout inputs of seed 5."""
-    scenario = load_scenario()
+    scenario = model_scenario()
     return rollout_inputs(scenario, 5), controller_models(scenario)
 
 
 def short_inputs(inputs, n: int, measurement_noise: np.ndarray | None = None):
-    """The first n steps of ``inputs``, every plant mode in turn (n/3 steps each)."""
+    """The first n steps of ``inputs``, every plant mode in turn (n/r steps each)."""
     V = inputs.measurement_noise[:n].copy() if measurement_noise is None else measurement_noise
     return dataclasses.replace(inputs, desired=inputs.desired[:n + 1], process_noise=inputs.process_noise[:n],
-                               measurement_noise=V, mode_index=np.repeat(np.arange(3), n // 3 + 1)[:n])
+                               measurement_noise=V, mode_index=np.repeat(np.arange(R_MODES), n // R_MODES + 1)[:n])
 
 
 def both_rollouts(inputs, models) -> dict[str, dict[str, dict[str, np.ndarray]]]:
@@ -234,7 +248,7 @@ def test_far_innovation_gives_valid_mu_on_both_backends(cmodel, steps, offset):
     differences, each carrying a rounding error ~ eps |logL| (measured 1.8e-6 for an offset of 1e3).
     u inherits that through F_mu, G_mu (measured 6e-8, a cancellation of terms ~1e6): the compiled u
     equals the reference law evaluated with the compiled mu to 1e-10."""
-    case = make_case(X0 + np.array(offset), mu=[0.6, 0.3, 0.1])
+    case = make_case(X0 + np.array(offset), mu=mu_of(0.6, 0.3, 0.1))
     log_lik = log_likelihoods(case, cmodel)
     assert (np.exp(log_lik) == 0.0).all()                    # logL < -745: exp() underflows for every mode
     got, expected = compiled_imm(steps, case), reference_imm(case, cmodel)
@@ -248,13 +262,18 @@ def test_far_innovation_gives_valid_mu_on_both_backends(cmodel, steps, offset):
     assert np.abs(got["mu_next"] - expected["mu_next"]).max() <= 1e-10 + 20 * EPS * np.abs(log_lik).max()
     smc = SMCConfig(cmodel.C, cmodel.F_tilde_max, cmodel.G_tilde_max, 1000.0, np.full(3, 3e-3), 0.01)
     law = smc_imm_control(case.z, case.xd, case.xd_next, got["mu_next"], cmodel.F, cmodel.G, smc)
-    assert relative_error(got["u"], law) <= 1e-10
+    # u is a difference of terms ~1e6: compared relative to their size (law_scale), not to |u|.
+    assert relative_error(got["u"], law, law_scale(case, got["mu_next"], case.z, cmodel)) <= 1e-10
 
 
 def test_far_innovations_in_closed_loop_keep_mu_valid(paper):
     """Measurements 1e6 sigma off (V += +-1e3 at six steps, two of them consecutive) in a 3,000-step
     closed loop: the update runs (nothing skipped), mu stays a probability vector and the two backends
-    agree (measured 4e-9 in mu, 3e-10 in x: the first steps after such an outlier are ill-conditioned)."""
+    agree: to 1e-8 before the first outlier, and after it to the single-step bound of
+    test_far_innovation_gives_valid_mu_on_both_backends, 20 eps max|logL_j| with |logL_j| ~ 0.5 (1e3)^2 /
+    1e-6 = 5e11 (2.2e-3): mu depends on differences of such logL, each known to eps |logL|, and the
+    loop carries that into x and u (measured 4e-9 in mu, 3e-10 in x with the paper's three modes,
+    2.5e-7 in x with a fourth, combined, mode close to two others)."""
     inputs, models = paper
     V = inputs.measurement_noise[:3000].copy()
     for k, i, s in ((300, 0, 1e3), (301, 1, -1e3), (900, 2, 1e3), (1500, 0, -1e3), (1501, 0, -1e3),
@@ -265,7 +284,10 @@ def test_far_innovations_in_closed_loop_keep_mu_valid(paper):
         assert not backend["smc_imm"]["skipped"].any()
         for run in backend.values():
             assert_rollout_finite(run)
-    assert_rollouts_agree(runs, 1e-7)
+    before = {name: {c: {key: value[:300] for key, value in run.items()} for c, run in backend.items()}
+              for name, backend in runs.items()}
+    assert_rollouts_agree(before, 1e-8)
+    assert_rollouts_agree(runs, 20 * EPS * 0.5 * 1e3**2 / 1e-6)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -278,13 +300,14 @@ def absent_mode_data(cmodel):
     return linear_data(cmodel, modes, seed=11)
 
 
+@needs_two_modes
 def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode_data):
     """Guards the documented floor (mu_floor = 1e-6, scenario key imm.mu_floor) on the COMPILED step:
     with transition = I (no a-priori switching) and 10,000 steps of normal-mode data, mu_friction stays
     at the floor's bound instead of underflowing, and the friction mode is the most probable within 30
     steps of its return and stays so; the compiled mu follows the reference's to 1e-8 throughout."""
     _, z, u = absent_mode_data
-    got = run_steps("compiled", steps, cmodel, z, u, [0.5, 0.5, 0.0], transition=np.eye(3))
+    got = run_steps("compiled", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES))
     mu = got["mu"]
     assert_valid_mu(mu[1:], 1e-6)
     before, after = mu[1:10_000], mu[10_000:]
@@ -293,10 +316,11 @@ def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode
     first = int(np.argmax(after.argmax(axis=1) == 1))
     assert after[first].argmax() == 1 and first <= 30
     assert (after[first + 5:].argmax(axis=1) == 1).all()
-    expected = run_steps("reference", steps, cmodel, z, u, [0.5, 0.5, 0.0], transition=np.eye(3))
+    expected = run_steps("reference", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES))
     assert np.abs(mu - expected["mu"]).max() <= 1e-8
 
 
+@needs_two_modes
 def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, steps, absent_mode_data):
     """Regression test of a compiled-backend defect: with mu_floor = 0 and a sparse transition a mode's
     prior cbar_j is exactly 0, and (3.1) was evaluated as 0/0, which made mu, xhat and that mode's
@@ -304,13 +328,13 @@ def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, st
     filter mixes with the unconditional mu. Without the floor the absent mode can never return (mu_1
     exactly 0 forever), on both backends, which agree to 1e-8."""
     _, z, u = absent_mode_data
-    got = run_steps("compiled", steps, cmodel, z, u, [0.5, 0.5, 0.0], transition=np.eye(3), mu_floor=0.0)
+    got = run_steps("compiled", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES), mu_floor=0.0)
     for key in ("mu", "xs", "Ps", "u"):
         assert np.isfinite(got[key]).all(), key
     assert_valid_mu(got["mu"])
-    assert (got["mu"][:, 2] == 0.0).all()                          # zero prior from the start
+    assert (got["mu"][:, 2:] == 0.0).all()                         # zero prior from the start
     assert (got["mu"][10_000:, 1] == 0.0).all()                    # underflowed: never comes back
-    expected = run_steps("reference", steps, cmodel, z, u, [0.5, 0.5, 0.0], transition=np.eye(3),
+    expected = run_steps("reference", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES),
                          mu_floor=0.0)
     assert np.abs(got["mu"] - expected["mu"]).max() <= 1e-8
     assert np.abs(got["xs"] - expected["xs"]).max() <= 1e-8 * np.abs(expected["xs"]).max()
@@ -327,12 +351,12 @@ def test_non_finite_component_skips_update_on_both_backends(cmodel, steps, index
     Markov prediction cbar) and flagged, and u is finite. Compiled equals reference to 1e-10."""
     z = X0 + np.array([1e-3, -2e-3, 3e-3])
     z[index] = bad
-    case = make_case(z, mu=[0.7, 0.2, 0.1], u_prev=150.0, y_hold=X0 + 5e-4, xd=X0 + 1e-3)
+    case = make_case(z, mu=mu_of(0.7, 0.2, 0.1), u_prev=150.0, y_hold=X0 + 5e-4, xd=X0 + 1e-3)
     got, expected = compiled_imm(steps, case), reference_imm(case, cmodel)
     held = np.where(np.isfinite(z), z, case.y_hold)
     config = IMMConfig(cmodel.F, cmodel.G, 1e-6 * np.eye(3), 1e-6 * np.eye(3), PI_DEFAULT)
     cbar, x0, _ = _mix(case.mu, case.xs, case.Ps, config)
-    prediction = np.array([cmodel.F[j] @ x0[j] + cmodel.G[j] * case.u_prev for j in range(3)])
+    prediction = np.array([cmodel.F[j] @ x0[j] + cmodel.G[j] * case.u_prev for j in range(R_MODES)])
     floored = np.maximum(cbar, 1e-6)
     for out in (got, expected):
         assert out["measurement_skipped"][0] == 1
@@ -415,17 +439,17 @@ def test_absurd_finite_measurement_does_not_poison_the_imm(cmodel, steps, glitch
     update skipped and flagged, u finite. Then 60 normal measurements of a mode-2 trajectory: estimates
     and covariances finite, covariances SPD, mu valid and on the true mode, and the estimate back within
     5 mm, 5 cm/s, 5 m/s^2 of the truth, on both backends."""
-    modes = np.full(80, 2)
+    modes = np.full(80, min(2, MODE_LAST))
     x, z, u = linear_data(cmodel, modes, seed=3)
     z[10] = z[10] + np.array(glitch)
     for backend in ("reference", "compiled"):
-        out = run_steps(backend, steps, cmodel, z, u, [1.0, 0.0, 0.0])
+        out = run_steps(backend, steps, cmodel, z, u, mu_of(1.0))
         assert np.flatnonzero(out["skipped"]).tolist() == [10], backend
         for key in ("mu", "xs", "Ps", "u"):
             assert np.isfinite(out[key]).all(), (backend, key)
         assert_valid_mu(out["mu"][1:], 1e-6)
         assert (np.linalg.eigvalsh(out["Ps"][-1]) > 0.0).all()
-        assert out["mu"][-1].argmax() == 2
+        assert out["mu"][-1].argmax() == min(2, MODE_LAST)
         xhat = out["mu"][-1] @ out["xs"][-1]
         assert (np.abs(xhat - x[-1]) < [5e-3, 5e-2, 5.0]).all(), backend
 
@@ -453,17 +477,21 @@ GLITCH_STEPS = {40: [1e300, 0.0, 0.0], 41: [0.0, 1e300, -1e300], 1000: [0.0, 0.0
 def test_absurd_measurements_in_closed_loop_are_flagged_and_backends_agree(paper):
     """Glitches beyond z_limit (1e300, 1.7e308, 2e6) injected in V: exactly those steps are flagged on
     both backends, every x, u, mu stays finite, the backends agree (1e-8), and tracking is unaffected
-    (position error < 2 mm after the glitches)."""
+    (position error within 0.1 mm of the same run without glitches)."""
     inputs, models = paper
     V = inputs.measurement_noise[:3000].copy()
     for k, glitch in GLITCH_STEPS.items():
         V[k] += glitch
     runs = both_rollouts(short_inputs(inputs, 3000, V), models)
+    clean = CompiledBackend()
+    clean = {"smc": clean.rollout_smc(short_inputs(inputs, 3000), models),
+             "smc_imm": clean.rollout_smc_imm(short_inputs(inputs, 3000), models)}
     for backend in runs.values():
         assert np.flatnonzero(backend["smc_imm"]["skipped"]).tolist() == sorted(GLITCH_STEPS)
-        for run in backend.values():
+        for controller, run in backend.items():
             assert_rollout_finite(run)
-            assert np.abs(run["x"][:, 0] - inputs.desired[:3000, 0]).max() < 2e-3
+            error = np.abs(run["x"][:, 0] - inputs.desired[:3000, 0]).max()
+            assert error < np.abs(clean[controller]["x"][:, 0] - inputs.desired[:3000, 0]).max() + 1e-4
     assert_rollouts_agree(runs, 1e-8)
 
 
@@ -576,6 +604,7 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     return parse_scenario(data, tmp_path / "scenario.toml", matrices=matrices, parameters=parameters)
 
 
+@pytest.mark.paper_modes      # scales the paper's friction and leakage faults of model/eha.toml
 @pytest.mark.parametrize("T, friction_B, leakage_L, steps, agreement", [
     # leakage x20 at the paper's T: the backends agree as on the paper scenario (measured 1e-10).
     (1e-4, 2.0, 20.0, 20_000, 1e-8),
@@ -624,13 +653,13 @@ def _spd(rng, smallest: float, condition: float) -> np.ndarray:
 def simplex_points(draw):
     """mu anywhere on the simplex: interior (Dirichlet), exactly a vertex, or within 1e-15..1e-3 of one."""
     kind = draw(st.sampled_from(["interior", "vertex", "near_vertex"]))
-    vertex = draw(st.integers(0, 2))
+    vertex = draw(st.integers(0, MODE_LAST))
     if kind == "interior":
-        w = np.array(draw(st.lists(st.floats(1e-3, 1.0), min_size=3, max_size=3)))
+        w = np.array(draw(st.lists(st.floats(1e-3, 1.0), min_size=R_MODES, max_size=R_MODES)))
         return w / w.sum()
-    mu = np.zeros(3)
+    mu = np.zeros(R_MODES)
     if kind == "near_vertex":
-        mu[:] = 10.0 ** np.array(draw(st.lists(st.floats(-15, -3), min_size=3, max_size=3)))
+        mu[:] = 10.0 ** np.array(draw(st.lists(st.floats(-15, -3), min_size=R_MODES, max_size=R_MODES)))
     mu[vertex] = 0.0
     mu[vertex] = 1.0 - mu.sum()
     return mu
@@ -657,15 +686,16 @@ def step_inputs(draw, regime: str):
     Q = _spd(rng, 10.0 ** draw(st.floats(noise_low, -2)), 10.0 ** draw(st.floats(0, noise_cond)))
     p_scale = r_low * 10.0 ** draw(st.floats(-6, -2)) if well else 10.0 ** draw(st.floats(-12, -2))
     p_cond = 10.0 ** draw(st.floats(0, 1 if well else 8))
-    Ps = np.stack([_spd(rng, p_scale, p_cond) for _ in range(3)])
+    Ps = np.stack([_spd(rng, p_scale, p_cond) for _ in range(R_MODES)])
     spread = draw(st.floats(0.0, 3.0))                              # mode estimates ~ spread * sqrt(P)
-    xs = base + rng.standard_normal((3, 3)) * spread * math.sqrt(p_scale)
+    xs = base + rng.standard_normal((R_MODES, 3)) * spread * math.sqrt(p_scale)
     mu = draw(simplex_points())
-    Pi = rng.uniform(0.0, 1.0, (3, 3)) * (rng.uniform(size=(3, 3)) < draw(st.sampled_from([1.0, 0.5])))
-    Pi += np.eye(3) * 10.0 ** draw(st.floats(0, 3))
+    Pi = (rng.uniform(0.0, 1.0, (R_MODES, R_MODES))
+          * (rng.uniform(size=(R_MODES, R_MODES)) < draw(st.sampled_from([1.0, 0.5]))))
+    Pi += np.eye(R_MODES) * 10.0 ** draw(st.floats(0, 3))
     Pi /= Pi.sum(axis=1, keepdims=True)
     u_prev = draw(st.floats(-2000.0, 2000.0))
-    true_mode = draw(st.integers(0, 2))
+    true_mode = draw(st.integers(0, MODE_LAST))
     sigma = 10.0 ** draw(st.floats(-2, 1.5 if well else 6))
     prediction = cmodel_for_strategies.F[true_mode] @ base + cmodel_for_strategies.G[true_mode] * u_prev
     z = prediction + np.linalg.cholesky(R + Ps[true_mode]) @ rng.standard_normal(3) * sigma
@@ -695,7 +725,7 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
     S = Pp + config.R
     xp = np.einsum("jab,jb->ja", config.F, x0) + config.G * case.u_prev
     nu = case.z - xp
-    q = np.array([float(nu[j] @ np.linalg.solve(S[j], nu[j])) for j in range(3)])
+    q = np.array([float(nu[j] @ np.linalg.solve(S[j], nu[j])) for j in range(R_MODES)])
     with np.errstate(divide="ignore"):
         log_lik = np.log(cbar) - 0.5 * (q + np.linalg.slogdet(S)[1])
     competitive = log_lik >= log_lik.max() - 40.0       # the others are at exp(-40) relative, or the floor
@@ -757,7 +787,7 @@ def test_property_compiled_step_matches_reference_well_conditioned(steps, case):
         assert relative_error(got[name], expected[name]) <= 1e-10, (name, info)
     assert relative_error(got["u"], expected["u"], imm_law_scale(case, expected, cmodel)) <= 1e-10, info
     smc_got, smc_expected = compiled_smc(steps, case), reference_smc(case, cmodel)
-    scale = law_scale(case, [1.0, 0.0, 0.0], smc_expected["y_hold_next"], cmodel)
+    scale = law_scale(case, mu_of(1.0), smc_expected["y_hold_next"], cmodel)
     assert relative_error(smc_got["u"], smc_expected["u"], scale) <= 1e-10
     for u in (got["u"], expected["u"], smc_got["u"], smc_expected["u"]):
         assert abs(u[0]) <= case.fields["u_max"]
@@ -814,7 +844,7 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
     got = compiled_imm(steps, case)
     for name in ("xs_next", "Ps_next", "xhat", "u", "mu_next"):
         assert np.isfinite(got[name]).all(), name
-    P = got["Ps_next"].reshape(3, 3, 3)
+    P = got["Ps_next"].reshape(R_MODES, 3, 3)
     assert np.array_equal(P, P.transpose(0, 2, 1))
     mu = got["mu_next"]
     assert (mu >= 0.0).all() and abs(mu.sum() - 1.0) <= 1e-12
@@ -822,6 +852,7 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
 
 
 
+@needs_two_modes
 @pytest.mark.parametrize("mu_floor", [0.0, 1e-6])
 def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_floor):
     """Regression test of a compiled-backend defect found by the degenerate-regime property test: the C
@@ -842,24 +873,22 @@ def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_fl
         P = (V * [-1.0, 1e-2, 1.0]) @ V.T
         P = 0.5 * (P + P.T)
         assert np.linalg.det(cmodel.F[0] @ P @ cmodel.F[0].T + 2e-6 * np.eye(3)) < 0.0
-        z = cmodel.F[2] @ X0 + cmodel.G[2] * 500.0 + 1e-4 * rng.standard_normal(3)
-        case = make_case(z, mu=np.full(3, 1 / 3), Ps=np.stack([P, 1e-6 * np.eye(3), 1e-6 * np.eye(3)]),
-                         u_prev=500.0, transition=np.eye(3), mu_floor=mu_floor)
+        z = cmodel.F[MODE_LAST] @ X0 + cmodel.G[MODE_LAST] * 500.0 + 1e-4 * rng.standard_normal(3)
+        case = make_case(z, mu=np.full(R_MODES, 1 / R_MODES), Ps=np.stack([P] + [1e-6 * np.eye(3)] * MODE_LAST),
+                         u_prev=500.0, transition=np.eye(R_MODES), mu_floor=mu_floor)
         got = compiled_imm(steps, case)
         for name in ("mu_next", "xhat", "xs_next", "Ps_next", "u"):
             assert np.isfinite(got[name]).all(), name
         assert_valid_mu(got["mu_next"], mu_floor)
-        assert got["mu_next"][0] <= 2 * mu_floor and got["mu_next"][2] > 0.99
+        assert got["mu_next"][0] <= 2 * mu_floor and got["mu_next"][MODE_LAST] > 0.99
 
 
 def test_scenario_z_limit_reaches_both_backends(tmp_path):
     """``controller.z_limit`` of the scenario file is the bound both laws and the IMM apply."""
-    import tomllib
-
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+    from smcimm.scenario import parse_scenario
     from smcimm.simulate import controller_models
 
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
+    data = scenario_data()
     data["controller"]["z_limit"] = 123.0
     models = controller_models(parse_scenario(data, "z.toml"))
     assert models.smc.z_limit == 123.0 and models.imm.z_limit == 123.0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 
 import numpy as np
 import pytest
@@ -12,7 +11,8 @@ import pytest
 from smcimm.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
 from smcimm.plant import coefficient_table, draw_noise, plant_step
 from smcimm.reference import imm_cycle, imm_init, smc_control, smc_imm_control
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+from smcimm.scenario import parse_scenario
+from conftest import mode_names, scenario_data
 from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_models,
                              get_backend, register_backend, rollout_inputs, simulate)
 
@@ -20,14 +20,8 @@ STEPS = 3000
 
 
 def short_scenario_data(steps: int = STEPS) -> dict:
-    """The paper scenario on a short horizon, the fault schedule compressed into it (T = 1e-4 s)."""
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
-    data["time"]["steps"] = steps
-    third = steps * 1e-4 / 3
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": third},
-                      {"mode": "friction", "start": third, "end": 2 * third},
-                      {"mode": "leakage", "start": 2 * third, "end": steps * 1e-4}]
-    return data
+    """The paper scenario on a short horizon, adapted to the generated modes, every mode in turn."""
+    return scenario_data(steps, intervals=len(mode_names()))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +36,7 @@ def run(scenario):
 
 def test_timeseries_keys_and_shapes(run):
     assert set(run) == set(TIMESERIES_KEYS)
-    n, r = STEPS, 3
+    n, r = STEPS, len(mode_names())
     shapes = {"t": (n,), "mode": (n,), "xd": (n, 3), "smc_x": (n, 3), "smc_z": (n, 3), "smc_u": (n,),
               "smc_imm_x": (n, 3), "smc_imm_z": (n, 3), "smc_imm_u": (n,), "smc_imm_mu": (n, r),
               "smc_imm_skipped": (n,), "imm_F": (r, 3, 3), "imm_G": (r, 3), "imm_Q": (3, 3), "imm_R": (3, 3),
@@ -53,11 +47,15 @@ def test_timeseries_keys_and_shapes(run):
 
 
 def test_timeseries_convention(scenario, run):
-    np.testing.assert_array_equal(run["t"], np.arange(STEPS) * 1e-4)
+    T, r = scenario.time.sample_time, len(mode_names())
+    np.testing.assert_allclose(run["t"], np.arange(STEPS) * T, rtol=4 * np.finfo(float).eps, atol=0)
     np.testing.assert_array_equal(run["smc_imm_mu"][0], run["imm_mu0"])  # mu[0] = mu0
-    np.testing.assert_array_equal(run["imm_mu0"], [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(run["imm_mu0"], np.eye(1, r)[0])
     np.testing.assert_array_equal(run["imm_x0"], run["xd"][0])
-    assert np.array_equal(np.bincount(run["mode"]), [1000, 1000, 1000])
+    expected = np.zeros(r, dtype=int)                                    # every mode in turn
+    for fault in scenario.faults:
+        expected[fault.mode_index] += round(fault.end / T) - round(fault.start / T)
+    assert np.array_equal(np.bincount(run["mode"], minlength=r), expected) and expected.min() > 0
     _, v = draw_noise(scenario, 0)
     for prefix in ("smc", "smc_imm"):  # z[k] measures x[k]; both controllers see the same noise
         np.testing.assert_array_equal(run[f"{prefix}_z"], run[f"{prefix}_x"] + v)
@@ -130,7 +128,7 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
                                                  ("modelling_error", "where", "controller")])
 def test_scenario_variants_run(section, key, value, run):
     data = short_scenario_data(1000)
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1}]
+    data["faults"] = [{"mode": mode_names()[0], "start": 0.0, "end": 0.1}]
     data[section][key] = value
     variant = simulate(parse_scenario(data, "variant.toml"), seed=0)
     assert not np.array_equal(variant["smc_imm_u"], run["smc_imm_u"][:1000])

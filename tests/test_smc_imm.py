@@ -62,21 +62,24 @@ def test_general_mu_is_smc_on_the_mixed_model(mu, y, xd_k):
 
 
 def test_weighting_changes_the_input_between_modes():
-    """The modes differ (friction, leakage): the same state gives different inputs. G is the same
-    in every EHA mode, so u is affine in mu and a mixed mu lies between the one-hot inputs."""
-    assert np.array_equal(MATRICES.G[0], MATRICES.G[1])
+    """The modes differ: the same state gives different inputs. Where two modes share G (the paper's
+    faults change only F), u is affine in mu and a mixed mu lies between the one-hot inputs."""
+    if R_MODES == 1:
+        pytest.skip("one mode: nothing to weight")
     xd = np.array([0.07, 0.05, 0.0])
     y = xd + [1e-5, 1e-4, 1e-3]
     u = [smc_imm_control(y, xd, xd, np.eye(R_MODES)[i], MATRICES.F, MATRICES.G, CONFIG)
          for i in range(R_MODES)]
     assert len(set(u)) == R_MODES
-    u_half = smc_imm_control(y, xd, xd, np.array([0.5, 0.5, 0.0]), MATRICES.F, MATRICES.G, CONFIG)
-    assert min(u[0], u[1]) <= u_half <= max(u[0], u[1])
+    if np.array_equal(MATRICES.G[0], MATRICES.G[1]):
+        mu_half = 0.5 * (np.eye(R_MODES)[0] + np.eye(R_MODES)[1])
+        u_half = smc_imm_control(y, xd, xd, mu_half, MATRICES.F, MATRICES.G, CONFIG)
+        assert min(u[0], u[1]) <= u_half <= max(u[0], u[1])
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_state_gives_finite_u(bad):
-    mu = np.array([0.2, 0.5, 0.3])
+    mu = np.arange(1.0, R_MODES + 1) / np.arange(1.0, R_MODES + 1).sum()
     for index in range(3):
         y = np.array([0.07, 0.0, 0.0])
         y[index] = bad

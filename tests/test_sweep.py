@@ -2,22 +2,18 @@
 
 from __future__ import annotations
 
-import tomllib
-
 import numpy as np
 import pytest
 
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.scenario import to_toml
+from conftest import scenario_data
 from smcimm.sweep import GridError, load_grid, read_results, run_sweep
 
 STEPS = 600
 
 
 def _short_base(tmp_path):
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
-    data["time"]["steps"] = STEPS
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.03},
-                      {"mode": "friction", "start": 0.03, "end": STEPS * 1e-4}]
+    data = scenario_data(STEPS, intervals=2)          # the generated modes, two intervals
     path = tmp_path / "short.toml"
     path.write_text(to_toml(data))
     return path

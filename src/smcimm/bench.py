@@ -215,6 +215,23 @@ def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] |
             for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))}
 
 
+#: /proc/cpuinfo flags of the x86-64-v3 level (AVX2, FMA, BMI1/2, F16C, LZCNT, MOVBE, XSAVE).
+X86_64_V3_FLAGS = frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})
+
+
+def cpu_runs_x86_64_v3(cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
+    """True on an x86-64 CPU whose flags include every x86-64-v3 feature (a -march=x86-64-v3 binary
+    would die of SIGILL elsewhere)."""
+    if platform.machine() != "x86_64":
+        return False
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return False
+    flags = re.search(r"^flags\s*:(.*)$", text, flags=re.M)
+    return flags is not None and X86_64_V3_FLAGS <= set(flags.group(1).split())
+
+
 def _sources(work: Path) -> Path:
     """The current generated C files (from the generator, so a stale generated/ cannot mislead)."""
     from codegen.controller import controller_outputs
@@ -277,7 +294,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         baseline = CompileSettings(compiler=settings.compiler)
         counts = _instruction_counts(sources, Path(tmp), baseline)
         counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
-            baseline, extra_flags=("-march=x86-64-v3",))) if platform.machine() == "x86_64" else None)
+            baseline, extra_flags=("-march=x86-64-v3",))) if cpu_runs_x86_64_v3() else None)
     empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
     result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
