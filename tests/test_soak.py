@@ -1,20 +1,26 @@
-"""Soak test of issue 5: 10^7 closed-loop steps on the compiled backend, fault mode switching every 0.5 s.
+"""Soak test: 10^7 closed-loop steps on the compiled backend, the fault mode switching every 0.5 s.
 
-Runs in CI (unmarked): issue 5 asks for the soak in ``.ci/run`` if it takes under a minute on the compiled
-backend; measured ~20 s on the development machine (scenario 3 s, noise and trajectory 5 s, SMC-IMM
-rollout 10 s, SMC 1 s). Peak memory ~1.8 GB (the 10^7 x 3 input and output arrays); the two
-controllers' outputs are checked and freed one after the other.
+Runs in CI (unmarked): about 20 s on the compiled backend. The 10^7 steps are one continuous closed
+loop streamed through in blocks of 10^6 (each block starts from the previous block's final
+closed-loop state: plant, filters, probabilities, held measurement, last input), so the noise, the
+outputs and the checks of one block at a time are in memory: about 200 MB instead of the 2 GB that
+the whole horizon's input and output arrays take.
 """
 
 from __future__ import annotations
 
 import shutil
-import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from smcimm.compiled import CompiledBackend
+from codegen import closed_loop as cl
+from conftest import scenario_data
+from smcimm.compiled import Tuning
+from smcimm.compiled.backend import CompiledBackend, controller_model
+from smcimm.compiled.rollout import ImmInit, _initial_state, _output_arrays, _run_chunks
+from smcimm.plant import noise_scale
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
 from smcimm.simulate import controller_models, rollout_inputs
 
@@ -22,20 +28,53 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc
                                 reason="no C compiler")
 
 STEPS = 10_000_000
-SWITCH_S = 0.5
-MODES = ("normal", "friction", "leakage")
+BLOCK = 1_000_000                    # 100 s: 25 periods of the 4 s trajectory, 200 fault intervals
+SWITCH_STEPS = 5_000                 # 0.5 s at T = 0.1 ms
 
 
-def soak_scenario():
-    """The paper scenario with time.steps = 10^7 (1,000 s) and the true mode cycling normal / friction /
-    leakage every 0.5 s (2,000 intervals); everything else (noise, modelling error, tuning) as in
-    model/scenarios/paper.toml."""
-    data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
-    data["time"]["steps"] = STEPS
-    intervals = round(STEPS * data["time"]["sample_time_s"] / SWITCH_S)
-    data["faults"] = [{"mode": MODES[i % 3], "start": i * SWITCH_S, "end": (i + 1) * SWITCH_S}
-                      for i in range(intervals)]
-    return parse_scenario(data, DEFAULT_SCENARIO_FILE)
+def block_scenario():
+    """The paper scenario (adapted to the generated modes) on one block of BLOCK steps, the true mode
+    cycling through every mode every 0.5 s; noise, modelling error and tuning as in the scenario file."""
+    data = scenario_data(BLOCK, intervals=BLOCK // SWITCH_STEPS)
+    assert data["time"]["sample_time_s"] * SWITCH_STEPS == pytest.approx(0.5)
+    scenario = parse_scenario(data, DEFAULT_SCENARIO_FILE)
+    periods = BLOCK * scenario.time.sample_time / scenario.trajectory.period
+    assert periods == pytest.approx(round(periods), abs=1e-9)   # x_d repeats from block to block
+    return scenario
+
+
+class StreamedRollout:
+    """One continuous compiled closed loop of ``controller`` over STEPS steps, block by block."""
+
+    def __init__(self, controller: str, scenario, seed: int = 0):
+        inputs, self.models = rollout_inputs(scenario, seed), controller_models(scenario)
+        self.controller, self.scenario = controller, scenario
+        self.r = scenario.matrices.n_modes
+        model = controller_model(self.models)
+        self.library = Path(CompiledBackend().library(model))
+        self.desired = np.ascontiguousarray(inputs.desired)
+        self.constants = (Tuning.from_models(self.models).vector(self.r),
+                          np.ascontiguousarray(inputs.plant_coefficients, dtype=float).reshape(-1))
+        imm = ImmInit(inputs.initial_estimate, self.models.initial_covariance, self.models.mode_probabilities0)
+        self.state = _initial_state(controller, inputs.initial_state, imm, self.r)
+        self.rng = np.random.default_rng(seed)
+        self.chol_q = np.linalg.cholesky(scenario.plant.process_noise_covariance).T
+        self.chol_r = np.linalg.cholesky(scenario.plant.measurement_noise_covariance).T
+
+    def blocks(self):
+        """Yield ``(first step, mode_index, outputs)`` per block; outputs as rollout_compiled's."""
+        for start in range(0, STEPS, BLOCK):
+            mode = ((np.arange(start, start + BLOCK) // SWITCH_STEPS) % self.r).astype(float)
+            W = noise_scale(self.scenario) * (self.rng.standard_normal((BLOCK, 3)) @ self.chol_q)
+            V = self.rng.standard_normal((BLOCK, 3)) @ self.chol_r
+            outputs, z = _output_arrays(BLOCK, cl.output_rows(self.controller, self.r))
+            self.state = _run_chunks(self.library, self.controller, self.state, self.constants,
+                                     (self.desired, W, V, mode), outputs)
+            np.add(outputs[0], V, out=z)
+            run = {"x": outputs[0], "z": z, "u": outputs[1]}
+            if self.controller == "smc_imm":
+                run["mu"], run["skipped"] = outputs[2], outputs[3] > 0.5
+            yield start, mode, run
 
 
 def _assert_finite(run: dict[str, np.ndarray], keys: tuple[str, ...]) -> None:
@@ -44,31 +83,32 @@ def _assert_finite(run: dict[str, np.ndarray], keys: tuple[str, ...]) -> None:
 
 
 def test_soak_10_million_steps_compiled():
-    """Guards issue 5's soak: 10^7 steps of SMC-IMM and of the standard SMC in compiled C, with the
-    fault mode switching every 0.5 s, have no NaN or Inf anywhere in x, z, u, mu; mu >= 0 and
-    sum(mu) = 1 within 1e-9 at every step; nothing is skipped (all measurements finite); |u| <= u_max;
-    and the loop does not drift: position error below 5 mm at every step and SMC-IMM's mode
-    identification right on more than half of the steps (measured 0.42 mm, 1.4 mm for the SMC, 80 %)."""
-    scenario = soak_scenario()
-    inputs, models = rollout_inputs(scenario, 0), controller_models(scenario)
-    switches = np.flatnonzero(np.diff(inputs.mode_index)) + 1
-    assert len(switches) == 1999 and (np.diff(switches) == 5000).all()     # every 0.5 s = 5,000 steps
-    assert set(inputs.mode_index[switches].tolist()) == {0, 1, 2}
-    backend = CompiledBackend()
-    desired = inputs.desired[:STEPS, 0]
+    """10^7 steps of SMC-IMM and of the standard SMC in compiled C, with the fault mode switching every
+    0.5 s through every mode: no NaN or Inf anywhere in x, z, u, mu; mu >= 0 and sum(mu) = 1 within
+    1e-9 at every step; nothing is skipped (all measurements finite); |u| <= u_max; and the loop does
+    not drift: position error below 5 mm at every step and SMC-IMM's mode identification right on
+    more than half of the steps (the paper's model, measured before streaming: 0.42 mm, 1.4 mm for
+    the SMC, 80 %)."""
+    scenario = block_scenario()
+    r = scenario.matrices.n_modes
+    desired = scenario.desired_states[:BLOCK, 0]
+    switches, right, seen = 0, 0, set()
+    streamed = StreamedRollout("smc_imm", scenario)
+    for start, mode, run in streamed.blocks():
+        _assert_finite(run, ("x", "z", "u", "mu"))
+        mu = run["mu"]
+        assert mu.min() >= 0.0 and np.abs(mu.sum(axis=1) - 1.0).max() <= 1e-9
+        right += int(np.count_nonzero(mu.argmax(axis=1) == mode))
+        assert not run["skipped"].any()
+        assert np.abs(run["u"]).max() <= streamed.models.smc.u_max
+        assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
+        switches += int(np.count_nonzero(np.diff(mode))) + (start > 0 and mode[0] != previous)
+        previous, seen = mode[-1], seen | set(np.unique(mode).astype(int).tolist())
+    assert switches == STEPS // SWITCH_STEPS - 1 and seen == set(range(r))
+    assert right / STEPS > 0.5
 
-    run = backend.rollout_smc_imm(inputs, models)
-    _assert_finite(run, ("x", "z", "u", "mu"))
-    mu = run.pop("mu")
-    assert mu.min() >= 0.0 and np.abs(mu.sum(axis=1) - 1.0).max() <= 1e-9
-    assert np.mean(mu.argmax(axis=1) == inputs.mode_index) > 0.5
-    del mu
-    assert not run["skipped"].any()
-    assert np.abs(run["u"]).max() <= models.smc.u_max
-    assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
-    del run
-
-    run = backend.rollout_smc(inputs, models)
-    _assert_finite(run, ("x", "z", "u"))
-    assert np.abs(run["u"]).max() <= models.smc.u_max
-    assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
+    streamed = StreamedRollout("smc", scenario)
+    for _, _, run in streamed.blocks():
+        _assert_finite(run, ("x", "z", "u"))
+        assert np.abs(run["u"]).max() <= streamed.models.smc.u_max
+        assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
