@@ -121,6 +121,25 @@ def model_scenario(steps: int | None = None, intervals: int = 5):
     return parse_scenario(scenario_data(steps, intervals), DEFAULT_SCENARIO_FILE)
 
 
+#: Flags that make C arithmetic the IEEE operations as written, on any compiler: no fused multiply-add
+#: (clang contracts a * b + c even under -std=c99; GCC does not in ISO mode).
+NO_CONTRACTION = ("-ffp-contract=off",)
+
+
+def compiler_contracts_by_default() -> bool:
+    """True unless the C compiler is GCC, whose -std=c99 turns floating-point contraction off; then
+    builds with and without FMA-capable -march flags give the same bits."""
+    import subprocess
+
+    from codegen.ccompile import CompilerNotFoundError, find_compiler
+    try:
+        version = subprocess.run([find_compiler(), "--version"], capture_output=True, text=True,
+                                 timeout=30, check=False).stdout
+    except (CompilerNotFoundError, OSError, subprocess.SubprocessError):
+        return True
+    return "Free Software Foundation" not in version or "clang" in version.lower()
+
+
 def set_parameter(text: str, name: str, value: str) -> str:
     """Replace the ``value`` of parameter ``name`` in the text of ``model/eha.toml``."""
     pattern = rf"^({re.escape(name)}\s*=\s*\{{\s*value\s*=\s*)[^,]+"

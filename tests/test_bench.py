@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from conftest import model_scenario
+from conftest import compiler_contracts_by_default, model_scenario
 from smcimm.bench import cpu_runs_x86_64_v3, run_bench
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -54,6 +54,9 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
         if cpu_runs_x86_64_v3():                          # three-operand AVX code: fewer register copies
             v3 = written["instructions_per_step_x86_64_v3"]
             assert 0 < v3["smc_imm"] < counts["smc_imm"]
-    assert result["check"] == 0.0                       # compiled rollout == plain C loop, bit for bit
-    assert result["check_portable"] == 0.0              # host flags change no number (HOST_FLAGS)
+    if compiler_contracts_by_default():                 # e.g. clang: FMA may differ between builds
+        assert result["check"] <= 1e-9 * 1000.0 and result["check_portable"] <= 1e-9 * 1000.0
+    else:   # GCC with -std=c99 does not contract, -O2 does not reassociate: the same IEEE operations
+        assert result["check"] == 0.0                   # compiled rollout == plain C loop, bit for bit
+        assert result["check_portable"] == 0.0          # host flags change no number (HOST_FLAGS)
     assert "target: compiled >= 500x reference" in result["table"]

@@ -14,6 +14,7 @@ from codegen import controller as ctl
 from codegen import example
 from codegen.ccompile import STRICT_FLAGS, compile_c
 from smcimm.compiled import Tuning, default_model
+from conftest import NO_CONTRACTION
 from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
@@ -238,8 +239,10 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
     limit = ctl.tuning_layout(model.n_modes)["z_limit"].start
     for k, case in enumerate(cases[::3]):
         case.z[k % 3] = (2.0 * case.tuning[limit], np.inf, -np.inf, np.nan)[k % 4]
+    # Bitwise against the VM: exact where the C is the graph's IEEE operations in order, which
+    # NO_CONTRACTION guarantees on any compiler (no fused multiply-add).
     exe = compile_c([_write(tmp_path / "step.c", _STEP_DRIVER), sources / "smcimm_embedded.c"],
-                    tmp_path / "step", flags=STRICT_FLAGS, include_dirs=[sources])
+                    tmp_path / "step", flags=(*STRICT_FLAGS, *NO_CONTRACTION), include_dirs=[sources])
     stdin = np.concatenate([np.concatenate([np.ravel(getattr(c, n)) for n in IMM_INPUTS]) for c in cases])
     result = subprocess.run([str(exe)], input=stdin.astype(float).tobytes(), capture_output=True, check=True,
                             timeout=60)

@@ -185,8 +185,8 @@ def test_combine_matches_3_9_and_3_10():
     x_hat = sum(mu[j] * xs[j] for j in range(3))
     P_hat = sum(mu[j] * (Ps[j] + np.outer(xs[j] - x_hat, xs[j] - x_hat)) for j in range(3))
     x, P = imm_combine(state)
-    np.testing.assert_allclose(x, x_hat, rtol=1e-14)
-    np.testing.assert_allclose(P, P_hat, rtol=1e-13)
+    np.testing.assert_allclose(x, x_hat, rtol=1e-14, atol=1e-14 * np.abs(xs).max())   # a sum can cancel
+    np.testing.assert_allclose(P, P_hat, rtol=1e-13, atol=1e-13 * np.abs(P_hat).max())
     assert np.array_equal(P, P.T)
 
 
@@ -251,7 +251,9 @@ def test_invariants_hold_for_extreme_and_missing_measurements(sequence, which, m
     for kind, value, u in sequence:
         z = value if kind in ("huge", "non-finite") else state.estimates[0] + value
         state, skipped = imm_cycle(state, u, z, config)
-        assert skipped == (kind == "non-finite")
+        # 'near' is near the mode-0 estimate, which predictions after a 'huge' outlier can carry
+        # beyond z_limit: such a measurement is skipped too, as the validity bound prescribes.
+        assert skipped == (kind == "non-finite" or bool(np.any(np.abs(z) > config.z_limit)))
         assert_invariants(state, config)
 
 

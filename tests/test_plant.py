@@ -40,7 +40,10 @@ def test_step_equals_linear_model_plus_friction_term(mode_index):
     for x, u in zip(*_random_states(50)):
         expected = matrices.F[mode_index] @ x + matrices.G[mode_index] * u
         expected[2] += model.coulomb_term(list(x), p, np)
-        np.testing.assert_allclose(plant_step(coefficients, *x, u), expected, rtol=1e-12, atol=1e-13)
+        # Both sums of terms up to ~20 m/s^2 that can cancel: atol a few eps of the terms' size.
+        scale = (np.abs(matrices.F[mode_index]) @ np.abs(x) + np.abs(matrices.G[mode_index]) * abs(u)).max()
+        np.testing.assert_allclose(plant_step(coefficients, *x, u), expected, rtol=1e-12,
+                                   atol=64 * np.finfo(float).eps * scale)
 
 
 def test_step_equals_model_eha_step_with_modelling_error(scenario):
@@ -49,8 +52,9 @@ def test_step_equals_model_eha_step_with_modelling_error(scenario):
         p = plant_parameters(scenario.parameters, name, {"B": 1.2})
         for x, u in zip(*_random_states(50, seed=index)):
             expected = model.eha_step(list(x), u, p, np)
+            scale = (np.abs(scenario.matrices.F[index]) @ np.abs(x) + np.abs(scenario.matrices.G[index]) * abs(u)).max()
             np.testing.assert_allclose(plant_step(tuple(table[index]), *x, u), expected, rtol=1e-13,
-                                       atol=1e-14)
+                                       atol=64 * np.finfo(float).eps * scale)
 
 
 def test_modelling_error_moves_to_the_controller_side(scenario):
