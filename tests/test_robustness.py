@@ -44,7 +44,8 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc
 EPS = float(np.finfo(float).eps)
 R_MODES = default_model().n_modes                                      # the generated model's r
 _OFF = 0.001 / (R_MODES - 1) if R_MODES > 1 else 0.0
-PI_DEFAULT = np.full((R_MODES, R_MODES), _OFF) + np.eye(R_MODES) * (0.999 - _OFF)   # { stay = 0.999 }
+PI_DEFAULT = (np.full((R_MODES, R_MODES), _OFF) + np.eye(R_MODES) * (0.999 - _OFF) if R_MODES > 1
+              else np.ones((1, 1)))                                          # { stay = 0.999 }
 MODE_LAST = R_MODES - 1
 needs_two_modes = pytest.mark.skipif(R_MODES < 2, reason="needs two modes (one to leave, one to return)")
 DEFAULTS = {"epsilon": 0.01, "u_max": 1000.0, "v_max": np.full(3, 3e-3), "mu_floor": 1e-6,

@@ -85,7 +85,8 @@ def test_same_seed_same_result_different_seed_different(scenario, run):
     again = simulate(scenario, seed=0)
     assert all(np.array_equal(run[key], again[key]) for key in TIMESERIES_KEYS)
     other = simulate(scenario, seed=1)
-    for key in ("smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_u", "smc_imm_mu"):
+    mu = ("smc_imm_mu",) if len(mode_names()) > 1 else ()    # one mode: mu = [1] whatever the noise
+    for key in ("smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_u", *mu):
         assert not np.array_equal(run[key], other[key]), key
 
 
