@@ -73,7 +73,7 @@ class StreamedRollout:
             np.add(outputs[0], V, out=z)
             run = {"x": outputs[0], "z": z, "u": outputs[1]}
             if self.controller == "smc_imm":
-                run["mu"], run["skipped"] = outputs[2], outputs[3] > 0.5
+                run["mu"], run["skipped"] = outputs[2].reshape(BLOCK, self.r), outputs[3] > 0.5
             yield start, mode, run
 
 
@@ -104,7 +104,7 @@ def test_soak_10_million_steps_compiled():
         assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
         switches += int(np.count_nonzero(np.diff(mode))) + (start > 0 and mode[0] != previous)
         previous, seen = mode[-1], seen | set(np.unique(mode).astype(int).tolist())
-    assert switches == STEPS // SWITCH_STEPS - 1 and seen == set(range(r))
+    assert switches == (STEPS // SWITCH_STEPS - 1 if r > 1 else 0) and seen == set(range(r))
     assert right / STEPS > 0.5
 
     streamed = StreamedRollout("smc", scenario)

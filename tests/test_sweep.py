@@ -77,6 +77,7 @@ def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
     assert isinstance(info.value, (GridError, ValueError))
 
 
+@pytest.mark.paper_modes     # the report's claims table reads F1-F3 of the paper's three modes
 def test_report_from_results(tmp_path):
     from smcimm.report import write_report
 
