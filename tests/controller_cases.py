@@ -16,7 +16,7 @@ from smcimm.reference import (IMMConfig, IMMState, SMCConfig, hold_measurement, 
                               smc_control, smc_imm_control)
 
 __all__ = ["CATEGORIES", "Case", "random_cases", "reference_smc_imm", "reference_smc", "relative_error",
-           "columns", "IMM_INPUTS", "SMC_INPUTS"]
+           "columns", "IMM_INPUTS", "SMC_INPUTS", "law_scale", "imm_law_scale", "output_floor"]
 
 CATEGORIES = ("generic", "saturated", "boundary_layer", "low_velocity", "non_finite")
 IMM_INPUTS = ("z", "xd", "xd_next", "mu", "xs", "Ps", "u_prev", "y_hold", "tuning")
@@ -154,3 +154,34 @@ def relative_error(got: np.ndarray, expected: np.ndarray, floor: float = 0.0) ->
     scale = max(float(np.max(np.abs(expected))), floor)
     diff = float(np.max(np.abs(got - expected)))
     return 0.0 if diff == 0.0 else diff / scale
+
+
+def law_scale(case: Case, mu, y, model) -> float:
+    """Scale of u's rounding error: sum of |terms| of (2.5)-(2.6) and (2.10), over |C G_mu|.
+
+    u can be a small difference of those terms (e.g. 3.6 rad/s out of terms ~1e4: dy/du = C F / C G is
+    ~1e5 rad/s per m), so a rounding-level difference of the acted-on state y shows up in u at eps times
+    this scale, not eps |u|: u is compared normwise against it (relative_error's floor)."""
+    mu, y = np.asarray(mu, float), np.asarray(y, float)
+    F, G, C = np.tensordot(mu, model.F, 1), mu @ model.G, model.C
+    f = case.fields
+    e = case.xd - y
+    psi = (C @ model.F_tilde_max @ (np.abs(e) + np.abs(case.xd)) + (C @ model.G_tilde_max) * f["u_max"]
+           + C @ f["v_max"] + f["epsilon"])
+    return float((abs(C @ case.xd_next) + abs(C @ F @ y) + abs(C @ e) + 2 * psi) / abs(C @ G))
+
+
+def imm_law_scale(case: Case, expected: dict, model) -> float:
+    """:func:`law_scale` of the SMC-IMM step's law (on xhat or the held measurement)."""
+    y = expected["xhat"] if case.fields["use_estimate"] > 0.5 else expected["y_hold_next"]
+    return law_scale(case, expected["mu_next"], y, model)
+
+
+def output_floor(name: str, case: Case, expected: dict, model) -> float:
+    """relative_error's floor for output ``name`` of either step: the law's scale for u (the SMC's on
+    mode 0 when ``expected`` has no mu_next), none for the others."""
+    if name != "u":
+        return 0.0
+    if "mu_next" in expected:
+        return imm_law_scale(case, expected, model)
+    return law_scale(case, np.eye(1, model.n_modes)[0], expected["y_hold_next"], model)

@@ -13,7 +13,7 @@ from codegen import closed_loop as cl
 from codegen.controller import tuning_layout
 from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
-                              reference_smc_imm, relative_error)
+                              output_floor, reference_smc_imm, relative_error)
 from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
                              library_for_model, load_function, rollout_compiled)
 from smcimm.compiled.library import library_files, library_path
@@ -46,8 +46,9 @@ def test_compiled_smc_imm_step_matches_reference(cmodel, library):
     worst: dict[str, float] = {}
     saturated = 0
     for i, case in enumerate(cases):
-        for name, expected in reference_smc_imm(case, cmodel).items():
-            error = relative_error(got[name][i], expected)
+        outputs = reference_smc_imm(case, cmodel)
+        for name, expected in outputs.items():    # u: relative to its terms (it can cancel)
+            error = relative_error(got[name][i], expected, output_floor(name, case, outputs, cmodel))
             worst[name] = max(worst.get(name, 0.0), error)
         saturated += case.category == "saturated" and abs(got["u"][i, 0]) == case.fields["u_max"]
     assert max(worst.values()) <= TOLERANCE, worst
@@ -81,8 +82,10 @@ def test_compiled_smc_step_matches_reference(cmodel, library):
     cases = random_cases(250, cmodel, seed=22)
     got = _compiled(library, "smc_step", cases, SMC_INPUTS)
     for i, case in enumerate(cases):
-        for name, expected in reference_smc(case, cmodel).items():
-            assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+        outputs = reference_smc(case, cmodel)
+        for name, expected in outputs.items():
+            floor = output_floor(name, case, outputs, cmodel)
+            assert relative_error(got[name][i], expected, floor) <= TOLERANCE, (case.category, name)
 
 
 def test_cases_cover_boundary_layer_and_low_velocity(cmodel):
@@ -202,7 +205,8 @@ def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path)
     f = load_function(str(path), "smc_step")
     case = random_cases(1, variant, seed=25)[0]
     u = float(f(case.z, case.xd, case.xd_next, case.y_hold, case.tuning)[0])
-    assert relative_error(u, reference_smc(case, variant)["u"]) <= TOLERANCE
+    outputs = reference_smc(case, variant)
+    assert relative_error(u, outputs["u"], output_floor("u", case, outputs, variant)) <= TOLERANCE
 
 
 def test_library_name_carries_hash_and_build_is_reused(tmp_path):

@@ -17,7 +17,7 @@ from codegen import closed_loop as cl
 from codegen import controller as ctl
 from codegen.controller import ControllerModel, controller_outputs, tuning_layout, tuning_size
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
-                              reference_smc_imm, relative_error)
+                              output_floor, reference_smc_imm, relative_error)
 from smcimm.matrices import load_matrices
 from smcimm.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
 from conftest import model_scenario
@@ -65,16 +65,20 @@ def test_vm_smc_imm_step_matches_reference(cmodel):
     cases = random_cases(40, cmodel, seed=11)
     got = _vm_outputs(ctl.smc_imm_step_function(cmodel), cases, IMM_INPUTS)
     for i, case in enumerate(cases):
-        for name, expected in reference_smc_imm(case, cmodel).items():
-            assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+        outputs = reference_smc_imm(case, cmodel)
+        for name, expected in outputs.items():    # u: relative to its terms (it can cancel)
+            floor = output_floor(name, case, outputs, cmodel)
+            assert relative_error(got[name][i], expected, floor) <= TOLERANCE, (case.category, name)
 
 
 def test_vm_smc_step_matches_reference(cmodel):
     cases = random_cases(40, cmodel, seed=12)
     got = _vm_outputs(ctl.smc_step_function(cmodel), cases, SMC_INPUTS)
     for i, case in enumerate(cases):
-        for name, expected in reference_smc(case, cmodel).items():
-            assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+        outputs = reference_smc(case, cmodel)
+        for name, expected in outputs.items():
+            floor = output_floor(name, case, outputs, cmodel)
+            assert relative_error(got[name][i], expected, floor) <= TOLERANCE, (case.category, name)
 
 
 def test_specialised_steps_compute_only_their_branch(cmodel):

@@ -29,7 +29,8 @@ from hypothesis import strategies as st
 
 import model
 from codegen.controller import tuning_layout, tuning_size
-from controller_cases import Case, reference_smc, reference_smc_imm, relative_error
+from controller_cases import (Case, imm_law_scale, law_scale, reference_smc, reference_smc_imm,
+                              relative_error)
 from smcimm.compiled import CompiledBackend, Tuning, default_model, library_for_model, load_function
 from smcimm.reference import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
 from smcimm.reference.imm import _mix
@@ -735,27 +736,6 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
             "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
             "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
             "degenerate": bool(Pp.max() > config._degenerate_limit)}
-
-
-def law_scale(case: Case, mu, y, cmodel) -> float:
-    """Scale of u's rounding error: sum of |terms| of (2.5)-(2.6) and (2.10), over |C G_mu|.
-
-    u can be a small difference of those terms (e.g. 3.6 rad/s out of terms ~1e4: dy/du = C F / C G is
-    ~1e5 rad/s per m), so a rounding-level difference of the acted-on state y shows up in u at eps times
-    this scale, not eps |u|: u is compared normwise against it (relative_error's floor)."""
-    mu, y = np.asarray(mu, float), np.asarray(y, float)
-    F, G, C = np.tensordot(mu, cmodel.F, 1), mu @ cmodel.G, cmodel.C
-    f = case.fields
-    e = case.xd - y
-    psi = (C @ cmodel.F_tilde_max @ (np.abs(e) + np.abs(case.xd)) + (C @ cmodel.G_tilde_max) * f["u_max"]
-           + C @ f["v_max"] + f["epsilon"])
-    return float((abs(C @ case.xd_next) + abs(C @ F @ y) + abs(C @ e) + 2 * psi) / abs(C @ G))
-
-
-def imm_law_scale(case: Case, expected: dict, cmodel) -> float:
-    """:func:`law_scale` of the SMC-IMM step's law (on xhat or the held measurement)."""
-    y = expected["xhat"] if case.fields["use_estimate"] > 0.5 else expected["y_hold_next"]
-    return law_scale(case, expected["mu_next"], y, cmodel)
 
 
 def _well_conditioned(info: dict) -> bool:
