@@ -13,10 +13,11 @@ from codegen import closed_loop as cl
 from codegen.controller import tuning_layout
 from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
-                              reference_smc_imm, relative_error)
+                              output_floor, reference_smc_imm, relative_error)
 from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, default_model,
                              library_for_model, load_function, rollout_compiled)
 from smcimm.compiled.library import library_files, library_path
+from conftest import model_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -45,8 +46,9 @@ def test_compiled_smc_imm_step_matches_reference(cmodel, library):
     worst: dict[str, float] = {}
     saturated = 0
     for i, case in enumerate(cases):
-        for name, expected in reference_smc_imm(case, cmodel).items():
-            error = relative_error(got[name][i], expected)
+        outputs = reference_smc_imm(case, cmodel)
+        for name, expected in outputs.items():    # u: relative to its terms (it can cancel)
+            error = relative_error(got[name][i], expected, output_floor(name, case, outputs, cmodel))
             worst[name] = max(worst.get(name, 0.0), error)
         saturated += case.category == "saturated" and abs(got["u"][i, 0]) == case.fields["u_max"]
     assert max(worst.values()) <= TOLERANCE, worst
@@ -80,8 +82,10 @@ def test_compiled_smc_step_matches_reference(cmodel, library):
     cases = random_cases(250, cmodel, seed=22)
     got = _compiled(library, "smc_step", cases, SMC_INPUTS)
     for i, case in enumerate(cases):
-        for name, expected in reference_smc(case, cmodel).items():
-            assert relative_error(got[name][i], expected) <= TOLERANCE, (case.category, name)
+        outputs = reference_smc(case, cmodel)
+        for name, expected in outputs.items():
+            floor = output_floor(name, case, outputs, cmodel)
+            assert relative_error(got[name][i], expected, floor) <= TOLERANCE, (case.category, name)
 
 
 def test_cases_cover_boundary_layer_and_low_velocity(cmodel):
@@ -121,12 +125,12 @@ def test_compiled_nan_policy(cmodel, library, bad):
 
 
 def _short_inputs(steps: int):
-    from smcimm.scenario import load_scenario
     from smcimm.simulate import controller_models, rollout_inputs
 
-    scenario = load_scenario()
+    scenario = model_scenario()
     inputs = rollout_inputs(scenario, 7)
-    mode = np.repeat(np.arange(3), steps // 3 + 1)[:steps]     # every mode, table indexing exercised
+    r = scenario.matrices.n_modes
+    mode = np.repeat(np.arange(r), steps // r + 1)[:steps]     # every mode, table indexing exercised
     measurement = inputs.measurement_noise[:steps].copy()
     measurement[steps // 2, 2] = np.nan                         # one lost measurement
     return dataclasses.replace(inputs, desired=inputs.desired[:steps + 1],
@@ -161,7 +165,8 @@ def test_compiled_rollout_matches_vm_rollout(cmodel):
     from smcimm.compiled.rollout import _initial_state
 
     vm = cl.vm_rollout_function(cmodel, "smc_imm", 23)
-    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, 3), tuning.vector(3),
+    r = cmodel.n_modes
+    _, u, mu, _, _ = vm(_initial_state("smc_imm", inputs.initial_state, imm, r), tuning.vector(r),
                         inputs.plant_coefficients.ravel(), inputs.desired.T, inputs.process_noise.T,
                         inputs.measurement_noise.T, inputs.mode_index[None, :].astype(float))
     assert relative_error(got["u"], np.array(u)) <= 1e-12 and relative_error(got["mu"], np.array(mu).T) <= 1e-12
@@ -172,7 +177,7 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
     args = (inputs.desired, inputs.process_noise, inputs.measurement_noise)
     imm = ImmInit(inputs.initial_estimate)
     with pytest.raises(ValueError, match="mode_index"):
-        rollout_compiled("smc", *args, np.full(10, 3), inputs.plant_coefficients, inputs.initial_state, imm,
+        rollout_compiled("smc", *args, np.full(10, cmodel.n_modes), inputs.plant_coefficients, inputs.initial_state, imm,
                          library=library)
     for bad in (np.full(10, -1), np.full(10, 0.5), np.full(10, np.nan)):
         with pytest.raises(ValueError, match="mode_index"):
@@ -187,6 +192,7 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
                                 inputs.initial_state, imm, library=library)
     for name, value in as_int.items():                         # integral floats are accepted, same run
         assert np.array_equal(value, as_float[name], equal_nan=True), name
+    # z = x + v is one correctly rounded addition in C as in numpy: equal on any IEEE-754 machine.
     assert np.array_equal(as_int["z"], as_int["x"] + inputs.measurement_noise, equal_nan=True)
     as_int["x"][:] = 0.0                                        # the outputs share one block, not memory
     assert np.array_equal(as_float["z"], as_int["z"], equal_nan=True) and as_int["u"].shape == (10,)
@@ -199,7 +205,8 @@ def test_controller_side_variant_gets_its_own_library(cmodel, library, tmp_path)
     f = load_function(str(path), "smc_step")
     case = random_cases(1, variant, seed=25)[0]
     u = float(f(case.z, case.xd, case.xd_next, case.y_hold, case.tuning)[0])
-    assert relative_error(u, reference_smc(case, variant)["u"]) <= TOLERANCE
+    outputs = reference_smc(case, variant)
+    assert relative_error(u, outputs["u"], output_floor("u", case, outputs, variant)) <= TOLERANCE
 
 
 def test_library_name_carries_hash_and_build_is_reused(tmp_path):
