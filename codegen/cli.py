@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen.certificate import format_coverage_warning
 from codegen.emit import check_tree, write_tree
 from codegen.generate import build_outputs
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
@@ -33,7 +34,8 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
                              "sources produce, 0 if it is")
     parser.add_argument("--build", action="store_true",
                         help="also compile the controller's shared library into build/ (hash in its name)")
-    parser.add_argument("--quiet", action="store_true", help="do not print the matrices")
+    parser.add_argument("--quiet", action="store_true",
+                        help="do not print the matrices, nor the warning about modes the bounds do not cover")
     args = parser.parse_args(argv)
     return GenerateSettings(args.params, args.out, args.check, args.build, args.quiet)
 
@@ -63,6 +65,9 @@ def run(settings: GenerateSettings) -> int:
     if not settings.quiet:
         _print_models(models, document)
         print(f"wrote {len(files)} files to {settings.out_dir}")
+        warning = format_coverage_warning(document["bound_coverage"])
+        if warning:                                   # a design-time finding, not an error: exit status 0
+            print(warning, file=sys.stderr)
     if settings.build:
         from codegen.ccompile import CompileError
         from smcimm.compiled import LibraryError, build_library

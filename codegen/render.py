@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from codegen.certificate import bound_coverage
 from codegen.emit import banner, banner_line
 from codegen.linearise import LinearModels
 from model import INPUT, STATE
@@ -36,6 +37,8 @@ def matrices_document(parameters: ParameterSet, models: LinearModels, source_has
                              "factor": parameters.bound_factor},
         "sliding_surface": list(parameters.sliding_surface),
         "coulomb_bound": float(models.coulomb_bounds[0]),
+        # Whether F_tilde_max, G_tilde_max cover each mode's deviation from the nominal model (docs/stability.md).
+        "bound_coverage": bound_coverage(models),
         "stroke": parameters.physical["stroke"],
         "source_hash": source_hash,
     }

@@ -79,3 +79,45 @@ def test_recursion_matches_the_simulated_closed_loop(closed_loop, controller):
     # The check is not vacuous: the terms are large against the tolerance, and the noise terms are the largest.
     assert np.max(np.abs(sum(terms.values()))) > 1e6 * np.max(1e3 * np.finfo(float).eps * scale)
     assert np.mean(np.abs(terms["noise_k"])) > np.mean(np.abs(terms["coulomb"]))
+
+
+def test_paper_model_bound_coverage_in_the_committed_json():
+    import json
+
+    from codegen.settings import DEFAULT_OUT_DIR
+
+    coverage = {c["mode"]: c for c in json.loads((DEFAULT_OUT_DIR / "eha_matrices.json").read_text())["bound_coverage"]}
+    assert list(coverage) == ["normal", "friction", "leakage"]
+    assert coverage["normal"] == {"mode": "normal", "covered": True, "worst_ratio": 0.0, "entry": None}
+    # F_tilde_max = 0.8 |F2 - F1|: the friction mode itself deviates by 1 / 0.8 of the bound.
+    assert not coverage["friction"]["covered"] and coverage["friction"]["worst_ratio"] == pytest.approx(1.25, rel=1e-12)
+    # |F3 - F1| at [3,2] = 32.51 against 8.67.
+    assert coverage["leakage"] == {"mode": "leakage", "covered": False, "entry": "F[3,2]",
+                                   "worst_ratio": pytest.approx(32.5106 / 8.66948, rel=1e-5)}
+
+
+def test_codegen_warns_naming_an_uncovered_user_mode(tmp_path, default_params_text, capsys):
+    import json
+
+    from codegen.cli import main
+
+    params = tmp_path / "combined.toml"
+    params.write_text(default_params_text.replace("[modes.leakage]\nL = 4.0\n",
+                                                  "[modes.leakage]\nL = 4.0\n\n[modes.combined]\nB = 2.0\nL = 4.0\n"))
+    assert main(["--params", str(params), "--out", str(tmp_path / "gen")]) == 0      # a warning, not an error
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(err) == 1 and err[0].startswith("warning: ") and "combined" in err[0] and "leakage" in err[0], err
+    document = json.loads((tmp_path / "gen" / "eha_matrices.json").read_text())
+    F = {m["name"]: np.array(m["F"]) for m in document["modes"]}
+    assert abs(F["combined"] - F["normal"])[2, 1] == pytest.approx(75.9, abs=0.05)   # friction x2 and leakage x4
+    combined = document["bound_coverage"][3]
+    assert combined["mode"] == "combined" and not combined["covered"] and combined["entry"] == "F[3,2]"
+    assert combined["worst_ratio"] == pytest.approx(75.9 / 8.669, rel=1e-3)
+    # --quiet silences it; a model whose bound covers every mode gives no warning.
+    assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    covering = default_params_text.replace('rule = "mode_deviation"\nmode = "friction"', 'rule = "max_deviation"').replace(
+        "factor = 0.8", "factor = 1.0")
+    params.write_text(covering)
+    assert main(["--params", str(params), "--out", str(tmp_path / "gen2")]) == 0
+    assert capsys.readouterr().err == ""
