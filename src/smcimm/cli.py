@@ -118,7 +118,7 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
     per_seed, first = [], None
     for seed in tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr):
         timeseries = simulate(scenario, seed, backend=backend, models=models)
-        per_seed.append(seed_metrics(timeseries, seed))
+        per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
         first = timeseries if first is None else first
     return per_seed, first
 
@@ -129,6 +129,8 @@ def reproduce(args: argparse.Namespace) -> int:
     from smcimm.metrics import aggregate_metrics, dump_metrics
     from smcimm.scenario import load_scenario
     from smcimm.simulate import get_backend
+    from smcimm.sliding import format_sliding_summary
+    from smcimm.sliding_figure import SLIDING_FIGURE_FILE, write_sliding_figure
 
     # unavailable backend (or --no-build and no library of the current sources): fail before any work
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
@@ -139,8 +141,11 @@ def reproduce(args: argparse.Namespace) -> int:
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
         "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time),
+        SLIDING_FIGURE_FILE: lambda d: write_sliding_figure(first, scenario.matrices.mode_names, d,
+                                                            scenario.time.sample_time),
     })
     print(format_summary(metrics))
+    print(format_sliding_summary(metrics["sliding"]))
     print(f"wrote {len(written)} files to {args.out}")
     return 0
 

@@ -54,8 +54,12 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
     }
 
 
-def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int) -> dict[str, Any]:
+def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
+                 mode_names: Sequence[str] | None = None) -> dict[str, Any]:
     """Metrics of one seed's :func:`smcimm.simulate.simulate` output.
+
+    With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
+    the sliding condition, :func:`smcimm.sliding.sliding_audit`.
 
     Returns
     -------
@@ -70,6 +74,10 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int) -> dict[str, A
     result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
     result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
                              for state in STATE_NAMES}
+    if mode_names is not None and "tuning_epsilon" in timeseries:
+        from smcimm.sliding import sliding_audit
+
+        result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
     return result
 
 
@@ -133,7 +141,8 @@ def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: in
     dict
         ``{"scenario", "steps", "seeds", "backend", "controllers": {"smc": {rmse, max_abs, du_rms},
         "smc_imm": {..., mode_accuracy}} (means over seeds), "improvement": {state: {mean, ci95,
-        ci_method}}, "per_seed": [...]}``.
+        ci_method}}, "per_seed": [...]}``, and ``"sliding"``
+        (:func:`smcimm.sliding.aggregate_sliding`) when the seeds carry the audit.
     """
     if not per_seed:
         raise ValueError("aggregate_metrics needs at least one seed")
@@ -146,7 +155,17 @@ def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: in
         "improvement": {state: improvement_interval([s["improvement"][state] for s in per_seed])
                         for state in STATE_NAMES},
         "per_seed": list(per_seed),
+        **_sliding_over_seeds(per_seed),
     }
+
+
+def _sliding_over_seeds(per_seed: Sequence[Mapping]) -> dict[str, Any]:
+    """``{"sliding": aggregate}`` when every seed carries its audit, else nothing."""
+    if not all("sliding" in s for s in per_seed):
+        return {}
+    from smcimm.sliding import aggregate_sliding
+
+    return {"sliding": aggregate_sliding([s["sliding"] for s in per_seed])}
 
 
 def _json_safe(value: Any) -> Any:

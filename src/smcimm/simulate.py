@@ -36,7 +36,8 @@ __all__ = [
 #: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
 TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
                    "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
-                   "imm_mu0", "imm_x0", "imm_P0")
+                   "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
+                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate")))
 
 
 class BackendUnavailableError(RuntimeError):
@@ -313,7 +314,10 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
         ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
         ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
-        ``imm_x0`` (3,).
+        ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
+        ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
+        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate), so that
+        s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.sliding`).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = models if models is not None else controller_models(scenario)
@@ -330,5 +334,15 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         "imm_F": np.array(models.imm.F), "imm_G": np.array(models.imm.G), "imm_Q": np.array(models.imm.Q),
         "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
         "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
-        "imm_P0": np.array(models.initial_covariance),
+        "imm_P0": np.array(models.initial_covariance), "xd_final": inputs.desired[n].copy(),
+        **_tuning_record(models),
     }
+
+
+def _tuning_record(models: ControllerModels) -> dict[str, np.ndarray]:
+    """The law's tuning as timeseries entries (``tuning_*``)."""
+    smc = models.smc
+    return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
+            "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
+            "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
+            "tuning_use_estimate": np.array(float(models.controller_input == "estimate"))}

@@ -18,7 +18,8 @@ import numpy as np
 
 from smcimm.metrics import CONTROLLERS
 
-__all__ = ["law_quantities", "controller_matrices", "realised_uncertainty", "sliding_audit", "run_quantities"]
+__all__ = ["law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
+           "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
 
 
 def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: np.ndarray, G_hat: np.ndarray,
@@ -74,28 +75,41 @@ def realised_uncertainty(q: Mapping[str, np.ndarray]) -> np.ndarray:
     return q["s"][:-1] - q["K_c"][:-1] * q["sat"][:-1] - q["s"][1:]
 
 
-def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str, tuning: Mapping[str, Any]
-                   ) -> dict[str, np.ndarray]:
+def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = 1e6) -> np.ndarray:
+    """y_k of the law: z_k where valid (finite, ``|z_i| <= z_limit``), else the last valid value
+    (``initial`` before the first), component by component, as ``smcimm.reference.hold_measurement``."""
+    z = np.asarray(z, dtype=float)
+    valid = np.abs(z) <= z_limit                                  # False for NaN and inf
+    steps = np.arange(len(z))[:, None]
+    last = np.maximum.accumulate(np.where(valid, steps, -1), axis=0)
+    held = np.take_along_axis(z, np.maximum(last, 0), axis=0)
+    return np.where(last >= 0, held, np.asarray(initial, dtype=float)[None, :])
+
+
+def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The law's tuning recorded in a timeseries (``tuning_*`` keys of ``smcimm.simulate.simulate``)."""
+    return {"sliding_surface": np.asarray(timeseries["tuning_sliding_surface"], dtype=float),
+            "F_tilde_max": np.asarray(timeseries["tuning_F_tilde_max"], dtype=float),
+            "G_tilde_max": np.asarray(timeseries["tuning_G_tilde_max"], dtype=float),
+            "u_max": float(timeseries["tuning_u_max"]), "v_max": np.asarray(timeseries["tuning_v_max"], dtype=float),
+            "epsilon": float(timeseries["tuning_epsilon"])}
+
+
+def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str) -> dict[str, np.ndarray] | None:
     """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
 
-    The law acts on y_k = z_k (the measurement; every component valid in the recorded runs that this
-    accepts) or, for ``controller_input = "estimate"``, on the recorded ``smc_imm_y``.
-
-    Parameters
-    ----------
-    timeseries : mapping
-        Needs ``xd`` (N, 3) and ``xd_next`` (N, 3) or ``xd_final`` (3,); ``<controller>_z`` or
-        ``<controller>_y``; ``imm_F``, ``imm_G``; for SMC-IMM ``smc_imm_mu``.
-    tuning : mapping
-        ``sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon``.
+    The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
+    initial estimate ``imm_x0``). Returns None for the SMC-IMM acting on the IMM estimate
+    (``tuning_use_estimate``), which a run does not record.
     """
-    y = np.asarray(timeseries.get(f"{controller}_y", timeseries[f"{controller}_z"]), dtype=float)
+    if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
+        return None
+    y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"])
     xd = np.asarray(timeseries["xd"], dtype=float)
     xd_next = np.vstack([xd[1:], np.asarray(timeseries["xd_final"], dtype=float)[None, :]])
     mu = np.asarray(timeseries["smc_imm_mu"], dtype=float) if controller == "smc_imm" else None
     F_hat, G_hat = controller_matrices(np.asarray(timeseries["imm_F"]), np.asarray(timeseries["imm_G"]), mu)
-    return law_quantities(y, xd, xd_next, F_hat, G_hat, **{k: tuning[k] for k in (
-        "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon")})
+    return law_quantities(y, xd, xd_next, F_hat, G_hat, **tuning_of(timeseries))
 
 
 def _reaching_steps(s: np.ndarray, psi: np.ndarray, switches: np.ndarray) -> list[int | None]:
@@ -108,8 +122,7 @@ def _reaching_steps(s: np.ndarray, psi: np.ndarray, switches: np.ndarray) -> lis
     return result
 
 
-def sliding_audit(timeseries: Mapping[str, np.ndarray], tuning: Mapping[str, Any],
-                  mode_names: tuple[str, ...]) -> dict[str, dict]:
+def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, ...]) -> dict[str, dict]:
     """The sliding audit of one run: per controller and per true mode.
 
     Returns
@@ -117,15 +130,21 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], tuning: Mapping[str, Any
     dict
         ``violation_fraction`` (steps with |C w_k| > gamma_k), ``in_layer_fraction`` (steps after the
         first entry with |s_k| <= psi_k), ``max_excursion`` (max |s_k| / psi_k, after the first entry),
-        each ``{controller: {mode: value}}`` (None for a mode with no steps), and ``reaching_steps``
-        ``{controller: {mode: [steps after each switch into that mode]}}``.
+        each ``{controller: {mode: value, "all": value over every step}}`` (None for a mode with no
+        steps), and ``reaching_steps`` ``{controller: {mode: [steps from each switch into that mode until
+        |s_k| <= psi_k; None if never]}}``. A controller whose law input is not recorded
+        (:func:`run_quantities` None) has None in place of its dicts.
     """
     modes = np.asarray(timeseries["mode"])
     switches = np.flatnonzero(np.diff(modes)) + 1
     out: dict[str, dict] = {key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion",
                                                  "reaching_steps")}
     for controller in CONTROLLERS:
-        q = run_quantities(timeseries, controller, tuning)
+        q = run_quantities(timeseries, controller)
+        if q is None:
+            for key in out:
+                out[key][controller] = None
+            continue
         violation = np.abs(realised_uncertainty(q)) > q["gamma"][:-1]
         ratio = np.abs(q["s"]) / q["psi"]
         entered = np.flatnonzero(ratio <= 1.0)
@@ -133,13 +152,56 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], tuning: Mapping[str, Any
         reach = _reaching_steps(q["s"], q["psi"], switches)
         for key in out:
             out[key][controller] = {}
-        for i, name in enumerate(mode_names):
-            in_mode = modes == i
+        for i, name in [*enumerate(mode_names), (None, "all")]:
+            in_mode = modes == i if i is not None else np.ones(len(modes), dtype=bool)
             steps_w = in_mode[:-1]
             steps_s = in_mode & after
             out["violation_fraction"][controller][name] = float(violation[steps_w].mean()) if steps_w.any() else None
             out["in_layer_fraction"][controller][name] = (float((ratio[steps_s] <= 1.0).mean())
                                                          if steps_s.any() else None)
             out["max_excursion"][controller][name] = float(ratio[steps_s].max()) if steps_s.any() else None
-            out["reaching_steps"][controller][name] = [r for k, r in zip(switches, reach) if modes[k] == i]
+            if i is not None:
+                out["reaching_steps"][controller][name] = [r for k, r in zip(switches, reach) if modes[k] == i]
     return out
+
+
+def _combine(values: list, how) -> Any:
+    if any(v is None for v in values):
+        return None
+    return float(how(values))
+
+
+def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
+    """:func:`sliding_audit` over seeds: mean violation and in-layer fractions, max excursion, and per
+    switch the largest reaching time (None if some seed never reached the layer)."""
+    first = audits[0]
+    out: dict[str, dict] = {}
+    for key, how in (("violation_fraction", np.mean), ("in_layer_fraction", np.mean), ("max_excursion", np.max)):
+        out[key] = {c: None if first[key][c] is None else
+                    {m: _combine([a[key][c][m] for a in audits], how) for m in first[key][c]} for c in first[key]}
+    reach = first["reaching_steps"]
+    out["reaching_steps"] = {c: None if reach[c] is None else {
+        m: [None if any(a["reaching_steps"][c][m][j] is None for a in audits)
+            else int(max(a["reaching_steps"][c][m][j] for a in audits)) for j in range(len(reach[c][m]))]
+        for m in reach[c]} for c in reach}
+    return out
+
+
+def format_sliding_summary(sliding: Mapping[str, dict]) -> str:
+    """Lines for the ``reproduce`` summary: per controller and true mode, the audit's numbers."""
+    lines = ["sliding condition (docs/stability.md): |C w_k| > gamma_k / in layer |s_k| <= psi_k / "
+             "max |s_k|/psi_k / steps to reach the layer after switches into the mode"]
+    for controller, label in zip(CONTROLLERS, ("SMC", "SMC-IMM")):
+        if sliding["violation_fraction"][controller] is None:
+            lines.append(f"  {label}: not audited (the law's input is the unrecorded IMM estimate)")
+            continue
+        for mode, violation in sliding["violation_fraction"][controller].items():
+            if violation is None:
+                continue
+            layer = sliding["in_layer_fraction"][controller][mode]
+            excursion = sliding["max_excursion"][controller][mode]
+            reach = sliding["reaching_steps"][controller].get(mode, "-")
+            lines.append(f"  {label:<8}{mode:<10} violated {100 * violation:6.2f} %   in layer "
+                         f"{'-' if layer is None else f'{100 * layer:6.2f} %'}   max excursion "
+                         f"{'-' if excursion is None else f'{excursion:6.3g}'}   reaching {reach}")
+    return "\n".join(lines)

@@ -1,0 +1,74 @@
+"""Figure of the sliding audit: s_k with its boundary layer +-psi_k around each fault switch, both controllers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
+import numpy as np  # noqa: E402
+
+from smcimm.sliding import run_quantities  # noqa: E402
+
+__all__ = ["SLIDING_FIGURE_FILE", "write_sliding_figure"]
+
+SLIDING_FIGURE_FILE = "sliding_layer_at_switches.png"
+#: Window drawn around each switch [s]: a little before, most after (the reaching phase).
+_WINDOW_S = (-0.002, 0.012)
+
+
+def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
+                         sample_time: float) -> Path:
+    """Write :data:`SLIDING_FIGURE_FILE`: one column per fault switch, one row per controller.
+
+    Parameters
+    ----------
+    timeseries : mapping
+        :func:`smcimm.simulate.simulate` output (with the recorded tuning).
+    mode_names : sequence of str
+        Names of the modes, for the titles.
+    out_dir : str or Path
+        Existing directory.
+    sample_time : float
+        T [s].
+
+    Returns
+    -------
+    Path
+    """
+    mode = np.asarray(timeseries["mode"])
+    switches = np.flatnonzero(np.diff(mode)) + 1
+    t = np.asarray(timeseries["t"])
+    rows = [(name, label, run_quantities(timeseries, name)) for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))]
+    columns = max(len(switches), 1)
+    fig, axes = plt.subplots(2, columns, figsize=(3.2 * columns, 5.5), dpi=120, squeeze=False, sharex="col")
+    before, after = (int(round(w / sample_time)) for w in _WINDOW_S)
+    for j, k in enumerate(switches if len(switches) else [0]):
+        window = slice(max(k + before, 0), min(k + after, len(t)))
+        for i, (_, label, q) in enumerate(rows):
+            ax = axes[i][j]
+            if q is None:
+                ax.text(0.5, 0.5, "law input not recorded", transform=ax.transAxes, ha="center")
+                continue
+            ax.fill_between(t[window], -q["psi"][window], q["psi"][window], color="tab:blue", alpha=0.2,
+                            linewidth=0, label="$\\pm\\psi_k$")
+            ax.plot(t[window], q["s"][window], color="black", linewidth=0.6, label="$s_k$")
+            ax.axvline(t[k], color="tab:red", linewidth=0.8)
+            ax.grid(True, alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(f"{label}: $s_k$ [m/s$^2$]")
+            if i == 0:
+                ax.set_title(f"{mode_names[mode[k - 1]]} -> {mode_names[mode[k]]} at {t[k]:g} s"
+                             if len(switches) else "no fault switch", fontsize=9)
+            if i == 1:
+                ax.set_xlabel("Time [s]")
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches", fontsize=10)
+    fig.tight_layout()
+    path = Path(out_dir) / SLIDING_FIGURE_FILE
+    fig.savefig(path)
+    plt.close(fig)
+    return path
