@@ -83,6 +83,9 @@ class ControllerModel:
     F_tilde_max : ndarray (3, 3)
     G_tilde_max : ndarray (3,)
     source_hash : str
+    gain_offset : float, default 0
+        Constant added to the uncertainty bound of (2.9)-(2.10) (the certified gain's terms that
+        (2.9)-(2.10) lack, docs/stability.md); 0 for the paper's gain, which then emits no operation.
     """
 
     mode_names: tuple[str, ...]
@@ -92,6 +95,7 @@ class ControllerModel:
     F_tilde_max: np.ndarray
     G_tilde_max: np.ndarray
     source_hash: str
+    gain_offset: float = 0.0
 
     @property
     def n_modes(self) -> int:
@@ -120,6 +124,8 @@ class ControllerModel:
                 raise ValueError(f"C G is zero in mode {name!r}: the SMC law (2.5) is undefined")
         if (self.F_tilde_max < 0).any() or (self.G_tilde_max < 0).any():
             raise ValueError("F_tilde_max and G_tilde_max must be elementwise non-negative")
+        if not (np.isfinite(self.gain_offset) and self.gain_offset >= 0.0):
+            raise ValueError(f"gain_offset must be finite and >= 0, got {self.gain_offset!r}")
 
 
 def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
@@ -142,8 +148,11 @@ def smc_law(model: ControllerModel, c_f: Sequence[Any], cg: Any, y: Sequence[Any
     e = [xd[i] - y[i] for i in range(3)]
     s = _dot(C, e)                                                               # (2.3)
     u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg                                 # (2.6)
-    psi = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
-                    _mul(c_gt, u_max)), _dot(C, tun["v_max"])) + eps             # (2.10)
+    gamma = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
+                      _mul(c_gt, u_max)), _dot(C, tun["v_max"]))
+    if model.gain_offset != 0.0:                                                 # certified gain
+        gamma = gamma + float(model.gain_offset)
+    psi = gamma + eps                                                            # (2.10)
     k_c = psi + eps                                                              # (2.9)
     sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)                                   # (2.8)
     u = (u_eq - s / cg) + k_c * sat / cg                                         # (2.5)

@@ -98,3 +98,71 @@ def test_aggregate_over_seeds():
     assert agg["violation_fraction"]["smc"]["normal"] == pytest.approx(0.2)
     assert agg["max_excursion"]["smc"]["normal"] == 2.5
     assert agg["reaching_steps"]["smc"]["normal"] == [5, None] and agg["in_layer_fraction"]["smc_imm"] is None
+
+
+def _short_scenario(gain: str, steps: int = 3000):
+    from smcimm.scenario import parse_scenario
+    from test_simulate import short_scenario_data
+
+    data = short_scenario_data(steps)
+    data["controller"]["gain"] = gain
+    return parse_scenario(data, f"{gain}.toml")
+
+
+def test_certified_bounds_of_the_paper_model():
+    from smcimm.simulate import controller_models
+
+    smc = controller_models(_short_scenario("certified")).smc
+    F = np.array(load_matrices_F())
+    np.testing.assert_array_equal(smc.F_tilde_max, np.max(np.abs(F[:, None] - F[None, :]), axis=(0, 1)))
+    assert smc.F_tilde_max[2, 1] == pytest.approx(32.5106, abs=1e-4)    # |F3 - F1|, covers every mode pair
+    # offset = C F* v_max + max_i |C F_i| v_max + C_3 c_max + 3 T sqrt(C Q C^T): the noise at k dominates.
+    C, v = smc.sliding_surface, smc.v_max
+    expected = (C @ smc.F_tilde_max @ v + np.array([2500.0, 59.2241797, 0.619878368]) @ v + 0.0379322
+                + 3 * 1e-4 * np.sqrt(1e-6 * C @ C))
+    assert smc.gain_offset == pytest.approx(expected, rel=1e-6)
+    assert controller_models(_short_scenario("paper")).smc.gain_offset == 0.0
+
+
+def load_matrices_F():
+    from smcimm.matrices import load_matrices
+
+    return load_matrices().F
+
+
+def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations():
+    from smcimm.simulate import simulate
+
+    scenario = _short_scenario("certified")
+    reference, compiled = simulate(scenario, 4, "reference"), simulate(scenario, 4, "compiled")
+    for key in ("smc_u", "smc_imm_u"):
+        # as tests/test_compiled.py: relative 1e-10 of the input range (different summation orders)
+        np.testing.assert_allclose(compiled[key], reference[key], rtol=0, atol=1e-10 * 1000.0 * 50)
+    certified = sliding_audit(compiled, MODES)
+    paper = sliding_audit(simulate(_short_scenario("paper"), 4, "compiled"), MODES)
+    for controller in ("smc", "smc_imm"):
+        assert paper["violation_fraction"][controller]["all"] > 0.005
+        assert certified["violation_fraction"][controller]["all"] < paper["violation_fraction"][controller]["all"]
+        assert certified["in_layer_fraction"][controller]["all"] >= paper["in_layer_fraction"][controller]["all"]
+
+
+def test_gain_is_a_checked_scenario_key():
+    from smcimm.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="controller.gain"):
+        _short_scenario("robust")
+
+
+def test_report_has_the_stability_section(tmp_path):
+    from smcimm.report import write_report
+    from smcimm.sweep import load_grid, run_sweep
+    from test_sweep import _grid
+
+    variants = ('[[variant]]\nname = "paper-default"\nfactor = "reference"\nset = {}\n\n[[variant]]\n'
+                'name = "gain-certified"\nfactor = "gain"\nset = { "controller.gain" = "certified" }\n')
+    grid = load_grid(_grid(tmp_path, variants))
+    results = tmp_path / "results.csv"
+    run_sweep(grid, results, chunk=4, backend="reference", progress=False)
+    text = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants}).read_text()
+    section = text.split("## Stability\n", 1)[1]
+    assert "| certified | SMC-IMM | 4 |" in section and "| paper (2.9)-(2.10) | SMC | 4 |" in section

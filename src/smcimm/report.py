@@ -155,6 +155,7 @@ PLAUSIBILITY = {
     "u_max": "plausible but harmful: u_max is not given; 300 rad/s is a realistic pump limit but saturates "
              "the noise-driven input",
     "v_max": "unlikely: v_max is 'the maximum noise amplitude', and the noise is not zero",
+    "gain": "beyond the paper: the corrected sufficient gain (docs/stability.md) instead of (2.9)-(2.10)",
     "noise": "'additive' contradicts the printed T w_k of (5.1)-(5.3); R = 1e-8 contradicts the stated "
              "R = 1e-6 I",
 }
@@ -185,6 +186,33 @@ def _beyond_rows(summary: dict) -> list[tuple]:
                          _fmt(s[f"{prefix}_du_rms"]), _fmt(s[f"{prefix}_u_hf_rms"]),
                          *(_fmt(s[f"{prefix}_switch_peak_{st}"]) for st in STATES)))
     return rows
+
+
+CERTIFIED_VARIANT = "gain-certified"
+
+
+def _stability_section(summary: dict) -> str:
+    """The "Stability" section: the paper's gain against the certified one (the sliding audit)."""
+    if CERTIFIED_VARIANT not in summary or "smc_in_layer_fraction" not in summary[REFERENCE_VARIANT]:
+        return "Not measured: the results table has no rows of `gain-certified` with the sliding audit.\n"
+    rows = []
+    for name, gain in ((REFERENCE_VARIANT, "paper (2.9)-(2.10)"), (CERTIFIED_VARIANT, "certified")):
+        s = summary[name]
+        for prefix, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM")):
+            rows.append((gain, label, s["n"], _fmt(s[f"{prefix}_violation_fraction"]),
+                         _fmt(s[f"{prefix}_in_layer_fraction"]), _fmt(s[f"{prefix}_max_excursion"]),
+                         *(_fmt(s[f"{prefix}_rmse_{st}"]) for st in STATES), _fmt(s[f"{prefix}_du_rms"]),
+                         _fmt(s[f"{prefix}_u_hf_rms"])))
+    intro = ("The sliding condition |C w_k| <= gamma_k (docs/stability.md) guarantees that |s| falls by 2 epsilon "
+             "per step outside the boundary layer |s| <= psi and stays inside it. The paper's gain (2.9)-(2.10) "
+             "counts the measurement noise once and omits the Coulomb term and the process noise; its model "
+             "bound F_tilde_max covers neither fault mode (`bound_coverage` in `generated/eha_matrices.json`). "
+             "The certified gain (`controller.gain = \"certified\"`, variant `gain-certified`) adds them. "
+             "Per run, over all steps: the fraction of steps with |C w_k| > gamma_k, the fraction of steps after "
+             "the first entry with |s_k| <= psi_k, and the largest |s_k| / psi_k (means over seeds).\n")
+    return intro + "\n" + _table(("gain", "controller", "seeds", "|C w| > gamma", "in layer", "max abs(s)/psi",
+                                  "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
+                                  "u > 50 Hz RMS [rad/s]"), rows)
 
 
 def _display(path: str | Path) -> str:
@@ -248,6 +276,8 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
         _table(("variant", "controller", "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
                 "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
                 "switch peak acc [m/s^2]"), _beyond_rows(summary)),
+        "## Stability\n",
+        _stability_section(summary),
     ])
     out.write_text(text)
     return out

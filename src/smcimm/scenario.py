@@ -85,10 +85,13 @@ class ModellingError:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """SMC tuning of (2.9)-(2.10): input ("measurement"/"estimate"), epsilon, u_max [rad/s], v_max (3,),
-    and the measurement validity bound z_limit (|z_i| > z_limit is treated like a non-finite value)."""
+    """SMC tuning of (2.9)-(2.10): input ("measurement"/"estimate"), gain ("paper": (2.9)-(2.10) as
+    printed; "certified": the corrected sufficient gain of docs/stability.md), epsilon, u_max [rad/s],
+    v_max (3,), and the measurement validity bound z_limit (|z_i| > z_limit is treated like a non-finite
+    value)."""
 
     input: str
+    gain: str
     epsilon: float
     u_max: float
     v_max: np.ndarray
@@ -282,12 +285,13 @@ def _modelling_error(read: _Reader, data: Any, parameter_names: tuple[str, ...])
 
 
 def _controller(read: _Reader, data: Any) -> ControllerSettings:
-    data = read.table("controller", data, ("input", "epsilon", "u_max_rad_s", "v_max", "z_limit"))
+    data = read.table("controller", data, ("input", "gain", "epsilon", "u_max_rad_s", "v_max", "z_limit"))
     z_limit = read.number("controller.z_limit", data["z_limit"], 0.0, strict=True)
     if z_limit > MAX_Z_LIMIT:
         raise read.fail("controller.z_limit", f"a bound in (0, {MAX_Z_LIMIT:g}]", z_limit)
     return ControllerSettings(
         input=read.choice("controller.input", data["input"], ("measurement", "estimate")),
+        gain=read.choice("controller.gain", data["gain"], ("paper", "certified")),
         epsilon=read.number("controller.epsilon", data["epsilon"], 0.0, strict=True),
         u_max=read.number("controller.u_max_rad_s", data["u_max_rad_s"], 0.0, strict=True),
         v_max=read.array("controller.v_max", data["v_max"], (3,), lower=0.0),

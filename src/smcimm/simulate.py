@@ -37,7 +37,7 @@ __all__ = [
 TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
                    "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
                    "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
-                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate")))
+                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset")))
 
 
 class BackendUnavailableError(RuntimeError):
@@ -279,13 +279,33 @@ def _mode_models(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([F for F, _ in pairs]), np.stack([G for _, G in pairs])
 
 
+def _gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain``: the generated bounds
+    for "paper"; for "certified" :func:`smcimm.sliding.certified_bounds` from the controller's models,
+    v_max, the Coulomb term of each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and
+    the IMM's process-noise covariance."""
+    matrices = scenario.matrices
+    if scenario.controller.gain == "paper":
+        return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
+    import model
+    from smcimm.plant import noise_scale
+    from smcimm.sliding import certified_bounds
+
+    coulomb = max(abs(float(model.coulomb_term([0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name)
+                                               | {"B2": 0.0}, np))) for name in matrices.mode_names)
+    C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
+    sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
+    return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)
+
+
 def controller_models(scenario: Scenario) -> ControllerModels:
     """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario)."""
     F, G = _mode_models(scenario)
     settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
-    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=matrices.F_tilde_max,
-                    G_tilde_max=matrices.G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
-                    epsilon=settings.epsilon, z_limit=settings.z_limit)
+    F_tilde_max, G_tilde_max, gain_offset = _gain_bounds(scenario, F, G)
+    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=F_tilde_max,
+                    G_tilde_max=G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
+                    epsilon=settings.epsilon, z_limit=settings.z_limit, gain_offset=gain_offset)
     imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
                            transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
     return ControllerModels(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
@@ -316,7 +336,8 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
         ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
         ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
-        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate), so that
+        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
+        ``tuning_gain_offset`` (0 for the paper's gain), so that
         s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.sliding`).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
@@ -345,4 +366,5 @@ def _tuning_record(models: ControllerModels) -> dict[str, np.ndarray]:
     return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
             "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
             "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
-            "tuning_use_estimate": np.array(float(models.controller_input == "estimate"))}
+            "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
+            "tuning_gain_offset": np.array(smc.gain_offset)}

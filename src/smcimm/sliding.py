@@ -18,13 +18,53 @@ import numpy as np
 
 from smcimm.metrics import CONTROLLERS
 
-__all__ = ["law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
+__all__ = ["PROCESS_NOISE_SIGMAS", "certified_bounds", "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
            "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
+
+
+#: Process-noise multiple of sigma in the certified gain: |C w^p| <= 3 sigma with probability 99.73 % per step.
+PROCESS_NOISE_SIGMAS = 3.0
+
+
+def certified_bounds(F: np.ndarray, G: np.ndarray, sliding_surface: np.ndarray, v_max: np.ndarray,
+                     coulomb_max: float, process_sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The corrected sufficient gain of docs/stability.md, in the law's form (F~, G~, offset).
+
+    gamma* = C F* (|e| + |x_d|) + C G* u_max + C v_max + offset, with F* = max_{i,j} |F_i - F_j|,
+    G* = max_{i,j} |G_i - G_j| (elementwise over pairs of modes) and
+    offset = C F* v_max + max_i |C F_i| v_max + (|C| - C) v_max + |C_3| coulomb_max + 3 process_sigma.
+
+    Parameters
+    ----------
+    F, G : ndarray, shapes (r, 3, 3), (r, 3)
+        The controller's mode models.
+    sliding_surface : ndarray, shape (3,)
+    v_max : ndarray, shape (3,)
+        Measurement-error bound per state.
+    coulomb_max : float
+        Largest |c(x)| of the sign(x2) term over the modes [m/s^2].
+    process_sigma : float
+        Standard deviation of C w^p_k (``noise_scale * sqrt(C Q C^T)``).
+
+    Returns
+    -------
+    F_star : ndarray (3, 3)
+    G_star : ndarray (3,)
+    offset : float
+    """
+    C = np.asarray(sliding_surface, dtype=float)
+    F, G, v_max = np.asarray(F, dtype=float), np.asarray(G, dtype=float), np.asarray(v_max, dtype=float)
+    F_star = np.max(np.abs(F[:, None] - F[None, :]), axis=(0, 1))
+    G_star = np.max(np.abs(G[:, None] - G[None, :]), axis=(0, 1))
+    noise_at_k = np.max(np.abs(np.einsum("j,ijk->ik", C, F)), axis=0) @ v_max
+    offset = (float(C @ F_star @ v_max) + float(noise_at_k) + float((np.abs(C) - C) @ v_max)
+              + abs(float(C[2])) * float(coulomb_max) + PROCESS_NOISE_SIGMAS * float(process_sigma))
+    return F_star, G_star, offset
 
 
 def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: np.ndarray, G_hat: np.ndarray,
                    sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,
-                   u_max: float, v_max: np.ndarray, epsilon: float) -> dict[str, np.ndarray]:
+                   u_max: float, v_max: np.ndarray, epsilon: float, gain_offset: float = 0.0) -> dict[str, np.ndarray]:
     """The law's intermediate quantities for every step, vectorised.
 
     Parameters
@@ -36,6 +76,8 @@ def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: 
     G_hat : ndarray, shape (N, 3) or (3,)
     sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon
         The tuning of (2.9)-(2.10).
+    gain_offset : float, default 0
+        Added to the bound (the certified gain, :func:`certified_bounds`).
 
     Returns
     -------
@@ -47,7 +89,8 @@ def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: 
     e = xd_k - y
     s = e @ C
     C_Ft = C @ F_tilde_max
-    gamma = np.abs(e) @ C_Ft + np.abs(xd_k) @ C_Ft + float(C @ G_tilde_max) * u_max + float(C @ v_max)
+    gamma = (np.abs(e) @ C_Ft + np.abs(xd_k) @ C_Ft + float(C @ G_tilde_max) * u_max + float(C @ v_max)
+             + gain_offset)
     psi = gamma + epsilon
     K_c = psi + epsilon
     sat = np.clip(s / psi, -1.0, 1.0)
@@ -92,7 +135,8 @@ def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
             "F_tilde_max": np.asarray(timeseries["tuning_F_tilde_max"], dtype=float),
             "G_tilde_max": np.asarray(timeseries["tuning_G_tilde_max"], dtype=float),
             "u_max": float(timeseries["tuning_u_max"]), "v_max": np.asarray(timeseries["tuning_v_max"], dtype=float),
-            "epsilon": float(timeseries["tuning_epsilon"])}
+            "epsilon": float(timeseries["tuning_epsilon"]),
+            "gain_offset": float(timeseries.get("tuning_gain_offset", 0.0))}
 
 
 def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str) -> dict[str, np.ndarray] | None:

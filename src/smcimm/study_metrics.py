@@ -60,7 +60,8 @@ def study_row(ts: dict) -> dict[str, float]:
         0.2 s after the switch; ``{..}_du_rms`` and ``{..}_u_hf_rms`` (RMS of the input increments and
         of its content above 50 Hz) [rad/s]; ``mode_accuracy`` (argmax mu = true mode);
         ``misclassified_near_3s`` (fraction of 2.8-3.3 s with argmax mu != true mode);
-        ``normal_probability_mae`` (mean |mu_normal - [true mode is normal]|).
+        ``normal_probability_mae`` (mean |mu_normal - [true mode is normal]|); ``{..}_violation_fraction``,
+        ``{..}_in_layer_fraction``, ``{..}_max_excursion`` of the sliding audit over the whole run.
     """
     sample_time = float(ts["t"][1] - ts["t"][0])
     switches = fault_switch_steps(ts["mode"])
@@ -76,4 +77,22 @@ def study_row(ts: dict) -> dict[str, float]:
     near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])
     row["misclassified_near_3s"] = float(1.0 - correct[near].mean()) if near.any() else float("nan")
     row["normal_probability_mae"] = float(np.mean(np.abs(ts["smc_imm_mu"][:, 0] - (ts["mode"] == 0))))
+    row.update(_sliding_measures(ts))
+    return row
+
+
+def _sliding_measures(ts: dict) -> dict[str, float]:
+    """``{..}_violation_fraction``, ``{..}_in_layer_fraction``, ``{..}_max_excursion`` over every step
+    (:func:`smcimm.sliding.sliding_audit`, entry ``"all"``); NaN where the law's input is not recorded."""
+    if "tuning_epsilon" not in ts:
+        return {}
+    from smcimm.sliding import sliding_audit
+
+    audit = sliding_audit(ts, tuple(str(i) for i in range(len(ts["imm_F"]))))
+    row = {}
+    for prefix in CONTROLLERS:
+        for key in ("violation_fraction", "in_layer_fraction", "max_excursion"):
+            values = audit[key][prefix]
+            value = None if values is None else values["all"]
+            row[f"{prefix}_{key}"] = float("nan") if value is None else value
     return row

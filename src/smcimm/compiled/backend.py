@@ -32,7 +32,8 @@ def controller_model(models) -> ControllerModel:
         f"mode{i}" for i in range(len(F)))
     return ControllerModel(names, F, G, np.array(models.smc.sliding_surface, dtype=float),
                            np.array(models.smc.F_tilde_max, dtype=float),
-                           np.array(models.smc.G_tilde_max, dtype=float), generated.source_hash)
+                           np.array(models.smc.G_tilde_max, dtype=float), generated.source_hash,
+                           gain_offset=float(models.smc.gain_offset))
 
 
 class CompiledBackend:

@@ -242,6 +242,8 @@ def _is_generated_model(model, generated_dir: Path) -> bool:
         m = load_matrices(generated_dir / _MATRICES)
     except MatricesError:
         return False
+    if float(getattr(model, "gain_offset", 0.0)) != 0.0:     # generated/ holds the paper's gain only
+        return False
     pairs = ((model.F, m.F), (model.G, m.G), (model.C, m.sliding_surface),
              (model.F_tilde_max, m.F_tilde_max), (model.G_tilde_max, m.G_tilde_max))
     return all(np.shape(a) == np.shape(b) and np.array_equal(np.asarray(a), np.asarray(b)) for a, b in pairs)
@@ -262,6 +264,7 @@ class _Generation:
         for array in (model.F, model.G, model.C, model.F_tilde_max, model.G_tilde_max):
             array = np.ascontiguousarray(array, dtype=float)
             digest.update(repr(array.shape).encode() + array.tobytes())
+        digest.update(repr(float(getattr(model, "gain_offset", 0.0))).encode())
         return cls(digest.hexdigest(), source_hash, float(sample_time), model)
 
 

@@ -100,6 +100,9 @@ class SMCConfig:
         The arbitrary positive constant of (2.7)-(2.10), > 0.
     z_limit : float, default :data:`DEFAULT_Z_LIMIT`
         Measurement validity bound of :func:`hold_measurement`, ``0 < z_limit <= MAX_Z_LIMIT``.
+    gain_offset : float, default 0
+        Constant added to the bound of (2.9)-(2.10), >= 0: the terms of the certified gain that
+        (2.9)-(2.10) lack (docs/stability.md); 0 is the paper's gain.
 
     Raises
     ------
@@ -120,6 +123,7 @@ class SMCConfig:
     v_max: np.ndarray
     epsilon: float
     z_limit: float = DEFAULT_Z_LIMIT
+    gain_offset: float = 0.0
     _C_floats: tuple = field(init=False, repr=False)      # C as Python floats
     _C_Ft_floats: tuple = field(init=False, repr=False)   # C @ F_tilde_max as Python floats
     _psi_const: float = field(init=False, repr=False)     # C Gt u_max + C v_max + epsilon
@@ -142,10 +146,13 @@ class SMCConfig:
         if np.any(C_Ft < 0.0) or C_Gt < 0.0 or C_v < 0.0:
             raise ValueError("sliding_surface: C @ F_tilde_max, C @ G_tilde_max and C @ v_max "
                              "must be >= 0 so that psi >= epsilon > 0")
-        psi_const = C_Gt * u_max + C_v + epsilon
+        gain_offset = float(self.gain_offset)
+        if not (math.isfinite(gain_offset) and gain_offset >= 0.0):
+            raise ValueError(f"gain_offset: must be finite and >= 0, got {self.gain_offset!r}")
+        psi_const = C_Gt * u_max + C_v + gain_offset + epsilon
         for name, value in (("sliding_surface", C), ("F_tilde_max", Ft), ("G_tilde_max", Gt),
                             ("u_max", u_max), ("v_max", v_max), ("epsilon", epsilon),
-                            ("z_limit", z_limit_value(self.z_limit)),
+                            ("z_limit", z_limit_value(self.z_limit)), ("gain_offset", gain_offset),
                             ("_C_floats", tuple(C.tolist())),
                             ("_C_Ft_floats", tuple(C_Ft.tolist())), ("_psi_const", psi_const)):
             put(self, name, value)
