@@ -102,8 +102,7 @@ def _check_theorem(law, controller, case):
     event("outside the layer" if abs(s) > psi else "inside the layer")
     if abs(s) > psi:
         assert abs(s_next) <= max(abs(s) - 2 * EPSILON, psi) + tol, (s, psi, s_next)
-        if abs(s_next) >= psi:
-            assert np.sign(s) * (s_next - s) <= -2 * EPSILON + tol
+        assert np.sign(s) * (s_next - s) <= -2 * EPSILON + tol
     else:
         assert abs(s_next) <= psi + tol, (s, psi, s_next)
 

@@ -210,7 +210,7 @@ def _stability_section(summary: dict) -> str:
              "The certified gain (`controller.gain = \"certified\"`, variant `gain-certified`) adds them. "
              "Per run, over all steps: the fraction of steps with |C w_k| > gamma_k, the fraction of steps after "
              "the first entry with |s_k| <= psi_k, and the largest |s_k| / psi_k (means over seeds).\n")
-    return intro + "\n" + _table(("gain", "controller", "seeds", "|C w| > gamma", "in layer", "max abs(s)/psi",
+    return intro + "\n" + _table(("gain", "controller", "seeds", "abs(C w) > gamma", "in layer", "max abs(s)/psi",
                                   "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
                                   "u > 50 Hz RMS [rad/s]"), rows)
 
