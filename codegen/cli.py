@@ -33,7 +33,8 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
                              "sources produce, 0 if it is")
     parser.add_argument("--build", action="store_true",
                         help="also compile the controller's shared library into build/ (hash in its name)")
-    parser.add_argument("--quiet", action="store_true", help="do not print the matrices")
+    parser.add_argument("--quiet", action="store_true",
+                        help="do not print the matrices, nor the warning about modes the bounds do not cover")
     parser.add_argument("--debug", action="store_true",
                         help="on an error of the generator, print its traceback, not only its summary")
     args = parser.parse_args(argv)
@@ -50,7 +51,9 @@ def _print_models(models, document: dict) -> None:
 
 def run(settings: GenerateSettings) -> int:
     """Generate, check or build according to ``settings``; returns the exit status."""
-    from codegen.generate import build_outputs  # here, so that a failing import is reported by main()
+    # here, so that a failing import is reported by main()
+    from codegen.certificate import format_coverage_warning
+    from codegen.generate import build_outputs
 
     parameters = load_parameters(settings.params)
     files, models, document = build_outputs(parameters)
@@ -67,6 +70,9 @@ def run(settings: GenerateSettings) -> int:
     if not settings.quiet:
         _print_models(models, document)
         print(f"wrote {len(files)} files to {settings.out_dir}")
+        warning = format_coverage_warning(document["bound_coverage"])
+        if warning:                                   # a design-time finding, not an error: exit status 0
+            print(warning, file=sys.stderr)
     if settings.build:
         from codegen.ccompile import CompileError
         from smcimm.compiled import LibraryError, build_library

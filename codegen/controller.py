@@ -90,8 +90,11 @@ def smc_law(model: ControllerModel, c_f: Sequence[Any], cg: Any, y: Sequence[Any
     e = [xd[i] - y[i] for i in range(3)]
     s = _dot(C, e)                                                               # (2.3)
     u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg                                 # (2.6)
-    psi = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
-                    _mul(c_gt, u_max)), _dot(C, tun["v_max"])) + eps             # (2.10)
+    gamma = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
+                      _mul(c_gt, u_max)), _dot(C, tun["v_max"]))
+    if model.gain_offset != 0.0:                                                 # certified gain
+        gamma = gamma + float(model.gain_offset)
+    psi = gamma + eps                                                            # (2.10)
     k_c = psi + eps                                                              # (2.9)
     sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)                                   # (2.8)
     u = (u_eq - s / cg) + k_c * sat / cg                                         # (2.5)

@@ -30,6 +30,9 @@ class ControllerModel:
     F_tilde_max : ndarray (3, 3)
     G_tilde_max : ndarray (3,)
     source_hash : str
+    gain_offset : float, default 0
+        Constant added to the uncertainty bound of (2.9)-(2.10) (the certified gain's terms that
+        (2.9)-(2.10) lack, docs/stability.md); 0 for the paper's gain, which then emits no operation.
     """
 
     mode_names: tuple[str, ...]
@@ -39,6 +42,7 @@ class ControllerModel:
     F_tilde_max: np.ndarray
     G_tilde_max: np.ndarray
     source_hash: str
+    gain_offset: float = 0.0
 
     @property
     def n_modes(self) -> int:
@@ -67,3 +71,5 @@ class ControllerModel:
                 raise ValueError(f"C G is zero in mode {name!r}: the SMC law (2.5) is undefined")
         if (self.F_tilde_max < 0).any() or (self.G_tilde_max < 0).any():
             raise ValueError("F_tilde_max and G_tilde_max must be elementwise non-negative")
+        if not (np.isfinite(self.gain_offset) and self.gain_offset >= 0.0):
+            raise ValueError(f"gain_offset must be finite and >= 0, got {self.gain_offset!r}")
