@@ -86,10 +86,13 @@ class ModellingError:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """SMC tuning of (2.9)-(2.10): input ("measurement"/"estimate"), epsilon, u_max [rad/s], v_max (3,),
-    and the measurement validity bound z_limit (|z_i| > z_limit is treated like a non-finite value)."""
+    """SMC tuning of (2.9)-(2.10): input ("measurement"/"estimate"), gain ("paper": (2.9)-(2.10) as
+    printed; "certified": the corrected sufficient gain of docs/stability.md), epsilon, u_max [rad/s],
+    v_max (3,), and the measurement validity bound z_limit (|z_i| > z_limit is treated like a non-finite
+    value)."""
 
     input: str
+    gain: str
     epsilon: float
     u_max: float
     v_max: np.ndarray
@@ -99,6 +102,9 @@ class ControllerSettings:
 @dataclass(frozen=True)
 class IMMSettings:
     """IMM configuration (3.1)-(3.10): Q, R, transition (r x r, rows = from), mu_0 (r,), x0_est, P_0, floor.
+
+    The file may give ``transition`` as ``{ stay = p }`` (p on the diagonal, the rest spread evenly)
+    and ``mode_probabilities0`` as ``"first mode"``, so one scenario serves any number of modes r.
 
     ``initial_estimate`` is None for x_d(0), else a (3,) array.
     """
@@ -283,12 +289,13 @@ def _modelling_error(read: _Reader, data: Any, parameter_names: tuple[str, ...])
 
 
 def _controller(read: _Reader, data: Any) -> ControllerSettings:
-    data = read.table("controller", data, ("input", "epsilon", "u_max_rad_s", "v_max", "z_limit"))
+    data = read.table("controller", data, ("input", "gain", "epsilon", "u_max_rad_s", "v_max", "z_limit"))
     z_limit = read.number("controller.z_limit", data["z_limit"], 0.0, strict=True)
     if z_limit > MAX_Z_LIMIT:
         raise read.fail("controller.z_limit", f"a bound in (0, {MAX_Z_LIMIT:g}]", z_limit)
     return ControllerSettings(
         input=read.choice("controller.input", data["input"], ("measurement", "estimate")),
+        gain=read.choice("controller.gain", data["gain"], ("paper", "certified")),
         epsilon=read.number("controller.epsilon", data["epsilon"], 0.0, strict=True),
         u_max=read.number("controller.u_max_rad_s", data["u_max_rad_s"], 0.0, strict=True),
         v_max=read.array("controller.v_max", data["v_max"], (3,), lower=0.0),
@@ -296,8 +303,25 @@ def _controller(read: _Reader, data: Any) -> ControllerSettings:
     )
 
 
+def _stay_transition(read: _Reader, value: dict, r: int) -> np.ndarray:
+    """The compact form ``{ stay = p }``: p on the diagonal, (1 - p) / (r - 1) elsewhere ([[1]] if r = 1)."""
+    value = read.table("imm.transition", value, ("stay",))
+    stay = read.number("imm.transition.stay", value["stay"], 0.0, strict=True)
+    if stay > 1.0:
+        raise read.fail("imm.transition.stay", "a probability in (0, 1]", stay)
+    if r == 1:
+        return np.ones((1, 1))
+    matrix = np.full((r, r), (1.0 - stay) / (r - 1))
+    np.fill_diagonal(matrix, stay)
+    return matrix
+
+
 def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
-    matrix = read.array("imm.transition", value, (r, r), lower=0.0)
+    if isinstance(value, dict):
+        matrix = _stay_transition(read, value, r)
+        matrix.setflags(write=False)
+    else:
+        matrix = read.array("imm.transition", value, (r, r), lower=0.0)
     for i, row in enumerate(matrix):
         if abs(row.sum() - 1.0) > _PROBABILITY_TOLERANCE:
             raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", value[i])
@@ -313,7 +337,11 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
             "mu_floor")
     data = read.table("imm", data, keys)
     transition = _transition(read, data["transition"], r)
-    mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
+    if data["mode_probabilities0"] == "first mode":
+        mu0 = np.eye(1, r)[0]
+        mu0.setflags(write=False)
+    else:
+        mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
     if np.min(mu0 @ transition) <= 0.0:
         raise read.fail("imm.mode_probabilities0", "every mode reachable from mu0 in one step "
                         "(mu0 @ transition > 0)", data["mode_probabilities0"])

@@ -32,13 +32,14 @@ from smcimm.scenario import Scenario
 __all__ = [
     "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
     "ReferenceBackend", "register_backend", "get_backend", "available_backends", "rollout_inputs",
-    "controller_setup", "simulate",
+    "gain_bounds", "controller_setup", "simulate",
 ]
 
 #: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
 TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
                    "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
-                   "imm_mu0", "imm_x0", "imm_P0")
+                   "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
+                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset")))
 
 
 @dataclass(frozen=True, eq=False)
@@ -288,6 +289,27 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
     return np.array(variant.F), np.array(variant.G)
 
 
+def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain`` for the controller's
+    mode models F (r, 3, 3), G (r, 3): the generated bounds for "paper"; for "certified"
+    :func:`smcimm.sliding.certified_bounds` from the controller's models, v_max, the Coulomb term of
+    each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
+    covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
+    :func:`smcimm.variants.generate_variant`."""
+    matrices = scenario.matrices
+    if scenario.controller.gain == "paper":
+        return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
+    import model
+    from smcimm.plant import noise_scale
+    from smcimm.sliding import certified_bounds
+
+    coulomb = max(abs(float(model.coulomb_term([0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name)
+                                               | {"B2": 0.0}, np))) for name in matrices.mode_names)
+    C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
+    sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
+    return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)
+
+
 def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None) -> ControllerSetup:
     """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario).
 
@@ -297,13 +319,16 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
     generated_dir : str or Path, optional
         The generated tree of the controllers' models; required when the scenario puts the modelling
         error in the controller (``smcimm.variants.generate_variant(scenario)``), otherwise generated/.
+        The compiled backend also needs the variant's tree for ``controller.gain = "certified"`` (its
+        bounds are baked into the C); the reference backend computes them without one.
     """
     generated_dir = Path(generated_dir) if generated_dir is not None else None
     F, G = _mode_models(scenario, generated_dir)
     settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
-    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=matrices.F_tilde_max,
-                    G_tilde_max=matrices.G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
-                    epsilon=settings.epsilon, z_limit=settings.z_limit)
+    F_tilde_max, G_tilde_max, gain_offset = gain_bounds(scenario, F, G)
+    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=F_tilde_max,
+                    G_tilde_max=G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
+                    epsilon=settings.epsilon, z_limit=settings.z_limit, gain_offset=gain_offset)
     imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
                            transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
     return ControllerSetup(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
@@ -333,7 +358,11 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
         ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
         ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
-        ``imm_x0`` (3,).
+        ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
+        ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
+        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
+        ``tuning_gain_offset`` (0 for the paper's gain), so that
+        s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.sliding`).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
@@ -350,5 +379,16 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         "imm_F": np.array(models.imm.F), "imm_G": np.array(models.imm.G), "imm_Q": np.array(models.imm.Q),
         "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
         "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
-        "imm_P0": np.array(models.initial_covariance),
+        "imm_P0": np.array(models.initial_covariance), "xd_final": inputs.desired[n].copy(),
+        **_tuning_record(models),
     }
+
+
+def _tuning_record(models: ControllerSetup) -> dict[str, np.ndarray]:
+    """The law's tuning as timeseries entries (``tuning_*``)."""
+    smc = models.smc
+    return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
+            "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
+            "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
+            "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
+            "tuning_gain_offset": np.array(smc.gain_offset)}

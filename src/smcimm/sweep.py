@@ -206,8 +206,9 @@ def _local_cluster(workers: int):
 
 
 def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
-    """Generated trees of the variants among ``names`` whose modelling error is in the controller:
-    generated here, once, before any task runs (``smcimm.variants.generate_variant``)."""
+    """Generated trees of the variants among ``names`` whose compiled controller differs from
+    generated/'s (modelling error in the controller, certified gain): generated here, once, before any
+    task runs (``smcimm.variants.generate_variant``)."""
     from smcimm.variants import generate_variant, needs_variant
 
     trees = {}

@@ -5,7 +5,8 @@ sympy. A scenario whose modelling error sits in the controller (``modelling_erro
 "controller"``) needs controller matrices re-linearised with the error's parameter factors, i.e. a
 generated tree of its own: :func:`generate_variant` generates it (sympy, once) into the build
 directory and returns its path, which ``smcimm.simulate.controller_setup`` and the compiled backend
-then use like generated/. ``python -m smcimm reproduce`` and ``sweep`` call it when a scenario asks for
+then use like generated/. The certified gain (``controller.gain = "certified"``) bakes other bounds
+into the C and is such a variant too (no sympy: only the constants differ). ``python -m smcimm reproduce`` and ``sweep`` call it when a scenario asks for
 it. The same module gives the report its re-linearisations and the benchmark the CasADi VM rollout.
 """
 
@@ -25,22 +26,52 @@ __all__ = ["needs_variant", "variant_dir", "generate_variant", "relinearised_mod
 
 
 def needs_variant(scenario) -> bool:
-    """True when ``scenario`` puts its modelling error in the controller (its own generated tree)."""
-    return scenario.modelling_error.where == "controller"
+    """True when the compiled controller of ``scenario`` differs from generated/'s: its modelling error
+    sits in the controller, or its gain is the certified one (other bounds baked into the C)."""
+    return scenario.modelling_error.where == "controller" or scenario.controller.gain == "certified"
 
 
-def _variant_hash(base_hash: str, factors: Mapping[str, float], parameters: bytes) -> str:
-    key = json.dumps({"of": base_hash, "factors": dict(sorted(factors.items())),
-                      "parameters": hashlib.sha256(parameters).hexdigest()}, sort_keys=True)
-    return "sha256:" + hashlib.sha256(key.encode()).hexdigest()
+def _variant_key(scenario) -> dict:
+    """What a variant tree depends on besides the base tree: the controller-side factors and, for the
+    certified gain, the scenario settings its bounds are computed from."""
+    key: dict = {}
+    if scenario.modelling_error.where == "controller":
+        key["factors"] = dict(sorted(scenario.modelling_error.factors.items()))
+    if scenario.controller.gain == "certified":
+        from smcimm.plant import noise_scale
+
+        key["gain"] = {"name": "certified", "v_max": [float(v) for v in scenario.controller.v_max],
+                       "Q": np.asarray(scenario.imm.process_noise_covariance, float).tolist(),
+                       "noise_scale": float(noise_scale(scenario))}
+    return key
+
+
+def _variant_hash(base_hash: str, key: Mapping, parameters: bytes) -> str:
+    text = json.dumps({"of": base_hash, **key, "parameters": hashlib.sha256(parameters).hexdigest()},
+                      sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
 
 
 def variant_dir(scenario, generated_dir: str | Path | None = None) -> Path:
     """Where the variant tree of ``scenario`` lives: ``<build dir>/variants/<hash>`` (the hash of the
-    base tree's source hash, the factors and the parameter file)."""
+    base tree's source hash, the controller-side factors, the certified gain's inputs and the
+    parameter file)."""
     base = load_manifest(generated_dir)
-    digest = _variant_hash(base.source_hash, scenario.modelling_error.factors, scenario.parameters.source)
+    digest = _variant_hash(base.source_hash, _variant_key(scenario), scenario.parameters.source)
     return resources.build_dir() / "variants" / digest[len("sha256:"):len("sha256:") + 16]
+
+
+def _bounds_match(scenario, directory: Path) -> bool:
+    """The tree's baked bounds are those :func:`smcimm.simulate.gain_bounds` gives its F, G now."""
+    from smcimm.simulate import gain_bounds
+
+    document = json.loads((directory / "eha_matrices.json").read_text(encoding="utf-8"))
+    F = np.array([m["F"] for m in document["modes"]], dtype=float)
+    G = np.array([m["G"] for m in document["modes"]], dtype=float).reshape(len(F), 3)
+    F_tilde, G_tilde, offset = gain_bounds(scenario, F, G)
+    return (np.array_equal(np.asarray(document["F_tilde_max"], float).reshape(3, 3), F_tilde)
+            and np.array_equal(np.asarray(document["G_tilde_max"], float).reshape(3), np.ravel(G_tilde))
+            and float(document.get("gain_offset", 0.0)) == float(offset))
 
 
 def relinearised_modes(parameters, mode_names, factors: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -53,11 +84,14 @@ def relinearised_modes(parameters, mode_names, factors: Mapping[str, float]) -> 
 
 
 def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
-    """Generate (once; reused while current) the tree of ``scenario``'s controller-side modelling error.
+    """Generate (once; reused while current) the tree of ``scenario``'s controller variant.
 
-    The tree is generated/'s with every mode's F and G re-linearised with
-    ``scenario.modelling_error.factors`` (the bounds F̃max, G̃max and the sliding surface stay the
-    generated ones): its ``eha_matrices.json``, controller C and manifest, written atomically.
+    The tree is generated/'s with, for a controller-side modelling error, every mode's F and G
+    re-linearised with ``scenario.modelling_error.factors`` (the sliding surface stays the generated
+    one), and with the bounds F̃max, G̃max and the constant ``gain_offset`` of the scenario's
+    ``controller.gain`` (:func:`smcimm.simulate.gain_bounds`: the generated bounds for "paper", the
+    certified ones of docs/stability.md otherwise): its ``eha_matrices.json``, controller C and
+    manifest, written atomically.
 
     Parameters
     ----------
@@ -81,7 +115,7 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
     check_current(base)
     target = variant_dir(scenario, base.directory)
     try:
-        if not stale_inputs(load_manifest(target)):
+        if not stale_inputs(load_manifest(target)) and _bounds_match(scenario, target):
             return target
     except ManifestError:
         pass
@@ -91,16 +125,28 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
     from codegen.manifest import manifest_outputs
     from codegen.render import render_json
 
+    from smcimm.simulate import gain_bounds
+
     document = json.loads((base.directory / "eha_matrices.json").read_text(encoding="utf-8"))
-    factors = dict(scenario.modelling_error.factors)
-    F, G = relinearised_modes(scenario.parameters, base.mode_names, factors)
-    digest = _variant_hash(base.source_hash, factors, scenario.parameters.source)
-    for mode, F_i, G_i in zip(document["modes"], F, G):
-        mode["F"], mode["G"] = F_i.tolist(), [[float(v)] for v in G_i]
+    key = _variant_key(scenario)
+    digest = _variant_hash(base.source_hash, key, scenario.parameters.source)
+    variant = {"of": base.source_hash}
+    if "factors" in key:
+        F, G = relinearised_modes(scenario.parameters, base.mode_names, key["factors"])
+        for mode, F_i, G_i in zip(document["modes"], F, G):
+            mode["F"], mode["G"] = F_i.tolist(), [[float(v)] for v in G_i]
+        variant.update(where="controller", factors=key["factors"])
+    if "gain" in key:
+        F = np.array([m["F"] for m in document["modes"]], dtype=float)
+        G = np.array([m["G"] for m in document["modes"]], dtype=float).reshape(len(F), 3)
+        F_tilde, G_tilde, offset = gain_bounds(scenario, F, G)
+        document["F_tilde_max"] = np.asarray(F_tilde, float).tolist()
+        document["G_tilde_max"] = [[float(v)] for v in np.ravel(G_tilde)]
+        document["gain_offset"] = float(offset)
+        variant["gain"] = "certified"
     document["_do_not_edit"] = document["_do_not_edit"].replace(base.source_hash, digest)
     document["source_hash"] = digest
     files = {"eha_matrices.json": render_json(document), **controller_outputs(document, digest)}
-    variant = {"of": base.source_hash, "where": "controller", "factors": factors}
     files.update(manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant))
     write_tree(files, target)
     return target

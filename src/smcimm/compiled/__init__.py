@@ -12,11 +12,12 @@
 from smcimm.compiled.backend import CompiledBackend, compiled_backend
 from smcimm.compiled.library import (LibraryError, LibraryPolicy, LibraryRefusedError, build_library, library_for,
                                      load_function)
-from smcimm.compiled.rollout import ImmInit, RolloutError, Tuning, rollout_compiled
+from smcimm.compiled.rollout import ClosedLoopStream, ImmInit, RolloutError, Tuning, rollout_compiled
 from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings
 
 __all__ = [
-    "CompileError", "CompilerNotFoundError", "CompileSettings", "CompiledBackend", "ImmInit", "LibraryError",
+    "ClosedLoopStream", "CompileError", "CompilerNotFoundError", "CompileSettings", "CompiledBackend", "ImmInit",
+    "LibraryError",
     "LibraryPolicy", "LibraryRefusedError", "RolloutError", "Tuning", "build_library", "compiled_backend",
     "library_for", "load_function", "rollout_compiled",
 ]

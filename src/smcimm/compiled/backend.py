@@ -11,6 +11,7 @@ the same policy when first needed.
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,8 @@ class CompiledBackend:
         return cached
 
     def _check_models(self, setup) -> None:
-        """The setup's F, G are the tree's baked ones (else the C would silently run other models)."""
+        """The setup's F, G and gain bounds are the tree's baked ones (else the C would silently run
+        other models or another gain)."""
         directory = setup.generated_dir if setup.generated_dir is not None else resources.generated_dir()
         key = (Path(directory), id(setup))
         if key in self._checked:
@@ -74,6 +76,13 @@ class CompiledBackend:
         if not (np.array_equal(tree.F, setup.F) and np.array_equal(tree.G, setup.G)):
             raise ValueError(f"{directory}: its compiled controller has other mode models than the setup's F, G; "
                              "pass the tree generated for them (controller_setup(scenario, generated_dir))")
+        offset = json.loads((Path(directory) / "eha_matrices.json").read_text(encoding="utf-8")).get("gain_offset", 0.0)
+        smc = setup.smc
+        if not (np.array_equal(tree.F_tilde_max, smc.F_tilde_max) and np.array_equal(tree.G_tilde_max, smc.G_tilde_max)
+                and float(offset) == float(smc.gain_offset)):
+            raise ValueError(f"{directory}: its compiled controller has other gain bounds (F_tilde_max, G_tilde_max, "
+                             "gain_offset) than the setup's; for controller.gain = 'certified' pass the tree of "
+                             "smcimm.variants.generate_variant(scenario)")
         self._checked[key] = setup
 
     def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:

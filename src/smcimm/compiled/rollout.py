@@ -19,7 +19,7 @@ from smcimm.compiled.library import library_for, load_function
 from smcimm.manifest import Manifest, load_manifest
 
 __all__ = ["RolloutError", "Tuning", "ImmInit", "tuning_vector", "closed_loop_state", "rollout_arrays",
-           "rollout_compiled"]
+           "ClosedLoopStream", "rollout_compiled"]
 
 
 class RolloutError(RuntimeError):
@@ -195,6 +195,58 @@ def _run_chunks(manifest: Manifest, library: Path, controller: str, state: np.nd
     return states[0]
 
 
+class ClosedLoopStream:
+    """One continuous closed loop in compiled C, run block after block (bounded memory for long runs).
+
+    Each :meth:`advance` continues from the closed-loop state the previous block ended in (plant,
+    filters, probabilities, held measurement, last input), so consecutive blocks are one rollout:
+    the same outputs as :func:`rollout_compiled` over the concatenated inputs.
+
+    Parameters
+    ----------
+    controller : {"smc", "smc_imm"}
+    plant_coefficients : ndarray (r, 15)
+        ``smcimm.plant.coefficient_table`` layout.
+    x0 : ndarray (3,)
+        Plant initial state.
+    imm : ImmInit
+    tuning : Tuning
+    generated_dir : str or Path, optional
+        The generated tree whose controller runs (default generated/).
+    library : str or Path, optional
+        The library of that tree (default :func:`smcimm.compiled.library.library_for`).
+    """
+
+    def __init__(self, controller: str, plant_coefficients, x0, imm: ImmInit, tuning: Tuning = Tuning(),
+                 generated_dir: str | Path | None = None, library: str | Path | None = None) -> None:
+        manifest = load_manifest(generated_dir)
+        r, width = manifest.n_modes, manifest.plant_coefficients
+        table = np.ascontiguousarray(plant_coefficients, dtype=float)
+        if table.ndim != 2 or table.shape != (r, width):
+            raise ValueError(f"plant_coefficients: expected shape ({r}, {width}), got {table.shape}")
+        self.manifest, self.controller = manifest, controller
+        self.state = closed_loop_state(manifest, controller, x0, imm)
+        self.library = Path(library if library is not None else library_for(manifest.directory))
+        self._constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
+
+    def advance(self, xd, W, V, mode_index) -> dict[str, np.ndarray]:
+        """Run the next n steps; ``xd`` (n+1, 3), ``W``, ``V`` (n, 3), ``mode_index`` (n,) as in
+        :func:`rollout_compiled`, whose outputs it returns for these steps."""
+        manifest = self.manifest
+        r = manifest.n_modes
+        sequences = rollout_arrays(xd, W, V, mode_index, r)
+        n = len(sequences[3])
+        outputs, z = _output_arrays(n, manifest.output_rows(self.controller))
+        self.state = _run_chunks(manifest, self.library, self.controller, self.state, self._constants,
+                                 sequences, outputs)
+        np.add(outputs[0], sequences[2], out=z)
+        result = {"x": outputs[0], "z": z, "u": outputs[1]}
+        if self.controller == "smc_imm":
+            result["mu"] = outputs[2].reshape(n, r)          # (n, r) for any r, one mode included
+            result["skipped"] = outputs[3] > 0.5
+        return result
+
+
 def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, x0, imm: ImmInit,
                      tuning: Tuning = Tuning(), generated_dir: str | Path | None = None,
                      library: str | Path | None = None) -> dict[str, np.ndarray]:
@@ -228,21 +280,5 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
         ``x`` (N, 3) state at step k, ``z`` (N, 3) = x + V, ``u`` (N,); SMC-IMM also ``mu`` (N, r)
         (``mu[0] = mu0``) and ``skipped`` (N,) bool (``skipped[0] = False``).
     """
-    manifest = load_manifest(generated_dir)
-    r, width = manifest.n_modes, manifest.plant_coefficients
-    table = np.ascontiguousarray(plant_coefficients, dtype=float)
-    if table.ndim != 2 or table.shape != (r, width):
-        raise ValueError(f"plant_coefficients: expected shape ({r}, {width}), got {table.shape}")
-    sequences = rollout_arrays(xd, W, V, mode_index, r)
-    state = closed_loop_state(manifest, controller, x0, imm)
-    outputs, z = _output_arrays(len(sequences[3]), manifest.output_rows(controller))
-    if library is None:
-        library = library_for(manifest.directory)
-    constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
-    _run_chunks(manifest, Path(library), controller, state, constants, sequences, outputs)
-    np.add(outputs[0], sequences[2], out=z)
-    result = {"x": outputs[0], "z": z, "u": outputs[1]}
-    if controller == "smc_imm":
-        result["mu"] = outputs[2]
-        result["skipped"] = outputs[3] > 0.5
-    return result
+    return ClosedLoopStream(controller, plant_coefficients, x0, imm, tuning, generated_dir,
+                            library).advance(xd, W, V, mode_index)
