@@ -157,6 +157,25 @@ def test_rollout_matches_reference_closed_loop(controller):
         assert np.array_equal(got["mu"][0], models.mode_probabilities0) and not got["skipped"][0]
 
 
+def test_streamed_blocks_are_one_rollout():
+    """ClosedLoopStream: consecutive blocks continue from the previous block's final closed-loop state,
+    so two blocks give rollout_compiled's outputs over the whole horizon, bit for bit."""
+    from smcimm.compiled import ClosedLoopStream
+
+    inputs, setup = _short_inputs(1234)
+    imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
+    args = (inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup))
+    xd, W, V, mode = inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index
+    for controller in ("smc", "smc_imm"):
+        whole = rollout_compiled(controller, xd, W, V, mode, *args)
+        stream, cut = ClosedLoopStream(controller, *args), 700
+        first = stream.advance(xd[:cut + 1], W[:cut], V[:cut], mode[:cut])
+        second = stream.advance(xd[cut:], W[cut:], V[cut:], mode[cut:])
+        for key, value in whole.items():
+            joined = np.concatenate([first[key], second[key]])
+            assert np.array_equal(joined, value, equal_nan=value.dtype != bool), (controller, key)
+
+
 def test_compiled_rollout_matches_vm_rollout(cmodel):
     inputs, models = _short_inputs(23)
     tuning = Tuning.from_setup(models)

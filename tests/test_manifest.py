@@ -77,3 +77,24 @@ def test_single_precision_defaults_are_the_same_values_as_floats_with_its_own_z_
     assert embedded["single"]["max_z_limit"] == embedded["single"]["default_z_limit"] == SINGLE.max_z_limit
     assert embedded["double"]["default_z_limit"] == manifest.default_tuning["z_limit"]
     assert embedded["double"]["max_z_limit"] == manifest.max_z_limit
+
+
+def test_default_transition_of_another_mode_count_keeps_the_stay_probability(tmp_path):
+    """paper.toml's 3 x 3 transition serves any r: its stay probability on the diagonal, the rest of each
+    row spread evenly ([[1.0]] for one mode); a matrix without one stay probability is refused."""
+    import pytest
+
+    from codegen.tuning import DEFAULT_TUNING_FILE, TuningDefaultsError, default_transition, default_tuning
+
+    paper = tomllib.loads(DEFAULT_TUNING_FILE.read_text(encoding="utf-8"))["imm"]["transition"]
+    stay = paper[0][0]
+    assert default_tuning(1)["transition"] == [[1.0]]
+    assert default_tuning(len(paper))["transition"] == paper
+    for r in (2, 4, 8):
+        Pi = np.array(default_tuning(r)["transition"])
+        assert Pi.shape == (r, r) and np.all(np.diag(Pi) == stay)
+        np.testing.assert_allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=4 * r * np.finfo(float).eps)
+        assert np.all(Pi[~np.eye(r, dtype=bool)] == (1.0 - stay) / (r - 1))
+    assert default_transition(4, {"stay": 0.9})[0] == [0.9, *[(1.0 - 0.9) / 3] * 3]
+    with pytest.raises(TuningDefaultsError, match="imm.transition"):
+        default_transition(3, [[0.9, 0.1], [0.2, 0.8]], tmp_path / "s.toml")
