@@ -220,12 +220,11 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
 def test_controller_side_variant_gets_its_own_tree_and_library(cmodel, library, tmp_path, monkeypatch):
     """generate_variant writes a tree with re-linearised F, G (bounds kept), reused while current; its
     library computes the law of those matrices; controller_setup refuses the scenario without it."""
-    from smcimm.scenario import load_scenario
     from smcimm.simulate import controller_setup
     from smcimm.variants import generate_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
-    base = load_scenario()
+    base = model_scenario()
     error = dataclasses.replace(base.modelling_error, where="controller", factors={"B": 1.3})
     scenario = dataclasses.replace(base, modelling_error=error)
     with pytest.raises(ValueError, match="generate_variant"):
