@@ -64,17 +64,9 @@ def _run(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProc
                           timeout=timeout, check=False)
 
 
-# One mode is within the paper's structure (an IMM of one filter, F_tilde_max = 0), and the tests
-# hold for it; two defects outside the tests stop it today: the embedded C's default transition
-# divides by SMCIMM_N_MODES - 1 (codegen/embedded.py, a -Werror=div-by-zero compile error) and the
-# compiled rollout returns mu as (N,) instead of (N, 1) (smcimm.compiled.rollout). With both fixed
-# the whole suite passes on one mode; then this case passes and strict=True asks to drop the mark.
-ONE_MODE_DEFECTS = pytest.mark.xfail(strict=True, reason="one mode: embedded default transition divides "
-                                                         "by r - 1; compiled mu shape (N,) for r = 1")
-
-
-@pytest.mark.parametrize("name", [pytest.param(name, marks=ONE_MODE_DEFECTS) if name == "one_mode" else name
-                                  for name in USER_MODELS])
+# One mode is within the paper's structure (an IMM of one filter, F_tilde_max = 0): the default
+# transition is then [[1.0]] (codegen.tuning) and the compiled rollout's mu (N, 1).
+@pytest.mark.parametrize("name", list(USER_MODELS))
 def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name, tmp_path):
     edit, n_modes, reason = USER_MODELS[name]
     copy = tmp_path / "repository"
