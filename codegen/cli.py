@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.emit import check_tree, write_tree
+from codegen.emit import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.generate import build_outputs
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
@@ -48,6 +48,8 @@ def _print_models(models, document: dict) -> None:
 
 def run(settings: GenerateSettings) -> int:
     """Generate, check or build according to ``settings``; returns the exit status."""
+    if not settings.check:
+        check_out_dir(settings.out_dir)
     parameters = load_parameters(settings.params)
     files, models, document = build_outputs(parameters)
     if settings.check:
@@ -81,6 +83,6 @@ def main(argv: list[str] | None = None) -> int:
     settings = parse_args(argv)
     try:
         return run(settings)
-    except ModelInputError as exc:
+    except (ModelInputError, OutputDirError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -38,6 +38,7 @@ import numpy as np
 
 from codegen.ccompile import CompileSettings, compile_c
 from codegen.cgen import private_step_include
+from smcimm.outputs import write_file_atomically
 
 __all__ = ["run_bench", "format_table"]
 
@@ -284,9 +285,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
               "compile_flags": {"library_and_plain_c": list(settings.flags),
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)}}
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "bench.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
     return {**result, "check": check, "check_portable": check_portable,

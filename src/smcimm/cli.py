@@ -10,16 +10,14 @@ written.
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from smcimm import subcommands
+from smcimm.outputs import CommandLineError, check_output_dir, write_outputs
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
 
@@ -76,38 +74,6 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out_dir: Path, writers: Mapping[str, Callable[[Path], Any]]) -> list[Path]:
-    """Write files atomically: each writer fills a staging directory next to ``out_dir``, then every
-    file is moved into ``out_dir`` with ``os.replace``. If any writer fails, nothing is moved.
-
-    Parameters
-    ----------
-    out_dir : Path
-        Destination (created if missing).
-    writers : mapping of file name -> callable(staging_dir)
-        Each callable writes its file(s) into the staging directory (figure writers may write several).
-
-    Returns
-    -------
-    list of Path
-        The files now in ``out_dir``.
-    """
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.staging-", dir=out_dir.parent))
-    try:
-        for writer in writers.values():
-            writer(staging)
-        out_dir.mkdir(exist_ok=True)
-        written = []
-        for path in sorted(staging.iterdir()):
-            os.replace(path, out_dir / path.name)
-            written.append(out_dir / path.name)
-        return written
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-
-
 def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.ndarray]]:
     from tqdm import tqdm
 
@@ -123,6 +89,18 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
     return per_seed, first
 
 
+def _check_memory(scenario, seeds: int, backend: str) -> None:
+    """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
+    from smcimm.memory import memory_problem, run_bytes
+    from smcimm.scenario import ScenarioError
+
+    steps, kept = scenario.time.steps, int(seeds > 1)
+    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
+    problem = memory_problem(steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else ""))
+    if problem:
+        raise ScenarioError(scenario.path, "time.steps", problem, steps)
+
+
 def reproduce(args: argparse.Namespace) -> int:
     """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
     from smcimm.figures import write_figures
@@ -130,9 +108,11 @@ def reproduce(args: argparse.Namespace) -> int:
     from smcimm.scenario import load_scenario
     from smcimm.simulate import get_backend
 
+    check_output_dir(args.out)
     # unavailable backend (or --no-build and no library of the current sources): fail before any work
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     scenario = load_scenario(args.scenario)
+    _check_memory(scenario, args.seeds, args.backend)
     per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
     written = write_outputs(args.out, {
@@ -185,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ModelInputError, MatricesError, BackendUnavailableError) as exc:
+    except (ModelInputError, MatricesError, BackendUnavailableError, CommandLineError) as exc:
         message = str(exc).replace("\n", " ")
         print(f"smcimm {args.command}: error: {message}", file=sys.stderr)
         return _EXIT_BAD_INPUT

@@ -6,12 +6,14 @@ report and its figures. Numbers come only from those two sources; each claims ro
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from smcimm.metrics import improvement_interval
+from smcimm.outputs import write_file_atomically
 from smcimm.study_metrics import STATES
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
@@ -137,8 +139,10 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    image = io.BytesIO()
+    fig.savefig(image, dpi=120, format="png")
     plt.close(fig)
+    write_file_atomically(path, image.getvalue())
 
 
 #: How plausible each open choice's variants are as readings of the paper's text (our judgement, given
@@ -249,5 +253,5 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
                 "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
                 "switch peak acc [m/s^2]"), _beyond_rows(summary)),
     ])
-    out.write_text(text)
+    write_file_atomically(out, text)
     return out

@@ -20,6 +20,7 @@ import numpy as np
 import model
 from model.errors import ModelInputError, read_toml
 from smcimm.matrices import EHAMatrices, load_matrices
+from smcimm.memory import memory_problem, run_bytes
 from smcimm.reference.smc import MAX_Z_LIMIT
 from smcimm.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
 
@@ -214,6 +215,10 @@ def _time(read: _Reader, data: Any, matrices: EHAMatrices) -> TimeGrid:
     steps = data["steps"]
     if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
         raise read.fail("time.steps", "a positive integer", steps)
+    # before the trajectory check below allocates the horizon's arrays: one compiled run must fit
+    problem = memory_problem(steps, run_bytes(steps, matrices.n_modes), "one compiled run")
+    if problem:
+        raise read.fail("time.steps", problem, steps)
     return TimeGrid(sample_time, steps)
 
 

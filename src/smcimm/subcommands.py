@@ -7,6 +7,9 @@ import sys
 import time
 from pathlib import Path
 
+from smcimm.memory import memory_problem, run_bytes
+from smcimm.outputs import CommandLineError, check_output_dir, check_output_file
+
 __all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_no_build_argument", "backend_options", "add_bench_arguments",
            "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
@@ -58,6 +61,11 @@ def bench(args: argparse.Namespace) -> int:
     if args.steps < 1 or args.reference_steps < 1:
         print("smcimm bench: error: --steps, --reference-steps: expected positive integers", file=sys.stderr)
         return 2
+    check_output_dir(args.out)
+    needed = run_bytes(args.steps) + run_bytes(min(args.steps, args.reference_steps), backend="reference")
+    problem = memory_problem(args.steps, needed, "one compiled and one reference run")
+    if problem:
+        raise CommandLineError(f"--steps {args.steps}: expected {problem}")
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
     print(result["table"])
@@ -95,6 +103,7 @@ def sweep(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
         return 2
+    check_output_file(args.results, "--results")
     grid = load_grid(args.grid)
     if args.variants:
         wanted = args.variants.split(",")
@@ -104,6 +113,7 @@ def sweep(args: argparse.Namespace) -> int:
                   f"variants, got {unknown}", file=sys.stderr)
             return 2
         grid = type(grid)(**{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)})
+    _check_sweep_memory(grid, args.workers if args.scheduler is None else 1, args.backend)
     start = time.perf_counter()
     appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
                          chunk=args.chunk, backend=args.backend,
@@ -112,6 +122,18 @@ def sweep(args: argparse.Namespace) -> int:
     print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
           f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")
     return 0
+
+
+def _check_sweep_memory(grid, workers: int, backend: str) -> None:
+    """``workers`` runs at once on this machine, of the grid's longest horizon."""
+    from smcimm.scenario import ScenarioError
+
+    base = grid.base_data.get("time", {}).get("steps", 0)
+    steps = max([base, *(v.overrides.get("time.steps", base) for v in grid.variants)])
+    problem = memory_problem(steps, run_bytes(steps, backend=backend, runs=workers),
+                             f"{workers} worker(s) x one {backend} run")
+    if problem:
+        raise ScenarioError(grid.base_path, "time.steps", problem, steps)
 
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
@@ -136,6 +158,9 @@ def report(args: argparse.Namespace) -> int:
     from smcimm.report import write_report
     from smcimm.sweep import load_grid, run_sweep
 
+    check_output_file(args.out, "--out")
+    if not args.no_sweep:
+        check_output_file(args.results, "--results")
     grid = load_grid(args.grid)
     if not args.no_sweep:
         appended = run_sweep(grid, args.results, seeds=args.seeds)
