@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -83,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     settings = parse_args(argv)
     try:
         return run(settings)
+    except KeyboardInterrupt:  # the output tree is swapped in whole or not at all (codegen.emit)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print("codegen: interrupted", file=sys.stderr, flush=True)
+        return 130
     except (ModelInputError, OutputDirError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

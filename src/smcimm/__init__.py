@@ -1,5 +1,17 @@
-"""smcimm: SMC-IMM controller for the electrohydrostatic actuator, numpy reference and compiled C."""
+"""smcimm: SMC-IMM controller for the electrohydrostatic actuator, numpy reference and compiled C.
 
-from smcimm.matrices import EHAMatrices, MatricesError, load_matrices, state_space
+The names below are imported on first use, so that ``python -m smcimm`` can handle Ctrl-C while
+numpy and CasADi load.
+"""
 
-__all__ = ["EHAMatrices", "MatricesError", "load_matrices", "state_space"]
+import importlib
+
+_EXPORTS = {"EHAMatrices": "smcimm.matrices", "MatricesError": "smcimm.matrices",
+            "load_matrices": "smcimm.matrices", "state_space": "smcimm.matrices"}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'smcimm' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

@@ -17,6 +17,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from smcimm import subcommands
+from smcimm.interrupt import exit_on_interrupt
 from smcimm.outputs import CommandLineError, check_output_dir, write_outputs
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
@@ -156,13 +157,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 success, 2 bad input (message on stderr).
+        Exit status: 0 success, 2 bad input, 130 interrupted (Ctrl-C); one line on stderr.
     """
+    args = build_parser().parse_args(argv)
+    return exit_on_interrupt(lambda: _run(args), "smcimm")
+
+
+def _run(args: argparse.Namespace) -> int:
     from model.errors import ModelInputError
     from smcimm.matrices import MatricesError
     from smcimm.simulate import BackendUnavailableError
 
-    args = build_parser().parse_args(argv)
     try:
         return args.run(args)
     except (ModelInputError, MatricesError, BackendUnavailableError, CommandLineError) as exc:

@@ -42,16 +42,23 @@ def deferred_interrupts() -> Iterator[None]:
 
 @contextlib.contextmanager
 def children_ignore_interrupts() -> Iterator[None]:
-    """Processes started inside inherit SIGINT ignored (Python installs no KeyboardInterrupt handler
-    in a process started with SIGINT ignored); this process's own handler is restored on exit."""
-    if threading.current_thread() is not threading.main_thread():
+    """Processes started inside inherit SIGINT ignored (and Python installs no KeyboardInterrupt
+    handler in a process started so); this process keeps a Ctrl-C that arrives meanwhile.
+
+    SIGINT is blocked and ignored inside, then its handler restored before it is unblocked. Linux
+    queues a blocked signal even while it is ignored, so a Ctrl-C during the block is delivered at
+    the end (elsewhere it may be lost; a second Ctrl-C then works).
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
         yield
         return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def exit_on_interrupt(run: Callable[[], int], prog: str) -> int:

@@ -13,12 +13,14 @@ import copy
 import csv
 import hashlib
 import json
+import signal
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
 from model.errors import ModelInputError, read_toml
+from smcimm.interrupt import Interrupted, children_ignore_interrupts, deferred_interrupts
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
            "read_results", "DEFAULT_GRID_FILE"]
@@ -222,31 +224,76 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     -------
     int
         Number of rows appended.
+
+    Raises
+    ------
+    smcimm.interrupt.Interrupted
+        On Ctrl-C, after closing the cluster: its message says how many cells the table keeps.
     """
-    from dask.distributed import Client, as_completed
     from tqdm import tqdm
 
     from smcimm.simulate import get_backend
 
     results = Path(results)
+    seeds = seeds or grid.seeds
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
-    tasks = _todo(grid, seeds or grid.seeds, done, chunk)[:max_tasks]
+    tasks = _todo(grid, seeds, done, chunk)[:max_tasks]
     if not tasks:
         return 0
-    get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
-    results.parent.mkdir(parents=True, exist_ok=True)
-    cluster = None if scheduler else _local_cluster(workers)
-    appended = 0
-    with Client(scheduler or cluster) as client:
+    appended, cluster, client, bar = 0, None, None, None
+    try:
+        get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
+        results.parent.mkdir(parents=True, exist_ok=True)
+        from dask.distributed import Client, as_completed
+
+        # Workers ignore SIGINT: Ctrl-C at a terminal reaches the whole process group, and only this
+        # process acts on it (closing the cluster stops them).
+        with children_ignore_interrupts():
+            cluster = None if scheduler else _local_cluster(workers)
+            client = Client(scheduler or cluster)
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, pure=False) for variant, seed_list in tasks]
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()
-            _append(results, rows)
+            with deferred_interrupts():  # a row is appended whole or not at all
+                _append(results, rows)
             appended += len(rows)
             bar.update(len(rows))
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while closing changes nothing
+        _close_quietly(bar, client, cluster)
+        kept = _kept_cells(grid, seeds, results)
+        raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
+            from None
+    if bar is not None:
         bar.close()
+    client.close()
     if cluster is not None:
         cluster.close()
     return appended
+
+
+def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
+    cells = {v.cell for v in grid.variants}
+    return len({(row["cell"], int(row["seed"])) for row in read_results(results)
+                if row["cell"] in cells and int(row["seed"]) < seeds})
+
+
+def _close_quietly(bar, client, cluster) -> None:
+    """Close the progress bar, client and cluster after Ctrl-C, with dask's shutdown logging off."""
+    import logging
+    import warnings
+
+    if bar is not None:
+        bar.close()
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for closable in (client, cluster):
+            if closable is not None:
+                try:
+                    closable.close(timeout=10)
+                except Exception:  # noqa: BLE001  (already shutting down: nothing more to report)
+                    pass
