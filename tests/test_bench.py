@@ -19,7 +19,9 @@ def test_run_bench_writes_bench_json(tmp_path):
     written = json.loads((tmp_path / "bench.json").read_text())
     # The format, plus the x86-64-v3 counts and the compiler flags of each measurement.
     assert set(written) == {"per_step_seconds", "instructions_per_step", "instructions_per_step_x86_64_v3",
-                            "steps", "compile_flags"}
+                            "steps", "compile_flags", "provenance"}
+    assert written["provenance"]["precision"] == "double" and written["provenance"]["backend"] == "compiled"
+    assert written["provenance"]["generated_source_hash"].startswith("sha256:")
     assert written["steps"] == 300
     assert set(written["per_step_seconds"]) == {"reference", "casadi_vm", "compiled_rollout", "plain_c",
                                                 "plain_c_portable"}

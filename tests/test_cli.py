@@ -53,7 +53,8 @@ def test_reproduce_writes_every_file(reproduced):
 
 def test_metrics_json_schema(reproduced):
     metrics = json.loads((reproduced[2] / "metrics.json").read_text())
-    assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed"]
+    assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed",
+                             "provenance"]
     assert (metrics["scenario"], metrics["steps"], metrics["seeds"], metrics["backend"]) == (
         "paper", STEPS, 2, "compiled")  # compiled is the default backend
     assert set(metrics["controllers"]["smc_imm"]) == {"rmse", "max_abs", "du_rms", "mode_accuracy"}

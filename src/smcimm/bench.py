@@ -231,7 +231,7 @@ def _sources(work: Path) -> Path:
 
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
-              settings: CompileSettings = CompileSettings.host()) -> dict:
+              settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench") -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -247,6 +247,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     settings : CompileSettings
         Of the library and the plain C loop (default: -O2 with the host flags). The instruction counts
         always use -O2 without them (and with ``-march=x86-64-v3``).
+    command : str
+        The command line, recorded in the result's ``provenance``.
 
     Returns
     -------
@@ -256,6 +258,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         (the same between the plain C loops with and without the host flags).
     """
     from smcimm.compiled import CompiledBackend
+    from smcimm.provenance import provenance
+    from smcimm.scenario import load_scenario
     from smcimm.simulate import ReferenceBackend
 
     inputs, models = _inputs(steps, seed)
@@ -284,7 +288,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
               "compile_flags": {"library_and_plain_c": list(settings.flags),
                                 "plain_c_portable": list(settings.portable().flags),
-                                "instructions": list(baseline.flags)}}
+                                "instructions": list(baseline.flags)},
+              "provenance": provenance(load_scenario(), "compiled", command)}
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))

@@ -19,6 +19,7 @@ import numpy as np
 from smcimm import subcommands
 from smcimm.interrupt import exit_on_interrupt
 from smcimm.outputs import CommandLineError, check_output_dir, write_outputs
+from smcimm.provenance import command_line, package_version, provenance
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
 
@@ -72,6 +73,11 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
     lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
     lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
     lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
+    if "provenance" in metrics:
+        record = metrics["provenance"]
+        lines.append(f"model: generated {record['generated_source_hash'][:23]}, parameters "
+                     f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
+                     f"smcimm {record['package_version']}, {record['precision']}")
     return "\n".join(lines)
 
 
@@ -116,6 +122,7 @@ def reproduce(args: argparse.Namespace) -> int:
     _check_memory(scenario, args.seeds, args.backend)
     per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
+    metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"))
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
@@ -143,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry."""
     parser = argparse.ArgumentParser(prog="smcimm", description="SMC-IMM controller for an EHA "
                                      "(Gadsden et al. reproduction)")
+    parser.add_argument("--version", action="version", version=f"smcimm {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
         sub = subparsers.add_parser(name, help=help_text, description=help_text)
@@ -159,7 +167,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         Exit status: 0 success, 2 bad input, 130 interrupted (Ctrl-C); one line on stderr.
     """
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.command_line = command_line("python -m smcimm", argv)
     return exit_on_interrupt(lambda: _run(args), "smcimm")
 
 

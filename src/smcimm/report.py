@@ -14,6 +14,7 @@ import numpy as np
 
 from smcimm.metrics import improvement_interval
 from smcimm.outputs import write_file_atomically
+from smcimm.provenance import provenance_markdown
 from smcimm.study_metrics import STATES
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
@@ -200,7 +201,8 @@ def _display(path: str | Path) -> str:
         return Path(path).name
 
 
-def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None) -> Path:
+def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None,
+                 command: str = REPORT_COMMAND) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters
@@ -212,6 +214,8 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
     cells : set of str, optional
         Cell hashes of the current grid; rows of other cells (a changed variant, older sources) are
         left out. Default: every row.
+    command : str
+        The command line, named in the report's provenance section.
 
     Returns
     -------
@@ -252,6 +256,7 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
         _table(("variant", "controller", "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
                 "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
                 "switch peak acc [m/s^2]"), _beyond_rows(summary)),
+        provenance_markdown(rows, command),
     ])
     write_file_atomically(out, text)
     return out

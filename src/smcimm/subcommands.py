@@ -18,6 +18,11 @@ DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
 
 
+def _command(args: argparse.Namespace) -> str:
+    """The command line of this run (set by :func:`smcimm.cli.main`), for the results' provenance."""
+    return getattr(args, "command_line", f"python -m smcimm {args.command}")
+
+
 def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
     """``--no-build`` (reproduce, bench, sweep): never compile the controller library."""
     parser.add_argument("--no-build", action="store_true",
@@ -67,7 +72,8 @@ def bench(args: argparse.Namespace) -> int:
     if problem:
         raise CommandLineError(f"--steps {args.steps}: expected {problem}")
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
-    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
+    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
+                       command=_command(args))
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")
@@ -117,7 +123,7 @@ def sweep(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
                          chunk=args.chunk, backend=args.backend,
-                         backend_options=backend_options(args.backend, args))
+                         backend_options=backend_options(args.backend, args), command=_command(args))
     elapsed = time.perf_counter() - start
     print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
           f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")
@@ -163,11 +169,12 @@ def report(args: argparse.Namespace) -> int:
         check_output_file(args.results, "--results")
     grid = load_grid(args.grid)
     if not args.no_sweep:
-        appended = run_sweep(grid, args.results, seeds=args.seeds)
+        appended = run_sweep(grid, args.results, seeds=args.seeds, command=_command(args))
         print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
         print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
               file=sys.stderr)
         return 2
-    print(f"wrote {write_report(args.results, args.out, cells={v.cell for v in grid.variants})}")
+    written = write_report(args.results, args.out, cells={v.cell for v in grid.variants}, command=_command(args))
+    print(f"wrote {written}")
     return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import csv
 import hashlib
+import io
 import json
 import signal
 import tomllib
@@ -21,6 +22,7 @@ from typing import Any, Iterable
 
 from model.errors import ModelInputError, read_toml
 from smcimm.interrupt import Interrupted, children_ignore_interrupts, deferred_interrupts
+from smcimm.provenance import CSV_COLUMNS, sweep_columns
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
            "read_results", "DEFAULT_GRID_FILE"]
@@ -147,31 +149,53 @@ def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int
 
 
 def read_results(path: str | Path) -> list[dict]:
-    """Rows of a results table (numbers as float, key columns as written)."""
+    """Rows of a results table (numbers as float; key and provenance columns as written)."""
     path = Path(path)
     if not path.exists():
         return []
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
+    text = {"cell", "variant", "factor", "backend", *CSV_COLUMNS}
     for row in rows:
         for key, value in row.items():
-            if key not in ("cell", "variant", "factor", "backend"):
+            if key not in text:
                 row[key] = float(value)
     return rows
 
 
-def _append(path: Path, rows: Iterable[dict]) -> None:
-    rows = list(rows)
+def _append(path: Path, rows: Iterable[dict], columns: dict | None = None) -> None:
+    """Append ``rows`` (each with the provenance ``columns``); a table written before a column
+    existed is first rewritten, atomically, with that column empty in its old rows."""
+    rows = [{**row, **(columns or {})} for row in rows]
     if not rows:
         return
+    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS and k not in CSV_COLUMNS)
+    fields += [k for k in CSV_COLUMNS if k in rows[0]]
     new = not path.exists() or path.stat().st_size == 0
-    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS)
+    if not new:
+        with path.open(newline="") as handle:
+            header = next(csv.reader(handle), [])
+        if set(fields) - set(header):
+            _rewrite_with_columns(path, header + [f for f in fields if f not in header])
+        fields = header + [f for f in fields if f not in header]
     with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer = csv.DictWriter(handle, fieldnames=fields, restval="")
         if new:
             writer.writeheader()
         writer.writerows(rows)
         handle.flush()
+
+
+def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
+    from smcimm.outputs import write_file_atomically
+
+    with path.open(newline="") as handle:
+        old = list(csv.DictReader(handle))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, restval="")
+    writer.writeheader()
+    writer.writerows(old)
+    write_file_atomically(path, buffer.getvalue())
 
 
 def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, list[int]]]:
@@ -196,12 +220,13 @@ def _local_cluster(workers: int):
     environ = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
                "OPENBLAS_NUM_THREADS": 1}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True)
+        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True)
 
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
-              max_tasks: int | None = None, backend_options: dict | None = None) -> int:
+              max_tasks: int | None = None, backend_options: dict | None = None,
+              command: str = "smcimm.sweep.run_sweep") -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -219,6 +244,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
     backend_options : dict, optional
         Passed to the backend's factory on every worker (``{"policy": LibraryPolicy(build=False)}``).
+    command : str
+        The command line, recorded in every row with the other provenance columns.
 
     Returns
     -------
@@ -244,6 +271,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     try:
         get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
         results.parent.mkdir(parents=True, exist_ok=True)
+        columns = sweep_columns(grid.base_path, command)
         from dask.distributed import Client, as_completed
 
         # Workers ignore SIGINT: Ctrl-C at a terminal reaches the whole process group, and only this
@@ -257,7 +285,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         for future in as_completed(futures):
             rows = future.result()
             with deferred_interrupts():  # a row is appended whole or not at all
-                _append(results, rows)
+                _append(results, rows, columns)
             appended += len(rows)
             bar.update(len(rows))
     except KeyboardInterrupt:
