@@ -56,7 +56,8 @@ def run(settings: GenerateSettings) -> int:
     if settings.check:
         problems = check_tree(files, settings.out_dir)
         if problems:
-            print(f"{settings.out_dir}: out of date ({len(problems)} file(s)); run `python -m codegen`",
+            files_changed = sum(not line.startswith(" ") for line in problems)
+            print(f"{settings.out_dir}: out of date ({files_changed} file(s)); run `python -m codegen`",
                   file=sys.stderr)
             print("\n".join(problems), file=sys.stderr)
             return 1

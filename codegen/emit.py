@@ -7,7 +7,10 @@ touches the output directory.
 from __future__ import annotations
 
 import contextlib
+import difflib
+import json
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -15,7 +18,8 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["GENERATOR", "OutputDirError", "banner", "banner_line", "check_out_dir", "write_tree", "check_tree"]
+__all__ = ["GENERATOR", "OutputDirError", "banner", "banner_line", "check_out_dir", "write_tree", "check_tree",
+           "describe_difference"]
 
 #: Name of the generator, written into every banner.
 GENERATOR = "python -m codegen"
@@ -162,7 +166,8 @@ def check_tree(files: dict[str, bytes], out_dir: str | Path) -> list[str]:
     Returns
     -------
     list of str
-        One line per difference (``missing``, ``differs``, ``unexpected``); empty when identical.
+        One line per difference (``missing``, ``differs``, ``unexpected``), each ``differs`` line
+        followed by indented lines of :func:`describe_difference`; empty when identical.
     """
     out_dir = Path(out_dir)
     backup = out_dir.with_name(f".{out_dir.name}.previous")
@@ -174,12 +179,83 @@ def check_tree(files: dict[str, bytes], out_dir: str | Path) -> list[str]:
         if not path.is_file():
             problems.append(f"missing:    {name}")
         elif path.read_bytes() != content:
-            old, new = path.read_bytes().splitlines(), content.splitlines()
-            first = next((i for i, (a, b) in enumerate(zip(old, new)) if a != b), min(len(old), len(new)))
-            problems.append(f"differs:    {name} (first difference at line {first + 1})")
+            problems.append(f"differs:    {name}")
+            problems += [f"  {line}" for line in describe_difference(name, path.read_bytes(), content)]
     if out_dir.is_dir():
         for path in sorted(p for p in out_dir.rglob("*") if p.is_file()):
             name = path.relative_to(out_dir).as_posix()
             if name not in files and name != ".gitkeep":
                 problems.append(f"unexpected: {name}")
     return problems
+
+
+#: Entries listed per differing file by ``--check`` (the rest are counted).
+_MAX_LISTED = 12
+_BANNER_HASH = re.compile(r"(?:Inputs|from inputs) (sha256:[0-9a-f]{64})")
+_ANY_HASH = re.compile(r"sha256:[0-9a-f]{64}")
+
+
+def _short_hash(match) -> str:
+    return match.group(1)[:len("sha256:") + 16] if match else "(none)"
+
+
+def _leaves(value, path: str = ""):
+    """(path, value) of every leaf of a JSON document; list items of named tables (``modes``) by name."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _leaves(item, f"{path}.{key}" if path else str(key))
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            label = item.get("name") if isinstance(item, dict) and isinstance(item.get("name"), str) else index
+            yield from _leaves(item, f"{path}[{label}]")
+    else:
+        yield path, value
+
+
+def _json_differences(old: bytes, new: bytes) -> list[str]:
+    try:
+        old_leaves, new_leaves = dict(_leaves(json.loads(old))), dict(_leaves(json.loads(new)))
+    except ValueError:
+        return ["(not valid JSON on disk)"]
+    lines = []
+    for key in sorted(set(old_leaves) | set(new_leaves), key=lambda k: (k in ("_do_not_edit", "source_hash"), k)):
+        if key == "_do_not_edit":
+            continue
+        before, after = old_leaves.get(key, "(absent)"), new_leaves.get(key, "(absent)")
+        if before != after:
+            lines.append(f"{key}: {before!r} -> {after!r}")
+    return lines
+
+
+def _text_differences(old: bytes, new: bytes) -> list[str]:
+    old_text, new_text = old.decode("utf-8", "replace"), new.decode("utf-8", "replace")
+    lines = []
+    old_hash, new_hash = _BANNER_HASH.search(old_text), _BANNER_HASH.search(new_text)
+    if (old_hash and old_hash.group(1)) != (new_hash and new_hash.group(1)):
+        lines.append(f"banner hash: {_short_hash(old_hash)} -> {_short_hash(new_hash)}")
+    strip = lambda text: _ANY_HASH.sub("sha256:<inputs hash>", text).splitlines()  # noqa: E731
+    before, after = strip(old_text), strip(new_text)
+    for tag, i1, i2, j1, j2 in difflib.SequenceMatcher(None, before, after, autojunk=False).get_opcodes():
+        if tag == "equal":
+            continue
+        old_part = " / ".join(line.strip() for line in before[i1:i2])[:100] or "(nothing)"
+        new_part = " / ".join(line.strip() for line in after[j1:j2])[:100] or "(nothing)"
+        lines.append(f"line {i1 + 1}: {old_part!r} -> {new_part!r}")
+    return lines
+
+
+def describe_difference(name: str, old: bytes, new: bytes) -> list[str]:
+    """What changed between the file ``name`` on disk (``old``) and what the generator writes (``new``).
+
+    JSON files: every changed entry, by path (``modes[friction].F[2][1]: -51.86 -> -62.70``), the
+    inputs hash last. Other files: the banner's inputs hash, then each changed block of lines (banner
+    hash masked) with its old and new text. At most ``_MAX_LISTED`` lines, then a count of the rest.
+
+    Returns
+    -------
+    list of str
+    """
+    lines = _json_differences(old, new) if name.endswith(".json") else _text_differences(old, new)
+    if len(lines) > _MAX_LISTED:
+        lines = lines[:_MAX_LISTED] + [f"... and {len(lines) - _MAX_LISTED} more"]
+    return lines
