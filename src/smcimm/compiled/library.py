@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from smcimm.compiled import build_cache
 
 __all__ = ["BUILD_DIR", "GENERATED_DIR", "LIBRARY_SOURCES", "LibraryError", "LibraryRefusedError",
            "LibraryPolicy", "current_source_hash", "generated_hashes", "library_hashes", "library_files",
@@ -231,6 +232,7 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
             # same numbers. It keeps the file name of the requested settings.
             compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)],
                       settings=settings.portable())
+    build_cache.prune(path)  # build/ bounded: this hash's libraries and a few recent others
     return path
 
 
@@ -380,4 +382,5 @@ def library_for_model(model, build_dir: str | Path | None = None, *, sample_time
 @functools.lru_cache(maxsize=None)
 def load_function(library: str, name: str) -> ca.Function:
     """``casadi.external(name, library)``, cached per (path, name) for this process."""
+    build_cache.hold(library)  # in use: never pruned while this process runs
     return ca.external(name, str(library))
