@@ -10,6 +10,7 @@ Fault intervals (true mode other than the nominal first one) are shaded and labe
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -118,7 +119,7 @@ def _error_figures(ts: Mapping[str, np.ndarray], intervals, names, out: Path) ->
 
 
 def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                  sample_time: float) -> list[Path]:
+                  sample_time: float, progress: bool = True) -> list[Path]:
     """Write Figures 3-9 as PNGs into ``out_dir`` (:data:`FIGURE_FILES`).
 
     Parameters
@@ -131,14 +132,22 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
         Existing directory.
     sample_time : float
         T [s], the length of the last step of a fault interval.
+    progress : bool
+        Show a progress bar on stderr (drawing 80,000-step traces takes seconds).
 
     Returns
     -------
     list of Path
         The written files, in figure order.
     """
+    from tqdm import tqdm
+
     out = Path(out_dir)
     intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
-    return [*_desired_figures(timeseries, intervals, mode_names, out),
-            _probability_figure(timeseries, intervals, mode_names, out, sample_time),
-            *_error_figures(timeseries, intervals, mode_names, out)]
+    steps = [lambda: _desired_figures(timeseries, intervals, mode_names, out),
+             lambda: [_probability_figure(timeseries, intervals, mode_names, out, sample_time)],
+             lambda: _error_figures(timeseries, intervals, mode_names, out)]
+    paths = []
+    for step in tqdm(steps, desc="figures", unit="group", file=sys.stderr, disable=not progress):
+        paths += step()
+    return paths

@@ -15,6 +15,7 @@ import hashlib
 import io
 import json
 import signal
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -276,6 +277,9 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
 
         # Workers ignore SIGINT: Ctrl-C at a terminal reaches the whole process group, and only this
         # process acts on it (closing the cluster stops them).
+        if progress:
+            print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
+                  " ...", file=sys.stderr, flush=True)
         with children_ignore_interrupts():
             cluster = None if scheduler else _local_cluster(workers)
             client = Client(scheduler or cluster)

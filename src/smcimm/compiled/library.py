@@ -213,6 +213,8 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
     if path.is_file():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
+    print(f"smcimm: compiling the controller library (first use of these sources) into {path.parent} ...",
+          file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory(prefix=".sources-", dir=path.parent) as tmp:
         for name in LIBRARY_SOURCES:
             (Path(tmp) / name).write_bytes(files[name])
