@@ -126,7 +126,8 @@ def reproduce(args: argparse.Namespace) -> int:
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time),
+        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
+                                           scenario=scenario.name, seed=0),
     })
     print(format_summary(metrics))
     print(f"wrote {len(written)} files to {args.out}")

@@ -1,11 +1,14 @@
 """PNG figures matching Figures 3-9 of the paper, drawn from one seed's timeseries (matplotlib, Agg).
 
 * Figures 3-5: desired position, velocity, acceleration.
-* Figure 6: true and estimated (IMM, (3.7)) normal-mode probability.
-* Figures 7-9: position, velocity, acceleration tracking error e = x_d - x (true state) of SMC and
-  SMC-IMM on shared axes.
+* Figure 6: true and estimated (IMM, (3.7)) probability of every mode, one panel per mode, the
+  intervals where that mode is the true one shaded.
+* Figures 7-9: position [mm], velocity [mm/s] and acceleration [m/s^2] tracking error e = x_d - x
+  (true state), SMC and SMC-IMM in separate panels on shared axes (overlaid, the noise-driven traces
+  hide each other).
 
-Fault intervals (true mode other than the nominal first one) are shaded and labelled on every figure.
+Every title names the scenario and the seed; fault intervals (true mode other than the nominal first
+one) are shaded and labelled on Figures 3-5 and 7-9.
 """
 
 from __future__ import annotations
@@ -20,21 +23,24 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
 import numpy as np  # noqa: E402
 
-__all__ = ["FIGURE_FILES", "mode_intervals", "write_figures"]
+__all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
 #: Figure number of the paper -> file name.
 FIGURE_FILES = {
     3: "fig3_desired_position.png",
     4: "fig4_desired_velocity.png",
     5: "fig5_desired_acceleration.png",
-    6: "fig6_normal_mode_probability.png",
+    6: "fig6_mode_probabilities.png",
     7: "fig7_position_error.png",
     8: "fig8_velocity_error.png",
     9: "fig9_acceleration_error.png",
 }
 _STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s$^2$"))
+#: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
+ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s$^2$", 1.0)}
 _SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step mode probability (Figure 6)
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
+_CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))
 
 
 def mode_intervals(t: np.ndarray, mode: np.ndarray, sample_time: float) -> list[tuple[int, float, float]]:
@@ -45,42 +51,33 @@ def mode_intervals(t: np.ndarray, mode: np.ndarray, sample_time: float) -> list[
     return [(int(mode[s]), float(t[s]), float(t[e - 1] + sample_time)) for s, e in zip(starts, ends)]
 
 
-def _shade_faults(ax, intervals, mode_names: Sequence[str]) -> None:
-    """Shade and label every non-nominal interval (label at the top of the axes)."""
+def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) -> None:
+    """Shade (and label at the top of the axes) every non-nominal interval."""
     for index, start, end in intervals:
         if index == 0:
             continue
         colour = _FAULT_COLOURS[(index - 1) % len(_FAULT_COLOURS)]
         ax.axvspan(start, end, color=colour, alpha=0.15, linewidth=0)
-        ax.text(0.5 * (start + end), 0.98, f"{mode_names[index]} fault", transform=ax.get_xaxis_transform(),
-                ha="center", va="top", fontsize=8, color=colour)
+        if label:
+            ax.text(0.5 * (start + end), 0.98, f"{mode_names[index]} fault", transform=ax.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=8, color=colour)
 
 
-def _new_axes(title: str, ylabel: str):
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=120)
-    ax.set_title(title)
-    ax.set_xlabel("Time [s]")
+def _style(ax, ylabel: str) -> None:
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
-    return fig, ax
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
-def _desired_figures(ts: Mapping[str, np.ndarray], intervals, names, out: Path) -> list[Path]:
-    paths = []
-    for number, (column, (state, unit)) in zip((3, 4, 5), enumerate(_STATES)):
-        fig, ax = _new_axes(f"Figure {number}: desired EHA {state} trajectory",
-                            f"Desired {state} [{unit}]")
-        ax.plot(ts["t"], ts["xd"][:, column], color="black", linewidth=1.2)
-        _shade_faults(ax, intervals, names)
-        paths.append(_save(fig, out / FIGURE_FILES[number]))
-    return paths
+def _desired_figure(ts, intervals, names, number: int, column: int, caption: str):
+    state, unit = _STATES[column]
+    fig, ax = plt.subplots(figsize=(8, 4), dpi=120)
+    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}")
+    ax.set_xlabel("Time [s]")
+    _style(ax, f"Desired {state} [{unit}]")
+    ax.plot(ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
+    _shade_faults(ax, intervals, names)
+    ax.legend(loc="upper right", fontsize=8)
+    return fig
 
 
 def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -89,37 +86,80 @@ def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(values, kernel, mode="same") / np.convolve(np.ones_like(values), kernel, mode="same")
 
 
-def _probability_figure(ts: Mapping[str, np.ndarray], intervals, names, out: Path, sample_time: float) -> Path:
-    fig, ax = _new_axes(f"Figure 6: true and estimated {names[0]} mode probability",
-                        f"{names[0].capitalize()} mode probability [-]")
-    estimated = ts["smc_imm_mu"][:, 0]
+def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    r = ts["smc_imm_mu"].shape[1]
+    fig, axes = plt.subplots(r, 1, figsize=(8, 1.9 * r + 1.4), dpi=120, sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    fig.suptitle(f"Figure 6: true and estimated mode probabilities (IMM)\n{caption}")
     window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
-    ax.plot(ts["t"], estimated, color="0.55", linewidth=0.4, alpha=0.3, label="estimated (IMM), per step")
-    ax.plot(ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2,
-            label=f"estimated, {1e3 * window * sample_time:g} ms moving average")
-    ax.plot(ts["t"], (ts["mode"] == 0).astype(float), color="black", linewidth=1.5, label="true")
-    ax.set_ylim(-0.05, 1.15)
-    _shade_faults(ax, intervals, names)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=3, fontsize=8, frameon=False)
-    return _save(fig, out / FIGURE_FILES[6])
+    average = f"estimated, {1e3 * window * sample_time:g} ms moving average"
+    for j, ax in enumerate(axes):
+        estimated = ts["smc_imm_mu"][:, j]
+        for index, start, end in intervals:
+            if index == j:
+                ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
+        ax.plot(ts["t"], estimated, color="tab:blue", linewidth=0.3, alpha=0.15)
+        ax.plot(ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
+        ax.plot(ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
+        ax.set_ylim(-0.05, 1.1)
+        _style(ax, f"$\\mu$ {names[j]} [-]")
+    axes[-1].set_xlabel("Time [s]")
+    # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
+    handles = [Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
+               Line2D([], [], color="tab:blue", linewidth=0.8, alpha=0.5, label="estimated, per step"),
+               Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
+               Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)")]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig
 
 
-def _error_figures(ts: Mapping[str, np.ndarray], intervals, names, out: Path) -> list[Path]:
-    paths = []
-    for number, (column, (state, unit)) in zip((7, 8, 9), enumerate(_STATES)):
-        fig, ax = _new_axes(f"Figure {number}: {state} tracking error for SMC and SMC-IMM",
-                            f"{state.capitalize()} error $x_d - x$ [{unit}]")
-        for prefix, label, colour in (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue")):
-            error = ts["xd"][:, column] - ts[f"{prefix}_x"][:, column]
-            ax.plot(ts["t"], error, color=colour, linewidth=0.6, alpha=0.8, label=label)
-        _shade_faults(ax, intervals, names)
-        ax.legend(loc="lower right")
-        paths.append(_save(fig, out / FIGURE_FILES[number]))
-    return paths
+def _error_figure(ts, intervals, names, number: int, column: int, caption: str, sample_time: float):
+    state = _STATES[column][0]
+    unit, scale = ERROR_UNITS[state]
+    window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.6), dpi=120, sharex=True, sharey=True)
+    fig.suptitle(f"Figure {number}: {state} tracking error, SMC and SMC-IMM\n{caption}")
+    for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
+        error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
+        rms = float(np.sqrt(np.mean(error**2)))
+        ax.plot(ts["t"], error, color=colour, linewidth=0.4, alpha=0.6,
+                label=f"{label}, per step (RMS {rms:.3g} {unit})")
+        ax.plot(ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
+                label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
+        ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
+        _shade_faults(ax, intervals, names, label=ax is axes[0])
+        _style(ax, f"$x_d - x$ [{unit}]")
+        ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    axes[-1].set_xlabel("Time [s]")
+    return fig
+
+
+def build_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], sample_time: float,
+                  scenario: str = "", seed: int = 0) -> dict:
+    """The figures as matplotlib ``Figure`` objects (figure number -> thunk building it).
+
+    Returns
+    -------
+    dict of int -> callable() -> matplotlib.figure.Figure
+        In :data:`FIGURE_FILES` order; each call draws one figure (the caller closes it).
+    """
+    intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
+    caption = f"scenario {scenario or '(unnamed)'}, seed {seed}"
+    ts, names = timeseries, mode_names
+    figures = {n: (lambda n=n, c=c: _desired_figure(ts, intervals, names, n, c, caption))
+               for n, c in ((3, 0), (4, 1), (5, 2))}
+    figures[6] = lambda: _probability_figure(ts, intervals, names, sample_time, caption)
+    figures.update({n: (lambda n=n, c=c: _error_figure(ts, intervals, names, n, c, caption, sample_time))
+                    for n, c in ((7, 0), (8, 1), (9, 2))})
+    return figures
 
 
 def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                  sample_time: float, progress: bool = True) -> list[Path]:
+                  sample_time: float, progress: bool = True, scenario: str = "", seed: int = 0) -> list[Path]:
     """Write Figures 3-9 as PNGs into ``out_dir`` (:data:`FIGURE_FILES`).
 
     Parameters
@@ -134,6 +174,9 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
         T [s], the length of the last step of a fault interval.
     progress : bool
         Show a progress bar on stderr (drawing 80,000-step traces takes seconds).
+    scenario : str
+        Scenario name, and ``seed`` the seed of ``timeseries``: named in every title.
+    seed : int
 
     Returns
     -------
@@ -143,11 +186,13 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     from tqdm import tqdm
 
     out = Path(out_dir)
-    intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
-    steps = [lambda: _desired_figures(timeseries, intervals, mode_names, out),
-             lambda: [_probability_figure(timeseries, intervals, mode_names, out, sample_time)],
-             lambda: _error_figures(timeseries, intervals, mode_names, out)]
     paths = []
-    for step in tqdm(steps, desc="figures", unit="group", file=sys.stderr, disable=not progress):
-        paths += step()
+    figures = build_figures(timeseries, mode_names, sample_time, scenario, seed)
+    for number, build in tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress):
+        fig = build()
+        if number != 6:
+            fig.tight_layout()
+        fig.savefig(out / FIGURE_FILES[number])
+        plt.close(fig)
+        paths.append(out / FIGURE_FILES[number])
     return paths
