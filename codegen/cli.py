@@ -15,13 +15,36 @@ from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
 
-__all__ = ["parse_args", "main"]
+__all__ = ["ERROR_PREFIX", "parse_args", "main"]
+
+
+#: Prefix of every error message (one line each): ``codegen: error: <message>``.
+ERROR_PREFIX = "codegen: error:"
+
+
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default (``(default: off)`` for a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        if isinstance(action, argparse._StoreTrueAction):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line ``codegen: error: <message>``, exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{ERROR_PREFIX} {message} (see python -m codegen --help)\n")
 
 
 def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     """Parse the command line into :class:`GenerateSettings`."""
-    parser = argparse.ArgumentParser(
-        prog="python -m codegen",
+    parser = _Parser(
+        prog="python -m codegen", formatter_class=_DefaultsFormatter,
         description="Linearise the EHA model per fault mode, derive the SMC bounds and write generated/ "
                     "(model matrices as JSON and C99 header, and the controller's C code).",
     )
@@ -74,7 +97,7 @@ def run(settings: GenerateSettings) -> int:
         try:
             library = build_library(settings.out_dir)
         except (CompileError, LibraryError) as exc:   # no compiler, a failing compile: its message
-            print(f"error: --build: {exc}", file=sys.stderr)
+            print(f"{ERROR_PREFIX} --build: {exc}", file=sys.stderr)
             return 2
         print(f"built {library}")
     return 0
@@ -90,5 +113,5 @@ def main(argv: list[str] | None = None) -> int:
         print("codegen: interrupted", file=sys.stderr, flush=True)
         return 130
     except (ModelInputError, OutputDirError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"{ERROR_PREFIX} {exc}", file=sys.stderr)
         return 2

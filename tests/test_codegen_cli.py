@@ -112,7 +112,7 @@ def test_bad_input_one_line_error_exit_2_nothing_written(case, tmp_path, default
     before = _snapshot(out)
     assert main(["--params", str(params), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("error: "), err
+    assert err.count("\n") == 1 and err.startswith("codegen: error: "), err
     assert str(params) in err and f"key '{key}'" in err and "expected" in err, err
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen", "params.toml"]
@@ -132,7 +132,7 @@ def test_build_without_compiler_is_an_error_exit_2(tmp_path, monkeypatch, capsys
     monkeypatch.setenv("CC", "no-such-cc-smcimm")
     assert main(["--out", str(tmp_path / "gen"), "--build", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --build: ") and "no-such-cc-smcimm" in err[0]
+    assert len(err) == 1 and err[0].startswith("codegen: error: --build: ") and "no-such-cc-smcimm" in err[0]
     assert (tmp_path / "gen" / "smcimm_step.c").is_file()
     assert not list((tmp_path / "build").glob("*.so"))
 

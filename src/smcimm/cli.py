@@ -18,10 +18,10 @@ import numpy as np
 
 from smcimm import subcommands
 from smcimm.interrupt import exit_on_interrupt
-from smcimm.outputs import CommandLineError, check_output_dir, write_outputs
+from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.provenance import command_line, package_version, provenance
 
-__all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
+__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
 
 _EXIT_BAD_INPUT = 2
 
@@ -41,11 +41,12 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     from smcimm.simulate import available_backends
 
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
-                        help="scenario TOML file (default: model/scenarios/paper.toml)")
+                        help="scenario TOML file (default: model/scenarios/paper.toml of the checkout)")
     parser.add_argument("--seeds", type=_positive_int, default=20,
                         help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)")
-    parser.add_argument("--out", type=Path, default=Path("results"),
-                        help="output directory (default: results/)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
+                        help="output directory (default: %(default)s, the checkout's results/ wherever the "
+                             "command runs, like bench and sweep)")
     parser.add_argument("--backend", choices=available_backends(), default="compiled",
                         help="simulation backend: the generated C (compiled on first use) or the numpy "
                              "reference (default: compiled)")
@@ -147,14 +148,39 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
 }
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default: ``(default: X)``, or ``(default: off)`` for a flag,
+    unless the help already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, ``<prog>: error: <message>``, exit 2."""
+
+    def error(self, message: str):
+        self.exit(_EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry."""
-    parser = argparse.ArgumentParser(prog="smcimm", description="SMC-IMM controller for an EHA "
-                                     "(Gadsden et al. reproduction)")
+    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry.
+
+    Every error of every command is one line, ``smcimm <command>: error: <message>`` (``smcimm: error:``
+    before a command is known), as ``codegen: error: <message>`` for ``python -m codegen``.
+    """
+    parser = CommandParser(prog="smcimm", description="SMC-IMM controller for an EHA (Gadsden et al. "
+                           "reproduction)", formatter_class=DefaultsHelpFormatter)
     parser.add_argument("--version", action="version", version=f"smcimm {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
-        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        sub = subparsers.add_parser(name, help=help_text, description=help_text,
+                                    formatter_class=DefaultsHelpFormatter)
         add_arguments(sub)
         sub.set_defaults(run=run)
     return parser

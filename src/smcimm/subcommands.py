@@ -8,13 +8,14 @@ import time
 from pathlib import Path
 
 from smcimm.memory import memory_problem, run_bytes
-from smcimm.outputs import CommandLineError, check_output_dir, check_output_file
+from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, check_output_file
 
 __all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_no_build_argument", "backend_options", "add_bench_arguments",
            "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
 _ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
+DEFAULT_RESULTS = DEFAULT_RESULTS_DIR / "sweep.csv"
+#: The report is a document of the checkout (committed), not a result: it lives at its top.
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
 
 
@@ -28,7 +29,7 @@ def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-build", action="store_true",
                         help="never invoke the C compiler for the controller library: use the library of the "
                              "current sources in build/, or exit 2 naming the source hash found and the one "
-                             "expected (default: build it when missing or stale)")
+                             "expected (default: off, i.e. build it when missing or stale)")
 
 
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
@@ -53,7 +54,7 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
     parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=_ROOT / "results", metavar="DIR",
+    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
 
@@ -98,7 +99,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
                         help="simulation backend (default: %(default)s)")
     parser.add_argument("--variants", default=None, metavar="NAMES",
-                        help="comma-separated subset of the grid's variant names")
+                        help="comma-separated subset of the grid's variant names (default: every variant)")
     add_no_build_argument(parser)
 
 

@@ -41,7 +41,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from codegen.ccompile import CompileError, CompilerNotFoundError, CompileSettings, compile_c, find_compiler
 from smcimm.compiled import build_cache
 
 __all__ = ["BUILD_DIR", "GENERATED_DIR", "LIBRARY_SOURCES", "LibraryError", "LibraryRefusedError",
@@ -213,6 +213,7 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
     if path.is_file():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
+    find_compiler(settings)  # none: its error alone, no announcement of a compile that cannot run
     print(f"smcimm: compiling the controller library (first use of these sources) into {path.parent} ...",
           file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory(prefix=".sources-", dir=path.parent) as tmp:
