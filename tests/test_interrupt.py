@@ -91,7 +91,8 @@ def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     assert status == 130, err
     _assert_clean(err)
     line = _last_line(err)
-    assert line.startswith("smcimm: interrupted; ") and line.endswith(" of 400 cells kept in sweep.csv, rerun to resume")
+    assert line.startswith("smcimm: interrupted; ")
+    assert line.endswith(" of 400 cells kept in sweep.csv, rerun to resume")
     kept = int(line.split("; ")[1].split()[0])
     rows = results.read_text().splitlines()
     assert kept >= 2 and len([r for r in rows if not r.startswith("#")]) == kept + 1   # header + whole rows

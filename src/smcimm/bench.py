@@ -281,38 +281,38 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     from smcimm.scenario import load_scenario
     from smcimm.simulate import ReferenceBackend
 
-    bar = tqdm(total=7, desc="bench", unit="stage", file=sys.stderr, disable=not progress)
-    stage = _stage_reporter(bar)
-    inputs, models = _inputs(steps, seed)
-    reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
-    reference_input = _truncate(inputs, reference_steps)
-    stage("numpy reference")
-    # Best of 3 for the reference too (it is the ratios' numerator: a single slow run would flatter them).
-    per_step = {"reference": _best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
-                                        min(repeats, 3)) / reference_steps}
-    stage("CasADi VM")
-    per_step["casadi_vm"] = _vm_seconds(inputs, models, vm_steps, repeats)
-    stage("compiled rollout")
-    backend = CompiledBackend(settings)
-    compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
-    per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models), repeats) / steps
-    with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
-        stage("plain C")
-        sources = _sources(Path(tmp))
-        per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
-        portable = plain
-        stage("plain C, portable")
-        if settings.portable() != settings:
-            per_step["plain_c_portable"], portable = _plain_c_seconds(inputs, models, sources, Path(tmp),
-                                                                      repeats, settings.portable())
-        stage("instruction counts")
-        baseline = CompileSettings(compiler=settings.compiler)
-        counts = _instruction_counts(sources, Path(tmp), baseline)
-        stage("instruction counts, x86-64-v3")
-        counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
-            baseline, extra_flags=("-march=x86-64-v3",))) if platform.machine() == "x86_64" else None)
-        stage(None)
-    bar.close()
+    with tqdm(total=7, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
+        stage = _stage_reporter(bar)
+        inputs, models = _inputs(steps, seed)
+        reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
+        reference_input = _truncate(inputs, reference_steps)
+        stage("numpy reference")
+        # Best of 3 for the reference too (it is the ratios' numerator: one slow run would flatter them).
+        per_step = {"reference": _best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
+                                            min(repeats, 3)) / reference_steps}
+        stage("CasADi VM")
+        per_step["casadi_vm"] = _vm_seconds(inputs, models, vm_steps, repeats)
+        stage("compiled rollout")
+        backend = CompiledBackend(settings)
+        compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
+        per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models),
+                                                  repeats) / steps
+        with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
+            stage("plain C")
+            sources = _sources(Path(tmp))
+            per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
+            portable = plain
+            stage("plain C, portable")
+            if settings.portable() != settings:
+                per_step["plain_c_portable"], portable = _plain_c_seconds(inputs, models, sources, Path(tmp),
+                                                                          repeats, settings.portable())
+            stage("instruction counts")
+            baseline = CompileSettings(compiler=settings.compiler)
+            counts = _instruction_counts(sources, Path(tmp), baseline)
+            stage("instruction counts, x86-64-v3")
+            counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
+                baseline, extra_flags=("-march=x86-64-v3",))) if platform.machine() == "x86_64" else None)
+            stage(None)
     empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
     result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,

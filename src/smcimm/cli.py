@@ -21,7 +21,8 @@ from smcimm.interrupt import exit_on_interrupt
 from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.provenance import command_line, package_version, provenance
 
-__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
+__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary",
+           "write_outputs", "reproduce"]
 
 _EXIT_BAD_INPUT = 2
 
@@ -90,10 +91,11 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
 
     models = controller_models(scenario)
     per_seed, first = [], None
-    for seed in tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr):
-        timeseries = simulate(scenario, seed, backend=backend, models=models)
-        per_seed.append(seed_metrics(timeseries, seed))
-        first = timeseries if first is None else first
+    with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
+        for seed in bar:
+            timeseries = simulate(scenario, seed, backend=backend, models=models)
+            per_seed.append(seed_metrics(timeseries, seed))
+            first = timeseries if first is None else first
     return per_seed, first
 
 

@@ -188,11 +188,14 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     out = Path(out_dir)
     paths = []
     figures = build_figures(timeseries, mode_names, sample_time, scenario, seed)
-    for number, build in tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress):
-        fig = build()
-        if number != 6:
-            fig.tight_layout()
-        fig.savefig(out / FIGURE_FILES[number])
-        plt.close(fig)
-        paths.append(out / FIGURE_FILES[number])
+    with tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress) as bar:
+        for number, build in bar:
+            fig = build()
+            try:
+                if number != 6:
+                    fig.tight_layout()
+                fig.savefig(out / FIGURE_FILES[number])
+            finally:
+                plt.close(fig)
+            paths.append(out / FIGURE_FILES[number])
     return paths

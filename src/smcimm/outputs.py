@@ -20,8 +20,8 @@ from typing import Any, Callable, Mapping
 
 from smcimm.interrupt import deferred_interrupts
 
-__all__ = ["CommandLineError", "OutputPathError", "DEFAULT_RESULTS_DIR", "check_output_dir", "check_output_file", "write_outputs",
-           "write_file_atomically"]
+__all__ = ["CommandLineError", "OutputPathError", "DEFAULT_RESULTS_DIR", "check_output_dir", "check_output_file",
+           "write_outputs", "write_file_atomically"]
 
 #: The one default results directory of ``reproduce``, ``bench`` and ``sweep`` (the checkout's ``results/``,
 #: wherever the command is run from; git-ignored).

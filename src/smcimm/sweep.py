@@ -14,6 +14,7 @@ import csv
 import hashlib
 import io
 import json
+import logging
 import signal
 import sys
 import tomllib
@@ -221,7 +222,10 @@ def _local_cluster(workers: int):
     environ = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
                "OPENBLAS_NUM_THREADS": 1}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True)
+        # Workers' own logs only at CRITICAL: a task's error reaches the parent through its future, and
+        # the heartbeat errors of workers outliving a scheduler closed by Ctrl-C are noise.
+        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True,
+                            silence_logs=logging.CRITICAL)
 
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
@@ -314,7 +318,6 @@ def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
 
 def _close_quietly(bar, client, cluster) -> None:
     """Close the progress bar, client and cluster after Ctrl-C, with dask's shutdown logging off."""
-    import logging
     import warnings
 
     if bar is not None:
