@@ -1,13 +1,26 @@
 """``python -m codegen``: regenerate generated/ from model/ and the parameter file."""
 
+import os
 import signal
 import sys
 
+
+def _interrupted() -> None:
+    """Ctrl-C: one line, exit 130, straight out (a Ctrl-C inside an extension's own Python calls,
+    e.g. while CasADi loads, would make the interpreter re-kill itself with SIGINT at exit)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("codegen: interrupted", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(130)
+
+
 try:
     from codegen.cli import main
-except KeyboardInterrupt:  # Ctrl-C while importing sympy and CasADi: nothing was written yet
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    print("codegen: interrupted", file=sys.stderr)
-    sys.exit(130)
 
-sys.exit(main())
+    status = main()
+except KeyboardInterrupt:  # while importing sympy and CasADi: nothing was written yet
+    _interrupted()
+if status == 130:
+    sys.stdout.flush()
+    os._exit(130)
+sys.exit(status)

@@ -1,8 +1,9 @@
 """``python -m smcimm``: see :mod:`smcimm.cli`."""
 
+import os
 import sys
 
-from smcimm.interrupt import exit_on_interrupt
+from smcimm.interrupt import EXIT_INTERRUPTED, exit_on_interrupt
 
 __all__ = ["main"]
 
@@ -14,7 +15,14 @@ def main() -> int:
 
         return cli_main()
 
-    return exit_on_interrupt(run, "smcimm")
+    status = exit_on_interrupt(run, "smcimm")
+    if status == EXIT_INTERRUPTED:
+        # Straight out: a Ctrl-C that landed inside an extension's own Python calls (CasADi's import)
+        # makes the interpreter re-kill itself with SIGINT at exit, whatever the handler did.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+    return status
 
 
 if __name__ == "__main__":

@@ -118,11 +118,12 @@ def reproduce(args: argparse.Namespace) -> int:
     from smcimm.scenario import load_scenario
     from smcimm.simulate import get_backend
 
+    # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
+    # library of the current sources): each fails before any work, the cheap checks first
     check_output_dir(args.out)
-    # unavailable backend (or --no-build and no library of the current sources): fail before any work
-    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     scenario = load_scenario(args.scenario)
     _check_memory(scenario, args.seeds, args.backend)
+    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
     metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"))

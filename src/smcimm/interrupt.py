@@ -2,9 +2,9 @@
 
 * :func:`deferred_interrupts` holds SIGINT off (blocked, delivered at the end) around the short steps
   that must not be cut in half: moving finished files into place, appending a row to a results table.
-* :func:`children_ignore_interrupts` makes processes started inside it (the dask nannies' workers)
-  ignore SIGINT: a terminal's Ctrl-C goes to the whole process group, and only the parent should act
-  on it (it then closes the cluster, which stops the workers).
+* The sweep's dask workers ignore SIGINT (``smcimm.sweep._start_forkserver``): a terminal's Ctrl-C
+  goes to the whole process group, and only the command acts on it (it closes the cluster, which
+  stops the workers).
 * :func:`exit_on_interrupt` turns a KeyboardInterrupt of a command into its one line and 130.
 """
 
@@ -16,8 +16,7 @@ import sys
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["EXIT_INTERRUPTED", "Interrupted", "deferred_interrupts", "children_ignore_interrupts",
-           "exit_on_interrupt"]
+__all__ = ["EXIT_INTERRUPTED", "Interrupted", "deferred_interrupts", "exit_on_interrupt"]
 
 #: Exit status after SIGINT (128 + 2, the shell's convention).
 EXIT_INTERRUPTED = 130
@@ -38,27 +37,6 @@ def deferred_interrupts() -> Iterator[None]:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
-@contextlib.contextmanager
-def children_ignore_interrupts() -> Iterator[None]:
-    """Processes started inside inherit SIGINT ignored (and Python installs no KeyboardInterrupt
-    handler in a process started so); this process keeps a Ctrl-C that arrives meanwhile.
-
-    SIGINT is blocked and ignored inside, then its handler restored before it is unblocked. Linux
-    queues a blocked signal even while it is ignored, so a Ctrl-C during the block is delivered at
-    the end (elsewhere it may be lost; a second Ctrl-C then works).
-    """
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def exit_on_interrupt(run: Callable[[], int], prog: str) -> int:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from model.errors import ModelInputError, read_toml
-from smcimm.interrupt import Interrupted, children_ignore_interrupts, deferred_interrupts
+from smcimm.interrupt import Interrupted, deferred_interrupts
 from smcimm.provenance import CSV_COLUMNS, sweep_columns
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
@@ -208,6 +208,51 @@ def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, 
     return tasks
 
 
+_WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1,
+                   "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
+
+def _start_forkserver(environ: dict) -> None:
+    """Workers forked from a forkserver started here with SIGINT ignored, so that they ignore it too.
+
+    A terminal's Ctrl-C reaches the whole process group; only this process should act on it (it
+    closes the cluster, which stops the workers). Python installs no KeyboardInterrupt handler in a
+    process started with SIGINT ignored, the forkserver restores that disposition in every child it
+    forks, and asyncio (the workers' event loop) then leaves SIGINT alone. SIGINT is ignored here only
+    while the forkserver is launched (milliseconds), with the workers' environment (``environ``,
+    e.g. the malloc thresholds, read by glibc at start) set. Without effect on SIGINT if the
+    forkserver already runs. Sets dask's ``distributed.worker.multiprocessing-method`` to
+    ``forkserver`` for the rest of the process.
+    """
+    import multiprocessing.forkserver
+    import os
+    import threading
+
+    import dask
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})  # for this process
+    from distributed.utils import get_mp_context
+
+    get_mp_context()  # sets the forkserver's preload (distributed and its dependencies)
+    # The resource tracker (started with the forkserver) removes the semaphores of a cluster stopped
+    # by Ctrl-C while it starts; its warning that it did so is noise on the command's stderr.
+    environ = {**environ, "PYTHONWARNINGS": "ignore:resource_tracker:UserWarning"}
+    saved = {key: os.environ.get(key) for key in environ}
+    os.environ.update({key: str(value) for key, value in environ.items()})
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def _local_cluster(workers: int):
     """A LocalCluster of single-threaded worker processes.
 
@@ -219,9 +264,7 @@ def _local_cluster(workers: int):
     import dask
     from dask.distributed import LocalCluster
 
-    environ = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
-               "OPENBLAS_NUM_THREADS": 1}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": _WORKER_ENVIRON}):
         # Workers' own logs only at CRITICAL: a task's error reaches the parent through its future, and
         # the heartbeat errors of workers outliving a scheduler closed by Ctrl-C are noise.
         return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True,
@@ -277,16 +320,15 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
         results.parent.mkdir(parents=True, exist_ok=True)
         columns = sweep_columns(grid.base_path, command)
+        if scheduler is None:
+            _start_forkserver(_WORKER_ENVIRON)
         from dask.distributed import Client, as_completed
 
-        # Workers ignore SIGINT: Ctrl-C at a terminal reaches the whole process group, and only this
-        # process acts on it (closing the cluster stops them).
         if progress:
             print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
                   " ...", file=sys.stderr, flush=True)
-        with children_ignore_interrupts():
-            cluster = None if scheduler else _local_cluster(workers)
-            client = Client(scheduler or cluster)
+        cluster = None if scheduler else _local_cluster(workers)
+        client = Client(scheduler or cluster)
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, pure=False) for variant, seed_list in tasks]
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
