@@ -47,9 +47,11 @@ def test_two_runs_with_different_parameters_say_which_model_each_came_from(tmp_p
     assert first["parameters"]["sha256"] == sha256_of(DEFAULT_PARAMETER_FILE.read_bytes())
     assert second["parameters"] == {"path": str(changed.resolve()), "sha256": sha256_of(changed.read_bytes())}
     assert first["scenario"] == second["scenario"]
+    assert first["current_source_hash"] != second["current_source_hash"]   # the code compiled for each
     for record in (first, second):
         assert record["package_version"] == package_version() != "unknown"
         assert record["generated_source_hash"].startswith("sha256:") and len(record["generated_source_hash"]) == 71
+        assert record["current_source_hash"].startswith("sha256:")
         assert (record["backend"], record["precision"]) == ("reference", "double")
         assert record["command"].startswith("python -m smcimm reproduce --scenario ")
 
