@@ -1,7 +1,8 @@
 """Generator: linearise the EHA per fault mode, derive the SMC bounds, emit JSON, C header and C code.
 
 Entry point: ``python -m codegen`` (see ``--help``). Importing the package loads nothing else: the
-names below are imported from their modules on first use (sympy and CasADi only then).
+names below are imported from their modules on first use (sympy and CasADi only then), so that
+``python -m codegen`` can also handle Ctrl-C while they load.
 """
 
 from __future__ import annotations

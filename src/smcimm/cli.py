@@ -10,18 +10,19 @@ written.
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from smcimm import subcommands
+from smcimm.interrupt import exit_on_interrupt
+from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
+from smcimm.provenance import command_line, package_version, provenance
 
-__all__ = ["SUBCOMMANDS", "build_parser", "main", "format_summary", "write_outputs", "reproduce"]
+__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary",
+           "write_outputs", "reproduce"]
 
 _EXIT_BAD_INPUT = 2
 
@@ -41,11 +42,12 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     from smcimm.simulate import available_backends
 
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
-                        help="scenario TOML file (default: model/scenarios/paper.toml)")
+                        help="scenario TOML file (default: model/scenarios/paper.toml of the checkout)")
     parser.add_argument("--seeds", type=_positive_int, default=20,
                         help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)")
-    parser.add_argument("--out", type=Path, default=Path("results"),
-                        help="output directory (default: results/)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
+                        help="output directory (default: %(default)s, the checkout's results/ wherever the "
+                             "command runs, like bench and sweep)")
     parser.add_argument("--backend", choices=available_backends(), default="compiled",
                         help="simulation backend: the generated C (compiled on first use) or the numpy "
                              "reference (default: compiled)")
@@ -73,39 +75,12 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
     lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
     lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
     lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
+    if "provenance" in metrics:
+        record = metrics["provenance"]
+        lines.append(f"model: generated {record['generated_source_hash'][:23]}, parameters "
+                     f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
+                     f"smcimm {record['package_version']}, {record['precision']}")
     return "\n".join(lines)
-
-
-def write_outputs(out_dir: Path, writers: Mapping[str, Callable[[Path], Any]]) -> list[Path]:
-    """Write files atomically: each writer fills a staging directory next to ``out_dir``, then every
-    file is moved into ``out_dir`` with ``os.replace``. If any writer fails, nothing is moved.
-
-    Parameters
-    ----------
-    out_dir : Path
-        Destination (created if missing).
-    writers : mapping of file name -> callable(staging_dir)
-        Each callable writes its file(s) into the staging directory (figure writers may write several).
-
-    Returns
-    -------
-    list of Path
-        The files now in ``out_dir``.
-    """
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.staging-", dir=out_dir.parent))
-    try:
-        for writer in writers.values():
-            writer(staging)
-        out_dir.mkdir(exist_ok=True)
-        written = []
-        for path in sorted(staging.iterdir()):
-            os.replace(path, out_dir / path.name)
-            written.append(out_dir / path.name)
-        return written
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.ndarray]]:
@@ -116,11 +91,24 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
 
     models = controller_models(scenario)
     per_seed, first = [], None
-    for seed in tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr):
-        timeseries = simulate(scenario, seed, backend=backend, models=models)
-        per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
-        first = timeseries if first is None else first
+    with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
+        for seed in bar:
+            timeseries = simulate(scenario, seed, backend=backend, models=models)
+            per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
+            first = timeseries if first is None else first
     return per_seed, first
+
+
+def _check_memory(scenario, seeds: int, backend: str) -> None:
+    """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
+    from smcimm.memory import memory_problem, run_bytes
+    from smcimm.scenario import ScenarioError
+
+    steps, kept = scenario.time.steps, int(seeds > 1)
+    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
+    problem = memory_problem(steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else ""))
+    if problem:
+        raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
 
 def reproduce(args: argparse.Namespace) -> int:
@@ -132,15 +120,20 @@ def reproduce(args: argparse.Namespace) -> int:
     from smcimm.sliding import format_sliding_summary
     from smcimm.sliding_figure import SLIDING_FIGURE_FILE, write_sliding_figure
 
-    # unavailable backend (or --no-build and no library of the current sources): fail before any work
-    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
+    # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
+    # library of the current sources): each fails before any work, the cheap checks first
+    check_output_dir(args.out)
     scenario = load_scenario(args.scenario)
+    _check_memory(scenario, args.seeds, args.backend)
+    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
+    metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"))
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time),
+        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
+                                           scenario=scenario.name, seed=0),
         SLIDING_FIGURE_FILE: lambda d: write_sliding_figure(first, scenario.matrices.mode_names, d,
                                                             scenario.time.sample_time),
     })
@@ -168,13 +161,39 @@ from smcimm.target import cli as _target_cli  # noqa: E402
 SUBCOMMANDS["target"] = (_target_cli.add_target_arguments, _target_cli.target, _target_cli.HELP)
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default: ``(default: X)``, or ``(default: off)`` for a flag,
+    unless the help already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, ``<prog>: error: <message>``, exit 2."""
+
+    def error(self, message: str):
+        self.exit(_EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry."""
-    parser = argparse.ArgumentParser(prog="smcimm", description="SMC-IMM controller for an EHA "
-                                     "(Gadsden et al. reproduction)")
+    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry.
+
+    Every error of every command is one line, ``smcimm <command>: error: <message>`` (``smcimm: error:``
+    before a command is known), as ``codegen: error: <message>`` for ``python -m codegen``.
+    """
+    parser = CommandParser(prog="smcimm", description="SMC-IMM controller for an EHA (Gadsden et al. "
+                           "reproduction)", formatter_class=DefaultsHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"smcimm {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
-        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        sub = subparsers.add_parser(name, help=help_text, description=help_text,
+                                    formatter_class=DefaultsHelpFormatter)
         add_arguments(sub)
         sub.set_defaults(run=run)
     return parser
@@ -186,16 +205,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 success, 2 bad input (message on stderr).
+        Exit status: 0 success, 2 bad input, 130 interrupted (Ctrl-C); one line on stderr.
     """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    args.command_line = command_line("python -m smcimm", argv)
+    return exit_on_interrupt(lambda: _run(args), "smcimm")
+
+
+def _run(args: argparse.Namespace) -> int:
     from model.errors import ModelInputError
     from smcimm.matrices import MatricesError
     from smcimm.simulate import BackendUnavailableError
 
-    args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ModelInputError, MatricesError, BackendUnavailableError) as exc:
+    except (ModelInputError, MatricesError, BackendUnavailableError, CommandLineError) as exc:
         message = str(exc).replace("\n", " ")
         print(f"smcimm {args.command}: error: {message}", file=sys.stderr)
         return _EXIT_BAD_INPUT

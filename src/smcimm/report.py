@@ -6,12 +6,15 @@ report and its figures. Numbers come only from those two sources; each claims ro
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from smcimm.metrics import improvement_interval
+from smcimm.outputs import write_file_atomically
+from smcimm.provenance import provenance_markdown
 from smcimm.study_metrics import STATES
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
@@ -137,8 +140,10 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    image = io.BytesIO()
+    fig.savefig(image, dpi=120, format="png")
     plt.close(fig)
+    write_file_atomically(path, image.getvalue())
 
 
 #: How plausible each open choice's variants are as readings of the paper's text (our judgement, given
@@ -224,7 +229,8 @@ def _display(path: str | Path) -> str:
         return Path(path).name
 
 
-def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None, error_grid=None) -> Path:
+def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None,
+                 command: str = REPORT_COMMAND, error_grid=None) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters
@@ -236,6 +242,8 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
     cells : set of str, optional
         Cell hashes of the current grid; rows of other cells (a changed variant, older sources) are
         left out. Default: every row.
+    command : str
+        The command line, named in the report's provenance section.
     error_grid : smcimm.sweep.Grid, optional
         The modelling-error grid: adds the section of :func:`smcimm.readings_report.error_section`
         (from its own cells' rows) and its figure.
@@ -287,5 +295,6 @@ def write_report(results: str | Path, out: str | Path, cells: set[str] | None = 
         from smcimm.readings_report import error_section
 
         text += "\n" + error_section(all_rows, error_grid, out)
-    out.write_text(text)
+    text += "\n" + provenance_markdown(all_rows, command)
+    write_file_atomically(out, text)
     return out

@@ -12,13 +12,19 @@ from __future__ import annotations
 import copy
 import csv
 import hashlib
+import io
 import json
+import logging
+import signal
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
 from model.errors import ModelInputError, read_toml
+from smcimm.interrupt import Interrupted, deferred_interrupts
+from smcimm.provenance import CSV_COLUMNS, sweep_columns
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "run_sweep",
            "read_results", "DEFAULT_GRID_FILE"]
@@ -145,31 +151,53 @@ def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int
 
 
 def read_results(path: str | Path) -> list[dict]:
-    """Rows of a results table (numbers as float, key columns as written)."""
+    """Rows of a results table (numbers as float; key and provenance columns as written)."""
     path = Path(path)
     if not path.exists():
         return []
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
+    text = {"cell", "variant", "factor", "backend", *CSV_COLUMNS}
     for row in rows:
         for key, value in row.items():
-            if key not in ("cell", "variant", "factor", "backend"):
+            if key not in text:
                 row[key] = float(value)
     return rows
 
 
-def _append(path: Path, rows: Iterable[dict]) -> None:
-    rows = list(rows)
+def _append(path: Path, rows: Iterable[dict], columns: dict | None = None) -> None:
+    """Append ``rows`` (each with the provenance ``columns``); a table written before a column
+    existed is first rewritten, atomically, with that column empty in its old rows."""
+    rows = [{**row, **(columns or {})} for row in rows]
     if not rows:
         return
+    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS and k not in CSV_COLUMNS)
+    fields += [k for k in CSV_COLUMNS if k in rows[0]]
     new = not path.exists() or path.stat().st_size == 0
-    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS)
+    if not new:
+        with path.open(newline="") as handle:
+            header = next(csv.reader(handle), [])
+        if set(fields) - set(header):
+            _rewrite_with_columns(path, header + [f for f in fields if f not in header])
+        fields = header + [f for f in fields if f not in header]
     with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer = csv.DictWriter(handle, fieldnames=fields, restval="")
         if new:
             writer.writeheader()
         writer.writerows(rows)
         handle.flush()
+
+
+def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
+    from smcimm.outputs import write_file_atomically
+
+    with path.open(newline="") as handle:
+        old = list(csv.DictReader(handle))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, restval="")
+    writer.writeheader()
+    writer.writerows(old)
+    write_file_atomically(path, buffer.getvalue())
 
 
 def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, list[int]]]:
@@ -178,6 +206,51 @@ def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, 
         missing = [s for s in range(seeds) if (variant.cell, s) not in done]
         tasks += [(variant, missing[i:i + chunk]) for i in range(0, len(missing), chunk)]
     return tasks
+
+
+_WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1,
+                   "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
+
+def _start_forkserver(environ: dict) -> None:
+    """Workers forked from a forkserver started here with SIGINT ignored, so that they ignore it too.
+
+    A terminal's Ctrl-C reaches the whole process group; only this process should act on it (it
+    closes the cluster, which stops the workers). Python installs no KeyboardInterrupt handler in a
+    process started with SIGINT ignored, the forkserver restores that disposition in every child it
+    forks, and asyncio (the workers' event loop) then leaves SIGINT alone. SIGINT is ignored here only
+    while the forkserver is launched (milliseconds), with the workers' environment (``environ``,
+    e.g. the malloc thresholds, read by glibc at start) set. Without effect on SIGINT if the
+    forkserver already runs. Sets dask's ``distributed.worker.multiprocessing-method`` to
+    ``forkserver`` for the rest of the process.
+    """
+    import multiprocessing.forkserver
+    import os
+    import threading
+
+    import dask
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})  # for this process
+    from distributed.utils import get_mp_context
+
+    get_mp_context()  # sets the forkserver's preload (distributed and its dependencies)
+    # The resource tracker (started with the forkserver) removes the semaphores of a cluster stopped
+    # by Ctrl-C while it starts; its warning that it did so is noise on the command's stderr.
+    environ = {**environ, "PYTHONWARNINGS": "ignore:resource_tracker:UserWarning"}
+    saved = {key: os.environ.get(key) for key in environ}
+    os.environ.update({key: str(value) for key, value in environ.items()})
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 def _local_cluster(workers: int):
@@ -191,15 +264,17 @@ def _local_cluster(workers: int):
     import dask
     from dask.distributed import LocalCluster
 
-    environ = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
-               "OPENBLAS_NUM_THREADS": 1}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": _WORKER_ENVIRON}):
+        # Workers' own logs only at CRITICAL: a task's error reaches the parent through its future, and
+        # the heartbeat errors of workers outliving a scheduler closed by Ctrl-C are noise.
+        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True,
+                            silence_logs=logging.CRITICAL)
 
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
-              max_tasks: int | None = None, backend_options: dict | None = None) -> int:
+              max_tasks: int | None = None, backend_options: dict | None = None,
+              command: str = "smcimm.sweep.run_sweep") -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -217,36 +292,85 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
     backend_options : dict, optional
         Passed to the backend's factory on every worker (``{"policy": LibraryPolicy(build=False)}``).
+    command : str
+        The command line, recorded in every row with the other provenance columns.
 
     Returns
     -------
     int
         Number of rows appended.
+
+    Raises
+    ------
+    smcimm.interrupt.Interrupted
+        On Ctrl-C, after closing the cluster: its message says how many cells the table keeps.
     """
-    from dask.distributed import Client, as_completed
     from tqdm import tqdm
 
     from smcimm.simulate import get_backend
 
     results = Path(results)
+    seeds = seeds or grid.seeds
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
-    tasks = _todo(grid, seeds or grid.seeds, done, chunk)[:max_tasks]
+    tasks = _todo(grid, seeds, done, chunk)[:max_tasks]
     if not tasks:
         return 0
-    get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
-    results.parent.mkdir(parents=True, exist_ok=True)
-    cluster = None if scheduler else _local_cluster(workers)
-    appended = 0
-    with Client(scheduler or cluster) as client:
+    appended, cluster, client, bar = 0, None, None, None
+    try:
+        get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
+        results.parent.mkdir(parents=True, exist_ok=True)
+        columns = sweep_columns(grid.base_path, command)
+        if scheduler is None:
+            _start_forkserver(_WORKER_ENVIRON)
+        from dask.distributed import Client, as_completed
+
+        if progress:
+            print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
+                  " ...", file=sys.stderr, flush=True)
+        cluster = None if scheduler else _local_cluster(workers)
+        client = Client(scheduler or cluster)
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, pure=False) for variant, seed_list in tasks]
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()
-            _append(results, rows)
+            with deferred_interrupts():  # a row is appended whole or not at all
+                _append(results, rows, columns)
             appended += len(rows)
             bar.update(len(rows))
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while closing changes nothing
+        _close_quietly(bar, client, cluster)
+        kept = _kept_cells(grid, seeds, results)
+        raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
+            from None
+    if bar is not None:
         bar.close()
+    client.close()
     if cluster is not None:
         cluster.close()
     return appended
+
+
+def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
+    cells = {v.cell for v in grid.variants}
+    return len({(row["cell"], int(row["seed"])) for row in read_results(results)
+                if row["cell"] in cells and int(row["seed"]) < seeds})
+
+
+def _close_quietly(bar, client, cluster) -> None:
+    """Close the progress bar, client and cluster after Ctrl-C, with dask's shutdown logging off."""
+    import warnings
+
+    if bar is not None:
+        bar.close()
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for closable in (client, cluster):
+            if closable is not None:
+                try:
+                    closable.close(timeout=10)
+                except Exception:  # noqa: BLE001  (already shutting down: nothing more to report)
+                    pass
