@@ -6,7 +6,13 @@ global helpers (``casadi_fabs``, ...). CasADi 3.8.2 has no option that drops the
 ``iw``, ``w``, ``mem`` parameters, so that file does not pass ``-Wextra -Werror`` on its own. The
 embedded API needs only the kernels, so this module rewrites CasADi's output into C that does:
 
-1. the helpers CasADi emitted (only the ones the kernels call) become ``static``;
+1. the helpers CasADi emitted (only the ones the kernels call) become ``static``; in the single
+   variant, ``casadi_fmax`` and ``casadi_fmin``, which call C99 ``fmaxf``/``fminf``, are replaced by
+   compare-and-select definitions of the same C99 semantics (template ``smcimm_embedded_minmax.c``,
+   :func:`inline_min_max`): newlib implements ``fmaxf``/``fminf`` out of line (a ``__fpclassifyf``
+   call per argument), and a single-precision FPU such as the Cortex-M4F's has no instruction for
+   them. The double variant keeps ``fmax``/``fmin``, which GCC compiles to one ``vmaxnm``/``vminnm``
+   on double-precision FPUs that have it (Cortex-M7's FPv5; shorter than compare and select);
 2. each kernel becomes ``static int smcimm_kernel_<name>(const casadi_real** arg, casadi_real** res)``:
    ``iw``, ``w`` and ``mem`` are dropped after checking that the body never names them (SX kernels
    keep their work in locals), and that it reads and writes only ``arg[0..n_in-1]`` and
@@ -30,9 +36,10 @@ import casadi as ca
 import numpy as np
 
 from codegen import controller as ctl
+from codegen.ctemplate import render
 
 __all__ = ["FIRMWARE_STEPS", "FirmwareRewriteError", "Kernel", "firmware_step_functions", "casadi_text",
-           "extract_kernels", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
+           "extract_kernels", "inline_min_max", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
 
 #: The controller steps the embedded API calls, in file order.
 FIRMWARE_STEPS = ("smc_step", "smc_imm_first", "smc_imm_step_valid", "smc_imm_step_held")
@@ -157,6 +164,40 @@ def extract_kernels(text: str, functions: list[ca.Function]) -> tuple[list[str],
     return static_helpers, kernels
 
 
+#: CasADi's helpers that call C99 fmax/fmin, as CasADi 3.8 emits them (after ``static``), by name.
+_MIN_MAX_CALLS = {"casadi_fmax": "return fmax(x, y);", "casadi_fmin": "return fmin(x, y);"}
+
+
+def inline_min_max(helpers: list[str]) -> list[str]:
+    """``helpers`` with CasADi's ``casadi_fmax``/``casadi_fmin`` replaced by compare and select.
+
+    The replacements (template ``smcimm_embedded_minmax.c``) return what C99 ``fmax``/``fmin`` return
+    for every pair of arguments: a NaN is ignored, and a tie gives ``y``, as newlib's and glibc's
+    x86-64 implementations do (tests/test_firmware.py compares them with the host's libm on every
+    pair of special values). Only the sign of a zero tie (+0 against -0) is left to the
+    implementation by C99; the kernels pass such a tie only as ``fmax(mu_i, mu_floor)`` with
+    ``mu_i = +0`` and a tuning ``mu_floor = -0``, where newlib and glibc x86-64 give ``y`` too.
+
+    Raises
+    ------
+    FirmwareRewriteError
+        A helper of that name does not call ``fmax``/``fmin`` as expected.
+    """
+    comment, *definitions = re.split(r"\n(?=static )", render("smcimm_embedded_minmax.c"))
+    replacements = {_HELPER_HEAD.match(d.removeprefix("static ")).group(1): d.strip() + "\n" for d in definitions}
+    out, commented = [], False
+    for helper in helpers:
+        name = _HELPER_HEAD.match(helper.removeprefix("static ")).group(1)
+        if name not in _MIN_MAX_CALLS:
+            out.append(helper)
+            continue
+        if _MIN_MAX_CALLS[name] not in helper:
+            raise FirmwareRewriteError(f"{name}: CasADi's helper does not {_MIN_MAX_CALLS[name]}")
+        out.append(replacements[name] if commented else comment + "\n" + replacements[name])
+        commented = True
+    return out
+
+
 def float_literal(constant: str) -> str:
     """The C float constant with exactly the value ``(float)`` gives CasADi's double constant.
 
@@ -202,9 +243,8 @@ def firmware_kernels(model: ctl.ControllerModel, precision: str = "double") -> t
     "single"), and the kernels (names and ``arg``/``res`` sizes)."""
     functions = firmware_step_functions(model)
     helpers, kernels = extract_kernels(casadi_text(functions), functions)
-    text = "\n".join(helpers) + "\n" + "\n".join(k.text for k in kernels)
     if precision == "single":
-        return single_precision(text), kernels
+        return single_precision("\n".join(inline_min_max(helpers)) + "\n" + "\n".join(k.text for k in kernels)), kernels
     if precision != "double":
         raise ValueError(f"precision: expected 'double' or 'single', got {precision!r}")
-    return text, kernels
+    return "\n".join(helpers) + "\n" + "\n".join(k.text for k in kernels), kernels

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import re
+import subprocess
+from string import Template
+
 import numpy as np
 import pytest
 
 from codegen import firmware as fw
+from codegen.ccompile import STRICT_FLAGS, compile_c
 from smcimm.compiled import default_model
 
 
@@ -72,3 +77,79 @@ def test_single_precision_rewrites_constants_and_math_and_nothing_else():
     double = "  a01=casadi_fabs(a02);\n  a03=(a04*5.0000000000000000e-01);\n  a05=sqrt(exp(a06));\n  a07=arg[2]? arg[2][10] : 0;\n"
     assert fw.single_precision(double) == ("  a01=casadi_fabs(a02);\n  a03=(a04*0.5f);\n  a05=sqrtf(expf(a06));\n"
                                           "  a07=arg[2]? arg[2][10] : 0;\n")
+
+
+_SPECIAL = ("0.0", "-0.0", "1.0", "-1.0", "0.5", "-2.0", "1e-300", "-1e-300", "4.9e-324", "-4.9e-324",
+            "1e300", "-1e300", "1.7976931348623157e308", "-1.7976931348623157e308", "INFINITY", "-INFINITY",
+            "NAN", "-NAN", "1e-40", "3.4028234663852886e38", "1.401298464324817e-45")
+_MIN_MAX_PROGRAM = """#include <math.h>
+#include <stdio.h>
+#include <stdint.h>
+#include <string.h>
+#define casadi_real REAL
+${helpers}
+static const REAL values[] = {${values}};
+static unsigned long long bits(REAL v) { BITS b; memcpy(&b, &v, sizeof v); return b; }
+int main(void) {
+  size_t i, j, n = sizeof values / sizeof values[0];
+  for (i = 0; i < n; ++i) for (j = 0; j < n; ++j) {
+    volatile REAL x = values[i], y = values[j];
+    printf("%zu %zu %llx %llx %llx %llx\\n", i, j, bits(casadi_fmax(x, y)), bits(LIBM_MAX(x, y)),
+           bits(casadi_fmin(x, y)), bits(LIBM_MIN(x, y)));
+  }
+  return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("real, fmax, fmin", [("double", "fmax", "fmin"), ("float", "fmaxf", "fminf")])
+def test_inline_min_max_returns_what_libm_returns_for_every_pair_of_special_values(tmp_path, real, fmax, fmin):
+    """The compare-and-select fmax/fmin of the single kernels against the host's libm on every pair of
+    special values (signed zeros, subnormals, extremes, infinities, NaNs), in float and in double:
+    identical bits, except that two NaNs need only give a NaN, and a +0/-0 tie (sign unspecified by
+    C99 F.9.9.2) gives y, which the host's libm need not."""
+    helpers, _ = fw.extract_kernels(*_casadi_output_once())
+    text = "\n".join(fw.inline_min_max([h for h in helpers if "casadi_fm" in h]))
+    assert not re.search(r"\bfm(ax|in)f?\(", text)
+    suffix = "f" if real == "float" else ""
+    values = ", ".join(v if v.lstrip("-") in ("INFINITY", "NAN") else v + suffix for v in _SPECIAL)
+    source = tmp_path / "minmax.c"
+    source.write_text(Template(_MIN_MAX_PROGRAM).substitute(helpers=text, values=values))
+    exe = compile_c([source], tmp_path / "minmax", flags=[*STRICT_FLAGS[:-1], "-Wno-overflow", f"-DREAL={real}",
+                                                          f"-DLIBM_MAX={fmax}", f"-DLIBM_MIN={fmin}",
+                                                          f"-DBITS={'uint64_t' if real == 'double' else 'uint32_t'}"])
+    dtype = np.float64 if real == "double" else np.float32
+    udtype = np.uint64 if real == "double" else np.uint32
+    checked = 0
+    for line in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines():
+        i, j, *results = line.split()
+        with np.errstate(over="ignore"):  # 1e300 in float: inf, as the C literal 1e300f
+            x, y = (np.array(float(_SPECIAL[int(k)].replace("INFINITY", "inf").replace("NAN", "nan")), dtype)
+                    for k in (i, j))
+        helper_max, libm_max, helper_min, libm_min = (np.array(int(r, 16), udtype).view(dtype) for r in results)
+        for helper, libm in ((helper_max, libm_max), (helper_min, libm_min)):
+            if np.isnan(x) and np.isnan(y):
+                assert np.isnan(helper) and np.isnan(libm)
+            elif x == y == 0 and np.signbit(x) != np.signbit(y):
+                assert helper == 0 and np.signbit(helper) == np.signbit(y)
+            else:
+                assert helper.tobytes() == libm.tobytes(), (real, _SPECIAL[int(i)], _SPECIAL[int(j)], helper, libm)
+            checked += 1
+    assert checked == 2 * len(_SPECIAL) ** 2
+
+
+def _casadi_output_once():
+    functions = fw.firmware_step_functions(default_model())
+    return fw.casadi_text(functions), functions
+
+
+def test_the_single_kernels_call_no_out_of_line_min_max_and_the_double_ones_keep_c99s():
+    single, _ = fw.firmware_kernels(default_model(), "single")
+    double, _ = fw.firmware_kernels(default_model(), "double")
+    assert not re.search(r"\bfm(ax|in)f?\(", single) and "casadi_fmax(a" in single
+    assert "return fmax(x, y);" in double and "return fmin(x, y);" in double
+
+
+def test_min_max_rewrite_refuses_a_helper_of_another_form():
+    with pytest.raises(fw.FirmwareRewriteError, match="casadi_fmax"):
+        fw.inline_min_max(["static casadi_real casadi_fmax(casadi_real x, casadi_real y) {\n  return x;\n}\n"])
