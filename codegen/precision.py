@@ -99,12 +99,12 @@ SINGLE = EmbeddedPrecision(
                           "bound, is below float resolution and would reject every row)."),
     min_det_r="1e-30f",
     note=("Single precision (IEEE-754 binary32): every real is float and every operation a float "
-          "operation (float constants, fabsf/sqrtf/expf/fminf/fmaxf), for FPUs without double "
-          "(e.g. Cortex-M4F); no double operation is compiled in. Limit of binary32: a measurement "
-          "that contradicts every mode model for several samples (e.g. a velocity stuck at 100 m/s "
-          "for 1 ms) can make the float filters' estimates NaN for good where double stays finite; u "
-          "stays finite and mu a distribution (then the Markov prediction), but re-initialise the "
-          "state (smcimm_f32_imm_init) after such a sensor fault."),
+          "operation (float constants, fabsf/sqrtf/expf, fmax and fmin by compare and select), for "
+          "FPUs without double (e.g. Cortex-M4F); no double operation is compiled in. Limit of "
+          "binary32: a measurement that contradicts every mode model for several samples (e.g. a "
+          "velocity stuck at 100 m/s for 1 ms) can make the float filters' estimates NaN for good "
+          "where double stays finite; u stays finite and mu a distribution (then the Markov "
+          "prediction), but re-initialise the state (smcimm_f32_imm_init) after such a sensor fault."),
 )
 
 #: Both variants, emitted by every run of the generator.

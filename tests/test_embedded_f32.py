@@ -230,7 +230,7 @@ def test_cortex_m4f_object_of_the_single_api_calls_no_double_helper(tmp_path):
     symbols = subprocess.run(["arm-none-eabi-nm", str(obj)], capture_output=True, text=True, check=True).stdout
     undefined = {line.split()[-1] for line in symbols.splitlines() if line.split()[0] == "U"}
     assert not [s for s in undefined if s.startswith("__aeabi_d")], undefined
-    assert undefined <= {"expf", "sqrtf", "fminf", "fmaxf", "fabsf"}, undefined
+    assert undefined <= {"expf", "sqrtf", "fabsf"}, undefined  # fmaxf/fminf: compare and select
 
 
 @pytest.mark.skipif(ARM_GCC is None, reason="arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")

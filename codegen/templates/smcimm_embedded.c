@@ -146,13 +146,15 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
     return SMCIMM_OK;
 }
 
-/* Arguments of the SMC-IMM steps: old IMM state from `from`, new one into `s`. */
-static void smcimm_imm_io(const ${api}_imm_state *from, ${api}_imm_state *s, const ${real} z[3],
+/* Arguments of the SMC-IMM steps: the old mu, x, P and y_hold from from_*, u_prev and the tuning
+ * from `s` (no step writes them); the new mu, x, P and y_hold into `s`. */
+static void smcimm_imm_io(const ${real} *from_mu, const ${real} *from_x, const ${real} *from_P,
+                          const ${real} *from_y_hold, ${api}_imm_state *s, const ${real} z[3],
                           const ${real} xd[3], const ${real} xd_next[3], ${api}_output *out, ${real} *skipped,
                           const casadi_real **arg, casadi_real **res) {
     int i;
-    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
-    arg[5] = &from->P[0][0][0]; arg[6] = &from->u_prev; arg[7] = from->y_hold; arg[8] = from->tuning;
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from_mu; arg[4] = from_x;
+    arg[5] = from_P; arg[6] = &s->u_prev; arg[7] = from_y_hold; arg[8] = s->tuning;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         res[2 * i] = s->x[i];
         res[2 * i + 1] = &s->P[i][0][0];
@@ -162,56 +164,69 @@ static void smcimm_imm_io(const ${api}_imm_state *from, ${api}_imm_state *s, con
     res[2 * SMCIMM_N_MODES + 4] = skipped;
 }
 
+/* The three kinds of SMC-IMM step are kept out of line (and out of each other), so that the stack of
+ * a step is the dispatcher's frame and one kernel's, and no kernel takes registers from another. */
+
+/* IMM cycle with a valid measurement: the update step. It updates the IMM state in place: the
+ * generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and y_hold before it
+ * writes any of their new values. */
+SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+                                                 const ${real} xd_next[3], ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
+    casadi_real *res[SMCIMM_CYCLE_N_RES];
+    ${real} skipped;
+    smcimm_imm_io(s->mu, &s->x[0][0], &s->P[0][0][0], s->y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
+    if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
+    out->measurement_skipped = 0;
+    return SMCIMM_OK;
+}
+
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
- * It writes some new values before its last read of the old ones, so it reads a copy of the state.
- * Kept out of line, so that it does not take registers from the update step it would sit beside. */
+ * It writes some new values before its last read of the old ones, so it reads a copy of the state
+ * (which the compiler reduces to loads of the values the step reads). */
 SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                 const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
     casadi_real *res[SMCIMM_CYCLE_N_RES];
     ${api}_imm_state old = *s;
     ${real} skipped;
-    smcimm_imm_io(&old, s, z, xd, xd_next, out, &skipped, arg, res);
+    smcimm_imm_io(old.mu, &old.x[0][0], &old.P[0][0][0], old.y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 1;
     return SMCIMM_OK;
 }
 
-/* One IMM cycle and the law. The measurement test of the step is made here: a valid z takes the update
- * step, which has no masking of the prediction-only branch, and the held step is taken otherwise; both
- * give exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
- * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). The update step updates the IMM state
- * in place: the generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and
- * y_hold before it writes any of their new values. */
-static int smcimm_imm_cycle_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
-                                 const ${real} xd_next[3], ${api}_output *out) {
-    const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
-    casadi_real *res[SMCIMM_CYCLE_N_RES];
-    ${real} skipped, limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
-    if (!(${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit))  /* unrolled */
-        return smcimm_imm_held_step(s, z, xd, xd_next, out);
-    smcimm_imm_io(s, s, z, xd, xd_next, out, &skipped, arg, res);
-    if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
+/* The step at k = 0: the law on the measurement and mu0, no IMM cycle (y_hold in place, as above). */
+SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+                                                 const ${real} xd_next[3], ${api}_output *out) {
+    const casadi_real *arg[SMCIMM_FIRST_N_ARG];
+    casadi_real *res[SMCIMM_FIRST_N_RES];
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
+    arg[5] = s->y_hold; arg[6] = s->tuning;
+    res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;
+    if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 0;
+    s->started = 1;
     return SMCIMM_OK;
 }
 
 int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
                     ${api}_output *out) {
-    const casadi_real *arg[SMCIMM_FIRST_N_ARG];
-    casadi_real *res[SMCIMM_FIRST_N_RES];
-    int i;
+    ${real} limit;
+    int i, status;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
-    if (s->started) {
-        if (smcimm_imm_cycle_step(s, z, xd, xd_next, out) != SMCIMM_OK) return SMCIMM_ESTEP;
-    } else {
-        arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
-        arg[5] = s->y_hold; arg[6] = s->tuning;
-        res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;   /* y_hold in place, as above */
-        if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
-        out->measurement_skipped = 0;
-        s->started = 1;
-    }
+    limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
+    /* The measurement test of the IMM cycle is made here: a valid z takes the update step, which has
+     * no masking of the prediction-only branch, and the held step is taken otherwise; both give
+     * exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
+     * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). */
+    if (!s->started)
+        status = smcimm_imm_first_step(s, z, xd, xd_next, out);
+    else if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
+        status = smcimm_imm_valid_step(s, z, xd, xd_next, out);
+    else
+        status = smcimm_imm_held_step(s, z, xd, xd_next, out);
+    if (status != SMCIMM_OK) return SMCIMM_ESTEP;
     for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
     s->u_prev = out->u;
     return SMCIMM_OK;
