@@ -164,8 +164,17 @@ static void smcimm_imm_io(const ${real} *from_mu, const ${real} *from_x, const $
     res[2 * SMCIMM_N_MODES + 4] = skipped;
 }
 
-/* The three kinds of SMC-IMM step are kept out of line (and out of each other), so that the stack of
- * a step is the dispatcher's frame and one kernel's, and no kernel takes registers from another. */
+/* The end of every SMC-IMM step: mu_k into the output, u_k kept for the next IMM cycle. */
+static int smcimm_imm_finish(${api}_imm_state *s, ${api}_output *out) {
+    int i;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
+    s->u_prev = out->u;
+    return SMCIMM_OK;
+}
+
+/* The three kinds of SMC-IMM step are kept out of line (and out of each other), and each is the last
+ * call of the API function, which the compiler can make a tail call: the stack of a step is then one
+ * kernel's frame (at most the API function's besides), and no kernel takes registers from another. */
 
 /* IMM cycle with a valid measurement: the update step. It updates the IMM state in place: the
  * generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and y_hold before it
@@ -178,7 +187,7 @@ SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${re
     smcimm_imm_io(s->mu, &s->x[0][0], &s->P[0][0][0], s->y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 0;
-    return SMCIMM_OK;
+    return smcimm_imm_finish(s, out);
 }
 
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
@@ -193,7 +202,7 @@ SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${rea
     smcimm_imm_io(old.mu, &old.x[0][0], &old.P[0][0][0], old.y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 1;
-    return SMCIMM_OK;
+    return smcimm_imm_finish(s, out);
 }
 
 /* The step at k = 0: the law on the measurement and mu0, no IMM cycle (y_hold in place, as above). */
@@ -207,27 +216,20 @@ SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${re
     if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 0;
     s->started = 1;
-    return SMCIMM_OK;
+    return smcimm_imm_finish(s, out);
 }
 
 int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
                     ${api}_output *out) {
     ${real} limit;
-    int i, status;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
+    if (!s->started) return smcimm_imm_first_step(s, z, xd, xd_next, out);
     limit = s->tuning[SMCIMM_Z_LIMIT_INDEX];
     /* The measurement test of the IMM cycle is made here: a valid z takes the update step, which has
      * no masking of the prediction-only branch, and the held step is taken otherwise; both give
      * exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
      * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). */
-    if (!s->started)
-        status = smcimm_imm_first_step(s, z, xd, xd_next, out);
-    else if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
-        status = smcimm_imm_valid_step(s, z, xd, xd_next, out);
-    else
-        status = smcimm_imm_held_step(s, z, xd, xd_next, out);
-    if (status != SMCIMM_OK) return SMCIMM_ESTEP;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
-    s->u_prev = out->u;
-    return SMCIMM_OK;
+    if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
+        return smcimm_imm_valid_step(s, z, xd, xd_next, out);
+    return smcimm_imm_held_step(s, z, xd, xd_next, out);
 }
