@@ -3,24 +3,48 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 from pathlib import Path
 
 import numpy as np
 
-from codegen.emit import check_tree, write_tree
+from codegen.emit import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
 
-__all__ = ["parse_args", "main"]
+__all__ = ["ERROR_PREFIX", "parse_args", "main"]
+
+
+#: Prefix of every error message (one line each): ``codegen: error: <message>``.
+ERROR_PREFIX = "codegen: error:"
+
+
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default (``(default: off)`` for a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        if isinstance(action, argparse._StoreTrueAction):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line ``codegen: error: <message>``, exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{ERROR_PREFIX} {message} (see python -m codegen --help)\n")
 
 
 def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     """Parse the command line into :class:`GenerateSettings`."""
-    parser = argparse.ArgumentParser(
-        prog="python -m codegen",
+    parser = _Parser(
+        prog="python -m codegen", formatter_class=_DefaultsFormatter,
         description="Linearise the EHA model per fault mode, derive the SMC bounds and write generated/ "
                     "(model matrices as JSON and C99 header, and the controller's C code).",
     )
@@ -53,12 +77,15 @@ def run(settings: GenerateSettings) -> int:
     from codegen.certificate import format_coverage_warning
     from codegen.generate import build_outputs
 
+    if not settings.check:
+        check_out_dir(settings.out_dir)
     parameters = load_parameters(settings.params)
     files, models, document = build_outputs(parameters)
     if settings.check:
         problems = check_tree(files, settings.out_dir)
         if problems:
-            print(f"{settings.out_dir}: out of date ({len(problems)} file(s)); run `python -m codegen`",
+            files_changed = sum(not line.startswith(" ") for line in problems)
+            print(f"{settings.out_dir}: out of date ({files_changed} file(s)); run `python -m codegen`",
                   file=sys.stderr)
             print("\n".join(problems), file=sys.stderr)
             return 1
@@ -87,12 +114,16 @@ def main(argv: list[str] | None = None) -> int:
     settings = parse_args(argv)
     try:
         return run(settings)
-    except ModelInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:  # the output tree is swapped in whole or not at all (codegen.emit)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print("codegen: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except (ModelInputError, OutputDirError) as exc:
+        print(f"{ERROR_PREFIX} {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - every failure of the generator is reported, none hidden
         if settings.debug:
             traceback.print_exc()
-        print(f"error: the generator failed: {_summary(exc)}"
+        print(f"{ERROR_PREFIX} the generator failed: {_summary(exc)}"
               + ("" if settings.debug else " (--debug prints the traceback)"), file=sys.stderr)
         return 1

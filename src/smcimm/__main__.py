@@ -1,10 +1,29 @@
 """``python -m smcimm``: see :mod:`smcimm.cli`."""
 
+import os
 import sys
 
-from smcimm.cli import main
+from smcimm.interrupt import EXIT_INTERRUPTED, exit_on_interrupt
 
 __all__ = ["main"]
+
+
+def main() -> int:
+    """The command line, with Ctrl-C during the imports handled like Ctrl-C during a command."""
+    def run() -> int:
+        from smcimm.cli import main as cli_main
+
+        return cli_main()
+
+    status = exit_on_interrupt(run, "smcimm")
+    if status == EXIT_INTERRUPTED:
+        # Straight out: a Ctrl-C that landed inside an extension's own Python calls (CasADi's import)
+        # makes the interpreter re-kill itself with SIGINT at exit, whatever the handler did.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+    return status
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -8,13 +8,21 @@ import time
 from pathlib import Path
 
 from smcimm import resources
+from smcimm.memory import memory_problem, run_bytes
+from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, check_output_file
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument", "backend_options", "add_bench_arguments",
-           "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument", "backend_options",
+           "add_bench_arguments", "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
 _ROOT = resources.output_dir()
-DEFAULT_RESULTS = _ROOT / "results" / "sweep.csv"
+DEFAULT_RESULTS = DEFAULT_RESULTS_DIR / "sweep.csv"
+#: The report is a document of the checkout (committed), not a result: it lives at its top.
 DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line of this run (set by :func:`smcimm.cli.main`), for the results' provenance."""
+    return getattr(args, "command_line", f"python -m smcimm {args.command}")
 
 
 def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +30,7 @@ def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-build", action="store_true",
                         help="never invoke the C compiler for the controller library: use the library of the "
                              "current sources in build/, or exit 2 naming the source hash found and the one "
-                             "expected (default: build it when missing or stale)")
+                             "expected (default: off, i.e. build it when missing or stale)")
 
 
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
@@ -70,7 +78,7 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
     parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=_ROOT / "results", metavar="DIR",
+    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
 
@@ -83,8 +91,14 @@ def bench(args: argparse.Namespace) -> int:
     if args.steps < 1 or args.reference_steps < 1:
         print("smcimm bench: error: --steps, --reference-steps: expected positive integers", file=sys.stderr)
         return 2
+    check_output_dir(args.out)
+    needed = run_bytes(args.steps) + run_bytes(min(args.steps, args.reference_steps), backend="reference")
+    problem = memory_problem(args.steps, needed, "one compiled and one reference run")
+    if problem:
+        raise CommandLineError(f"--steps {args.steps}: expected {problem}")
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
-    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps)
+    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
+                       command=_command(args))
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")
@@ -109,7 +123,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
                         help="simulation backend (default: %(default)s)")
     parser.add_argument("--variants", default=None, metavar="NAMES",
-                        help="comma-separated subset of the grid's variant names")
+                        help="comma-separated subset of the grid's variant names (default: every variant)")
     add_no_build_argument(parser)
 
 
@@ -120,6 +134,7 @@ def sweep(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
         return 2
+    check_output_file(args.results, "--results")
     grid = load_grid(args.grid)
     if args.variants:
         wanted = args.variants.split(",")
@@ -129,14 +144,27 @@ def sweep(args: argparse.Namespace) -> int:
                   f"variants, got {unknown}", file=sys.stderr)
             return 2
         grid = type(grid)(**{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)})
+    _check_sweep_memory(grid, args.workers if args.scheduler is None else 1, args.backend)
     start = time.perf_counter()
     appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
                          chunk=args.chunk, backend=args.backend,
-                         backend_options=backend_options(args.backend, args))
+                         backend_options=backend_options(args.backend, args), command=_command(args))
     elapsed = time.perf_counter() - start
     print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
           f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")
     return 0
+
+
+def _check_sweep_memory(grid, workers: int, backend: str) -> None:
+    """``workers`` runs at once on this machine, of the grid's longest horizon."""
+    from smcimm.scenario import ScenarioError
+
+    base = grid.base_data.get("time", {}).get("steps", 0)
+    steps = max([base, *(v.overrides.get("time.steps", base) for v in grid.variants)])
+    problem = memory_problem(steps, run_bytes(steps, backend=backend, runs=workers),
+                             f"{workers} worker(s) x one {backend} run")
+    if problem:
+        raise ScenarioError(grid.base_path, "time.steps", problem, steps)
 
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
@@ -165,14 +193,19 @@ def report(args: argparse.Namespace) -> int:
     from smcimm.report import write_report
     from smcimm.sweep import load_grid, run_sweep
 
+    check_output_file(args.out, "--out")
+    if not args.no_sweep:
+        check_output_file(args.results, "--results")
     grid, error_grid = load_grid(args.grid), load_grid(args.error_grid)
     if not args.no_sweep:
-        appended = sum(run_sweep(g, args.results, seeds=args.seeds) for g in (grid, error_grid))
+        appended = sum(run_sweep(g, args.results, seeds=args.seeds, command=_command(args))
+                       for g in (grid, error_grid))
         print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
         print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
               file=sys.stderr)
         return 2
-    written = write_report(args.results, args.out, cells={v.cell for v in grid.variants}, error_grid=error_grid)
+    written = write_report(args.results, args.out, cells={v.cell for v in grid.variants},
+                           command=_command(args), error_grid=error_grid)
     print(f"wrote {written}")
     return 0

@@ -33,8 +33,9 @@ from typing import Mapping
 import casadi as ca
 
 from smcimm import resources
-from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c, find_compiler
 from smcimm.manifest import Manifest, check_current, load_manifest
+from smcimm.compiled import build_cache
 
 __all__ = ["LibraryError", "LibraryRefusedError", "LibraryPolicy", "library_hashes", "library_files",
            "library_path", "build_library", "library_for", "load_function"]
@@ -121,6 +122,9 @@ def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None
 
 def _compile(manifest: Manifest, files: Mapping[str, bytes], path: Path, settings: CompileSettings) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    find_compiler(settings)  # none: its error alone, no announcement of a compile that cannot run
+    print(f"smcimm: compiling the controller library (first use of these sources) into {path.parent} ...",
+          file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory(prefix=".sources-", dir=path.parent) as tmp:
         for name, content in files.items():
             (Path(tmp) / name).write_bytes(content)
@@ -140,6 +144,7 @@ def _compile(manifest: Manifest, files: Mapping[str, bytes], path: Path, setting
             # same numbers. It keeps the file name of the requested settings.
             compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)],
                       settings=settings.portable())
+    build_cache.prune(path)  # build/ bounded: this hash's libraries and a few recent others
 
 
 def library_for(generated_dir: str | Path | None = None, policy: LibraryPolicy = LibraryPolicy()) -> Path:
@@ -213,5 +218,6 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
 @functools.lru_cache(maxsize=None)
 def load_function(library: str, name: str) -> ca.Function:
     """``casadi.external(name, library)``, cached per (path, name) for this process."""
+    build_cache.hold(library)  # in use: never pruned while this process runs
     return ca.external(name, str(library))
 
