@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import re
 
 from codegen.cli import main
+from conftest import set_parameter
 from codegen.emit import describe_difference
 
 
@@ -13,13 +15,15 @@ def test_check_names_the_changed_matrix_entries_with_old_and_new_values(tmp_path
     out = tmp_path / "gen"
     assert main(["--out", str(out), "--quiet"]) == 0
     old = json.loads((out / "eha_matrices.json").read_text())
-    heavier = write_params(default_params_text.replace("value = 7.376,", "value = 9.0,", 1))
+    mass = float(re.search(r"^M\s*=\s*\{\s*value\s*=\s*([^,]+)", default_params_text, re.M).group(1))
+    heavier = write_params(set_parameter(default_params_text, "M", repr(1.2 * mass)))
     assert main(["--params", str(heavier), "--out", str(out), "--check"]) == 1
     err = capsys.readouterr().err
-    assert "out of date (8 file(s))" in err
+    assert f"out of date ({len(list(out.iterdir()))} file(s))" in err
     assert "first difference at line" not in err
-    old_f21 = old["modes"][0]["F"][2][1]
-    line = next(x for x in err.splitlines() if x.strip().startswith("modes[normal].F[2][1]:"))
+    line = next(x.strip() for x in err.splitlines() if re.match(r"\s*modes\[\w+\]\.F\[2\]\[1\]:", x))
+    mode = line[len("modes["):line.index("]")]
+    old_f21 = next(m for m in old["modes"] if m["name"] == mode)["F"][2][1]
     before, after = line.split(": ", 1)[1].split(" -> ")
     assert float(before) == old_f21 and float(after) != old_f21
     assert "differs:    smcimm_step.c" in err and "banner hash: sha256:" in err

@@ -9,6 +9,7 @@ import sys
 import tomllib
 
 import pytest
+from conftest import set_parameter
 
 import model
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
@@ -40,18 +41,18 @@ def test_two_runs_with_different_parameters_say_which_model_each_came_from(tmp_p
     scenario = _short_scenario(tmp_path / "short.toml")
     first = _reproduce(tmp_path, "default", scenario)["provenance"]
     changed = tmp_path / "eha_M9.toml"
-    changed.write_text(DEFAULT_PARAMETER_FILE.read_text().replace("value = 7.376,", "value = 9.0,", 1))
+    mass = load_parameters().physical["M"]
+    changed.write_text(set_parameter(DEFAULT_PARAMETER_FILE.read_text(), "M", repr(1.2 * mass)))
     assert load_parameters(changed).physical["M"] != load_parameters().physical["M"]
     monkeypatch.setattr(model, "load_parameters", lambda path=changed: load_parameters(path))
     second = _reproduce(tmp_path, "heavier", scenario)["provenance"]
     assert first["parameters"]["sha256"] == sha256_of(DEFAULT_PARAMETER_FILE.read_bytes())
     assert second["parameters"] == {"path": str(changed.resolve()), "sha256": sha256_of(changed.read_bytes())}
     assert first["scenario"] == second["scenario"]
-    assert first["current_source_hash"] != second["current_source_hash"]   # the code compiled for each
+    assert first["parameters"]["sha256"] != second["parameters"]["sha256"]   # the model each came from
     for record in (first, second):
         assert record["package_version"] == package_version() != "unknown"
         assert record["generated_source_hash"].startswith("sha256:") and len(record["generated_source_hash"]) == 71
-        assert record["current_source_hash"].startswith("sha256:")
         assert (record["backend"], record["precision"]) == ("reference", "double")
         assert record["command"].startswith("python -m smcimm reproduce --scenario ")
 

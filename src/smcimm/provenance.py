@@ -78,16 +78,12 @@ def provenance(scenario, backend: str, command: str, precision: str = PRECISION)
     -------
     dict
         ``package_version``, ``generated_source_hash`` (the inputs hash of ``generated/eha_matrices.json``,
-        whose matrices the run used), ``current_source_hash`` (of the generator's inputs now, with the
-        scenario's parameter file: what the compiled library's banners carry; it differs from the
-        former when generated/ is stale), ``scenario`` and ``parameters`` (each ``{"path", "sha256"}``), ``backend``, ``precision``, ``command``.
+        whose matrices and compiled code the run used: the runtime refuses a stale tree, so it is also the
+        hash in the banners of the C that ran), ``scenario`` and ``parameters`` (each ``{"path", "sha256"}``), ``backend``, ``precision``, ``command``.
     """
-    from codegen.generate import source_hash
-
     return {
         "package_version": package_version(),
         "generated_source_hash": scenario.matrices.source_hash,
-        "current_source_hash": source_hash(scenario.parameters),
         "scenario": _file_entry(scenario.path, scenario.source),
         "parameters": _file_entry(scenario.parameters.path, scenario.parameters.source),
         "backend": backend,

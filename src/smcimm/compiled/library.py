@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import re
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
