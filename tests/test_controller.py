@@ -36,7 +36,7 @@ def test_tuning_layout_is_contiguous():
     layout = tuning_layout(3)
     stops = [s.start for s in layout.values()][1:] + [tuning_size(3)]
     assert [s.stop for s in layout.values()] == stops
-    assert tuning_size(3) == 8 + 9 + 18          # 8 scalars: z_limit added by issue 5
+    assert tuning_size(3) == 8 + 9 + 18          # 8 scalars (z_limit included), Pi 3x3, Q and R
     assert tuning_size(2) == 8 + 4 + 18
 
 

@@ -1,5 +1,5 @@
-"""Numerical robustness of both controller backends (issue 5, "Numerical robustness", and the property
-tests of its point 4).
+"""Numerical robustness of both controller backends: non-finite and out-of-range measurements, degenerate
+covariances and tunings, and property tests over random states.
 
 Backends: the numpy reference (``smcimm.reference``; closed loop ``smcimm.simulate.ReferenceBackend``) and
 the compiled C (``smcimm.compiled``: the per-step functions ``smc_step`` / ``smc_imm_step`` of the shared
