@@ -18,7 +18,7 @@ Modelling / numerical choices
 * Covariance update ``P = K R`` followed by ``(P + P^T)/2``. For H = I this is ``(I - K) Pp``
   (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and ``(Pp^-1 + R^-1)^-1``; unlike ``(I - K) Pp`` it has no
   cancellation when ``K -> I`` (``Pp >> R``), and it costs half the Joseph form's flops in the
-  generated C (README, open choices).
+  generated C (docs/implementation.md, "covariance update").
 * A measurement with any non-finite component, or any component with ``|z_i| > z_limit`` (the
   measurement validity bound, default 1e6, see :mod:`smcimm.reference.smc`), is skipped entirely:
   prediction only, the mode probabilities follow the Markov chain prediction ``cbar = Pi^T mu``
