@@ -137,7 +137,7 @@ def reproduce(args: argparse.Namespace) -> int:
         "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
                                            scenario=scenario.name, seed=0),
         SLIDING_FIGURE_FILE: lambda d: write_sliding_figure(first, scenario.matrices.mode_names, d,
-                                                            scenario.time.sample_time),
+                                                            scenario.time.sample_time, scenario=scenario.name, seed=0),
     })
     print(format_summary(metrics))
     print(format_sliding_summary(metrics["sliding"]))

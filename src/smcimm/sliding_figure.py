@@ -5,13 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file (Agg canvas)
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
-import numpy as np  # noqa: E402
-
-from smcimm.sliding import run_quantities  # noqa: E402
+from smcimm.sliding import run_quantities
 
 __all__ = ["SLIDING_FIGURE_FILE", "write_sliding_figure"]
 
@@ -21,7 +18,7 @@ _WINDOW_S = (-0.002, 0.012)
 
 
 def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                         sample_time: float) -> Path:
+                         sample_time: float, scenario: str | None = None, seed: int | None = None) -> Path:
     """Write :data:`SLIDING_FIGURE_FILE`: one column per fault switch, one row per controller.
 
     Parameters
@@ -34,6 +31,8 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
         Existing directory.
     sample_time : float
         T [s].
+    scenario, seed : optional
+        Named in the title.
 
     Returns
     -------
@@ -44,7 +43,8 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
     t = np.asarray(timeseries["t"])
     rows = [(name, label, run_quantities(timeseries, name)) for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))]
     columns = max(len(switches), 1)
-    fig, axes = plt.subplots(2, columns, figsize=(3.2 * columns, 5.5), dpi=120, squeeze=False, sharex="col")
+    fig = Figure(figsize=(3.2 * columns, 5.5), dpi=120)
+    axes = fig.subplots(2, columns, squeeze=False, sharex="col")
     before, after = (int(round(w / sample_time)) for w in _WINDOW_S)
     for j, k in enumerate(switches if len(switches) else [0]):
         window = slice(max(k + before, 0), min(k + after, len(t)))
@@ -66,9 +66,11 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
             if i == 1:
                 ax.set_xlabel("Time [s]")
     axes[0][0].legend(fontsize=7, loc="upper right")
-    fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches", fontsize=10)
+    caption = ", ".join(part for part in (f"scenario {scenario}" if scenario else "",
+                                          f"seed {seed}" if seed is not None else "") if part)
+    fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
+                 + (f"\n{caption}" if caption else ""), fontsize=10)
     fig.tight_layout()
     path = Path(out_dir) / SLIDING_FIGURE_FILE
     fig.savefig(path)
-    plt.close(fig)
     return path
