@@ -38,6 +38,8 @@ class CompiledBackend:
     """
 
     name = "compiled"
+    #: Floating-point type of the controller's arithmetic (``smcimm.compiled.single``: "single").
+    precision = "double"
 
     def __init__(self, settings: CompileSettings | None = None, *,
                  policy: LibraryPolicy = LibraryPolicy()) -> None:
@@ -102,9 +104,10 @@ class CompiledBackend:
         return self._run("smc_imm", inputs, setup)
 
 
-def compiled_backend(policy: LibraryPolicy = LibraryPolicy()) -> CompiledBackend:
+def compiled_backend(policy: LibraryPolicy = LibraryPolicy(), precision: str = "double") -> CompiledBackend:
     """Factory for ``smcimm.simulate.register_backend``: resolves (builds, unless ``policy.build`` is
-    False) the library of the generated tree up front.
+    False) the library of the generated tree up front. ``precision="single"``: the controller runs as
+    the firmware's float32 API (:class:`smcimm.compiled.single.SinglePrecisionBackend`).
 
     Raises
     ------
@@ -114,6 +117,12 @@ def compiled_backend(policy: LibraryPolicy = LibraryPolicy()) -> CompiledBackend
     smcimm.manifest.StaleGeneratedError
         generated/ is not generated from the current sources.
     """
+    if precision == "single":
+        from smcimm.compiled.single import single_backend
+
+        return single_backend(policy)
+    if precision != "double":
+        raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
     backend = CompiledBackend(policy=policy)
     backend.library()
     return backend
