@@ -258,7 +258,7 @@ def _stage_reporter(bar):
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
               settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench",
-              progress: bool = True) -> dict:
+              progress: bool = True, precision: str = "double") -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -278,6 +278,9 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         The command line, recorded in the result's ``provenance``.
     progress : bool
         Show a progress bar of the stages on stderr.
+    precision : {"double", "single"}
+        ``"single"`` adds the single-precision rollout (the float32 embedded API in the loop,
+        :mod:`smcimm.compiled.single`), timed in the same run as the double one (``single_rollout``).
 
     Returns
     -------
@@ -291,7 +294,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     from smcimm.scenario import load_scenario
     from smcimm.simulate import ReferenceBackend
 
-    with tqdm(total=7, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
+    with tqdm(total=7 + (precision == "single"), desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
         stage = _stage_reporter(bar)
         inputs, models = _inputs(steps, seed)
         reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
@@ -307,6 +310,13 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
         per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models),
                                                   repeats) / steps
+        if precision == "single":
+            from smcimm.compiled.single import SinglePrecisionBackend
+
+            stage("single-precision rollout")
+            single = SinglePrecisionBackend(settings)
+            single.rollout_smc_imm(inputs, models)
+            per_step["single_rollout"] = _best_time(lambda: single.rollout_smc_imm(inputs, models), repeats) / steps
         with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
             stage("plain C")
             sources = _sources()
@@ -329,7 +339,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
               "compile_flags": {"library_and_plain_c": list(settings.flags),
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)},
-              "provenance": provenance(load_scenario(), "compiled", command)}
+              "provenance": provenance(load_scenario(), "compiled", command, precision=precision)}
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
@@ -344,6 +354,8 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
             ("compiled rollout", "compiled_rollout", result["steps"]), ("plain C loop", "plain_c", result["steps"])]
     if "plain_c_portable" in t:
         rows.append(("plain C, portable", "plain_c_portable", result["steps"]))
+    if "single_rollout" in t:
+        rows.append(("single rollout", "single_rollout", result["steps"]))
     lines = [f"closed-loop step (plant + SMC-IMM), time per step; compiled/plain C over N = {result['steps']}",
              f"{'backend':<20}{'steps':>8}{'us/step':>12}{'reference/x':>14}{'x/plain C':>12}"]
     for label, key, n in rows:
@@ -353,6 +365,9 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     counts = result["instructions_per_step"]
     lines.append(f"target: compiled >= 500x reference: {speedup:.0f}x ({'met' if speedup >= 500 else 'MISSED'})")
     lines.append(f"target: compiled <= 1.5x plain C: {overhead:.2f}x ({'met' if overhead <= 1.5 else 'MISSED'})")
+    if "single_rollout" in t:
+        lines.append(f"single-precision rollout (float32 embedded API, double plant) / compiled double rollout: "
+                     f"{t['single_rollout'] / t['compiled_rollout']:.2f}x")
     flags = result.get("compile_flags", {})
     if flags:
         lines.append(f"library and plain C loop: {' '.join(flags['library_and_plain_c'])}; portable: "

@@ -52,6 +52,7 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulation backend: the generated C (compiled on first use) or the numpy "
                              "reference (default: compiled)")
     subcommands.add_no_build_argument(parser)
+    subcommands.add_precision_argument(parser)
 
 
 def _improvement_text(entry: Mapping[str, Any]) -> str:
@@ -130,7 +131,8 @@ def reproduce(args: argparse.Namespace) -> int:
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
-    metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"))
+    metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"),
+                                       precision=getattr(args, "precision", "double"))
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),

@@ -14,11 +14,15 @@ from importlib import metadata
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-__all__ = ["PRECISION", "CSV_COLUMNS", "package_version", "sha256_of", "command_line", "provenance",
+__all__ = ["PRECISION", "PRECISIONS", "CSV_COLUMNS", "package_version", "sha256_of", "command_line", "provenance",
            "csv_columns", "sweep_columns", "provenance_markdown"]
 
-#: Floating-point type of every simulation (the generated C's ``casadi_real`` and numpy's float64).
+#: Default floating-point type of the simulation's controller (the generated C's ``casadi_real`` and
+#: numpy's float64); ``--precision single`` runs the float32 embedded API instead, and the records
+#: carry the precision that ran.
 PRECISION = "double"
+#: Accepted values of ``--precision``.
+PRECISIONS = ("double", "single")
 _REPOSITORY = Path(__file__).resolve().parents[2]
 #: Provenance columns of the sweep's results table (after its key and measurement columns).
 CSV_COLUMNS = ("package_version", "generated_source_hash", "scenario_sha256", "parameters_sha256", "precision",
@@ -99,22 +103,23 @@ def csv_columns(record: Mapping) -> dict[str, str]:
             "precision": record["precision"], "command": record["command"]}
 
 
-def sweep_columns(base_scenario: str | Path, command: str) -> dict[str, str]:
-    """:data:`CSV_COLUMNS` of a sweep over variants of ``base_scenario`` (default parameters and matrices)."""
+def sweep_columns(base_scenario: str | Path, command: str, precision: str = PRECISION) -> dict[str, str]:
+    """:data:`CSV_COLUMNS` of a sweep over variants of ``base_scenario`` (default parameters and matrices),
+    run in ``precision``."""
     from model.parameters import load_parameters
     from smcimm.matrices import load_matrices
 
     parameters = load_parameters()
     return {"package_version": package_version(), "generated_source_hash": load_matrices().source_hash,
             "scenario_sha256": sha256_of(Path(base_scenario).read_bytes()),
-            "parameters_sha256": sha256_of(parameters.source), "precision": PRECISION, "command": command}
+            "parameters_sha256": sha256_of(parameters.source), "precision": precision, "command": command}
 
 
 def provenance_markdown(rows: Iterable[Mapping], command: str) -> str:
     """A "Provenance" section: the distinct provenance values of ``rows`` and the report's command."""
     rows = list(rows)
     lines = ["## Provenance\n",
-             f"Report written by `{command}` with smcimm {package_version()}, precision {PRECISION}. "
+             f"Report written by `{command}` with smcimm {package_version()}. "
              "The rows it summarises came from:\n",
              "| column | values in the rows |", "|---|---|"]
     for column in ("backend", *CSV_COLUMNS):

@@ -11,7 +11,8 @@ from smcimm import resources
 from smcimm.memory import memory_problem, run_bytes
 from smcimm.outputs import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, check_output_file
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument", "backend_options",
+__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument",
+           "add_precision_argument", "backend_options",
            "add_bench_arguments", "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
 
 _ROOT = resources.output_dir()
@@ -33,6 +34,16 @@ def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
                              "expected (default: off, i.e. build it when missing or stale)")
 
 
+def add_precision_argument(parser: argparse.ArgumentParser) -> None:
+    """``--precision`` (reproduce, bench, sweep): the controller's floating-point type."""
+    from smcimm.provenance import PRECISION, PRECISIONS
+
+    parser.add_argument("--precision", choices=PRECISIONS, default=PRECISION,
+                        help="controller arithmetic: double (the generated C), or single (the float32 embedded "
+                             "API a Cortex-M4F runs, generated/smcimm_embedded_f32.c, around the double plant; "
+                             "needs --backend compiled)")
+
+
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
     """Options of ``smcimm.simulate.get_backend(backend, **options)`` from the command line.
 
@@ -40,13 +51,18 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
     (-O2 without ``smcimm.compiled.toolchain.HOST_FLAGS``): code for this machine's CPU could be illegal on a
     worker's. The numbers are the same either way.
     """
+    precision = getattr(args, "precision", "double")
     if backend != "compiled":
+        if precision != "double":
+            raise CommandLineError(f"--precision {precision}: expected --backend compiled (the numpy reference "
+                                   f"is double only), got --backend {backend}")
         return {}
     from smcimm.compiled.toolchain import CompileSettings
     from smcimm.compiled import LibraryPolicy
 
     settings = CompileSettings() if getattr(args, "scheduler", None) else CompileSettings.host()
-    return {"policy": LibraryPolicy(build=not getattr(args, "no_build", False), settings=settings)}
+    options = {"policy": LibraryPolicy(build=not getattr(args, "no_build", False), settings=settings)}
+    return options if precision == "double" else {**options, "precision": precision}
 
 
 def add_build_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,6 +97,7 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
+    add_precision_argument(parser)
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -97,8 +114,10 @@ def bench(args: argparse.Namespace) -> int:
     if problem:
         raise CommandLineError(f"--steps {args.steps}: expected {problem}")
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
+    if args.precision == "single":   # the double library too: the single row is compared with it
+        get_backend("compiled", **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})))
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
-                       command=_command(args))
+                       command=_command(args), precision=args.precision)
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")
@@ -125,6 +144,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variants", default=None, metavar="NAMES",
                         help="comma-separated subset of the grid's variant names (default: every variant)")
     add_no_build_argument(parser)
+    add_precision_argument(parser)
 
 
 def sweep(args: argparse.Namespace) -> int:
@@ -135,6 +155,7 @@ def sweep(args: argparse.Namespace) -> int:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
         return 2
     check_output_file(args.results, "--results")
+    _check_results_precision(args.results, args.precision)
     grid = load_grid(args.grid)
     if args.variants:
         wanted = args.variants.split(",")
@@ -151,8 +172,20 @@ def sweep(args: argparse.Namespace) -> int:
                          backend_options=backend_options(args.backend, args), command=_command(args))
     elapsed = time.perf_counter() - start
     print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
-          f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend})")
+          f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend}, "
+          f"precision {args.precision})")
     return 0
+
+
+def _check_results_precision(results: Path, precision: str) -> None:
+    """A results table holds one precision: resuming one precision's table with the other would take the
+    other's rows as done (rows written before the column existed are double)."""
+    from smcimm.sweep import read_results
+
+    found = sorted({row.get("precision") or "double" for row in read_results(results)} - {precision})
+    if found:
+        raise CommandLineError(f"{results}: column 'precision': expected {precision} rows only (--precision "
+                               f"{precision}), the table holds {', '.join(found)} rows; pass another --results")
 
 
 def _check_sweep_memory(grid, workers: int, backend: str) -> None:

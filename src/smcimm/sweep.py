@@ -346,7 +346,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
             for tree in trees.values():                               # and the variants' libraries
                 runner.library(tree)
         results.parent.mkdir(parents=True, exist_ok=True)
-        columns = sweep_columns(grid.base_path, command)
+        columns = sweep_columns(grid.base_path, command, (backend_options or {}).get("precision", "double"))
         if scheduler is None:
             _start_forkserver(_WORKER_ENVIRON)
         from dask.distributed import Client, as_completed
