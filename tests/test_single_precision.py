@@ -173,3 +173,35 @@ def test_reproduce_single_precision_end_to_end(tmp_path, capsys):
     assert main(["reproduce", "--precision", "single", "--backend", "reference", "--out", str(refused)]) == 2
     assert not refused.exists()
     assert "--precision single" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_soak_10_million_steps_single_precision():
+    """10^7 steps of SMC-IMM with the float32 controller (one continuous loop in blocks of 10^6, the
+    fault mode switching every 0.5 s through every mode, as tests/test_soak.py for double): no NaN or
+    inf in x, z, u, mu; mu >= 0 and sum(mu) = 1 within MU_SUM_TOLERANCE at every step; |u| <= u_max;
+    position error below 5 mm at every step."""
+    from test_soak import BLOCK, STEPS as SOAK_STEPS, SWITCH_STEPS, block_scenario
+    from smcimm.plant import noise_scale
+
+    scenario = block_scenario()
+    r = scenario.matrices.n_modes
+    inputs, setup = rollout_inputs(scenario, 0), controller_setup(scenario)
+    imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
+    loop = SingleClosedLoop("smc_imm", inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup))
+    rng = np.random.default_rng(0)
+    chol_q = np.linalg.cholesky(scenario.plant.process_noise_covariance).T
+    chol_r = np.linalg.cholesky(scenario.plant.measurement_noise_covariance).T
+    desired, right = scenario.desired_states[:BLOCK, 0], 0
+    for start in range(0, SOAK_STEPS, BLOCK):
+        mode = (np.arange(start, start + BLOCK) // SWITCH_STEPS) % r
+        W = noise_scale(scenario) * (rng.standard_normal((BLOCK, 3)) @ chol_q)
+        V = rng.standard_normal((BLOCK, 3)) @ chol_r
+        run = loop.advance(inputs.desired, W, V, mode)
+        for key in ("x", "z", "u", "mu"):
+            assert np.isfinite(run[key]).all(), (key, start)
+        assert run["mu"].min() >= 0.0 and np.abs(run["mu"].sum(axis=1) - 1.0).max() <= MU_SUM_TOLERANCE
+        assert np.abs(run["u"]).max() <= setup.smc.u_max
+        assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
+        right += int(np.count_nonzero(run["mu"].argmax(axis=1) == mode))
+    assert right / SOAK_STEPS > 0.5
