@@ -205,3 +205,22 @@ def test_soak_10_million_steps_single_precision():
         assert np.abs(run["x"][:, 0] - desired).max() < 5e-3
         right += int(np.count_nonzero(run["mu"].argmax(axis=1) == mode))
     assert right / SOAK_STEPS > 0.5
+
+
+def test_sweep_single_precision_rows_and_one_precision_per_table(tmp_path, capsys):
+    """``sweep`` on the single backend writes rows with precision "single"; resuming that table in
+    double is refused (exit 2, the table unchanged), since its rows would count as done."""
+    from smcimm.compiled import LibraryPolicy
+    from smcimm.sweep import load_grid, read_results, run_sweep
+    from test_sweep import VARIANTS, _grid
+
+    grid_file = _grid(tmp_path, VARIANTS)
+    results = tmp_path / "single.csv"
+    options = {"policy": LibraryPolicy(), "precision": "single"}
+    assert run_sweep(load_grid(grid_file), results, seeds=1, backend="compiled", progress=False,
+                     backend_options=options) == 2
+    rows = read_results(results)
+    assert {row["precision"] for row in rows} == {"single"} and all(np.isfinite(r["improvement_position"]) for r in rows)
+    before = results.read_bytes()
+    assert main(["sweep", "--grid", str(grid_file), "--results", str(results), "--seeds", "2"]) == 2
+    assert "column 'precision'" in capsys.readouterr().err and results.read_bytes() == before
