@@ -218,13 +218,17 @@ class ReferenceBackend:
             return _rollout_smc_imm_reference(inputs, models)
 
 
-def _compiled(**options) -> Backend:
+def _compiled(precision: str = "double", **options) -> Backend:
     """The generated C through casadi.external (built on first use); raises BackendUnavailableError
     carrying the compiler's message if it cannot be built. ``options``: ``policy``, a
-    ``smcimm.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``)."""
-    from smcimm.compiled import compiled_backend
+    ``smcimm.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``).
+    ``precision="single"``: the controller runs as the float32 embedded API
+    (:class:`smcimm.compiled.single.SinglePrecisionBackend`)."""
+    from smcimm.compiled import compiled_backend, single_backend
 
-    return compiled_backend(**options)
+    if precision not in ("double", "single"):
+        raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
+    return (single_backend if precision == "single" else compiled_backend)(**options)
 
 
 _BACKENDS: dict[str, Callable[..., Backend]] = {"reference": ReferenceBackend, "compiled": _compiled}

@@ -6,6 +6,8 @@
 * :class:`LibraryPolicy` says whether a missing library may be built (``--no-build``: refuse).
 * :func:`rollout_compiled` runs a whole N-step closed loop in C in one call per 10^k chunk.
 * :class:`CompiledBackend` / :func:`compiled_backend` implement ``smcimm.simulate``'s backend protocol.
+* :class:`SinglePrecisionBackend` / :func:`single_backend` (``precision="single"``): the float32 embedded
+  API in a C closed loop around the double plant (:mod:`smcimm.compiled.single`).
 * :mod:`smcimm.compiled.toolchain` finds and runs the C compiler.
 """
 
@@ -13,11 +15,13 @@ from smcimm.compiled.backend import CompiledBackend, compiled_backend
 from smcimm.compiled.library import (LibraryError, LibraryPolicy, LibraryRefusedError, build_library, library_for,
                                      load_function)
 from smcimm.compiled.rollout import ClosedLoopStream, ImmInit, RolloutError, Tuning, rollout_compiled
+from smcimm.compiled.single import SingleClosedLoop, SinglePrecisionBackend, rollout_single, single_backend
 from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings
 
 __all__ = [
     "ClosedLoopStream", "CompileError", "CompilerNotFoundError", "CompileSettings", "CompiledBackend", "ImmInit",
     "LibraryError",
     "LibraryPolicy", "LibraryRefusedError", "RolloutError", "Tuning", "build_library", "compiled_backend",
-    "library_for", "load_function", "rollout_compiled",
+    "library_for", "load_function", "rollout_compiled", "SingleClosedLoop", "SinglePrecisionBackend", "rollout_single",
+    "single_backend",
 ]

@@ -104,10 +104,9 @@ class CompiledBackend:
         return self._run("smc_imm", inputs, setup)
 
 
-def compiled_backend(policy: LibraryPolicy = LibraryPolicy(), precision: str = "double") -> CompiledBackend:
+def compiled_backend(policy: LibraryPolicy = LibraryPolicy()) -> CompiledBackend:
     """Factory for ``smcimm.simulate.register_backend``: resolves (builds, unless ``policy.build`` is
-    False) the library of the generated tree up front. ``precision="single"``: the controller runs as
-    the firmware's float32 API (:class:`smcimm.compiled.single.SinglePrecisionBackend`).
+    False) the library of the generated tree up front.
 
     Raises
     ------
@@ -117,12 +116,6 @@ def compiled_backend(policy: LibraryPolicy = LibraryPolicy(), precision: str = "
     smcimm.manifest.StaleGeneratedError
         generated/ is not generated from the current sources.
     """
-    if precision == "single":
-        from smcimm.compiled.single import single_backend
-
-        return single_backend(policy)
-    if precision != "double":
-        raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
     backend = CompiledBackend(policy=policy)
     backend.library()
     return backend
