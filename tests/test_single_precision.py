@@ -224,3 +224,30 @@ def test_sweep_single_precision_rows_and_one_precision_per_table(tmp_path, capsy
     before = results.read_bytes()
     assert main(["sweep", "--grid", str(grid_file), "--results", str(results), "--seeds", "2"]) == 2
     assert "column 'precision'" in capsys.readouterr().err and results.read_bytes() == before
+
+
+def test_single_and_double_agree_on_the_paper_metrics():
+    """Three seeds of the generated modes' scenario: the position improvement ratio of the float32
+    controller within 1 % of the double one's, the mode accuracy within 0.5 percentage points (the
+    targets for the 20-seed paper experiment; measured there: 2e-4 % and 1e-3 pp)."""
+    from smcimm.metrics import seed_metrics
+    from smcimm.simulate import get_backend, simulate
+
+    scenario = model_scenario()
+    setup = controller_setup(scenario)
+    runs = {precision: [seed_metrics(simulate(scenario, seed, get_backend("compiled", precision=precision), setup),
+                                     seed, mode_names=scenario.matrices.mode_names) for seed in range(3)]
+            for precision in ("double", "single")}
+    improvement = {p: np.mean([m["improvement"]["position"] for m in runs[p]]) for p in runs}
+    accuracy = {p: np.mean([m["smc_imm"]["mode_accuracy"] for m in runs[p]]) for p in runs}
+    assert abs(improvement["single"] / improvement["double"] - 1.0) <= 0.01
+    assert abs(accuracy["single"] - accuracy["double"]) <= 0.005
+
+
+def test_no_build_refuses_a_missing_single_library(tmp_path, monkeypatch, capsys):
+    """``--no-build`` with no single-precision library in the build directory: exit 2, one line."""
+    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "empty"))
+    out = tmp_path / "out"
+    assert main(["reproduce", "--precision", "single", "--no-build", "--seeds", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--no-build" in err and len(err.splitlines()) == 1 and not out.exists()
