@@ -251,3 +251,18 @@ def test_no_build_refuses_a_missing_single_library(tmp_path, monkeypatch, capsys
     assert main(["reproduce", "--precision", "single", "--no-build", "--seeds", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--no-build" in err and len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
+    """``bench --precision single`` times the single rollout in the same run as the double one and
+    records precision "single" in bench.json's provenance."""
+    import smcimm.scenario
+    from smcimm.bench import run_bench
+
+    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1, precision="single",
+                       progress=False)
+    written = json.loads((tmp_path / "bench.json").read_text())
+    assert written["provenance"]["precision"] == "single"
+    assert written["per_step_seconds"]["single_rollout"] > 0 and written["per_step_seconds"]["compiled_rollout"] > 0
+    assert "single rollout" in result["table"] and "/ compiled double rollout" in result["table"]
