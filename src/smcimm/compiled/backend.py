@@ -38,6 +38,8 @@ class CompiledBackend:
     """
 
     name = "compiled"
+    #: Floating-point type of the controller's arithmetic (``smcimm.compiled.single``: "single").
+    precision = "double"
 
     def __init__(self, settings: CompileSettings | None = None, *,
                  policy: LibraryPolicy = LibraryPolicy()) -> None:
