@@ -167,6 +167,18 @@ def draw_noise(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """
     rng = np.random.default_rng(seed)
     n = scenario.time.steps
-    w = rng.standard_normal((n, 3)) @ np.linalg.cholesky(scenario.plant.process_noise_covariance).T
-    v = rng.standard_normal((n, 3)) @ np.linalg.cholesky(scenario.plant.measurement_noise_covariance).T
-    return noise_scale(scenario) * w, v
+    w = _correlate(rng.standard_normal((n, 3)), scenario.plant.process_noise_covariance)
+    v = _correlate(rng.standard_normal((n, 3)), scenario.plant.measurement_noise_covariance)
+    w *= noise_scale(scenario)
+    return w, v
+
+
+def _correlate(normals: np.ndarray, covariance) -> np.ndarray:
+    """``normals @ chol(covariance).T``; for a diagonal covariance scaled in place instead, the same
+    numbers (each product's other terms are exact zeros) without a matrix product, whose threaded BLAS
+    call on a busy machine can cost many times the draw itself."""
+    factor = np.linalg.cholesky(covariance)
+    if np.count_nonzero(factor - np.diag(np.diag(factor))):
+        return normals @ factor.T
+    normals *= np.diag(factor)
+    return normals
