@@ -46,12 +46,18 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
     dict
         ``{"rmse": {position, velocity, acceleration}, "max_abs": {...}, "du_rms": float [rad/s]}``.
     """
-    error = xd - x
+    # One temporary, overwritten in place: |e| (max per column, a strided 1-D pass each), then e^2 (= |e|^2
+    # exactly), summed over axis 0 as ``np.mean(error**2, axis=0)`` sums it.
+    error = np.subtract(xd, x)
+    np.abs(error, out=error)
+    max_abs = [error[:, i].max() for i in range(error.shape[1])] if len(error) else np.max(error, axis=0)
+    np.square(error, out=error)
     increments = np.diff(u)
+    np.square(increments, out=increments)
     return {
-        "rmse": _per_state(np.sqrt(np.mean(error**2, axis=0))),
-        "max_abs": _per_state(np.max(np.abs(error), axis=0)),
-        "du_rms": float(np.sqrt(np.mean(increments**2))) if increments.size else 0.0,
+        "rmse": _per_state(np.sqrt(np.mean(error, axis=0))),
+        "max_abs": _per_state(max_abs),
+        "du_rms": float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
     }
 
 
