@@ -42,7 +42,7 @@ from smcimm.compiled.toolchain import CompileSettings, compile_c
 from smcimm.manifest import check_current, load_manifest
 from smcimm.outputs import write_file_atomically
 
-__all__ = ["run_bench", "format_table", "cpu_runs_x86_64_v3", "X86_64_V3_FLAGS"]
+__all__ = ["run_bench", "format_table", "per_seed_row", "format_per_seed", "cpu_runs_x86_64_v3", "X86_64_V3_FLAGS"]
 
 _DRIVER = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -333,18 +333,20 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
             counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
                 baseline, extra_flags=("-march=x86-64-v3",))) if cpu_runs_x86_64_v3() else None)
             stage(None)
+        seed_row = per_seed_row(steps, seed, backend, repeats)
     empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
     result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
               "compile_flags": {"library_and_plain_c": list(settings.flags),
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)},
-              "provenance": provenance(load_scenario(), "compiled", command, precision=precision)}
+              "provenance": provenance(load_scenario(), "compiled", command, precision=precision),
+              **{key: seed_row[key] for key in ("per_seed_seconds", "per_seed_c_seconds")}}
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
     return {**result, "check": check, "check_portable": check_portable,
-            "table": format_table(result, reference_steps, vm_steps)}
+            "table": format_table(result, reference_steps, vm_steps) + "\n" + format_per_seed(seed_row)}
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
@@ -384,3 +386,60 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     else:
         lines.append("instructions per controller step: valgrind not installed")
     return "\n".join(lines)
+
+
+def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
+    """One seed's cost against its intrinsic work, measured in the same run.
+
+    ``per_seed_seconds``: best of ``repeats`` of ``simulate()`` (SMC and SMC-IMM, compiled ``backend``)
+    plus ``seed_metrics`` as the main job computes them (sliding audit included), on the default
+    scenario cut or extended to ``steps``. ``per_seed_c_seconds``: best of ``repeats`` of the same seed's
+    two noise draws (``standard_normal((N, 3))`` twice) plus its two C rollouts (the chunk calls alone,
+    on inputs and outputs prepared beforehand). Returned with ``"per_seed_split"`` (seconds of the
+    parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
+    """
+    from smcimm.compiled.rollout import ImmInit, Tuning, _output_arrays, _run_chunks, rollout_arrays, tuning_vector
+    from smcimm.compiled.rollout import closed_loop_state
+    from smcimm.manifest import load_manifest as manifest_of
+    from smcimm.metrics import seed_metrics
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import controller_setup, rollout_inputs, simulate
+
+    scenario = load_scenario()
+    scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
+    setup, names = controller_setup(scenario), scenario.matrices.mode_names
+    inputs = rollout_inputs(scenario, seed)
+    manifest = manifest_of(setup.generated_dir)
+    library = backend.library(setup.generated_dir)
+    constants = (tuning_vector(Tuning.from_setup(setup).values(manifest), manifest),
+                 np.ascontiguousarray(inputs.plant_coefficients, dtype=float).reshape(-1))
+    sequences = rollout_arrays(inputs.desired, inputs.process_noise, inputs.measurement_noise,
+                               inputs.mode_index, manifest.n_modes)
+    imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
+    runs = [(controller, closed_loop_state(manifest, controller, inputs.initial_state, imm),
+             _output_arrays(steps, manifest.output_rows(controller))[0]) for controller in ("smc", "smc_imm")]
+
+    def draws():
+        rng = np.random.default_rng(seed)
+        rng.standard_normal((steps, 3))
+        rng.standard_normal((steps, 3))
+
+    def rollouts():
+        for controller, state, outputs in runs:
+            _run_chunks(manifest, Path(library), controller, state, constants, sequences, outputs)
+
+    timeseries = simulate(scenario, seed, backend, setup)                  # warm: library loaded
+    split = {"draws": _best_time(draws, repeats), "c_rollouts": _best_time(rollouts, repeats),
+             "simulate": _best_time(lambda: simulate(scenario, seed, backend, setup), repeats),
+             "metrics": _best_time(lambda: seed_metrics(timeseries, seed, names), repeats)}
+    total = _best_time(lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names), repeats)
+    return {"per_seed_seconds": total, "per_seed_c_seconds": split["draws"] + split["c_rollouts"],
+            "per_seed_split": split}
+
+
+def format_per_seed(row: dict) -> str:
+    """The per-seed row of the table: its cost, its intrinsic work, the ratio and the target."""
+    split = ", ".join(f"{name} {1e3 * value:.1f} ms" for name, value in row["per_seed_split"].items())
+    ratio = row["per_seed_seconds"] / row["per_seed_c_seconds"]
+    return (f"per seed (simulate + metrics): {1e3 * row['per_seed_seconds']:.1f} ms vs C rollouts + noise draws "
+            f"{1e3 * row['per_seed_c_seconds']:.1f} ms: {ratio:.2f}x (target <= 1.15x)  [{split}]")
