@@ -123,6 +123,8 @@ def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = 1e6) -
     (``initial`` before the first), component by component, as ``smcimm.reference.hold_measurement``."""
     z = np.asarray(z, dtype=float)
     valid = np.abs(z) <= z_limit                                  # False for NaN and inf
+    if valid.all():
+        return z.copy()
     steps = np.arange(len(z))[:, None]
     last = np.maximum.accumulate(np.where(valid, steps, -1), axis=0)
     held = np.take_along_axis(z, np.maximum(last, 0), axis=0)
