@@ -36,7 +36,9 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     written = json.loads((tmp_path / "bench.json").read_text())
     # The issue's format, plus the x86-64-v3 counts and the compiler flags of each measurement.
     assert set(written) == {"per_step_seconds", "instructions_per_step", "instructions_per_step_x86_64_v3",
-                            "steps", "compile_flags", "provenance"}
+                            "steps", "compile_flags", "provenance", "per_seed_seconds", "per_seed_c_seconds"}
+    assert 0 < written["per_seed_c_seconds"] and 0 < written["per_seed_seconds"]
+    assert "per seed (simulate + metrics)" in result["table"] and "(target <= 1.15x)" in result["table"]
     assert written["provenance"]["precision"] == "double" and written["provenance"]["backend"] == "compiled"
     assert written["provenance"]["generated_source_hash"].startswith("sha256:")
     assert written["steps"] == 300
@@ -62,3 +64,18 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
         assert result["check"] == 0.0                   # compiled rollout == plain C loop, bit for bit
         assert result["check_portable"] == 0.0          # host flags change no number (HOST_FLAGS)
     assert "target: compiled >= 500x reference" in result["table"]
+
+
+def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
+    """Both keys, positive; the seed's whole cost includes its C rollouts and draws (>= their parts)."""
+    import smcimm.scenario
+    from smcimm.bench import format_per_seed, per_seed_row
+    from smcimm.simulate import get_backend
+
+    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    row = per_seed_row(400, 1, get_backend("compiled"), repeats=2)
+    assert set(row) == {"per_seed_seconds", "per_seed_c_seconds", "per_seed_split"}
+    split = row["per_seed_split"]
+    assert set(split) == {"draws", "c_rollouts", "simulate", "metrics"} and min(split.values()) > 0
+    assert row["per_seed_c_seconds"] == split["draws"] + split["c_rollouts"]
+    assert "target <= 1.15x" in format_per_seed(row)

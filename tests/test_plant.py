@@ -116,3 +116,16 @@ def test_noise_is_drawn_up_front_w_then_v(scenario):
 def test_additive_noise_scaling(scenario):
     additive = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, noise_scaling="additive"))
     assert noise_scale(additive) == 1.0 and noise_scale(scenario) == scenario.time.sample_time
+
+
+def test_diagonal_noise_is_the_matrix_product_bit_for_bit(scenario):
+    """A diagonal covariance is scaled in place: every product's other terms are exact zeros, so the
+    numbers are those of ``normals @ chol(cov).T`` exactly, on any IEEE-754 machine."""
+    short = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=700))
+    assert not np.count_nonzero(short.plant.process_noise_covariance - np.diag(np.diag(short.plant.process_noise_covariance)))
+    w, v = draw_noise(short, 5)
+    rng = np.random.default_rng(5)
+    expected_w = rng.standard_normal((700, 3)) @ np.linalg.cholesky(short.plant.process_noise_covariance).T
+    expected_v = rng.standard_normal((700, 3)) @ np.linalg.cholesky(short.plant.measurement_noise_covariance).T
+    assert np.array_equal(w, noise_scale(short) * expected_w) and np.array_equal(v, expected_v)
+    assert w.flags.c_contiguous and v.flags.c_contiguous and w.shape == v.shape == (700, 3)

@@ -174,3 +174,13 @@ def test_report_has_the_stability_section(tmp_path):
     text = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants}).read_text()
     section = text.split("## Stability\n", 1)[1]
     assert "| certified | SMC-IMM | 4 |" in section and "| paper (2.9)-(2.10) | SMC | 4 |" in section
+
+
+def test_held_measurement_of_valid_measurements_is_them():
+    """Every measurement valid: y = z (a copy); one invalid: the hold takes over from it on."""
+    z = np.random.default_rng(2).standard_normal((50, 3))
+    y = held_measurement(z, np.zeros(3))
+    assert np.array_equal(y, z) and y is not z
+    z[7, 2] = np.inf
+    held = held_measurement(z, np.zeros(3))
+    assert held[7, 2] == z[6, 2] and np.array_equal(np.delete(held, 7, axis=0), np.delete(z, 7, axis=0))
