@@ -398,9 +398,7 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     on inputs and outputs prepared beforehand). Returned with ``"per_seed_split"`` (seconds of the
     parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
     """
-    from smcimm.compiled.rollout import ImmInit, Tuning, _output_arrays, _run_chunks, rollout_arrays, tuning_vector
-    from smcimm.compiled.rollout import closed_loop_state
-    from smcimm.manifest import load_manifest as manifest_of
+    from smcimm.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
     from smcimm.metrics import seed_metrics
     from smcimm.scenario import load_scenario
     from smcimm.simulate import controller_setup, rollout_inputs, simulate
@@ -409,15 +407,12 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
     setup, names = controller_setup(scenario), scenario.matrices.mode_names
     inputs = rollout_inputs(scenario, seed)
-    manifest = manifest_of(setup.generated_dir)
-    library = backend.library(setup.generated_dir)
-    constants = (tuning_vector(Tuning.from_setup(setup).values(manifest), manifest),
-                 np.ascontiguousarray(inputs.plant_coefficients, dtype=float).reshape(-1))
-    sequences = rollout_arrays(inputs.desired, inputs.process_noise, inputs.measurement_noise,
-                               inputs.mode_index, manifest.n_modes)
     imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-    runs = [(controller, closed_loop_state(manifest, controller, inputs.initial_state, imm),
-             _output_arrays(steps, manifest.output_rows(controller))[0]) for controller in ("smc", "smc_imm")]
+    calls = [chunk_calls(ClosedLoopStream(controller, inputs.plant_coefficients, inputs.initial_state, imm,
+                                          Tuning.from_setup(setup), setup.generated_dir,
+                                          backend.library(setup.generated_dir)),
+                         inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index)
+             for controller in ("smc", "smc_imm")]
 
     def draws():
         rng = np.random.default_rng(seed)
@@ -425,8 +420,8 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
         rng.standard_normal((steps, 3))
 
     def rollouts():
-        for controller, state, outputs in runs:
-            _run_chunks(manifest, Path(library), controller, state, constants, sequences, outputs)
+        for call in calls:
+            call()
 
     timeseries = simulate(scenario, seed, backend, setup)                  # warm: library loaded
     split = {"draws": _best_time(draws, repeats), "c_rollouts": _best_time(rollouts, repeats),

@@ -357,7 +357,8 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     Returns
     -------
     dict
-        Exactly :data:`TIMESERIES_KEYS`: ``t`` (N,) [s]; ``mode`` (N,) true mode index; ``xd`` (N, 3);
+        Exactly :data:`TIMESERIES_KEYS`: ``t`` (N,) [s]; ``mode`` (N,) true mode index; ``xd`` (N, 3)
+        (a read-only view of the scenario's ``desired_states``);
         ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
         ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
         ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
@@ -375,8 +376,8 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     smc_imm = runner.rollout_smc_imm(inputs, models)
     n = inputs.steps
     return {
-        "t": np.arange(n) * scenario.time.sample_time, "mode": inputs.mode_index.copy(),
-        "xd": inputs.desired[:n].copy(),
+        "t": np.arange(n) * scenario.time.sample_time, "mode": inputs.mode_index,
+        "xd": inputs.desired[:n],
         "smc_x": smc["x"], "smc_z": smc["z"], "smc_u": smc["u"],
         "smc_imm_x": smc_imm["x"], "smc_imm_z": smc_imm["z"], "smc_imm_u": smc_imm["u"],
         "smc_imm_mu": smc_imm["mu"], "smc_imm_skipped": smc_imm["skipped"],

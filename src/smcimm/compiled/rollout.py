@@ -19,7 +19,7 @@ from smcimm.compiled.library import library_for, load_function
 from smcimm.manifest import Manifest, load_manifest
 
 __all__ = ["RolloutError", "Tuning", "ImmInit", "tuning_vector", "closed_loop_state", "rollout_arrays",
-           "ClosedLoopStream", "rollout_compiled"]
+           "ClosedLoopStream", "rollout_compiled", "chunk_calls"]
 
 
 class RolloutError(RuntimeError):
@@ -282,3 +282,17 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
     """
     return ClosedLoopStream(controller, plant_coefficients, x0, imm, tuning, generated_dir,
                             library).advance(xd, W, V, mode_index)
+
+
+def chunk_calls(stream: ClosedLoopStream, xd, W, V, mode_index):
+    """A callable running the C chunk calls alone of ``stream``'s next block, from its current state,
+    over inputs validated and outputs allocated once beforehand (the state is not advanced): the
+    intrinsic cost of a rollout, for benchmarks."""
+    sequences = rollout_arrays(xd, W, V, mode_index, stream.manifest.n_modes)
+    outputs, _ = _output_arrays(len(sequences[3]), stream.manifest.output_rows(stream.controller))
+    state = stream.state.copy()
+
+    def run() -> None:
+        _run_chunks(stream.manifest, stream.library, stream.controller, state, stream._constants, sequences, outputs)
+
+    return run
