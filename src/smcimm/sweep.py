@@ -17,6 +17,7 @@ import json
 import logging
 import signal
 import sys
+import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,18 +138,38 @@ def _variant_scenario(base_data: dict, base_path: str, variant: Variant):
     return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
 
 
+#: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree):
+#: a worker process keeps its parsed scenario, controller setup and loaded library across chunks.
+_WORKER_SETUP: dict[tuple, tuple] = {}
+_WORKER_SETUP_SIZE = 8
+
+
+def _worker_setup(base_data: dict, base_path: str, variant: Variant, backend: str, options: dict | None,
+                  generated_dir: str | None) -> tuple:
+    """(scenario, controller setup, backend instance) of one variant, built once per worker process."""
+    from smcimm.simulate import controller_setup, get_backend
+
+    key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir)
+    if key not in _WORKER_SETUP:
+        if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
+            _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
+        scenario = _variant_scenario(base_data, base_path, variant)
+        _WORKER_SETUP[key] = (scenario, controller_setup(scenario, generated_dir),
+                              get_backend(backend, **(options or {})))
+    return _WORKER_SETUP[key]
+
+
 def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
               options: dict | None = None, generated_dir: str | None = None) -> list[dict]:
     """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
     backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
     ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
-    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted)."""
-    from smcimm.simulate import controller_setup, get_backend, simulate
+    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted). The variant's
+    scenario, controller setup and backend are kept by the worker for its next chunks."""
+    from smcimm.simulate import simulate
     from smcimm.study_metrics import study_row
 
-    scenario = _variant_scenario(base_data, base_path, variant)
-    models = controller_setup(scenario, generated_dir)
-    runner = get_backend(backend, **(options or {}))
+    scenario, models, runner = _worker_setup(base_data, base_path, variant, backend, options, generated_dir)
     rows = []
     for seed in seeds:
         row = {"cell": variant.cell, "variant": variant.name, "factor": variant.factor, "seed": seed,
@@ -297,7 +318,7 @@ def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
               max_tasks: int | None = None, backend_options: dict | None = None,
-              command: str = "smcimm.sweep.run_sweep") -> int:
+              command: str = "smcimm.sweep.run_sweep", timing: dict | None = None) -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -317,6 +338,9 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Passed to the backend's factory on every worker (``{"policy": LibraryPolicy(build=False)}``).
     command : str
         The command line, recorded in every row with the other provenance columns.
+    timing : dict, optional
+        Filled with ``perf_counter`` times ``submitted`` (tasks sent to the workers) and ``finished``
+        (last row appended), for the benchmark's runs per second.
 
     Returns
     -------
@@ -359,6 +383,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, trees.get(variant.name), pure=False)
                    for variant, seed_list in tasks]
+        if timing is not None:
+            timing["submitted"] = time.perf_counter()
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()
@@ -372,6 +398,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         kept = _kept_cells(grid, seeds, results)
         raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
             from None
+    if timing is not None:
+        timing["finished"] = time.perf_counter()
     if bar is not None:
         bar.close()
     client.close()

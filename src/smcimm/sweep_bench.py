@@ -1,0 +1,93 @@
+"""The sweep's throughput against its limit, measured side by side in one run.
+
+The limit of ``workers`` worker processes is ``workers / t_seed``, where ``t_seed`` is the intrinsic work
+of one seed measured here in this process: its two compiled rollouts (SMC, SMC-IMM) and its noise draws.
+Everything else a sweep does (input tables, metrics, scheduling, transfer, the CSV) is overhead on it.
+The sweep's rate is that of :func:`smcimm.sweep.run_sweep` on a one-variant grid of the base scenario,
+from the tasks' submission to the last row appended (cluster start-up excluded, worker warm-up included).
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_sweep"]
+
+
+def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
+    """Median over ``seeds`` seeds of the time [s] of one seed's two C rollouts plus its noise draws."""
+    from smcimm.plant import draw_noise
+    from smcimm.simulate import controller_setup, rollout_inputs
+
+    models = controller_setup(scenario)
+    backend.rollout_smc_imm(rollout_inputs(scenario, 0), models)  # library loaded, caches warm
+    times = []
+    for seed in range(seeds):
+        inputs = rollout_inputs(scenario, seed)
+        start = time.perf_counter()
+        draw_noise(scenario, seed)
+        backend.rollout_smc(inputs, models)
+        backend.rollout_smc_imm(inputs, models)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def worker_seconds_per_seed(scenario, backend, seeds: int = 3) -> float:
+    """Median over ``seeds`` seeds of the time [s] a worker spends on one seed in this process:
+    :func:`smcimm.simulate.simulate` and :func:`smcimm.study_metrics.study_row`, nothing of dask."""
+    from smcimm.simulate import controller_setup, simulate
+    from smcimm.study_metrics import study_row
+
+    models = controller_setup(scenario)
+    times = []
+    for seed in range(seeds):
+        start = time.perf_counter()
+        study_row(simulate(scenario, seed, backend, models))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _one_variant_grid(directory: Path, scenario_path: Path, seeds: int) -> Path:
+    path = directory / "grid.toml"
+    path.write_text(f'name = "bench"\nbase = "{scenario_path.as_posix()}"\nseeds = {seeds}\n\n'
+                    '[[variant]]\nname = "base"\nfactor = "reference"\nset = {}\n')
+    return path
+
+
+def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int = 10, scenario_path: str | Path | None = None,
+                  scheduler: str | None = None, backend_options: dict | None = None) -> dict[str, float]:
+    """Runs per second of a ``seeds``-seed one-variant sweep on ``workers`` workers, beside its limit.
+
+    Returns
+    -------
+    dict
+        ``sweep_runs_per_second``, ``sweep_limit_runs_per_second`` (``workers`` / intrinsic seconds per
+        seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s],
+        ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, single-process),
+        ``sweep_fraction_of_workers`` (the rate over ``workers`` / that: what dask, the transfer and the
+        CSV leave of the workers' time), ``sweep_seeds``, ``sweep_workers``.
+    """
+    from smcimm import resources
+    from smcimm.scenario import load_scenario
+    from smcimm.simulate import get_backend
+    from smcimm.sweep import load_grid, run_sweep
+
+    scenario_path = Path(scenario_path or resources.scenarios_dir() / "paper.toml").resolve()
+    scenario, backend = load_scenario(scenario_path), get_backend("compiled", **(backend_options or {}))
+    intrinsic = intrinsic_seconds_per_seed(scenario, backend)
+    worker = worker_seconds_per_seed(scenario, backend)
+    with tempfile.TemporaryDirectory(prefix="smcimm-sweep-bench-") as tmp:
+        grid = load_grid(_one_variant_grid(Path(tmp), scenario_path, seeds))
+        timing: dict = {}
+        runs = run_sweep(grid, Path(tmp) / "sweep.csv", scheduler=scheduler, workers=workers, chunk=chunk,
+                         progress=False, backend_options=backend_options, timing=timing,
+                         command="smcimm.sweep_bench.measure_sweep")
+    rate = runs / (timing["finished"] - timing["submitted"])
+    limit = workers / intrinsic
+    return {"sweep_runs_per_second": rate, "sweep_limit_runs_per_second": limit,
+            "sweep_fraction_of_limit": rate / limit, "sweep_intrinsic_seconds_per_seed": intrinsic,
+            "sweep_worker_seconds_per_seed": worker, "sweep_fraction_of_workers": rate * worker / workers,
+            "sweep_seeds": seeds, "sweep_workers": workers}
