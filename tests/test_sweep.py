@@ -135,3 +135,44 @@ set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B 
     assert len(list((tmp_path / "build" / "variants").iterdir())) == 1
     assert rows["compiled"]["improvement_position"] == pytest.approx(rows["reference"]["improvement_position"],
                                                                       rel=1e-8)
+
+
+_EXISTING_CLUSTER = """
+import logging, sys
+from dask.distributed import LocalCluster
+cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                       silence_logs=logging.CRITICAL)
+print(cluster.scheduler_address, flush=True)
+sys.stdin.read()                      # runs until the test closes its stdin
+cluster.close()
+"""
+
+
+def test_sweep_runs_on_an_existing_cluster(tmp_path):
+    """`sweep --scheduler ADDRESS` on a cluster started separately (its own process, 2 worker processes):
+    the same code path as the LocalCluster's writes every cell's row, once."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    env = {**os.environ, "SMCIMM_BUILD_DIR": str(tmp_path / "build")}
+    cluster = subprocess.Popen([sys.executable, "-c", _EXISTING_CLUSTER], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://"), address
+        grid, results = _grid(tmp_path, VARIANTS), tmp_path / "results.csv"
+        done = subprocess.run([sys.executable, "-m", "smcimm", "sweep", "--grid", str(grid), "--results",
+                               str(results), "--scheduler", address, "--chunk", "3"],
+                              capture_output=True, text=True, env=env, timeout=300)
+        assert done.returncode == 0, done.stderr
+    finally:
+        cluster.stdin.close()
+        cluster.wait(timeout=60)
+    rows = read_results(results)
+    assert sorted((r["variant"], int(r["seed"])) for r in rows) == sorted(
+        (v, s) for v in ("paper-default", "epsilon-1") for s in range(4))
+    assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
