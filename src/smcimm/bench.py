@@ -258,7 +258,7 @@ def _stage_reporter(bar):
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
               settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench",
-              progress: bool = True, precision: str = "double") -> dict:
+              progress: bool = True, precision: str = "double", sweep_seeds: int = 0) -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -281,6 +281,9 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     precision : {"double", "single"}
         ``"single"`` adds the single-precision rollout (the float32 embedded API in the loop,
         :mod:`smcimm.compiled.single`), timed in the same run as the double one (``single_rollout``).
+    sweep_seeds : int
+        If positive, also a one-variant sweep of that many seeds on 2 local workers beside its limit
+        (:func:`_sweep_row`: ``sweep_runs_per_second``, ``sweep_limit_runs_per_second``).
 
     Returns
     -------
@@ -340,11 +343,21 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)},
               "provenance": provenance(load_scenario(), "compiled", command, precision=precision)}
+    result.update(_sweep_row(sweep_seeds))
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
     return {**result, "check": check, "check_portable": check_portable,
             "table": format_table(result, reference_steps, vm_steps)}
+
+
+def _sweep_row(seeds: int) -> dict:
+    """The sweep's runs/s against its limit (:func:`smcimm.sweep_bench.measure_sweep`), if ``seeds``."""
+    if seeds <= 0:
+        return {}
+    from smcimm.sweep_bench import measure_sweep
+
+    return measure_sweep(seeds)
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
@@ -383,4 +396,18 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
                          f"(held {v3['smc_imm_held']:,}), SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
-    return "\n".join(lines)
+    return "\n".join(lines + _sweep_lines(result))
+
+
+def _sweep_lines(result: dict) -> list[str]:
+    """The sweep's row of the table (none if it was not run)."""
+    if "sweep_runs_per_second" not in result:
+        return []
+    rate, limit = result["sweep_runs_per_second"], result["sweep_limit_runs_per_second"]
+    ok = "met" if rate >= 0.85 * limit else "MISSED"
+    intrinsic_ms, worker_ms = (result[f"sweep_{k}_seconds_per_seed"] * 1e3 for k in ("intrinsic", "worker"))
+    return [f"sweep, {result['sweep_seeds']} seeds on {result['sweep_workers']} workers: {rate:.1f} runs/s, limit "
+            f"{limit:.1f} ({result['sweep_workers']} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
+            f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok}); a seed with its metrics takes "
+            f"{worker_ms:.1f} ms, the sweep keeps {result['sweep_fraction_of_workers']:.2f} of the workers' time "
+            "for it"]

@@ -94,6 +94,9 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
     parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
+    parser.add_argument("--sweep-seeds", type=int, default=0, metavar="N",
+                        help="also time a one-variant sweep of N seeds on 2 workers against its limit "
+                             "(default: %(default)s, skipped)")
     parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
@@ -117,7 +120,7 @@ def bench(args: argparse.Namespace) -> int:
     if args.precision == "single":   # the double library too: the single row is compared with it
         get_backend("compiled", **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})))
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
-                       command=_command(args), precision=args.precision)
+                       command=_command(args), precision=args.precision, sweep_seeds=args.sweep_seeds)
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")
