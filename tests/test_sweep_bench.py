@@ -21,6 +21,7 @@ def test_measure_sweep_reports_rate_and_limit(tmp_path, monkeypatch):
     scenario.write_text(to_toml(scenario_data(400, intervals=2)))
     row = measure_sweep(seeds=6, workers=2, chunk=3, scenario_path=scenario)
     assert row["sweep_seeds"] == 6 and row["sweep_workers"] == 2
+    assert 0 < row["sweep_compute_fraction"] <= 1.0
     assert row["sweep_runs_per_second"] > 0 and math.isfinite(row["sweep_runs_per_second"])
     assert math.isclose(row["sweep_limit_runs_per_second"], 2 / row["sweep_intrinsic_seconds_per_seed"])
     # a seed with its metrics includes its C rollouts and noise draws

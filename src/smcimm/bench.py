@@ -409,5 +409,5 @@ def _sweep_lines(result: dict) -> list[str]:
     return [f"sweep, {result['sweep_seeds']} seeds on {result['sweep_workers']} workers: {rate:.1f} runs/s, limit "
             f"{limit:.1f} ({result['sweep_workers']} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
             f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok}); a seed with its metrics takes "
-            f"{worker_ms:.1f} ms, the sweep keeps {result['sweep_fraction_of_workers']:.2f} of the workers' time "
-            "for it"]
+            f"{worker_ms:.1f} ms; the workers spend {result['sweep_compute_fraction']:.2f} of their time in tasks "
+            "(the rest: scheduling, transfer, idle)"]

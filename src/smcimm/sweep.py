@@ -340,7 +340,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         The command line, recorded in every row with the other provenance columns.
     timing : dict, optional
         Filled with ``perf_counter`` times ``submitted`` (tasks sent to the workers) and ``finished``
-        (last row appended), for the benchmark's runs per second.
+        (last row appended), the tasks' ``compute_seconds`` and the cluster's ``workers``, for the
+        benchmark's runs per second.
 
     Returns
     -------
@@ -380,6 +381,9 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
                   " ...", file=sys.stderr, flush=True)
         cluster = None if scheduler else _local_cluster(workers)
         client = Client(scheduler or cluster)
+        if timing is not None:
+            client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
+            since = time.time()
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, trees.get(variant.name), pure=False)
                    for variant, seed_list in tasks]
@@ -400,12 +404,22 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
             from None
     if timing is not None:
         timing["finished"] = time.perf_counter()
+        timing.update(_compute_seconds(client, since))
     if bar is not None:
         bar.close()
     client.close()
     if cluster is not None:
         cluster.close()
     return appended
+
+
+def _compute_seconds(client, since: float) -> dict:
+    """``compute_seconds`` (summed over the tasks run since ``since``, time.time() [s]: time in
+    :func:`run_cells`, not in scheduling, transfer or the CSV) and ``workers`` of the cluster."""
+    records = client.get_task_stream(start=since)
+    compute = sum(part["stop"] - part["start"] for record in records for part in record.get("startstops", ())
+                  if part.get("action") == "compute")
+    return {"compute_seconds": compute, "workers": len(client.scheduler_info()["workers"])}
 
 
 def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:

@@ -68,7 +68,9 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int = 10, scenario_
         seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s],
         ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, single-process),
         ``sweep_fraction_of_workers`` (the rate over ``workers`` / that: what dask, the transfer and the
-        CSV leave of the workers' time), ``sweep_seeds``, ``sweep_workers``.
+        CSV leave of the workers' time, if this process's timing holds on the workers),
+        ``sweep_compute_fraction`` (the workers' time in tasks, from dask's task stream: 1 - what
+        scheduling, transfer and idling cost), ``sweep_seeds``, ``sweep_workers``.
     """
     from smcimm import resources
     from smcimm.scenario import load_scenario
@@ -85,9 +87,11 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int = 10, scenario_
         runs = run_sweep(grid, Path(tmp) / "sweep.csv", scheduler=scheduler, workers=workers, chunk=chunk,
                          progress=False, backend_options=backend_options, timing=timing,
                          command="smcimm.sweep_bench.measure_sweep")
-    rate = runs / (timing["finished"] - timing["submitted"])
+    wall = timing["finished"] - timing["submitted"]
+    rate = runs / wall
     limit = workers / intrinsic
     return {"sweep_runs_per_second": rate, "sweep_limit_runs_per_second": limit,
             "sweep_fraction_of_limit": rate / limit, "sweep_intrinsic_seconds_per_seed": intrinsic,
             "sweep_worker_seconds_per_seed": worker, "sweep_fraction_of_workers": rate * worker / workers,
+            "sweep_compute_fraction": timing["compute_seconds"] / (timing["workers"] * wall),
             "sweep_seeds": seeds, "sweep_workers": workers}
