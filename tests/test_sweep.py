@@ -176,3 +176,14 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
     assert sorted((r["variant"], int(r["seed"])) for r in rows) == sorted(
         (v, s) for v in ("paper-default", "epsilon-1") for s in range(4))
     assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
+
+
+def test_auto_chunk_sizes_tasks_by_work_and_keeps_every_worker_busy():
+    from smcimm.sweep import SEED_SECONDS_PER_STEP, TASK_SECONDS, auto_chunk
+
+    paper = auto_chunk(80_000, 200, 2)
+    assert paper * 80_000 * SEED_SECONDS_PER_STEP >= TASK_SECONDS   # about a second of work per task
+    assert (paper - 1) * 80_000 * SEED_SECONDS_PER_STEP < TASK_SECONDS
+    assert auto_chunk(600, 4, 2) == 1                                 # short runs: two tasks per worker
+    assert auto_chunk(600, 1000, 2) == 250
+    assert auto_chunk(10_000_000, 5, 2) == 1

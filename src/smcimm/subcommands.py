@@ -139,7 +139,8 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="address of an existing dask scheduler (default: a LocalCluster on this machine)")
     parser.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes")
-    parser.add_argument("--chunk", type=int, default=10, metavar="N", help="seeds per dask task")
+    parser.add_argument("--chunk", type=int, default=None, metavar="N",
+                        help="seeds per dask task (default: about 1 s of work per task, >= 2 tasks per worker)")
     parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
                         help="CSV results table, appended to and resumed from (default: %(default)s)")
     parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
@@ -156,6 +157,9 @@ def sweep(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
+        return 2
+    if args.chunk is not None and args.chunk < 1:
+        print(f"smcimm sweep: error: --chunk: expected a positive integer, got {args.chunk}", file=sys.stderr)
         return 2
     check_output_file(args.results, "--results")
     _check_results_precision(args.results, args.precision)

@@ -15,6 +15,7 @@ import hashlib
 import io
 import json
 import logging
+import math
 import signal
 import sys
 import time
@@ -29,7 +30,7 @@ from smcimm.interrupt import Interrupted, deferred_interrupts
 from smcimm.provenance import CSV_COLUMNS, sweep_columns
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "variant_trees", "run_sweep",
-           "read_results", "DEFAULT_GRID_FILE"]
+           "auto_chunk", "read_results", "DEFAULT_GRID_FILE"]
 
 DEFAULT_GRID_FILE = resources.sweeps_dir() / "readings.toml"
 _KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
@@ -229,11 +230,26 @@ def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
     write_file_atomically(path, buffer.getvalue())
 
 
-def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, list[int]]]:
+#: Work of one seed per closed-loop step [s] (both controllers and the row's metrics, this machine
+#: kind: ~75 ms at 80,000 steps) and the work a task is sized for: a task's scheduling and transfer
+#: (~10 ms) are then ~1 % of it.
+SEED_SECONDS_PER_STEP = 1e-6
+TASK_SECONDS = 1.0
+
+
+def auto_chunk(steps: int, seeds: int, workers: int) -> int:
+    """Seeds per task: about :data:`TASK_SECONDS` of work, and at least two tasks per worker."""
+    by_time = math.ceil(TASK_SECONDS / (max(steps, 1) * SEED_SECONDS_PER_STEP))
+    return max(1, min(by_time, math.ceil(seeds / (2 * workers))))
+
+
+def _todo(grid: Grid, seeds: int, done: set, chunk: int | None, workers: int) -> list[tuple[Variant, list[int]]]:
     tasks = []
+    base_steps = grid.base_data.get("time", {}).get("steps", 0)
     for variant in grid.variants:
         missing = [s for s in range(seeds) if (variant.cell, s) not in done]
-        tasks += [(variant, missing[i:i + chunk]) for i in range(0, len(missing), chunk)]
+        size = chunk or auto_chunk(variant.overrides.get("time.steps", base_steps), len(missing), workers)
+        tasks += [(variant, missing[i:i + size]) for i in range(0, len(missing), size)]
     return tasks
 
 
@@ -316,7 +332,7 @@ def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
 
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
-              workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
+              workers: int = 2, chunk: int | None = None, backend: str = "compiled", progress: bool = True,
               max_tasks: int | None = None, backend_options: dict | None = None,
               command: str = "smcimm.sweep.run_sweep", timing: dict | None = None) -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
@@ -330,8 +346,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Seeds 0..seeds-1 per variant (default: the grid's ``seeds``).
     scheduler : str, optional
         Address of an existing dask scheduler; default a LocalCluster of ``workers`` processes.
-    chunk : int
-        Seeds per dask task.
+    chunk : int, optional
+        Seeds per dask task (default :func:`auto_chunk`: about a second of work per task).
     max_tasks : int, optional
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
     backend_options : dict, optional
@@ -360,7 +376,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     results = Path(results)
     seeds = seeds or grid.seeds
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
-    tasks = _todo(grid, seeds, done, chunk)[:max_tasks]
+    tasks = _todo(grid, seeds, done, chunk, workers)[:max_tasks]
     if not tasks:
         return 0
     appended, cluster, client, bar = 0, None, None, None

@@ -57,7 +57,7 @@ def _one_variant_grid(directory: Path, scenario_path: Path, seeds: int) -> Path:
     return path
 
 
-def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int = 10, scenario_path: str | Path | None = None,
+def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, scenario_path: str | Path | None = None,
                   scheduler: str | None = None, backend_options: dict | None = None) -> dict[str, float]:
     """Runs per second of a ``seeds``-seed one-variant sweep on ``workers`` workers, beside its limit.
 
