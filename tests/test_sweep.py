@@ -187,3 +187,25 @@ def test_auto_chunk_sizes_tasks_by_work_and_keeps_every_worker_busy():
     assert auto_chunk(600, 4, 2) == 1                                 # short runs: two tasks per worker
     assert auto_chunk(600, 1000, 2) == 250
     assert auto_chunk(10_000_000, 5, 2) == 1
+
+
+def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
+    """The second chunk of a variant reuses the first's scenario, controller setup and backend; its
+    rows equal those of a fresh setup."""
+    import smcimm.simulate
+    from smcimm import sweep
+
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    calls = []
+    original = smcimm.simulate.controller_setup
+    monkeypatch.setattr(smcimm.simulate, "controller_setup", lambda *a: calls.append(a) or original(*a))
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    args = (grid.base_data, str(grid.base_path), grid.variants[0])
+    first = sweep.run_cells(*args, [0], "reference")
+    second = sweep.run_cells(*args, [1], "reference")
+    assert len(calls) == 1
+    sweep.run_cells(grid.base_data, str(grid.base_path), grid.variants[1], [0], "reference")
+    assert len(calls) == 2                                          # another variant: its own setup
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    fresh = sweep.run_cells(*args, [1], "reference")
+    assert len(calls) == 3 and repr(fresh) == repr(second) and first[0]["seed"] == 0  # repr: NaN == NaN

@@ -139,7 +139,7 @@ def _variant_scenario(base_data: dict, base_path: str, variant: Variant):
     return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
 
 
-#: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree):
+#: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree, build dir):
 #: a worker process keeps its parsed scenario, controller setup and loaded library across chunks.
 _WORKER_SETUP: dict[tuple, tuple] = {}
 _WORKER_SETUP_SIZE = 8
@@ -150,7 +150,8 @@ def _worker_setup(base_data: dict, base_path: str, variant: Variant, backend: st
     """(scenario, controller setup, backend instance) of one variant, built once per worker process."""
     from smcimm.simulate import controller_setup, get_backend
 
-    key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir)
+    key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir,
+           str(resources.build_dir()))
     if key not in _WORKER_SETUP:
         if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
             _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
