@@ -135,3 +135,77 @@ set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B 
     assert len(list((tmp_path / "build" / "variants").iterdir())) == 1
     assert rows["compiled"]["improvement_position"] == pytest.approx(rows["reference"]["improvement_position"],
                                                                       rel=1e-8)
+
+
+_EXISTING_CLUSTER = """
+import logging, sys
+from dask.distributed import LocalCluster
+cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                       silence_logs=logging.CRITICAL)
+print(cluster.scheduler_address, flush=True)
+sys.stdin.read()                      # runs until the test closes its stdin
+cluster.close()
+"""
+
+
+def test_sweep_runs_on_an_existing_cluster(tmp_path):
+    """`sweep --scheduler ADDRESS` on a cluster started separately (its own process, 2 worker processes):
+    the same code path as the LocalCluster's writes every cell's row, once."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    env = {**os.environ, "SMCIMM_BUILD_DIR": str(tmp_path / "build")}
+    cluster = subprocess.Popen([sys.executable, "-c", _EXISTING_CLUSTER], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://"), address
+        grid, results = _grid(tmp_path, VARIANTS), tmp_path / "results.csv"
+        done = subprocess.run([sys.executable, "-m", "smcimm", "sweep", "--grid", str(grid), "--results",
+                               str(results), "--scheduler", address, "--chunk", "3"],
+                              capture_output=True, text=True, env=env, timeout=300)
+        assert done.returncode == 0, done.stderr
+    finally:
+        cluster.stdin.close()
+        cluster.wait(timeout=60)
+    rows = read_results(results)
+    assert sorted((r["variant"], int(r["seed"])) for r in rows) == sorted(
+        (v, s) for v in ("paper-default", "epsilon-1") for s in range(4))
+    assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
+
+
+def test_auto_chunk_sizes_tasks_by_work_and_keeps_every_worker_busy():
+    from smcimm.sweep import SEED_SECONDS_PER_STEP, TASK_SECONDS, auto_chunk
+
+    paper = auto_chunk(80_000, 200, 2)
+    assert paper * 80_000 * SEED_SECONDS_PER_STEP >= TASK_SECONDS   # about a second of work per task
+    assert (paper - 1) * 80_000 * SEED_SECONDS_PER_STEP < TASK_SECONDS
+    assert auto_chunk(600, 4, 2) == 1                                 # short runs: two tasks per worker
+    assert auto_chunk(600, 1000, 2) == 250
+    assert auto_chunk(10_000_000, 5, 2) == 1
+
+
+def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
+    """The second chunk of a variant reuses the first's scenario, controller setup and backend; its
+    rows equal those of a fresh setup."""
+    import smcimm.simulate
+    from smcimm import sweep
+
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    calls = []
+    original = smcimm.simulate.controller_setup
+    monkeypatch.setattr(smcimm.simulate, "controller_setup", lambda *a: calls.append(a) or original(*a))
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    args = (grid.base_data, str(grid.base_path), grid.variants[0])
+    first = sweep.run_cells(*args, [0], "reference")
+    second = sweep.run_cells(*args, [1], "reference")
+    assert len(calls) == 1
+    sweep.run_cells(grid.base_data, str(grid.base_path), grid.variants[1], [0], "reference")
+    assert len(calls) == 2                                          # another variant: its own setup
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    fresh = sweep.run_cells(*args, [1], "reference")
+    assert len(calls) == 3 and repr(fresh) == repr(second) and first[0]["seed"] == 0  # repr: NaN == NaN

@@ -94,6 +94,9 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
     parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
+    parser.add_argument("--sweep-seeds", type=int, default=0, metavar="N",
+                        help="also time a one-variant sweep of N seeds on 2 workers against its limit "
+                             "(default: %(default)s, skipped)")
     parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
@@ -117,7 +120,7 @@ def bench(args: argparse.Namespace) -> int:
     if args.precision == "single":   # the double library too: the single row is compared with it
         get_backend("compiled", **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})))
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
-                       command=_command(args), precision=args.precision)
+                       command=_command(args), precision=args.precision, sweep_seeds=args.sweep_seeds)
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")
@@ -136,7 +139,8 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="address of an existing dask scheduler (default: a LocalCluster on this machine)")
     parser.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes")
-    parser.add_argument("--chunk", type=int, default=10, metavar="N", help="seeds per dask task")
+    parser.add_argument("--chunk", type=int, default=None, metavar="N",
+                        help="seeds per dask task (default: about 1 s of work per task, >= 2 tasks per worker)")
     parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
                         help="CSV results table, appended to and resumed from (default: %(default)s)")
     parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
@@ -153,6 +157,9 @@ def sweep(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
+        return 2
+    if args.chunk is not None and args.chunk < 1:
+        print(f"smcimm sweep: error: --chunk: expected a positive integer, got {args.chunk}", file=sys.stderr)
         return 2
     check_output_file(args.results, "--results")
     _check_results_precision(args.results, args.precision)

@@ -15,8 +15,10 @@ import hashlib
 import io
 import json
 import logging
+import math
 import signal
 import sys
+import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +30,7 @@ from smcimm.interrupt import Interrupted, deferred_interrupts
 from smcimm.provenance import CSV_COLUMNS, sweep_columns
 
 __all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "variant_trees", "run_sweep",
-           "read_results", "DEFAULT_GRID_FILE"]
+           "auto_chunk", "read_results", "DEFAULT_GRID_FILE"]
 
 DEFAULT_GRID_FILE = resources.sweeps_dir() / "readings.toml"
 _KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
@@ -137,18 +139,39 @@ def _variant_scenario(base_data: dict, base_path: str, variant: Variant):
     return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
 
 
+#: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree, build dir):
+#: a worker process keeps its parsed scenario, controller setup and loaded library across chunks.
+_WORKER_SETUP: dict[tuple, tuple] = {}
+_WORKER_SETUP_SIZE = 8
+
+
+def _worker_setup(base_data: dict, base_path: str, variant: Variant, backend: str, options: dict | None,
+                  generated_dir: str | None) -> tuple:
+    """(scenario, controller setup, backend instance) of one variant, built once per worker process."""
+    from smcimm.simulate import controller_setup, get_backend
+
+    key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir,
+           str(resources.build_dir()))
+    if key not in _WORKER_SETUP:
+        if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
+            _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
+        scenario = _variant_scenario(base_data, base_path, variant)
+        _WORKER_SETUP[key] = (scenario, controller_setup(scenario, generated_dir),
+                              get_backend(backend, **(options or {})))
+    return _WORKER_SETUP[key]
+
+
 def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
               options: dict | None = None, generated_dir: str | None = None) -> list[dict]:
     """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
     backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
     ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
-    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted)."""
-    from smcimm.simulate import controller_setup, get_backend, simulate
+    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted). The variant's
+    scenario, controller setup and backend are kept by the worker for its next chunks."""
+    from smcimm.simulate import simulate
     from smcimm.study_metrics import study_row
 
-    scenario = _variant_scenario(base_data, base_path, variant)
-    models = controller_setup(scenario, generated_dir)
-    runner = get_backend(backend, **(options or {}))
+    scenario, models, runner = _worker_setup(base_data, base_path, variant, backend, options, generated_dir)
     rows = []
     for seed in seeds:
         row = {"cell": variant.cell, "variant": variant.name, "factor": variant.factor, "seed": seed,
@@ -208,11 +231,26 @@ def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
     write_file_atomically(path, buffer.getvalue())
 
 
-def _todo(grid: Grid, seeds: int, done: set, chunk: int) -> list[tuple[Variant, list[int]]]:
+#: Work of one seed per closed-loop step [s] (both controllers and the row's metrics, this machine
+#: kind: ~75 ms at 80,000 steps) and the work a task is sized for: a task's scheduling and transfer
+#: (~10 ms) are then ~1 % of it.
+SEED_SECONDS_PER_STEP = 1e-6
+TASK_SECONDS = 1.0
+
+
+def auto_chunk(steps: int, seeds: int, workers: int) -> int:
+    """Seeds per task: about :data:`TASK_SECONDS` of work, and at least two tasks per worker."""
+    by_time = math.ceil(TASK_SECONDS / (max(steps, 1) * SEED_SECONDS_PER_STEP))
+    return max(1, min(by_time, math.ceil(seeds / (2 * workers))))
+
+
+def _todo(grid: Grid, seeds: int, done: set, chunk: int | None, workers: int) -> list[tuple[Variant, list[int]]]:
     tasks = []
+    base_steps = grid.base_data.get("time", {}).get("steps", 0)
     for variant in grid.variants:
         missing = [s for s in range(seeds) if (variant.cell, s) not in done]
-        tasks += [(variant, missing[i:i + chunk]) for i in range(0, len(missing), chunk)]
+        size = chunk or auto_chunk(variant.overrides.get("time.steps", base_steps), len(missing), workers)
+        tasks += [(variant, missing[i:i + size]) for i in range(0, len(missing), size)]
     return tasks
 
 
@@ -295,9 +333,9 @@ def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
 
 
 def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
-              workers: int = 2, chunk: int = 10, backend: str = "compiled", progress: bool = True,
+              workers: int = 2, chunk: int | None = None, backend: str = "compiled", progress: bool = True,
               max_tasks: int | None = None, backend_options: dict | None = None,
-              command: str = "smcimm.sweep.run_sweep") -> int:
+              command: str = "smcimm.sweep.run_sweep", timing: dict | None = None) -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -309,14 +347,18 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Seeds 0..seeds-1 per variant (default: the grid's ``seeds``).
     scheduler : str, optional
         Address of an existing dask scheduler; default a LocalCluster of ``workers`` processes.
-    chunk : int
-        Seeds per dask task.
+    chunk : int, optional
+        Seeds per dask task (default :func:`auto_chunk`: about a second of work per task).
     max_tasks : int, optional
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
     backend_options : dict, optional
         Passed to the backend's factory on every worker (``{"policy": LibraryPolicy(build=False)}``).
     command : str
         The command line, recorded in every row with the other provenance columns.
+    timing : dict, optional
+        Filled with ``perf_counter`` times ``submitted`` (tasks sent to the workers) and ``finished``
+        (last row appended), the tasks' ``compute_seconds`` and the cluster's ``workers``, for the
+        benchmark's runs per second.
 
     Returns
     -------
@@ -335,7 +377,7 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     results = Path(results)
     seeds = seeds or grid.seeds
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
-    tasks = _todo(grid, seeds, done, chunk)[:max_tasks]
+    tasks = _todo(grid, seeds, done, chunk, workers)[:max_tasks]
     if not tasks:
         return 0
     appended, cluster, client, bar = 0, None, None, None
@@ -356,9 +398,14 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
                   " ...", file=sys.stderr, flush=True)
         cluster = None if scheduler else _local_cluster(workers)
         client = Client(scheduler or cluster)
+        if timing is not None:
+            client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
+            since = time.time()
         futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                                  backend_options, trees.get(variant.name), pure=False)
                    for variant, seed_list in tasks]
+        if timing is not None:
+            timing["submitted"] = time.perf_counter()
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         for future in as_completed(futures):
             rows = future.result()
@@ -372,12 +419,24 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         kept = _kept_cells(grid, seeds, results)
         raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
             from None
+    if timing is not None:
+        timing["finished"] = time.perf_counter()
+        timing.update(_compute_seconds(client, since))
     if bar is not None:
         bar.close()
     client.close()
     if cluster is not None:
         cluster.close()
     return appended
+
+
+def _compute_seconds(client, since: float) -> dict:
+    """``compute_seconds`` (summed over the tasks run since ``since``, time.time() [s]: time in
+    :func:`run_cells`, not in scheduling, transfer or the CSV) and ``workers`` of the cluster."""
+    records = client.get_task_stream(start=since)
+    compute = sum(part["stop"] - part["start"] for record in records for part in record.get("startstops", ())
+                  if part.get("action") == "compute")
+    return {"compute_seconds": compute, "workers": len(client.scheduler_info()["workers"])}
 
 
 def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
