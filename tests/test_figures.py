@@ -6,6 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from smcimm.envelope import envelope, figure_columns
 from smcimm.figures import FIGURE_FILES, build_figures, mode_intervals, write_figures
 
 T = 1e-4
@@ -29,6 +30,11 @@ def _draw(number: int, ts: dict, r: int = 3):
     fig = build_figures(ts, _names(r), T, scenario="test", seed=4)[number]()
     fig.canvas.draw()  # renders: a broken artist fails here
     return fig
+
+
+def _drawn(ax, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """What a trace of ``y`` over ``t`` must hold on ``ax``: its min/max envelope per pixel column."""
+    return envelope(t, y, figure_columns(ax.figure))[1]
 
 
 def _legend_texts(legend) -> list[str]:
@@ -63,8 +69,8 @@ def test_mode_probabilities_one_panel_per_mode_with_the_true_mode_shaded(r):
         assert _names(r)[j] in ax.get_ylabel()
         assert len(ax.patches) == sum(1 for index, _, _ in intervals if index == j)   # shaded where true
         estimated = ax.get_lines()[0].get_ydata()
-        assert np.array_equal(estimated, ts["smc_imm_mu"][:, j])
-        assert np.array_equal(ax.get_lines()[2].get_ydata(), (ts["mode"] == j).astype(float))
+        assert np.array_equal(estimated, _drawn(ax, ts["t"], ts["smc_imm_mu"][:, j]))
+        assert np.array_equal(ax.get_lines()[2].get_ydata(), _drawn(ax, ts["t"], (ts["mode"] == j).astype(float)))
     assert fig.axes[-1].get_xlabel() == "Time [s]"
     (legend,) = fig.legends
     assert _legend_texts(legend) == ["true mode (shaded)", "estimated, per step", "estimated, 50 ms moving average",
@@ -88,8 +94,18 @@ def test_error_figures_have_a_panel_per_controller_in_readable_units(number, col
         assert texts[0].startswith(f"{label}, per step (RMS ") and texts[0].endswith(f" {unit})")
         assert texts[1] == f"{label}, 50 ms moving average"
         expected = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
-        np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), expected, rtol=0, atol=0)
+        np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), _drawn(ax, ts["t"], expected), rtol=0, atol=0)
     assert imm.get_xlabel() == "Time [s]"
+    plt.close(fig)
+
+
+def test_long_traces_are_drawn_decimated_with_their_extremes():
+    ts = _timeseries(n=40_000)
+    fig = _draw(7, ts)
+    line = fig.axes[0].get_lines()[0]
+    expected = 1e3 * (ts["xd"][:, 0] - ts["smc_x"][:, 0])
+    assert len(line.get_ydata()) <= 2 * figure_columns(fig) < len(expected)
+    assert line.get_ydata().max() == expected.max() and line.get_ydata().min() == expected.min()
     plt.close(fig)
 
 

@@ -20,6 +20,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
 
+from smcimm.envelope import envelope, figure_columns
+
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
 #: Figure number of the paper -> file name.
@@ -36,6 +38,7 @@ _STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s$^2$"))
 #: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
 ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s$^2$", 1.0)}
 _SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step mode probability (Figure 6)
+_COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
 _CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))
 
@@ -60,6 +63,18 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
                     ha="center", va="top", fontsize=8, color=colour)
 
 
+def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
+    """Plot ``y`` over ``t`` decimated to its min/max envelope per pixel column of the figure.
+
+    A dense trace fills its columns with zigzags; its envelope is one vertical stroke per column, so
+    thin strokes are widened to two pixels to cover the column as the full trace does.
+    """
+    te, ye = envelope(t, y, figure_columns(ax.figure))
+    if len(te) < len(t):
+        style["linewidth"] = max(style.get("linewidth", 1.0), _COLUMN_STROKE_PX * 72.0 / ax.figure.dpi)
+    return ax.plot(te, ye, **style)
+
+
 def _style(ax, ylabel: str) -> None:
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
@@ -72,7 +87,7 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
     ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}")
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
-    ax.plot(ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
+    _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _shade_faults(ax, intervals, names)
     ax.legend(loc="upper right", fontsize=8)
     return fig
@@ -100,9 +115,9 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
         for index, start, end in intervals:
             if index == j:
                 ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
-        ax.plot(ts["t"], estimated, color="tab:blue", linewidth=0.3, alpha=0.15)
-        ax.plot(ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
-        ax.plot(ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
+        _trace(ax, ts["t"], estimated, color="tab:blue", linewidth=0.3, alpha=0.15)
+        _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
+        _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
         ax.set_ylim(-0.05, 1.1)
         _style(ax, f"$\\mu$ {names[j]} [-]")
     axes[-1].set_xlabel("Time [s]")
@@ -126,9 +141,9 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
         error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
         rms = float(np.sqrt(np.mean(error**2)))
-        ax.plot(ts["t"], error, color=colour, linewidth=0.4, alpha=0.6,
+        _trace(ax, ts["t"], error, color=colour, linewidth=0.4, alpha=0.6,
                 label=f"{label}, per step (RMS {rms:.3g} {unit})")
-        ax.plot(ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
+        _trace(ax, ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
                 label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
         _shade_faults(ax, intervals, names, label=ax is axes[0])
