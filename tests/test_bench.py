@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from conftest import compiler_contracts_by_default, model_scenario
+from conftest import compiler_contracts_by_default, model_scenario, scenario_data
 from smcimm.bench import cpu_runs_x86_64_v3, run_bench
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -32,11 +32,20 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     # The benchmark's default scenario (model/scenarios/paper.toml) needs the paper's three modes;
     # here it runs on that scenario adapted to the generated modes.
     monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
-    result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1)
+    from smcimm.scenario import to_toml
+
+    short = tmp_path / "short.toml"                     # the main job, on a short horizon
+    short.write_text(to_toml(scenario_data(steps=2_000)))
+    result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1,
+                       main_job_seeds=2, main_job_scenario=short)
     written = json.loads((tmp_path / "bench.json").read_text())
     # The format, plus the x86-64-v3 counts and the compiler flags of each measurement.
     assert set(written) == {"per_step_seconds", "instructions_per_step", "instructions_per_step_x86_64_v3",
-                            "steps", "compile_flags", "provenance"}
+                            "steps", "compile_flags", "provenance", "main_job_seconds"}
+    job = written["main_job_seconds"]
+    assert set(job) == {"imports", "simulation", "figures", "total"} and all(v > 0 for v in job.values())
+    assert job["imports"] + job["simulation"] + job["figures"] < job["total"]
+    assert "main job (warm reproduce, wall): total" in result["table"]
     assert written["provenance"]["precision"] == "double" and written["provenance"]["backend"] == "compiled"
     assert written["provenance"]["generated_source_hash"].startswith("sha256:")
     assert written["steps"] == 300

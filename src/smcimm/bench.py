@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from smcimm.bench_main_job import format_main_job, main_job_seconds
 from smcimm.compiled.toolchain import CompileSettings, compile_c
 from smcimm.manifest import check_current, load_manifest
 from smcimm.outputs import write_file_atomically
@@ -258,7 +259,8 @@ def _stage_reporter(bar):
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
               settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench",
-              progress: bool = True, precision: str = "double") -> dict:
+              progress: bool = True, precision: str = "double", main_job_seeds: int = 20,
+              main_job_scenario: str | Path | None = None) -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -281,6 +283,9 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     precision : {"double", "single"}
         ``"single"`` adds the single-precision rollout (the float32 embedded API in the loop,
         :mod:`smcimm.compiled.single`), timed in the same run as the double one (``single_rollout``).
+    main_job_seeds : int
+        ``--seeds`` of the main job timed by :func:`smcimm.bench_main_job.main_job_seconds` (0: not run),
+        on ``main_job_scenario`` (default: the job's default scenario).
 
     Returns
     -------
@@ -340,6 +345,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)},
               "provenance": provenance(load_scenario(), "compiled", command, precision=precision)}
+    if main_job_seeds:
+        result["main_job_seconds"] = main_job_seconds(main_job_seeds, main_job_scenario, precision)
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
@@ -383,4 +390,6 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
                          f"(held {v3['smc_imm_held']:,}), SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
+    if "main_job_seconds" in result:
+        lines.append(format_main_job(result["main_job_seconds"]))
     return "\n".join(lines)

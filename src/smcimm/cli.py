@@ -116,12 +116,16 @@ def _check_memory(scenario, seeds: int, backend: str) -> None:
 
 def reproduce(args: argparse.Namespace) -> int:
     """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
-    from smcimm.figures import write_figures
-    from smcimm.metrics import aggregate_metrics, dump_metrics
-    from smcimm.scenario import load_scenario
-    from smcimm.simulate import get_backend
-    from smcimm.sliding import format_sliding_summary
-    from smcimm.sliding_figure import SLIDING_FIGURE_FILE, write_sliding_figure
+    from smcimm.phase_times import PhaseTimes
+
+    times = PhaseTimes()
+    with times.phase("imports"):
+        from smcimm.figures import write_figures
+        from smcimm.metrics import aggregate_metrics, dump_metrics
+        from smcimm.scenario import load_scenario
+        from smcimm.simulate import get_backend
+        from smcimm.sliding import format_sliding_summary
+        from smcimm.sliding_figure import write_sliding_figure
 
     # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
     # library of the current sources): each fails before any work, the cheap checks first
@@ -129,21 +133,28 @@ def reproduce(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     _check_memory(scenario, args.seeds, args.backend)
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
-    per_seed, first = _run_seeds(scenario, args.seeds, backend)
+    with times.phase("simulation"):
+        per_seed, first = _run_seeds(scenario, args.seeds, backend)
     metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
     metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"),
                                        precision=getattr(args, "precision", "double"))
+
+    def figures(d):
+        with times.phase("figures"):
+            write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
+                          scenario=scenario.name, seed=0)
+            write_sliding_figure(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
+                                 scenario=scenario.name, seed=0)
+
     written = write_outputs(args.out, {
         "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
         "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-        "figures": lambda d: write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
-                                           scenario=scenario.name, seed=0),
-        SLIDING_FIGURE_FILE: lambda d: write_sliding_figure(first, scenario.matrices.mode_names, d,
-                                                            scenario.time.sample_time, scenario=scenario.name, seed=0),
+        "figures": figures,
     })
     print(format_summary(metrics))
     print(format_sliding_summary(metrics["sliding"]))
     print(f"wrote {len(written)} files to {args.out}")
+    times.report()
     return 0
 
 
