@@ -84,7 +84,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.ndarray]]:
+def _run_seeds(scenario, seeds: int, backend, on_first: Callable | None = None) -> tuple[list[dict], dict[str, np.ndarray]]:
     from tqdm import tqdm
 
     from smcimm.metrics import seed_metrics
@@ -98,7 +98,10 @@ def _run_seeds(scenario, seeds: int, backend) -> tuple[list[dict], dict[str, np.
         for seed in bar:
             timeseries = simulate(scenario, seed, backend=backend, setup=setup)
             per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
-            first = timeseries if first is None else first
+            if first is None:
+                first = timeseries
+                if on_first is not None:
+                    on_first(first)
     return per_seed, first
 
 
@@ -120,6 +123,7 @@ def reproduce(args: argparse.Namespace) -> int:
 
     times = PhaseTimes()
     with times.phase("imports"):
+        from smcimm.figure_job import BackgroundFigures
         from smcimm.figures import write_figures
         from smcimm.metrics import aggregate_metrics, dump_metrics
         from smcimm.scenario import load_scenario
@@ -133,24 +137,35 @@ def reproduce(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     _check_memory(scenario, args.seeds, args.backend)
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
-    with times.phase("simulation"):
-        per_seed, first = _run_seeds(scenario, args.seeds, backend)
-    metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
-    metrics["provenance"] = provenance(scenario, args.backend, getattr(args, "command_line", "python -m smcimm"),
-                                       precision=getattr(args, "precision", "double"))
+    names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
 
-    def figures(d):
-        with times.phase("figures"):
-            write_figures(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
-                          scenario=scenario.name, seed=0)
-            write_sliding_figure(first, scenario.matrices.mode_names, d, scenario.time.sample_time,
-                                 scenario=scenario.name, seed=0)
+    def draw_figures(ts, d, progress=True):
+        write_figures(ts, names, d, sample_time, progress=progress, scenario=scenario.name, seed=0)
+        write_sliding_figure(ts, names, d, sample_time, scenario=scenario.name, seed=0)
 
-    written = write_outputs(args.out, {
-        "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
-        "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-        "figures": figures,
-    })
+    # seed 0's figures are drawn by a second process while the other seeds run
+    jobs = []
+    try:
+        with times.phase("simulation"):
+            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=lambda ts: jobs.append(
+                BackgroundFigures(lambda d: draw_figures(ts, d, progress=False))))
+        metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
+        metrics["provenance"] = provenance(scenario, args.backend,
+                                           getattr(args, "command_line", "python -m smcimm"),
+                                           precision=getattr(args, "precision", "double"))
+
+        def figures(d):
+            with times.phase("figures"):   # the part not hidden behind the other seeds
+                jobs[0].collect(d)
+
+        written = write_outputs(args.out, {
+            "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
+            "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+            "figures": figures,
+        })
+    finally:
+        for job in jobs:
+            job.close()
     print(format_summary(metrics))
     print(format_sliding_summary(metrics["sliding"]))
     print(f"wrote {len(written)} files to {args.out}")
