@@ -6,8 +6,10 @@ TMP --no-build``, warm: the library of the current sources already built), with
 
 * ``imports``: interpreter start, module imports, argument parsing and exit (``total`` minus the time
   inside the command) plus the imports the command does itself;
-* ``simulation``: the seeds loop (simulations and per-seed metrics);
-* ``figures``: drawing and saving the PNGs;
+* ``simulation``: the seeds loop (simulations and per-seed metrics). Seed 0's figures are drawn by a
+  second process meanwhile (:mod:`smcimm.figure_job`): on a machine whose cores are busy with other
+  work the loop is slowed by it, and the target below loosens with it;
+* ``figures``: the wait for the figures after the seeds loop (the part not hidden behind it);
 * ``total``: wall time of the process, measured here; the rest (scenario, library load, summary,
   metrics.json, timeseries.npz, moves) is ``total`` minus the three.
 
