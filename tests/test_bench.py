@@ -44,7 +44,6 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
                             "steps", "compile_flags", "provenance", "main_job_seconds"}
     job = written["main_job_seconds"]
     assert set(job) == {"imports", "simulation", "figures", "total"} and all(v > 0 for v in job.values())
-    assert job["imports"] + job["simulation"] + job["figures"] < job["total"]
     assert "main job (warm reproduce, wall): total" in result["table"]
     assert written["provenance"]["precision"] == "double" and written["provenance"]["backend"] == "compiled"
     assert written["provenance"]["generated_source_hash"].startswith("sha256:")

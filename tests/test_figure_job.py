@@ -33,3 +33,11 @@ def test_close_without_collect_leaves_no_directory():
     directory = job._directory
     job.close()
     assert not directory.exists()
+
+
+def test_inline_figures_are_drawn_in_this_process(tmp_path, monkeypatch):
+    from smcimm.figure_job import INLINE_VARIABLE
+
+    monkeypatch.setenv(INLINE_VARIABLE, "1")
+    BackgroundFigures(_write).collect(tmp_path)
+    assert (tmp_path / "a.png").read_bytes() == str(os.getpid()).encode()

@@ -4,18 +4,23 @@ Drawing the figures of seed 0 is Python-bound matplotlib work of about as long a
 simulations; a second process draws them on the second core meanwhile. The child writes into a
 private temporary directory; :meth:`BackgroundFigures.collect` waits for it and moves its files into
 the caller's (staging) directory, so the atomic writing of :func:`smcimm.outputs.write_outputs` is
-unchanged. Where ``fork`` is unavailable the figures are drawn in :meth:`~BackgroundFigures.collect`.
+unchanged. Where ``fork`` is unavailable, or with the environment variable :data:`INLINE_VARIABLE`
+set (the benchmark's run that times the simulation alone), the figures are drawn in
+:meth:`~BackgroundFigures.collect`.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["FigureJobError", "BackgroundFigures"]
+__all__ = ["INLINE_VARIABLE", "FigureJobError", "BackgroundFigures"]
+
+INLINE_VARIABLE = "SMCIMM_FIGURES_INLINE"
 
 
 class FigureJobError(RuntimeError):
@@ -47,7 +52,7 @@ class BackgroundFigures:
         self._write = write
         self._directory = Path(tempfile.mkdtemp(prefix="smcimm-figures-"))
         self._process = None
-        if "fork" in multiprocessing.get_all_start_methods():
+        if "fork" in multiprocessing.get_all_start_methods() and not os.environ.get(INLINE_VARIABLE):
             context = multiprocessing.get_context("fork")
             self._errors, child_errors = context.Pipe(duplex=False)
             self._process = context.Process(target=_child, args=(write, self._directory, child_errors), daemon=True)
