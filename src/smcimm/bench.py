@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from smcimm.bench_main_job import format_main_job, main_job_seconds
 from smcimm.compiled.toolchain import CompileSettings, compile_c
 from smcimm.manifest import check_current, load_manifest
 from smcimm.outputs import write_file_atomically
@@ -258,7 +259,8 @@ def _stage_reporter(bar):
 def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference_steps: int = 2_000,
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
               settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench",
-              progress: bool = True, precision: str = "double", sweep_seeds: int = 0) -> dict:
+              progress: bool = True, precision: str = "double", sweep_seeds: int = 0,
+              main_job_seeds: int = 20, main_job_scenario: str | Path | None = None) -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -284,6 +286,9 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     sweep_seeds : int
         If positive, also a one-variant sweep of that many seeds on 2 local workers beside its limit
         (:func:`_sweep_row`: ``sweep_runs_per_second``, ``sweep_limit_runs_per_second``).
+    main_job_seeds : int
+        ``--seeds`` of the main job timed by :func:`smcimm.bench_main_job.main_job_seconds` (0: not run),
+        on ``main_job_scenario`` (default: the job's default scenario).
 
     Returns
     -------
@@ -346,6 +351,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
               "provenance": provenance(load_scenario(), "compiled", command, precision=precision),
               **{key: seed_row[key] for key in ("per_seed_seconds", "per_seed_c_seconds")}}
     result.update(_sweep_row(sweep_seeds))
+    if main_job_seeds:
+        result["main_job_seconds"] = main_job_seconds(main_job_seeds, main_job_scenario, precision)
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
@@ -398,6 +405,8 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
                          f"(held {v3['smc_imm_held']:,}), SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
+    if "main_job_seconds" in result:
+        lines.append(format_main_job(result["main_job_seconds"]))
     return "\n".join(lines + _sweep_lines(result))
 
 
