@@ -148,7 +148,7 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
         _shade_faults(ax, intervals, names, label=ax is axes[0])
         _style(ax, f"$x_d - x$ [{unit}]")
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+        ax.legend(loc="best", fontsize=7, framealpha=0.85)
     axes[-1].set_xlabel("Time [s]")
     return fig
 
