@@ -124,12 +124,10 @@ def reproduce(args: argparse.Namespace) -> int:
     times = PhaseTimes()
     with times.phase("imports"):
         from smcimm.figure_job import BackgroundFigures
-        from smcimm.figures import write_figures
         from smcimm.metrics import aggregate_metrics, dump_metrics
         from smcimm.scenario import load_scenario
         from smcimm.simulate import get_backend
         from smcimm.sliding import format_sliding_summary
-        from smcimm.sliding_figure import write_sliding_figure
 
     # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
     # library of the current sources): each fails before any work, the cheap checks first
@@ -140,6 +138,10 @@ def reproduce(args: argparse.Namespace) -> int:
     names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
 
     def draw_figures(ts, d, progress=True):
+        # matplotlib is imported where the figures are drawn: in the figure process, not the main one
+        from smcimm.figures import write_figures
+        from smcimm.sliding_figure import write_sliding_figure
+
         write_figures(ts, names, d, sample_time, progress=progress, scenario=scenario.name, seed=0)
         write_sliding_figure(ts, names, d, sample_time, scenario=scenario.name, seed=0)
 
