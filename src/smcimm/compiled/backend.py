@@ -40,6 +40,9 @@ class CompiledBackend:
     name = "compiled"
     #: Floating-point type of the controller's arithmetic (``smcimm.compiled.single``: "single").
     precision = "double"
+    #: How a generated tree becomes a library, and how a rollout runs on it (overridden per precision).
+    build_library = staticmethod(library_for)
+    rollout_function = staticmethod(rollout_compiled)
 
     def __init__(self, settings: CompileSettings | None = None, *,
                  policy: LibraryPolicy = LibraryPolicy()) -> None:
@@ -61,9 +64,10 @@ class CompiledBackend:
         cached = self._libraries.get(directory)
         if cached is None:
             try:
-                cached = str(library_for(directory, self.policy))
+                cached = str(self.build_library(directory, self.policy))
             except (CompileError, LibraryError) as exc:
-                raise BackendUnavailableError(f"compiled backend unavailable: {exc}") from exc
+                unavailable = "compiled backend" if self.precision == "double" else f"{self.precision}-precision backend"
+                raise BackendUnavailableError(f"{unavailable} unavailable: {exc}") from exc
             self._libraries[directory] = cached
         return cached
 
@@ -91,9 +95,9 @@ class CompiledBackend:
         self._check_models(setup)
         library = self.library(setup.generated_dir)
         imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-        return rollout_compiled(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
-                                inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
-                                Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
+        return self.rollout_function(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
+                                     inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
+                                     Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
 
     def rollout_smc(self, inputs, setup) -> dict[str, np.ndarray]:
         """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""

@@ -23,12 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from smcimm import resources
 from smcimm.compiled.backend import CompiledBackend
 from smcimm.compiled.library import LibraryError, LibraryPolicy, LibraryRefusedError
 from smcimm.compiled.rollout import ImmInit, RolloutError, Tuning, closed_loop_state, rollout_arrays, tuning_vector
 from smcimm.compiled.toolchain import STRICT_FLAGS, CompileError, compile_c, find_compiler
-from smcimm.errors import BackendUnavailableError
 from smcimm.manifest import Manifest, check_current, load_manifest
 
 __all__ = ["LOOP_SOURCE", "single_library_for", "single_tuning_vector", "SingleClosedLoop", "rollout_single",
@@ -183,26 +181,8 @@ class SinglePrecisionBackend(CompiledBackend):
     """The ``compiled`` backend with ``precision="single"``: the float32 API in the loop."""
 
     precision = "single"
-
-    def library(self, generated_dir: str | Path | None = None) -> str:
-        """The single-precision library of a tree (default generated/); see :func:`single_library_for`."""
-        directory = Path(generated_dir if generated_dir is not None else resources.generated_dir())
-        cached = self._libraries.get(directory)
-        if cached is None:
-            try:
-                cached = str(single_library_for(directory, self.policy))
-            except (CompileError, LibraryError) as exc:
-                raise BackendUnavailableError(f"single-precision backend unavailable: {exc}") from exc
-            self._libraries[directory] = cached
-        return cached
-
-    def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:
-        self._check_models(setup)
-        library = self.library(setup.generated_dir)
-        imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-        return rollout_single(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
-                              inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
-                              Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
+    build_library = staticmethod(single_library_for)
+    rollout_function = staticmethod(rollout_single)
 
 
 def single_backend(policy: LibraryPolicy = LibraryPolicy()) -> SinglePrecisionBackend:
