@@ -125,11 +125,22 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
     from codegen.manifest import manifest_outputs
     from codegen.render import render_json
 
+    key = _variant_key(scenario)
+    digest = _variant_hash(base.source_hash, key, scenario.parameters.source)
+    document, variant = _variant_document(scenario, base, key, digest)
+    files = {"eha_matrices.json": render_json(document), **controller_outputs(document, digest)}
+    files.update(manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant))
+    write_tree(files, target)
+    return target
+
+
+def _variant_document(scenario, base, key: dict, digest: str) -> tuple[dict, dict]:
+    """The variant's ``eha_matrices.json`` document (the base tree's, with the controller's
+    re-linearised modes and/or certified bounds of ``key``, stamped with ``digest``) and its
+    ``variant`` record."""
     from smcimm.simulate import gain_bounds
 
     document = json.loads((base.directory / "eha_matrices.json").read_text(encoding="utf-8"))
-    key = _variant_key(scenario)
-    digest = _variant_hash(base.source_hash, key, scenario.parameters.source)
     variant = {"of": base.source_hash}
     if "factors" in key:
         F, G = relinearised_modes(scenario.parameters, base.mode_names, key["factors"])
@@ -146,10 +157,7 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
         variant["gain"] = "certified"
     document["_do_not_edit"] = document["_do_not_edit"].replace(base.source_hash, digest)
     document["source_hash"] = digest
-    files = {"eha_matrices.json": render_json(document), **controller_outputs(document, digest)}
-    files.update(manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant))
-    write_tree(files, target)
-    return target
+    return document, variant
 
 
 def vm_rollout_function(generated_dir: str | Path | None, controller: str, n_steps: int):
