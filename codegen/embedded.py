@@ -22,6 +22,7 @@ from codegen.cflags import C_STANDARD, EMBEDDED_WARNINGS, SINGLE_WARNINGS
 from codegen.ctemplate import render
 from codegen.emit import banner
 from codegen.example import example_text
+from codegen.fast_exp import fast_exp_source
 from codegen.firmware import firmware_kernels
 from codegen.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
 from codegen.tuning import default_tuning
@@ -127,7 +128,7 @@ def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision
                   smc_n_arg=sizes["smc_step"][0], smc_n_res=sizes["smc_step"][1],
                   first_n_arg=sizes["smc_imm_first"][0], first_n_res=sizes["smc_imm_first"][1],
                   cycle_n_arg=sizes["smc_imm_step_valid"][0], cycle_n_res=sizes["smc_imm_step_valid"][1],
-                  kernels=kernels_text)
+                  fast_exp=fast_exp_source(precision), kernels=kernels_text)
 
 
 def example_source() -> str:

@@ -37,6 +37,7 @@ import numpy as np
 
 from codegen import controller as ctl
 from codegen.ctemplate import render
+from codegen.kernel_rewrite import drop_null_tests, reload_inputs
 
 __all__ = ["FIRMWARE_STEPS", "FirmwareRewriteError", "Kernel", "firmware_step_functions", "casadi_text",
            "extract_kernels", "inline_min_max", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
@@ -238,13 +239,27 @@ def single_precision(text: str) -> str:
     return re.sub(r"(?<![\w])(" + "|".join(_MATH) + r")\(", lambda m: _MATH[m.group(1)] + "(", text)
 
 
+#: The kernels whose outputs overlap none of their inputs in the embedded API (the IMM cycles, which
+#: read one state bank and write the other): :func:`codegen.kernel_rewrite.reload_inputs` applies.
+BANKED_STEPS = ("smc_imm_step_valid", "smc_imm_step_held")
+
+
+def _kernel_text(kernel: Kernel) -> str:
+    """A kernel's C as the embedded API compiles it: no null-array tests, inputs reloaded in the IMM
+    cycles (:mod:`codegen.kernel_rewrite`), ``exp`` as the file's ``smcimm_exp``."""
+    text = reload_inputs(kernel.text) if kernel.name in BANKED_STEPS else drop_null_tests(kernel.text)
+    return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
+
+
 def firmware_kernels(model: ctl.ControllerConstants, precision: str = "double") -> tuple[str, list[Kernel]]:
     """C text of the helpers and kernels of :data:`FIRMWARE_STEPS` for ``precision`` ("double" or
-    "single"), and the kernels (names and ``arg``/``res`` sizes)."""
+    "single"), and the kernels (names and ``arg``/``res`` sizes). The kernels call ``smcimm_exp``
+    (:mod:`codegen.fast_exp`), which the embedded source defines before them."""
     functions = firmware_step_functions(model)
     helpers, kernels = extract_kernels(casadi_text(functions), functions)
+    text = "\n".join(_kernel_text(k) for k in kernels)
     if precision == "single":
-        return single_precision("\n".join(inline_min_max(helpers)) + "\n" + "\n".join(k.text for k in kernels)), kernels
+        return single_precision("\n".join(inline_min_max(helpers)) + "\n" + text), kernels
     if precision != "double":
         raise ValueError(f"precision: expected 'double' or 'single', got {precision!r}")
-    return "\n".join(helpers) + "\n" + "\n".join(k.text for k in kernels), kernels
+    return "\n".join(helpers) + "\n" + text, kernels

@@ -159,10 +159,11 @@ def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
 
 
 def test_embedded_code_uses_only_math_h_and_no_mutable_globals(sources):
+    """<math.h>, and <stdint.h> (a freestanding header: types only) for the exp's bit fields."""
     for name in ("smcimm_embedded.c", "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h",
                  "smcimm_step.c", "smcimm_step.h"):
         text = (sources / name).read_text()
-        assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h"}, name
+        assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h", "stdint.h"}, name
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), name
         for line in text.splitlines():
             if re.match(r"\s*static\b", line) and "(" not in line:
@@ -282,18 +283,21 @@ _STEP_DRIVER = r"""
 #include <stdio.h>
 #include "smcimm_embedded.h"
 /* stdin: cases of z[3] xd[3] xd_next[3] mu[r] x[3r] P[9r] u_prev y_hold[3] tuning[NT] (doubles);
- * stdout: u xhat[3] mu[r] skipped x[3r] P[9r] y_hold[3] after one smcimm_imm_step of a started state. */
+ * stdout: u xhat[3] mu[r] skipped x[3r] P[9r] y_hold[3] after one smcimm_imm_step of a started state
+ * (cases alternate the bank the state is read from). */
 int main(void) {
     smcimm_imm_state s; smcimm_output out;
     double z[3], xd[3], xd_next[3], row[1 + 3 + SMCIMM_N_MODES + 1 + 12 * SMCIMM_N_MODES + 3];
-    int i, n;
+    int i, n, c = 0;
     while (fread(z, sizeof(double), 3, stdin) == 3) {
         if (fread(xd, sizeof(double), 3, stdin) != 3 || fread(xd_next, sizeof(double), 3, stdin) != 3
-            || fread(s.mu, sizeof(double), SMCIMM_N_MODES, stdin) != SMCIMM_N_MODES
-            || fread(s.x, sizeof(double), 3 * SMCIMM_N_MODES, stdin) != 3 * SMCIMM_N_MODES
-            || fread(s.P, sizeof(double), 9 * SMCIMM_N_MODES, stdin) != 9 * SMCIMM_N_MODES
-            || fread(&s.u_prev, sizeof(double), 1, stdin) != 1 || fread(s.y_hold, sizeof(double), 3, stdin) != 3
+            || fread(s.bank[c].mu, sizeof(double), SMCIMM_N_MODES, stdin) != SMCIMM_N_MODES
+            || fread(s.bank[c].x, sizeof(double), 3 * SMCIMM_N_MODES, stdin) != 3 * SMCIMM_N_MODES
+            || fread(s.bank[c].P, sizeof(double), 9 * SMCIMM_N_MODES, stdin) != 9 * SMCIMM_N_MODES
+            || fread(&s.u_prev, sizeof(double), 1, stdin) != 1 || fread(s.bank[c].y_hold, sizeof(double), 3, stdin) != 3
             || fread(s.tuning, sizeof(double), SMCIMM_N_TUNING, stdin) != SMCIMM_N_TUNING) return 2;
+        s.current = c;
+        c ^= 1;
         s.started = 1;
         if (smcimm_imm_step(&s, z, xd, xd_next, &out) != SMCIMM_OK) return 3;
         n = 0;
@@ -301,9 +305,9 @@ int main(void) {
         for (i = 0; i < 3; ++i) row[n++] = out.xhat[i];
         for (i = 0; i < SMCIMM_N_MODES; ++i) row[n++] = out.mu[i];
         row[n++] = out.measurement_skipped;
-        for (i = 0; i < 3 * SMCIMM_N_MODES; ++i) row[n++] = (&s.x[0][0])[i];
-        for (i = 0; i < 9 * SMCIMM_N_MODES; ++i) row[n++] = (&s.P[0][0][0])[i];
-        for (i = 0; i < 3; ++i) row[n++] = s.y_hold[i];
+        for (i = 0; i < 3 * SMCIMM_N_MODES; ++i) row[n++] = (&s.bank[s.current].x[0][0])[i];
+        for (i = 0; i < 9 * SMCIMM_N_MODES; ++i) row[n++] = (&s.bank[s.current].P[0][0][0])[i];
+        for (i = 0; i < 3; ++i) row[n++] = s.bank[s.current].y_hold[i];
         if (fwrite(row, sizeof(double), n, stdout) != (size_t)n) return 4;
     }
     return 0;
@@ -311,11 +315,15 @@ int main(void) {
 """
 
 
-def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sources, tmp_path):
+@pytest.mark.parametrize("libm_exp", [True, False], ids=["libm-exp", "smcimm-exp"])
+def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sources, tmp_path, libm_exp):
     """The API's measurement test in C and its choice of specialised step: over random states, with
     valid measurements and with NaN, +-inf and finite-beyond-z_limit entries in each component, the
     embedded step's outputs and new state are the bits of the spec step ``smc_imm_step`` (the same
-    Function in CasADi's VM, which uses the same IEEE operations and libm)."""
+    Function in CasADi's VM, which uses the same IEEE operations and libm) when built with
+    SMCIMM_LIBM_EXP. With the file's own exp (within 1 ulp of libm's), the likelihoods differ by at most
+    about 2 ulp and the outputs, well-conditioned ratios and sums of them, by about 1e-15 relative:
+    checked within 1e-12 (relative, and absolute for values near 0)."""
     from controller_cases import IMM_INPUTS, columns, random_cases
 
     model = default_constants()
@@ -326,7 +334,8 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
     # Bitwise against the VM: exact where the C is the graph's IEEE operations in order, which
     # NO_CONTRACTION guarantees on any compiler (no fused multiply-add).
     exe = compile_c([_write(tmp_path / "step.c", _STEP_DRIVER), sources / "smcimm_embedded.c"],
-                    tmp_path / "step", flags=(*STRICT_FLAGS, *NO_CONTRACTION), include_dirs=[sources])
+                    tmp_path / "step", flags=(*STRICT_FLAGS, *NO_CONTRACTION, *(["-DSMCIMM_LIBM_EXP"] if libm_exp else [])),
+                    include_dirs=[sources])
     stdin = np.concatenate([np.concatenate([np.ravel(getattr(c, n)) for n in IMM_INPUTS]) for c in cases])
     result = subprocess.run([str(exe)], input=stdin.astype(float).tobytes(), capture_output=True, check=True,
                             timeout=60)
@@ -339,7 +348,10 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
               "y_hold_next": 3}
     start = 0
     for name, width in widths.items():
-        assert np.array_equal(got[:, start:start + width], expected[name], equal_nan=True), name
+        if libm_exp:
+            assert np.array_equal(got[:, start:start + width], expected[name], equal_nan=True), name
+        else:
+            assert np.allclose(got[:, start:start + width], expected[name], rtol=1e-12, atol=1e-12, equal_nan=True), name
         start += width
     skipped = got[:, 4 + r]
     assert 60 <= skipped.sum() < len(cases)                     # both branches taken

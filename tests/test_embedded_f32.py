@@ -61,20 +61,20 @@ static void plant(int mode, double x[3], double u) {
 
 /* 1 if every estimate, covariance and probability of the state is finite. */
 static int finite_f32(const smcimm_f32_imm_state *s) {
-    const float *v = &s->x[0][0];
+    const float *v = &s->bank[s->current].x[0][0];
     int i;
     for (i = 0; i < 3 * SMCIMM_N_MODES; ++i) if (!(fabsf(v[i]) <= 3.4e38f)) return 0;
-    for (v = &s->P[0][0][0], i = 0; i < 9 * SMCIMM_N_MODES; ++i) if (!(fabsf(v[i]) <= 3.4e38f)) return 0;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) if (!(fabsf(s->mu[i]) <= 3.4e38f)) return 0;
+    for (v = &s->bank[s->current].P[0][0][0], i = 0; i < 9 * SMCIMM_N_MODES; ++i) if (!(fabsf(v[i]) <= 3.4e38f)) return 0;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) if (!(fabsf(s->bank[s->current].mu[i]) <= 3.4e38f)) return 0;
     return 1;
 }
 
 static int finite_double(const smcimm_imm_state *s) {
-    const double *v = &s->x[0][0];
+    const double *v = &s->bank[s->current].x[0][0];
     int i;
     for (i = 0; i < 3 * SMCIMM_N_MODES; ++i) if (!(fabs(v[i]) <= 1.7e308)) return 0;
-    for (v = &s->P[0][0][0], i = 0; i < 9 * SMCIMM_N_MODES; ++i) if (!(fabs(v[i]) <= 1.7e308)) return 0;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) if (!(fabs(s->mu[i]) <= 1.7e308)) return 0;
+    for (v = &s->bank[s->current].P[0][0][0], i = 0; i < 9 * SMCIMM_N_MODES; ++i) if (!(fabs(v[i]) <= 1.7e308)) return 0;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) if (!(fabs(s->bank[s->current].mu[i]) <= 1.7e308)) return 0;
     return 1;
 }
 

@@ -552,7 +552,7 @@ int main(void) {
     if (smcimm_imm_init(&s, &t, x0, P0, mu0) != SMCIMM_OK || smcimm_smc_init(&c, &t, x0) != SMCIMM_OK) return 5;
     if (smcimm_imm_step(&s, x0, x0, x0, &out) != SMCIMM_OK) return 6;
     if (smcimm_imm_step(&s, glitch, x0, x0, &out) != SMCIMM_OK || !out.measurement_skipped) return 7;
-    if (!(fabs(out.u) <= 1000.0) || s.y_hold[0] != x0[0] || !(fabs(s.x[0][0]) < 1.0)) return 8;
+    if (!(fabs(out.u) <= 1000.0) || s.bank[s.current].y_hold[0] != x0[0] || !(fabs(s.bank[s.current].x[0][0]) < 1.0)) return 8;
     if (smcimm_smc_step(&c, glitch, x0, x0, &out) != SMCIMM_OK || !out.measurement_skipped) return 9;
     if (c.y_hold[0] != x0[0] || !(fabs(out.u) <= 1000.0)) return 10;
     return 0;

@@ -1,6 +1,7 @@
 #include "${header}"
 
 #include <math.h>
+#include <stdint.h>
 
 /* ${precision_note}
  * The kernels further down are CasADi's C of the four controller steps, reduced by the generator to
@@ -26,10 +27,13 @@ ${extra_defines}
 #define SMCIMM_CYCLE_N_RES ${cycle_n_res}
 #if defined(__GNUC__)
 #define SMCIMM_NOINLINE __attribute__((noinline))
+#define SMCIMM_INLINE inline __attribute__((always_inline))
 #else
 #define SMCIMM_NOINLINE
+#define SMCIMM_INLINE inline
 #endif
 
+${fast_exp}
 ${kernels}
 /* The default tuning: model/scenarios/paper.toml ([controller] and [imm]), in the field order of
  * ${api}_tuning. */
@@ -124,85 +128,89 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
     if (!(total > 0.0${f})) return SMCIMM_EINVAL;
     for (a = 0; a < 3; ++a) if (!smcimm_finite(x0_est[a])) return SMCIMM_EINVAL;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
-        s->mu[i] = mu0[i] / total;
+        s->bank[0].mu[i] = mu0[i] / total;
         for (a = 0; a < 3; ++a) {
-            s->x[i][a] = x0_est[a];
-            for (b = 0; b < 3; ++b) s->P[i][a][b] = P0[3 * a + b];
+            s->bank[0].x[i][a] = x0_est[a];
+            for (b = 0; b < 3; ++b) s->bank[0].P[i][a][b] = P0[3 * a + b];
         }
     }
-    for (a = 0; a < 3; ++a) s->y_hold[a] = x0_est[a];
+    for (a = 0; a < 3; ++a) s->bank[0].y_hold[a] = x0_est[a];
     s->u_prev = 0.0${f};
+    s->current = 0;
     s->started = 0;
     return SMCIMM_OK;
 }
 
-/* Arguments of the SMC-IMM steps: the old mu, x, P and y_hold from from_*, u_prev and the tuning
- * from `s` (no step writes them); the new mu, x, P and y_hold into `s`. */
-static void smcimm_imm_io(const ${real} *from_mu, const ${real} *from_x, const ${real} *from_P,
-                          const ${real} *from_y_hold, ${api}_imm_state *s, const ${real} z[3],
-                          const ${real} xd[3], const ${real} xd_next[3], ${api}_output *out, ${real} *skipped,
-                          const casadi_real **arg, casadi_real **res) {
+/* Arguments of the IMM cycles: the old mu, x, P and y_hold from bank `from`, u_prev and the tuning
+ * from `s`; the new mu, x, P and y_hold into bank `to`, which no argument points into. */
+static void smcimm_imm_io(const ${api}_imm_bank *from, ${api}_imm_bank *to, const ${api}_imm_state *s,
+                          const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3], ${api}_output *out,
+                          ${real} *skipped, const casadi_real **arg, casadi_real **res) {
     int i;
-    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from_mu; arg[4] = from_x;
-    arg[5] = from_P; arg[6] = &s->u_prev; arg[7] = from_y_hold; arg[8] = s->tuning;
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
+    arg[5] = &from->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = from->y_hold; arg[8] = s->tuning;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
-        res[2 * i] = s->x[i];
-        res[2 * i + 1] = &s->P[i][0][0];
+        res[2 * i] = to->x[i];
+        res[2 * i + 1] = &to->P[i][0][0];
     }
-    res[2 * SMCIMM_N_MODES] = s->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
-    res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = s->y_hold;
+    res[2 * SMCIMM_N_MODES] = to->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
+    res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = to->y_hold;
     res[2 * SMCIMM_N_MODES + 4] = skipped;
 }
 
 /* The end of every SMC-IMM step: mu_k into the output, u_k kept for the next IMM cycle. */
 static int smcimm_imm_finish(${api}_imm_state *s, ${api}_output *out) {
     int i;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->mu[i];
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->bank[s->current].mu[i];
     s->u_prev = out->u;
     return SMCIMM_OK;
 }
 
 /* The three kinds of SMC-IMM step are kept out of line (and out of each other), and each is the last
  * call of the API function, which the compiler can make a tail call: the stack of a step is then one
- * kernel's frame (at most the API function's besides), and no kernel takes registers from another. */
+ * kernel's frame (at most the API function's besides), and no kernel takes registers from another.
+ * An IMM cycle reads the state from one bank and writes it into the other, so that the step can read
+ * an old value where it uses it (after writing new ones), instead of keeping every old value it
+ * needs later in a register or on the stack. */
 
-/* IMM cycle with a valid measurement: the update step. It updates the IMM state in place: the
- * generator proved (codegen.cgen.check_in_place) that it reads all of mu, x, P and y_hold before it
- * writes any of their new values. */
-SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+/* IMM cycle with a valid measurement: the update step. */
+SMCIMM_NOINLINE static int smcimm_imm_valid_step(const ${api}_imm_bank *from, ${api}_imm_bank *to,
+                                                 ${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                  const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
     casadi_real *res[SMCIMM_CYCLE_N_RES];
     ${real} skipped;
-    smcimm_imm_io(s->mu, &s->x[0][0], &s->P[0][0][0], s->y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
+    smcimm_imm_io(from, to, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
+    s->current ^= 1;
     out->measurement_skipped = 0;
     return smcimm_imm_finish(s, out);
 }
 
-/* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step.
- * It writes some new values before its last read of the old ones, so it reads a copy of the state
- * (which the compiler reduces to loads of the values the step reads). */
-SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+/* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step. */
+SMCIMM_NOINLINE static int smcimm_imm_held_step(const ${api}_imm_bank *from, ${api}_imm_bank *to,
+                                                ${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                 const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
     casadi_real *res[SMCIMM_CYCLE_N_RES];
-    ${api}_imm_state old = *s;
     ${real} skipped;
-    smcimm_imm_io(old.mu, &old.x[0][0], &old.P[0][0][0], old.y_hold, s, z, xd, xd_next, out, &skipped, arg, res);
+    smcimm_imm_io(from, to, s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
+    s->current ^= 1;
     out->measurement_skipped = 1;
     return smcimm_imm_finish(s, out);
 }
 
-/* The step at k = 0: the law on the measurement and mu0, no IMM cycle (y_hold in place, as above). */
+/* The step at k = 0: the law on the measurement and mu0, no IMM cycle. It updates y_hold in place:
+ * the generator proved (codegen.cgen.check_in_place) that it reads y_hold before it writes it. */
 SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                  const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_FIRST_N_ARG];
     casadi_real *res[SMCIMM_FIRST_N_RES];
-    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->mu; arg[4] = &s->x[0][0];
-    arg[5] = s->y_hold; arg[6] = s->tuning;
-    res[0] = &out->u; res[1] = s->y_hold; res[2] = out->xhat;
+    ${api}_imm_bank *b = &s->bank[s->current];
+    arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = b->mu; arg[4] = &b->x[0][0];
+    arg[5] = b->y_hold; arg[6] = s->tuning;
+    res[0] = &out->u; res[1] = b->y_hold; res[2] = out->xhat;
     if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
     out->measurement_skipped = 0;
     s->started = 1;
@@ -220,6 +228,6 @@ int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3]
      * exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
      * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). */
     if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
-        return smcimm_imm_valid_step(s, z, xd, xd_next, out);
-    return smcimm_imm_held_step(s, z, xd, xd_next, out);
+        return smcimm_imm_valid_step(&s->bank[s->current], &s->bank[s->current ^ 1], s, z, xd, xd_next, out);
+    return smcimm_imm_held_step(&s->bank[s->current], &s->bank[s->current ^ 1], s, z, xd, xd_next, out);
 }

@@ -3,7 +3,8 @@
 /* Embedded API of the SMC (2.3)-(2.10) and SMC-IMM (3.1)-(3.10), (4.1)-(4.2) controller steps of
  * Gadsden et al., "A Sliding Mode Controller Based on the Interacting Multiple Model Strategy".
  * ${precision_note}
- * C99, no heap allocation, no global state (all state lives in the caller's structs), only <math.h>.
+ * C99, no heap allocation, no global state (all state lives in the caller's structs), only <math.h>
+ * (and the freestanding <stdint.h>).
  * Sample time T = ${T} s; the model matrices of the ${r} modes (${modes}) are compiled in.
  *
  * Firmware files: ${files};
@@ -48,12 +49,18 @@ typedef struct {
 } ${api}_smc_state;
 
 typedef struct {
-    ${real} tuning[SMCIMM_N_TUNING];
     ${real} mu[SMCIMM_N_MODES];                      /* mode probabilities */
-    ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates */
-    ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) */
+    ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates [m, m/s, m/s^2] */
+    ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) [state units^2] */
+    ${real} y_hold[3];                               /* last valid value of each measurement */
+} ${api}_imm_bank;
+
+typedef struct {
+    ${real} tuning[SMCIMM_N_TUNING];
+    ${api}_imm_bank bank[2];                         /* bank[current]: the IMM state after the last step; */
+                                                    /* an IMM cycle reads it and writes the other bank */
     ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
-    ${real} y_hold[3];
+    int current;                                    /* 0 or 1 */
     int started;                                    /* 0 before the first step (no IMM cycle then) */
 } ${api}_imm_state;
 

@@ -1,0 +1,39 @@
+/* exp(x) for the likelihoods, without a library call in the range the filters use. With N = 32,
+ * x = (32 m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table of the
+ * correctly rounded values, exp(r) - 1 from its Taylor polynomial of degree ${degree} (truncation
+ * below ${truncation} relative), 2^m added to the exponent field. The range test |x| <= ${fast_bound} keeps m
+ * where the result is a normal number; outside it, and for NaN, the C library's ${libm} is called, so
+ * that underflow to subnormals, overflow and NaN are the library's, except below ${zero_below}, where
+ * exp(x) < 2^-${zero_exponent} (half the smallest subnormal) and the result is 0, as the library's. Error within ${max_ulp} ulp
+ * of exp(x) for x <= 0 in the fast range (tests/test_firmware_exp.py). The filters call it with
+ * x = -(d_i - min_j d_j)/2 <= 0 (the shifted likelihoods). Define SMCIMM_LIBM_EXP to call the C
+ * library's ${libm} instead (the results are then bit for bit those of CasADi's code of the steps). */
+#if defined(SMCIMM_LIBM_EXP)
+#define smcimm_exp ${libm}
+#else
+typedef union { ${real} value; ${uint} bits; } smcimm_exp_word;
+
+static const ${real} smcimm_exp_table[32] = {
+    ${table}
+};
+
+SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
+    smcimm_exp_word t, y;
+    ${uint} k;
+    ${real} kd, r, q;
+    unsigned j;
+    if (!(${fabs}(x) <= ${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
+    /* k = round(x N / ln2): the shift constant 1.5 * 2^${shift_exponent} puts k in the low bits of t */
+    t.value = x * ${n_over_ln2} + ${shift};
+    kd = t.value - ${shift};
+    k = t.bits - ${shift_bits};
+    j = (unsigned)(k & 31u);
+    /* r = x - k ln2/N in two parts (ln2/N = hi + lo, k * hi exact) */
+    r = (x - kd * ${ln2_hi}) - kd * ${ln2_lo};
+    q = r + r * r * (${poly});
+    y.value = smcimm_exp_table[j] + smcimm_exp_table[j] * q;
+    /* (k - j) / N = m, shifted into the exponent field (unsigned: wraps for m < 0) */
+    y.bits += (k - j) << ${exponent_shift};
+    return y.value;
+}
+#endif
