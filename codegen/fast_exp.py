@@ -71,6 +71,10 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
     shift = 1.5 * 2.0 ** mantissa_bits
     shift_bits = (np.array(shift, np.float32 if precision.name == "single" else np.float64)
                   .view(np.uint32 if precision.name == "single" else np.uint64))
+    width = 32 if precision.name == "single" else 64
+    zero_bits = (int(shift_bits) & -int(shift_bits)).bit_length() - 1
+    if zero_bits < 5 or zero_bits + mantissa_bits - 5 < width:
+        raise ValueError("the shift constant's bits must leave k mod 32 and shift out of the exponent field")
     hi, lo = _split_ln2(precision, fast_bound, mantissa_bits)
     n_over_ln2 = _rounded(EXP_TABLE_SIZE / Decimal(2).ln(), precision)
     coefficients = [_rounded(Decimal(1) / math.factorial(n), precision) for n in range(2, degree + 1)]
@@ -81,11 +85,10 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
     truncation = f"{r_max ** (degree + 1) / math.factorial(degree + 1):.0e}"
     table = [c(v) for v in exp_table(precision)]
     rows = ",\n    ".join(", ".join(table[i:i + 4]) for i in range(0, EXP_TABLE_SIZE, 4))
-    suffix = "u" if precision.name == "single" else "ull"
     return render("smcimm_embedded_exp.c", real=precision.real, uint=uint, table=rows, degree=degree,
                   truncation=truncation, fast_bound=c(fast_bound), fabs=precision.fabs,
                   libm="expf" if precision.name == "single" else "exp", shift_exponent=mantissa_bits,
-                  n_over_ln2=c(n_over_ln2), shift=c(shift), shift_bits=f"{int(shift_bits)}{suffix}",
+                  n_over_ln2=c(n_over_ln2), shift=c(shift), zero_bits=zero_bits,
                   ln2_hi=c(hi), ln2_lo=c(lo), poly=poly, exponent_shift=mantissa_bits - 5,
                   max_ulp=MAX_ULP[precision.name], f=precision.suffix, zero_below=c(_ZERO_BELOW[precision.name]),
                   zero_exponent=1075 if precision.name == "double" else 150)

@@ -19,21 +19,21 @@ static const ${real} smcimm_exp_table[32] = {
 
 SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     smcimm_exp_word t, y;
-    ${uint} k;
     ${real} kd, r, q;
     unsigned j;
     if (!(${fabs}(x) <= ${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
-    /* k = round(x N / ln2): the shift constant 1.5 * 2^${shift_exponent} puts k in the low bits of t */
+    /* k = round(x N / ln2): adding the shift constant 1.5 * 2^${shift_exponent} leaves k in the low bits of
+     * t (t's bits are the constant's plus k; the constant's low ${zero_bits} bits are 0) */
     t.value = x * ${n_over_ln2} + ${shift};
     kd = t.value - ${shift};
-    k = t.bits - ${shift_bits};
-    j = (unsigned)(k & 31u);
+    j = (unsigned)(t.bits & 31u);
     /* r = x - k ln2/N in two parts (ln2/N = hi + lo, k * hi exact) */
     r = (x - kd * ${ln2_hi}) - kd * ${ln2_lo};
     q = r + r * r * (${poly});
     y.value = smcimm_exp_table[j] + smcimm_exp_table[j] * q;
-    /* (k - j) / N = m, shifted into the exponent field (unsigned: wraps for m < 0) */
-    y.bits += (k - j) << ${exponent_shift};
+    /* (k - j) / N = m, shifted into the exponent field (unsigned: wraps for m < 0; the shift
+     * constant's bits are shifted out) */
+    y.bits += (t.bits - j) << ${exponent_shift};
     return y.value;
 }
 #endif
