@@ -141,11 +141,15 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
     return SMCIMM_OK;
 }
 
-/* Arguments of the IMM cycles: the old mu, x, P and y_hold from bank `from`, u_prev and the tuning
- * from `s`; the new mu, x, P and y_hold into bank `to`, which no argument points into. */
-static void smcimm_imm_io(const ${api}_imm_bank *from, ${api}_imm_bank *to, const ${api}_imm_state *s,
-                          const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3], ${api}_output *out,
-                          ${real} *skipped, const casadi_real **arg, casadi_real **res) {
+/* Arguments of the IMM cycles: the old mu, x, P and y_hold from bank `current`, u_prev and the
+ * tuning from `s`; the new mu, x, P and y_hold into the other bank, which no argument points into.
+ * The banks are addressed by their byte offset (rather than as s->bank[i]), so that the compiler
+ * forms one address per bank and reaches every element from it. */
+static void smcimm_imm_io(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
+                          ${api}_output *out, ${real} *skipped, const casadi_real **arg, casadi_real **res) {
+    char *banks = (char *)s->bank;
+    const ${api}_imm_bank *from = (const ${api}_imm_bank *)(banks + (unsigned)s->current * sizeof(${api}_imm_bank));
+    ${api}_imm_bank *to = (${api}_imm_bank *)(banks + (unsigned)(s->current ^ 1) * sizeof(${api}_imm_bank));
     int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
     arg[5] = &from->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = from->y_hold; arg[8] = s->tuning;
@@ -174,13 +178,12 @@ static int smcimm_imm_finish(${api}_imm_state *s, ${api}_output *out) {
  * needs later in a register or on the stack. */
 
 /* IMM cycle with a valid measurement: the update step. */
-SMCIMM_NOINLINE static int smcimm_imm_valid_step(const ${api}_imm_bank *from, ${api}_imm_bank *to,
-                                                 ${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                  const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
     casadi_real *res[SMCIMM_CYCLE_N_RES];
     ${real} skipped;
-    smcimm_imm_io(from, to, s, z, xd, xd_next, out, &skipped, arg, res);
+    smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 0;
@@ -188,13 +191,12 @@ SMCIMM_NOINLINE static int smcimm_imm_valid_step(const ${api}_imm_bank *from, ${
 }
 
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step. */
-SMCIMM_NOINLINE static int smcimm_imm_held_step(const ${api}_imm_bank *from, ${api}_imm_bank *to,
-                                                ${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
+SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                 const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
     casadi_real *res[SMCIMM_CYCLE_N_RES];
     ${real} skipped;
-    smcimm_imm_io(from, to, s, z, xd, xd_next, out, &skipped, arg, res);
+    smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 1;
@@ -228,6 +230,6 @@ int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3]
      * exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
      * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). */
     if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
-        return smcimm_imm_valid_step(&s->bank[s->current], &s->bank[s->current ^ 1], s, z, xd, xd_next, out);
-    return smcimm_imm_held_step(&s->bank[s->current], &s->bank[s->current ^ 1], s, z, xd, xd_next, out);
+        return smcimm_imm_valid_step(s, z, xd, xd_next, out);
+    return smcimm_imm_held_step(s, z, xd, xd_next, out);
 }
