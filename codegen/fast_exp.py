@@ -23,7 +23,7 @@ __all__ = ["EXP_TABLE_SIZE", "FAST_RANGE", "MAX_ULP", "fast_exp_source", "exp_ta
 
 EXP_TABLE_SIZE = 32
 _DIGITS = 40
-#: Bound of |x| below which the table and polynomial are used, per precision (the result a normal number).
+#: The fast range is -FAST_RANGE <= x <= 0, per precision (the result a normal number).
 FAST_RANGE = {"double": 704.0, "single": 87.0}
 #: Below these x, exp(x) < 2^-1075 (double) or 2^-150 (single), half the smallest subnormal, and
 #: correctly rounded exp gives +0 (ln 2^-1075 = -745.13, ln 2^-150 = -103.97).
@@ -86,7 +86,7 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
     table = [c(v) for v in exp_table(precision)]
     rows = ",\n    ".join(", ".join(table[i:i + 4]) for i in range(0, EXP_TABLE_SIZE, 4))
     return render("smcimm_embedded_exp.c", real=precision.real, uint=uint, table=rows, degree=degree,
-                  truncation=truncation, fast_bound=c(fast_bound), fabs=precision.fabs,
+                  truncation=truncation, fast_bound=c(fast_bound),
                   libm="expf" if precision.name == "single" else "exp", shift_exponent=mantissa_bits,
                   n_over_ln2=c(n_over_ln2), shift=c(shift), zero_bits=zero_bits,
                   ln2_hi=c(hi), ln2_lo=c(lo), poly=poly, exponent_shift=mantissa_bits - 5,

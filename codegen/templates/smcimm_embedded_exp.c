@@ -1,13 +1,15 @@
-/* exp(x) for the likelihoods, without a library call in the range the filters use. With N = 32,
- * x = (32 m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table of the
- * correctly rounded values, exp(r) - 1 from its Taylor polynomial of degree ${degree} (truncation
- * below ${truncation} relative), 2^m added to the exponent field. The range test |x| <= ${fast_bound} keeps m
- * where the result is a normal number; outside it, and for NaN, the C library's ${libm} is called, so
- * that underflow to subnormals, overflow and NaN are the library's, except below ${zero_below}, where
- * exp(x) < 2^-${zero_exponent} (half the smallest subnormal) and the result is 0, as the library's. Error within ${max_ulp} ulp
- * of exp(x) for x <= 0 in the fast range (tests/test_firmware_exp.py). The filters call it with
- * x = -(d_i - min_j d_j)/2 <= 0 (the shifted likelihoods). Define SMCIMM_LIBM_EXP to call the C
- * library's ${libm} instead (the results are then bit for bit those of CasADi's code of the steps). */
+/* exp(x) for x <= 0, for the likelihoods, without a library call in the range the filters use. With
+ * N = 32, x = (32 m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table
+ * of the correctly rounded values, exp(r) - 1 from its Taylor polynomial of degree ${degree}
+ * (truncation below ${truncation} relative), 2^m added to the exponent field. The fast range
+ * -${fast_bound} <= x <= 0 keeps the result a normal number; below it, and for NaN, the C library's
+ * ${libm} is called, so that underflow to subnormals and NaN are the library's, except below
+ * ${zero_below}, where exp(x) < 2^-${zero_exponent} (half the smallest subnormal) and the result is 0, as the
+ * library's. Error within ${max_ulp} ulp of exp(x) over the fast range (tests/test_firmware_exp.py).
+ * x > 0 is outside its domain (correct up to ${fast_bound}, not beyond): the filters call it with
+ * x = -(d_i - min_j d_j)/2, which is <= 0 or NaN for any distances d (fmin ignores a NaN). Define
+ * SMCIMM_LIBM_EXP to call the C library's ${libm} instead (the results are then bit for bit those of
+ * CasADi's code of the steps). */
 #if defined(SMCIMM_LIBM_EXP)
 #define smcimm_exp ${libm}
 #else
@@ -21,7 +23,7 @@ SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     smcimm_exp_word t, y;
     ${real} kd, r, q;
     unsigned j;
-    if (!(${fabs}(x) <= ${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
+    if (!(x >= -${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
     /* k = round(x N / ln2): adding the shift constant 1.5 * 2^${shift_exponent} leaves k in the low bits of
      * t (t's bits are the constant's plus k; the constant's low ${zero_bits} bits are 0) */
     t.value = x * ${n_over_ln2} + ${shift};
