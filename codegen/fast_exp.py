@@ -23,8 +23,10 @@ __all__ = ["EXP_TABLE_SIZE", "FAST_RANGE", "MAX_ULP", "fast_exp_source", "exp_ta
 
 EXP_TABLE_SIZE = 32
 _DIGITS = 40
-#: The fast range is -FAST_RANGE <= x <= 0, per precision (the result a normal number).
-FAST_RANGE = {"double": 704.0, "single": 87.0}
+#: The fast range is -FAST_RANGE <= x <= 0, per precision: the result and 2^m 2^(j/N) q (its
+#: correction term) normal numbers, but for the smallest q; single stops at -80, as from about -86.5
+#: the correction term is subnormal and the error reached 1.25 ulp.
+FAST_RANGE = {"double": 704.0, "single": 80.0}
 #: Below these x, exp(x) < 2^-1075 (double) or 2^-150 (single), half the smallest subnormal, and
 #: correctly rounded exp gives +0 (ln 2^-1075 = -745.13, ln 2^-150 = -103.97).
 _ZERO_BELOW = {"double": -745.2, "single": -104.0}
@@ -83,7 +85,9 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
         poly = f"{c(coefficient)} + r * ({poly})" if "+" in poly else f"{c(coefficient)} + r * {poly}"
     r_max = math.log(2) / (2 * EXP_TABLE_SIZE)
     truncation = f"{r_max ** (degree + 1) / math.factorial(degree + 1):.0e}"
-    table = [c(v) for v in exp_table(precision)]
+    dtype, udtype = (np.float32, np.uint32) if precision.name == "single" else (np.float64, np.uint64)
+    digits = 8 if precision.name == "single" else 16
+    table = [f"0x{int(np.array(v, dtype).view(udtype)):0{digits}x}u" for v in exp_table(precision)]
     rows = ",\n    ".join(", ".join(table[i:i + 4]) for i in range(0, EXP_TABLE_SIZE, 4))
     return render("smcimm_embedded_exp.c", real=precision.real, uint=uint, table=rows, degree=degree,
                   truncation=truncation, fast_bound=c(fast_bound),

@@ -1,6 +1,6 @@
 /* exp(x) for x <= 0, for the likelihoods, without a library call in the range the filters use. With
  * N = 32, x = (32 m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table
- * of the correctly rounded values, exp(r) - 1 from its Taylor polynomial of degree ${degree}
+ * of the correctly rounded values (as bits), exp(r) - 1 from its Taylor polynomial of degree ${degree}
  * (truncation below ${truncation} relative), 2^m added to the exponent field. The fast range
  * -${fast_bound} <= x <= 0 keeps the result a normal number; below it, and for NaN, the C library's
  * ${libm} is called, so that underflow to subnormals and NaN are the library's, except below
@@ -15,7 +15,8 @@
 #else
 typedef union { ${real} value; ${uint} bits; } smcimm_exp_word;
 
-static const ${real} smcimm_exp_table[32] = {
+/* The bits of 2^(j/N), j = 0..N-1 */
+static const ${uint} smcimm_exp_table[32] = {
     ${table}
 };
 
@@ -32,10 +33,9 @@ SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     /* r = x - k ln2/N in two parts (ln2/N = hi + lo, k * hi exact) */
     r = (x - kd * ${ln2_hi}) - kd * ${ln2_lo};
     q = r + r * r * (${poly});
-    y.value = smcimm_exp_table[j] + smcimm_exp_table[j] * q;
-    /* (k - j) / N = m, shifted into the exponent field (unsigned: wraps for m < 0; the shift
-     * constant's bits are shifted out) */
-    y.bits += (t.bits - j) << ${exponent_shift};
-    return y.value;
+    /* 2^m 2^(j/N): (k - j) / N = m added to the exponent field of 2^(j/N) (unsigned: wraps for m < 0;
+     * the shift constant's bits are shifted out) */
+    y.bits = smcimm_exp_table[j] + ((t.bits - j) << ${exponent_shift});
+    return y.value + y.value * q;
 }
 #endif
