@@ -244,10 +244,20 @@ def single_precision(text: str) -> str:
 BANKED_STEPS = ("smc_imm_step_valid", "smc_imm_step_held")
 
 
-def _kernel_text(kernel: Kernel) -> str:
-    """A kernel's C as the embedded API compiles it: no null-array tests, inputs reloaded in the IMM
-    cycles (:mod:`codegen.kernel_rewrite`), ``exp`` as the file's ``smcimm_exp``."""
-    text = reload_inputs(kernel.text) if kernel.name in BANKED_STEPS else drop_null_tests(kernel.text)
+#: Outputs of the IMM cycles that the embedded API also wants in a second array: ``mu_next`` (into
+#: ``out->mu``) and ``u`` (into the new state bank's ``u_prev``), as ``res[n_out]`` and ``res[n_out + 1]``.
+MIRRORED_OUTPUTS = ("mu_next", "u")
+
+
+def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
+    """A kernel's C as the embedded API compiles it: no null-array tests, values read again in the IMM
+    cycles and :data:`MIRRORED_OUTPUTS` stored twice (:mod:`codegen.kernel_rewrite`), ``exp`` as the
+    file's ``smcimm_exp``."""
+    if kernel.name in BANKED_STEPS:
+        mirrors = {function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)}
+        text = reload_inputs(kernel.text, mirrors=mirrors)
+    else:
+        text = drop_null_tests(kernel.text)
     return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
 
 
@@ -257,7 +267,7 @@ def firmware_kernels(model: ctl.ControllerConstants, precision: str = "double") 
     (:mod:`codegen.fast_exp`), which the embedded source defines before them."""
     functions = firmware_step_functions(model)
     helpers, kernels = extract_kernels(casadi_text(functions), functions)
-    text = "\n".join(_kernel_text(k) for k in kernels)
+    text = "\n".join(_kernel_text(k, f) for k, f in zip(kernels, functions))
     if precision == "single":
         return single_precision("\n".join(inline_min_max(helpers)) + "\n" + text), kernels
     if precision != "double":

@@ -97,8 +97,9 @@ class _Emitter:
     window, and otherwise re-reading it: an input element by loading it again, a one-instruction
     operation of inputs (:data:`_CHEAP`) by computing it again, a stored output by loading it back."""
 
-    def __init__(self, statements: list[_Statement], reuse_window: int):
+    def __init__(self, statements: list[_Statement], reuse_window: int, mirrors: dict[int, int]):
         self.window, self.out, self.names, self.counter = reuse_window, [], [], itertools.count()
+        self.mirrors = mirrors
         self.loads = {s.target: s.array for s in statements if s.kind == "load"}
         self.ops = {s.target: s for s in statements if s.kind == "op"}
         self.recomputed = {s.target for s in statements if s.kind == "op" and s.uses and _CHEAP.fullmatch(s.text)
@@ -134,17 +135,21 @@ class _Emitter:
             self.names.append(s.target)
             self.recent[s.target] = (s.target, len(self.out))
         elif s.kind == "store":
-            self.out.append(f"  res[{s.array[0]}][{s.array[1]}]={self.value(s.uses[0])};")
+            stored = self.value(s.uses[0])
+            self.out.append(f"  res[{s.array[0]}][{s.array[1]}]={stored};")
+            if s.array[0] in self.mirrors:
+                self.out.append(f"  res[{self.mirrors[s.array[0]]}][{s.array[1]}]={stored};")
             if s.uses[0] in self.ops and s.uses[0] not in self.recomputed:
                 self.stored.setdefault(s.uses[0], s.array)
         elif s.kind == "return":
             self.out.append("  return 0;")
 
 
-def reload_inputs(kernel: str, reuse_window: int = REUSE_WINDOW) -> str:
+def reload_inputs(kernel: str, reuse_window: int = REUSE_WINDOW, mirrors: dict[int, int] | None = None) -> str:
     """``kernel`` (one CasADi kernel definition) in single assignment, without null-array tests
     (:func:`drop_null_tests`), each value used more than ``reuse_window`` statements after its last
-    use read again (:class:`_Emitter`) instead of kept in a local.
+    use read again (:class:`_Emitter`) instead of kept in a local; every element stored into output
+    ``i`` of ``mirrors`` is also stored into ``res[mirrors[i]]`` (a second copy the caller wants).
 
     Valid only where the kernel's outputs overlap none of its inputs (the embedded API's IMM cycles):
     the inputs then do not change during the kernel and each output element is written once, so
@@ -160,7 +165,7 @@ def reload_inputs(kernel: str, reuse_window: int = REUSE_WINDOW) -> str:
     body = [line for line in lines[len(head):-1] if not _DECLARATION.match(line)]
     if tail != "}":
         raise KernelRewriteError("a kernel definition ends with its closing brace")
-    emitter = _Emitter(_parse(body), reuse_window)
+    emitter = _Emitter(_parse(body), reuse_window, mirrors or {})
     for s in _parse(body):
         emitter.emit(s)
     declared = sorted(set(emitter.names), key=lambda n: (n[0], int(n[1:])))

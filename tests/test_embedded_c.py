@@ -294,7 +294,7 @@ int main(void) {
             || fread(s.bank[c].mu, sizeof(double), SMCIMM_N_MODES, stdin) != SMCIMM_N_MODES
             || fread(s.bank[c].x, sizeof(double), 3 * SMCIMM_N_MODES, stdin) != 3 * SMCIMM_N_MODES
             || fread(s.bank[c].P, sizeof(double), 9 * SMCIMM_N_MODES, stdin) != 9 * SMCIMM_N_MODES
-            || fread(&s.u_prev, sizeof(double), 1, stdin) != 1 || fread(s.bank[c].y_hold, sizeof(double), 3, stdin) != 3
+            || fread(&s.bank[c].u_prev, sizeof(double), 1, stdin) != 1 || fread(s.bank[c].y_hold, sizeof(double), 3, stdin) != 3
             || fread(s.tuning, sizeof(double), SMCIMM_N_TUNING, stdin) != SMCIMM_N_TUNING) return 2;
         s.current = c;
         c ^= 1;

@@ -49,11 +49,11 @@ def _structs(r: int, n_tuning: int):
 
     class Bank32(ctypes.Structure):
         _fields_ = [("mu", ctypes.c_float * r), ("x", ctypes.c_float * 3 * r), ("P", matrix * r),
-                    ("y_hold", ctypes.c_float * 3)]
+                    ("y_hold", ctypes.c_float * 3), ("u_prev", ctypes.c_float)]
 
     class State32(ctypes.Structure):
-        _fields_ = [("tuning", ctypes.c_float * n_tuning), ("bank", Bank32 * 2), ("u_prev", ctypes.c_float),
-                    ("current", ctypes.c_int), ("started", ctypes.c_int)]
+        _fields_ = [("tuning", ctypes.c_float * n_tuning), ("bank", Bank32 * 2), ("current", ctypes.c_int),
+                    ("started", ctypes.c_int)]
 
     class Output32(ctypes.Structure):
         _fields_ = [("u", ctypes.c_float), ("xhat", ctypes.c_float * 3), ("mu", ctypes.c_float * r),

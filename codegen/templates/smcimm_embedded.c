@@ -135,16 +135,17 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
         }
     }
     for (a = 0; a < 3; ++a) s->bank[0].y_hold[a] = x0_est[a];
-    s->u_prev = 0.0${f};
+    s->bank[0].u_prev = 0.0${f};
     s->current = 0;
     s->started = 0;
     return SMCIMM_OK;
 }
 
-/* Arguments of the IMM cycles: the old mu, x, P and y_hold from bank `current`, u_prev and the
- * tuning from `s`; the new mu, x, P and y_hold into the other bank, which no argument points into.
- * The banks are addressed by their byte offset (rather than as s->bank[i]), so that the compiler
- * forms one address per bank and reaches every element from it. */
+/* Arguments of the IMM cycles: the old mu, x, P, y_hold and u_prev from bank `current` and the
+ * tuning from `s`; the new mu, x, P, y_hold and u_prev into the other bank, which no argument points
+ * into. The kernels write mu_k into out->mu and u_k into the new bank's u_prev as well (the two
+ * arrays after their outputs). The banks are addressed by their byte offset (rather than as
+ * s->bank[i]), so that the compiler forms one address per bank and reaches every element from it. */
 static void smcimm_imm_io(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],
                           ${api}_output *out, ${real} *skipped, const casadi_real **arg, casadi_real **res) {
     char *banks = (char *)s->bank;
@@ -152,7 +153,7 @@ static void smcimm_imm_io(${api}_imm_state *s, const ${real} z[3], const ${real}
     ${api}_imm_bank *to = (${api}_imm_bank *)(banks + (unsigned)(s->current ^ 1) * sizeof(${api}_imm_bank));
     int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = from->mu; arg[4] = &from->x[0][0];
-    arg[5] = &from->P[0][0][0]; arg[6] = &s->u_prev; arg[7] = from->y_hold; arg[8] = s->tuning;
+    arg[5] = &from->P[0][0][0]; arg[6] = &from->u_prev; arg[7] = from->y_hold; arg[8] = s->tuning;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         res[2 * i] = to->x[i];
         res[2 * i + 1] = &to->P[i][0][0];
@@ -160,14 +161,7 @@ static void smcimm_imm_io(${api}_imm_state *s, const ${real} z[3], const ${real}
     res[2 * SMCIMM_N_MODES] = to->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
     res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = to->y_hold;
     res[2 * SMCIMM_N_MODES + 4] = skipped;
-}
-
-/* The end of every SMC-IMM step: mu_k into the output, u_k kept for the next IMM cycle. */
-static int smcimm_imm_finish(${api}_imm_state *s, ${api}_output *out) {
-    int i;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = s->bank[s->current].mu[i];
-    s->u_prev = out->u;
-    return SMCIMM_OK;
+    res[SMCIMM_CYCLE_N_RES] = out->mu; res[SMCIMM_CYCLE_N_RES + 1] = &to->u_prev;
 }
 
 /* The three kinds of SMC-IMM step are kept out of line (and out of each other), and each is the last
@@ -181,26 +175,26 @@ static int smcimm_imm_finish(${api}_imm_state *s, ${api}_output *out) {
 SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                  const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
-    casadi_real *res[SMCIMM_CYCLE_N_RES];
+    casadi_real *res[SMCIMM_CYCLE_N_RES + 2];
     ${real} skipped;
     smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 0;
-    return smcimm_imm_finish(s, out);
+    return SMCIMM_OK;
 }
 
 /* IMM cycle with a held measurement (some z_i non-finite or beyond z_limit): the prediction-only step. */
 SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                 const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_CYCLE_N_ARG];
-    casadi_real *res[SMCIMM_CYCLE_N_RES];
+    casadi_real *res[SMCIMM_CYCLE_N_RES + 2];
     ${real} skipped;
     smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
     if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 1;
-    return smcimm_imm_finish(s, out);
+    return SMCIMM_OK;
 }
 
 /* The step at k = 0: the law on the measurement and mu0, no IMM cycle. It updates y_hold in place:
@@ -210,13 +204,16 @@ SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${re
     const casadi_real *arg[SMCIMM_FIRST_N_ARG];
     casadi_real *res[SMCIMM_FIRST_N_RES];
     ${api}_imm_bank *b = &s->bank[s->current];
+    int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = b->mu; arg[4] = &b->x[0][0];
     arg[5] = b->y_hold; arg[6] = s->tuning;
     res[0] = &out->u; res[1] = b->y_hold; res[2] = out->xhat;
     if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = b->mu[i];
+    b->u_prev = out->u;
     out->measurement_skipped = 0;
     s->started = 1;
-    return smcimm_imm_finish(s, out);
+    return SMCIMM_OK;
 }
 
 int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3], const ${real} xd_next[3],

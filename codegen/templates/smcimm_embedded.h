@@ -53,13 +53,13 @@ typedef struct {
     ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates [m, m/s, m/s^2] */
     ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) [state units^2] */
     ${real} y_hold[3];                               /* last valid value of each measurement */
+    ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
 } ${api}_imm_bank;
 
 typedef struct {
     ${real} tuning[SMCIMM_N_TUNING];
     ${api}_imm_bank bank[2];                         /* bank[current]: the IMM state after the last step; */
                                                     /* an IMM cycle reads it and writes the other bank */
-    ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
     int current;                                    /* 0 or 1 */
     int started;                                    /* 0 before the first step (no IMM cycle then) */
 } ${api}_imm_state;
