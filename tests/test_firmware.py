@@ -153,3 +153,41 @@ def test_the_single_kernels_call_no_out_of_line_min_max_and_the_double_ones_keep
 def test_min_max_rewrite_refuses_a_helper_of_another_form():
     with pytest.raises(fw.FirmwareRewriteError, match="casadi_fmax"):
         fw.inline_min_max(["static casadi_real casadi_fmax(casadi_real x, casadi_real y) {\n  return x;\n}\n"])
+
+
+_TOY_KERNEL = """/* toy */
+static int smcimm_kernel_toy(const casadi_real** arg, casadi_real** res) {
+  casadi_real a00, a01, a02, a03;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=arg[0]? arg[0][1] : 0;
+  a02=(a00/a01);
+  if (res[0]!=0) res[0][0]=a02;
+  a03=(a00-a01);
+%s  a02=(a02*a03);
+  a01=(a02+a01);
+  if (res[1]!=0) res[1][0]=a01;
+  return 0;
+}
+"""
+
+
+def test_reload_inputs_reads_far_values_again_and_keeps_near_ones():
+    """Within the window a value is used from its local; beyond it, an input is loaded again, a
+    one-instruction operation of inputs computed again and a stored output loaded back; mirrored
+    outputs are stored twice; no null-array test is left."""
+    from codegen.kernel_rewrite import reload_inputs
+
+    near = reload_inputs(_TOY_KERNEL % "", reuse_window=10, mirrors={1: 2})
+    assert "?" not in near and "!=0" not in near and "=res[" not in near
+    assert near.count("=arg[0][0];") == 1 and near.count("=arg[0][1];") == 1
+    assert near.count("=(l0/l1);") == 1 and re.search(r"res\[1\]\[0\]=(v\d+);\n  res\[2\]\[0\]=\1;", near)
+    far = reload_inputs(_TOY_KERNEL % "".join("  a03=(a03*a03);\n" for _ in range(4)), reuse_window=2)
+    assert far.count("=arg[0][0];") == 2 and far.count("=arg[0][1];") == 3   # loaded again beyond the window
+    assert far.count("=(l0/l1);") == 1 and far.count("=res[0][0];") == 1     # the division loaded back
+
+
+def test_reload_inputs_refuses_statements_it_does_not_know():
+    from codegen.kernel_rewrite import KernelRewriteError, reload_inputs
+
+    with pytest.raises(KernelRewriteError, match="unexpected kernel statement"):
+        reload_inputs(_TOY_KERNEL % "  w[0]=a00;\n")

@@ -48,6 +48,7 @@ typedef struct {
     ${real} y_hold[3];                               /* last valid value of each measurement */
 } ${api}_smc_state;
 
+/* The IMM state of one step (the state holds two: see ${api}_imm_state). */
 typedef struct {
     ${real} mu[SMCIMM_N_MODES];                      /* mode probabilities */
     ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates [m, m/s, m/s^2] */
@@ -90,7 +91,9 @@ int ${api}_smc_step(${api}_smc_state *state, const ${real} z[3], const ${real} x
 int ${api}_imm_init(${api}_imm_state *state, const ${api}_tuning *tuning, const ${real} x0_est[3],
                     const ${real} P0[9], const ${real} mu0[SMCIMM_N_MODES]);
 /* One SMC-IMM step k, arguments as for ${api}_smc_step: for k >= 1 the IMM cycle with (u_(k-1), z_k),
- * then the law with mu_k. The step at k = 0 runs no IMM cycle (mu_0 = mu0). */
+ * then the law with mu_k. The step at k = 0 runs no IMM cycle (mu_0 = mu0). z, xd, xd_next and out
+ * must not overlap each other or the state (the step reads its inputs again after writing outputs).
+ * The estimates after the step are state->bank[state->current]. */
 int ${api}_imm_step(${api}_imm_state *state, const ${real} z[3], const ${real} xd[3],
                     const ${real} xd_next[3], ${api}_output *out);
 
