@@ -3,7 +3,8 @@
 /* Embedded API of the SMC (2.3)-(2.10) and SMC-IMM (3.1)-(3.10), (4.1)-(4.2) controller steps of
  * Gadsden et al., "A Sliding Mode Controller Based on the Interacting Multiple Model Strategy".
  * ${precision_note}
- * C99, no heap allocation, no global state (all state lives in the caller's structs), only <math.h>.
+ * C99, no heap allocation, no global state (all state lives in the caller's structs), only <math.h>
+ * (and the freestanding <stdint.h>).
  * Sample time T = ${T} s; the model matrices of the ${r} modes (${modes}) are compiled in.
  *
  * Firmware files: ${files};
@@ -47,13 +48,20 @@ typedef struct {
     ${real} y_hold[3];                               /* last valid value of each measurement */
 } ${api}_smc_state;
 
+/* The IMM state of one step (the state holds two: see ${api}_imm_state). */
+typedef struct {
+    ${real} mu[SMCIMM_N_MODES];                      /* mode probabilities */
+    ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates [m, m/s, m/s^2] */
+    ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) [state units^2] */
+    ${real} y_hold[3];                               /* last valid value of each measurement */
+    ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
+} ${api}_imm_bank;
+
 typedef struct {
     ${real} tuning[SMCIMM_N_TUNING];
-    ${real} mu[SMCIMM_N_MODES];                      /* mode probabilities */
-    ${real} x[SMCIMM_N_MODES][3];                    /* mode-matched estimates */
-    ${real} P[SMCIMM_N_MODES][3][3];                 /* mode-matched covariances (symmetric) */
-    ${real} u_prev;                                  /* u_(k-1), input of the next IMM cycle [rad/s] */
-    ${real} y_hold[3];
+    ${api}_imm_bank bank[2];                         /* bank[current]: the IMM state after the last step; */
+                                                    /* an IMM cycle reads it and writes the other bank */
+    int current;                                    /* 0 or 1 */
     int started;                                    /* 0 before the first step (no IMM cycle then) */
 } ${api}_imm_state;
 
@@ -83,7 +91,9 @@ int ${api}_smc_step(${api}_smc_state *state, const ${real} z[3], const ${real} x
 int ${api}_imm_init(${api}_imm_state *state, const ${api}_tuning *tuning, const ${real} x0_est[3],
                     const ${real} P0[9], const ${real} mu0[SMCIMM_N_MODES]);
 /* One SMC-IMM step k, arguments as for ${api}_smc_step: for k >= 1 the IMM cycle with (u_(k-1), z_k),
- * then the law with mu_k. The step at k = 0 runs no IMM cycle (mu_0 = mu0). */
+ * then the law with mu_k. The step at k = 0 runs no IMM cycle (mu_0 = mu0). z, xd, xd_next and out
+ * must not overlap each other or the state (the step reads its inputs again after writing outputs).
+ * The estimates after the step are state->bank[state->current]. */
 int ${api}_imm_step(${api}_imm_state *state, const ${real} z[3], const ${real} xd[3],
                     const ${real} xd_next[3], ${api}_output *out);
 
