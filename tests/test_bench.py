@@ -42,7 +42,9 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     # The issue's format, plus the x86-64-v3 counts and the compiler flags of each measurement.
     assert set(written) == {"per_step_seconds", "instructions_per_step", "instructions_per_step_x86_64_v3",
                             "steps", "compile_flags", "provenance", "per_seed_seconds", "per_seed_c_seconds",
-                            "main_job_seconds"}
+                            "main_job_seconds", "monte_carlo_runs", "spread"}
+    assert written["monte_carlo_runs"] == 1 and written["spread"]["per_seed_seconds"]["median"] == \
+        written["per_seed_seconds"]
     assert 0 < written["per_seed_c_seconds"] and 0 < written["per_seed_seconds"]
     assert "per seed (simulate + metrics)" in result["table"] and "(target <= 1.15x)" in result["table"]
     job = written["main_job_seconds"]
@@ -88,3 +90,30 @@ def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     assert set(split) == {"draws", "c_rollouts", "simulate", "metrics"} and min(split.values()) > 0
     assert row["per_seed_c_seconds"] == split["draws"] + split["c_rollouts"]
     assert "target <= 1.15x" in format_per_seed(row)
+
+
+def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
+    """Each number over the runs: min <= median <= max, the median in the keys of one run; the table
+    gives each row's range and whether every run met the target."""
+    import smcimm.scenario
+    from smcimm.bench_monte_carlo import format_monte_carlo, monte_carlo_rows
+    from smcimm.simulate import get_backend
+
+    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    stages = []
+    from smcimm.bench import per_seed_row
+
+    backend = get_backend("compiled")
+    rows = monte_carlo_rows(lambda: per_seed_row(400, 1, backend, repeats=1), main_job_seeds=0, runs=3,
+                            stage=stages.append)
+    assert stages == [f"per seed, sweep, main job (run {i}/3)" for i in (1, 2, 3)]
+    assert rows["monte_carlo_runs"] == 3 and "main_job_seconds" not in rows and "sweep_tasks" not in rows
+    spread = rows["spread"]
+    assert set(spread) == {"per_seed_seconds", "per_seed_c_seconds", "per_seed_ratio"}
+    for key, value in spread.items():
+        assert value["min"] <= value["median"] <= value["max"], key
+    assert rows["per_seed_seconds"] == spread["per_seed_seconds"]["median"]
+    assert set(rows["per_seed_split"]) == {"draws", "c_rollouts", "simulate", "metrics"}
+    line = format_monte_carlo(rows)[-1]
+    assert line.startswith("per seed (simulate + metrics)") and "; 3 runs: " in line
+    assert any(verdict in line for verdict in ("met in every run", "missed in every run", "met in some runs"))

@@ -178,15 +178,38 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
     assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
 
 
-def test_auto_chunk_sizes_tasks_by_work_and_keeps_every_worker_busy():
-    from smcimm.sweep import SEED_SECONDS_PER_STEP, TASK_SECONDS, auto_chunk
+def _task_seconds(tasks, costs):
+    return [len(seeds) * costs[index] for index, seeds in tasks]
 
-    paper = auto_chunk(80_000, 200, 2)
-    assert paper * 80_000 * SEED_SECONDS_PER_STEP >= TASK_SECONDS   # about a second of work per task
-    assert (paper - 1) * 80_000 * SEED_SECONDS_PER_STEP < TASK_SECONDS
-    assert auto_chunk(600, 4, 2) == 1                                 # short runs: two tasks per worker
-    assert auto_chunk(600, 1000, 2) == 250
-    assert auto_chunk(10_000_000, 5, 2) == 1
+
+def test_plan_covers_every_seed_once_with_small_tasks_at_the_end():
+    """A second of work per task while much is left, then shrinking to MIN_TASK_SECONDS (to single
+    seeds for the last few): the workers finish within about one seed of each other."""
+    from smcimm.sweep import MIN_TASK_SECONDS, TAIL_TASKS, TASK_SECONDS, plan_chunks
+
+    seeds, costs = [list(range(200)), list(range(7, 107))], [0.08, 0.04]   # two variants [s per seed]
+    tasks = plan_chunks(seeds, costs, workers=2)
+    for index in (0, 1):                                  # every seed once, each variant's in order
+        assert [s for i, chunk in tasks if i == index for s in chunk] == seeds[index]
+    work = _task_seconds(tasks, costs)
+    assert max(work) <= TASK_SECONDS + max(costs) and work[0] >= TASK_SECONDS
+    assert len(seeds[1]) == 100 and tasks[-1] == (1, [106])               # the last task: one seed
+    small = [seconds for seconds in work if seconds < MIN_TASK_SECONDS]   # only the last seeds' tasks
+    assert sum(small) <= TAIL_TASKS * 2 * MIN_TASK_SECONDS and work.index(small[0]) > len(work) // 2
+    left = sum(work)
+    for seconds in work:                                  # never more than a quarter of what is left
+        assert seconds <= max(left / 4, MIN_TASK_SECONDS) + max(costs) + 1e-12   # + the seed rounded up
+        left -= seconds
+
+
+def test_plan_spreads_few_seeds_over_the_workers():
+    """Short runs (or a far-off estimate): never more than 1/(2 x workers) of the seeds left per task."""
+    from smcimm.sweep import plan_chunks
+
+    assert [len(s) for _, s in plan_chunks([list(range(4))], [1e-4], 2)] == [1, 1, 1, 1]
+    assert [len(s) for _, s in plan_chunks([list(range(8))], [1e-4], 2)] == [2, 2, 1, 1, 1, 1]
+    assert plan_chunks([[3]], [100.0], 2) == [(0, [3])]
+    assert plan_chunks([[], [0, 1]], [0.1, 0.1], 1) == [(1, [0]), (1, [1])]
 
 
 def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):

@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from conftest import scenario_data
-from smcimm.bench import _sweep_lines
+from smcimm.bench_monte_carlo import _sweep_lines
 from smcimm.scenario import to_toml
 from smcimm.sweep_bench import measure_sweep
 
@@ -19,15 +19,19 @@ def test_measure_sweep_reports_rate_and_limit(tmp_path, monkeypatch):
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
     scenario = tmp_path / "short.toml"
     scenario.write_text(to_toml(scenario_data(400, intervals=2)))
-    row = measure_sweep(seeds=6, workers=2, chunk=3, scenario_path=scenario)
-    assert row["sweep_seeds"] == 6 and row["sweep_workers"] == 2
-    assert 0 < row["sweep_compute_fraction"] <= 1.0
+    row = measure_sweep(seeds=6, workers=2, chunk=2, scenario_path=scenario)
+    assert row["sweep_seeds"] == 6 and row["sweep_workers"] == 2 and row["sweep_tasks"] == 3
+    # the workers' time: in seeds <= in tasks <= all of it; the setup is part of the tasks' time
+    assert 0 < row["sweep_seed_fraction"] < row["sweep_compute_fraction"] <= 1.0
+    assert 0 < row["sweep_setup_fraction"] < row["sweep_compute_fraction"] - row["sweep_seed_fraction"] + 1e-9
+    assert 0 < row["sweep_main_cpu_fraction"] < row["sweep_own_cpu_fraction"]
+    assert row["sweep_setup_builds"] == 1            # each worker builds the variant's setup once, at most
     assert row["sweep_runs_per_second"] > 0 and math.isfinite(row["sweep_runs_per_second"])
     assert math.isclose(row["sweep_limit_runs_per_second"], 2 / row["sweep_intrinsic_seconds_per_seed"])
     # a seed with its metrics includes its C rollouts and noise draws
     assert row["sweep_worker_seconds_per_seed"] > row["sweep_intrinsic_seconds_per_seed"]
-    line = _sweep_lines(row)[0]
-    assert "runs/s" in line and ("met" in line or "MISSED" in line)
+    line = "\n".join(_sweep_lines(row))
+    assert "runs/s" in line and ("met" in line or "MISSED" in line) and "the sweep's own overhead" in line
 
 
 def test_sweep_line_absent_without_sweep():

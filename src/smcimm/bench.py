@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from smcimm.bench_main_job import format_main_job, main_job_seconds
+from smcimm.bench_monte_carlo import format_monte_carlo, format_per_seed, monte_carlo_rows
 from smcimm.compiled.toolchain import CompileSettings, compile_c
 from smcimm.manifest import check_current, load_manifest
 from smcimm.outputs import write_file_atomically
@@ -260,7 +260,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
               vm_steps: int = 2_000, repeats: int = 5, seed: int = 0,
               settings: CompileSettings = CompileSettings.host(), command: str = "smcimm.bench.run_bench",
               progress: bool = True, precision: str = "double", sweep_seeds: int = 0,
-              main_job_seeds: int = 20, main_job_scenario: str | Path | None = None) -> dict:
+              main_job_seeds: int = 20, main_job_scenario: str | Path | None = None, runs: int = 1) -> dict:
     """Measure per-step times and instruction counts; write ``out_dir/bench.json``.
 
     Parameters
@@ -285,10 +285,14 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         :mod:`smcimm.compiled.single`), timed in the same run as the double one (``single_rollout``).
     sweep_seeds : int
         If positive, also a one-variant sweep of that many seeds on 2 local workers beside its limit
-        (:func:`_sweep_row`: ``sweep_runs_per_second``, ``sweep_limit_runs_per_second``).
+        (:func:`smcimm.sweep_bench.measure_sweep`: ``sweep_runs_per_second``,
+        ``sweep_limit_runs_per_second``, where the workers' time went).
     main_job_seeds : int
         ``--seeds`` of the main job timed by :func:`smcimm.bench_main_job.main_job_seconds` (0: not run),
         on ``main_job_scenario`` (default: the job's default scenario).
+    runs : int
+        Times the Monte Carlo rows (one seed, the sweep, the main job) are measured
+        (:func:`smcimm.bench_monte_carlo.monte_carlo_rows`: medians, and ``spread`` over the runs).
 
     Returns
     -------
@@ -302,7 +306,7 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     from smcimm.scenario import load_scenario
     from smcimm.simulate import ReferenceBackend
 
-    with tqdm(total=7 + (precision == "single"), desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
+    with tqdm(total=7 + (precision == "single") + runs, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
         stage = _stage_reporter(bar)
         inputs, models = _inputs(steps, seed)
         reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
@@ -340,8 +344,10 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
             stage("instruction counts, x86-64-v3")
             counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
                 baseline, extra_flags=("-march=x86-64-v3",))) if cpu_runs_x86_64_v3() else None)
-            stage(None)
-        seed_row = per_seed_row(steps, seed, backend, repeats)
+        monte_carlo = monte_carlo_rows(lambda: per_seed_row(steps, seed, backend, repeats), sweep_seeds=sweep_seeds,
+                                       main_job_seeds=main_job_seeds, main_job_scenario=main_job_scenario,
+                                       precision=precision, runs=runs, stage=stage)
+        stage(None)
     empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
     result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
               "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
@@ -349,24 +355,13 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
                                 "plain_c_portable": list(settings.portable().flags),
                                 "instructions": list(baseline.flags)},
               "provenance": provenance(load_scenario(), "compiled", command, precision=precision),
-              **{key: seed_row[key] for key in ("per_seed_seconds", "per_seed_c_seconds")}}
-    result.update(_sweep_row(sweep_seeds))
-    if main_job_seeds:
-        result["main_job_seconds"] = main_job_seconds(main_job_seeds, main_job_scenario, precision)
+              **{key: value for key, value in monte_carlo.items() if key != "per_seed_split"}}
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
     check = float(np.max(np.abs(plain - compiled["u"])))
     check_portable = float(np.max(np.abs(portable - plain)))
     return {**result, "check": check, "check_portable": check_portable,
-            "table": format_table(result, reference_steps, vm_steps) + "\n" + format_per_seed(seed_row)}
-
-
-def _sweep_row(seeds: int) -> dict:
-    """The sweep's runs/s against its limit (:func:`smcimm.sweep_bench.measure_sweep`), if ``seeds``."""
-    if seeds <= 0:
-        return {}
-    from smcimm.sweep_bench import measure_sweep
-
-    return measure_sweep(seeds)
+            "table": format_table({**result, "per_seed_split": monte_carlo["per_seed_split"]}, reference_steps,
+                                  vm_steps)}
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
@@ -405,9 +400,7 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
                          f"(held {v3['smc_imm_held']:,}), SMC {v3['smc']:,}")
     else:
         lines.append("instructions per controller step: valgrind not installed")
-    if "main_job_seconds" in result:
-        lines.append(format_main_job(result["main_job_seconds"]))
-    return "\n".join(lines + _sweep_lines(result))
+    return "\n".join(lines + format_monte_carlo(result))
 
 
 def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
@@ -452,25 +445,3 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     total = _best_time(lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names), repeats)
     return {"per_seed_seconds": total, "per_seed_c_seconds": split["draws"] + split["c_rollouts"],
             "per_seed_split": split}
-
-
-def format_per_seed(row: dict) -> str:
-    """The per-seed row of the table: its cost, its intrinsic work, the ratio and the target."""
-    split = ", ".join(f"{name} {1e3 * value:.1f} ms" for name, value in row["per_seed_split"].items())
-    ratio = row["per_seed_seconds"] / row["per_seed_c_seconds"]
-    return (f"per seed (simulate + metrics): {1e3 * row['per_seed_seconds']:.1f} ms vs C rollouts + noise draws "
-            f"{1e3 * row['per_seed_c_seconds']:.1f} ms: {ratio:.2f}x (target <= 1.15x)  [{split}]")
-
-
-def _sweep_lines(result: dict) -> list[str]:
-    """The sweep's row of the table (none if it was not run)."""
-    if "sweep_runs_per_second" not in result:
-        return []
-    rate, limit = result["sweep_runs_per_second"], result["sweep_limit_runs_per_second"]
-    ok = "met" if rate >= 0.85 * limit else "MISSED"
-    intrinsic_ms, worker_ms = (result[f"sweep_{k}_seconds_per_seed"] * 1e3 for k in ("intrinsic", "worker"))
-    return [f"sweep, {result['sweep_seeds']} seeds on {result['sweep_workers']} workers: {rate:.1f} runs/s, limit "
-            f"{limit:.1f} ({result['sweep_workers']} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
-            f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok}); a seed with its metrics takes "
-            f"{worker_ms:.1f} ms; the workers spend {result['sweep_compute_fraction']:.2f} of their time in tasks "
-            "(the rest: scheduling, transfer, idle)"]

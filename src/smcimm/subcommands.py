@@ -94,9 +94,12 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
     parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
                         help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
-    parser.add_argument("--sweep-seeds", type=int, default=0, metavar="N",
-                        help="also time a one-variant sweep of N seeds on 2 workers against its limit "
-                             "(default: %(default)s, skipped)")
+    parser.add_argument("--sweep-seeds", type=int, default=200, metavar="N",
+                        help="seeds of the one-variant sweep timed on 2 workers against its limit "
+                             "(default: %(default)s; 0 skips it)")
+    parser.add_argument("--runs", type=int, default=1, metavar="N",
+                        help="measure the Monte Carlo rows (one seed, the sweep, the main job) N times and "
+                             "report their spread (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
                         help="directory of bench.json (default: %(default)s)")
     add_no_build_argument(parser)
@@ -108,8 +111,12 @@ def bench(args: argparse.Namespace) -> int:
     from smcimm.bench import run_bench
     from smcimm.simulate import get_backend
 
-    if args.steps < 1 or args.reference_steps < 1:
-        print("smcimm bench: error: --steps, --reference-steps: expected positive integers", file=sys.stderr)
+    if args.steps < 1 or args.reference_steps < 1 or args.runs < 1:
+        print("smcimm bench: error: --steps, --reference-steps, --runs: expected positive integers", file=sys.stderr)
+        return 2
+    if args.sweep_seeds < 0:
+        print(f"smcimm bench: error: --sweep-seeds: expected 0 or a positive integer, got {args.sweep_seeds}",
+              file=sys.stderr)
         return 2
     check_output_dir(args.out)
     needed = run_bytes(args.steps) + run_bytes(min(args.steps, args.reference_steps), backend="reference")
@@ -120,7 +127,8 @@ def bench(args: argparse.Namespace) -> int:
     if args.precision == "single":   # the double library too: the single row is compared with it
         get_backend("compiled", **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})))
     result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
-                       command=_command(args), precision=args.precision, sweep_seeds=args.sweep_seeds)
+                       command=_command(args), precision=args.precision, sweep_seeds=args.sweep_seeds,
+                       runs=args.runs)
     print(result["table"])
     print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
           f"{result['check_portable']:.3g}")

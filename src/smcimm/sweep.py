@@ -5,138 +5,32 @@ keys of that scenario with replacement values. Every (variant, seed) cell runs b
 compiled backend and yields one row of :func:`smcimm.study_metrics.study_row`. Rows are appended to the
 results table as they finish; a cell already in the table (same variant content, same seed) is not
 run again, so an interrupted sweep resumes where it stopped.
+
+The grid file is read by :mod:`smcimm.sweep_grid`, the table written by :mod:`smcimm.sweep_table`, the
+cluster started by :mod:`smcimm.sweep_cluster`; here, the tasks: what a worker runs and keeps
+(:func:`run_chunk`), how the seeds are cut into tasks (:func:`plan_chunks`) and the sweep itself.
 """
 
 from __future__ import annotations
 
-import copy
-import csv
-import hashlib
-import io
-import json
-import logging
 import math
 import signal
 import sys
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Iterable
 
-from model.errors import ModelInputError, read_toml
 from smcimm import resources
 from smcimm.interrupt import Interrupted, deferred_interrupts
-from smcimm.provenance import CSV_COLUMNS, sweep_columns
+from smcimm.provenance import sweep_columns
+from smcimm.sweep_cluster import WORKER_ENVIRON, close_quietly, cpu_seconds, local_cluster, start_forkserver
+from smcimm.sweep_grid import (DEFAULT_GRID_FILE, Grid, GridError, Variant, apply_overrides, load_grid,
+                               variant_scenario as _variant_scenario)
+from smcimm.sweep_table import KEY_COLUMNS as _KEY_COLUMNS, ResultsTable, append_rows, read_results
 
-__all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "run_cells", "variant_trees", "run_sweep",
-           "auto_chunk", "read_results", "DEFAULT_GRID_FILE"]
-
-DEFAULT_GRID_FILE = resources.sweeps_dir() / "readings.toml"
-_KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
-
-
-class GridError(ModelInputError):
-    """The sweep grid file is invalid (one line: file, key, expectation)."""
-
-
-@dataclass(frozen=True)
-class Variant:
-    """One scenario variant: ``overrides`` maps dotted scenario keys to values."""
-
-    name: str
-    factor: str
-    overrides: dict
-    cell: str  # content hash: base scenario + overrides (+ generated matrices)
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A validated grid file."""
-
-    path: Path
-    name: str
-    base_path: Path
-    base_data: dict
-    seeds: int
-    variants: tuple[Variant, ...]
-
-
-def apply_overrides(data: dict, overrides: dict, path: Path, key_prefix: str = "") -> dict:
-    """A deep copy of scenario ``data`` with each dotted key of ``overrides`` replaced.
-
-    Raises
-    ------
-    GridError
-        If a dotted key does not exist in the base scenario.
-    """
-    result = copy.deepcopy(data)
-    for dotted, value in overrides.items():
-        *parents, leaf = dotted.split(".")
-        table = result
-        for part in parents:
-            table = table.get(part) if isinstance(table, dict) else None
-        if not isinstance(table, dict) or leaf not in table:
-            raise GridError(path, f"{key_prefix}{dotted}", "a key of the base scenario")
-        table[leaf] = copy.deepcopy(value)
-    return result
-
-
-def _cell_hash(base_source: bytes, overrides: dict, matrices_hash: str) -> str:
-    digest = hashlib.sha256(base_source + json.dumps(overrides, sort_keys=True).encode() + matrices_hash.encode())
-    return digest.hexdigest()[:16]
-
-
-def _variant(path: Path, index: int, entry: Any, base_source: bytes, matrices_hash: str) -> Variant:
-    key = f"variant[{index}]"
-    if not isinstance(entry, dict) or set(entry) - {"name", "factor", "set"} or "name" not in entry:
-        raise GridError(path, key, "a table with name, factor and set", entry)
-    overrides = entry.get("set", {})
-    if not isinstance(overrides, dict):
-        raise GridError(path, f"{key}.set", "a table of dotted scenario keys", overrides)
-    return Variant(str(entry["name"]), str(entry.get("factor", "other")), overrides,
-                   _cell_hash(base_source, overrides, matrices_hash))
-
-
-def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
-    """Read a grid file and validate every variant's scenario (so nothing runs on bad input).
-
-    Raises
-    ------
-    GridError, ScenarioError
-    """
-    from smcimm.matrices import load_matrices
-    from smcimm.scenario import parse_scenario
-
-    path = Path(path)
-    _, data = read_toml(path, GridError)
-    unknown = set(data) - {"name", "base", "seeds", "variant"}
-    if unknown or "base" not in data or "variant" not in data:
-        raise GridError(path, ", ".join(sorted(unknown)) or "base/variant", "keys name, base, seeds, variant")
-    seeds = data.get("seeds", 100)
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise GridError(path, "seeds", "a positive integer", seeds)
-    base_path = (path.parent / data["base"]).resolve()
-    try:
-        base_source = base_path.read_bytes()
-    except OSError:
-        raise GridError(path, "base", "an existing scenario file", str(base_path)) from None
-    base_data = tomllib.loads(base_source.decode("utf-8"))
-    matrices = load_matrices()
-    variants = tuple(_variant(path, i, v, base_source, matrices.source_hash) for i, v in enumerate(data["variant"]))
-    names = [v.name for v in variants]
-    if len(set(names)) != len(names):
-        raise GridError(path, "variant.name", "unique variant names", names)
-    for i, variant in enumerate(variants):
-        parse_scenario(apply_overrides(base_data, variant.overrides, path, f"variant[{i}].set."), base_path,
-                       matrices)
-    return Grid(path, str(data.get("name", path.stem)), base_path, base_data, seeds, variants)
-
-
-def _variant_scenario(base_data: dict, base_path: str, variant: Variant):
-    from smcimm.scenario import parse_scenario
-
-    return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)
+__all__ = ["GridError", "Variant", "Grid", "Chunk", "load_grid", "apply_overrides", "run_chunk", "run_cells",
+           "variant_trees", "run_sweep", "plan_chunks", "read_results", "DEFAULT_GRID_FILE"]
 
 
 #: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree, build dir):
@@ -146,175 +40,144 @@ _WORKER_SETUP_SIZE = 8
 
 
 def _worker_setup(base_data: dict, base_path: str, variant: Variant, backend: str, options: dict | None,
-                  generated_dir: str | None) -> tuple:
-    """(scenario, controller setup, backend instance) of one variant, built once per worker process."""
+                  generated_dir: str | None) -> tuple[tuple, bool]:
+    """((scenario, controller setup, backend instance), built now) of one variant: built once per worker
+    process, then reused by its later chunks."""
     from smcimm.simulate import controller_setup, get_backend
 
     key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir,
            str(resources.build_dir()))
-    if key not in _WORKER_SETUP:
+    built = key not in _WORKER_SETUP
+    if built:
         if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
             _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
         scenario = _variant_scenario(base_data, base_path, variant)
         _WORKER_SETUP[key] = (scenario, controller_setup(scenario, generated_dir),
                               get_backend(backend, **(options or {})))
-    return _WORKER_SETUP[key]
+    return _WORKER_SETUP[key], built
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """What a task sends back: its rows as values in the order of ``fields`` (the key columns, then
+    the measures of ``study_row`` sorted by name), and where its time went.
+
+    Attributes
+    ----------
+    fields : tuple of str
+    rows : list of tuple
+        One per seed.
+    seed_seconds, seed_cpu_seconds : float
+        Wall and CPU (the task's thread) time in ``simulate`` and ``study_row`` over the seeds [s].
+    task_seconds : float
+        Wall time of the whole task [s] (the seeds, the setup and the rows).
+    setup_seconds : float
+        Of it, building the variant's setup (0 if the worker already had it) [s].
+    worker : str
+        ``host:pid`` of the worker process.
+    """
+
+    fields: tuple[str, ...]
+    rows: list[tuple]
+    seed_seconds: float
+    seed_cpu_seconds: float
+    task_seconds: float
+    setup_seconds: float
+    worker: str
+
+
+def run_chunk(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
+              options: dict | None = None, generated_dir: str | None = None) -> Chunk:
+    """Run ``seeds`` of one variant (a dask task): its :class:`Chunk`. ``options`` go to the backend's
+    factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
+    ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
+    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted). The variant's
+    scenario, controller setup and backend are kept by the worker for its next chunks."""
+    import os
+    import socket
+
+    from smcimm.simulate import simulate
+    from smcimm.study_metrics import study_row
+
+    start = time.perf_counter()
+    (scenario, models, runner), built = _worker_setup(base_data, base_path, variant, backend, options,
+                                                      generated_dir)
+    setup = time.perf_counter() - start if built else 0.0
+    key = (variant.cell, variant.name, variant.factor)
+    names, rows, seed_wall, seed_cpu = None, [], 0.0, 0.0
+    for seed in seeds:
+        wall, cpu = time.perf_counter(), time.thread_time()
+        row = study_row(simulate(scenario, seed, runner, models))
+        seed_cpu += time.thread_time() - cpu
+        seed_wall += time.perf_counter() - wall
+        if names is None:
+            names = tuple(sorted(row))
+        elif len(row) != len(names):
+            raise ValueError(f"variant {variant.name!r}, seed {seed}: study_row gave other measures than seed "
+                             f"{seeds[0]}'s: {sorted(row)}")
+        rows.append((*key, seed, backend, scenario.time.steps, *(row[name] for name in names)))
+    return Chunk(_KEY_COLUMNS + (names or ()), rows, seed_wall, seed_cpu, time.perf_counter() - start, setup,
+                 f"{socket.gethostname()}:{os.getpid()}")
 
 
 def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
               options: dict | None = None, generated_dir: str | None = None) -> list[dict]:
-    """Run ``seeds`` of one variant (a dask task); returns one row per seed. ``options`` go to the
-    backend's factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
-    ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
-    (:func:`smcimm.variants.generate_variant`, run before the tasks are submitted). The variant's
-    scenario, controller setup and backend are kept by the worker for its next chunks."""
-    from smcimm.simulate import simulate
-    from smcimm.study_metrics import study_row
-
-    scenario, models, runner = _worker_setup(base_data, base_path, variant, backend, options, generated_dir)
-    rows = []
-    for seed in seeds:
-        row = {"cell": variant.cell, "variant": variant.name, "factor": variant.factor, "seed": seed,
-               "backend": backend, "steps": scenario.time.steps}
-        row.update(study_row(simulate(scenario, seed, runner, models)))
-        rows.append(row)
-    return rows
-
-
-def read_results(path: str | Path) -> list[dict]:
-    """Rows of a results table (numbers as float; key and provenance columns as written)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with path.open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    text = {"cell", "variant", "factor", "backend", *CSV_COLUMNS}
-    for row in rows:
-        for key, value in row.items():
-            if key not in text:
-                row[key] = float(value)
-    return rows
+    """The rows of :func:`run_chunk` as dicts (column -> value), one per seed."""
+    chunk = run_chunk(base_data, base_path, variant, seeds, backend, options, generated_dir)
+    return [dict(zip(chunk.fields, row)) for row in chunk.rows]
 
 
 def _append(path: Path, rows: Iterable[dict], columns: dict | None = None) -> None:
-    """Append ``rows`` (each with the provenance ``columns``); a table written before a column
-    existed is first rewritten, atomically, with that column empty in its old rows."""
-    rows = [{**row, **(columns or {})} for row in rows]
-    if not rows:
-        return
-    fields = list(_KEY_COLUMNS) + sorted(k for k in rows[0] if k not in _KEY_COLUMNS and k not in CSV_COLUMNS)
-    fields += [k for k in CSV_COLUMNS if k in rows[0]]
-    new = not path.exists() or path.stat().st_size == 0
-    if not new:
-        with path.open(newline="") as handle:
-            header = next(csv.reader(handle), [])
-        if set(fields) - set(header):
-            _rewrite_with_columns(path, header + [f for f in fields if f not in header])
-        fields = header + [f for f in fields if f not in header]
-    with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields, restval="")
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
-        handle.flush()
+    """Append ``rows`` (dicts) with the provenance ``columns`` (:func:`smcimm.sweep_table.append_rows`)."""
+    append_rows(path, rows, columns)
 
 
-def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
-    from smcimm.outputs import write_file_atomically
-
-    with path.open(newline="") as handle:
-        old = list(csv.DictReader(handle))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=fields, restval="")
-    writer.writeheader()
-    writer.writerows(old)
-    write_file_atomically(path, buffer.getvalue())
-
-
-#: Work of one seed per closed-loop step [s] (both controllers and the row's metrics, this machine
-#: kind: ~75 ms at 80,000 steps) and the work a task is sized for: a task's scheduling and transfer
-#: (~10 ms) are then ~1 % of it.
-SEED_SECONDS_PER_STEP = 1e-6
+#: Work of one seed per closed-loop step [s] of each backend (both controllers and the row's measures,
+#: this machine kind: 50-80 ms at 80,000 steps compiled, ~100x that in numpy): an estimate that
+#: sizes the tasks.
+SEED_SECONDS_PER_STEP = {"compiled": 1e-6, "reference": 1e-4}
+#: Work of the largest task [s]: a Ctrl-C loses at most this much per worker.
 TASK_SECONDS = 1.0
+#: Work of the smallest task (but the last few seeds) [s]: a task's scheduling, transfer and row
+#: writing cost about 12 ms of CPU here (main process and worker, measured by the benchmark's sweep row
+#: at one seed per task), under 5 % of it.
+MIN_TASK_SECONDS = 0.25
+#: A task takes at most 1/(TAIL_TASKS x workers) of the work left, so that the last tasks are small and
+#: the workers finish together (idle at the end: about one small task on one worker).
+TAIL_TASKS = 2
 
 
-def auto_chunk(steps: int, seeds: int, workers: int) -> int:
-    """Seeds per task: about :data:`TASK_SECONDS` of work, and at least two tasks per worker."""
-    by_time = math.ceil(TASK_SECONDS / (max(steps, 1) * SEED_SECONDS_PER_STEP))
-    return max(1, min(by_time, math.ceil(seeds / (2 * workers))))
+def plan_chunks(seed_lists: list[list[int]], seconds_per_seed: list[float], workers: int) -> list[tuple[int, list[int]]]:
+    """Tasks (index into ``seed_lists``, seeds) covering every seed once, in the order they should run.
 
-
-def _todo(grid: Grid, seeds: int, done: set, chunk: int | None, workers: int) -> list[tuple[Variant, list[int]]]:
+    A task holds :data:`TASK_SECONDS` of estimated work while much is left, then 1/(:data:`TAIL_TASKS` x
+    ``workers``) of what is left (down to :data:`MIN_TASK_SECONDS`), and never more than that share of
+    the seeds left, so that every worker gets work even if the estimate is far off.
+    """
+    work = sum(len(s) * c for s, c in zip(seed_lists, seconds_per_seed))
+    seeds_left = sum(len(s) for s in seed_lists)
+    share = TAIL_TASKS * max(workers, 1)
     tasks = []
-    base_steps = grid.base_data.get("time", {}).get("steps", 0)
-    for variant in grid.variants:
-        missing = [s for s in range(seeds) if (variant.cell, s) not in done]
-        size = chunk or auto_chunk(variant.overrides.get("time.steps", base_steps), len(missing), workers)
-        tasks += [(variant, missing[i:i + size]) for i in range(0, len(missing), size)]
+    for index, (seeds, cost) in enumerate(zip(seed_lists, seconds_per_seed)):
+        start = 0
+        while start < len(seeds):
+            seconds = min(TASK_SECONDS, max(MIN_TASK_SECONDS, work / share))
+            size = max(1, min(math.ceil(seconds / max(cost, 1e-12)), math.ceil(seeds_left / share)))
+            tasks.append((index, seeds[start:start + size]))
+            size = len(tasks[-1][1])
+            start, work, seeds_left = start + size, work - size * cost, seeds_left - size
     return tasks
 
 
-_WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1,
-                   "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
-
-
-def _start_forkserver(environ: dict) -> None:
-    """Workers forked from a forkserver started here with SIGINT ignored, so that they ignore it too.
-
-    A terminal's Ctrl-C reaches the whole process group; only this process should act on it (it
-    closes the cluster, which stops the workers). Python installs no KeyboardInterrupt handler in a
-    process started with SIGINT ignored, the forkserver restores that disposition in every child it
-    forks, and asyncio (the workers' event loop) then leaves SIGINT alone. SIGINT is ignored here only
-    while the forkserver is launched (milliseconds), with the workers' environment (``environ``,
-    e.g. the malloc thresholds, read by glibc at start) set. Without effect on SIGINT if the
-    forkserver already runs. Sets dask's ``distributed.worker.multiprocessing-method`` to
-    ``forkserver`` for the rest of the process.
-    """
-    import multiprocessing.forkserver
-    import os
-    import threading
-
-    import dask
-
-    if threading.current_thread() is not threading.main_thread():
-        return
-    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})  # for this process
-    from distributed.utils import get_mp_context
-
-    get_mp_context()  # sets the forkserver's preload (distributed and its dependencies)
-    # The resource tracker (started with the forkserver) removes the semaphores of a cluster stopped
-    # by Ctrl-C while it starts; its warning that it did so is noise on the command's stderr.
-    environ = {**environ, "PYTHONWARNINGS": "ignore:resource_tracker:UserWarning"}
-    saved = {key: os.environ.get(key) for key in environ}
-    os.environ.update({key: str(value) for key, value in environ.items()})
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        multiprocessing.forkserver.ensure_running()
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
-def _local_cluster(workers: int):
-    """A LocalCluster of single-threaded worker processes.
-
-    With dask's default ``MALLOC_TRIM_THRESHOLD_ = 65536`` (and glibc's dynamic mmap threshold in the
-    worker's executor thread) every run-sized array is returned to the kernel when freed and
-    page-faulted back in by the next run: ~25 ms of system time per run here, about a quarter of it.
-    Larger thresholds keep the memory in the process.
-    """
-    import dask
-    from dask.distributed import LocalCluster
-
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": _WORKER_ENVIRON}):
-        # Workers' own logs only at CRITICAL: a task's error reaches the parent through its future, and
-        # the heartbeat errors of workers outliving a scheduler closed by Ctrl-C are noise.
-        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True,
-                            silence_logs=logging.CRITICAL)
+def _todo(grid: Grid, seeds: int, done: set, chunk: int | None, workers: int,
+          backend: str) -> list[tuple[Variant, list[int]]]:
+    missing = [[s for s in range(seeds) if (v.cell, s) not in done] for v in grid.variants]
+    if chunk:
+        return [(v, m[i:i + chunk]) for v, m in zip(grid.variants, missing) for i in range(0, len(m), chunk)]
+    base_steps = grid.base_data.get("time", {}).get("steps", 0)
+    per_step = SEED_SECONDS_PER_STEP.get(backend, SEED_SECONDS_PER_STEP["compiled"])
+    costs = [max(v.overrides.get("time.steps", base_steps), 1) * per_step for v in grid.variants]
+    return [(grid.variants[i], s) for i, s in plan_chunks(missing, costs, workers)]
 
 
 def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
@@ -348,7 +211,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     scheduler : str, optional
         Address of an existing dask scheduler; default a LocalCluster of ``workers`` processes.
     chunk : int, optional
-        Seeds per dask task (default :func:`auto_chunk`: about a second of work per task).
+        Seeds per dask task (default :func:`plan_chunks`: up to about a second of work per task,
+        smaller towards the end).
     max_tasks : int, optional
         Stop after this many tasks (used by the tests to simulate an interrupted sweep).
     backend_options : dict, optional
@@ -356,9 +220,13 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     command : str
         The command line, recorded in every row with the other provenance columns.
     timing : dict, optional
-        Filled with ``perf_counter`` times ``submitted`` (tasks sent to the workers) and ``finished``
-        (last row appended), the tasks' ``compute_seconds`` and the cluster's ``workers``, for the
-        benchmark's runs per second.
+        Filled for the benchmark (:func:`smcimm.sweep_bench.measure_sweep`): ``perf_counter`` times
+        ``submitted`` (tasks sent) and ``finished`` (last row written); from dask's task stream
+        ``compute_seconds`` (the workers' time in tasks) and ``workers``; from the tasks' :class:`Chunk`
+        the sums ``seed_seconds``, ``seed_cpu_seconds``, ``task_seconds``, ``setup_seconds``, ``tasks``
+        and ``setup_builds`` (worker -> setups built); the CPU seconds between submission and the last
+        row of this process (``main_cpu_seconds``; of it the loop writing the rows,
+        ``main_thread_cpu_seconds``) and of the workers (``worker_cpu_seconds``, summed).
 
     Returns
     -------
@@ -370,69 +238,121 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     smcimm.interrupt.Interrupted
         On Ctrl-C, after closing the cluster: its message says how many cells the table keeps.
     """
-    from tqdm import tqdm
-
-    from smcimm.simulate import get_backend
-
     results = Path(results)
     seeds = seeds or grid.seeds
     done = {(row["cell"], int(row["seed"])) for row in read_results(results)}
-    tasks = _todo(grid, seeds, done, chunk, workers)[:max_tasks]
+    tasks = _todo(grid, seeds, done, chunk, workers, backend)[:max_tasks]
     if not tasks:
         return 0
-    appended, cluster, client, bar = 0, None, None, None
+    cluster, client, bar, table = None, None, None, None
     try:
-        runner = get_backend(backend, **(backend_options or {}))  # build (or refuse) once, before the workers start
-        trees = variant_trees(grid, {variant.name for variant, _ in tasks})
-        if backend == "compiled":
-            for tree in trees.values():                               # and the variants' libraries
-                runner.library(tree)
-        results.parent.mkdir(parents=True, exist_ok=True)
-        columns = sweep_columns(grid.base_path, command, (backend_options or {}).get("precision", "double"))
-        if scheduler is None:
-            _start_forkserver(_WORKER_ENVIRON)
-        from dask.distributed import Client, as_completed
+        trees, columns = _prepare(grid, tasks, results, backend, backend_options, command)
+        table = ResultsTable(results, columns)
+        cluster, client = _connect(scheduler, workers, progress)
+        from tqdm import tqdm
 
-        if progress:
-            print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
-                  " ...", file=sys.stderr, flush=True)
-        cluster = None if scheduler else _local_cluster(workers)
-        client = Client(scheduler or cluster)
-        if timing is not None:
-            client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
-            since = time.time()
-        futures = [client.submit(run_cells, grid.base_data, str(grid.base_path), variant, seed_list, backend,
-                                 backend_options, trees.get(variant.name), pure=False)
-                   for variant, seed_list in tasks]
-        if timing is not None:
-            timing["submitted"] = time.perf_counter()
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
-        for future in as_completed(futures):
-            rows = future.result()
-            with deferred_interrupts():  # a row is appended whole or not at all
-                _append(results, rows, columns)
-            appended += len(rows)
-            bar.update(len(rows))
+        appended = _run_tasks(client, grid, tasks, (backend, backend_options, trees), table, bar, timing)
     except KeyboardInterrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while closing changes nothing
-        _close_quietly(bar, client, cluster)
+        if table is not None:
+            table.close()
+        close_quietly(bar, client, cluster)
         kept = _kept_cells(grid, seeds, results)
         raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
             from None
-    if timing is not None:
-        timing["finished"] = time.perf_counter()
-        timing.update(_compute_seconds(client, since))
-    if bar is not None:
-        bar.close()
+    table.close()
+    bar.close()
     client.close()
     if cluster is not None:
         cluster.close()
     return appended
 
 
+def _prepare(grid: Grid, tasks: list, results: Path, backend: str, backend_options: dict | None,
+             command: str) -> tuple[dict, dict]:
+    """The library built (or refused) and the variants' trees generated here, once, before the workers
+    start; the results' directory; (trees, provenance columns)."""
+    from smcimm.simulate import get_backend
+
+    runner = get_backend(backend, **(backend_options or {}))
+    trees = variant_trees(grid, {variant.name for variant, _ in tasks})
+    if backend == "compiled":
+        for tree in trees.values():
+            runner.library(tree)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    return trees, sweep_columns(grid.base_path, command, (backend_options or {}).get("precision", "double"))
+
+
+def _connect(scheduler: str | None, workers: int, progress: bool) -> tuple:
+    """(LocalCluster or None, Client) of ``scheduler``, or of a new LocalCluster of ``workers``."""
+    if scheduler is None:
+        start_forkserver(WORKER_ENVIRON)
+    from dask.distributed import Client
+
+    if progress:
+        print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
+              " ...", file=sys.stderr, flush=True)
+    cluster = None if scheduler else local_cluster(workers)
+    return cluster, Client(scheduler or cluster)
+
+
+def _run_tasks(client, grid: Grid, tasks: list, run: tuple, table: ResultsTable, bar, timing: dict | None) -> int:
+    """Submit ``tasks`` and write each chunk's rows as it arrives (results gathered in the background;
+    a finished chunk is released from its worker once written). ``run``: (backend, options, trees)."""
+    from dask.distributed import as_completed
+
+    backend, options, trees = run
+    if timing is not None:
+        client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
+        since, cpu, thread = time.time(), cpu_seconds(client), time.thread_time()
+    futures = [client.submit(run_chunk, grid.base_data, str(grid.base_path), variant, seed_list, backend,
+                             options, trees.get(variant.name), pure=False) for variant, seed_list in tasks]
+    if timing is not None:
+        timing["submitted"] = time.perf_counter()
+    chunks, appended = as_completed(futures, with_results=True), 0
+    futures.clear()
+    stats = _ChunkStats()
+    for _, chunk in chunks:
+        with deferred_interrupts():  # a row is appended whole or not at all
+            table.append(chunk.fields, chunk.rows)
+        appended += len(chunk.rows)
+        bar.update(len(chunk.rows))
+        stats.add(chunk)
+    if timing is not None:
+        timing["finished"] = time.perf_counter()
+        timing["main_thread_cpu_seconds"] = time.thread_time() - thread
+        timing.update(_compute_seconds(client, since), **stats.totals(), **_cpu_since(client, cpu))
+    return appended
+
+
+class _ChunkStats:
+    """Sums of the :class:`Chunk` timings and the setups each worker built."""
+
+    def __init__(self):
+        self.sums = dict.fromkeys(("seed_seconds", "seed_cpu_seconds", "task_seconds", "setup_seconds"), 0.0)
+        self.tasks, self.builds = 0, {}
+
+    def add(self, chunk: Chunk) -> None:
+        for key in self.sums:
+            self.sums[key] += getattr(chunk, key)
+        self.tasks += 1
+        self.builds[chunk.worker] = self.builds.get(chunk.worker, 0) + (chunk.setup_seconds > 0)
+
+    def totals(self) -> dict:
+        return {**self.sums, "tasks": self.tasks, "setup_builds": dict(self.builds)}
+
+
+def _cpu_since(client, before: dict) -> dict:
+    """CPU seconds of this process and of the workers (summed) since ``before`` (:func:`cpu_seconds`)."""
+    after = cpu_seconds(client)
+    workers = sum(after["workers"][w] - before["workers"][w] for w in after["workers"] if w in before["workers"])
+    return {"main_cpu_seconds": after["main"] - before["main"], "worker_cpu_seconds": workers}
+
+
 def _compute_seconds(client, since: float) -> dict:
     """``compute_seconds`` (summed over the tasks run since ``since``, time.time() [s]: time in
-    :func:`run_cells`, not in scheduling, transfer or the CSV) and ``workers`` of the cluster."""
+    :func:`run_chunk`, not in scheduling, transfer or the CSV) and ``workers`` of the cluster."""
     records = client.get_task_stream(start=since)
     compute = sum(part["stop"] - part["start"] for record in records for part in record.get("startstops", ())
                   if part.get("action") == "compute")
@@ -443,21 +363,3 @@ def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
     cells = {v.cell for v in grid.variants}
     return len({(row["cell"], int(row["seed"])) for row in read_results(results)
                 if row["cell"] in cells and int(row["seed"]) < seeds})
-
-
-def _close_quietly(bar, client, cluster) -> None:
-    """Close the progress bar, client and cluster after Ctrl-C, with dask's shutdown logging off."""
-    import warnings
-
-    if bar is not None:
-        bar.close()
-    for name in ("distributed", "tornado", "asyncio"):
-        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for closable in (client, cluster):
-            if closable is not None:
-                try:
-                    closable.close(timeout=10)
-                except Exception:  # noqa: BLE001  (already shutting down: nothing more to report)
-                    pass

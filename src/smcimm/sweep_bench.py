@@ -5,6 +5,8 @@ of one seed measured here in this process: its two compiled rollouts (SMC, SMC-I
 Everything else a sweep does (input tables, metrics, scheduling, transfer, the CSV) is overhead on it.
 The sweep's rate is that of :func:`smcimm.sweep.run_sweep` on a one-variant grid of the base scenario,
 from the tasks' submission to the last row appended (cluster start-up excluded, worker warm-up included).
+Beside it, where the workers' time went (:func:`sweep_split`): the part of it inside ``simulate`` and
+``study_row`` is what a cheaper seed speeds up; the rest is the sweep's own overhead.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_sweep"]
+__all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_sweep", "sweep_split"]
 
 
 def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
@@ -59,18 +61,16 @@ def _one_variant_grid(directory: Path, scenario_path: Path, seeds: int) -> Path:
 
 def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, scenario_path: str | Path | None = None,
                   scheduler: str | None = None, backend_options: dict | None = None) -> dict[str, float]:
-    """Runs per second of a ``seeds``-seed one-variant sweep on ``workers`` workers, beside its limit.
+    """Runs per second of a ``seeds``-seed one-variant sweep on ``workers`` workers, beside its limit,
+    and where the workers' time went.
 
     Returns
     -------
     dict
         ``sweep_runs_per_second``, ``sweep_limit_runs_per_second`` (``workers`` / intrinsic seconds per
         seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s],
-        ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, single-process),
-        ``sweep_fraction_of_workers`` (the rate over ``workers`` / that: what dask, the transfer and the
-        CSV leave of the workers' time, if this process's timing holds on the workers),
-        ``sweep_compute_fraction`` (the workers' time in tasks, from dask's task stream: 1 - what
-        scheduling, transfer and idling cost), ``sweep_seeds``, ``sweep_workers``.
+        ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, alone in this process), and
+        :func:`sweep_split` of the sweep's timing; ``sweep_seeds``, ``sweep_workers``.
     """
     from smcimm import resources
     from smcimm.scenario import load_scenario
@@ -87,11 +87,42 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, 
         runs = run_sweep(grid, Path(tmp) / "sweep.csv", scheduler=scheduler, workers=workers, chunk=chunk,
                          progress=False, backend_options=backend_options, timing=timing,
                          command="smcimm.sweep_bench.measure_sweep")
-    wall = timing["finished"] - timing["submitted"]
-    rate = runs / wall
+    rate = runs / (timing["finished"] - timing["submitted"])
     limit = workers / intrinsic
     return {"sweep_runs_per_second": rate, "sweep_limit_runs_per_second": limit,
             "sweep_fraction_of_limit": rate / limit, "sweep_intrinsic_seconds_per_seed": intrinsic,
             "sweep_worker_seconds_per_seed": worker, "sweep_fraction_of_workers": rate * worker / workers,
-            "sweep_compute_fraction": timing["compute_seconds"] / (timing["workers"] * wall),
-            "sweep_seeds": seeds, "sweep_workers": workers}
+            **sweep_split(timing, runs), "sweep_seeds": seeds, "sweep_workers": workers}
+
+
+def sweep_split(timing: dict, runs: int) -> dict:
+    """Where a sweep's time went, from :func:`smcimm.sweep.run_sweep`'s ``timing``: as fractions of the
+    workers' capacity (``workers`` x wall time from submission to the last row written).
+
+    Returns
+    -------
+    dict
+        ``sweep_seed_fraction``: the workers' time inside ``simulate`` and ``study_row``; 1 minus it is
+        the sweep's own overhead (idle at the start and end, scheduling, transfer, the variant's setup,
+        the rows), what stays of it if the seeds get cheaper. ``sweep_compute_fraction``: the workers'
+        time in tasks (dask's task stream). ``sweep_setup_fraction``: of it, building the variant's setup.
+        ``sweep_own_cpu_fraction``: CPU time of everything but the seeds (the workers' event loops and
+        task handling, this process's scheduler, nannies and row writing), competing with the seeds
+        for the cores; ``sweep_main_cpu_fraction``: this process's part of it.
+        ``sweep_in_worker_seconds_per_seed`` [s]: a seed's wall time in the workers (against
+        ``sweep_worker_seconds_per_seed`` alone: what sharing the cores costs it).
+        ``sweep_tasks``, ``sweep_task_seconds`` [s] (mean seeds' time per task),
+        ``sweep_task_overhead_seconds`` [s] (CPU per task beyond its seeds, this process's included),
+        ``sweep_setup_builds`` (the most setups one worker built: 1 for a one-variant sweep).
+    """
+    capacity = timing["workers"] * (timing["finished"] - timing["submitted"])
+    own_cpu = timing["worker_cpu_seconds"] - timing["seed_cpu_seconds"] + timing["main_cpu_seconds"]
+    return {"sweep_seed_fraction": timing["seed_seconds"] / capacity,
+            "sweep_compute_fraction": timing["compute_seconds"] / capacity,
+            "sweep_setup_fraction": timing["setup_seconds"] / capacity,
+            "sweep_own_cpu_fraction": own_cpu / capacity,
+            "sweep_main_cpu_fraction": timing["main_cpu_seconds"] / capacity,
+            "sweep_in_worker_seconds_per_seed": timing["seed_seconds"] / runs,
+            "sweep_tasks": timing["tasks"], "sweep_task_seconds": timing["seed_seconds"] / timing["tasks"],
+            "sweep_task_overhead_seconds": own_cpu / timing["tasks"],
+            "sweep_setup_builds": max(timing["setup_builds"].values())}
