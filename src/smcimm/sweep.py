@@ -221,12 +221,14 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         The command line, recorded in every row with the other provenance columns.
     timing : dict, optional
         Filled for the benchmark (:func:`smcimm.sweep_bench.measure_sweep`): ``perf_counter`` times
-        ``submitted`` (tasks sent) and ``finished`` (last row written); from dask's task stream
-        ``compute_seconds`` (the workers' time in tasks) and ``workers``; from the tasks' :class:`Chunk`
-        the sums ``seed_seconds``, ``seed_cpu_seconds``, ``task_seconds``, ``setup_seconds``, ``tasks``
-        and ``setup_builds`` (worker -> setups built); the CPU seconds between submission and the last
-        row of this process (``main_cpu_seconds``; of it the loop writing the rows,
-        ``main_thread_cpu_seconds``) and of the workers (``worker_cpu_seconds``, summed).
+        ``submitted`` (before the first task is sent) and ``finished`` (last row written); from dask's
+        task stream ``compute_seconds`` (the workers' time in tasks), ``start_idle_seconds``,
+        ``end_idle_seconds`` (their waits for the first task and after the last) and ``workers``; from
+        the tasks' :class:`Chunk` the sums ``seed_seconds``, ``seed_cpu_seconds``, ``task_seconds``,
+        ``setup_seconds``, ``tasks`` and ``setup_builds`` (worker -> setups built); the CPU seconds
+        between submission and the last row of this process (``main_cpu_seconds``; of it the thread
+        submitting and writing the rows, ``main_thread_cpu_seconds``) and of the workers
+        (``worker_cpu_seconds``, summed).
 
     Returns
     -------
@@ -305,11 +307,10 @@ def _run_tasks(client, grid: Grid, tasks: list, run: tuple, table: ResultsTable,
     backend, options, trees = run
     if timing is not None:
         client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
-        since, cpu, thread = time.time(), cpu_seconds(client), time.thread_time()
+        cpu, thread = cpu_seconds(client), time.thread_time()
+        since, timing["submitted"] = time.time(), time.perf_counter()
     futures = [client.submit(run_chunk, grid.base_data, str(grid.base_path), variant, seed_list, backend,
                              options, trees.get(variant.name), pure=False) for variant, seed_list in tasks]
-    if timing is not None:
-        timing["submitted"] = time.perf_counter()
     chunks, appended = as_completed(futures, with_results=True), 0
     futures.clear()
     stats = _ChunkStats()
@@ -320,9 +321,9 @@ def _run_tasks(client, grid: Grid, tasks: list, run: tuple, table: ResultsTable,
         bar.update(len(chunk.rows))
         stats.add(chunk)
     if timing is not None:
-        timing["finished"] = time.perf_counter()
+        timing["finished"], until = time.perf_counter(), time.time()
         timing["main_thread_cpu_seconds"] = time.thread_time() - thread
-        timing.update(_compute_seconds(client, since), **stats.totals(), **_cpu_since(client, cpu))
+        timing.update(_compute_seconds(client, since, until), **stats.totals(), **_cpu_since(client, cpu))
     return appended
 
 
@@ -350,13 +351,20 @@ def _cpu_since(client, before: dict) -> dict:
     return {"main_cpu_seconds": after["main"] - before["main"], "worker_cpu_seconds": workers}
 
 
-def _compute_seconds(client, since: float) -> dict:
-    """``compute_seconds`` (summed over the tasks run since ``since``, time.time() [s]: time in
-    :func:`run_chunk`, not in scheduling, transfer or the CSV) and ``workers`` of the cluster."""
-    records = client.get_task_stream(start=since)
-    compute = sum(part["stop"] - part["start"] for record in records for part in record.get("startstops", ())
-                  if part.get("action") == "compute")
-    return {"compute_seconds": compute, "workers": len(client.scheduler_info()["workers"])}
+def _compute_seconds(client, since: float, until: float) -> dict:
+    """From dask's task stream of the tasks run between ``since`` and ``until`` (time.time() [s]):
+    ``compute_seconds`` (the workers' time running tasks, not scheduling, transfer or the CSV, summed),
+    ``start_idle_seconds`` and ``end_idle_seconds`` (each worker's wait for its first task after
+    ``since`` and after its last task before ``until``, summed), and ``workers`` of the cluster."""
+    parts = [(record["worker"], part) for record in client.get_task_stream(start=since)
+             for part in record.get("startstops", ()) if part.get("action") == "compute"]
+    workers = {worker for worker, _ in parts}
+    first = {w: min(p["start"] for v, p in parts if v == w) for w in workers}
+    last = {w: max(p["stop"] for v, p in parts if v == w) for w in workers}
+    return {"compute_seconds": sum(p["stop"] - p["start"] for _, p in parts),
+            "start_idle_seconds": sum(first[w] - since for w in workers),
+            "end_idle_seconds": sum(until - last[w] for w in workers),
+            "workers": len(client.scheduler_info()["workers"])}
 
 
 def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:

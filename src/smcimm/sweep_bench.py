@@ -105,7 +105,9 @@ def sweep_split(timing: dict, runs: int) -> dict:
         ``sweep_seed_fraction``: the workers' time inside ``simulate`` and ``study_row``; 1 minus it is
         the sweep's own overhead (idle at the start and end, scheduling, transfer, the variant's setup,
         the rows), what stays of it if the seeds get cheaper. ``sweep_compute_fraction``: the workers'
-        time in tasks (dask's task stream). ``sweep_setup_fraction``: of it, building the variant's setup.
+        time in tasks (dask's task stream); ``sweep_start_idle_fraction``, ``sweep_end_idle_fraction``:
+        the workers waiting for their first task and after their last. ``sweep_setup_fraction``: building
+        the variant's setup (in the first task of each worker).
         ``sweep_own_cpu_fraction``: CPU time of everything but the seeds (the workers' event loops and
         task handling, this process's scheduler, nannies and row writing), competing with the seeds
         for the cores; ``sweep_main_cpu_fraction``: this process's part of it.
@@ -119,6 +121,8 @@ def sweep_split(timing: dict, runs: int) -> dict:
     own_cpu = timing["worker_cpu_seconds"] - timing["seed_cpu_seconds"] + timing["main_cpu_seconds"]
     return {"sweep_seed_fraction": timing["seed_seconds"] / capacity,
             "sweep_compute_fraction": timing["compute_seconds"] / capacity,
+            "sweep_start_idle_fraction": timing["start_idle_seconds"] / capacity,
+            "sweep_end_idle_fraction": timing["end_idle_seconds"] / capacity,
             "sweep_setup_fraction": timing["setup_seconds"] / capacity,
             "sweep_own_cpu_fraction": own_cpu / capacity,
             "sweep_main_cpu_fraction": timing["main_cpu_seconds"] / capacity,
