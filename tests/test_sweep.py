@@ -139,18 +139,23 @@ set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B 
 
 _EXISTING_CLUSTER = """
 import logging, sys
+import dask
 from dask.distributed import LocalCluster
-cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                       silence_logs=logging.CRITICAL)
-print(cluster.scheduler_address, flush=True)
-sys.stdin.read()                      # runs until the test closes its stdin
-cluster.close()
+if __name__ == "__main__":
+    # workers forked from one interpreter that has imported dask (faster to start than spawned ones)
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=logging.CRITICAL)
+    print(cluster.scheduler_address, flush=True)
+    sys.stdin.read()                      # runs until the test closes its stdin
+    cluster.close()
 """
 
 
 def test_sweep_runs_on_an_existing_cluster(tmp_path):
     """`sweep --scheduler ADDRESS` on a cluster started separately (its own process, 2 worker processes):
-    the same code path as the LocalCluster's writes every cell's row, once."""
+    the same code path as the LocalCluster's writes every cell's row, once. (The portable library
+    `--scheduler` uses is built in build/ on the first run, then reused.)"""
     import os
     import shutil
     import subprocess
@@ -158,8 +163,9 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    env = {**os.environ, "SMCIMM_BUILD_DIR": str(tmp_path / "build")}
-    cluster = subprocess.Popen([sys.executable, "-c", _EXISTING_CLUSTER], stdin=subprocess.PIPE,
+    env = dict(os.environ)
+    (tmp_path / "cluster.py").write_text(_EXISTING_CLUSTER)
+    cluster = subprocess.Popen([sys.executable, str(tmp_path / "cluster.py")], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=env)
     try:
         address = cluster.stdout.readline().strip()

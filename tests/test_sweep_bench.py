@@ -13,10 +13,9 @@ from smcimm.scenario import to_toml
 from smcimm.sweep_bench import measure_sweep
 
 
-def test_measure_sweep_reports_rate_and_limit(tmp_path, monkeypatch):
+def test_measure_sweep_reports_rate_and_limit(tmp_path):
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
     scenario = tmp_path / "short.toml"
     scenario.write_text(to_toml(scenario_data(400, intervals=2)))
     row = measure_sweep(seeds=6, workers=2, chunk=2, scenario_path=scenario)
