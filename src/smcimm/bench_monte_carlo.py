@@ -140,6 +140,6 @@ def _sweep_lines(result: dict) -> list[str]:
             f"time in seeds {result['sweep_seed_fraction']:.3f}, the sweep's own overhead "
             f"{1 - result['sweep_seed_fraction']:.3f} of it (idle at start and end, scheduling, transfer, setup "
             f"{result['sweep_setup_fraction']:.3f}, rows); CPU beside the seeds {result['sweep_own_cpu_fraction']:.3f} "
-            f"of the cores (this process {result['sweep_main_cpu_fraction']:.3f}), "
-            f"{result['sweep_task_overhead_seconds'] * 1e3:.1f} ms per task of "
-            f"{result['sweep_task_seconds'] * 1e3:.0f} ms; setups built per worker: {result['sweep_setup_builds']}"]
+            f"of the cores (this process {result['sweep_main_cpu_fraction']:.3f}); scheduling and transfer "
+            f"{result['sweep_chunk_overhead_fraction']:.3f} of a task's {result['sweep_task_seconds'] * 1e3:.0f} ms "
+            f"(target < 0.05); setups built per worker: {result['sweep_setup_builds']}"]

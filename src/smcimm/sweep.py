@@ -223,7 +223,8 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
         Filled for the benchmark (:func:`smcimm.sweep_bench.measure_sweep`): ``perf_counter`` times
         ``submitted`` (before the first task is sent) and ``finished`` (last row written); from dask's
         task stream ``compute_seconds`` (the workers' time in tasks), ``start_idle_seconds``,
-        ``end_idle_seconds`` (their waits for the first task and after the last) and ``workers``; from
+        ``end_idle_seconds``, ``gap_seconds`` (their waits for the first task, after the last and
+        between two) and ``workers``; from
         the tasks' :class:`Chunk` the sums ``seed_seconds``, ``seed_cpu_seconds``, ``task_seconds``,
         ``setup_seconds``, ``tasks`` and ``setup_builds`` (worker -> setups built); the CPU seconds
         between submission and the last row of this process (``main_cpu_seconds``; of it the thread
@@ -355,15 +356,15 @@ def _compute_seconds(client, since: float, until: float) -> dict:
     """From dask's task stream of the tasks run between ``since`` and ``until`` (time.time() [s]):
     ``compute_seconds`` (the workers' time running tasks, not scheduling, transfer or the CSV, summed),
     ``start_idle_seconds`` and ``end_idle_seconds`` (each worker's wait for its first task after
-    ``since`` and after its last task before ``until``, summed), and ``workers`` of the cluster."""
-    parts = [(record["worker"], part) for record in client.get_task_stream(start=since)
+    ``since`` and after its last task before ``until``, summed), ``gap_seconds`` (a worker's wait
+    between two of its tasks, summed) and ``workers`` of the cluster."""
+    parts = [(record["worker"], part["start"], part["stop"]) for record in client.get_task_stream(start=since)
              for part in record.get("startstops", ()) if part.get("action") == "compute"]
-    workers = {worker for worker, _ in parts}
-    first = {w: min(p["start"] for v, p in parts if v == w) for w in workers}
-    last = {w: max(p["stop"] for v, p in parts if v == w) for w in workers}
-    return {"compute_seconds": sum(p["stop"] - p["start"] for _, p in parts),
-            "start_idle_seconds": sum(first[w] - since for w in workers),
-            "end_idle_seconds": sum(until - last[w] for w in workers),
+    spans = {worker: sorted((start, stop) for w, start, stop in parts if w == worker) for worker, _, _ in parts}
+    return {"compute_seconds": sum(stop - start for _, start, stop in parts),
+            "start_idle_seconds": sum(s[0][0] - since for s in spans.values()),
+            "end_idle_seconds": sum(until - s[-1][1] for s in spans.values()),
+            "gap_seconds": sum(b[0] - a[1] for s in spans.values() for a, b in zip(s, s[1:])),
             "workers": len(client.scheduler_info()["workers"])}
 
 

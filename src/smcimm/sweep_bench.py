@@ -113,9 +113,11 @@ def sweep_split(timing: dict, runs: int) -> dict:
         for the cores; ``sweep_main_cpu_fraction``: this process's part of it.
         ``sweep_in_worker_seconds_per_seed`` [s]: a seed's wall time in the workers (against
         ``sweep_worker_seconds_per_seed`` alone: what sharing the cores costs it).
-        ``sweep_tasks``, ``sweep_task_seconds`` [s] (mean seeds' time per task),
-        ``sweep_task_overhead_seconds`` [s] (CPU per task beyond its seeds, this process's included),
-        ``sweep_setup_builds`` (the most setups one worker built: 1 for a one-variant sweep).
+        ``sweep_tasks``, ``sweep_task_seconds`` [s] (a task's mean time in its seeds),
+        ``sweep_chunk_overhead_fraction``: scheduling and transfer against that, per task: the workers'
+        waits between two tasks and dask's handling of a task around :func:`smcimm.sweep.run_chunk`
+        (its time in the task stream beyond the function's own); ``sweep_setup_builds`` (the most
+        setups one worker built: 1 for a one-variant sweep).
     """
     capacity = timing["workers"] * (timing["finished"] - timing["submitted"])
     own_cpu = timing["worker_cpu_seconds"] - timing["seed_cpu_seconds"] + timing["main_cpu_seconds"]
@@ -128,5 +130,6 @@ def sweep_split(timing: dict, runs: int) -> dict:
             "sweep_main_cpu_fraction": timing["main_cpu_seconds"] / capacity,
             "sweep_in_worker_seconds_per_seed": timing["seed_seconds"] / runs,
             "sweep_tasks": timing["tasks"], "sweep_task_seconds": timing["seed_seconds"] / timing["tasks"],
-            "sweep_task_overhead_seconds": own_cpu / timing["tasks"],
+            "sweep_chunk_overhead_fraction": (timing["gap_seconds"] + timing["compute_seconds"]
+                                              - timing["task_seconds"]) / timing["seed_seconds"],
             "sweep_setup_builds": max(timing["setup_builds"].values())}
