@@ -138,9 +138,9 @@ def _append(path: Path, rows: Iterable[dict], columns: dict | None = None) -> No
 SEED_SECONDS_PER_STEP = {"compiled": 1e-6, "reference": 1e-4}
 #: Work of the largest task [s]: a Ctrl-C loses at most this much per worker.
 TASK_SECONDS = 1.0
-#: Work of the smallest task (but the last few seeds) [s]: a task's scheduling, transfer and row
-#: writing cost about 12 ms of CPU here (main process and worker, measured by the benchmark's sweep row
-#: at one seed per task), under 5 % of it.
+#: Work of the smallest task (but the last few seeds') [s]: a task's scheduling, transfer and row
+#: writing cost 10-15 ms of CPU here (main process and worker; ``measure_sweep(chunk=1)`` against the
+#: default plan), under 5 % of it.
 MIN_TASK_SECONDS = 0.25
 #: A task takes at most 1/(TAIL_TASKS x workers) of the work left, so that the last tasks are small and
 #: the workers finish together (idle at the end: about one small task on one worker).
