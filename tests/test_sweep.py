@@ -238,3 +238,40 @@ def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
     fresh = sweep.run_cells(*args, [1], "reference")
     assert len(calls) == 3 and repr(fresh) == repr(second) and first[0]["seed"] == 0  # repr: NaN == NaN
+
+
+def test_a_chunk_says_whether_it_built_the_setup_and_where_its_time_went(tmp_path, monkeypatch):
+    """A worker's first chunk of a variant builds its setup (setup_seconds > 0), the next does not; the
+    seeds' time is part of the task's; the rows are the key columns then the sorted measures."""
+    from smcimm import sweep
+
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    args = (grid.base_data, str(grid.base_path), grid.variants[0])
+    first, second = (sweep.run_chunk(*args, seeds, "reference") for seeds in ([0, 1], [2]))
+    assert first.setup_seconds > 0 and second.setup_seconds == 0 and first.worker == second.worker
+    for chunk in (first, second):
+        assert 0 < chunk.seed_seconds <= chunk.task_seconds - chunk.setup_seconds
+        assert 0 < chunk.seed_cpu_seconds
+    names = first.fields[6:]
+    assert first.fields[:6] == ("cell", "variant", "factor", "seed", "backend", "steps")
+    assert list(names) == sorted(names) and "improvement_position" in names
+    assert [row[3] for row in first.rows] == [0, 1] and all(len(row) == len(first.fields) for row in first.rows)
+
+
+def test_results_table_writes_in_the_tables_column_order_and_adds_missing_columns(tmp_path):
+    """Rows arriving as value tuples land under the right headers of an existing table (its own column
+    order), and a column the table lacks is added, empty in its old rows."""
+    from smcimm.sweep_table import ResultsTable
+
+    path = tmp_path / "results.csv"
+    path.write_text("cell,variant,factor,seed,backend,steps,b,a\nc0,v,f,0,compiled,10,2.0,1.0\n")
+    table = ResultsTable(path, {"command": "cmd"})
+    fields = ("cell", "variant", "factor", "seed", "backend", "steps", "a", "b")
+    table.append(fields, [("c0", "v", "f", 1, "compiled", 10, 1.5, 2.5)])
+    table.append(fields, [("c0", "v", "f", 2, "compiled", 10, 0.1, float("nan"))])
+    table.close()
+    rows = read_results(path)
+    assert path.read_text().splitlines()[0] == "cell,variant,factor,seed,backend,steps,b,a,command"
+    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [(0.0, 1.0, 2.0, ""), (1.0, 1.5, 2.5, "cmd")]
+    assert rows[2]["a"] == 0.1 and np.isnan(rows[2]["b"])

@@ -306,7 +306,8 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
     from smcimm.scenario import load_scenario
     from smcimm.simulate import ReferenceBackend
 
-    with tqdm(total=7 + (precision == "single") + runs, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
+    stages = 7 + (precision == "single") + runs
+    with tqdm(total=stages, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
         stage = _stage_reporter(bar)
         inputs, models = _inputs(steps, seed)
         reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)

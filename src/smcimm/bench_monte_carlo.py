@@ -129,7 +129,8 @@ def _sweep_lines(result: dict) -> list[str]:
     """The sweep's row of the table (none if it was not run)."""
     if "sweep_runs_per_second" not in result:
         return []
-    rate, limit, workers = result["sweep_runs_per_second"], result["sweep_limit_runs_per_second"], result["sweep_workers"]
+    rate, limit = result["sweep_runs_per_second"], result["sweep_limit_runs_per_second"]
+    workers = result["sweep_workers"]
     ok = "met" if rate >= 0.85 * limit else "MISSED"
     intrinsic_ms, alone_ms, in_worker_ms = (result[f"sweep_{k}_seconds_per_seed"] * 1e3
                                             for k in ("intrinsic", "worker", "in_worker"))

@@ -147,7 +147,8 @@ MIN_TASK_SECONDS = 0.25
 TAIL_TASKS = 2
 
 
-def plan_chunks(seed_lists: list[list[int]], seconds_per_seed: list[float], workers: int) -> list[tuple[int, list[int]]]:
+def plan_chunks(seed_lists: list[list[int]], seconds_per_seed: list[float],
+                workers: int) -> list[tuple[int, list[int]]]:
     """Tasks (index into ``seed_lists``, seeds) covering every seed once, in the order they should run.
 
     A task holds :data:`TASK_SECONDS` of estimated work while much is left, then 1/(:data:`TAIL_TASKS` x
