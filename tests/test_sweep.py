@@ -273,5 +273,6 @@ def test_results_table_writes_in_the_tables_column_order_and_adds_missing_column
     table.close()
     rows = read_results(path)
     assert path.read_text().splitlines()[0] == "cell,variant,factor,seed,backend,steps,b,a,command"
-    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [(0.0, 1.0, 2.0, ""), (1.0, 1.5, 2.5, "cmd")]
+    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [(0.0, 1.0, 2.0, ""),
+                                                                              (1.0, 1.5, 2.5, "cmd")]
     assert rows[2]["a"] == 0.1 and np.isnan(rows[2]["b"])
