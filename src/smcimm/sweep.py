@@ -24,7 +24,8 @@ from typing import Iterable
 from smcimm import resources
 from smcimm.interrupt import Interrupted, deferred_interrupts
 from smcimm.provenance import sweep_columns
-from smcimm.sweep_cluster import WORKER_ENVIRON, close_quietly, cpu_seconds, local_cluster, start_forkserver
+from smcimm.sweep_cluster import (WORKER_ENVIRON, WORKER_PRELOAD, close_quietly, cpu_seconds, local_cluster,
+                                  start_forkserver)
 from smcimm.sweep_grid import (DEFAULT_GRID_FILE, Grid, GridError, Variant, apply_overrides, load_grid,
                                variant_scenario as _variant_scenario)
 from smcimm.sweep_table import KEY_COLUMNS as _KEY_COLUMNS, ResultsTable, append_rows, read_results
@@ -291,7 +292,7 @@ def _prepare(grid: Grid, tasks: list, results: Path, backend: str, backend_optio
 def _connect(scheduler: str | None, workers: int, progress: bool) -> tuple:
     """(LocalCluster or None, Client) of ``scheduler``, or of a new LocalCluster of ``workers``."""
     if scheduler is None:
-        start_forkserver(WORKER_ENVIRON)
+        start_forkserver(WORKER_ENVIRON, WORKER_PRELOAD)
     from dask.distributed import Client
 
     if progress:

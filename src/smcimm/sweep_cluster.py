@@ -8,7 +8,7 @@ import logging
 import signal
 import time
 
-__all__ = ["WORKER_ENVIRON", "CLUSTER_CONFIG", "start_forkserver", "local_cluster", "close_quietly", "cpu_seconds"]
+__all__ = ["WORKER_ENVIRON", "CLUSTER_CONFIG", "WORKER_PRELOAD", "start_forkserver", "local_cluster", "close_quietly", "cpu_seconds"]
 
 #: Environment of the LocalCluster's worker processes (read by glibc and the BLAS at start).
 WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1,
@@ -21,9 +21,13 @@ WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1
 CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                   "distributed.worker.memory.monitor-interval": "1s",
                   "distributed.admin.system-monitor.interval": "5s"}
+#: Modules the forkserver imports before forking the workers, beside dask's own: a worker's first task
+#: then finds the simulation imported, and the imports run once, while this process starts the
+#: scheduler, instead of in every worker once the cluster is up.
+WORKER_PRELOAD = ("smcimm.sweep", "smcimm.simulate", "smcimm.study_metrics", "smcimm.compiled")
 
 
-def start_forkserver(environ: dict) -> None:
+def start_forkserver(environ: dict, preload: tuple[str, ...] = ()) -> None:
     """Workers forked from a forkserver started here with SIGINT ignored, so that they ignore it too.
 
     A terminal's Ctrl-C reaches the whole process group; only this process should act on it (it
@@ -33,10 +37,11 @@ def start_forkserver(environ: dict) -> None:
     while the forkserver is launched (milliseconds), with the workers' environment (``environ``,
     e.g. the malloc thresholds, read by glibc at start) set. Without effect on SIGINT if the
     forkserver already runs. Sets dask's ``distributed.worker.multiprocessing-method`` to
-    ``forkserver`` for the rest of the process.
+    ``forkserver`` for the rest of the process. The forkserver imports dask's packages and ``preload``.
     """
     import multiprocessing.forkserver
     import os
+    import sys
     import threading
 
     import dask
@@ -46,7 +51,12 @@ def start_forkserver(environ: dict) -> None:
     dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})  # for this process
     from distributed.utils import get_mp_context
 
-    get_mp_context()  # sets the forkserver's preload (distributed and its dependencies)
+    get_mp_context()  # sets the forkserver's preload (distributed and its dependencies) ...
+    if preload:       # ... to which ours are added (the same list, those packages now imported)
+        from distributed.versions import optional_packages, required_packages
+
+        dask_packages = [p for p in (*required_packages, *optional_packages) if p in sys.modules]
+        multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed", *dask_packages, *preload])
     # The resource tracker (started with the forkserver) removes the semaphores of a cluster stopped
     # by Ctrl-C while it starts; its warning that it did so is noise on the command's stderr.
     environ = {**environ, "PYTHONWARNINGS": "ignore:resource_tracker:UserWarning"}
