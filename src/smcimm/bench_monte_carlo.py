@@ -112,15 +112,17 @@ def format_monte_carlo(result: dict) -> list[str]:
         sweep[0] += _range(spread, "sweep_fraction_of_limit", runs, lambda f: f >= 0.85)
     lines += sweep
     if "per_seed_split" in result:
-        lines.append(format_per_seed(result, _range(spread, "per_seed_ratio", runs, lambda r: r <= 1.15, "x")))
+        ratio = spread["per_seed_ratio"]["median"] if "per_seed_ratio" in spread else None
+        lines.append(format_per_seed(result, _range(spread, "per_seed_ratio", runs, lambda r: r <= 1.15, "x"), ratio))
     return lines
 
 
-def format_per_seed(row: dict, runs: str = "") -> str:
-    """The per-seed row of the table: its cost, its intrinsic work, the ratio and the target (then
-    ``runs``, the range over the runs), and the parts of the seed."""
+def format_per_seed(row: dict, runs: str = "", ratio: float | None = None) -> str:
+    """The per-seed row of the table: its cost, its intrinsic work, the ratio (``ratio``, e.g. the
+    median of the runs' ratios, else that of the two times) and the target (then ``runs``, the range
+    over the runs), and the parts of the seed."""
     split = ", ".join(f"{name} {1e3 * value:.1f} ms" for name, value in row["per_seed_split"].items())
-    ratio = row["per_seed_seconds"] / row["per_seed_c_seconds"]
+    ratio = row["per_seed_seconds"] / row["per_seed_c_seconds"] if ratio is None else ratio
     return (f"per seed (simulate + metrics): {1e3 * row['per_seed_seconds']:.1f} ms vs C rollouts + noise draws "
             f"{1e3 * row['per_seed_c_seconds']:.1f} ms: {ratio:.2f}x (target <= 1.15x{runs})  [{split}]")
 
