@@ -139,18 +139,23 @@ set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B 
 
 _EXISTING_CLUSTER = """
 import logging, sys
+import dask
 from dask.distributed import LocalCluster
-cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                       silence_logs=logging.CRITICAL)
-print(cluster.scheduler_address, flush=True)
-sys.stdin.read()                      # runs until the test closes its stdin
-cluster.close()
+if __name__ == "__main__":
+    # workers forked from one interpreter that has imported dask (faster to start than spawned ones)
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=logging.CRITICAL)
+    print(cluster.scheduler_address, flush=True)
+    sys.stdin.read()                      # runs until the test closes its stdin
+    cluster.close()
 """
 
 
 def test_sweep_runs_on_an_existing_cluster(tmp_path):
     """`sweep --scheduler ADDRESS` on a cluster started separately (its own process, 2 worker processes):
-    the same code path as the LocalCluster's writes every cell's row, once."""
+    the same code path as the LocalCluster's writes every cell's row, once. (The portable library
+    `--scheduler` uses is built in build/ on the first run, then reused.)"""
     import os
     import shutil
     import subprocess
@@ -158,8 +163,9 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    env = {**os.environ, "SMCIMM_BUILD_DIR": str(tmp_path / "build")}
-    cluster = subprocess.Popen([sys.executable, "-c", _EXISTING_CLUSTER], stdin=subprocess.PIPE,
+    env = dict(os.environ)
+    (tmp_path / "cluster.py").write_text(_EXISTING_CLUSTER)
+    cluster = subprocess.Popen([sys.executable, str(tmp_path / "cluster.py")], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=env)
     try:
         address = cluster.stdout.readline().strip()
@@ -178,15 +184,38 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
     assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
 
 
-def test_auto_chunk_sizes_tasks_by_work_and_keeps_every_worker_busy():
-    from smcimm.sweep import SEED_SECONDS_PER_STEP, TASK_SECONDS, auto_chunk
+def _task_seconds(tasks, costs):
+    return [len(seeds) * costs[index] for index, seeds in tasks]
 
-    paper = auto_chunk(80_000, 200, 2)
-    assert paper * 80_000 * SEED_SECONDS_PER_STEP >= TASK_SECONDS   # about a second of work per task
-    assert (paper - 1) * 80_000 * SEED_SECONDS_PER_STEP < TASK_SECONDS
-    assert auto_chunk(600, 4, 2) == 1                                 # short runs: two tasks per worker
-    assert auto_chunk(600, 1000, 2) == 250
-    assert auto_chunk(10_000_000, 5, 2) == 1
+
+def test_plan_covers_every_seed_once_with_small_tasks_at_the_end():
+    """A second of work per task while much is left, then shrinking to MIN_TASK_SECONDS (to single
+    seeds for the last few): the workers finish within about one seed of each other."""
+    from smcimm.sweep import MIN_TASK_SECONDS, TAIL_TASKS, TASK_SECONDS, plan_chunks
+
+    seeds, costs = [list(range(200)), list(range(7, 107))], [0.08, 0.04]   # two variants [s per seed]
+    tasks = plan_chunks(seeds, costs, workers=2)
+    for index in (0, 1):                                  # every seed once, each variant's in order
+        assert [s for i, chunk in tasks if i == index for s in chunk] == seeds[index]
+    work = _task_seconds(tasks, costs)
+    assert max(work) <= TASK_SECONDS + max(costs) and work[0] >= TASK_SECONDS
+    assert len(seeds[1]) == 100 and tasks[-1] == (1, [106])               # the last task: one seed
+    small = [seconds for seconds in work if seconds < MIN_TASK_SECONDS]   # only the last seeds' tasks
+    assert sum(small) <= TAIL_TASKS * 2 * MIN_TASK_SECONDS and work.index(small[0]) > len(work) // 2
+    left = sum(work)
+    for seconds in work:                                  # never more than a quarter of what is left
+        assert seconds <= max(left / 4, MIN_TASK_SECONDS) + max(costs) + 1e-12   # + the seed rounded up
+        left -= seconds
+
+
+def test_plan_spreads_few_seeds_over_the_workers():
+    """Short runs (or a far-off estimate): never more than 1/(2 x workers) of the seeds left per task."""
+    from smcimm.sweep import plan_chunks
+
+    assert [len(s) for _, s in plan_chunks([list(range(4))], [1e-4], 2)] == [1, 1, 1, 1]
+    assert [len(s) for _, s in plan_chunks([list(range(8))], [1e-4], 2)] == [2, 2, 1, 1, 1, 1]
+    assert plan_chunks([[3]], [100.0], 2) == [(0, [3])]
+    assert plan_chunks([[], [0, 1]], [0.1, 0.1], 1) == [(1, [0]), (1, [1])]
 
 
 def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
@@ -209,3 +238,41 @@ def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
     fresh = sweep.run_cells(*args, [1], "reference")
     assert len(calls) == 3 and repr(fresh) == repr(second) and first[0]["seed"] == 0  # repr: NaN == NaN
+
+
+def test_a_chunk_says_whether_it_built_the_setup_and_where_its_time_went(tmp_path, monkeypatch):
+    """A worker's first chunk of a variant builds its setup (setup_seconds > 0), the next does not; the
+    seeds' time is part of the task's; the rows are the key columns then the sorted measures."""
+    from smcimm import sweep
+
+    grid = load_grid(_grid(tmp_path, VARIANTS))
+    monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
+    args = (grid.base_data, str(grid.base_path), grid.variants[0])
+    first, second = (sweep.run_chunk(*args, seeds, "reference") for seeds in ([0, 1], [2]))
+    assert first.setup_seconds > 0 and second.setup_seconds == 0 and first.worker == second.worker
+    for chunk in (first, second):
+        assert 0 < chunk.seed_seconds <= chunk.task_seconds - chunk.setup_seconds
+        assert 0 < chunk.seed_cpu_seconds
+    names = first.fields[6:]
+    assert first.fields[:6] == ("cell", "variant", "factor", "seed", "backend", "steps")
+    assert list(names) == sorted(names) and "improvement_position" in names
+    assert [row[3] for row in first.rows] == [0, 1] and all(len(row) == len(first.fields) for row in first.rows)
+
+
+def test_results_table_writes_in_the_tables_column_order_and_adds_missing_columns(tmp_path):
+    """Rows arriving as value tuples land under the right headers of an existing table (its own column
+    order), and a column the table lacks is added, empty in its old rows."""
+    from smcimm.sweep_table import ResultsTable
+
+    path = tmp_path / "results.csv"
+    path.write_text("cell,variant,factor,seed,backend,steps,b,a\nc0,v,f,0,compiled,10,2.0,1.0\n")
+    table = ResultsTable(path, {"command": "cmd"})
+    fields = ("cell", "variant", "factor", "seed", "backend", "steps", "a", "b")
+    table.append(fields, [("c0", "v", "f", 1, "compiled", 10, 1.5, 2.5)])
+    table.append(fields, [("c0", "v", "f", 2, "compiled", 10, 0.1, float("nan"))])
+    table.close()
+    rows = read_results(path)
+    assert path.read_text().splitlines()[0] == "cell,variant,factor,seed,backend,steps,b,a,command"
+    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [(0.0, 1.0, 2.0, ""),
+                                                                              (1.0, 1.5, 2.5, "cmd")]
+    assert rows[2]["a"] == 0.1 and np.isnan(rows[2]["b"])
