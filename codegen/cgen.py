@@ -8,7 +8,9 @@ where its argument arrays are known and CasADi's per-element null tests fold awa
 files, ``smcimm_step.c`` exporting CasADi's entry points. One rollout entry point per controller and chunk
 length (:data:`ROLLOUT_CHUNKS`); a horizon is run as a sequence of chunks, each continuing from the final
 state of the previous one. A loop rather than ``mapaccum``: the mapaccum graph copies the constant inputs and
-stores the accumulator history (47 doubles per step), work a plain C loop does not do.
+stores the accumulator history (47 doubles per step), work a plain C loop does not do. Beside the chunk
+entry points, ``smcimm_measured_rollout`` (a plain C function, loaded with ctypes) runs a whole horizon in one
+call and accumulates the run's metrics as it goes (``smcimm.measures``).
 """
 
 from __future__ import annotations
@@ -160,4 +162,4 @@ def rollout_source(model: ctl.ControllerConstants) -> str:
                   sz_iw=sizes["iw"], sz_w=sizes["w"], nt=ctl.tuning_size(r), n_table=cl.N_COEFFICIENTS * r,
                   names_out="\n".join(names_out))
     entries = [_entry(c, n, ns[c]) for c in cl.CONTROLLERS for n in ROLLOUT_CHUNKS]
-    return head + render("rollout_loop.c") + "".join(entries)
+    return head + render("rollout_measured.c") + render("rollout_loop.c") + "".join(entries)

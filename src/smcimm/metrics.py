@@ -66,7 +66,9 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
     """Metrics of one seed's :func:`smcimm.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
-    the sliding condition, :func:`smcimm.sliding.sliding_audit`.
+    the sliding condition, :func:`smcimm.sliding.sliding_audit`. A timeseries that carries its run's
+    ``measures`` (:class:`smcimm.measures.Timeseries` of the compiled backend) gives the same numbers
+    from them (:func:`smcimm.measures.seed_metrics_of`), without passes over the arrays.
 
     Returns
     -------
@@ -74,6 +76,12 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
         ``{"seed", "smc": controller_metrics, "smc_imm": controller_metrics + "mode_accuracy",
         "improvement": {state: SMC rmse / SMC-IMM rmse}}``.
     """
+    audit = mode_names is not None and "tuning_epsilon" in timeseries
+    measures = getattr(timeseries, "measures", None)
+    if measures is not None:
+        from smcimm.measures import seed_metrics_of
+
+        return seed_metrics_of(measures, seed, mode_names if audit else None)
     result: dict[str, Any] = {"seed": int(seed)}
     for name in CONTROLLERS:
         result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
@@ -81,7 +89,7 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
     result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
     result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
                              for state in STATE_NAMES}
-    if mode_names is not None and "tuning_epsilon" in timeseries:
+    if audit:
         from smcimm.sliding import sliding_audit
 
         result["sliding"] = sliding_audit(timeseries, tuple(mode_names))

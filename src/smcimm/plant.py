@@ -176,9 +176,11 @@ def draw_noise(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray]:
 def _correlate(normals: np.ndarray, covariance) -> np.ndarray:
     """``normals @ chol(covariance).T``; for a diagonal covariance scaled in place instead, the same
     numbers (each product's other terms are exact zeros) without a matrix product, whose threaded BLAS
-    call on a busy machine can cost many times the draw itself."""
+    call on a busy machine can cost many times the draw itself; column by column, as broadcasting over
+    rows of 3 costs a few times one pass."""
     factor = np.linalg.cholesky(covariance)
     if np.count_nonzero(factor - np.diag(np.diag(factor))):
         return normals @ factor.T
-    normals *= np.diag(factor)
+    for i, scale in enumerate(np.diag(factor)):
+        normals[:, i] *= scale
     return normals

@@ -16,12 +16,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["CONTROLLERS", "PROCESS_NOISE_SIGMAS", "certified_bounds", "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
+__all__ = ["CONTROLLERS", "HOLD_LIMIT", "PROCESS_NOISE_SIGMAS", "certified_bounds", "gain_terms", "trajectory_gain", "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
            "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
 
 
 #: Timeseries prefixes of the two controllers (``smcimm.metrics`` uses the same, from here).
 CONTROLLERS = ("smc", "smc_imm")
+#: Validity bound of the held measurement the audit recomputes (the scenarios' default ``z_limit``).
+HOLD_LIMIT = 1e6
 #: Process-noise multiple of sigma in the certified gain: |C w^p| <= 3 sigma with probability 99.73 % per step.
 PROCESS_NOISE_SIGMAS = 3.0
 
@@ -62,6 +64,46 @@ def certified_bounds(F: np.ndarray, G: np.ndarray, sliding_surface: np.ndarray, 
     return F_star, G_star, offset
 
 
+def _dot3(a: np.ndarray, b) -> np.ndarray:
+    """a_0 b_0 + a_1 b_1 + a_2 b_2 over the last axis of ``a``, left to right (an order every machine and
+    the measured C rollout share, unlike a BLAS product's)."""
+    return a[..., 0] * b[0] + a[..., 1] * b[1] + a[..., 2] * b[2]
+
+
+def gain_terms(sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray, u_max: float,
+               v_max: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The run-constant parts of gamma_k (2.10): C F~ (3,), (C G~) u_max and C v_max, left-to-right sums."""
+    C, Ft = np.asarray(sliding_surface, dtype=float), np.asarray(F_tilde_max, dtype=float)
+    C_Ft = np.array([C[0] * Ft[0, j] + C[1] * Ft[1, j] + C[2] * Ft[2, j] for j in range(3)])
+    return C_Ft, float(_dot3(np.asarray(G_tilde_max, dtype=float), C)) * float(u_max), float(_dot3(np.asarray(v_max, dtype=float), C))
+
+
+def trajectory_gain(xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,
+                    u_max: float, v_max: np.ndarray, gain_offset: float = 0.0) -> np.ndarray:
+    """The part of gamma_k (2.10) that does not depend on the measurement, per step:
+    ``|x_{d,k}| . C F~ + (C G~) u_max + C v_max + offset``, summed left to right (shape of ``xd_k`` without
+    its last axis)."""
+    C_Ft, gain_u, gain_v = gain_terms(sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max)
+    return _dot3(np.abs(xd_k), C_Ft) + gain_u + gain_v + gain_offset
+
+
+def _sliding_quantities(y: np.ndarray, xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: np.ndarray,
+                        G_tilde_max: np.ndarray, u_max: float, v_max: np.ndarray, epsilon: float,
+                        gain_offset: float = 0.0, gain: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """s, gamma, psi, K_c, sat of :func:`law_quantities` (what the audit needs: no model); ``gain``:
+    :func:`trajectory_gain` of ``xd_k`` if already computed."""
+    C = np.asarray(sliding_surface, dtype=float)
+    C_Ft = gain_terms(C, F_tilde_max, G_tilde_max, u_max, v_max)[0]
+    if gain is None:
+        gain = trajectory_gain(xd_k, C, F_tilde_max, G_tilde_max, u_max, v_max, gain_offset)
+    e = xd_k - y
+    s = _dot3(e, C)
+    gamma = _dot3(np.abs(e), C_Ft) + gain
+    psi = gamma + epsilon
+    K_c = psi + epsilon
+    return {"s": s, "gamma": gamma, "psi": psi, "K_c": K_c, "sat": np.clip(s / psi, -1.0, 1.0)}
+
+
 def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: np.ndarray, G_hat: np.ndarray,
                    sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,
                    u_max: float, v_max: np.ndarray, epsilon: float, gain_offset: float = 0.0) -> dict[str, np.ndarray]:
@@ -84,20 +126,15 @@ def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: 
     dict of ndarray (N,)
         ``s`` (2.3), ``gamma`` (the uncertainty bound the gain claims: (2.10) minus epsilon), ``psi``
         (2.10), ``K_c`` (2.9), ``sat`` (2.8), ``u_law`` ((2.5) before the input saturation) [rad/s].
+        The products with C and C F~ are left-to-right sums (:func:`gain_terms`) and gamma is
+        ``|e_k| . C F~ + trajectory_gain``: the order of the measured C rollout's audit (``smcimm.measures``).
     """
+    q = _sliding_quantities(y, xd_k, sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon, gain_offset)
     C = np.asarray(sliding_surface, dtype=float)
-    e = xd_k - y
-    s = e @ C
-    C_Ft = C @ F_tilde_max
-    gamma = (np.abs(e) @ C_Ft + np.abs(xd_k) @ C_Ft + float(C @ G_tilde_max) * u_max + float(C @ v_max)
-             + gain_offset)
-    psi = gamma + epsilon
-    K_c = psi + epsilon
-    sat = np.clip(s / psi, -1.0, 1.0)
     CF = np.einsum("j,...jk->...k", C, F_hat)
     CG = np.einsum("j,...j->...", C, G_hat)
-    u_law = (xd_next @ C - np.einsum("...k,...k->...", CF, y) - s + K_c * sat) / CG
-    return {"s": s, "gamma": gamma, "psi": psi, "K_c": K_c, "sat": sat, "u_law": u_law}
+    q["u_law"] = (xd_next @ C - np.einsum("...k,...k->...", CF, y) - q["s"] + q["K_c"] * q["sat"]) / CG
+    return q
 
 
 def controller_matrices(F: np.ndarray, G: np.ndarray, mu: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +155,7 @@ def realised_uncertainty(q: Mapping[str, np.ndarray]) -> np.ndarray:
     return q["s"][:-1] - q["K_c"][:-1] * q["sat"][:-1] - q["s"][1:]
 
 
-def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = 1e6) -> np.ndarray:
+def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = HOLD_LIMIT) -> np.ndarray:
     """y_k of the law: z_k where valid (finite, ``|z_i| <= z_limit``), else the last valid value
     (``initial`` before the first), component by component, as ``smcimm.reference.hold_measurement``."""
     z = np.asarray(z, dtype=float)
@@ -141,17 +178,21 @@ def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
             "gain_offset": float(timeseries.get("tuning_gain_offset", 0.0))}
 
 
-def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str) -> dict[str, np.ndarray] | None:
+def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str,
+                   law_input: bool = True) -> dict[str, np.ndarray] | None:
     """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
-    initial estimate ``imm_x0``). Returns None for the SMC-IMM acting on the IMM estimate
-    (``tuning_use_estimate``), which a run does not record.
+    initial estimate ``imm_x0``, with the default validity bound). Returns None for the SMC-IMM acting
+    on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input`` False:
+    without ``u_law`` (the audit needs no model).
     """
     if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
         return None
     y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"])
     xd = np.asarray(timeseries["xd"], dtype=float)
+    if not law_input:
+        return _sliding_quantities(y, xd, **tuning_of(timeseries))
     xd_next = np.vstack([xd[1:], np.asarray(timeseries["xd_final"], dtype=float)[None, :]])
     mu = np.asarray(timeseries["smc_imm_mu"], dtype=float) if controller == "smc_imm" else None
     F_hat, G_hat = controller_matrices(np.asarray(timeseries["imm_F"]), np.asarray(timeseries["imm_G"]), mu)
@@ -186,7 +227,7 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
     out: dict[str, dict] = {key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion",
                                                  "reaching_steps")}
     for controller in CONTROLLERS:
-        q = run_quantities(timeseries, controller)
+        q = run_quantities(timeseries, controller, law_input=False)
         if q is None:
             for key in out:
                 out[key][controller] = None

@@ -1,26 +1,21 @@
 """Per-run measures of the reproduction study, beyond the headline RMSEs of ``metrics``.
 
-Every function takes the timeseries dict of :func:`smcimm.simulate.simulate` and returns plain floats.
+Every function takes the timeseries dict of :func:`smcimm.simulate.simulate` and returns plain floats;
+one that carries its run's ``measures`` (the compiled backend, :mod:`smcimm.measures`) gives the same
+numbers from them, and only the chattering measure (an FFT of u) passes over an array.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from smcimm.measures import NEAR_3S, SWITCH_WINDOW_S, fault_switch_steps, sliding_audit_of, study_measures_of
 from smcimm.metrics import CONTROLLERS, STATE_NAMES as STATES, seed_metrics
 
-__all__ = ["STATES", "CONTROLLERS", "fault_switch_steps", "high_frequency_rms", "study_row"]
-#: Window after each fault switch in which the peak tracking error is taken [s].
-SWITCH_WINDOW_S = 0.2
+__all__ = ["STATES", "CONTROLLERS", "SWITCH_WINDOW_S", "NEAR_3S", "fault_switch_steps", "high_frequency_rms",
+           "study_row"]
 #: Cut-off of the chattering measure [Hz]: the trajectory has no content there (period >= 1 s).
 HIGH_FREQUENCY_HZ = 50.0
-#: Window around the 3 s fault switch in which the paper reports misclassification [s].
-NEAR_3S = (2.8, 3.3)
-
-
-def fault_switch_steps(mode: np.ndarray) -> np.ndarray:
-    """Steps k at which the true mode changes (mode[k] != mode[k-1])."""
-    return np.flatnonzero(np.diff(mode) != 0) + 1
 
 
 def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIGH_FREQUENCY_HZ) -> float:
@@ -32,13 +27,18 @@ def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIG
 
 
 def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np.ndarray) -> dict:
-    error = ts["xd"] - ts[f"{prefix}_x"]
     u = ts[f"{prefix}_u"]
-    window = int(round(SWITCH_WINDOW_S / sample_time))
-    row = {}
-    for i, state in enumerate(STATES):
-        peaks = [np.abs(error[k:k + window, i]).max() for k in switches]
-        row[f"{prefix}_switch_peak_{state}"] = float(np.mean(peaks)) if peaks else float("nan")
+    measures = getattr(ts, "measures", None)
+    if measures is not None:
+        row = {f"{prefix}_{key}": value for key, value in study_measures_of(measures, prefix).items()
+               if key.startswith("switch_peak_")}
+    else:
+        error = ts["xd"] - ts[f"{prefix}_x"]
+        window = int(round(SWITCH_WINDOW_S / sample_time))
+        row = {}
+        for i, state in enumerate(STATES):
+            peaks = [np.abs(error[k:k + window, i]).max() for k in switches]
+            row[f"{prefix}_switch_peak_{state}"] = float(np.mean(peaks)) if peaks else float("nan")
     row[f"{prefix}_u_hf_rms"] = high_frequency_rms(u, sample_time)
     return row
 
@@ -73,10 +73,14 @@ def study_row(ts: dict) -> dict[str, float]:
         row.update(_controller_measures(ts, prefix, sample_time, switches))
     row.update({f"improvement_{s}": v for s, v in headline["improvement"].items()})
     row["mode_accuracy"] = headline["smc_imm"]["mode_accuracy"]
-    correct = np.argmax(ts["smc_imm_mu"], axis=1) == ts["mode"]
-    near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])
-    row["misclassified_near_3s"] = float(1.0 - correct[near].mean()) if near.any() else float("nan")
-    row["normal_probability_mae"] = float(np.mean(np.abs(ts["smc_imm_mu"][:, 0] - (ts["mode"] == 0))))
+    if getattr(ts, "measures", None) is not None:
+        row.update({key: value for key, value in study_measures_of(ts.measures, "smc_imm").items()
+                    if not key.startswith("switch_peak_")})
+    else:
+        correct = np.argmax(ts["smc_imm_mu"], axis=1) == ts["mode"]
+        near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])
+        row["misclassified_near_3s"] = float(1.0 - correct[near].mean()) if near.any() else float("nan")
+        row["normal_probability_mae"] = float(np.mean(np.abs(ts["smc_imm_mu"][:, 0] - (ts["mode"] == 0))))
     row.update(_sliding_measures(ts))
     return row
 
@@ -86,9 +90,13 @@ def _sliding_measures(ts: dict) -> dict[str, float]:
     (:func:`smcimm.sliding.sliding_audit`, entry ``"all"``); NaN where the law's input is not recorded."""
     if "tuning_epsilon" not in ts:
         return {}
-    from smcimm.sliding import sliding_audit
+    names = tuple(str(i) for i in range(len(ts["imm_F"])))
+    if getattr(ts, "measures", None) is not None:
+        audit = sliding_audit_of(ts.measures, names)
+    else:
+        from smcimm.sliding import sliding_audit
 
-    audit = sliding_audit(ts, tuple(str(i) for i in range(len(ts["imm_F"]))))
+        audit = sliding_audit(ts, names)
     row = {}
     for prefix in CONTROLLERS:
         for key in ("violation_fraction", "in_layer_fraction", "max_excursion"):

@@ -18,9 +18,11 @@ import numpy as np
 
 from smcimm import resources
 from smcimm.compiled.library import LibraryError, LibraryPolicy, library_for
-from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
+from smcimm.compiled.measured import measured_function, measured_rollout
+from smcimm.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_compiled, tuning_vector
 from smcimm.compiled.toolchain import CompileError, CompileSettings
 from smcimm.errors import BackendUnavailableError
+from smcimm.manifest import load_manifest
 from smcimm.matrices import load_matrices
 
 __all__ = ["CompiledBackend", "compiled_backend"]
@@ -49,6 +51,7 @@ class CompiledBackend:
         self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
         self._libraries: dict[Path, str] = {}
         self._checked: dict[tuple[Path, int], object] = {}   # setups checked (kept alive: ids stay unique)
+        self._prepared: dict[int, tuple] = {}                # measured rollouts' constants per setup
 
     def library(self, generated_dir: str | Path | None = None) -> str:
         """The library of a generated tree (default generated/) under this backend's policy.
@@ -98,6 +101,54 @@ class CompiledBackend:
         return self.rollout_function(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
                                      inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
                                      Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
+
+    def measured_rollouts(self, inputs, setup, audits: dict, gain: np.ndarray, marks) -> dict | None:
+        """Both controllers through the measured C rollout (:mod:`smcimm.compiled.measured`):
+        ``{controller: (outputs, measures)}``, outputs as :meth:`rollout_smc` / :meth:`rollout_smc_imm`
+        return them; None where it does not apply (another precision, a non-integer mode sequence, a
+        library without it), and the caller runs the rollouts and numpy's metrics."""
+        mode = inputs.mode_index
+        if self.precision != "double" or not np.issubdtype(mode.dtype, np.integer):
+            return None
+        prepared = self._measured_setup(setup, inputs)
+        if prepared is None:
+            return None
+        library, manifest, constants, states = prepared
+        n = len(mode)
+        sequences = (np.ascontiguousarray(inputs.desired, dtype=float),
+                     np.ascontiguousarray(inputs.process_noise, dtype=float),
+                     np.ascontiguousarray(inputs.measurement_noise, dtype=float), np.ascontiguousarray(mode, dtype=np.int64))
+        if sequences[0].shape != (n + 1, 3) or sequences[1].shape != (n, 3) or sequences[2].shape != (n, 3):
+            raise ValueError(f"expected xd (N+1, 3), W, V (N, 3) for N = {n} modes; got {sequences[0].shape}, "
+                             f"{sequences[1].shape}, {sequences[2].shape}")
+        return {controller: measured_rollout(library, manifest, controller, states[controller], constants, sequences,
+                                             audits[controller], gain, marks)
+                for controller in ("smc", "smc_imm")}
+
+    def _measured_setup(self, setup, inputs) -> tuple | None:
+        """(library, manifest, (tuning vector, table), initial states) of a setup, kept for the next seed
+        (the same setup, plant table and initial state and estimate); None if the library has no
+        measured rollout."""
+        key = (inputs.plant_coefficients.tobytes(), inputs.initial_state.tobytes(), inputs.initial_estimate.tobytes())
+        kept = self._prepared.get(id(setup))
+        if kept is not None and kept[0] is setup and kept[1] == key:
+            return kept[2]
+        self._check_models(setup)
+        library = self.library(setup.generated_dir)
+        if measured_function(library) is None:
+            return None
+        manifest = load_manifest(setup.generated_dir)
+        table = np.ascontiguousarray(inputs.plant_coefficients, dtype=float)
+        if table.shape != (manifest.n_modes, manifest.plant_coefficients):
+            raise ValueError(f"plant_coefficients: expected shape ({manifest.n_modes}, {manifest.plant_coefficients}), "
+                             f"got {table.shape}")
+        constants = (tuning_vector(Tuning.from_setup(setup).values(manifest), manifest), table.reshape(-1))
+        imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
+        states = {c: closed_loop_state(manifest, c, inputs.initial_state, imm) for c in ("smc", "smc_imm")}
+        if len(self._prepared) >= 8:
+            self._prepared.pop(next(iter(self._prepared)))
+        self._prepared[id(setup)] = (setup, key, (library, manifest, constants, states))
+        return self._prepared[id(setup)][2]
 
     def rollout_smc(self, inputs, setup) -> dict[str, np.ndarray]:
         """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
