@@ -19,11 +19,25 @@ HIGH_FREQUENCY_HZ = 50.0
 
 
 def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIGH_FREQUENCY_HZ) -> float:
-    """RMS of the part of ``u`` above ``cutoff_hz`` (an FFT high-pass): the input's chattering [rad/s]."""
+    """RMS of the part of ``u`` above ``cutoff_hz`` (an FFT high-pass: the bins below it zeroed): the
+    input's chattering [rad/s].
+
+    By Parseval's theorem from the spectrum ``X = rfft(u - mean u)`` of the N samples: the mean square of
+    the high-passed signal is ``(2 sum |X_k|^2 over the kept bins between 0 and N/2, plus Re(X_k)^2 of a
+    kept bin 0 or N/2) / N^2``, the number ``irfft`` of the zeroed spectrum would give without
+    computing it (to rounding, the sums taken in another order).
+    """
+    n = len(u)
     spectrum = np.fft.rfft(u - u.mean())
-    freqs = np.fft.rfftfreq(len(u), sample_time)
-    spectrum[freqs < cutoff_hz] = 0.0
-    return float(np.sqrt(np.mean(np.fft.irfft(spectrum, n=len(u)) ** 2)))
+    first = int(np.searchsorted(np.fft.rfftfreq(n, sample_time), cutoff_hz))   # first bin >= cutoff
+    last = n // 2 if n % 2 == 0 else len(spectrum)           # bins [1, last) appear twice in u
+    middle = spectrum[max(first, 1):last]
+    energy = 2.0 * float(np.vdot(middle, middle).real)
+    if first == 0:
+        energy += float(spectrum[0].real) ** 2
+    if n % 2 == 0 and first <= n // 2:
+        energy += float(spectrum[n // 2].real) ** 2
+    return float(np.sqrt(energy / n / n))
 
 
 def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np.ndarray) -> dict:

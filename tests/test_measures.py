@@ -1,0 +1,110 @@
+"""smcimm.measures: the metrics the measured C rollout accumulates are numpy's, number for number."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smcimm.measures import HEAD, finite, run_marks
+from smcimm.metrics import seed_metrics
+from smcimm.scenario import parse_scenario
+from smcimm.simulate import controller_setup, get_backend, simulate
+from smcimm.study_metrics import high_frequency_rms, study_row
+from conftest import mode_names, scenario_data
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    from smcimm.errors import BackendUnavailableError
+
+    try:
+        return get_backend("compiled")
+    except BackendUnavailableError as exc:
+        pytest.skip(str(exc))
+
+
+def _scenario(steps: int, **controller):
+    data = scenario_data(steps, intervals=len(mode_names()))
+    data["controller"].update(controller)
+    return parse_scenario(data, "short.toml")
+
+
+def _same(a, b) -> bool:
+    """Equal, NaN equal to NaN, at any depth (the numbers must be identical, not close)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+def _both(run) -> tuple[dict, dict]:
+    """(the run's metrics from its measures, numpy's from its arrays)."""
+    assert run.measures is not None
+    plain = dict(run)                                        # the arrays alone: numpy's functions
+    names = mode_names()
+    return ({"seed": seed_metrics(run, 3, names), "study": study_row(run)},
+            {"seed": seed_metrics(plain, 3, names), "study": study_row(plain)})
+
+
+@pytest.mark.parametrize("steps", [34_000, 3000])
+def test_measured_metrics_are_numpys(compiled, steps):
+    # 34,000 steps: past 3.3 s, so the misclassification near 3 s is counted, not NaN.
+    scenario = _scenario(steps)
+    measured, numpy_ = _both(simulate(scenario, 3, compiled, controller_setup(scenario)))
+    assert _same(measured, numpy_)
+    assert steps < 33_000 or math.isfinite(measured["study"]["misclassified_near_3s"])
+
+
+@pytest.mark.parametrize("steps", [2, 9, 130, 1001])
+def test_measured_metrics_on_short_horizons(compiled, steps):
+    # The pairwise sums' small-block and split branches, a horizon without fault switches.
+    scenario = _scenario(steps)
+    measured, numpy_ = _both(simulate(scenario, 1, compiled, controller_setup(scenario)))
+    assert _same(measured, numpy_)
+
+
+def test_measured_metrics_when_smc_imm_acts_on_the_estimate(compiled):
+    scenario = _scenario(3000, input="estimate")
+    measured, numpy_ = _both(simulate(scenario, 0, compiled, controller_setup(scenario)))
+    assert measured["seed"]["sliding"]["max_excursion"]["smc_imm"] is None
+    assert _same(measured, numpy_)
+
+
+def test_the_reference_backend_has_no_measures():
+    scenario = _scenario(50)
+    assert simulate(scenario, 0, "reference", controller_setup(scenario)).measures is None
+
+
+def test_non_finite_sums_reject_the_measures():
+    values = np.zeros(HEAD)
+    assert finite(values)
+    for index in (0, 1, 2, 6, 9, 11):                         # squares, du^2, mu error, mu sum
+        bad = values.copy()
+        bad[index] = np.nan if index % 2 else np.inf
+        assert not finite(bad)
+
+
+def test_mode_steps_count_the_sequence():
+    mode = np.array([0, 0, 1, 1, 1, 2, 0, 0, 2, 2])
+    marks = run_marks(mode, np.arange(len(mode)) * 0.1)
+    for first in range(len(mode) + 1):
+        for end in range(first, len(mode) + 1):
+            assert marks.mode_steps(first, end, 3) == np.bincount(mode[first:end], minlength=3).tolist()
+
+
+def test_high_frequency_rms_is_the_high_passed_signals():
+    # Parseval against the inverse transform of the zeroed spectrum: two orders of summing the same
+    # N-term energy, each within ~log2(N) eps relative of it.
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 101, 1000, 4001):
+        u = rng.standard_normal(n) + 3.0
+        for cutoff in (0.0, 50.0, 2500.0, 5000.0, 9000.0):
+            spectrum = np.fft.rfft(u - u.mean())
+            spectrum[np.fft.rfftfreq(n, 1e-4) < cutoff] = 0.0
+            expected = math.sqrt(np.mean(np.fft.irfft(spectrum, n=n) ** 2))
+            assert math.isclose(high_frequency_rms(u, 1e-4, cutoff), expected, rel_tol=1e-13, abs_tol=1e-15)
