@@ -31,8 +31,9 @@ def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIG
     spectrum = np.fft.rfft(u - u.mean())
     first = int(np.searchsorted(np.fft.rfftfreq(n, sample_time), cutoff_hz))   # first bin >= cutoff
     last = n // 2 if n % 2 == 0 else len(spectrum)           # bins [1, last) appear twice in u
-    middle = spectrum[max(first, 1):last]
-    energy = 2.0 * float(np.vdot(middle, middle).real)
+    middle = spectrum[max(first, 1):last].view(np.float64)   # re, im interleaved
+    # einsum's own loop, not a BLAS dot: a threaded BLAS call on a busy machine costs many times the sum
+    energy = 2.0 * float(np.einsum("i,i->", middle, middle))
     if first == 0:
         energy += float(spectrum[0].real) ** 2
     if n % 2 == 0 and first <= n // 2:
