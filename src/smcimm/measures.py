@@ -30,10 +30,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from smcimm.sliding import CONTROLLERS, HOLD_LIMIT, gain_terms
+from smcimm.sliding import CONTROLLERS, HOLD_LIMIT, gain_terms, trajectory_gain
 
 __all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_SIZE", "HEAD", "PER_MODE", "fault_switch_steps", "RunMarks",
-           "run_marks", "audit_vector", "measures_size", "finite", "RunMeasures", "Timeseries",
+           "run_marks", "audit_vector", "measures_size", "finite", "RunMeasures", "Timeseries", "measured_rollouts",
            "controller_metrics_of", "sliding_audit_of", "seed_metrics_of", "study_measures_of"]
 
 #: Window after each fault switch in which the peak tracking error is taken [s].
@@ -139,6 +139,54 @@ class Timeseries(dict):
     :func:`smcimm.study_metrics.study_row` use instead of passes over the arrays."""
 
     measures: RunMeasures | None = None
+
+
+def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str, Any]
+                      ) -> tuple[dict, RunMeasures | None] | None:
+    """Both rollouts of a run and their measures, from a backend that accumulates them while it runs
+    (``runner.measured_rollouts``: the compiled double backend), or None (the caller runs the rollouts).
+
+    Parameters
+    ----------
+    runner : smcimm.simulate.Backend
+    inputs : smcimm.simulate.RolloutInputs
+    models : smcimm.simulate.ControllerSetup
+    constants : dict
+        The scenario's run constants (``marks``: :class:`RunMarks`, None for N < 2), where the gain
+        terms are kept per setup.
+    law : dict
+        :func:`smcimm.sliding.tuning_of` of the run's tuning.
+
+    Returns
+    -------
+    (outputs per controller, measures) or None
+        The measures are None for a run with a non-finite x, u or mu (numpy's metrics then, on the logs).
+    """
+    rollouts, marks = getattr(runner, "measured_rollouts", None), constants["marks"]
+    if rollouts is None or marks is None:
+        return None
+    audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
+    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c]) for c in audited}
+    result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
+    if result is None:
+        return None
+    values = {c: result[c][1] for c in result}
+    measures = (RunMeasures(steps=inputs.steps, n_modes=len(inputs.plant_coefficients), marks=marks,
+                            values=values, audited=audited) if all(finite(v) for v in values.values()) else None)
+    return {c: result[c][0] for c in result}, measures
+
+
+def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
+    """:func:`smcimm.sliding.trajectory_gain` of the run's x_d (read-only), kept per controller setup."""
+    kept = constants.setdefault("gain", {})
+    cached = kept.get(id(models))
+    if cached is None or cached[0] is not models:
+        gain = trajectory_gain(desired[:-1], law["sliding_surface"], law["F_tilde_max"], law["G_tilde_max"],
+                               law["u_max"], law["v_max"], law["gain_offset"])
+        gain.setflags(write=False)
+        kept.clear()
+        cached = kept[id(models)] = (models, gain)
+    return cached[1]
 
 
 def _ratio(numerator: float, denominator: float) -> float:

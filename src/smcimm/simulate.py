@@ -24,12 +24,13 @@ from typing import Callable, Protocol
 import numpy as np
 
 from smcimm.errors import BackendUnavailableError
-from smcimm.measures import RunMeasures, Timeseries, audit_vector, finite, run_marks
-from smcimm.plant import coefficient_table, draw_noise, mode_sequence, plant_step
+from smcimm.measures import Timeseries, measured_rollouts
+from smcimm.run_constants import run_constants
+from smcimm.plant import draw_noise, plant_step
 from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
                               smc_control, smc_imm_control)
 from smcimm.scenario import Scenario
-from smcimm.sliding import trajectory_gain, tuning_of
+from smcimm.sliding import tuning_of
 
 __all__ = [
     "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
@@ -262,36 +263,10 @@ def get_backend(name: str, **options) -> Backend:
     return _BACKENDS[name](**options)
 
 
-#: Seed-independent arrays of recently run scenarios, by identity (the scenario kept alive with them).
-_RUN_CONSTANTS: dict[int, tuple[Scenario, dict]] = {}
-_RUN_CONSTANTS_SIZE = 8
-
-
-def _run_constants(scenario: Scenario) -> dict:
-    """What every seed of ``scenario`` shares, computed once: the mode sequence, the plant table, the
-    times t_k, the measures' marks (read-only arrays) and the initial state and estimate."""
-    cached = _RUN_CONSTANTS.get(id(scenario))
-    if cached is not None and cached[0] is scenario:
-        return cached[1]
-    desired = scenario.desired_states
-    mode, table = mode_sequence(scenario.faults, scenario.time), coefficient_table(scenario)
-    t = np.arange(scenario.time.steps) * scenario.time.sample_time
-    for array in (mode, table, t):
-        array.setflags(write=False)
-    initial_state, initial_estimate = scenario.plant.initial_state, scenario.imm.initial_estimate
-    constants = {"mode": mode, "table": table, "t": t, "marks": run_marks(mode, t) if len(t) >= 2 else None,
-                 "x0": desired[0].copy() if initial_state is None else np.array(initial_state, dtype=float),
-                 "x0_est": desired[0].copy() if initial_estimate is None else np.array(initial_estimate, dtype=float)}
-    if len(_RUN_CONSTANTS) >= _RUN_CONSTANTS_SIZE:
-        _RUN_CONSTANTS.pop(next(iter(_RUN_CONSTANTS)))
-    _RUN_CONSTANTS[id(scenario)] = (scenario, constants)
-    return constants
-
-
 def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
     """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run (the arrays
     that do not depend on the seed are shared by the scenario's runs, read-only)."""
-    constants = _run_constants(scenario)
+    constants = run_constants(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
     return RolloutInputs(
         desired=scenario.desired_states, process_noise=process_noise, measurement_noise=measurement_noise,
@@ -399,10 +374,10 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     models = setup if setup is not None else controller_setup(scenario)
     inputs = rollout_inputs(scenario, seed)
     n = inputs.steps
-    constants = _run_constants(scenario)
+    constants = run_constants(scenario)
     t = constants["t"]
     tuning = _tuning_record(models)
-    measured = _measured_rollouts(runner, inputs, models, constants, tuning)
+    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning))
     if measured is not None:
         smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
     else:
@@ -422,39 +397,6 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     })
     timeseries.measures = measured[1] if measured is not None else None
     return timeseries
-
-
-def _measured_rollouts(runner: Backend, inputs: RolloutInputs, models: ControllerSetup, constants: dict,
-                       tuning: dict[str, np.ndarray]) -> tuple[dict, RunMeasures | None] | None:
-    """Both rollouts with their measures from a backend that accumulates them while it runs
-    (``measured_rollouts``, the compiled double backend), or None (the caller runs the rollouts). The
-    measures are None for a run with a non-finite x, u or mu (numpy's metrics then, on the logs)."""
-    rollouts, marks = getattr(runner, "measured_rollouts", None), constants["marks"]
-    if rollouts is None or marks is None:
-        return None
-    law = tuning_of(tuning)
-    audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
-    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c]) for c in audited}
-    result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
-    if result is None:
-        return None
-    values = {c: result[c][1] for c in result}
-    measures = (RunMeasures(steps=inputs.steps, n_modes=len(inputs.plant_coefficients), marks=marks,
-                            values=values, audited=audited) if all(finite(v) for v in values.values()) else None)
-    return {c: result[c][0] for c in result}, measures
-
-
-def _gain(constants: dict, models: ControllerSetup, desired: np.ndarray, law: dict) -> np.ndarray:
-    """:func:`smcimm.sliding.trajectory_gain` of the run's x_d, kept per controller setup."""
-    kept = constants.setdefault("gain", {})
-    cached = kept.get(id(models))
-    if cached is None or cached[0] is not models:
-        gain = trajectory_gain(desired[:-1], law["sliding_surface"], law["F_tilde_max"], law["G_tilde_max"],
-                               law["u_max"], law["v_max"], law["gain_offset"])
-        gain.setflags(write=False)
-        kept.clear()
-        cached = kept[id(models)] = (models, gain)
-    return cached[1]
 
 
 def _tuning_record(models: ControllerSetup) -> dict[str, np.ndarray]:
