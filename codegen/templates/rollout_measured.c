@@ -147,16 +147,31 @@ static void smcimm_audit_law(smcimm_measure* m, long long k0, long long k1, cons
  * |s_k| <= psi_k. */
 static void smcimm_audit_counts(smcimm_measure* m, long long k0, long long k1, const double* s, const double* gamma,
                                 const double* psi, const double* q, const long long* mode) {
-  long long k;
+  /* the modes change rarely: counts of the current modes in registers, added to their blocks on a change */
+  long long k, violation_mode = m->mode_before, layer_mode = mode[0];
+  double violations = 0.0, in_layer = 0.0, excursion = m->modes[layer_mode][2];
   for (k = k0; k < k1; ++k) {
     const long long j = k - k0;
     const double ratio = fabs(q[j]);   /* = |s| / psi exactly: psi > 0, rounding symmetric in sign */
-    if (k > 0) m->modes[m->mode_before][0] += fabs(m->s - m->K_c * m->sat - s[j]) > m->gamma;
+    if (k > 0) {
+      if (m->mode_before != violation_mode) {
+        m->modes[violation_mode][0] += violations;
+        violations = 0.0;
+        violation_mode = m->mode_before;
+      }
+      violations += fabs(m->s - m->K_c * m->sat - s[j]) > m->gamma;
+    }
     if (m->entered < 0 && ratio <= 1.0) m->entered = k;
     if (m->entered >= 0) {
-      double* block = m->modes[mode[j]];
-      block[1] += ratio <= 1.0;
-      block[2] = ratio > block[2] ? ratio : block[2];
+      if (mode[j] != layer_mode) {
+        m->modes[layer_mode][1] += in_layer;
+        m->modes[layer_mode][2] = excursion;
+        in_layer = 0.0;
+        layer_mode = mode[j];
+        excursion = m->modes[layer_mode][2];
+      }
+      in_layer += ratio <= 1.0;
+      excursion = ratio > excursion ? ratio : excursion;
     }
     while (m->next_switch < m->n_switches && m->switches[m->next_switch] <= k) ++m->next_switch;
     if (m->first_pending < m->next_switch && fabs(s[j]) <= psi[j]) {
@@ -167,6 +182,9 @@ static void smcimm_audit_counts(smcimm_measure* m, long long k0, long long k1, c
     m->sat = q[j] < -1.0 ? -1.0 : q[j] > 1.0 ? 1.0 : q[j];
     m->mode_before = mode[j];
   }
+  m->modes[violation_mode][0] += violations;
+  m->modes[layer_mode][1] += in_layer;
+  m->modes[layer_mode][2] = excursion;
 }
 
 /* The headline metrics' and the study's measures of steps [k0, k1) (smcimm.metrics, smcimm.study_metrics)
@@ -195,8 +213,7 @@ static void smcimm_measure_steps(smcimm_measure* m, long long n, long long k0, l
     if (mu) {
       const double* muk = mu + SMCIMM_N_MODES * j;
       int best = 0, r;
-      for (r = 1; r < SMCIMM_N_MODES; ++r)
-        if (muk[r] > muk[best]) best = r;
+      for (r = 1; r < SMCIMM_N_MODES; ++r) best = muk[r] > muk[best] ? r : best;
       for (r = 0; r < SMCIMM_N_MODES; ++r) m->mu_sum += muk[r];   /* non-finite if some mu is */
       m->correct += best == mode[j];
       if (k >= m->near_first && k < m->near_end) m->near_correct += best == mode[j];
