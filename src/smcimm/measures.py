@@ -44,6 +44,8 @@ AUDIT_SIZE = 12
 #: Measures before the per-mode blocks, and the length of one block.
 HEAD, PER_MODE = 12, 3
 _STATES = ("position", "velocity", "acceleration")
+#: The sums a non-finite x, u or mu makes non-finite: squares (3), du^2, normal-probability error, mu.
+_SUMS = (0, 1, 2, 6, 9, 11)
 _AUDIT_KEYS = ("violation_fraction", "in_layer_fraction", "max_excursion", "reaching_steps")
 
 
@@ -68,6 +70,8 @@ class RunMarks:
         [first, end) steps of t in ``NEAR_3S``.
     steps : int
         N.
+    first_mode : int
+        The true mode at k = 0.
     """
 
     switches: np.ndarray
@@ -118,7 +122,7 @@ def measures_size(n_modes: int, n_switches: int) -> int:
 def finite(values: np.ndarray) -> bool:
     """Whether the run's x, u and mu were finite (its sums are): else its measures are not used (the
     maxima ignore NaN, numpy's propagate it)."""
-    return bool(np.isfinite(values[[0, 1, 2, 6, 9, 11]]).all())
+    return bool(np.isfinite(values[list(_SUMS)]).all())
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +140,8 @@ class RunMeasures:
 class Timeseries(dict):
     """The timeseries dict of :func:`smcimm.simulate.simulate`, with ``measures`` (:class:`RunMeasures`
     or None) of the run as simulated, which :func:`smcimm.metrics.seed_metrics` and
-    :func:`smcimm.study_metrics.study_row` use instead of passes over the arrays."""
+    :func:`smcimm.study_metrics.study_row` use instead of passes over the arrays (a copy, ``dict(ts)``,
+    has none; arrays changed afterwards are not re-measured)."""
 
     measures: RunMeasures | None = None
 
@@ -220,7 +225,8 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
             out[key][controller] = {}
         for i, name in enumerate(mode_names):
             violations, in_layer, excursion = blocks[i]
-            out["violation_fraction"][controller][name] = float(violations / audited_steps[i]) if audited_steps[i] else None
+            out["violation_fraction"][controller][name] = (float(violations / audited_steps[i]) if audited_steps[i]
+                                                           else None)
             out["in_layer_fraction"][controller][name] = float(in_layer / after[i]) if after[i] else None
             out["max_excursion"][controller][name] = float(excursion) if after[i] else None
             out["reaching_steps"][controller][name] = [None if steps < 0 else int(steps)

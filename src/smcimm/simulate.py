@@ -25,10 +25,10 @@ import numpy as np
 
 from smcimm.errors import BackendUnavailableError
 from smcimm.measures import Timeseries, measured_rollouts
-from smcimm.run_constants import run_constants
 from smcimm.plant import draw_noise, plant_step
 from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
                               smc_control, smc_imm_control)
+from smcimm.run_constants import run_constants
 from smcimm.scenario import Scenario
 from smcimm.sliding import tuning_of
 

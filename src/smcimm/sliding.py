@@ -16,7 +16,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["CONTROLLERS", "HOLD_LIMIT", "PROCESS_NOISE_SIGMAS", "certified_bounds", "gain_terms", "trajectory_gain", "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
+__all__ = ["CONTROLLERS", "HOLD_LIMIT", "PROCESS_NOISE_SIGMAS", "certified_bounds", "gain_terms", "trajectory_gain",
+           "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
            "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
 
 
@@ -75,7 +76,8 @@ def gain_terms(sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max
     """The run-constant parts of gamma_k (2.10): C F~ (3,), (C G~) u_max and C v_max, left-to-right sums."""
     C, Ft = np.asarray(sliding_surface, dtype=float), np.asarray(F_tilde_max, dtype=float)
     C_Ft = np.array([C[0] * Ft[0, j] + C[1] * Ft[1, j] + C[2] * Ft[2, j] for j in range(3)])
-    return C_Ft, float(_dot3(np.asarray(G_tilde_max, dtype=float), C)) * float(u_max), float(_dot3(np.asarray(v_max, dtype=float), C))
+    gain_u = float(_dot3(np.asarray(G_tilde_max, dtype=float), C)) * float(u_max)
+    return C_Ft, gain_u, float(_dot3(np.asarray(v_max, dtype=float), C))
 
 
 def trajectory_gain(xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,

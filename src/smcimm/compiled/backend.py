@@ -5,7 +5,9 @@ says ``--no-build``) the library of the generated tree up front; a missing compi
 or a refused build raises :class:`smcimm.errors.BackendUnavailableError` carrying the message, and the
 reference backend is unaffected. A controller setup whose constants come from another generated tree
 (a scenario variant, :func:`smcimm.variants.generate_variant`) runs that tree's library, resolved under
-the same policy when first needed.
+the same policy when first needed. :meth:`CompiledBackend.measured_rollouts` runs a seed's two closed
+loops through the measured rollout (:mod:`smcimm.compiled.measured`), which accumulates the run's
+metrics as it goes; :func:`smcimm.simulate.simulate` uses it.
 """
 
 from __future__ import annotations
@@ -117,7 +119,8 @@ class CompiledBackend:
         n = len(mode)
         sequences = (np.ascontiguousarray(inputs.desired, dtype=float),
                      np.ascontiguousarray(inputs.process_noise, dtype=float),
-                     np.ascontiguousarray(inputs.measurement_noise, dtype=float), np.ascontiguousarray(mode, dtype=np.int64))
+                     np.ascontiguousarray(inputs.measurement_noise, dtype=float),
+                     np.ascontiguousarray(mode, dtype=np.int64))
         if sequences[0].shape != (n + 1, 3) or sequences[1].shape != (n, 3) or sequences[2].shape != (n, 3):
             raise ValueError(f"expected xd (N+1, 3), W, V (N, 3) for N = {n} modes; got {sequences[0].shape}, "
                              f"{sequences[1].shape}, {sequences[2].shape}")
