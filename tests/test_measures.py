@@ -108,3 +108,41 @@ def test_high_frequency_rms_is_the_high_passed_signals():
             spectrum[np.fft.rfftfreq(n, 1e-4) < cutoff] = 0.0
             expected = math.sqrt(np.mean(np.fft.irfft(spectrum, n=n) ** 2))
             assert math.isclose(high_frequency_rms(u, 1e-4, cutoff), expected, rel_tol=1e-13, abs_tol=1e-15)
+
+
+def test_measured_metrics_with_held_measurements(compiled, monkeypatch):
+    # NaN, inf and beyond-the-bound components in V: the loop holds them as numpy's held_measurement does.
+    import smcimm.simulate as simulate_module
+
+    draw = simulate_module.draw_noise
+
+    def with_bad_readings(scenario, seed):
+        W, V = draw(scenario, seed)
+        for k, i, bad in ((0, 1, np.nan), (5, 0, np.inf), (6, 0, -np.inf), (700, 2, 1e9), (701, 2, np.nan)):
+            V[k, i] = bad
+        return W, V
+
+    monkeypatch.setattr(simulate_module, "draw_noise", with_bad_readings)
+    scenario = _scenario(3000)
+    run = simulate(scenario, 2, compiled, controller_setup(scenario))
+    assert run["smc_imm_skipped"].sum() == 4                  # k = 0 has no IMM cycle to skip
+    measured, numpy_ = _both(run)
+    assert _same(measured, numpy_)
+
+
+def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatch):
+    # The C maxima ignore NaN where numpy's propagate it: such a run carries no measures.
+    import smcimm.simulate as simulate_module
+
+    draw = simulate_module.draw_noise
+
+    def with_nan_process_noise(scenario, seed):
+        W, V = draw(scenario, seed)
+        W[100, 0] = np.nan
+        return W, V
+
+    monkeypatch.setattr(simulate_module, "draw_noise", with_nan_process_noise)
+    scenario = _scenario(300)
+    run = simulate(scenario, 0, compiled, controller_setup(scenario))
+    assert run.measures is None and np.isnan(run["smc_x"][101:, 0]).all()
+    assert math.isnan(seed_metrics(run, 0, mode_names())["smc"]["max_abs"]["position"])
