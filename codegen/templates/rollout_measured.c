@@ -212,8 +212,13 @@ static void smcimm_measure_steps(smcimm_measure* m, long long n, long long k0, l
     m->u_before = u[j];
     if (mu) {
       const double* muk = mu + SMCIMM_N_MODES * j;
+      double top = muk[0];
       int best = 0, r;
-      for (r = 1; r < SMCIMM_N_MODES; ++r) best = muk[r] > muk[best] ? r : best;
+      for (r = 1; r < SMCIMM_N_MODES; ++r) {   /* numpy's argmax: the first of equal maxima */
+        const int higher = muk[r] > top;
+        best = higher ? r : best;
+        top = higher ? muk[r] : top;
+      }
       for (r = 0; r < SMCIMM_N_MODES; ++r) m->mu_sum += muk[r];   /* non-finite if some mu is */
       m->correct += best == mode[j];
       if (k >= m->near_first && k < m->near_end) m->near_correct += best == mode[j];
