@@ -20,8 +20,8 @@ static int smcimm_closed_loop_step(int controller, const casadi_real** sarg, cas
  * bad mode index or a failing step. Mode indices as integers (mode_int) or as doubles (mode_real, the
  * CasADi entry points'). out: per-step outputs x[3 x n], u[n], SMC-IMM mu[r x n], skipped[n], and
  * z[3 x n] = x + V, each null if not logged; the final state into state_final (if not null); the run's
- * measures into `measures` (if not null; with audit, gain, marks, scratch). One loop for every entry point,
- * so that the closed-loop step is inlined into it once (where its argument arrays are known and
+ * measures into `measures` (if not null; with audit, gain, marks, scratch). One loop for every entry
+ * point, so that the closed-loop step is inlined into it once (where its argument arrays are known and
  * CasADi's null tests fold). */
 static SMCIMM_NOINLINE int smcimm_loop(int controller, casadi_int n, const casadi_real* state0,
                                        const casadi_real* tuning, const casadi_real* table, const casadi_real* xd,

@@ -4,7 +4,7 @@
  * evaluated in the order smcimm.sliding.law_quantities evaluates them, the sums in numpy's orders
  * (sequential per state; pairwise for 1-D means): the measures are the numbers numpy computes from the
  * logged arrays. Maxima ignore NaN: a run with a non-finite x, u or mu has non-finite sums, and its
- * measures are not used (smcimm.compiled.measured). */
+ * measures are not used (smcimm.measures.finite). */
 #define SMCIMM_A_C 0
 #define SMCIMM_A_CFT 3
 #define SMCIMM_A_EPSILON 6
@@ -56,8 +56,9 @@ static double smcimm_pairwise_sum(const double* a, long long n) {
 
 /* The measures of a run while it runs: constants copied from the caller's arrays and the accumulators
  * (a local of the loop, copied into each block's pass, so that no store through a pointer aliases
- * them); written to the caller's measures at the end, the rare reaching steps and peaks directly. gain: gamma_k's part
- * that does not depend on the measurement (smcimm.sliding.gain_terms), per step. */
+ * them); written to the caller's measures at the end, the rare reaching steps and peaks directly.
+ * gain: per step, the part of gamma_k that does not depend on the measurement
+ * (smcimm.sliding.trajectory_gain). */
 typedef struct {
   double C[3], Ft[3], epsilon, limit;
   const double* gain;
