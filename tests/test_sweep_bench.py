@@ -30,8 +30,10 @@ def test_measure_sweep_reports_rate_and_limit(tmp_path):
     assert 0 < row["sweep_chunk_overhead_fraction"] and row["sweep_task_seconds"] > 0
     assert row["sweep_runs_per_second"] > 0 and math.isfinite(row["sweep_runs_per_second"])
     assert math.isclose(row["sweep_limit_runs_per_second"], 2 / row["sweep_intrinsic_seconds_per_seed"])
-    # a seed with its metrics includes its C rollouts and noise draws
-    assert row["sweep_worker_seconds_per_seed"] > row["sweep_intrinsic_seconds_per_seed"]
+    # A seed with its metrics: a positive, finite time. Not ordered against the intrinsic time here: on
+    # 400 steps the worker's one measured C call per controller can beat the Python of the chunked
+    # rollouts that the intrinsic time includes.
+    assert 0 < row["sweep_worker_seconds_per_seed"] < math.inf
     line = "\n".join(_sweep_lines(row))
     assert "runs/s" in line and ("met" in line or "MISSED" in line) and "the sweep's own overhead" in line
 

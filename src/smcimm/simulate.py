@@ -24,10 +24,13 @@ from typing import Callable, Protocol
 import numpy as np
 
 from smcimm.errors import BackendUnavailableError
-from smcimm.plant import coefficient_table, draw_noise, mode_sequence, plant_step
+from smcimm.measures import Timeseries, measured_rollouts
+from smcimm.plant import draw_noise, plant_step
 from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
                               smc_control, smc_imm_control)
+from smcimm.run_constants import run_constants
 from smcimm.scenario import Scenario
+from smcimm.sliding import tuning_of
 
 __all__ = [
     "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
@@ -261,18 +264,14 @@ def get_backend(name: str, **options) -> Backend:
 
 
 def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
-    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run."""
-    desired = scenario.desired_states
+    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run (the arrays
+    that do not depend on the seed are shared by the scenario's runs, read-only)."""
+    constants = run_constants(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
-    initial_state = scenario.plant.initial_state
-    initial_estimate = scenario.imm.initial_estimate
     return RolloutInputs(
-        desired=desired, process_noise=process_noise, measurement_noise=measurement_noise,
-        mode_index=mode_sequence(scenario.faults, scenario.time),
-        plant_coefficients=coefficient_table(scenario),
-        initial_state=desired[0].copy() if initial_state is None else np.array(initial_state),
-        initial_estimate=desired[0].copy() if initial_estimate is None else np.array(initial_estimate),
-    )
+        desired=scenario.desired_states, process_noise=process_noise, measurement_noise=measurement_noise,
+        mode_index=constants["mode"], plant_coefficients=constants["table"],
+        initial_state=constants["x0"].copy(), initial_estimate=constants["x0_est"].copy())
 
 
 def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
@@ -356,9 +355,11 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
 
     Returns
     -------
-    dict
-        Exactly :data:`TIMESERIES_KEYS`: ``t`` (N,) [s]; ``mode`` (N,) true mode index; ``xd`` (N, 3)
-        (a read-only view of the scenario's ``desired_states``);
+    Timeseries
+        A dict of exactly :data:`TIMESERIES_KEYS` (with ``measures``: the run's metrics as the compiled
+        backend accumulated them, :mod:`smcimm.measures`; None from other backends): ``t`` (N,) [s];
+        ``mode`` (N,) true mode index; ``xd`` (N, 3) (these three read-only and shared by the scenario's
+        runs, ``xd`` a view of its ``desired_states``);
         ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
         ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
         ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
@@ -372,11 +373,18 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
     inputs = rollout_inputs(scenario, seed)
-    smc = runner.rollout_smc(inputs, models)
-    smc_imm = runner.rollout_smc_imm(inputs, models)
     n = inputs.steps
-    return {
-        "t": np.arange(n) * scenario.time.sample_time, "mode": inputs.mode_index,
+    constants = run_constants(scenario)
+    t = constants["t"]
+    tuning = _tuning_record(models)
+    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning))
+    if measured is not None:
+        smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
+    else:
+        smc = runner.rollout_smc(inputs, models)
+        smc_imm = runner.rollout_smc_imm(inputs, models)
+    timeseries = Timeseries({
+        "t": t, "mode": inputs.mode_index,
         "xd": inputs.desired[:n],
         "smc_x": smc["x"], "smc_z": smc["z"], "smc_u": smc["u"],
         "smc_imm_x": smc_imm["x"], "smc_imm_z": smc_imm["z"], "smc_imm_u": smc_imm["u"],
@@ -385,8 +393,10 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
         "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
         "imm_P0": np.array(models.initial_covariance), "xd_final": inputs.desired[n].copy(),
-        **_tuning_record(models),
-    }
+        **tuning,
+    })
+    timeseries.measures = measured[1] if measured is not None else None
+    return timeseries
 
 
 def _tuning_record(models: ControllerSetup) -> dict[str, np.ndarray]:
