@@ -264,7 +264,7 @@ def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
 
     monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1, precision="single",
-                       progress=False)
+                       progress=False, main_job_seeds=0)     # the main job's row: test_bench
     written = json.loads((tmp_path / "bench.json").read_text())
     assert written["provenance"]["precision"] == "single"
     assert written["per_step_seconds"]["single_rollout"] > 0 and written["per_step_seconds"]["compiled_rollout"] > 0
