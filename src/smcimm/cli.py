@@ -117,6 +117,10 @@ def _check_memory(scenario, seeds: int, backend: str) -> None:
         raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
 
+#: The figures of ``reproduce`` in two shares, one per figure process: (figure numbers, sliding figure).
+_FIGURE_SHARES = (((3, 4, 5, 6, 7), False), ((8, 9), True))
+
+
 def reproduce(args: argparse.Namespace) -> int:
     """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
     from smcimm.phase_times import PhaseTimes
@@ -137,20 +141,24 @@ def reproduce(args: argparse.Namespace) -> int:
     backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
     names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
 
-    def draw_figures(ts, d, progress=True):
-        # matplotlib is imported where the figures are drawn: in the figure process, not the main one
+    def draw_figures(ts, d, numbers, sliding):
+        # matplotlib is imported where the figures are drawn: in the figure processes, not the main one
         from smcimm.figures import write_figures
         from smcimm.sliding_figure import write_sliding_figure
 
-        write_figures(ts, names, d, sample_time, progress=progress, scenario=scenario.name, seed=0)
-        write_sliding_figure(ts, names, d, sample_time, scenario=scenario.name, seed=0)
+        write_figures(ts, names, d, sample_time, progress=False, scenario=scenario.name, seed=0, numbers=numbers)
+        if sliding:
+            write_sliding_figure(ts, names, d, sample_time, scenario=scenario.name, seed=0)
 
-    # seed 0's figures are drawn by a second process while the other seeds run
+    def start_figures(ts):
+        # seed 0's figures are drawn by two more processes while the other seeds run (about equal
+        # shares of the drawing time)
+        jobs.extend(BackgroundFigures(lambda d, share=share: draw_figures(ts, d, *share)) for share in _FIGURE_SHARES)
+
     jobs = []
     try:
         with times.phase("simulation"):
-            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=lambda ts: jobs.append(
-                BackgroundFigures(lambda d: draw_figures(ts, d, progress=False))))
+            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=start_figures)
         metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
         metrics["provenance"] = provenance(scenario, args.backend,
                                            getattr(args, "command_line", "python -m smcimm"),
@@ -158,7 +166,8 @@ def reproduce(args: argparse.Namespace) -> int:
 
         def figures(d):
             with times.phase("figures"):   # the part not hidden behind the other seeds
-                jobs[0].collect(d)
+                for job in jobs:
+                    job.collect(d)
 
         written = write_outputs(args.out, {
             "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),

@@ -80,6 +80,22 @@ def _style(ax, ylabel: str) -> None:
     ax.grid(True, alpha=0.3)
 
 
+#: Fixed margins instead of ``tight_layout``, which lays every text out once more to measure it (about
+#: half of a figure's drawing time): wide enough for the y labels of the traces drawn here.
+_MARGINS = {"left": 0.1, "right": 0.98}
+
+
+def _top(fig, title_lines: int) -> float:
+    """Top of the axes [figure fraction] below a title of ``title_lines`` lines at the default size."""
+    return 1.0 - (0.12 + 0.2 * title_lines) / fig.get_figheight()
+
+
+def _bottom(fig, extra_inches: float = 0.0) -> float:
+    """Bottom of the axes [figure fraction] above the x tick labels and the x label (and ``extra_inches``
+    for a figure legend below them)."""
+    return (0.5 + extra_inches) / fig.get_figheight()
+
+
 def _desired_figure(ts, intervals, names, number: int, column: int, caption: str):
     state, unit = _STATES[column]
     fig = Figure(figsize=(8, 4), dpi=120)
@@ -90,6 +106,7 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
     _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _shade_faults(ax, intervals, names)
     ax.legend(loc="upper right", fontsize=8)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig))
     return fig
 
 
@@ -127,7 +144,7 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
                Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
                Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)")]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, 0.3), hspace=0.15)
     return fig
 
 
@@ -150,6 +167,7 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
         _style(ax, f"$x_d - x$ [{unit}]")
         ax.legend(loc="best", fontsize=7, framealpha=0.85)
     axes[-1].set_xlabel("Time [s]")
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig), hspace=0.1)
     return fig
 
 
@@ -174,7 +192,8 @@ def build_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
 
 
 def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                  sample_time: float, progress: bool = True, scenario: str = "", seed: int = 0) -> list[Path]:
+                  sample_time: float, progress: bool = True, scenario: str = "", seed: int = 0,
+                  numbers: Sequence[int] | None = None) -> list[Path]:
     """Write Figures 3-9 as PNGs into ``out_dir`` (:data:`FIGURE_FILES`).
 
     Parameters
@@ -192,6 +211,8 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     scenario : str
         Scenario name, and ``seed`` the seed of ``timeseries``: named in every title.
     seed : int
+    numbers : sequence of int, optional
+        Only these figures (keys of :data:`FIGURE_FILES`); default all.
 
     Returns
     -------
@@ -203,11 +224,11 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     out = Path(out_dir)
     paths = []
     figures = build_figures(timeseries, mode_names, sample_time, scenario, seed)
+    if numbers is not None:
+        figures = {number: figures[number] for number in numbers}
     with tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress) as bar:
         for number, build in bar:
             fig = build()
-            if number != 6:
-                fig.tight_layout()
             fig.savefig(out / FIGURE_FILES[number])
             paths.append(out / FIGURE_FILES[number])
     return paths

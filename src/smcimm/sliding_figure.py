@@ -70,7 +70,9 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
                                           f"seed {seed}" if seed is not None else "") if part)
     fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
                  + (f"\n{caption}" if caption else ""), fontsize=10)
-    fig.tight_layout()
+    # fixed margins: tight_layout would lay every text out once more to measure it
+    fig.subplots_adjust(left=0.8 / fig.get_figwidth(), right=0.99, top=1.0 - 0.75 / fig.get_figheight(),
+                        bottom=0.5 / fig.get_figheight(), wspace=0.3, hspace=0.15)
     path = Path(out_dir) / SLIDING_FIGURE_FILE
     fig.savefig(path)
     return path
