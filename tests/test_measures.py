@@ -146,3 +146,15 @@ def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatc
     run = simulate(scenario, 0, compiled, controller_setup(scenario))
     assert run.measures is None and np.isnan(run["smc_x"][101:, 0]).all()
     assert math.isnan(seed_metrics(run, 0, mode_names())["smc"]["max_abs"]["position"])
+
+
+def test_measured_outputs_keep_mu_two_dimensional_for_one_mode():
+    """The measured rollout names its outputs as the chunked one does: mu (n, r) also for r = 1."""
+    from smcimm.compiled.rollout import named_outputs, output_arrays
+
+    arrays, z = output_arrays(5, (3, 1, 1, 1))
+    arrays[3][:] = [0.0, 1.0, 0.0, 0.0, 1.0]
+    out = named_outputs("smc_imm", arrays, z, 1)
+    assert out["mu"].shape == (5, 1) and out["x"].shape == (5, 3) and out["z"].shape == (5, 3)
+    assert out["skipped"].tolist() == [False, True, False, False, True]
+    assert set(named_outputs("smc", arrays[:2], z, 1)) == {"x", "z", "u"}

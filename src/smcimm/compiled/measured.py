@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 
-from smcimm.compiled.rollout import RolloutError
+from smcimm.compiled.rollout import RolloutError, named_outputs, output_arrays
 from smcimm.manifest import Manifest
 from smcimm.measures import RunMarks, measures_size
 
@@ -48,18 +48,6 @@ def _scratch(n: int) -> np.ndarray:
 
 def _pointer(array: np.ndarray | None) -> int | None:
     return None if array is None else array.ctypes.data
-
-
-def _outputs(n: int, r: int, controller: str) -> dict[str, np.ndarray]:
-    """x, z (n, 3), u (n,) and, for SMC-IMM, mu (n, r) and skipped (n,), views of one block (one large
-    allocation: fewer page faults than separate arrays where transparent huge pages are offered)."""
-    rows = {"x": 3, "z": 3, "u": 1, **({"mu": r, "skipped": 1} if controller == "smc_imm" else {})}
-    block = np.empty(n * sum(rows.values()))
-    views, start = {}, 0
-    for name, size in rows.items():
-        views[name] = block[start:start + n * size].reshape(n, size) if size > 1 else block[start:start + n]
-        start += n * size
-    return views
 
 
 def measured_rollout(library: str, manifest: Manifest, controller: str, state: np.ndarray, constants, sequences,
@@ -96,17 +84,16 @@ def measured_rollout(library: str, manifest: Manifest, controller: str, state: n
     n, r = len(mode), manifest.n_modes
     if gain.shape != (n,) or gain.dtype != np.float64 or not gain.flags.c_contiguous:
         raise ValueError(f"gain: expected a contiguous float array of shape ({n},), got {gain.shape} {gain.dtype}")
-    outputs = _outputs(n, r, controller)
+    arrays, z = output_arrays(n, manifest.output_rows(controller))     # x, u[, mu, skipped]
+    pointers = [_pointer(a) for a in arrays] + [None] * (4 - len(arrays))
     measures = np.empty(measures_size(r, len(marks.switches)))
     state_final = np.empty(manifest.state_size(controller))
     marks_vector, scratch = marks.vector(), _scratch(n)          # referenced until the call returns
     status = function(int(controller == "smc_imm"), n, _pointer(state), _pointer(tuning), _pointer(table),
                       _pointer(xd), _pointer(W), _pointer(V), _pointer(mode),
-                      *(_pointer(outputs.get(name)) for name in ("x", "u", "mu", "skipped", "z")),
+                      *pointers, _pointer(z),
                       _pointer(state_final), _pointer(audit), _pointer(gain), _pointer(marks_vector),
                       _pointer(measures), _pointer(scratch))
     if status != 0:
         raise RolloutError(f"{SYMBOL} ({controller}) failed: a mode index outside [0, {r}) or a failing step")
-    if "skipped" in outputs:
-        outputs["skipped"] = outputs["skipped"] > 0.5
-    return outputs, measures
+    return named_outputs(controller, arrays, z, r), measures

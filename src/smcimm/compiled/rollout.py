@@ -19,6 +19,7 @@ from smcimm.compiled.library import library_for, load_function
 from smcimm.manifest import Manifest, load_manifest
 
 __all__ = ["RolloutError", "Tuning", "ImmInit", "tuning_vector", "closed_loop_state", "rollout_arrays",
+           "output_arrays", "named_outputs",
            "ClosedLoopStream", "rollout_compiled", "chunk_calls"]
 
 
@@ -153,7 +154,7 @@ def rollout_arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]
     return xd, W, V, mode
 
 
-def _output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.ndarray]:
+def output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.ndarray]:
     """The per-step outputs (``(n, rows)``, or ``(n,)`` for one row) and z ``(n, 3)`` as views of one
     block. One large allocation gets transparent huge pages where the system offers them (numpy asks
     for them from 4 MiB): the first writes then fault far fewer pages than into separate small arrays."""
@@ -164,6 +165,16 @@ def _output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.
         views.append(view.reshape(n, size) if size > 1 else view)
         start += n * size
     return views[:-1], views[-1]
+
+
+def named_outputs(controller: str, outputs: list[np.ndarray], z: np.ndarray, n_modes: int) -> dict[str, np.ndarray]:
+    """The rollout outputs of :func:`output_arrays` by name, as :func:`rollout_compiled` returns them:
+    ``x``, ``z``, ``u``, and for SMC-IMM ``mu`` (n, r) for any r, one mode included, and ``skipped`` (bool)."""
+    result = {"x": outputs[0], "z": z, "u": outputs[1]}
+    if controller == "smc_imm":
+        result["mu"] = outputs[2].reshape(len(outputs[1]), n_modes)
+        result["skipped"] = outputs[3] > 0.5
+    return result
 
 
 def _run_chunks(manifest: Manifest, library: Path, controller: str, state: np.ndarray,
@@ -236,15 +247,11 @@ class ClosedLoopStream:
         r = manifest.n_modes
         sequences = rollout_arrays(xd, W, V, mode_index, r)
         n = len(sequences[3])
-        outputs, z = _output_arrays(n, manifest.output_rows(self.controller))
+        outputs, z = output_arrays(n, manifest.output_rows(self.controller))
         self.state = _run_chunks(manifest, self.library, self.controller, self.state, self._constants,
                                  sequences, outputs)
         np.add(outputs[0], sequences[2], out=z)
-        result = {"x": outputs[0], "z": z, "u": outputs[1]}
-        if self.controller == "smc_imm":
-            result["mu"] = outputs[2].reshape(n, r)          # (n, r) for any r, one mode included
-            result["skipped"] = outputs[3] > 0.5
-        return result
+        return named_outputs(self.controller, outputs, z, r)
 
 
 def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, x0, imm: ImmInit,
@@ -289,7 +296,7 @@ def chunk_calls(stream: ClosedLoopStream, xd, W, V, mode_index):
     over inputs validated and outputs allocated once beforehand (the state is not advanced): the
     intrinsic cost of a rollout, for benchmarks."""
     sequences = rollout_arrays(xd, W, V, mode_index, stream.manifest.n_modes)
-    outputs, _ = _output_arrays(len(sequences[3]), stream.manifest.output_rows(stream.controller))
+    outputs, _ = output_arrays(len(sequences[3]), stream.manifest.output_rows(stream.controller))
     state = stream.state.copy()
 
     def run() -> None:
