@@ -19,8 +19,10 @@ embedded API needs only the kernels, so this module rewrites CasADi's output int
    ``res[0..n_out-1]`` and calls no other kernel;
 3. the API, the sparsity patterns and CasADi's preprocessor prologue are left out.
 
-The kernel bodies are CasADi's text, unchanged, so the double kernels compute bit for bit what
-``smcimm_step.c`` computes (tested). :func:`single_precision` rewrites them for ``float``: see there.
+The kernel bodies are CasADi's statements (:mod:`codegen.kernel_rewrite` writes them in single
+assignment, merges CasADi's two-sided selections and, in the IMM cycles, reads far values again), so
+the double kernels compute what ``smcimm_step.c`` computes, bit for bit up to the sign of a zero
+(tested). :func:`single_precision` rewrites them for ``float``: see there.
 Every check raises :class:`FirmwareRewriteError`, so an unexpected CasADi output stops the generator
 instead of emitting wrong C.
 """
@@ -37,7 +39,7 @@ import numpy as np
 
 from codegen import controller as ctl
 from codegen.ctemplate import render
-from codegen.kernel_rewrite import drop_null_tests, reload_inputs
+from codegen.kernel_rewrite import merged_kernel, reload_inputs
 
 __all__ = ["FIRMWARE_STEPS", "FirmwareRewriteError", "Kernel", "firmware_step_functions", "casadi_text",
            "extract_kernels", "inline_min_max", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
@@ -250,14 +252,14 @@ MIRRORED_OUTPUTS = ("mu_next", "u")
 
 
 def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
-    """A kernel's C as the embedded API compiles it: no null-array tests, values read again in the IMM
-    cycles and :data:`MIRRORED_OUTPUTS` stored twice (:mod:`codegen.kernel_rewrite`), ``exp`` as the
+    """A kernel's C as the embedded API compiles it: no null-array tests, two-sided selections merged,
+    values read again in the IMM cycles and :data:`MIRRORED_OUTPUTS` stored twice (:mod:`codegen.kernel_rewrite`), ``exp`` as the
     file's ``smcimm_exp``."""
     if kernel.name in BANKED_STEPS:
         mirrors = {function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)}
         text = reload_inputs(kernel.text, mirrors=mirrors)
     else:
-        text = drop_null_tests(kernel.text)
+        text = merged_kernel(kernel.text)
     return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
 
 

@@ -4,31 +4,40 @@ CasADi writes a kernel as straight-line statements over a few reused locals: ``a
 0;`` (a load), ``aK=<expression of locals>;`` and ``if (res[i]!=0) res[i][j]=aK;`` (a store), and it
 loads each input element once, at the point of the output that needs it first. The update step then
 keeps every old estimate and covariance live until the last mode's mixing reads it, about 90 values
-against the 16 double registers of a Cortex-M7, and the compiler spills most of them. Two rewrites:
+against the 16 double registers of a Cortex-M7, and the compiler spills most of them. The kernels
+are parsed into single-assignment statements and written out again with these changes:
 
-* :func:`drop_null_tests`: the embedded API passes every ``arg`` and ``res`` array (never a null
-  pointer), so CasADi's tests for null arrays are dropped; they compile to nothing once the kernel is
-  inlined where the arrays are known, but not where they come from pointer arguments.
-* :func:`reload_inputs`: where a value is used more than ``reuse_window`` statements after its last
-  use, it is read again instead of being kept in a local, if that costs about one instruction: an
-  input element is loaded again, a one-instruction operation of input elements (a difference of two
-  old estimates, a transition probability times a mode probability) is computed again, and an
-  output already stored is loaded back. Valid only where the kernel's outputs overlap none of its
-  inputs (the embedded API's IMM cycles, which read one state bank and write the other): the
-  inputs then do not change during the kernel, and every value read again has the bits it had, so
-  the results are bit for bit those of CasADi's text.
+* CasADi's tests for null arrays are dropped: the embedded API passes every ``arg`` and ``res`` array
+  (never a null pointer); they compile to nothing once a kernel is inlined where the arrays are
+  known, but not where they come from pointer arguments.
+* :func:`merge_selections`: CasADi has no two-sided selection; it writes ``if_else(c, x, y)`` as
+  ``(c?x:0)+(!c?y:0)``, two selections, a negation and a sum, which the kernels write as ``c?x:y``.
+  The two differ only where the selected value is -0, which CasADi's sum with +0 makes +0. The
+  graphs' selections (the innovation distance or infinity, the likelihood-weighted or the
+  Markov-predicted mode probability, the estimate or the measurement in the law) select -0 only
+  from a -0 input (a measurement, tuning value or mode probability of -0): the results are then
+  the same up to the sign of a zero.
+* :func:`reload_inputs` (the IMM cycles only): where a value is used more than ``reuse_window``
+  statements after its last use, it is read again instead of being kept in a local, if that costs
+  about one instruction: an input element is loaded again, a one-instruction operation of input
+  elements (a difference of two old estimates, a transition probability times a mode probability)
+  is computed again, and an output already stored is loaded back. Valid only where the kernel's
+  outputs overlap none of its inputs (the embedded API's IMM cycles, which read one state bank and
+  write the other): the inputs then do not change during the kernel, and every value read again has
+  the bits it had.
 
-The statements are renamed to single assignment (``v<n>`` locals, ``l<n>`` for values read again);
-the operations and their order are CasADi's.
+Locals are ``v<n>`` (``l<n>`` for values read again); the operations and their order are CasADi's,
+apart from the merged selections.
 """
 
 from __future__ import annotations
 
 import itertools
 import re
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, replace
 
-__all__ = ["KernelRewriteError", "drop_null_tests", "reload_inputs", "REUSE_WINDOW"]
+__all__ = ["KernelRewriteError", "merge_selections", "merged_kernel", "reload_inputs", "REUSE_WINDOW"]
 
 #: Statements within which a value last used is used again from its local (measured on the Cortex-M7
 #: and -M4F update steps: 50 and 150 gave more instructions than 100; shorter windows read again
@@ -42,6 +51,8 @@ _ASSIGN = re.compile(r"^  (a\d+)=([^;]*);$")
 #: An operation of one instruction: + - * of two operands, a negation, casadi_fabs or casadi_sq.
 _CHEAP = re.compile(r"\((\{v\d+\})[-+*](\{v\d+\})\)|\(-\{v\d+\}\)|casadi_(fabs|sq)\(\{v\d+\}\)")
 _DECLARATION = re.compile(r"^  casadi_real a\d+(, a\d+)*;$")
+_SUM = re.compile(r"\(\{(v\d+)\}\+\{(v\d+)\}\)")
+_SELECT_OR_ZERO = re.compile(r"\(\{(v\d+)\}\?\{(v\d+)\}:0\)")
 
 
 class KernelRewriteError(RuntimeError):
@@ -55,13 +66,6 @@ class _Statement:
     array: tuple        # (i, j) of arg[i][j] or res[i][j]; () for an op
     text: str           # op: the expression with {name} for each SSA operand
     uses: tuple
-
-
-def drop_null_tests(kernel: str) -> str:
-    """``kernel`` with CasADi's null-array tests removed (``arg[i]? arg[i][j] : 0`` -> ``arg[i][j]``,
-    ``if (res[i]!=0) res[i][j]=...`` -> ``res[i][j]=...``)."""
-    kernel = re.sub(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0", r"arg[\1][\2]", kernel)
-    return re.sub(r"if \(res\[(\d+)\]!=0\) res\[\1\]", r"res[\1]", kernel)
 
 
 def _parse(body: list[str]) -> list[_Statement]:
@@ -92,6 +96,31 @@ def _parse(body: list[str]) -> list[_Statement]:
     return statements
 
 
+def merge_selections(statements: list[_Statement]) -> list[_Statement]:
+    """``statements`` with each ``(c?x:0)+(!c?y:0)`` whose two halves are used only by the sum written
+    as ``c?x:y`` (the halves, and the negation once nothing else reads it, dropped)."""
+    ops = {s.target: s for s in statements if s.kind == "op"}
+    uses = Counter(u for s in statements for u in s.uses)
+    merged, dropped = {}, set()
+    for s in statements:
+        halves = _SUM.fullmatch(s.text) if s.kind == "op" else None
+        if not halves or any(uses[h] != 1 or h not in ops for h in halves.groups()):
+            continue
+        selects = [_SELECT_OR_ZERO.fullmatch(ops[h].text) for h in halves.groups()]
+        if not all(selects):
+            continue
+        for first, second in (selects, selects[::-1]):
+            (condition, x), (negation, y) = first.groups(), second.groups()
+            if negation in ops and ops[negation].text == "(!{%s})" % condition:
+                merged[s.target] = replace(s, text="({%s}?{%s}:{%s})" % (condition, x, y), uses=(condition, x, y))
+                dropped.update(halves.groups())
+                uses[negation] -= 1
+                break
+    dropped.update(name for name, s in ops.items() if s.text.startswith("(!{") and uses[name] == 0 and
+                   any(name in ops[h].uses for h in dropped))
+    return [merged.get(s.target, s) for s in statements if not (s.kind == "op" and s.target in dropped)]
+
+
 class _Emitter:
     """Emits statements in order, reading each value from a local while it was last used within the
     window, and otherwise re-reading it: an input element by loading it again, a one-instruction
@@ -115,7 +144,7 @@ class _Emitter:
 
     def value(self, name: str) -> str:
         """The C name that holds ``name`` at this point of the output."""
-        if name in self.recent and len(self.out) - self.recent[name][1] <= self.window:
+        if name in self.recent and (self.window is None or len(self.out) - self.recent[name][1] <= self.window):
             self.recent[name] = (self.recent[name][0], len(self.out))
             return self.recent[name][0]
         if name in self.loads:
@@ -145,15 +174,23 @@ class _Emitter:
             self.out.append("  return 0;")
 
 
-def reload_inputs(kernel: str, reuse_window: int = REUSE_WINDOW, mirrors: dict[int, int] | None = None) -> str:
-    """``kernel`` (one CasADi kernel definition) in single assignment, without null-array tests
-    (:func:`drop_null_tests`), each value used more than ``reuse_window`` statements after its last
-    use read again (:class:`_Emitter`) instead of kept in a local; every element stored into output
-    ``i`` of ``mirrors`` is also stored into ``res[mirrors[i]]`` (a second copy the caller wants).
+def merged_kernel(kernel: str) -> str:
+    """``kernel`` in single assignment with its two-sided selections merged (:func:`merge_selections`)
+    and without null-array tests, every value kept in its local: valid for any kernel."""
+    return reload_inputs(kernel, reuse_window=None)
 
-    Valid only where the kernel's outputs overlap none of its inputs (the embedded API's IMM cycles):
+
+def reload_inputs(kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors: dict[int, int] | None = None) -> str:
+    """``kernel`` (one CasADi kernel definition) in single assignment, without null-array tests, its
+    two-sided selections merged (:func:`merge_selections`), each value used more than
+    ``reuse_window`` statements after its last use read again (:class:`_Emitter`; None: never)
+    instead of kept in a local; every element stored into output ``i`` of ``mirrors`` is also stored
+    into ``res[mirrors[i]]`` (a second copy the caller wants).
+
+    With a window, valid only where the kernel's outputs overlap none of its inputs (the IMM cycles):
     the inputs then do not change during the kernel and each output element is written once, so
-    every value read again is the bits it had; the operations are CasADi's, in CasADi's order.
+    every value read again is the bits it had; the operations are CasADi's, in CasADi's order (the
+    merged selections aside).
 
     Raises
     ------
@@ -165,8 +202,9 @@ def reload_inputs(kernel: str, reuse_window: int = REUSE_WINDOW, mirrors: dict[i
     body = [line for line in lines[len(head):-1] if not _DECLARATION.match(line)]
     if tail != "}":
         raise KernelRewriteError("a kernel definition ends with its closing brace")
-    emitter = _Emitter(_parse(body), reuse_window, mirrors or {})
-    for s in _parse(body):
+    statements = merge_selections(_parse(body))
+    emitter = _Emitter(statements, reuse_window, mirrors or {})
+    for s in statements:
         emitter.emit(s)
     declared = sorted(set(emitter.names), key=lambda n: (n[0], int(n[1:])))
     declarations = ["  casadi_real " + ", ".join(declared[i:i + 12]) + ";" for i in range(0, len(declared), 12)]

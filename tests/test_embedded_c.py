@@ -319,9 +319,9 @@ int main(void) {
 def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sources, tmp_path, libm_exp):
     """The API's measurement test in C and its choice of specialised step: over random states, with
     valid measurements and with NaN, +-inf and finite-beyond-z_limit entries in each component, the
-    embedded step's outputs and new state are the bits of the spec step ``smc_imm_step`` (the same
+    embedded step's outputs and new state are the values of the spec step ``smc_imm_step`` (the same
     Function in CasADi's VM, which uses the same IEEE operations and libm) when built with
-    SMCIMM_LIBM_EXP. With the file's own exp (within 1 ulp of libm's), the likelihoods differ by at most
+    SMCIMM_LIBM_EXP: bit for bit, up to the sign of a zero (the merged selections; no input here is -0). With the file's own exp (within 1 ulp of libm's), the likelihoods differ by at most
     about 2 ulp and the outputs, well-conditioned ratios and sums of them, by about 1e-15 relative:
     checked within 1e-12 (relative, and absolute for values near 0)."""
     from controller_cases import IMM_INPUTS, columns, random_cases

@@ -146,7 +146,7 @@ def _casadi_output_once():
 def test_the_single_kernels_call_no_out_of_line_min_max_and_the_double_ones_keep_c99s():
     single, _ = fw.firmware_kernels(default_constants(), "single")
     double, _ = fw.firmware_kernels(default_constants(), "double")
-    assert not re.search(r"\bfm(ax|in)f?\(", single) and "casadi_fmax(a" in single
+    assert not re.search(r"\bfm(ax|in)f?\(", single) and re.search(r"casadi_fmax\([vl]\d+", single)
     assert "return fmax(x, y);" in double and "return fmin(x, y);" in double
 
 
@@ -191,3 +191,60 @@ def test_reload_inputs_refuses_statements_it_does_not_know():
 
     with pytest.raises(KernelRewriteError, match="unexpected kernel statement"):
         reload_inputs(_TOY_KERNEL % "  w[0]=a00;\n")
+
+
+_SELECTION_PROGRAM = """#include <math.h>
+#include <stdio.h>
+#include <stdint.h>
+#include <string.h>
+#define casadi_real double
+${casadi}
+${merged}
+static const double values[] = {0.0, -0.0, 1.0, -1.0, INFINITY, -INFINITY, NAN};
+static unsigned long long bits(double v) { uint64_t b; memcpy(&b, &v, sizeof v); return b; }
+int main(void) {
+  size_t i, j, k, n = sizeof values / sizeof values[0];
+  for (i = 0; i < n; ++i) for (j = 0; j < n; ++j) for (k = 0; k < n; ++k) {
+    double in[3], a[2], b[2];
+    const casadi_real *arg[1];
+    casadi_real *res_a[2], *res_b[2];
+    in[0] = values[i]; in[1] = values[j]; in[2] = values[k];
+    arg[0] = in; res_a[0] = &a[0]; res_a[1] = &a[1]; res_b[0] = &b[0]; res_b[1] = &b[1];
+    casadi_kernel(arg, res_a);
+    merged_kernel(arg, res_b);
+    printf("%llx %llx %llx %llx\\n", bits(a[0]), bits(b[0]), bits(a[1]), bits(b[1]));
+  }
+  return 0;
+}
+"""
+
+
+def test_merged_selections_give_casadis_results_up_to_the_sign_of_a_selected_zero(tmp_path):
+    """``if_else(c, x, y)`` as CasADi writes it, ``(c?x:0)+(!c?y:0)``, against the merged ``c?x:y``
+    on every triple of signed zeros, ones, infinities and NaN: the same bits, except the sign of a
+    zero (a selected -0 that CasADi's sum makes +0, and the products of it)."""
+    import casadi as ca
+
+    from codegen.kernel_rewrite import merged_kernel
+
+    v = ca.SX.sym("v", 3)
+    toy = ca.Function("toy", [v], [ca.if_else(v[0] < v[1], v[1], v[2]) * v[0], ca.if_else(v[0] < v[1], v[2], v[0])])
+    _, (kernel,) = fw.extract_kernels(fw.casadi_text([toy]), [toy])
+    merged = merged_kernel(kernel.text)
+    assert kernel.text.count("(!") == 2 and "(!" not in merged and ":0)" not in merged
+    assert len(re.findall(r"=\(v\d+\?\w+:\w+\);", merged)) == 2
+    name = fw.kernel_name("toy")
+    source = tmp_path / "selection.c"
+    source.write_text(Template(_SELECTION_PROGRAM).substitute(
+        casadi=kernel.text.replace(name, "casadi_kernel"), merged=merged.replace(name, "merged_kernel")))
+    exe = compile_c([source], tmp_path / "selection", flags=list(STRICT_FLAGS))
+    lines = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split("\n")[:-1]
+    assert len(lines) == 7 ** 3
+    signed_zeros = 0
+    for line in lines:
+        words = [int(w, 16) for w in line.split()]
+        for casadi_bits, merged_bits in zip(words[::2], words[1::2]):
+            if casadi_bits != merged_bits:
+                assert casadi_bits in (0, 1 << 63) and merged_bits in (0, 1 << 63), line
+                signed_zeros += 1
+    assert signed_zeros > 0     # the one difference does occur, and only it

@@ -9,7 +9,7 @@
  * x > 0 is outside its domain (correct up to ${fast_bound}, not beyond): the filters call it with
  * x = -(d_i - min_j d_j)/2, which is <= 0 or NaN for any distances d (fmin ignores a NaN). Define
  * SMCIMM_LIBM_EXP to call the C library's ${libm} instead (the results are then bit for bit those of
- * CasADi's code of the steps). */
+ * CasADi's code of the steps, up to the sign of a zero that a selection takes from a -0 input). */
 #if defined(SMCIMM_LIBM_EXP)
 #define smcimm_exp ${libm}
 #else
