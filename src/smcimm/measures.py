@@ -194,10 +194,6 @@ def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) 
     return cached[1]
 
 
-def _ratio(numerator: float, denominator: float) -> float:
-    return numerator / denominator if denominator != 0.0 else math.inf
-
-
 def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:
     """:func:`smcimm.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
@@ -238,15 +234,13 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
     return out
 
 
-def seed_metrics_of(measures: RunMeasures, seed: int, mode_names: Sequence[str] | None = None) -> dict[str, Any]:
-    """:func:`smcimm.metrics.seed_metrics` of the run (with ``"sliding"`` when ``mode_names`` is given)."""
+def seed_metrics_of(measures: RunMeasures, seed: int) -> dict[str, Any]:
+    """The seed and per-controller part of :func:`smcimm.metrics.seed_metrics` (which adds the
+    improvement ratios and the sliding audit)."""
     result: dict[str, Any] = {"seed": int(seed)}
     for name in CONTROLLERS:
         result[name] = controller_metrics_of(measures, name)
     result["smc_imm"]["mode_accuracy"] = float(measures.values["smc_imm"][7] / measures.steps)
-    result["improvement"] = {s: _ratio(result["smc"]["rmse"][s], result["smc_imm"]["rmse"][s]) for s in _STATES}
-    if mode_names is not None:
-        result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
     return result
 
 

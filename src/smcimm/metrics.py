@@ -81,15 +81,20 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
     if measures is not None:
         from smcimm.measures import seed_metrics_of
 
-        return seed_metrics_of(measures, seed, mode_names if audit else None)
-    result: dict[str, Any] = {"seed": int(seed)}
-    for name in CONTROLLERS:
-        result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
-    estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
-    result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
+        result = seed_metrics_of(measures, seed)
+    else:
+        result = {"seed": int(seed)}
+        for name in CONTROLLERS:
+            result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
+        estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
+        result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
     result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
                              for state in STATE_NAMES}
-    if audit:
+    if audit and measures is not None:
+        from smcimm.measures import sliding_audit_of
+
+        result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
+    elif audit:
         from smcimm.sliding import sliding_audit
 
         result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
