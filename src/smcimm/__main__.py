@@ -15,7 +15,14 @@ def main() -> int:
 
         return cli_main()
 
-    status = exit_on_interrupt(run, "smcimm")
+    try:
+        status = exit_on_interrupt(run, "smcimm")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # stdout closed by its reader (``| head``): what the command wrote to files stands; the rest
+        # of its output goes nowhere, without a traceback (Python's documented idiom)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     if status == EXIT_INTERRUPTED:
         # Straight out: a Ctrl-C that landed inside an extension's own Python calls (CasADi's import)
         # makes the interpreter re-kill itself with SIGINT at exit, whatever the handler did.
