@@ -130,6 +130,28 @@ def test_measured_metrics_with_held_measurements(compiled, monkeypatch):
     assert _same(measured, numpy_)
 
 
+def test_the_audit_holds_readings_beyond_the_runs_own_z_limit(compiled, monkeypatch):
+    # Readings between the scenario's z_limit (10) and the default bound (1e6): the law held them, and
+    # so do both audits, from the recorded tuning_z_limit; the default bound would audit another y.
+    import smcimm.simulate as simulate_module
+
+    draw = simulate_module.draw_noise
+
+    def with_large_readings(scenario, seed):
+        W, V = draw(scenario, seed)
+        V[700:703, 2] = 50.0
+        return W, V
+
+    monkeypatch.setattr(simulate_module, "draw_noise", with_large_readings)
+    scenario = _scenario(3000, z_limit=10.0)
+    run = simulate(scenario, 2, compiled, controller_setup(scenario))
+    assert float(run["tuning_z_limit"]) == 10.0 and run["smc_imm_skipped"].sum() == 3
+    measured, numpy_ = _both(run)
+    assert _same(measured, numpy_)
+    unrecorded = {k: v for k, v in run.items() if k != "tuning_z_limit"}
+    assert not _same(seed_metrics(unrecorded, 3, mode_names())["sliding"], measured["seed"]["sliding"])
+
+
 def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatch):
     # The C maxima ignore NaN where numpy's propagate it: such a run carries no measures.
     import smcimm.simulate as simulate_module

@@ -105,12 +105,14 @@ def run_marks(mode: np.ndarray, t: np.ndarray) -> RunMarks:
                     first_mode=int(mode[0]))
 
 
-def audit_vector(tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool) -> np.ndarray:
+def audit_vector(tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool,
+                 hold_limit: float = HOLD_LIMIT) -> np.ndarray:
     """The audit constants of one controller: ``tuning`` as :func:`smcimm.sliding.tuning_of` returns it,
-    the IMM's initial estimate (the hold's start) and whether the law's input is recorded."""
+    the IMM's initial estimate (the hold's start), whether the law's input is recorded, and the run's
+    measurement validity bound ``z_limit`` (the hold's)."""
     C = np.asarray(tuning["sliding_surface"], dtype=float)
     C_Ft = gain_terms(C, tuning["F_tilde_max"], tuning["G_tilde_max"], tuning["u_max"], tuning["v_max"])[0]
-    return np.array([*C, *C_Ft, float(tuning["epsilon"]), HOLD_LIMIT,
+    return np.array([*C, *C_Ft, float(tuning["epsilon"]), float(hold_limit),
                      *np.asarray(initial_estimate, dtype=float).reshape(3), float(audited)])
 
 
@@ -171,7 +173,7 @@ def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str,
     if rollouts is None or marks is None:
         return None
     audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
-    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c]) for c in audited}
+    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c], models.smc.z_limit) for c in audited}
     result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
     if result is None:
         return None

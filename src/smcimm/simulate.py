@@ -42,7 +42,8 @@ __all__ = [
 TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
                    "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
                    "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
-                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset")))
+                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset",
+                       "z_limit")))
 
 
 @dataclass(frozen=True, eq=False)
@@ -367,8 +368,8 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
         ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
         ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
         ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
-        ``tuning_gain_offset`` (0 for the paper's gain), so that
-        s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.sliding`).
+        ``tuning_gain_offset`` (0 for the paper's gain), ``tuning_z_limit`` (the measurement validity
+        bound), so that s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.sliding`).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
@@ -406,4 +407,4 @@ def _tuning_record(models: ControllerSetup) -> dict[str, np.ndarray]:
             "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
             "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
             "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
-            "tuning_gain_offset": np.array(smc.gain_offset)}
+            "tuning_gain_offset": np.array(smc.gain_offset), "tuning_z_limit": np.array(smc.z_limit)}

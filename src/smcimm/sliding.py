@@ -17,13 +17,14 @@ from typing import Any, Mapping
 import numpy as np
 
 __all__ = ["CONTROLLERS", "HOLD_LIMIT", "PROCESS_NOISE_SIGMAS", "certified_bounds", "gain_terms", "trajectory_gain",
-           "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "tuning_of",
+           "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "hold_limit_of", "tuning_of",
            "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
 
 
 #: Timeseries prefixes of the two controllers (``smcimm.metrics`` uses the same, from here).
 CONTROLLERS = ("smc", "smc_imm")
-#: Validity bound of the held measurement the audit recomputes (the scenarios' default ``z_limit``).
+#: Validity bound of the held measurement the audit recomputes for a timeseries that does not record
+#: its run's (``tuning_z_limit``): the scenarios' default ``z_limit``.
 HOLD_LIMIT = 1e6
 #: Process-noise multiple of sigma in the certified gain: |C w^p| <= 3 sigma with probability 99.73 % per step.
 PROCESS_NOISE_SIGMAS = 3.0
@@ -170,6 +171,12 @@ def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = HOLD_L
     return np.where(last >= 0, held, np.asarray(initial, dtype=float)[None, :])
 
 
+def hold_limit_of(timeseries: Mapping[str, np.ndarray]) -> float:
+    """The run's measurement validity bound ``z_limit`` (``tuning_z_limit``; :data:`HOLD_LIMIT` for a
+    timeseries written without it)."""
+    return float(timeseries.get("tuning_z_limit", HOLD_LIMIT))
+
+
 def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """The law's tuning recorded in a timeseries (``tuning_*`` keys of ``smcimm.simulate.simulate``)."""
     return {"sliding_surface": np.asarray(timeseries["tuning_sliding_surface"], dtype=float),
@@ -185,13 +192,13 @@ def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str,
     """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
-    initial estimate ``imm_x0``, with the default validity bound). Returns None for the SMC-IMM acting
+    initial estimate ``imm_x0``, with the run's validity bound, :func:`hold_limit_of`). Returns None for the SMC-IMM acting
     on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input`` False:
     without ``u_law`` (the audit needs no model).
     """
     if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
         return None
-    y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"])
+    y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"], hold_limit_of(timeseries))
     xd = np.asarray(timeseries["xd"], dtype=float)
     if not law_input:
         return _sliding_quantities(y, xd, **tuning_of(timeseries))
