@@ -8,7 +8,8 @@ import shutil
 import pytest
 
 from conftest import compiler_contracts_by_default, model_scenario, scenario_data
-from smcimm.bench import cpu_runs_x86_64_v3, run_bench
+from smcimm.bench import run_bench
+from smcimm.bench_counts import cpu_runs_x86_64_v3
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -80,7 +81,8 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
 def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     """Both keys, positive; the seed's whole cost includes its C rollouts and draws (>= their parts)."""
     import smcimm.scenario
-    from smcimm.bench import format_per_seed, per_seed_row
+    from smcimm.bench_monte_carlo import format_per_seed
+    from smcimm.bench_per_seed import per_seed_row
     from smcimm.simulate import get_backend
 
     monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
@@ -101,7 +103,7 @@ def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
 
     monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     stages = []
-    from smcimm.bench import per_seed_row
+    from smcimm.bench_per_seed import per_seed_row
 
     backend = get_backend("compiled")
     rows = monte_carlo_rows(lambda: per_seed_row(400, 1, backend, repeats=1), main_job_seeds=0, runs=3,

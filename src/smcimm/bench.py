@@ -26,112 +26,25 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import platform
-import re
-import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from smcimm.bench_monte_carlo import format_monte_carlo, format_per_seed, monte_carlo_rows
+from smcimm.bench_counts import cpu_runs_x86_64_v3, instruction_counts
+from smcimm.bench_monte_carlo import format_monte_carlo, monte_carlo_rows
+from smcimm.bench_per_seed import best_time, per_seed_row
 from smcimm.compiled.toolchain import CompileSettings, compile_c
 from smcimm.manifest import check_current, load_manifest
 from smcimm.outputs import write_file_atomically
 
-__all__ = ["run_bench", "format_table", "per_seed_row", "format_per_seed", "cpu_runs_x86_64_v3", "X86_64_V3_FLAGS"]
+__all__ = ["run_bench", "format_table"]
 
-_DRIVER = r"""
-#define _POSIX_C_SOURCE 199309L
-#include <stdio.h>
-#include <stdlib.h>
-#include <time.h>
-@PRIVATE_STEP_INCLUDE@
-/* NS, NT, NTAB: lengths of the state, tuning and plant-table inputs, passed as -D by the benchmark.
- * usage: driver IN OUT N REPEATS
- * IN = state[NS], tuning[NT], table[NTAB], xd[3 (N+1)], W[3 N], V[3 N], mode[N] (doubles); OUT = u[N] */
-int main(int argc, char **argv) {
-  long n, k, i, rep, repeats, sizes[7] = {NS, NT, NTAB, 0, 0, 0, 0};
-  double *data[7], best = 1e300, buf[2][NS], *x, *u, *mu, *skipped;
-  FILE *f;
-  const casadi_real *arg[7]; casadi_real *res[5]; casadi_real w[16]; casadi_int iw[16];
-  if (argc != 5) return 2;
-  n = atol(argv[3]); repeats = atol(argv[4]);
-  sizes[3] = 3 * (n + 1); sizes[4] = sizes[5] = 3 * n; sizes[6] = n;
-  f = fopen(argv[1], "rb"); if (!f) return 3;
-  for (i = 0; i < 7; ++i) {
-    data[i] = malloc(sizeof(double) * sizes[i]);
-    if (!data[i] || fread(data[i], sizeof(double), sizes[i], f) != (size_t)sizes[i]) return 4;
-  }
-  fclose(f);
-  x = malloc(sizeof(double) * 3 * n); u = malloc(sizeof(double) * n);
-  mu = malloc(sizeof(double) * 3 * n); skipped = malloc(sizeof(double) * n);
-  for (rep = 0; rep < repeats; ++rep) {
-    struct timespec t0, t1; double dt;
-    for (i = 0; i < NS; ++i) buf[0][i] = data[0][i];
-    clock_gettime(CLOCK_MONOTONIC, &t0);
-    for (k = 0; k < n; ++k) {
-      arg[0] = buf[k & 1]; arg[1] = data[3] + 3 * k; arg[2] = data[3] + 3 * (k + 1);
-      arg[3] = data[4] + 3 * k; arg[4] = data[5] + 3 * k; arg[5] = data[1];
-      arg[6] = data[2] + 15 * (int)data[6][k];
-      res[0] = buf[(k + 1) & 1]; res[1] = x + 3 * k; res[2] = u + k; res[3] = mu + 3 * k; res[4] = skipped + k;
-      if (k) {
-        /* the rollout loop's test of z = x + V (codegen.cgen) */
-        const double limit = arg[5][SMCIMM_Z_LIMIT], *x0 = arg[0] + SMCIMM_X, *v = arg[4];
-        if (fabs(x0[0] + v[0]) <= limit && fabs(x0[1] + v[1]) <= limit && fabs(x0[2] + v[2]) <= limit
-            ? smc_imm_cl_step_valid(arg, res, iw, w, 0) : smc_imm_cl_step_held(arg, res, iw, w, 0))
-          return 5;
-      } else if (smc_imm_cl_first(arg, res, iw, w, 0)) {
-        return 5;
-      }
-    }
-    clock_gettime(CLOCK_MONOTONIC, &t1);
-    dt = (t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec);
-    if (dt < best) best = dt;
-  }
-  f = fopen(argv[2], "wb"); if (!f) return 6;
-  if (fwrite(u, sizeof(double), n, f) != (size_t)n) return 7;
-  fclose(f);
-  printf("%.9e\n", best / n);
-  return 0;
-}
-"""
-
-_COUNT_DRIVER = r"""
-#include <stdio.h>
-#include <string.h>
-#include "smcimm_embedded.h"
-/* usage: count imm|held|smc 0|1 -- two warm-up steps, then one more step if the second argument is 1;
- * "held": SMC-IMM with z_0 beyond z_limit after the first step (the prediction-only step). The loop
- * body is the same instructions in every mode, so only the step differs between the counts. */
-int main(int argc, char **argv) {
-  smcimm_tuning t; smcimm_imm_state imm; smcimm_smc_state smc; smcimm_output out;
-  double x0[3] = {0.0717, 0.0785, 0.0}, P0[9] = {1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6};
-  double mu0[SMCIMM_N_MODES] = {1.0}, z[3] = {0.0716, 0.0790, 2.6}, xd[3] = {0.0718, 0.0785, -0.004};
-  double xd_next[3] = {0.07181, 0.07849, -0.0041};
-  int k, steps, use_imm, held;
-  double *bump, increment;
-  if (argc != 3) return 2;
-  use_imm = strcmp(argv[1], "smc") != 0;
-  held = strcmp(argv[1], "held") == 0;
-  bump = held ? &z[0] : &z[2];
-  increment = held ? 1e7 : 0.01;
-  steps = 2 + (argv[2][0] == '1');
-  smcimm_default_tuning(&t);
-  if (smcimm_imm_init(&imm, &t, x0, P0, mu0) || smcimm_smc_init(&smc, &t, x0)) return 3;
-  for (k = 0; k < steps; ++k) {
-    if (use_imm ? smcimm_imm_step(&imm, z, xd, xd_next, &out) : smcimm_smc_step(&smc, z, xd, xd_next, &out))
-      return 4;
-    *bump += increment;
-  }
-  return 0;
-}
-"""
-
+#: The plain C loop (``bench_c/plain_loop.c``).
+PLAIN_LOOP_SOURCE = Path(__file__).resolve().parent / "bench_c" / "plain_loop.c"
 
 def _inputs(steps: int, seed: int):
     from smcimm.scenario import load_scenario
@@ -147,15 +60,6 @@ def _inputs(steps: int, seed: int):
 def _truncate(inputs, n: int):
     return dataclasses.replace(inputs, desired=inputs.desired[:n + 1], process_noise=inputs.process_noise[:n],
                                measurement_noise=inputs.measurement_noise[:n], mode_index=inputs.mode_index[:n])
-
-
-def _best_time(function, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
@@ -176,7 +80,7 @@ def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
     arrays, _ = _rollout_arrays(_truncate(inputs, n), models)
     args = [*arrays[:3], *(a.T for a in arrays[3:6]), arrays[6][None, :]]
     function = vm_rollout_function(models.generated_dir, "smc_imm", n)
-    return _best_time(lambda: [np.array(v) for v in function(*args)], repeats) / n
+    return best_time(lambda: [np.array(v) for v in function(*args)], repeats) / n
 
 
 def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats: int, settings):
@@ -184,55 +88,16 @@ def _plain_c_seconds(inputs, models, library_sources: Path, work: Path, repeats:
     arrays, _ = _rollout_arrays(inputs, models)
     np.concatenate([a.ravel() for a in arrays]).tofile(work / "in.bin")
     # The generated steps as the rollout library uses them: a private copy, inlined into the loop.
-    (work / "driver.c").write_text(_DRIVER.replace("@PRIVATE_STEP_INCLUDE@",
-                                                   f'#include "{manifest.private_step_header}"'))
     sizes = [f"-DNS={arrays[0].size}", f"-DNT={arrays[1].size}", f"-DNTAB={arrays[2].size}",
              f"-DSMCIMM_X={manifest.state_layout('smc_imm')['x'].start}",
              f"-DSMCIMM_Z_LIMIT={manifest.tuning_layout['z_limit'].start}"]
-    exe = compile_c([work / "driver.c"], work / "driver",
-                    flags=["-std=c99", *sizes], include_dirs=[library_sources], settings=settings)
+    exe = compile_c([PLAIN_LOOP_SOURCE], work / "driver",
+                    flags=["-std=c99", f'-DSMCIMM_PRIVATE_STEP_HEADER="{manifest.private_step_header}"', *sizes],
+                    include_dirs=[library_sources], settings=settings)
     n = len(arrays[6])
     result = subprocess.run([str(exe), str(work / "in.bin"), str(work / "out.bin"), str(n), str(repeats)],
                             capture_output=True, text=True, check=True, timeout=600)
     return float(result.stdout.strip()), np.fromfile(work / "out.bin")
-
-
-def _callgrind(exe: Path, args: list[str]) -> int:
-    result = subprocess.run(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", str(exe), *args],
-                            capture_output=True, text=True, timeout=600)
-    if result.returncode != 0:
-        raise RuntimeError(f"valgrind failed: {result.stderr[-500:]}")
-    match = re.search(r"(?:Collected|I\s+refs)\s*:\s*([\d,]+)", result.stderr)
-    if match is None:
-        raise RuntimeError(f"no instruction count in valgrind output: {result.stderr[-500:]}")
-    return int(match.group(1).replace(",", ""))
-
-
-def _instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] | None:
-    if shutil.which("valgrind") is None:
-        return None
-    (work / "count.c").write_text(_COUNT_DRIVER)
-    exe = compile_c([work / "count.c", sources / "smcimm_embedded.c"], work / "count",
-                    flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
-    return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
-            for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))}
-
-
-#: /proc/cpuinfo flags of the x86-64-v3 level (AVX2, FMA, BMI1/2, F16C, LZCNT, MOVBE, XSAVE).
-X86_64_V3_FLAGS = frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})
-
-
-def cpu_runs_x86_64_v3(cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
-    """True on an x86-64 CPU whose flags include every x86-64-v3 feature (a -march=x86-64-v3 binary
-    would die of SIGILL elsewhere)."""
-    if platform.machine() != "x86_64":
-        return False
-    try:
-        text = Path(cpuinfo).read_text()
-    except OSError:
-        return False
-    flags = re.search(r"^flags\s*:(.*)$", text, flags=re.M)
-    return flags is not None and X86_64_V3_FLAGS <= set(flags.group(1).split())
 
 
 def _sources() -> Path:
@@ -301,68 +166,88 @@ def run_bench(steps: int = 80_000, out_dir: str | Path = "results", *, reference
         (max |u| difference between the compiled rollout and the plain C loop) and ``"check_portable"``
         (the same between the plain C loops with and without the host flags).
     """
-    from smcimm.compiled import CompiledBackend
     from smcimm.provenance import provenance
     from smcimm.scenario import load_scenario
-    from smcimm.simulate import ReferenceBackend
 
     stages = 7 + (precision == "single") + runs
     with tqdm(total=stages, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
         stage = _stage_reporter(bar)
         inputs, models = _inputs(steps, seed)
         reference_steps, vm_steps = min(reference_steps, steps), min(vm_steps, steps)
-        reference_input = _truncate(inputs, reference_steps)
-        stage("numpy reference")
-        # Best of 3 for the reference too (it is the ratios' numerator: one slow run would flatter them).
-        per_step = {"reference": _best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
-                                            min(repeats, 3)) / reference_steps}
-        stage("CasADi VM")
-        per_step["casadi_vm"] = _vm_seconds(inputs, models, vm_steps, repeats)
-        stage("compiled rollout")
-        backend = CompiledBackend(settings)
-        compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
-        per_step["compiled_rollout"] = _best_time(lambda: backend.rollout_smc_imm(inputs, models),
-                                                  repeats) / steps
-        if precision == "single":
-            from smcimm.compiled.single import SinglePrecisionBackend
-
-            stage("single-precision rollout")
-            single = SinglePrecisionBackend(settings)
-            single.rollout_smc_imm(inputs, models)
-            per_step["single_rollout"] = _best_time(lambda: single.rollout_smc_imm(inputs, models), repeats) / steps
-        with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
-            stage("plain C")
-            sources = _sources()
-            per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
-            portable = plain
-            stage("plain C, portable")
-            if settings.portable() != settings:
-                per_step["plain_c_portable"], portable = _plain_c_seconds(inputs, models, sources, Path(tmp),
-                                                                          repeats, settings.portable())
-            stage("instruction counts")
-            baseline = CompileSettings(compiler=settings.compiler)
-            counts = _instruction_counts(sources, Path(tmp), baseline)
-            stage("instruction counts, x86-64-v3")
-            counts_v3 = (_instruction_counts(sources, Path(tmp), dataclasses.replace(
-                baseline, extra_flags=("-march=x86-64-v3",))) if cpu_runs_x86_64_v3() else None)
+        per_step, backend, compiled = _backend_times(inputs, models, settings, reference_steps, vm_steps, repeats,
+                                                     precision, stage)
+        c_rows = _c_times(inputs, models, settings, repeats, stage)
+        per_step.update(c_rows["per_step"])
         monte_carlo = monte_carlo_rows(lambda: per_seed_row(steps, seed, backend, repeats), sweep_seeds=sweep_seeds,
                                        main_job_seeds=main_job_seeds, main_job_scenario=main_job_scenario,
                                        precision=precision, runs=runs, stage=stage)
         stage(None)
     empty = {"smc_imm": None, "smc_imm_held": None, "smc": None}
-    result = {"per_step_seconds": per_step, "instructions_per_step": counts or empty,
-              "instructions_per_step_x86_64_v3": counts_v3 or empty, "steps": steps,
+    result = {"per_step_seconds": per_step, "instructions_per_step": c_rows["counts"] or empty,
+              "instructions_per_step_x86_64_v3": c_rows["counts_v3"] or empty, "steps": steps,
               "compile_flags": {"library_and_plain_c": list(settings.flags),
                                 "plain_c_portable": list(settings.portable().flags),
-                                "instructions": list(baseline.flags)},
+                                "instructions": list(c_rows["count_settings"].flags)},
               "provenance": provenance(load_scenario(), "compiled", command, precision=precision),
               **{key: value for key, value in monte_carlo.items() if key != "per_seed_split"}}
     write_file_atomically(Path(out_dir) / "bench.json", json.dumps(result, indent=2) + "\n")
-    check = float(np.max(np.abs(plain - compiled["u"])))
-    check_portable = float(np.max(np.abs(portable - plain)))
+    check = float(np.max(np.abs(c_rows["plain"] - compiled["u"])))
+    check_portable = float(np.max(np.abs(c_rows["portable"] - c_rows["plain"])))
     return {**result, "check": check, "check_portable": check_portable,
             "table": format_table({**result, "per_seed_split": monte_carlo["per_seed_split"]}, reference_steps,
                                   vm_steps)}
+
+
+def _backend_times(inputs, models, settings, reference_steps: int, vm_steps: int, repeats: int, precision: str,
+                   stage) -> tuple[dict, object, dict]:
+    """Seconds per step of the numpy reference, the CasADi VM, the compiled rollout (and the single one);
+    with the compiled backend and its SMC-IMM rollout's outputs."""
+    from smcimm.compiled import CompiledBackend
+    from smcimm.simulate import ReferenceBackend
+
+    steps = len(inputs.mode_index)
+    reference_input = _truncate(inputs, reference_steps)
+    stage("numpy reference")
+    # Best of 3 for the reference too (it is the ratios' numerator: one slow run would flatter them).
+    per_step = {"reference": best_time(lambda: ReferenceBackend().rollout_smc_imm(reference_input, models),
+                                       min(repeats, 3)) / reference_steps}
+    stage("CasADi VM")
+    per_step["casadi_vm"] = _vm_seconds(inputs, models, vm_steps, repeats)
+    stage("compiled rollout")
+    backend = CompiledBackend(settings)
+    compiled = backend.rollout_smc_imm(inputs, models)               # builds/loads the library once
+    per_step["compiled_rollout"] = best_time(lambda: backend.rollout_smc_imm(inputs, models), repeats) / steps
+    if precision == "single":
+        from smcimm.compiled.single import SinglePrecisionBackend
+
+        stage("single-precision rollout")
+        single = SinglePrecisionBackend(settings)
+        single.rollout_smc_imm(inputs, models)
+        per_step["single_rollout"] = best_time(lambda: single.rollout_smc_imm(inputs, models), repeats) / steps
+    return per_step, backend, compiled
+
+
+def _c_times(inputs, models, settings, repeats: int, stage) -> dict:
+    """The plain C loop with ``settings`` and portably (seconds per step, its u), and the callgrind
+    instruction counts at -O2 (baseline x86-64, and x86-64-v3 where the CPU runs it)."""
+    with tempfile.TemporaryDirectory(prefix="smcimm-bench-") as tmp:
+        stage("plain C")
+        sources = _sources()
+        per_step = {}
+        per_step["plain_c"], plain = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats, settings)
+        portable = plain
+        stage("plain C, portable")
+        if settings.portable() != settings:
+            per_step["plain_c_portable"], portable = _plain_c_seconds(inputs, models, sources, Path(tmp), repeats,
+                                                                      settings.portable())
+        stage("instruction counts")
+        baseline = CompileSettings(compiler=settings.compiler)
+        counts = instruction_counts(sources, Path(tmp), baseline)
+        stage("instruction counts, x86-64-v3")
+        counts_v3 = (instruction_counts(sources, Path(tmp), dataclasses.replace(
+            baseline, extra_flags=("-march=x86-64-v3",))) if cpu_runs_x86_64_v3() else None)
+    return {"per_step": per_step, "plain": plain, "portable": portable, "counts": counts, "counts_v3": counts_v3,
+            "count_settings": baseline}
 
 
 def format_table(result: dict, reference_steps: int | None = None, vm_steps: int | None = None) -> str:
@@ -402,47 +287,3 @@ def format_table(result: dict, reference_steps: int | None = None, vm_steps: int
     else:
         lines.append("instructions per controller step: valgrind not installed")
     return "\n".join(lines + format_monte_carlo(result))
-
-
-def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
-    """One seed's cost against its intrinsic work, measured in the same run.
-
-    ``per_seed_seconds``: best of ``repeats`` of ``simulate()`` (SMC and SMC-IMM, compiled ``backend``)
-    plus ``seed_metrics`` as the main job computes them (sliding audit included), on the default
-    scenario cut or extended to ``steps``. ``per_seed_c_seconds``: best of ``repeats`` of the same seed's
-    two noise draws (``standard_normal((N, 3))`` twice) plus its two C rollouts (the chunk calls alone,
-    on inputs and outputs prepared beforehand). Returned with ``"per_seed_split"`` (seconds of the
-    parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
-    """
-    from smcimm.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
-    from smcimm.metrics import seed_metrics
-    from smcimm.scenario import load_scenario
-    from smcimm.simulate import controller_setup, rollout_inputs, simulate
-
-    scenario = load_scenario()
-    scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
-    setup, names = controller_setup(scenario), scenario.matrices.mode_names
-    inputs = rollout_inputs(scenario, seed)
-    imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-    calls = [chunk_calls(ClosedLoopStream(controller, inputs.plant_coefficients, inputs.initial_state, imm,
-                                          Tuning.from_setup(setup), setup.generated_dir,
-                                          backend.library(setup.generated_dir)),
-                         inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index)
-             for controller in ("smc", "smc_imm")]
-
-    def draws():
-        rng = np.random.default_rng(seed)
-        rng.standard_normal((steps, 3))
-        rng.standard_normal((steps, 3))
-
-    def rollouts():
-        for call in calls:
-            call()
-
-    timeseries = simulate(scenario, seed, backend, setup)                  # warm: library loaded
-    split = {"draws": _best_time(draws, repeats), "c_rollouts": _best_time(rollouts, repeats),
-             "simulate": _best_time(lambda: simulate(scenario, seed, backend, setup), repeats),
-             "metrics": _best_time(lambda: seed_metrics(timeseries, seed, names), repeats)}
-    total = _best_time(lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names), repeats)
-    return {"per_seed_seconds": total, "per_seed_c_seconds": split["draws"] + split["c_rollouts"],
-            "per_seed_split": split}

@@ -49,7 +49,7 @@ def monte_carlo_rows(per_seed, *, sweep_seeds: int = 0, main_job_seeds: int = 20
     Parameters
     ----------
     per_seed : callable
-        ``per_seed()``: the per-seed row of one run (:func:`smcimm.bench.per_seed_row`: keys
+        ``per_seed()``: the per-seed row of one run (:func:`smcimm.bench_per_seed.per_seed_row`: keys
         ``per_seed_seconds``, ``per_seed_c_seconds``, ``per_seed_split``).
     sweep_seeds : int
         Seeds of :func:`smcimm.sweep_bench.measure_sweep` (0: no sweep row).

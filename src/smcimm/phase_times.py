@@ -2,7 +2,7 @@
 
 With the environment variable :data:`PHASE_TIMES_VARIABLE` set (to anything but empty), ``reproduce``
 prints one line to stderr, ``phase times [s]: {...}`` (JSON), that
-:func:`smcimm.bench.main_job_seconds` reads. Without it nothing is printed.
+:func:`smcimm.bench_main_job.main_job_seconds` reads. Without it nothing is printed.
 """
 
 from __future__ import annotations
