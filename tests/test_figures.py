@@ -50,7 +50,7 @@ def test_every_title_names_the_scenario_and_seed(number):
 
 
 @pytest.mark.parametrize("number,label", [(3, "Desired position [m]"), (4, "Desired velocity [m/s]"),
-                                          (5, "Desired acceleration [m/s$^2$]")])
+                                          (5, "Desired acceleration [m/s²]")])
 def test_desired_trajectory_figures(number, label):
     fig = _draw(number, _timeseries())
     (ax,) = fig.axes
@@ -81,7 +81,7 @@ def test_mode_probabilities_one_panel_per_mode_with_the_true_mode_shaded(r):
 
 
 @pytest.mark.parametrize("number,column,unit,scale", [(7, 0, "mm", 1e3), (8, 1, "mm/s", 1e3),
-                                                      (9, 2, "m/s$^2$", 1.0)])
+                                                      (9, 2, "m/s²", 1.0)])
 def test_error_figures_have_a_panel_per_controller_in_readable_units(number, column, unit, scale):
     ts = _timeseries()
     fig = _draw(number, ts)
@@ -89,7 +89,7 @@ def test_error_figures_have_a_panel_per_controller_in_readable_units(number, col
     smc, imm = fig.axes
     assert smc.get_shared_y_axes().joined(smc, imm)                 # same scale: comparable at a glance
     for ax, prefix, label in ((smc, "smc", "SMC"), (imm, "smc_imm", "SMC-IMM")):
-        assert ax.get_ylabel() == f"$x_d - x$ [{unit}]"
+        assert ax.get_ylabel() == f"{label}: $x_d - x$ [{unit}]"           # the panel names its controller
         texts = _legend_texts(ax.get_legend())
         assert texts[0].startswith(f"{label}, per step (RMS ") and texts[0].endswith(f" {unit})")
         assert texts[1] == f"{label}, 50 ms moving average"

@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
 
 from smcimm.envelope import envelope, figure_columns
+from smcimm.figure_canvas import save_png, sparse_ticks
 
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
@@ -34,9 +35,9 @@ FIGURE_FILES = {
     8: "fig8_velocity_error.png",
     9: "fig9_acceleration_error.png",
 }
-_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s$^2$"))
+_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
 #: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
-ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s$^2$", 1.0)}
+ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
 _SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step mode probability (Figure 6)
 _COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
@@ -78,11 +79,25 @@ def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
 def _style(ax, ylabel: str) -> None:
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
+    sparse_ticks(ax)
 
 
 #: Fixed margins instead of ``tight_layout``, which lays every text out once more to measure it (about
 #: half of a figure's drawing time): wide enough for the y labels of the traces drawn here.
 _MARGINS = {"left": 0.1, "right": 0.98}
+
+
+#: Height of a two-row legend below the x label [in].
+_LEGEND_ROWS_IN = 0.35
+
+
+def _corner_legend(ax, side: str, **style) -> None:
+    """The legend of ``ax`` in the bottom ``side`` ("left" or "right") corner of its figure, beside and
+    below the x label: outside every axes, it hides no data and needs no search for a free place."""
+    fig = ax.figure
+    x = _MARGINS[side]
+    ax.legend(loc=f"lower {side}", bbox_to_anchor=(x, 0.0), bbox_transform=fig.transFigure, frameon=False,
+              borderaxespad=0.2, **style)
 
 
 def _top(fig, title_lines: int) -> float:
@@ -100,20 +115,29 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
     state, unit = _STATES[column]
     fig = Figure(figsize=(8, 4), dpi=120)
     ax = fig.subplots()
-    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}")
+    # at a fixed height (above the axes: no tick labels on top), not placed by measuring the axes
+    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}", y=1.0)
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
     _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _shade_faults(ax, intervals, names)
-    ax.legend(loc="upper right", fontsize=8)
+    _corner_legend(ax, "right", fontsize=8)
     fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig))
     return fig
 
 
 def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average over ``window`` samples (shorter windows at the ends)."""
-    kernel = np.ones(window)
-    return np.convolve(values, kernel, mode="same") / np.convolve(np.ones_like(values), kernel, mode="same")
+    """Centred moving average over ``window`` samples (shorter windows at the ends).
+
+    Sample i averages ``values[i - window + 1 + h : i + h + 1]``, h = (window - 1) // 2, clipped to the
+    series (the alignment of ``np.convolve(..., mode="same")``), from a running sum: O(n), not O(n window).
+    """
+    n = len(values)
+    sums = np.concatenate(([0.0], np.cumsum(values, dtype=float)))
+    centre = np.arange(n)
+    low = np.clip(centre - (window - 1 - (window - 1) // 2), 0, n)
+    high = np.clip(centre + (window - 1) // 2 + 1, 0, n)
+    return (sums[high] - sums[low]) / (high - low)
 
 
 def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
@@ -136,7 +160,7 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
         _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
         _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
         ax.set_ylim(-0.05, 1.1)
-        _style(ax, f"$\\mu$ {names[j]} [-]")
+        _style(ax, f"μ {names[j]} [-]")
     axes[-1].set_xlabel("Time [s]")
     # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
     handles = [Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
@@ -152,7 +176,7 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     state = _STATES[column][0]
     unit, scale = ERROR_UNITS[state]
     window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
-    fig = Figure(figsize=(8, 5.6), dpi=120)
+    fig = Figure(figsize=(8, 5.6 + _LEGEND_ROWS_IN), dpi=120)
     axes = fig.subplots(2, 1, sharex=True, sharey=True)
     fig.suptitle(f"Figure {number}: {state} tracking error, SMC and SMC-IMM\n{caption}")
     for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
@@ -164,10 +188,10 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
                 label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
         _shade_faults(ax, intervals, names, label=ax is axes[0])
-        _style(ax, f"$x_d - x$ [{unit}]")
-        ax.legend(loc="best", fontsize=7, framealpha=0.85)
+        _style(ax, f"{label}: $x_d - x$ [{unit}]")
+        _corner_legend(ax, "left" if ax is axes[0] else "right", fontsize=7)
     axes[-1].set_xlabel("Time [s]")
-    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig), hspace=0.1)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, _LEGEND_ROWS_IN), hspace=0.1)
     return fig
 
 
@@ -229,6 +253,5 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     with tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress) as bar:
         for number, build in bar:
             fig = build()
-            fig.savefig(out / FIGURE_FILES[number])
-            paths.append(out / FIGURE_FILES[number])
+            paths.append(save_png(fig, out / FIGURE_FILES[number]))
     return paths

@@ -8,6 +8,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file (Agg canvas)
 
+from smcimm.figure_canvas import save_png, sparse_ticks
 from smcimm.sliding import run_quantities
 
 __all__ = ["SLIDING_FIGURE_FILE", "write_sliding_figure"]
@@ -58,14 +59,17 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
             ax.plot(t[window], q["s"][window], color="black", linewidth=0.6, label="$s_k$")
             ax.axvline(t[k], color="tab:red", linewidth=0.8)
             ax.grid(True, alpha=0.3)
+            sparse_ticks(ax, bins=(4, 9))   # narrow columns: three time labels
             if j == 0:
-                ax.set_ylabel(f"{label}: $s_k$ [m/s$^2$]")
+                ax.set_ylabel(f"{label}: $s_k$ [m/s²]")
             if i == 0:
                 ax.set_title(f"{mode_names[mode[k - 1]]} -> {mode_names[mode[k]]} at {t[k]:g} s"
-                             if len(switches) else "no fault switch", fontsize=9)
+                             if len(switches) else "no fault switch", fontsize=9, y=1.0)
             if i == 1:
                 ax.set_xlabel("Time [s]")
-    axes[0][0].legend(fontsize=7, loc="upper right")
+    # in the top left corner of the figure, outside every axes: it hides no data
+    axes[0][0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0), bbox_transform=fig.transFigure,
+                      frameon=False)
     caption = ", ".join(part for part in (f"scenario {scenario}" if scenario else "",
                                           f"seed {seed}" if seed is not None else "") if part)
     fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
@@ -74,5 +78,4 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
     fig.subplots_adjust(left=0.8 / fig.get_figwidth(), right=0.99, top=1.0 - 0.75 / fig.get_figheight(),
                         bottom=0.5 / fig.get_figheight(), wspace=0.3, hspace=0.15)
     path = Path(out_dir) / SLIDING_FIGURE_FILE
-    fig.savefig(path)
-    return path
+    return save_png(fig, path)

@@ -1,0 +1,73 @@
+"""What every PNG figure of the project shares: rendering and writing it, its ticks, and warming up.
+
+* :func:`save_png` renders a figure with Agg and writes it as an 8-bit RGB PNG at zlib level
+  :data:`PNG_COMPRESS_LEVEL`: the figures are opaque (white face), so their alpha channel carries
+  nothing; without it, at level 3, the files are smaller than matplotlib's RGBA at level 6 and
+  encode in about half the time.
+* :func:`sparse_ticks` puts at most :data:`TICK_BINS` intervals on an axis, and no tick outside its
+  limits: every tick is a few matplotlib artists (marks, grid line, label) created and laid out one
+  by one.
+* :func:`warm_up` does once what the first figure of a process would do (imports of the Agg
+  canvas and the PNG writer, the font, the mathtext parser), in a process that later forks the
+  drawing processes, so that they inherit it instead of each repeating it.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+__all__ = ["PNG_COMPRESS_LEVEL", "TICK_BINS", "save_png", "sparse_ticks", "warm_up"]
+
+#: zlib level of the PNGs (0-9): 3 of 9 is nearly as small and much faster than the default 6.
+PNG_COMPRESS_LEVEL = 3
+#: Most intervals between ticks across an axis's limits (x, y) by default; matplotlib's own choice is
+#: about one per three label heights: 9-10 on the time axes of these figures.
+TICK_BINS = (5, 9)
+
+
+def save_png(fig: Figure, path: Path | BinaryIO) -> Path | BinaryIO:
+    """Render ``fig`` with Agg at its dpi and write it to ``path`` (or a binary file) as an RGB PNG;
+    ``path``."""
+    from PIL import Image
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    Image.fromarray(rgb).save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(fig.dpi, fig.dpi))
+    return path
+
+
+class _ShownTicks(MaxNLocator):
+    """:class:`~matplotlib.ticker.MaxNLocator`'s ticks inside the view interval only (it adds one beyond
+    each end, which matplotlib creates as artists and then does not draw)."""
+
+    def tick_values(self, vmin, vmax):
+        ticks = super().tick_values(vmin, vmax)
+        low, high = min(vmin, vmax), max(vmin, vmax)
+        slack = 1e-10 * (high - low)   # a tick on the limit, up to rounding of the step
+        return ticks[(ticks >= low - slack) & (ticks <= high + slack)]
+
+
+def sparse_ticks(*axes, bins: tuple[int, int] = TICK_BINS) -> None:
+    """At most ``bins`` (x, y) tick intervals across the limits, and only ticks inside them, on each of
+    ``axes``; steps 1, 2 or 5 x 10^k (no 2.5: its labels need a digit more)."""
+    for ax in axes:
+        for axis, n in zip((ax.xaxis, ax.yaxis), bins):
+            axis.set_major_locator(_ShownTicks(nbins=n, steps=[1, 2, 5, 10]))
+
+
+def warm_up() -> None:
+    """Render a small figure with plain and mathtext text to memory: the one-time costs of a process."""
+    fig = Figure(figsize=(1, 1), dpi=50)
+    ax = fig.subplots()
+    ax.set_title("warm-up $x_d$")
+    ax.plot([0, 1], [0, 1], label="$s_k$")
+    ax.legend()
+    save_png(fig, io.BytesIO())
