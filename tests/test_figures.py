@@ -37,6 +37,13 @@ def _drawn(ax, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return envelope(t, y, figure_columns(ax.figure))[1]
 
 
+def _band_values(ax, t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(drawn, expected): the y values of the per-step band on ``ax`` (its first filled polygon), and
+    the per-column minima and maxima of ``y`` it must be made of."""
+    drawn = ax.collections[0].get_paths()[0].vertices[:, 1]
+    return np.unique(drawn), np.unique(_drawn(ax, t, y))
+
+
 def _legend_texts(legend) -> list[str]:
     return [text.get_text() for text in legend.get_texts()]
 
@@ -68,9 +75,8 @@ def test_mode_probabilities_one_panel_per_mode_with_the_true_mode_shaded(r):
     for j, ax in enumerate(fig.axes):
         assert _names(r)[j] in ax.get_ylabel()
         assert len(ax.patches) == sum(1 for index, _, _ in intervals if index == j)   # shaded where true
-        estimated = ax.get_lines()[0].get_ydata()
-        assert np.array_equal(estimated, _drawn(ax, ts["t"], ts["smc_imm_mu"][:, j]))
-        assert np.array_equal(ax.get_lines()[2].get_ydata(), _drawn(ax, ts["t"], (ts["mode"] == j).astype(float)))
+        assert np.array_equal(*_band_values(ax, ts["t"], ts["smc_imm_mu"][:, j]))   # per step: the band
+        assert np.array_equal(ax.get_lines()[1].get_ydata(), _drawn(ax, ts["t"], (ts["mode"] == j).astype(float)))
     assert fig.axes[-1].get_xlabel() == "Time [s]"
     (legend,) = fig.legends
     assert _legend_texts(legend) == ["true mode (shaded)", "estimated, per step", "estimated, 50 ms moving average",
@@ -94,7 +100,7 @@ def test_error_figures_have_a_panel_per_controller_in_readable_units(number, col
         assert texts[0].startswith(f"{label}, per step (RMS ") and texts[0].endswith(f" {unit})")
         assert texts[1] == f"{label}, 50 ms moving average"
         expected = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
-        np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), _drawn(ax, ts["t"], expected), rtol=0, atol=0)
+        assert np.array_equal(*_band_values(ax, ts["t"], expected))
     assert imm.get_xlabel() == "Time [s]"
     plt.close(fig)
 
@@ -102,10 +108,10 @@ def test_error_figures_have_a_panel_per_controller_in_readable_units(number, col
 def test_long_traces_are_drawn_decimated_with_their_extremes():
     ts = _timeseries(n=40_000)
     fig = _draw(7, ts)
-    line = fig.axes[0].get_lines()[0]
+    band = fig.axes[0].collections[0].get_paths()[0].vertices[:, 1]
     expected = 1e3 * (ts["xd"][:, 0] - ts["smc_x"][:, 0])
-    assert len(line.get_ydata()) <= 2 * figure_columns(fig) < len(expected)
-    assert line.get_ydata().max() == expected.max() and line.get_ydata().min() == expected.min()
+    assert len(band) <= 2 * figure_columns(fig) + 3 < len(expected)       # a polygon: both edges, closed
+    assert band.max() == expected.max() and band.min() == expected.min()
     plt.close(fig)
 
 

@@ -117,8 +117,31 @@ def _check_memory(scenario, seeds: int, backend: str) -> None:
         raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
 
-#: The figures of ``reproduce`` in two shares, one per figure process: (figure numbers, sliding figure).
-_FIGURE_SHARES = (((3, 4, 5, 6, 7), False), ((8, 9), True))
+#: The figures of ``reproduce`` in two shares, one per drawing process: (figure numbers, sliding figure),
+#: of about equal drawing time (the sliding figure, eight panels, costs about three paper figures).
+_FIGURE_SHARES = (((4, 5, 6, 7, 9), False), ((3, 8), True))
+
+
+def _prepare_figures() -> None:
+    """The figure process's one-time work before seed 0 is done: matplotlib (never imported by the main
+    process) and the first text and PNG."""
+    from smcimm import figures, sliding_figure  # noqa: F401 - imported once, inherited by the shares
+    from smcimm.figure_canvas import warm_up
+
+    warm_up()
+
+
+def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
+    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name)."""
+    from smcimm.figures import write_figures
+    from smcimm.sliding_figure import write_sliding_figure
+
+    timeseries, names, sample_time, scenario = data
+    numbers, sliding = _FIGURE_SHARES[share]
+    write_figures(timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0,
+                  numbers=numbers)
+    if sliding:
+        write_sliding_figure(timeseries, names, directory, sample_time, scenario=scenario, seed=0)
 
 
 def reproduce(args: argparse.Namespace) -> int:
@@ -133,50 +156,37 @@ def reproduce(args: argparse.Namespace) -> int:
         from smcimm.simulate import get_backend
         from smcimm.sliding import format_sliding_summary
 
-    # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
-    # library of the current sources): each fails before any work, the cheap checks first
-    check_output_dir(args.out)
-    scenario = load_scenario(args.scenario)
-    _check_memory(scenario, args.seeds, args.backend)
-    backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
-    names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
-
-    def draw_figures(ts, d, numbers, sliding):
-        # matplotlib is imported where the figures are drawn: in the figure processes, not the main one
-        from smcimm.figures import write_figures
-        from smcimm.sliding_figure import write_sliding_figure
-
-        write_figures(ts, names, d, sample_time, progress=False, scenario=scenario.name, seed=0, numbers=numbers)
-        if sliding:
-            write_sliding_figure(ts, names, d, sample_time, scenario=scenario.name, seed=0)
-
-    def start_figures(ts):
-        # seed 0's figures are drawn by two more processes while the other seeds run (about equal
-        # shares of the drawing time)
-        jobs.extend(BackgroundFigures(lambda d, share=share: draw_figures(ts, d, *share)) for share in _FIGURE_SHARES)
-
-    jobs = []
+    # seed 0's figures: their process prepares (imports matplotlib) on the second core while this one
+    # checks the input, sets up and runs seed 0; it and a second one it forks then draw about equal
+    # shares while the other seeds run
+    figures = BackgroundFigures(_draw_figure_share, shares=len(_FIGURE_SHARES), prepare=_prepare_figures)
     try:
+        # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
+        # library of the current sources): each fails before any work, the cheap checks first
+        check_output_dir(args.out)
+        scenario = load_scenario(args.scenario)
+        _check_memory(scenario, args.seeds, args.backend)
+        backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
+        names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
         with times.phase("simulation"):
-            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=start_figures)
+            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=lambda ts: figures.start(
+                (ts, names, sample_time, scenario.name)))
         metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
         metrics["provenance"] = provenance(scenario, args.backend,
                                            getattr(args, "command_line", "python -m smcimm"),
                                            precision=getattr(args, "precision", "double"))
 
-        def figures(d):
+        def collect_figures(d):
             with times.phase("figures"):   # the part not hidden behind the other seeds
-                for job in jobs:
-                    job.collect(d)
+                figures.collect(d)
 
         written = write_outputs(args.out, {
             "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
             "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-            "figures": figures,
+            "figures": collect_figures,
         })
     finally:
-        for job in jobs:
-            job.close()
+        figures.close()
     print(format_summary(metrics))
     print(format_sliding_summary(metrics["sliding"]))
     print(f"wrote {len(written)} files to {args.out}")

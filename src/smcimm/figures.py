@@ -8,7 +8,9 @@
   hide each other).
 
 Every title names the scenario and the seed; fault intervals (true mode other than the nominal first
-one) are shaded and labelled on Figures 3-5 and 7-9.
+one) are shaded and labelled on Figures 3-5 and 7-9. Traces are decimated to what the PNG shows, the
+min/max envelope per pixel column (spikes stay): the noisy per-step ones drawn as the band from
+minimum to maximum, the smooth ones as lines through it. Legends sit outside the axes.
 """
 
 from __future__ import annotations
@@ -62,6 +64,22 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
         if label:
             ax.text(0.5 * (start + end), 0.98, f"{mode_names[index]} fault", transform=ax.get_xaxis_transform(),
                     ha="center", va="top", fontsize=8, color=colour)
+
+
+def _band(ax, t: np.ndarray, y: np.ndarray, colour: str, alpha: float, label: str | None = None):
+    """Draw a noisy per-step trace as the band its dense line paints: per pixel column, from its minimum
+    to its maximum sample (:func:`~smcimm.envelope.envelope`, spikes included), one filled polygon.
+
+    Agg fills that polygon (two edges per scan line) many times faster than it strokes the zigzag of
+    the envelope through the band (every segment crosses it). A series too short to decimate is drawn
+    as its line.
+    """
+    te, ye = envelope(t, y, figure_columns(ax.figure))
+    if len(te) == len(t):
+        return ax.plot(te, ye, color=colour, alpha=alpha, linewidth=0.8, label=label)
+    pairs = ye.reshape(-1, 2)
+    return ax.fill_between(te.reshape(-1, 2).mean(axis=1), pairs.min(axis=1), pairs.max(axis=1), color=colour,
+                           alpha=alpha, linewidth=0, label=label)
 
 
 def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
@@ -156,7 +174,7 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
         for index, start, end in intervals:
             if index == j:
                 ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
-        _trace(ax, ts["t"], estimated, color="tab:blue", linewidth=0.3, alpha=0.15)
+        _band(ax, ts["t"], estimated, "tab:blue", 0.15)
         _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
         _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
         ax.set_ylim(-0.05, 1.1)
@@ -164,7 +182,7 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
     axes[-1].set_xlabel("Time [s]")
     # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
     handles = [Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
-               Line2D([], [], color="tab:blue", linewidth=0.8, alpha=0.5, label="estimated, per step"),
+               Patch(color="tab:blue", alpha=0.5, label="estimated, per step"),
                Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
                Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)")]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
@@ -182,8 +200,7 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
         error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
         rms = float(np.sqrt(np.mean(error**2)))
-        _trace(ax, ts["t"], error, color=colour, linewidth=0.4, alpha=0.6,
-                label=f"{label}, per step (RMS {rms:.3g} {unit})")
+        _band(ax, ts["t"], error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
         _trace(ax, ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
                 label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
