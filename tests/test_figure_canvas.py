@@ -18,6 +18,8 @@ def test_png_bytes_decode_to_the_same_pixels_and_dpi(shape):
     image = Image.open(io.BytesIO(png_bytes(rgb, 120.0)))
     image.load()                                                # checks every chunk's CRC and zlib stream
     assert image.mode == "RGB" and np.array_equal(np.asarray(image), rgb)
+    with_alpha = np.concatenate((rgb, np.full((*shape, 1), 255, np.uint8)), axis=2)
+    assert png_bytes(with_alpha, 120.0) == png_bytes(rgb, 120.0)
     # pHYs holds whole pixels per metre: dpi to within 0.0254 / 2
     assert image.info["dpi"] == pytest.approx((120.0, 120.0), abs=0.0127)
 

@@ -39,7 +39,7 @@ def save_png(fig: Figure, path: Path | BinaryIO) -> Path | BinaryIO:
     ``path``."""
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
-    data = png_bytes(np.asarray(canvas.buffer_rgba())[..., :3], fig.dpi)
+    data = png_bytes(np.asarray(canvas.buffer_rgba()), fig.dpi)
     if isinstance(path, (str, Path)):
         Path(path).write_bytes(data)
     else:
@@ -48,19 +48,21 @@ def save_png(fig: Figure, path: Path | BinaryIO) -> Path | BinaryIO:
 
 
 def png_bytes(rgb: np.ndarray, dpi: float) -> bytes:
-    """An 8-bit RGB PNG of ``rgb`` (shape (height, width, 3), uint8), ``dpi`` recorded (pHYs).
+    """An 8-bit RGB PNG of ``rgb`` (shape (height, width, 3 or 4), uint8; a fourth channel, alpha, is
+    left out), ``dpi`` recorded (pHYs).
 
     Every row with the "Up" filter (the difference to the row above, PNG spec. 9.2): a plot's rows
     mostly repeat the one above, so the differences are mostly zero. One vectorised pass, where a
     PNG library chooses a filter per row in a loop over the five (about twice the encoding time, for
     files of the same size).
     """
-    height, width, _ = rgb.shape
-    flat = np.ascontiguousarray(rgb).reshape(height, 3 * width)
+    height, width = rgb.shape[:2]
+    rgb = rgb[..., :3]
     rows = np.empty((height, 1 + 3 * width), dtype=np.uint8)
     rows[:, 0] = 2                                   # filter type Up
-    rows[0, 1:] = flat[0]                            # above the first row: zeros
-    np.subtract(flat[1:], flat[:-1], out=rows[1:, 1:])  # modulo 256 (uint8)
+    pixels = rows[:, 1:].reshape(height, width, 3)   # a view: each row is contiguous
+    pixels[0] = rgb[0]                               # above the first row: zeros
+    np.subtract(rgb[1:], rgb[:-1], out=pixels[1:])   # modulo 256 (uint8)
     per_metre = int(round(dpi / 0.0254))
 
     def chunk(kind: bytes, body: bytes) -> bytes:
