@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 
@@ -41,6 +42,29 @@ def test_prepare_runs_once_before_the_data_and_the_shares_inherit_it(tmp_path):
     job.collect(tmp_path)
     assert [(tmp_path / f"{s}.txt").read_text() for s in range(2)] == ["1 x", "1 x"]
     assert prepared == []                                   # not in this process
+
+
+def test_start_returns_while_the_figure_process_still_prepares(tmp_path):
+    """The data (larger than a pipe's buffer) is handed over without waiting for ``prepare``, which
+    here waits for the caller to have returned from ``start``."""
+    started = tmp_path / "started"
+
+    def prepare():
+        deadline = time.monotonic() + 30.0
+        while not started.exists():
+            if time.monotonic() > deadline:
+                raise TimeoutError("start waited for the figure process to prepare")
+            time.sleep(0.005)
+
+    def draw(directory, share, data):
+        (directory / f"{share}.txt").write_text(str(len(data)))
+
+    job = BackgroundFigures(draw, shares=2, prepare=prepare)
+    job.start("x" * 1_000_000)
+    started.touch()
+    out = tmp_path / "out"
+    out.mkdir()
+    assert [p.read_text() for p in job.collect(out)] == ["1000000", "1000000"]
 
 
 @pytest.mark.parametrize("failing", [0, 1])
