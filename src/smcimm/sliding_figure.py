@@ -45,7 +45,9 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
     rows = [(name, label, run_quantities(timeseries, name)) for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))]
     columns = max(len(switches), 1)
     fig = Figure(figsize=(3.2 * columns, 5.5), dpi=120)
-    axes = fig.subplots(2, columns, squeeze=False, sharex="col")
+    # one scale per controller (row), labelled once: the switches compare at a glance, and the inner
+    # panels lay out no y tick labels
+    axes = fig.subplots(2, columns, squeeze=False, sharex="col", sharey="row")
     before, after = (int(round(w / sample_time)) for w in _WINDOW_S)
     for j, k in enumerate(switches if len(switches) else [0]):
         window = slice(max(k + before, 0), min(k + after, len(t)))
