@@ -8,7 +8,9 @@
   hide each other).
 
 Every title names the scenario and the seed; fault intervals (true mode other than the nominal first
-one) are shaded and labelled on Figures 3-5 and 7-9.
+one) are shaded and labelled on Figures 3-5 and 7-9. Traces are decimated to what the PNG shows, the
+min/max envelope per pixel column (spikes stay): the noisy per-step ones drawn as the band from
+minimum to maximum, the smooth ones as lines through it. Legends sit outside the axes.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
 
 from smcimm.envelope import envelope, figure_columns
+from smcimm.figure_canvas import save_png, sparse_ticks
 
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
@@ -34,9 +37,9 @@ FIGURE_FILES = {
     8: "fig8_velocity_error.png",
     9: "fig9_acceleration_error.png",
 }
-_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s$^2$"))
+_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
 #: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
-ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s$^2$", 1.0)}
+ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
 _SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step mode probability (Figure 6)
 _COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
@@ -63,6 +66,22 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
                     ha="center", va="top", fontsize=8, color=colour)
 
 
+def _band(ax, t: np.ndarray, y: np.ndarray, colour: str, alpha: float, label: str | None = None):
+    """Draw a noisy per-step trace as the band its dense line paints: per pixel column, from its minimum
+    to its maximum sample (:func:`~smcimm.envelope.envelope`, spikes included), one filled polygon.
+
+    Agg fills that polygon (two edges per scan line) many times faster than it strokes the zigzag of
+    the envelope through the band (every segment crosses it). A series too short to decimate is drawn
+    as its line.
+    """
+    te, ye = envelope(t, y, figure_columns(ax.figure))
+    if len(te) == len(t):
+        return ax.plot(te, ye, color=colour, alpha=alpha, linewidth=0.8, label=label)
+    pairs = ye.reshape(-1, 2)
+    return ax.fill_between(te.reshape(-1, 2).mean(axis=1), pairs.min(axis=1), pairs.max(axis=1), color=colour,
+                           alpha=alpha, linewidth=0, label=label)
+
+
 def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
     """Plot ``y`` over ``t`` decimated to its min/max envelope per pixel column of the figure.
 
@@ -78,11 +97,25 @@ def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
 def _style(ax, ylabel: str) -> None:
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
+    sparse_ticks(ax)
 
 
 #: Fixed margins instead of ``tight_layout``, which lays every text out once more to measure it (about
 #: half of a figure's drawing time): wide enough for the y labels of the traces drawn here.
 _MARGINS = {"left": 0.1, "right": 0.98}
+
+
+#: Height of a two-row legend below the x label [in].
+_LEGEND_ROWS_IN = 0.35
+
+
+def _corner_legend(ax, side: str, **style) -> None:
+    """The legend of ``ax`` in the bottom ``side`` ("left" or "right") corner of its figure, beside and
+    below the x label: outside every axes, it hides no data and needs no search for a free place."""
+    fig = ax.figure
+    x = _MARGINS[side]
+    ax.legend(loc=f"lower {side}", bbox_to_anchor=(x, 0.0), bbox_transform=fig.transFigure, frameon=False,
+              borderaxespad=0.2, **style)
 
 
 def _top(fig, title_lines: int) -> float:
@@ -100,20 +133,29 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
     state, unit = _STATES[column]
     fig = Figure(figsize=(8, 4), dpi=120)
     ax = fig.subplots()
-    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}")
+    # at a fixed height (above the axes: no tick labels on top), not placed by measuring the axes
+    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}", y=1.0)
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
     _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _shade_faults(ax, intervals, names)
-    ax.legend(loc="upper right", fontsize=8)
+    _corner_legend(ax, "right", fontsize=8)
     fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig))
     return fig
 
 
 def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average over ``window`` samples (shorter windows at the ends)."""
-    kernel = np.ones(window)
-    return np.convolve(values, kernel, mode="same") / np.convolve(np.ones_like(values), kernel, mode="same")
+    """Centred moving average over ``window`` samples (shorter windows at the ends).
+
+    Sample i averages ``values[i - window + 1 + h : i + h + 1]``, h = (window - 1) // 2, clipped to the
+    series (the alignment of ``np.convolve(..., mode="same")``), from a running sum: O(n), not O(n window).
+    """
+    n = len(values)
+    sums = np.concatenate(([0.0], np.cumsum(values, dtype=float)))
+    centre = np.arange(n)
+    low = np.clip(centre - (window - 1 - (window - 1) // 2), 0, n)
+    high = np.clip(centre + (window - 1) // 2 + 1, 0, n)
+    return (sums[high] - sums[low]) / (high - low)
 
 
 def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
@@ -132,15 +174,15 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
         for index, start, end in intervals:
             if index == j:
                 ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
-        _trace(ax, ts["t"], estimated, color="tab:blue", linewidth=0.3, alpha=0.15)
+        _band(ax, ts["t"], estimated, "tab:blue", 0.15)
         _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
         _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
         ax.set_ylim(-0.05, 1.1)
-        _style(ax, f"$\\mu$ {names[j]} [-]")
+        _style(ax, f"μ {names[j]} [-]")
     axes[-1].set_xlabel("Time [s]")
     # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
     handles = [Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
-               Line2D([], [], color="tab:blue", linewidth=0.8, alpha=0.5, label="estimated, per step"),
+               Patch(color="tab:blue", alpha=0.5, label="estimated, per step"),
                Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
                Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)")]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
@@ -152,22 +194,21 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     state = _STATES[column][0]
     unit, scale = ERROR_UNITS[state]
     window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
-    fig = Figure(figsize=(8, 5.6), dpi=120)
+    fig = Figure(figsize=(8, 5.6 + _LEGEND_ROWS_IN), dpi=120)
     axes = fig.subplots(2, 1, sharex=True, sharey=True)
     fig.suptitle(f"Figure {number}: {state} tracking error, SMC and SMC-IMM\n{caption}")
     for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
         error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
         rms = float(np.sqrt(np.mean(error**2)))
-        _trace(ax, ts["t"], error, color=colour, linewidth=0.4, alpha=0.6,
-                label=f"{label}, per step (RMS {rms:.3g} {unit})")
+        _band(ax, ts["t"], error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
         _trace(ax, ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
                 label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
         _shade_faults(ax, intervals, names, label=ax is axes[0])
-        _style(ax, f"$x_d - x$ [{unit}]")
-        ax.legend(loc="best", fontsize=7, framealpha=0.85)
+        _style(ax, f"{label}: $x_d - x$ [{unit}]")
+        _corner_legend(ax, "left" if ax is axes[0] else "right", fontsize=7)
     axes[-1].set_xlabel("Time [s]")
-    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig), hspace=0.1)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, _LEGEND_ROWS_IN), hspace=0.1)
     return fig
 
 
@@ -229,6 +270,5 @@ def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     with tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress) as bar:
         for number, build in bar:
             fig = build()
-            fig.savefig(out / FIGURE_FILES[number])
-            paths.append(out / FIGURE_FILES[number])
+            paths.append(save_png(fig, out / FIGURE_FILES[number]))
     return paths
