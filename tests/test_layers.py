@@ -172,7 +172,7 @@ def test_reproduce_default_path_imports_neither_codegen_nor_sympy_nor_dask(tmp_p
     data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1}]
     (tmp_path / "short.toml").write_text(to_toml(data), encoding="utf-8")
     body = ("from smcimm.cli import main\n"
-            f"assert main(['reproduce', '--seeds', '1', '--scenario', 'short.toml', '--out', 'out']) == 0")
+            "assert main(['reproduce', '--seeds', '1', '--scenario', 'short.toml', '--out', 'out']) == 0")
     assert _loaded_after(body, tmp_path) == []
     assert (tmp_path / "out" / "metrics.json").is_file()
 

@@ -11,7 +11,7 @@ import pytest
 
 from model import load_parameters
 from model.errors import ModelInputError
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario, parse_scenario, to_toml
+from smcimm.scenario import ScenarioError, load_scenario, parse_scenario, to_toml
 from smcimm.trajectory import DesiredTrajectory, desired_trajectory
 from conftest import mode_names, scenario_data
 

@@ -11,7 +11,7 @@ import pytest
 from smcimm.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
 from smcimm.plant import coefficient_table, draw_noise, plant_step
 from smcimm.reference import imm_cycle, imm_init, smc_control, smc_imm_control
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+from smcimm.scenario import parse_scenario
 from conftest import mode_names, scenario_data
 from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_setup,
                              get_backend, register_backend, rollout_inputs, simulate)

@@ -10,7 +10,6 @@ the whole horizon's input and output arrays take.
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,7 +77,7 @@ def test_soak_10_million_steps_compiled():
     scenario = block_scenario()
     r = scenario.matrices.n_modes
     desired = scenario.desired_states[:BLOCK, 0]
-    switches, right, seen = 0, 0, set()
+    switches, right, seen, previous = 0, 0, set(), None
     streamed = StreamedRollout("smc_imm", scenario)
     for start, mode, run in streamed.blocks():
         _assert_finite(run, ("x", "z", "u", "mu"))
