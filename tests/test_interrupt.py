@@ -129,3 +129,27 @@ def test_bench_interrupted_leaves_no_bench_json(tmp_path):
     _assert_clean(err)
     assert _last_line(err) == "smcimm: interrupted"
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_an_interrupt_inside_a_finaliser_is_raised_again_after_it():
+    """Python drops an exception raised in ``__del__`` (it only reports it); a Ctrl-C that lands there
+    is raised again once the finaliser has returned, and is not reported."""
+    from smcimm.interrupt import interrupts_outside_finalisers
+
+    class InterruptedWhileFinalised:
+        def __del__(self):
+            raise KeyboardInterrupt
+
+    reported = []
+    previous, sys.unraisablehook = sys.unraisablehook, reported.append
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_outside_finalisers():
+                InterruptedWhileFinalised()             # finalised at once
+                for _ in range(1000):                   # the interrupt arrives between bytecodes
+                    time.sleep(0.001)
+        assert reported == []
+        InterruptedWhileFinalised()                     # outside: reported and dropped, as Python does
+        assert len(reported) == 1 and reported[0].exc_type is KeyboardInterrupt
+    finally:
+        sys.unraisablehook = previous

@@ -5,21 +5,28 @@
 * The sweep's dask workers ignore SIGINT (``smcimm.sweep_cluster.start_forkserver``): a terminal's Ctrl-C
   goes to the whole process group, and only the command acts on it (it closes the cluster, which
   stops the workers).
-* :func:`exit_on_interrupt` turns a KeyboardInterrupt of a command into its one line and 130.
+* :func:`exit_on_interrupt` turns a KeyboardInterrupt of a command into its one line and 130. A
+  Ctrl-C that lands while a finaliser runs (``__del__``, e.g. of a dask future: Python reports an
+  exception there as "ignored" and goes on) is delivered again after it
+  (:func:`interrupts_outside_finalisers`), so it is neither lost nor printed.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import signal
 import sys
 import threading
 from typing import Callable, Iterator
 
-__all__ = ["EXIT_INTERRUPTED", "Interrupted", "deferred_interrupts", "exit_on_interrupt"]
+__all__ = ["EXIT_INTERRUPTED", "Interrupted", "deferred_interrupts", "interrupts_outside_finalisers",
+           "exit_on_interrupt"]
 
 #: Exit status after SIGINT (128 + 2, the shell's convention).
 EXIT_INTERRUPTED = 130
+#: Delay [s] before an interrupt dropped in a finaliser is raised again.
+_REDELIVERY_DELAY_S = 0.01
 
 
 class Interrupted(KeyboardInterrupt):
@@ -39,6 +46,27 @@ def deferred_interrupts() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+@contextlib.contextmanager
+def interrupts_outside_finalisers() -> Iterator[None]:
+    """While active, a KeyboardInterrupt raised inside a finaliser (which Python passes to
+    ``sys.unraisablehook`` and then drops) is raised again in the main thread shortly after the
+    finaliser and the hook have returned (from a timer thread: raised in the hook it would be dropped
+    again); other unraisable exceptions go to the previous hook."""
+    previous = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            threading.Timer(_REDELIVERY_DELAY_S, _thread.interrupt_main).start()
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
+
+
 def exit_on_interrupt(run: Callable[[], int], prog: str) -> int:
     """``run()``, or, on Ctrl-C, ``"<prog>: interrupted[; what was kept]"`` on stderr and 130.
 
@@ -46,7 +74,8 @@ def exit_on_interrupt(run: Callable[[], int], prog: str) -> int:
     traceback either.
     """
     try:
-        return run()
+        with interrupts_outside_finalisers():
+            return run()
     except KeyboardInterrupt as exc:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         detail = str(exc) if isinstance(exc, Interrupted) and str(exc) else ""
