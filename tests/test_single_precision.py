@@ -269,3 +269,19 @@ def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
     assert written["provenance"]["precision"] == "single"
     assert written["per_step_seconds"]["single_rollout"] > 0 and written["per_step_seconds"]["compiled_rollout"] > 0
     assert "single rollout" in result["table"] and "/ compiled double rollout" in result["table"]
+
+
+def test_a_single_run_records_the_validity_bound_its_controller_applies():
+    """The float API caps z_limit at its bound; the timeseries records the capped value (the audit
+    holds readings as the law did), the double backend the scenario's."""
+    from conftest import scenario_data
+    from smcimm.scenario import parse_scenario
+    from smcimm.simulate import get_backend, simulate
+
+    scenario = parse_scenario(scenario_data(200), "short.toml")
+    setup = controller_setup(scenario)
+    bound = load_manifest().document["embedded"]["single"]["max_z_limit"]
+    assert bound < scenario.controller.z_limit
+    for precision, expected in (("single", bound), ("double", scenario.controller.z_limit)):
+        run = simulate(scenario, 0, get_backend("compiled", precision=precision), setup)
+        assert float(run["tuning_z_limit"]) == expected, precision

@@ -116,7 +116,11 @@ class ControllerSetup:
 
 
 class Backend(Protocol):
-    """A simulation backend: one rollout per controller, returning logged arrays of length N."""
+    """A simulation backend: one rollout per controller, returning logged arrays of length N.
+
+    A backend whose controller applies another measurement validity bound than the scenario's
+    ``z_limit`` (the single-precision one caps it) says which with ``hold_limit(models) -> float``;
+    :func:`simulate` records it (``tuning_z_limit``) for the audit."""
 
     name: str
 
@@ -377,7 +381,7 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     n = inputs.steps
     constants = run_constants(scenario)
     t = constants["t"]
-    tuning = _tuning_record(models)
+    tuning = _tuning_record(models, getattr(runner, "hold_limit", lambda setup: setup.smc.z_limit)(models))
     measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning))
     if measured is not None:
         smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
@@ -400,11 +404,12 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     return timeseries
 
 
-def _tuning_record(models: ControllerSetup) -> dict[str, np.ndarray]:
-    """The law's tuning as timeseries entries (``tuning_*``)."""
+def _tuning_record(models: ControllerSetup, z_limit: float) -> dict[str, np.ndarray]:
+    """The law's tuning as timeseries entries (``tuning_*``); ``z_limit``: the validity bound the
+    backend's controller applies (a backend's ``hold_limit``, where it caps the scenario's)."""
     smc = models.smc
     return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
             "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
             "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
             "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
-            "tuning_gain_offset": np.array(smc.gain_offset), "tuning_z_limit": np.array(smc.z_limit)}
+            "tuning_gain_offset": np.array(smc.gain_offset), "tuning_z_limit": np.array(float(z_limit))}

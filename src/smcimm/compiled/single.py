@@ -184,6 +184,12 @@ class SinglePrecisionBackend(CompiledBackend):
     build_library = staticmethod(single_library_for)
     rollout_function = staticmethod(rollout_single)
 
+    def hold_limit(self, setup) -> float:
+        """The measurement validity bound the float API applies: ``z_limit`` capped at its bound
+        (:func:`single_tuning_vector`)."""
+        manifest = load_manifest(setup.generated_dir)
+        return min(float(setup.smc.z_limit), float(_embedded(manifest)["max_z_limit"]))
+
 
 def single_backend(policy: LibraryPolicy = LibraryPolicy()) -> SinglePrecisionBackend:
     """Factory: resolves (builds, unless ``policy.build`` is False) the library of generated/ up front."""
