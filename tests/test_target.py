@@ -57,7 +57,7 @@ def toolchain():
 #: (board, --precision): each board's default, and the M4F's double build (software double).
 RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
 #: Limits set for each board's default build (README, "Measured on the targets"). The Cortex-M7's
-#: 1,300 instructions per valid step is not met (1,398 measured) and is not asserted.
+#: 1,300 instructions per valid step is not met (README) and is not asserted.
 LIMITS = {"cortex-m4f": {"smc_imm_valid": 1500, "budget_fraction": 0.10, "stack_bytes": 768, "text_bytes": 16 * 1024},
           "cortex-m7": {"stack_bytes": 1024}}
 
