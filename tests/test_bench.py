@@ -119,3 +119,13 @@ def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
     line = format_monte_carlo(rows)[-1]
     assert line.startswith("per seed (simulate + metrics)") and "; 3 runs: " in line
     assert any(verdict in line for verdict in ("met in every run", "missed in every run", "met in some runs"))
+
+
+def test_interleaved_best_times_take_turns_and_keep_each_minimum(monkeypatch):
+    from smcimm import bench_per_seed
+
+    clock = iter([0.0, 3.0, 3.0, 4.0, 10.0, 11.0, 11.0, 13.0])  # a: 3 then 1; b: 1 then 2
+    monkeypatch.setattr(bench_per_seed.time, "perf_counter", lambda: next(clock))
+    calls = []
+    best = bench_per_seed.best_times_interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 2)
+    assert calls == ["a", "b", "a", "b"] and best == {"a": 1.0, "b": 1.0}

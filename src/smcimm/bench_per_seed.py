@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-__all__ = ["per_seed_row", "best_time"]
+__all__ = ["per_seed_row", "best_time", "best_times_interleaved"]
 
 
 def best_time(function, repeats: int) -> float:
@@ -21,6 +21,19 @@ def best_time(function, repeats: int) -> float:
     return best
 
 
+def best_times_interleaved(functions: dict, repeats: int) -> dict[str, float]:
+    """The shortest wall time of each of ``functions`` (name -> callable) over ``repeats`` rounds, each
+    round calling every function once in turn [s]: a change of the machine's speed during the
+    measurement reaches every function alike, so ratios of the results keep their meaning."""
+    best = dict.fromkeys(functions, float("inf"))
+    for _ in range(repeats):
+        for name, function in functions.items():
+            start = time.perf_counter()
+            function()
+            best[name] = min(best[name], time.perf_counter() - start)
+    return best
+
+
 def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     """One seed's cost against its intrinsic work, measured in the same run.
 
@@ -28,7 +41,8 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     plus ``seed_metrics`` as the main job computes them (sliding audit included), on the default
     scenario cut or extended to ``steps``. ``per_seed_c_seconds``: best of ``repeats`` of the same seed's
     two noise draws (``standard_normal((N, 3))`` twice) plus its two C rollouts (the chunk calls alone,
-    on inputs and outputs prepared beforehand). Returned with ``"per_seed_split"`` (seconds of the
+    on inputs and outputs prepared beforehand). Every part is timed once per round, the rounds
+    interleaved (:func:`best_times_interleaved`). Returned with ``"per_seed_split"`` (seconds of the
     parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
     """
     from smcimm.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
@@ -57,9 +71,10 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
             call()
 
     timeseries = simulate(scenario, seed, backend, setup)                  # warm: library loaded
-    split = {"draws": best_time(draws, repeats), "c_rollouts": best_time(rollouts, repeats),
-             "simulate": best_time(lambda: simulate(scenario, seed, backend, setup), repeats),
-             "metrics": best_time(lambda: seed_metrics(timeseries, seed, names), repeats)}
-    total = best_time(lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names), repeats)
-    return {"per_seed_seconds": total, "per_seed_c_seconds": split["draws"] + split["c_rollouts"],
-            "per_seed_split": split}
+    times = best_times_interleaved({
+        "draws": draws, "c_rollouts": rollouts, "simulate": lambda: simulate(scenario, seed, backend, setup),
+        "metrics": lambda: seed_metrics(timeseries, seed, names),
+        "total": lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names)}, repeats)
+    total = times.pop("total")
+    return {"per_seed_seconds": total, "per_seed_c_seconds": times["draws"] + times["c_rollouts"],
+            "per_seed_split": times}

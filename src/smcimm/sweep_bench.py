@@ -1,7 +1,9 @@
 """The sweep's throughput against its limit, measured side by side in one run.
 
 The limit of ``workers`` worker processes is ``workers / t_seed``, where ``t_seed`` is the intrinsic work
-of one seed measured here in this process: its two compiled rollouts (SMC, SMC-IMM) and its noise draws.
+of one seed measured here in this process: its two compiled rollouts (SMC, SMC-IMM) and its noise draws,
+measured before and after the sweep and averaged (a change of the machine's speed during the
+measurement then moves the sweep and its limit alike).
 Everything else a sweep does (input tables, metrics, scheduling, transfer, the CSV) is overhead on it.
 The sweep's rate is that of :func:`smcimm.sweep.run_sweep` on a one-variant grid of the base scenario,
 from the tasks' submission to the last row appended (cluster start-up excluded, worker warm-up included).
@@ -68,8 +70,8 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, 
     -------
     dict
         ``sweep_runs_per_second``, ``sweep_limit_runs_per_second`` (``workers`` / intrinsic seconds per
-        seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s],
-        ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, alone in this process), and
+        seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s] (the mean of its
+        measurements before and after the sweep), ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, alone in this process), and
         :func:`sweep_split` of the sweep's timing; ``sweep_seeds``, ``sweep_workers``.
     """
     from smcimm import resources
@@ -79,7 +81,7 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, 
 
     scenario_path = Path(scenario_path or resources.scenarios_dir() / "paper.toml").resolve()
     scenario, backend = load_scenario(scenario_path), get_backend("compiled", **(backend_options or {}))
-    intrinsic = intrinsic_seconds_per_seed(scenario, backend)
+    intrinsic_before = intrinsic_seconds_per_seed(scenario, backend)
     worker = worker_seconds_per_seed(scenario, backend)
     with tempfile.TemporaryDirectory(prefix="smcimm-sweep-bench-") as tmp:
         grid = load_grid(_one_variant_grid(Path(tmp), scenario_path, seeds))
@@ -88,6 +90,7 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, 
                          progress=False, backend_options=backend_options, timing=timing,
                          command="smcimm.sweep_bench.measure_sweep")
     rate = runs / (timing["finished"] - timing["submitted"])
+    intrinsic = 0.5 * (intrinsic_before + intrinsic_seconds_per_seed(scenario, backend))
     limit = workers / intrinsic
     return {"sweep_runs_per_second": rate, "sweep_limit_runs_per_second": limit,
             "sweep_fraction_of_limit": rate / limit, "sweep_intrinsic_seconds_per_seed": intrinsic,
