@@ -4,6 +4,8 @@ import os
 import signal
 import sys
 
+from codegen.dependencies import missing_dependency
+
 
 def _interrupted() -> None:
     """Ctrl-C: one line, exit 130, straight out (a Ctrl-C inside an extension's own Python calls,
@@ -20,6 +22,11 @@ try:
     status = main()
 except KeyboardInterrupt:  # while importing sympy and CasADi: nothing was written yet
     _interrupted()
+except ModuleNotFoundError as exc:  # numpy missing: codegen.cli imports it
+    if missing_dependency(exc) is None:
+        raise
+    print(f"codegen: error: {missing_dependency(exc)}", file=sys.stderr)
+    status = 2
 if status == 130:
     sys.stdout.flush()
     os._exit(130)

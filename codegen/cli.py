@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen.dependencies import missing_dependency
 from codegen.emit import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
@@ -108,8 +109,9 @@ def _summary(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point. Bad input prints one line to stderr and returns 2; any other exception is a broken
-    generator: one line (the traceback with ``--debug``) and status 1. Files are built in memory and
+    """Entry point. Bad input, and a Python without the generator's packages, print one line to stderr
+    and return 2; any other exception is a broken generator: one line (the traceback with ``--debug``)
+    and status 1. Files are built in memory and
     written only when all are built, so neither leaves the output directory changed."""
     settings = parse_args(argv)
     try:
@@ -122,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ERROR_PREFIX} {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - every failure of the generator is reported, none hidden
+        if missing_dependency(exc) is not None:
+            print(f"{ERROR_PREFIX} {missing_dependency(exc)}", file=sys.stderr)
+            return 2
         if settings.debug:
             traceback.print_exc()
         print(f"{ERROR_PREFIX} the generator failed: {_summary(exc)}"

@@ -223,3 +223,19 @@ def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, deb
     assert len(result.stderr.strip().splitlines()) == 1 or debug
     assert _tree_bytes(tmp_path / "generated") == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["codegen", "generated", "model"]
+
+
+@pytest.mark.parametrize("package", ["casadi", "numpy"])
+def test_a_python_without_the_generators_packages_is_told_how_to_install_them(tmp_path, package):
+    """casadi (imported by the generator's run) or numpy (imported with the command line) missing: one
+    line naming the package, the interpreter and the install command, exit 2, and no traceback."""
+    (tmp_path / package).mkdir()
+    (tmp_path / package / "__init__.py").write_text(
+        f"raise ModuleNotFoundError(\"No module named '{package}'\", name='{package}')\n")
+    result = subprocess.run([sys.executable, "-m", "codegen", "--check"], cwd=REPOSITORY, capture_output=True,
+                            text=True, timeout=600,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPOSITORY)])})
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip() == (f"codegen: error: {package} is not installed in {sys.executable}; run the "
+                                     "Python of the project's environment, or install the project there: "
+                                     "pip install -e .")
