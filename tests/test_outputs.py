@@ -61,6 +61,7 @@ def test_out_below_a_file_exits_2(tmp_path, capsys, no_simulation):
     ["sweep", "--results", "{dir}"],
     ["report", "--no-sweep", "--out", "{file}/REPRODUCTION.md"],
     ["bench", "--out", "{file}"],
+    ["target", "cortex-m7", "--out", "{file}"],
 ])
 def test_other_commands_check_their_output_path_first(command, tmp_path, capsys, no_simulation):
     (tmp_path / "F").write_text("")

@@ -43,10 +43,11 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
 
 def target(args: argparse.Namespace) -> int:
     """Run :func:`smcimm.target.run.measure_target`, write target.json and print a summary."""
+    from smcimm.outputs import check_output_dir
     from smcimm.target.build import TargetError
     from smcimm.target.run import measure_target, write_target_json
 
-    out = args.out if args.out is not None else Path("results") / "target" / args.board
+    out = check_output_dir(args.out if args.out is not None else Path("results") / "target" / args.board)
     try:
         result = measure_target(args.board, opt=args.opt, steps=args.steps, precision=args.precision)
     except TargetError as exc:
