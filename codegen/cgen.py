@@ -37,18 +37,15 @@ ROLLOUT_CHUNKS = (10000, 1000, 100, 10, 1)
 CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "double"}
 
 
-def in_place_pairs(n_modes: int) -> dict[str, tuple[tuple[str, str], ...]]:
+def in_place_pairs() -> dict[str, tuple[tuple[str, str], ...]]:
     """Output -> input pairs that the embedded API passes as the same array, per Function name.
 
-    The embedded step updates its state in place (no copy). That is valid only because every read of
-    the input comes before every write of the output in the emitted code; :func:`check_in_place`
-    proves it from the algorithm before anything is written. The held step (rare, and without the
-    update) reads a copy of the state instead: its prediction-only outputs are written early.
+    The SMC step and the first SMC-IMM step update y_hold in place (the IMM cycles read one state bank
+    and write the other). That is valid only because every read of the input comes before every write
+    of the output: :func:`check_in_place` proves it on the algorithm, and
+    :func:`codegen.kernel_rewrite.check_reads_before_writes` on the firmware kernel as compiled.
     """
-    by_mode = (*((f"{v}{j}_next", f"{v}s") for j in range(n_modes) for v in ("x", "P")), ("mu_next", "mu"),
-               ("y_hold_next", "y_hold"))
-    return {"smc_imm_step_valid": by_mode,
-            "smc_imm_first": (("y_hold_next", "y_hold"),),
+    return {"smc_imm_first": (("y_hold_next", "y_hold"),),
             "smc_step": (("y_hold_next", "y_hold"),)}
 
 
@@ -96,7 +93,7 @@ def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
     wrong).
     """
     generator = ca.CodeGenerator(f"{STEP_FILE}.c", CODEGEN_OPTIONS)
-    pairs = in_place_pairs(model.n_modes)
+    pairs = in_place_pairs()
     for function in step_functions(model):
         check_in_place(function, pairs.get(function.name(), ()))
         generator.add(function)

@@ -30,9 +30,9 @@ FAST_RANGE = {"double": 704.0, "single": 80.0}
 #: Below these x, exp(x) < 2^-1075 (double) or 2^-150 (single), half the smallest subnormal, and
 #: correctly rounded exp gives +0 (ln 2^-1075 = -745.13, ln 2^-150 = -103.97).
 _ZERO_BELOW = {"double": -745.2, "single": -104.0}
-#: Largest error over the fast range's x <= 0, in ulps of the result, against the exact exp(x):
-#: tests/test_firmware_exp.py measures it on a dense grid against the host's exp (double) and the
-#: double exp of the float argument (single).
+#: Largest error over the fast range's x <= 0, in ulps of the result, as tests/test_firmware_exp.py
+#: measures it on a dense grid: against the host C library's exp (double; that exp is itself within
+#: about 0.5 ulp of the exact value) and against the double exp of the float argument (single).
 MAX_ULP = {"double": 1.0, "single": 1.02}
 #: Per precision: Taylor degree, bound of the fast range of |x| (the result a normal number), the C
 #: unsigned type of the precision's width, mantissa bits.

@@ -21,8 +21,8 @@ embedded API needs only the kernels, so this module rewrites CasADi's output int
 
 The kernel bodies are CasADi's statements (:mod:`codegen.kernel_rewrite` writes them in single
 assignment, merges CasADi's two-sided selections and, in the IMM cycles, reads far values again), so
-the double kernels compute what ``smcimm_step.c`` computes, bit for bit up to the sign of a zero
-(tested). :func:`single_precision` rewrites them for ``float``: see there.
+the double kernels compute what ``smcimm_step.c`` computes: bit for bit up to the sign of a zero when
+built with ``SMCIMM_LIBM_EXP``, within 1e-12 relative with the file's own ``exp`` (tested). :func:`single_precision` rewrites them for ``float``: see there.
 Every check raises :class:`FirmwareRewriteError`, so an unexpected CasADi output stops the generator
 instead of emitting wrong C.
 """
@@ -39,7 +39,8 @@ import numpy as np
 
 from codegen import controller as ctl
 from codegen.ctemplate import render
-from codegen.kernel_rewrite import merged_kernel, reload_inputs
+from codegen.cgen import in_place_pairs
+from codegen.kernel_rewrite import check_reads_before_writes, merged_kernel, reload_inputs
 
 __all__ = ["FIRMWARE_STEPS", "FirmwareRewriteError", "Kernel", "firmware_step_functions", "casadi_text",
            "extract_kernels", "inline_min_max", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
@@ -260,6 +261,9 @@ def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
         text = reload_inputs(kernel.text, mirrors=mirrors)
     else:
         text = merged_kernel(kernel.text)
+        pairs = in_place_pairs().get(kernel.name, ())
+        check_reads_before_writes(text, [(function.index_out(o), function.index_in(i)) for o, i in pairs],
+                                  kernel.name)
     return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
 
 

@@ -37,7 +37,8 @@ import re
 from collections import Counter
 from dataclasses import dataclass, replace
 
-__all__ = ["KernelRewriteError", "merge_selections", "merged_kernel", "reload_inputs", "REUSE_WINDOW"]
+__all__ = ["KernelRewriteError", "merge_selections", "merged_kernel", "reload_inputs", "check_reads_before_writes",
+           "REUSE_WINDOW"]
 
 #: Statements within which a value last used is used again from its local (measured on the Cortex-M7
 #: and -M4F update steps: 50 and 150 gave more instructions than 100; shorter windows read again
@@ -133,7 +134,7 @@ class _Emitter:
         self.ops = {s.target: s for s in statements if s.kind == "op"}
         self.recomputed = {s.target for s in statements if s.kind == "op" and s.uses and _CHEAP.fullmatch(s.text)
                            and all(u in self.loads for u in s.uses)}
-        self.stored, self.recent = {}, {}
+        self.stored, self.recent, self.written = {}, {}, set()
 
     def _fresh(self, name: str, text: str) -> str:
         local = f"l{next(self.counter)}"
@@ -164,6 +165,10 @@ class _Emitter:
             self.names.append(s.target)
             self.recent[s.target] = (s.target, len(self.out))
         elif s.kind == "store":
+            if s.array in self.written:
+                raise KernelRewriteError(f"res[{s.array[0]}][{s.array[1]}] stored twice: a value loaded back "
+                                         "from it could be the first one")
+            self.written.add(s.array)
             stored = self.value(s.uses[0])
             self.out.append(f"  res[{s.array[0]}][{s.array[1]}]={stored};")
             if s.array[0] in self.mirrors:
@@ -174,9 +179,24 @@ class _Emitter:
             self.out.append("  return 0;")
 
 
+def check_reads_before_writes(kernel: str, pairs: list[tuple[int, int]], name: str) -> None:
+    """Raise :class:`KernelRewriteError` unless, for each ``(output, input)`` index pair, every read of
+    ``arg[input]`` in the kernel's C text comes before the first write of ``res[output]``: then the
+    caller may pass one array as both (the rewrites move loads to their first use, so the order is
+    checked on the text that is compiled)."""
+    lines = kernel.split("\n")
+    for output, input_ in pairs:
+        reads = [k for k, line in enumerate(lines) if f"arg[{input_}][" in line.split("=", 1)[-1]]
+        writes = [k for k, line in enumerate(lines) if line.lstrip().startswith(f"res[{output}][")]
+        if reads and writes and reads[-1] > writes[0]:
+            raise KernelRewriteError(f"{name}: res[{output}] is written (line {writes[0]}) before the last read "
+                                     f"of arg[{input_}] (line {reads[-1]}); they cannot share an array")
+
+
 def merged_kernel(kernel: str) -> str:
     """``kernel`` in single assignment with its two-sided selections merged (:func:`merge_selections`)
-    and without null-array tests, every value kept in its local: valid for any kernel."""
+    and without null-array tests, every value kept in its local (inputs loaded where first used: an
+    output that shares an input's array needs :func:`check_reads_before_writes`)."""
     return reload_inputs(kernel, reuse_window=None)
 
 

@@ -55,10 +55,10 @@ def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     with pytest.raises(RuntimeError, match="early is written before the last read of x"):
         check_in_place(f, (("early", "x"),))
     model = default_constants()
-    pairs = in_place_pairs(model.n_modes)
+    pairs = in_place_pairs()
     for function in step_functions(model):                     # what the embedded API relies on
         check_in_place(function, pairs.get(function.name(), ()))
-    assert {"smc_imm_step_valid", "smc_imm_first", "smc_step"} <= set(pairs)
+    assert set(pairs) == {"smc_imm_first", "smc_step"}           # the IMM cycles are banked
 
 
 def test_checked_in_files_are_current(sources):

@@ -248,3 +248,25 @@ def test_merged_selections_give_casadis_results_up_to_the_sign_of_a_selected_zer
                 assert casadi_bits in (0, 1 << 63) and merged_bits in (0, 1 << 63), line
                 signed_zeros += 1
     assert signed_zeros > 0     # the one difference does occur, and only it
+
+
+def test_in_place_order_is_checked_on_the_kernel_as_compiled():
+    """An output sharing an input's array: accepted when every read of the input precedes the output's
+    first write in the rewritten text, refused otherwise; the generated first step passes (tested by
+    generating it)."""
+    from codegen.kernel_rewrite import KernelRewriteError, check_reads_before_writes, merged_kernel
+
+    text = merged_kernel(_TOY_KERNEL % "")
+    check_reads_before_writes(text, [(1, 0)], "toy")            # arg[0] read only before res[1] is written
+    late_read = text.replace("  return 0;", "  res[0][0]=arg[0][1];\n  return 0;")
+    with pytest.raises(KernelRewriteError, match="res\\[0\\] is written .* before the last read of arg\\[0\\]"):
+        check_reads_before_writes(late_read, [(0, 0)], "toy")
+    fw.firmware_kernels(default_constants())                     # the first step's y_hold: in place, checked
+
+
+def test_a_kernel_storing_an_element_twice_is_refused():
+    from codegen.kernel_rewrite import KernelRewriteError, reload_inputs
+
+    twice = _TOY_KERNEL % "  if (res[0]!=0) res[0][0]=a03;\n"
+    with pytest.raises(KernelRewriteError, match="stored twice"):
+        reload_inputs(twice)
