@@ -16,7 +16,8 @@ from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
 from smcimm.cli import main
 from smcimm.provenance import CSV_COLUMNS, package_version, provenance_markdown, sha256_of, sweep_columns
 from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
-from smcimm.sweep import _append, read_results
+from smcimm.sweep import read_results
+from smcimm.sweep_table import ResultsTable
 
 STEPS = 1000
 
@@ -72,8 +73,9 @@ def test_sweep_rows_carry_provenance_and_an_old_table_gains_the_columns(tmp_path
     table = tmp_path / "sweep.csv"
     table.write_text("cell,variant,factor,seed,backend,steps,x\nabc,v,f,0,compiled,10,1.5\n")  # before provenance
     columns = sweep_columns(DEFAULT_SCENARIO_FILE, "python -m smcimm sweep --seeds 1")
-    _append(table, [{"cell": "abc", "variant": "v", "factor": "f", "seed": 1, "backend": "compiled", "steps": 10,
-                     "x": 2.5}], columns)
+    results = ResultsTable(table, columns)
+    results.append(("cell", "variant", "factor", "seed", "backend", "steps", "x"), [("abc", "v", "f", 1, "compiled", 10, 2.5)])
+    results.close()
     with table.open(newline="") as handle:
         header = next(csv.reader(handle))
     assert header[-len(CSV_COLUMNS):] == list(CSV_COLUMNS)

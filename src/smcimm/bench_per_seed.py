@@ -13,12 +13,7 @@ __all__ = ["per_seed_row", "best_time", "best_times_interleaved"]
 
 def best_time(function, repeats: int) -> float:
     """The shortest wall time of ``repeats`` calls of ``function()`` [s]."""
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
+    return best_times_interleaved({"function": function}, repeats)["function"]
 
 
 def best_times_interleaved(functions: dict, repeats: int) -> dict[str, float]:

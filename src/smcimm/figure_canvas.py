@@ -1,4 +1,5 @@
-"""What every PNG figure of the project shares: rendering and writing it, its ticks, and warming up.
+"""What the figures of ``reproduce`` share: rendering and writing them, their ticks, and warming up
+(the report's figures are drawn once per report and use matplotlib's own ``savefig``).
 
 * :func:`save_png` renders a figure with Agg and writes it as an 8-bit RGB PNG (:func:`png_bytes`):
   the figures are opaque (white face), so their alpha channel carries nothing; without it, every

@@ -52,11 +52,14 @@ def interrupts_outside_finalisers() -> Iterator[None]:
     ``sys.unraisablehook`` and then drops) is raised again in the main thread shortly after the
     finaliser and the hook have returned (from a timer thread: raised in the hook it would be dropped
     again); other unraisable exceptions go to the previous hook."""
-    previous = sys.unraisablehook
+    previous, timers = sys.unraisablehook, []
 
     def hook(unraisable) -> None:
         if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
-            threading.Timer(_REDELIVERY_DELAY_S, _thread.interrupt_main).start()
+            timer = threading.Timer(_REDELIVERY_DELAY_S, _thread.interrupt_main)
+            timer.daemon = True
+            timers.append(timer)
+            timer.start()
         else:
             previous(unraisable)
 
@@ -65,6 +68,8 @@ def interrupts_outside_finalisers() -> Iterator[None]:
         yield
     finally:
         sys.unraisablehook = previous
+        for timer in timers:   # not delivered once the caller has left: nothing would catch it
+            timer.cancel()
 
 
 def exit_on_interrupt(run: Callable[[], int], prog: str) -> int:

@@ -19,7 +19,6 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 from smcimm import resources
 from smcimm.interrupt import Interrupted, deferred_interrupts
@@ -28,7 +27,7 @@ from smcimm.sweep_cluster import (WORKER_ENVIRON, WORKER_PRELOAD, close_quietly,
                                   start_forkserver)
 from smcimm.sweep_grid import (DEFAULT_GRID_FILE, Grid, GridError, Variant, apply_overrides, load_grid,
                                variant_scenario as _variant_scenario)
-from smcimm.sweep_table import KEY_COLUMNS as _KEY_COLUMNS, ResultsTable, append_rows, read_results
+from smcimm.sweep_table import KEY_COLUMNS as _KEY_COLUMNS, ResultsTable, read_results
 
 __all__ = ["GridError", "Variant", "Grid", "Chunk", "load_grid", "apply_overrides", "run_chunk", "run_cells",
            "variant_trees", "run_sweep", "plan_chunks", "read_results", "DEFAULT_GRID_FILE"]
@@ -126,11 +125,6 @@ def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int
     """The rows of :func:`run_chunk` as dicts (column -> value), one per seed."""
     chunk = run_chunk(base_data, base_path, variant, seeds, backend, options, generated_dir)
     return [dict(zip(chunk.fields, row)) for row in chunk.rows]
-
-
-def _append(path: Path, rows: Iterable[dict], columns: dict | None = None) -> None:
-    """Append ``rows`` (dicts) with the provenance ``columns`` (:func:`smcimm.sweep_table.append_rows`)."""
-    append_rows(path, rows, columns)
 
 
 #: Work of one seed per closed-loop step [s] of each backend (both controllers and the row's measures,
@@ -362,7 +356,10 @@ def _compute_seconds(client, since: float, until: float) -> dict:
     between two of its tasks, summed) and ``workers`` of the cluster."""
     parts = [(record["worker"], part["start"], part["stop"]) for record in client.get_task_stream(start=since)
              for part in record.get("startstops", ()) if part.get("action") == "compute"]
-    spans = {worker: sorted((start, stop) for w, start, stop in parts if w == worker) for worker, _, _ in parts}
+    spans: dict = {}
+    for worker, start, stop in parts:
+        spans.setdefault(worker, []).append((start, stop))
+    spans = {worker: sorted(s) for worker, s in spans.items()}
     return {"compute_seconds": sum(stop - start for _, start, stop in parts),
             "start_idle_seconds": sum(s[0][0] - since for s in spans.values()),
             "end_idle_seconds": sum(until - s[-1][1] for s in spans.values()),

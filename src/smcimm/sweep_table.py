@@ -11,11 +11,11 @@ import csv
 import io
 from operator import itemgetter
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Sequence
 
 from smcimm.provenance import CSV_COLUMNS
 
-__all__ = ["KEY_COLUMNS", "read_results", "append_rows", "ResultsTable"]
+__all__ = ["KEY_COLUMNS", "read_results", "ResultsTable"]
 
 KEY_COLUMNS = ("cell", "variant", "factor", "seed", "backend", "steps")
 
@@ -65,21 +65,6 @@ def _table_fields(path: Path, fields: Sequence[str]) -> tuple[list[str], bool]:
         _rewrite_with_columns(path, header + missing)
         header += missing
     return header, False
-
-
-def append_rows(path: Path, rows: Iterable[dict], columns: dict | None = None) -> None:
-    """Append ``rows`` (dicts, each with the provenance ``columns``) in one open of the file."""
-    rows = [{**row, **(columns or {})} for row in rows]
-    if not rows:
-        return
-    fields = list(KEY_COLUMNS) + sorted(k for k in rows[0] if k not in KEY_COLUMNS and k not in CSV_COLUMNS)
-    fields += [k for k in CSV_COLUMNS if k in rows[0]]
-    header, new = _table_fields(path, fields)
-    with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=header, restval="")
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
 
 
 class ResultsTable:

@@ -104,8 +104,13 @@ def single_tuning_vector(tuning: Tuning, manifest: Manifest) -> np.ndarray:
     if tuple(sorted(layout, key=lambda name: layout[name].start)) != _TUNING_ORDER:
         raise ValueError(f"{manifest.directory}: tuning layout {tuple(layout)} is not the float API's {_TUNING_ORDER}")
     values = tuning.values(manifest)
-    values["z_limit"] = min(float(values["z_limit"]), float(_embedded(manifest)["max_z_limit"]))
+    values["z_limit"] = single_z_limit(values["z_limit"], manifest)
     return tuning_vector(values, manifest)
+
+
+def single_z_limit(z_limit: float, manifest: Manifest) -> float:
+    """The measurement validity bound the float API applies: ``z_limit`` capped at its bound."""
+    return min(float(z_limit), float(_embedded(manifest)["max_z_limit"]))
 
 
 def _ptr(array: np.ndarray | None, kind=_DOUBLE_P):
@@ -185,10 +190,8 @@ class SinglePrecisionBackend(CompiledBackend):
     rollout_function = staticmethod(rollout_single)
 
     def hold_limit(self, setup) -> float:
-        """The measurement validity bound the float API applies: ``z_limit`` capped at its bound
-        (:func:`single_tuning_vector`)."""
-        manifest = load_manifest(setup.generated_dir)
-        return min(float(setup.smc.z_limit), float(_embedded(manifest)["max_z_limit"]))
+        """The measurement validity bound the float API applies (:func:`single_z_limit`)."""
+        return single_z_limit(setup.smc.z_limit, load_manifest(setup.generated_dir))
 
 
 def single_backend(policy: LibraryPolicy = LibraryPolicy()) -> SinglePrecisionBackend:
