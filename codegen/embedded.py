@@ -18,7 +18,7 @@ import textwrap
 
 from codegen import cgen
 from codegen import controller as ctl
-from codegen.cflags import C_STANDARD, EMBEDDED_WARNINGS, SINGLE_WARNINGS
+from codegen.cflags import C_STANDARD, EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
 from codegen.ctemplate import render
 from codegen.emit import banner
 from codegen.example import example_text
@@ -141,7 +141,8 @@ def build_fragments() -> dict[str, str]:
     values = {"double_sources": firmware_files(DOUBLE)[0], "double_headers": firmware_files(DOUBLE)[1],
               "single_sources": firmware_files(SINGLE)[0], "single_headers": firmware_files(SINGLE)[1],
               "std": C_STANDARD, "warnings": " ".join(EMBEDDED_WARNINGS),
-              "single_warnings": " ".join(SINGLE_WARNINGS), "example": EXAMPLE_SOURCE}
+              "single_warnings": " ".join(SINGLE_WARNINGS), "gcc_optimisation": " ".join(GCC_OPTIMISATION),
+              "example": EXAMPLE_SOURCE}
     return {MAKE_FRAGMENT: render(MAKE_FRAGMENT, **values), CMAKE_FRAGMENT: render(CMAKE_FRAGMENT, **values)}
 
 

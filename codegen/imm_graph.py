@@ -42,11 +42,7 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
         # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
         # zero prior probability): 0/0 there made mu, xhat and mode j's filter NaN for good. As in the
         # reference, that filter then mixes with the unconditional mu (its weight in (3.7) is 0 anyway).
-        # Written branch-free: ``empty`` is 1 exactly when cj = 0 (then every Pi_ij mu_i is 0), giving
-        # w = mu_i / 1; otherwise w = Pi_ij mu_i / cj.
-        empty = cj <= 0.0
-        scale = 1.0 / (cj + empty)
-        w = [(terms[i] + empty * mu[i]) * scale for i in range(1, r)]            # mu_ij, i > 0
+        w = [ca.if_else(cj > 0.0, terms[i] / cj, mu[i]) for i in range(1, r)]   # mu_ij, i > 0
         delta = [_dot(w, [dx[i][a] for i in range(1, r)]) for a in range(3)]
         x0.append([xs[0][a] + delta[a] for a in range(3)])                      # (3.3)
         spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
@@ -128,8 +124,10 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
         # (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the shift below, nor
         # does a mode with cbar_j = 0 (possible only with mu_floor = 0).
         rho = cbar[j] / ca.sqrt(det)
-        valid = ca.logic_and(rho > 0.0, rho < ca.inf)                            # false for NaN
-        prefactor.append(ca.if_else(valid, rho, 0.0))
+        # 0 < rho < inf in one comparison: |rho| - rho is 0 for a finite rho and NaN for an infinite
+        # or NaN one, and rho > 0 fails for rho = 0 and for NaN.
+        valid = (ca.fabs(rho) - rho) < rho
+        prefactor.append(rho)
         q.append(ca.if_else(valid, q_j, ca.inf))
     floor = tun["mu_floor"][0]
     if skip_only:
@@ -141,8 +139,12 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
     q_min = q[0]
     for v in q[1:]:
         q_min = ca.fmin(q_min, v)
-    terms = [prefactor[j] * ca.exp(-0.5 * (q[j] - q_min)) for j in range(r)]
-    terms = [ca.if_else(t < ca.inf, t, 0.0) for t in terms]                      # NaN (inf - inf) -> 0
+    # A valid mode's term is finite and >= 0 (rho <= 4.5e161, exp <= 1). A mode without a usable
+    # likelihood (rho = 0, inf or NaN) has q_j = inf: its term is rho exp(-inf), 0 or (inf 0 =) NaN,
+    # when some q_j is finite, and every term is rho exp(inf - inf) = NaN when none is. fmax, which
+    # ignores a NaN, makes each NaN 0: the terms of selecting 0 for a term that is not finite, up
+    # to the sign of a zero.
+    terms = [ca.fmax(prefactor[j] * ca.exp(-0.5 * (q[j] - q_min)), 0.0) for j in range(r)]
     total = _dot([1.0] * r, terms)
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
     use = total > 0.0 if _is_const(all_finite, 1.0) else ca.logic_and(all_finite, total > 0.0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codegen.fast_exp import FAST_RANGE, MAX_ULP, exp_table, fast_exp_source
+from codegen.fast_exp import EXP_SETTINGS, exp_table, fast_exp_source
 from codegen.precision import DOUBLE, SINGLE
 from smcimm.compiled.toolchain import compile_c
 
@@ -47,16 +47,17 @@ def measured(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("exp")
     (tmp / "exp_double.h").write_text("#define casadi_real double\n#define SMCIMM_INLINE\n" + fast_exp_source(DOUBLE))
     (tmp / "exp_single.h").write_text(fast_exp_source(SINGLE).replace("smcimm_exp", "smcimm_expf"))
-    (tmp / "driver.c").write_text(_DRIVER % {"double_bound": FAST_RANGE["double"], "single_bound": FAST_RANGE["single"]})
+    (tmp / "driver.c").write_text(_DRIVER % {"double_bound": EXP_SETTINGS["double"].fast_bound,
+                                                     "single_bound": EXP_SETTINGS["single"].fast_bound})
     exe = compile_c([tmp / "driver.c"], tmp / "driver", flags=("-std=c99", "-ffp-contract=off"), include_dirs=[tmp])
     return subprocess.run([str(exe)], capture_output=True, text=True, check=True, timeout=60).stdout.split()
 
 
 def test_exp_is_within_its_documented_ulp_error_over_the_fast_range(measured):
-    """Double within MAX_ULP of libm's exp (itself within about 0.5 ulp of exp), single within MAX_ULP of
+    """Double within max_ulp of libm's exp (itself within about 0.5 ulp of exp), single within max_ulp of
     the exact exp of the float argument, on 2e5 points of [-bound, 0]."""
-    assert 0.0 < float(measured[0]) <= MAX_ULP["double"]
-    assert 0.0 < float(measured[1]) <= MAX_ULP["single"]
+    assert 0.0 < float(measured[0]) <= EXP_SETTINGS["double"].max_ulp
+    assert 0.0 < float(measured[1]) <= EXP_SETTINGS["single"].max_ulp
 
 
 def test_exp_special_values_are_the_libraries(measured):
@@ -67,8 +68,10 @@ def test_exp_special_values_are_the_libraries(measured):
 
 @pytest.mark.parametrize("precision", [DOUBLE, SINGLE], ids=["double", "single"])
 def test_exp_table_is_the_correctly_rounded_powers_of_two(precision):
-    """2^(j/32) rounded once: squaring the table's entries j and 2j agree to an ulp of the precision."""
+    """2^(j/N) rounded once: squaring the table's entries j and 2j agree to an ulp of the precision."""
     table = np.array(exp_table(precision))
+    half = EXP_SETTINGS[precision.name].table_size // 2
     eps = np.finfo(np.float32 if precision is SINGLE else np.float64).eps
-    assert table[0] == 1.0 and table[16] == np.float64(np.sqrt(2.0)).astype(table.dtype if precision is DOUBLE else np.float32)
-    assert np.all(np.abs(table[:16] ** 2 - table[::2]) <= 3 * eps * table[::2])
+    assert len(table) == 2 * half
+    assert table[0] == 1.0 and table[half] == np.float64(np.sqrt(2.0)).astype(table.dtype if precision is DOUBLE else np.float32)
+    assert np.all(np.abs(table[:half] ** 2 - table[::2]) <= 3 * eps * table[::2])

@@ -1,7 +1,9 @@
-"""The IMM cycle graph's rewrites against the textbook formulas (numpy, floats through the same code)."""
+"""The IMM cycle graph's rewrites against the textbook formulas (numpy; numbers through the same code:
+floats, or CasADi DM values where the graph selects with ``if_else``)."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from codegen.imm_graph import _mix, _update
@@ -26,7 +28,11 @@ def test_mixing_about_mode_0_is_the_mixing_of_the_paper():
             Pi /= Pi.sum(axis=1, keepdims=True)
         xs = rng.standard_normal((r, 3)) * 1e-2
         Ps = np.stack([_spd(rng) * 1e-4 for _ in range(r)])
-        cbar, x0, P0 = _mix(list(mu), xs.tolist(), Ps.tolist(), Pi.tolist())
+        as_dm = np.vectorize(ca.DM, otypes=[object])
+        cbar, x0, P0 = _mix(list(as_dm(mu)), as_dm(xs).tolist(), as_dm(Ps).tolist(), as_dm(Pi).tolist())
+        cbar = [float(c) for c in cbar]
+        x0 = [[float(v) for v in x] for x in x0]
+        P0 = [[[float(v) for v in row] for row in P] for P in P0]
         for j in range(r):
             c = Pi[:, j] @ mu
             w = Pi[:, j] * mu / c if c > 0 else mu

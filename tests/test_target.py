@@ -56,10 +56,10 @@ def toolchain():
 
 #: (board, --precision): each board's default, and the M4F's double build (software double).
 RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
-#: Limits set for each board's default build (README, "Measured on the targets"). The Cortex-M7's
-#: 1,300 instructions per valid step is not met (README) and is not asserted.
+#: Limits set for each board's default build of the paper's controller (README, "Measured on the
+#: targets"); another model (more modes, other structural zeros) has other counts.
 LIMITS = {"cortex-m4f": {"smc_imm_valid": 1500, "budget_fraction": 0.10, "stack_bytes": 768, "text_bytes": 16 * 1024},
-          "cortex-m7": {"stack_bytes": 1024}}
+          "cortex-m7": {"smc_imm_valid": 1300, "stack_bytes": 1024}}
 
 
 @pytest.fixture(scope="module", params=RUNS, ids=lambda run: "-".join(filter(None, run)))
@@ -133,6 +133,7 @@ def test_target_matches_the_host_build(measured):
         assert err["u_relative"] <= SINGLE_U_RTOL and err["mu"] <= SINGLE_MU_ATOL
 
 
+@pytest.mark.paper
 def test_default_builds_meet_their_limits(measured):
     if measured["_requested_precision"] is not None:
         pytest.skip("the limits are set for the board's default precision")

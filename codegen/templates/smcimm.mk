@@ -17,5 +17,8 @@ SMCIMM_WARNINGS := @warnings@
 SMCIMM_F32_WARNINGS := @single_warnings@
 SMCIMM_CFLAGS := $(SMCIMM_STD) $(SMCIMM_WARNINGS) -I$(SMCIMM_DIR)
 SMCIMM_F32_CFLAGS := $(SMCIMM_STD) $(SMCIMM_F32_WARNINGS) -I$(SMCIMM_DIR)
+# GCC: the flags (with -O2) that `python -m smcimm target` measures the step with; they change no result.
+#   CFLAGS += $(SMCIMM_GCC_OPTFLAGS)
+SMCIMM_GCC_OPTFLAGS := @gcc_optimisation@
 SMCIMM_LDLIBS := -lm
 SMCIMM_EXAMPLE := $(SMCIMM_DIR)/@example@

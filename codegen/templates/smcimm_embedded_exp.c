@@ -1,5 +1,5 @@
 /* exp(x) for x <= 0, for the likelihoods, without a library call in the range the filters use. With
- * N = 32, x = (32 m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table
+ * N = ${size}, x = (N m + j) ln2/N + r, |r| <= ln2/(2N): exp(x) = 2^m 2^(j/N) exp(r), 2^(j/N) from a table
  * of the correctly rounded values (as bits), exp(r) - 1 from its Taylor polynomial of degree ${degree}
  * (truncation below ${truncation} relative), 2^m added to the exponent field. The fast range
  * -${fast_bound} <= x <= 0 keeps the result a normal number; below it, and for NaN, the C library's
@@ -17,7 +17,7 @@
 typedef union { ${real} value; ${uint} bits; } smcimm_exp_word;
 
 /* The bits of 2^(j/N), j = 0..N-1 */
-static const ${uint} smcimm_exp_table[32] = {
+static const ${uint} smcimm_exp_table[${size}] = {
     ${table}
 };
 
@@ -25,12 +25,14 @@ SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     smcimm_exp_word t, y;
     ${real} kd, r, q;
     unsigned j;
+    /* x = 0, the mode of the smallest distance in every step: 1, the value the path below gives */
+    if (x == 0.0${f}) return 1.0${f};
     if (!(x >= -${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
     /* k = round(x N / ln2): adding the shift constant 1.5 * 2^${shift_exponent} leaves k in the low bits of
      * t (t's bits are the constant's plus k; the constant's low ${zero_bits} bits are 0) */
     t.value = x * ${n_over_ln2} + ${shift};
     kd = t.value - ${shift};
-    j = (unsigned)(t.bits & 31u);
+    j = (unsigned)(t.bits & ${mask}u);
     /* r = x - k ln2/N in two parts (ln2/N = hi + lo, k * hi exact) */
     r = (x - kd * ${ln2_hi}) - kd * ${ln2_lo};
     q = r + r * r * (${poly});

@@ -24,7 +24,7 @@ from smcimm.interrupt import deferred_interrupts
 __all__ = ["CommandLineError", "OutputPathError", "DEFAULT_RESULTS_DIR", "check_output_dir", "check_output_file",
            "write_outputs", "write_file_atomically"]
 
-#: The one default results directory of ``reproduce``, ``bench`` and ``sweep``: the checkout's ``results/``
+#: The one default results directory of ``reproduce``, ``bench``, ``sweep`` and ``target``: the checkout's ``results/``
 #: wherever the command is run from (git-ignored), or ``./results`` outside a checkout.
 DEFAULT_RESULTS_DIR = resources.output_dir() / "results"
 _STALE_STAGING_S = 3600.0  # staging directories older than this are leftovers of a killed run [s]

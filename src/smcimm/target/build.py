@@ -15,7 +15,7 @@ from smcimm import resources
 from smcimm.target.boards import Board
 
 __all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
-           "GENERATED_DIR", "COMMON_FLAGS", "find_toolchain", "api_files", "compiler_version",
+           "GENERATED_DIR", "COMMON_FLAGS", "OPTIMISATION_FLAGS", "find_toolchain", "api_files", "compiler_version",
            "cross_build", "host_build", "run_host", "object_sizes", "undefined_symbols", "generated_sources"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -25,6 +25,10 @@ GENERATED_DIR = resources.generated_dir()
 INSTALL_HINT = "apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 #: Flags of every build, host and target: ISO C99 (so no FMA contraction), warnings as in the README.
 COMMON_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic")
+#: GCC flags given after the optimisation level (the ones smcimm.mk names SMCIMM_GCC_OPTFLAGS): no
+#: errno, so that sqrt is the bare instruction, and registers renamed after allocation. Neither
+#: changes a result; the host reference is built with them too.
+OPTIMISATION_FLAGS = ("-fno-math-errno", "-frename-registers")
 _SUPPORT_SOURCES = ("startup.c", "stack_paint.c")
 
 
@@ -132,7 +136,7 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
         ``"controller"``: the controller object; each run name: its ELF file.
     """
     gcc = tools["arm-none-eabi-gcc"]
-    flags = [*board.cpu_flags, opt, *COMMON_FLAGS]
+    flags = [*board.cpu_flags, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS]
     include = ["-I", str(api.header.parent), "-I", str(GENERATED_DIR), "-I", str(PACKAGE_DIR)]
     controller = work / "controller.o"
     _run([gcc, *flags, *api.defines, "-fstack-usage", *include, "-c", api.source, "-o", controller], cwd=work,
@@ -166,7 +170,7 @@ def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> tuple[Path, s
     if not compiler or not shutil.which(compiler):
         raise TargetError(f"no host C compiler found (CC={os.environ.get('CC')!r}) for the reference run")
     exe = work / "driver_host"
-    _run([compiler, opt, *COMMON_FLAGS, "-ffp-contract=off", "-I", str(api.header.parent), "-I",
+    _run([compiler, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS, "-ffp-contract=off", "-I", str(api.header.parent), "-I",
           str(GENERATED_DIR), *_driver_defines(api, steps, False, False), PACKAGE_DIR / "driver.c",
           api.source, "-lm", "-o", exe], cwd=work)
     return exe, compiler

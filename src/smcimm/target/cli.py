@@ -31,7 +31,8 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``python -m smcimm target``."""
     parser.add_argument("board", choices=sorted(BOARDS), help="target (QEMU mps2-an386 or mps2-an500)")
     parser.add_argument("--out", type=Path, default=None,
-                        help="output directory for target.json (default: results/target/BOARD)")
+                        help="output directory for target.json (default: results/target/BOARD in the "
+                             "checkout's results/ wherever the command runs, like reproduce, bench and sweep)")
     parser.add_argument("--opt", choices=("-O2", "-O3", "-Os"), default="-O2",
                         help="optimisation flag of the builds (default: -O2)")
     parser.add_argument("--precision", choices=("single", "double"), default=None,
@@ -43,11 +44,11 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
 
 def target(args: argparse.Namespace) -> int:
     """Run :func:`smcimm.target.run.measure_target`, write target.json and print a summary."""
-    from smcimm.outputs import check_output_dir
+    from smcimm.outputs import DEFAULT_RESULTS_DIR, check_output_dir
     from smcimm.target.build import TargetError
     from smcimm.target.run import measure_target, write_target_json
 
-    out = check_output_dir(args.out if args.out is not None else Path("results") / "target" / args.board)
+    out = check_output_dir(args.out if args.out is not None else DEFAULT_RESULTS_DIR / "target" / args.board)
     try:
         result = measure_target(args.board, opt=args.opt, steps=args.steps, precision=args.precision)
     except TargetError as exc:
