@@ -12,7 +12,7 @@ import pytest
 
 from codegen import controller as ctl
 from codegen import example
-from codegen.cflags import EMBEDDED_WARNINGS, SINGLE_WARNINGS
+from codegen.cflags import EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
 from codegen.embedded import controller_outputs
 from controller_cases import default_constants
 from smcimm.compiled import Tuning
@@ -360,3 +360,13 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+def test_the_target_builds_use_the_gcc_flags_the_build_fragments_give():
+    """The runtime's copy of the firmware's GCC flags (it does not import the generator) is the
+    generator's, and smcimm.mk and smcimm.cmake name them."""
+    from smcimm.target.build import OPTIMISATION_FLAGS
+
+    assert OPTIMISATION_FLAGS == GCC_OPTIMISATION
+    assert f"SMCIMM_GCC_OPTFLAGS := {' '.join(GCC_OPTIMISATION)}\n" in (GENERATED / "smcimm.mk").read_text()
+    assert f"set(SMCIMM_GCC_OPTIONS {' '.join(GCC_OPTIMISATION)})\n" in (GENERATED / "smcimm.cmake").read_text()
