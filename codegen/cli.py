@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import traceback
@@ -111,11 +112,18 @@ def _summary(exc: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point. Bad input, and a Python without the generator's packages, print one line to stderr
     and return 2; any other exception is a broken generator: one line (the traceback with ``--debug``)
-    and status 1. Files are built in memory and
+    and status 1; a stdout closed by its reader is status 1 without a message. Files are built in memory and
     written only when all are built, so neither leaves the output directory changed."""
     settings = parse_args(argv)
     try:
-        return run(settings)
+        status = run(settings)
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        # stdout closed by its reader (``| head``): the tree is written before anything is printed;
+        # the rest of the output goes nowhere, without a message (Python's documented idiom)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except KeyboardInterrupt:  # the output tree is swapped in whole or not at all (codegen.emit)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("codegen: interrupted", file=sys.stderr, flush=True)

@@ -239,3 +239,16 @@ def test_a_python_without_the_generators_packages_is_told_how_to_install_them(tm
     assert result.stderr.strip() == (f"codegen: error: {package} is not installed in {sys.executable}; run the "
                                      "Python of the project's environment, or install the project there: "
                                      "pip install -e .")
+
+
+def test_a_closed_stdout_ends_the_command_with_status_1_and_the_tree_written(tmp_path):
+    """``python -m codegen | head``: the reader closes the pipe before the matrices are printed; the tree
+    is written before any output, and nothing is said about a failing generator."""
+    out = tmp_path / "generated"
+    process = subprocess.Popen([sys.executable, "-m", "codegen", "--out", str(out)], cwd=REPOSITORY,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()
+    stderr = process.stderr.read().decode()
+    assert process.wait(timeout=300) == 1, stderr
+    assert stderr == ""
+    assert check_tree(build_outputs(load_parameters())[0], out) == []
