@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from smcimm.measures import HEAD, finite, run_marks
+from smcimm.measures import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, finite, run_marks
 from smcimm.metrics import seed_metrics
 from smcimm.scenario import parse_scenario
 from smcimm.simulate import controller_setup, get_backend, simulate
@@ -180,3 +180,19 @@ def test_measured_outputs_keep_mu_two_dimensional_for_one_mode():
     assert out["mu"].shape == (5, 1) and out["x"].shape == (5, 3) and out["z"].shape == (5, 3)
     assert out["skipped"].tolist() == [False, True, False, False, True]
     assert set(named_outputs("smc", arrays[:2], z, 1)) == {"x", "z", "u"}
+
+
+def test_the_offsets_are_the_measured_rollouts():
+    """The layout of the audit constants and of the measures' head, written once for the C
+    (``SMCIMM_A_*``, ``SMCIMM_M_*`` in the generated rollout) and once here, is the same; the audit
+    vector fills every slot."""
+    import re
+
+    from smcimm.matrices import DEFAULT_MATRICES_FILE
+
+    text = (DEFAULT_MATRICES_FILE.parent / "smcimm_rollout.c").read_text()
+    defines = {(m.group(1), m.group(2)): int(m.group(3))
+               for m in re.finditer(r"^#define SMCIMM_([AM])_(\w+) (\d+)$", text, flags=re.M)}
+    assert {name: offset for (kind, name), offset in defines.items() if kind == "A"} == AUDIT_OFFSETS
+    assert {name: offset for (kind, name), offset in defines.items() if kind == "M"} == MEASURE_OFFSETS
+    assert AUDIT_SIZE == max(AUDIT_OFFSETS.values()) + 1

@@ -32,7 +32,7 @@ import numpy as np
 
 from smcimm.sliding import CONTROLLERS, HOLD_LIMIT, gain_terms, trajectory_gain
 
-__all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_SIZE", "HEAD", "PER_MODE", "fault_switch_steps", "RunMarks",
+__all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_OFFSETS", "MEASURE_OFFSETS", "AUDIT_SIZE", "HEAD", "PER_MODE", "fault_switch_steps", "RunMarks",
            "run_marks", "audit_vector", "measures_size", "finite", "RunMeasures", "Timeseries", "measured_rollouts",
            "controller_metrics_of", "sliding_audit_of", "seed_metrics_of", "study_measures_of"]
 
@@ -40,12 +40,18 @@ __all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_SIZE", "HEAD", "PER_MODE", "faul
 SWITCH_WINDOW_S = 0.2
 #: Window around the 3 s fault switch in which the paper reports misclassification [s].
 NEAR_3S = (2.8, 3.3)
-AUDIT_SIZE = 12
+#: Offsets of the audit constants and of the measures' head, as the measured rollout's C names them
+#: (``SMCIMM_A_<name>`` and ``SMCIMM_M_<name>`` in ``generated/smcimm_rollout.c``; a test compares).
+AUDIT_OFFSETS = {"C": 0, "CFT": 3, "EPSILON": 6, "HOLD_LIMIT": 7, "Y0": 8, "AUDITED": 11}
+MEASURE_OFFSETS = {"SQUARES": 0, "MAX_ABS": 3, "DU": 6, "CORRECT": 7, "NEAR_CORRECT": 8, "NORMAL_ERROR": 9,
+                   "ENTERED": 10, "MU_SUM": 11, "MODES": 12, "PER_MODE": 3}
+AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
 #: Measures before the per-mode blocks, and the length of one block.
-HEAD, PER_MODE = 12, 3
+HEAD, PER_MODE = MEASURE_OFFSETS["MODES"], MEASURE_OFFSETS["PER_MODE"]
 _STATES = ("position", "velocity", "acceleration")
+_M = MEASURE_OFFSETS
 #: The sums a non-finite x, u or mu makes non-finite: squares (3), du^2, normal-probability error, mu.
-_SUMS = (0, 1, 2, 6, 9, 11)
+_SUMS = (_M["SQUARES"], _M["SQUARES"] + 1, _M["SQUARES"] + 2, _M["DU"], _M["NORMAL_ERROR"], _M["MU_SUM"])
 _AUDIT_KEYS = ("violation_fraction", "in_layer_fraction", "max_excursion", "reaching_steps")
 
 
@@ -112,8 +118,13 @@ def audit_vector(tuning: Mapping[str, Any], initial_estimate: np.ndarray, audite
     measurement validity bound ``z_limit`` (the hold's)."""
     C = np.asarray(tuning["sliding_surface"], dtype=float)
     C_Ft = gain_terms(C, tuning["F_tilde_max"], tuning["G_tilde_max"], tuning["u_max"], tuning["v_max"])[0]
-    return np.array([*C, *C_Ft, float(tuning["epsilon"]), float(hold_limit),
-                     *np.asarray(initial_estimate, dtype=float).reshape(3), float(audited)])
+    vector, a = np.empty(AUDIT_SIZE), AUDIT_OFFSETS
+    vector[a["C"]:a["C"] + 3] = C
+    vector[a["CFT"]:a["CFT"] + 3] = C_Ft
+    vector[a["EPSILON"]], vector[a["HOLD_LIMIT"]] = float(tuning["epsilon"]), float(hold_limit)
+    vector[a["Y0"]:a["Y0"] + 3] = np.asarray(initial_estimate, dtype=float).reshape(3)
+    vector[a["AUDITED"]] = float(audited)
+    return vector
 
 
 def measures_size(n_modes: int, n_switches: int) -> int:
@@ -199,9 +210,9 @@ def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) 
 def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:
     """:func:`smcimm.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
-    return {"rmse": {s: math.sqrt(v[i] / n) for i, s in enumerate(_STATES)},
-            "max_abs": {s: float(v[3 + i]) for i, s in enumerate(_STATES)},
-            "du_rms": math.sqrt(v[6] / (n - 1)) if n > 1 else 0.0}
+    return {"rmse": {s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
+            "max_abs": {s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
+            "du_rms": math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0}
 
 
 def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[str, dict]:
@@ -215,7 +226,7 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
                 out[key][controller] = None
             continue
         v = measures.values[controller]
-        entered = int(v[10])
+        entered = int(v[_M["ENTERED"]])
         after = marks.mode_steps(entered, n, r) if entered >= 0 else [0] * r
         blocks = v[HEAD:HEAD + PER_MODE * r].reshape(r, PER_MODE)
         reach = v[HEAD + PER_MODE * r:][:len(marks.switches)]
@@ -242,7 +253,7 @@ def seed_metrics_of(measures: RunMeasures, seed: int) -> dict[str, Any]:
     result: dict[str, Any] = {"seed": int(seed)}
     for name in CONTROLLERS:
         result[name] = controller_metrics_of(measures, name)
-    result["smc_imm"]["mode_accuracy"] = float(measures.values["smc_imm"][7] / measures.steps)
+    result["smc_imm"]["mode_accuracy"] = float(measures.values["smc_imm"][_M["CORRECT"]] / measures.steps)
     return result
 
 
@@ -256,6 +267,7 @@ def study_measures_of(measures: RunMeasures, controller: str) -> dict[str, float
            for i, s in enumerate(_STATES)}
     if controller == "smc_imm":
         first, end = marks.near
-        row["misclassified_near_3s"] = float(1.0 - v[8] / (end - first)) if end > first else float("nan")
-        row["normal_probability_mae"] = float(v[9] / measures.steps)
+        row["misclassified_near_3s"] = (float(1.0 - v[_M["NEAR_CORRECT"]] / (end - first)) if end > first
+                                        else float("nan"))
+        row["normal_probability_mae"] = float(v[_M["NORMAL_ERROR"]] / measures.steps)
     return row
