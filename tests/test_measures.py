@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from smcimm.measures import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, finite, run_marks
+from smcimm.measures import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, audit_vector, finite, run_marks
 from smcimm.metrics import seed_metrics
 from smcimm.scenario import parse_scenario
 from smcimm.simulate import controller_setup, get_backend, simulate
@@ -195,4 +195,7 @@ def test_the_offsets_are_the_measured_rollouts():
                for m in re.finditer(r"^#define SMCIMM_([AM])_(\w+) (\d+)$", text, flags=re.M)}
     assert {name: offset for (kind, name), offset in defines.items() if kind == "A"} == AUDIT_OFFSETS
     assert {name: offset for (kind, name), offset in defines.items() if kind == "M"} == MEASURE_OFFSETS
-    assert AUDIT_SIZE == max(AUDIT_OFFSETS.values()) + 1
+    tuning = {"sliding_surface": np.array([2500.0, 100.0, 1.0]), "F_tilde_max": np.eye(3), "G_tilde_max": np.ones(3),
+              "u_max": 1000.0, "v_max": np.full(3, 3e-3), "epsilon": 0.01}
+    vector = audit_vector(tuning, np.array([0.07, 0.0, 0.0]), True, 1e6)
+    assert vector.shape == (AUDIT_SIZE,) and np.isfinite(vector).all()

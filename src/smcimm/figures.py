@@ -40,7 +40,7 @@ FIGURE_FILES = {
 _STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
 #: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
 ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
-_SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step mode probability (Figure 6)
+_SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step traces (Figures 6-9)
 _COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
 _CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))

@@ -30,7 +30,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from smcimm.sliding import CONTROLLERS, HOLD_LIMIT, gain_terms, trajectory_gain
+from smcimm.sliding import CONTROLLERS, gain_terms, trajectory_gain
 
 __all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_OFFSETS", "MEASURE_OFFSETS", "AUDIT_SIZE", "HEAD", "PER_MODE", "fault_switch_steps", "RunMarks",
            "run_marks", "audit_vector", "measures_size", "finite", "RunMeasures", "Timeseries", "measured_rollouts",
@@ -43,6 +43,7 @@ NEAR_3S = (2.8, 3.3)
 #: Offsets of the audit constants and of the measures' head, as the measured rollout's C names them
 #: (``SMCIMM_A_<name>`` and ``SMCIMM_M_<name>`` in ``generated/smcimm_rollout.c``; a test compares).
 AUDIT_OFFSETS = {"C": 0, "CFT": 3, "EPSILON": 6, "HOLD_LIMIT": 7, "Y0": 8, "AUDITED": 11}
+#: ``MODES`` is where the per-mode blocks start; ``PER_MODE`` is not an offset but the length of one.
 MEASURE_OFFSETS = {"SQUARES": 0, "MAX_ABS": 3, "DU": 6, "CORRECT": 7, "NEAR_CORRECT": 8, "NORMAL_ERROR": 9,
                    "ENTERED": 10, "MU_SUM": 11, "MODES": 12, "PER_MODE": 3}
 AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
@@ -112,13 +113,13 @@ def run_marks(mode: np.ndarray, t: np.ndarray) -> RunMarks:
 
 
 def audit_vector(tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool,
-                 hold_limit: float = HOLD_LIMIT) -> np.ndarray:
+                 hold_limit: float) -> np.ndarray:
     """The audit constants of one controller: ``tuning`` as :func:`smcimm.sliding.tuning_of` returns it,
     the IMM's initial estimate (the hold's start), whether the law's input is recorded, and the run's
     measurement validity bound ``z_limit`` (the hold's)."""
     C = np.asarray(tuning["sliding_surface"], dtype=float)
     C_Ft = gain_terms(C, tuning["F_tilde_max"], tuning["G_tilde_max"], tuning["u_max"], tuning["v_max"])[0]
-    vector, a = np.empty(AUDIT_SIZE), AUDIT_OFFSETS
+    vector, a = np.full(AUDIT_SIZE, np.nan), AUDIT_OFFSETS
     vector[a["C"]:a["C"] + 3] = C
     vector[a["CFT"]:a["CFT"] + 3] = C_Ft
     vector[a["EPSILON"]], vector[a["HOLD_LIMIT"]] = float(tuning["epsilon"]), float(hold_limit)
@@ -159,7 +160,7 @@ class Timeseries(dict):
     measures: RunMeasures | None = None
 
 
-def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str, Any]
+def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str, Any], hold_limit: float
                       ) -> tuple[dict, RunMeasures | None] | None:
     """Both rollouts of a run and their measures, from a backend that accumulates them while it runs
     (``runner.measured_rollouts``: the compiled double backend), or None (the caller runs the rollouts).
@@ -174,6 +175,9 @@ def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str,
         terms are kept per setup.
     law : dict
         :func:`smcimm.sliding.tuning_of` of the run's tuning.
+    hold_limit : float
+        The run's measurement validity bound as its controller applies it
+        (:func:`smcimm.sliding.hold_limit_of` of the same tuning record).
 
     Returns
     -------
@@ -184,7 +188,7 @@ def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str,
     if rollouts is None or marks is None:
         return None
     audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
-    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c], models.smc.z_limit) for c in audited}
+    audits = {c: audit_vector(law, inputs.initial_estimate, audited[c], hold_limit) for c in audited}
     result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
     if result is None:
         return None

@@ -68,7 +68,8 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
     the sliding condition, :func:`smcimm.sliding.sliding_audit`. A timeseries that carries its run's
     ``measures`` (:class:`smcimm.measures.Timeseries` of the compiled backend) gives the same numbers
-    from them (:func:`smcimm.measures.seed_metrics_of`), without passes over the arrays.
+    from them (:func:`smcimm.measures.seed_metrics_of`, :func:`smcimm.measures.sliding_audit_of`),
+    without passes over the arrays.
 
     Returns
     -------

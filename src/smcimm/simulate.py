@@ -30,7 +30,7 @@ from smcimm.reference import (IMMConfig, SMCConfig, hold_measurement, imm_combin
                               smc_control, smc_imm_control)
 from smcimm.run_constants import run_constants
 from smcimm.scenario import Scenario
-from smcimm.sliding import tuning_of
+from smcimm.sliding import hold_limit_of, tuning_of
 
 __all__ = [
     "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
@@ -382,7 +382,7 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     constants = run_constants(scenario)
     t = constants["t"]
     tuning = _tuning_record(models, getattr(runner, "hold_limit", lambda setup: setup.smc.z_limit)(models))
-    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning))
+    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning), hold_limit_of(tuning))
     if measured is not None:
         smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
     else:

@@ -15,7 +15,7 @@ from smcimm import resources
 from smcimm.target.boards import Board
 
 __all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
-           "GENERATED_DIR", "COMMON_FLAGS", "OPTIMISATION_FLAGS", "find_toolchain", "api_files", "compiler_version",
+           "GENERATED_DIR", "COMMON_FLAGS", "OPTIMISATION_FLAGS", "HOST_FLAGS", "target_flags", "find_toolchain", "api_files", "compiler_version",
            "cross_build", "host_build", "run_host", "object_sizes", "undefined_symbols", "generated_sources"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -29,6 +29,15 @@ COMMON_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic")
 #: errno, so that sqrt is the bare instruction, and registers renamed after allocation. Neither
 #: changes a result; the host reference is built with them too.
 OPTIMISATION_FLAGS = ("-fno-math-errno", "-frename-registers")
+#: The host reference build's flags after its optimisation level: no FMA contraction, as CasADi's
+#: simulation code is built.
+HOST_FLAGS = (*OPTIMISATION_FLAGS, *COMMON_FLAGS, "-ffp-contract=off")
+
+
+def target_flags(board: Board, opt: str) -> list[str]:
+    """Compiler flags of every file of a firmware build for ``board`` at ``opt`` (as target.json
+    records them)."""
+    return [*board.cpu_flags, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS]
 _SUPPORT_SOURCES = ("startup.c", "stack_paint.c")
 
 
@@ -136,7 +145,7 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
         ``"controller"``: the controller object; each run name: its ELF file.
     """
     gcc = tools["arm-none-eabi-gcc"]
-    flags = [*board.cpu_flags, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS]
+    flags = target_flags(board, opt)
     include = ["-I", str(api.header.parent), "-I", str(GENERATED_DIR), "-I", str(PACKAGE_DIR)]
     controller = work / "controller.o"
     _run([gcc, *flags, *api.defines, "-fstack-usage", *include, "-c", api.source, "-o", controller], cwd=work,
@@ -170,7 +179,7 @@ def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> tuple[Path, s
     if not compiler or not shutil.which(compiler):
         raise TargetError(f"no host C compiler found (CC={os.environ.get('CC')!r}) for the reference run")
     exe = work / "driver_host"
-    _run([compiler, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS, "-ffp-contract=off", "-I", str(api.header.parent), "-I",
+    _run([compiler, opt, *HOST_FLAGS, "-I", str(api.header.parent), "-I",
           str(GENERATED_DIR), *_driver_defines(api, steps, False, False), PACKAGE_DIR / "driver.c",
           api.source, "-lm", "-o", exe], cwd=work)
     return exe, compiler

@@ -148,7 +148,7 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
     return {
         "target": board.name, "machine": f"qemu-system-arm -M {board.machine}", "precision": api.precision,
         "compiler": build.compiler_version(tools["arm-none-eabi-gcc"]),
-        "compiler_flags": [*board.cpu_flags, opt, *build.OPTIMISATION_FLAGS, *build.COMMON_FLAGS],
+        "compiler_flags": build.target_flags(board, opt),
         "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
         "sources": build.generated_sources(board, api, tools, opt), "controller_warnings": m["warnings"],
         "instructions_per_step": m["counts"], "instructions_per_step_samples": m["samples"]["samples"],
@@ -160,7 +160,7 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
                         "deepest word written over the accuracy run",
         "max_abs_error_vs_host": _errors(m["target_run"], m["host_run"]),
         "host_reference": f"the same driver and controller compiled with {m['host_compiler']} {opt} "
-                          f"{' '.join((*build.OPTIMISATION_FLAGS, *build.COMMON_FLAGS))} -ffp-contract=off -lm "
+                          f"{' '.join(build.HOST_FLAGS)} -lm "
                           f"({build.compiler_version(m['host_compiler'])})",
         "clock_hz": board.clock_hz, "step_us_at_clock": step_us,
         "step_time_assumption": "one instruction per cycle at clock_hz (instructions_per_step.smc_imm_valid)",
