@@ -4,7 +4,7 @@ import os
 import signal
 import sys
 
-from codegen.dependencies import missing_dependency
+from codegen.dependencies import ERROR_PREFIX, missing_dependency
 
 
 def _interrupted() -> None:
@@ -23,9 +23,9 @@ try:
 except KeyboardInterrupt:  # while importing sympy and CasADi: nothing was written yet
     _interrupted()
 except ModuleNotFoundError as exc:  # numpy missing: codegen.cli imports it
-    if missing_dependency(exc) is None:
+    if (message := missing_dependency(exc)) is None:
         raise
-    print(f"codegen: error: {missing_dependency(exc)}", file=sys.stderr)
+    print(f"{ERROR_PREFIX} {message}", file=sys.stderr)
     status = 2
 if status == 130:
     sys.stdout.flush()

@@ -40,10 +40,12 @@ CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "dou
 def in_place_pairs() -> dict[str, tuple[tuple[str, str], ...]]:
     """Output -> input pairs that the embedded API passes as the same array, per Function name.
 
-    The SMC step and the first SMC-IMM step update y_hold in place (the IMM cycles read one state bank
-    and write the other). That is valid only because every read of the input comes before every write
-    of the output: :func:`check_in_place` proves it on the algorithm, and
-    :func:`codegen.kernel_rewrite.check_reads_before_writes` on the firmware kernel as compiled.
+    The first SMC-IMM step updates y_hold in place (the IMM cycles read one state bank and write the
+    other). That is valid only because every read of the input comes before every write of the
+    output: :func:`check_in_place` proves it on the algorithm, and
+    :func:`codegen.kernel_rewrite.check_reads_before_writes` on the firmware kernel as compiled. The
+    SMC step is held to the same order, although the API gives it a local output (which it then copies
+    into the state and ``out->xhat``), so that its y_hold may be written in place as well.
     """
     return {"smc_imm_first": (("y_hold_next", "y_hold"),),
             "smc_step": (("y_hold_next", "y_hold"),)}

@@ -11,17 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.dependencies import missing_dependency
+from codegen.dependencies import ERROR_PREFIX, missing_dependency
 from codegen.emit import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
 
 __all__ = ["ERROR_PREFIX", "parse_args", "main"]
-
-
-#: Prefix of every error message (one line each): ``codegen: error: <message>``.
-ERROR_PREFIX = "codegen: error:"
 
 
 class _DefaultsFormatter(argparse.HelpFormatter):
@@ -132,8 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ERROR_PREFIX} {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - every failure of the generator is reported, none hidden
-        if missing_dependency(exc) is not None:
-            print(f"{ERROR_PREFIX} {missing_dependency(exc)}", file=sys.stderr)
+        if (message := missing_dependency(exc)) is not None:
+            print(f"{ERROR_PREFIX} {message}", file=sys.stderr)
             return 2
         if settings.debug:
             traceback.print_exc()

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["DEPENDENCIES", "missing_dependency"]
+__all__ = ["DEPENDENCIES", "ERROR_PREFIX", "missing_dependency"]
+
+#: Prefix of every error message of the generator (one line each): ``codegen: error: <message>``.
+ERROR_PREFIX = "codegen: error:"
 
 #: Top-level names of the packages the generator and the model import (in pyproject.toml's dependencies).
 DEPENDENCIES = frozenset({"casadi", "numpy", "sympy"})

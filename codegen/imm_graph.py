@@ -124,8 +124,8 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
         # (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the shift below, nor
         # does a mode with cbar_j = 0 (possible only with mu_floor = 0).
         rho = cbar[j] / ca.sqrt(det)
-        # 0 < rho < inf in one comparison: |rho| - rho is 0 for a finite rho and NaN for an infinite
-        # or NaN one, and rho > 0 fails for rho = 0 and for NaN.
+        # 0 < rho < inf in one comparison: |rho| - rho is 0 for a finite rho >= 0 (2|rho| > rho for a
+        # negative one) and NaN for an infinite or NaN one, and rho > 0 fails for rho = 0 and NaN.
         valid = (ca.fabs(rho) - rho) < rho
         prefactor.append(rho)
         q.append(ca.if_else(valid, q_j, ca.inf))
@@ -142,8 +142,8 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
     # A valid mode's term is finite and >= 0 (rho <= 4.5e161, exp <= 1). A mode without a usable
     # likelihood (rho = 0, inf or NaN) has q_j = inf: its term is rho exp(-inf), 0 or (inf 0 =) NaN,
     # when some q_j is finite, and every term is rho exp(inf - inf) = NaN when none is. fmax, which
-    # ignores a NaN, makes each NaN 0: the terms of selecting 0 for a term that is not finite, up
-    # to the sign of a zero.
+    # ignores a NaN, makes each NaN 0: the same terms as selecting 0 for a non-finite term, up to the
+    # sign of a zero.
     terms = [ca.fmax(prefactor[j] * ca.exp(-0.5 * (q[j] - q_min)), 0.0) for j in range(r)]
     total = _dot([1.0] * r, terms)
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).

@@ -102,7 +102,7 @@ def merge_selections(statements: list[_Statement]) -> list[_Statement]:
     as ``c?x:y`` (the halves, and the negation once nothing else reads it, dropped)."""
     ops = {s.target: s for s in statements if s.kind == "op"}
     uses = Counter(u for s in statements for u in s.uses)
-    merged, dropped = {}, set()
+    merged, dropped, negations = {}, set(), set()
     for s in statements:
         halves = _SUM.fullmatch(s.text) if s.kind == "op" else None
         if not halves or any(uses[h] != 1 or h not in ops for h in halves.groups()):
@@ -116,9 +116,9 @@ def merge_selections(statements: list[_Statement]) -> list[_Statement]:
                 merged[s.target] = replace(s, text="({%s}?{%s}:{%s})" % (condition, x, y), uses=(condition, x, y))
                 dropped.update(halves.groups())
                 uses[negation] -= 1
+                negations.add(negation)
                 break
-    dropped.update(name for name, s in ops.items() if s.text.startswith("(!{") and uses[name] == 0 and
-                   any(name in ops[h].uses for h in dropped))
+    dropped |= {negation for negation in negations if uses[negation] == 0}
     return [merged.get(s.target, s) for s in statements if not (s.kind == "op" and s.target in dropped)]
 
 
@@ -127,7 +127,7 @@ class _Emitter:
     window, and otherwise re-reading it: an input element by loading it again, a one-instruction
     operation of inputs (:data:`_CHEAP`) by computing it again, a stored output by loading it back."""
 
-    def __init__(self, statements: list[_Statement], reuse_window: int, mirrors: dict[int, int]):
+    def __init__(self, statements: list[_Statement], reuse_window: int | None, mirrors: dict[int, int]):
         self.window, self.out, self.names, self.counter = reuse_window, [], [], itertools.count()
         self.mirrors = mirrors
         self.loads = {s.target: s.array for s in statements if s.kind == "load"}
@@ -215,7 +215,8 @@ def reload_inputs(kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors:
     Raises
     ------
     KernelRewriteError
-        A statement is not of the forms CasADi emits, or a local is read before it is assigned.
+        A statement is not of the forms CasADi emits, a local is read before it is assigned, or an
+        output element is stored twice.
     """
     lines = kernel.rstrip("\n").split("\n")
     head, tail = (lines[:2] if lines[0].startswith("/*") else lines[:1]), lines[-1]

@@ -198,7 +198,8 @@ SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${rea
 }
 
 /* The step at k = 0: the law on the measurement and mu0, no IMM cycle. It updates y_hold in place:
- * the generator proved (codegen.cgen.check_in_place) that it reads y_hold before it writes it. */
+ * the generator proved that it reads y_hold before it writes it, on the algorithm
+ * (codegen.cgen.check_in_place) and on this kernel's text (kernel_rewrite.check_reads_before_writes). */
 SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3],
                                                  const ${real} xd_next[3], ${api}_output *out) {
     const casadi_real *arg[SMCIMM_FIRST_N_ARG];
