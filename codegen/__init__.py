@@ -16,10 +16,10 @@ __all__ = [
 ]
 
 _HOME = {
-    "banner": "codegen.emit", "check_tree": "codegen.emit", "write_tree": "codegen.emit",
+    "banner": "codegen.emit.tree", "check_tree": "codegen.emit.tree", "write_tree": "codegen.emit.tree",
     "build_outputs": "codegen.generate", "source_hash": "codegen.generate",
-    "LinearModels": "codegen.linearise", "linearise": "codegen.linearise", "linearise_mode": "codegen.linearise",
-    "uncertainty_bounds": "codegen.linearise", "GenerateSettings": "codegen.settings",
+    "LinearModels": "codegen.design.linearise", "linearise": "codegen.design.linearise", "linearise_mode": "codegen.design.linearise",
+    "uncertainty_bounds": "codegen.design.linearise", "GenerateSettings": "codegen.settings",
 }
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from codegen.dependencies import ERROR_PREFIX, missing_dependency
-from codegen.emit import OutputDirError, check_out_dir, check_tree, write_tree
+from codegen.emit.tree import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
@@ -47,7 +47,7 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
                     "(model matrices as JSON and C99 header, and the controller's C code).",
     )
     parser.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE, metavar="FILE",
-                        help="parameter file in the format of model/eha.toml (default: %(default)s)")
+                        help="parameter file in the format of model/eha/eha.toml (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR, metavar="DIR",
                         help="output directory, replaced as a whole and atomically (default: %(default)s)")
     parser.add_argument("--check", action="store_true",
@@ -72,7 +72,7 @@ def _print_models(models, document: dict) -> None:
 def run(settings: GenerateSettings) -> int:
     """Generate or check according to ``settings``; returns the exit status."""
     # here, so that a failing import is reported by main()
-    from codegen.certificate import format_coverage_warning
+    from codegen.design.certificate import format_coverage_warning
     from codegen.generate import build_outputs
 
     if not settings.check:
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         # the rest of the output goes nowhere, without a message (Python's documented idiom)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
-    except KeyboardInterrupt:  # the output tree is swapped in whole or not at all (codegen.emit)
+    except KeyboardInterrupt:  # the output tree is swapped in whole or not at all (codegen.emit.tree)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("codegen: interrupted", file=sys.stderr, flush=True)
         return 130

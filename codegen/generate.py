@@ -8,24 +8,26 @@ from pathlib import Path
 import casadi
 import sympy
 
-from codegen.embedded import controller_outputs
-from codegen.linearise import LinearModels, linearise
-from codegen.manifest import manifest_outputs
-from codegen.render import matrices_document, render_header, render_json
-from codegen.tuning import DEFAULT_TUNING_FILE
+import model
+
+from codegen.emit.firmware_api import controller_outputs
+from codegen.design.linearise import LinearModels, linearise
+from codegen.emit.manifest import manifest_outputs
+from codegen.emit.matrices_text import matrices_document, render_header, render_json
+from codegen.design.tuning import DEFAULT_TUNING_FILE
 from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet
 
 __all__ = ["INPUT_PATTERNS", "input_files", "source_items", "source_hash", "build_outputs"]
 
-_PACKAGES = {"model": DEFAULT_PARAMETER_FILE.parent, "codegen": Path(__file__).resolve().parent}
+_PACKAGES = {"model": Path(model.__file__).resolve().parent, "codegen": Path(__file__).resolve().parent}
 #: Source files of the generator's inputs, relative to the checkout (or the installed packages).
-INPUT_PATTERNS = ("model/*.py", "codegen/*.py", "codegen/templates/*")
+INPUT_PATTERNS = ("model/**/*.py", "codegen/**/*.py", "codegen/emit/templates/*")
 
 
 def input_files() -> list[tuple[str, bytes]]:
     """Model and generator sources and the C templates (:data:`INPUT_PATTERNS`), named relative to the
     checkout so the hash is location-free; the default tuning's scenario file last
-    (``model/scenarios/paper.toml``, see :mod:`codegen.tuning`)."""
+    (``model/eha/scenarios/paper.toml``, see :mod:`codegen.design.tuning`)."""
     files = []
     for pattern in INPUT_PATTERNS:
         package, glob = pattern.split("/", 1)
@@ -33,7 +35,7 @@ def input_files() -> list[tuple[str, bytes]]:
         files += [(f"{package}/{f.relative_to(root).as_posix()}", f.read_bytes())
                   for f in sorted(root.glob(glob)) if f.is_file()]
     tuning = DEFAULT_TUNING_FILE
-    return files + [(f"model/scenarios/{tuning.name}", tuning.read_bytes())]
+    return files + [(f"model/eha/scenarios/{tuning.name}", tuning.read_bytes())]
 
 
 def source_items(parameters: ParameterSet) -> list[tuple[str, bytes]]:

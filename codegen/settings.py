@@ -28,7 +28,7 @@ class GenerateSettings:
     Attributes
     ----------
     params : Path
-        Parameter file (default ``model/eha.toml``).
+        Parameter file (default ``model/eha/eha.toml``).
     out_dir : Path
         Output directory (default ``generated/``).
     check : bool

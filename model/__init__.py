@@ -1,10 +1,10 @@
 """Physics of the electrohydrostatic actuator (EHA): parameters as data, equations as pure functions.
 
-Nothing here runs at import. The equations in :mod:`model.eha` are generic over the symbolic backend:
+Nothing here runs at import. The equations in :mod:`model.eha.equations` are generic over the symbolic backend:
 pass ``sympy``, ``casadi`` or ``numpy`` as ``backend``.
 """
 
-from model.eha import INPUT, STATE, coulomb_term, eha_step, smooth_step
+from model.eha.equations import INPUT, STATE, coulomb_term, eha_step, smooth_step
 from model.errors import ModelInputError, ParameterError
 from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet, load_parameters
 

@@ -35,7 +35,7 @@ class ModelInputError(ValueError):
 
 
 class ParameterError(ModelInputError):
-    """The EHA parameter file (``model/eha.toml`` or ``--params FILE``) is invalid."""
+    """The EHA parameter file (``model/eha/eha.toml`` or ``--params FILE``) is invalid."""
 
 
 def read_toml(path: str | Path, error: type[ModelInputError]) -> tuple[bytes, dict]:

@@ -1,4 +1,4 @@
-"""Load and validate the EHA parameter file (``model/eha.toml``).
+"""Load and validate the EHA parameter file (``model/eha/eha.toml``).
 
 Validation is strict: a missing or unknown key, a wrong unit, a non-numeric or non-finite value, a
 non-positive physical parameter or a non-positive fault multiplier raises :class:`ParameterError`,
@@ -17,7 +17,7 @@ from model.errors import ParameterError, read_toml
 
 __all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_parameters"]
 
-DEFAULT_PARAMETER_FILE = Path(__file__).with_name("eha.toml")
+DEFAULT_PARAMETER_FILE = Path(__file__).resolve().parent / "eha" / "eha.toml"
 
 #: name -> (unit string, lower bound kind). "positive": > 0; "non-negative": >= 0.
 PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType({
@@ -57,7 +57,7 @@ class ParameterSet:
     sliding_surface : tuple of 3 floats
         C of (2.3)/(5.8).
     bound_rule, bound_mode, bound_factor : str, str or None, float
-        The F_tilde_max rule (see ``model/eha.toml``).
+        The F_tilde_max rule (see ``model/eha/eha.toml``).
     """
 
     path: Path
@@ -156,7 +156,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     Parameters
     ----------
     path : str or Path
-        TOML file in the format of ``model/eha.toml``.
+        TOML file in the format of ``model/eha/eha.toml``.
 
     Returns
     -------

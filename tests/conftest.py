@@ -1,9 +1,9 @@
 """Shared fixtures and the two kinds of test.
 
 Tests marked ``paper`` compare with the paper's printed numbers (tests/paper_values.py); they are
-skipped, with the reason, when ``model/eha.toml`` or the generated matrices describe another model.
+skipped, with the reason, when ``model/eha/eha.toml`` or the generated matrices describe another model.
 Every other test checks whatever model the parameter file describes (1 to 8 modes): scenarios come
-from :func:`scenario_data`, which adapts ``model/scenarios/paper.toml`` to the generated modes.
+from :func:`scenario_data`, which adapts ``model/eha/scenarios/paper.toml`` to the generated modes.
 
 Hypothesis profiles: ``HYPOTHESIS_PROFILE=ci`` (what ``.ci/run`` uses) derandomises every property
 test, so a CI failure replays exactly; the example counts are those written at each test.
@@ -36,7 +36,7 @@ def _differs(a: float, b: float) -> bool:
 
 def paper_model_difference() -> str | None:
     """None if the parameter file and the generated matrices are the paper's model, else the reason."""
-    from smcimm.matrices import load_matrices
+    from smcimm.io.matrices import load_matrices
     parameters = load_parameters()
     if (set(parameters.physical) != set(paper_values.TABLE_1)
             or any(_differs(parameters.physical[k], v) for k, v in paper_values.TABLE_1.items())
@@ -60,9 +60,9 @@ def paper_modes_difference() -> str | None:
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "paper: compares with the paper's printed numbers; skipped when "
-                                       "model/eha.toml is not the paper's model")
+                                       "model/eha/eha.toml is not the paper's model")
     config.addinivalue_line("markers", "paper_modes: needs the paper's three modes (the 3-mode scenario "
-                                       "file model/scenarios/paper.toml); skipped otherwise")
+                                       "file model/eha/scenarios/paper.toml); skipped otherwise")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -75,7 +75,7 @@ def pytest_collection_modifyitems(config, items):
 
 def mode_names() -> tuple[str, ...]:
     """The generated matrices' modes (index 0 nominal)."""
-    from smcimm.matrices import load_matrices
+    from smcimm.io.matrices import load_matrices
     return load_matrices().mode_names
 
 
@@ -91,14 +91,14 @@ def fault_schedule(horizon: float, intervals: int = 5) -> list[dict]:
 
 
 def scenario_data(steps: int | None = None, intervals: int = 5) -> dict:
-    """``model/scenarios/paper.toml`` as a raw mapping, adapted to the generated matrices.
+    """``model/eha/scenarios/paper.toml`` as a raw mapping, adapted to the generated matrices.
 
     With the paper's three modes it is the file as written (``steps`` given: the schedule compressed
     into ``steps`` steps, ``intervals`` intervals). With other modes the transition becomes
     ``{ stay = 0.999 }``, mu0 ``"first mode"`` and the schedule :func:`fault_schedule`. A trajectory
     outside another stroke is centred in it.
     """
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE
+    from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
     paper_modes = mode_names() == tuple(paper_values.MODES)
     if steps is not None:
@@ -116,8 +116,8 @@ def scenario_data(steps: int | None = None, intervals: int = 5) -> dict:
 
 
 def model_scenario(steps: int | None = None, intervals: int = 5):
-    """:func:`scenario_data` validated into a :class:`smcimm.scenario.Scenario`."""
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+    """:func:`scenario_data` validated into a :class:`smcimm.sim.scenario.Scenario`."""
+    from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
     return parse_scenario(scenario_data(steps, intervals), DEFAULT_SCENARIO_FILE)
 
 
@@ -131,7 +131,7 @@ def compiler_contracts_by_default() -> bool:
     builds with and without FMA-capable -march flags give the same bits."""
     import subprocess
 
-    from smcimm.compiled.toolchain import CompilerNotFoundError, find_compiler
+    from smcimm.sim.compiled.toolchain import CompilerNotFoundError, find_compiler
 
     try:
         version = subprocess.run([find_compiler(), "--version"], capture_output=True, text=True,
@@ -142,7 +142,7 @@ def compiler_contracts_by_default() -> bool:
 
 
 def set_parameter(text: str, name: str, value: str) -> str:
-    """Replace the ``value`` of parameter ``name`` in the text of ``model/eha.toml``."""
+    """Replace the ``value`` of parameter ``name`` in the text of ``model/eha/eha.toml``."""
     pattern = rf"^({re.escape(name)}\s*=\s*\{{\s*value\s*=\s*)[^,]+"
     new, count = re.subn(pattern, rf"\g<1>{value}", text, flags=re.M)
     assert count == 1, name

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.controller import ControllerConstants, tuning_layout, tuning_size
-from smcimm.reference import (IMMConfig, IMMState, SMCConfig, hold_measurement, imm_combine, imm_cycle,
+from codegen.design.controller_graph import ControllerConstants, tuning_layout, tuning_size
+from smcimm.control import (IMMConfig, IMMState, SMCConfig, hold_measurement, imm_combine, imm_cycle,
                               smc_control, smc_imm_control)
 
 __all__ = ["CATEGORIES", "Case", "default_constants", "random_cases", "reference_smc_imm", "reference_smc", "relative_error",
@@ -20,7 +20,7 @@ __all__ = ["CATEGORIES", "Case", "default_constants", "random_cases", "reference
 
 def default_constants() -> ControllerConstants:
     """The controller constants of the generated matrices (generated/eha_matrices.json)."""
-    from smcimm.matrices import load_matrices
+    from smcimm.io.matrices import load_matrices
 
     return ControllerConstants.from_document(load_matrices())
 

@@ -1,7 +1,7 @@
 """The paper's model, written down once: Table 1, the sample time and fault modes of Section 5.1, the
 sliding surface (5.8), the F_tilde_max rule that reproduces (5.9), and the printed matrices (5.4)-(5.9).
 
-Tests marked ``paper`` compare with these values; ``conftest.py`` skips them when ``model/eha.toml``
+Tests marked ``paper`` compare with these values; ``conftest.py`` skips them when ``model/eha/eha.toml``
 or the generated matrices describe another model. The fault multipliers are this repository's reading
 of the text (friction x2, not the printed "3 times", is what reproduces (5.5); see the README).
 """

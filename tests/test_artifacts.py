@@ -23,16 +23,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smcimm.compiled.toolchain import CompileError, CompileSettings
+from smcimm.sim.compiled.toolchain import CompileError, CompileSettings
 from codegen.cli import main as codegen_main
-from codegen.emit import write_tree
+from codegen.emit.tree import write_tree
 from codegen.generate import build_outputs
 from conftest import REPOSITORY, model_scenario, scenario_data
 from model.parameters import load_parameters
-from smcimm import resources
-from smcimm.compiled.library import (LibraryPolicy, LibraryRefusedError, build_library, library_files,
+from smcimm.io import resources
+from smcimm.sim.compiled.library import (LibraryPolicy, LibraryRefusedError, build_library, library_files,
                                      library_for, library_hashes, library_path, load_function)
-from smcimm.manifest import MANIFEST_FILE, StaleGeneratedError, load_manifest, stale_inputs
+from smcimm.io.generated_manifest import MANIFEST_FILE, StaleGeneratedError, load_manifest, stale_inputs
 
 LIBRARY_SOURCES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c")
 
@@ -74,12 +74,12 @@ def gen_current(current, tmp_path_factory) -> Path:
 
 
 def _stale_files(current) -> dict[str, bytes]:
-    """The tree as the generator wrote it before codegen/cgen.py was edited: another banner hash, and the
+    """The tree as the generator wrote it before codegen/emit/casadi_c.py was edited: another banner hash, and the
     manifest records another digest of that file."""
     expected = current[1]["source_hash"].encode()
     files = {name: content.replace(expected, STALE.encode()) for name, content in current[0].items()}
     manifest = json.loads(files[MANIFEST_FILE])
-    manifest["inputs"]["files"]["codegen/cgen.py"] = "sha256:" + "0" * 64
+    manifest["inputs"]["files"]["codegen/emit/casadi_c.py"] = "sha256:" + "0" * 64
     files[MANIFEST_FILE] = (json.dumps(manifest, indent=2) + "\n").encode()
     return files
 
@@ -96,7 +96,7 @@ _BUILDER = """
 import sys, time
 from pathlib import Path
 ready, go, generated, build = map(Path, sys.argv[1:5])
-from smcimm.compiled.library import build_library
+from smcimm.sim.compiled.library import build_library
 ready.touch()
 while not go.exists():
     time.sleep(0.002)
@@ -211,8 +211,8 @@ def copying_compiler(tmp_path, built):
 
 
 def _short_rollout(generated: Path, library_file: Path) -> dict[str, np.ndarray]:
-    from smcimm.compiled.rollout import ImmInit, Tuning, rollout_compiled
-    from smcimm.simulate import rollout_inputs
+    from smcimm.sim.compiled.rollout import ImmInit, Tuning, rollout_compiled
+    from smcimm.sim.simulate import rollout_inputs
 
     inputs, n = rollout_inputs(model_scenario(), 3), 111
     return rollout_compiled("smc_imm", inputs.desired[:n + 1], inputs.process_noise[:n],
@@ -252,7 +252,7 @@ def test_stale_generated_is_an_error_never_compiled(build, current, gen_stale, b
         library_for(gen_stale, LibraryPolicy(build=build, settings=settings, build_dir=directory))
     message = str(info.value)
     assert "\n" not in message and str(gen_stale) in message and "stale" in message
-    assert "codegen/cgen.py" in message and "python -m codegen" in message
+    assert "codegen/emit/casadi_c.py" in message and "python -m codegen" in message
     assert not log.exists() and sorted(p.name for p in directory.iterdir()) == [built.name]
 
 
@@ -267,10 +267,10 @@ def test_stale_inputs_names_changed_new_and_missing_files_parameters_and_version
         return stale_inputs(load_manifest(tree))
 
     assert stale_with(lambda i: None) == []
-    assert stale_with(lambda i: i["files"].update({"model/eha.py": "sha256:" + "1" * 64})) == ["model/eha.py"]
-    assert stale_with(lambda i: i["files"].pop("codegen/cgen.py")) == ["codegen/cgen.py"]     # a new file
+    assert stale_with(lambda i: i["files"].update({"model/eha/equations.py": "sha256:" + "1" * 64})) == ["model/eha/equations.py"]
+    assert stale_with(lambda i: i["files"].pop("codegen/emit/casadi_c.py")) == ["codegen/emit/casadi_c.py"]     # a new file
     assert stale_with(lambda i: i["files"].update({"codegen/gone.py": "sha256:" + "2" * 64})) == ["codegen/gone.py"]
-    assert stale_with(lambda i: i["parameters"].update({"sha256": "sha256:" + "3" * 64})) == ["model/eha.toml"]
+    assert stale_with(lambda i: i["parameters"].update({"sha256": "sha256:" + "3" * 64})) == ["model/eha/eha.toml"]
     assert stale_with(lambda i: i["parameters"].update({"file": None, "sha256": "x"})) == []   # --params FILE
     changed = stale_with(lambda i: i["versions"].update({"casadi": "0.0"}))
     assert len(changed) == 1 and changed[0].startswith("casadi 0.0 (installed: ")
@@ -322,11 +322,11 @@ def sentinel_cc(tmp_path, monkeypatch) -> Path:
 
 
 def _point_at(monkeypatch, generated: Path, build: Path) -> None:
-    import smcimm.matrices
+    import smcimm.io.matrices
 
     monkeypatch.setattr(resources, "generated_dir", lambda: generated)
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(build))
-    monkeypatch.setattr(smcimm.matrices, "DEFAULT_MATRICES_FILE", generated / "eha_matrices.json")
+    monkeypatch.setattr(smcimm.io.matrices, "DEFAULT_MATRICES_FILE", generated / "eha_matrices.json")
 
 
 COMMANDS = {   # (out, directory holding short.toml and grid.toml for the generated modes) -> arguments
@@ -340,7 +340,7 @@ COMMANDS = {   # (out, directory holding short.toml and grid.toml for the genera
 
 
 def _short_scenario(path: Path) -> Path:
-    from smcimm.scenario import to_toml
+    from smcimm.sim.scenario import to_toml
 
     data = scenario_data(1000, intervals=2)
     path.write_text(to_toml(data), encoding="utf-8")
@@ -362,7 +362,7 @@ def command_inputs(tmp_path_factory) -> Path:
 def test_cli_no_build_or_stale_exits_2_and_writes_nothing(command, situation, current, gen_current,
                                                                     built, tmp_path, monkeypatch, sentinel_cc,
                                                                     capsys, command_inputs):
-    from smcimm.cli import main
+    from smcimm.cli.main import main
 
     if situation == "no library":
         generated, build = gen_current, tmp_path / "empty-build"
@@ -371,7 +371,7 @@ def test_cli_no_build_or_stale_exits_2_and_writes_nothing(command, situation, cu
         generated = tmp_path / "stale"
         write_tree(_stale_files(current), generated)
         build = _build_dir_with(tmp_path, (built, built.name))
-        expected = [str(generated), "stale", "codegen/cgen.py", "python -m codegen"]
+        expected = [str(generated), "stale", "codegen/emit/casadi_c.py", "python -m codegen"]
     _point_at(monkeypatch, generated, build)
     before = sorted(p.name for p in tmp_path.rglob("*"))
     out = tmp_path / "out"
@@ -427,8 +427,8 @@ def test_builder_killed_mid_compile_leaves_no_library_and_the_next_build_recover
                                                                                  copying_compiler):
     cc = _script(tmp_path / "killer-cc", _HALF_WRITTEN + "kill -KILL $PPID\n")   # kills the Python builder
     directory = tmp_path / "build"
-    code = ("import sys; from smcimm.compiled.toolchain import CompileSettings; "
-            "from smcimm.compiled.library import build_library; "
+    code = ("import sys; from smcimm.sim.compiled.toolchain import CompileSettings; "
+            "from smcimm.sim.compiled.library import build_library; "
             "build_library(sys.argv[1], sys.argv[2], settings=CompileSettings.host(compiler=sys.argv[3]))")
     result = subprocess.run([sys.executable, "-c", code, str(gen_current), str(directory), str(cc)],
                             capture_output=True, text=True, timeout=120)

@@ -8,8 +8,8 @@ import shutil
 import pytest
 
 from conftest import compiler_contracts_by_default, model_scenario, scenario_data
-from smcimm.bench import run_bench
-from smcimm.bench_counts import cpu_runs_x86_64_v3
+from smcimm.bench.runner import run_bench
+from smcimm.bench.counts import cpu_runs_x86_64_v3
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -28,12 +28,12 @@ def test_x86_64_v3_gate_reads_the_cpu_flags(tmp_path):
 
 
 def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
-    import smcimm.scenario
+    import smcimm.sim.scenario
 
-    # The benchmark's default scenario (model/scenarios/paper.toml) needs the paper's three modes;
+    # The benchmark's default scenario (model/eha/scenarios/paper.toml) needs the paper's three modes;
     # here it runs on that scenario adapted to the generated modes.
-    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
-    from smcimm.scenario import to_toml
+    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    from smcimm.sim.scenario import to_toml
 
     short = tmp_path / "short.toml"                     # the main job, on a short horizon
     short.write_text(to_toml(scenario_data(steps=2_000)))
@@ -80,12 +80,12 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
 
 def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     """Both keys, positive; the seed's whole cost includes its C rollouts and draws (>= their parts)."""
-    import smcimm.scenario
-    from smcimm.bench_monte_carlo import format_per_seed
-    from smcimm.bench_per_seed import per_seed_row
-    from smcimm.simulate import get_backend
+    import smcimm.sim.scenario
+    from smcimm.bench.monte_carlo import format_per_seed
+    from smcimm.bench.per_seed import per_seed_row
+    from smcimm.sim.simulate import get_backend
 
-    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     row = per_seed_row(400, 1, get_backend("compiled"), repeats=2)
     assert set(row) == {"per_seed_seconds", "per_seed_c_seconds", "per_seed_split"}
     split = row["per_seed_split"]
@@ -97,13 +97,13 @@ def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
 def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
     """Each number over the runs: min <= median <= max, the median in the keys of one run; the table
     gives each row's range and whether every run met the target."""
-    import smcimm.scenario
-    from smcimm.bench_monte_carlo import format_monte_carlo, monte_carlo_rows
-    from smcimm.simulate import get_backend
+    import smcimm.sim.scenario
+    from smcimm.bench.monte_carlo import format_monte_carlo, monte_carlo_rows
+    from smcimm.sim.simulate import get_backend
 
-    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     stages = []
-    from smcimm.bench_per_seed import per_seed_row
+    from smcimm.bench.per_seed import per_seed_row
 
     backend = get_backend("compiled")
     rows = monte_carlo_rows(lambda: per_seed_row(400, 1, backend, repeats=1), main_job_seeds=0, runs=3,
@@ -122,7 +122,7 @@ def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
 
 
 def test_interleaved_best_times_take_turns_and_keep_each_minimum(monkeypatch):
-    from smcimm import bench_per_seed
+    from smcimm.bench import per_seed as bench_per_seed
 
     clock = iter([0.0, 3.0, 3.0, 4.0, 10.0, 11.0, 11.0, 13.0])  # a: 3 then 1; b: 1 then 2
     monkeypatch.setattr(bench_per_seed.time, "perf_counter", lambda: next(clock))

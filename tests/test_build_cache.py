@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from smcimm.compiled import build_cache
-from smcimm.compiled.build_cache import GRACE_S, KEEP_RECENT, hold, prune
+from smcimm.sim.compiled import build_cache
+from smcimm.sim.compiled.build_cache import GRACE_S, KEEP_RECENT, hold, prune
 
 pytestmark = pytest.mark.skipif(build_cache.fcntl is None, reason="POSIX flock")
 
@@ -36,7 +36,7 @@ def test_keeps_the_current_hash_and_the_most_recent_others(tmp_path):
 def test_a_library_held_by_another_process_is_not_removed(tmp_path):
     current = _library(tmp_path, "a", "1", 0)
     old = [_library(tmp_path, c, "3", 100 * GRACE_S) for c in "bcdef"]
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom smcimm.compiled.build_cache import hold\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom smcimm.sim.compiled.build_cache import hold\n"
                                "hold(sys.argv[1]); print('held', flush=True); time.sleep(60)", str(old[-1])],
                               stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
@@ -67,7 +67,7 @@ def test_hold_marks_use_in_this_process(tmp_path):
 
 
 def test_loading_the_real_library_holds_it():
-    from smcimm.compiled import library
+    from smcimm.sim.compiled import library
 
     path = library.build_library()
     library.load_function(str(path), "smc_step")

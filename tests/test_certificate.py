@@ -1,4 +1,4 @@
-"""codegen.certificate: the symbolic sliding recursion, checked against the simulated closed loop."""
+"""codegen.design.certificate: the symbolic sliding recursion, checked against the simulated closed loop."""
 
 from __future__ import annotations
 
@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import sympy
 
-from codegen.certificate import TERM_NAMES, derive_recursion, evaluate_terms
+from codegen.design.certificate import TERM_NAMES, derive_recursion, evaluate_terms
 from model.parameters import PHYSICAL_SCHEMA
-from smcimm.plant import plant_parameters
-from smcimm.scenario import parse_scenario
-from smcimm.simulate import controller_setup, rollout_inputs, simulate
-from smcimm.sliding import controller_matrices, law_quantities
+from smcimm.sim.plant import plant_parameters
+from smcimm.sim.scenario import parse_scenario
+from smcimm.sim.simulate import controller_setup, rollout_inputs, simulate
+from smcimm.study.sliding_audit import controller_matrices, law_quantities
 from test_simulate import short_scenario_data
 
 STEPS = 600

@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-import smcimm.cli
-from smcimm.cli import main
-from smcimm.figures import FIGURE_FILES
-from smcimm.scenario import to_toml
+import smcimm.cli.main
+from smcimm.cli.main import main
+from smcimm.figures.paper import FIGURE_FILES
+from smcimm.sim.scenario import to_toml
 from conftest import mode_names, scenario_data
-from smcimm.simulate import TIMESERIES_KEYS
+from smcimm.sim.simulate import TIMESERIES_KEYS
 
 STEPS = 2000
 EXPECTED_FILES = {"metrics.json", "timeseries.npz", *FIGURE_FILES.values(), "sliding_layer_at_switches.png"}
@@ -105,12 +105,12 @@ def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatc
 
 
 def test_a_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
-    import smcimm.figures
+    import smcimm.figures.paper
 
     def broken(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(smcimm.figures, "write_figures", broken)
+    monkeypatch.setattr(smcimm.figures.paper, "write_figures", broken)
     scenario = _write_scenario(tmp_path / "short.toml")
     with pytest.raises(OSError, match="disk full"):
         main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")])
@@ -137,8 +137,8 @@ def test_build_compiles_the_library_into_the_build_dir(tmp_path, monkeypatch, ca
 
 
 def test_module_entry_point_and_subcommands():
-    parser = smcimm.cli.build_parser()
-    assert "reproduce" in smcimm.cli.SUBCOMMANDS
+    parser = smcimm.cli.main.build_parser()
+    assert "reproduce" in smcimm.cli.main.SUBCOMMANDS
     with pytest.raises(SystemExit):
         parser.parse_args([])
     result = subprocess.run([sys.executable, "-m", "smcimm", "reproduce", "--help"], capture_output=True,

@@ -8,8 +8,8 @@ import argparse
 import pytest
 
 from codegen import cli as codegen_cli
-from smcimm import cli
-from smcimm.outputs import DEFAULT_RESULTS_DIR
+from smcimm.cli import main as cli
+from smcimm.io.output_paths import DEFAULT_RESULTS_DIR
 
 
 def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

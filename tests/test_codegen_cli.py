@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from codegen.cli import main
-from codegen.emit import check_tree, write_tree
+from codegen.emit.tree import check_tree, write_tree
 from codegen.generate import build_outputs
 from codegen.settings import DEFAULT_OUT_DIR
 from conftest import REPOSITORY, set_parameter
@@ -179,16 +179,16 @@ def test_run_killed_between_renames_is_recovered(tmp_path):
 
 
 def test_templates_refuse_missing_and_unused_values_and_feed_the_source_hash():
-    from codegen.ctemplate import TemplateError, render, template_files
+    from codegen.emit.c_template import TemplateError, render, template_files
     from codegen.generate import input_files
-    from smcimm.manifest import load_manifest
+    from smcimm.io.generated_manifest import load_manifest
 
     with pytest.raises(TemplateError, match="without a value"):
         render("example_main.c", steps=1)
     with pytest.raises(TemplateError, match="without a placeholder"):
         render("rollout_loop.c", surplus=1)
     hashed = {name for name, _ in input_files()}
-    templates = {f"codegen/templates/{p.name}" for p in template_files()}
+    templates = {f"codegen/emit/templates/{p.name}" for p in template_files()}
     assert templates <= hashed
     assert templates <= set(load_manifest().document["inputs"]["files"])   # the runtime's staleness check
 
@@ -206,7 +206,7 @@ def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, deb
 
     for name in ("model", "codegen", "generated"):
         shutil.copytree(REPOSITORY / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
-    broken = tmp_path / "codegen" / "imm_graph.py"
+    broken = tmp_path / "codegen" / "design" / "imm_graph.py"
     text = broken.read_text().replace("from __future__ import annotations\n",
                                       "from __future__ import annotations\nimport smcimm_no_such_module\n", 1)
     assert "smcimm_no_such_module" in text

@@ -9,15 +9,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from codegen import closed_loop as cl
-from codegen.controller import tuning_layout
-from smcimm.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c
+from codegen.design import closed_loop_graph as cl
+from codegen.design.controller_graph import tuning_layout
+from smcimm.sim.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c
 from controller_cases import (CATEGORIES, IMM_INPUTS, SMC_INPUTS, columns, default_constants, random_cases,
                               output_floor, reference_smc, reference_smc_imm, relative_error)
-from smcimm.compiled import (CompiledBackend, ImmInit, Tuning, build_library, library_for, load_function,
+from smcimm.sim.compiled import (CompiledBackend, ImmInit, Tuning, build_library, library_for, load_function,
                              rollout_compiled)
-from smcimm.compiled.library import library_files, library_path
-from smcimm.manifest import load_manifest
+from smcimm.sim.compiled.library import library_files, library_path
+from smcimm.io.generated_manifest import load_manifest
 from conftest import model_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -90,7 +90,7 @@ def test_compiled_smc_step_matches_reference(cmodel, library):
 
 
 def test_cases_cover_boundary_layer_and_low_velocity(cmodel):
-    from smcimm.reference import SMCConfig, boundary_layer, hold_measurement, sliding_surface
+    from smcimm.control import SMCConfig, boundary_layer, hold_measurement, sliding_surface
 
     inside = 0
     for case in random_cases(100, cmodel, seed=23):
@@ -126,7 +126,7 @@ def test_compiled_nan_policy(cmodel, library, bad):
 
 
 def _short_inputs(steps: int):
-    from smcimm.simulate import controller_setup, rollout_inputs
+    from smcimm.sim.simulate import controller_setup, rollout_inputs
 
     scenario = model_scenario()
     inputs = rollout_inputs(scenario, 7)
@@ -141,7 +141,7 @@ def _short_inputs(steps: int):
 
 @pytest.mark.parametrize("controller", ["smc", "smc_imm"])
 def test_rollout_matches_reference_closed_loop(controller):
-    from smcimm.simulate import ReferenceBackend
+    from smcimm.sim.simulate import ReferenceBackend
 
     inputs, models = _short_inputs(1234)                       # chunks 1000 + 2x100 + 3x10 + 4x1
     expected = getattr(ReferenceBackend(), f"rollout_{controller}")(inputs, models)
@@ -160,7 +160,7 @@ def test_rollout_matches_reference_closed_loop(controller):
 def test_streamed_blocks_are_one_rollout():
     """ClosedLoopStream: consecutive blocks continue from the previous block's final closed-loop state,
     so two blocks give rollout_compiled's outputs over the whole horizon, bit for bit."""
-    from smcimm.compiled import ClosedLoopStream
+    from smcimm.sim.compiled import ClosedLoopStream
 
     inputs, setup = _short_inputs(1234)
     imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
@@ -182,7 +182,7 @@ def test_compiled_rollout_matches_vm_rollout(cmodel):
     imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
     got = rollout_compiled("smc_imm", inputs.desired, inputs.process_noise, inputs.measurement_noise,
                            inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm, tuning)
-    from smcimm.compiled.rollout import closed_loop_state
+    from smcimm.sim.compiled.rollout import closed_loop_state
 
     vm = cl.vm_rollout_function(cmodel, "smc_imm", 23)
     _, u, mu, _, _ = vm(closed_loop_state(load_manifest(), "smc_imm", inputs.initial_state, imm), tuning.vector(),
@@ -220,8 +220,8 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
 def test_controller_side_variant_gets_its_own_tree_and_library(cmodel, library, tmp_path, monkeypatch):
     """generate_variant writes a tree with re-linearised F, G (bounds kept), reused while current; its
     library computes the law of those matrices; controller_setup refuses the scenario without it."""
-    from smcimm.simulate import controller_setup
-    from smcimm.variants import generate_variant
+    from smcimm.sim.simulate import controller_setup
+    from smcimm.io.variant_trees import generate_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     base = model_scenario()
@@ -272,7 +272,7 @@ def test_failing_compile_carries_compiler_message(tmp_path):
 
 
 def test_a_named_but_missing_compiler_is_an_error_not_a_fallback(tmp_path, monkeypatch):
-    from smcimm.compiled.toolchain import find_compiler
+    from smcimm.sim.compiled.toolchain import find_compiler
 
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))            # cc is still on PATH
     with pytest.raises(CompilerNotFoundError, match="no-such-cc"):

@@ -1,4 +1,4 @@
-"""The CasADi graphs of codegen.controller / codegen.closed_loop in the CasADi VM (no C compiler needed).
+"""The CasADi graphs of codegen.design.controller_graph / codegen.design.closed_loop_graph in the CasADi VM (no C compiler needed).
 
 The compiled code is tested in test_compiled.py (the NaN policy in particular: SX may fold
 expressions such as ``x == x``, so only the compiled code is authoritative there).
@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 import model
-from codegen import closed_loop as cl
-from codegen import controller as ctl
-from codegen.controller import ControllerConstants, tuning_layout, tuning_size
-from codegen.embedded import controller_outputs
+from codegen.design import closed_loop_graph as cl
+from codegen.design import controller_graph as ctl
+from codegen.design.controller_graph import ControllerConstants, tuning_layout, tuning_size
+from codegen.emit.firmware_api import controller_outputs
 from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
                               output_floor, reference_smc_imm, relative_error)
-from smcimm.matrices import load_matrices
-from smcimm.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
+from smcimm.io.matrices import load_matrices
+from smcimm.sim.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
 from conftest import model_scenario
 
 TOLERANCE = 1e-10
@@ -43,7 +43,7 @@ def test_tuning_layout_is_contiguous():
 def test_model_from_document_and_matrices_agree(cmodel):
     import json
 
-    from smcimm.matrices import DEFAULT_MATRICES_FILE
+    from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
     other = ControllerConstants.from_document(json.loads(DEFAULT_MATRICES_FILE.read_text()))
     for name in ("F", "G", "C", "F_tilde_max", "G_tilde_max"):
@@ -101,7 +101,7 @@ def test_specialised_steps_compute_only_their_branch(cmodel):
 
 
 def test_first_step_uses_mu0_without_cycle(cmodel):
-    from smcimm.reference import SMCConfig, hold_measurement, smc_imm_control
+    from smcimm.control import SMCConfig, hold_measurement, smc_imm_control
 
     f = ctl.smc_imm_first_function(cmodel)
     for case in random_cases(5, cmodel, seed=13):
@@ -147,8 +147,8 @@ def test_vm_rollout_first_step_and_ordering(cmodel):
     W, V = rng.normal(size=(n, 3)) * 1e-7, rng.normal(size=(n, 3)) * 1e-3
     V[5, 1] = np.nan
     mode = np.array([0] * 6 + [min(1, r - 1)] * 6, dtype=float)
-    from smcimm.compiled.rollout import ImmInit, Tuning, closed_loop_state
-    from smcimm.manifest import load_manifest
+    from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state
+    from smcimm.io.generated_manifest import load_manifest
 
     mu0 = np.arange(r, 0.0, -1.0) / np.arange(r, 0.0, -1.0).sum()     # unequal weights, sum 1
     state = closed_loop_state(load_manifest(), "smc_imm", xd[0], ImmInit(xd[0], mu0=mu0))
@@ -165,7 +165,7 @@ def test_vm_rollout_first_step_and_ordering(cmodel):
 def test_generated_controller_files_are_deterministic_and_location_free():
     import json
 
-    from smcimm.matrices import DEFAULT_MATRICES_FILE
+    from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
     first = controller_outputs(document, document["source_hash"])

@@ -1,12 +1,12 @@
-"""The reference IMM's degenerate-regime helpers (src/smcimm/reference/degenerate.py)."""
+"""The reference IMM's degenerate-regime helpers (src/smcimm/control/imm_degenerate.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from controller_cases import default_constants
-from smcimm.reference.degenerate import MAX_DYNAMIC_RANGE, reimpose_noise_floor, update_whitened
-from smcimm.reference.imm import IMMConfig
+from smcimm.control.imm_degenerate import MAX_DYNAMIC_RANGE, reimpose_noise_floor, update_whitened
+from smcimm.control.imm import IMMConfig
 
 
 def _config(Q=1e-6 * np.eye(3), R=1e-6 * np.eye(3)) -> IMMConfig:

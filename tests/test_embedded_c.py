@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen import controller as ctl
-from codegen import example
-from codegen.cflags import EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
-from codegen.embedded import controller_outputs
+from codegen.design import controller_graph as ctl
+from codegen.emit import example
+from codegen.emit.cflags import EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
+from codegen.emit.firmware_api import controller_outputs
 from controller_cases import default_constants
-from smcimm.compiled import Tuning
-from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
+from smcimm.sim.compiled import Tuning
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 from conftest import NO_CONTRACTION
-from smcimm.matrices import DEFAULT_MATRICES_FILE, load_matrices
+from smcimm.io.matrices import DEFAULT_MATRICES_FILE, load_matrices
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc
 C_FILES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c", "smcimm_embedded.h",
            "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "smcimm.mk", "smcimm.cmake", "example_main.c",
            "eha_matrices.h")
-#: The firmware file sets and the warnings each passes on its own (codegen.embedded.firmware_files).
+#: The firmware file sets and the warnings each passes on its own (codegen.emit.firmware_api.firmware_files).
 FIRMWARE = {"double": (("smcimm_embedded.c", "smcimm_embedded.h"), EMBEDDED_WARNINGS),
             "single": (("smcimm_embedded_f32.c", "smcimm_embedded_f32.h"), SINGLE_WARNINGS)}
 
@@ -47,7 +47,7 @@ def sources(tmp_path_factory) -> Path:
 def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     import casadi as ca
 
-    from codegen.cgen import check_in_place, in_place_pairs, step_functions
+    from codegen.emit.casadi_c import check_in_place, in_place_pairs, step_functions
 
     x = ca.SX.sym("x", 2)
     f = ca.Function("f", [x], [2 * x[0], x[1] + x[0]], ["x"], ["early", "late"])   # emitted in this order
@@ -365,7 +365,7 @@ def _write(path: Path, text: str) -> Path:
 def test_the_target_builds_use_the_gcc_flags_the_build_fragments_give():
     """The runtime's copy of the firmware's GCC flags (it does not import the generator) is the
     generator's, and smcimm.mk and smcimm.cmake name them."""
-    from smcimm.target.build import OPTIMISATION_FLAGS
+    from smcimm.targets.build import OPTIMISATION_FLAGS
 
     assert OPTIMISATION_FLAGS == GCC_OPTIMISATION
     assert f"SMCIMM_GCC_OPTFLAGS := {' '.join(GCC_OPTIMISATION)}\n" in (GENERATED / "smcimm.mk").read_text()

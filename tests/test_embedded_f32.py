@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.cflags import SINGLE_WARNINGS
-from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
-from codegen.precision import SINGLE
-from smcimm.matrices import DEFAULT_MATRICES_FILE
+from codegen.emit.cflags import SINGLE_WARNINGS
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
+from codegen.emit.precision import SINGLE
+from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -239,7 +239,7 @@ def test_cortex_m4f_object_of_the_single_api_calls_no_double_helper(tmp_path):
                                                    ("smcimm_embedded_f32.c", "single", _M7),
                                                    ("smcimm_embedded.c", "double", _M4F)])
 def test_firmware_files_compile_strict_for_cortex_m(tmp_path, name, warnings, flags):
-    from codegen.cflags import EMBEDDED_WARNINGS
+    from codegen.emit.cflags import EMBEDDED_WARNINGS
 
     chosen = SINGLE_WARNINGS if warnings == "single" else EMBEDDED_WARNINGS
     subprocess.run([ARM_GCC, "-std=c99", *chosen, *flags, "-c", str(GENERATED / name), "-o", str(tmp_path / "x.o")],
@@ -262,7 +262,7 @@ def test_a_stuck_velocity_sensor_keeps_u_finite_and_mu_a_distribution(driver):
 @pytest.mark.parametrize("flags", [_M4F, _M7], ids=["cortex-m4f", "cortex-m7"])
 def test_example_builds_for_cortex_m(tmp_path, flags):
     """The example compiles strict and links bare-metal with newlib (semihosting specs) for both targets."""
-    from codegen.cflags import EMBEDDED_WARNINGS
+    from codegen.emit.cflags import EMBEDDED_WARNINGS
 
     subprocess.run([ARM_GCC, "-std=c99", *EMBEDDED_WARNINGS, *flags, f"-I{GENERATED}", "-c",
                     str(GENERATED / "example_main.c"), "-o", str(tmp_path / "example.o")], check=True, timeout=300)

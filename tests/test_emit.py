@@ -7,7 +7,7 @@ import re
 
 from codegen.cli import main
 from conftest import set_parameter
-from codegen.emit import describe_difference
+from codegen.emit.tree import describe_difference
 
 
 def test_check_names_the_changed_matrix_entries_with_old_and_new_values(tmp_path, default_params_text,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smcimm.envelope import envelope
+from smcimm.figures.envelope import envelope
 
 
 def _columns_of(times: np.ndarray, t: np.ndarray, columns: int) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from smcimm.figure_canvas import png_bytes, save_png, sparse_ticks
+from smcimm.figures.canvas import png_bytes, save_png, sparse_ticks
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (7, 5), (40, 33)])

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from smcimm.figure_job import INLINE_VARIABLE, BackgroundFigures, FigureJobError
+from smcimm.figures.background import INLINE_VARIABLE, BackgroundFigures, FigureJobError
 
 
 def _write(directory, share, data):

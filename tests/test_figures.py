@@ -6,8 +6,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from smcimm.envelope import envelope, figure_columns
-from smcimm.figures import FIGURE_FILES, build_figures, mode_intervals, write_figures
+from smcimm.figures.envelope import envelope, figure_columns
+from smcimm.figures.paper import FIGURE_FILES, build_figures, mode_intervals, write_figures
 
 T = 1e-4
 

@@ -1,4 +1,4 @@
-"""codegen.firmware: the rewrite of CasADi's C into the firmware kernels is exact and refuses the unexpected."""
+"""codegen.emit.firmware_kernels: the rewrite of CasADi's C into the firmware kernels is exact and refuses the unexpected."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from string import Template
 import numpy as np
 import pytest
 
-from codegen import firmware as fw
+from codegen.emit import firmware_kernels as fw
 from controller_cases import default_constants
-from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +175,7 @@ def test_reload_inputs_reads_far_values_again_and_keeps_near_ones():
     """Within the window a value is used from its local; beyond it, an input is loaded again, a
     one-instruction operation of inputs computed again and a stored output loaded back; mirrored
     outputs are stored twice; no null-array test is left."""
-    from codegen.kernel_rewrite import reload_inputs
+    from codegen.emit.kernel_rewrite import reload_inputs
 
     near = reload_inputs(_TOY_KERNEL % "", reuse_window=10, mirrors={1: 2})
     assert "?" not in near and "!=0" not in near and "=res[" not in near
@@ -187,7 +187,7 @@ def test_reload_inputs_reads_far_values_again_and_keeps_near_ones():
 
 
 def test_reload_inputs_refuses_statements_it_does_not_know():
-    from codegen.kernel_rewrite import KernelRewriteError, reload_inputs
+    from codegen.emit.kernel_rewrite import KernelRewriteError, reload_inputs
 
     with pytest.raises(KernelRewriteError, match="unexpected kernel statement"):
         reload_inputs(_TOY_KERNEL % "  w[0]=a00;\n")
@@ -225,7 +225,7 @@ def test_merged_selections_give_casadis_results_up_to_the_sign_of_a_selected_zer
     zero (a selected -0 that CasADi's sum makes +0, and the products of it)."""
     import casadi as ca
 
-    from codegen.kernel_rewrite import merged_kernel
+    from codegen.emit.kernel_rewrite import merged_kernel
 
     v = ca.SX.sym("v", 3)
     toy = ca.Function("toy", [v], [ca.if_else(v[0] < v[1], v[1], v[2]) * v[0], ca.if_else(v[0] < v[1], v[2], v[0])])
@@ -254,7 +254,7 @@ def test_in_place_order_is_checked_on_the_kernel_as_compiled():
     """An output sharing an input's array: accepted when every read of the input precedes the output's
     first write in the rewritten text, refused otherwise; the generated first step passes (tested by
     generating it)."""
-    from codegen.kernel_rewrite import KernelRewriteError, check_reads_before_writes, merged_kernel
+    from codegen.emit.kernel_rewrite import KernelRewriteError, check_reads_before_writes, merged_kernel
 
     text = merged_kernel(_TOY_KERNEL % "")
     check_reads_before_writes(text, [(1, 0)], "toy")            # arg[0] read only before res[1] is written
@@ -265,7 +265,7 @@ def test_in_place_order_is_checked_on_the_kernel_as_compiled():
 
 
 def test_a_kernel_storing_an_element_twice_is_refused():
-    from codegen.kernel_rewrite import KernelRewriteError, reload_inputs
+    from codegen.emit.kernel_rewrite import KernelRewriteError, reload_inputs
 
     twice = _TOY_KERNEL % "  if (res[0]!=0) res[0][0]=a03;\n"
     with pytest.raises(KernelRewriteError, match="stored twice"):

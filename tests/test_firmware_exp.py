@@ -1,13 +1,13 @@
-"""The embedded API's exp (codegen.fast_exp, template smcimm_embedded_exp.c) against the host's libm."""
+"""The embedded API's exp (codegen.emit.fast_exp, template smcimm_embedded_exp.c) against the host's libm."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from codegen.fast_exp import EXP_SETTINGS, exp_table, fast_exp_source
-from codegen.precision import DOUBLE, SINGLE
-from smcimm.compiled.toolchain import compile_c
+from codegen.emit.fast_exp import EXP_SETTINGS, exp_table, fast_exp_source
+from codegen.emit.precision import DOUBLE, SINGLE
+from smcimm.sim.compiled.toolchain import compile_c
 
 _DRIVER = r"""
 #include <math.h>

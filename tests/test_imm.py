@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smcimm.matrices import load_matrices
-from smcimm.reference import IMMConfig, IMMState, imm_combine, imm_cycle, imm_init
+from smcimm.io.matrices import load_matrices
+from smcimm.control import IMMConfig, IMMState, imm_combine, imm_cycle, imm_init
 
 # Two clearly different, stable synthetic modes plus a third in between (r = 3).
 F_SYN = np.array([
@@ -332,7 +332,7 @@ def test_long_absent_mode_returns_only_with_the_floor(mu_floor):
 def test_degenerate_regime_formulation_agrees_in_normal_operation():
     """The whitened eigen-form used after gross outliers is the same update: on ordinary data it
     reproduces the covariance-form (spec) update to rounding."""
-    from smcimm.reference.imm import _update, update_whitened
+    from smcimm.control.imm import _update, update_whitened
 
     for config in (synthetic_config(), eha_config()):
         state = some_state(config, 5)

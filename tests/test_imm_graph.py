@@ -6,7 +6,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from codegen.imm_graph import _mix, _update
+from codegen.design.imm_graph import _mix, _update
 
 
 def _spd(rng, n=3):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not hasattr(os, "killpg"), reason="POSIX process groups")

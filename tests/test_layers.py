@@ -1,6 +1,6 @@
 """Layers: model <- codegen -> generated/ -> smcimm. The runtime's default path imports neither codegen
 nor sympy; no import cycles between modules (module- and function-level imports alike); no private
-name imported across modules; only ``smcimm.variants`` (explicit tooling steps) reaches the generator."""
+name imported across modules; only ``smcimm.io.variant_trees`` (explicit tooling steps) reaches the generator."""
 
 from __future__ import annotations
 
@@ -133,12 +133,12 @@ def test_no_private_names_imported_across_modules():
 
 def test_layers_point_down():
     """model imports neither codegen nor smcimm; codegen never imports smcimm; of the runtime, only
-    smcimm.variants (explicit generation steps) imports codegen."""
+    smcimm.io.variant_trees (explicit generation steps) imports codegen."""
     edges = _graph()[0]
     wrong = [f"{a} -> {b}" for a, targets in edges.items() for b in targets
              if (a.startswith("model") and not b.startswith("model"))
              or (a.startswith("codegen") and b.startswith("smcimm"))
-             or (a.startswith("smcimm") and b.startswith("codegen") and a != "smcimm.variants")]
+             or (a.startswith("smcimm") and b.startswith("codegen") and a != "smcimm.io.variant_trees")]
     assert wrong == []
 
 
@@ -157,21 +157,21 @@ def _loaded_after(body: str, cwd: Path) -> list[str]:
 
 
 def test_runtime_modules_import_neither_codegen_nor_sympy(tmp_path):
-    assert _loaded_after("import smcimm, smcimm.compiled, smcimm.simulate, smcimm.cli, smcimm.scenario, "
-                         "smcimm.metrics, smcimm.figures, smcimm.sweep, smcimm.report, smcimm.summary, "
-                         "smcimm.readings_report, smcimm.readings_figure, smcimm.target, smcimm.target.run",
+    assert _loaded_after("import smcimm, smcimm.sim.compiled, smcimm.sim.simulate, smcimm.cli.main, smcimm.sim.scenario, "
+                         "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, smcimm.study.statistics, "
+                         "smcimm.study.report_readings, smcimm.figures.readings, smcimm.targets, smcimm.targets.run",
                          tmp_path) == []
 
 
 def test_reproduce_default_path_imports_neither_codegen_nor_sympy_nor_dask(tmp_path):
     """`python -m smcimm reproduce` (compiled backend, figures) on a short scenario, in a fresh process."""
-    from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+    from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
     data["time"]["steps"] = 1000
     data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1}]
     (tmp_path / "short.toml").write_text(to_toml(data), encoding="utf-8")
-    body = ("from smcimm.cli import main\n"
+    body = ("from smcimm.cli.main import main\n"
             "assert main(['reproduce', '--seeds', '1', '--scenario', 'short.toml', '--out', 'out']) == 0")
     assert _loaded_after(body, tmp_path) == []
     assert (tmp_path / "out" / "metrics.json").is_file()

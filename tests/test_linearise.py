@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import sympy
 
-from codegen.linearise import linearise, linearise_mode, symbolic_step
+from codegen.design.linearise import linearise, linearise_mode, symbolic_step
 from conftest import mode_names, set_parameter
 from model import eha_step, load_parameters
 from paper_values import PAPER_F, PAPER_F_TILDE_MAX, PRINTED_HALF_UNIT

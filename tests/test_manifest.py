@@ -1,5 +1,5 @@
 """The manifest of generated/: what the runtime reads agrees with the generator, and the default tuning
-has one source (model/scenarios/paper.toml) for the manifest, the runtime and the embedded C."""
+has one source (model/eha/scenarios/paper.toml) for the manifest, the runtime and the embedded C."""
 
 from __future__ import annotations
 
@@ -8,15 +8,15 @@ import tomllib
 
 import numpy as np
 
-from codegen import cgen
-from codegen import closed_loop as cl
-from codegen import controller as ctl
-from codegen.embedded import MAX_Z_LIMIT
-from codegen.precision import SINGLE
-from smcimm.compiled import Tuning
-from smcimm.manifest import load_manifest
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from smcimm.simulate import controller_setup
+from codegen.emit import casadi_c as cgen
+from codegen.design import closed_loop_graph as cl
+from codegen.design import controller_graph as ctl
+from codegen.emit.firmware_api import MAX_Z_LIMIT
+from codegen.emit.precision import SINGLE
+from smcimm.sim.compiled import Tuning
+from smcimm.io.generated_manifest import load_manifest
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from smcimm.sim.simulate import controller_setup
 
 
 def test_layouts_are_the_generators():
@@ -84,7 +84,7 @@ def test_default_transition_of_another_mode_count_keeps_the_stay_probability(tmp
     row spread evenly ([[1.0]] for one mode); a matrix without one stay probability is refused."""
     import pytest
 
-    from codegen.tuning import DEFAULT_TUNING_FILE, TuningDefaultsError, default_transition, default_tuning
+    from codegen.design.tuning import DEFAULT_TUNING_FILE, TuningDefaultsError, default_transition, default_tuning
 
     paper = tomllib.loads(DEFAULT_TUNING_FILE.read_text(encoding="utf-8"))["imm"]["transition"]
     stay = paper[0][0]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from model import load_parameters
-from smcimm.matrices import DEFAULT_MATRICES_FILE, MatricesError, load_matrices, state_space
+from smcimm.io.matrices import DEFAULT_MATRICES_FILE, MatricesError, load_matrices, state_space
 
 
 def test_json_contract_keys():

@@ -1,4 +1,4 @@
-"""smcimm.measures: the metrics the measured C rollout accumulates are numpy's, number for number."""
+"""smcimm.study.metrics_in_c: the metrics the measured C rollout accumulates are numpy's, number for number."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from smcimm.measures import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, audit_vector, finite, run_marks
-from smcimm.metrics import seed_metrics
-from smcimm.scenario import parse_scenario
-from smcimm.simulate import controller_setup, get_backend, simulate
-from smcimm.study_metrics import high_frequency_rms, study_row
+from smcimm.study.metrics_in_c import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, audit_vector, finite, run_marks
+from smcimm.study.metrics import seed_metrics
+from smcimm.sim.scenario import parse_scenario
+from smcimm.sim.simulate import controller_setup, get_backend, simulate
+from smcimm.study.sweep_metrics import high_frequency_rms, study_row
 from conftest import mode_names, scenario_data
 
 
@@ -112,7 +112,7 @@ def test_high_frequency_rms_is_the_high_passed_signals():
 
 def test_measured_metrics_with_held_measurements(compiled, monkeypatch):
     # NaN, inf and beyond-the-bound components in V: the loop holds them as numpy's held_measurement does.
-    import smcimm.simulate as simulate_module
+    import smcimm.sim.simulate as simulate_module
 
     draw = simulate_module.draw_noise
 
@@ -133,7 +133,7 @@ def test_measured_metrics_with_held_measurements(compiled, monkeypatch):
 def test_the_audit_holds_readings_beyond_the_runs_own_z_limit(compiled, monkeypatch):
     # Readings between the scenario's z_limit (10) and the default bound (1e6): the law held them, and
     # so do both audits, from the recorded tuning_z_limit; the default bound would audit another y.
-    import smcimm.simulate as simulate_module
+    import smcimm.sim.simulate as simulate_module
 
     draw = simulate_module.draw_noise
 
@@ -154,7 +154,7 @@ def test_the_audit_holds_readings_beyond_the_runs_own_z_limit(compiled, monkeypa
 
 def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatch):
     # The C maxima ignore NaN where numpy's propagate it: such a run carries no measures.
-    import smcimm.simulate as simulate_module
+    import smcimm.sim.simulate as simulate_module
 
     draw = simulate_module.draw_noise
 
@@ -172,7 +172,7 @@ def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatc
 
 def test_measured_outputs_keep_mu_two_dimensional_for_one_mode():
     """The measured rollout names its outputs as the chunked one does: mu (n, r) also for r = 1."""
-    from smcimm.compiled.rollout import named_outputs, output_arrays
+    from smcimm.sim.compiled.rollout import named_outputs, output_arrays
 
     arrays, z = output_arrays(5, (3, 1, 1, 1))
     arrays[3][:] = [0.0, 1.0, 0.0, 0.0, 1.0]
@@ -188,7 +188,7 @@ def test_the_offsets_are_the_measured_rollouts():
     vector fills every slot."""
     import re
 
-    from smcimm.matrices import DEFAULT_MATRICES_FILE
+    from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
     text = (DEFAULT_MATRICES_FILE.parent / "smcimm_rollout.c").read_text()
     defines = {(m.group(1), m.group(2)): int(m.group(3))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import t as student_t
 
-from smcimm.metrics import student_t_quantile
+from smcimm.study.metrics import student_t_quantile
 
 
 @pytest.mark.parametrize("p", [0.975, 0.995, 0.6])
@@ -28,7 +28,7 @@ def test_t_quantile_rejects_bad_arguments(p, df):
 
 def test_controller_metrics_are_the_plain_formulas_bit_for_bit():
     """The in-place pass gives exactly the numbers of the plain expressions (same sums, same order)."""
-    from smcimm.metrics import STATE_NAMES, controller_metrics
+    from smcimm.study.metrics import STATE_NAMES, controller_metrics
 
     rng = np.random.default_rng(11)
     xd, x, u = rng.standard_normal((997, 3)), rng.standard_normal((997, 3)) * [1.0, 1e-3, 1e3], rng.standard_normal(997)

@@ -7,13 +7,13 @@ import tomllib
 
 import pytest
 
-import smcimm.cli
-import smcimm.simulate
+import smcimm.cli.main
+import smcimm.sim.simulate
 from codegen.cli import main as codegen_main
-from smcimm.cli import main
-from smcimm.memory import available_memory, format_bytes, memory_problem, run_bytes
-from smcimm.outputs import OutputPathError, check_output_dir, check_output_file, write_outputs
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.cli.main import main
+from smcimm.sim.memory_estimate import available_memory, format_bytes, memory_problem, run_bytes
+from smcimm.io.output_paths import OutputPathError, check_output_dir, check_output_file, write_outputs
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 
 
 @pytest.fixture
@@ -22,8 +22,8 @@ def no_simulation(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("the simulation ran before the bad input was reported")
 
-    monkeypatch.setattr(smcimm.simulate, "simulate", forbidden)
-    monkeypatch.setattr(smcimm.cli, "_run_seeds", forbidden)
+    monkeypatch.setattr(smcimm.sim.simulate, "simulate", forbidden)
+    monkeypatch.setattr(smcimm.cli.main, "_run_seeds", forbidden)
 
 
 def _one_line_error(capsys, *fragments) -> str:

@@ -1,4 +1,4 @@
-"""The simulated plant (smcimm.plant): step equations, fault schedule, noise."""
+"""The simulated plant (smcimm.sim.plant): step equations, fault schedule, noise."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import model
-from smcimm.matrices import load_matrices
-from smcimm.plant import (coefficient_table, draw_noise, mode_sequence, noise_scale, plant_coefficients,
+from smcimm.io.matrices import load_matrices
+from smcimm.sim.plant import (coefficient_table, draw_noise, mode_sequence, noise_scale, plant_coefficients,
                           plant_parameters, plant_step)
-from smcimm.scenario import parse_scenario
+from smcimm.sim.scenario import parse_scenario
 from conftest import mode_names, model_scenario, scenario_data
 
 MODE_NAMES = mode_names()

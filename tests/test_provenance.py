@@ -13,11 +13,11 @@ from conftest import set_parameter
 
 import model
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
-from smcimm.cli import main
-from smcimm.provenance import CSV_COLUMNS, package_version, provenance_markdown, sha256_of, sweep_columns
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
-from smcimm.sweep import read_results
-from smcimm.sweep_table import ResultsTable
+from smcimm.cli.main import main
+from smcimm.io.provenance import CSV_COLUMNS, package_version, provenance_markdown, sha256_of, sweep_columns
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.sweep.runner import read_results
+from smcimm.sweep.table import ResultsTable
 
 STEPS = 1000
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from smcimm.readings_figure import scatter_figure
-from smcimm.readings_report import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
+from smcimm.figures.readings import scatter_figure
+from smcimm.study.report_readings import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 
 def _summary(**readings):

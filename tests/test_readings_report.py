@@ -7,11 +7,11 @@ import tomllib
 
 import pytest
 
-from smcimm.readings_report import (DEFAULT_ERROR_GRID, ErrorReading, claim_distance, error_readings,
+from smcimm.study.report_readings import (DEFAULT_ERROR_GRID, ErrorReading, claim_distance, error_readings,
                                     error_section, linear_model_change, meets_improvement, meets_mode_accuracy,
                                     verdict, verdict_text, worsening_factors)
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, to_toml
-from smcimm.sweep import load_grid, run_cells, variant_trees
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.sweep.runner import load_grid, run_cells, variant_trees
 
 PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}
 
@@ -32,7 +32,7 @@ def test_grid_has_every_parameter_both_signs_both_places_and_the_combined_readin
 def test_cells_shared_with_the_readings_grid_carry_the_same_name_and_factor():
     """A row names the variant and factor of the grid that ran it; a shared cell must read the same
     in the sensitivity table whichever grid ran it first."""
-    from smcimm.sweep import DEFAULT_GRID_FILE
+    from smcimm.sweep.runner import DEFAULT_GRID_FILE
 
     readings = {v.cell: v for v in load_grid(DEFAULT_GRID_FILE).variants}
     shared = [v for v in load_grid(DEFAULT_ERROR_GRID).variants if v.cell in readings]
@@ -167,7 +167,7 @@ def _mini_results(tmp_path):
 
 
 def test_report_writes_the_section_from_the_grid_rows(tmp_path):
-    from smcimm.report import write_report
+    from smcimm.study.report import write_report
 
     grid, results = _mini_results(tmp_path)
     out = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
@@ -187,12 +187,12 @@ def test_report_writes_the_section_from_the_grid_rows(tmp_path):
 def test_section_without_rows_says_what_to_run(tmp_path):
     grid = load_grid(DEFAULT_ERROR_GRID)
     text = error_section([], grid, tmp_path / "REPRODUCTION.md")
-    assert "No rows of `modelling_error.toml`" in text and "--grid model/sweeps/modelling_error.toml" in text
+    assert "No rows of `modelling_error.toml`" in text and "--grid model/eha/sweeps/modelling_error.toml" in text
     assert not (tmp_path / "reproduction").exists()
 
 
 def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, capsys):
-    from smcimm.cli import main
+    from smcimm.cli.main import main
 
     out = tmp_path / "out" / "REPRODUCTION.md"
     status = main(["report", "--no-sweep", "--error-grid", str(tmp_path / "missing.toml"), "--out", str(out)])
@@ -202,7 +202,7 @@ def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, c
 
 
 def test_change_text_compares_the_readings_meeting_both_with_the_rest():
-    from smcimm.readings_report import _change_text
+    from smcimm.study.report_readings import _change_text
 
     summary = _summary(fits=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)), weak=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
                        strong=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)), none=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)))

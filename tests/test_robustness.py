@@ -1,8 +1,8 @@
 """Numerical robustness of both controller backends: non-finite and out-of-range measurements, degenerate
 covariances and tunings, and property tests over random states.
 
-Backends: the numpy reference (``smcimm.reference``; closed loop ``smcimm.simulate.ReferenceBackend``) and
-the compiled C (``smcimm.compiled``: the per-step functions ``smc_step`` / ``smc_imm_step`` of the shared
+Backends: the numpy reference (``smcimm.control``; closed loop ``smcimm.sim.simulate.ReferenceBackend``) and
+the compiled C (``smcimm.sim.compiled``: the per-step functions ``smc_step`` / ``smc_imm_step`` of the shared
 library, called as in tests/test_compiled.py, and the closed-loop rollouts of ``CompiledBackend``). Every
 test checks both unless its docstring says otherwise. Sections follow the issue's list:
 
@@ -28,16 +28,16 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import model
-from codegen.controller import tuning_layout, tuning_size
+from codegen.design.controller_graph import tuning_layout, tuning_size
 from controller_cases import (Case, default_constants, imm_law_scale, law_scale, reference_smc,
                               reference_smc_imm, relative_error)
-from smcimm.compiled import CompiledBackend, Tuning, library_for, load_function
-from smcimm.reference import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
-from smcimm.reference.imm import _mix
-from smcimm.reference.smc import MAX_Z_LIMIT
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+from smcimm.sim.compiled import CompiledBackend, Tuning, library_for, load_function
+from smcimm.control import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
+from smcimm.control.imm import _mix
+from smcimm.control.smc import MAX_Z_LIMIT
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
 from conftest import model_scenario, scenario_data
-from smcimm.simulate import ReferenceBackend, controller_setup, rollout_inputs
+from smcimm.sim.simulate import ReferenceBackend, controller_setup, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -326,7 +326,7 @@ def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode
 def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, steps, absent_mode_data):
     """Regression test of a compiled-backend defect: with mu_floor = 0 and a sparse transition a mode's
     prior cbar_j is exactly 0, and (3.1) was evaluated as 0/0, which made mu, xhat and that mode's
-    filter NaN for good (u then stuck at 0). Fixed as in the reference (codegen.controller._mix): the
+    filter NaN for good (u then stuck at 0). Fixed as in the reference (codegen.design.controller_graph._mix): the
     filter mixes with the unconditional mu. Without the floor the absent mode can never return (mu_1
     exactly 0 forever), on both backends, which agree to 1e-8."""
     _, z, u = absent_mode_data
@@ -565,9 +565,9 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
     EINVAL, and a 1e300 glitch is held and flagged by both embedded steps (u finite, state finite)."""
     import json
 
-    from codegen import embedded
-    from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
-    from smcimm.matrices import DEFAULT_MATRICES_FILE
+    from codegen.emit import firmware_api as embedded
+    from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
+    from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
     for name, content in embedded.controller_outputs(document, document["source_hash"]).items():
@@ -582,11 +582,11 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
 # 7. extreme faults
 
 def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, steps: int):
-    """Parameter file from model/eha.toml with the given fault multipliers and sample time, its
+    """Parameter file from model/eha/eha.toml with the given fault multipliers and sample time, its
     generated matrices, and a scenario of ``steps`` steps cycling normal/friction/leakage/friction/normal."""
-    from codegen.emit import write_tree
+    from codegen.emit.tree import write_tree
     from codegen.generate import build_outputs
-    from smcimm.matrices import load_matrices
+    from smcimm.io.matrices import load_matrices
 
     text = model.parameters.DEFAULT_PARAMETER_FILE.read_text()
     for old, new in (("value = 1.0e-4", f"value = {T!r}"), ("B = 2.0", f"B = {friction_B!r}"),
@@ -607,7 +607,7 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     return parse_scenario(data, tmp_path / "scenario.toml", matrices=matrices, parameters=parameters)
 
 
-@pytest.mark.paper_modes      # scales the paper's friction and leakage faults of model/eha.toml
+@pytest.mark.paper_modes      # scales the paper's friction and leakage faults of model/eha/eha.toml
 @pytest.mark.parametrize("T, friction_B, leakage_L, steps, agreement", [
     # leakage x20 at the paper's T: the backends agree as on the paper scenario (measured 1e-10).
     (1e-4, 2.0, 20.0, 20_000, 1e-8),
@@ -794,7 +794,7 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     runs of 1,900-4,900 examples each gave covariance worsts of 80, 7.1 and 5.8).
 
     Domain restriction: examples where the reference switches to its whitened eigen-coordinate update
-    (max Pp > 1e10 lambda_min(R, Q), src/smcimm/reference/imm.py) are excluded here: there kappa > 1e10,
+    (max Pp > 1e10 lambda_min(R, Q), src/smcimm/control/imm.py) are excluded here: there kappa > 1e10,
     the C's covariance form keeps no reliable digit and the two differ (mu by up to 1; measured on 2,134
     such cases). What the C still guarantees there is tested by the next test.
     """
@@ -843,7 +843,7 @@ def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_fl
     make det S_j <= 0 (or leave the covariance-form update with a slightly indefinite P, which the next
     step turns into det S_j < 0). sqrt gave NaN and then, through C's NaN-ignoring fmax, every mu: NaN
     (mu_floor = 0, xhat NaN too) or silently [1/3, 1/3, 1/3] whatever the data (mu_floor > 0). Fixed in
-    codegen.controller.imm_cycle: a mode whose cbar_j / sqrt(det S_j) is not finite and positive has
+    codegen.design.controller_graph.imm_cycle: a mode whose cbar_j / sqrt(det S_j) is not finite and positive has
     likelihood 0 and takes no part in the shift of the exponents.
 
     Made deterministic with an indefinite P in mode 0 (eigenvalues -1, 0.01, 1: det S_0 < 0 exactly;
@@ -867,12 +867,12 @@ def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_fl
 
 def test_scenario_z_limit_reaches_both_backends(tmp_path):
     """``controller.z_limit`` of the scenario file is the bound both laws and the IMM apply."""
-    from smcimm.scenario import parse_scenario
-    from smcimm.simulate import controller_setup
+    from smcimm.sim.scenario import parse_scenario
+    from smcimm.sim.simulate import controller_setup
 
     data = scenario_data()
     data["controller"]["z_limit"] = 123.0
     models = controller_setup(parse_scenario(data, "z.toml"))
     assert models.smc.z_limit == 123.0 and models.imm.z_limit == 123.0
-    from smcimm.compiled import Tuning
+    from smcimm.sim.compiled import Tuning
     assert Tuning.from_setup(models).z_limit == 123.0

@@ -1,4 +1,4 @@
-"""Scenario loading and validation (smcimm.scenario), and the desired trajectory (smcimm.trajectory)."""
+"""Scenario loading and validation (smcimm.sim.scenario), and the desired trajectory (smcimm.sim.trajectory)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 from model import load_parameters
 from model.errors import ModelInputError
-from smcimm.scenario import ScenarioError, load_scenario, parse_scenario, to_toml
-from smcimm.trajectory import DesiredTrajectory, desired_trajectory
+from smcimm.sim.scenario import ScenarioError, load_scenario, parse_scenario, to_toml
+from smcimm.sim.trajectory import DesiredTrajectory, desired_trajectory
 from conftest import mode_names, scenario_data
 
 

@@ -1,4 +1,4 @@
-"""Closed-loop simulation (smcimm.simulate) and metrics (smcimm.metrics) on a short scenario."""
+"""Closed-loop simulation (smcimm.sim.simulate) and metrics (smcimm.study.metrics) on a short scenario."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from smcimm.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
-from smcimm.plant import coefficient_table, draw_noise, plant_step
-from smcimm.reference import imm_cycle, imm_init, smc_control, smc_imm_control
-from smcimm.scenario import parse_scenario
+from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
+from smcimm.sim.plant import coefficient_table, draw_noise, plant_step
+from smcimm.control import imm_cycle, imm_init, smc_control, smc_imm_control
+from smcimm.sim.scenario import parse_scenario
 from conftest import mode_names, scenario_data
-from smcimm.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_setup,
+from smcimm.sim.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_setup,
                              get_backend, register_backend, rollout_inputs, simulate)
 
 STEPS = 3000
@@ -108,9 +108,9 @@ def test_unknown_backend(scenario):
 
 
 def test_a_registered_backend_is_used(scenario, run, monkeypatch):
-    import smcimm.simulate
+    import smcimm.sim.simulate
 
-    monkeypatch.setattr(smcimm.simulate, "_BACKENDS", dict(smcimm.simulate._BACKENDS))  # undone after
+    monkeypatch.setattr(smcimm.sim.simulate, "_BACKENDS", dict(smcimm.sim.simulate._BACKENDS))  # undone after
     calls = []
 
     class Recording(ReferenceBackend):
@@ -128,8 +128,8 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
 @pytest.mark.parametrize("section, key, value", [("controller", "input", "estimate"),
                                                  ("modelling_error", "where", "controller")])
 def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
-    from smcimm.simulate import controller_setup
-    from smcimm.variants import generate_variant, needs_variant
+    from smcimm.sim.simulate import controller_setup
+    from smcimm.io.variant_trees import generate_variant, needs_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     data = short_scenario_data(1000)
@@ -178,7 +178,7 @@ def test_metrics_values(run):
 
 
 def test_t_interval_over_seeds():
-    from smcimm.metrics import improvement_interval
+    from smcimm.study.metrics import improvement_interval
 
     result = improvement_interval([3.0, 4.0, 5.0])
     half = 4.302652729911275 * 1.0 / math.sqrt(3)  # t_{0.975, 2} * s / sqrt(n), s = 1

@@ -1,9 +1,9 @@
-"""The single-precision simulation backend (smcimm.compiled.single): the float32 embedded API of
+"""The single-precision simulation backend (smcimm.sim.compiled.single): the float32 embedded API of
 generated/smcimm_embedded_f32.c in a C closed loop around the double plant.
 
 The reference of the first test is independent of the loop's C: the float API compiled on its own
 into a library, driven one step at a time from Python through ctypes structs laid out as the header
-declares, with the plant advanced by ``smcimm.plant.plant_step`` (double, the same operation order).
+declares, with the plant advanced by ``smcimm.sim.plant.plant_step`` (double, the same operation order).
 Both compile the same file with -std=c99 (no floating-point contraction) and call the same libm, so
 the comparison is exact (np.array_equal), not within a tolerance.
 
@@ -21,13 +21,13 @@ import numpy as np
 import pytest
 
 from conftest import model_scenario
-from smcimm.cli import main
-from smcimm.compiled import ImmInit, Tuning
-from smcimm.compiled.single import SingleClosedLoop, rollout_single, single_backend
-from smcimm.compiled.toolchain import STRICT_FLAGS, compile_c
-from smcimm.manifest import load_manifest
-from smcimm.plant import plant_step
-from smcimm.simulate import controller_setup, rollout_inputs
+from smcimm.cli.main import main
+from smcimm.sim.compiled import ImmInit, Tuning
+from smcimm.sim.compiled.single import SingleClosedLoop, rollout_single, single_backend
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
+from smcimm.io.generated_manifest import load_manifest
+from smcimm.sim.plant import plant_step
+from smcimm.sim.simulate import controller_setup, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")
@@ -78,7 +78,7 @@ def _case():
 
 
 def _step_by_step(tmp_path, r, inputs, setup, sequences, imm):
-    """The float API compiled alone, driven per step from Python; plant by smcimm.plant.plant_step."""
+    """The float API compiled alone, driven per step from Python; plant by smcimm.sim.plant.plant_step."""
     manifest = load_manifest()
     library = compile_c([manifest.directory / "smcimm_embedded_f32.c"], tmp_path / "libf32_alone.so", shared=True,
                         flags=[f for f in STRICT_FLAGS if f != "-O2"], include_dirs=[manifest.directory])
@@ -185,7 +185,7 @@ def test_soak_10_million_steps_single_precision():
     inf in x, z, u, mu; mu >= 0 and sum(mu) = 1 within MU_SUM_TOLERANCE at every step; |u| <= u_max;
     position error below 5 mm at every step."""
     from test_soak import BLOCK, STEPS as SOAK_STEPS, SWITCH_STEPS, block_scenario
-    from smcimm.plant import noise_scale
+    from smcimm.sim.plant import noise_scale
 
     scenario = block_scenario()
     r = scenario.matrices.n_modes
@@ -213,8 +213,8 @@ def test_soak_10_million_steps_single_precision():
 def test_sweep_single_precision_rows_and_one_precision_per_table(tmp_path, capsys):
     """``sweep`` on the single backend writes rows with precision "single"; resuming that table in
     double is refused (exit 2, the table unchanged), since its rows would count as done."""
-    from smcimm.compiled import LibraryPolicy
-    from smcimm.sweep import load_grid, read_results, run_sweep
+    from smcimm.sim.compiled import LibraryPolicy
+    from smcimm.sweep.runner import load_grid, read_results, run_sweep
     from test_sweep import VARIANTS, _grid
 
     grid_file = _grid(tmp_path, VARIANTS)
@@ -233,8 +233,8 @@ def test_single_and_double_agree_on_the_paper_metrics():
     """Three seeds of the generated modes' scenario: the position improvement ratio of the float32
     controller within 1 % of the double one's, the mode accuracy within 0.5 percentage points (the
     targets for the 20-seed paper experiment; measured there: 2e-4 % and 1e-3 pp)."""
-    from smcimm.metrics import seed_metrics
-    from smcimm.simulate import get_backend, simulate
+    from smcimm.study.metrics import seed_metrics
+    from smcimm.sim.simulate import get_backend, simulate
 
     scenario = model_scenario()
     setup = controller_setup(scenario)
@@ -259,10 +259,10 @@ def test_no_build_refuses_a_missing_single_library(tmp_path, monkeypatch, capsys
 def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
     """``bench --precision single`` times the single rollout in the same run as the double one and
     records precision "single" in bench.json's provenance."""
-    import smcimm.scenario
-    from smcimm.bench import run_bench
+    import smcimm.sim.scenario
+    from smcimm.bench.runner import run_bench
 
-    monkeypatch.setattr(smcimm.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1, precision="single",
                        progress=False, main_job_seeds=0)     # the main job's row: test_bench
     written = json.loads((tmp_path / "bench.json").read_text())
@@ -275,8 +275,8 @@ def test_a_single_run_records_the_validity_bound_its_controller_applies():
     """The float API caps z_limit at its bound; the timeseries records the capped value (the audit
     holds readings as the law did), the double backend the scenario's."""
     from conftest import scenario_data
-    from smcimm.scenario import parse_scenario
-    from smcimm.simulate import get_backend, simulate
+    from smcimm.sim.scenario import parse_scenario
+    from smcimm.sim.simulate import get_backend, simulate
 
     scenario = parse_scenario(scenario_data(200), "short.toml")
     setup = controller_setup(scenario)

@@ -1,4 +1,4 @@
-"""smcimm.sliding: the run-time audit of the sliding condition, in `reproduce` and from timeseries.npz."""
+"""smcimm.study.sliding_audit: the run-time audit of the sliding condition, in `reproduce` and from timeseries.npz."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from smcimm.cli import main
-from smcimm.sliding import (aggregate_sliding, held_measurement, law_quantities, realised_uncertainty,
+from smcimm.cli.main import main
+from smcimm.study.sliding_audit import (aggregate_sliding, held_measurement, law_quantities, realised_uncertainty,
                             run_quantities, sliding_audit)
-from smcimm.sliding_figure import SLIDING_FIGURE_FILE
+from smcimm.figures.sliding import SLIDING_FIGURE_FILE
 from test_cli import _write_scenario
 
 MODES = ("normal", "friction", "leakage")
@@ -43,7 +43,7 @@ def test_audit_agrees_with_a_recomputation_from_timeseries_npz(reproduced):
     with np.load(reproduced / "timeseries.npz") as data:
         ts = {key: data[key] for key in data.files}
     assert sliding_audit(ts, MODES) == metrics["per_seed"][0]["sliding"]
-    # Independently of smcimm.sliding: s_k, psi_k of (2.3), (2.10) from y = z, xd and the recorded tuning.
+    # Independently of smcimm.study.sliding_audit: s_k, psi_k of (2.3), (2.10) from y = z, xd and the recorded tuning.
     C, Ft, eps = ts["tuning_sliding_surface"], ts["tuning_F_tilde_max"], float(ts["tuning_epsilon"])
     for controller in ("smc", "smc_imm"):
         e = ts["xd"] - ts[f"{controller}_z"]
@@ -101,7 +101,7 @@ def test_aggregate_over_seeds():
 
 
 def _short_scenario(gain: str, steps: int = 3000):
-    from smcimm.scenario import parse_scenario
+    from smcimm.sim.scenario import parse_scenario
     from test_simulate import short_scenario_data
 
     data = short_scenario_data(steps)
@@ -110,7 +110,7 @@ def _short_scenario(gain: str, steps: int = 3000):
 
 
 def test_certified_bounds_of_the_paper_model():
-    from smcimm.simulate import controller_setup
+    from smcimm.sim.simulate import controller_setup
 
     smc = controller_setup(_short_scenario("certified")).smc
     F = np.array(load_matrices_F())
@@ -125,14 +125,14 @@ def test_certified_bounds_of_the_paper_model():
 
 
 def load_matrices_F():
-    from smcimm.matrices import load_matrices
+    from smcimm.io.matrices import load_matrices
 
     return load_matrices().F
 
 
 def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(tmp_path, monkeypatch):
-    from smcimm.simulate import controller_setup, simulate
-    from smcimm.variants import generate_variant, needs_variant
+    from smcimm.sim.simulate import controller_setup, simulate
+    from smcimm.io.variant_trees import generate_variant, needs_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
 
@@ -155,15 +155,15 @@ def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(
 
 
 def test_gain_is_a_checked_scenario_key():
-    from smcimm.scenario import ScenarioError
+    from smcimm.sim.scenario import ScenarioError
 
     with pytest.raises(ScenarioError, match="controller.gain"):
         _short_scenario("robust")
 
 
 def test_report_has_the_stability_section(tmp_path):
-    from smcimm.report import write_report
-    from smcimm.sweep import load_grid, run_sweep
+    from smcimm.study.report import write_report
+    from smcimm.sweep.runner import load_grid, run_sweep
     from test_sweep import _grid
 
     variants = ('[[variant]]\nname = "paper-default"\nfactor = "reference"\nset = {}\n\n[[variant]]\n'

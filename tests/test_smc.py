@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smcimm.matrices import load_matrices
-from smcimm.reference import SMCConfig, boundary_layer, hold_measurement, sliding_surface, smc_control
+from smcimm.io.matrices import load_matrices
+from smcimm.control import SMCConfig, boundary_layer, hold_measurement, sliding_surface, smc_control
 
 # A small synthetic model whose numbers are easy to follow by hand.
 C = [2.0, 1.0, 0.5]

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smcimm.matrices import load_matrices
-from smcimm.reference import SMCConfig, mixed_model, smc_control, smc_imm_control
+from smcimm.io.matrices import load_matrices
+from smcimm.control import SMCConfig, mixed_model, smc_control, smc_imm_control
 
 MATRICES = load_matrices()
 CONFIG = SMCConfig(MATRICES.sliding_surface, MATRICES.F_tilde_max, MATRICES.G_tilde_max, u_max=1000.0,

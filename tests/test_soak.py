@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from conftest import scenario_data
-from smcimm.compiled import ClosedLoopStream, CompiledBackend, ImmInit, Tuning
-from smcimm.plant import noise_scale
-from smcimm.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-from smcimm.simulate import controller_setup, rollout_inputs
+from smcimm.sim.compiled import ClosedLoopStream, CompiledBackend, ImmInit, Tuning
+from smcimm.sim.plant import noise_scale
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+from smcimm.sim.simulate import controller_setup, rollout_inputs
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler")

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from hypothesis import assume, event, given, settings, strategies as st
 
-from smcimm.matrices import load_matrices
-from smcimm.reference import SMCConfig, smc_control, smc_imm_control
-from smcimm.sliding import law_quantities
+from smcimm.io.matrices import load_matrices
+from smcimm.control import SMCConfig, smc_control, smc_imm_control
+from smcimm.study.sliding_audit import law_quantities
 
 MATRICES = load_matrices()
 R = len(MATRICES.mode_names)
@@ -37,8 +37,8 @@ def _reference_law(controller, y, xd, xd_next, mu):
 def compiled_law():
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    from codegen.controller import tuning_layout, tuning_size
-    from smcimm.compiled import library_for, load_function
+    from codegen.design.controller_graph import tuning_layout, tuning_size
+    from smcimm.sim.compiled import library_for, load_function
 
     library = str(library_for())
     smc, first = load_function(library, "smc_step"), load_function(library, "smc_imm_first")

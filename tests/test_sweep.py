@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smcimm.scenario import to_toml
+from smcimm.sim.scenario import to_toml
 from conftest import scenario_data
-from smcimm.sweep import GridError, load_grid, read_results, run_sweep
+from smcimm.sweep.runner import GridError, load_grid, read_results, run_sweep
 
 STEPS = 600
 
@@ -79,7 +79,7 @@ def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
 
 @pytest.mark.paper_modes     # the report's claims table reads F1-F3 of the paper's three modes
 def test_report_from_results(tmp_path):
-    from smcimm.report import write_report
+    from smcimm.study.report import write_report
 
     grid = load_grid(_grid(tmp_path, VARIANTS))
     results = tmp_path / "results.csv"
@@ -102,8 +102,8 @@ def test_external_scheduler_gets_a_portable_library():
     """A dask cluster may span other machines: its library carries no host-CPU flags."""
     import argparse
 
-    from smcimm.compiled.toolchain import HOST_FLAGS
-    from smcimm.subcommands import backend_options
+    from smcimm.sim.compiled.toolchain import HOST_FLAGS
+    from smcimm.cli.commands import backend_options
 
     local = backend_options("compiled", argparse.Namespace(no_build=False, scheduler=None))["policy"]
     remote = backend_options("compiled", argparse.Namespace(no_build=True, scheduler="tcp://10.0.0.1:8786"))["policy"]
@@ -191,7 +191,7 @@ def _task_seconds(tasks, costs):
 def test_plan_covers_every_seed_once_with_small_tasks_at_the_end():
     """A second of work per task while much is left, then shrinking to MIN_TASK_SECONDS (to single
     seeds for the last few): the workers finish within about one seed of each other."""
-    from smcimm.sweep import MIN_TASK_SECONDS, TAIL_TASKS, TASK_SECONDS, plan_chunks
+    from smcimm.sweep.runner import MIN_TASK_SECONDS, TAIL_TASKS, TASK_SECONDS, plan_chunks
 
     seeds, costs = [list(range(200)), list(range(7, 107))], [0.08, 0.04]   # two variants [s per seed]
     tasks = plan_chunks(seeds, costs, workers=2)
@@ -210,7 +210,7 @@ def test_plan_covers_every_seed_once_with_small_tasks_at_the_end():
 
 def test_plan_spreads_few_seeds_over_the_workers():
     """Short runs (or a far-off estimate): never more than 1/(2 x workers) of the seeds left per task."""
-    from smcimm.sweep import plan_chunks
+    from smcimm.sweep.runner import plan_chunks
 
     assert [len(s) for _, s in plan_chunks([list(range(4))], [1e-4], 2)] == [1, 1, 1, 1]
     assert [len(s) for _, s in plan_chunks([list(range(8))], [1e-4], 2)] == [2, 2, 1, 1, 1, 1]
@@ -221,13 +221,13 @@ def test_plan_spreads_few_seeds_over_the_workers():
 def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
     """The second chunk of a variant reuses the first's scenario, controller setup and backend; its
     rows equal those of a fresh setup."""
-    import smcimm.simulate
-    from smcimm import sweep
+    import smcimm.sim.simulate
+    from smcimm.sweep import runner as sweep
 
     grid = load_grid(_grid(tmp_path, VARIANTS))
     calls = []
-    original = smcimm.simulate.controller_setup
-    monkeypatch.setattr(smcimm.simulate, "controller_setup", lambda *a: calls.append(a) or original(*a))
+    original = smcimm.sim.simulate.controller_setup
+    monkeypatch.setattr(smcimm.sim.simulate, "controller_setup", lambda *a: calls.append(a) or original(*a))
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
     args = (grid.base_data, str(grid.base_path), grid.variants[0])
     first = sweep.run_cells(*args, [0], "reference")
@@ -243,7 +243,7 @@ def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
 def test_a_chunk_says_whether_it_built_the_setup_and_where_its_time_went(tmp_path, monkeypatch):
     """A worker's first chunk of a variant builds its setup (setup_seconds > 0), the next does not; the
     seeds' time is part of the task's; the rows are the key columns then the sorted measures."""
-    from smcimm import sweep
+    from smcimm.sweep import runner as sweep
 
     grid = load_grid(_grid(tmp_path, VARIANTS))
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
@@ -262,7 +262,7 @@ def test_a_chunk_says_whether_it_built_the_setup_and_where_its_time_went(tmp_pat
 def test_results_table_writes_in_the_tables_column_order_and_adds_missing_columns(tmp_path):
     """Rows arriving as value tuples land under the right headers of an existing table (its own column
     order), and a column the table lacks is added, empty in its old rows."""
-    from smcimm.sweep_table import ResultsTable
+    from smcimm.sweep.table import ResultsTable
 
     path = tmp_path / "results.csv"
     path.write_text("cell,variant,factor,seed,backend,steps,b,a\nc0,v,f,0,compiled,10,2.0,1.0\n")

@@ -8,9 +8,9 @@ import shutil
 import pytest
 
 from conftest import scenario_data
-from smcimm.bench_monte_carlo import _sweep_lines
-from smcimm.scenario import to_toml
-from smcimm.sweep_bench import measure_sweep
+from smcimm.bench.monte_carlo import _sweep_lines
+from smcimm.sim.scenario import to_toml
+from smcimm.bench.sweep import measure_sweep
 
 
 def test_measure_sweep_reports_rate_and_limit(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from codegen import sx_algebra as sa
+from codegen.design import sx_algebra as sa
 
 
 def test_exact_zeros_and_ones_are_folded_before_casadi_sees_them():

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from smcimm.cli import main
-from smcimm.target import BOARDS, INSTALL_HINT
-from smcimm.target.build import api_files
+from smcimm.cli.main import main
+from smcimm.targets import BOARDS, INSTALL_HINT
+from smcimm.targets.build import api_files
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")

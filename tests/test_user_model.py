@@ -1,6 +1,6 @@
 """A check of the checks: the suite serves a model that is not the paper's.
 
-Each case copies the repository into a temporary directory, edits the copy's ``model/eha.toml`` as a
+Each case copies the repository into a temporary directory, edits the copy's ``model/eha/eha.toml`` as a
 user would, regenerates there (``python -m codegen``), and runs the consistency tests in a subprocess
 on the copy: they must pass, and every paper-fidelity test (marker ``paper``) must be reported skipped
 with its reason. Slow (a regeneration, a library build and a few hundred tests per case): run by
@@ -65,13 +65,13 @@ def _run(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProc
 
 
 # One mode is within the paper's structure (an IMM of one filter, F_tilde_max = 0): the default
-# transition is then [[1.0]] (codegen.tuning) and the compiled rollout's mu (N, 1).
+# transition is then [[1.0]] (codegen.design.tuning) and the compiled rollout's mu (N, 1).
 @pytest.mark.parametrize("name", list(USER_MODELS))
 def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name, tmp_path):
     edit, n_modes, reason = USER_MODELS[name]
     copy = tmp_path / "repository"
     shutil.copytree(REPOSITORY, copy, ignore=IGNORED)
-    parameter_file = copy / "model" / "eha.toml"
+    parameter_file = copy / "model" / "eha" / "eha.toml"
     parameter_file.write_text(edit(parameter_file.read_text()))
     generated = _run(["-m", "codegen", "--quiet"], copy, 600)
     assert generated.returncode == 0, generated.stderr

@@ -1,4 +1,4 @@
-"""``python -m smcimm``: see :mod:`smcimm.cli`."""
+"""``python -m smcimm``: see :mod:`smcimm.cli.main`."""
 
 import os
 import sys
@@ -11,7 +11,7 @@ __all__ = ["main"]
 def main() -> int:
     """The command line, with Ctrl-C during the imports handled like Ctrl-C during a command."""
     def run() -> int:
-        from smcimm.cli import main as cli_main
+        from smcimm.cli.main import main as cli_main
 
         return cli_main()
 

@@ -2,7 +2,7 @@
 
 * :func:`deferred_interrupts` holds SIGINT off (blocked, delivered at the end) around the short steps
   that must not be cut in half: moving finished files into place, appending a row to a results table.
-* The sweep's dask workers ignore SIGINT (``smcimm.sweep_cluster.start_forkserver``): a terminal's Ctrl-C
+* The sweep's dask workers ignore SIGINT (``smcimm.sweep.cluster.start_forkserver``): a terminal's Ctrl-C
   goes to the whole process group, and only the command acts on it (it closes the cluster, which
   stops the workers).
 * :func:`exit_on_interrupt` turns a KeyboardInterrupt of a command into its one line and 130. A

@@ -1,0 +1,1 @@
+"""Design: linearisation and bounds (sympy), tuning, the sliding certificate and the CasADi graphs."""

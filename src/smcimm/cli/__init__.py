@@ -1,0 +1,1 @@
+"""Command line of ``python -m smcimm``: the parser, ``reproduce`` and the other subcommands."""

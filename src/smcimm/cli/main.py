@@ -1,0 +1,280 @@
+"""Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]
+[--no-build]``.
+
+Subcommands are registered in :data:`SUBCOMMANDS` (name -> (add_arguments, run)); ``bench``, ``sweep``
+and ``report`` can be added the same way. Exit status: 0 on success, 2 on bad input (invalid scenario,
+parameter or matrices file, unavailable backend), with a one-line message on stderr and nothing
+written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from smcimm.cli import commands as subcommands
+from smcimm.interrupt import exit_on_interrupt
+from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
+from smcimm.io.provenance import command_line, package_version, provenance
+
+__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary",
+           "write_outputs", "reproduce"]
+
+_EXIT_BAD_INPUT = 2
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
+    from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
+    from smcimm.sim.simulate import available_backends
+
+    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
+                        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)")
+    parser.add_argument("--seeds", type=_positive_int, default=20,
+                        help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
+                        help="output directory (default: %(default)s, the checkout's results/ wherever the "
+                             "command runs, like bench and sweep)")
+    parser.add_argument("--backend", choices=available_backends(), default="compiled",
+                        help="simulation backend: the generated C (compiled on first use) or the numpy "
+                             "reference (default: compiled)")
+    subcommands.add_no_build_argument(parser)
+    subcommands.add_precision_argument(parser)
+
+
+def _improvement_text(entry: Mapping[str, Any]) -> str:
+    low, high = entry["ci95"]
+    return f"{entry['mean']:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def format_summary(metrics: Mapping[str, Any]) -> str:
+    """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
+    from smcimm.study.metrics import STATE_NAMES
+
+    units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+    smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
+    lines = [f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
+             f"backend {metrics['backend']}",
+             f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]"]
+    for state in STATE_NAMES:
+        label = f"{state} [{units[state]}]"
+        lines.append(f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
+                     f"{_improvement_text(metrics['improvement'][state])}")
+    lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
+    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
+    lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
+    if "provenance" in metrics:
+        record = metrics["provenance"]
+        lines.append(f"model: generated {record['generated_source_hash'][:23]}, parameters "
+                     f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
+                     f"smcimm {record['package_version']}, {record['precision']}")
+    return "\n".join(lines)
+
+
+def _run_seeds(scenario, seeds: int, backend, on_first: Callable | None = None) -> tuple[list[dict], dict[str, np.ndarray]]:
+    from tqdm import tqdm
+
+    from smcimm.study.metrics import seed_metrics
+    from smcimm.sim.simulate import controller_setup, simulate
+    from smcimm.io.variant_trees import generate_variant, needs_variant
+
+    # A controller-side modelling error needs the controller generated for it: an explicit step.
+    setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
+    per_seed, first = [], None
+    with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
+        for seed in bar:
+            timeseries = simulate(scenario, seed, backend=backend, setup=setup)
+            per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
+            if first is None:
+                first = timeseries
+                if on_first is not None:
+                    on_first(first)
+    return per_seed, first
+
+
+def _check_memory(scenario, seeds: int, backend: str) -> None:
+    """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
+    from smcimm.sim.memory_estimate import memory_problem, run_bytes
+    from smcimm.sim.scenario import ScenarioError
+
+    steps, kept = scenario.time.steps, int(seeds > 1)
+    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
+    problem = memory_problem(steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else ""))
+    if problem:
+        raise ScenarioError(scenario.path, "time.steps", problem, steps)
+
+
+#: The figures of ``reproduce`` in two shares, one per drawing process: (figure numbers, sliding figure),
+#: of about equal drawing time (the sliding figure, eight panels, costs about three paper figures).
+_FIGURE_SHARES = (((4, 5, 6, 7, 9), False), ((3, 8), True))
+
+
+def _prepare_figures() -> None:
+    """The figure process's one-time work before seed 0 is done: matplotlib (never imported by the main
+    process) and the first text and PNG."""
+    from smcimm.figures import paper as figures
+    from smcimm.figures import sliding as sliding_figure  # noqa: F401 - imported once, inherited by the shares
+    from smcimm.figures.canvas import warm_up
+
+    warm_up()
+
+
+def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
+    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name)."""
+    from smcimm.figures.paper import write_figures
+    from smcimm.figures.sliding import write_sliding_figure
+
+    timeseries, names, sample_time, scenario = data
+    numbers, sliding = _FIGURE_SHARES[share]
+    write_figures(timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0,
+                  numbers=numbers)
+    if sliding:
+        write_sliding_figure(timeseries, names, directory, sample_time, scenario=scenario, seed=0)
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
+    from smcimm.bench.phase_times import PhaseTimes
+
+    times = PhaseTimes()
+    with times.phase("imports"):
+        from smcimm.figures.background import BackgroundFigures
+        from smcimm.study.metrics import aggregate_metrics, dump_metrics
+        from smcimm.sim.scenario import load_scenario
+        from smcimm.sim.simulate import get_backend
+        from smcimm.study.sliding_audit import format_sliding_summary
+
+    # seed 0's figures: their process prepares (imports matplotlib) on the second core while this one
+    # checks the input, sets up and runs seed 0; it and a second one it forks then draw about equal
+    # shares while the other seeds run
+    figures = BackgroundFigures(_draw_figure_share, shares=len(_FIGURE_SHARES), prepare=_prepare_figures)
+    try:
+        # bad input (output path, scenario, horizon), then an unavailable backend (or --no-build and no
+        # library of the current sources): each fails before any work, the cheap checks first
+        check_output_dir(args.out)
+        scenario = load_scenario(args.scenario)
+        _check_memory(scenario, args.seeds, args.backend)
+        backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
+        names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
+        with times.phase("simulation"):
+            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=lambda ts: figures.start(
+                (ts, names, sample_time, scenario.name)))
+        metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
+        metrics["provenance"] = provenance(scenario, args.backend,
+                                           getattr(args, "command_line", "python -m smcimm"),
+                                           precision=getattr(args, "precision", "double"))
+
+        def collect_figures(d):
+            with times.phase("figures"):   # the part not hidden behind the other seeds
+                figures.collect(d)
+
+        written = write_outputs(args.out, {
+            "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
+            "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+            "figures": collect_figures,
+        })
+    finally:
+        figures.close()
+    print(format_summary(metrics))
+    print(format_sliding_summary(metrics["sliding"]))
+    print(f"wrote {len(written)} files to {args.out}")
+    times.report()
+    return 0
+
+
+#: name -> (add_arguments(parser), run(args) -> exit status, help).
+SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
+    "reproduce": (_add_reproduce_arguments, reproduce,
+                  "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
+    "build": (subcommands.add_build_arguments, subcommands.build,
+              "compile the controller library of generated/ (checked current) into the build directory"),
+    "bench": (subcommands.add_bench_arguments, subcommands.bench,
+              "benchmark: numpy reference, CasADi VM, compiled rollout and plain C, side by side (ratios)"),
+    "sweep": (subcommands.add_sweep_arguments, subcommands.sweep,
+              "Monte Carlo sweep of scenario variants on dask (resumable results table)"),
+    "report": (subcommands.add_report_arguments, subcommands.report,
+               "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results"),
+}
+
+# Bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets.
+from smcimm.cli import target as _target_cli  # noqa: E402
+
+SUBCOMMANDS["target"] = (_target_cli.add_target_arguments, _target_cli.target, _target_cli.HELP)
+
+
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default: ``(default: X)``, or ``(default: off)`` for a flag,
+    unless the help already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, ``<prog>: error: <message>``, exit 2."""
+
+    def error(self, message: str):
+        self.exit(_EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``smcimm`` argument parser with one sub-parser per :data:`SUBCOMMANDS` entry.
+
+    Every error of every command is one line, ``smcimm <command>: error: <message>`` (``smcimm: error:``
+    before a command is known), as ``codegen: error: <message>`` for ``python -m codegen``.
+    """
+    parser = CommandParser(prog="smcimm", description="SMC-IMM controller for an EHA (Gadsden et al. "
+                           "reproduction)", formatter_class=DefaultsHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"smcimm {package_version()}")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
+        sub = subparsers.add_parser(name, help=help_text, description=help_text,
+                                    formatter_class=DefaultsHelpFormatter)
+        add_arguments(sub)
+        sub.set_defaults(run=run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m smcimm`` and the ``smcimm`` script.
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 2 bad input, 130 interrupted (Ctrl-C); one line on stderr.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    args.command_line = command_line("python -m smcimm", argv)
+    return exit_on_interrupt(lambda: _run(args), "smcimm")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from model.errors import ModelInputError
+    from smcimm.io.matrices import MatricesError
+    from smcimm.sim.simulate import BackendUnavailableError
+
+    try:
+        return args.run(args)
+    except (ModelInputError, MatricesError, BackendUnavailableError, CommandLineError) as exc:
+        message = str(exc).replace("\n", " ")
+        print(f"smcimm {args.command}: error: {message}", file=sys.stderr)
+        return _EXIT_BAD_INPUT

@@ -1,0 +1,1 @@
+"""Simulation: the scenario, the reference trajectory, the plant and the closed-loop backends."""

@@ -1,0 +1,344 @@
+"""Load and validate a simulation scenario (``model/eha/scenarios/*.toml``) into frozen dataclasses.
+
+Validation is strict and happens once, here: every later stage (trajectory, plant, simulation) trusts
+the :class:`Scenario`. Each problem raises :class:`ScenarioError`, whose one-line message names the
+file, the dotted key and what was expected. Mode names, the number of modes r and the sample time are
+checked against the generated matrices, parameter names and the stroke against ``model/eha/eha.toml``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+
+import model
+from model.errors import read_toml
+from smcimm.io import resources
+from smcimm.io.matrices import EHAMatrices, load_matrices
+from smcimm.sim.memory_estimate import memory_problem, run_bytes
+from smcimm.control.smc import MAX_Z_LIMIT
+from smcimm.sim.scenario_types import (ControllerSettings, FaultInterval, IMMSettings, ModellingError, PlantSettings,
+                                   Scenario, ScenarioError, TimeGrid)
+from smcimm.sim.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
+
+__all__ = [
+    "DEFAULT_SCENARIO_FILE", "ScenarioError", "TimeGrid", "FaultInterval", "PlantSettings",
+    "ModellingError", "ControllerSettings", "IMMSettings", "Scenario", "load_scenario",
+    "parse_scenario", "to_toml",
+]
+
+DEFAULT_SCENARIO_FILE = resources.scenarios_dir() / "paper.toml"
+_PROBABILITY_TOLERANCE = 1e-9
+_SECTIONS = ("name", "time", "trajectory", "faults", "plant", "modelling_error", "controller", "imm")
+_COVARIANCES = ("process_noise_covariance", "measurement_noise_covariance")
+
+
+class _Reader:
+    """Typed accessors that raise :class:`ScenarioError` naming ``self.path`` and the dotted key."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, key: str, expected: str, got: object = ...) -> ScenarioError:
+        return ScenarioError(self.path, key, expected, got)
+
+    def table(self, key: str, value: Any, keys: tuple[str, ...] | None) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(key, "a table", value)
+        prefix = f"{key}." if key else ""
+        for name in keys or ():
+            if name not in value:
+                raise self.fail(prefix + name, "a value (key is missing)")
+        for name in value:
+            if keys is not None and name not in keys:
+                raise self.fail(prefix + name, f"no such key (allowed: {', '.join(keys)})")
+        return value
+
+    def number(self, key: str, value: Any, lower: float | None = None, strict: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, "a number", value)
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.fail(key, "a finite number", value)
+        if lower is not None and (value <= lower if strict else value < lower):
+            raise self.fail(key, f"a number {'>' if strict else '>='} {lower:g}", value)
+        return value
+
+    def choice(self, key: str, value: Any, options: tuple[str, ...]) -> str:
+        if value not in options:
+            raise self.fail(key, f"one of {', '.join(repr(o) for o in options)}", value)
+        return value
+
+    def array(self, key: str, value: Any, shape: tuple[int, ...], lower: float | None = None) -> np.ndarray:
+        rows = value if len(shape) == 2 else [value]
+        if (not isinstance(value, list) or len(value) != shape[0]
+                or any(not isinstance(row, list) or len(row) != shape[-1] for row in rows)):
+            raise self.fail(key, f"an array of shape {shape}", value)
+        if len(shape) == 1:
+            result = [self.number(f"{key}[{i}]", v, lower) for i, v in enumerate(value)]
+        else:
+            result = [[self.number(f"{key}[{i}][{j}]", v, lower) for j, v in enumerate(row)]
+                      for i, row in enumerate(value)]
+        result = np.array(result, dtype=float)
+        result.setflags(write=False)
+        return result
+
+    def covariance(self, key: str, value: Any) -> np.ndarray:
+        matrix = self.array(key, value, (3, 3))
+        if not np.array_equal(matrix, matrix.T):
+            raise self.fail(key, "a symmetric matrix", value)
+        if np.min(np.linalg.eigvalsh(matrix)) <= 0.0:
+            raise self.fail(key, "a positive definite matrix", value)
+        return matrix
+
+    def state_or_desired(self, key: str, value: Any) -> np.ndarray | None:
+        return None if value == "desired" else self.array(key, value, (3,))
+
+    def probability_vector(self, key: str, value: Any, r: int) -> np.ndarray:
+        vector = self.array(key, value, (r,), lower=0.0)
+        if abs(vector.sum() - 1.0) > _PROBABILITY_TOLERANCE:
+            raise self.fail(key, "entries summing to 1 (within 1e-9)", value)
+        return vector
+
+
+def _time(read: _Reader, data: Any, matrices: EHAMatrices) -> TimeGrid:
+    data = read.table("time", data, ("sample_time_s", "steps"))
+    sample_time = read.number("time.sample_time_s", data["sample_time_s"], 0.0, strict=True)
+    if not math.isclose(sample_time, matrices.sample_time, rel_tol=1e-12):
+        raise read.fail("time.sample_time_s", f"the generated matrices' sample time {matrices.sample_time!r}",
+                        sample_time)
+    steps = data["steps"]
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
+        raise read.fail("time.steps", "a positive integer", steps)
+    # before the trajectory check below allocates the horizon's arrays: one compiled run must fit
+    problem = memory_problem(steps, run_bytes(steps, matrices.n_modes), "one compiled run")
+    if problem:
+        raise read.fail("time.steps", problem, steps)
+    return TimeGrid(sample_time, steps)
+
+
+def _trajectory(read: _Reader, data: Any, time: TimeGrid, stroke: float) -> DesiredTrajectory:
+    data = read.table("trajectory", data, ("shape", "offset_m", "amplitude_m", "period_s"))
+    if data["shape"] not in SHAPES:
+        raise read.fail("trajectory.shape", f"one of {', '.join(SHAPES)}", data["shape"])
+    trajectory = DesiredTrajectory(
+        offset=read.number("trajectory.offset_m", data["offset_m"]),
+        amplitude=read.number("trajectory.amplitude_m", data["amplitude_m"]),
+        period=read.number("trajectory.period_s", data["period_s"], 0.0, strict=True),
+        shape=data["shape"],
+    )
+    position = desired_trajectory(trajectory, time.sample_time, time.steps)[:, 0]
+    if position.min() < 0.0 or position.max() > stroke:
+        raise read.fail("trajectory", f"a desired position within the stroke [0, {stroke:g}] m",
+                        f"[{position.min():g}, {position.max():g}] m")
+    return trajectory
+
+
+def _faults(read: _Reader, data: Any, time: TimeGrid, mode_names: tuple[str, ...]) -> tuple:
+    if not isinstance(data, list) or not data:
+        raise read.fail("faults", "a non-empty list of {mode, start, end} tables", data)
+    intervals, previous_end = [], 0.0
+    for i, entry in enumerate(data):
+        key = f"faults[{i}]"
+        entry = read.table(key, entry, ("mode", "start", "end"))
+        mode = read.choice(f"{key}.mode", entry["mode"], mode_names)
+        start = read.number(f"{key}.start", entry["start"])
+        end = read.number(f"{key}.end", entry["end"])
+        if not math.isclose(start, previous_end, rel_tol=1e-12, abs_tol=1e-12):
+            what = "0 (the schedule starts at t = 0)" if i == 0 else f"{previous_end!r} (contiguous)"
+            raise read.fail(f"{key}.start", what, start)
+        if end <= start:
+            raise read.fail(f"{key}.end", f"a time after start = {start!r} s (ordered)", end)
+        if end > time.horizon * (1 + 1e-12):
+            raise read.fail(f"{key}.end", f"a time inside the horizon [0, {time.horizon!r}] s", end)
+        intervals.append(FaultInterval(mode, mode_names.index(mode), start, end))
+        previous_end = end
+    if not math.isclose(previous_end, time.horizon, rel_tol=1e-12):
+        raise read.fail(f"faults[{len(data) - 1}].end", f"the horizon end {time.horizon!r} s", previous_end)
+    return tuple(intervals)
+
+
+def _plant(read: _Reader, data: Any) -> PlantSettings:
+    data = read.table("plant", data, ("noise_scaling", *_COVARIANCES, "initial_state"))
+    return PlantSettings(
+        noise_scaling=read.choice("plant.noise_scaling", data["noise_scaling"], ("sample_time", "additive")),
+        process_noise_covariance=read.covariance("plant.process_noise_covariance",
+                                                 data["process_noise_covariance"]),
+        measurement_noise_covariance=read.covariance("plant.measurement_noise_covariance",
+                                                     data["measurement_noise_covariance"]),
+        initial_state=read.state_or_desired("plant.initial_state", data["initial_state"]),
+    )
+
+
+def _modelling_error(read: _Reader, data: Any, parameter_names: tuple[str, ...]) -> ModellingError:
+    data = read.table("modelling_error", data, ("where", "factors"))
+    where = read.choice("modelling_error.where", data["where"], ("plant", "controller"))
+    factors = read.table("modelling_error.factors", data["factors"], None)
+    checked = {}
+    for name, value in factors.items():
+        read.choice(f"modelling_error.factors.{name}", name, parameter_names)
+        checked[name] = read.number(f"modelling_error.factors.{name}", value, 0.0, strict=True)
+    return ModellingError(where, MappingProxyType(checked))
+
+
+def _controller(read: _Reader, data: Any) -> ControllerSettings:
+    data = read.table("controller", data, ("input", "gain", "epsilon", "u_max_rad_s", "v_max", "z_limit"))
+    z_limit = read.number("controller.z_limit", data["z_limit"], 0.0, strict=True)
+    if z_limit > MAX_Z_LIMIT:
+        raise read.fail("controller.z_limit", f"a bound in (0, {MAX_Z_LIMIT:g}]", z_limit)
+    return ControllerSettings(
+        input=read.choice("controller.input", data["input"], ("measurement", "estimate")),
+        gain=read.choice("controller.gain", data["gain"], ("paper", "certified")),
+        epsilon=read.number("controller.epsilon", data["epsilon"], 0.0, strict=True),
+        u_max=read.number("controller.u_max_rad_s", data["u_max_rad_s"], 0.0, strict=True),
+        v_max=read.array("controller.v_max", data["v_max"], (3,), lower=0.0),
+        z_limit=z_limit,
+    )
+
+
+def _stay_transition(read: _Reader, value: dict, r: int) -> np.ndarray:
+    """The compact form ``{ stay = p }``: p on the diagonal, (1 - p) / (r - 1) elsewhere ([[1]] if r = 1)."""
+    value = read.table("imm.transition", value, ("stay",))
+    stay = read.number("imm.transition.stay", value["stay"], 0.0, strict=True)
+    if stay > 1.0:
+        raise read.fail("imm.transition.stay", "a probability in (0, 1]", stay)
+    if r == 1:
+        return np.ones((1, 1))
+    matrix = np.full((r, r), (1.0 - stay) / (r - 1))
+    np.fill_diagonal(matrix, stay)
+    return matrix
+
+
+def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
+    if isinstance(value, dict):
+        matrix = _stay_transition(read, value, r)
+        matrix.setflags(write=False)
+    else:
+        matrix = read.array("imm.transition", value, (r, r), lower=0.0)
+    for i, row in enumerate(matrix):
+        if abs(row.sum() - 1.0) > _PROBABILITY_TOLERANCE:
+            raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", value[i])
+    for j, column in enumerate(matrix.T):
+        if column.sum() <= 0.0:
+            raise read.fail(f"imm.transition[*][{j}]", "every mode reachable (column sum > 0)",
+                            column.tolist())
+    return matrix
+
+
+def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
+    keys = (*_COVARIANCES, "transition", "mode_probabilities0", "initial_estimate", "initial_covariance",
+            "mu_floor")
+    data = read.table("imm", data, keys)
+    transition = _transition(read, data["transition"], r)
+    if data["mode_probabilities0"] == "first mode":
+        mu0 = np.eye(1, r)[0]
+        mu0.setflags(write=False)
+    else:
+        mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
+    if np.min(mu0 @ transition) <= 0.0:
+        raise read.fail("imm.mode_probabilities0", "every mode reachable from mu0 in one step "
+                        "(mu0 @ transition > 0)", data["mode_probabilities0"])
+    mu_floor = read.number("imm.mu_floor", data["mu_floor"], 0.0, strict=True)
+    if mu_floor >= 1.0 / r:
+        raise read.fail("imm.mu_floor", f"a number in (0, 1/r = {1.0 / r:g})", mu_floor)
+    return IMMSettings(
+        process_noise_covariance=read.covariance("imm.process_noise_covariance",
+                                                 data["process_noise_covariance"]),
+        measurement_noise_covariance=read.covariance("imm.measurement_noise_covariance",
+                                                     data["measurement_noise_covariance"]),
+        transition=transition,
+        mode_probabilities0=mu0,
+        initial_estimate=read.state_or_desired("imm.initial_estimate", data["initial_estimate"]),
+        initial_covariance=read.covariance("imm.initial_covariance", data["initial_covariance"]),
+        mu_floor=mu_floor,
+    )
+
+
+def parse_scenario(data: Mapping[str, Any], path: str | Path, matrices: EHAMatrices | None = None,
+                   parameters: model.ParameterSet | None = None, source: bytes = b"") -> Scenario:
+    """Validate a scenario mapping (as read by ``tomllib``) into a :class:`Scenario`.
+
+    Parameters
+    ----------
+    data : mapping
+        The TOML content, keys as in ``model/eha/scenarios/paper.toml``.
+    path : str or Path
+        File named in error messages.
+    matrices : EHAMatrices, optional
+        Defaults to :func:`smcimm.io.matrices.load_matrices` ().
+    parameters : model.ParameterSet, optional
+        Defaults to :func:`model.load_parameters` ().
+    source : bytes, optional
+        The file's bytes, kept for provenance.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        On the first invalid key.
+    """
+    read = _Reader(Path(path))
+    matrices = matrices if matrices is not None else load_matrices()
+    parameters = parameters if parameters is not None else model.load_parameters()
+    data = read.table("", dict(data), _SECTIONS)
+    if not isinstance(data["name"], str) or not data["name"]:
+        raise read.fail("name", "a non-empty string", data["name"])
+    time = _time(read, data["time"], matrices)
+    return Scenario(
+        name=data["name"], path=Path(path), source=source, time=time,
+        trajectory=_trajectory(read, data["trajectory"], time, parameters.physical["stroke"]),
+        faults=_faults(read, data["faults"], time, matrices.mode_names),
+        plant=_plant(read, data["plant"]),
+        modelling_error=_modelling_error(read, data["modelling_error"], tuple(parameters.physical)),
+        controller=_controller(read, data["controller"]),
+        imm=_imm(read, data["imm"], matrices.n_modes),
+        matrices=matrices, parameters=parameters,
+    )
+
+
+def load_scenario(path: str | Path = DEFAULT_SCENARIO_FILE, matrices: EHAMatrices | None = None,
+                  parameters: model.ParameterSet | None = None) -> Scenario:
+    """Read and validate a scenario TOML file (see :func:`parse_scenario`).
+
+    Raises
+    ------
+    ScenarioError
+        If the file is unreadable, not TOML, or any key is invalid.
+    """
+    source, data = read_toml(path, ScenarioError)
+    return parse_scenario(data, path, matrices, parameters, source)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else
+                                                         ("inf" if value > 0 else "-inf"))
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f'"{k}" = {_toml_value(v)}' for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """Serialise a raw scenario mapping (as from ``tomllib``) back to TOML, for derived scenario files.
+
+    Top-level tables become ``[section]`` headers, everything else inline values; comments are lost.
+    """
+    lines = [f'"{k}" = {_toml_value(v)}' for k, v in data.items() if not isinstance(v, Mapping)]
+    for key, table in data.items():
+        if isinstance(table, Mapping):
+            lines.append(f'\n["{key}"]')
+            lines.extend(f'"{k}" = {_toml_value(v)}' for k, v in table.items())
+    return "\n".join(lines) + "\n"

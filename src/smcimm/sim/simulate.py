@@ -1,0 +1,415 @@
+"""Closed-loop simulation of Section 5: standard SMC and SMC-IMM on the nonlinear EHA, identical noise.
+
+Loop ordering, for k = 0..N-1::
+
+    z[k]  = x[k] + v[k]
+    SMC-IMM only, k >= 1:  (IMM state, skipped[k]) = imm_cycle(IMM state, u[k-1], z[k]);  mu[k] = its mu
+    y[k]  = hold_measurement(z[k], y_hold);  y_hold = y[k]      (the IMM estimate (3.9) if input = "estimate")
+    u[k]  = smc_control(y[k], xd[k], xd[k+1], F_1, G_1)  or  smc_imm_control(..., mu[k], F, G)
+    x[k+1] = eha_step(x[k], u[k], p_plant(mode[k])) + noise_scale w[k]
+
+Backends: a rollout runs one controller over precomputed arrays (:class:`RolloutInputs`,
+:class:`ControllerSetup`) so that a compiled (C) rollout can replace the numpy reference one.
+``register_backend`` adds one; ``"reference"`` (numpy) and ``"compiled"`` (the generated C) are registered.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+
+from smcimm.errors import BackendUnavailableError
+from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
+from smcimm.sim.plant import draw_noise, plant_step
+from smcimm.control import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
+                              smc_control, smc_imm_control)
+from smcimm.sim.run_setup import run_constants
+from smcimm.sim.scenario import Scenario
+from smcimm.study.sliding_audit import hold_limit_of, tuning_of
+
+__all__ = [
+    "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
+    "ReferenceBackend", "register_backend", "get_backend", "available_backends", "rollout_inputs",
+    "gain_bounds", "controller_setup", "simulate",
+]
+
+#: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
+TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
+                   "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
+                   "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
+                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset",
+                       "z_limit")))
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutInputs:
+    """Everything about one run that does not depend on the controller (shared by both rollouts).
+
+    Attributes
+    ----------
+    desired : ndarray, shape (N+1, 3)
+        x_{d,k}, k = 0..N [m, m/s, m/s^2].
+    process_noise : ndarray, shape (N, 3)
+        Scaled w_k added to x_{k+1} (``noise_scale * W``).
+    measurement_noise : ndarray, shape (N, 3)
+        v_k, z_k = x_k + v_k.
+    mode_index : ndarray of int, shape (N,)
+        True plant mode of step k (row of ``plant_coefficients``).
+    plant_coefficients : ndarray, shape (r, 15)
+        :func:`smcimm.sim.plant.coefficient_table`.
+    initial_state : ndarray, shape (3,)
+        x_0 of the plant.
+    initial_estimate : ndarray, shape (3,)
+        x0_est: IMM initial estimate, initial hold vector of both controllers.
+    """
+
+    desired: np.ndarray
+    process_noise: np.ndarray
+    measurement_noise: np.ndarray
+    mode_index: np.ndarray
+    plant_coefficients: np.ndarray
+    initial_state: np.ndarray
+    initial_estimate: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        """N."""
+        return len(self.mode_index)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerSetup:
+    """Controller-side configuration of a scenario, identical for every seed: the SMC law's parameters,
+    the mode models and IMM settings, and the generated tree the compiled controller is built from.
+
+    Attributes
+    ----------
+    smc : SMCConfig
+        Law parameters (2.9)-(2.10), shared by SMC and SMC-IMM.
+    F, G : ndarray, shapes (r, 3, 3) and (r, 3)
+        Mode models of the IMM and SMC-IMM; the standard SMC uses F[0], G[0] (nominal).
+    imm : IMMConfig
+    initial_covariance : ndarray, shape (3, 3)
+        P_0 of every mode filter.
+    mode_probabilities0 : ndarray, shape (r,)
+        mu_0.
+    controller_input : str
+        "measurement" or "estimate" (SMC-IMM only).
+    generated_dir : Path or None
+        The generated tree whose compiled controller has ``F``, ``G`` baked in (None: generated/; a
+        variant's tree for a controller-side modelling error).
+    """
+
+    smc: SMCConfig
+    F: np.ndarray
+    G: np.ndarray
+    imm: IMMConfig
+    initial_covariance: np.ndarray
+    mode_probabilities0: np.ndarray
+    controller_input: str
+    generated_dir: Path | None = None
+
+
+class Backend(Protocol):
+    """A simulation backend: one rollout per controller, returning logged arrays of length N.
+
+    A backend whose controller applies another measurement validity bound than the scenario's
+    ``z_limit`` (the single-precision one caps it) says which with ``hold_limit(models) -> float``;
+    :func:`simulate` records it (``tuning_z_limit``) for the audit."""
+
+    name: str
+
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+        """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
+
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+        """SMC-IMM closed loop: keys ``x``, ``z``, ``u``, ``mu`` (N, r), ``skipped`` (N,) bool."""
+
+
+def _loop_data(inputs: RolloutInputs) -> tuple[list, list, list, list, list]:
+    """Per-step data as Python lists (list indexing is much cheaper than ndarray indexing)."""
+    return ([tuple(row) for row in inputs.plant_coefficients.tolist()], inputs.mode_index.tolist(),
+            inputs.process_noise.tolist(), inputs.measurement_noise.tolist(), list(inputs.desired))
+
+
+def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray,
+             z_limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is valid,
+    i.e. finite with every ``|z_i| <= z_limit``, the measurement validity bound)."""
+    z1, z2, z3 = x1 + v[0], x2 + v[1], x3 + v[2]
+    z = np.array((z1, z2, z3))
+    if abs(z1) <= z_limit and abs(z2) <= z_limit and abs(z3) <= z_limit:   # false for NaN and inf
+        return z, z
+    return z, hold_measurement(z, y_hold, z_limit)
+
+
+def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+    """Standard SMC (2.5)-(2.10) on the nominal model (F_1, G_1), module docstring ordering."""
+    rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
+    F, G, config = models.F[0], models.G[0], models.smc
+    x1, x2, x3 = (float(value) for value in inputs.initial_state)
+    y_hold = inputs.initial_estimate
+    states, inputs_applied = [], []
+    for k in range(inputs.steps):
+        states.append((x1, x2, x3))
+        _, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, config.z_limit)
+        u = smc_control(y_hold, xd[k], xd[k + 1], F, G, config)
+        inputs_applied.append(u)
+        x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
+        w = process_noise[k]
+        x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
+    x = np.array(states).reshape(-1, 3)
+    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float)}
+
+
+def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+    """SMC-IMM (4.1)-(4.2) with the IMM (3.1)-(3.10) in the loop, module docstring ordering."""
+    rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
+    state = imm_init(models.imm, inputs.initial_estimate, models.initial_covariance,
+                     models.mode_probabilities0)
+    use_estimate = models.controller_input == "estimate"
+    x1, x2, x3 = (float(value) for value in inputs.initial_state)
+    y_hold, y, u = inputs.initial_estimate, inputs.initial_estimate, 0.0
+    states, inputs_applied, probabilities = [], [], []
+    skipped = np.zeros(inputs.steps, dtype=bool)
+    for k in range(inputs.steps):
+        states.append((x1, x2, x3))
+        z, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, models.smc.z_limit)
+        if k > 0:
+            state, skipped[k] = imm_cycle(state, u, z, models.imm)
+            y = imm_combine(state)[0] if use_estimate else y_hold
+        elif not use_estimate:
+            y = y_hold
+        mu = state.mode_probabilities
+        probabilities.append(mu)
+        u = smc_imm_control(y, xd[k], xd[k + 1], mu, models.F, models.G, models.smc)
+        inputs_applied.append(u)
+        x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
+        w = process_noise[k]
+        x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
+    x = np.array(states).reshape(-1, 3)
+    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float),
+            "mu": np.array(probabilities).reshape(inputs.steps, -1), "skipped": skipped}
+
+
+@contextlib.contextmanager
+def _garbage_collection_paused():
+    """Pause the cyclic GC: the loop allocates ~100 short-lived arrays per step but creates no cycles,
+    and generation-0 collections over the growing logs cost ~3% of a rollout."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+class ReferenceBackend:
+    """Pure Python/numpy rollouts on :mod:`smcimm.control` (the correctness baseline)."""
+
+    name = "reference"
+
+    def rollout_smc(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+        """See :meth:`Backend.rollout_smc`."""
+        with _garbage_collection_paused():
+            return _rollout_smc_reference(inputs, models)
+
+    def rollout_smc_imm(self, inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
+        """See :meth:`Backend.rollout_smc_imm`."""
+        with _garbage_collection_paused():
+            return _rollout_smc_imm_reference(inputs, models)
+
+
+def _compiled(precision: str = "double", **options) -> Backend:
+    """The generated C through casadi.external (built on first use); raises BackendUnavailableError
+    carrying the compiler's message if it cannot be built. ``options``: ``policy``, a
+    ``smcimm.sim.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``).
+    ``precision="single"``: the controller runs as the float32 embedded API
+    (:class:`smcimm.sim.compiled.single.SinglePrecisionBackend`)."""
+    from smcimm.sim.compiled import compiled_backend, single_backend
+
+    if precision not in ("double", "single"):
+        raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
+    return (single_backend if precision == "single" else compiled_backend)(**options)
+
+
+_BACKENDS: dict[str, Callable[..., Backend]] = {"reference": ReferenceBackend, "compiled": _compiled}
+
+
+def register_backend(name: str, factory: Callable[..., Backend]) -> None:
+    """Register (or replace) backend ``name``; ``factory(**options)`` returns a :class:`Backend` or raises
+    :class:`BackendUnavailableError`."""
+    _BACKENDS[name] = factory
+
+
+def available_backends() -> tuple[str, ...]:
+    """Names accepted by :func:`get_backend` (some may raise :class:`BackendUnavailableError`)."""
+    return tuple(_BACKENDS)
+
+
+def get_backend(name: str, **options) -> Backend:
+    """Instantiate backend ``name``; ``options`` are passed to its factory (``"compiled"``: ``policy``).
+
+    Raises
+    ------
+    ValueError
+        Unknown name.
+    BackendUnavailableError
+        Known but not runnable (``"compiled"`` without a compiler, or with a refused build).
+    """
+    if name not in _BACKENDS:
+        raise ValueError(f"unknown backend {name!r} (known: {', '.join(_BACKENDS)})")
+    return _BACKENDS[name](**options)
+
+
+def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
+    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run (the arrays
+    that do not depend on the seed are shared by the scenario's runs, read-only)."""
+    constants = run_constants(scenario)
+    process_noise, measurement_noise = draw_noise(scenario, seed)
+    return RolloutInputs(
+        desired=scenario.desired_states, process_noise=process_noise, measurement_noise=measurement_noise,
+        mode_index=constants["mode"], plant_coefficients=constants["table"],
+        initial_state=constants["x0"].copy(), initial_estimate=constants["x0_est"].copy())
+
+
+def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
+    """(F, G) of the controllers: the generated matrices, or those of the variant's generated tree."""
+    from smcimm.io.matrices import load_matrices
+
+    matrices = scenario.matrices
+    if generated_dir is None:
+        if scenario.modelling_error.where == "controller":
+            raise ValueError(f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
+                             "controller generated for it: pass generated_dir=smcimm.io.variant_trees.generate_variant"
+                             "(scenario)")
+        return np.array(matrices.F), np.array(matrices.G)
+    variant = load_matrices(Path(generated_dir) / "eha_matrices.json")
+    if variant.mode_names != matrices.mode_names:
+        raise ValueError(f"{generated_dir}: modes {variant.mode_names} differ from the scenario's "
+                         f"{matrices.mode_names}")
+    return np.array(variant.F), np.array(variant.G)
+
+
+def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain`` for the controller's
+    mode models F (r, 3, 3), G (r, 3): the generated bounds for "paper"; for "certified"
+    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term of
+    each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
+    covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
+    :func:`smcimm.io.variant_trees.generate_variant`."""
+    matrices = scenario.matrices
+    if scenario.controller.gain == "paper":
+        return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
+    import model
+    from smcimm.sim.plant import noise_scale
+    from smcimm.study.sliding_audit import certified_bounds
+
+    coulomb = max(abs(float(model.coulomb_term([0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name)
+                                               | {"B2": 0.0}, np))) for name in matrices.mode_names)
+    C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
+    sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
+    return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)
+
+
+def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None) -> ControllerSetup:
+    """SMC and IMM configuration of ``scenario`` (independent of the seed; build once per scenario).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    generated_dir : str or Path, optional
+        The generated tree of the controllers' models; required when the scenario puts the modelling
+        error in the controller (``smcimm.io.variant_trees.generate_variant(scenario)``), otherwise generated/.
+        The compiled backend also needs the variant's tree for ``controller.gain = "certified"`` (its
+        bounds are baked into the C); the reference backend computes them without one.
+    """
+    generated_dir = Path(generated_dir) if generated_dir is not None else None
+    F, G = _mode_models(scenario, generated_dir)
+    settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
+    F_tilde_max, G_tilde_max, gain_offset = gain_bounds(scenario, F, G)
+    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=F_tilde_max,
+                    G_tilde_max=G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
+                    epsilon=settings.epsilon, z_limit=settings.z_limit, gain_offset=gain_offset)
+    imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
+                           transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
+    return ControllerSetup(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
+                           mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input,
+                           generated_dir=generated_dir)
+
+
+def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference",
+             setup: ControllerSetup | None = None) -> dict[str, np.ndarray]:
+    """Run both controllers on identical noise and return the timeseries.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int
+        Seed of ``numpy.random.default_rng`` for the noise (:func:`smcimm.sim.plant.draw_noise`).
+    backend : str or Backend
+        A name of :func:`available_backends`, or a backend instance (built once by the caller).
+    setup : ControllerSetup, optional
+        :func:`controller_setup` (scenario), passed in to reuse it across seeds.
+
+    Returns
+    -------
+    Timeseries
+        A dict of exactly :data:`TIMESERIES_KEYS` (with ``measures``: the run's metrics as the compiled
+        backend accumulated them, :mod:`smcimm.study.metrics_in_c`; None from other backends): ``t`` (N,) [s];
+        ``mode`` (N,) true mode index; ``xd`` (N, 3) (these three read-only and shared by the scenario's
+        runs, ``xd`` a view of its ``desired_states``);
+        ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
+        ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
+        ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
+        ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
+        ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
+        ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
+        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
+        ``tuning_gain_offset`` (0 for the paper's gain), ``tuning_z_limit`` (the measurement validity
+        bound), so that s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.study.sliding_audit`).
+    """
+    runner = get_backend(backend) if isinstance(backend, str) else backend
+    models = setup if setup is not None else controller_setup(scenario)
+    inputs = rollout_inputs(scenario, seed)
+    n = inputs.steps
+    constants = run_constants(scenario)
+    t = constants["t"]
+    tuning = _tuning_record(models, getattr(runner, "hold_limit", lambda setup: setup.smc.z_limit)(models))
+    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning), hold_limit_of(tuning))
+    if measured is not None:
+        smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
+    else:
+        smc = runner.rollout_smc(inputs, models)
+        smc_imm = runner.rollout_smc_imm(inputs, models)
+    timeseries = Timeseries({
+        "t": t, "mode": inputs.mode_index,
+        "xd": inputs.desired[:n],
+        "smc_x": smc["x"], "smc_z": smc["z"], "smc_u": smc["u"],
+        "smc_imm_x": smc_imm["x"], "smc_imm_z": smc_imm["z"], "smc_imm_u": smc_imm["u"],
+        "smc_imm_mu": smc_imm["mu"], "smc_imm_skipped": smc_imm["skipped"],
+        "imm_F": np.array(models.imm.F), "imm_G": np.array(models.imm.G), "imm_Q": np.array(models.imm.Q),
+        "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
+        "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
+        "imm_P0": np.array(models.initial_covariance), "xd_final": inputs.desired[n].copy(),
+        **tuning,
+    })
+    timeseries.measures = measured[1] if measured is not None else None
+    return timeseries
+
+
+def _tuning_record(models: ControllerSetup, z_limit: float) -> dict[str, np.ndarray]:
+    """The law's tuning as timeseries entries (``tuning_*``); ``z_limit``: the validity bound the
+    backend's controller applies (a backend's ``hold_limit``, where it caps the scenario's)."""
+    smc = models.smc
+    return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
+            "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
+            "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
+            "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
+            "tuning_gain_offset": np.array(smc.gain_offset), "tuning_z_limit": np.array(float(z_limit))}

@@ -1,0 +1,252 @@
+"""Tracking metrics of the closed-loop runs and their aggregation over seeds (``metrics.json``).
+
+Per seed and controller, on the TRUE state (not the measurement): the tracking error
+``e_k = x_{d,k} - x_k`` (the error of (2.3)), its RMS and maximum magnitude per state, the RMS of the
+input increments ``u_k - u_{k-1}`` (a smoothness measure, the paper's "smoother controller motion"),
+and for SMC-IMM the fraction of steps whose most probable mode is the true one. Over seeds: means,
+and the improvement ratio SMC rmse / SMC-IMM rmse (the paper's "nearly 4 times") with a 95%
+t-interval over the per-seed ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from smcimm.study.sliding_audit import CONTROLLERS
+
+__all__ = ["student_t_quantile", "STATE_NAMES", "CONTROLLERS", "controller_metrics", "seed_metrics", "improvement_interval",
+           "aggregate_metrics", "dump_metrics"]
+
+#: Names of the three states / error components, in state order.
+STATE_NAMES = ("position", "velocity", "acceleration")
+
+
+def _per_state(values: np.ndarray) -> dict[str, float]:
+    return {name: float(value) for name, value in zip(STATE_NAMES, values)}
+
+
+def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+    """RMSE, max |e| per state and du_rms of one controller run.
+
+    Parameters
+    ----------
+    xd, x : ndarray, shape (N, 3)
+        Desired and true state [m, m/s, m/s^2].
+    u : ndarray, shape (N,)
+        Applied input [rad/s].
+
+    Returns
+    -------
+    dict
+        ``{"rmse": {position, velocity, acceleration}, "max_abs": {...}, "du_rms": float [rad/s]}``.
+    """
+    # One temporary, overwritten in place: |e| (max per column, a strided 1-D pass each), then e^2 (= |e|^2
+    # exactly), summed over axis 0 as ``np.mean(error**2, axis=0)`` sums it.
+    error = np.subtract(xd, x)
+    np.abs(error, out=error)
+    max_abs = [error[:, i].max() for i in range(error.shape[1])] if len(error) else np.max(error, axis=0)
+    np.square(error, out=error)
+    increments = np.diff(u)
+    np.square(increments, out=increments)
+    return {
+        "rmse": _per_state(np.sqrt(np.mean(error, axis=0))),
+        "max_abs": _per_state(max_abs),
+        "du_rms": float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
+    }
+
+
+def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
+                 mode_names: Sequence[str] | None = None) -> dict[str, Any]:
+    """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
+
+    With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
+    the sliding condition, :func:`smcimm.study.sliding_audit.sliding_audit`. A timeseries that carries its run's
+    ``measures`` (:class:`smcimm.study.metrics_in_c.Timeseries` of the compiled backend) gives the same numbers
+    from them (:func:`smcimm.study.metrics_in_c.seed_metrics_of`, :func:`smcimm.study.metrics_in_c.sliding_audit_of`),
+    without passes over the arrays.
+
+    Returns
+    -------
+    dict
+        ``{"seed", "smc": controller_metrics, "smc_imm": controller_metrics + "mode_accuracy",
+        "improvement": {state: SMC rmse / SMC-IMM rmse}}``.
+    """
+    audit = mode_names is not None and "tuning_epsilon" in timeseries
+    measures = getattr(timeseries, "measures", None)
+    if measures is not None:
+        from smcimm.study.metrics_in_c import seed_metrics_of
+
+        result = seed_metrics_of(measures, seed)
+    else:
+        result = {"seed": int(seed)}
+        for name in CONTROLLERS:
+            result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
+        estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
+        result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
+    result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
+                             for state in STATE_NAMES}
+    if audit and measures is not None:
+        from smcimm.study.metrics_in_c import sliding_audit_of
+
+        result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
+    elif audit:
+        from smcimm.study.sliding_audit import sliding_audit
+
+        result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
+    return result
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    return numerator / denominator if denominator != 0.0 else math.inf
+
+
+def _t_two_sided(t: float, df: int) -> float:
+    """P(|T| <= t) of Student's t with integer ``df`` (Abramowitz and Stegun 26.7.3: finite sums in
+    theta = atan(t / sqrt(df)), every term positive)."""
+    theta = math.atan(t / math.sqrt(df))
+    c2, s = math.cos(theta) ** 2, math.sin(theta)
+    if df % 2:
+        term = math.cos(theta)
+        total = term if df > 1 else 0.0
+        for k in range(3, df - 1, 2):
+            term *= c2 * (k - 1) / k
+            total += term
+        return 2.0 / math.pi * (theta + s * total)
+    term = total = 1.0
+    for k in range(2, df - 1, 2):
+        term *= c2 * (k - 1) / k
+        total += term
+    return s * total
+
+
+def student_t_quantile(p: float, df: int) -> float:
+    """Quantile ``t_{p, df}`` of Student's t distribution (closed-form CDF, Newton to full precision).
+
+    The same number as ``scipy.stats.t.ppf(p, df)`` to about ``df`` x eps relative (tested), without
+    importing scipy.stats, which would be most of ``reproduce``'s import time.
+
+    Parameters
+    ----------
+    p : float
+        Probability in (0.5, 1).
+    df : int
+        Degrees of freedom, >= 1.
+    """
+    if not 0.5 < p < 1.0 or int(df) != df or df < 1:
+        raise ValueError(f"student_t_quantile: expected 0.5 < p < 1 and an integer df >= 1, got {p!r}, {df!r}")
+    df = int(df)
+    target = 2.0 * p - 1.0
+    log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    t = 2.0
+    for _ in range(200):
+        density = math.exp(log_norm - (df + 1) / 2 * math.log1p(t * t / df))
+        step = (_t_two_sided(t, df) - target) / (2.0 * density)
+        # The CDF is concave for t > 0: after the first step the iterates rise monotonically to the root;
+        # halving at most keeps t > 0.
+        t = max(t - step, 0.5 * t)
+        if abs(step) <= 4.0 * sys.float_info.epsilon * t:
+            break
+    return t
+
+
+def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
+    """Mean of the per-seed improvement ratios and its 95% confidence interval.
+
+    Parameters
+    ----------
+    ratios : sequence of float
+        SMC rmse / SMC-IMM rmse, one per seed.
+
+    Returns
+    -------
+    dict
+        ``{"mean", "ci95": [lo, hi], "ci_method"}``: Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
+        for n >= 2; for n = 1 the degenerate ``[ratio, ratio]`` (``ci_method`` says so).
+    """
+    values = np.asarray(ratios, dtype=float)
+    mean = float(np.mean(values))
+    if values.size < 2:
+        return {"mean": mean, "ci95": [mean, mean],
+                "ci_method": "single seed: no interval, ci95 = [ratio, ratio]"}
+    half_width = student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
+    return {"mean": mean, "ci95": [mean - half_width, mean + half_width],
+            "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})"}
+
+
+def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
+    first = per_seed[0][controller]
+    result: dict[str, Any] = {}
+    for key, value in first.items():
+        if isinstance(value, Mapping):
+            result[key] = {state: float(np.mean([s[controller][key][state] for s in per_seed]))
+                           for state in value}
+        else:
+            result[key] = float(np.mean([s[controller][key] for s in per_seed]))
+    return result
+
+
+def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: int,
+                      backend: str) -> dict[str, Any]:
+    """The ``metrics.json`` document.
+
+    Parameters
+    ----------
+    per_seed : sequence of dict
+        :func:`seed_metrics` of each seed (at least one).
+    scenario_name : str
+    steps : int
+        N of the runs.
+    backend : str
+
+    Returns
+    -------
+    dict
+        ``{"scenario", "steps", "seeds", "backend", "controllers": {"smc": {rmse, max_abs, du_rms},
+        "smc_imm": {..., mode_accuracy}} (means over seeds), "improvement": {state: {mean, ci95,
+        ci_method}}, "per_seed": [...]}``, and ``"sliding"``
+        (:func:`smcimm.study.sliding_audit.aggregate_sliding`) when the seeds carry the audit.
+    """
+    if not per_seed:
+        raise ValueError("aggregate_metrics needs at least one seed")
+    return {
+        "scenario": scenario_name,
+        "steps": int(steps),
+        "seeds": len(per_seed),
+        "backend": backend,
+        "controllers": {name: _mean_of(per_seed, name) for name in CONTROLLERS},
+        "improvement": {state: improvement_interval([s["improvement"][state] for s in per_seed])
+                        for state in STATE_NAMES},
+        "per_seed": list(per_seed),
+        **_sliding_over_seeds(per_seed),
+    }
+
+
+def _sliding_over_seeds(per_seed: Sequence[Mapping]) -> dict[str, Any]:
+    """``{"sliding": aggregate}`` when every seed carries its audit, else nothing."""
+    if not all("sliding" in s for s in per_seed):
+        return {}
+    from smcimm.study.sliding_audit import aggregate_sliding
+
+    return {"sliding": aggregate_sliding([s["sliding"] for s in per_seed])}
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def dump_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
+    """Write ``metrics`` as strict JSON (non-finite numbers become ``null``), indented."""
+    text = json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
+    Path(path).write_text(text + "\n", encoding="utf-8")
