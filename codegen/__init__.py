@@ -11,15 +11,29 @@ import importlib
 from typing import Any
 
 __all__ = [
-    "banner", "check_tree", "write_tree", "build_outputs", "source_hash",
-    "LinearModels", "linearise", "linearise_mode", "uncertainty_bounds", "GenerateSettings",
+    "banner",
+    "check_tree",
+    "write_tree",
+    "build_outputs",
+    "source_hash",
+    "LinearModels",
+    "linearise",
+    "linearise_mode",
+    "uncertainty_bounds",
+    "GenerateSettings",
 ]
 
 _HOME = {
-    "banner": "codegen.emit.tree", "check_tree": "codegen.emit.tree", "write_tree": "codegen.emit.tree",
-    "build_outputs": "codegen.generate", "source_hash": "codegen.generate",
-    "LinearModels": "codegen.design.linearise", "linearise": "codegen.design.linearise", "linearise_mode": "codegen.design.linearise",
-    "uncertainty_bounds": "codegen.design.linearise", "GenerateSettings": "codegen.settings",
+    "banner": "codegen.emit.tree",
+    "check_tree": "codegen.emit.tree",
+    "write_tree": "codegen.emit.tree",
+    "build_outputs": "codegen.generate",
+    "source_hash": "codegen.generate",
+    "LinearModels": "codegen.design.linearise",
+    "linearise": "codegen.design.linearise",
+    "linearise_mode": "codegen.design.linearise",
+    "uncertainty_bounds": "codegen.design.linearise",
+    "GenerateSettings": "codegen.settings",
 }
 
 

@@ -42,21 +42,41 @@ class _Parser(argparse.ArgumentParser):
 def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     """Parse the command line into :class:`GenerateSettings`."""
     parser = _Parser(
-        prog="python -m codegen", formatter_class=_DefaultsFormatter,
+        prog="python -m codegen",
+        formatter_class=_DefaultsFormatter,
         description="Linearise the EHA model per fault mode, derive the SMC bounds and write generated/ "
-                    "(model matrices as JSON and C99 header, and the controller's C code).",
+        "(model matrices as JSON and C99 header, and the controller's C code).",
     )
-    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE, metavar="FILE",
-                        help="parameter file in the format of model/eha/eha.toml (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR, metavar="DIR",
-                        help="output directory, replaced as a whole and atomically (default: %(default)s)")
-    parser.add_argument("--check", action="store_true",
-                        help="write nothing; exit 1 with a diff summary if DIR is not what the current "
-                             "sources produce, 0 if it is")
-    parser.add_argument("--quiet", action="store_true",
-                        help="do not print the matrices, nor the warning about modes the bounds do not cover")
-    parser.add_argument("--debug", action="store_true",
-                        help="on an error of the generator, print its traceback, not only its summary")
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=DEFAULT_PARAMETER_FILE,
+        metavar="FILE",
+        help="parameter file in the format of model/eha/eha.toml (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT_DIR,
+        metavar="DIR",
+        help="output directory, replaced as a whole and atomically (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="write nothing; exit 1 with a diff summary if DIR is not what the current "
+        "sources produce, 0 if it is",
+    )
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="do not print the matrices, nor the warning about modes the bounds do not cover",
+    )
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="on an error of the generator, print its traceback, not only its summary",
+    )
     args = parser.parse_args(argv)
     return GenerateSettings(args.params, args.out, args.check, args.quiet, args.debug)
 
@@ -83,8 +103,10 @@ def run(settings: GenerateSettings) -> int:
         problems = check_tree(files, settings.out_dir)
         if problems:
             files_changed = sum(not line.startswith(" ") for line in problems)
-            print(f"{settings.out_dir}: out of date ({files_changed} file(s)); run `python -m codegen`",
-                  file=sys.stderr)
+            print(
+                f"{settings.out_dir}: out of date ({files_changed} file(s)); run `python -m codegen`",
+                file=sys.stderr,
+            )
             print("\n".join(problems), file=sys.stderr)
             return 1
         print(f"{settings.out_dir}: up to date ({len(files)} files, {document['source_hash']})")
@@ -94,7 +116,7 @@ def run(settings: GenerateSettings) -> int:
         _print_models(models, document)
         print(f"wrote {len(files)} files to {settings.out_dir}")
         warning = format_coverage_warning(document["bound_coverage"])
-        if warning:                                   # a design-time finding, not an error: exit status 0
+        if warning:  # a design-time finding, not an error: exit status 0
             print(warning, file=sys.stderr)
     return 0
 
@@ -133,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if settings.debug:
             traceback.print_exc()
-        print(f"{ERROR_PREFIX} the generator failed: {_summary(exc)}"
-              + ("" if settings.debug else " (--debug prints the traceback)"), file=sys.stderr)
+        print(
+            f"{ERROR_PREFIX} the generator failed: {_summary(exc)}"
+            + ("" if settings.debug else " (--debug prints the traceback)"),
+            file=sys.stderr,
+        )
         return 1

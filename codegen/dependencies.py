@@ -21,5 +21,7 @@ def missing_dependency(exc: BaseException) -> str | None:
     package = (name or "").split(".")[0]
     if package not in DEPENDENCIES:
         return None
-    return (f"{package} is not installed in {sys.executable}; run the Python of the project's environment, "
-            f"or install the project there: pip install -e .")
+    return (
+        f"{package} is not installed in {sys.executable}; run the Python of the project's environment, "
+        f"or install the project there: pip install -e ."
+    )

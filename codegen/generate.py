@@ -9,13 +9,12 @@ import casadi
 import sympy
 
 import model
-
-from codegen.emit.firmware_api import controller_outputs
 from codegen.design.linearise import LinearModels, linearise
+from codegen.design.tuning import DEFAULT_TUNING_FILE
+from codegen.emit.firmware_api import controller_outputs
 from codegen.emit.manifest import manifest_outputs
 from codegen.emit.matrices_text import matrices_document, render_header, render_json
-from codegen.design.tuning import DEFAULT_TUNING_FILE
-from model.parameters import DEFAULT_PARAMETER_FILE, ParameterSet
+from model.parameters import ParameterSet
 
 __all__ = ["INPUT_PATTERNS", "input_files", "source_items", "source_hash", "build_outputs"]
 
@@ -32,8 +31,11 @@ def input_files() -> list[tuple[str, bytes]]:
     for pattern in INPUT_PATTERNS:
         package, glob = pattern.split("/", 1)
         root = _PACKAGES[package]
-        files += [(f"{package}/{f.relative_to(root).as_posix()}", f.read_bytes())
-                  for f in sorted(root.glob(glob)) if f.is_file()]
+        files += [
+            (f"{package}/{f.relative_to(root).as_posix()}", f.read_bytes())
+            for f in sorted(root.glob(glob))
+            if f.is_file()
+        ]
     tuning = DEFAULT_TUNING_FILE
     return files + [(f"model/eha/scenarios/{tuning.name}", tuning.read_bytes())]
 
@@ -93,4 +95,3 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
     files.update(controller_outputs(document, digest))
     files.update(manifest_outputs(document, files, source_items(parameters), INPUT_PATTERNS))
     return files, models, document
-

@@ -8,10 +8,11 @@ whose one-line message names the file, the key and what was expected.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 from model.errors import ParameterError, read_toml
 
@@ -20,18 +21,20 @@ __all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_pa
 DEFAULT_PARAMETER_FILE = Path(__file__).resolve().parent / "eha" / "eha.toml"
 
 #: name -> (unit string, lower bound kind). "positive": > 0; "non-negative": >= 0.
-PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType({
-    "A": ("m^2", "positive"),
-    "Dp": ("m^3/rad", "positive"),
-    "M": ("kg", "positive"),
-    "V0": ("m^3", "positive"),
-    "stroke": ("m", "positive"),
-    "beta_e": ("Pa", "positive"),
-    "B": ("N s/m", "non-negative"),
-    "B0": ("N s/m", "non-negative"),
-    "B2": ("N s/m", "non-negative"),
-    "L": ("N m/s", "non-negative"),
-})
+PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType(
+    {
+        "A": ("m^2", "positive"),
+        "Dp": ("m^3/rad", "positive"),
+        "M": ("kg", "positive"),
+        "V0": ("m^3", "positive"),
+        "stroke": ("m", "positive"),
+        "beta_e": ("Pa", "positive"),
+        "B": ("N s/m", "non-negative"),
+        "B0": ("N s/m", "non-negative"),
+        "B2": ("N s/m", "non-negative"),
+        "L": ("N m/s", "non-negative"),
+    }
+)
 _TOP_KEYS = ("sample_time", "parameters", "modes", "linearisation", "controller", "bounds")
 _BOUND_RULES = ("mode_deviation", "max_deviation")
 
@@ -106,8 +109,9 @@ def _table(path: Path, key: str, value: Any, allowed: tuple[str, ...] | None, re
     if allowed is not None:
         for name in value:
             if name not in allowed:
-                raise ParameterError(path, f"{key}.{name}" if key else name,
-                                     f"no such key (allowed: {', '.join(allowed)})")
+                raise ParameterError(
+                    path, f"{key}.{name}" if key else name, f"no such key (allowed: {', '.join(allowed)})"
+                )
     return value
 
 
@@ -172,15 +176,22 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
     params = _table(path, "parameters", data["parameters"], tuple(PHYSICAL_SCHEMA), tuple(PHYSICAL_SCHEMA))
-    physical = {k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k]) for k in PHYSICAL_SCHEMA}
+    physical = {
+        k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k]) for k in PHYSICAL_SCHEMA
+    }
     modes = _modes(path, data["modes"])
     lin = _table(path, "linearisation", data["linearisation"], ("operating_point",), ("operating_point",))
     point = _vector(path, "linearisation.operating_point", lin["operating_point"])
     if point[1] == 0.0:
-        raise ParameterError(path, "linearisation.operating_point[1]",
-                             "a non-zero velocity (sign(x2) is not differentiable at 0)", point[1])
+        raise ParameterError(
+            path,
+            "linearisation.operating_point[1]",
+            "a non-zero velocity (sign(x2) is not differentiable at 0)",
+            point[1],
+        )
     ctrl = _table(path, "controller", data["controller"], ("sliding_surface",), ("sliding_surface",))
     surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
-    return ParameterSet(path, source, sample_time, MappingProxyType(physical), modes, point, surface,
-                        rule, mode, factor)
+    return ParameterSet(
+        path, source, sample_time, MappingProxyType(physical), modes, point, surface, rule, mode, factor
+    )

@@ -14,19 +14,25 @@ from __future__ import annotations
 import math
 import os
 import re
-import tomllib
 from pathlib import Path
 
+import paper_values
 import pytest
+import tomllib
 from hypothesis import HealthCheck, settings
 
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
-import paper_values
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
-settings.register_profile("ci", derandomize=True, deadline=None, database=None, print_blob=True,
-                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    deadline=None,
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
@@ -37,18 +43,28 @@ def _differs(a: float, b: float) -> bool:
 def paper_model_difference() -> str | None:
     """None if the parameter file and the generated matrices are the paper's model, else the reason."""
     from smcimm.io.matrices import load_matrices
+
     parameters = load_parameters()
-    if (set(parameters.physical) != set(paper_values.TABLE_1)
-            or any(_differs(parameters.physical[k], v) for k, v in paper_values.TABLE_1.items())
-            or _differs(parameters.sample_time, paper_values.SAMPLE_TIME)):
+    if (
+        set(parameters.physical) != set(paper_values.TABLE_1)
+        or any(_differs(parameters.physical[k], v) for k, v in paper_values.TABLE_1.items())
+        or _differs(parameters.sample_time, paper_values.SAMPLE_TIME)
+    ):
         return "parameters differ from the paper's Table 1"
     modes = {name: dict(multipliers) for name, multipliers in parameters.modes}
-    if (list(modes) != list(paper_values.MODES) or load_matrices().mode_names != tuple(paper_values.MODES)
-            or any(set(modes[n]) != set(m) or any(_differs(modes[n][k], v) for k, v in m.items())
-                   for n, m in paper_values.MODES.items())):
+    if (
+        list(modes) != list(paper_values.MODES)
+        or load_matrices().mode_names != tuple(paper_values.MODES)
+        or any(
+            set(modes[n]) != set(m) or any(_differs(modes[n][k], v) for k, v in m.items())
+            for n, m in paper_values.MODES.items()
+        )
+    ):
         return "modes differ from the paper's"
-    if (parameters.sliding_surface != paper_values.SLIDING_SURFACE
-            or (parameters.bound_rule, parameters.bound_mode, parameters.bound_factor) != paper_values.BOUND_RULE):
+    if (
+        parameters.sliding_surface != paper_values.SLIDING_SURFACE
+        or (parameters.bound_rule, parameters.bound_mode, parameters.bound_factor) != paper_values.BOUND_RULE
+    ):
         return "sliding surface or F_tilde_max rule differ from the paper's (5.8)-(5.9)"
     return None
 
@@ -59,10 +75,16 @@ def paper_modes_difference() -> str | None:
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "paper: compares with the paper's printed numbers; skipped when "
-                                       "model/eha/eha.toml is not the paper's model")
-    config.addinivalue_line("markers", "paper_modes: needs the paper's three modes (the 3-mode scenario "
-                                       "file model/eha/scenarios/paper.toml); skipped otherwise")
+    config.addinivalue_line(
+        "markers",
+        "paper: compares with the paper's printed numbers; skipped when "
+        "model/eha/eha.toml is not the paper's model",
+    )
+    config.addinivalue_line(
+        "markers",
+        "paper_modes: needs the paper's three modes (the 3-mode scenario "
+        "file model/eha/scenarios/paper.toml); skipped otherwise",
+    )
 
 
 def pytest_collection_modifyitems(config, items):
@@ -76,6 +98,7 @@ def pytest_collection_modifyitems(config, items):
 def mode_names() -> tuple[str, ...]:
     """The generated matrices' modes (index 0 nominal)."""
     from smcimm.io.matrices import load_matrices
+
     return load_matrices().mode_names
 
 
@@ -99,6 +122,7 @@ def scenario_data(steps: int | None = None, intervals: int = 5) -> dict:
     outside another stroke is centred in it.
     """
     from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
+
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
     paper_modes = mode_names() == tuple(paper_values.MODES)
     if steps is not None:
@@ -108,8 +132,13 @@ def scenario_data(steps: int | None = None, intervals: int = 5) -> dict:
         data["imm"]["mode_probabilities0"] = "first mode"
     stroke = load_parameters().physical["stroke"]
     trajectory = data["trajectory"]
-    if not 0.0 <= trajectory["offset_m"] - trajectory["amplitude_m"] < trajectory["offset_m"] + trajectory["amplitude_m"] <= stroke:
-        trajectory.update(offset_m=stroke / 2, amplitude_m=0.35 * stroke)    # centred in another stroke
+    if (
+        not 0.0
+        <= trajectory["offset_m"] - trajectory["amplitude_m"]
+        < trajectory["offset_m"] + trajectory["amplitude_m"]
+        <= stroke
+    ):
+        trajectory.update(offset_m=stroke / 2, amplitude_m=0.35 * stroke)  # centred in another stroke
     if steps is not None or not paper_modes:
         data["faults"] = fault_schedule(data["time"]["steps"] * data["time"]["sample_time_s"], intervals)
     return data
@@ -118,6 +147,7 @@ def scenario_data(steps: int | None = None, intervals: int = 5) -> dict:
 def model_scenario(steps: int | None = None, intervals: int = 5):
     """:func:`scenario_data` validated into a :class:`smcimm.sim.scenario.Scenario`."""
     from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
+
     return parse_scenario(scenario_data(steps, intervals), DEFAULT_SCENARIO_FILE)
 
 
@@ -134,8 +164,9 @@ def compiler_contracts_by_default() -> bool:
     from smcimm.sim.compiled.toolchain import CompilerNotFoundError, find_compiler
 
     try:
-        version = subprocess.run([find_compiler(), "--version"], capture_output=True, text=True,
-                                 timeout=30, check=False).stdout
+        version = subprocess.run(
+            [find_compiler(), "--version"], capture_output=True, text=True, timeout=30, check=False
+        ).stdout
     except (CompilerNotFoundError, OSError, subprocess.SubprocessError):
         return True
     return "Free Software Foundation" not in version or "clang" in version.lower()
@@ -157,8 +188,10 @@ def default_params_text() -> str:
 @pytest.fixture
 def write_params(tmp_path):
     """Write a parameter file into the test's temporary directory and return its path."""
+
     def write(text: str, name: str = "params.toml") -> Path:
         path = tmp_path / name
         path.write_text(text)
         return path
+
     return write

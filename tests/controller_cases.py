@@ -12,11 +12,33 @@ from dataclasses import dataclass
 import numpy as np
 
 from codegen.design.controller_graph import ControllerConstants, tuning_layout, tuning_size
-from smcimm.control import (IMMConfig, IMMState, SMCConfig, hold_measurement, imm_combine, imm_cycle,
-                              smc_control, smc_imm_control)
+from smcimm.control import (
+    IMMConfig,
+    IMMState,
+    SMCConfig,
+    hold_measurement,
+    imm_combine,
+    imm_cycle,
+    smc_control,
+    smc_imm_control,
+)
 
-__all__ = ["CATEGORIES", "Case", "default_constants", "random_cases", "reference_smc_imm", "reference_smc", "relative_error",
-           "columns", "IMM_INPUTS", "SMC_INPUTS", "law_scale", "imm_law_scale", "output_floor"]
+__all__ = [
+    "CATEGORIES",
+    "Case",
+    "default_constants",
+    "random_cases",
+    "reference_smc_imm",
+    "reference_smc",
+    "relative_error",
+    "columns",
+    "IMM_INPUTS",
+    "SMC_INPUTS",
+    "law_scale",
+    "imm_law_scale",
+    "output_floor",
+]
+
 
 def default_constants() -> ControllerConstants:
     """The controller constants of the generated matrices (generated/eha_matrices.json)."""
@@ -49,17 +71,24 @@ class Case:
 
 def _spd(rng, scale: float) -> np.ndarray:
     L = rng.normal(size=(3, 3)) * scale
-    M = L @ L.T + np.diag(rng.uniform(0.2, 1.0, 3)) * scale ** 2
+    M = L @ L.T + np.diag(rng.uniform(0.2, 1.0, 3)) * scale**2
     return 0.5 * (M + M.T)
 
 
 def _tuning(rng, r: int, category: str) -> tuple[np.ndarray, dict]:
     Pi = rng.uniform(0.0, 1.0, (r, r)) + np.eye(r) * rng.uniform(1.0, 50.0)
     Pi /= Pi.sum(axis=1, keepdims=True)
-    fields = {"epsilon": rng.uniform(1e-3, 0.1), "u_max": rng.uniform(200.0, 2000.0),
-              "v_max": rng.uniform(0.0, 5e-3, 3), "mu_floor": rng.choice([1e-6, 1e-4, 1e-3]),
-              "use_estimate": float(rng.random() < 0.3), "z_limit": 1e6, "transition": Pi,
-              "Q": _spd(rng, 10 ** rng.uniform(-4, -2)), "R": _spd(rng, 10 ** rng.uniform(-4, -2))}
+    fields = {
+        "epsilon": rng.uniform(1e-3, 0.1),
+        "u_max": rng.uniform(200.0, 2000.0),
+        "v_max": rng.uniform(0.0, 5e-3, 3),
+        "mu_floor": rng.choice([1e-6, 1e-4, 1e-3]),
+        "use_estimate": float(rng.random() < 0.3),
+        "z_limit": 1e6,
+        "transition": Pi,
+        "Q": _spd(rng, 10 ** rng.uniform(-4, -2)),
+        "R": _spd(rng, 10 ** rng.uniform(-4, -2)),
+    }
     if category == "saturated":
         fields["u_max"] = rng.uniform(1.0, 30.0)
     v = np.zeros(tuning_size(r))
@@ -80,7 +109,7 @@ def _case(rng, model_F: np.ndarray, model_G: np.ndarray, category: str) -> Case:
     z = model_F[true_mode] @ base + model_G[true_mode] * u_prev + rng.normal(size=3) * 1e-3
     xd = z + rng.normal(size=3) * np.array([1e-3, 1e-2, 1e-1])
     tuning, fields = _tuning(rng, r, category)
-    if category == "boundary_layer":               # |s| = |C (xd - y)| well inside psi
+    if category == "boundary_layer":  # |s| = |C (xd - y)| well inside psi
         xd = z + rng.normal(size=3) * np.array([1e-8, 1e-7, 1e-6])
         fields["use_estimate"] = tuning[tuning_layout(r)["use_estimate"]] = 0.0
     if category == "low_velocity":
@@ -108,10 +137,24 @@ def random_cases(n_per_category: int, model: ControllerConstants, seed: int = 0)
 
 def _configs(case: Case, model: ControllerConstants) -> tuple[SMCConfig, IMMConfig]:
     f = case.fields
-    smc = SMCConfig(sliding_surface=model.C, F_tilde_max=model.F_tilde_max, G_tilde_max=model.G_tilde_max,
-                    u_max=f["u_max"], v_max=f["v_max"], epsilon=f["epsilon"], z_limit=f["z_limit"])
-    imm = IMMConfig(F=model.F, G=model.G, Q=f["Q"], R=f["R"], transition=f["transition"],
-                    mu_floor=f["mu_floor"], z_limit=f["z_limit"])
+    smc = SMCConfig(
+        sliding_surface=model.C,
+        F_tilde_max=model.F_tilde_max,
+        G_tilde_max=model.G_tilde_max,
+        u_max=f["u_max"],
+        v_max=f["v_max"],
+        epsilon=f["epsilon"],
+        z_limit=f["z_limit"],
+    )
+    imm = IMMConfig(
+        F=model.F,
+        G=model.G,
+        Q=f["Q"],
+        R=f["R"],
+        transition=f["transition"],
+        mu_floor=f["mu_floor"],
+        z_limit=f["z_limit"],
+    )
     return smc, imm
 
 
@@ -119,26 +162,36 @@ def reference_smc_imm(case: Case, model: ControllerConstants) -> dict[str, np.nd
     """The numpy reference's answer for one SMC-IMM step k >= 1."""
     smc, imm = _configs(case, model)
     y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])
-    state, skipped = imm_cycle(IMMState(case.mu.copy(), case.xs.copy(), case.Ps.copy()), case.u_prev,
-                               case.z, imm)
+    state, skipped = imm_cycle(
+        IMMState(case.mu.copy(), case.xs.copy(), case.Ps.copy()), case.u_prev, case.z, imm
+    )
     xhat = imm_combine(state)[0]
     target = xhat if case.fields["use_estimate"] > 0.5 else y
     u = smc_imm_control(target, case.xd, case.xd_next, state.mode_probabilities, model.F, model.G, smc)
-    return {"u": np.array([u]), "mu_next": state.mode_probabilities, "xs_next": state.estimates.ravel(),
-            "Ps_next": state.covariances.ravel(), "y_hold_next": y, "measurement_skipped": np.array([skipped]),
-            "xhat": xhat}
+    return {
+        "u": np.array([u]),
+        "mu_next": state.mode_probabilities,
+        "xs_next": state.estimates.ravel(),
+        "Ps_next": state.covariances.ravel(),
+        "y_hold_next": y,
+        "measurement_skipped": np.array([skipped]),
+        "xhat": xhat,
+    }
 
 
 def reference_smc(case: Case, model: ControllerConstants) -> dict[str, np.ndarray]:
     """The numpy reference's answer for one standard-SMC step."""
     smc, _ = _configs(case, model)
     y = hold_measurement(case.z, case.y_hold, case.fields["z_limit"])
-    return {"u": np.array([smc_control(y, case.xd, case.xd_next, model.F[0], model.G[0], smc)]),
-            "y_hold_next": y}
+    return {
+        "u": np.array([smc_control(y, case.xd, case.xd_next, model.F[0], model.G[0], smc)]),
+        "y_hold_next": y,
+    }
 
 
 def columns(cases: list[Case], names: tuple[str, ...]) -> list[np.ndarray]:
     """Inputs ``names`` of all cases as CasADi column blocks (size x n_cases)."""
+
     def flat(case: Case, name: str) -> np.ndarray:
         return np.atleast_1d(np.asarray(getattr(case, name), dtype=float)).ravel()
 
@@ -173,8 +226,12 @@ def law_scale(case: Case, mu, y, model) -> float:
     F, G, C = np.tensordot(mu, model.F, 1), mu @ model.G, model.C
     f = case.fields
     e = case.xd - y
-    psi = (C @ model.F_tilde_max @ (np.abs(e) + np.abs(case.xd)) + (C @ model.G_tilde_max) * f["u_max"]
-           + C @ f["v_max"] + f["epsilon"])
+    psi = (
+        C @ model.F_tilde_max @ (np.abs(e) + np.abs(case.xd))
+        + (C @ model.G_tilde_max) * f["u_max"]
+        + C @ f["v_max"]
+        + f["epsilon"]
+    )
     return float((abs(C @ case.xd_next) + abs(C @ F @ y) + abs(C @ e) + 2 * psi) / abs(C @ G))
 
 

@@ -8,13 +8,29 @@ of the text (friction x2, not the printed "3 times", is what reproduces (5.5); s
 
 from __future__ import annotations
 
-__all__ = ["TABLE_1", "SAMPLE_TIME", "MODES", "SLIDING_SURFACE", "BOUND_RULE", "PAPER_F",
-           "PAPER_F_TILDE_MAX", "PRINTED_HALF_UNIT"]
+__all__ = [
+    "TABLE_1",
+    "SAMPLE_TIME",
+    "MODES",
+    "SLIDING_SURFACE",
+    "BOUND_RULE",
+    "PAPER_F",
+    "PAPER_F_TILDE_MAX",
+    "PRINTED_HALF_UNIT",
+]
 
 #: Table 1 (appendix), SI units.
 TABLE_1 = {
-    "A": 1.52e-3, "Dp": 6.876e-7, "M": 7.376, "V0": 2.1789e-4, "stroke": 0.14335,
-    "beta_e": 2.1e8, "B": 28569.0, "B0": 25.0, "B2": 0.0, "L": 2.903e-11,
+    "A": 1.52e-3,
+    "Dp": 6.876e-7,
+    "M": 7.376,
+    "V0": 2.1789e-4,
+    "stroke": 0.14335,
+    "beta_e": 2.1e8,
+    "B": 28569.0,
+    "B0": 25.0,
+    "B2": 0.0,
+    "L": 2.903e-11,
 }
 #: T [s], Section 5.1.
 SAMPLE_TIME = 1.0e-4

@@ -6,13 +6,14 @@ import json
 import shutil
 
 import pytest
-
 from conftest import compiler_contracts_by_default, model_scenario, scenario_data
-from smcimm.bench.runner import run_bench
-from smcimm.bench.counts import cpu_runs_x86_64_v3
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
+from smcimm.bench.counts import cpu_runs_x86_64_v3
+from smcimm.bench.runner import run_bench
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 
 
 def test_x86_64_v3_gate_reads_the_cpu_flags(tmp_path):
@@ -35,17 +36,36 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
     from smcimm.sim.scenario import to_toml
 
-    short = tmp_path / "short.toml"                     # the main job, on a short horizon
+    short = tmp_path / "short.toml"  # the main job, on a short horizon
     short.write_text(to_toml(scenario_data(steps=2_000)))
-    result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1,
-                       main_job_seeds=2, main_job_scenario=short)
+    result = run_bench(
+        steps=300,
+        out_dir=tmp_path,
+        reference_steps=50,
+        vm_steps=50,
+        repeats=1,
+        main_job_seeds=2,
+        main_job_scenario=short,
+    )
     written = json.loads((tmp_path / "bench.json").read_text())
     # The format, plus the x86-64-v3 counts and the compiler flags of each measurement.
-    assert set(written) == {"per_step_seconds", "instructions_per_step", "instructions_per_step_x86_64_v3",
-                            "steps", "compile_flags", "provenance", "per_seed_seconds", "per_seed_c_seconds",
-                            "main_job_seconds", "monte_carlo_runs", "spread"}
-    assert written["monte_carlo_runs"] == 1 and written["spread"]["per_seed_seconds"]["median"] == \
-        written["per_seed_seconds"]
+    assert set(written) == {
+        "per_step_seconds",
+        "instructions_per_step",
+        "instructions_per_step_x86_64_v3",
+        "steps",
+        "compile_flags",
+        "provenance",
+        "per_seed_seconds",
+        "per_seed_c_seconds",
+        "main_job_seconds",
+        "monte_carlo_runs",
+        "spread",
+    }
+    assert (
+        written["monte_carlo_runs"] == 1
+        and written["spread"]["per_seed_seconds"]["median"] == written["per_seed_seconds"]
+    )
     assert 0 < written["per_seed_c_seconds"] and 0 < written["per_seed_seconds"]
     assert "per seed (simulate + metrics)" in result["table"] and "(target <= 1.15x)" in result["table"]
     job = written["main_job_seconds"]
@@ -54,27 +74,35 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     assert written["provenance"]["precision"] == "double" and written["provenance"]["backend"] == "compiled"
     assert written["provenance"]["generated_source_hash"].startswith("sha256:")
     assert written["steps"] == 300
-    assert set(written["per_step_seconds"]) == {"reference", "casadi_vm", "compiled_rollout", "plain_c",
-                                                "plain_c_portable"}
+    assert set(written["per_step_seconds"]) == {
+        "reference",
+        "casadi_vm",
+        "compiled_rollout",
+        "plain_c",
+        "plain_c_portable",
+    }
     assert all(v > 0 for v in written["per_step_seconds"].values())
     assert set(written["instructions_per_step"]) == {"smc_imm", "smc_imm_held", "smc"}
-    if not cpu_runs_x86_64_v3():                        # no -march=x86-64-v3 binary is run here
+    if not cpu_runs_x86_64_v3():  # no -march=x86-64-v3 binary is run here
         assert set(written["instructions_per_step_x86_64_v3"].values()) == {None}
-    assert written["compile_flags"] == {"library_and_plain_c": ["-O2", "-march=native", "-mtune=generic"],
-                                        "plain_c_portable": ["-O2"], "instructions": ["-O2"]}
+    assert written["compile_flags"] == {
+        "library_and_plain_c": ["-O2", "-march=native", "-mtune=generic"],
+        "plain_c_portable": ["-O2"],
+        "instructions": ["-O2"],
+    }
     if shutil.which("valgrind"):
         counts = written["instructions_per_step"]
         assert 0 < counts["smc"] < counts["smc_imm"] < 20_000
         # a held measurement takes the prediction-only step: no update, no likelihoods
         assert counts["smc"] < counts["smc_imm_held"] < counts["smc_imm"]
-        if cpu_runs_x86_64_v3():                          # three-operand AVX code: fewer register copies
+        if cpu_runs_x86_64_v3():  # three-operand AVX code: fewer register copies
             v3 = written["instructions_per_step_x86_64_v3"]
             assert 0 < v3["smc_imm"] < counts["smc_imm"]
-    if compiler_contracts_by_default():                 # e.g. clang: FMA may differ between builds
+    if compiler_contracts_by_default():  # e.g. clang: FMA may differ between builds
         assert result["check"] <= 1e-9 * 1000.0 and result["check_portable"] <= 1e-9 * 1000.0
-    else:   # GCC with -std=c99 does not contract, -O2 does not reassociate: the same IEEE operations
-        assert result["check"] == 0.0                   # compiled rollout == plain C loop, bit for bit
-        assert result["check_portable"] == 0.0          # host flags change no number (HOST_FLAGS)
+    else:  # GCC with -std=c99 does not contract, -O2 does not reassociate: the same IEEE operations
+        assert result["check"] == 0.0  # compiled rollout == plain C loop, bit for bit
+        assert result["check_portable"] == 0.0  # host flags change no number (HOST_FLAGS)
     assert "target: compiled >= 500x reference" in result["table"]
 
 
@@ -106,8 +134,9 @@ def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
     from smcimm.bench.per_seed import per_seed_row
 
     backend = get_backend("compiled")
-    rows = monte_carlo_rows(lambda: per_seed_row(400, 1, backend, repeats=1), main_job_seeds=0, runs=3,
-                            stage=stages.append)
+    rows = monte_carlo_rows(
+        lambda: per_seed_row(400, 1, backend, repeats=1), main_job_seeds=0, runs=3, stage=stages.append
+    )
     assert stages == [f"per seed, sweep, main job (run {i}/3)" for i in (1, 2, 3)]
     assert rows["monte_carlo_runs"] == 3 and "main_job_seconds" not in rows and "sweep_tasks" not in rows
     spread = rows["spread"]
@@ -127,5 +156,7 @@ def test_interleaved_best_times_take_turns_and_keep_each_minimum(monkeypatch):
     clock = iter([0.0, 3.0, 3.0, 4.0, 10.0, 11.0, 11.0, 13.0])  # a: 3 then 1; b: 1 then 2
     monkeypatch.setattr(bench_per_seed.time, "perf_counter", lambda: next(clock))
     calls = []
-    best = bench_per_seed.best_times_interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 2)
+    best = bench_per_seed.best_times_interleaved(
+        {"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 2
+    )
     assert calls == ["a", "b", "a", "b"] and best == {"a": 1.0, "b": 1.0}

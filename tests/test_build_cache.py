@@ -25,21 +25,30 @@ def _library(directory, source: str, digest: str, age_s: float):
 
 def test_keeps_the_current_hash_and_the_most_recent_others(tmp_path):
     current = _library(tmp_path, "a", "1", 0)
-    sibling = _library(tmp_path, "a", "2", 10 * GRACE_S)          # same hash, other flags or constants
+    sibling = _library(tmp_path, "a", "2", 10 * GRACE_S)  # same hash, other flags or constants
     others = [_library(tmp_path, hex(i + 1)[2], "3", (i + 2) * GRACE_S) for i in range(KEEP_RECENT + 3)]
     removed = prune(current)
-    assert sorted(removed) == sorted(others[KEEP_RECENT:])          # the oldest beyond KEEP_RECENT
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in [current, sibling,
-                                                                                  *others[:KEEP_RECENT]])
+    assert sorted(removed) == sorted(others[KEEP_RECENT:])  # the oldest beyond KEEP_RECENT
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        p.name for p in [current, sibling, *others[:KEEP_RECENT]]
+    )
 
 
 def test_a_library_held_by_another_process_is_not_removed(tmp_path):
     current = _library(tmp_path, "a", "1", 0)
     old = [_library(tmp_path, c, "3", 100 * GRACE_S) for c in "bcdef"]
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom smcimm.sim.compiled.build_cache import hold\n"
-                               "hold(sys.argv[1]); print('held', flush=True); time.sleep(60)", str(old[-1])],
-                              stdout=subprocess.PIPE, text=True,
-                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom smcimm.sim.compiled.build_cache import hold\n"
+            "hold(sys.argv[1]); print('held', flush=True); time.sleep(60)",
+            str(old[-1]),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         os.utime(old[-1], (0, 0))  # not recent: only the lock protects it
@@ -49,7 +58,7 @@ def test_a_library_held_by_another_process_is_not_removed(tmp_path):
     finally:
         holder.kill()
         holder.wait()
-    assert prune(current, keep_recent=0) == [old[-1]]                 # released when its process ended
+    assert prune(current, keep_recent=0) == [old[-1]]  # released when its process ended
     assert sorted(p.name for p in tmp_path.iterdir()) == [current.name]  # no temp file left
 
 
@@ -63,7 +72,7 @@ def test_hold_marks_use_in_this_process(tmp_path):
     current = _library(tmp_path, "a", "1", 0)
     used = _library(tmp_path, "b", "1", 100 * GRACE_S)
     hold(used)
-    assert prune(current, keep_recent=0) == [] and used.exists()   # flock is per open file: own lock held
+    assert prune(current, keep_recent=0) == [] and used.exists()  # flock is per open file: own lock held
 
 
 def test_loading_the_real_library_holds_it():

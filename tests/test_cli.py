@@ -9,12 +9,12 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import mode_names, scenario_data
 
 import smcimm.cli.main
 from smcimm.cli.main import main
 from smcimm.figures.paper import FIGURE_FILES
 from smcimm.sim.scenario import to_toml
-from conftest import mode_names, scenario_data
 from smcimm.sim.simulate import TIMESERIES_KEYS
 
 STEPS = 2000
@@ -51,10 +51,23 @@ def test_reproduce_writes_every_file(reproduced):
 
 def test_metrics_json_schema(reproduced):
     metrics = json.loads((reproduced[2] / "metrics.json").read_text())
-    assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed",
-                             "sliding", "provenance"]
+    assert list(metrics) == [
+        "scenario",
+        "steps",
+        "seeds",
+        "backend",
+        "controllers",
+        "improvement",
+        "per_seed",
+        "sliding",
+        "provenance",
+    ]
     assert (metrics["scenario"], metrics["steps"], metrics["seeds"], metrics["backend"]) == (
-        "paper", STEPS, 2, "compiled")  # compiled is the default backend
+        "paper",
+        STEPS,
+        2,
+        "compiled",
+    )  # compiled is the default backend
     assert set(metrics["controllers"]["smc_imm"]) == {"rmse", "max_abs", "du_rms", "mode_accuracy"}
     assert set(metrics["improvement"]) == {"position", "velocity", "acceleration"}
     assert all(len(entry["ci95"]) == 2 for entry in metrics["improvement"].values())
@@ -93,7 +106,7 @@ def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
 def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "empty-build"))  # nothing built yet
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    monkeypatch.setenv("PATH", str(tmp_path))                           # no cc, gcc or clang either
+    monkeypatch.setenv("PATH", str(tmp_path))  # no cc, gcc or clang either
     out = tmp_path / "out"
     scenario = _write_scenario(tmp_path / "short.toml")
     assert main(["reproduce", "--backend", "compiled", "--scenario", scenario, "--out", str(out)]) == 2
@@ -133,7 +146,10 @@ def test_build_compiles_the_library_into_the_build_dir(tmp_path, monkeypatch, ca
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "build"))
     assert main(["build"]) == 0
     built = capsys.readouterr().out.strip()
-    assert built.startswith(f"built {tmp_path / 'build'}/libsmcimm_") and len(list((tmp_path / "build").glob("*.so"))) == 1
+    assert (
+        built.startswith(f"built {tmp_path / 'build'}/libsmcimm_")
+        and len(list((tmp_path / "build").glob("*.so"))) == 1
+    )
 
 
 def test_module_entry_point_and_subcommands():
@@ -141,6 +157,7 @@ def test_module_entry_point_and_subcommands():
     assert "reproduce" in smcimm.cli.main.SUBCOMMANDS
     with pytest.raises(SystemExit):
         parser.parse_args([])
-    result = subprocess.run([sys.executable, "-m", "smcimm", "reproduce", "--help"], capture_output=True,
-                            text=True, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "smcimm", "reproduce", "--help"], capture_output=True, text=True, check=False
+    )
     assert result.returncode == 0 and "--backend" in result.stdout

@@ -35,7 +35,11 @@ def _codegen_parser() -> argparse.ArgumentParser:
 
 def _parsers():
     top = cli.build_parser()
-    return {"smcimm": top, **{f"smcimm {k}": v for k, v in _subparsers(top).items()}, "codegen": _codegen_parser()}
+    return {
+        "smcimm": top,
+        **{f"smcimm {k}": v for k, v in _subparsers(top).items()},
+        "codegen": _codegen_parser(),
+    }
 
 
 @pytest.mark.parametrize("name", list(_parsers()))
@@ -43,7 +47,11 @@ def test_every_option_shows_its_default_in_help(name):
     parser = _parsers()[name]
     formatter = parser._get_formatter()
     for action in parser._actions:
-        if not action.option_strings or action.default is argparse.SUPPRESS or action.help == argparse.SUPPRESS:
+        if (
+            not action.option_strings
+            or action.default is argparse.SUPPRESS
+            or action.help == argparse.SUPPRESS
+        ):
             continue
         if isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
             continue
@@ -51,11 +59,14 @@ def test_every_option_shows_its_default_in_help(name):
         assert "(default" in text, (name, action.option_strings, text)
 
 
-@pytest.mark.parametrize("argv,prefix", [
-    (["reproduce", "--seeds", "x"], "smcimm reproduce: error: argument --seeds"),
-    (["sweep", "--bogus"], "smcimm: error: unrecognized arguments: --bogus"),  # found by the top parser
-    ([], "smcimm: error: the following arguments are required: COMMAND"),
-])
+@pytest.mark.parametrize(
+    "argv,prefix",
+    [
+        (["reproduce", "--seeds", "x"], "smcimm reproduce: error: argument --seeds"),
+        (["sweep", "--bogus"], "smcimm: error: unrecognized arguments: --bogus"),  # found by the top parser
+        ([], "smcimm: error: the following arguments are required: COMMAND"),
+    ],
+)
 def test_usage_errors_are_one_line_with_the_prefix(argv, prefix, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
@@ -79,8 +90,15 @@ def test_input_errors_use_the_same_prefix(tmp_path, capsys):
 
 def test_every_command_writes_to_the_one_results_directory():
     commands = _subparsers(cli.build_parser())
-    defaults = {name: commands[name].get_default(option) for name, option in
-                (("reproduce", "out"), ("bench", "out"), ("sweep", "results"), ("report", "results"))}
+    defaults = {
+        name: commands[name].get_default(option)
+        for name, option in (
+            ("reproduce", "out"),
+            ("bench", "out"),
+            ("sweep", "results"),
+            ("report", "results"),
+        )
+    }
     assert defaults["reproduce"] == defaults["bench"] == DEFAULT_RESULTS_DIR
     assert defaults["sweep"].parent == defaults["report"].parent == DEFAULT_RESULTS_DIR
-    assert DEFAULT_RESULTS_DIR.is_absolute()   # the checkout's results/, wherever the command runs
+    assert DEFAULT_RESULTS_DIR.is_absolute()  # the checkout's results/, wherever the command runs

@@ -8,17 +8,21 @@ import subprocess
 import sys
 
 import pytest
+from conftest import REPOSITORY, set_parameter
 
 from codegen.cli import main
 from codegen.emit.tree import check_tree, write_tree
 from codegen.generate import build_outputs
 from codegen.settings import DEFAULT_OUT_DIR
-from conftest import REPOSITORY, set_parameter
 from model import load_parameters
 
 
 def _snapshot(directory):
-    return {p.relative_to(directory).as_posix(): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(directory).as_posix(): p.read_bytes()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_committed_generated_tree_passes_check():
@@ -55,7 +59,7 @@ def test_check_reports_modified_missing_and_unexpected_files(tmp_path, capsys):
 
 
 def test_other_parameter_file_regenerates_other_matrices(tmp_path, default_params_text, write_params):
-    changed_B = repr(1.05 * load_parameters().physical["B"] + 1.0)   # differs from the file's B
+    changed_B = repr(1.05 * load_parameters().physical["B"] + 1.0)  # differs from the file's B
     params = write_params(set_parameter(default_params_text, "B", changed_B))
     assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--quiet"]) == 0
     assert _snapshot(tmp_path / "gen")["eha_matrices.json"] != _snapshot(DEFAULT_OUT_DIR)["eha_matrices.json"]
@@ -79,10 +83,12 @@ def _bad(text, name, value):
 
 def _sub(pattern: str, replacement: str):
     """A mutation replacing the one line matching ``pattern`` (fails if there is not exactly one)."""
+
     def mutate(text: str) -> str:
         new, count = re.subn(pattern, replacement, text, flags=re.M)
         assert count == 1, pattern
         return new
+
     return mutate
 
 
@@ -93,12 +99,16 @@ def _append(section: str):
 
 def _bound_mode(mode: str):
     """Switch the F_tilde_max rule to "mode_deviation" about ``mode``, whatever the file's rule."""
+
     def mutate(text: str) -> str:
         head, bounds = text.split("[bounds]", 1)
         bounds = re.sub(r"^mode\s*=.*\n", "", bounds, flags=re.M)
-        bounds, count = re.subn(r"^rule\s*=.*$", f'rule = "mode_deviation"\nmode = "{mode}"', bounds, flags=re.M)
+        bounds, count = re.subn(
+            r"^rule\s*=.*$", f'rule = "mode_deviation"\nmode = "{mode}"', bounds, flags=re.M
+        )
         assert count == 1
         return head + "[bounds]" + bounds
+
     return mutate
 
 
@@ -106,7 +116,10 @@ def _bound_mode(mode: str):
 # cases hold for any model the file describes (any parameters, 1 to 8 modes).
 BAD_INPUTS = {
     "missing key": (_sub(r"^M\s*=.*\n", ""), "parameters.M"),
-    "unknown parameter": (lambda t: t.replace("[parameters]\n", "[parameters]\nC_d = { value = 1.0, unit = \"-\" }\n"), "parameters.C_d"),
+    "unknown parameter": (
+        lambda t: t.replace("[parameters]\n", '[parameters]\nC_d = { value = 1.0, unit = "-" }\n'),
+        "parameters.C_d",
+    ),
     "unknown top-level key": (lambda t: "extra = 1\n" + t, "extra"),
     "unknown key in mode": (_append("[modes.wear]\nLx = 2.0\n"), "modes.wear.Lx"),
     "non-numeric": (lambda t: _bad(t, "B", '"lots"'), "parameters.B.value"),
@@ -124,10 +137,16 @@ BAD_INPUTS = {
     "negative friction": (lambda t: _bad(t, "B", "-1.0"), "parameters.B.value"),
     "zero fault multiplier": (_append("[modes.wear]\nB = 0.0\n"), "modes.wear.B"),
     "negative fault multiplier": (_append("[modes.wear]\nL = -4.0\n"), "modes.wear.L"),
-    "zero velocity operating point": (_sub(r"^operating_point\s*=.*$", "operating_point = [0.0, 0.0, 0.0]"), "linearisation.operating_point[1]"),
+    "zero velocity operating point": (
+        _sub(r"^operating_point\s*=.*$", "operating_point = [0.0, 0.0, 0.0]"),
+        "linearisation.operating_point[1]",
+    ),
     "bad bound rule": (_sub(r"^rule\s*=.*$", 'rule = "guess"'), "bounds.rule"),
     "bound mode unknown": (_bound_mode("no_such_mode"), "bounds.mode"),
-    "C G = 0": (_sub(r"^sliding_surface\s*=.*$", "sliding_surface = [2500.0, 100.0, 0.0]"), "controller.sliding_surface"),
+    "C G = 0": (
+        _sub(r"^sliding_surface\s*=.*$", "sliding_surface = [2500.0, 100.0, 0.0]"),
+        "controller.sliding_surface",
+    ),
     # friction x1000: F33 = 1 - T (1000 B / M + ...) is far below -1 for any EHA near Table 1.
     "unstable discretisation (a friction x1000 mode)": (_append("[modes.wear]\nB = 1000.0\n"), "modes.wear"),
     "not TOML": (lambda t: t + "\n[[[", "(file)"),
@@ -135,7 +154,9 @@ BAD_INPUTS = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))
-def test_bad_input_one_line_error_exit_2_nothing_written(case, tmp_path, default_params_text, write_params, capsys):
+def test_bad_input_one_line_error_exit_2_nothing_written(
+    case, tmp_path, default_params_text, write_params, capsys
+):
     mutate, key = BAD_INPUTS[case]
     mutated = mutate(default_params_text)
     assert mutated != default_params_text, case
@@ -158,11 +179,16 @@ def test_missing_parameter_file_exit_2(tmp_path, capsys):
 
 
 def test_module_entry_point_help_documents_every_option():
-    result = subprocess.run([sys.executable, "-m", "codegen", "--help"], capture_output=True, text=True,
-                            cwd=REPOSITORY, check=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "codegen", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPOSITORY,
+        check=True,
+    )
     for option in ("--params", "--out", "--check", "--quiet"):
         assert option in result.stdout
-    assert "--build" not in result.stdout      # compiling is the runtime's: `python -m smcimm build`
+    assert "--build" not in result.stdout  # compiling is the runtime's: `python -m smcimm build`
 
 
 def test_run_killed_between_renames_is_recovered(tmp_path):
@@ -190,11 +216,15 @@ def test_templates_refuse_missing_and_unused_values_and_feed_the_source_hash():
     hashed = {name for name, _ in input_files()}
     templates = {f"codegen/emit/templates/{p.name}" for p in template_files()}
     assert templates <= hashed
-    assert templates <= set(load_manifest().document["inputs"]["files"])   # the runtime's staleness check
+    assert templates <= set(load_manifest().document["inputs"]["files"])  # the runtime's staleness check
 
 
 def _tree_bytes(directory) -> dict[str, bytes]:
-    return {p.relative_to(directory).as_posix(): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(directory).as_posix(): p.read_bytes()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.mark.parametrize("debug", [False, True])
@@ -207,18 +237,27 @@ def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, deb
     for name in ("model", "codegen", "generated"):
         shutil.copytree(REPOSITORY / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
     broken = tmp_path / "codegen" / "design" / "imm_graph.py"
-    text = broken.read_text().replace("from __future__ import annotations\n",
-                                      "from __future__ import annotations\nimport smcimm_no_such_module\n", 1)
+    text = broken.read_text().replace(
+        "from __future__ import annotations\n",
+        "from __future__ import annotations\nimport smcimm_no_such_module\n",
+        1,
+    )
     assert "smcimm_no_such_module" in text
     broken.write_text(text)
     before = _tree_bytes(tmp_path / "generated")
-    result = subprocess.run([sys.executable, "-m", "codegen", "--quiet", *(["--debug"] if debug else [])],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=600,
-                            env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    result = subprocess.run(
+        [sys.executable, "-m", "codegen", "--quiet", *(["--debug"] if debug else [])],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONPATH": str(tmp_path)},
+    )
     assert result.returncode == 1, result.stderr
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith("codegen: error: the generator failed: ModuleNotFoundError: No module named "
-                           "'smcimm_no_such_module'")
+    assert last.startswith(
+        "codegen: error: the generator failed: ModuleNotFoundError: No module named 'smcimm_no_such_module'"
+    )
     assert ("Traceback (most recent call last)" in result.stderr) == debug
     assert len(result.stderr.strip().splitlines()) == 1 or debug
     assert _tree_bytes(tmp_path / "generated") == before
@@ -231,22 +270,34 @@ def test_a_python_without_the_generators_packages_is_told_how_to_install_them(tm
     line naming the package, the interpreter and the install command, exit 2, and no traceback."""
     (tmp_path / package).mkdir()
     (tmp_path / package / "__init__.py").write_text(
-        f"raise ModuleNotFoundError(\"No module named '{package}'\", name='{package}')\n")
-    result = subprocess.run([sys.executable, "-m", "codegen", "--check"], cwd=REPOSITORY, capture_output=True,
-                            text=True, timeout=600,
-                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPOSITORY)])})
+        f"raise ModuleNotFoundError(\"No module named '{package}'\", name='{package}')\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-m", "codegen", "--check"],
+        cwd=REPOSITORY,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPOSITORY)])},
+    )
     assert result.returncode == 2, result.stderr
-    assert result.stderr.strip() == (f"codegen: error: {package} is not installed in {sys.executable}; run the "
-                                     "Python of the project's environment, or install the project there: "
-                                     "pip install -e .")
+    assert result.stderr.strip() == (
+        f"codegen: error: {package} is not installed in {sys.executable}; run the "
+        "Python of the project's environment, or install the project there: "
+        "pip install -e ."
+    )
 
 
 def test_a_closed_stdout_ends_the_command_with_status_1_and_the_tree_written(tmp_path):
     """``python -m codegen | head``: the reader closes the pipe before the matrices are printed; the tree
     is written before any output, and nothing is said about a failing generator."""
     out = tmp_path / "generated"
-    process = subprocess.Popen([sys.executable, "-m", "codegen", "--out", str(out)], cwd=REPOSITORY,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "codegen", "--out", str(out)],
+        cwd=REPOSITORY,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     process.stdout.close()
     stderr = process.stderr.read().decode()
     assert process.wait(timeout=300) == 1, stderr

@@ -11,17 +11,25 @@ import dataclasses
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import model_scenario
+from controller_cases import (
+    IMM_INPUTS,
+    SMC_INPUTS,
+    columns,
+    output_floor,
+    random_cases,
+    reference_smc,
+    reference_smc_imm,
+    relative_error,
+)
 
 import model
 from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
 from codegen.design.controller_graph import ControllerConstants, tuning_layout, tuning_size
 from codegen.emit.firmware_api import controller_outputs
-from controller_cases import (IMM_INPUTS, SMC_INPUTS, columns, random_cases, reference_smc,
-                              output_floor, reference_smc_imm, relative_error)
 from smcimm.io.matrices import load_matrices
 from smcimm.sim.plant import coefficient_table, plant_coefficients, plant_parameters, plant_step
-from conftest import model_scenario
 
 TOLERANCE = 1e-10
 IMM_OUTPUTS = ("xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped")
@@ -36,7 +44,7 @@ def test_tuning_layout_is_contiguous():
     layout = tuning_layout(3)
     stops = [s.start for s in layout.values()][1:] + [tuning_size(3)]
     assert [s.stop for s in layout.values()] == stops
-    assert tuning_size(3) == 8 + 9 + 18          # 8 scalars (z_limit included), Pi 3x3, Q and R
+    assert tuning_size(3) == 8 + 9 + 18  # 8 scalars (z_limit included), Pi 3x3, Q and R
     assert tuning_size(2) == 8 + 4 + 18
 
 
@@ -67,7 +75,7 @@ def test_vm_smc_imm_step_matches_reference(cmodel):
     got = _vm_outputs(ctl.smc_imm_step_function(cmodel), cases, IMM_INPUTS)
     for i, case in enumerate(cases):
         outputs = reference_smc_imm(case, cmodel)
-        for name, expected in outputs.items():    # u: relative to its terms (it can cancel)
+        for name, expected in outputs.items():  # u: relative to its terms (it can cancel)
             floor = output_floor(name, case, outputs, cmodel)
             assert relative_error(got[name][i], expected, floor) <= TOLERANCE, (case.category, name)
 
@@ -109,8 +117,14 @@ def test_first_step_uses_mu0_without_cycle(cmodel):
         held = hold_measurement(case.z, case.y_hold)
         expected_xhat = case.mu @ case.xs
         target = expected_xhat if case.fields["use_estimate"] else held
-        smc = SMCConfig(cmodel.C, cmodel.F_tilde_max, cmodel.G_tilde_max, case.fields["u_max"],
-                        case.fields["v_max"], case.fields["epsilon"])
+        smc = SMCConfig(
+            cmodel.C,
+            cmodel.F_tilde_max,
+            cmodel.G_tilde_max,
+            case.fields["u_max"],
+            case.fields["v_max"],
+            case.fields["epsilon"],
+        )
         expected = smc_imm_control(target, case.xd, case.xd_next, case.mu, cmodel.F, cmodel.G, smc)
         assert relative_error(np.array(u), expected, 1e-9) <= TOLERANCE
         assert np.array_equal(np.array(y).ravel(), held)
@@ -147,15 +161,16 @@ def test_vm_rollout_first_step_and_ordering(cmodel):
     W, V = rng.normal(size=(n, 3)) * 1e-7, rng.normal(size=(n, 3)) * 1e-3
     V[5, 1] = np.nan
     mode = np.array([0] * 6 + [min(1, r - 1)] * 6, dtype=float)
-    from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state
     from smcimm.io.generated_manifest import load_manifest
+    from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state
 
-    mu0 = np.arange(r, 0.0, -1.0) / np.arange(r, 0.0, -1.0).sum()     # unequal weights, sum 1
+    mu0 = np.arange(r, 0.0, -1.0) / np.arange(r, 0.0, -1.0).sum()  # unequal weights, sum 1
     state = closed_loop_state(load_manifest(), "smc_imm", xd[0], ImmInit(xd[0], mu0=mu0))
     f = cl.vm_rollout_function(cmodel, "smc_imm", n)
-    x, u, mu, skipped, _ = (np.array(v).T for v in f(state, Tuning().vector(), table.ravel(), xd.T, W.T,
-                                                      V.T, mode[None, :]))
-    eps = np.finfo(float).eps          # the graph may sum mu0 and evaluate the plant in another order
+    x, u, mu, skipped, _ = (
+        np.array(v).T for v in f(state, Tuning().vector(), table.ravel(), xd.T, W.T, V.T, mode[None, :])
+    )
+    eps = np.finfo(float).eps  # the graph may sum mu0 and evaluate the plant in another order
     np.testing.assert_allclose(mu[0], mu0 / mu0.sum(), rtol=4 * r * eps, atol=0)
     assert skipped[0, 0] == 0.0 and skipped[5, 0] == 1.0 and skipped.sum() == 1.0
     x_next = np.array(plant_step(tuple(table[0]), *x[3], u[3, 0])) + W[3]
@@ -170,11 +185,22 @@ def test_generated_controller_files_are_deterministic_and_location_free():
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
     first = controller_outputs(document, document["source_hash"])
     assert first == controller_outputs(document, document["source_hash"])
-    assert {"smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c",
-            "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "example_main.c",
-            "smcimm.mk", "smcimm.cmake"} <= set(first)
+    assert {
+        "smcimm_step.c",
+        "smcimm_step.h",
+        "smcimm_rollout.c",
+        "smcimm_embedded.c",
+        "smcimm_embedded.h",
+        "smcimm_embedded_f32.c",
+        "smcimm_embedded_f32.h",
+        "example_main.c",
+        "smcimm.mk",
+        "smcimm.cmake",
+    } <= set(first)
     for name, content in first.items():
         text = content.decode()
         comment = "#" if name.endswith((".mk", ".cmake")) else "//"
-        assert text.startswith(f"{comment} DO NOT EDIT") and document["source_hash"] in text.splitlines()[1], name
+        assert (
+            text.startswith(f"{comment} DO NOT EDIT") and document["source_hash"] in text.splitlines()[1]
+        ), name
         assert "/tmp" not in text and "/work" not in text, name

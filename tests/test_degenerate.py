@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
-
 from controller_cases import default_constants
-from smcimm.control.imm_degenerate import MAX_DYNAMIC_RANGE, reimpose_noise_floor, update_whitened
+
 from smcimm.control.imm import IMMConfig
+from smcimm.control.imm_degenerate import MAX_DYNAMIC_RANGE, reimpose_noise_floor, update_whitened
 
 
-def _config(Q=1e-6 * np.eye(3), R=1e-6 * np.eye(3)) -> IMMConfig:
+def _config(Q=None, R=None) -> IMMConfig:
+    Q = 1e-6 * np.eye(3) if Q is None else Q
+    R = 1e-6 * np.eye(3) if R is None else R
     model = default_constants()
     r = model.n_modes
     return IMMConfig(model.F, model.G, Q, R, np.full((r, r), 1 / r), 1e-6)
@@ -49,4 +51,4 @@ def test_whitened_update_stays_finite_and_positive_definite_at_huge_range():
     assert np.isfinite(x).all() and np.isfinite(log_lik).all()
     for Pj in P:
         assert np.linalg.eigvalsh(0.5 * (Pj + Pj.T)).min() > 0
-    assert np.allclose(x[:, 0], 1.0, rtol=1e-9)         # K -> I along the huge direction
+    assert np.allclose(x[:, 0], 1.0, rtol=1e-9)  # K -> I along the huge direction

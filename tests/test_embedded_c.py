@@ -9,26 +9,39 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import NO_CONTRACTION
+from controller_cases import default_constants
 
 from codegen.design import controller_graph as ctl
 from codegen.emit import example
 from codegen.emit.cflags import EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
 from codegen.emit.firmware_api import controller_outputs
-from controller_cases import default_constants
+from smcimm.io.matrices import DEFAULT_MATRICES_FILE, load_matrices
 from smcimm.sim.compiled import Tuning
 from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
-from conftest import NO_CONTRACTION
-from smcimm.io.matrices import DEFAULT_MATRICES_FILE, load_matrices
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
-C_FILES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c", "smcimm_embedded.c", "smcimm_embedded.h",
-           "smcimm_embedded_f32.c", "smcimm_embedded_f32.h", "smcimm.mk", "smcimm.cmake", "example_main.c",
-           "eha_matrices.h")
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
+C_FILES = (
+    "smcimm_step.c",
+    "smcimm_step.h",
+    "smcimm_rollout.c",
+    "smcimm_embedded.c",
+    "smcimm_embedded.h",
+    "smcimm_embedded_f32.c",
+    "smcimm_embedded_f32.h",
+    "smcimm.mk",
+    "smcimm.cmake",
+    "example_main.c",
+    "eha_matrices.h",
+)
 #: The firmware file sets and the warnings each passes on its own (codegen.emit.firmware_api.firmware_files).
-FIRMWARE = {"double": (("smcimm_embedded.c", "smcimm_embedded.h"), EMBEDDED_WARNINGS),
-            "single": (("smcimm_embedded_f32.c", "smcimm_embedded_f32.h"), SINGLE_WARNINGS)}
+FIRMWARE = {
+    "double": (("smcimm_embedded.c", "smcimm_embedded.h"), EMBEDDED_WARNINGS),
+    "single": (("smcimm_embedded_f32.c", "smcimm_embedded_f32.h"), SINGLE_WARNINGS),
+}
 
 
 @pytest.fixture(scope="module")
@@ -50,25 +63,27 @@ def test_in_place_check_rejects_an_output_written_before_its_input_is_read():
     from codegen.emit.casadi_c import check_in_place, in_place_pairs, step_functions
 
     x = ca.SX.sym("x", 2)
-    f = ca.Function("f", [x], [2 * x[0], x[1] + x[0]], ["x"], ["early", "late"])   # emitted in this order
-    check_in_place(f, (("late", "x"),))                        # every read of x precedes it
+    f = ca.Function("f", [x], [2 * x[0], x[1] + x[0]], ["x"], ["early", "late"])  # emitted in this order
+    check_in_place(f, (("late", "x"),))  # every read of x precedes it
     with pytest.raises(RuntimeError, match="early is written before the last read of x"):
         check_in_place(f, (("early", "x"),))
     model = default_constants()
     pairs = in_place_pairs()
-    for function in step_functions(model):                     # what the embedded API relies on
+    for function in step_functions(model):  # what the embedded API relies on
         check_in_place(function, pairs.get(function.name(), ()))
-    assert set(pairs) == {"smc_imm_first", "smc_step"}           # the IMM cycles are banked
+    assert set(pairs) == {"smc_imm_first", "smc_step"}  # the IMM cycles are banked
 
 
 def test_checked_in_files_are_current(sources):
     for name in C_FILES:
         assert (GENERATED / name).read_bytes() == (sources / name).read_bytes(), (
-            f"generated/{name} is stale: run `python -m codegen`")
+            f"generated/{name} is stale: run `python -m codegen`"
+        )
 
 
-@pytest.mark.parametrize("name", ["smcimm_embedded.c", "smcimm_embedded_f32.c", "example_main.c",
-                                  "smcimm_rollout.c"])
+@pytest.mark.parametrize(
+    "name", ["smcimm_embedded.c", "smcimm_embedded_f32.c", "example_main.c", "smcimm_rollout.c"]
+)
 def test_strict_c99_compile(sources, name, tmp_path):
     compile_c([sources / name], tmp_path / "x.o", flags=[*STRICT_FLAGS, "-c"], include_dirs=[sources])
 
@@ -87,21 +102,47 @@ def test_firmware_files_compile_alone_strict_and_export_only_the_api(sources, tm
     compile_c([tmp_path / header], tmp_path / "h.o", flags=["-std=c99", *warnings, "-x", "c", "-c"])
     if shutil.which("c++"):
         assert 'extern "C"' in (tmp_path / header).read_text()
-        subprocess.run(["c++", "-std=c++11", "-Wall", "-Wextra", "-Werror", "-fsyntax-only", "-x", "c++",
-                        str(tmp_path / header)], check=True, timeout=120)
-    names = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True, text=True,
-                           check=True).stdout.split()[2::3]
+        subprocess.run(
+            [
+                "c++",
+                "-std=c++11",
+                "-Wall",
+                "-Wextra",
+                "-Werror",
+                "-fsyntax-only",
+                "-x",
+                "c++",
+                str(tmp_path / header),
+            ],
+            check=True,
+            timeout=120,
+        )
+    names = subprocess.run(
+        ["nm", "-g", "--defined-only", str(obj)], capture_output=True, text=True, check=True
+    ).stdout.split()[2::3]
     api = "smcimm_f32_" if precision == "single" else "smcimm_"
     assert names and all(n.startswith(api) for n in names), names
-    assert {f"{api}imm_step", f"{api}smc_step", f"{api}imm_init", f"{api}smc_init",
-            f"{api}default_tuning"} == set(names)
+    assert {
+        f"{api}imm_step",
+        f"{api}smc_step",
+        f"{api}imm_init",
+        f"{api}smc_init",
+        f"{api}default_tuning",
+    } == set(names)
 
 
 def test_matrices_header_and_example_compile_alone_strict(sources, tmp_path):
-    compile_c([sources / "eha_matrices.h"], tmp_path / "m.o",
-              flags=["-std=c99", *EMBEDDED_WARNINGS, "-x", "c", "-c"])
-    compile_c([sources / "example_main.c"], tmp_path / "e.o", flags=[*STRICT_FLAGS, "-Wmissing-prototypes", "-c"],
-              include_dirs=[sources])
+    compile_c(
+        [sources / "eha_matrices.h"],
+        tmp_path / "m.o",
+        flags=["-std=c99", *EMBEDDED_WARNINGS, "-x", "c", "-c"],
+    )
+    compile_c(
+        [sources / "example_main.c"],
+        tmp_path / "e.o",
+        flags=[*STRICT_FLAGS, "-Wmissing-prototypes", "-c"],
+        include_dirs=[sources],
+    )
 
 
 def test_single_precision_file_has_no_double_constant_or_double_math(sources):
@@ -122,9 +163,12 @@ def test_makefile_fragment_builds_the_example_and_both_apis(sources, tmp_path):
         "example: $(SMCIMM_EXAMPLE) $(SMCIMM_SOURCES)\n"
         "\t$(CC) $(SMCIMM_CFLAGS) $^ -o $@ $(SMCIMM_LDLIBS)\n"
         "f32.o: $(SMCIMM_F32_SOURCES)\n"
-        "\t$(CC) $(SMCIMM_F32_CFLAGS) -c $< -o $@\n")
+        "\t$(CC) $(SMCIMM_F32_CFLAGS) -c $< -o $@\n"
+    )
     subprocess.run(["make", "-s", "-C", str(tmp_path)], check=True, timeout=300, capture_output=True)
-    result = subprocess.run([str(tmp_path / "example")], capture_output=True, text=True, check=True, timeout=60)
+    result = subprocess.run(
+        [str(tmp_path / "example")], capture_output=True, text=True, check=True, timeout=60
+    )
     assert len(result.stdout.splitlines()) >= 2 * example.STEPS
 
 
@@ -137,9 +181,12 @@ def test_cmake_fragment_builds_both_apis(sources, tmp_path):
         "cmake_minimum_required(VERSION 3.13)\nproject(smcimm_fragment C)\n"
         f'include("{sources}/smcimm.cmake")\n'
         "add_executable(example ${SMCIMM_EXAMPLE})\ntarget_link_libraries(example PRIVATE smcimm)\n"
-        'add_executable(f32 "${CMAKE_CURRENT_SOURCE_DIR}/f32.c")\ntarget_link_libraries(f32 PRIVATE smcimm_f32)\n')
-    (project / "f32.c").write_text('#include "smcimm_embedded_f32.h"\nint main(void) { smcimm_f32_tuning t; '
-                                   "smcimm_f32_default_tuning(&t); return t.u_max > 0.0f ? 0 : 1; }\n")
+        'add_executable(f32 "${CMAKE_CURRENT_SOURCE_DIR}/f32.c")\ntarget_link_libraries(f32 PRIVATE smcimm_f32)\n'
+    )
+    (project / "f32.c").write_text(
+        '#include "smcimm_embedded_f32.h"\nint main(void) { smcimm_f32_tuning t; '
+        "smcimm_f32_default_tuning(&t); return t.u_max > 0.0f ? 0 : 1; }\n"
+    )
     build = tmp_path / "build"
     for command in (["cmake", "-S", str(project), "-B", str(build)], ["cmake", "--build", str(build)]):
         subprocess.run(command, check=True, timeout=600, capture_output=True)
@@ -150,18 +197,36 @@ def test_cmake_fragment_builds_both_apis(sources, tmp_path):
 
 def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
     """No CodeGenerator option removes the unused iw/w/mem parameters; nothing else is reported."""
-    compile_c([sources / "smcimm_step.c"], tmp_path / "s.o", flags=[*STRICT_FLAGS, "-Wno-unused-parameter",
-                                                                    "-c"])
-    result = subprocess.run(["cc", *STRICT_FLAGS, "-Wno-error", "-c", str(sources / "smcimm_step.c"), "-o",
-                             str(tmp_path / "s2.o")], capture_output=True, text=True)
+    compile_c(
+        [sources / "smcimm_step.c"], tmp_path / "s.o", flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"]
+    )
+    result = subprocess.run(
+        [
+            "cc",
+            *STRICT_FLAGS,
+            "-Wno-error",
+            "-c",
+            str(sources / "smcimm_step.c"),
+            "-o",
+            str(tmp_path / "s2.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     warnings = [line for line in result.stderr.splitlines() if "warning:" in line]
     assert warnings and all("[-Wunused-parameter]" in line for line in warnings)
 
 
 def test_embedded_code_uses_only_math_h_and_no_mutable_globals(sources):
     """<math.h>, and <stdint.h> (a freestanding header: types only) for the exp's bit fields."""
-    for name in ("smcimm_embedded.c", "smcimm_embedded.h", "smcimm_embedded_f32.c", "smcimm_embedded_f32.h",
-                 "smcimm_step.c", "smcimm_step.h"):
+    for name in (
+        "smcimm_embedded.c",
+        "smcimm_embedded.h",
+        "smcimm_embedded_f32.c",
+        "smcimm_embedded_f32.h",
+        "smcimm_step.c",
+        "smcimm_step.h",
+    ):
         text = (sources / name).read_text()
         assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h", "stdint.h"}, name
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), name
@@ -175,19 +240,30 @@ def test_embedded_file_links_beside_the_casadi_file(sources, tmp_path):
     """The embedded TU keeps CasADi's entry points and helpers private (static or renamed), so a program
     may link both it and a separately compiled smcimm_step.c (no duplicate symbols) and call either."""
     driver = tmp_path / "both.c"
-    driver.write_text('#include "smcimm_embedded.h"\n#include "smcimm_step.h"\n'
-                      "int main(void) { smcimm_tuning t; smcimm_default_tuning(&t);\n"
-                      "  return smc_step_n_in() == 5 && t.u_max > 0 ? 0 : 1; }\n")
-    step_object = compile_c([sources / "smcimm_step.c"], tmp_path / "step.o",
-                            flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"])
-    exe = compile_c([driver, sources / "smcimm_embedded.c", step_object], tmp_path / "both",
-                    flags=STRICT_FLAGS, include_dirs=[sources])
+    driver.write_text(
+        '#include "smcimm_embedded.h"\n#include "smcimm_step.h"\n'
+        "int main(void) { smcimm_tuning t; smcimm_default_tuning(&t);\n"
+        "  return smc_step_n_in() == 5 && t.u_max > 0 ? 0 : 1; }\n"
+    )
+    step_object = compile_c(
+        [sources / "smcimm_step.c"], tmp_path / "step.o", flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"]
+    )
+    exe = compile_c(
+        [driver, sources / "smcimm_embedded.c", step_object],
+        tmp_path / "both",
+        flags=STRICT_FLAGS,
+        include_dirs=[sources],
+    )
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
 
 
 def _run_example(sources: Path, tmp_path: Path) -> list[list[str]]:
-    exe = compile_c([sources / "example_main.c", sources / "smcimm_embedded.c"], tmp_path / "example",
-                    flags=STRICT_FLAGS, include_dirs=[sources])
+    exe = compile_c(
+        [sources / "example_main.c", sources / "smcimm_embedded.c"],
+        tmp_path / "example",
+        flags=STRICT_FLAGS,
+        include_dirs=[sources],
+    )
     result = subprocess.run([str(exe)], capture_output=True, text=True, check=True, timeout=60)
     return [line.split() for line in result.stdout.splitlines() if not line.startswith("#")]
 
@@ -196,8 +272,11 @@ def _python_example() -> list[list[float]]:
     """The example's closed loop with the CasADi VM evaluating the same step Functions."""
     model, matrices = default_constants(), load_matrices()
     T, F, G = matrices.sample_time, matrices.F, matrices.G
-    smc, first, step = (ctl.smc_step_function(model), ctl.smc_imm_first_function(model),
-                        ctl.smc_imm_step_function(model))
+    smc, first, step = (
+        ctl.smc_step_function(model),
+        ctl.smc_imm_first_function(model),
+        ctl.smc_imm_step_function(model),
+    )
     tuning = Tuning().vector()
     x = {"smc": list(example.INITIAL_STATE), "smc_imm": list(example.INITIAL_STATE)}
     xd0 = example.desired(0, T)
@@ -223,8 +302,13 @@ def _python_example() -> list[list[float]]:
                 shown, skipped = np.array(mu).ravel(), int(float(sk))
             u, hold[name] = float(u), np.array(y).ravel()
             rows.append([k, u, *x[name], *np.ravel(shown), skipped])
-            x[name] = [F[mode][a][0] * x[name][0] + F[mode][a][1] * x[name][1] + F[mode][a][2] * x[name][2]
-                       + G[mode][a] * u for a in range(3)]
+            x[name] = [
+                F[mode][a][0] * x[name][0]
+                + F[mode][a][1] * x[name][1]
+                + F[mode][a][2] * x[name][2]
+                + G[mode][a] * u
+                for a in range(3)
+            ]
             if name == "smc_imm":
                 u_prev = u
     return rows
@@ -274,8 +358,12 @@ int main(void) {
 def test_init_validates_settings(sources, tmp_path):
     driver = tmp_path / "validate.c"
     driver.write_text(_VALIDATION_DRIVER)
-    exe = compile_c([driver, sources / "smcimm_embedded.c"], tmp_path / "validate", flags=STRICT_FLAGS,
-                    include_dirs=[sources])
+    exe = compile_c(
+        [driver, sources / "smcimm_embedded.c"],
+        tmp_path / "validate",
+        flags=STRICT_FLAGS,
+        include_dirs=[sources],
+    )
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
 
 
@@ -327,34 +415,47 @@ def test_embedded_step_is_bitwise_the_generated_step_for_every_measurement(sourc
     from controller_cases import IMM_INPUTS, columns, random_cases
 
     model = default_constants()
-    cases = random_cases(40, model, seed=31)                    # 200 cases, 40 of them non-finite
+    cases = random_cases(40, model, seed=31)  # 200 cases, 40 of them non-finite
     limit = ctl.tuning_layout(model.n_modes)["z_limit"].start
     for k, case in enumerate(cases[::3]):
         case.z[k % 3] = (2.0 * case.tuning[limit], np.inf, -np.inf, np.nan)[k % 4]
     # Bitwise against the VM: exact where the C is the graph's IEEE operations in order, which
     # NO_CONTRACTION guarantees on any compiler (no fused multiply-add).
-    exe = compile_c([_write(tmp_path / "step.c", _STEP_DRIVER), sources / "smcimm_embedded.c"],
-                    tmp_path / "step", flags=(*STRICT_FLAGS, *NO_CONTRACTION, *(["-DSMCIMM_LIBM_EXP"] if libm_exp else [])),
-                    include_dirs=[sources])
+    exe = compile_c(
+        [_write(tmp_path / "step.c", _STEP_DRIVER), sources / "smcimm_embedded.c"],
+        tmp_path / "step",
+        flags=(*STRICT_FLAGS, *NO_CONTRACTION, *(["-DSMCIMM_LIBM_EXP"] if libm_exp else [])),
+        include_dirs=[sources],
+    )
     stdin = np.concatenate([np.concatenate([np.ravel(getattr(c, n)) for n in IMM_INPUTS]) for c in cases])
-    result = subprocess.run([str(exe)], input=stdin.astype(float).tobytes(), capture_output=True, check=True,
-                            timeout=60)
+    result = subprocess.run(
+        [str(exe)], input=stdin.astype(float).tobytes(), capture_output=True, check=True, timeout=60
+    )
     r = model.n_modes
     got = np.frombuffer(result.stdout, dtype=float).reshape(len(cases), -1)
     step = ctl.smc_imm_step_function(model)
     outputs = step.map(len(cases))(*columns(cases, IMM_INPUTS))
     expected = {name: np.array(value).T for name, value in zip(step.name_out(), outputs)}
-    widths = {"u": 1, "xhat": 3, "mu_next": r, "measurement_skipped": 1, "xs_next": 3 * r, "Ps_next": 9 * r,
-              "y_hold_next": 3}
+    widths = {
+        "u": 1,
+        "xhat": 3,
+        "mu_next": r,
+        "measurement_skipped": 1,
+        "xs_next": 3 * r,
+        "Ps_next": 9 * r,
+        "y_hold_next": 3,
+    }
     start = 0
     for name, width in widths.items():
         if libm_exp:
-            assert np.array_equal(got[:, start:start + width], expected[name], equal_nan=True), name
+            assert np.array_equal(got[:, start : start + width], expected[name], equal_nan=True), name
         else:
-            assert np.allclose(got[:, start:start + width], expected[name], rtol=1e-12, atol=1e-12, equal_nan=True), name
+            assert np.allclose(
+                got[:, start : start + width], expected[name], rtol=1e-12, atol=1e-12, equal_nan=True
+            ), name
         start += width
     skipped = got[:, 4 + r]
-    assert 60 <= skipped.sum() < len(cases)                     # both branches taken
+    assert 60 <= skipped.sum() < len(cases)  # both branches taken
 
 
 def _write(path: Path, text: str) -> Path:
@@ -369,4 +470,6 @@ def test_the_target_builds_use_the_gcc_flags_the_build_fragments_give():
 
     assert OPTIMISATION_FLAGS == GCC_OPTIMISATION
     assert f"SMCIMM_GCC_OPTFLAGS := {' '.join(GCC_OPTIMISATION)}\n" in (GENERATED / "smcimm.mk").read_text()
-    assert f"set(SMCIMM_GCC_OPTIONS {' '.join(GCC_OPTIMISATION)})\n" in (GENERATED / "smcimm.cmake").read_text()
+    assert (
+        f"set(SMCIMM_GCC_OPTIONS {' '.join(GCC_OPTIMISATION)})\n" in (GENERATED / "smcimm.cmake").read_text()
+    )

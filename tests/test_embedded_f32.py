@@ -19,13 +19,14 @@ import numpy as np
 import pytest
 
 from codegen.emit.cflags import SINGLE_WARNINGS
-from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 from codegen.emit.precision import SINGLE
 from smcimm.io.matrices import DEFAULT_MATRICES_FILE
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 ARM_GCC = shutil.which("arm-none-eabi-gcc")
 U_TOLERANCE = 2e-2
 MU_TOLERANCE = 2e-3
@@ -128,19 +129,37 @@ def driver(tmp_path_factory) -> Path:
     tests/test_embedded_c.py checks is current)."""
     directory = tmp_path_factory.mktemp("f32")
     (directory / "driver.c").write_text(_DRIVER)
-    return compile_c([directory / "driver.c", GENERATED / "smcimm_embedded.c", GENERATED / "smcimm_embedded_f32.c"],
-                     directory / "driver", flags=STRICT_FLAGS, include_dirs=[GENERATED])
+    return compile_c(
+        [directory / "driver.c", GENERATED / "smcimm_embedded.c", GENERATED / "smcimm_embedded_f32.c"],
+        directory / "driver",
+        flags=STRICT_FLAGS,
+        include_dirs=[GENERATED],
+    )
 
 
 def _run(driver: Path, *args: object) -> dict[str, np.ndarray]:
-    result = subprocess.run([str(driver), *map(str, args)], capture_output=True, text=True, check=True, timeout=120)
+    result = subprocess.run(
+        [str(driver), *map(str, args)], capture_output=True, text=True, check=True, timeout=120
+    )
     d = np.loadtxt(result.stdout.splitlines())
-    return {"u": d[:, 1], "u_f32": d[:, 2], "skipped": d[:, 3], "skipped_f32": d[:, 4], "mu": d[:, 5:8],
-            "mu_f32": d[:, 8:11], "finite_f32": d[:, 11], "finite": d[:, 12]}
+    return {
+        "u": d[:, 1],
+        "u_f32": d[:, 2],
+        "skipped": d[:, 3],
+        "skipped_f32": d[:, 4],
+        "mu": d[:, 5:8],
+        "mu_f32": d[:, 8:11],
+        "finite_f32": d[:, 11],
+        "finite": d[:, 12],
+    }
 
 
 def test_host_compile_is_float_only_and_warning_free(tmp_path):
-    compile_c([GENERATED / "smcimm_embedded_f32.c"], tmp_path / "f32.o", flags=["-std=c99", *SINGLE_WARNINGS, "-O2", "-c"])
+    compile_c(
+        [GENERATED / "smcimm_embedded_f32.c"],
+        tmp_path / "f32.o",
+        flags=["-std=c99", *SINGLE_WARNINGS, "-O2", "-c"],
+    )
 
 
 def test_closed_loop_beside_the_double_api(driver):
@@ -158,8 +177,8 @@ def test_closed_loop_beside_the_double_api(driver):
     assert (mu >= 0).all() and np.abs(mu.sum(axis=1) - 1).max() <= MU_SUM_TOLERANCE
     assert np.abs(run["u_f32"] - run["u"]).max() <= U_TOLERANCE
     assert np.abs(mu - run["mu"]).max() <= MU_TOLERANCE
-    assert mu[-1].argmax() == run["mu"][-1].argmax() == 1           # both detect the fault
-    assert np.abs(run["u"]).max() > 100                              # the comparison is not trivial
+    assert mu[-1].argmax() == run["mu"][-1].argmax() == 1  # both detect the fault
+    assert np.abs(run["u"]).max() > 100  # the comparison is not trivial
 
 
 @pytest.mark.parametrize("mask", [1, 2, 4, 7])
@@ -176,7 +195,7 @@ def test_a_glitch_at_the_largest_z_limit_leaves_the_float_filters_finite(driver,
 
 def test_a_glitch_beyond_the_largest_z_limit_is_held(driver):
     run = _run(driver, 2 * SINGLE.max_z_limit, 3000, 1, 7)
-    assert run["skipped_f32"][3000] == 1 and run["skipped"][3000] == 0   # the double API's z_limit is 1e6
+    assert run["skipped_f32"][3000] == 1 and run["skipped"][3000] == 0  # the double API's z_limit is 1e6
     assert run["finite_f32"].all() and np.isfinite(run["u_f32"]).all()
 
 
@@ -214,8 +233,12 @@ int main(void) {
 
 def test_init_validates_the_single_precision_bounds(tmp_path):
     (tmp_path / "v.c").write_text(_VALIDATION.replace("SINGLE_MAX_Z_LIMIT", f"{SINGLE.max_z_limit!r}f"))
-    exe = compile_c([tmp_path / "v.c", GENERATED / "smcimm_embedded_f32.c"], tmp_path / "v", flags=STRICT_FLAGS,
-                    include_dirs=[GENERATED])
+    exe = compile_c(
+        [tmp_path / "v.c", GENERATED / "smcimm_embedded_f32.c"],
+        tmp_path / "v",
+        flags=STRICT_FLAGS,
+        include_dirs=[GENERATED],
+    )
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
 
 
@@ -226,24 +249,46 @@ _M7 = ("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard", "-O2"
 @pytest.mark.skipif(ARM_GCC is None, reason="arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")
 def test_cortex_m4f_object_of_the_single_api_calls_no_double_helper(tmp_path):
     obj = tmp_path / "m4f.o"
-    subprocess.run([ARM_GCC, "-std=c99", *SINGLE_WARNINGS, *_M4F, "-c", str(GENERATED / "smcimm_embedded_f32.c"),
-                    "-o", str(obj)], check=True, timeout=300)
-    symbols = subprocess.run(["arm-none-eabi-nm", str(obj)], capture_output=True, text=True, check=True).stdout
+    subprocess.run(
+        [
+            ARM_GCC,
+            "-std=c99",
+            *SINGLE_WARNINGS,
+            *_M4F,
+            "-c",
+            str(GENERATED / "smcimm_embedded_f32.c"),
+            "-o",
+            str(obj),
+        ],
+        check=True,
+        timeout=300,
+    )
+    symbols = subprocess.run(
+        ["arm-none-eabi-nm", str(obj)], capture_output=True, text=True, check=True
+    ).stdout
     undefined = {line.split()[-1] for line in symbols.splitlines() if line.split()[0] == "U"}
     assert not [s for s in undefined if s.startswith("__aeabi_d")], undefined
     assert undefined <= {"expf", "sqrtf", "fabsf"}, undefined  # fmaxf/fminf: compare and select
 
 
 @pytest.mark.skipif(ARM_GCC is None, reason="arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")
-@pytest.mark.parametrize("name, warnings, flags", [("smcimm_embedded.c", "double", _M7),
-                                                   ("smcimm_embedded_f32.c", "single", _M7),
-                                                   ("smcimm_embedded.c", "double", _M4F)])
+@pytest.mark.parametrize(
+    "name, warnings, flags",
+    [
+        ("smcimm_embedded.c", "double", _M7),
+        ("smcimm_embedded_f32.c", "single", _M7),
+        ("smcimm_embedded.c", "double", _M4F),
+    ],
+)
 def test_firmware_files_compile_strict_for_cortex_m(tmp_path, name, warnings, flags):
     from codegen.emit.cflags import EMBEDDED_WARNINGS
 
     chosen = SINGLE_WARNINGS if warnings == "single" else EMBEDDED_WARNINGS
-    subprocess.run([ARM_GCC, "-std=c99", *chosen, *flags, "-c", str(GENERATED / name), "-o", str(tmp_path / "x.o")],
-                   check=True, timeout=300)
+    subprocess.run(
+        [ARM_GCC, "-std=c99", *chosen, *flags, "-c", str(GENERATED / name), "-o", str(tmp_path / "x.o")],
+        check=True,
+        timeout=300,
+    )
 
 
 def test_a_stuck_velocity_sensor_keeps_u_finite_and_mu_a_distribution(driver):
@@ -264,8 +309,34 @@ def test_example_builds_for_cortex_m(tmp_path, flags):
     """The example compiles strict and links bare-metal with newlib (semihosting specs) for both targets."""
     from codegen.emit.cflags import EMBEDDED_WARNINGS
 
-    subprocess.run([ARM_GCC, "-std=c99", *EMBEDDED_WARNINGS, *flags, f"-I{GENERATED}", "-c",
-                    str(GENERATED / "example_main.c"), "-o", str(tmp_path / "example.o")], check=True, timeout=300)
-    subprocess.run([ARM_GCC, "-std=c99", *flags, "--specs=rdimon.specs", f"-I{GENERATED}",
-                    str(GENERATED / "example_main.c"), str(GENERATED / "smcimm_embedded.c"), "-lm", "-o",
-                    str(tmp_path / "example.elf")], check=True, timeout=300)
+    subprocess.run(
+        [
+            ARM_GCC,
+            "-std=c99",
+            *EMBEDDED_WARNINGS,
+            *flags,
+            f"-I{GENERATED}",
+            "-c",
+            str(GENERATED / "example_main.c"),
+            "-o",
+            str(tmp_path / "example.o"),
+        ],
+        check=True,
+        timeout=300,
+    )
+    subprocess.run(
+        [
+            ARM_GCC,
+            "-std=c99",
+            *flags,
+            "--specs=rdimon.specs",
+            f"-I{GENERATED}",
+            str(GENERATED / "example_main.c"),
+            str(GENERATED / "smcimm_embedded.c"),
+            "-lm",
+            "-o",
+            str(tmp_path / "example.elf"),
+        ],
+        check=True,
+        timeout=300,
+    )

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import re
 
-from codegen.cli import main
 from conftest import set_parameter
+
+from codegen.cli import main
 from codegen.emit.tree import describe_difference
 
 
-def test_check_names_the_changed_matrix_entries_with_old_and_new_values(tmp_path, default_params_text,
-                                                                        write_params, capsys):
+def test_check_names_the_changed_matrix_entries_with_old_and_new_values(
+    tmp_path, default_params_text, write_params, capsys
+):
     out = tmp_path / "gen"
     assert main(["--out", str(out), "--quiet"]) == 0
     old = json.loads((out / "eha_matrices.json").read_text())
@@ -22,7 +24,7 @@ def test_check_names_the_changed_matrix_entries_with_old_and_new_values(tmp_path
     assert f"out of date ({len(list(out.iterdir()))} file(s))" in err
     assert "first difference at line" not in err
     line = next(x.strip() for x in err.splitlines() if re.match(r"\s*modes\[\w+\]\.F\[2\]\[1\]:", x))
-    mode = line[len("modes["):line.index("]")]
+    mode = line[len("modes[") : line.index("]")]
     old_f21 = next(m for m in old["modes"] if m["name"] == mode)["F"][2][1]
     before, after = line.split(": ", 1)[1].split(" -> ")
     assert float(before) == old_f21 and float(after) != old_f21
@@ -40,7 +42,10 @@ def test_text_difference_masks_the_banner_hash_and_quotes_old_and_new_lines():
     old = b"// Inputs sha256:" + b"a" * 64 + b"\nint x = 1;\nint y = 2;\n"
     new = b"// Inputs sha256:" + b"b" * 64 + b"\nint x = 1;\nint y = 3;\n"
     lines = describe_difference("f.c", old, new)
-    assert lines == [f"banner hash: sha256:{'a' * 16} -> sha256:{'b' * 16}", "line 3: 'int y = 2;' -> 'int y = 3;'"]
+    assert lines == [
+        f"banner hash: sha256:{'a' * 16} -> sha256:{'b' * 16}",
+        "line 3: 'int y = 2;' -> 'int y = 3;'",
+    ]
 
 
 def test_long_differences_are_counted_not_listed():

@@ -18,10 +18,10 @@ def test_envelope_keeps_the_minimum_and_maximum_of_every_column(n, columns):
     rng = np.random.default_rng(n)
     t = np.arange(n) * 1e-4
     y = rng.standard_normal(n)
-    y[n // 3] = 50.0                                    # a one-sample spike stays visible
+    y[n // 3] = 50.0  # a one-sample spike stays visible
     te, ye = envelope(t, y, columns)
     assert len(te) == len(ye) == 2 * len(np.unique(_columns_of(t, t, columns)))
-    assert 50.0 in ye and np.all(np.diff(te) >= 0)     # in time order
+    assert 50.0 in ye and np.all(np.diff(te) >= 0)  # in time order
     full, kept = _columns_of(t, t, columns), _columns_of(te, t, columns)
     for c in np.unique(full)[:: max(1, columns // 50)]:
         assert ye[kept == c].min() == y[full == c].min() and ye[kept == c].max() == y[full == c].max()

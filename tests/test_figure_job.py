@@ -41,7 +41,7 @@ def test_prepare_runs_once_before_the_data_and_the_shares_inherit_it(tmp_path):
     job.start("x")
     job.collect(tmp_path)
     assert [(tmp_path / f"{s}.txt").read_text() for s in range(2)] == ["1 x", "1 x"]
-    assert prepared == []                                   # not in this process
+    assert prepared == []  # not in this process
 
 
 def test_start_returns_while_the_figure_process_still_prepares(tmp_path):
@@ -96,7 +96,7 @@ def test_close_without_start_stops_the_process_and_leaves_no_directory():
     directory = job._directory
     job.close()
     assert not directory.exists() and not job._process.is_alive()
-    assert job._process.exitcode != 0                       # terminated, not left preparing
+    assert job._process.exitcode != 0  # terminated, not left preparing
 
 
 def test_collect_before_start_is_an_error(tmp_path):

@@ -8,9 +8,9 @@ from string import Template
 
 import numpy as np
 import pytest
+from controller_cases import default_constants
 
 from codegen.emit import firmware_kernels as fw
-from controller_cases import default_constants
 from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 
 
@@ -28,18 +28,22 @@ def test_kernels_keep_casadis_bodies_and_drop_the_api(casadi_output):
     for kernel, function in zip(kernels, functions):
         assert (kernel.n_in, kernel.n_out) == (function.n_in(), function.n_out())
         body = kernel.text.split("{", 1)[1]
-        assert body in text                       # CasADi's body, character for character
-        assert kernel.text.splitlines()[1] == (f"static int {fw.kernel_name(kernel.name)}(const casadi_real** arg, "
-                                               "casadi_real** res) {")
+        assert body in text  # CasADi's body, character for character
+        assert kernel.text.splitlines()[1] == (
+            f"static int {fw.kernel_name(kernel.name)}(const casadi_real** arg, casadi_real** res) {{"
+        )
     joined = "\n".join(k.text for k in kernels)
     assert "CASADI_SYMBOL_EXPORT" not in joined and "_sparsity_in" not in joined
 
 
-@pytest.mark.parametrize("injected, message", [
-    ("  w[0] = 1;\n", "uses iw, w or mem"),
-    ("  a00=arg[42]? arg[42][0] : 0;\n", r"arg\[42\] beyond"),
-    ("  a00=pow(a00, 2.);\n", "calls"),
-])
+@pytest.mark.parametrize(
+    "injected, message",
+    [
+        ("  w[0] = 1;\n", "uses iw, w or mem"),
+        ("  a00=arg[42]? arg[42][0] : 0;\n", r"arg\[42\] beyond"),
+        ("  a00=pow(a00, 2.);\n", "calls"),
+    ],
+)
 def test_a_kernel_the_rewrite_cannot_drop_to_arg_res_is_refused(casadi_output, injected, message):
     text, functions = casadi_output
     head = "static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {\n"
@@ -50,9 +54,23 @@ def test_a_kernel_the_rewrite_cannot_drop_to_arg_res_is_refused(casadi_output, i
         fw.extract_kernels(text.replace("return casadi_f0(arg", "return casadi_f9(arg", 1), functions)
 
 
-@pytest.mark.parametrize("constant", ["2.", "0.", "100.", "5.0000000000000000e-01", "1.0000000000000000e-04",
-                                      "5.9224179722768021e+01", "1.3656535681549998e-02", "1e-300", "3.0e+38",
-                                      "1.0000000000000001e-09", "16777217.", "0.1"])
+@pytest.mark.parametrize(
+    "constant",
+    [
+        "2.",
+        "0.",
+        "100.",
+        "5.0000000000000000e-01",
+        "1.0000000000000000e-04",
+        "5.9224179722768021e+01",
+        "1.3656535681549998e-02",
+        "1e-300",
+        "3.0e+38",
+        "1.0000000000000001e-09",
+        "16777217.",
+        "0.1",
+    ],
+)
 def test_float_constants_have_exactly_the_value_float_gives_the_double(constant):
     text = fw.float_literal(constant)
     assert text.endswith("f")
@@ -61,8 +79,9 @@ def test_float_constants_have_exactly_the_value_float_gives_the_double(constant)
 
 def test_float_constants_exact_over_random_doubles():
     rng = np.random.default_rng(7)
-    values = np.concatenate([rng.standard_normal(2000) * 10.0 ** rng.integers(-30, 30, 2000),
-                             rng.uniform(-1, 1, 500)])
+    values = np.concatenate(
+        [rng.standard_normal(2000) * 10.0 ** rng.integers(-30, 30, 2000), rng.uniform(-1, 1, 500)]
+    )
     for value in values:
         text = fw.float_literal(f"{abs(value):.16e}")
         assert np.float32(text[:-1]) == np.float32(float(f"{abs(value):.16e}")), (value, text)
@@ -75,13 +94,34 @@ def test_constants_beyond_float_are_refused():
 
 def test_single_precision_rewrites_constants_and_math_and_nothing_else():
     double = "  a01=casadi_fabs(a02);\n  a03=(a04*5.0000000000000000e-01);\n  a05=sqrt(exp(a06));\n  a07=arg[2]? arg[2][10] : 0;\n"
-    assert fw.single_precision(double) == ("  a01=casadi_fabs(a02);\n  a03=(a04*0.5f);\n  a05=sqrtf(expf(a06));\n"
-                                          "  a07=arg[2]? arg[2][10] : 0;\n")
+    assert fw.single_precision(double) == (
+        "  a01=casadi_fabs(a02);\n  a03=(a04*0.5f);\n  a05=sqrtf(expf(a06));\n  a07=arg[2]? arg[2][10] : 0;\n"
+    )
 
 
-_SPECIAL = ("0.0", "-0.0", "1.0", "-1.0", "0.5", "-2.0", "1e-300", "-1e-300", "4.9e-324", "-4.9e-324",
-            "1e300", "-1e300", "1.7976931348623157e308", "-1.7976931348623157e308", "INFINITY", "-INFINITY",
-            "NAN", "-NAN", "1e-40", "3.4028234663852886e38", "1.401298464324817e-45")
+_SPECIAL = (
+    "0.0",
+    "-0.0",
+    "1.0",
+    "-1.0",
+    "0.5",
+    "-2.0",
+    "1e-300",
+    "-1e-300",
+    "4.9e-324",
+    "-4.9e-324",
+    "1e300",
+    "-1e300",
+    "1.7976931348623157e308",
+    "-1.7976931348623157e308",
+    "INFINITY",
+    "-INFINITY",
+    "NAN",
+    "-NAN",
+    "1e-40",
+    "3.4028234663852886e38",
+    "1.401298464324817e-45",
+)
 _MIN_MAX_PROGRAM = """#include <math.h>
 #include <stdio.h>
 #include <stdint.h>
@@ -103,7 +143,9 @@ int main(void) {
 
 
 @pytest.mark.parametrize("real, fmax, fmin", [("double", "fmax", "fmin"), ("float", "fmaxf", "fminf")])
-def test_inline_min_max_returns_what_libm_returns_for_every_pair_of_special_values(tmp_path, real, fmax, fmin):
+def test_inline_min_max_returns_what_libm_returns_for_every_pair_of_special_values(
+    tmp_path, real, fmax, fmin
+):
     """The compare-and-select fmax/fmin of the single kernels against the host's libm on every pair of
     special values (signed zeros, subnormals, extremes, infinities, NaNs), in float and in double:
     identical bits, except that two NaNs need only give a NaN, and a +0/-0 tie (sign unspecified by
@@ -115,25 +157,44 @@ def test_inline_min_max_returns_what_libm_returns_for_every_pair_of_special_valu
     values = ", ".join(v if v.lstrip("-") in ("INFINITY", "NAN") else v + suffix for v in _SPECIAL)
     source = tmp_path / "minmax.c"
     source.write_text(Template(_MIN_MAX_PROGRAM).substitute(helpers=text, values=values))
-    exe = compile_c([source], tmp_path / "minmax", flags=[*STRICT_FLAGS[:-1], "-Wno-overflow", f"-DREAL={real}",
-                                                          f"-DLIBM_MAX={fmax}", f"-DLIBM_MIN={fmin}",
-                                                          f"-DBITS={'uint64_t' if real == 'double' else 'uint32_t'}"])
+    exe = compile_c(
+        [source],
+        tmp_path / "minmax",
+        flags=[
+            *STRICT_FLAGS[:-1],
+            "-Wno-overflow",
+            f"-DREAL={real}",
+            f"-DLIBM_MAX={fmax}",
+            f"-DLIBM_MIN={fmin}",
+            f"-DBITS={'uint64_t' if real == 'double' else 'uint32_t'}",
+        ],
+    )
     dtype = np.float64 if real == "double" else np.float32
     udtype = np.uint64 if real == "double" else np.uint32
     checked = 0
     for line in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines():
         i, j, *results = line.split()
         with np.errstate(over="ignore"):  # 1e300 in float: inf, as the C literal 1e300f
-            x, y = (np.array(float(_SPECIAL[int(k)].replace("INFINITY", "inf").replace("NAN", "nan")), dtype)
-                    for k in (i, j))
-        helper_max, libm_max, helper_min, libm_min = (np.array(int(r, 16), udtype).view(dtype) for r in results)
+            x, y = (
+                np.array(float(_SPECIAL[int(k)].replace("INFINITY", "inf").replace("NAN", "nan")), dtype)
+                for k in (i, j)
+            )
+        helper_max, libm_max, helper_min, libm_min = (
+            np.array(int(r, 16), udtype).view(dtype) for r in results
+        )
         for helper, libm in ((helper_max, libm_max), (helper_min, libm_min)):
             if np.isnan(x) and np.isnan(y):
                 assert np.isnan(helper) and np.isnan(libm)
             elif x == y == 0 and np.signbit(x) != np.signbit(y):
                 assert helper == 0 and np.signbit(helper) == np.signbit(y)
             else:
-                assert helper.tobytes() == libm.tobytes(), (real, _SPECIAL[int(i)], _SPECIAL[int(j)], helper, libm)
+                assert helper.tobytes() == libm.tobytes(), (
+                    real,
+                    _SPECIAL[int(i)],
+                    _SPECIAL[int(j)],
+                    helper,
+                    libm,
+                )
             checked += 1
     assert checked == 2 * len(_SPECIAL) ** 2
 
@@ -152,7 +213,9 @@ def test_the_single_kernels_call_no_out_of_line_min_max_and_the_double_ones_keep
 
 def test_min_max_rewrite_refuses_a_helper_of_another_form():
     with pytest.raises(fw.FirmwareRewriteError, match="casadi_fmax"):
-        fw.inline_min_max(["static casadi_real casadi_fmax(casadi_real x, casadi_real y) {\n  return x;\n}\n"])
+        fw.inline_min_max(
+            ["static casadi_real casadi_fmax(casadi_real x, casadi_real y) {\n  return x;\n}\n"]
+        )
 
 
 _TOY_KERNEL = """/* toy */
@@ -182,8 +245,8 @@ def test_reload_inputs_reads_far_values_again_and_keeps_near_ones():
     assert near.count("=arg[0][0];") == 1 and near.count("=arg[0][1];") == 1
     assert near.count("=(l0/l1);") == 1 and re.search(r"res\[1\]\[0\]=(v\d+);\n  res\[2\]\[0\]=\1;", near)
     far = reload_inputs(_TOY_KERNEL % "".join("  a03=(a03*a03);\n" for _ in range(4)), reuse_window=2)
-    assert far.count("=arg[0][0];") == 2 and far.count("=arg[0][1];") == 3   # loaded again beyond the window
-    assert far.count("=(l0/l1);") == 1 and far.count("=res[0][0];") == 1     # the division loaded back
+    assert far.count("=arg[0][0];") == 2 and far.count("=arg[0][1];") == 3  # loaded again beyond the window
+    assert far.count("=(l0/l1);") == 1 and far.count("=res[0][0];") == 1  # the division loaded back
 
 
 def test_reload_inputs_refuses_statements_it_does_not_know():
@@ -228,18 +291,23 @@ def test_merged_selections_give_casadis_results_up_to_the_sign_of_a_selected_zer
     from codegen.emit.kernel_rewrite import merged_kernel
 
     v = ca.SX.sym("v", 3)
-    toy = ca.Function("toy", [v], [ca.if_else(v[0] < v[1], v[1], v[2]) * v[0], ca.if_else(v[0] < v[1], v[2], v[0])])
+    toy = ca.Function(
+        "toy", [v], [ca.if_else(v[0] < v[1], v[1], v[2]) * v[0], ca.if_else(v[0] < v[1], v[2], v[0])]
+    )
     _, (kernel,) = fw.extract_kernels(fw.casadi_text([toy]), [toy])
     merged = merged_kernel(kernel.text)
     assert kernel.text.count("(!") == 2 and "(!" not in merged and ":0)" not in merged
     assert len(re.findall(r"=\(v\d+\?\w+:\w+\);", merged)) == 2
     name = fw.kernel_name("toy")
     source = tmp_path / "selection.c"
-    source.write_text(Template(_SELECTION_PROGRAM).substitute(
-        casadi=kernel.text.replace(name, "casadi_kernel"), merged=merged.replace(name, "merged_kernel")))
+    source.write_text(
+        Template(_SELECTION_PROGRAM).substitute(
+            casadi=kernel.text.replace(name, "casadi_kernel"), merged=merged.replace(name, "merged_kernel")
+        )
+    )
     exe = compile_c([source], tmp_path / "selection", flags=list(STRICT_FLAGS))
     lines = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split("\n")[:-1]
-    assert len(lines) == 7 ** 3
+    assert len(lines) == 7**3
     signed_zeros = 0
     for line in lines:
         words = [int(w, 16) for w in line.split()]
@@ -247,7 +315,7 @@ def test_merged_selections_give_casadis_results_up_to_the_sign_of_a_selected_zer
             if casadi_bits != merged_bits:
                 assert casadi_bits in (0, 1 << 63) and merged_bits in (0, 1 << 63), line
                 signed_zeros += 1
-    assert signed_zeros > 0     # the one difference does occur, and only it
+    assert signed_zeros > 0  # the one difference does occur, and only it
 
 
 def test_in_place_order_is_checked_on_the_kernel_as_compiled():
@@ -257,11 +325,13 @@ def test_in_place_order_is_checked_on_the_kernel_as_compiled():
     from codegen.emit.kernel_rewrite import KernelRewriteError, check_reads_before_writes, merged_kernel
 
     text = merged_kernel(_TOY_KERNEL % "")
-    check_reads_before_writes(text, [(1, 0)], "toy")            # arg[0] read only before res[1] is written
+    check_reads_before_writes(text, [(1, 0)], "toy")  # arg[0] read only before res[1] is written
     late_read = text.replace("  return 0;", "  res[0][0]=arg[0][1];\n  return 0;")
-    with pytest.raises(KernelRewriteError, match="res\\[0\\] is written .* before the last read of arg\\[0\\]"):
+    with pytest.raises(
+        KernelRewriteError, match="res\\[0\\] is written .* before the last read of arg\\[0\\]"
+    ):
         check_reads_before_writes(late_read, [(0, 0)], "toy")
-    fw.firmware_kernels(default_constants())                     # the first step's y_hold: in place, checked
+    fw.firmware_kernels(default_constants())  # the first step's y_hold: in place, checked
 
 
 def test_a_kernel_storing_an_element_twice_is_refused():

@@ -45,11 +45,20 @@ def measured(tmp_path_factory):
     import subprocess
 
     tmp = tmp_path_factory.mktemp("exp")
-    (tmp / "exp_double.h").write_text("#define casadi_real double\n#define SMCIMM_INLINE\n" + fast_exp_source(DOUBLE))
+    (tmp / "exp_double.h").write_text(
+        "#define casadi_real double\n#define SMCIMM_INLINE\n" + fast_exp_source(DOUBLE)
+    )
     (tmp / "exp_single.h").write_text(fast_exp_source(SINGLE).replace("smcimm_exp", "smcimm_expf"))
-    (tmp / "driver.c").write_text(_DRIVER % {"double_bound": EXP_SETTINGS["double"].fast_bound,
-                                                     "single_bound": EXP_SETTINGS["single"].fast_bound})
-    exe = compile_c([tmp / "driver.c"], tmp / "driver", flags=("-std=c99", "-ffp-contract=off"), include_dirs=[tmp])
+    (tmp / "driver.c").write_text(
+        _DRIVER
+        % {
+            "double_bound": EXP_SETTINGS["double"].fast_bound,
+            "single_bound": EXP_SETTINGS["single"].fast_bound,
+        }
+    )
+    exe = compile_c(
+        [tmp / "driver.c"], tmp / "driver", flags=("-std=c99", "-ffp-contract=off"), include_dirs=[tmp]
+    )
     return subprocess.run([str(exe)], capture_output=True, text=True, check=True, timeout=60).stdout.split()
 
 
@@ -73,5 +82,7 @@ def test_exp_table_is_the_correctly_rounded_powers_of_two(precision):
     half = EXP_SETTINGS[precision.name].table_size // 2
     eps = np.finfo(np.float32 if precision is SINGLE else np.float64).eps
     assert len(table) == 2 * half
-    assert table[0] == 1.0 and table[half] == np.float64(np.sqrt(2.0)).astype(table.dtype if precision is DOUBLE else np.float32)
+    assert table[0] == 1.0 and table[half] == np.float64(np.sqrt(2.0)).astype(
+        table.dtype if precision is DOUBLE else np.float32
+    )
     assert np.all(np.abs(table[:half] ** 2 - table[::2]) <= 3 * eps * table[::2])

@@ -11,15 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smcimm.io.matrices import load_matrices
 from smcimm.control import IMMConfig, IMMState, imm_combine, imm_cycle, imm_init
+from smcimm.io.matrices import load_matrices
 
 # Two clearly different, stable synthetic modes plus a third in between (r = 3).
-F_SYN = np.array([
-    [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, 0.0, 0.80]],
-    [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, -0.30, 0.50]],
-    [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, -0.15, 0.65]],
-])
+F_SYN = np.array(
+    [
+        [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, 0.0, 0.80]],
+        [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, -0.30, 0.50]],
+        [[0.95, 0.10, 0.0], [0.0, 0.90, 0.10], [0.0, -0.15, 0.65]],
+    ]
+)
 G_SYN = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.8]])
 NOISE = 1e-4
 
@@ -43,8 +45,9 @@ def mode_vector(kind: str, r: int) -> np.ndarray:
 
 
 def synthetic_config(**changes) -> IMMConfig:
-    values = dict(F=F_SYN, G=G_SYN, Q=NOISE * np.eye(3), R=NOISE * np.eye(3),
-                  transition=markov(3), mu_floor=1e-6)
+    values = dict(
+        F=F_SYN, G=G_SYN, Q=NOISE * np.eye(3), R=NOISE * np.eye(3), transition=markov(3), mu_floor=1e-6
+    )
     values.update(changes)
     return IMMConfig(**values)
 
@@ -78,13 +81,19 @@ def loop_reference(state: IMMState, u, z, config: IMMConfig):
         K = Pp[j] @ np.linalg.inv(S)
         nu = z - xp[j]
         x_new.append(xp[j] + K @ nu)
-        A = np.eye(3) - K                                    # Joseph form: the standard form
+        A = np.eye(3) - K  # Joseph form: the standard form
         P_new.append(A @ Pp[j] @ A.T + K @ config.R @ K.T)  # (I-K)Pp loses digits here
         lik.append(math.exp(-0.5 * nu @ np.linalg.inv(S) @ nu) / math.sqrt(np.linalg.det(2 * np.pi * S)))
     mu_new = floor_normalise(np.array(lik) * cbar, config.mu_floor)
-    sym = lambda A: 0.5 * (A + A.T)                          # noqa: E731
-    return (mu_new, np.array(x_new), np.array([sym(P) for P in P_new]), cbar, np.array(xp),
-            np.array([sym(P) for P in Pp]))
+    sym = lambda A: 0.5 * (A + A.T)  # noqa: E731
+    return (
+        mu_new,
+        np.array(x_new),
+        np.array([sym(P) for P in P_new]),
+        cbar,
+        np.array(xp),
+        np.array([sym(P) for P in Pp]),
+    )
 
 
 def some_state(config: IMMConfig, seed: int = 0) -> IMMState:
@@ -93,8 +102,9 @@ def some_state(config: IMMConfig, seed: int = 0) -> IMMState:
     r = config.n_modes
     A = rng.standard_normal((r, 3, 3)) * 1e-2
     mu = rng.random(r) + 0.1
-    return IMMState(mu / mu.sum(), rng.standard_normal((r, 3)) * 0.1,
-                    A @ A.transpose(0, 2, 1) + 1e-4 * np.eye(3))
+    return IMMState(
+        mu / mu.sum(), rng.standard_normal((r, 3)) * 0.1, A @ A.transpose(0, 2, 1) + 1e-4 * np.eye(3)
+    )
 
 
 def assert_invariants(state: IMMState, config: IMMConfig):
@@ -104,25 +114,29 @@ def assert_invariants(state: IMMState, config: IMMConfig):
     assert np.all(mu >= config.mu_floor / (1.0 + r * config.mu_floor) * (1.0 - 1e-12))
     assert np.all(np.isfinite(state.estimates)) and np.all(np.isfinite(state.covariances))
     P = state.covariances
-    assert np.array_equal(P, P.transpose(0, 2, 1))                 # exactly symmetric
-    np.linalg.cholesky(P)                                          # positive definite (raises)
+    assert np.array_equal(P, P.transpose(0, 2, 1))  # exactly symmetric
+    np.linalg.cholesky(P)  # positive definite (raises)
 
 
 # --- configuration ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("changes, message", [
-    ({"F": np.eye(3)}, "F: expected shape"),
-    ({"G": np.zeros((2, 3))}, "G: expected shape"),
-    ({"Q": np.diag([1.0, -1.0, 1.0])}, "Q: must be positive definite"),
-    ({"R": [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "R: must be symmetric"),
-    ({"R": np.full((3, 3), np.nan)}, "R: all entries must be finite"),
-    ({"transition": np.full((3, 3), 0.3)}, "transition: every row"),
-    ({"transition": [[1.2, -0.2, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "transition: entries"),
-    ({"transition": [[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, 0.5, 0.0]]}, "reachable"),
-    ({"mu_floor": 0.5}, "mu_floor: must satisfy"),
-    ({"mu_floor": -1e-9}, "mu_floor: must satisfy"),
-    ({"mu_floor": None}, "mu_floor: expected a real number"),
-])
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"F": np.eye(3)}, "F: expected shape"),
+        ({"G": np.zeros((2, 3))}, "G: expected shape"),
+        ({"Q": np.diag([1.0, -1.0, 1.0])}, "Q: must be positive definite"),
+        ({"R": [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "R: must be symmetric"),
+        ({"R": np.full((3, 3), np.nan)}, "R: all entries must be finite"),
+        ({"transition": np.full((3, 3), 0.3)}, "transition: every row"),
+        ({"transition": [[1.2, -0.2, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "transition: entries"),
+        ({"transition": [[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, 0.5, 0.0]]}, "reachable"),
+        ({"mu_floor": 0.5}, "mu_floor: must satisfy"),
+        ({"mu_floor": -1e-9}, "mu_floor: must satisfy"),
+        ({"mu_floor": None}, "mu_floor: expected a real number"),
+    ],
+)
 def test_config_validation(changes, message):
     with pytest.raises(ValueError, match=message):
         synthetic_config(**changes)
@@ -144,8 +158,8 @@ def test_init_broadcasts_and_validates():
     state = imm_init(config, [1.0, 2.0, 3.0], 2.0 * np.eye(3), [1.0, 0.0, 0.0])
     assert state.estimates.shape == (3, 3) and np.all(state.estimates == [1.0, 2.0, 3.0])
     assert state.covariances.shape == (3, 3, 3) and np.all(state.covariances == 2.0 * np.eye(3))
-    assert state.mode_probabilities.tolist() == [1.0, 0.0, 0.0]     # mu0 as given, no floor
-    state.estimates[0, 0] = 5.0                                      # the state is writable
+    assert state.mode_probabilities.tolist() == [1.0, 0.0, 0.0]  # mu0 as given, no floor
+    state.estimates[0, 0] = 5.0  # the state is writable
     with pytest.raises(ValueError, match="mu0"):
         imm_init(config, [0, 0, 0], np.eye(3), [0.5, 0.6, 0.0])
     with pytest.raises(ValueError, match="P0: must be positive definite"):
@@ -162,6 +176,7 @@ def test_non_finite_input_is_rejected():
 
 # --- agreement with the textbook per-mode loop -----------------------------------------------
 
+
 @pytest.mark.parametrize("config_factory", [synthetic_config, eha_config])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_cycle_matches_per_mode_loop(config_factory, seed):
@@ -176,7 +191,7 @@ def test_cycle_matches_per_mode_loop(config_factory, seed):
     np.testing.assert_allclose(new.mode_probabilities, mu, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(new.estimates, x, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(new.covariances, P, rtol=1e-8, atol=1e-9 * np.abs(P).max())
-    assert state.mode_probabilities.sum() == pytest.approx(1.0)      # input state not modified
+    assert state.mode_probabilities.sum() == pytest.approx(1.0)  # input state not modified
 
 
 def test_combine_matches_3_9_and_3_10():
@@ -185,12 +200,13 @@ def test_combine_matches_3_9_and_3_10():
     x_hat = sum(mu[j] * xs[j] for j in range(3))
     P_hat = sum(mu[j] * (Ps[j] + np.outer(xs[j] - x_hat, xs[j] - x_hat)) for j in range(3))
     x, P = imm_combine(state)
-    np.testing.assert_allclose(x, x_hat, rtol=1e-14, atol=1e-14 * np.abs(xs).max())   # a sum can cancel
+    np.testing.assert_allclose(x, x_hat, rtol=1e-14, atol=1e-14 * np.abs(xs).max())  # a sum can cancel
     np.testing.assert_allclose(P, P_hat, rtol=1e-13, atol=1e-13 * np.abs(P_hat).max())
     assert np.array_equal(P, P.T)
 
 
 # --- non-finite measurements ----------------------------------------------------------------
+
 
 @pytest.mark.parametrize("index", [0, 1, 2])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -202,7 +218,7 @@ def test_non_finite_measurement_skips_update(index, bad):
     new, skipped = imm_cycle(state, -0.4, z, config)
     *_, cbar, xp, Pp = loop_reference(state, -0.4, np.zeros(3), config)
     assert skipped
-    np.testing.assert_allclose(new.estimates, xp, rtol=1e-12, atol=1e-16)    # KF prediction
+    np.testing.assert_allclose(new.estimates, xp, rtol=1e-12, atol=1e-16)  # KF prediction
     np.testing.assert_allclose(new.covariances, Pp, rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(new.mode_probabilities, floor_normalise(cbar, 1e-6), rtol=1e-12)
     assert_invariants(new, config)
@@ -210,7 +226,7 @@ def test_non_finite_measurement_skips_update(index, bad):
 
 # --- invariants (property tests) ---------------------------------------------------------------
 
-SIGMA = math.sqrt(2 * NOISE)        # innovation standard deviation scale of the synthetic models
+SIGMA = math.sqrt(2 * NOISE)  # innovation standard deviation scale of the synthetic models
 measurement_kinds = st.sampled_from(["near", "far", "huge", "non-finite"])
 
 
@@ -224,8 +240,11 @@ def measurement_sequences(draw):
         signs = draw(st.lists(st.sampled_from([-1.0, 1.0]), min_size=3, max_size=3))
         noise = draw(st.lists(st.floats(-3, 3), min_size=3, max_size=3))
         if kind == "non-finite":
-            value = draw(st.lists(st.sampled_from([np.nan, np.inf, -np.inf, 0.0]), min_size=3,
-                                  max_size=3).filter(lambda v: not all(np.isfinite(v))))
+            value = draw(
+                st.lists(st.sampled_from([np.nan, np.inf, -np.inf, 0.0]), min_size=3, max_size=3).filter(
+                    lambda v: not all(np.isfinite(v))
+                )
+            )
         elif kind == "huge":
             value = [s * 1e8 for s in signs]
         else:
@@ -237,14 +256,19 @@ def measurement_sequences(draw):
 
 # z_limit = 1e10 (the maximum; default 1e6): the 'huge' 1e8 measurements must still reach the update,
 # to exercise the degenerate-regime (whitened) formulation rather than the validity bound's skip.
-CONFIGS = {"synthetic": synthetic_config(z_limit=1e10),
-           "eha": dataclasses.replace(eha_config(), z_limit=1e10),
-           "synthetic-sparse": synthetic_config(transition=np.eye(3), z_limit=1e10)}
+CONFIGS = {
+    "synthetic": synthetic_config(z_limit=1e10),
+    "eha": dataclasses.replace(eha_config(), z_limit=1e10),
+    "synthetic-sparse": synthetic_config(transition=np.eye(3), z_limit=1e10),
+}
 
 
 @settings(max_examples=150, deadline=None)
-@given(sequence=measurement_sequences(), which=st.sampled_from(sorted(CONFIGS)),
-       mu0=st.sampled_from(["first", "uniform", "mixed"]))
+@given(
+    sequence=measurement_sequences(),
+    which=st.sampled_from(sorted(CONFIGS)),
+    mu0=st.sampled_from(["first", "uniform", "mixed"]),
+)
 def test_invariants_hold_for_extreme_and_missing_measurements(sequence, which, mu0):
     config = CONFIGS[which]
     state = imm_init(config, [0.1, 0.0, 0.0], config.R, mode_vector(mu0, config.n_modes))
@@ -272,6 +296,7 @@ def test_extreme_measurement_then_recovery(z):
 
 # --- Markov chain behaviour ------------------------------------------------------------------
 
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), stay=st.floats(0.5, 0.999))
 def test_identical_models_follow_the_markov_chain(seed, stay):
@@ -280,8 +305,9 @@ def test_identical_models_follow_the_markov_chain(seed, stay):
     rng = np.random.default_rng(seed)
     Pi = rng.random((3, 3)) + np.diag([stay * 10] * 3)
     Pi /= Pi.sum(axis=1, keepdims=True)
-    config = synthetic_config(F=np.repeat(F_SYN[:1], 3, axis=0), G=np.repeat(G_SYN[:1], 3, axis=0),
-                              transition=Pi)
+    config = synthetic_config(
+        F=np.repeat(F_SYN[:1], 3, axis=0), G=np.repeat(G_SYN[:1], 3, axis=0), transition=Pi
+    )
     state = imm_init(config, [0.1, 0.0, 0.0], config.R, [1.0, 0.0, 0.0])
     for _ in range(20):
         expected = floor_normalise(Pi.T @ state.mode_probabilities, config.mu_floor)
@@ -295,6 +321,7 @@ def test_identical_models_follow_the_markov_chain(seed, stay):
 
 # --- why mu_floor exists -----------------------------------------------------------------------
 
+
 def simulate_switch(config: IMMConfig, first: int, then: int, rng) -> list[np.ndarray]:
     """Data from synthetic mode 0 for `first` steps, then mode 1; returns mu after each cycle."""
     x = np.array([0.5, 0.0, 0.0])
@@ -306,7 +333,7 @@ def simulate_switch(config: IMMConfig, first: int, then: int, rng) -> list[np.nd
         z = x + math.sqrt(NOISE) * rng.standard_normal(3)
         state, _ = imm_cycle(state, u, z, config)
         history.append(state.mode_probabilities)
-        u = math.sin(k / 20.0)                    # the input of the next step (u_{k-1} convention)
+        u = math.sin(k / 20.0)  # the input of the next step (u_{k-1} convention)
     return history
 
 
@@ -323,9 +350,9 @@ def test_long_absent_mode_returns_only_with_the_floor(mu_floor):
         assert before[-1][1] >= mu_floor / (1 + 3 * mu_floor) * (1 - 1e-12)
         first = int(np.argmax(np.argmax(after, axis=1) == 1))
         assert np.argmax(after[first]) == 1 and first <= 30
-        assert np.all(np.argmax(after[first + 5:], axis=1) == 1)
+        assert np.all(np.argmax(after[first + 5 :], axis=1) == 1)
     else:
-        assert np.all(after[:, 1] == 0.0)         # the absent mode can never come back
+        assert np.all(after[:, 1] == 0.0)  # the absent mode can never come back
         assert np.all(np.argmax(after, axis=1) != 1)
 
 

@@ -57,6 +57,8 @@ def test_update_is_the_kalman_update_with_H_identity():
         # relative to the size of the terms, not of a result that cancels; (I - K) Pp cancels more.
         scale = np.abs(xp).max() + np.abs(K @ nu).max()
         assert np.allclose(x, xp + K @ nu, rtol=0, atol=1e-11 * scale)
-        assert np.allclose(np.array(P, dtype=float), (np.eye(3) - K) @ Pp, rtol=0, atol=1e-9 * np.abs(Pp).max())
+        assert np.allclose(
+            np.array(P, dtype=float), (np.eye(3) - K) @ Pp, rtol=0, atol=1e-9 * np.abs(Pp).max()
+        )
         assert np.isclose(q, nu @ np.linalg.solve(S, nu), rtol=1e-9, atol=0)
-        assert np.isclose(det, np.linalg.det(S), rtol=1e-9, atol=0)   # det ~ 1e-12: no absolute floor
+        assert np.isclose(det, np.linalg.det(S), rtol=1e-9, atol=0)  # det ~ 1e-12: no absolute floor

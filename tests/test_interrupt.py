@@ -11,10 +11,10 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 
@@ -25,16 +25,25 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "killpg"), reason="POSIX process
 def _short_scenario(path: Path, steps: int = 2000) -> Path:
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))
     data["time"]["steps"] = steps
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1},
-                      {"mode": "friction", "start": 0.1, "end": steps * 1e-4}]
+    data["faults"] = [
+        {"mode": "normal", "start": 0.0, "end": 0.1},
+        {"mode": "friction", "start": 0.1, "end": steps * 1e-4},
+    ]
     path.write_text(to_toml(data), encoding="utf-8")
     return path
 
 
 def _start(args: list[str], cwd: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPOSITORY / "src"), str(REPOSITORY)])}
-    return subprocess.Popen([sys.executable, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _group_alive(pgid: int) -> bool:
@@ -78,11 +87,26 @@ def _assert_clean(err: str) -> None:
 
 def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     _short_scenario(tmp_path / "short.toml")
-    (tmp_path / "grid.toml").write_text('name = "t"\nbase = "short.toml"\nseeds = 400\n'
-                                        '[[variant]]\nname = "paper-default"\nset = {}\n')
+    (tmp_path / "grid.toml").write_text(
+        'name = "t"\nbase = "short.toml"\nseeds = 400\n[[variant]]\nname = "paper-default"\nset = {}\n'
+    )
     results = tmp_path / "sweep.csv"
-    process = _start(["-m", "smcimm", "sweep", "--grid", "grid.toml", "--results", "sweep.csv",
-                      "--workers", "1", "--chunk", "2"], tmp_path)
+    process = _start(
+        [
+            "-m",
+            "smcimm",
+            "sweep",
+            "--grid",
+            "grid.toml",
+            "--results",
+            "sweep.csv",
+            "--workers",
+            "1",
+            "--chunk",
+            "2",
+        ],
+        tmp_path,
+    )
 
     def some_rows() -> bool:
         return results.exists() and len(results.read_text().splitlines()) >= 3
@@ -95,19 +119,33 @@ def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     assert line.endswith(" of 400 cells kept in sweep.csv, rerun to resume")
     kept = int(line.split("; ")[1].split()[0])
     rows = results.read_text().splitlines()
-    assert kept >= 2 and len([r for r in rows if not r.startswith("#")]) == kept + 1   # header + whole rows
+    assert kept >= 2 and len([r for r in rows if not r.startswith("#")]) == kept + 1  # header + whole rows
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.toml", "short.toml", "sweep.csv"]
 
 
 def test_reproduce_interrupted_writes_nothing(tmp_path):
     _short_scenario(tmp_path / "short.toml")
-    process = _start(["-m", "smcimm", "reproduce", "--scenario", "short.toml", "--seeds", "5000",
-                      "--out", "out", "--backend", "reference"], tmp_path)
+    process = _start(
+        [
+            "-m",
+            "smcimm",
+            "reproduce",
+            "--scenario",
+            "short.toml",
+            "--seeds",
+            "5000",
+            "--out",
+            "out",
+            "--backend",
+            "reference",
+        ],
+        tmp_path,
+    )
     status, err = _interrupt(process, lambda: False, timeout=4.0)
     assert status == 130, err
     _assert_clean(err)
     assert _last_line(err) == "smcimm: interrupted"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.toml"]   # no out/, no staging
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.toml"]  # no out/, no staging
 
 
 def test_codegen_interrupted_leaves_no_tree_and_no_staging(tmp_path):
@@ -122,8 +160,9 @@ def test_codegen_interrupted_leaves_no_tree_and_no_staging(tmp_path):
 
 
 def test_bench_interrupted_leaves_no_bench_json(tmp_path):
-    process = _start(["-m", "smcimm", "bench", "--steps", "20000", "--reference-steps", "20000", "--out", "out"],
-                     tmp_path)
+    process = _start(
+        ["-m", "smcimm", "bench", "--steps", "20000", "--reference-steps", "20000", "--out", "out"], tmp_path
+    )
     status, err = _interrupt(process, lambda: False, timeout=3.0)
     assert status == 130, err
     _assert_clean(err)
@@ -145,11 +184,11 @@ def test_an_interrupt_inside_a_finaliser_is_raised_again_after_it():
     try:
         with pytest.raises(KeyboardInterrupt):
             with interrupts_outside_finalisers():
-                InterruptedWhileFinalised()             # finalised at once
-                for _ in range(1000):                   # the interrupt arrives between bytecodes
+                InterruptedWhileFinalised()  # finalised at once
+                for _ in range(1000):  # the interrupt arrives between bytecodes
                     time.sleep(0.001)
         assert reported == []
-        InterruptedWhileFinalised()                     # outside: reported and dropped, as Python does
+        InterruptedWhileFinalised()  # outside: reported and dropped, as Python does
         assert len(reported) == 1 and reported[0].exc_type is KeyboardInterrupt
     finally:
         sys.unraisablehook = previous

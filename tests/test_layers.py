@@ -8,14 +8,17 @@ import ast
 import json
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
-
+import tomllib
 from conftest import REPOSITORY
 
-ROOTS = {"smcimm": REPOSITORY / "src" / "smcimm", "codegen": REPOSITORY / "codegen", "model": REPOSITORY / "model"}
+ROOTS = {
+    "smcimm": REPOSITORY / "src" / "smcimm",
+    "codegen": REPOSITORY / "codegen",
+    "model": REPOSITORY / "model",
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -33,7 +36,10 @@ def _type_checking_blocks(tree: ast.AST) -> set[int]:
     """ids of the nodes under ``if TYPE_CHECKING:``: imports for annotations only, never executed."""
     skipped = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+        if (
+            isinstance(node, ast.If)
+            and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING"
+        ):
             skipped |= {id(child) for statement in node.body for child in ast.walk(statement)}
     return skipped
 
@@ -135,10 +141,14 @@ def test_layers_point_down():
     """model imports neither codegen nor smcimm; codegen never imports smcimm; of the runtime, only
     smcimm.io.variant_trees (explicit generation steps) imports codegen."""
     edges = _graph()[0]
-    wrong = [f"{a} -> {b}" for a, targets in edges.items() for b in targets
-             if (a.startswith("model") and not b.startswith("model"))
-             or (a.startswith("codegen") and b.startswith("smcimm"))
-             or (a.startswith("smcimm") and b.startswith("codegen") and a != "smcimm.io.variant_trees")]
+    wrong = [
+        f"{a} -> {b}"
+        for a, targets in edges.items()
+        for b in targets
+        if (a.startswith("model") and not b.startswith("model"))
+        or (a.startswith("codegen") and b.startswith("smcimm"))
+        or (a.startswith("smcimm") and b.startswith("codegen") and a != "smcimm.io.variant_trees")
+    ]
     assert wrong == []
 
 
@@ -150,17 +160,27 @@ print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("codegen",
 
 
 def _loaded_after(body: str, cwd: Path) -> list[str]:
-    result = subprocess.run([sys.executable, "-c", _LOADED.format(body=body)], capture_output=True, text=True,
-                            cwd=cwd, timeout=600)
+    result = subprocess.run(
+        [sys.executable, "-c", _LOADED.format(body=body)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.splitlines()[-1])
 
 
 def test_runtime_modules_import_neither_codegen_nor_sympy(tmp_path):
-    assert _loaded_after("import smcimm, smcimm.sim.compiled, smcimm.sim.simulate, smcimm.cli.main, smcimm.sim.scenario, "
-                         "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, smcimm.study.statistics, "
-                         "smcimm.study.report_readings, smcimm.figures.readings, smcimm.targets, smcimm.targets.run",
-                         tmp_path) == []
+    assert (
+        _loaded_after(
+            "import smcimm, smcimm.sim.compiled, smcimm.sim.simulate, smcimm.cli.main, smcimm.sim.scenario, "
+            "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, smcimm.study.statistics, "
+            "smcimm.study.report_readings, smcimm.figures.readings, smcimm.targets, smcimm.targets.run",
+            tmp_path,
+        )
+        == []
+    )
 
 
 def test_reproduce_default_path_imports_neither_codegen_nor_sympy_nor_dask(tmp_path):
@@ -171,13 +191,17 @@ def test_reproduce_default_path_imports_neither_codegen_nor_sympy_nor_dask(tmp_p
     data["time"]["steps"] = 1000
     data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.1}]
     (tmp_path / "short.toml").write_text(to_toml(data), encoding="utf-8")
-    body = ("from smcimm.cli.main import main\n"
-            "assert main(['reproduce', '--seeds', '1', '--scenario', 'short.toml', '--out', 'out']) == 0")
+    body = (
+        "from smcimm.cli.main import main\n"
+        "assert main(['reproduce', '--seeds', '1', '--scenario', 'short.toml', '--out', 'out']) == 0"
+    )
     assert _loaded_after(body, tmp_path) == []
     assert (tmp_path / "out" / "metrics.json").is_file()
 
 
 @pytest.mark.parametrize("command", [["-m", "codegen", "--help"], ["-m", "smcimm", "--help"]])
 def test_entry_points_run_from_another_directory(command, tmp_path):
-    result = subprocess.run([sys.executable, *command], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    result = subprocess.run(
+        [sys.executable, *command], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
     assert result.returncode == 0, result.stderr

@@ -6,11 +6,11 @@ import casadi
 import numpy as np
 import pytest
 import sympy
+from conftest import mode_names, set_parameter
+from paper_values import PAPER_F, PAPER_F_TILDE_MAX, PRINTED_HALF_UNIT
 
 from codegen.design.linearise import linearise, linearise_mode, symbolic_step
-from conftest import mode_names, set_parameter
 from model import eha_step, load_parameters
-from paper_values import PAPER_F, PAPER_F_TILDE_MAX, PRINTED_HALF_UNIT
 
 MODE_NAMES = mode_names()
 EPS = float(np.finfo(float).eps)
@@ -89,8 +89,9 @@ def test_sympy_and_casadi_instantiations_agree(mode):
         expected = np.asarray(f_num(x, u), dtype=float).ravel()
         _, jac_x, jac_u = step(x, u)
         scale = np.abs(np.asarray(jac_x)) @ np.abs(x) + np.abs(np.asarray(jac_u)).ravel() * abs(u) + np.abs(x)
-        np.testing.assert_allclose(np.asarray(step(x, u)[0]).ravel(), expected, rtol=1e-13,
-                                   atol=16 * EPS * scale.max())
+        np.testing.assert_allclose(
+            np.asarray(step(x, u)[0]).ravel(), expected, rtol=1e-13, atol=16 * EPS * scale.max()
+        )
 
 
 @pytest.mark.parametrize("mode_index", range(len(MODE_NAMES)))

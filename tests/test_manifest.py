@@ -4,17 +4,17 @@ has one source (model/eha/scenarios/paper.toml) for the manifest, the runtime an
 from __future__ import annotations
 
 import re
-import tomllib
 
 import numpy as np
+import tomllib
 
-from codegen.emit import casadi_c as cgen
 from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
+from codegen.emit import casadi_c as cgen
 from codegen.emit.firmware_api import MAX_Z_LIMIT
 from codegen.emit.precision import SINGLE
-from smcimm.sim.compiled import Tuning
 from smcimm.io.generated_manifest import load_manifest
+from smcimm.sim.compiled import Tuning
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from smcimm.sim.simulate import controller_setup
 
@@ -28,7 +28,10 @@ def test_layouts_are_the_generators():
     for controller in cl.CONTROLLERS:
         assert manifest.state_size(controller) == cl.state_size(controller, r)
         assert manifest.output_rows(controller) == cl.output_rows(controller, r)
-        assert all(manifest.rollout_name(controller, n) == cgen.rollout_name(controller, n) for n in cgen.ROLLOUT_CHUNKS)
+        assert all(
+            manifest.rollout_name(controller, n) == cgen.rollout_name(controller, n)
+            for n in cgen.ROLLOUT_CHUNKS
+        )
     assert manifest.chunks == cgen.ROLLOUT_CHUNKS and manifest.max_z_limit == MAX_Z_LIMIT
     assert manifest.covariance_upper == cl.UPPER and manifest.plant_coefficients == cl.N_COEFFICIENTS
 
@@ -41,16 +44,25 @@ def test_default_tuning_has_one_source():
     manifest = load_manifest()
     defaults = manifest.default_tuning
     assert (defaults["epsilon"], defaults["u_max"], defaults["z_limit"], defaults["mu_floor"]) == (
-        controller["epsilon"], controller["u_max_rad_s"], controller["z_limit"], imm["mu_floor"])
+        controller["epsilon"],
+        controller["u_max_rad_s"],
+        controller["z_limit"],
+        imm["mu_floor"],
+    )
     assert defaults["v_max"] == controller["v_max"] and defaults["transition"] == imm["transition"]
-    assert defaults["Q"] == imm["process_noise_covariance"] and defaults["R"] == imm["measurement_noise_covariance"]
+    assert (
+        defaults["Q"] == imm["process_noise_covariance"]
+        and defaults["R"] == imm["measurement_noise_covariance"]
+    )
     assert defaults["use_estimate"] == (controller["input"] == "estimate")
     paper = Tuning.from_setup(controller_setup(load_scenario())).vector(manifest)
     assert np.array_equal(Tuning().vector(manifest), paper)
     layout = manifest.tuning_layout
     # smcimm_tuning's field order: epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, transition, Q, R
     order = ["epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R"]
-    assert _initialiser(manifest, "smcimm_embedded.c") == [float(v) for name in order for v in paper[layout[name]]]
+    assert _initialiser(manifest, "smcimm_embedded.c") == [
+        float(v) for name in order for v in paper[layout[name]]
+    ]
 
 
 def _initialiser(manifest, name: str) -> list[float]:
@@ -68,7 +80,7 @@ def test_single_precision_defaults_are_the_same_values_as_floats_with_its_own_z_
     paper = Tuning().vector(manifest)
     order = ["epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R"]
     expected = [float(v) for name in order for v in paper[layout[name]]]
-    z_index = sum(layout[name].stop - layout[name].start for name in order[:order.index("z_limit")])
+    z_index = sum(layout[name].stop - layout[name].start for name in order[: order.index("z_limit")])
     expected[z_index] = SINGLE.max_z_limit
     assert SINGLE.max_z_limit < manifest.default_tuning["z_limit"]
     floats = _initialiser(manifest, "smcimm_embedded_f32.c")
@@ -84,7 +96,12 @@ def test_default_transition_of_another_mode_count_keeps_the_stay_probability(tmp
     row spread evenly ([[1.0]] for one mode); a matrix without one stay probability is refused."""
     import pytest
 
-    from codegen.design.tuning import DEFAULT_TUNING_FILE, TuningDefaultsError, default_transition, default_tuning
+    from codegen.design.tuning import (
+        DEFAULT_TUNING_FILE,
+        TuningDefaultsError,
+        default_transition,
+        default_tuning,
+    )
 
     paper = tomllib.loads(DEFAULT_TUNING_FILE.read_text(encoding="utf-8"))["imm"]["transition"]
     stay = paper[0][0]

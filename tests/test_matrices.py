@@ -14,7 +14,7 @@ from smcimm.io.matrices import DEFAULT_MATRICES_FILE, MatricesError, load_matric
 
 def test_json_contract_keys():
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
-    assert document["sample_time"] == load_parameters().sample_time   # copied, not computed
+    assert document["sample_time"] == load_parameters().sample_time  # copied, not computed
     assert document["state"] == ["position", "velocity", "acceleration"]
     assert document["input"] == "pump_speed"
     assert [m["name"] for m in document["modes"]] == list(load_parameters().mode_names)

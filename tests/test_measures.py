@@ -6,13 +6,21 @@ import math
 
 import numpy as np
 import pytest
+from conftest import mode_names, scenario_data
 
-from smcimm.study.metrics_in_c import AUDIT_OFFSETS, AUDIT_SIZE, HEAD, MEASURE_OFFSETS, audit_vector, finite, run_marks
-from smcimm.study.metrics import seed_metrics
 from smcimm.sim.scenario import parse_scenario
 from smcimm.sim.simulate import controller_setup, get_backend, simulate
+from smcimm.study.metrics import seed_metrics
+from smcimm.study.metrics_in_c import (
+    AUDIT_OFFSETS,
+    AUDIT_SIZE,
+    HEAD,
+    MEASURE_OFFSETS,
+    audit_vector,
+    finite,
+    run_marks,
+)
 from smcimm.study.sweep_metrics import high_frequency_rms, study_row
-from conftest import mode_names, scenario_data
 
 
 @pytest.fixture(scope="module")
@@ -45,10 +53,12 @@ def _same(a, b) -> bool:
 def _both(run) -> tuple[dict, dict]:
     """(the run's metrics from its measures, numpy's from its arrays)."""
     assert run.measures is not None
-    plain = dict(run)                                        # the arrays alone: numpy's functions
+    plain = dict(run)  # the arrays alone: numpy's functions
     names = mode_names()
-    return ({"seed": seed_metrics(run, 3, names), "study": study_row(run)},
-            {"seed": seed_metrics(plain, 3, names), "study": study_row(plain)})
+    return (
+        {"seed": seed_metrics(run, 3, names), "study": study_row(run)},
+        {"seed": seed_metrics(plain, 3, names), "study": study_row(plain)},
+    )
 
 
 @pytest.mark.parametrize("steps", [34_000, 3000])
@@ -83,7 +93,7 @@ def test_the_reference_backend_has_no_measures():
 def test_non_finite_sums_reject_the_measures():
     values = np.zeros(HEAD)
     assert finite(values)
-    for index in (0, 1, 2, 6, 9, 11):                         # squares, du^2, mu error, mu sum
+    for index in (0, 1, 2, 6, 9, 11):  # squares, du^2, mu error, mu sum
         bad = values.copy()
         bad[index] = np.nan if index % 2 else np.inf
         assert not finite(bad)
@@ -125,7 +135,7 @@ def test_measured_metrics_with_held_measurements(compiled, monkeypatch):
     monkeypatch.setattr(simulate_module, "draw_noise", with_bad_readings)
     scenario = _scenario(3000)
     run = simulate(scenario, 2, compiled, controller_setup(scenario))
-    assert run["smc_imm_skipped"].sum() == 4                  # k = 0 has no IMM cycle to skip
+    assert run["smc_imm_skipped"].sum() == 4  # k = 0 has no IMM cycle to skip
     measured, numpy_ = _both(run)
     assert _same(measured, numpy_)
 
@@ -191,11 +201,19 @@ def test_the_offsets_are_the_measured_rollouts():
     from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 
     text = (DEFAULT_MATRICES_FILE.parent / "smcimm_rollout.c").read_text()
-    defines = {(m.group(1), m.group(2)): int(m.group(3))
-               for m in re.finditer(r"^#define SMCIMM_([AM])_(\w+) (\d+)$", text, flags=re.M)}
+    defines = {
+        (m.group(1), m.group(2)): int(m.group(3))
+        for m in re.finditer(r"^#define SMCIMM_([AM])_(\w+) (\d+)$", text, flags=re.M)
+    }
     assert {name: offset for (kind, name), offset in defines.items() if kind == "A"} == AUDIT_OFFSETS
     assert {name: offset for (kind, name), offset in defines.items() if kind == "M"} == MEASURE_OFFSETS
-    tuning = {"sliding_surface": np.array([2500.0, 100.0, 1.0]), "F_tilde_max": np.eye(3), "G_tilde_max": np.ones(3),
-              "u_max": 1000.0, "v_max": np.full(3, 3e-3), "epsilon": 0.01}
+    tuning = {
+        "sliding_surface": np.array([2500.0, 100.0, 1.0]),
+        "F_tilde_max": np.eye(3),
+        "G_tilde_max": np.ones(3),
+        "u_max": 1000.0,
+        "v_max": np.full(3, 3e-3),
+        "epsilon": 0.01,
+    }
     vector = audit_vector(tuning, np.array([0.07, 0.0, 0.0]), True, 1e6)
     assert vector.shape == (AUDIT_SIZE,) and np.isfinite(vector).all()

@@ -31,13 +31,17 @@ def test_controller_metrics_are_the_plain_formulas_bit_for_bit():
     from smcimm.study.metrics import STATE_NAMES, controller_metrics
 
     rng = np.random.default_rng(11)
-    xd, x, u = rng.standard_normal((997, 3)), rng.standard_normal((997, 3)) * [1.0, 1e-3, 1e3], rng.standard_normal(997)
+    xd, x, u = (
+        rng.standard_normal((997, 3)),
+        rng.standard_normal((997, 3)) * [1.0, 1e-3, 1e3],
+        rng.standard_normal(997),
+    )
     error = xd - x
     got = controller_metrics(xd, x, u)
     assert [got["rmse"][s] for s in STATE_NAMES] == list(np.sqrt(np.mean(error**2, axis=0)))
     assert [got["max_abs"][s] for s in STATE_NAMES] == list(np.max(np.abs(error), axis=0))
     assert got["du_rms"] == float(np.sqrt(np.mean(np.diff(u) ** 2)))
-    x[5, 1] = np.nan                                  # NaN propagates to that state's numbers only
+    x[5, 1] = np.nan  # NaN propagates to that state's numbers only
     nan_case = controller_metrics(xd, x, u)
     assert np.isnan(nan_case["max_abs"]["velocity"]) and np.isnan(nan_case["rmse"]["velocity"])
     assert nan_case["max_abs"]["position"] == got["max_abs"]["position"]

@@ -3,22 +3,23 @@
 from __future__ import annotations
 
 import os
-import tomllib
 
 import pytest
+import tomllib
 
 import smcimm.cli.main
 import smcimm.sim.simulate
 from codegen.cli import main as codegen_main
 from smcimm.cli.main import main
-from smcimm.sim.memory_estimate import available_memory, format_bytes, memory_problem, run_bytes
 from smcimm.io.output_paths import OutputPathError, check_output_dir, check_output_file, write_outputs
+from smcimm.sim.memory_estimate import available_memory, format_bytes, memory_problem, run_bytes
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 
 
 @pytest.fixture
 def no_simulation(monkeypatch):
     """Any simulation fails the test: the checks must come first."""
+
     def forbidden(*args, **kwargs):
         raise AssertionError("the simulation ran before the bad input was reported")
 
@@ -57,12 +58,15 @@ def test_out_below_a_file_exits_2(tmp_path, capsys, no_simulation):
     _one_line_error(capsys, "is a file, not a directory")
 
 
-@pytest.mark.parametrize("command", [
-    ["sweep", "--results", "{dir}"],
-    ["report", "--no-sweep", "--out", "{file}/REPRODUCTION.md"],
-    ["bench", "--out", "{file}"],
-    ["target", "cortex-m7", "--out", "{file}"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["sweep", "--results", "{dir}"],
+        ["report", "--no-sweep", "--out", "{file}/REPRODUCTION.md"],
+        ["bench", "--out", "{file}"],
+        ["target", "cortex-m7", "--out", "{file}"],
+    ],
+)
 def test_other_commands_check_their_output_path_first(command, tmp_path, capsys, no_simulation):
     (tmp_path / "F").write_text("")
     argv = [a.format(dir=tmp_path, file=tmp_path / "F") for a in command]
@@ -108,7 +112,7 @@ def test_memory_estimate_grows_with_steps_runs_and_backend():
     assert run_bytes(2000, kept=1) > run_bytes(2000) and run_bytes(2000, n_modes=5) > run_bytes(2000)
     available = available_memory()
     assert available is not None and available > 0
-    assert memory_problem(80_000, run_bytes(80_000)) is None          # the paper's horizon fits
+    assert memory_problem(80_000, run_bytes(80_000)) is None  # the paper's horizon fits
     assert "need about" in memory_problem(10**13, run_bytes(10**13))
 
 
@@ -124,4 +128,4 @@ def test_write_outputs_interrupted_midway_leaves_previous_results(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         write_outputs(out, {"metrics.json": interrupted})
     assert (out / "metrics.json").read_text() == "previous"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]   # no staging directory left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no staging directory left

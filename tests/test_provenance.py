@@ -6,9 +6,9 @@ import csv
 import json
 import subprocess
 import sys
-import tomllib
 
 import pytest
+import tomllib
 from conftest import set_parameter
 
 import model
@@ -50,10 +50,13 @@ def test_two_runs_with_different_parameters_say_which_model_each_came_from(tmp_p
     assert first["parameters"]["sha256"] == sha256_of(DEFAULT_PARAMETER_FILE.read_bytes())
     assert second["parameters"] == {"path": str(changed.resolve()), "sha256": sha256_of(changed.read_bytes())}
     assert first["scenario"] == second["scenario"]
-    assert first["parameters"]["sha256"] != second["parameters"]["sha256"]   # the model each came from
+    assert first["parameters"]["sha256"] != second["parameters"]["sha256"]  # the model each came from
     for record in (first, second):
         assert record["package_version"] == package_version() != "unknown"
-        assert record["generated_source_hash"].startswith("sha256:") and len(record["generated_source_hash"]) == 71
+        assert (
+            record["generated_source_hash"].startswith("sha256:")
+            and len(record["generated_source_hash"]) == 71
+        )
         assert (record["backend"], record["precision"]) == ("reference", "double")
         assert record["command"].startswith("python -m smcimm reproduce --scenario ")
 
@@ -71,21 +74,33 @@ def test_version_option():
 
 def test_sweep_rows_carry_provenance_and_an_old_table_gains_the_columns(tmp_path):
     table = tmp_path / "sweep.csv"
-    table.write_text("cell,variant,factor,seed,backend,steps,x\nabc,v,f,0,compiled,10,1.5\n")  # before provenance
+    table.write_text(
+        "cell,variant,factor,seed,backend,steps,x\nabc,v,f,0,compiled,10,1.5\n"
+    )  # before provenance
     columns = sweep_columns(DEFAULT_SCENARIO_FILE, "python -m smcimm sweep --seeds 1")
     results = ResultsTable(table, columns)
-    results.append(("cell", "variant", "factor", "seed", "backend", "steps", "x"), [("abc", "v", "f", 1, "compiled", 10, 2.5)])
+    results.append(
+        ("cell", "variant", "factor", "seed", "backend", "steps", "x"),
+        [("abc", "v", "f", 1, "compiled", 10, 2.5)],
+    )
     results.close()
     with table.open(newline="") as handle:
         header = next(csv.reader(handle))
-    assert header[-len(CSV_COLUMNS):] == list(CSV_COLUMNS)
+    assert header[-len(CSV_COLUMNS) :] == list(CSV_COLUMNS)
     old, new = read_results(table)
     assert (old["x"], new["x"]) == (1.5, 2.5)
-    assert old["generated_source_hash"] == "" and new["generated_source_hash"] == columns["generated_source_hash"]
+    assert (
+        old["generated_source_hash"] == ""
+        and new["generated_source_hash"] == columns["generated_source_hash"]
+    )
     assert new["scenario_sha256"] == sha256_of(DEFAULT_SCENARIO_FILE.read_bytes())
     assert new["command"] == "python -m smcimm sweep --seeds 1" and new["precision"] == "double"
     section = provenance_markdown([old, new], "python -m smcimm report")
-    assert "## Provenance" in section and columns["generated_source_hash"] in section and "(not recorded)" in section
+    assert (
+        "## Provenance" in section
+        and columns["generated_source_hash"] in section
+        and "(not recorded)" in section
+    )
 
 
 @pytest.mark.parametrize("key", ["package_version", "generated_source_hash", "parameters_sha256"])

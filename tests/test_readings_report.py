@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import csv
-import tomllib
 
 import pytest
+import tomllib
 
-from smcimm.study.report_readings import (DEFAULT_ERROR_GRID, ErrorReading, claim_distance, error_readings,
-                                    error_section, linear_model_change, meets_improvement, meets_mode_accuracy,
-                                    verdict, verdict_text, worsening_factors)
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from smcimm.study.report_readings import (
+    DEFAULT_ERROR_GRID,
+    ErrorReading,
+    claim_distance,
+    error_readings,
+    error_section,
+    linear_model_change,
+    meets_improvement,
+    meets_mode_accuracy,
+    verdict,
+    verdict_text,
+    worsening_factors,
+)
 from smcimm.sweep.runner import load_grid, run_cells, variant_trees
 
 PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}
@@ -47,14 +57,19 @@ def _summary(**readings):
 
 
 def test_verdict_finds_the_readings_meeting_both_claims_and_the_closest():
-    summary = _summary(far=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)),
-                       imp_only=((3.9, 3.8, 4.0), (0.7, 0.69, 0.71)),
-                       acc_only=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
-                       edge=((3.45, 3.4, 3.5), (0.89, 0.88, 0.9)))  # both CIs just reach the targets
+    summary = _summary(
+        far=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)),
+        imp_only=((3.9, 3.8, 4.0), (0.7, 0.69, 0.71)),
+        acc_only=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
+        edge=((3.45, 3.4, 3.5), (0.89, 0.88, 0.9)),
+    )  # both CIs just reach the targets
     judged = verdict(summary)
     assert judged.meets_both == ("edge",) and judged.closest == "edge" and judged.distance == 0.0
-    assert judged.meets_improvement == ("imp_only", "edge") and judged.meets_mode_accuracy == ("far", "acc_only",
-                                                                                                   "edge")
+    assert judged.meets_improvement == ("imp_only", "edge") and judged.meets_mode_accuracy == (
+        "far",
+        "acc_only",
+        "edge",
+    )
     del summary["edge"]
     judged = verdict(summary)
     assert judged.meets_both == ()
@@ -68,24 +83,34 @@ def test_verdict_finds_the_readings_meeting_both_claims_and_the_closest():
 
 def _full(imp, acc, near):
     """A summarise() entry with the columns the verdict text reads."""
-    return {"improvement_position": imp, "improvement_velocity": (1.1, 1.0, 1.2),
-            "improvement_acceleration": (1.0, 1.0, 1.0), "mode_accuracy": acc, "misclassified_near_3s": near}
+    return {
+        "improvement_position": imp,
+        "improvement_velocity": (1.1, 1.0, 1.2),
+        "improvement_acceleration": (1.0, 1.0, 1.0),
+        "mode_accuracy": acc,
+        "misclassified_near_3s": near,
+    }
 
 
 def test_verdict_text_names_the_readings_meeting_both_or_the_closest_with_numbers():
-    summary = {"fits": _full((3.93, 3.92, 3.95), (0.955, 0.95, 0.96), (0.2, 0.19, 0.21)),
-               "fits-too": _full((3.7, 3.6, 3.8), (0.97, 0.96, 0.98), (0.01, 0.0, 0.02)),
-               "off": _full((2.0, 1.9, 2.1), (0.5, 0.49, 0.51), (0.4, 0.39, 0.41))}
+    summary = {
+        "fits": _full((3.93, 3.92, 3.95), (0.955, 0.95, 0.96), (0.2, 0.19, 0.21)),
+        "fits-too": _full((3.7, 3.6, 3.8), (0.97, 0.96, 0.98), (0.01, 0.0, 0.02)),
+        "off": _full((2.0, 1.9, 2.1), (0.5, 0.49, 0.51), (0.4, 0.39, 0.41)),
+    }
     text = verdict_text(summary)
-    assert text.startswith("**2 of 3 readings meet both claims:** `fits` (position improvement 3.93 [3.92, 3.95]")
+    assert text.startswith(
+        "**2 of 3 readings meet both claims:** `fits` (position improvement 3.93 [3.92, 3.95]"
+    )
     assert "`fits-too` (position improvement 3.7 [3.6, 3.8]" in text and "Closest" not in text
     # misclassified around 3 s: 0.19 > 2 x 0.045 holds for `fits`, 0.0 > 2 x 0.03 fails for `fits-too`
     assert text.endswith("in 1 of 3 readings: `fits`; among those meeting both claims: `fits`.\n")
     del summary["fits"], summary["fits-too"]
     summary["near"] = _full((3.3, 3.2, 3.4), (0.95, 0.94, 0.96), (0.0, 0.0, 0.0))
     text = verdict_text(summary)
-    assert text.startswith("**No reading meets both claims.** Closest to both: `near` (position improvement "
-                           "3.3 [3.2, 3.4]")
+    assert text.startswith(
+        "**No reading meets both claims.** Closest to both: `near` (position improvement 3.3 [3.2, 3.4]"
+    )
     assert "distance 0.025" in text  # (3.5 - 3.4) / 4
 
 
@@ -96,14 +121,33 @@ def test_claim_checks_use_the_ci_against_the_band():
 
 
 def test_worsening_factor_is_the_sign_with_the_lower_improvement_ties_to_the_larger():
-    readings = [ErrorReading(f"{w}-{p}-{f}", w, {p: f}, f"{w}{p}{f}") for w in ("plant", "controller")
-                for p in ("M", "B0") for f in (0.8, 1.2)]
-    summary = {r.name: {"improvement_position": (imp, imp, imp)} for r, imp in zip(readings, (
-        2.0, 3.0, 5.0, 5.0,     # plant: M 0.8 lower; B0 tie
-        4.0, 1.0, 2.0, 1.5))}   # controller: M 1.2 lower; B0 1.2 lower
+    readings = [
+        ErrorReading(f"{w}-{p}-{f}", w, {p: f}, f"{w}{p}{f}")
+        for w in ("plant", "controller")
+        for p in ("M", "B0")
+        for f in (0.8, 1.2)
+    ]
+    summary = {
+        r.name: {"improvement_position": (imp, imp, imp)}
+        for r, imp in zip(
+            readings,
+            (
+                2.0,
+                3.0,
+                5.0,
+                5.0,  # plant: M 0.8 lower; B0 tie
+                4.0,
+                1.0,
+                2.0,
+                1.5,
+            ),
+        )
+    }  # controller: M 1.2 lower; B0 1.2 lower
     assert worsening_factors(readings, summary, "plant") == {"M": 0.8, "B0": 1.2}
     assert worsening_factors(readings, summary, "controller") == {"M": 1.2, "B0": 1.2}
-    summary["plant-B0-1.2"] = {"improvement_position": (5.0 + 2e-15,) * 3}  # identical runs, another sum order
+    summary["plant-B0-1.2"] = {
+        "improvement_position": (5.0 + 2e-15,) * 3
+    }  # identical runs, another sum order
     assert worsening_factors(readings, summary, "plant")["B0"] == 1.2
     summary["plant-B0-1.2"] = {"improvement_position": (5.0 + 1e-6,) * 3}
     assert worsening_factors(readings, summary, "plant")["B0"] == 0.8
@@ -150,14 +194,21 @@ set = { "modelling_error.factors" = { M = 0.8, B = 1.2 } }
 def _mini_results(tmp_path):
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
     data["time"]["steps"] = STEPS
-    data["faults"] = [{"mode": "normal", "start": 0.0, "end": 0.02},
-                      {"mode": "friction", "start": 0.02, "end": STEPS * 1e-4}]
+    data["faults"] = [
+        {"mode": "normal", "start": 0.0, "end": 0.02},
+        {"mode": "friction", "start": 0.02, "end": STEPS * 1e-4},
+    ]
     (tmp_path / "short.toml").write_text(to_toml(data))
     (tmp_path / "grid.toml").write_text(GRID)
     grid = load_grid(tmp_path / "grid.toml")
-    trees = variant_trees(grid, {v.name for v in grid.variants})   # the controller-side readings' trees
-    rows = [row for v in grid.variants for row in run_cells(grid.base_data, str(grid.base_path), v, [0, 1],
-                                                             "reference", generated_dir=trees.get(v.name))]
+    trees = variant_trees(grid, {v.name for v in grid.variants})  # the controller-side readings' trees
+    rows = [
+        row
+        for v in grid.variants
+        for row in run_cells(
+            grid.base_data, str(grid.base_path), v, [0, 1], "reference", generated_dir=trees.get(v.name)
+        )
+    ]
     results = tmp_path / "results.csv"
     with results.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
@@ -170,24 +221,30 @@ def test_report_writes_the_section_from_the_grid_rows(tmp_path):
     from smcimm.study.report import write_report
 
     grid, results = _mini_results(tmp_path)
-    out = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
-                       error_grid=grid)
+    out = write_report(
+        results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants}, error_grid=grid
+    )
     text = out.read_text()
-    section = text[text.index("## Where the 20% error sits"):]
+    section = text[text.index("## Where the 20% error sits") :]
     table = [line for line in section.splitlines() if line.startswith("| `")]
-    assert len(table) == 4 and ("readings meet both claims:** `" in section
-                                or "No reading meets both claims.** Closest to both: `" in section)
+    assert len(table) == 4 and (
+        "readings meet both claims:** `" in section
+        or "No reading meets both claims.** Closest to both: `" in section
+    )
     assert "`error-plant-all-worse` uses M x 0.8, B x 1.2" in section  # the computed sign check is stated
     assert (tmp_path / "reproduction" / "modelling_error.png").stat().st_size > 1000
-    again = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants},
-                         error_grid=grid).read_text()
+    again = write_report(
+        results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants}, error_grid=grid
+    ).read_text()
     assert again == text  # deterministic
 
 
 def test_section_without_rows_says_what_to_run(tmp_path):
     grid = load_grid(DEFAULT_ERROR_GRID)
     text = error_section([], grid, tmp_path / "REPRODUCTION.md")
-    assert "No rows of `modelling_error.toml`" in text and "--grid model/eha/sweeps/modelling_error.toml" in text
+    assert (
+        "No rows of `modelling_error.toml`" in text and "--grid model/eha/sweeps/modelling_error.toml" in text
+    )
     assert not (tmp_path / "reproduction").exists()
 
 
@@ -204,11 +261,17 @@ def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, c
 def test_change_text_compares_the_readings_meeting_both_with_the_rest():
     from smcimm.study.report_readings import _change_text
 
-    summary = _summary(fits=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)), weak=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
-                       strong=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)), none=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)))
+    summary = _summary(
+        fits=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)),
+        weak=((3.0, 2.9, 3.1), (0.95, 0.94, 0.96)),
+        strong=((2.0, 1.9, 2.1), (0.5, 0.49, 0.51)),
+        none=((10.0, 9.9, 10.1), (1.0, 1.0, 1.0)),
+    )
     changes = {"fits": 0.05, "weak": 0.05, "strong": 0.25, "none": 0.0}
     text = _change_text(summary, changes)
-    assert text == ("Linear model change of the readings that meet both claims: `fits` 0.050; of the 2 other "
-                    "readings that change the linear model, 1 change it as little or less: `weak`.\n")
+    assert text == (
+        "Linear model change of the readings that meet both claims: `fits` 0.050; of the 2 other "
+        "readings that change the linear model, 1 change it as little or less: `weak`.\n"
+    )
     del summary["fits"]
     assert _change_text(summary, changes) == ""

@@ -19,40 +19,57 @@ import math
 import re
 import shutil
 import subprocess
-import tomllib
 import warnings
 
 import numpy as np
 import pytest
+import tomllib
+from conftest import model_scenario, scenario_data
+from controller_cases import (
+    Case,
+    default_constants,
+    imm_law_scale,
+    law_scale,
+    reference_smc,
+    reference_smc_imm,
+    relative_error,
+)
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import model
 from codegen.design.controller_graph import tuning_layout, tuning_size
-from controller_cases import (Case, default_constants, imm_law_scale, law_scale, reference_smc,
-                              reference_smc_imm, relative_error)
-from smcimm.sim.compiled import CompiledBackend, Tuning, library_for, load_function
 from smcimm.control import IMMConfig, SMCConfig, hold_measurement, imm_cycle, imm_init, smc_imm_control
 from smcimm.control.imm import _mix
 from smcimm.control.smc import MAX_Z_LIMIT
+from smcimm.sim.compiled import CompiledBackend, Tuning, library_for, load_function
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
-from conftest import model_scenario, scenario_data
 from smcimm.sim.simulate import ReferenceBackend, controller_setup, rollout_inputs
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 
 EPS = float(np.finfo(float).eps)
-R_MODES = default_constants().n_modes                                      # the generated model's r
+R_MODES = default_constants().n_modes  # the generated model's r
 _OFF = 0.001 / (R_MODES - 1) if R_MODES > 1 else 0.0
-PI_DEFAULT = (np.full((R_MODES, R_MODES), _OFF) + np.eye(R_MODES) * (0.999 - _OFF) if R_MODES > 1
-              else np.ones((1, 1)))                                          # { stay = 0.999 }
+PI_DEFAULT = (
+    np.full((R_MODES, R_MODES), _OFF) + np.eye(R_MODES) * (0.999 - _OFF) if R_MODES > 1 else np.ones((1, 1))
+)  # { stay = 0.999 }
 MODE_LAST = R_MODES - 1
 needs_two_modes = pytest.mark.skipif(R_MODES < 2, reason="needs two modes (one to leave, one to return)")
-DEFAULTS = {"epsilon": 0.01, "u_max": 1000.0, "v_max": np.full(3, 3e-3), "mu_floor": 1e-6,
-            "use_estimate": 0.0, "z_limit": 1e6, "transition": PI_DEFAULT, "Q": 1e-6 * np.eye(3),
-            "R": 1e-6 * np.eye(3)}
-X0 = np.array([0.07, 0.01, 0.0])                                          # a mid-stroke EHA state
+DEFAULTS = {
+    "epsilon": 0.01,
+    "u_max": 1000.0,
+    "v_max": np.full(3, 3e-3),
+    "mu_floor": 1e-6,
+    "use_estimate": 0.0,
+    "z_limit": 1e6,
+    "transition": PI_DEFAULT,
+    "Q": 1e-6 * np.eye(3),
+    "R": 1e-6 * np.eye(3),
+}
+X0 = np.array([0.07, 0.01, 0.0])  # a mid-stroke EHA state
 
 
 def mu_of(*weights: float) -> np.ndarray:
@@ -67,6 +84,7 @@ def mu_of(*weights: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 # helpers
 
+
 @pytest.fixture(scope="module")
 def cmodel():
     return default_constants()
@@ -79,26 +97,43 @@ def steps(cmodel) -> dict:
     return {name: load_function(library, name) for name in ("smc_step", "smc_imm_step")}
 
 
-def make_case(z, *, xd=None, xd_next=None, mu=None, xs=None, Ps=None, u_prev=0.0, y_hold=None,
-              **changes) -> Case:
+def make_case(
+    z, *, xd=None, xd_next=None, mu=None, xs=None, Ps=None, u_prev=0.0, y_hold=None, **changes
+) -> Case:
     """A step input (:class:`controller_cases.Case`) around :data:`X0` with the scenario's defaults."""
     fields = {**DEFAULTS, **changes}
     tuning = np.zeros(tuning_size(R_MODES))
     for name, s in tuning_layout(R_MODES).items():
         tuning[s] = np.ravel(fields[name])
-    return Case("robustness", np.array(z, dtype=float), np.array(X0 if xd is None else xd, dtype=float),
-                np.array(X0 if xd_next is None else xd_next, dtype=float),
-                np.array(mu_of(1.0) if mu is None else mu, dtype=float),
-                np.tile(X0, (R_MODES, 1)) if xs is None else np.array(xs, dtype=float),
-                np.tile(fields["R"], (R_MODES, 1, 1)) if Ps is None else np.array(Ps, dtype=float),
-                float(u_prev), np.array(X0 if y_hold is None else y_hold, dtype=float), tuning, fields)
+    return Case(
+        "robustness",
+        np.array(z, dtype=float),
+        np.array(X0 if xd is None else xd, dtype=float),
+        np.array(X0 if xd_next is None else xd_next, dtype=float),
+        np.array(mu_of(1.0) if mu is None else mu, dtype=float),
+        np.tile(X0, (R_MODES, 1)) if xs is None else np.array(xs, dtype=float),
+        np.tile(fields["R"], (R_MODES, 1, 1)) if Ps is None else np.array(Ps, dtype=float),
+        float(u_prev),
+        np.array(X0 if y_hold is None else y_hold, dtype=float),
+        tuning,
+        fields,
+    )
 
 
 def compiled_imm(steps: dict, case: Case) -> dict[str, np.ndarray]:
     """One compiled SMC-IMM step; outputs named as :func:`controller_cases.reference_smc_imm`'s."""
     f = steps["smc_imm_step"]
-    outs = f(case.z, case.xd, case.xd_next, case.mu, case.xs.ravel(), case.Ps.ravel(), case.u_prev,
-             case.y_hold, case.tuning)
+    outs = f(
+        case.z,
+        case.xd,
+        case.xd_next,
+        case.mu,
+        case.xs.ravel(),
+        case.Ps.ravel(),
+        case.u_prev,
+        case.y_hold,
+        case.tuning,
+    )
     return {name: np.array(value).ravel() for name, value in zip(f.name_out(), outs)}
 
 
@@ -122,7 +157,7 @@ def assert_valid_mu(mu: np.ndarray, mu_floor: float = 0.0, atol: float = 1e-12) 
     assert np.isfinite(mu).all()
     assert (mu >= mu_floor / (1.0 + mu.shape[1] * mu_floor) * (1.0 - 1e-12)).all()
     assert np.abs(mu.sum(axis=1) - 1.0).max() <= atol
-    assert (mu.max(axis=1) >= 1.0 / mu.shape[1] - atol).all()            # never all zero
+    assert (mu.max(axis=1) >= 1.0 / mu.shape[1] - atol).all()  # never all zero
 
 
 def log_likelihoods(case: Case, cmodel) -> np.ndarray:
@@ -164,16 +199,35 @@ def run_steps(backend: str, steps: dict, cmodel, z: np.ndarray, u: np.ndarray, m
     """
     base = make_case(z[0], mu=mu0, xs=np.tile(z[0], (R_MODES, 1)), y_hold=z[0], **changes)
     n = len(z)
-    out = {"mu": np.empty((n, R_MODES)), "xs": np.empty((n, R_MODES, 3)), "Ps": np.empty((n, R_MODES, 3, 3)),
-           "u": np.zeros(n), "skipped": np.zeros(n, dtype=bool)}
+    out = {
+        "mu": np.empty((n, R_MODES)),
+        "xs": np.empty((n, R_MODES, 3)),
+        "Ps": np.empty((n, R_MODES, 3, 3)),
+        "u": np.zeros(n),
+        "skipped": np.zeros(n, dtype=bool),
+    }
     mu, xs, Ps, y_hold = base.mu, base.xs, base.Ps, base.y_hold
     out["mu"][0], out["xs"][0], out["Ps"][0] = mu, xs, Ps
     fields = base.fields
     if backend == "reference":
-        smc = SMCConfig(cmodel.C, cmodel.F_tilde_max, cmodel.G_tilde_max, fields["u_max"], fields["v_max"],
-                        fields["epsilon"], z_limit=fields["z_limit"])
-        imm = IMMConfig(cmodel.F, cmodel.G, fields["Q"], fields["R"], fields["transition"], fields["mu_floor"],
-                        z_limit=fields["z_limit"])
+        smc = SMCConfig(
+            cmodel.C,
+            cmodel.F_tilde_max,
+            cmodel.G_tilde_max,
+            fields["u_max"],
+            fields["v_max"],
+            fields["epsilon"],
+            z_limit=fields["z_limit"],
+        )
+        imm = IMMConfig(
+            cmodel.F,
+            cmodel.G,
+            fields["Q"],
+            fields["R"],
+            fields["transition"],
+            fields["mu_floor"],
+            z_limit=fields["z_limit"],
+        )
         state = imm_init(imm, z[0], fields["R"], mu0)
     f = steps["smc_imm_step"]
     for k in range(1, n):
@@ -186,10 +240,19 @@ def run_steps(backend: str, steps: dict, cmodel, z: np.ndarray, u: np.ndarray, m
             control = smc_imm_control(y_hold, X0, X0, mu, cmodel.F, cmodel.G, smc)
         else:
             o = f(z[k], X0, X0, mu, xs.ravel(), Ps.ravel(), u[k - 1], y_hold, base.tuning)
-            xs, Ps, mu = (np.array(o[0]).reshape(R_MODES, 3), np.array(o[1]).reshape(R_MODES, 3, 3),
-                          np.array(o[2]).ravel())
+            xs, Ps, mu = (
+                np.array(o[0]).reshape(R_MODES, 3),
+                np.array(o[1]).reshape(R_MODES, 3, 3),
+                np.array(o[2]).ravel(),
+            )
             control, y_hold, skipped = float(o[4]), np.array(o[5]).ravel(), float(o[6]) > 0.5
-        out["mu"][k], out["xs"][k], out["Ps"][k], out["u"][k], out["skipped"][k] = mu, xs, Ps, control, skipped
+        out["mu"][k], out["xs"][k], out["Ps"][k], out["u"][k], out["skipped"][k] = (
+            mu,
+            xs,
+            Ps,
+            control,
+            skipped,
+        )
     return out
 
 
@@ -203,16 +266,23 @@ def paper():
 def short_inputs(inputs, n: int, measurement_noise: np.ndarray | None = None):
     """The first n steps of ``inputs``, every plant mode in turn (n/r steps each)."""
     V = inputs.measurement_noise[:n].copy() if measurement_noise is None else measurement_noise
-    return dataclasses.replace(inputs, desired=inputs.desired[:n + 1], process_noise=inputs.process_noise[:n],
-                               measurement_noise=V, mode_index=np.repeat(np.arange(R_MODES), n // R_MODES + 1)[:n])
+    return dataclasses.replace(
+        inputs,
+        desired=inputs.desired[: n + 1],
+        process_noise=inputs.process_noise[:n],
+        measurement_noise=V,
+        mode_index=np.repeat(np.arange(R_MODES), n // R_MODES + 1)[:n],
+    )
 
 
 def both_rollouts(inputs, models) -> dict[str, dict[str, dict[str, np.ndarray]]]:
     """``{backend: {controller: rollout}}`` for the reference and the compiled backend."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return {name: {"smc": b.rollout_smc(inputs, models), "smc_imm": b.rollout_smc_imm(inputs, models)}
-                for name, b in (("reference", ReferenceBackend()), ("compiled", CompiledBackend()))}
+        return {
+            name: {"smc": b.rollout_smc(inputs, models), "smc_imm": b.rollout_smc_imm(inputs, models)}
+            for name, b in (("reference", ReferenceBackend()), ("compiled", CompiledBackend()))
+        }
 
 
 def assert_rollouts_agree(runs: dict, tolerance: float) -> None:
@@ -238,7 +308,10 @@ def assert_rollout_finite(run: dict[str, np.ndarray]) -> None:
 # --------------------------------------------------------------------------------------------------
 # 1. log-domain likelihoods
 
-@pytest.mark.parametrize("offset", [[1e3, 0, 0], [0, -1e3, 0], [0, 0, 1e3], [1e3, -1e3, 1e3], [1e5, 1e5, -1e5]])
+
+@pytest.mark.parametrize(
+    "offset", [[1e3, 0, 0], [0, -1e3, 0], [0, 0, 1e3], [1e3, -1e3, 1e3], [1e5, 1e5, -1e5]]
+)
 def test_far_innovation_gives_valid_mu_on_both_backends(cmodel, steps, offset):
     """Guards (3.5)-(3.8) in the log domain: z offset by 1e3 (1e6 standard deviations of R = 1e-6 I) or
     1e5. Every exp(logL_j) underflows to 0 (logL from -1e8 to -5e15), so a likelihood-domain
@@ -252,7 +325,7 @@ def test_far_innovation_gives_valid_mu_on_both_backends(cmodel, steps, offset):
     equals the reference law evaluated with the compiled mu to 1e-10."""
     case = make_case(X0 + np.array(offset), mu=mu_of(0.6, 0.3, 0.1))
     log_lik = log_likelihoods(case, cmodel)
-    assert (np.exp(log_lik) == 0.0).all()                    # logL < -745: exp() underflows for every mode
+    assert (np.exp(log_lik) == 0.0).all()  # logL < -745: exp() underflows for every mode
     got, expected = compiled_imm(steps, case), reference_imm(case, cmodel)
     for out in (got, expected):
         assert out["measurement_skipped"][0] == 0
@@ -278,22 +351,31 @@ def test_far_innovations_in_closed_loop_keep_mu_valid(paper):
     2.5e-7 in x with a fourth, combined, mode close to two others)."""
     inputs, models = paper
     V = inputs.measurement_noise[:3000].copy()
-    for k, i, s in ((300, 0, 1e3), (301, 1, -1e3), (900, 2, 1e3), (1500, 0, -1e3), (1501, 0, -1e3),
-                    (2200, 1, 1e3)):
+    for k, i, s in (
+        (300, 0, 1e3),
+        (301, 1, -1e3),
+        (900, 2, 1e3),
+        (1500, 0, -1e3),
+        (1501, 0, -1e3),
+        (2200, 1, 1e3),
+    ):
         V[k, i] += s
     runs = both_rollouts(short_inputs(inputs, 3000, V), models)
     for backend in runs.values():
         assert not backend["smc_imm"]["skipped"].any()
         for run in backend.values():
             assert_rollout_finite(run)
-    before = {name: {c: {key: value[:300] for key, value in run.items()} for c, run in backend.items()}
-              for name, backend in runs.items()}
+    before = {
+        name: {c: {key: value[:300] for key, value in run.items()} for c, run in backend.items()}
+        for name, backend in runs.items()
+    }
     assert_rollouts_agree(before, 1e-8)
     assert_rollouts_agree(runs, 20 * EPS * 0.5 * 1e3**2 / 1e-6)
 
 
 # --------------------------------------------------------------------------------------------------
 # 2. the mu floor (reference: tests/test_imm.py::test_long_absent_mode_returns_only_with_the_floor)
+
 
 @pytest.fixture(scope="module")
 def absent_mode_data(cmodel):
@@ -314,10 +396,10 @@ def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode
     assert_valid_mu(mu[1:], 1e-6)
     before, after = mu[1:10_000], mu[10_000:]
     assert (before[100:].argmax(axis=1) == 0).all()
-    assert before[-1, 1] <= 2e-6                                   # absent: at the floor, not above
+    assert before[-1, 1] <= 2e-6  # absent: at the floor, not above
     first = int(np.argmax(after.argmax(axis=1) == 1))
     assert after[first].argmax() == 1 and first <= 30
-    assert (after[first + 5:].argmax(axis=1) == 1).all()
+    assert (after[first + 5 :].argmax(axis=1) == 1).all()
     expected = run_steps("reference", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES))
     assert np.abs(mu - expected["mu"]).max() <= 1e-8
 
@@ -330,20 +412,24 @@ def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, st
     filter mixes with the unconditional mu. Without the floor the absent mode can never return (mu_1
     exactly 0 forever), on both backends, which agree to 1e-8."""
     _, z, u = absent_mode_data
-    got = run_steps("compiled", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES), mu_floor=0.0)
+    got = run_steps(
+        "compiled", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES), mu_floor=0.0
+    )
     for key in ("mu", "xs", "Ps", "u"):
         assert np.isfinite(got[key]).all(), key
     assert_valid_mu(got["mu"])
-    assert (got["mu"][:, 2:] == 0.0).all()                         # zero prior from the start
-    assert (got["mu"][10_000:, 1] == 0.0).all()                    # underflowed: never comes back
-    expected = run_steps("reference", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES),
-                         mu_floor=0.0)
+    assert (got["mu"][:, 2:] == 0.0).all()  # zero prior from the start
+    assert (got["mu"][10_000:, 1] == 0.0).all()  # underflowed: never comes back
+    expected = run_steps(
+        "reference", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES), mu_floor=0.0
+    )
     assert np.abs(got["mu"] - expected["mu"]).max() <= 1e-8
     assert np.abs(got["xs"] - expected["xs"]).max() <= 1e-8 * np.abs(expected["xs"]).max()
 
 
 # --------------------------------------------------------------------------------------------------
 # 3. non-finite measurements
+
 
 @pytest.mark.parametrize("index", [0, 1, 2])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -373,8 +459,15 @@ def test_non_finite_component_skips_update_on_both_backends(cmodel, steps, index
     assert relative_error(smc_got["u"], smc_expected["u"]) <= 1e-10
 
 
-NON_FINITE_STEPS = {1: (0, np.nan), 17: (1, np.inf), 18: (2, -np.inf), 19: (0, np.nan), 500: (1, np.nan),
-                    1111: (2, np.inf), 2999: (0, -np.inf)}
+NON_FINITE_STEPS = {
+    1: (0, np.nan),
+    17: (1, np.inf),
+    18: (2, -np.inf),
+    19: (0, np.nan),
+    500: (1, np.nan),
+    1111: (2, np.inf),
+    2999: (0, -np.inf),
+}
 
 
 def test_non_finite_measurements_in_closed_loop_are_flagged_exactly(paper):
@@ -400,14 +493,20 @@ def test_non_finite_measurements_in_closed_loop_are_flagged_exactly(paper):
 # --------------------------------------------------------------------------------------------------
 # 4. input saturation
 
+
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_u_saturates_at_u_max_on_both_backends(cmodel, steps, sign):
     """Guards the saturation: a tracking error of 5 cm demands far more than u_max = 200 rad/s; both
     controllers on both backends return exactly +-u_max (the sign of the demand), never more."""
-    case = make_case(X0, xd=X0 + sign * np.array([0.05, 0.0, 0.0]), xd_next=X0 + sign * np.array([0.05, 0, 0]),
-                     u_max=200.0)
-    for u in (compiled_imm(steps, case)["u"], reference_imm(case, cmodel)["u"],
-              compiled_smc(steps, case)["u"], reference_smc(case, cmodel)["u"]):
+    case = make_case(
+        X0, xd=X0 + sign * np.array([0.05, 0.0, 0.0]), xd_next=X0 + sign * np.array([0.05, 0, 0]), u_max=200.0
+    )
+    for u in (
+        compiled_imm(steps, case)["u"],
+        reference_imm(case, cmodel)["u"],
+        compiled_smc(steps, case)["u"],
+        reference_smc(case, cmodel)["u"],
+    ):
         assert u[0] == sign * 200.0
 
 
@@ -429,8 +528,14 @@ def test_u_never_exceeds_u_max_in_closed_loop(paper):
 # --------------------------------------------------------------------------------------------------
 # 5. extreme finite measurements: the measurement validity bound z_limit
 
-GLITCHES = [[1e300, 0.0, 0.0], [0.0, -1e300, 0.0], [0.0, 0.0, 1.7e308], [1e300, -1e300, 1e300], [2e6, 0.0, 0.0],
-            [0.0, 0.0, -1e10]]
+GLITCHES = [
+    [1e300, 0.0, 0.0],
+    [0.0, -1e300, 0.0],
+    [0.0, 0.0, 1.7e308],
+    [1e300, -1e300, 1e300],
+    [2e6, 0.0, 0.0],
+    [0.0, 0.0, -1e10],
+]
 
 
 @pytest.mark.parametrize("glitch", GLITCHES)
@@ -460,8 +565,12 @@ def test_absurd_finite_measurement_does_not_poison_the_imm(cmodel, steps, glitch
 def test_z_limit_boundary_is_exact_on_both_backends(cmodel, steps, z_limit):
     """Guards the exact semantics ``valid = |z_i| <= z_limit`` (hold, skip, flag) on both backends and
     both controllers: |z_1| = z_limit is used, the next float above it is held."""
-    for value, valid in ((z_limit, True), (-z_limit, True), (np.nextafter(z_limit, np.inf), False),
-                         (-np.nextafter(z_limit, np.inf), False)):
+    for value, valid in (
+        (z_limit, True),
+        (-z_limit, True),
+        (np.nextafter(z_limit, np.inf), False),
+        (-np.nextafter(z_limit, np.inf), False),
+    ):
         z = np.array([value, 0.01, 0.0])
         case = make_case(z, z_limit=z_limit, y_hold=X0)
         held = z if valid else np.array([X0[0], 0.01, 0.0])
@@ -472,8 +581,12 @@ def test_z_limit_boundary_is_exact_on_both_backends(cmodel, steps, z_limit):
             assert np.array_equal(out["y_hold_next"], held)
 
 
-GLITCH_STEPS = {40: [1e300, 0.0, 0.0], 41: [0.0, 1e300, -1e300], 1000: [0.0, 0.0, -1.7e308],
-                2500: [2e6, 2e6, 2e6]}
+GLITCH_STEPS = {
+    40: [1e300, 0.0, 0.0],
+    41: [0.0, 1e300, -1e300],
+    1000: [0.0, 0.0, -1.7e308],
+    2500: [2e6, 2e6, 2e6],
+}
 
 
 def test_absurd_measurements_in_closed_loop_are_flagged_and_backends_agree(paper):
@@ -486,8 +599,10 @@ def test_absurd_measurements_in_closed_loop_are_flagged_and_backends_agree(paper
         V[k] += glitch
     runs = both_rollouts(short_inputs(inputs, 3000, V), models)
     clean = CompiledBackend()
-    clean = {"smc": clean.rollout_smc(short_inputs(inputs, 3000), models),
-             "smc_imm": clean.rollout_smc_imm(short_inputs(inputs, 3000), models)}
+    clean = {
+        "smc": clean.rollout_smc(short_inputs(inputs, 3000), models),
+        "smc_imm": clean.rollout_smc_imm(short_inputs(inputs, 3000), models),
+    }
     for backend in runs.values():
         assert np.flatnonzero(backend["smc_imm"]["skipped"]).tolist() == sorted(GLITCH_STEPS)
         for controller, run in backend.items():
@@ -503,8 +618,11 @@ def test_largest_allowed_z_limit_accepts_glitches_without_poisoning(paper):
     finite and after 1,000 steps identify the same modes as without the glitches (> 99 % of the steps;
     measured 100 %, and still 100 % for accepted glitches up to 1e50)."""
     inputs, models = paper
-    limited = dataclasses.replace(models, smc=dataclasses.replace(models.smc, z_limit=MAX_Z_LIMIT),
-                                  imm=dataclasses.replace(models.imm, z_limit=MAX_Z_LIMIT))
+    limited = dataclasses.replace(
+        models,
+        smc=dataclasses.replace(models.smc, z_limit=MAX_Z_LIMIT),
+        imm=dataclasses.replace(models.imm, z_limit=MAX_Z_LIMIT),
+    )
     clean = both_rollouts(short_inputs(inputs, 6000), limited)
     V = inputs.measurement_noise[:6000].copy()
     V[2500:2520, 0] += 0.9e10
@@ -566,20 +684,25 @@ def test_embedded_api_applies_and_validates_z_limit(tmp_path):
     import json
 
     from codegen.emit import firmware_api as embedded
-    from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
     from smcimm.io.matrices import DEFAULT_MATRICES_FILE
+    from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
 
     document = json.loads(DEFAULT_MATRICES_FILE.read_text())
     for name, content in embedded.controller_outputs(document, document["source_hash"]).items():
         (tmp_path / name).write_bytes(content)
     (tmp_path / "driver.c").write_text(_EMBEDDED_DRIVER)
-    exe = compile_c([tmp_path / "driver.c", tmp_path / "smcimm_embedded.c"], tmp_path / "driver",
-                    flags=STRICT_FLAGS, include_dirs=[tmp_path])
+    exe = compile_c(
+        [tmp_path / "driver.c", tmp_path / "smcimm_embedded.c"],
+        tmp_path / "driver",
+        flags=STRICT_FLAGS,
+        include_dirs=[tmp_path],
+    )
     assert subprocess.run([str(exe)], timeout=60).returncode == 0
 
 
 # --------------------------------------------------------------------------------------------------
 # 7. extreme faults
+
 
 def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, steps: int):
     """Parameter file from model/eha/eha.toml with the given fault multipliers and sample time, its
@@ -589,34 +712,42 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     from smcimm.io.matrices import load_matrices
 
     text = model.parameters.DEFAULT_PARAMETER_FILE.read_text()
-    for old, new in (("value = 1.0e-4", f"value = {T!r}"), ("B = 2.0", f"B = {friction_B!r}"),
-                     ("L = 4.0", f"L = {leakage_L!r}")):
-        text, count = re.subn(rf"^{re.escape(old)}$", new, text, flags=re.M)   # the key line, not comments
+    for old, new in (
+        ("value = 1.0e-4", f"value = {T!r}"),
+        ("B = 2.0", f"B = {friction_B!r}"),
+        ("L = 4.0", f"L = {leakage_L!r}"),
+    ):
+        text, count = re.subn(rf"^{re.escape(old)}$", new, text, flags=re.M)  # the key line, not comments
         assert count == 1, old
     parameter_file = tmp_path / "eha.toml"
     parameter_file.write_text(text)
     parameters = model.load_parameters(parameter_file)
     files, _, _ = build_outputs(parameters)
-    write_tree(files, tmp_path / "generated")          # the generated tree of this parameter file
+    write_tree(files, tmp_path / "generated")  # the generated tree of this parameter file
     matrices = load_matrices(tmp_path / "generated" / "eha_matrices.json")
     data = tomllib.loads(DEFAULT_SCENARIO_FILE.read_text())
     data["time"] = {"sample_time_s": T, "steps": steps}
     horizon, names = steps * T, ("normal", "friction", "leakage", "friction", "normal")
-    data["faults"] = [{"mode": m, "start": horizon * i / 5, "end": horizon * (i + 1) / 5}
-                      for i, m in enumerate(names)]
+    data["faults"] = [
+        {"mode": m, "start": horizon * i / 5, "end": horizon * (i + 1) / 5} for i, m in enumerate(names)
+    ]
     return parse_scenario(data, tmp_path / "scenario.toml", matrices=matrices, parameters=parameters)
 
 
-@pytest.mark.paper_modes      # scales the paper's friction and leakage faults of model/eha/eha.toml
-@pytest.mark.parametrize("T, friction_B, leakage_L, steps, agreement", [
-    # leakage x20 at the paper's T: the backends agree as on the paper scenario (measured 1e-10).
-    (1e-4, 2.0, 20.0, 20_000, 1e-8),
-    # friction x10 (rejected at T = 1e-4: forward Euler unstable, F33 = -2.88) with leakage x20, at
-    # T = 2e-5 s where it is stable. C G is 5x smaller, so the noise-driven switching term is 5x larger
-    # and u saturates on ~58 % of the steps: rounding differences grow in that chattering loop
-    # (measured 3e-9 in x, 2e-8 in mu over 50,000 steps), hence the looser agreement bound.
-    (2e-5, 10.0, 20.0, 25_000, 1e-6),
-], ids=["leakage_x20_T1e-4", "friction_x10_leakage_x20_T2e-5"])
+@pytest.mark.paper_modes  # scales the paper's friction and leakage faults of model/eha/eha.toml
+@pytest.mark.parametrize(
+    "T, friction_B, leakage_L, steps, agreement",
+    [
+        # leakage x20 at the paper's T: the backends agree as on the paper scenario (measured 1e-10).
+        (1e-4, 2.0, 20.0, 20_000, 1e-8),
+        # friction x10 (rejected at T = 1e-4: forward Euler unstable, F33 = -2.88) with leakage x20, at
+        # T = 2e-5 s where it is stable. C G is 5x smaller, so the noise-driven switching term is 5x larger
+        # and u saturates on ~58 % of the steps: rounding differences grow in that chattering loop
+        # (measured 3e-9 in x, 2e-8 in mu over 50,000 steps), hence the looser agreement bound.
+        (2e-5, 10.0, 20.0, 25_000, 1e-6),
+    ],
+    ids=["leakage_x20_T1e-4", "friction_x10_leakage_x20_T2e-5"],
+)
 def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_L, steps, agreement):
     """Extreme faults keep every quantity finite, on both backends (the compiled one on the tree generated
     from the modified parameter file, which supports another sample time: T only enters F, G and the
@@ -624,7 +755,7 @@ def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_
     and reference = compiled within ``agreement``."""
     scenario = _fault_scenario(tmp_path, T, friction_B, leakage_L, steps)
     if friction_B == 10.0:
-        assert scenario.matrices.F[1, 2, 2] > 0.0                   # stable here (-2.88 at T = 1e-4)
+        assert scenario.matrices.F[1, 2, 2] > 0.0  # stable here (-2.88 at T = 1e-4)
     inputs, models = rollout_inputs(scenario, 0), controller_setup(scenario, tmp_path / "generated")
     runs = both_rollouts(inputs, models)
     for backend in runs.values():
@@ -638,6 +769,7 @@ def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_
 
 # --------------------------------------------------------------------------------------------------
 # 8. property tests: compiled step against the reference over wide state ranges
+
 
 def _rotation(rng) -> np.ndarray:
     q, r = np.linalg.qr(rng.standard_normal((3, 3)))
@@ -690,11 +822,12 @@ def step_inputs(draw, regime: str):
     p_scale = r_low * 10.0 ** draw(st.floats(-6, -2)) if well else 10.0 ** draw(st.floats(-12, -2))
     p_cond = 10.0 ** draw(st.floats(0, 1 if well else 8))
     Ps = np.stack([_spd(rng, p_scale, p_cond) for _ in range(R_MODES)])
-    spread = draw(st.floats(0.0, 3.0))                              # mode estimates ~ spread * sqrt(P)
+    spread = draw(st.floats(0.0, 3.0))  # mode estimates ~ spread * sqrt(P)
     xs = base + rng.standard_normal((R_MODES, 3)) * spread * math.sqrt(p_scale)
     mu = draw(simplex_points())
-    Pi = (rng.uniform(0.0, 1.0, (R_MODES, R_MODES))
-          * (rng.uniform(size=(R_MODES, R_MODES)) < draw(st.sampled_from([1.0, 0.5]))))
+    Pi = rng.uniform(0.0, 1.0, (R_MODES, R_MODES)) * (
+        rng.uniform(size=(R_MODES, R_MODES)) < draw(st.sampled_from([1.0, 0.5]))
+    )
     Pi += np.eye(R_MODES) * 10.0 ** draw(st.floats(0, 3))
     Pi /= Pi.sum(axis=1, keepdims=True)
     u_prev = draw(st.floats(-2000.0, 2000.0))
@@ -704,11 +837,17 @@ def step_inputs(draw, regime: str):
     z = prediction + np.linalg.cholesky(R + Ps[true_mode]) @ rng.standard_normal(3) * sigma
     xd = z + rng.standard_normal(3) * np.array([1e-3, 1e-2, 1e-1]) * 10.0 ** draw(st.floats(-3, 3))
     xd_next = xd + 1e-4 * np.array([xd[1], xd[2], rng.normal() * 5.0])
-    fields = {"epsilon": 10.0 ** draw(st.floats(-3, -1)), "u_max": 10.0 ** draw(st.floats(2, 6)),
-              "v_max": rng.uniform(0.0, 5e-3, 3), "mu_floor": draw(st.sampled_from([0.0, 1e-9, 1e-6, 1e-3])),
-              "use_estimate": float(draw(st.booleans())), "transition": Pi, "Q": Q, "R": R}
-    return make_case(z, xd=xd, xd_next=xd_next, mu=mu, xs=xs, Ps=Ps, u_prev=u_prev, y_hold=z + 1e-3,
-                     **fields)
+    fields = {
+        "epsilon": 10.0 ** draw(st.floats(-3, -1)),
+        "u_max": 10.0 ** draw(st.floats(2, 6)),
+        "v_max": rng.uniform(0.0, 5e-3, 3),
+        "mu_floor": draw(st.sampled_from([0.0, 1e-9, 1e-6, 1e-3])),
+        "use_estimate": float(draw(st.booleans())),
+        "transition": Pi,
+        "Q": Q,
+        "R": R,
+    }
+    return make_case(z, xd=xd, xd_next=xd_next, mu=mu, xs=xs, Ps=Ps, u_prev=u_prev, y_hold=z + 1e-3, **fields)
 
 
 # The strategies need the model's F and G at draw time (module import, before fixtures exist).
@@ -721,8 +860,14 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
     logL errors do not show), nu/x = max_j |nu_j|_inf / |x_next|_inf
     (the estimates' normwise scale), Pp/P = |Pp|_inf / |P_next|_inf, and whether the reference takes its
     degenerate-regime (whitened eigen-coordinates) branch."""
-    config = IMMConfig(cmodel.F, cmodel.G, case.fields["Q"], case.fields["R"], case.fields["transition"],
-                       case.fields["mu_floor"])
+    config = IMMConfig(
+        cmodel.F,
+        cmodel.G,
+        case.fields["Q"],
+        case.fields["R"],
+        case.fields["transition"],
+        case.fields["mu_floor"],
+    )
     cbar, x0, P0 = _mix(case.mu, case.xs, case.Ps, config)
     Pp = config.F @ P0 @ config._F_T + config.Q
     S = Pp + config.R
@@ -731,12 +876,15 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
     q = np.array([float(nu[j] @ np.linalg.solve(S[j], nu[j])) for j in range(R_MODES)])
     with np.errstate(divide="ignore"):
         log_lik = np.log(cbar) - 0.5 * (q + np.linalg.slogdet(S)[1])
-    competitive = log_lik >= log_lik.max() - 40.0       # the others are at exp(-40) relative, or the floor
-    return {"kappa": max(float(np.linalg.cond(s)) for s in S), "q": float(q.max()),
-            "q_competitive": float(q[competitive].max()),
-            "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
-            "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
-            "degenerate": bool(Pp.max() > config._degenerate_limit)}
+    competitive = log_lik >= log_lik.max() - 40.0  # the others are at exp(-40) relative, or the floor
+    return {
+        "kappa": max(float(np.linalg.cond(s)) for s in S),
+        "q": float(q.max()),
+        "q_competitive": float(q[competitive].max()),
+        "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
+        "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
+        "degenerate": bool(Pp.max() > config._degenerate_limit),
+    }
 
 
 def _well_conditioned(info: dict) -> bool:
@@ -744,8 +892,11 @@ def _well_conditioned(info: dict) -> bool:
     competitive modes. By the worst-case error models fitted for the ill-conditioned test (estimates
     within 188 eps kappa (1 + |nu| / |x|), mu within 1.8 eps kappa (1 + q)) this keeps both below
     9e-11; the typical differences are ~1e-13."""
-    return (info["kappa"] * (1.0 + info["nu_over_x"]) <= 2e3 and info["kappa"] * (1.0 + info["q_competitive"]) <= 2e5
-            and not info["degenerate"])
+    return (
+        info["kappa"] * (1.0 + info["nu_over_x"]) <= 2e3
+        and info["kappa"] * (1.0 + info["q_competitive"]) <= 2e5
+        and not info["degenerate"]
+    )
 
 
 PROPERTY_SETTINGS = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -764,7 +915,7 @@ def test_property_compiled_step_matches_reference_well_conditioned(steps, case):
     cmodel = cmodel_for_strategies
     got, expected = compiled_imm(steps, case), reference_imm(case, cmodel)
     info = _conditioning(case, cmodel, expected)
-    assume(_well_conditioned(info))                                 # most "well" examples are
+    assume(_well_conditioned(info))  # most "well" examples are
     for name in ("mu_next", "xs_next", "Ps_next", "xhat", "y_hold_next", "measurement_skipped"):
         assert relative_error(got[name], expected[name]) <= 1e-10, (name, info)
     assert relative_error(got["u"], expected["u"], imm_law_scale(case, expected, cmodel)) <= 1e-10, info
@@ -804,8 +955,13 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     assume(not info["degenerate"])
     scale = EPS * info["kappa"]
     estimates = 1e3 * scale * (1 + info["nu_over_x"])
-    tolerances = {"xs_next": estimates, "xhat": estimates, "Ps_next": 1e3 * scale * (1 + info["pp_over_p"]),
-                  "mu_next": 1e-12 + 300 * scale * (1 + info["q"]), "u": 1e-11 + 10 * scale * (1 + info["q"])}
+    tolerances = {
+        "xs_next": estimates,
+        "xhat": estimates,
+        "Ps_next": 1e3 * scale * (1 + info["pp_over_p"]),
+        "mu_next": 1e-12 + 300 * scale * (1 + info["q"]),
+        "u": 1e-11 + 10 * scale * (1 + info["q"]),
+    }
     floors = {"u": imm_law_scale(case, expected, cmodel)}
     for name, tolerance in tolerances.items():
         error = relative_error(got[name], expected[name], floors.get(name, 0.0))
@@ -833,7 +989,6 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
     assert abs(got["u"][0]) <= case.fields["u_max"]
 
 
-
 @needs_two_modes
 @pytest.mark.parametrize("mu_floor", [0.0, 1e-6])
 def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_floor):
@@ -856,8 +1011,14 @@ def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_fl
         P = 0.5 * (P + P.T)
         assert np.linalg.det(cmodel.F[0] @ P @ cmodel.F[0].T + 2e-6 * np.eye(3)) < 0.0
         z = cmodel.F[MODE_LAST] @ X0 + cmodel.G[MODE_LAST] * 500.0 + 1e-4 * rng.standard_normal(3)
-        case = make_case(z, mu=np.full(R_MODES, 1 / R_MODES), Ps=np.stack([P] + [1e-6 * np.eye(3)] * MODE_LAST),
-                         u_prev=500.0, transition=np.eye(R_MODES), mu_floor=mu_floor)
+        case = make_case(
+            z,
+            mu=np.full(R_MODES, 1 / R_MODES),
+            Ps=np.stack([P] + [1e-6 * np.eye(3)] * MODE_LAST),
+            u_prev=500.0,
+            transition=np.eye(R_MODES),
+            mu_floor=mu_floor,
+        )
         got = compiled_imm(steps, case)
         for name in ("mu_next", "xhat", "xs_next", "Ps_next", "u"):
             assert np.isfinite(got[name]).all(), name
@@ -875,4 +1036,5 @@ def test_scenario_z_limit_reaches_both_backends(tmp_path):
     models = controller_setup(parse_scenario(data, "z.toml"))
     assert models.smc.z_limit == 123.0 and models.imm.z_limit == 123.0
     from smcimm.sim.compiled import Tuning
+
     assert Tuning.from_setup(models).z_limit == 123.0

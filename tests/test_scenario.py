@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
+from conftest import mode_names, scenario_data
 
 from model import load_parameters
 from model.errors import ModelInputError
 from smcimm.sim.scenario import ScenarioError, load_scenario, parse_scenario, to_toml
 from smcimm.sim.trajectory import DesiredTrajectory, desired_trajectory
-from conftest import mode_names, scenario_data
-
 
 R = len(mode_names())
 
@@ -40,16 +39,21 @@ def test_paper_scenario_loads_with_the_spec_defaults():
     assert scenario.time.steps == 80000 and scenario.time.sample_time == 1e-4
     assert math.isclose(scenario.time.horizon, 8.0)
     assert [(f.mode, f.start, f.end) for f in scenario.faults] == [
-        ("normal", 0.0, 1.5), ("friction", 1.5, 3.0), ("leakage", 3.0, 4.5), ("friction", 4.5, 6.0),
-        ("normal", 6.0, 8.0)]
+        ("normal", 0.0, 1.5),
+        ("friction", 1.5, 3.0),
+        ("leakage", 3.0, 4.5),
+        ("friction", 4.5, 6.0),
+        ("normal", 6.0, 8.0),
+    ]
     assert scenario.trajectory == DesiredTrajectory(offset=0.071675, amplitude=0.05, period=4.0, shape="sine")
     assert dict(scenario.modelling_error.factors) == {"B": 1.2} and scenario.modelling_error.where == "plant"
     assert scenario.plant.noise_scaling == "sample_time" and scenario.plant.initial_state is None
     np.testing.assert_array_equal(scenario.plant.process_noise_covariance, 1e-6 * np.eye(3))
     np.testing.assert_array_equal(scenario.imm.mode_probabilities0, [1.0, 0.0, 0.0])
     np.testing.assert_allclose(np.diag(scenario.imm.transition), 0.999)
-    np.testing.assert_allclose(scenario.controller.v_max, 3 * np.sqrt(np.diag(
-        scenario.plant.measurement_noise_covariance)))
+    np.testing.assert_allclose(
+        scenario.controller.v_max, 3 * np.sqrt(np.diag(scenario.plant.measurement_noise_covariance))
+    )
     assert (scenario.controller.epsilon, scenario.controller.u_max) == (0.01, 1000.0)
 
 
@@ -66,7 +70,7 @@ def test_compact_transition_and_first_mode(paper_data, stay):
     ``mode_probabilities0 = "first mode"``: [1, 0, ..., 0]; for any number of modes r."""
     data = copy.deepcopy(paper_data)
     data["imm"]["transition"], data["imm"]["mode_probabilities0"] = {"stay": stay}, "first mode"
-    if stay == 1.0 and R > 1:     # Pi = I: no other mode reachable from the first
+    if stay == 1.0 and R > 1:  # Pi = I: no other mode reachable from the first
         with pytest.raises(ScenarioError, match="imm.mode_probabilities0"):
             parse_scenario(data, "compact.toml")
         return
@@ -78,11 +82,16 @@ def test_compact_transition_and_first_mode(paper_data, stay):
     np.testing.assert_array_equal(imm.mode_probabilities0, np.eye(1, R)[0])
 
 
-@pytest.mark.parametrize("value, key", [({"stay": 1.5}, "imm.transition.stay"),
-                                        ({"stay": 0.0}, "imm.transition.stay"),
-                                        ({"stay": "high"}, "imm.transition.stay"),
-                                        ({"stay": 0.9, "rest": 0.1}, "imm.transition.rest"),
-                                        ({}, "imm.transition.stay")])
+@pytest.mark.parametrize(
+    "value, key",
+    [
+        ({"stay": 1.5}, "imm.transition.stay"),
+        ({"stay": 0.0}, "imm.transition.stay"),
+        ({"stay": "high"}, "imm.transition.stay"),
+        ({"stay": 0.9, "rest": 0.1}, "imm.transition.rest"),
+        ({}, "imm.transition.stay"),
+    ],
+)
 def test_invalid_compact_transition(paper_data, value, key):
     data = copy.deepcopy(paper_data)
     data["imm"]["transition"] = value
@@ -117,29 +126,70 @@ INVALID_CASES = [
     ("non-numeric", "controller.epsilon", "small", "controller.epsilon"),
     ("boolean-is-not-a-number", "trajectory.period_s", True, "trajectory.period_s"),
     ("non-finite-scalar", "trajectory.amplitude_m", math.nan, "trajectory.amplitude_m"),
-    ("non-finite-matrix-entry", "plant.process_noise_covariance[0][0]", math.inf,
-     "plant.process_noise_covariance[0][0]"),
-    ("matrix-wrong-shape", "imm.process_noise_covariance", [[1e-6, 0.0], [0.0, 1e-6]],
-     "imm.process_noise_covariance"),
+    (
+        "non-finite-matrix-entry",
+        "plant.process_noise_covariance[0][0]",
+        math.inf,
+        "plant.process_noise_covariance[0][0]",
+    ),
+    (
+        "matrix-wrong-shape",
+        "imm.process_noise_covariance",
+        [[1e-6, 0.0], [0.0, 1e-6]],
+        "imm.process_noise_covariance",
+    ),
     # The IMM's arrays, written for the generated number of modes r (None: the case needs r >= 2).
-    ("transition-negative-entry", "imm.transition[0]",
-     [1.1] + [-0.1 / (R - 1)] * (R - 1) if R > 1 else None, "imm.transition[0][1]"),
+    (
+        "transition-negative-entry",
+        "imm.transition[0]",
+        [1.1] + [-0.1 / (R - 1)] * (R - 1) if R > 1 else None,
+        "imm.transition[0][1]",
+    ),
     ("transition-row-sum", "imm.transition[0]", [0.99] + [0.0] * (R - 1), "imm.transition[0]"),
-    ("transition-wrong-size", "imm.transition", np.full((R + 1, R + 1), 1 / (R + 1)).tolist(), "imm.transition"),
-    ("mode-unreachable", "imm.transition",
-     [[1 / (R - 1)] * (R - 1) + [0.0]] * R if R > 1 else None, f"imm.transition[*][{R - 1}]"),
-    ("mode-unreachable-from-mu0", "imm.transition",
-     (0.5 * (np.eye(R)[0] + np.eye(R))).tolist() if R > 1 else None, "imm.mode_probabilities0"),
+    (
+        "transition-wrong-size",
+        "imm.transition",
+        np.full((R + 1, R + 1), 1 / (R + 1)).tolist(),
+        "imm.transition",
+    ),
+    (
+        "mode-unreachable",
+        "imm.transition",
+        [[1 / (R - 1)] * (R - 1) + [0.0]] * R if R > 1 else None,
+        f"imm.transition[*][{R - 1}]",
+    ),
+    (
+        "mode-unreachable-from-mu0",
+        "imm.transition",
+        (0.5 * (np.eye(R)[0] + np.eye(R))).tolist() if R > 1 else None,
+        "imm.mode_probabilities0",
+    ),
     ("mu0-not-summing-to-1", "imm.mode_probabilities0", [0.9] + [0.0] * (R - 1), "imm.mode_probabilities0"),
-    ("mu0-negative", "imm.mode_probabilities0", [1.2, -0.2] + [0.0] * (R - 2) if R > 1 else None,
-     "imm.mode_probabilities0[1]"),
+    (
+        "mu0-negative",
+        "imm.mode_probabilities0",
+        [1.2, -0.2] + [0.0] * (R - 2) if R > 1 else None,
+        "imm.mode_probabilities0[1]",
+    ),
     ("mu0-wrong-length", "imm.mode_probabilities0", [1.0] + [0.0] * R, "imm.mode_probabilities0"),
-    ("covariance-not-symmetric", "plant.measurement_noise_covariance",
-     [[1e-6, 1e-7, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]], "plant.measurement_noise_covariance"),
-    ("covariance-not-positive-definite", "imm.initial_covariance",
-     [[1e-6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1e-6]], "imm.initial_covariance"),
-    ("covariance-indefinite", "imm.measurement_noise_covariance",
-     [[1e-6, 2e-6, 0.0], [2e-6, 1e-6, 0.0], [0.0, 0.0, 1e-6]], "imm.measurement_noise_covariance"),
+    (
+        "covariance-not-symmetric",
+        "plant.measurement_noise_covariance",
+        [[1e-6, 1e-7, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]],
+        "plant.measurement_noise_covariance",
+    ),
+    (
+        "covariance-not-positive-definite",
+        "imm.initial_covariance",
+        [[1e-6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1e-6]],
+        "imm.initial_covariance",
+    ),
+    (
+        "covariance-indefinite",
+        "imm.measurement_noise_covariance",
+        [[1e-6, 2e-6, 0.0], [2e-6, 1e-6, 0.0], [0.0, 0.0, 1e-6]],
+        "imm.measurement_noise_covariance",
+    ),
     ("faults-empty", "faults", [], "faults"),
     ("fault-missing-key", "faults[1].end", DELETE, "faults[1].end"),
     ("fault-unknown-mode", "faults[1].mode", "overheating", "faults[1].mode"),
@@ -169,7 +219,12 @@ INVALID_CASES = [
     ("unknown-noise-scaling", "plant.noise_scaling", "per_second", "plant.noise_scaling"),
     ("unknown-controller-input", "controller.input", "oracle", "controller.input"),
     ("unknown-error-location", "modelling_error.where", "everywhere", "modelling_error.where"),
-    ("unknown-error-parameter", "modelling_error.factors", {"friction": 1.2}, "modelling_error.factors.friction"),
+    (
+        "unknown-error-parameter",
+        "modelling_error.factors",
+        {"friction": 1.2},
+        "modelling_error.factors.friction",
+    ),
     ("non-positive-error-factor", "modelling_error.factors", {"B": 0.0}, "modelling_error.factors.B"),
     ("initial-state-wrong-shape", "plant.initial_state", [0.07, 0.0], "plant.initial_state"),
     ("initial-estimate-not-desired", "imm.initial_estimate", "xd", "imm.initial_estimate"),
@@ -178,8 +233,9 @@ INVALID_CASES = [
 ]
 
 
-@pytest.mark.parametrize("dotted, value, key", [case[1:] for case in INVALID_CASES],
-                         ids=[case[0] for case in INVALID_CASES])
+@pytest.mark.parametrize(
+    "dotted, value, key", [case[1:] for case in INVALID_CASES], ids=[case[0] for case in INVALID_CASES]
+)
 def test_invalid_scenario_raises_one_line_error(paper_data, dotted, value, key):
     if value is None:
         pytest.skip("the case needs at least two modes")
@@ -220,7 +276,7 @@ def test_desired_trajectory_shape_and_exact_derivatives():
     t = np.arange(80001) * 1e-4
     np.testing.assert_allclose(xd[:, 0], 0.071675 + 0.05 * np.sin(omega * t), rtol=0, atol=1e-15)
     np.testing.assert_allclose(xd[:, 1], 0.05 * omega * np.cos(omega * t), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(xd[:, 2], -omega**2 * (xd[:, 0] - 0.071675), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(xd[:, 2], -(omega**2) * (xd[:, 0] - 0.071675), rtol=0, atol=1e-14)
     # numerical derivatives agree to O(T^2) (central differences)
     np.testing.assert_allclose(np.gradient(xd[:, 0], 1e-4)[1:-1], xd[1:-1, 1], atol=1e-9)
     np.testing.assert_allclose(np.gradient(xd[:, 1], 1e-4)[1:-1], xd[1:-1, 2], atol=1e-8)

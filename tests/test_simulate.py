@@ -7,14 +7,21 @@ import math
 
 import numpy as np
 import pytest
-
-from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
-from smcimm.sim.plant import coefficient_table, draw_noise, plant_step
-from smcimm.control import imm_cycle, imm_init, smc_control, smc_imm_control
-from smcimm.sim.scenario import parse_scenario
 from conftest import mode_names, scenario_data
-from smcimm.sim.simulate import (TIMESERIES_KEYS, ReferenceBackend, controller_setup,
-                             get_backend, register_backend, rollout_inputs, simulate)
+
+from smcimm.control import imm_cycle, imm_init, smc_control, smc_imm_control
+from smcimm.sim.plant import coefficient_table, draw_noise, plant_step
+from smcimm.sim.scenario import parse_scenario
+from smcimm.sim.simulate import (
+    TIMESERIES_KEYS,
+    ReferenceBackend,
+    controller_setup,
+    get_backend,
+    register_backend,
+    rollout_inputs,
+    simulate,
+)
+from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
 
 STEPS = 3000
 
@@ -37,10 +44,27 @@ def run(scenario):
 def test_timeseries_keys_and_shapes(run):
     assert set(run) == set(TIMESERIES_KEYS)
     n, r = STEPS, len(mode_names())
-    shapes = {"t": (n,), "mode": (n,), "xd": (n, 3), "smc_x": (n, 3), "smc_z": (n, 3), "smc_u": (n,),
-              "smc_imm_x": (n, 3), "smc_imm_z": (n, 3), "smc_imm_u": (n,), "smc_imm_mu": (n, r),
-              "smc_imm_skipped": (n,), "imm_F": (r, 3, 3), "imm_G": (r, 3), "imm_Q": (3, 3), "imm_R": (3, 3),
-              "imm_transition": (r, r), "imm_mu0": (r,), "imm_x0": (3,), "imm_P0": (3, 3)}
+    shapes = {
+        "t": (n,),
+        "mode": (n,),
+        "xd": (n, 3),
+        "smc_x": (n, 3),
+        "smc_z": (n, 3),
+        "smc_u": (n,),
+        "smc_imm_x": (n, 3),
+        "smc_imm_z": (n, 3),
+        "smc_imm_u": (n,),
+        "smc_imm_mu": (n, r),
+        "smc_imm_skipped": (n,),
+        "imm_F": (r, 3, 3),
+        "imm_G": (r, 3),
+        "imm_Q": (3, 3),
+        "imm_R": (3, 3),
+        "imm_transition": (r, r),
+        "imm_mu0": (r,),
+        "imm_x0": (3,),
+        "imm_P0": (3, 3),
+    }
     assert {key: run[key].shape for key in shapes} == shapes
     assert run["smc_imm_skipped"].dtype == bool and not run["smc_imm_skipped"].any()
     assert all(np.all(np.isfinite(run[key])) for key in TIMESERIES_KEYS if key != "smc_imm_skipped")
@@ -52,7 +76,7 @@ def test_timeseries_convention(scenario, run):
     np.testing.assert_array_equal(run["smc_imm_mu"][0], run["imm_mu0"])  # mu[0] = mu0
     np.testing.assert_array_equal(run["imm_mu0"], np.eye(1, r)[0])
     np.testing.assert_array_equal(run["imm_x0"], run["xd"][0])
-    expected = np.zeros(r, dtype=int)                                    # every mode in turn
+    expected = np.zeros(r, dtype=int)  # every mode in turn
     for fault in scenario.faults:
         expected[fault.mode_index] += round(fault.end / T) - round(fault.start / T)
     assert np.array_equal(np.bincount(run["mode"], minlength=r), expected) and expected.min() > 0
@@ -68,11 +92,13 @@ def test_first_steps_follow_the_loop_ordering(scenario, run):
     models = controller_setup(scenario)
     xd = run["xd"]
     desired_1 = rollout_inputs(scenario, 0).desired[1]
-    assert run["smc_u"][0] == smc_control(run["smc_z"][0], xd[0], desired_1, models.F[0], models.G[0],
-                                          models.smc)
+    assert run["smc_u"][0] == smc_control(
+        run["smc_z"][0], xd[0], desired_1, models.F[0], models.G[0], models.smc
+    )
     state = imm_init(models.imm, run["imm_x0"], run["imm_P0"], run["imm_mu0"])
-    assert run["smc_imm_u"][0] == smc_imm_control(run["smc_imm_z"][0], xd[0], desired_1, run["imm_mu0"],
-                                                  models.F, models.G, models.smc)
+    assert run["smc_imm_u"][0] == smc_imm_control(
+        run["smc_imm_z"][0], xd[0], desired_1, run["imm_mu0"], models.F, models.G, models.smc
+    )
     state, skipped = imm_cycle(state, run["smc_imm_u"][0], run["smc_imm_z"][1], models.imm)
     np.testing.assert_array_equal(run["smc_imm_mu"][1], state.mode_probabilities)
     w, _ = draw_noise(scenario, 0)
@@ -85,7 +111,7 @@ def test_same_seed_same_result_different_seed_different(scenario, run):
     again = simulate(scenario, seed=0)
     assert all(np.array_equal(run[key], again[key]) for key in TIMESERIES_KEYS)
     other = simulate(scenario, seed=1)
-    mu = ("smc_imm_mu",) if len(mode_names()) > 1 else ()    # one mode: mu = [1] whatever the noise
+    mu = ("smc_imm_mu",) if len(mode_names()) > 1 else ()  # one mode: mu = [1] whatever the noise
     for key in ("smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_u", *mu):
         assert not np.array_equal(run[key], other[key]), key
 
@@ -125,11 +151,12 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
     assert calls == [STEPS] and np.array_equal(result["smc_u"], run["smc_u"])
 
 
-@pytest.mark.parametrize("section, key, value", [("controller", "input", "estimate"),
-                                                 ("modelling_error", "where", "controller")])
+@pytest.mark.parametrize(
+    "section, key, value", [("controller", "input", "estimate"), ("modelling_error", "where", "controller")]
+)
 def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
-    from smcimm.sim.simulate import controller_setup
     from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.simulate import controller_setup
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     data = short_scenario_data(1000)
@@ -148,9 +175,21 @@ def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
 def test_metrics_schema(run):
     per_seed = [seed_metrics(run, 0), seed_metrics(run, 1)]
     metrics = aggregate_metrics(per_seed, "short", STEPS, "reference")
-    assert list(metrics) == ["scenario", "steps", "seeds", "backend", "controllers", "improvement", "per_seed"]
+    assert list(metrics) == [
+        "scenario",
+        "steps",
+        "seeds",
+        "backend",
+        "controllers",
+        "improvement",
+        "per_seed",
+    ]
     assert (metrics["scenario"], metrics["steps"], metrics["seeds"], metrics["backend"]) == (
-        "short", STEPS, 2, "reference")
+        "short",
+        STEPS,
+        2,
+        "reference",
+    )
     for name in ("smc", "smc_imm"):
         entry = metrics["controllers"][name]
         assert set(entry["rmse"]) == set(entry["max_abs"]) == set(STATE_NAMES)

@@ -19,25 +19,32 @@ import shutil
 
 import numpy as np
 import pytest
-
 from conftest import model_scenario
+
 from smcimm.cli.main import main
+from smcimm.io.generated_manifest import load_manifest
 from smcimm.sim.compiled import ImmInit, Tuning
 from smcimm.sim.compiled.single import SingleClosedLoop, rollout_single, single_backend
 from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
-from smcimm.io.generated_manifest import load_manifest
 from smcimm.sim.plant import plant_step
 from smcimm.sim.simulate import controller_setup, rollout_inputs
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 MU_SUM_TOLERANCE = 8 * float(np.finfo(np.float32).eps)
 STEPS, FAULT_STEP, NAN_STEP = 2500, 1200, 700
 
 
 class F32Tuning(ctypes.Structure):
-    _fields_ = [("epsilon", ctypes.c_float), ("u_max", ctypes.c_float), ("v_max", ctypes.c_float * 3),
-                ("mu_floor", ctypes.c_float), ("use_estimate", ctypes.c_int), ("z_limit", ctypes.c_float)]
+    _fields_ = [
+        ("epsilon", ctypes.c_float),
+        ("u_max", ctypes.c_float),
+        ("v_max", ctypes.c_float * 3),
+        ("mu_floor", ctypes.c_float),
+        ("use_estimate", ctypes.c_int),
+        ("z_limit", ctypes.c_float),
+    ]
 
 
 def _structs(r: int, n_tuning: int):
@@ -48,16 +55,29 @@ def _structs(r: int, n_tuning: int):
         _fields_ = [*F32Tuning._fields_, ("transition", ctypes.c_float * r * r), ("Q", matrix), ("R", matrix)]
 
     class Bank32(ctypes.Structure):
-        _fields_ = [("mu", ctypes.c_float * r), ("x", ctypes.c_float * 3 * r), ("P", matrix * r),
-                    ("y_hold", ctypes.c_float * 3), ("u_prev", ctypes.c_float)]
+        _fields_ = [
+            ("mu", ctypes.c_float * r),
+            ("x", ctypes.c_float * 3 * r),
+            ("P", matrix * r),
+            ("y_hold", ctypes.c_float * 3),
+            ("u_prev", ctypes.c_float),
+        ]
 
     class State32(ctypes.Structure):
-        _fields_ = [("tuning", ctypes.c_float * n_tuning), ("bank", Bank32 * 2), ("current", ctypes.c_int),
-                    ("started", ctypes.c_int)]
+        _fields_ = [
+            ("tuning", ctypes.c_float * n_tuning),
+            ("bank", Bank32 * 2),
+            ("current", ctypes.c_int),
+            ("started", ctypes.c_int),
+        ]
 
     class Output32(ctypes.Structure):
-        _fields_ = [("u", ctypes.c_float), ("xhat", ctypes.c_float * 3), ("mu", ctypes.c_float * r),
-                    ("measurement_skipped", ctypes.c_int)]
+        _fields_ = [
+            ("u", ctypes.c_float),
+            ("xhat", ctypes.c_float * 3),
+            ("mu", ctypes.c_float * r),
+            ("measurement_skipped", ctypes.c_int),
+        ]
 
     return Tuning32, State32, Output32
 
@@ -68,7 +88,7 @@ def _case():
     scenario = model_scenario()
     inputs, setup = rollout_inputs(scenario, 0), controller_setup(scenario)
     r = scenario.matrices.n_modes
-    xd = np.array(inputs.desired[:STEPS + 1])
+    xd = np.array(inputs.desired[: STEPS + 1])
     W, V = np.array(inputs.process_noise[:STEPS]), np.array(inputs.measurement_noise[:STEPS])
     V[NAN_STEP, 1], V[NAN_STEP + 1, 0] = np.nan, np.inf
     mode = np.zeros(STEPS, dtype=np.int64)
@@ -80,30 +100,49 @@ def _case():
 def _step_by_step(tmp_path, r, inputs, setup, sequences, imm):
     """The float API compiled alone, driven per step from Python; plant by smcimm.sim.plant.plant_step."""
     manifest = load_manifest()
-    library = compile_c([manifest.directory / "smcimm_embedded_f32.c"], tmp_path / "libf32_alone.so", shared=True,
-                        flags=[f for f in STRICT_FLAGS if f != "-O2"], include_dirs=[manifest.directory])
+    library = compile_c(
+        [manifest.directory / "smcimm_embedded_f32.c"],
+        tmp_path / "libf32_alone.so",
+        shared=True,
+        flags=[f for f in STRICT_FLAGS if f != "-O2"],
+        include_dirs=[manifest.directory],
+    )
     api = ctypes.CDLL(str(library))
     Tuning32, State32, Output32 = _structs(r, manifest.tuning_size)
     values = Tuning.from_setup(setup).values(manifest)
-    t = Tuning32(epsilon=values["epsilon"], u_max=values["u_max"], mu_floor=values["mu_floor"],
-                 use_estimate=int(bool(values["use_estimate"])),
-                 z_limit=min(values["z_limit"], manifest.document["embedded"]["single"]["max_z_limit"]))
+    t = Tuning32(
+        epsilon=values["epsilon"],
+        u_max=values["u_max"],
+        mu_floor=values["mu_floor"],
+        use_estimate=int(bool(values["use_estimate"])),
+        z_limit=min(values["z_limit"], manifest.document["embedded"]["single"]["max_z_limit"]),
+    )
     for name in ("v_max", "transition", "Q", "R"):
         flat = np.asarray(values[name], float).reshape(-1)
         ctypes.memmove(getattr(t, name), (ctypes.c_float * flat.size)(*flat), 4 * flat.size)
     f3 = ctypes.c_float * 3
     state, out = State32(), Output32()
     mu0 = imm.mu0 if imm.mu0 is not None else np.eye(r)[0]
-    assert api.smcimm_f32_imm_init(ctypes.byref(state), ctypes.byref(t), f3(*imm.x0_est),
-                                   (ctypes.c_float * 9)(*np.asarray(imm.P0).reshape(9)),
-                                   (ctypes.c_float * r)(*mu0)) == 0
+    assert (
+        api.smcimm_f32_imm_init(
+            ctypes.byref(state),
+            ctypes.byref(t),
+            f3(*imm.x0_est),
+            (ctypes.c_float * 9)(*np.asarray(imm.P0).reshape(9)),
+            (ctypes.c_float * r)(*mu0),
+        )
+        == 0
+    )
     xd, W, V, mode = sequences
     table = [tuple(row) for row in inputs.plant_coefficients]
     x = [float(v) for v in inputs.initial_state]
     xs, us, mus, skipped = [], [], [], []
     for k in range(len(mode)):
         z = f3(*(x[i] + V[k, i] for i in range(3)))
-        assert api.smcimm_f32_imm_step(ctypes.byref(state), z, f3(*xd[k]), f3(*xd[k + 1]), ctypes.byref(out)) == 0
+        assert (
+            api.smcimm_f32_imm_step(ctypes.byref(state), z, f3(*xd[k]), f3(*xd[k + 1]), ctypes.byref(out))
+            == 0
+        )
         xs.append(list(x))
         us.append(float(out.u))
         mus.append(list(out.mu))
@@ -115,8 +154,9 @@ def _step_by_step(tmp_path, r, inputs, setup, sequences, imm):
 def test_single_rollout_is_the_float_api_step_by_step(tmp_path):
     """The C loop of the backend computes exactly what the float API driven step by step computes."""
     r, inputs, setup, sequences, imm = _case()
-    run = rollout_single("smc_imm", *sequences, inputs.plant_coefficients, inputs.initial_state, imm,
-                         Tuning.from_setup(setup))
+    run = rollout_single(
+        "smc_imm", *sequences, inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup)
+    )
     expected = _step_by_step(tmp_path, r, inputs, setup, sequences, imm)
     for key in ("x", "u", "mu", "skipped"):
         assert np.array_equal(run[key], expected[key]), key
@@ -128,8 +168,9 @@ def test_single_rollout_survives_fault_switch_and_nan_measurement():
     """2,500 steps with a fault switch and a NaN and an inf measurement: x, u, mu finite, mu a
     distribution at every step, |u| <= u_max, the bad measurements (and only they) skipped."""
     r, inputs, setup, sequences, imm = _case()
-    run = rollout_single("smc_imm", *sequences, inputs.plant_coefficients, inputs.initial_state, imm,
-                         Tuning.from_setup(setup))
+    run = rollout_single(
+        "smc_imm", *sequences, inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup)
+    )
     for key in ("x", "u", "mu"):
         assert np.isfinite(run[key]).all(), key
     mu = run["mu"]
@@ -137,19 +178,34 @@ def test_single_rollout_survives_fault_switch_and_nan_measurement():
     assert np.abs(mu.sum(axis=1) - 1.0).max() <= MU_SUM_TOLERANCE
     assert np.abs(run["u"]).max() <= setup.smc.u_max
     assert np.flatnonzero(run["skipped"]).tolist() == [NAN_STEP, NAN_STEP + 1]
-    smc = rollout_single("smc", *sequences, inputs.plant_coefficients, inputs.initial_state, imm,
-                         Tuning.from_setup(setup))
+    smc = rollout_single(
+        "smc", *sequences, inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup)
+    )
     assert set(smc) == {"x", "z", "u"} and np.isfinite(smc["u"]).all() and np.isfinite(smc["x"]).all()
 
 
 def test_blocks_continue_one_loop():
     """Two advance() calls are the rollout of the concatenated inputs, bit for bit."""
     _, inputs, setup, (xd, W, V, mode), imm = _case()
-    whole = rollout_single("smc_imm", xd, W, V, mode, inputs.plant_coefficients, inputs.initial_state, imm,
-                           Tuning.from_setup(setup))
-    loop = SingleClosedLoop("smc_imm", inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup))
+    whole = rollout_single(
+        "smc_imm",
+        xd,
+        W,
+        V,
+        mode,
+        inputs.plant_coefficients,
+        inputs.initial_state,
+        imm,
+        Tuning.from_setup(setup),
+    )
+    loop = SingleClosedLoop(
+        "smc_imm", inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup)
+    )
     h = STEPS // 2
-    first, second = loop.advance(xd[:h + 1], W[:h], V[:h], mode[:h]), loop.advance(xd[h:], W[h:], V[h:], mode[h:])
+    first, second = (
+        loop.advance(xd[: h + 1], W[:h], V[:h], mode[:h]),
+        loop.advance(xd[h:], W[h:], V[h:], mode[h:]),
+    )
     for key in ("x", "u", "mu", "skipped"):
         assert np.array_equal(np.concatenate([first[key], second[key]]), whole[key]), key
 
@@ -184,14 +240,18 @@ def test_soak_10_million_steps_single_precision():
     fault mode switching every 0.5 s through every mode, as tests/test_soak.py for double): no NaN or
     inf in x, z, u, mu; mu >= 0 and sum(mu) = 1 within MU_SUM_TOLERANCE at every step; |u| <= u_max;
     position error below 5 mm at every step."""
-    from test_soak import BLOCK, STEPS as SOAK_STEPS, SWITCH_STEPS, block_scenario
+    from test_soak import BLOCK, SWITCH_STEPS, block_scenario
+    from test_soak import STEPS as SOAK_STEPS
+
     from smcimm.sim.plant import noise_scale
 
     scenario = block_scenario()
     r = scenario.matrices.n_modes
     inputs, setup = rollout_inputs(scenario, 0), controller_setup(scenario)
     imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-    loop = SingleClosedLoop("smc_imm", inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup))
+    loop = SingleClosedLoop(
+        "smc_imm", inputs.plant_coefficients, inputs.initial_state, imm, Tuning.from_setup(setup)
+    )
     rng = np.random.default_rng(0)
     chol_q = np.linalg.cholesky(scenario.plant.process_noise_covariance).T
     chol_r = np.linalg.cholesky(scenario.plant.measurement_noise_covariance).T
@@ -213,17 +273,29 @@ def test_soak_10_million_steps_single_precision():
 def test_sweep_single_precision_rows_and_one_precision_per_table(tmp_path, capsys):
     """``sweep`` on the single backend writes rows with precision "single"; resuming that table in
     double is refused (exit 2, the table unchanged), since its rows would count as done."""
+    from test_sweep import VARIANTS, _grid
+
     from smcimm.sim.compiled import LibraryPolicy
     from smcimm.sweep.runner import load_grid, read_results, run_sweep
-    from test_sweep import VARIANTS, _grid
 
     grid_file = _grid(tmp_path, VARIANTS)
     results = tmp_path / "single.csv"
     options = {"policy": LibraryPolicy(), "precision": "single"}
-    assert run_sweep(load_grid(grid_file), results, seeds=1, backend="compiled", progress=False,
-                     backend_options=options) == 2
+    assert (
+        run_sweep(
+            load_grid(grid_file),
+            results,
+            seeds=1,
+            backend="compiled",
+            progress=False,
+            backend_options=options,
+        )
+        == 2
+    )
     rows = read_results(results)
-    assert {row["precision"] for row in rows} == {"single"} and all(np.isfinite(r["improvement_position"]) for r in rows)
+    assert {row["precision"] for row in rows} == {"single"} and all(
+        np.isfinite(r["improvement_position"]) for r in rows
+    )
     before = results.read_bytes()
     assert main(["sweep", "--grid", str(grid_file), "--results", str(results), "--seeds", "2"]) == 2
     assert "column 'precision'" in capsys.readouterr().err and results.read_bytes() == before
@@ -233,14 +305,22 @@ def test_single_and_double_agree_on_the_paper_metrics():
     """Three seeds of the generated modes' scenario: the position improvement ratio of the float32
     controller within 1 % of the double one's, the mode accuracy within 0.5 percentage points (the
     targets for the 20-seed paper experiment; measured there: 2e-4 % and 1e-3 pp)."""
-    from smcimm.study.metrics import seed_metrics
     from smcimm.sim.simulate import get_backend, simulate
+    from smcimm.study.metrics import seed_metrics
 
     scenario = model_scenario()
     setup = controller_setup(scenario)
-    runs = {precision: [seed_metrics(simulate(scenario, seed, get_backend("compiled", precision=precision), setup),
-                                     seed, mode_names=scenario.matrices.mode_names) for seed in range(3)]
-            for precision in ("double", "single")}
+    runs = {
+        precision: [
+            seed_metrics(
+                simulate(scenario, seed, get_backend("compiled", precision=precision), setup),
+                seed,
+                mode_names=scenario.matrices.mode_names,
+            )
+            for seed in range(3)
+        ]
+        for precision in ("double", "single")
+    }
     improvement = {p: np.mean([m["improvement"]["position"] for m in runs[p]]) for p in runs}
     accuracy = {p: np.mean([m["smc_imm"]["mode_accuracy"] for m in runs[p]]) for p in runs}
     assert abs(improvement["single"] / improvement["double"] - 1.0) <= 0.01
@@ -263,11 +343,22 @@ def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
     from smcimm.bench.runner import run_bench
 
     monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
-    result = run_bench(steps=300, out_dir=tmp_path, reference_steps=50, vm_steps=50, repeats=1, precision="single",
-                       progress=False, main_job_seeds=0)     # the main job's row: test_bench
+    result = run_bench(
+        steps=300,
+        out_dir=tmp_path,
+        reference_steps=50,
+        vm_steps=50,
+        repeats=1,
+        precision="single",
+        progress=False,
+        main_job_seeds=0,
+    )  # the main job's row: test_bench
     written = json.loads((tmp_path / "bench.json").read_text())
     assert written["provenance"]["precision"] == "single"
-    assert written["per_step_seconds"]["single_rollout"] > 0 and written["per_step_seconds"]["compiled_rollout"] > 0
+    assert (
+        written["per_step_seconds"]["single_rollout"] > 0
+        and written["per_step_seconds"]["compiled_rollout"] > 0
+    )
     assert "single rollout" in result["table"] and "/ compiled double rollout" in result["table"]
 
 
@@ -275,6 +366,7 @@ def test_a_single_run_records_the_validity_bound_its_controller_applies():
     """The float API caps z_limit at its bound; the timeseries records the capped value (the audit
     holds readings as the law did), the double backend the scenario's."""
     from conftest import scenario_data
+
     from smcimm.sim.scenario import parse_scenario
     from smcimm.sim.simulate import get_backend, simulate
 

@@ -10,18 +10,27 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smcimm.io.matrices import load_matrices
 from smcimm.control import SMCConfig, mixed_model, smc_control, smc_imm_control
+from smcimm.io.matrices import load_matrices
 
 MATRICES = load_matrices()
-CONFIG = SMCConfig(MATRICES.sliding_surface, MATRICES.F_tilde_max, MATRICES.G_tilde_max, u_max=1000.0,
-                   v_max=np.full(3, 3e-3), epsilon=0.01)
+CONFIG = SMCConfig(
+    MATRICES.sliding_surface,
+    MATRICES.F_tilde_max,
+    MATRICES.G_tilde_max,
+    u_max=1000.0,
+    v_max=np.full(3, 3e-3),
+    epsilon=0.01,
+)
 R_MODES = MATRICES.n_modes
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 vector3 = st.lists(finite, min_size=3, max_size=3).map(np.array)
-probabilities = st.lists(st.floats(0.0, 1.0), min_size=R_MODES, max_size=R_MODES).filter(
-    lambda p: sum(p) > 1e-3).map(lambda p: np.array(p) / sum(p))
+probabilities = (
+    st.lists(st.floats(0.0, 1.0), min_size=R_MODES, max_size=R_MODES)
+    .filter(lambda p: sum(p) > 1e-3)
+    .map(lambda p: np.array(p) / sum(p))
+)
 
 
 @settings(max_examples=200, deadline=None)
@@ -68,8 +77,9 @@ def test_weighting_changes_the_input_between_modes():
         pytest.skip("one mode: nothing to weight")
     xd = np.array([0.07, 0.05, 0.0])
     y = xd + [1e-5, 1e-4, 1e-3]
-    u = [smc_imm_control(y, xd, xd, np.eye(R_MODES)[i], MATRICES.F, MATRICES.G, CONFIG)
-         for i in range(R_MODES)]
+    u = [
+        smc_imm_control(y, xd, xd, np.eye(R_MODES)[i], MATRICES.F, MATRICES.G, CONFIG) for i in range(R_MODES)
+    ]
     assert len(set(u)) == R_MODES
     if np.array_equal(MATRICES.G[0], MATRICES.G[1]):
         mu_half = 0.5 * (np.eye(R_MODES)[0] + np.eye(R_MODES)[1])

@@ -13,19 +13,20 @@ import shutil
 
 import numpy as np
 import pytest
-
 from conftest import scenario_data
+
 from smcimm.sim.compiled import ClosedLoopStream, CompiledBackend, ImmInit, Tuning
 from smcimm.sim.plant import noise_scale
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
 from smcimm.sim.simulate import controller_setup, rollout_inputs
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                reason="no C compiler")
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 
 STEPS = 10_000_000
-BLOCK = 1_000_000                    # 100 s: 25 periods of the 4 s trajectory, 200 fault intervals
-SWITCH_STEPS = 5_000                 # 0.5 s at T = 0.1 ms
+BLOCK = 1_000_000  # 100 s: 25 periods of the 4 s trajectory, 200 fault intervals
+SWITCH_STEPS = 5_000  # 0.5 s at T = 0.1 ms
 
 
 def block_scenario():
@@ -35,7 +36,7 @@ def block_scenario():
     assert data["time"]["sample_time_s"] * SWITCH_STEPS == pytest.approx(0.5)
     scenario = parse_scenario(data, DEFAULT_SCENARIO_FILE)
     periods = BLOCK * scenario.time.sample_time / scenario.trajectory.period
-    assert periods == pytest.approx(round(periods), abs=1e-9)   # x_d repeats from block to block
+    assert periods == pytest.approx(round(periods), abs=1e-9)  # x_d repeats from block to block
     return scenario
 
 
@@ -46,9 +47,17 @@ class StreamedRollout:
         inputs, self.models = rollout_inputs(scenario, seed), controller_setup(scenario)
         self.scenario, self.r = scenario, scenario.matrices.n_modes
         self.desired = np.ascontiguousarray(inputs.desired)
-        imm = ImmInit(inputs.initial_estimate, self.models.initial_covariance, self.models.mode_probabilities0)
-        self.loop = ClosedLoopStream(controller, inputs.plant_coefficients, inputs.initial_state, imm,
-                                     Tuning.from_setup(self.models), library=CompiledBackend().library())
+        imm = ImmInit(
+            inputs.initial_estimate, self.models.initial_covariance, self.models.mode_probabilities0
+        )
+        self.loop = ClosedLoopStream(
+            controller,
+            inputs.plant_coefficients,
+            inputs.initial_state,
+            imm,
+            Tuning.from_setup(self.models),
+            library=CompiledBackend().library(),
+        )
         self.rng = np.random.default_rng(seed)
         self.chol_q = np.linalg.cholesky(scenario.plant.process_noise_covariance).T
         self.chol_r = np.linalg.cholesky(scenario.plant.measurement_noise_covariance).T

@@ -14,17 +14,20 @@ import shutil
 
 import numpy as np
 import pytest
-from hypothesis import assume, event, given, settings, strategies as st
+from hypothesis import assume, event, given, settings
+from hypothesis import strategies as st
 
-from smcimm.io.matrices import load_matrices
 from smcimm.control import SMCConfig, smc_control, smc_imm_control
+from smcimm.io.matrices import load_matrices
 from smcimm.study.sliding_audit import law_quantities
 
 MATRICES = load_matrices()
 R = len(MATRICES.mode_names)
-EPSILON, U_MAX, V_MAX = 0.01, 1.0e5, np.full(3, 3e-3)   # u_max large: the theorem assumes no saturation
+EPSILON, U_MAX, V_MAX = 0.01, 1.0e5, np.full(3, 3e-3)  # u_max large: the theorem assumes no saturation
 EPS = np.finfo(float).eps
-CONFIG = SMCConfig(MATRICES.sliding_surface, MATRICES.F_tilde_max, MATRICES.G_tilde_max, U_MAX, V_MAX, EPSILON)
+CONFIG = SMCConfig(
+    MATRICES.sliding_surface, MATRICES.F_tilde_max, MATRICES.G_tilde_max, U_MAX, V_MAX, EPSILON
+)
 
 
 def _reference_law(controller, y, xd, xd_next, mu):
@@ -43,8 +46,17 @@ def compiled_law():
     library = str(library_for())
     smc, first = load_function(library, "smc_step"), load_function(library, "smc_imm_first")
     tuning = np.zeros(tuning_size(R))
-    values = {"epsilon": EPSILON, "u_max": U_MAX, "v_max": V_MAX, "mu_floor": 1e-6, "use_estimate": 0.0,
-              "z_limit": 1e6, "transition": np.full((R, R), 1.0 / R), "Q": np.eye(3) * 1e-6, "R": np.eye(3) * 1e-6}
+    values = {
+        "epsilon": EPSILON,
+        "u_max": U_MAX,
+        "v_max": V_MAX,
+        "mu_floor": 1e-6,
+        "use_estimate": 0.0,
+        "z_limit": 1e6,
+        "transition": np.full((R, R), 1.0 / R),
+        "Q": np.eye(3) * 1e-6,
+        "R": np.eye(3) * 1e-6,
+    }
     for name, part in tuning_layout(R).items():
         tuning[part] = np.ravel(values[name])
 
@@ -52,6 +64,7 @@ def compiled_law():
         if controller == "smc":
             return float(smc(y, xd, xd_next, y, tuning)[0])
         return float(first(y, xd, xd_next, mu, np.tile(y, R), y, tuning)[0])
+
     return law
 
 
@@ -66,8 +79,19 @@ def _one_step(law, controller, y, xd, xd_next, mu, uncertainty_direction, uncert
     C = MATRICES.sliding_surface
     u = law(controller, y, xd, xd_next, mu)
     F_hat, G_hat = _model(controller, mu)
-    q = law_quantities(y[None], xd[None], xd_next[None], F_hat, G_hat, C, MATRICES.F_tilde_max,
-                       MATRICES.G_tilde_max, U_MAX, V_MAX, EPSILON)
+    q = law_quantities(
+        y[None],
+        xd[None],
+        xd_next[None],
+        F_hat,
+        G_hat,
+        C,
+        MATRICES.F_tilde_max,
+        MATRICES.G_tilde_max,
+        U_MAX,
+        V_MAX,
+        EPSILON,
+    )
     s, psi, gamma, K_c = (float(q[k][0]) for k in ("s", "psi", "gamma", "K_c"))
     direction = np.asarray(uncertainty_direction, dtype=float)
     w = uncertainty_fraction * gamma * direction / float(C @ direction)
@@ -86,7 +110,7 @@ _vec3 = st.tuples(_floats, _floats, _floats)
 @st.composite
 def _cases(draw):
     y = np.array([draw(st.floats(0.0, 0.14335)), draw(st.floats(-0.1, 0.1)), draw(st.floats(-2.0, 2.0))])
-    scale = 10.0 ** draw(st.floats(-7.0, -1.0))                        # inside and far outside the layer
+    scale = 10.0 ** draw(st.floats(-7.0, -1.0))  # inside and far outside the layer
     xd = y + scale * np.array(draw(_vec3)) * np.array([1.0, 10.0, 100.0])
     xd_next = xd + np.array(draw(_vec3)) * np.array([1e-5, 1e-4, 1e-2])  # one step of a smooth trajectory
     weights = np.array([draw(st.floats(0.0, 1.0)) for _ in range(R)]) + 1e-3
@@ -127,8 +151,19 @@ def _on_the_layer(multiple: float):
     assert (MATRICES.sliding_surface @ MATRICES.F_tilde_max)[0] == 0.0
     y = np.array([0.07, 0.05, 0.3])
     xd_next = y + np.array([5e-6, 3e-5, 1e-3])
-    psi = law_quantities(y[None], y[None], xd_next[None], MATRICES.F[0], MATRICES.G[0], MATRICES.sliding_surface,
-                         MATRICES.F_tilde_max, MATRICES.G_tilde_max, U_MAX, V_MAX, EPSILON)["psi"][0]
+    psi = law_quantities(
+        y[None],
+        y[None],
+        xd_next[None],
+        MATRICES.F[0],
+        MATRICES.G[0],
+        MATRICES.sliding_surface,
+        MATRICES.F_tilde_max,
+        MATRICES.G_tilde_max,
+        U_MAX,
+        V_MAX,
+        EPSILON,
+    )["psi"][0]
     xd = y + np.array([multiple * psi / MATRICES.sliding_surface[0], 0.0, 0.0])
     return y, xd, xd_next
 

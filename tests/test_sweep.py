@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import scenario_data
 
 from smcimm.sim.scenario import to_toml
-from conftest import scenario_data
 from smcimm.sweep.runner import GridError, load_grid, read_results, run_sweep
 
 STEPS = 600
 
 
 def _short_base(tmp_path):
-    data = scenario_data(STEPS, intervals=2)          # the generated modes, two intervals
+    data = scenario_data(STEPS, intervals=2)  # the generated modes, two intervals
     path = tmp_path / "short.toml"
     path.write_text(to_toml(data))
     return path
@@ -61,15 +61,18 @@ def test_interrupted_sweep_resumes_without_redoing_cells(tmp_path):
 
 def test_changed_variant_is_a_new_cell(tmp_path):
     grid = load_grid(_grid(tmp_path, VARIANTS))
-    changed = load_grid(_grid(tmp_path, VARIANTS.replace("epsilon\" = 1.0", "epsilon\" = 2.0")))
+    changed = load_grid(_grid(tmp_path, VARIANTS.replace('epsilon" = 1.0', 'epsilon" = 2.0')))
     assert grid.variants[0].cell == changed.variants[0].cell
     assert grid.variants[1].cell != changed.variants[1].cell
 
 
-@pytest.mark.parametrize("variants,key", [
-    ('[[variant]]\nname = "x"\nset = { "controller.nope" = 1 }\n', "controller.nope"),
-    ('[[variant]]\nname = "x"\nset = { "controller.epsilon" = -1.0 }\n', "controller.epsilon"),
-])
+@pytest.mark.parametrize(
+    "variants,key",
+    [
+        ('[[variant]]\nname = "x"\nset = { "controller.nope" = 1 }\n', "controller.nope"),
+        ('[[variant]]\nname = "x"\nset = { "controller.epsilon" = -1.0 }\n', "controller.epsilon"),
+    ],
+)
 def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
     with pytest.raises(Exception, match=key.split(".")[-1]) as info:
         load_grid(_grid(tmp_path, variants))
@@ -77,7 +80,7 @@ def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
     assert isinstance(info.value, (GridError, ValueError))
 
 
-@pytest.mark.paper_modes     # the report's claims table reads F1-F3 of the paper's three modes
+@pytest.mark.paper_modes  # the report's claims table reads F1-F3 of the paper's three modes
 def test_report_from_results(tmp_path):
     from smcimm.study.report import write_report
 
@@ -90,8 +93,17 @@ def test_report_from_results(tmp_path):
         handle.write(stale + "\n")
     report = write_report(results, tmp_path / "REPRODUCTION.md", cells={v.cell for v in grid.variants})
     text = report.read_text()
-    for needle in ("## Claims of the paper", "nearly 4 times", "over 4 times", "F1 third row", "G (5.7)",
-                   "misclassified", "## Sensitivity", "epsilon-1", "## Beyond the paper"):
+    for needle in (
+        "## Claims of the paper",
+        "nearly 4 times",
+        "over 4 times",
+        "F1 third row",
+        "G (5.7)",
+        "misclassified",
+        "## Sensitivity",
+        "epsilon-1",
+        "## Beyond the paper",
+    ):
         assert needle in text, needle
     assert (tmp_path / "reproduction" / "sensitivity.png").stat().st_size > 1000
     assert str(tmp_path) not in text
@@ -102,11 +114,13 @@ def test_external_scheduler_gets_a_portable_library():
     """A dask cluster may span other machines: its library carries no host-CPU flags."""
     import argparse
 
-    from smcimm.sim.compiled.toolchain import HOST_FLAGS
     from smcimm.cli.commands import backend_options
+    from smcimm.sim.compiled.toolchain import HOST_FLAGS
 
     local = backend_options("compiled", argparse.Namespace(no_build=False, scheduler=None))["policy"]
-    remote = backend_options("compiled", argparse.Namespace(no_build=True, scheduler="tcp://10.0.0.1:8786"))["policy"]
+    remote = backend_options("compiled", argparse.Namespace(no_build=True, scheduler="tcp://10.0.0.1:8786"))[
+        "policy"
+    ]
     assert set(HOST_FLAGS) <= set(local.settings.flags) and local.build
     assert not set(HOST_FLAGS) & set(remote.settings.flags) and not remote.build
     assert backend_options("reference", argparse.Namespace(scheduler="tcp://x:1")) == {}
@@ -133,8 +147,9 @@ set = { "modelling_error.where" = "controller", "modelling_error.factors" = { B 
         assert run_sweep(grid, results, seeds=1, backend=backend, progress=False) == 1
         rows[backend] = read_results(results)[0]
     assert len(list((tmp_path / "build" / "variants").iterdir())) == 1
-    assert rows["compiled"]["improvement_position"] == pytest.approx(rows["reference"]["improvement_position"],
-                                                                      rel=1e-8)
+    assert rows["compiled"]["improvement_position"] == pytest.approx(
+        rows["reference"]["improvement_position"], rel=1e-8
+    )
 
 
 _EXISTING_CLUSTER = """
@@ -165,22 +180,45 @@ def test_sweep_runs_on_an_existing_cluster(tmp_path):
         pytest.skip("no C compiler")
     env = dict(os.environ)
     (tmp_path / "cluster.py").write_text(_EXISTING_CLUSTER)
-    cluster = subprocess.Popen([sys.executable, str(tmp_path / "cluster.py")], stdin=subprocess.PIPE,
-                               stdout=subprocess.PIPE, text=True, env=env)
+    cluster = subprocess.Popen(
+        [sys.executable, str(tmp_path / "cluster.py")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         address = cluster.stdout.readline().strip()
         assert address.startswith("tcp://"), address
         grid, results = _grid(tmp_path, VARIANTS), tmp_path / "results.csv"
-        done = subprocess.run([sys.executable, "-m", "smcimm", "sweep", "--grid", str(grid), "--results",
-                               str(results), "--scheduler", address, "--chunk", "3"],
-                              capture_output=True, text=True, env=env, timeout=300)
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "smcimm",
+                "sweep",
+                "--grid",
+                str(grid),
+                "--results",
+                str(results),
+                "--scheduler",
+                address,
+                "--chunk",
+                "3",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
         assert done.returncode == 0, done.stderr
     finally:
         cluster.stdin.close()
         cluster.wait(timeout=60)
     rows = read_results(results)
     assert sorted((r["variant"], int(r["seed"])) for r in rows) == sorted(
-        (v, s) for v in ("paper-default", "epsilon-1") for s in range(4))
+        (v, s) for v in ("paper-default", "epsilon-1") for s in range(4)
+    )
     assert all(r["backend"] == "compiled" and r["steps"] == STEPS for r in rows)
 
 
@@ -193,18 +231,18 @@ def test_plan_covers_every_seed_once_with_small_tasks_at_the_end():
     seeds for the last few): the workers finish within about one seed of each other."""
     from smcimm.sweep.runner import MIN_TASK_SECONDS, TAIL_TASKS, TASK_SECONDS, plan_chunks
 
-    seeds, costs = [list(range(200)), list(range(7, 107))], [0.08, 0.04]   # two variants [s per seed]
+    seeds, costs = [list(range(200)), list(range(7, 107))], [0.08, 0.04]  # two variants [s per seed]
     tasks = plan_chunks(seeds, costs, workers=2)
-    for index in (0, 1):                                  # every seed once, each variant's in order
+    for index in (0, 1):  # every seed once, each variant's in order
         assert [s for i, chunk in tasks if i == index for s in chunk] == seeds[index]
     work = _task_seconds(tasks, costs)
     assert max(work) <= TASK_SECONDS + max(costs) and work[0] >= TASK_SECONDS
-    assert len(seeds[1]) == 100 and tasks[-1] == (1, [106])               # the last task: one seed
-    small = [seconds for seconds in work if seconds < MIN_TASK_SECONDS]   # only the last seeds' tasks
+    assert len(seeds[1]) == 100 and tasks[-1] == (1, [106])  # the last task: one seed
+    small = [seconds for seconds in work if seconds < MIN_TASK_SECONDS]  # only the last seeds' tasks
     assert sum(small) <= TAIL_TASKS * 2 * MIN_TASK_SECONDS and work.index(small[0]) > len(work) // 2
     left = sum(work)
-    for seconds in work:                                  # never more than a quarter of what is left
-        assert seconds <= max(left / 4, MIN_TASK_SECONDS) + max(costs) + 1e-12   # + the seed rounded up
+    for seconds in work:  # never more than a quarter of what is left
+        assert seconds <= max(left / 4, MIN_TASK_SECONDS) + max(costs) + 1e-12  # + the seed rounded up
         left -= seconds
 
 
@@ -234,7 +272,7 @@ def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
     second = sweep.run_cells(*args, [1], "reference")
     assert len(calls) == 1
     sweep.run_cells(grid.base_data, str(grid.base_path), grid.variants[1], [0], "reference")
-    assert len(calls) == 2                                          # another variant: its own setup
+    assert len(calls) == 2  # another variant: its own setup
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
     fresh = sweep.run_cells(*args, [1], "reference")
     assert len(calls) == 3 and repr(fresh) == repr(second) and first[0]["seed"] == 0  # repr: NaN == NaN
@@ -256,7 +294,9 @@ def test_a_chunk_says_whether_it_built_the_setup_and_where_its_time_went(tmp_pat
     names = first.fields[6:]
     assert first.fields[:6] == ("cell", "variant", "factor", "seed", "backend", "steps")
     assert list(names) == sorted(names) and "improvement_position" in names
-    assert [row[3] for row in first.rows] == [0, 1] and all(len(row) == len(first.fields) for row in first.rows)
+    assert [row[3] for row in first.rows] == [0, 1] and all(
+        len(row) == len(first.fields) for row in first.rows
+    )
 
 
 def test_results_table_writes_in_the_tables_column_order_and_adds_missing_columns(tmp_path):
@@ -273,6 +313,8 @@ def test_results_table_writes_in_the_tables_column_order_and_adds_missing_column
     table.close()
     rows = read_results(path)
     assert path.read_text().splitlines()[0] == "cell,variant,factor,seed,backend,steps,b,a,command"
-    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [(0.0, 1.0, 2.0, ""),
-                                                                              (1.0, 1.5, 2.5, "cmd")]
+    assert [(r["seed"], r["a"], r["b"], r["command"]) for r in rows[:2]] == [
+        (0.0, 1.0, 2.0, ""),
+        (1.0, 1.5, 2.5, "cmd"),
+    ]
     assert rows[2]["a"] == 0.1 and np.isnan(rows[2]["b"])

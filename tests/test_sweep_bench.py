@@ -6,11 +6,11 @@ import math
 import shutil
 
 import pytest
-
 from conftest import scenario_data
+
 from smcimm.bench.monte_carlo import _sweep_lines
-from smcimm.sim.scenario import to_toml
 from smcimm.bench.sweep import measure_sweep
+from smcimm.sim.scenario import to_toml
 
 
 def test_measure_sweep_reports_rate_and_limit(tmp_path):
@@ -24,8 +24,8 @@ def test_measure_sweep_reports_rate_and_limit(tmp_path):
     assert 0 < row["sweep_seed_fraction"] < row["sweep_compute_fraction"] <= 1.0
     assert 0 < row["sweep_setup_fraction"] < row["sweep_compute_fraction"] - row["sweep_seed_fraction"] + 1e-9
     assert 0 < row["sweep_main_cpu_fraction"] < row["sweep_own_cpu_fraction"]
-    assert row["sweep_setup_builds"] == 1            # each worker builds the variant's setup once, at most
-    idle = row["sweep_start_idle_fraction"] + row["sweep_end_idle_fraction"]      # before, after the tasks
+    assert row["sweep_setup_builds"] == 1  # each worker builds the variant's setup once, at most
+    idle = row["sweep_start_idle_fraction"] + row["sweep_end_idle_fraction"]  # before, after the tasks
     assert 0 <= idle < 1 - row["sweep_compute_fraction"] + 1e-6
     assert 0 < row["sweep_chunk_overhead_fraction"] and row["sweep_task_seconds"] > 0
     assert row["sweep_runs_per_second"] > 0 and math.isfinite(row["sweep_runs_per_second"])

@@ -21,9 +21,24 @@ from smcimm.targets.build import api_files
 REPOSITORY = Path(__file__).resolve().parents[1]
 TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")
 STEPS = 2000
-KEYS = {"target", "precision", "compiler", "compiler_flags", "sources", "instructions_per_step",
-        "instruction_counting", "text_bytes", "data_bytes", "bss_bytes", "stack_bytes", "stack_bytes_painted",
-        "max_abs_error_vs_host", "clock_hz", "step_us_at_clock", "budget_fraction"}
+KEYS = {
+    "target",
+    "precision",
+    "compiler",
+    "compiler_flags",
+    "sources",
+    "instructions_per_step",
+    "instruction_counting",
+    "text_bytes",
+    "data_bytes",
+    "bss_bytes",
+    "stack_bytes",
+    "stack_bytes_painted",
+    "max_abs_error_vs_host",
+    "clock_hz",
+    "step_us_at_clock",
+    "budget_fraction",
+}
 #: target vs host, double: both run the same IEEE-754 operations in the same order (-std=c99: no
 #: contraction); only the math library's exp may differ (newlib's fdlibm exp on the M4 multilib, within
 #: 1 ulp of glibc's), and the closed loop carries such a difference into later steps, with gains of
@@ -39,8 +54,9 @@ SINGLE_U_RTOL, SINGLE_MU_ATOL = 1e-6, 1e-4
 def _toolchain_missing() -> list[str]:
     missing = [tool for tool in TOOLS if shutil.which(tool) is None]
     if not missing:
-        specs = subprocess.run(["arm-none-eabi-gcc", "-print-file-name=rdimon.specs"], capture_output=True,
-                               text=True).stdout.strip()
+        specs = subprocess.run(
+            ["arm-none-eabi-gcc", "-print-file-name=rdimon.specs"], capture_output=True, text=True
+        ).stdout.strip()
         missing += [] if os.path.isabs(specs) else ["newlib"]
     return missing
 
@@ -58,8 +74,15 @@ def toolchain():
 RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
 #: Limits set for each board's default build of the paper's controller (README, "Measured on the
 #: targets"); another model (more modes, other structural zeros) has other counts.
-LIMITS = {"cortex-m4f": {"smc_imm_valid": 1500, "budget_fraction": 0.10, "stack_bytes": 768, "text_bytes": 16 * 1024},
-          "cortex-m7": {"smc_imm_valid": 1300, "stack_bytes": 1024}}
+LIMITS = {
+    "cortex-m4f": {
+        "smc_imm_valid": 1500,
+        "budget_fraction": 0.10,
+        "stack_bytes": 768,
+        "text_bytes": 16 * 1024,
+    },
+    "cortex-m7": {"smc_imm_valid": 1300, "stack_bytes": 1024},
+}
 
 
 @pytest.fixture(scope="module", params=RUNS, ids=lambda run: "-".join(filter(None, run)))
@@ -139,7 +162,9 @@ def test_default_builds_meet_their_limits(measured):
         pytest.skip("the limits are set for the board's default precision")
     limits = LIMITS[measured["target"]]
     values = {**measured["instructions_per_step"], **measured}
-    assert {name: values[name] for name in limits} == {name: min(values[name], limit) for name, limit in limits.items()}
+    assert {name: values[name] for name in limits} == {
+        name: min(values[name], limit) for name, limit in limits.items()
+    }
 
 
 def test_budget_is_the_valid_step_at_the_clock(measured):
@@ -153,8 +178,13 @@ def test_without_the_toolchain_one_line_and_exit_2(tmp_path):
     empty = tmp_path / "bin"
     empty.mkdir()
     env = {**os.environ, "PATH": str(empty)}  # the interpreter by its full path, no tool on PATH
-    done = subprocess.run([sys.executable, "-m", "smcimm", "target", "cortex-m7", "--out", str(tmp_path / "out")],
-                          capture_output=True, text=True, env=env, cwd=REPOSITORY)
+    done = subprocess.run(
+        [sys.executable, "-m", "smcimm", "target", "cortex-m7", "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPOSITORY,
+    )
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and INSTALL_HINT in lines[0]

@@ -27,8 +27,9 @@ runs at import; :func:`derive_recursion` is cached.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 import sympy
@@ -37,8 +38,14 @@ from codegen.design.linearise import LinearModels
 from model import coulomb_term, eha_step, smooth_step
 from model.parameters import PHYSICAL_SCHEMA
 
-__all__ = ["TERM_NAMES", "SlidingRecursion", "derive_recursion", "evaluate_terms", "bound_coverage",
-           "format_coverage_warning"]
+__all__ = [
+    "TERM_NAMES",
+    "SlidingRecursion",
+    "derive_recursion",
+    "evaluate_terms",
+    "bound_coverage",
+    "format_coverage_warning",
+]
 
 #: The terms of C w_k, in the order of the module docstring.
 TERM_NAMES = ("model_x", "mode_mixing", "model_u", "noise_k", "noise_k1", "coulomb", "process", "saturation")
@@ -85,7 +92,7 @@ class SlidingRecursion:
     terms: dict
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def derive_recursion(controller: str = "smc_imm", n_modes: int = 3) -> SlidingRecursion:
     """Derive s_{k+1} = s_k - K_c sat(s_k/psi_k) - C w_k with C w_k term by term.
 
@@ -117,15 +124,15 @@ def derive_recursion(controller: str = "smc_imm", n_modes: int = 3) -> SlidingRe
     G = [_vector(f"G{i + 1}_") for i in range(r)]
     F_m, G_m = _matrix("Fm"), _vector("Gm_")
     mu = list(sympy.symbols(f"mu1:{r + 1}", real=True))
-    mu_last = 1 - sum(mu[:-1], sympy.Integer(0))          # sum mu_i = 1 (the IMM's (3.7)-(3.8))
+    mu_last = 1 - sum(mu[:-1], sympy.Integer(0))  # sum mu_i = 1 (the IMM's (3.7)-(3.8))
     weights = mu[:-1] + [mu_last]
     F_hat = sum((wt * Fi for wt, Fi in zip(weights, F)), sympy.zeros(3, 3))
     G_hat = sum((wt * Gi for wt, Gi in zip(weights, G)), sympy.zeros(3, 1))
 
     # The law (2.3)-(2.8) / (4.1)-(4.2), with K_c and sat(s/psi) as symbols: they cancel identically.
-    s_k = (C * (xd_k - y_k))[0]                                                  # (2.3)
+    s_k = (C * (xd_k - y_k))[0]  # (2.3)
     CG = (C * G_hat)[0]
-    u_law = ((C * xd_next)[0] - (C * F_hat * y_k)[0] - s_k + K_c * sat) / CG     # (2.5)-(2.6)
+    u_law = ((C * xd_next)[0] - (C * F_hat * y_k)[0] - s_k + K_c * sat) / CG  # (2.5)-(2.6)
     # The plant: (5.1)-(5.3) at the applied u, plus the process noise.
     x_next = sympy.Matrix(eha_step(list(x), u, p, sympy)) + w
     s_next = (C * (xd_next - y_next))[0]
@@ -135,8 +142,9 @@ def derive_recursion(controller: str = "smc_imm", n_modes: int = 3) -> SlidingRe
     F_plant, G_plant = smooth.jacobian(x), smooth.diff(u)
     c_x = coulomb_term(list(x), p, sympy)
     e3 = sympy.Matrix([0, 0, 1])
-    assert sympy.expand(sympy.Matrix(eha_step(list(x), u, p, sympy)) - F_plant * x - G_plant * u - c_x * e3) \
-        == sympy.zeros(3, 1), "eha_step is not F x + G u + coulomb e3"
+    assert sympy.expand(
+        sympy.Matrix(eha_step(list(x), u, p, sympy)) - F_plant * x - G_plant * u - c_x * e3
+    ) == sympy.zeros(3, 1), "eha_step is not F x + G u + coulomb e3"
     terms = {
         "model_x": (C * (F_plant - F_m) * x)[0],
         "mode_mixing": -sum(((wt * C * (Fi - F_m) * x)[0] for wt, Fi in zip(weights, F)), sympy.Integer(0)),
@@ -150,21 +158,48 @@ def derive_recursion(controller: str = "smc_imm", n_modes: int = 3) -> SlidingRe
     # Proof of the decomposition: lumped - sum(terms) expands to 0 for all symbols.
     residual = sympy.expand(sympy.cancel(lumped - sum(terms.values(), sympy.Integer(0))))
     assert residual == 0, f"C w_k is not the sum of its terms: residual {residual}"
-    symbols = {"x": x, "u": u, "xd_k": xd_k, "xd_next": xd_next, "y_k": y_k, "y_next": y_next, "w": w,
-               "C": C, "K_c": K_c, "sat": sat, "mu": mu, "F": F, "G": G, "F_m": F_m, "G_m": G_m, "p": p}
+    symbols = {
+        "x": x,
+        "u": u,
+        "xd_k": xd_k,
+        "xd_next": xd_next,
+        "y_k": y_k,
+        "y_next": y_next,
+        "w": w,
+        "C": C,
+        "K_c": K_c,
+        "sat": sat,
+        "mu": mu,
+        "F": F,
+        "G": G,
+        "F_m": F_m,
+        "G_m": G_m,
+        "p": p,
+    }
     return SlidingRecursion(controller, r, symbols, s_k, s_next, u_law, lumped, terms)
 
 
 def _flat_symbols(rec: SlidingRecursion) -> list[sympy.Symbol]:
     s = rec.symbols
-    flat = [*s["x"], s["u"], *s["xd_k"], *s["xd_next"], *s["y_k"], *s["y_next"], *s["w"], *s["C"],
-            s["K_c"], s["sat"], *s["mu"]]
+    flat = [
+        *s["x"],
+        s["u"],
+        *s["xd_k"],
+        *s["xd_next"],
+        *s["y_k"],
+        *s["y_next"],
+        *s["w"],
+        *s["C"],
+        s["K_c"],
+        s["sat"],
+        *s["mu"],
+    ]
     for Fi, Gi in zip(s["F"], s["G"]):
         flat += [*Fi, *Gi]
     return flat + [*s["F_m"], *s["G_m"], *s["p"].values()]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _term_functions(controller: str, n_modes: int) -> tuple[Callable, ...]:
     rec = derive_recursion(controller, n_modes)
     args = _flat_symbols(rec)
@@ -192,17 +227,28 @@ def evaluate_terms(controller: str, values: Mapping[str, Any]) -> dict[str, np.n
     r = 1 if controller == "smc" else F.shape[0]
     mu = np.ones((len(values["u"]), 1)) if controller == "smc" else np.asarray(values["mu"], dtype=float)
     cols = lambda a: list(np.asarray(a, dtype=float).reshape(len(values["u"]), -1).T)  # noqa: E731
-    flat = [*cols(values["x"]), np.asarray(values["u"], dtype=float), *cols(values["xd_k"]),
-            *cols(values["xd_next"]), *cols(values["y_k"]), *cols(values["y_next"]), *cols(values["w"]),
-            *np.asarray(values["C"], dtype=float), np.asarray(values["K_c"], dtype=float),
-            np.asarray(values["sat"], dtype=float), *mu[:, :r].T]
+    flat = [
+        *cols(values["x"]),
+        np.asarray(values["u"], dtype=float),
+        *cols(values["xd_k"]),
+        *cols(values["xd_next"]),
+        *cols(values["y_k"]),
+        *cols(values["y_next"]),
+        *cols(values["w"]),
+        *np.asarray(values["C"], dtype=float),
+        np.asarray(values["K_c"], dtype=float),
+        np.asarray(values["sat"], dtype=float),
+        *mu[:, :r].T,
+    ]
     for i in range(r):
         flat += [*F[i].reshape(9), *G[i].reshape(3)]
     flat += [*cols(values["F_m"]), *cols(values["G_m"])]
     flat += [values["p"][name] for name in [*PHYSICAL_SCHEMA, "T"]]
     n = len(values["u"])
-    return {name: np.broadcast_to(np.asarray(fn(*flat), dtype=float), (n,)).copy()
-            for name, fn in zip(TERM_NAMES, _term_functions(controller, r))}
+    return {
+        name: np.broadcast_to(np.asarray(fn(*flat), dtype=float), (n,)).copy()
+        for name, fn in zip(TERM_NAMES, _term_functions(controller, r))
+    }
 
 
 def bound_coverage(models: LinearModels) -> list[dict[str, Any]]:
@@ -227,15 +273,23 @@ def bound_coverage(models: LinearModels) -> list[dict[str, Any]]:
     result = []
     for i, name in enumerate(models.mode_names):
         worst, entry = 0.0, None
-        pairs = [("F", np.abs(models.F[i] - models.F[0]), models.F_tilde_max),
-                 ("G", np.abs(models.G[i] - models.G[0]), models.G_tilde_max)]
+        pairs = [
+            ("F", np.abs(models.F[i] - models.F[0]), models.F_tilde_max),
+            ("G", np.abs(models.G[i] - models.G[0]), models.G_tilde_max),
+        ]
         for label, deviation, bound in pairs:
             for index in zip(*np.nonzero(deviation)):
                 ratio = np.inf if bound[index] == 0.0 else float(deviation[index] / bound[index])
                 if ratio > worst:
                     worst, entry = ratio, f"{label}[{','.join(str(int(j) + 1) for j in index)}]"
-        result.append({"mode": name, "covered": bool(worst <= 1.0),
-                       "worst_ratio": None if np.isinf(worst) else worst, "entry": entry})
+        result.append(
+            {
+                "mode": name,
+                "covered": bool(worst <= 1.0),
+                "worst_ratio": None if np.isinf(worst) else worst,
+                "entry": entry,
+            }
+        )
     return result
 
 
@@ -244,7 +298,12 @@ def format_coverage_warning(coverage: list[dict[str, Any]]) -> str | None:
     uncovered = [c for c in coverage if not c["covered"]]
     if not uncovered:
         return None
-    detail = ", ".join(f"{c['mode']} ({'unbounded' if c['worst_ratio'] is None else format(c['worst_ratio'], '.3g')}"
-                       f" x the bound at {c['entry']})" for c in uncovered)
-    return (f"warning: F_tilde_max/G_tilde_max do not cover the deviation from the nominal model of mode(s) "
-            f"{detail}; the sliding condition (2.9)-(2.10) is not guaranteed in them (docs/stability.md)")
+    detail = ", ".join(
+        f"{c['mode']} ({'unbounded' if c['worst_ratio'] is None else format(c['worst_ratio'], '.3g')}"
+        f" x the bound at {c['entry']})"
+        for c in uncovered
+    )
+    return (
+        f"warning: F_tilde_max/G_tilde_max do not cover the deviation from the nominal model of mode(s) "
+        f"{detail}; the sliding condition (2.9)-(2.10) is not guaranteed in them (docs/stability.md)"
+    )

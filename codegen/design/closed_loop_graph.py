@@ -35,8 +35,18 @@ import numpy as np
 from codegen.design import controller_graph as ctl
 
 __all__ = [
-    "CONTROLLERS", "N_COEFFICIENTS", "UPPER", "state_size", "smc_state_slices", "imm_state_slices", "initial_state", "output_names",
-    "output_rows", "plant_step_function", "closed_loop_step_function", "closed_loop_first_function",
+    "CONTROLLERS",
+    "N_COEFFICIENTS",
+    "UPPER",
+    "state_size",
+    "smc_state_slices",
+    "imm_state_slices",
+    "initial_state",
+    "output_names",
+    "output_rows",
+    "plant_step_function",
+    "closed_loop_step_function",
+    "closed_loop_first_function",
     "vm_rollout_function",
 ]
 
@@ -105,22 +115,29 @@ def _check(controller: str) -> None:
 def _plant(x: list[Any], u: Any, c: Any) -> list[Any]:
     """``smcimm.sim.plant.plant_step`` on symbols (same operation order)."""
     friction = -(c[12] + c[13] * x[1] * x[2] + c[14] * x[1] * x[1]) * ca.sign(x[1])
-    return [c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[9] * u,
-            c[3] * x[0] + c[4] * x[1] + c[5] * x[2] + c[10] * u,
-            c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[11] * u + friction]
+    return [
+        c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[9] * u,
+        c[3] * x[0] + c[4] * x[1] + c[5] * x[2] + c[10] * u,
+        c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[11] * u + friction,
+    ]
 
 
 def plant_step_function(name: str = "eha_plant_step") -> ca.Function:
     """Noise-free plant step ``(x, u, coefficients[15]) -> x_next``, (5.1)-(5.3)."""
     x, u, c = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("coefficients", N_COEFFICIENTS)
-    return ca.Function(name, [x, u, c], [ca.vertcat(*_plant([x[i] for i in range(3)], u, c))],
-                       ["x", "u", "coefficients"], ["x_next"])
+    return ca.Function(
+        name,
+        [x, u, c],
+        [ca.vertcat(*_plant([x[i] for i in range(3)], u, c))],
+        ["x", "u", "coefficients"],
+        ["x_next"],
+    )
 
 
 def _split(v: Any, sizes: tuple[int, ...]) -> list[Any]:
     out, start = [], 0
     for n in sizes:
-        out.append(v[start:start + n])
+        out.append(v[start : start + n])
         start += n
     return out
 
@@ -133,9 +150,15 @@ def output_names(controller: str) -> tuple[str, ...]:
 
 def _symbols(controller: str, model: ctl.ControllerConstants) -> list[Any]:
     r = model.n_modes
-    return [ca.SX.sym("state", state_size(controller, r)), ca.SX.sym("xd", 3), ca.SX.sym("xd_next", 3),
-            ca.SX.sym("w", 3), ca.SX.sym("v", 3), ca.SX.sym("tuning", ctl.tuning_size(r)),
-            ca.SX.sym("coefficients", N_COEFFICIENTS)]
+    return [
+        ca.SX.sym("state", state_size(controller, r)),
+        ca.SX.sym("xd", 3),
+        ca.SX.sym("xd_next", 3),
+        ca.SX.sym("w", 3),
+        ca.SX.sym("v", 3),
+        ca.SX.sym("tuning", ctl.tuning_size(r)),
+        ca.SX.sym("coefficients", N_COEFFICIENTS),
+    ]
 
 
 def _imm_split(state: Any, r: int) -> tuple[Any, ...]:
@@ -146,28 +169,40 @@ def _imm_split(state: Any, r: int) -> tuple[Any, ...]:
     for j in range(r):
         upper = state[layout[f"P{j}"]]
         Ps += [upper[UPPER.index((min(a, c), max(a, c)))] for a in range(3) for c in range(3)]
-    return (state[layout["x"]], state[layout["mu"]], xs, ca.vertcat(*Ps), state[layout["u_prev"]],
-            state[layout["y_hold"]])
+    return (
+        state[layout["x"]],
+        state[layout["mu"]],
+        xs,
+        ca.vertcat(*Ps),
+        state[layout["u_prev"]],
+        state[layout["y_hold"]],
+    )
 
 
 def _imm_join(r: int, mu: Any, xs: Any, Ps: Any, u: Any, y_hold: Any) -> list[Any]:
     """The SMC-IMM state without the plant state (``started`` = 1), in layout order."""
     parts = []
     for j in range(r):
-        parts += [ca.vertcat(*[Ps[9 * j + 3 * a + c] for a, c in UPPER]), xs[3 * j:3 * j + 3]]
+        parts += [ca.vertcat(*[Ps[9 * j + 3 * a + c] for a, c in UPPER]), xs[3 * j : 3 * j + 3]]
     return parts + [mu, u, y_hold, 1.0]
 
 
 def _finish(name, controller, args, x, u, state_next, out) -> ca.Function:
     x_next = ca.vertcat(*_plant([x[i] for i in range(3)], u, args[6])) + args[3]
     parts = [x_next, *state_next] if controller == "smc" else [*state_next, x_next]
-    return ca.Function(name, args, [ca.vertcat(*parts), x, u, *out],
-                       ["state", "xd", "xd_next", "w", "v", "tuning", "coefficients"],
-                       ["state_next", *output_names(controller)], ctl.FUNCTION_OPTIONS)
+    return ca.Function(
+        name,
+        args,
+        [ca.vertcat(*parts), x, u, *out],
+        ["state", "xd", "xd_next", "w", "v", "tuning", "coefficients"],
+        ["state_next", *output_names(controller)],
+        ctl.FUNCTION_OPTIONS,
+    )
 
 
-def closed_loop_step_function(model: ctl.ControllerConstants, controller: str,
-                              name: str | None = None, measurement: str = "any") -> ca.Function:
+def closed_loop_step_function(
+    model: ctl.ControllerConstants, controller: str, name: str | None = None, measurement: str = "any"
+) -> ca.Function:
     """Closed-loop step k (k >= 1 for SMC-IMM).
 
     ``(state, xd_k, xd_{k+1}, W_k, V_k, tuning, coefficients) -> (state_next, x_k, u_k[, mu_k, skipped_k])``;
@@ -185,7 +220,8 @@ def closed_loop_step_function(model: ctl.ControllerConstants, controller: str,
         return _finish(name or "smc_cl_step", controller, args, x, u, [y], [])
     x, mu, xs, Ps, u_prev, y_hold = _imm_split(state, r)
     xs, Ps, mu, _, u, y, skipped = ctl.smc_imm_step_function(model, measurement=measurement)(
-        x + v, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning)
+        x + v, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning
+    )
     default = "smc_imm_cl_step" + ("" if measurement == "any" else f"_{measurement}")
     return _finish(name or default, controller, args, x, u, _imm_join(r, mu, xs, Ps, u, y), [mu, skipped])
 
@@ -200,8 +236,9 @@ def closed_loop_first_function(model: ctl.ControllerConstants, name: str = "smc_
     return _finish(name, "smc_imm", args, x, u, _imm_join(r, mu, xs, Ps, u, y), [mu, 0.0])
 
 
-def vm_rollout_function(model: ctl.ControllerConstants, controller: str, n_steps: int,
-                        n_plant_modes: int | None = None) -> ca.Function:
+def vm_rollout_function(
+    model: ctl.ControllerConstants, controller: str, n_steps: int, n_plant_modes: int | None = None
+) -> ca.Function:
     """The N-step closed loop as one CasADi Function (for the VM; the compiled one is a C loop).
 
     ``(state, tuning, table[15 r_p], xd[3 x N+1], W[3 x N], V[3 x N], mode[1 x N]) ->
@@ -212,26 +249,44 @@ def vm_rollout_function(model: ctl.ControllerConstants, controller: str, n_steps
     _check(controller)
     n_plant = model.n_modes if n_plant_modes is None else n_plant_modes
     step = closed_loop_step_function(model, controller)
-    inputs = [ca.MX.sym("state", step.size1_in(0)), ca.MX.sym("tuning", step.size1_in(5)),
-              ca.MX.sym("table", N_COEFFICIENTS * n_plant), ca.MX.sym("xd", 3, n_steps + 1),
-              ca.MX.sym("W", 3, n_steps), ca.MX.sym("V", 3, n_steps), ca.MX.sym("mode", 1, n_steps)]
+    inputs = [
+        ca.MX.sym("state", step.size1_in(0)),
+        ca.MX.sym("tuning", step.size1_in(5)),
+        ca.MX.sym("table", N_COEFFICIENTS * n_plant),
+        ca.MX.sym("xd", 3, n_steps + 1),
+        ca.MX.sym("W", 3, n_steps),
+        ca.MX.sym("V", 3, n_steps),
+        ca.MX.sym("mode", 1, n_steps),
+    ]
     state, tuning, table, xd, W, V, mode = inputs
     onehot = ca.vertcat(*[mode == m for m in range(n_plant)])
     coeffs = ca.mtimes(ca.reshape(table, N_COEFFICIENTS, n_plant), onehot)  # exact: one term is 1 * c
     outs, first = [], 0
     if controller == "smc_imm":
-        state, *out_0 = closed_loop_first_function(model)(state, xd[:, 0], xd[:, 1], W[:, 0], V[:, 0], tuning,
-                                                          coeffs[:, 0])
+        state, *out_0 = closed_loop_first_function(model)(
+            state, xd[:, 0], xd[:, 1], W[:, 0], V[:, 0], tuning, coeffs[:, 0]
+        )
         outs.append(out_0)
         first = 1
     if n_steps > first:
         n = n_steps - first
         acc = step.mapaccum("acc", n, [0], [0], {"base": 10})
-        states, *out = acc(state, xd[:, first:n_steps], xd[:, first + 1:], W[:, first:], V[:, first:],
-                           ca.repmat(tuning, 1, n), coeffs[:, first:])
+        states, *out = acc(
+            state,
+            xd[:, first:n_steps],
+            xd[:, first + 1 :],
+            W[:, first:],
+            V[:, first:],
+            ca.repmat(tuning, 1, n),
+            coeffs[:, first:],
+        )
         outs.append(out)
         state = states[:, -1]
     results = [ca.horzcat(*[o[i] for o in outs]) for i in range(len(output_names(controller)))]
-    return ca.Function(f"{controller}_vm_rollout_{n_steps}", inputs, [*results, state],
-                       ["state", "tuning", "table", "xd", "W", "V", "mode"],
-                       [*output_names(controller), "state_final"])
+    return ca.Function(
+        f"{controller}_vm_rollout_{n_steps}",
+        inputs,
+        [*results, state],
+        ["state", "tuning", "table", "xd", "W", "V", "mode"],
+        [*output_names(controller), "state_final"],
+    )

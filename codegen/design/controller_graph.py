@@ -28,19 +28,38 @@ saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from codegen.design.model_constants import ControllerConstants
 from codegen.design.imm_graph import combined_estimate, imm_cycle
-from codegen.design.sx_algebra import (add as _add, const as _const, dot as _dot, elements as _list, is_const as _is_const,
-                                 mul as _mul)
+from codegen.design.model_constants import ControllerConstants
+from codegen.design.sx_algebra import add as _add
+from codegen.design.sx_algebra import const as _const
+from codegen.design.sx_algebra import dot as _dot
+from codegen.design.sx_algebra import elements as _list
+from codegen.design.sx_algebra import is_const as _is_const
+from codegen.design.sx_algebra import mul as _mul
 
-__all__ = ["FUNCTION_OPTIONS", "MEASUREMENTS", "ControllerConstants", "tuning_layout", "tuning_size", "tuning_values", "smc_law",
-           "hold_measurement", "imm_cycle", "combined_estimate", "imm_law", "smc_step_function", "smc_imm_step_function",
-           "smc_imm_step_by_mode_function", "smc_imm_first_function"]
+__all__ = [
+    "FUNCTION_OPTIONS",
+    "MEASUREMENTS",
+    "ControllerConstants",
+    "tuning_layout",
+    "tuning_size",
+    "tuning_values",
+    "smc_law",
+    "hold_measurement",
+    "imm_cycle",
+    "combined_estimate",
+    "imm_law",
+    "smc_step_function",
+    "smc_imm_step_function",
+    "smc_imm_step_by_mode_function",
+    "smc_imm_first_function",
+]
 
 #: Options of every SX Function built here: common-subexpression elimination merges the nodes that the
 #: scalar-level construction builds twice (e.g. the mirrored entries of S^-1); exact, since merged nodes
@@ -51,8 +70,7 @@ FUNCTION_OPTIONS = {"cse": True}
 #: Specialisations of the SMC-IMM step by the measurement z (see :func:`smc_imm_step_function`).
 MEASUREMENTS = ("any", "valid", "held")
 
-_SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1),
-            ("z_limit", 1))
+_SCALARS = (("epsilon", 1), ("u_max", 1), ("v_max", 3), ("mu_floor", 1), ("use_estimate", 1), ("z_limit", 1))
 
 
 def tuning_layout(n_modes: int) -> dict[str, slice]:
@@ -78,8 +96,16 @@ def tuning_values(tuning: Any, n_modes: int) -> dict[str, list[Any]]:
 # --------------------------------------------------------------------------------------------------
 # the equations
 
-def smc_law(model: ControllerConstants, c_f: Sequence[Any], cg: Any, y: Sequence[Any],
-            xd: Sequence[Any], xd_next: Sequence[Any], tun: dict[str, list[Any]]) -> Any:
+
+def smc_law(
+    model: ControllerConstants,
+    c_f: Sequence[Any],
+    cg: Any,
+    y: Sequence[Any],
+    xd: Sequence[Any],
+    xd_next: Sequence[Any],
+    tun: dict[str, list[Any]],
+) -> Any:
     """Control law (2.3)-(2.10) for a model ``(F_hat, G_hat)`` given as ``c_f = C F_hat`` (row, 3) and
     ``cg = C G_hat``, the only forms in which (2.5)-(2.6) use it; NaN to 0, then saturation at ``u_max``."""
     C = _const(model.C)
@@ -88,16 +114,20 @@ def smc_law(model: ControllerConstants, c_f: Sequence[Any], cg: Any, y: Sequence
     eps, u_max = tun["epsilon"][0], tun["u_max"][0]
     xd, xd_next = _list(xd), _list(xd_next)
     e = [xd[i] - y[i] for i in range(3)]
-    s = _dot(C, e)                                                               # (2.3)
-    u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg                                 # (2.6)
-    gamma = _add(_add(_add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])),
-                      _mul(c_gt, u_max)), _dot(C, tun["v_max"]))
-    if model.gain_offset != 0.0:                                                 # certified gain
+    s = _dot(C, e)  # (2.3)
+    u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg  # (2.6)
+    gamma = _add(
+        _add(
+            _add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])), _mul(c_gt, u_max)
+        ),
+        _dot(C, tun["v_max"]),
+    )
+    if model.gain_offset != 0.0:  # certified gain
         gamma = gamma + float(model.gain_offset)
-    psi = gamma + eps                                                            # (2.10)
-    k_c = psi + eps                                                              # (2.9)
-    sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)                                   # (2.8)
-    u = (u_eq - s / cg) + k_c * sat / cg                                         # (2.5)
+    psi = gamma + eps  # (2.10)
+    k_c = psi + eps  # (2.9)
+    sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)  # (2.8)
+    u = (u_eq - s / cg) + k_c * sat / cg  # (2.5)
     return ca.if_else(u <= ca.inf, ca.fmin(ca.fmax(u, -u_max), u_max), 0.0)
 
 
@@ -121,7 +151,9 @@ def _imm_model(model: ControllerConstants, mu: Sequence[Any]) -> tuple[list[Any]
     rest = range(1, model.n_modes)
 
     def about_mode_0(values: np.ndarray) -> Any:
-        return _add(float(values[0]), _dot([mu[i] for i in rest], [float(values[i] - values[0]) for i in rest]))
+        return _add(
+            float(values[0]), _dot([mu[i] for i in rest], [float(values[i] - values[0]) for i in rest])
+        )
 
     c_f = [about_mode_0(model.C @ model.F[:, :, c].T) for c in range(3)]
     return c_f, about_mode_0(model.G @ model.C)
@@ -133,8 +165,17 @@ def _flat(values: Sequence[Any]) -> Any:
 
 def _symbols(model: ControllerConstants, names: Sequence[str]) -> dict[str, Any]:
     r = model.n_modes
-    sizes = {"z": 3, "xd": 3, "xd_next": 3, "mu": r, "xs": 3 * r, "Ps": 9 * r, "u_prev": 1,
-             "y_hold": 3, "tuning": tuning_size(r)}
+    sizes = {
+        "z": 3,
+        "xd": 3,
+        "xd_next": 3,
+        "mu": r,
+        "xs": 3 * r,
+        "Ps": 9 * r,
+        "u_prev": 1,
+        "y_hold": 3,
+        "tuning": tuning_size(r),
+    }
     return {n: ca.SX.sym(n, sizes[n]) for n in names}
 
 
@@ -147,8 +188,9 @@ def smc_step_function(model: ControllerConstants, name: str = "smc_step") -> ca.
     s = _symbols(model, ("z", "xd", "xd_next", "y_hold", "tuning"))
     tun = tuning_values(s["tuning"], model.n_modes)
     y, _ = hold_measurement(s["z"], s["y_hold"], tun["z_limit"][0])
-    u = smc_law(model, _const(model.C @ model.F[0]), float(model.C @ model.G[0]), y, s["xd"], s["xd_next"],
-                tun)
+    u = smc_law(
+        model, _const(model.C @ model.F[0]), float(model.C @ model.G[0]), y, s["xd"], s["xd_next"], tun
+    )
     return ca.Function(name, list(s.values()), [u, _flat(y)], list(s), ["u", "y_hold_next"], FUNCTION_OPTIONS)
 
 
@@ -164,8 +206,9 @@ def _measurement(kind: str, z: Any, y_hold: Any, z_limit: Any) -> tuple[list[Any
     return y, finite
 
 
-def smc_imm_step_function(model: ControllerConstants, name: str = "smc_imm_step",
-                          measurement: str = "any") -> ca.Function:
+def smc_imm_step_function(
+    model: ControllerConstants, name: str = "smc_imm_step", measurement: str = "any"
+) -> ca.Function:
     """SMC-IMM step k >= 1: IMM cycle with ``(u_prev, z)``, then the law with the new ``mu``.
 
     ``(z, xd, xd_next, mu, xs, Ps, u_prev, y_hold, tuning) ->
@@ -188,15 +231,28 @@ def smc_imm_step_function(model: ControllerConstants, name: str = "smc_imm_step"
     Ps_flat = [P[a][c] for P in Ps for a in range(3) for c in range(3)]
     # Output order puts the IMM state first: CasADi sorts the graph depth-first from the outputs, and
     # this order keeps fewer values alive across the three filters.
-    outputs = [_flat([v for x in xs for v in x]), _flat(Ps_flat), _flat(mu), _flat(xhat), u, _flat(y),
-               _flat([1 - finite])]
-    return ca.Function(name, list(s.values()), outputs, list(names),
-                       ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"],
-                       FUNCTION_OPTIONS)
+    outputs = [
+        _flat([v for x in xs for v in x]),
+        _flat(Ps_flat),
+        _flat(mu),
+        _flat(xhat),
+        u,
+        _flat(y),
+        _flat([1 - finite]),
+    ]
+    return ca.Function(
+        name,
+        list(s.values()),
+        outputs,
+        list(names),
+        ["xs_next", "Ps_next", "mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"],
+        FUNCTION_OPTIONS,
+    )
 
 
-def smc_imm_step_by_mode_function(model: ControllerConstants, measurement: str = "any",
-                                  name: str | None = None) -> ca.Function:
+def smc_imm_step_by_mode_function(
+    model: ControllerConstants, measurement: str = "any", name: str | None = None
+) -> ca.Function:
     """:func:`smc_imm_step_function` with each mode's filter as its own outputs (the embedded API's steps,
     ``smc_imm_step_valid`` and ``smc_imm_step_held``; ``name`` defaults to ``smc_imm_step_<measurement>``).
 
@@ -212,11 +268,12 @@ def smc_imm_step_by_mode_function(model: ControllerConstants, measurement: str =
     named = dict(zip(step.name_out(), step.call(inputs)))
     outputs, names = [], []
     for j in range(model.n_modes):
-        outputs += [named["xs_next"][3 * j:3 * j + 3], named["Ps_next"][9 * j:9 * j + 9]]
+        outputs += [named["xs_next"][3 * j : 3 * j + 3], named["Ps_next"][9 * j : 9 * j + 9]]
         names += [f"x{j}_next", f"P{j}_next"]
     rest = ["mu_next", "xhat", "u", "y_hold_next", "measurement_skipped"]
-    return ca.Function(name, inputs, outputs + [named[n] for n in rest], step.name_in(), names + rest,
-                       FUNCTION_OPTIONS)
+    return ca.Function(
+        name, inputs, outputs + [named[n] for n in rest], step.name_in(), names + rest, FUNCTION_OPTIONS
+    )
 
 
 def smc_imm_first_function(model: ControllerConstants, name: str = "smc_imm_first") -> ca.Function:
@@ -234,12 +291,24 @@ def smc_imm_first_function(model: ControllerConstants, name: str = "smc_imm_firs
     mu = [s["mu"][j] for j in range(r)]
     xhat = combined_estimate(mu, [[s["xs"][3 * j + a] for a in range(3)] for j in range(r)])
     u = imm_law(model, mu, y, xhat, s, tun)
-    return ca.Function(name, list(s.values()), [u, _flat(y), _flat(xhat)], list(names),
-                       ["u", "y_hold_next", "xhat"], FUNCTION_OPTIONS)
+    return ca.Function(
+        name,
+        list(s.values()),
+        [u, _flat(y), _flat(xhat)],
+        list(names),
+        ["u", "y_hold_next", "xhat"],
+        FUNCTION_OPTIONS,
+    )
 
 
-def imm_law(model: ControllerConstants, mu: Sequence[Any], y: Sequence[Any], xhat: Sequence[Any],
-            s: dict[str, Any], tun: dict[str, list[Any]]) -> Any:
+def imm_law(
+    model: ControllerConstants,
+    mu: Sequence[Any],
+    y: Sequence[Any],
+    xhat: Sequence[Any],
+    s: dict[str, Any],
+    tun: dict[str, list[Any]],
+) -> Any:
     """SMC-IMM law (4.1)-(4.2) on ``y`` or, if ``use_estimate``, on ``xhat``; ``s`` holds xd, xd_next."""
     use_est = tun["use_estimate"][0] > 0.5
     target = [ca.if_else(use_est, xhat[a], y[a]) for a in range(3)]

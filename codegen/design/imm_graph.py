@@ -8,14 +8,23 @@ paper, independently of the numpy reference
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 
 from codegen.design.model_constants import ControllerConstants
-from codegen.design.sx_algebra import (add as _add, const as _const, dot as _dot, is_const as _is_const,
-                                 matmul as _matmul, matvec as _matvec, mul as _mul, sym_abt as _sym_abt,
-                                 sym_add as _sym_add, sym_from_flat as _sym_from_flat, sym_quad as _sym_quad)
+from codegen.design.sx_algebra import add as _add
+from codegen.design.sx_algebra import const as _const
+from codegen.design.sx_algebra import dot as _dot
+from codegen.design.sx_algebra import is_const as _is_const
+from codegen.design.sx_algebra import matmul as _matmul
+from codegen.design.sx_algebra import matvec as _matvec
+from codegen.design.sx_algebra import mul as _mul
+from codegen.design.sx_algebra import sym_abt as _sym_abt
+from codegen.design.sx_algebra import sym_add as _sym_add
+from codegen.design.sx_algebra import sym_from_flat as _sym_from_flat
+from codegen.design.sx_algebra import sym_quad as _sym_quad
 
 __all__ = ["imm_cycle", "combined_estimate"]
 
@@ -38,16 +47,20 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     cbar, x0, P0 = [], [], []
     for j in range(r):
         terms = [_mul(Pi[i][j], mu[i]) for i in range(r)]
-        cj = _dot([1.0] * r, terms)                                              # (3.2)
+        cj = _dot([1.0] * r, terms)  # (3.2)
         # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
         # zero prior probability): 0/0 there made mu, xhat and mode j's filter NaN for good. As in the
         # reference, that filter then mixes with the unconditional mu (its weight in (3.7) is 0 anyway).
-        w = [ca.if_else(cj > 0.0, terms[i] / cj, mu[i]) for i in range(1, r)]   # mu_ij, i > 0
+        w = [ca.if_else(cj > 0.0, terms[i] / cj, mu[i]) for i in range(1, r)]  # mu_ij, i > 0
         delta = [_dot(w, [dx[i][a] for i in range(1, r)]) for a in range(3)]
-        x0.append([xs[0][a] + delta[a] for a in range(3)])                      # (3.3)
+        x0.append([xs[0][a] + delta[a] for a in range(3)])  # (3.3)
         spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
-        P0.append([[_add(M[0][a][c], _dot(w, [d[a][c] for d in dM])) - spread[a][c] for c in range(3)]
-                   for a in range(3)])                                           # (3.4)
+        P0.append(
+            [
+                [_add(M[0][a][c], _dot(w, [d[a][c] for d in dM])) - spread[a][c] for c in range(3)]
+                for a in range(3)
+            ]
+        )  # (3.4)
         cbar.append(cj)
     return cbar, x0, P0
 
@@ -62,8 +75,14 @@ def _update(xp, Pp, y, R):
     """
     S = _sym_add(Pp, R)
     a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
-    cof = {(0, 0): d * f - e * e, (0, 1): c * e - b * f, (0, 2): b * e - c * d,
-           (1, 1): a * f - c * c, (1, 2): b * c - a * e, (2, 2): a * d - b * b}
+    cof = {
+        (0, 0): d * f - e * e,
+        (0, 1): c * e - b * f,
+        (0, 2): b * e - c * d,
+        (1, 1): a * f - c * c,
+        (1, 2): b * c - a * e,
+        (2, 2): a * d - b * b,
+    }
     det = a * cof[(0, 0)] + b * cof[(0, 1)] + c * cof[(0, 2)]
     scale = 1.0 / det
     S_inv = [[cof[(min(i, k), max(i, k))] * scale for k in range(3)] for i in range(3)]
@@ -82,8 +101,16 @@ def _select(condition: Any, x: list[Any], P: list[list[Any]], xp: list[Any], Pp:
     return [ca.if_else(condition, x[a], xp[a]) for a in range(3)], chosen_P
 
 
-def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any, y: Sequence[Any],
-              all_finite: Any, tun: dict[str, list[Any]]):
+def imm_cycle(
+    model: ControllerConstants,
+    mu: Any,
+    xs: Any,
+    Ps: Any,
+    u_prev: Any,
+    y: Sequence[Any],
+    all_finite: Any,
+    tun: dict[str, list[Any]],
+):
     """One IMM cycle (3.1)-(3.8) with mode-matched Kalman filters; returns ``(mu, xs, Ps)`` as lists.
 
     Likelihoods (3.5)-(3.6) without a ``log``: ``cbar_j Lambda_j`` is proportional to
@@ -97,16 +124,20 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
     measurement they give exactly the numbers of that step (tested bitwise).
     """
     r = model.n_modes
-    Pi = [tun["transition"][r * i:r * (i + 1)] for i in range(r)]
+    Pi = [tun["transition"][r * i : r * (i + 1)] for i in range(r)]
     Q, R = _sym_from_flat(tun["Q"]), _sym_from_flat(tun["R"])
-    cbar, x0, P0 = _mix([mu[j] for j in range(r)], [[xs[3 * j + a] for a in range(3)] for j in range(r)],
-                        [_sym_from_flat(Ps, 9 * j) for j in range(r)], Pi)
+    cbar, x0, P0 = _mix(
+        [mu[j] for j in range(r)],
+        [[xs[3 * j + a] for a in range(3)] for j in range(r)],
+        [_sym_from_flat(Ps, 9 * j) for j in range(r)],
+        Pi,
+    )
     xs_new, Ps_new, prefactor, q = [], [], [], []
     skip_only = _is_const(all_finite, 0.0)
     for j in range(r):
         F = _const(model.F[j])
         xp = [_add(v, _mul(float(model.G[j][a]), u_prev)) for a, v in enumerate(_matvec(F, x0[j]))]
-        Pp = _sym_add(_sym_abt(_matmul(F, P0[j]), F), Q)                        # KF prediction
+        Pp = _sym_add(_sym_abt(_matmul(F, P0[j]), F), Q)  # KF prediction
         if skip_only:
             xs_new.append(xp)
             Ps_new.append(Pp)
@@ -148,7 +179,7 @@ def imm_cycle(model: ControllerConstants, mu: Any, xs: Any, Ps: Any, u_prev: Any
     total = _dot([1.0] * r, terms)
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
     use = total > 0.0 if _is_const(all_finite, 1.0) else ca.logic_and(all_finite, total > 0.0)
-    mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]     # (3.7)-(3.8)
+    mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]  # (3.7)-(3.8)
     return _normalised([ca.fmax(m, floor) for m in mu_pre]), xs_new, Ps_new
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from model import eha_step, coulomb_term
+from model import coulomb_term, eha_step
 from model.errors import ParameterError
 from model.parameters import PHYSICAL_SCHEMA, ParameterSet
 
@@ -71,8 +71,9 @@ def symbolic_step() -> tuple[sympy.Matrix, sympy.Matrix, sympy.Symbol, dict[str,
     return f, x, u, p
 
 
-def linearise_mode(parameters: ParameterSet, mode: str,
-                   factors: Mapping[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def linearise_mode(
+    parameters: ParameterSet, mode: str, factors: Mapping[str, float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Linearise one mode: ``F = df/dx``, ``G = df/du`` at the file's operating point.
 
     Parameters
@@ -108,7 +109,9 @@ def _coulomb_bound(parameters: ParameterSet, mode: str) -> float:
     return float(abs(above))
 
 
-def uncertainty_bounds(parameters: ParameterSet, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def uncertainty_bounds(
+    parameters: ParameterSet, F: np.ndarray, G: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """F_tilde_max and G_tilde_max of (2.9)-(2.10) by the rule chosen in the parameter file.
 
     ``mode_deviation``: ``factor * |X_mode - X_nominal|`` (the paper's (5.9): 0.8 |F2 - F1|).
@@ -140,8 +143,11 @@ def _check_sliding_surface(parameters: ParameterSet, C: np.ndarray, G: np.ndarra
     cg = G @ C
     if np.any(cg == 0) or not (np.all(cg > 0) or np.all(cg < 0)):
         detail = ", ".join(f"{n}: {v:.6g}" for n, v in zip(parameters.mode_names, cg))
-        raise ParameterError(parameters.path, "controller.sliding_surface",
-                             f"C G non-zero and of one sign in every mode (C G = {detail})")
+        raise ParameterError(
+            parameters.path,
+            "controller.sliding_surface",
+            f"C G non-zero and of one sign in every mode (C G = {detail})",
+        )
 
 
 def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
@@ -152,10 +158,13 @@ def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
         radius = float(np.max(np.abs(np.linalg.eigvals(F_mode[1:, 1:]))))
         if not radius < 1.0:
             key = f"modes.{name}" if dict(parameters.modes)[name] else "parameters"
-            raise ParameterError(parameters.path, key,
-                                 f"a mode whose forward-Euler model (5.1)-(5.3) is stable at T = "
-                                 f"{parameters.sample_time:g} s (spectral radius of the velocity-acceleration "
-                                 f"block {radius:.4g} >= 1; reduce sample_time or the fault)")
+            raise ParameterError(
+                parameters.path,
+                key,
+                f"a mode whose forward-Euler model (5.1)-(5.3) is stable at T = "
+                f"{parameters.sample_time:g} s (spectral radius of the velocity-acceleration "
+                f"block {radius:.4g} >= 1; reduce sample_time or the fault)",
+            )
 
 
 def linearise(parameters: ParameterSet) -> LinearModels:

@@ -50,7 +50,7 @@ class ControllerConstants:
         return len(self.mode_names)
 
     @classmethod
-    def from_document(cls, document: Any) -> "ControllerConstants":
+    def from_document(cls, document: Any) -> ControllerConstants:
         """Build from the matrices document (the dict of ``eha_matrices.json``) or an ``EHAMatrices``;
         ``gain_offset`` is 0 unless the document has one (a certified-gain variant's tree)."""
         if isinstance(document, dict):
@@ -58,14 +58,26 @@ class ControllerConstants:
             names = tuple(m["name"] for m in modes)
             F = np.array([m["F"] for m in modes], dtype=float).reshape(len(names), 3, 3)
             G = np.array([m["G"] for m in modes], dtype=float).reshape(len(names), 3)
-            return cls(names, F, G, np.asarray(document["sliding_surface"], float).reshape(3),
-                       np.asarray(document["F_tilde_max"], float).reshape(3, 3),
-                       np.asarray(document["G_tilde_max"], float).reshape(3), str(document["source_hash"]),
-                       gain_offset=float(document.get("gain_offset", 0.0)))
-        return cls(tuple(document.mode_names), np.asarray(document.F, float), np.asarray(document.G, float),
-                   np.asarray(document.sliding_surface, float), np.asarray(document.F_tilde_max, float),
-                   np.asarray(document.G_tilde_max, float), str(document.source_hash),
-                   gain_offset=float(getattr(document, "gain_offset", 0.0)))
+            return cls(
+                names,
+                F,
+                G,
+                np.asarray(document["sliding_surface"], float).reshape(3),
+                np.asarray(document["F_tilde_max"], float).reshape(3, 3),
+                np.asarray(document["G_tilde_max"], float).reshape(3),
+                str(document["source_hash"]),
+                gain_offset=float(document.get("gain_offset", 0.0)),
+            )
+        return cls(
+            tuple(document.mode_names),
+            np.asarray(document.F, float),
+            np.asarray(document.G, float),
+            np.asarray(document.sliding_surface, float),
+            np.asarray(document.F_tilde_max, float),
+            np.asarray(document.G_tilde_max, float),
+            str(document.source_hash),
+            gain_offset=float(getattr(document, "gain_offset", 0.0)),
+        )
 
     def validate(self) -> None:
         """Raise ``ValueError`` if ``C G_i`` is zero in some mode or a bound is negative."""

@@ -8,13 +8,26 @@ results are computed once per upper-triangle entry and mirrored, and the summati
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["is_const", "mul", "add", "dot", "matvec", "matmul", "sym_abt", "sym_add", "sym_quad", "sym_from_flat",
-           "elements", "const"]
+__all__ = [
+    "is_const",
+    "mul",
+    "add",
+    "dot",
+    "matvec",
+    "matmul",
+    "sym_abt",
+    "sym_add",
+    "sym_quad",
+    "sym_from_flat",
+    "elements",
+    "const",
+]
 
 
 def is_const(v: Any, value: float | None = None) -> bool:

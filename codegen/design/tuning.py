@@ -15,9 +15,10 @@ The file may also give ``transition = { stay = p }`` itself.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from model.parameters import DEFAULT_PARAMETER_FILE
 
@@ -38,8 +39,11 @@ def _number(path: Path, key: str, value: Any) -> float:
 
 
 def _matrix(path: Path, key: str, value: Any, rows: int, cols: int) -> list[list[float]]:
-    if not isinstance(value, list) or len(value) != rows or any(
-            not isinstance(row, list) or len(row) != cols for row in value):
+    if (
+        not isinstance(value, list)
+        or len(value) != rows
+        or any(not isinstance(row, list) or len(row) != cols for row in value)
+    ):
         raise TuningDefaultsError(f"{path}: key {key!r}: expected a {rows} x {cols} array, got {value!r}")
     return [[_number(path, key, v) for v in row] for row in value]
 
@@ -53,12 +57,15 @@ def _stay(path: Path, value: Any) -> float:
         n = len(value) if isinstance(value, list) else 0
         diagonal = {v for v in (row[i] for i, row in enumerate(_matrix(path, "imm.transition", value, n, n)))}
         if len(diagonal) != 1:
-            raise TuningDefaultsError(f"{path}: key 'imm.transition': expected one stay probability on the "
-                                      f"diagonal to derive another mode count's default, got {value!r}")
+            raise TuningDefaultsError(
+                f"{path}: key 'imm.transition': expected one stay probability on the "
+                f"diagonal to derive another mode count's default, got {value!r}"
+            )
         stay = diagonal.pop()
     if not 0.0 < stay <= 1.0:
-        raise TuningDefaultsError(f"{path}: key 'imm.transition': expected a stay probability in (0, 1], "
-                                  f"got {stay!r}")
+        raise TuningDefaultsError(
+            f"{path}: key 'imm.transition': expected a stay probability in (0, 1], got {stay!r}"
+        )
     return stay
 
 
@@ -115,5 +122,6 @@ def default_tuning(n_modes: int, path: str | Path = DEFAULT_TUNING_FILE) -> dict
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise TuningDefaultsError(f"{path}: expected a readable TOML scenario file ({exc})") from None
     except (KeyError, TypeError) as exc:
-        raise TuningDefaultsError(f"{path}: expected the default tuning in [controller] and [imm], "
-                                  f"missing {exc}") from None
+        raise TuningDefaultsError(
+            f"{path}: expected the default tuning in [controller] and [imm], missing {exc}"
+        ) from None

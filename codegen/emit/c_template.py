@@ -67,6 +67,7 @@ def render(template_name: str, /, **values: object) -> str:
         raise TemplateError(f"{path}: malformed placeholder (write $$ for a literal $)")
     missing, unused = sorted(wanted - set(values)), sorted(set(values) - wanted)
     if missing or unused:
-        raise TemplateError(f"{path}: placeholders without a value {missing}, values without a placeholder "
-                            f"{unused}")
+        raise TemplateError(
+            f"{path}: placeholders without a value {missing}, values without a placeholder {unused}"
+        )
     return template.substitute({k: str(v) for k, v in values.items()})

@@ -24,8 +24,19 @@ from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
 from codegen.emit.c_template import render
 
-__all__ = ["STEP_FILE", "ROLLOUT_FILE", "ROLLOUT_CHUNKS", "CODEGEN_OPTIONS", "in_place_pairs", "step_functions",
-           "check_in_place", "casadi_sources", "private_step_include", "rollout_source", "rollout_name"]
+__all__ = [
+    "STEP_FILE",
+    "ROLLOUT_FILE",
+    "ROLLOUT_CHUNKS",
+    "CODEGEN_OPTIONS",
+    "in_place_pairs",
+    "step_functions",
+    "check_in_place",
+    "casadi_sources",
+    "private_step_include",
+    "rollout_source",
+    "rollout_name",
+]
 
 STEP_FILE = "smcimm_step"
 ROLLOUT_FILE = "smcimm_rollout"
@@ -47,8 +58,7 @@ def in_place_pairs() -> dict[str, tuple[tuple[str, str], ...]]:
     SMC step is held to the same order, although the API gives it a local output (which it then copies
     into the state and ``out->xhat``), so that its y_hold may be written in place as well.
     """
-    return {"smc_imm_first": (("y_hold_next", "y_hold"),),
-            "smc_step": (("y_hold_next", "y_hold"),)}
+    return {"smc_imm_first": (("y_hold_next", "y_hold"),), "smc_step": (("y_hold_next", "y_hold"),)}
 
 
 def step_functions(model: ctl.ControllerConstants) -> list[ca.Function]:
@@ -84,8 +94,10 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
     for output, input_ in pairs:
         i, o = function.index_in(input_), function.index_out(output)
         if o in writes and reads.get(i, -1) > writes[o]:
-            raise RuntimeError(f"{function.name()}: {output} is written before the last read of {input_} "
-                               f"(instructions {writes[o]} < {reads[i]}); it cannot share its array")
+            raise RuntimeError(
+                f"{function.name()}: {output} is written before the last read of {input_} "
+                f"(instructions {writes[o]} < {reads[i]}); it cannot share its array"
+            )
 
 
 def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
@@ -101,8 +113,10 @@ def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
         generator.add(function)
     with tempfile.TemporaryDirectory() as tmp:
         generator.generate(str(Path(tmp)) + "/")
-        texts = {name: (Path(tmp) / name).read_text(encoding="utf-8")
-                 for name in (f"{STEP_FILE}.c", f"{STEP_FILE}.h")}
+        texts = {
+            name: (Path(tmp) / name).read_text(encoding="utf-8")
+            for name in (f"{STEP_FILE}.c", f"{STEP_FILE}.h")
+        }
     for name, text in texts.items():
         if tmp in text:
             raise RuntimeError(f"CasADi wrote the temporary path into {name}")
@@ -133,16 +147,33 @@ def _entry(controller: str, n_steps: int, n_state: int) -> str:
     outputs = cl.output_names(controller)
     cases = [f"    case {i}: return {name}_{_OUT_SPARSITY[o]};" for i, o in enumerate(outputs)]
     cases.append(f"    case {len(outputs)}: return {name}_sp_state;")
-    sp_rn = (f"static const casadi_int {name}_sp_rn[3] = {{SMCIMM_N_MODES, {n_steps}, 1}};\n"
-             if "mu" in outputs else "")
-    return render("rollout_entry.c", name=name, n=n_steps, n1=n_steps + 1, ns=n_state, n_out=len(outputs) + 1,
-                  sp_rn=sp_rn, ctrl=int(controller == "smc_imm"), controller=controller, out_cases="\n".join(cases))
+    sp_rn = (
+        f"static const casadi_int {name}_sp_rn[3] = {{SMCIMM_N_MODES, {n_steps}, 1}};\n"
+        if "mu" in outputs
+        else ""
+    )
+    return render(
+        "rollout_entry.c",
+        name=name,
+        n=n_steps,
+        n1=n_steps + 1,
+        ns=n_state,
+        n_out=len(outputs) + 1,
+        sp_rn=sp_rn,
+        ctrl=int(controller == "smc_imm"),
+        controller=controller,
+        out_cases="\n".join(cases),
+    )
 
 
 def _work_sizes(functions: list[ca.Function]) -> dict[str, int]:
     closed = [f for f in functions if "_cl_" in f.name()]
-    return {"arg": max(f.sz_arg() for f in closed), "res": max(f.sz_res() for f in closed),
-            "iw": max(1, max(f.sz_iw() for f in closed)), "w": max(1, max(f.sz_w() for f in closed))}
+    return {
+        "arg": max(f.sz_arg() for f in closed),
+        "res": max(f.sz_res() for f in closed),
+        "iw": max(1, max(f.sz_iw() for f in closed)),
+        "w": max(1, max(f.sz_w() for f in closed)),
+    }
 
 
 def rollout_source(model: ctl.ControllerConstants) -> str:
@@ -150,15 +181,31 @@ def rollout_source(model: ctl.ControllerConstants) -> str:
     r = model.n_modes
     sizes = _work_sizes(step_functions(model))
     ns = {c: cl.state_size(c, r) for c in cl.CONTROLLERS}
-    names_out = [f"static const char* const smcimm_rollout_names_out_{c}[{len(cl.output_names(c)) + 1}] = "
-                 "{" + ", ".join(f'"{n}"' for n in (*cl.output_names(c), "state_final")) + "};"
-                 for c in cl.CONTROLLERS]
+    names_out = [
+        f"static const char* const smcimm_rollout_names_out_{c}[{len(cl.output_names(c)) + 1}] = "
+        "{" + ", ".join(f'"{n}"' for n in (*cl.output_names(c), "state_final")) + "};"
+        for c in cl.CONTROLLERS
+    ]
     slices = cl.imm_state_slices(r)
-    head = render("rollout_head.c", step_file=STEP_FILE, private_include=private_step_include(f"{ROLLOUT_FILE}_"),
-                  ns_smc=ns["smc"], ns_imm=ns["smc_imm"], ns_max=max(ns.values()), started=slices["started"].start,
-                  x=slices["x"].start, z_limit=ctl.tuning_layout(r)["z_limit"].start,
-                  n_coefficients=cl.N_COEFFICIENTS, r=r, sz_arg=sizes["arg"], sz_res=sizes["res"],
-                  sz_iw=sizes["iw"], sz_w=sizes["w"], nt=ctl.tuning_size(r), n_table=cl.N_COEFFICIENTS * r,
-                  names_out="\n".join(names_out))
+    head = render(
+        "rollout_head.c",
+        step_file=STEP_FILE,
+        private_include=private_step_include(f"{ROLLOUT_FILE}_"),
+        ns_smc=ns["smc"],
+        ns_imm=ns["smc_imm"],
+        ns_max=max(ns.values()),
+        started=slices["started"].start,
+        x=slices["x"].start,
+        z_limit=ctl.tuning_layout(r)["z_limit"].start,
+        n_coefficients=cl.N_COEFFICIENTS,
+        r=r,
+        sz_arg=sizes["arg"],
+        sz_res=sizes["res"],
+        sz_iw=sizes["iw"],
+        sz_w=sizes["w"],
+        nt=ctl.tuning_size(r),
+        n_table=cl.N_COEFFICIENTS * r,
+        names_out="\n".join(names_out),
+    )
     entries = [_entry(c, n, ns[c]) for c in cl.CONTROLLERS for n in ROLLOUT_CHUNKS]
     return head + render("rollout_measured.c") + render("rollout_loop.c") + "".join(entries)

@@ -70,10 +70,28 @@ class ExpSettings:
 #: -86.5 the correction term is subnormal and the error reached 1.25 ulp; the error against the
 #: double exp of the float argument. Zero below: ln 2^-1075 = -745.13, ln 2^-150 = -103.97.
 EXP_SETTINGS = {
-    "double": ExpSettings(table_size=64, degree=5, fast_bound=704.0, zero_below=-745.2, zero_exponent=1075,
-                          max_ulp=1.0, uint="uint64_t", mantissa_bits=52, libm="exp"),
-    "single": ExpSettings(table_size=32, degree=3, fast_bound=80.0, zero_below=-104.0, zero_exponent=150,
-                          max_ulp=1.02, uint="uint32_t", mantissa_bits=23, libm="expf"),
+    "double": ExpSettings(
+        table_size=64,
+        degree=5,
+        fast_bound=704.0,
+        zero_below=-745.2,
+        zero_exponent=1075,
+        max_ulp=1.0,
+        uint="uint64_t",
+        mantissa_bits=52,
+        libm="exp",
+    ),
+    "single": ExpSettings(
+        table_size=32,
+        degree=3,
+        fast_bound=80.0,
+        zero_below=-104.0,
+        zero_exponent=150,
+        max_ulp=1.02,
+        uint="uint32_t",
+        mantissa_bits=23,
+        libm="expf",
+    ),
 }
 
 
@@ -121,23 +139,42 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
     size, mantissa_bits = settings.table_size, settings.mantissa_bits
     c = precision.constant
     getcontext().prec = _DIGITS
-    shift = 1.5 * 2.0 ** mantissa_bits
+    shift = 1.5 * 2.0**mantissa_bits
     dtype, udtype = (np.float32, np.uint32) if precision.name == "single" else (np.float64, np.uint64)
     shift_bits = int(np.array(shift, dtype).view(udtype))
     zero_bits = (shift_bits & -shift_bits).bit_length() - 1
     index_bits = size.bit_length() - 1
-    if size != 1 << index_bits or zero_bits < index_bits or zero_bits + mantissa_bits - index_bits < 8 * dtype().itemsize:
+    if (
+        size != 1 << index_bits
+        or zero_bits < index_bits
+        or zero_bits + mantissa_bits - index_bits < 8 * dtype().itemsize
+    ):
         raise ValueError("the shift constant's bits must leave k mod N and shift out of the exponent field")
     hi, lo = _split_ln2(precision, settings)
     r_max = math.log(2) / (2 * size)
     digits = 2 * dtype().itemsize
     table = [f"0x{int(np.array(v, dtype).view(udtype)):0{digits}x}u" for v in exp_table(precision)]
-    return render("smcimm_embedded_exp.c", real=precision.real, uint=settings.uint, size=size, mask=size - 1,
-                  table=",\n    ".join(", ".join(table[i:i + 4]) for i in range(0, size, 4)),
-                  degree=settings.degree, poly=_polynomial(precision, settings.degree),
-                  truncation=f"{r_max ** (settings.degree + 1) / math.factorial(settings.degree + 1):.0e}",
-                  fast_bound=c(settings.fast_bound), libm=settings.libm, shift_exponent=mantissa_bits,
-                  n_over_ln2=c(_rounded(size / Decimal(2).ln(), precision)), shift=c(shift), zero_bits=zero_bits,
-                  ln2_hi=c(hi), ln2_lo=c(lo), exponent_shift=mantissa_bits - index_bits,
-                  max_ulp=settings.max_ulp, f=precision.suffix, zero_below=c(settings.zero_below),
-                  zero_exponent=settings.zero_exponent)
+    return render(
+        "smcimm_embedded_exp.c",
+        real=precision.real,
+        uint=settings.uint,
+        size=size,
+        mask=size - 1,
+        table=",\n    ".join(", ".join(table[i : i + 4]) for i in range(0, size, 4)),
+        degree=settings.degree,
+        poly=_polynomial(precision, settings.degree),
+        truncation=f"{r_max ** (settings.degree + 1) / math.factorial(settings.degree + 1):.0e}",
+        fast_bound=c(settings.fast_bound),
+        libm=settings.libm,
+        shift_exponent=mantissa_bits,
+        n_over_ln2=c(_rounded(size / Decimal(2).ln(), precision)),
+        shift=c(shift),
+        zero_bits=zero_bits,
+        ln2_hi=c(hi),
+        ln2_lo=c(lo),
+        exponent_shift=mantissa_bits - index_bits,
+        max_ulp=settings.max_ulp,
+        f=precision.suffix,
+        zero_below=c(settings.zero_below),
+        zero_exponent=settings.zero_exponent,
+    )

@@ -16,24 +16,37 @@ from __future__ import annotations
 
 import textwrap
 
-from codegen.emit import casadi_c as cgen
 from codegen.design import controller_graph as ctl
-from codegen.emit.cflags import C_STANDARD, EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
+from codegen.design.tuning import default_tuning
+from codegen.emit import casadi_c as cgen
 from codegen.emit.c_template import render
-from codegen.emit.tree import banner
+from codegen.emit.cflags import C_STANDARD, EMBEDDED_WARNINGS, GCC_OPTIMISATION, SINGLE_WARNINGS
 from codegen.emit.example import example_text
 from codegen.emit.fast_exp import fast_exp_source
 from codegen.emit.firmware_kernels import firmware_kernels
 from codegen.emit.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
-from codegen.design.tuning import default_tuning
+from codegen.emit.tree import banner
 
 #: Largest accepted z_limit of the double API (the numpy reference's ``smcimm.control.smc.MAX_Z_LIMIT``,
 #: not imported: the two implementations are independent; tests/test_robustness.py checks they agree).
 MAX_Z_LIMIT = DOUBLE.max_z_limit
 
-__all__ = ["MAX_Z_LIMIT", "EMBEDDED_HEADER", "EMBEDDED_SOURCE", "EXAMPLE_SOURCE", "MAKE_FRAGMENT",
-           "CMAKE_FRAGMENT", "firmware_files", "embedded_header", "embedded_source", "example_source",
-           "generated_files", "controller_outputs", "precision_default_tuning", "default_tuning_body"]
+__all__ = [
+    "MAX_Z_LIMIT",
+    "EMBEDDED_HEADER",
+    "EMBEDDED_SOURCE",
+    "EXAMPLE_SOURCE",
+    "MAKE_FRAGMENT",
+    "CMAKE_FRAGMENT",
+    "firmware_files",
+    "embedded_header",
+    "embedded_source",
+    "example_source",
+    "generated_files",
+    "controller_outputs",
+    "precision_default_tuning",
+    "default_tuning_body",
+]
 
 EMBEDDED_HEADER = f"{DOUBLE.stem}.h"
 EMBEDDED_SOURCE = f"{DOUBLE.stem}.c"
@@ -44,7 +57,9 @@ CMAKE_FRAGMENT = "smcimm.cmake"
 
 def _wrapped(text: str, first: str = "") -> str:
     """``first + text`` wrapped at 100 columns as the continuation lines of a ``/* ... */`` comment."""
-    return textwrap.fill(first + text, width=100, subsequent_indent=" * ", break_on_hyphens=False)[len(first):]
+    return textwrap.fill(first + text, width=100, subsequent_indent=" * ", break_on_hyphens=False)[
+        len(first) :
+    ]
 
 
 def _short(value: float) -> str:
@@ -59,27 +74,50 @@ def firmware_files(precision: EmbeddedPrecision = DOUBLE) -> tuple[str, str]:
 
 def _z_limit_note(n_modes: int, precision: EmbeddedPrecision) -> str:
     """Why this API's default z_limit differs from the scenario's, if it does."""
-    scenario, default = default_tuning(n_modes)["z_limit"], precision_default_tuning(n_modes, precision)["z_limit"]
-    return "" if default == scenario else f" (the scenario's {_short(scenario)}, capped at the largest accepted value)"
+    scenario, default = (
+        default_tuning(n_modes)["z_limit"],
+        precision_default_tuning(n_modes, precision)["z_limit"],
+    )
+    return (
+        ""
+        if default == scenario
+        else f" (the scenario's {_short(scenario)}, capped at the largest accepted value)"
+    )
 
 
-def embedded_header(model: ctl.ControllerConstants, sample_time: float, precision: EmbeddedPrecision = DOUBLE) -> str:
+def embedded_header(
+    model: ctl.ControllerConstants, sample_time: float, precision: EmbeddedPrecision = DOUBLE
+) -> str:
     """Text of ``smcimm_embedded.h`` or ``smcimm_embedded_f32.h`` (without banner)."""
     limits = ""
     if precision.min_det_r:
         R = default_tuning(model.n_modes)["R"]
-        det_r = (R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1]) - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
-                 + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]))
-        limits = (f"/* Single precision also requires det R >= {precision.min_det_r[:-1]}, so that det S = "
-                  "det(P + R) >= det R stays a\n * normal float (the filters divide by it); the default "
-                  f"R has det R = {det_r:.3g}. */\n")
-    return render("smcimm_embedded.h", guard=f"{precision.stem.upper()}_H", api=precision.api,
-                  real=precision.real, precision_note=_wrapped(precision.note, " * "), T=repr(sample_time),
-                  r=model.n_modes,
-                  nt=ctl.tuning_size(model.n_modes), modes=", ".join(model.mode_names),
-                  files=", ".join(firmware_files(precision)), max_z_limit=_short(precision.max_z_limit),
-                  default_z_limit=_short(precision_default_tuning(model.n_modes, precision)["z_limit"]),
-                  z_limit_note=_z_limit_note(model.n_modes, precision), limits_note=limits)
+        det_r = (
+            R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1])
+            - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
+            + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0])
+        )
+        limits = (
+            f"/* Single precision also requires det R >= {precision.min_det_r[:-1]}, so that det S = "
+            "det(P + R) >= det R stays a\n * normal float (the filters divide by it); the default "
+            f"R has det R = {det_r:.3g}. */\n"
+        )
+    return render(
+        "smcimm_embedded.h",
+        guard=f"{precision.stem.upper()}_H",
+        api=precision.api,
+        real=precision.real,
+        precision_note=_wrapped(precision.note, " * "),
+        T=repr(sample_time),
+        r=model.n_modes,
+        nt=ctl.tuning_size(model.n_modes),
+        modes=", ".join(model.mode_names),
+        files=", ".join(firmware_files(precision)),
+        max_z_limit=_short(precision.max_z_limit),
+        default_z_limit=_short(precision_default_tuning(model.n_modes, precision)["z_limit"]),
+        z_limit_note=_z_limit_note(model.n_modes, precision),
+        limits_note=limits,
+    )
 
 
 def precision_default_tuning(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> dict:
@@ -97,11 +135,16 @@ def default_tuning_body(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> 
     c = precision.constant
     lines = [f"t->{name} = {c(t[name])};" for name in ("epsilon", "u_max")]
     lines.append(" ".join(f"t->v_max[{i}] = {c(v)};" for i, v in enumerate(t["v_max"])))
-    lines += [f"t->mu_floor = {c(t['mu_floor'])};", f"t->use_estimate = {int(t['use_estimate'])};",
-              f"t->z_limit = {c(t['z_limit'])};"]
+    lines += [
+        f"t->mu_floor = {c(t['mu_floor'])};",
+        f"t->use_estimate = {int(t['use_estimate'])};",
+        f"t->z_limit = {c(t['z_limit'])};",
+    ]
     for name in ("transition", "Q", "R"):
-        lines += [" ".join(f"t->{name}[{i}][{j}] = {c(v)};" for j, v in enumerate(row))
-                  for i, row in enumerate(t[name])]
+        lines += [
+            " ".join(f"t->{name}[{i}][{j}] = {c(v)};" for j, v in enumerate(row))
+            for i, row in enumerate(t[name])
+        ]
     return "\n    ".join(lines)
 
 
@@ -116,19 +159,35 @@ def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision
         extra_defines = render("det_r_guard.h", min_det_r=precision.min_det_r)
         extra_checks = render("det3.c", real=precision.real)
         extra_conditions = "\n        || !(smcimm_det3(&t->R[0][0]) >= SMCIMM_MIN_DET_R)"
-    return render("smcimm_embedded.c", header=f"{precision.stem}.h", api=precision.api, real=precision.real,
-                  f=precision.suffix, fabs=precision.fabs, precision_note=_wrapped(precision.note, "/* "),
-                  z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start,
-                  max_z_limit=precision.constant(precision.max_z_limit),
-                  max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
-                  default_tuning=default_tuning_body(model.n_modes, precision), real_max=precision.real_max,
-                  row_tolerance=precision.row_tolerance, row_tolerance_reason=_wrapped(precision.row_tolerance_reason,
-                                                                      "/* Tolerance on the sum of a transition row. "),
-                  extra_defines=extra_defines, extra_checks=extra_checks, extra_conditions=extra_conditions,
-                  smc_n_arg=sizes["smc_step"][0], smc_n_res=sizes["smc_step"][1],
-                  first_n_arg=sizes["smc_imm_first"][0], first_n_res=sizes["smc_imm_first"][1],
-                  cycle_n_arg=sizes["smc_imm_step_valid"][0], cycle_n_res=sizes["smc_imm_step_valid"][1],
-                  fast_exp=fast_exp_source(precision), kernels=kernels_text)
+    return render(
+        "smcimm_embedded.c",
+        header=f"{precision.stem}.h",
+        api=precision.api,
+        real=precision.real,
+        f=precision.suffix,
+        fabs=precision.fabs,
+        precision_note=_wrapped(precision.note, "/* "),
+        z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start,
+        max_z_limit=precision.constant(precision.max_z_limit),
+        max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
+        default_tuning=default_tuning_body(model.n_modes, precision),
+        real_max=precision.real_max,
+        row_tolerance=precision.row_tolerance,
+        row_tolerance_reason=_wrapped(
+            precision.row_tolerance_reason, "/* Tolerance on the sum of a transition row. "
+        ),
+        extra_defines=extra_defines,
+        extra_checks=extra_checks,
+        extra_conditions=extra_conditions,
+        smc_n_arg=sizes["smc_step"][0],
+        smc_n_res=sizes["smc_step"][1],
+        first_n_arg=sizes["smc_imm_first"][0],
+        first_n_res=sizes["smc_imm_first"][1],
+        cycle_n_arg=sizes["smc_imm_step_valid"][0],
+        cycle_n_res=sizes["smc_imm_step_valid"][1],
+        fast_exp=fast_exp_source(precision),
+        kernels=kernels_text,
+    )
 
 
 def example_source() -> str:
@@ -138,11 +197,17 @@ def example_source() -> str:
 
 def build_fragments() -> dict[str, str]:
     """``smcimm.mk`` and ``smcimm.cmake`` (without banner): the firmware files and their flags."""
-    values = {"double_sources": firmware_files(DOUBLE)[0], "double_headers": firmware_files(DOUBLE)[1],
-              "single_sources": firmware_files(SINGLE)[0], "single_headers": firmware_files(SINGLE)[1],
-              "std": C_STANDARD, "warnings": " ".join(EMBEDDED_WARNINGS),
-              "single_warnings": " ".join(SINGLE_WARNINGS), "gcc_optimisation": " ".join(GCC_OPTIMISATION),
-              "example": EXAMPLE_SOURCE}
+    values = {
+        "double_sources": firmware_files(DOUBLE)[0],
+        "double_headers": firmware_files(DOUBLE)[1],
+        "single_sources": firmware_files(SINGLE)[0],
+        "single_headers": firmware_files(SINGLE)[1],
+        "std": C_STANDARD,
+        "warnings": " ".join(EMBEDDED_WARNINGS),
+        "single_warnings": " ".join(SINGLE_WARNINGS),
+        "gcc_optimisation": " ".join(GCC_OPTIMISATION),
+        "example": EXAMPLE_SOURCE,
+    }
     return {MAKE_FRAGMENT: render(MAKE_FRAGMENT, **values), CMAKE_FRAGMENT: render(CMAKE_FRAGMENT, **values)}
 
 
@@ -187,5 +252,6 @@ def controller_outputs(document: dict, source_hash: str) -> dict[str, bytes]:
     -------
     dict of str -> bytes
     """
-    return generated_files(ctl.ControllerConstants.from_document(document), source_hash,
-                           float(document["sample_time"]))
+    return generated_files(
+        ctl.ControllerConstants.from_document(document), source_hash, float(document["sample_time"])
+    )

@@ -42,8 +42,19 @@ from codegen.emit.c_template import render
 from codegen.emit.casadi_c import in_place_pairs
 from codegen.emit.kernel_rewrite import check_reads_before_writes, merged_kernel, reload_inputs
 
-__all__ = ["FIRMWARE_STEPS", "FirmwareRewriteError", "Kernel", "firmware_step_functions", "casadi_text",
-           "extract_kernels", "inline_min_max", "single_precision", "float_literal", "firmware_kernels", "kernel_name"]
+__all__ = [
+    "FIRMWARE_STEPS",
+    "FirmwareRewriteError",
+    "Kernel",
+    "firmware_step_functions",
+    "casadi_text",
+    "extract_kernels",
+    "inline_min_max",
+    "single_precision",
+    "float_literal",
+    "firmware_kernels",
+    "kernel_name",
+]
 
 #: The controller steps the embedded API calls, in file order.
 FIRMWARE_STEPS = ("smc_step", "smc_imm_first", "smc_imm_step_valid", "smc_imm_step_held")
@@ -54,12 +65,18 @@ _MATH = {"fabs": "fabsf", "sqrt": "sqrtf", "exp": "expf", "fmin": "fminf", "fmax
 _HELPERS = ("casadi_fabs", "casadi_fmax", "casadi_fmin", "casadi_sq", "casadi_sign")
 #: A C floating constant as CasADi prints them (``2.``, ``5.0000000000000000e-01``); never part of an
 #: identifier (``a05``) or an integer index (``arg[2]``).
-_FLOAT_CONSTANT = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
-_KERNEL_HEAD = re.compile(r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
-                          r"casadi_int\* iw, casadi_real\* w, int mem\) \{$")
-_ENTRY = re.compile(r"^CASADI_SYMBOL_EXPORT int (\w+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
-                    r"casadi_int\* iw, casadi_real\* w, int mem\)\{\n  return (casadi_f\d+)\(arg, res, iw, w, mem\);",
-                    re.M)
+_FLOAT_CONSTANT = re.compile(
+    r"(?<![\w.])(\d+\.\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])"
+)
+_KERNEL_HEAD = re.compile(
+    r"^static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
+    r"casadi_int\* iw, casadi_real\* w, int mem\) \{$"
+)
+_ENTRY = re.compile(
+    r"^CASADI_SYMBOL_EXPORT int (\w+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
+    r"casadi_int\* iw, casadi_real\* w, int mem\)\{\n  return (casadi_f\d+)\(arg, res, iw, w, mem\);",
+    re.M,
+)
 _HELPER_HEAD = re.compile(r"^casadi_real (casadi_\w+)\(")
 
 
@@ -94,14 +111,19 @@ def kernel_name(function_name: str) -> str:
 
 def firmware_step_functions(model: ctl.ControllerConstants) -> list[ca.Function]:
     """The CasADi Functions of :data:`FIRMWARE_STEPS` (no plant, no closed loop)."""
-    return [ctl.smc_step_function(model), ctl.smc_imm_first_function(model),
-            ctl.smc_imm_step_by_mode_function(model, "valid"), ctl.smc_imm_step_by_mode_function(model, "held")]
+    return [
+        ctl.smc_step_function(model),
+        ctl.smc_imm_first_function(model),
+        ctl.smc_imm_step_by_mode_function(model, "valid"),
+        ctl.smc_imm_step_by_mode_function(model, "held"),
+    ]
 
 
 def casadi_text(functions: list[ca.Function]) -> str:
     """CasADi's C for ``functions`` (double precision, no header), as text."""
-    generator = ca.CodeGenerator("smcimm_firmware.c", {"with_header": False, "with_export": True,
-                                                       "casadi_real": "double"})
+    generator = ca.CodeGenerator(
+        "smcimm_firmware.c", {"with_header": False, "with_export": True, "casadi_real": "double"}
+    )
     for function in functions:
         generator.add(function)
     with tempfile.TemporaryDirectory() as tmp:
@@ -188,7 +210,9 @@ def inline_min_max(helpers: list[str]) -> list[str]:
         A helper of that name does not call ``fmax``/``fmin`` as expected.
     """
     comment, *definitions = re.split(r"\n(?=static )", render("smcimm_embedded_minmax.c"))
-    replacements = {_HELPER_HEAD.match(d.removeprefix("static ")).group(1): d.strip() + "\n" for d in definitions}
+    replacements = {
+        _HELPER_HEAD.match(d.removeprefix("static ")).group(1): d.strip() + "\n" for d in definitions
+    }
     out, commented = [], False
     for helper in helpers:
         name = _HELPER_HEAD.match(helper.removeprefix("static ")).group(1)
@@ -257,13 +281,16 @@ def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
     values read again in the IMM cycles and :data:`MIRRORED_OUTPUTS` stored twice (:mod:`codegen.emit.kernel_rewrite`), ``exp`` as the
     file's ``smcimm_exp``."""
     if kernel.name in BANKED_STEPS:
-        mirrors = {function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)}
+        mirrors = {
+            function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)
+        }
         text = reload_inputs(kernel.text, mirrors=mirrors)
     else:
         text = merged_kernel(kernel.text)
         pairs = in_place_pairs().get(kernel.name, ())
-        check_reads_before_writes(text, [(function.index_out(o), function.index_in(i)) for o, i in pairs],
-                                  kernel.name)
+        check_reads_before_writes(
+            text, [(function.index_out(o), function.index_in(i)) for o, i in pairs], kernel.name
+        )
     return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
 
 

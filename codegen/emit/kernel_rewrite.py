@@ -37,8 +37,14 @@ import re
 from collections import Counter
 from dataclasses import dataclass, replace
 
-__all__ = ["KernelRewriteError", "merge_selections", "merged_kernel", "reload_inputs", "check_reads_before_writes",
-           "REUSE_WINDOW"]
+__all__ = [
+    "KernelRewriteError",
+    "merge_selections",
+    "merged_kernel",
+    "reload_inputs",
+    "check_reads_before_writes",
+    "REUSE_WINDOW",
+]
 
 #: Statements within which a value last used is used again from its local (measured on the Cortex-M7
 #: and -M4F update steps: 50 and 150 gave more instructions than 100; shorter windows read again
@@ -62,10 +68,10 @@ class KernelRewriteError(RuntimeError):
 
 @dataclass(frozen=True)
 class _Statement:
-    kind: str           # "load", "op", "store" or "return"
-    target: str         # the SSA name defined ("" for a store or the return)
-    array: tuple        # (i, j) of arg[i][j] or res[i][j]; () for an op
-    text: str           # op: the expression with {name} for each SSA operand
+    kind: str  # "load", "op", "store" or "return"
+    target: str  # the SSA name defined ("" for a store or the return)
+    array: tuple  # (i, j) of arg[i][j] or res[i][j]; () for an op
+    text: str  # op: the expression with {name} for each SSA operand
     uses: tuple
 
 
@@ -85,12 +91,16 @@ def _parse(body: list[str]) -> list[_Statement]:
             current[match.group(1)] = name
         elif match := _STORE.match(line):
             value = operand(re.match(_LOCAL, match.group(3)))[1:-1]
-            statements.append(_Statement("store", "", (int(match.group(1)), int(match.group(2))), "", (value,)))
+            statements.append(
+                _Statement("store", "", (int(match.group(1)), int(match.group(2))), "", (value,))
+            )
         elif line == "  return 0;":
             statements.append(_Statement("return", "", (), "", ()))
         elif match := _ASSIGN.match(line):
             expression = _LOCAL.sub(operand, match.group(2))
-            statements.append(_Statement("op", name, (), expression, tuple(re.findall(r"\{(v\d+)\}", expression))))
+            statements.append(
+                _Statement("op", name, (), expression, tuple(re.findall(r"\{(v\d+)\}", expression)))
+            )
             current[match.group(1)] = name
         else:
             raise KernelRewriteError(f"unexpected kernel statement {line.strip()!r}")
@@ -112,8 +122,10 @@ def merge_selections(statements: list[_Statement]) -> list[_Statement]:
             continue
         for first, second in (selects, selects[::-1]):
             (condition, x), (negation, y) = first.groups(), second.groups()
-            if negation in ops and ops[negation].text == "(!{%s})" % condition:
-                merged[s.target] = replace(s, text="({%s}?{%s}:{%s})" % (condition, x, y), uses=(condition, x, y))
+            if negation in ops and ops[negation].text == f"(!{{{condition}}})":
+                merged[s.target] = replace(
+                    s, text=f"({{{condition}}}?{{{x}}}:{{{y}}})", uses=(condition, x, y)
+                )
                 dropped.update(halves.groups())
                 uses[negation] -= 1
                 negations.add(negation)
@@ -132,8 +144,11 @@ class _Emitter:
         self.mirrors = mirrors
         self.loads = {s.target: s.array for s in statements if s.kind == "load"}
         self.ops = {s.target: s for s in statements if s.kind == "op"}
-        self.recomputed = {s.target for s in statements if s.kind == "op" and s.uses and _CHEAP.fullmatch(s.text)
-                           and all(u in self.loads for u in s.uses)}
+        self.recomputed = {
+            s.target
+            for s in statements
+            if s.kind == "op" and s.uses and _CHEAP.fullmatch(s.text) and all(u in self.loads for u in s.uses)
+        }
         self.stored, self.recent, self.written = {}, {}, set()
 
     def _fresh(self, name: str, text: str) -> str:
@@ -145,7 +160,9 @@ class _Emitter:
 
     def value(self, name: str) -> str:
         """The C name that holds ``name`` at this point of the output."""
-        if name in self.recent and (self.window is None or len(self.out) - self.recent[name][1] <= self.window):
+        if name in self.recent and (
+            self.window is None or len(self.out) - self.recent[name][1] <= self.window
+        ):
             self.recent[name] = (self.recent[name][0], len(self.out))
             return self.recent[name][0]
         if name in self.loads:
@@ -166,8 +183,10 @@ class _Emitter:
             self.recent[s.target] = (s.target, len(self.out))
         elif s.kind == "store":
             if s.array in self.written:
-                raise KernelRewriteError(f"res[{s.array[0]}][{s.array[1]}] stored twice: a value loaded back "
-                                         "from it could be the first one")
+                raise KernelRewriteError(
+                    f"res[{s.array[0]}][{s.array[1]}] stored twice: a value loaded back "
+                    "from it could be the first one"
+                )
             self.written.add(s.array)
             stored = self.value(s.uses[0])
             self.out.append(f"  res[{s.array[0]}][{s.array[1]}]={stored};")
@@ -189,8 +208,10 @@ def check_reads_before_writes(kernel: str, pairs: list[tuple[int, int]], name: s
         reads = [k for k, line in enumerate(lines) if f"arg[{input_}][" in line.split("=", 1)[-1]]
         writes = [k for k, line in enumerate(lines) if line.lstrip().startswith(f"res[{output}][")]
         if reads and writes and reads[-1] > writes[0]:
-            raise KernelRewriteError(f"{name}: res[{output}] is written (line {writes[0]}) before the last read "
-                                     f"of arg[{input_}] (line {reads[-1]}); they cannot share an array")
+            raise KernelRewriteError(
+                f"{name}: res[{output}] is written (line {writes[0]}) before the last read "
+                f"of arg[{input_}] (line {reads[-1]}); they cannot share an array"
+            )
 
 
 def merged_kernel(kernel: str) -> str:
@@ -200,7 +221,9 @@ def merged_kernel(kernel: str) -> str:
     return reload_inputs(kernel, reuse_window=None)
 
 
-def reload_inputs(kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors: dict[int, int] | None = None) -> str:
+def reload_inputs(
+    kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors: dict[int, int] | None = None
+) -> str:
     """``kernel`` (one CasADi kernel definition) in single assignment, without null-array tests, its
     two-sided selections merged (:func:`merge_selections`), each value used more than
     ``reuse_window`` statements after its last use read again (:class:`_Emitter`; None: never)
@@ -220,7 +243,7 @@ def reload_inputs(kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors:
     """
     lines = kernel.rstrip("\n").split("\n")
     head, tail = (lines[:2] if lines[0].startswith("/*") else lines[:1]), lines[-1]
-    body = [line for line in lines[len(head):-1] if not _DECLARATION.match(line)]
+    body = [line for line in lines[len(head) : -1] if not _DECLARATION.match(line)]
     if tail != "}":
         raise KernelRewriteError("a kernel definition ends with its closing brace")
     statements = merge_selections(_parse(body))
@@ -228,5 +251,7 @@ def reload_inputs(kernel: str, reuse_window: int | None = REUSE_WINDOW, mirrors:
     for s in statements:
         emitter.emit(s)
     declared = sorted(set(emitter.names), key=lambda n: (n[0], int(n[1:])))
-    declarations = ["  casadi_real " + ", ".join(declared[i:i + 12]) + ";" for i in range(0, len(declared), 12)]
+    declarations = [
+        "  casadi_real " + ", ".join(declared[i : i + 12]) + ";" for i in range(0, len(declared), 12)
+    ]
     return "\n".join([*head, *declarations, *emitter.out, tail]) + "\n"

@@ -14,20 +14,27 @@ as a file, for C programs built beside the library (the benchmark's plain C loop
 from __future__ import annotations
 
 import hashlib
-from typing import Sequence
+from collections.abc import Sequence
 
-from codegen.emit import casadi_c as cgen
 from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
-from codegen.emit.firmware_api import MAX_Z_LIMIT, firmware_files, precision_default_tuning
-from codegen.emit.tree import banner, banner_line
-from codegen.emit.precision import PRECISIONS
-from codegen.emit.matrices_text import render_json
 from codegen.design.tuning import default_tuning
+from codegen.emit import casadi_c as cgen
+from codegen.emit.firmware_api import MAX_Z_LIMIT, firmware_files, precision_default_tuning
+from codegen.emit.matrices_text import render_json
+from codegen.emit.precision import PRECISIONS
+from codegen.emit.tree import banner, banner_line
 from model.parameters import DEFAULT_PARAMETER_FILE
 
-__all__ = ["MANIFEST_FILE", "PRIVATE_STEP_HEADER", "PRIVATE_PREFIX", "LIBRARY_SOURCES", "LIBRARY_UNITS",
-           "manifest_document", "manifest_outputs"]
+__all__ = [
+    "MANIFEST_FILE",
+    "PRIVATE_STEP_HEADER",
+    "PRIVATE_PREFIX",
+    "LIBRARY_SOURCES",
+    "LIBRARY_UNITS",
+    "manifest_document",
+    "manifest_outputs",
+]
 
 MANIFEST_FILE = "smcimm_manifest.json"
 PRIVATE_STEP_HEADER = "smcimm_step_private.h"
@@ -55,9 +62,12 @@ def _inputs(items: Sequence[tuple[str, bytes]], patterns: Sequence[str]) -> dict
     named = dict(items)
     parameters = named["parameters"]
     default = DEFAULT_PARAMETER_FILE.is_file() and DEFAULT_PARAMETER_FILE.read_bytes() == parameters
-    return {"patterns": list(patterns), "files": files,
-            "parameters": {"file": "model/eha/eha.toml" if default else None, "sha256": _sha256(parameters)},
-            "versions": {"casadi": named["casadi"].decode(), "sympy": named["sympy"].decode()}}
+    return {
+        "patterns": list(patterns),
+        "files": files,
+        "parameters": {"file": "model/eha/eha.toml" if default else None, "sha256": _sha256(parameters)},
+        "versions": {"casadi": named["casadi"].decode(), "sympy": named["sympy"].decode()},
+    }
 
 
 def _closed_loop(n_modes: int) -> dict:
@@ -67,25 +77,43 @@ def _closed_loop(n_modes: int) -> dict:
         controllers[controller] = {
             "state_size": cl.state_size(controller, n_modes),
             "state_layout": _slices(layout),
-            "outputs": [[name, rows] for name, rows in zip(cl.output_names(controller),
-                                                          cl.output_rows(controller, n_modes))],
+            "outputs": [
+                [name, rows]
+                for name, rows in zip(cl.output_names(controller), cl.output_rows(controller, n_modes))
+            ],
             "rollouts": {str(n): cgen.rollout_name(controller, n) for n in cgen.ROLLOUT_CHUNKS},
         }
-    return {"plant_coefficients": cl.N_COEFFICIENTS, "covariance_upper": [list(p) for p in cl.UPPER],
-            "rollout_inputs": ["state", "tuning", "table", "xd", "W", "V", "mode"],
-            "chunks": list(cgen.ROLLOUT_CHUNKS), "controllers": controllers}
+    return {
+        "plant_coefficients": cl.N_COEFFICIENTS,
+        "covariance_upper": [list(p) for p in cl.UPPER],
+        "rollout_inputs": ["state", "tuning", "table", "xd", "W", "V", "mode"],
+        "chunks": list(cgen.ROLLOUT_CHUNKS),
+        "controllers": controllers,
+    }
 
 
 def _embedded(n_modes: int) -> dict:
     """The firmware APIs of the tree: files, C type, and the z_limit bounds of each precision (the
     single-precision API caps the scenario's default z_limit at its largest accepted value)."""
-    return {p.name: {"api": p.api, "real": p.real, "files": list(firmware_files(p)),
-                     "max_z_limit": p.max_z_limit,
-                     "default_z_limit": precision_default_tuning(n_modes, p)["z_limit"]} for p in PRECISIONS}
+    return {
+        p.name: {
+            "api": p.api,
+            "real": p.real,
+            "files": list(firmware_files(p)),
+            "max_z_limit": p.max_z_limit,
+            "default_z_limit": precision_default_tuning(n_modes, p)["z_limit"],
+        }
+        for p in PRECISIONS
+    }
 
 
-def manifest_document(document: dict, files: dict[str, bytes], items: Sequence[tuple[str, bytes]],
-                      patterns: Sequence[str], variant: dict | None = None) -> dict:
+def manifest_document(
+    document: dict,
+    files: dict[str, bytes],
+    items: Sequence[tuple[str, bytes]],
+    patterns: Sequence[str],
+    variant: dict | None = None,
+) -> dict:
     """The manifest of a generated tree as a plain dictionary.
 
     Parameters
@@ -116,8 +144,12 @@ def manifest_document(document: dict, files: dict[str, bytes], items: Sequence[t
         "default_tuning": default_tuning(n_modes),
         "embedded": _embedded(n_modes),
         "closed_loop": _closed_loop(n_modes),
-        "library": {"sources": list(LIBRARY_SOURCES), "units": list(LIBRARY_UNITS),
-                    "private_step_header": PRIVATE_STEP_HEADER, "private_prefix": PRIVATE_PREFIX},
+        "library": {
+            "sources": list(LIBRARY_SOURCES),
+            "units": list(LIBRARY_UNITS),
+            "private_step_header": PRIVATE_STEP_HEADER,
+            "private_prefix": PRIVATE_PREFIX,
+        },
         "files": {name: _sha256(content) for name, content in sorted(files.items())},
     }
 
@@ -127,8 +159,13 @@ def private_step_header(source_hash: str) -> bytes:
     return (banner(source_hash) + cgen.private_step_include(PRIVATE_PREFIX)).encode("utf-8")
 
 
-def manifest_outputs(document: dict, files: dict[str, bytes], items: Sequence[tuple[str, bytes]],
-                     patterns: Sequence[str], variant: dict | None = None) -> dict[str, bytes]:
+def manifest_outputs(
+    document: dict,
+    files: dict[str, bytes],
+    items: Sequence[tuple[str, bytes]],
+    patterns: Sequence[str],
+    variant: dict | None = None,
+) -> dict[str, bytes]:
     """:data:`PRIVATE_STEP_HEADER` and :data:`MANIFEST_FILE` of a tree whose other files are ``files``."""
     out = {PRIVATE_STEP_HEADER: private_step_header(document["source_hash"])}
     manifest = manifest_document(document, {**files, **out}, items, patterns, variant)

@@ -7,8 +7,8 @@ import json
 import numpy as np
 
 from codegen.design.certificate import bound_coverage
-from codegen.emit.tree import banner, banner_line
 from codegen.design.linearise import LinearModels
+from codegen.emit.tree import banner, banner_line
 from model import INPUT, STATE
 from model.parameters import ParameterSet
 
@@ -17,6 +17,7 @@ __all__ = ["matrices_document", "render_json", "render_header"]
 
 def matrices_document(parameters: ParameterSet, models: LinearModels, source_hash: str) -> dict:
     """The content of ``eha_matrices.json`` as a plain dictionary (the contract other tools read)."""
+
     def column(g: np.ndarray) -> list[list[float]]:
         return [[float(v)] for v in g]
 
@@ -26,15 +27,22 @@ def matrices_document(parameters: ParameterSet, models: LinearModels, source_has
         "state": list(STATE),
         "input": INPUT,
         "modes": [
-            {"name": name, "F": models.F[i].tolist(), "G": column(models.G[i]),
-             "coulomb_bound": float(models.coulomb_bounds[i]),
-             "multipliers": dict(parameters.modes[i][1])}
+            {
+                "name": name,
+                "F": models.F[i].tolist(),
+                "G": column(models.G[i]),
+                "coulomb_bound": float(models.coulomb_bounds[i]),
+                "multipliers": dict(parameters.modes[i][1]),
+            }
             for i, name in enumerate(models.mode_names)
         ],
         "F_tilde_max": models.F_tilde_max.tolist(),
         "G_tilde_max": column(models.G_tilde_max),
-        "F_tilde_max_rule": {"rule": parameters.bound_rule, "mode": parameters.bound_mode,
-                             "factor": parameters.bound_factor},
+        "F_tilde_max_rule": {
+            "rule": parameters.bound_rule,
+            "mode": parameters.bound_mode,
+            "factor": parameters.bound_factor,
+        },
         "sliding_surface": list(parameters.sliding_surface),
         "coulomb_bound": float(models.coulomb_bounds[0]),
         # Whether F_tilde_max, G_tilde_max cover each mode's deviation from the nominal model (docs/stability.md).
@@ -72,7 +80,7 @@ def render_header(document: dict) -> bytes:
         "/* State: position [m], velocity [m/s], acceleration [m/s^2]; input: pump speed [rad/s]. */\n\n",
         f"#define EHA_N_MODES {len(modes)}\n#define EHA_N_STATES 3\n",
         "".join(f"#define EHA_MODE_{m['name'].upper()} {i}\n" for i, m in enumerate(modes)),
-        f"#define EHA_SOURCE_HASH \"{document['source_hash']}\"\n\n",
+        f'#define EHA_SOURCE_HASH "{document["source_hash"]}"\n\n',
         f"static const double EHA_SAMPLE_TIME = {document['sample_time']!r}; /* s */\n",
         f"static const double EHA_COULOMB_BOUND = {document['coulomb_bound']!r}; /* m/s^2 */\n",
         f"static const double EHA_STROKE = {document['stroke']!r}; /* m */\n",

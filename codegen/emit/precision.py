@@ -71,11 +71,19 @@ class EmbeddedPrecision:
 
 
 DOUBLE = EmbeddedPrecision(
-    name="double", stem="smcimm_embedded", api="smcimm", real="double", suffix="", fabs="fabs",
-    real_max="1.79769313486231570815e+308", max_z_limit=1e10,
-    max_z_limit_reason=("The bound of the numpy reference: glitches up to it leave the filters finite and "
-                        "recoverable (tests/test_robustness.py); far above it the squares in the "
-                        "covariances overflow binary64."),
+    name="double",
+    stem="smcimm_embedded",
+    api="smcimm",
+    real="double",
+    suffix="",
+    fabs="fabs",
+    real_max="1.79769313486231570815e+308",
+    max_z_limit=1e10,
+    max_z_limit_reason=(
+        "The bound of the numpy reference: glitches up to it leave the filters finite and "
+        "recoverable (tests/test_robustness.py); far above it the squares in the "
+        "covariances overflow binary64."
+    ),
     row_tolerance="1e-9",
     row_tolerance_reason="Rows written in decimal with up to 9 digits sum to 1 within it.",
     min_det_r="",
@@ -83,29 +91,41 @@ DOUBLE = EmbeddedPrecision(
 )
 
 SINGLE = EmbeddedPrecision(
-    name="single", stem="smcimm_embedded_f32", api="smcimm_f32", real="float", suffix="f", fabs="fabsf",
-    real_max="3.40282347e+38f", max_z_limit=5e2,
-    max_z_limit_reason=("An accepted glitch of size L enters the estimates; the modes then predict "
-                        "differently (their F differ by ~30 in the acceleration row) and the mixing adds "
-                        "that spread squared to the covariances, next to R ~ 1e-6: binary32's 7 digits "
-                        "do not carry that range, and where the float filters break down depends on the "
-                        "last bits of the tuning. With the default tuning a one-sample glitch in every "
-                        "component leaves them finite up to about 7e2 and not from about 8.5e2 "
-                        "(tests/test_embedded_f32.py); 5e2, of either sign in any component, keeps a "
-                        "margin below that. 5e2 [m, m/s, m/s^2] is far beyond any physical state of "
-                        "the actuator."),
+    name="single",
+    stem="smcimm_embedded_f32",
+    api="smcimm_f32",
+    real="float",
+    suffix="f",
+    fabs="fabsf",
+    real_max="3.40282347e+38f",
+    max_z_limit=5e2,
+    max_z_limit_reason=(
+        "An accepted glitch of size L enters the estimates; the modes then predict "
+        "differently (their F differ by ~30 in the acceleration row) and the mixing adds "
+        "that spread squared to the covariances, next to R ~ 1e-6: binary32's 7 digits "
+        "do not carry that range, and where the float filters break down depends on the "
+        "last bits of the tuning. With the default tuning a one-sample glitch in every "
+        "component leaves them finite up to about 7e2 and not from about 8.5e2 "
+        "(tests/test_embedded_f32.py); 5e2, of either sign in any component, keeps a "
+        "margin below that. 5e2 [m, m/s, m/s^2] is far beyond any physical state of "
+        "the actuator."
+    ),
     row_tolerance="1e-6f",
-    row_tolerance_reason=("A row of r float probabilities that sum to 1 in exact arithmetic sums to 1 "
-                          "within r/2 ulp(1) = r * 6e-8 in float; 1e-6 covers r <= 16 (1e-9, the double "
-                          "bound, is below float resolution and would reject every row)."),
+    row_tolerance_reason=(
+        "A row of r float probabilities that sum to 1 in exact arithmetic sums to 1 "
+        "within r/2 ulp(1) = r * 6e-8 in float; 1e-6 covers r <= 16 (1e-9, the double "
+        "bound, is below float resolution and would reject every row)."
+    ),
     min_det_r="1e-30f",
-    note=("Single precision (IEEE-754 binary32): every real is float and every operation a float "
-          "operation (float constants, fabsf/sqrtf/expf, fmax and fmin by compare and select), for "
-          "FPUs without double (e.g. Cortex-M4F); no double operation is compiled in. Limit of "
-          "binary32: a measurement that contradicts every mode model for several samples (e.g. a "
-          "velocity stuck at 100 m/s for 1 ms) can make the float filters' estimates NaN for good "
-          "where double stays finite; u stays finite and mu a distribution (then the Markov "
-          "prediction), but re-initialise the state (smcimm_f32_imm_init) after such a sensor fault."),
+    note=(
+        "Single precision (IEEE-754 binary32): every real is float and every operation a float "
+        "operation (float constants, fabsf/sqrtf/expf, fmax and fmin by compare and select), for "
+        "FPUs without double (e.g. Cortex-M4F); no double operation is compiled in. Limit of "
+        "binary32: a measurement that contradicts every mode model for several samples (e.g. a "
+        "velocity stuck at 100 m/s for 1 ms) can make the float filters' estimates NaN for good "
+        "where double stays finite; u stays finite and mu a distribution (then the Markov "
+        "prediction), but re-initialise the state (smcimm_f32_imm_init) after such a sensor fault."
+    ),
 )
 
 #: Both variants, emitted by every run of the generator.

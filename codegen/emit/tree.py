@@ -18,8 +18,16 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["GENERATOR", "OutputDirError", "banner", "banner_line", "check_out_dir", "write_tree", "check_tree",
-           "describe_difference"]
+__all__ = [
+    "GENERATOR",
+    "OutputDirError",
+    "banner",
+    "banner_line",
+    "check_out_dir",
+    "write_tree",
+    "check_tree",
+    "describe_difference",
+]
 
 #: Name of the generator, written into every banner.
 GENERATOR = "python -m codegen"
@@ -74,7 +82,9 @@ def check_out_dir(out_dir: str | Path, option: str = "--out") -> Path:
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise OutputDirError(f"{option} {out_dir}: expected {expected}, got {ancestor} is a file, not a directory")
+        raise OutputDirError(
+            f"{option} {out_dir}: expected {expected}, got {ancestor} is a file, not a directory"
+        )
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise OutputDirError(f"{option} {out_dir}: expected {expected}, got {ancestor} is not writable")
     return out_dir
@@ -196,7 +206,7 @@ _ANY_HASH = re.compile(r"sha256:[0-9a-f]{64}")
 
 
 def _short_hash(match) -> str:
-    return match.group(1)[:len("sha256:") + 16] if match else "(none)"
+    return match.group(1)[: len("sha256:") + 16] if match else "(none)"
 
 
 def _leaves(value, path: str = ""):
@@ -206,7 +216,9 @@ def _leaves(value, path: str = ""):
             yield from _leaves(item, f"{path}.{key}" if path else str(key))
     elif isinstance(value, list):
         for index, item in enumerate(value):
-            label = item.get("name") if isinstance(item, dict) and isinstance(item.get("name"), str) else index
+            label = (
+                item.get("name") if isinstance(item, dict) and isinstance(item.get("name"), str) else index
+            )
             yield from _leaves(item, f"{path}[{label}]")
     else:
         yield path, value
@@ -218,7 +230,9 @@ def _json_differences(old: bytes, new: bytes) -> list[str]:
     except ValueError:
         return ["(not valid JSON on disk)"]
     lines = []
-    for key in sorted(set(old_leaves) | set(new_leaves), key=lambda k: (k in ("_do_not_edit", "source_hash"), k)):
+    for key in sorted(
+        set(old_leaves) | set(new_leaves), key=lambda k: (k in ("_do_not_edit", "source_hash"), k)
+    ):
         if key == "_do_not_edit":
             continue
         before, after = old_leaves.get(key, "(absent)"), new_leaves.get(key, "(absent)")

@@ -6,8 +6,12 @@ numpy and CasADi load.
 
 import importlib
 
-_EXPORTS = {"EHAMatrices": "smcimm.io.matrices", "MatricesError": "smcimm.io.matrices",
-            "load_matrices": "smcimm.io.matrices", "state_space": "smcimm.io.matrices"}
+_EXPORTS = {
+    "EHAMatrices": "smcimm.io.matrices",
+    "MatricesError": "smcimm.io.matrices",
+    "load_matrices": "smcimm.io.matrices",
+    "state_space": "smcimm.io.matrices",
+}
 __all__ = list(_EXPORTS)
 
 

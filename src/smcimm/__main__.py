@@ -10,6 +10,7 @@ __all__ = ["main"]
 
 def main() -> int:
     """The command line, with Ctrl-C during the imports handled like Ctrl-C during a command."""
+
     def run() -> int:
         from smcimm.cli.main import main as cli_main
 

@@ -18,10 +18,15 @@ import contextlib
 import signal
 import sys
 import threading
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
-__all__ = ["EXIT_INTERRUPTED", "Interrupted", "deferred_interrupts", "interrupts_outside_finalisers",
-           "exit_on_interrupt"]
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "Interrupted",
+    "deferred_interrupts",
+    "interrupts_outside_finalisers",
+    "exit_on_interrupt",
+]
 
 #: Exit status after SIGINT (128 + 2, the shell's convention).
 EXIT_INTERRUPTED = 130
@@ -68,7 +73,7 @@ def interrupts_outside_finalisers() -> Iterator[None]:
         yield
     finally:
         sys.unraisablehook = previous
-        for timer in timers:   # not delivered once the caller has left: nothing would catch it
+        for timer in timers:  # not delivered once the caller has left: nothing would catch it
             timer.cancel()
 
 

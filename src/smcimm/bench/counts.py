@@ -19,8 +19,12 @@ COUNT_DRIVER_SOURCE = Path(__file__).resolve().parent / "c" / "count_steps.c"
 
 
 def _callgrind(exe: Path, args: list[str]) -> int:
-    result = subprocess.run(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", str(exe), *args],
-                            capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", str(exe), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if result.returncode != 0:
         raise RuntimeError(f"valgrind failed: {result.stderr[-500:]}")
     match = re.search(r"(?:Collected|I\s+refs)\s*:\s*([\d,]+)", result.stderr)
@@ -34,10 +38,17 @@ def instruction_counts(sources: Path, work: Path, settings) -> dict[str, int] | 
     in ``sources``, compiled in ``work`` with ``settings``; None without valgrind."""
     if shutil.which("valgrind") is None:
         return None
-    exe = compile_c([COUNT_DRIVER_SOURCE, sources / "smcimm_embedded.c"], work / "count",
-                    flags=["-std=c99", "-Wl,-z,now"], include_dirs=[sources], settings=settings)
-    return {key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
-            for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))}
+    exe = compile_c(
+        [COUNT_DRIVER_SOURCE, sources / "smcimm_embedded.c"],
+        work / "count",
+        flags=["-std=c99", "-Wl,-z,now"],
+        include_dirs=[sources],
+        settings=settings,
+    )
+    return {
+        key: _callgrind(exe, [arg, "1"]) - _callgrind(exe, [arg, "0"])
+        for key, arg in (("smc_imm", "imm"), ("smc_imm_held", "held"), ("smc", "smc"))
+    }
 
 
 #: /proc/cpuinfo flags of the x86-64-v3 level (AVX2, FMA, BMI1/2, F16C, LZCNT, MOVBE, XSAVE).

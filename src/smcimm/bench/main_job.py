@@ -26,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from smcimm.figures.background import INLINE_VARIABLE
 from smcimm.bench.phase_times import PHASE_TIMES_PREFIX, PHASE_TIMES_VARIABLE
+from smcimm.figures.background import INLINE_VARIABLE
 
 __all__ = ["main_job_seconds", "main_job_target", "format_main_job"]
 
@@ -49,8 +49,12 @@ def main_job_seconds(seeds: int = 20, scenario: str | Path | None = None, precis
         ``imports``, ``simulation``, ``figures``, ``total`` [s].
     """
     inline, total = (_timed_job(seeds, scenario, precision, inline=flag) for flag in (True, False))
-    return {"imports": inline["process"] - inline["command"] + inline["imports"],
-            "simulation": inline["simulation"], "figures": inline["figures"], "total": total["process"]}
+    return {
+        "imports": inline["process"] - inline["command"] + inline["imports"],
+        "simulation": inline["simulation"],
+        "figures": inline["figures"],
+        "total": total["process"],
+    }
 
 
 def _timed_job(seeds: int, scenario, precision: str, inline: bool) -> dict:
@@ -62,8 +66,19 @@ def _timed_job(seeds: int, scenario, precision: str, inline: bool) -> dict:
     # the checkout's sources first, as in the parent (the project may run uninstalled)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (*sys.path, env.get("PYTHONPATH", "")) if p)
     with tempfile.TemporaryDirectory(prefix="smcimm-main-job-") as tmp:
-        command = [sys.executable, "-m", "smcimm", "reproduce", "--seeds", str(seeds), "--out", str(Path(tmp) / "out"),
-                   "--no-build", "--precision", precision]
+        command = [
+            sys.executable,
+            "-m",
+            "smcimm",
+            "reproduce",
+            "--seeds",
+            str(seeds),
+            "--out",
+            str(Path(tmp) / "out"),
+            "--no-build",
+            "--precision",
+            precision,
+        ]
         if scenario is not None:
             command += ["--scenario", str(scenario)]
         start = time.perf_counter()
@@ -71,8 +86,10 @@ def _timed_job(seeds: int, scenario, precision: str, inline: bool) -> dict:
         process = time.perf_counter() - start
     lines = [line for line in done.stderr.splitlines() if line.startswith(PHASE_TIMES_PREFIX)]
     if done.returncode != 0 or not lines:
-        raise RuntimeError(f"{' '.join(command)}: exit status {done.returncode}: {done.stderr.strip()[-500:]}")
-    return {**json.loads(lines[-1][len(PHASE_TIMES_PREFIX):]), "process": process}
+        raise RuntimeError(
+            f"{' '.join(command)}: exit status {done.returncode}: {done.stderr.strip()[-500:]}"
+        )
+    return {**json.loads(lines[-1][len(PHASE_TIMES_PREFIX) :]), "process": process}
 
 
 def main_job_target(seconds: dict) -> float:
@@ -83,7 +100,9 @@ def main_job_target(seconds: dict) -> float:
 def format_main_job(seconds: dict) -> str:
     """One line of the benchmark's table: the split and the target."""
     target = main_job_target(seconds)
-    return (f"main job (warm reproduce, wall): total {seconds['total']:.2f} s with the figures drawn beside the "
-            f"seeds; alone: imports {seconds['imports']:.2f}, simulation {seconds['simulation']:.2f}, figures "
-            f"{seconds['figures']:.2f}; "
-            f"target <= 2 x simulation + 1 s = {target:.2f} s: {'met' if seconds['total'] <= target else 'MISSED'}")
+    return (
+        f"main job (warm reproduce, wall): total {seconds['total']:.2f} s with the figures drawn beside the "
+        f"seeds; alone: imports {seconds['imports']:.2f}, simulation {seconds['simulation']:.2f}, figures "
+        f"{seconds['figures']:.2f}; "
+        f"target <= 2 x simulation + 1 s = {target:.2f} s: {'met' if seconds['total'] <= target else 'MISSED'}"
+    )

@@ -25,9 +25,12 @@ def _one_run(per_seed, sweep_seeds: int, main_job_seeds: int, main_job_scenario,
     from smcimm.bench.sweep import measure_sweep
 
     row = per_seed()
-    sample = {"per_seed_seconds": row["per_seed_seconds"], "per_seed_c_seconds": row["per_seed_c_seconds"],
-              "per_seed_ratio": row["per_seed_seconds"] / row["per_seed_c_seconds"],
-              **{f"per_seed_split_{k}": v for k, v in row["per_seed_split"].items()}}
+    sample = {
+        "per_seed_seconds": row["per_seed_seconds"],
+        "per_seed_c_seconds": row["per_seed_c_seconds"],
+        "per_seed_ratio": row["per_seed_seconds"] / row["per_seed_c_seconds"],
+        **{f"per_seed_split_{k}": v for k, v in row["per_seed_split"].items()},
+    }
     if sweep_seeds > 0:
         sample.update(measure_sweep(sweep_seeds))
     if main_job_seeds:
@@ -42,8 +45,16 @@ def spread_of(values: list[float]) -> dict[str, float]:
     return {"min": min(values), "median": statistics.median(values), "max": max(values)}
 
 
-def monte_carlo_rows(per_seed, *, sweep_seeds: int = 0, main_job_seeds: int = 20, main_job_scenario=None,
-                     precision: str = "double", runs: int = 1, stage=None) -> dict:
+def monte_carlo_rows(
+    per_seed,
+    *,
+    sweep_seeds: int = 0,
+    main_job_seeds: int = 20,
+    main_job_scenario=None,
+    precision: str = "double",
+    runs: int = 1,
+    stage=None,
+) -> dict:
     """The Monte Carlo rows of ``bench.json``, measured ``runs`` times.
 
     Parameters
@@ -75,15 +86,25 @@ def monte_carlo_rows(per_seed, *, sweep_seeds: int = 0, main_job_seeds: int = 20
             stage(f"per seed, sweep, main job (run {index + 1}/{runs})")
         samples.append(_one_run(per_seed, sweep_seeds, main_job_seeds, main_job_scenario, precision))
     spread = {key: spread_of([s[key] for s in samples]) for key in samples[0] if key not in _COUNTS}
-    result = {key: value["median"] for key, value in spread.items() if not key.startswith(("main_job_", "per_seed_"))}
+    result = {
+        key: value["median"]
+        for key, value in spread.items()
+        if not key.startswith(("main_job_", "per_seed_"))
+    }
     result.update({key: samples[0][key] for key in _COUNTS if key in samples[0]})
-    result.update(per_seed_seconds=spread["per_seed_seconds"]["median"],
-                  per_seed_c_seconds=spread["per_seed_c_seconds"]["median"],
-                  per_seed_split={key[len("per_seed_split_"):]: value["median"] for key, value in spread.items()
-                                  if key.startswith("per_seed_split_")})
+    result.update(
+        per_seed_seconds=spread["per_seed_seconds"]["median"],
+        per_seed_c_seconds=spread["per_seed_c_seconds"]["median"],
+        per_seed_split={
+            key[len("per_seed_split_") :]: value["median"]
+            for key, value in spread.items()
+            if key.startswith("per_seed_split_")
+        },
+    )
     if main_job_seeds:
-        result["main_job_seconds"] = {k: spread[f"main_job_{k}"]["median"]
-                                      for k in ("imports", "simulation", "figures", "total")}
+        result["main_job_seconds"] = {
+            k: spread[f"main_job_{k}"]["median"] for k in ("imports", "simulation", "figures", "total")
+        }
     result["monte_carlo_runs"] = runs
     result["spread"] = {key: value for key, value in spread.items() if not key.startswith("per_seed_split_")}
     return result
@@ -95,8 +116,13 @@ def _range(spread: dict, key: str, runs: int, met, unit: str = "") -> str:
     if runs < 2 or key not in spread:
         return ""
     low, high = spread[key]["min"], spread[key]["max"]
-    verdict = "met in every run" if met(low) and met(high) else \
-        "missed in every run" if not (met(low) or met(high)) else "met in some runs"
+    verdict = (
+        "met in every run"
+        if met(low) and met(high)
+        else "missed in every run"
+        if not (met(low) or met(high))
+        else "met in some runs"
+    )
     return f"; {runs} runs: {low:.2f}-{high:.2f}{unit}, {verdict}"
 
 
@@ -105,15 +131,19 @@ def format_monte_carlo(result: dict) -> list[str]:
     spread, runs = result.get("spread", {}), result.get("monte_carlo_runs", 1)
     lines = []
     if "main_job_seconds" in result:
-        lines.append(format_main_job(result["main_job_seconds"])
-                     + _range(spread, "main_job_ratio", runs, lambda r: r <= 1.0, " of the target"))
+        lines.append(
+            format_main_job(result["main_job_seconds"])
+            + _range(spread, "main_job_ratio", runs, lambda r: r <= 1.0, " of the target")
+        )
     sweep = _sweep_lines(result)
     if sweep:
         sweep[0] += _range(spread, "sweep_fraction_of_limit", runs, lambda f: f >= 0.85)
     lines += sweep
     if "per_seed_split" in result:
         ratio = spread["per_seed_ratio"]["median"] if "per_seed_ratio" in spread else None
-        lines.append(format_per_seed(result, _range(spread, "per_seed_ratio", runs, lambda r: r <= 1.15, "x"), ratio))
+        lines.append(
+            format_per_seed(result, _range(spread, "per_seed_ratio", runs, lambda r: r <= 1.15, "x"), ratio)
+        )
     return lines
 
 
@@ -123,8 +153,10 @@ def format_per_seed(row: dict, runs: str = "", ratio: float | None = None) -> st
     over the runs), and the parts of the seed."""
     split = ", ".join(f"{name} {1e3 * value:.1f} ms" for name, value in row["per_seed_split"].items())
     ratio = row["per_seed_seconds"] / row["per_seed_c_seconds"] if ratio is None else ratio
-    return (f"per seed (simulate + metrics): {1e3 * row['per_seed_seconds']:.1f} ms vs C rollouts + noise draws "
-            f"{1e3 * row['per_seed_c_seconds']:.1f} ms: {ratio:.2f}x (target <= 1.15x{runs})  [{split}]")
+    return (
+        f"per seed (simulate + metrics): {1e3 * row['per_seed_seconds']:.1f} ms vs C rollouts + noise draws "
+        f"{1e3 * row['per_seed_c_seconds']:.1f} ms: {ratio:.2f}x (target <= 1.15x{runs})  [{split}]"
+    )
 
 
 def _sweep_lines(result: dict) -> list[str]:
@@ -134,15 +166,18 @@ def _sweep_lines(result: dict) -> list[str]:
     rate, limit = result["sweep_runs_per_second"], result["sweep_limit_runs_per_second"]
     workers = result["sweep_workers"]
     ok = "met" if rate >= 0.85 * limit else "MISSED"
-    intrinsic_ms, alone_ms, in_worker_ms = (result[f"sweep_{k}_seconds_per_seed"] * 1e3
-                                            for k in ("intrinsic", "worker", "in_worker"))
-    return [f"sweep, {result['sweep_seeds']} seeds on {workers} workers ({result['sweep_tasks']} tasks): {rate:.1f} "
-            f"runs/s, limit {limit:.1f} ({workers} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
-            f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok})",
-            f"  a seed with its metrics: {alone_ms:.1f} ms alone, {in_worker_ms:.1f} ms in a worker; the workers' "
-            f"time in seeds {result['sweep_seed_fraction']:.3f}, the sweep's own overhead "
-            f"{1 - result['sweep_seed_fraction']:.3f} of it (idle at start and end, scheduling, transfer, setup "
-            f"{result['sweep_setup_fraction']:.3f}, rows); CPU beside the seeds {result['sweep_own_cpu_fraction']:.3f} "
-            f"of the cores (this process {result['sweep_main_cpu_fraction']:.3f}); scheduling and transfer "
-            f"{result['sweep_chunk_overhead_fraction']:.3f} of a task's {result['sweep_task_seconds'] * 1e3:.0f} ms "
-            f"(target < 0.05); setups built per worker: {result['sweep_setup_builds']}"]
+    intrinsic_ms, alone_ms, in_worker_ms = (
+        result[f"sweep_{k}_seconds_per_seed"] * 1e3 for k in ("intrinsic", "worker", "in_worker")
+    )
+    return [
+        f"sweep, {result['sweep_seeds']} seeds on {workers} workers ({result['sweep_tasks']} tasks): {rate:.1f} "
+        f"runs/s, limit {limit:.1f} ({workers} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
+        f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok})",
+        f"  a seed with its metrics: {alone_ms:.1f} ms alone, {in_worker_ms:.1f} ms in a worker; the workers' "
+        f"time in seeds {result['sweep_seed_fraction']:.3f}, the sweep's own overhead "
+        f"{1 - result['sweep_seed_fraction']:.3f} of it (idle at start and end, scheduling, transfer, setup "
+        f"{result['sweep_setup_fraction']:.3f}, rows); CPU beside the seeds {result['sweep_own_cpu_fraction']:.3f} "
+        f"of the cores (this process {result['sweep_main_cpu_fraction']:.3f}); scheduling and transfer "
+        f"{result['sweep_chunk_overhead_fraction']:.3f} of a task's {result['sweep_task_seconds'] * 1e3:.0f} ms "
+        f"(target < 0.05); setups built per worker: {result['sweep_setup_builds']}",
+    ]

@@ -41,20 +41,33 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
     """
     from smcimm.sim.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
-    from smcimm.study.metrics import seed_metrics
     from smcimm.sim.scenario import load_scenario
     from smcimm.sim.simulate import controller_setup, rollout_inputs, simulate
+    from smcimm.study.metrics import seed_metrics
 
     scenario = load_scenario()
     scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
     setup, names = controller_setup(scenario), scenario.matrices.mode_names
     inputs = rollout_inputs(scenario, seed)
     imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-    calls = [chunk_calls(ClosedLoopStream(controller, inputs.plant_coefficients, inputs.initial_state, imm,
-                                          Tuning.from_setup(setup), setup.generated_dir,
-                                          backend.library(setup.generated_dir)),
-                         inputs.desired, inputs.process_noise, inputs.measurement_noise, inputs.mode_index)
-             for controller in ("smc", "smc_imm")]
+    calls = [
+        chunk_calls(
+            ClosedLoopStream(
+                controller,
+                inputs.plant_coefficients,
+                inputs.initial_state,
+                imm,
+                Tuning.from_setup(setup),
+                setup.generated_dir,
+                backend.library(setup.generated_dir),
+            ),
+            inputs.desired,
+            inputs.process_noise,
+            inputs.measurement_noise,
+            inputs.mode_index,
+        )
+        for controller in ("smc", "smc_imm")
+    ]
 
     def draws():
         rng = np.random.default_rng(seed)
@@ -65,11 +78,20 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
         for call in calls:
             call()
 
-    timeseries = simulate(scenario, seed, backend, setup)                  # warm: library loaded
-    times = best_times_interleaved({
-        "draws": draws, "c_rollouts": rollouts, "simulate": lambda: simulate(scenario, seed, backend, setup),
-        "metrics": lambda: seed_metrics(timeseries, seed, names),
-        "total": lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names)}, repeats)
+    timeseries = simulate(scenario, seed, backend, setup)  # warm: library loaded
+    times = best_times_interleaved(
+        {
+            "draws": draws,
+            "c_rollouts": rollouts,
+            "simulate": lambda: simulate(scenario, seed, backend, setup),
+            "metrics": lambda: seed_metrics(timeseries, seed, names),
+            "total": lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names),
+        },
+        repeats,
+    )
     total = times.pop("total")
-    return {"per_seed_seconds": total, "per_seed_c_seconds": times["draws"] + times["c_rollouts"],
-            "per_seed_split": times}
+    return {
+        "per_seed_seconds": total,
+        "per_seed_c_seconds": times["draws"] + times["c_rollouts"],
+        "per_seed_split": times,
+    }

@@ -56,13 +56,21 @@ def worker_seconds_per_seed(scenario, backend, seeds: int = 3) -> float:
 
 def _one_variant_grid(directory: Path, scenario_path: Path, seeds: int) -> Path:
     path = directory / "grid.toml"
-    path.write_text(f'name = "bench"\nbase = "{scenario_path.as_posix()}"\nseeds = {seeds}\n\n'
-                    '[[variant]]\nname = "base"\nfactor = "reference"\nset = {}\n')
+    path.write_text(
+        f'name = "bench"\nbase = "{scenario_path.as_posix()}"\nseeds = {seeds}\n\n'
+        '[[variant]]\nname = "base"\nfactor = "reference"\nset = {}\n'
+    )
     return path
 
 
-def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, scenario_path: str | Path | None = None,
-                  scheduler: str | None = None, backend_options: dict | None = None) -> dict[str, float]:
+def measure_sweep(
+    seeds: int = 200,
+    workers: int = 2,
+    chunk: int | None = None,
+    scenario_path: str | Path | None = None,
+    scheduler: str | None = None,
+    backend_options: dict | None = None,
+) -> dict[str, float]:
     """Runs per second of a ``seeds``-seed one-variant sweep on ``workers`` workers, beside its limit,
     and where the workers' time went.
 
@@ -86,16 +94,31 @@ def measure_sweep(seeds: int = 200, workers: int = 2, chunk: int | None = None, 
     with tempfile.TemporaryDirectory(prefix="smcimm-sweep-bench-") as tmp:
         grid = load_grid(_one_variant_grid(Path(tmp), scenario_path, seeds))
         timing: dict = {}
-        runs = run_sweep(grid, Path(tmp) / "sweep.csv", scheduler=scheduler, workers=workers, chunk=chunk,
-                         progress=False, backend_options=backend_options, timing=timing,
-                         command="smcimm.bench.sweep.measure_sweep")
+        runs = run_sweep(
+            grid,
+            Path(tmp) / "sweep.csv",
+            scheduler=scheduler,
+            workers=workers,
+            chunk=chunk,
+            progress=False,
+            backend_options=backend_options,
+            timing=timing,
+            command="smcimm.bench.sweep.measure_sweep",
+        )
     rate = runs / (timing["finished"] - timing["submitted"])
     intrinsic = 0.5 * (intrinsic_before + intrinsic_seconds_per_seed(scenario, backend))
     limit = workers / intrinsic
-    return {"sweep_runs_per_second": rate, "sweep_limit_runs_per_second": limit,
-            "sweep_fraction_of_limit": rate / limit, "sweep_intrinsic_seconds_per_seed": intrinsic,
-            "sweep_worker_seconds_per_seed": worker, "sweep_fraction_of_workers": rate * worker / workers,
-            **sweep_split(timing, runs), "sweep_seeds": seeds, "sweep_workers": workers}
+    return {
+        "sweep_runs_per_second": rate,
+        "sweep_limit_runs_per_second": limit,
+        "sweep_fraction_of_limit": rate / limit,
+        "sweep_intrinsic_seconds_per_seed": intrinsic,
+        "sweep_worker_seconds_per_seed": worker,
+        "sweep_fraction_of_workers": rate * worker / workers,
+        **sweep_split(timing, runs),
+        "sweep_seeds": seeds,
+        "sweep_workers": workers,
+    }
 
 
 def sweep_split(timing: dict, runs: int) -> dict:
@@ -124,15 +147,20 @@ def sweep_split(timing: dict, runs: int) -> dict:
     """
     capacity = timing["workers"] * (timing["finished"] - timing["submitted"])
     own_cpu = timing["worker_cpu_seconds"] - timing["seed_cpu_seconds"] + timing["main_cpu_seconds"]
-    return {"sweep_seed_fraction": timing["seed_seconds"] / capacity,
-            "sweep_compute_fraction": timing["compute_seconds"] / capacity,
-            "sweep_start_idle_fraction": timing["start_idle_seconds"] / capacity,
-            "sweep_end_idle_fraction": timing["end_idle_seconds"] / capacity,
-            "sweep_setup_fraction": timing["setup_seconds"] / capacity,
-            "sweep_own_cpu_fraction": own_cpu / capacity,
-            "sweep_main_cpu_fraction": timing["main_cpu_seconds"] / capacity,
-            "sweep_in_worker_seconds_per_seed": timing["seed_seconds"] / runs,
-            "sweep_tasks": timing["tasks"], "sweep_task_seconds": timing["seed_seconds"] / timing["tasks"],
-            "sweep_chunk_overhead_fraction": (timing["gap_seconds"] + timing["compute_seconds"]
-                                              - timing["task_seconds"]) / timing["seed_seconds"],
-            "sweep_setup_builds": max(timing["setup_builds"].values())}
+    return {
+        "sweep_seed_fraction": timing["seed_seconds"] / capacity,
+        "sweep_compute_fraction": timing["compute_seconds"] / capacity,
+        "sweep_start_idle_fraction": timing["start_idle_seconds"] / capacity,
+        "sweep_end_idle_fraction": timing["end_idle_seconds"] / capacity,
+        "sweep_setup_fraction": timing["setup_seconds"] / capacity,
+        "sweep_own_cpu_fraction": own_cpu / capacity,
+        "sweep_main_cpu_fraction": timing["main_cpu_seconds"] / capacity,
+        "sweep_in_worker_seconds_per_seed": timing["seed_seconds"] / runs,
+        "sweep_tasks": timing["tasks"],
+        "sweep_task_seconds": timing["seed_seconds"] / timing["tasks"],
+        "sweep_chunk_overhead_fraction": (
+            timing["gap_seconds"] + timing["compute_seconds"] - timing["task_seconds"]
+        )
+        / timing["seed_seconds"],
+        "sweep_setup_builds": max(timing["setup_builds"].values()),
+    }

@@ -8,12 +8,24 @@ import time
 from pathlib import Path
 
 from smcimm.io import resources
-from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, check_output_file
+from smcimm.sim.memory_estimate import memory_problem, run_bytes
 
-__all__ = ["DEFAULT_RESULTS", "DEFAULT_REPORT", "add_build_arguments", "build", "add_no_build_argument",
-           "add_precision_argument", "backend_options",
-           "add_bench_arguments", "bench", "add_sweep_arguments", "sweep", "add_report_arguments", "report"]
+__all__ = [
+    "DEFAULT_RESULTS",
+    "DEFAULT_REPORT",
+    "add_build_arguments",
+    "build",
+    "add_no_build_argument",
+    "add_precision_argument",
+    "backend_options",
+    "add_bench_arguments",
+    "bench",
+    "add_sweep_arguments",
+    "sweep",
+    "add_report_arguments",
+    "report",
+]
 
 _ROOT = resources.output_dir()
 DEFAULT_RESULTS = DEFAULT_RESULTS_DIR / "sweep.csv"
@@ -28,20 +40,27 @@ def _command(args: argparse.Namespace) -> str:
 
 def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
     """``--no-build`` (reproduce, bench, sweep): never compile the controller library."""
-    parser.add_argument("--no-build", action="store_true",
-                        help="never invoke the C compiler for the controller library: use the library of the "
-                             "current sources in build/, or exit 2 naming the source hash found and the one "
-                             "expected (default: off, i.e. build it when missing or stale)")
+    parser.add_argument(
+        "--no-build",
+        action="store_true",
+        help="never invoke the C compiler for the controller library: use the library of the "
+        "current sources in build/, or exit 2 naming the source hash found and the one "
+        "expected (default: off, i.e. build it when missing or stale)",
+    )
 
 
 def add_precision_argument(parser: argparse.ArgumentParser) -> None:
     """``--precision`` (reproduce, bench, sweep): the controller's floating-point type."""
     from smcimm.io.provenance import PRECISION, PRECISIONS
 
-    parser.add_argument("--precision", choices=PRECISIONS, default=PRECISION,
-                        help="controller arithmetic: double (the generated C), or single (the float32 embedded "
-                             "API a Cortex-M4F runs, generated/smcimm_embedded_f32.c, around the double plant; "
-                             "needs --backend compiled)")
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=PRECISION,
+        help="controller arithmetic: double (the generated C), or single (the float32 embedded "
+        "API a Cortex-M4F runs, generated/smcimm_embedded_f32.c, around the double plant; "
+        "needs --backend compiled)",
+    )
 
 
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
@@ -54,11 +73,13 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
     precision = getattr(args, "precision", "double")
     if backend != "compiled":
         if precision != "double":
-            raise CommandLineError(f"--precision {precision}: expected --backend compiled (the numpy reference "
-                                   f"is double only), got --backend {backend}")
+            raise CommandLineError(
+                f"--precision {precision}: expected --backend compiled (the numpy reference "
+                f"is double only), got --backend {backend}"
+            )
         return {}
-    from smcimm.sim.compiled.toolchain import CompileSettings
     from smcimm.sim.compiled import LibraryPolicy
+    from smcimm.sim.compiled.toolchain import CompileSettings
 
     settings = CompileSettings() if getattr(args, "scheduler", None) else CompileSettings.host()
     options = {"policy": LibraryPolicy(build=not getattr(args, "no_build", False), settings=settings)}
@@ -67,10 +88,18 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
 
 def add_build_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``build``."""
-    parser.add_argument("--generated", type=Path, default=None, metavar="DIR",
-                        help="generated tree to compile (default: the installed generated/)")
-    parser.add_argument("--portable", action="store_true",
-                        help="-O2 only, without the host-CPU flags (a library for other machines' CPUs)")
+    parser.add_argument(
+        "--generated",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="generated tree to compile (default: the installed generated/)",
+    )
+    parser.add_argument(
+        "--portable",
+        action="store_true",
+        help="-O2 only, without the host-CPU flags (a library for other machines' CPUs)",
+    )
 
 
 def build(args: argparse.Namespace) -> int:
@@ -81,7 +110,7 @@ def build(args: argparse.Namespace) -> int:
     settings = CompileSettings() if args.portable else CompileSettings.host()
     try:
         library = build_library(args.generated, settings=settings)
-    except (CompileError, LibraryError) as exc:   # no compiler, a failing compile: its message
+    except (CompileError, LibraryError) as exc:  # no compiler, a failing compile: its message
         print(f"smcimm build: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     print(f"built {library}")
@@ -90,18 +119,43 @@ def build(args: argparse.Namespace) -> int:
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``bench``."""
-    parser.add_argument("--steps", type=int, default=80_000, metavar="N",
-                        help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)")
-    parser.add_argument("--reference-steps", type=int, default=2_000, metavar="N",
-                        help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)")
-    parser.add_argument("--sweep-seeds", type=int, default=200, metavar="N",
-                        help="seeds of the one-variant sweep timed on 2 workers against its limit "
-                             "(default: %(default)s; 0 skips it)")
-    parser.add_argument("--runs", type=int, default=1, metavar="N",
-                        help="measure the Monte Carlo rows (one seed, the sweep, the main job) N times and "
-                             "report their spread (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
-                        help="directory of bench.json (default: %(default)s)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=80_000,
+        metavar="N",
+        help="closed-loop steps of the compiled and plain-C runs (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--reference-steps",
+        type=int,
+        default=2_000,
+        metavar="N",
+        help="steps of the (slow) numpy reference and CasADi VM runs (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--sweep-seeds",
+        type=int,
+        default=200,
+        metavar="N",
+        help="seeds of the one-variant sweep timed on 2 workers against its limit "
+        "(default: %(default)s; 0 skips it)",
+    )
+    parser.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="measure the Monte Carlo rows (one seed, the sweep, the main job) N times and "
+        "report their spread (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_RESULTS_DIR,
+        metavar="DIR",
+        help="directory of bench.json (default: %(default)s)",
+    )
     add_no_build_argument(parser)
     add_precision_argument(parser)
 
@@ -112,11 +166,16 @@ def bench(args: argparse.Namespace) -> int:
     from smcimm.sim.simulate import get_backend
 
     if args.steps < 1 or args.reference_steps < 1 or args.runs < 1:
-        print("smcimm bench: error: --steps, --reference-steps, --runs: expected positive integers", file=sys.stderr)
+        print(
+            "smcimm bench: error: --steps, --reference-steps, --runs: expected positive integers",
+            file=sys.stderr,
+        )
         return 2
     if args.sweep_seeds < 0:
-        print(f"smcimm bench: error: --sweep-seeds: expected 0 or a positive integer, got {args.sweep_seeds}",
-              file=sys.stderr)
+        print(
+            f"smcimm bench: error: --sweep-seeds: expected 0 or a positive integer, got {args.sweep_seeds}",
+            file=sys.stderr,
+        )
         return 2
     check_output_dir(args.out)
     needed = run_bytes(args.steps) + run_bytes(min(args.steps, args.reference_steps), backend="reference")
@@ -124,14 +183,26 @@ def bench(args: argparse.Namespace) -> int:
     if problem:
         raise CommandLineError(f"--steps {args.steps}: expected {problem}")
     get_backend("compiled", **backend_options("compiled", args))  # library of the current sources, or exit 2
-    if args.precision == "single":   # the double library too: the single row is compared with it
-        get_backend("compiled", **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})))
-    result = run_bench(args.steps, args.out, reference_steps=args.reference_steps, vm_steps=args.reference_steps,
-                       command=_command(args), precision=args.precision, sweep_seeds=args.sweep_seeds,
-                       runs=args.runs)
+    if args.precision == "single":  # the double library too: the single row is compared with it
+        get_backend(
+            "compiled",
+            **backend_options("compiled", argparse.Namespace(**{**vars(args), "precision": "double"})),
+        )
+    result = run_bench(
+        args.steps,
+        args.out,
+        reference_steps=args.reference_steps,
+        vm_steps=args.reference_steps,
+        command=_command(args),
+        precision=args.precision,
+        sweep_seeds=args.sweep_seeds,
+        runs=args.runs,
+    )
     print(result["table"])
-    print(f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
-          f"{result['check_portable']:.3g}")
+    print(
+        f"max |u| difference: compiled rollout vs plain C {result['check']:.3g}, host vs portable flags "
+        f"{result['check_portable']:.3g}"
+    )
     print(f"wrote {args.out / 'bench.json'}")
     return 0
 
@@ -140,21 +211,53 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``sweep``."""
     from smcimm.sweep.runner import DEFAULT_GRID_FILE
 
-    parser.add_argument("--grid", type=Path, default=DEFAULT_GRID_FILE, metavar="FILE",
-                        help="grid of scenario variants (default: %(default)s)")
-    parser.add_argument("--seeds", type=int, default=None, metavar="N",
-                        help="Monte Carlo seeds 0..N-1 per variant (default: the grid's `seeds`)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="address of an existing dask scheduler (default: a LocalCluster on this machine)")
+    parser.add_argument(
+        "--grid",
+        type=Path,
+        default=DEFAULT_GRID_FILE,
+        metavar="FILE",
+        help="grid of scenario variants (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="Monte Carlo seeds 0..N-1 per variant (default: the grid's `seeds`)",
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="address of an existing dask scheduler (default: a LocalCluster on this machine)",
+    )
     parser.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes")
-    parser.add_argument("--chunk", type=int, default=None, metavar="N",
-                        help="seeds per dask task (default: about 1 s of work per task, >= 2 tasks per worker)")
-    parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
-                        help="CSV results table, appended to and resumed from (default: %(default)s)")
-    parser.add_argument("--backend", default="compiled", choices=("compiled", "reference"),
-                        help="simulation backend (default: %(default)s)")
-    parser.add_argument("--variants", default=None, metavar="NAMES",
-                        help="comma-separated subset of the grid's variant names (default: every variant)")
+    parser.add_argument(
+        "--chunk",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seeds per dask task (default: about 1 s of work per task, >= 2 tasks per worker)",
+    )
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=DEFAULT_RESULTS,
+        metavar="FILE",
+        help="CSV results table, appended to and resumed from (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--backend",
+        default="compiled",
+        choices=("compiled", "reference"),
+        help="simulation backend (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--variants",
+        default=None,
+        metavar="NAMES",
+        help="comma-separated subset of the grid's variant names (default: every variant)",
+    )
     add_no_build_argument(parser)
     add_precision_argument(parser)
 
@@ -176,19 +279,34 @@ def sweep(args: argparse.Namespace) -> int:
         wanted = args.variants.split(",")
         unknown = sorted(set(wanted) - {v.name for v in grid.variants})
         if unknown:
-            print(f"smcimm sweep: error: {args.grid}: key 'variant.name': expected one of the grid's "
-                  f"variants, got {unknown}", file=sys.stderr)
+            print(
+                f"smcimm sweep: error: {args.grid}: key 'variant.name': expected one of the grid's "
+                f"variants, got {unknown}",
+                file=sys.stderr,
+            )
             return 2
-        grid = type(grid)(**{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)})
+        grid = type(grid)(
+            **{**grid.__dict__, "variants": tuple(v for v in grid.variants if v.name in wanted)}
+        )
     _check_sweep_memory(grid, args.workers if args.scheduler is None else 1, args.backend)
     start = time.perf_counter()
-    appended = run_sweep(grid, args.results, seeds=args.seeds, scheduler=args.scheduler, workers=args.workers,
-                         chunk=args.chunk, backend=args.backend,
-                         backend_options=backend_options(args.backend, args), command=_command(args))
+    appended = run_sweep(
+        grid,
+        args.results,
+        seeds=args.seeds,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        chunk=args.chunk,
+        backend=args.backend,
+        backend_options=backend_options(args.backend, args),
+        command=_command(args),
+    )
     elapsed = time.perf_counter() - start
-    print(f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
-          f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend}, "
-          f"precision {args.precision})")
+    print(
+        f"sweep {grid.name}: {appended} runs appended to {args.results} in {elapsed:.1f} s wall "
+        f"({len(grid.variants)} variants x {args.seeds or grid.seeds} seeds, backend {args.backend}, "
+        f"precision {args.precision})"
+    )
     return 0
 
 
@@ -199,8 +317,10 @@ def _check_results_precision(results: Path, precision: str) -> None:
 
     found = sorted({row.get("precision") or "double" for row in read_results(results)} - {precision})
     if found:
-        raise CommandLineError(f"{results}: column 'precision': expected {precision} rows only (--precision "
-                               f"{precision}), the table holds {', '.join(found)} rows; pass another --results")
+        raise CommandLineError(
+            f"{results}: column 'precision': expected {precision} rows only (--precision "
+            f"{precision}), the table holds {', '.join(found)} rows; pass another --results"
+        )
 
 
 def _check_sweep_memory(grid, workers: int, backend: str) -> None:
@@ -209,8 +329,9 @@ def _check_sweep_memory(grid, workers: int, backend: str) -> None:
 
     base = grid.base_data.get("time", {}).get("steps", 0)
     steps = max([base, *(v.overrides.get("time.steps", base) for v in grid.variants)])
-    problem = memory_problem(steps, run_bytes(steps, backend=backend, runs=workers),
-                             f"{workers} worker(s) x one {backend} run")
+    problem = memory_problem(
+        steps, run_bytes(steps, backend=backend, runs=workers), f"{workers} worker(s) x one {backend} run"
+    )
     if problem:
         raise ScenarioError(grid.base_path, "time.steps", problem, steps)
 
@@ -220,19 +341,47 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     from smcimm.study.report_readings import DEFAULT_ERROR_GRID
     from smcimm.sweep.runner import DEFAULT_GRID_FILE
 
-    parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, metavar="FILE",
-                        help="CSV results table written by `sweep` (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_REPORT, metavar="FILE",
-                        help="report to write (default: %(default)s); its figure goes to reproduction/ beside it")
-    parser.add_argument("--grid", type=Path, default=DEFAULT_GRID_FILE, metavar="FILE",
-                        help="grid whose missing cells are run first (default: %(default)s)")
-    parser.add_argument("--seeds", type=int, default=None, metavar="N",
-                        help="seeds per variant for those runs (default: the grid's `seeds`, 100)")
-    parser.add_argument("--error-grid", type=Path, default=DEFAULT_ERROR_GRID,
-                        metavar="FILE", help="grid of the modelling-error placements, its section 'Where the "
-                        "20%% error sits'; its missing cells are run too (default: %(default)s)")
-    parser.add_argument("--no-sweep", action="store_true",
-                        help="do not run missing cells; report only what the results table holds")
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=DEFAULT_RESULTS,
+        metavar="FILE",
+        help="CSV results table written by `sweep` (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_REPORT,
+        metavar="FILE",
+        help="report to write (default: %(default)s); its figure goes to reproduction/ beside it",
+    )
+    parser.add_argument(
+        "--grid",
+        type=Path,
+        default=DEFAULT_GRID_FILE,
+        metavar="FILE",
+        help="grid whose missing cells are run first (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seeds per variant for those runs (default: the grid's `seeds`, 100)",
+    )
+    parser.add_argument(
+        "--error-grid",
+        type=Path,
+        default=DEFAULT_ERROR_GRID,
+        metavar="FILE",
+        help="grid of the modelling-error placements, its section 'Where the "
+        "20%% error sits'; its missing cells are run too (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--no-sweep",
+        action="store_true",
+        help="do not run missing cells; report only what the results table holds",
+    )
 
 
 def report(args: argparse.Namespace) -> int:
@@ -246,14 +395,22 @@ def report(args: argparse.Namespace) -> int:
         check_output_file(args.results, "--results")
     grid, error_grid = load_grid(args.grid), load_grid(args.error_grid)
     if not args.no_sweep:
-        appended = sum(run_sweep(g, args.results, seeds=args.seeds, command=_command(args))
-                       for g in (grid, error_grid))
+        appended = sum(
+            run_sweep(g, args.results, seeds=args.seeds, command=_command(args)) for g in (grid, error_grid)
+        )
         print(f"sweep: {appended} missing runs appended to {args.results}")
     if not args.results.exists():
-        print(f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
-              file=sys.stderr)
+        print(
+            f"smcimm report: error: {args.results}: expected a results table; run `python -m smcimm sweep`",
+            file=sys.stderr,
+        )
         return 2
-    written = write_report(args.results, args.out, cells={v.cell for v in grid.variants},
-                           command=_command(args), error_grid=error_grid)
+    written = write_report(
+        args.results,
+        args.out,
+        cells={v.cell for v in grid.variants},
+        command=_command(args),
+        error_grid=error_grid,
+    )
     print(f"wrote {written}")
     return 0

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -21,8 +22,16 @@ from smcimm.interrupt import exit_on_interrupt
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.io.provenance import command_line, package_version, provenance
 
-__all__ = ["SUBCOMMANDS", "DefaultsHelpFormatter", "CommandParser", "build_parser", "main", "format_summary",
-           "write_outputs", "reproduce"]
+__all__ = [
+    "SUBCOMMANDS",
+    "DefaultsHelpFormatter",
+    "CommandParser",
+    "build_parser",
+    "main",
+    "format_summary",
+    "write_outputs",
+    "reproduce",
+]
 
 _EXIT_BAD_INPUT = 2
 
@@ -41,16 +50,33 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
     from smcimm.sim.simulate import available_backends
 
-    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE,
-                        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)")
-    parser.add_argument("--seeds", type=_positive_int, default=20,
-                        help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, metavar="DIR",
-                        help="output directory (default: %(default)s, the checkout's results/ wherever the "
-                             "command runs, like bench and sweep)")
-    parser.add_argument("--backend", choices=available_backends(), default="compiled",
-                        help="simulation backend: the generated C (compiled on first use) or the numpy "
-                             "reference (default: compiled)")
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=DEFAULT_SCENARIO_FILE,
+        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=20,
+        help="number of noise seeds 0..N-1 (default: 20; timeseries.npz and figures are of seed 0)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_RESULTS_DIR,
+        metavar="DIR",
+        help="output directory (default: %(default)s, the checkout's results/ wherever the "
+        "command runs, like bench and sweep)",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=available_backends(),
+        default="compiled",
+        help="simulation backend: the generated C (compiled on first use) or the numpy "
+        "reference (default: compiled)",
+    )
     subcommands.add_no_build_argument(parser)
     subcommands.add_precision_argument(parser)
 
@@ -66,30 +92,38 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
 
     units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
     smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
-    lines = [f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
-             f"backend {metrics['backend']}",
-             f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]"]
+    lines = [
+        f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
+        f"backend {metrics['backend']}",
+        f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]",
+    ]
     for state in STATE_NAMES:
         label = f"{state} [{units[state]}]"
-        lines.append(f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
-                     f"{_improvement_text(metrics['improvement'][state])}")
+        lines.append(
+            f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
+            f"{_improvement_text(metrics['improvement'][state])}"
+        )
     lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
     lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
     lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
     if "provenance" in metrics:
         record = metrics["provenance"]
-        lines.append(f"model: generated {record['generated_source_hash'][:23]}, parameters "
-                     f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
-                     f"smcimm {record['package_version']}, {record['precision']}")
+        lines.append(
+            f"model: generated {record['generated_source_hash'][:23]}, parameters "
+            f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
+            f"smcimm {record['package_version']}, {record['precision']}"
+        )
     return "\n".join(lines)
 
 
-def _run_seeds(scenario, seeds: int, backend, on_first: Callable | None = None) -> tuple[list[dict], dict[str, np.ndarray]]:
+def _run_seeds(
+    scenario, seeds: int, backend, on_first: Callable | None = None
+) -> tuple[list[dict], dict[str, np.ndarray]]:
     from tqdm import tqdm
 
-    from smcimm.study.metrics import seed_metrics
-    from smcimm.sim.simulate import controller_setup, simulate
     from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.simulate import controller_setup, simulate
+    from smcimm.study.metrics import seed_metrics
 
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
@@ -112,7 +146,9 @@ def _check_memory(scenario, seeds: int, backend: str) -> None:
 
     steps, kept = scenario.time.steps, int(seeds > 1)
     needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
-    problem = memory_problem(steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else ""))
+    problem = memory_problem(
+        steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else "")
+    )
     if problem:
         raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
@@ -125,7 +161,6 @@ _FIGURE_SHARES = (((4, 5, 6, 7, 9), False), ((3, 8), True))
 def _prepare_figures() -> None:
     """The figure process's one-time work before seed 0 is done: matplotlib (never imported by the main
     process) and the first text and PNG."""
-    from smcimm.figures import paper as figures
     from smcimm.figures import sliding as sliding_figure  # noqa: F401 - imported once, inherited by the shares
     from smcimm.figures.canvas import warm_up
 
@@ -139,8 +174,9 @@ def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
 
     timeseries, names, sample_time, scenario = data
     numbers, sliding = _FIGURE_SHARES[share]
-    write_figures(timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0,
-                  numbers=numbers)
+    write_figures(
+        timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0, numbers=numbers
+    )
     if sliding:
         write_sliding_figure(timeseries, names, directory, sample_time, scenario=scenario, seed=0)
 
@@ -152,9 +188,9 @@ def reproduce(args: argparse.Namespace) -> int:
     times = PhaseTimes()
     with times.phase("imports"):
         from smcimm.figures.background import BackgroundFigures
-        from smcimm.study.metrics import aggregate_metrics, dump_metrics
         from smcimm.sim.scenario import load_scenario
         from smcimm.sim.simulate import get_backend
+        from smcimm.study.metrics import aggregate_metrics, dump_metrics
         from smcimm.study.sliding_audit import format_sliding_summary
 
     # seed 0's figures: their process prepares (imports matplotlib) on the second core while this one
@@ -170,22 +206,32 @@ def reproduce(args: argparse.Namespace) -> int:
         backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
         names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
         with times.phase("simulation"):
-            per_seed, first = _run_seeds(scenario, args.seeds, backend, on_first=lambda ts: figures.start(
-                (ts, names, sample_time, scenario.name)))
+            per_seed, first = _run_seeds(
+                scenario,
+                args.seeds,
+                backend,
+                on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name)),
+            )
         metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
-        metrics["provenance"] = provenance(scenario, args.backend,
-                                           getattr(args, "command_line", "python -m smcimm"),
-                                           precision=getattr(args, "precision", "double"))
+        metrics["provenance"] = provenance(
+            scenario,
+            args.backend,
+            getattr(args, "command_line", "python -m smcimm"),
+            precision=getattr(args, "precision", "double"),
+        )
 
         def collect_figures(d):
-            with times.phase("figures"):   # the part not hidden behind the other seeds
+            with times.phase("figures"):  # the part not hidden behind the other seeds
                 figures.collect(d)
 
-        written = write_outputs(args.out, {
-            "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
-            "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
-            "figures": collect_figures,
-        })
+        written = write_outputs(
+            args.out,
+            {
+                "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
+                "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+                "figures": collect_figures,
+            },
+        )
     finally:
         figures.close()
     print(format_summary(metrics))
@@ -197,16 +243,31 @@ def reproduce(args: argparse.Namespace) -> int:
 
 #: name -> (add_arguments(parser), run(args) -> exit status, help).
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
-    "reproduce": (_add_reproduce_arguments, reproduce,
-                  "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures"),
-    "build": (subcommands.add_build_arguments, subcommands.build,
-              "compile the controller library of generated/ (checked current) into the build directory"),
-    "bench": (subcommands.add_bench_arguments, subcommands.bench,
-              "benchmark: numpy reference, CasADi VM, compiled rollout and plain C, side by side (ratios)"),
-    "sweep": (subcommands.add_sweep_arguments, subcommands.sweep,
-              "Monte Carlo sweep of scenario variants on dask (resumable results table)"),
-    "report": (subcommands.add_report_arguments, subcommands.report,
-               "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results"),
+    "reproduce": (
+        _add_reproduce_arguments,
+        reproduce,
+        "simulate SMC and SMC-IMM on the paper's scenario; write metrics, timeseries, figures",
+    ),
+    "build": (
+        subcommands.add_build_arguments,
+        subcommands.build,
+        "compile the controller library of generated/ (checked current) into the build directory",
+    ),
+    "bench": (
+        subcommands.add_bench_arguments,
+        subcommands.bench,
+        "benchmark: numpy reference, CasADi VM, compiled rollout and plain C, side by side (ratios)",
+    ),
+    "sweep": (
+        subcommands.add_sweep_arguments,
+        subcommands.sweep,
+        "Monte Carlo sweep of scenario variants on dask (resumable results table)",
+    ),
+    "report": (
+        subcommands.add_report_arguments,
+        subcommands.report,
+        "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results",
+    ),
 }
 
 # Bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets.
@@ -241,13 +302,17 @@ def build_parser() -> argparse.ArgumentParser:
     Every error of every command is one line, ``smcimm <command>: error: <message>`` (``smcimm: error:``
     before a command is known), as ``codegen: error: <message>`` for ``python -m codegen``.
     """
-    parser = CommandParser(prog="smcimm", description="SMC-IMM controller for an EHA (Gadsden et al. "
-                           "reproduction)", formatter_class=DefaultsHelpFormatter)
+    parser = CommandParser(
+        prog="smcimm",
+        description="SMC-IMM controller for an EHA (Gadsden et al. reproduction)",
+        formatter_class=DefaultsHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"smcimm {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add_arguments, run, help_text) in SUBCOMMANDS.items():
-        sub = subparsers.add_parser(name, help=help_text, description=help_text,
-                                    formatter_class=DefaultsHelpFormatter)
+        sub = subparsers.add_parser(
+            name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter
+        )
         add_arguments(sub)
         sub.set_defaults(run=run)
     return parser

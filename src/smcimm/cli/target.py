@@ -11,8 +11,10 @@ from smcimm.targets.boards import BOARDS
 __all__ = ["add_target_arguments", "target"]
 
 _EXIT_BAD_INPUT = 2
-HELP = ("cross-compile the embedded API and a closed-loop driver, run it on QEMU (Cortex-M4F or -M7), "
-        "write instructions, sizes, stack and accuracy to target.json")
+HELP = (
+    "cross-compile the embedded API and a closed-loop driver, run it on QEMU (Cortex-M4F or -M7), "
+    "write instructions, sizes, stack and accuracy to target.json"
+)
 
 
 def _step_count(text: str) -> int:
@@ -21,7 +23,9 @@ def _step_count(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= {MIN_ACCURACY_STEPS}, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected an integer >= {MIN_ACCURACY_STEPS}, got {text!r}"
+        ) from None
     if value < MIN_ACCURACY_STEPS:
         raise argparse.ArgumentTypeError(f"expected an integer >= {MIN_ACCURACY_STEPS}, got {text!r}")
     return value
@@ -30,16 +34,31 @@ def _step_count(text: str) -> int:
 def add_target_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``python -m smcimm target``."""
     parser.add_argument("board", choices=sorted(BOARDS), help="target (QEMU mps2-an386 or mps2-an500)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output directory for target.json (default: results/target/BOARD in the "
-                             "checkout's results/ wherever the command runs, like reproduce, bench and sweep)")
-    parser.add_argument("--opt", choices=("-O2", "-O3", "-Os"), default="-O2",
-                        help="optimisation flag of the builds (default: -O2)")
-    parser.add_argument("--precision", choices=("single", "double"), default=None,
-                        help="embedded API to build (default: single on cortex-m4f when generated/ has it, "
-                             "else double)")
-    parser.add_argument("--steps", type=_step_count, default=2400,
-                        help="closed-loop steps of the accuracy run (>= 2000; default 2400)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output directory for target.json (default: results/target/BOARD in the "
+        "checkout's results/ wherever the command runs, like reproduce, bench and sweep)",
+    )
+    parser.add_argument(
+        "--opt",
+        choices=("-O2", "-O3", "-Os"),
+        default="-O2",
+        help="optimisation flag of the builds (default: -O2)",
+    )
+    parser.add_argument(
+        "--precision",
+        choices=("single", "double"),
+        default=None,
+        help="embedded API to build (default: single on cortex-m4f when generated/ has it, else double)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=_step_count,
+        default=2400,
+        help="closed-loop steps of the accuracy run (>= 2000; default 2400)",
+    )
 
 
 def target(args: argparse.Namespace) -> int:
@@ -56,11 +75,13 @@ def target(args: argparse.Namespace) -> int:
         return _EXIT_BAD_INPUT
     path = write_target_json(result, out)
     counts, err = result["instructions_per_step"], result["max_abs_error_vs_host"]
-    print(f"{result['target']} ({result['precision']}, {' '.join(result['compiler_flags'])}): "
-          f"SMC-IMM {counts['smc_imm_valid']} instructions per valid step (held {counts['smc_imm_held']}), "
-          f"SMC {counts['smc']}; {result['step_us_at_clock']:.2f} us at {result['clock_hz'] / 1e6:g} MHz "
-          f"= {result['budget_fraction']:.3f} of T; text {result['text_bytes']} B, stack "
-          f"{result['stack_bytes']} B (painted {max(result['stack_bytes_painted'].values())} B); "
-          f"vs host: u {err['u']:.3g}, mu {err['mu']:.3g}")
+    print(
+        f"{result['target']} ({result['precision']}, {' '.join(result['compiler_flags'])}): "
+        f"SMC-IMM {counts['smc_imm_valid']} instructions per valid step (held {counts['smc_imm_held']}), "
+        f"SMC {counts['smc']}; {result['step_us_at_clock']:.2f} us at {result['clock_hz'] / 1e6:g} MHz "
+        f"= {result['budget_fraction']:.3f} of T; text {result['text_bytes']} B, stack "
+        f"{result['stack_bytes']} B (painted {max(result['stack_bytes_painted'].values())} B); "
+        f"vs host: u {err['u']:.3g}, mu {err['mu']:.3g}"
+    )
     print(f"wrote {path}")
     return 0

@@ -38,13 +38,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from smcimm.control.imm_degenerate import (LOG_2PI_3, MAX_DYNAMIC_RANGE, matvec,
-                                         reimpose_noise_floor, update_whitened, Whitening, whitening)
-from smcimm.control.smc import (DEFAULT_Z_LIMIT, frozen_array,  # shared shape/finiteness validation
-                                  measurement_valid, z_limit_value)
+from smcimm.control.imm_degenerate import (
+    LOG_2PI_3,
+    MAX_DYNAMIC_RANGE,
+    Whitening,
+    matvec,
+    reimpose_noise_floor,
+    update_whitened,
+    whitening,
+)
+from smcimm.control.smc import (
+    DEFAULT_Z_LIMIT,
+    frozen_array,  # shared shape/finiteness validation
+    measurement_valid,
+    z_limit_value,
+)
 
 __all__ = ["IMMConfig", "IMMState", "imm_combine", "imm_cycle", "imm_init"]
-
 
 
 def _spd(value, name: str) -> np.ndarray:
@@ -112,12 +122,12 @@ class IMMConfig:
     transition: np.ndarray
     mu_floor: float = 1e-6
     z_limit: float = DEFAULT_Z_LIMIT
-    _F_T: np.ndarray = field(init=False, repr=False)   # F_j^T stack, for F P F^T
-    _transition_T: np.ndarray = field(init=False, repr=False)   # Pi^T, rows = TO mode j
-    _dense: bool = field(init=False, repr=False)        # all p_ij > 0, so cbar > 0 always
-    _R_white: Whitening = field(init=False, repr=False)   # for the degenerate-regime update
-    _Q_white: Whitening = field(init=False, repr=False)   # for the degenerate-regime prediction
-    _degenerate_limit: float = field(init=False, repr=False)   # max(Pp) that switches regime
+    _F_T: np.ndarray = field(init=False, repr=False)  # F_j^T stack, for F P F^T
+    _transition_T: np.ndarray = field(init=False, repr=False)  # Pi^T, rows = TO mode j
+    _dense: bool = field(init=False, repr=False)  # all p_ij > 0, so cbar > 0 always
+    _R_white: Whitening = field(init=False, repr=False)  # for the degenerate-regime update
+    _Q_white: Whitening = field(init=False, repr=False)  # for the degenerate-regime prediction
+    _degenerate_limit: float = field(init=False, repr=False)  # max(Pp) that switches regime
 
     def __post_init__(self) -> None:
         F = np.asarray(self.F)
@@ -144,11 +154,14 @@ class IMMConfig:
         for array in (F_T, Pi_T):
             array.setflags(write=False)
         smallest_noise = min(np.linalg.eigvalsh(values[name]).min() for name in ("R", "Q"))
-        values.update(_F_T=F_T, _transition_T=Pi_T,
-                      _dense=bool(np.all(values["transition"] > 0.0)),
-                      _R_white=whitening(values["R"], values["Q"]),
-                      _Q_white=whitening(values["Q"], values["Q"]),
-                      _degenerate_limit=MAX_DYNAMIC_RANGE * float(smallest_noise))
+        values.update(
+            _F_T=F_T,
+            _transition_T=Pi_T,
+            _dense=bool(np.all(values["transition"] > 0.0)),
+            _R_white=whitening(values["R"], values["Q"]),
+            _Q_white=whitening(values["Q"], values["Q"]),
+            _degenerate_limit=MAX_DYNAMIC_RANGE * float(smallest_noise),
+        )
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
@@ -223,19 +236,19 @@ def _mix(mu: np.ndarray, x: np.ndarray, P: np.ndarray, config: IMMConfig):
     Returns ``cbar`` (r,) of (3.2), ``x0`` (r, 3) of (3.3) and ``P0`` (r, 3, 3) of (3.4), index j.
     """
     r = mu.shape[0]
-    cbar = config._transition_T @ mu                   # (3.2): cbar_j = sum_i p_ij mu_i
+    cbar = config._transition_T @ mu  # (3.2): cbar_j = sum_i p_ij mu_i
     if config._dense or cbar.min() > 0.0:
-        weights = config._transition_T * mu / cbar[:, None]   # (3.1): weights[j, i] = mu_{i|j}
+        weights = config._transition_T * mu / cbar[:, None]  # (3.1): weights[j, i] = mu_{i|j}
     else:
         # Only with mu_floor = 0: mode j has zero prior probability and (3.1) is 0/0. Its filter
         # mixes with the unconditional probabilities instead (its weight in (3.7) is 0 anyway).
         joint = config._transition_T * mu
         joint[cbar <= 0.0] = mu
         weights = joint / joint.sum(axis=1, keepdims=True)
-    x0 = weights @ x                                   # (3.3)
-    D = x - x0[:, None, :]                             # D[j, i] = x_i - x0_j
-    spread = (weights[:, :, None] * D).transpose(0, 2, 1) @ D     # sum_i mu_{i|j} D D^T
-    P0 = (weights @ P.reshape(r, 9)).reshape(r, 3, 3) + spread    # (3.4)
+    x0 = weights @ x  # (3.3)
+    D = x - x0[:, None, :]  # D[j, i] = x_i - x0_j
+    spread = (weights[:, :, None] * D).transpose(0, 2, 1) @ D  # sum_i mu_{i|j} D D^T
+    P0 = (weights @ P.reshape(r, 9)).reshape(r, 3, 3) + spread  # (3.4)
     return cbar, x0, P0
 
 
@@ -244,23 +257,23 @@ def _update(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
 
     Returns the updated estimates (r, 3), covariances ``K R`` (r, 3, 3) and logL (r,).
     """
-    nu = z - xp                                          # innovation
-    S = Pp + config.R                                    # innovation covariance (H = I), SPD
+    nu = z - xp  # innovation
+    S = Pp + config.R  # innovation covariance (H = I), SPD
     try:
         # One LU solve gives both K^T = S^-1 Pp (Pp symmetric) and S^-1 nu: no explicit inverse.
         X = np.linalg.solve(S, np.concatenate((Pp, nu[:, :, None]), axis=2))
-    except np.linalg.LinAlgError:                        # numerically singular S
+    except np.linalg.LinAlgError:  # numerically singular S
         return update_whitened(xp, Pp, z, config)
     K_T = X[:, :, :3]
     K = K_T.transpose(0, 2, 1)
     x = xp + matvec(K, nu)
-    P = K @ config.R                                               # = (I - K) Pp for H = I
+    P = K @ config.R  # = (I - K) Pp for H = I
     # log det S from a (batched) LU factorisation, measured cheaper here than a Cholesky factor
     # plus three reductions; never det() itself. The sign is +1: below the dynamic-range limit
     # (checked by the caller) rounding cannot move an eigenvalue of S = Pp + R below zero.
     log_det = np.linalg.slogdet(S)[1]
-    mahalanobis = (nu * X[:, :, 3]).sum(axis=1)                    # nu^T S^-1 nu >= 0
-    log_lik = -0.5 * (mahalanobis + log_det + LOG_2PI_3)          # (3.5)-(3.6)
+    mahalanobis = (nu * X[:, :, 3]).sum(axis=1)  # nu^T S^-1 nu >= 0
+    log_lik = -0.5 * (mahalanobis + log_det + LOG_2PI_3)  # (3.5)-(3.6)
     return x, P, log_lik
 
 
@@ -270,14 +283,14 @@ def _mode_probabilities(cbar: list[float], log_lik: list[float] | None, mu_floor
     Plain floats: for r ~ 3 entries Python arithmetic is cheaper than numpy calls.
     Returns an ndarray (r,) summing to 1 with every entry >= mu_floor / (1 + r mu_floor).
     """
-    p = cbar                                           # skipped update: Markov prediction
+    p = cbar  # skipped update: Markov prediction
     if log_lik is not None:
         a = [math.log(c) + ll if c > 0.0 else -math.inf for c, ll in zip(cbar, log_lik)]
         a_max = max(a)
         # a_max = -inf only if every likelihood underflowed even in the log domain (|nu| ~ 1e150):
         # no usable information, keep the Markov prediction rather than produce 0/0 = NaN.
         if math.isfinite(a_max):
-            p = [math.exp(v - a_max) for v in a]     # the largest term is exactly 1
+            p = [math.exp(v - a_max) for v in a]  # the largest term is exactly 1
     # Spec: mu = p / sum p; mu_j = max(mu_j, floor); mu /= sum mu. The floor is applied here to
     # p against floor * sum(p), which is the same up to rounding and saves one pass.
     threshold = mu_floor * sum(p)
@@ -319,15 +332,15 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
         raise ValueError(f"u_prev: must be finite, got {u_prev!r}")
     z = np.asarray(z, dtype=float)
     cbar, x0, P0 = _mix(state.mode_probabilities, state.estimates, state.covariances, config)
-    xp = matvec(config.F, x0) + config.G * u_prev                 # KF predict
+    xp = matvec(config.F, x0) + config.G * u_prev  # KF predict
     Pp = config.F @ P0 @ config._F_T + config.Q
-    degenerate = Pp.max() > config._degenerate_limit              # see the module notes
+    degenerate = Pp.max() > config._degenerate_limit  # see the module notes
     if degenerate:
         Pp = reimpose_noise_floor(Pp, config)
     z_limit = config.z_limit
     skipped = not all(measurement_valid(z_i, z_limit) for z_i in z.tolist())
     if skipped:
-        x, P, log_lik = xp, Pp, None              # prediction only
+        x, P, log_lik = xp, Pp, None  # prediction only
     else:
         update = update_whitened if degenerate else _update
         x, P, log_lik = update(xp, Pp, z, config)
@@ -352,7 +365,7 @@ def imm_combine(state: IMMState) -> tuple[np.ndarray, np.ndarray]:
         sum_j mu_j (P_j + (x_j - x_hat)(x_j - x_hat)^T), symmetric.
     """
     mu, x, P = state.mode_probabilities, state.estimates, state.covariances
-    x_hat = mu @ x                                                   # (3.9)
+    x_hat = mu @ x  # (3.9)
     d = x - x_hat
-    P_hat = (mu @ P.reshape(-1, 9)).reshape(3, 3) + (d.T * mu) @ d   # (3.10)
+    P_hat = (mu @ P.reshape(-1, 9)).reshape(3, 3) + (d.T * mu) @ d  # (3.10)
     return x_hat, 0.5 * (P_hat + P_hat.T)

@@ -12,10 +12,17 @@ import numpy as np
 if TYPE_CHECKING:
     from smcimm.control.imm import IMMConfig
 
-__all__ = ["LOG_2PI_3", "MAX_DYNAMIC_RANGE", "Whitening", "whitening", "matvec", "update_whitened",
-           "reimpose_noise_floor"]   # the helpers smcimm.control.imm shares
+__all__ = [
+    "LOG_2PI_3",
+    "MAX_DYNAMIC_RANGE",
+    "Whitening",
+    "whitening",
+    "matvec",
+    "update_whitened",
+    "reimpose_noise_floor",
+]  # the helpers smcimm.control.imm shares
 
-LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)   # the n log(2 pi) term of the Gaussian, n = 3
+LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)  # the n log(2 pi) term of the Gaussian, n = 3
 # Above this max(Pp) / lambda_min(noise) the covariance-form update keeps < ~6 digits (eps * 1e10).
 MAX_DYNAMIC_RANGE = 1e10
 
@@ -23,17 +30,17 @@ MAX_DYNAMIC_RANGE = 1e10
 class Whitening(NamedTuple):
     """Precomputed factors of an SPD noise matrix N = L L^T (R or Q), for the degenerate regime."""
 
-    L: np.ndarray            # Cholesky factor of N
-    L_inv: np.ndarray        # L^-1 (a constant 3x3 triangular factor, inverted once)
-    log_det: float           # log det N
-    floor: float             # lower bound on the eigenvalues of L^-1 Pp L^-T (Pp >= Q exactly)
+    L: np.ndarray  # Cholesky factor of N
+    L_inv: np.ndarray  # L^-1 (a constant 3x3 triangular factor, inverted once)
+    log_det: float  # log det N
+    floor: float  # lower bound on the eigenvalues of L^-1 Pp L^-T (Pp >= Q exactly)
 
 
 def whitening(N: np.ndarray, Q: np.ndarray) -> Whitening:
     """:class:`Whitening` of the SPD matrix N, with the eigenvalue floor implied by Pp >= Q."""
     L = np.linalg.cholesky(N)
     L_inv = np.linalg.solve(L, np.eye(3))
-    floor = float(np.linalg.eigvalsh(L_inv @ Q @ L_inv.T).min())     # Pp = F P0 F^T + Q >= Q
+    floor = float(np.linalg.eigvalsh(L_inv @ Q @ L_inv.T).min())  # Pp = F P0 F^T + Q >= Q
     for array in (L, L_inv):
         array.setflags(write=False)
     return Whitening(L, L_inv, 2.0 * float(np.log(np.diag(L)).sum()), floor)
@@ -67,12 +74,12 @@ def update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMCo
     """
     white = config._R_white
     lam, V, B = _whitened_eig(Pp, white)
-    c = matvec(V.transpose(0, 2, 1), (z - xp) @ white.L_inv.T)   # c = V^T L^-1 nu
-    g = lam / (1.0 + lam)                                    # eigenvalues of the whitened gain
-    x = xp + matvec(B, g * c)                               # xp + K nu
-    P = (B * g[:, None, :]) @ B.transpose(0, 2, 1)          # K R
-    log_det = white.log_det + np.log1p(lam).sum(axis=1)      # log det S = log det R + sum log(1+lam)
-    log_lik = -0.5 * ((c * c / (1.0 + lam)).sum(axis=1) + log_det + LOG_2PI_3)   # (3.5)-(3.6)
+    c = matvec(V.transpose(0, 2, 1), (z - xp) @ white.L_inv.T)  # c = V^T L^-1 nu
+    g = lam / (1.0 + lam)  # eigenvalues of the whitened gain
+    x = xp + matvec(B, g * c)  # xp + K nu
+    P = (B * g[:, None, :]) @ B.transpose(0, 2, 1)  # K R
+    log_det = white.log_det + np.log1p(lam).sum(axis=1)  # log det S = log det R + sum log(1+lam)
+    log_lik = -0.5 * ((c * c / (1.0 + lam)).sum(axis=1) + log_det + LOG_2PI_3)  # (3.5)-(3.6)
     return x, P, log_lik
 
 
@@ -80,6 +87,6 @@ def reimpose_noise_floor(Pp: np.ndarray, config: IMMConfig) -> np.ndarray:
     """Degenerate regime: rebuild Pp with ``Pp >= Q`` (exact in theory, lost to rounding), and
     with eigenvalues >= max / MAX_DYNAMIC_RANGE, beyond which a float64 matrix is not reliably
     positive definite. This only adds uncertainty (conservative), and only after gross outliers."""
-    lam, _, B = _whitened_eig(Pp, config._Q_white)           # floor 1: L_Q^-1 Pp L_Q^-T >= I
+    lam, _, B = _whitened_eig(Pp, config._Q_white)  # floor 1: L_Q^-1 Pp L_Q^-T >= I
     lam = np.maximum(lam, lam.max(axis=1, keepdims=True) / MAX_DYNAMIC_RANGE)
     return (B * lam[:, None, :]) @ B.transpose(0, 2, 1)

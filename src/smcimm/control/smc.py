@@ -28,8 +28,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DEFAULT_Z_LIMIT", "MAX_Z_LIMIT", "SMCConfig", "boundary_layer", "hold_measurement",
-           "measurement_valid", "sliding_surface", "smc_control", "z_limit_value", "frozen_array", "floats3", "smc_law"]
+__all__ = [
+    "DEFAULT_Z_LIMIT",
+    "MAX_Z_LIMIT",
+    "SMCConfig",
+    "boundary_layer",
+    "hold_measurement",
+    "measurement_valid",
+    "sliding_surface",
+    "smc_control",
+    "z_limit_value",
+    "frozen_array",
+    "floats3",
+    "smc_law",
+]
 
 #: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
 DEFAULT_Z_LIMIT = 1e6
@@ -67,8 +79,9 @@ def z_limit_value(value) -> float:
     """``value`` as a measurement validity bound, ``0 < z_limit <= MAX_Z_LIMIT``, or ValueError."""
     number = _positive_float(value, "z_limit")
     if number > MAX_Z_LIMIT:
-        raise ValueError(f"z_limit: must be <= {MAX_Z_LIMIT:g} (larger glitches overflow the IMM), "
-                         f"got {number!r}")
+        raise ValueError(
+            f"z_limit: must be <= {MAX_Z_LIMIT:g} (larger glitches overflow the IMM), got {number!r}"
+        )
     return number
 
 
@@ -123,9 +136,9 @@ class SMCConfig:
     epsilon: float
     z_limit: float = DEFAULT_Z_LIMIT
     gain_offset: float = 0.0
-    _C_floats: tuple = field(init=False, repr=False)      # C as Python floats
-    _C_Ft_floats: tuple = field(init=False, repr=False)   # C @ F_tilde_max as Python floats
-    _psi_const: float = field(init=False, repr=False)     # C Gt u_max + C v_max + epsilon
+    _C_floats: tuple = field(init=False, repr=False)  # C as Python floats
+    _C_Ft_floats: tuple = field(init=False, repr=False)  # C @ F_tilde_max as Python floats
+    _psi_const: float = field(init=False, repr=False)  # C Gt u_max + C v_max + epsilon
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen dataclass: the normalised values are set once, here
@@ -143,17 +156,27 @@ class SMCConfig:
         # psi of (2.10) must stay >= epsilon for every e and x_d, otherwise sat(s/psi) and the
         # gain K_c = psi + epsilon lose their meaning; with C of mixed sign this can fail.
         if np.any(C_Ft < 0.0) or C_Gt < 0.0 or C_v < 0.0:
-            raise ValueError("sliding_surface: C @ F_tilde_max, C @ G_tilde_max and C @ v_max "
-                             "must be >= 0 so that psi >= epsilon > 0")
+            raise ValueError(
+                "sliding_surface: C @ F_tilde_max, C @ G_tilde_max and C @ v_max "
+                "must be >= 0 so that psi >= epsilon > 0"
+            )
         gain_offset = float(self.gain_offset)
         if not (math.isfinite(gain_offset) and gain_offset >= 0.0):
             raise ValueError(f"gain_offset: must be finite and >= 0, got {self.gain_offset!r}")
         psi_const = C_Gt * u_max + C_v + gain_offset + epsilon
-        for name, value in (("sliding_surface", C), ("F_tilde_max", Ft), ("G_tilde_max", Gt),
-                            ("u_max", u_max), ("v_max", v_max), ("epsilon", epsilon),
-                            ("z_limit", z_limit_value(self.z_limit)), ("gain_offset", gain_offset),
-                            ("_C_floats", tuple(C.tolist())),
-                            ("_C_Ft_floats", tuple(C_Ft.tolist())), ("_psi_const", psi_const)):
+        for name, value in (
+            ("sliding_surface", C),
+            ("F_tilde_max", Ft),
+            ("G_tilde_max", Gt),
+            ("u_max", u_max),
+            ("v_max", v_max),
+            ("epsilon", epsilon),
+            ("z_limit", z_limit_value(self.z_limit)),
+            ("gain_offset", gain_offset),
+            ("_C_floats", tuple(C.tolist())),
+            ("_C_Ft_floats", tuple(C_Ft.tolist())),
+            ("_psi_const", psi_const),
+        ):
             put(self, name, value)
 
 
@@ -206,35 +229,47 @@ def floats3(v) -> list[float]:
 def _psi(e: list[float], xd: list[float], config: SMCConfig) -> float:
     """psi of (2.10) on float lists (C Ft and the error-independent terms precomputed)."""
     k1, k2, k3 = config._C_Ft_floats
-    return ((k1 * abs(e[0]) + k2 * abs(e[1]) + k3 * abs(e[2]))
-            + (k1 * abs(xd[0]) + k2 * abs(xd[1]) + k3 * abs(xd[2])) + config._psi_const)
+    return (
+        (k1 * abs(e[0]) + k2 * abs(e[1]) + k3 * abs(e[2]))
+        + (k1 * abs(xd[0]) + k2 * abs(xd[1]) + k3 * abs(xd[2]))
+        + config._psi_const
+    )
 
 
-def smc_law(y: list[float], xd_k: list[float], xd_next: list[float], F_hat: np.ndarray,
-             G_hat: np.ndarray, config: SMCConfig) -> float:
+def smc_law(
+    y: list[float],
+    xd_k: list[float],
+    xd_next: list[float],
+    F_hat: np.ndarray,
+    G_hat: np.ndarray,
+    config: SMCConfig,
+) -> float:
     """The law (2.5)-(2.10) for a given model (F_hat (3, 3), G_hat (3,)); shared by SMC and SMC-IMM.
 
     ``y``, ``xd_k``, ``xd_next`` are float lists; see :func:`smc_control` for their meaning.
     """
     c1, c2, c3 = config._C_floats
     e = [xd_k[0] - y[0], xd_k[1] - y[1], xd_k[2] - y[2]]
-    s = c1 * e[0] + c2 * e[1] + c3 * e[2]                               # (2.3)
+    s = c1 * e[0] + c2 * e[1] + c3 * e[2]  # (2.3)
     (f11, f12, f13), (f21, f22, f23), (f31, f32, f33) = F_hat.tolist()
     g1, g2, g3 = G_hat.tolist()
     CG = c1 * g1 + c2 * g2 + c3 * g3
     if not (math.isfinite(CG) and CG != 0.0):
         raise ValueError(f"C @ G_hat = {CG!r}: the SMC law (2.5)-(2.6) needs a finite, nonzero C G")
     y1, y2, y3 = y
-    CFy = (c1 * (f11 * y1 + f12 * y2 + f13 * y3) + c2 * (f21 * y1 + f22 * y2 + f23 * y3)
-           + c3 * (f31 * y1 + f32 * y2 + f33 * y3))                   # C (F_hat y)
-    u_eq = ((c1 * xd_next[0] + c2 * xd_next[1] + c3 * xd_next[2]) - CFy) / CG   # (2.6)
-    psi = _psi(e, xd_k, config)                                        # (2.10)
-    K_c = psi + config.epsilon                                         # (2.9) = (2.10) + epsilon
-    sat = min(max(s / psi, -1.0), 1.0)                                 # (2.8); NaN stays NaN
-    u = u_eq - s / CG + K_c * sat / CG                                 # (2.5)
-    if u != u:                                                         # NaN -> 0
+    CFy = (
+        c1 * (f11 * y1 + f12 * y2 + f13 * y3)
+        + c2 * (f21 * y1 + f22 * y2 + f23 * y3)
+        + c3 * (f31 * y1 + f32 * y2 + f33 * y3)
+    )  # C (F_hat y)
+    u_eq = ((c1 * xd_next[0] + c2 * xd_next[1] + c3 * xd_next[2]) - CFy) / CG  # (2.6)
+    psi = _psi(e, xd_k, config)  # (2.10)
+    K_c = psi + config.epsilon  # (2.9) = (2.10) + epsilon
+    sat = min(max(s / psi, -1.0), 1.0)  # (2.8); NaN stays NaN
+    u = u_eq - s / CG + K_c * sat / CG  # (2.5)
+    if u != u:  # NaN -> 0
         u = 0.0
-    return min(max(u, -config.u_max), config.u_max)                    # input saturation
+    return min(max(u, -config.u_max), config.u_max)  # input saturation
 
 
 def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
@@ -265,8 +300,14 @@ def smc_control(y, xd_k, xd_next, F, G, config: SMCConfig) -> float:
     ValueError
         If ``C @ G`` is zero or not finite (a model error, not a runtime condition).
     """
-    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next),
-                    np.asarray(F, dtype=float), np.asarray(G, dtype=float), config)
+    return smc_law(
+        floats3(y),
+        floats3(xd_k),
+        floats3(xd_next),
+        np.asarray(F, dtype=float),
+        np.asarray(G, dtype=float),
+        config,
+    )
 
 
 def hold_measurement(z, y_hold, z_limit: float = DEFAULT_Z_LIMIT) -> np.ndarray:
@@ -290,5 +331,9 @@ def hold_measurement(z, y_hold, z_limit: float = DEFAULT_Z_LIMIT) -> np.ndarray:
         A new array y; finite wherever ``z`` or ``y_hold`` is finite.
     """
     held = np.asarray(y_hold, dtype=float).tolist()
-    return np.array([z_i if measurement_valid(z_i, z_limit) else h_i
-                     for z_i, h_i in zip(np.asarray(z, dtype=float).tolist(), held)])
+    return np.array(
+        [
+            z_i if measurement_valid(z_i, z_limit) else h_i
+            for z_i, h_i in zip(np.asarray(z, dtype=float).tolist(), held)
+        ]
+    )

@@ -67,6 +67,5 @@ def smc_imm_control(y, xd_k, xd_next, mu, F, G, config: SMCConfig) -> float:
     float
         u_k [rad/s], finite and within ``[-u_max, u_max]``.
     """
-    F_mu, G_mu = mixed_model(mu, F, G)                                   # Section 4
-    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next), F_mu, G_mu,
-                    config)                                                # (4.1)-(4.2)
+    F_mu, G_mu = mixed_model(mu, F, G)  # Section 4
+    return smc_law(floats3(y), floats3(xd_k), floats3(xd_next), F_mu, G_mu, config)  # (4.1)-(4.2)

@@ -25,8 +25,9 @@ import shutil
 import signal
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 __all__ = ["INLINE_VARIABLE", "FigureJobError", "BackgroundFigures"]
 
@@ -75,7 +76,7 @@ def _figure_process(draw: Draw, shares: int, prepare, directory: Path, data_pipe
     parent_end.close()
     children: list[int] = []
 
-    def stop(signum, frame):   # terminated by the parent: the shares' processes with it
+    def stop(signum, frame):  # terminated by the parent: the shares' processes with it
         for pid in children:
             try:
                 os.kill(pid, signal.SIGTERM)
@@ -90,7 +91,7 @@ def _figure_process(draw: Draw, shares: int, prepare, directory: Path, data_pipe
             prepare()
         try:
             data = data_pipe.recv()
-        except EOFError:             # closed without start: nothing to draw
+        except EOFError:  # closed without start: nothing to draw
             return
         for share in range(1, shares):
             _fork_share(draw, directory, share, data, errors, children)
@@ -126,9 +127,11 @@ class BackgroundFigures:
             context = multiprocessing.get_context("fork")
             self._errors, child_errors = context.Pipe(duplex=False)
             child_data, self._data_pipe = context.Pipe(duplex=False)
-            self._process = context.Process(target=_figure_process, daemon=True,
-                                            args=(draw, shares, prepare, self._directory, child_data, self._data_pipe,
-                                                  child_errors))
+            self._process = context.Process(
+                target=_figure_process,
+                daemon=True,
+                args=(draw, shares, prepare, self._directory, child_data, self._data_pipe, child_errors),
+            )
             self._process.start()
             child_errors.close()
             child_data.close()
@@ -143,7 +146,7 @@ class BackgroundFigures:
         def send():
             try:
                 self._data_pipe.send(data)
-            except OSError:        # the figure process died: collect reports its exit status
+            except OSError:  # the figure process died: collect reports its exit status
                 pass
             finally:
                 self._data_pipe.close()
@@ -171,7 +174,7 @@ class BackgroundFigures:
             else:
                 self._sender.join()
                 try:
-                    error = self._errors.recv()      # an exception, or EOF when every process exits
+                    error = self._errors.recv()  # an exception, or EOF when every process exits
                 except EOFError:
                     error = None
                 self._process.join()
@@ -193,7 +196,7 @@ class BackgroundFigures:
                 self._process.terminate()
             self._process.join()
             if self._sender is not None:
-                self._sender.join()                  # ends at the latest when the process is gone
+                self._sender.join()  # ends at the latest when the process is gone
             self._data_pipe.close()
             self._errors.close()
         shutil.rmtree(self._directory, ignore_errors=True)

@@ -60,20 +60,24 @@ def png_bytes(rgb: np.ndarray, dpi: float) -> bytes:
     height, width = rgb.shape[:2]
     rgb = rgb[..., :3]
     rows = np.empty((height, 1 + 3 * width), dtype=np.uint8)
-    rows[:, 0] = 2                                   # filter type Up
-    pixels = rows[:, 1:].reshape(height, width, 3)   # a view: each row is contiguous
-    pixels[0] = rgb[0]                               # above the first row: zeros
-    np.subtract(rgb[1:], rgb[:-1], out=pixels[1:])   # modulo 256 (uint8)
+    rows[:, 0] = 2  # filter type Up
+    pixels = rows[:, 1:].reshape(height, width, 3)  # a view: each row is contiguous
+    pixels[0] = rgb[0]  # above the first row: zeros
+    np.subtract(rgb[1:], rgb[:-1], out=pixels[1:])  # modulo 256 (uint8)
     per_metre = int(round(dpi / 0.0254))
 
     def chunk(kind: bytes, body: bytes) -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
-    return b"".join((b"\x89PNG\r\n\x1a\n",
-                     chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)),
-                     chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1)),
-                     chunk(b"IDAT", zlib.compress(rows.tobytes(), PNG_COMPRESS_LEVEL)),
-                     chunk(b"IEND", b"")))
+    return b"".join(
+        (
+            b"\x89PNG\r\n\x1a\n",
+            chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)),
+            chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1)),
+            chunk(b"IDAT", zlib.compress(rows.tobytes(), PNG_COMPRESS_LEVEL)),
+            chunk(b"IEND", b""),
+        )
+    )
 
 
 class _ShownTicks(MaxNLocator):
@@ -83,7 +87,7 @@ class _ShownTicks(MaxNLocator):
     def tick_values(self, vmin, vmax):
         ticks = super().tick_values(vmin, vmax)
         low, high = min(vmin, vmax), max(vmin, vmax)
-        slack = 1e-10 * (high - low)   # a tick on the limit, up to rounding of the step
+        slack = 1e-10 * (high - low)  # a tick on the limit, up to rounding of the step
         return ticks[(ticks >= low - slack) & (ticks <= high + slack)]
 
 

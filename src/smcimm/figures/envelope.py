@@ -44,8 +44,11 @@ def envelope(t: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np
     if n <= 2 * columns:
         return t.copy(), y.copy()
     span = float(t[-1] - t[0])
-    column = np.minimum(((t - t[0]) / span * columns).astype(np.int64), columns - 1) if span > 0 else \
-        np.zeros(n, dtype=np.int64)
+    column = (
+        np.minimum(((t - t[0]) / span * columns).astype(np.int64), columns - 1)
+        if span > 0
+        else np.zeros(n, dtype=np.int64)
+    )
     starts = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
     lengths = np.diff(np.r_[starts, n])
     # the columns side by side, padded to the longest one (padding never chosen)

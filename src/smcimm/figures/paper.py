@@ -16,14 +16,14 @@ minimum to maximum, the smooth ones as lines through it. Legends sit outside the
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
 
-from smcimm.figures.envelope import envelope, figure_columns
 from smcimm.figures.canvas import save_png, sparse_ticks
+from smcimm.figures.envelope import envelope, figure_columns
 
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
@@ -62,8 +62,16 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
         colour = _FAULT_COLOURS[(index - 1) % len(_FAULT_COLOURS)]
         ax.axvspan(start, end, color=colour, alpha=0.15, linewidth=0)
         if label:
-            ax.text(0.5 * (start + end), 0.98, f"{mode_names[index]} fault", transform=ax.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=8, color=colour)
+            ax.text(
+                0.5 * (start + end),
+                0.98,
+                f"{mode_names[index]} fault",
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=8,
+                color=colour,
+            )
 
 
 def _band(ax, t: np.ndarray, y: np.ndarray, colour: str, alpha: float, label: str | None = None):
@@ -78,8 +86,15 @@ def _band(ax, t: np.ndarray, y: np.ndarray, colour: str, alpha: float, label: st
     if len(te) == len(t):
         return ax.plot(te, ye, color=colour, alpha=alpha, linewidth=0.8, label=label)
     pairs = ye.reshape(-1, 2)
-    return ax.fill_between(te.reshape(-1, 2).mean(axis=1), pairs.min(axis=1), pairs.max(axis=1), color=colour,
-                           alpha=alpha, linewidth=0, label=label)
+    return ax.fill_between(
+        te.reshape(-1, 2).mean(axis=1),
+        pairs.min(axis=1),
+        pairs.max(axis=1),
+        color=colour,
+        alpha=alpha,
+        linewidth=0,
+        label=label,
+    )
 
 
 def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
@@ -114,8 +129,14 @@ def _corner_legend(ax, side: str, **style) -> None:
     below the x label: outside every axes, it hides no data and needs no search for a free place."""
     fig = ax.figure
     x = _MARGINS[side]
-    ax.legend(loc=f"lower {side}", bbox_to_anchor=(x, 0.0), bbox_transform=fig.transFigure, frameon=False,
-              borderaxespad=0.2, **style)
+    ax.legend(
+        loc=f"lower {side}",
+        bbox_to_anchor=(x, 0.0),
+        bbox_transform=fig.transFigure,
+        frameon=False,
+        borderaxespad=0.2,
+        **style,
+    )
 
 
 def _top(fig, title_lines: int) -> float:
@@ -181,10 +202,12 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
         _style(ax, f"μ {names[j]} [-]")
     axes[-1].set_xlabel("Time [s]")
     # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
-    handles = [Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
-               Patch(color="tab:blue", alpha=0.5, label="estimated, per step"),
-               Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
-               Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)")]
+    handles = [
+        Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
+        Patch(color="tab:blue", alpha=0.5, label="estimated, per step"),
+        Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
+        Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)"),
+    ]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, 0.3), hspace=0.15)
     return fig
@@ -201,8 +224,14 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
         error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
         rms = float(np.sqrt(np.mean(error**2)))
         _band(ax, ts["t"], error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
-        _trace(ax, ts["t"], _moving_average(error, window), color="black", linewidth=1.0,
-                label=f"{label}, {1e3 * window * sample_time:g} ms moving average")
+        _trace(
+            ax,
+            ts["t"],
+            _moving_average(error, window),
+            color="black",
+            linewidth=1.0,
+            label=f"{label}, {1e3 * window * sample_time:g} ms moving average",
+        )
         ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
         _shade_faults(ax, intervals, names, label=ax is axes[0])
         _style(ax, f"{label}: $x_d - x$ [{unit}]")
@@ -212,8 +241,13 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     return fig
 
 
-def build_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], sample_time: float,
-                  scenario: str = "", seed: int = 0) -> dict:
+def build_figures(
+    timeseries: Mapping[str, np.ndarray],
+    mode_names: Sequence[str],
+    sample_time: float,
+    scenario: str = "",
+    seed: int = 0,
+) -> dict:
     """The figures as matplotlib ``Figure`` objects (figure number -> thunk building it).
 
     Returns
@@ -224,17 +258,30 @@ def build_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str
     intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
     caption = f"scenario {scenario or '(unnamed)'}, seed {seed}"
     ts, names = timeseries, mode_names
-    figures = {n: (lambda n=n, c=c: _desired_figure(ts, intervals, names, n, c, caption))
-               for n, c in ((3, 0), (4, 1), (5, 2))}
+    figures = {
+        n: (lambda n=n, c=c: _desired_figure(ts, intervals, names, n, c, caption))
+        for n, c in ((3, 0), (4, 1), (5, 2))
+    }
     figures[6] = lambda: _probability_figure(ts, intervals, names, sample_time, caption)
-    figures.update({n: (lambda n=n, c=c: _error_figure(ts, intervals, names, n, c, caption, sample_time))
-                    for n, c in ((7, 0), (8, 1), (9, 2))})
+    figures.update(
+        {
+            n: (lambda n=n, c=c: _error_figure(ts, intervals, names, n, c, caption, sample_time))
+            for n, c in ((7, 0), (8, 1), (9, 2))
+        }
+    )
     return figures
 
 
-def write_figures(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                  sample_time: float, progress: bool = True, scenario: str = "", seed: int = 0,
-                  numbers: Sequence[int] | None = None) -> list[Path]:
+def write_figures(
+    timeseries: Mapping[str, np.ndarray],
+    mode_names: Sequence[str],
+    out_dir: str | Path,
+    sample_time: float,
+    progress: bool = True,
+    scenario: str = "",
+    seed: int = 0,
+    numbers: Sequence[int] | None = None,
+) -> list[Path]:
     """Write Figures 3-9 as PNGs into ``out_dir`` (:data:`FIGURE_FILES`).
 
     Parameters

@@ -38,9 +38,16 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
     fig = Figure(figsize=(9, 6))
     ax = fig.subplots()
     low, high = IMPROVEMENT_BAND
-    ax.add_patch(Rectangle((low, MODE_ACCURACY_MIN), high - low, 1.02 - MODE_ACCURACY_MIN, color="tab:green",
-                           alpha=0.25, label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= "
-                                                f"{MODE_ACCURACY_MIN:g}"))
+    ax.add_patch(
+        Rectangle(
+            (low, MODE_ACCURACY_MIN),
+            high - low,
+            1.02 - MODE_ACCURACY_MIN,
+            color="tab:green",
+            alpha=0.25,
+            label=f"paper: improvement {low:g}-{high:g}, mode accuracy >= {MODE_ACCURACY_MIN:g}",
+        )
+    )
     # plant labels above right of their point, controller labels below right
     styles = {"plant": ("o", "tab:blue", (4, 3)), "controller": ("s", "tab:orange", (4, -10))}
     for where, (marker, colour, offset) in styles.items():
@@ -49,9 +56,17 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
             s = summary[reading.name]
             (x, xlo, xhi), (y, ylo, yhi) = s["improvement_position"], s["mode_accuracy"]
             combined = len(reading.factors) > 1
-            ax.errorbar(x, y, xerr=[[x - xlo], [xhi - x]], yerr=[[y - ylo], [yhi - y]],
-                        fmt="*" if combined else marker, color=colour, markersize=14 if combined else 6,
-                        capsize=2, label=f"error in the {where}" if i == 0 else None)
+            ax.errorbar(
+                x,
+                y,
+                xerr=[[x - xlo], [xhi - x]],
+                yerr=[[y - ylo], [yhi - y]],
+                fmt="*" if combined else marker,
+                color=colour,
+                markersize=14 if combined else 6,
+                capsize=2,
+                label=f"error in the {where}" if i == 0 else None,
+            )
             points.append((x, y, reading.label))
         for x, y, label in _joined_labels(points):
             ax.annotate(label, (x, y), textcoords="offset points", xytext=offset, fontsize=7, color=colour)

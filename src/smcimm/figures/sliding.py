@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file (Agg canvas)
@@ -18,8 +18,14 @@ SLIDING_FIGURE_FILE = "sliding_layer_at_switches.png"
 _WINDOW_S = (-0.002, 0.012)
 
 
-def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Sequence[str], out_dir: str | Path,
-                         sample_time: float, scenario: str | None = None, seed: int | None = None) -> Path:
+def write_sliding_figure(
+    timeseries: Mapping[str, np.ndarray],
+    mode_names: Sequence[str],
+    out_dir: str | Path,
+    sample_time: float,
+    scenario: str | None = None,
+    seed: int | None = None,
+) -> Path:
     """Write :data:`SLIDING_FIGURE_FILE`: one column per fault switch, one row per controller.
 
     Parameters
@@ -42,7 +48,10 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
     mode = np.asarray(timeseries["mode"])
     switches = np.flatnonzero(np.diff(mode)) + 1
     t = np.asarray(timeseries["t"])
-    rows = [(name, label, run_quantities(timeseries, name)) for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))]
+    rows = [
+        (name, label, run_quantities(timeseries, name))
+        for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))
+    ]
     columns = max(len(switches), 1)
     fig = Figure(figsize=(3.2 * columns, 5.5), dpi=120)
     # one scale per controller (row), labelled once: the switches compare at a glance, and the inner
@@ -56,28 +65,53 @@ def write_sliding_figure(timeseries: Mapping[str, np.ndarray], mode_names: Seque
             if q is None:
                 ax.text(0.5, 0.5, "law input not recorded", transform=ax.transAxes, ha="center")
                 continue
-            ax.fill_between(t[window], -q["psi"][window], q["psi"][window], color="tab:blue", alpha=0.2,
-                            linewidth=0, label="$\\pm\\psi_k$")
+            ax.fill_between(
+                t[window],
+                -q["psi"][window],
+                q["psi"][window],
+                color="tab:blue",
+                alpha=0.2,
+                linewidth=0,
+                label="$\\pm\\psi_k$",
+            )
             ax.plot(t[window], q["s"][window], color="black", linewidth=0.6, label="$s_k$")
             ax.axvline(t[k], color="tab:red", linewidth=0.8)
             ax.grid(True, alpha=0.3)
-            sparse_ticks(ax, bins=(4, 9))   # narrow columns: three time labels
+            sparse_ticks(ax, bins=(4, 9))  # narrow columns: three time labels
             if j == 0:
                 ax.set_ylabel(f"{label}: $s_k$ [m/s²]")
             if i == 0:
-                ax.set_title(f"{mode_names[mode[k - 1]]} -> {mode_names[mode[k]]} at {t[k]:g} s"
-                             if len(switches) else "no fault switch", fontsize=9, y=1.0)
+                ax.set_title(
+                    f"{mode_names[mode[k - 1]]} -> {mode_names[mode[k]]} at {t[k]:g} s"
+                    if len(switches)
+                    else "no fault switch",
+                    fontsize=9,
+                    y=1.0,
+                )
             if i == 1:
                 ax.set_xlabel("Time [s]")
     # in the top left corner of the figure, outside every axes: it hides no data
-    axes[0][0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0), bbox_transform=fig.transFigure,
-                      frameon=False)
-    caption = ", ".join(part for part in (f"scenario {scenario}" if scenario else "",
-                                          f"seed {seed}" if seed is not None else "") if part)
-    fig.suptitle("Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
-                 + (f"\n{caption}" if caption else ""), fontsize=10)
+    axes[0][0].legend(
+        fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0), bbox_transform=fig.transFigure, frameon=False
+    )
+    caption = ", ".join(
+        part
+        for part in (f"scenario {scenario}" if scenario else "", f"seed {seed}" if seed is not None else "")
+        if part
+    )
+    fig.suptitle(
+        "Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
+        + (f"\n{caption}" if caption else ""),
+        fontsize=10,
+    )
     # fixed margins: tight_layout would lay every text out once more to measure it
-    fig.subplots_adjust(left=0.8 / fig.get_figwidth(), right=0.99, top=1.0 - 0.75 / fig.get_figheight(),
-                        bottom=0.5 / fig.get_figheight(), wspace=0.3, hspace=0.15)
+    fig.subplots_adjust(
+        left=0.8 / fig.get_figwidth(),
+        right=0.99,
+        top=1.0 - 0.75 / fig.get_figheight(),
+        bottom=0.5 / fig.get_figheight(),
+        wspace=0.3,
+        hspace=0.15,
+    )
     path = Path(out_dir) / SLIDING_FIGURE_FILE
     return save_png(fig, path)

@@ -14,15 +14,23 @@ import functools
 import hashlib
 import importlib.metadata
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from smcimm.io import resources
 from smcimm.io.matrices import MatricesError
 
-__all__ = ["MANIFEST_FILE", "ManifestError", "StaleGeneratedError", "Manifest", "load_manifest", "stale_inputs",
-           "check_current"]
+__all__ = [
+    "MANIFEST_FILE",
+    "ManifestError",
+    "StaleGeneratedError",
+    "Manifest",
+    "load_manifest",
+    "stale_inputs",
+    "check_current",
+]
 
 MANIFEST_FILE = "smcimm_manifest.json"
 _FORMAT = 1
@@ -139,11 +147,14 @@ def _read(path: Path) -> dict:
     except FileNotFoundError:
         raise ManifestError(f"{path}: missing; {_REGENERATE}") from None
     except (OSError, ValueError) as exc:
-        raise ManifestError(f"{path}: expected the JSON manifest of `python -m codegen` ({exc}); "
-                            f"{_REGENERATE}") from None
+        raise ManifestError(
+            f"{path}: expected the JSON manifest of `python -m codegen` ({exc}); {_REGENERATE}"
+        ) from None
     if not isinstance(document, dict) or document.get("format") != _FORMAT:
-        raise ManifestError(f"{path}: key 'format': expected {_FORMAT}, got "
-                            f"{document.get('format') if isinstance(document, dict) else document!r}; {_REGENERATE}")
+        raise ManifestError(
+            f"{path}: key 'format': expected {_FORMAT}, got "
+            f"{document.get('format') if isinstance(document, dict) else document!r}; {_REGENERATE}"
+        )
     return document
 
 
@@ -152,12 +163,21 @@ def _load(path: Path, mtime_ns: int) -> Manifest:
     document = _read(path)
     try:
         tuning = document["tuning"]
-        return Manifest(path.parent, str(document["source_hash"]), tuple(document["modes"]),
-                        float(document["sample_time"]), float(document["limits"]["max_z_limit"]),
-                        int(tuning["size"]), _slices(tuning["layout"]), dict(document["default_tuning"]), document)
+        return Manifest(
+            path.parent,
+            str(document["source_hash"]),
+            tuple(document["modes"]),
+            float(document["sample_time"]),
+            float(document["limits"]["max_z_limit"]),
+            int(tuning["size"]),
+            _slices(tuning["layout"]),
+            dict(document["default_tuning"]),
+            document,
+        )
     except (KeyError, TypeError, ValueError) as exc:
-        raise ManifestError(f"{path}: expected the manifest of `python -m codegen`, missing or bad key {exc}; "
-                            f"{_REGENERATE}") from None
+        raise ManifestError(
+            f"{path}: expected the manifest of `python -m codegen`, missing or bad key {exc}; {_REGENERATE}"
+        ) from None
 
 
 def load_manifest(directory: str | Path | None = None) -> Manifest:
@@ -229,5 +249,7 @@ def check_current(manifest: Manifest) -> None:
     changed = _stale(manifest.directory, path.stat().st_mtime_ns if path.exists() else -1)
     if changed:
         listed = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
-        raise StaleGeneratedError(f"{manifest.directory}: stale, generated from other sources ({listed} "
-                                  f"changed since); {_REGENERATE}")
+        raise StaleGeneratedError(
+            f"{manifest.directory}: stale, generated from other sources ({listed} "
+            f"changed since); {_REGENERATE}"
+        )

@@ -132,7 +132,8 @@ def state_space(matrices: EHAMatrices | None = None) -> dict:
 
     matrices = matrices if matrices is not None else load_matrices()
     return {
-        name: control.ss(matrices.F[i], matrices.G[i].reshape(3, 1), np.eye(3), np.zeros((3, 1)),
-                         dt=matrices.sample_time)
+        name: control.ss(
+            matrices.F[i], matrices.G[i].reshape(3, 1), np.eye(3), np.zeros((3, 1)), dt=matrices.sample_time
+        )
         for i, name in enumerate(matrices.mode_names)
     }

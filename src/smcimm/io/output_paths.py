@@ -15,14 +15,22 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
-from smcimm.io import resources
 from smcimm.interrupt import deferred_interrupts
+from smcimm.io import resources
 
-__all__ = ["CommandLineError", "OutputPathError", "DEFAULT_RESULTS_DIR", "check_output_dir", "check_output_file",
-           "write_outputs", "write_file_atomically"]
+__all__ = [
+    "CommandLineError",
+    "OutputPathError",
+    "DEFAULT_RESULTS_DIR",
+    "check_output_dir",
+    "check_output_file",
+    "write_outputs",
+    "write_file_atomically",
+]
 
 #: The one default results directory of ``reproduce``, ``bench``, ``sweep`` and ``target``: the checkout's ``results/``
 #: wherever the command is run from (git-ignored), or ``./results`` outside a checkout.
@@ -72,7 +80,9 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
         if not os.access(path, os.W_OK | os.X_OK):
             raise OutputPathError(option, path, expected, "a directory that is not writable")
         if not os.access(path.resolve().parent, os.W_OK | os.X_OK):
-            raise OutputPathError(option, path, expected, f"{path.resolve().parent} (its staging place) not writable")
+            raise OutputPathError(
+                option, path, expected, f"{path.resolve().parent} (its staging place) not writable"
+            )
     else:
         _check_creatable(path, option, expected)
     return path
@@ -106,8 +116,9 @@ def _remove_stale_staging(out_dir: Path) -> None:
             pass
 
 
-def write_outputs(out_dir: str | Path, writers: Mapping[str, Callable[[Path], Any]],
-                  last: str = "metrics.json") -> list[Path]:
+def write_outputs(
+    out_dir: str | Path, writers: Mapping[str, Callable[[Path], Any]], last: str = "metrics.json"
+) -> list[Path]:
     """Write files atomically: each writer fills a staging directory next to ``out_dir``, then every
     file is moved into ``out_dir`` with ``os.replace`` (SIGINT deferred meanwhile). If any writer
     fails or is interrupted, nothing is moved and the staging directory is removed.

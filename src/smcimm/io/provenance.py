@@ -9,13 +9,24 @@ from __future__ import annotations
 
 import hashlib
 import shlex
-import tomllib
+from collections.abc import Iterable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
-__all__ = ["PRECISION", "PRECISIONS", "CSV_COLUMNS", "package_version", "sha256_of", "command_line", "provenance",
-           "csv_columns", "sweep_columns", "provenance_markdown"]
+import tomllib
+
+__all__ = [
+    "PRECISION",
+    "PRECISIONS",
+    "CSV_COLUMNS",
+    "package_version",
+    "sha256_of",
+    "command_line",
+    "provenance",
+    "csv_columns",
+    "sweep_columns",
+    "provenance_markdown",
+]
 
 #: Default floating-point type of the simulation's controller (the generated C's ``casadi_real`` and
 #: numpy's float64); ``--precision single`` runs the float32 embedded API instead, and the records
@@ -25,8 +36,14 @@ PRECISION = "double"
 PRECISIONS = ("double", "single")
 _REPOSITORY = Path(__file__).resolve().parents[3]
 #: Provenance columns of the sweep's results table (after its key and measurement columns).
-CSV_COLUMNS = ("package_version", "generated_source_hash", "scenario_sha256", "parameters_sha256", "precision",
-               "command")
+CSV_COLUMNS = (
+    "package_version",
+    "generated_source_hash",
+    "scenario_sha256",
+    "parameters_sha256",
+    "precision",
+    "command",
+)
 
 
 def package_version() -> str:
@@ -36,7 +53,9 @@ def package_version() -> str:
     except metadata.PackageNotFoundError:
         pass
     try:
-        return str(tomllib.loads((_REPOSITORY / "pyproject.toml").read_text(encoding="utf-8"))["project"]["version"])
+        return str(
+            tomllib.loads((_REPOSITORY / "pyproject.toml").read_text(encoding="utf-8"))["project"]["version"]
+        )
     except (OSError, KeyError, ValueError):
         return "unknown"
 
@@ -98,9 +117,14 @@ def provenance(scenario, backend: str, command: str, precision: str = PRECISION)
 
 def csv_columns(record: Mapping) -> dict[str, str]:
     """:data:`CSV_COLUMNS` of a :func:`provenance` record (the backend is already a key column)."""
-    return {"package_version": record["package_version"], "generated_source_hash": record["generated_source_hash"],
-            "scenario_sha256": record["scenario"]["sha256"], "parameters_sha256": record["parameters"]["sha256"],
-            "precision": record["precision"], "command": record["command"]}
+    return {
+        "package_version": record["package_version"],
+        "generated_source_hash": record["generated_source_hash"],
+        "scenario_sha256": record["scenario"]["sha256"],
+        "parameters_sha256": record["parameters"]["sha256"],
+        "precision": record["precision"],
+        "command": record["command"],
+    }
 
 
 def sweep_columns(base_scenario: str | Path, command: str, precision: str = PRECISION) -> dict[str, str]:
@@ -110,18 +134,25 @@ def sweep_columns(base_scenario: str | Path, command: str, precision: str = PREC
     from smcimm.io.matrices import load_matrices
 
     parameters = load_parameters()
-    return {"package_version": package_version(), "generated_source_hash": load_matrices().source_hash,
-            "scenario_sha256": sha256_of(Path(base_scenario).read_bytes()),
-            "parameters_sha256": sha256_of(parameters.source), "precision": precision, "command": command}
+    return {
+        "package_version": package_version(),
+        "generated_source_hash": load_matrices().source_hash,
+        "scenario_sha256": sha256_of(Path(base_scenario).read_bytes()),
+        "parameters_sha256": sha256_of(parameters.source),
+        "precision": precision,
+        "command": command,
+    }
 
 
 def provenance_markdown(rows: Iterable[Mapping], command: str) -> str:
     """A "Provenance" section: the distinct provenance values of ``rows`` and the report's command."""
     rows = list(rows)
-    lines = ["## Provenance\n",
-             f"Report written by `{command}` with smcimm {package_version()}. "
-             "The rows it summarises came from:\n",
-             "| column | values in the rows |", "|---|---|"]
+    lines = [
+        "## Provenance\n",
+        f"Report written by `{command}` with smcimm {package_version()}. The rows it summarises came from:\n",
+        "| column | values in the rows |",
+        "|---|---|",
+    ]
     for column in ("backend", *CSV_COLUMNS):
         values = sorted({str(row.get(column) or "(not recorded)") for row in rows})
         lines.append(f"| {column} | {', '.join(f'`{v}`' for v in values)} |")

@@ -12,8 +12,17 @@ import importlib.util
 import os
 from pathlib import Path
 
-__all__ = ["BUILD_DIR_VARIABLE", "ResourceError", "checkout", "package_dir", "generated_dir", "scenarios_dir",
-           "sweeps_dir", "build_dir", "output_dir"]
+__all__ = [
+    "BUILD_DIR_VARIABLE",
+    "ResourceError",
+    "checkout",
+    "package_dir",
+    "generated_dir",
+    "scenarios_dir",
+    "sweeps_dir",
+    "build_dir",
+    "output_dir",
+]
 
 #: Environment variable naming the directory of compiled libraries (overrides the default).
 BUILD_DIR_VARIABLE = "SMCIMM_BUILD_DIR"
@@ -29,7 +38,11 @@ def checkout() -> Path | None:
     """The checkout this package is used from (``src/smcimm`` with ``pyproject.toml`` and ``generated/``
     beside it), or None when installed."""
     root = _CHECKOUT
-    if _PACKAGE == root / "src" / "smcimm" and (root / "pyproject.toml").is_file() and (root / "generated").is_dir():
+    if (
+        _PACKAGE == root / "src" / "smcimm"
+        and (root / "pyproject.toml").is_file()
+        and (root / "generated").is_dir()
+    ):
         return root
     return None
 

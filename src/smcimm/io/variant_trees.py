@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -40,15 +40,19 @@ def _variant_key(scenario) -> dict:
     if scenario.controller.gain == "certified":
         from smcimm.sim.plant import noise_scale
 
-        key["gain"] = {"name": "certified", "v_max": [float(v) for v in scenario.controller.v_max],
-                       "Q": np.asarray(scenario.imm.process_noise_covariance, float).tolist(),
-                       "noise_scale": float(noise_scale(scenario))}
+        key["gain"] = {
+            "name": "certified",
+            "v_max": [float(v) for v in scenario.controller.v_max],
+            "Q": np.asarray(scenario.imm.process_noise_covariance, float).tolist(),
+            "noise_scale": float(noise_scale(scenario)),
+        }
     return key
 
 
 def _variant_hash(base_hash: str, key: Mapping, parameters: bytes) -> str:
-    text = json.dumps({"of": base_hash, **key, "parameters": hashlib.sha256(parameters).hexdigest()},
-                      sort_keys=True)
+    text = json.dumps(
+        {"of": base_hash, **key, "parameters": hashlib.sha256(parameters).hexdigest()}, sort_keys=True
+    )
     return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -58,7 +62,7 @@ def variant_dir(scenario, generated_dir: str | Path | None = None) -> Path:
     parameter file)."""
     base = load_manifest(generated_dir)
     digest = _variant_hash(base.source_hash, _variant_key(scenario), scenario.parameters.source)
-    return resources.build_dir() / "variants" / digest[len("sha256:"):len("sha256:") + 16]
+    return resources.build_dir() / "variants" / digest[len("sha256:") : len("sha256:") + 16]
 
 
 def _bounds_match(scenario, directory: Path) -> bool:
@@ -69,9 +73,11 @@ def _bounds_match(scenario, directory: Path) -> bool:
     F = np.array([m["F"] for m in document["modes"]], dtype=float)
     G = np.array([m["G"] for m in document["modes"]], dtype=float).reshape(len(F), 3)
     F_tilde, G_tilde, offset = gain_bounds(scenario, F, G)
-    return (np.array_equal(np.asarray(document["F_tilde_max"], float).reshape(3, 3), F_tilde)
-            and np.array_equal(np.asarray(document["G_tilde_max"], float).reshape(3), np.ravel(G_tilde))
-            and float(document.get("gain_offset", 0.0)) == float(offset))
+    return (
+        np.array_equal(np.asarray(document["F_tilde_max"], float).reshape(3, 3), F_tilde)
+        and np.array_equal(np.asarray(document["G_tilde_max"], float).reshape(3), np.ravel(G_tilde))
+        and float(document.get("gain_offset", 0.0)) == float(offset)
+    )
 
 
 def relinearised_modes(parameters, mode_names, factors: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -120,16 +126,18 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
     except ManifestError:
         pass
     from codegen.emit.firmware_api import controller_outputs
-    from codegen.emit.tree import write_tree
-    from codegen.generate import INPUT_PATTERNS, source_items
     from codegen.emit.manifest import manifest_outputs
     from codegen.emit.matrices_text import render_json
+    from codegen.emit.tree import write_tree
+    from codegen.generate import INPUT_PATTERNS, source_items
 
     key = _variant_key(scenario)
     digest = _variant_hash(base.source_hash, key, scenario.parameters.source)
     document, variant = _variant_document(scenario, base, key, digest)
     files = {"eha_matrices.json": render_json(document), **controller_outputs(document, digest)}
-    files.update(manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant))
+    files.update(
+        manifest_outputs(document, files, source_items(scenario.parameters), INPUT_PATTERNS, variant)
+    )
     write_tree(files, target)
     return target
 

@@ -11,8 +11,14 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["PEAK_BYTES_PER_STEP", "KEPT_BYTES_PER_STEP", "available_memory", "run_bytes", "memory_problem",
-           "format_bytes"]
+__all__ = [
+    "PEAK_BYTES_PER_STEP",
+    "KEPT_BYTES_PER_STEP",
+    "available_memory",
+    "run_bytes",
+    "memory_problem",
+    "format_bytes",
+]
 
 #: Peak bytes per step of one run (both controllers), by backend, with 3 modes.
 PEAK_BYTES_PER_STEP = {"compiled": 260, "reference": 1100}
@@ -73,5 +79,7 @@ def memory_problem(steps: int, needed: int, what: str = "") -> str | None:
     if available is None or needed <= available:
         return None
     detail = f" ({what})" if what else ""
-    return (f"a horizon whose arrays fit in memory: {steps} steps need about {format_bytes(needed)}{detail}; "
-            f"{format_bytes(available)} available")
+    return (
+        f"a horizon whose arrays fit in memory: {steps} steps need about {format_bytes(needed)}{detail}; "
+        f"{format_bytes(available)} available"
+    )

@@ -16,14 +16,35 @@ import model
 from smcimm.sim.scenario import FaultInterval, Scenario, TimeGrid
 
 __all__ = [
-    "COEFFICIENT_NAMES", "plant_parameters", "plant_coefficients", "coefficient_table", "plant_step",
-    "mode_sequence", "noise_scale", "draw_noise",
+    "COEFFICIENT_NAMES",
+    "plant_parameters",
+    "plant_coefficients",
+    "coefficient_table",
+    "plant_step",
+    "mode_sequence",
+    "noise_scale",
+    "draw_noise",
 ]
 
 #: Layout of one row of the plant coefficient table: x_{k+1} = A x_k + b u_k + c(x_k) e_3 with
 #: A = [[a11..a13], [a21..a23], [a31..a33]] and the friction term c(x) = -(k0 + k1 x2 x3 + k2 x2^2) sign(x2).
-COEFFICIENT_NAMES = ("a11", "a12", "a13", "a21", "a22", "a23", "a31", "a32", "a33",
-                     "b1", "b2", "b3", "k0", "k1", "k2")
+COEFFICIENT_NAMES = (
+    "a11",
+    "a12",
+    "a13",
+    "a21",
+    "a22",
+    "a23",
+    "a31",
+    "a32",
+    "a33",
+    "b1",
+    "b2",
+    "b3",
+    "k0",
+    "k1",
+    "k2",
+)
 _CHECK_STATES = ((0.07, 0.08, -0.3), (0.02, -0.05, 1.5), (0.1, 1e-3, 0.0), (0.05, 0.0, 2.0))
 _CHECK_INPUTS = (250.0, -40.0, 0.0, 1000.0)
 
@@ -66,7 +87,11 @@ def plant_coefficients(p: dict[str, float]) -> tuple[float, ...]:
     def friction_magnitude(x2: float, x3: float) -> float:  # k0 + k1 x2 x3 + k2 x2^2 for x2 > 0
         return -float(model.coulomb_term([0.0, x2, x3], p, np))
 
-    at_1_0, at_2_0, at_1_1 = friction_magnitude(1.0, 0.0), friction_magnitude(2.0, 0.0), friction_magnitude(1.0, 1.0)
+    at_1_0, at_2_0, at_1_1 = (
+        friction_magnitude(1.0, 0.0),
+        friction_magnitude(2.0, 0.0),
+        friction_magnitude(1.0, 1.0),
+    )
     k2 = (at_2_0 - at_1_0) / 3.0
     coefficients = (*a, *b, at_1_0 - k2, at_1_1 - at_1_0, k2)
     _check_against_model(coefficients, p)
@@ -78,8 +103,10 @@ def _check_against_model(coefficients: tuple[float, ...], p: dict[str, float]) -
         expected = np.array(model.eha_step(list(x), u, p, np), dtype=float)
         got = np.array(plant_step(coefficients, *x, u))
         if not np.allclose(got, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected))):
-            raise RuntimeError(f"plant_step disagrees with model.eha_step at x={x}, u={u}: {got} vs "
-                               f"{expected}; model.eha_step has a form smcimm.sim.plant cannot represent")
+            raise RuntimeError(
+                f"plant_step disagrees with model.eha_step at x={x}, u={u}: {got} vs "
+                f"{expected}; model.eha_step has a form smcimm.sim.plant cannot represent"
+            )
 
 
 def coefficient_table(scenario: Scenario) -> np.ndarray:
@@ -94,8 +121,10 @@ def coefficient_table(scenario: Scenario) -> np.ndarray:
     """
     error = scenario.modelling_error
     factors = error.factors if error.where == "plant" else None
-    rows = [plant_coefficients(plant_parameters(scenario.parameters, name, factors))
-            for name in scenario.matrices.mode_names]
+    rows = [
+        plant_coefficients(plant_parameters(scenario.parameters, name, factors))
+        for name in scenario.matrices.mode_names
+    ]
     return np.array(rows, dtype=float)
 
 
@@ -119,9 +148,11 @@ def plant_step(c, x1: float, x2: float, x3: float, u: float) -> tuple[float, flo
     a11, a12, a13, a21, a22, a23, a31, a32, a33, b1, b2, b3, k0, k1, k2 = c
     sign = 1.0 if x2 > 0.0 else -1.0 if x2 < 0.0 else x2 * 0.0  # = numpy.sign, NaN propagates
     friction = -(k0 + k1 * x2 * x3 + k2 * x2 * x2) * sign
-    return (a11 * x1 + a12 * x2 + a13 * x3 + b1 * u,
-            a21 * x1 + a22 * x2 + a23 * x3 + b2 * u,
-            a31 * x1 + a32 * x2 + a33 * x3 + b3 * u + friction)
+    return (
+        a11 * x1 + a12 * x2 + a13 * x3 + b1 * u,
+        a21 * x1 + a22 * x2 + a23 * x3 + b2 * u,
+        a31 * x1 + a32 * x2 + a33 * x3 + b3 * u + friction,
+    )
 
 
 def mode_sequence(faults: tuple[FaultInterval, ...], time: TimeGrid) -> np.ndarray:
@@ -136,8 +167,8 @@ def mode_sequence(faults: tuple[FaultInterval, ...], time: TimeGrid) -> np.ndarr
     modes = np.empty(time.steps, dtype=np.int64)
     for interval in faults:
         first, last = (_boundary_step(t, time.sample_time) for t in (interval.start, interval.end))
-        modes[first:min(last, time.steps)] = interval.mode_index
-    modes[_boundary_step(faults[-1].start, time.sample_time):] = faults[-1].mode_index
+        modes[first : min(last, time.steps)] = interval.mode_index
+    modes[_boundary_step(faults[-1].start, time.sample_time) :] = faults[-1].mode_index
     return modes
 
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcimm.study.metrics_in_c import run_marks
 from smcimm.sim.plant import coefficient_table, mode_sequence
 from smcimm.sim.scenario import Scenario
+from smcimm.study.metrics_in_c import run_marks
 
 __all__ = ["run_constants"]
 
@@ -29,9 +29,14 @@ def run_constants(scenario: Scenario) -> dict:
     for array in (mode, table, t):
         array.setflags(write=False)
     initial_state, initial_estimate = scenario.plant.initial_state, scenario.imm.initial_estimate
-    constants = {"mode": mode, "table": table, "t": t, "marks": run_marks(mode, t) if len(t) >= 2 else None,
-                 "x0": desired[0].copy() if initial_state is None else np.array(initial_state, dtype=float),
-                 "x0_est": desired[0].copy() if initial_estimate is None else np.array(initial_estimate, dtype=float)}
+    constants = {
+        "mode": mode,
+        "table": table,
+        "t": t,
+        "marks": run_marks(mode, t) if len(t) >= 2 else None,
+        "x0": desired[0].copy() if initial_state is None else np.array(initial_state, dtype=float),
+        "x0_est": desired[0].copy() if initial_estimate is None else np.array(initial_estimate, dtype=float),
+    }
     if len(_KEPT) >= _KEPT_SIZE:
         _KEPT.pop(next(iter(_KEPT)))
     _KEPT[id(scenario)] = (scenario, constants)

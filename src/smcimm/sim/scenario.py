@@ -9,26 +9,44 @@ checked against the generated matrices, parameter names and the stroke against `
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 import model
 from model.errors import read_toml
+from smcimm.control.smc import MAX_Z_LIMIT
 from smcimm.io import resources
 from smcimm.io.matrices import EHAMatrices, load_matrices
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
-from smcimm.control.smc import MAX_Z_LIMIT
-from smcimm.sim.scenario_types import (ControllerSettings, FaultInterval, IMMSettings, ModellingError, PlantSettings,
-                                   Scenario, ScenarioError, TimeGrid)
+from smcimm.sim.scenario_types import (
+    ControllerSettings,
+    FaultInterval,
+    IMMSettings,
+    ModellingError,
+    PlantSettings,
+    Scenario,
+    ScenarioError,
+    TimeGrid,
+)
 from smcimm.sim.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
 
 __all__ = [
-    "DEFAULT_SCENARIO_FILE", "ScenarioError", "TimeGrid", "FaultInterval", "PlantSettings",
-    "ModellingError", "ControllerSettings", "IMMSettings", "Scenario", "load_scenario",
-    "parse_scenario", "to_toml",
+    "DEFAULT_SCENARIO_FILE",
+    "ScenarioError",
+    "TimeGrid",
+    "FaultInterval",
+    "PlantSettings",
+    "ModellingError",
+    "ControllerSettings",
+    "IMMSettings",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "to_toml",
 ]
 
 DEFAULT_SCENARIO_FILE = resources.scenarios_dir() / "paper.toml"
@@ -75,14 +93,19 @@ class _Reader:
 
     def array(self, key: str, value: Any, shape: tuple[int, ...], lower: float | None = None) -> np.ndarray:
         rows = value if len(shape) == 2 else [value]
-        if (not isinstance(value, list) or len(value) != shape[0]
-                or any(not isinstance(row, list) or len(row) != shape[-1] for row in rows)):
+        if (
+            not isinstance(value, list)
+            or len(value) != shape[0]
+            or any(not isinstance(row, list) or len(row) != shape[-1] for row in rows)
+        ):
             raise self.fail(key, f"an array of shape {shape}", value)
         if len(shape) == 1:
             result = [self.number(f"{key}[{i}]", v, lower) for i, v in enumerate(value)]
         else:
-            result = [[self.number(f"{key}[{i}][{j}]", v, lower) for j, v in enumerate(row)]
-                      for i, row in enumerate(value)]
+            result = [
+                [self.number(f"{key}[{i}][{j}]", v, lower) for j, v in enumerate(row)]
+                for i, row in enumerate(value)
+            ]
         result = np.array(result, dtype=float)
         result.setflags(write=False)
         return result
@@ -109,8 +132,9 @@ def _time(read: _Reader, data: Any, matrices: EHAMatrices) -> TimeGrid:
     data = read.table("time", data, ("sample_time_s", "steps"))
     sample_time = read.number("time.sample_time_s", data["sample_time_s"], 0.0, strict=True)
     if not math.isclose(sample_time, matrices.sample_time, rel_tol=1e-12):
-        raise read.fail("time.sample_time_s", f"the generated matrices' sample time {matrices.sample_time!r}",
-                        sample_time)
+        raise read.fail(
+            "time.sample_time_s", f"the generated matrices' sample time {matrices.sample_time!r}", sample_time
+        )
     steps = data["steps"]
     if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
         raise read.fail("time.steps", "a positive integer", steps)
@@ -133,8 +157,11 @@ def _trajectory(read: _Reader, data: Any, time: TimeGrid, stroke: float) -> Desi
     )
     position = desired_trajectory(trajectory, time.sample_time, time.steps)[:, 0]
     if position.min() < 0.0 or position.max() > stroke:
-        raise read.fail("trajectory", f"a desired position within the stroke [0, {stroke:g}] m",
-                        f"[{position.min():g}, {position.max():g}] m")
+        raise read.fail(
+            "trajectory",
+            f"a desired position within the stroke [0, {stroke:g}] m",
+            f"[{position.min():g}, {position.max():g}] m",
+        )
     return trajectory
 
 
@@ -166,10 +193,12 @@ def _plant(read: _Reader, data: Any) -> PlantSettings:
     data = read.table("plant", data, ("noise_scaling", *_COVARIANCES, "initial_state"))
     return PlantSettings(
         noise_scaling=read.choice("plant.noise_scaling", data["noise_scaling"], ("sample_time", "additive")),
-        process_noise_covariance=read.covariance("plant.process_noise_covariance",
-                                                 data["process_noise_covariance"]),
-        measurement_noise_covariance=read.covariance("plant.measurement_noise_covariance",
-                                                     data["measurement_noise_covariance"]),
+        process_noise_covariance=read.covariance(
+            "plant.process_noise_covariance", data["process_noise_covariance"]
+        ),
+        measurement_noise_covariance=read.covariance(
+            "plant.measurement_noise_covariance", data["measurement_noise_covariance"]
+        ),
         initial_state=read.state_or_desired("plant.initial_state", data["initial_state"]),
     )
 
@@ -224,14 +253,21 @@ def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
             raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", value[i])
     for j, column in enumerate(matrix.T):
         if column.sum() <= 0.0:
-            raise read.fail(f"imm.transition[*][{j}]", "every mode reachable (column sum > 0)",
-                            column.tolist())
+            raise read.fail(
+                f"imm.transition[*][{j}]", "every mode reachable (column sum > 0)", column.tolist()
+            )
     return matrix
 
 
 def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
-    keys = (*_COVARIANCES, "transition", "mode_probabilities0", "initial_estimate", "initial_covariance",
-            "mu_floor")
+    keys = (
+        *_COVARIANCES,
+        "transition",
+        "mode_probabilities0",
+        "initial_estimate",
+        "initial_covariance",
+        "mu_floor",
+    )
     data = read.table("imm", data, keys)
     transition = _transition(read, data["transition"], r)
     if data["mode_probabilities0"] == "first mode":
@@ -240,16 +276,21 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
     else:
         mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
     if np.min(mu0 @ transition) <= 0.0:
-        raise read.fail("imm.mode_probabilities0", "every mode reachable from mu0 in one step "
-                        "(mu0 @ transition > 0)", data["mode_probabilities0"])
+        raise read.fail(
+            "imm.mode_probabilities0",
+            "every mode reachable from mu0 in one step (mu0 @ transition > 0)",
+            data["mode_probabilities0"],
+        )
     mu_floor = read.number("imm.mu_floor", data["mu_floor"], 0.0, strict=True)
     if mu_floor >= 1.0 / r:
         raise read.fail("imm.mu_floor", f"a number in (0, 1/r = {1.0 / r:g})", mu_floor)
     return IMMSettings(
-        process_noise_covariance=read.covariance("imm.process_noise_covariance",
-                                                 data["process_noise_covariance"]),
-        measurement_noise_covariance=read.covariance("imm.measurement_noise_covariance",
-                                                     data["measurement_noise_covariance"]),
+        process_noise_covariance=read.covariance(
+            "imm.process_noise_covariance", data["process_noise_covariance"]
+        ),
+        measurement_noise_covariance=read.covariance(
+            "imm.measurement_noise_covariance", data["measurement_noise_covariance"]
+        ),
         transition=transition,
         mode_probabilities0=mu0,
         initial_estimate=read.state_or_desired("imm.initial_estimate", data["initial_estimate"]),
@@ -258,8 +299,13 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
     )
 
 
-def parse_scenario(data: Mapping[str, Any], path: str | Path, matrices: EHAMatrices | None = None,
-                   parameters: model.ParameterSet | None = None, source: bytes = b"") -> Scenario:
+def parse_scenario(
+    data: Mapping[str, Any],
+    path: str | Path,
+    matrices: EHAMatrices | None = None,
+    parameters: model.ParameterSet | None = None,
+    source: bytes = b"",
+) -> Scenario:
     """Validate a scenario mapping (as read by ``tomllib``) into a :class:`Scenario`.
 
     Parameters
@@ -292,19 +338,26 @@ def parse_scenario(data: Mapping[str, Any], path: str | Path, matrices: EHAMatri
         raise read.fail("name", "a non-empty string", data["name"])
     time = _time(read, data["time"], matrices)
     return Scenario(
-        name=data["name"], path=Path(path), source=source, time=time,
+        name=data["name"],
+        path=Path(path),
+        source=source,
+        time=time,
         trajectory=_trajectory(read, data["trajectory"], time, parameters.physical["stroke"]),
         faults=_faults(read, data["faults"], time, matrices.mode_names),
         plant=_plant(read, data["plant"]),
         modelling_error=_modelling_error(read, data["modelling_error"], tuple(parameters.physical)),
         controller=_controller(read, data["controller"]),
         imm=_imm(read, data["imm"], matrices.n_modes),
-        matrices=matrices, parameters=parameters,
+        matrices=matrices,
+        parameters=parameters,
     )
 
 
-def load_scenario(path: str | Path = DEFAULT_SCENARIO_FILE, matrices: EHAMatrices | None = None,
-                  parameters: model.ParameterSet | None = None) -> Scenario:
+def load_scenario(
+    path: str | Path = DEFAULT_SCENARIO_FILE,
+    matrices: EHAMatrices | None = None,
+    parameters: model.ParameterSet | None = None,
+) -> Scenario:
     """Read and validate a scenario TOML file (see :func:`parse_scenario`).
 
     Raises
@@ -320,8 +373,11 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (int, float)):
-        return repr(value) if math.isfinite(value) else ("nan" if value != value else
-                                                         ("inf" if value > 0 else "-inf"))
+        return (
+            repr(value)
+            if math.isfinite(value)
+            else ("nan" if value != value else ("inf" if value > 0 else "-inf"))
+        )
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, (list, tuple)):

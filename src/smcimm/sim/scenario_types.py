@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -14,8 +14,16 @@ from model.errors import ModelInputError
 from smcimm.io.matrices import EHAMatrices
 from smcimm.sim.trajectory import DesiredTrajectory, desired_trajectory
 
-__all__ = ["ScenarioError", "TimeGrid", "FaultInterval", "PlantSettings", "ModellingError",
-           "ControllerSettings", "IMMSettings", "Scenario"]
+__all__ = [
+    "ScenarioError",
+    "TimeGrid",
+    "FaultInterval",
+    "PlantSettings",
+    "ModellingError",
+    "ControllerSettings",
+    "IMMSettings",
+    "Scenario",
+]
 
 
 class ScenarioError(ModelInputError):

@@ -17,33 +17,83 @@ from __future__ import annotations
 
 import contextlib
 import gc
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
+from smcimm.control import (
+    IMMConfig,
+    SMCConfig,
+    hold_measurement,
+    imm_combine,
+    imm_cycle,
+    imm_init,
+    smc_control,
+    smc_imm_control,
+)
 from smcimm.errors import BackendUnavailableError
-from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
 from smcimm.sim.plant import draw_noise, plant_step
-from smcimm.control import (IMMConfig, SMCConfig, hold_measurement, imm_combine, imm_cycle, imm_init,
-                              smc_control, smc_imm_control)
 from smcimm.sim.run_setup import run_constants
 from smcimm.sim.scenario import Scenario
+from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
 from smcimm.study.sliding_audit import hold_limit_of, tuning_of
 
 __all__ = [
-    "TIMESERIES_KEYS", "BackendUnavailableError", "RolloutInputs", "ControllerSetup", "Backend",
-    "ReferenceBackend", "register_backend", "get_backend", "available_backends", "rollout_inputs",
-    "gain_bounds", "controller_setup", "simulate",
+    "TIMESERIES_KEYS",
+    "BackendUnavailableError",
+    "RolloutInputs",
+    "ControllerSetup",
+    "Backend",
+    "ReferenceBackend",
+    "register_backend",
+    "get_backend",
+    "available_backends",
+    "rollout_inputs",
+    "gain_bounds",
+    "controller_setup",
+    "simulate",
 ]
 
 #: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
-TIMESERIES_KEYS = ("t", "mode", "xd", "smc_x", "smc_z", "smc_u", "smc_imm_x", "smc_imm_z", "smc_imm_u",
-                   "smc_imm_mu", "smc_imm_skipped", "imm_F", "imm_G", "imm_Q", "imm_R", "imm_transition",
-                   "imm_mu0", "imm_x0", "imm_P0", "xd_final", *(f"tuning_{name}" for name in (
-                       "sliding_surface", "F_tilde_max", "G_tilde_max", "u_max", "v_max", "epsilon", "use_estimate", "gain_offset",
-                       "z_limit")))
+TIMESERIES_KEYS = (
+    "t",
+    "mode",
+    "xd",
+    "smc_x",
+    "smc_z",
+    "smc_u",
+    "smc_imm_x",
+    "smc_imm_z",
+    "smc_imm_u",
+    "smc_imm_mu",
+    "smc_imm_skipped",
+    "imm_F",
+    "imm_G",
+    "imm_Q",
+    "imm_R",
+    "imm_transition",
+    "imm_mu0",
+    "imm_x0",
+    "imm_P0",
+    "xd_final",
+    *(
+        f"tuning_{name}"
+        for name in (
+            "sliding_surface",
+            "F_tilde_max",
+            "G_tilde_max",
+            "u_max",
+            "v_max",
+            "epsilon",
+            "use_estimate",
+            "gain_offset",
+            "z_limit",
+        )
+    ),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,17 +183,23 @@ class Backend(Protocol):
 
 def _loop_data(inputs: RolloutInputs) -> tuple[list, list, list, list, list]:
     """Per-step data as Python lists (list indexing is much cheaper than ndarray indexing)."""
-    return ([tuple(row) for row in inputs.plant_coefficients.tolist()], inputs.mode_index.tolist(),
-            inputs.process_noise.tolist(), inputs.measurement_noise.tolist(), list(inputs.desired))
+    return (
+        [tuple(row) for row in inputs.plant_coefficients.tolist()],
+        inputs.mode_index.tolist(),
+        inputs.process_noise.tolist(),
+        inputs.measurement_noise.tolist(),
+        list(inputs.desired),
+    )
 
 
-def _measure(x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray,
-             z_limit: float) -> tuple[np.ndarray, np.ndarray]:
+def _measure(
+    x1: float, x2: float, x3: float, v: list, y_hold: np.ndarray, z_limit: float
+) -> tuple[np.ndarray, np.ndarray]:
     """z_k = x_k + v_k and the held measurement y_k (``hold_measurement``; y = z when z is valid,
     i.e. finite with every ``|z_i| <= z_limit``, the measurement validity bound)."""
     z1, z2, z3 = x1 + v[0], x2 + v[1], x3 + v[2]
     z = np.array((z1, z2, z3))
-    if abs(z1) <= z_limit and abs(z2) <= z_limit and abs(z3) <= z_limit:   # false for NaN and inf
+    if abs(z1) <= z_limit and abs(z2) <= z_limit and abs(z3) <= z_limit:  # false for NaN and inf
         return z, z
     return z, hold_measurement(z, y_hold, z_limit)
 
@@ -170,8 +226,9 @@ def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerSetup) -> di
 def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
     """SMC-IMM (4.1)-(4.2) with the IMM (3.1)-(3.10) in the loop, module docstring ordering."""
     rows, modes, process_noise, measurement_noise, xd = _loop_data(inputs)
-    state = imm_init(models.imm, inputs.initial_estimate, models.initial_covariance,
-                     models.mode_probabilities0)
+    state = imm_init(
+        models.imm, inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0
+    )
     use_estimate = models.controller_input == "estimate"
     x1, x2, x3 = (float(value) for value in inputs.initial_state)
     y_hold, y, u = inputs.initial_estimate, inputs.initial_estimate, 0.0
@@ -193,8 +250,13 @@ def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -
         w = process_noise[k]
         x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
     x = np.array(states).reshape(-1, 3)
-    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float),
-            "mu": np.array(probabilities).reshape(inputs.steps, -1), "skipped": skipped}
+    return {
+        "x": x,
+        "z": x + inputs.measurement_noise,
+        "u": np.array(inputs_applied, dtype=float),
+        "mu": np.array(probabilities).reshape(inputs.steps, -1),
+        "skipped": skipped,
+    }
 
 
 @contextlib.contextmanager
@@ -274,9 +336,14 @@ def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
     constants = run_constants(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
     return RolloutInputs(
-        desired=scenario.desired_states, process_noise=process_noise, measurement_noise=measurement_noise,
-        mode_index=constants["mode"], plant_coefficients=constants["table"],
-        initial_state=constants["x0"].copy(), initial_estimate=constants["x0_est"].copy())
+        desired=scenario.desired_states,
+        process_noise=process_noise,
+        measurement_noise=measurement_noise,
+        mode_index=constants["mode"],
+        plant_coefficients=constants["table"],
+        initial_state=constants["x0"].copy(),
+        initial_estimate=constants["x0_est"].copy(),
+    )
 
 
 def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
@@ -286,14 +353,17 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
     matrices = scenario.matrices
     if generated_dir is None:
         if scenario.modelling_error.where == "controller":
-            raise ValueError(f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
-                             "controller generated for it: pass generated_dir=smcimm.io.variant_trees.generate_variant"
-                             "(scenario)")
+            raise ValueError(
+                f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
+                "controller generated for it: pass generated_dir=smcimm.io.variant_trees.generate_variant"
+                "(scenario)"
+            )
         return np.array(matrices.F), np.array(matrices.G)
     variant = load_matrices(Path(generated_dir) / "eha_matrices.json")
     if variant.mode_names != matrices.mode_names:
-        raise ValueError(f"{generated_dir}: modes {variant.mode_names} differ from the scenario's "
-                         f"{matrices.mode_names}")
+        raise ValueError(
+            f"{generated_dir}: modes {variant.mode_names} differ from the scenario's {matrices.mode_names}"
+        )
     return np.array(variant.F), np.array(variant.G)
 
 
@@ -311,8 +381,16 @@ def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.nd
     from smcimm.sim.plant import noise_scale
     from smcimm.study.sliding_audit import certified_bounds
 
-    coulomb = max(abs(float(model.coulomb_term([0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name)
-                                               | {"B2": 0.0}, np))) for name in matrices.mode_names)
+    coulomb = max(
+        abs(
+            float(
+                model.coulomb_term(
+                    [0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name) | {"B2": 0.0}, np
+                )
+            )
+        )
+        for name in matrices.mode_names
+    )
     C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
     sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
     return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)
@@ -334,18 +412,40 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
     F, G = _mode_models(scenario, generated_dir)
     settings, imm, matrices = scenario.controller, scenario.imm, scenario.matrices
     F_tilde_max, G_tilde_max, gain_offset = gain_bounds(scenario, F, G)
-    smc = SMCConfig(sliding_surface=matrices.sliding_surface, F_tilde_max=F_tilde_max,
-                    G_tilde_max=G_tilde_max, u_max=settings.u_max, v_max=settings.v_max,
-                    epsilon=settings.epsilon, z_limit=settings.z_limit, gain_offset=gain_offset)
-    imm_config = IMMConfig(F=F, G=G, Q=imm.process_noise_covariance, R=imm.measurement_noise_covariance,
-                           transition=imm.transition, mu_floor=imm.mu_floor, z_limit=settings.z_limit)
-    return ControllerSetup(smc=smc, F=F, G=G, imm=imm_config, initial_covariance=imm.initial_covariance,
-                           mode_probabilities0=imm.mode_probabilities0, controller_input=settings.input,
-                           generated_dir=generated_dir)
+    smc = SMCConfig(
+        sliding_surface=matrices.sliding_surface,
+        F_tilde_max=F_tilde_max,
+        G_tilde_max=G_tilde_max,
+        u_max=settings.u_max,
+        v_max=settings.v_max,
+        epsilon=settings.epsilon,
+        z_limit=settings.z_limit,
+        gain_offset=gain_offset,
+    )
+    imm_config = IMMConfig(
+        F=F,
+        G=G,
+        Q=imm.process_noise_covariance,
+        R=imm.measurement_noise_covariance,
+        transition=imm.transition,
+        mu_floor=imm.mu_floor,
+        z_limit=settings.z_limit,
+    )
+    return ControllerSetup(
+        smc=smc,
+        F=F,
+        G=G,
+        imm=imm_config,
+        initial_covariance=imm.initial_covariance,
+        mode_probabilities0=imm.mode_probabilities0,
+        controller_input=settings.input,
+        generated_dir=generated_dir,
+    )
 
 
-def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference",
-             setup: ControllerSetup | None = None) -> dict[str, np.ndarray]:
+def simulate(
+    scenario: Scenario, seed: int, backend: str | Backend = "reference", setup: ControllerSetup | None = None
+) -> dict[str, np.ndarray]:
     """Run both controllers on identical noise and return the timeseries.
 
     Parameters
@@ -388,18 +488,31 @@ def simulate(scenario: Scenario, seed: int, backend: str | Backend = "reference"
     else:
         smc = runner.rollout_smc(inputs, models)
         smc_imm = runner.rollout_smc_imm(inputs, models)
-    timeseries = Timeseries({
-        "t": t, "mode": inputs.mode_index,
-        "xd": inputs.desired[:n],
-        "smc_x": smc["x"], "smc_z": smc["z"], "smc_u": smc["u"],
-        "smc_imm_x": smc_imm["x"], "smc_imm_z": smc_imm["z"], "smc_imm_u": smc_imm["u"],
-        "smc_imm_mu": smc_imm["mu"], "smc_imm_skipped": smc_imm["skipped"],
-        "imm_F": np.array(models.imm.F), "imm_G": np.array(models.imm.G), "imm_Q": np.array(models.imm.Q),
-        "imm_R": np.array(models.imm.R), "imm_transition": np.array(models.imm.transition),
-        "imm_mu0": np.array(models.mode_probabilities0), "imm_x0": inputs.initial_estimate.copy(),
-        "imm_P0": np.array(models.initial_covariance), "xd_final": inputs.desired[n].copy(),
-        **tuning,
-    })
+    timeseries = Timeseries(
+        {
+            "t": t,
+            "mode": inputs.mode_index,
+            "xd": inputs.desired[:n],
+            "smc_x": smc["x"],
+            "smc_z": smc["z"],
+            "smc_u": smc["u"],
+            "smc_imm_x": smc_imm["x"],
+            "smc_imm_z": smc_imm["z"],
+            "smc_imm_u": smc_imm["u"],
+            "smc_imm_mu": smc_imm["mu"],
+            "smc_imm_skipped": smc_imm["skipped"],
+            "imm_F": np.array(models.imm.F),
+            "imm_G": np.array(models.imm.G),
+            "imm_Q": np.array(models.imm.Q),
+            "imm_R": np.array(models.imm.R),
+            "imm_transition": np.array(models.imm.transition),
+            "imm_mu0": np.array(models.mode_probabilities0),
+            "imm_x0": inputs.initial_estimate.copy(),
+            "imm_P0": np.array(models.initial_covariance),
+            "xd_final": inputs.desired[n].copy(),
+            **tuning,
+        }
+    )
     timeseries.measures = measured[1] if measured is not None else None
     return timeseries
 
@@ -408,8 +521,14 @@ def _tuning_record(models: ControllerSetup, z_limit: float) -> dict[str, np.ndar
     """The law's tuning as timeseries entries (``tuning_*``); ``z_limit``: the validity bound the
     backend's controller applies (a backend's ``hold_limit``, where it caps the scenario's)."""
     smc = models.smc
-    return {"tuning_sliding_surface": np.array(smc.sliding_surface), "tuning_F_tilde_max": np.array(smc.F_tilde_max),
-            "tuning_G_tilde_max": np.array(smc.G_tilde_max), "tuning_u_max": np.array(smc.u_max),
-            "tuning_v_max": np.array(smc.v_max), "tuning_epsilon": np.array(smc.epsilon),
-            "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
-            "tuning_gain_offset": np.array(smc.gain_offset), "tuning_z_limit": np.array(float(z_limit))}
+    return {
+        "tuning_sliding_surface": np.array(smc.sliding_surface),
+        "tuning_F_tilde_max": np.array(smc.F_tilde_max),
+        "tuning_G_tilde_max": np.array(smc.G_tilde_max),
+        "tuning_u_max": np.array(smc.u_max),
+        "tuning_v_max": np.array(smc.v_max),
+        "tuning_epsilon": np.array(smc.epsilon),
+        "tuning_use_estimate": np.array(float(models.controller_input == "estimate")),
+        "tuning_gain_offset": np.array(smc.gain_offset),
+        "tuning_z_limit": np.array(float(z_limit)),
+    }

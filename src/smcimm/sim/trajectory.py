@@ -72,10 +72,10 @@ def desired_trajectory(trajectory: DesiredTrajectory, sample_time: float, steps:
 def _quintic(trajectory: DesiredTrajectory, t: np.ndarray) -> np.ndarray:
     """Rest-to-rest quintic strokes, turning where the sine turns (t = period/4 + k period/2)."""
     half = trajectory.period / 2.0
-    shifted = t + trajectory.period / 4.0          # phase of the sine: rising through 0 at t = 0
+    shifted = t + trajectory.period / 4.0  # phase of the sine: rising through 0 at t = 0
     stroke_index = np.floor(shifted / half)
-    s = shifted / half - stroke_index              # progress along the current stroke, [0, 1)
-    direction = np.where(stroke_index % 2 == 0, 1.0, -1.0)   # up, then down
+    s = shifted / half - stroke_index  # progress along the current stroke, [0, 1)
+    direction = np.where(stroke_index % 2 == 0, 1.0, -1.0)  # up, then down
     a = trajectory.amplitude
     position = trajectory.offset + direction * a * (2.0 * (10 * s**3 - 15 * s**4 + 6 * s**5) - 1.0)
     velocity = direction * a * 2.0 * (30 * s**2 - 60 * s**3 + 30 * s**4) / half

@@ -13,15 +13,24 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from smcimm.study.sliding_audit import CONTROLLERS
 
-__all__ = ["student_t_quantile", "STATE_NAMES", "CONTROLLERS", "controller_metrics", "seed_metrics", "improvement_interval",
-           "aggregate_metrics", "dump_metrics"]
+__all__ = [
+    "student_t_quantile",
+    "STATE_NAMES",
+    "CONTROLLERS",
+    "controller_metrics",
+    "seed_metrics",
+    "improvement_interval",
+    "aggregate_metrics",
+    "dump_metrics",
+]
 
 #: Names of the three states / error components, in state order.
 STATE_NAMES = ("position", "velocity", "acceleration")
@@ -61,8 +70,9 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
     }
 
 
-def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
-                 mode_names: Sequence[str] | None = None) -> dict[str, Any]:
+def seed_metrics(
+    timeseries: Mapping[str, np.ndarray], seed: int, mode_names: Sequence[str] | None = None
+) -> dict[str, Any]:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
@@ -86,11 +96,14 @@ def seed_metrics(timeseries: Mapping[str, np.ndarray], seed: int,
     else:
         result = {"seed": int(seed)}
         for name in CONTROLLERS:
-            result[name] = controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
+            result[name] = controller_metrics(
+                timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"]
+            )
         estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
         result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
-    result["improvement"] = {state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state])
-                             for state in STATE_NAMES}
+    result["improvement"] = {
+        state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state]) for state in STATE_NAMES
+    }
     if audit and measures is not None:
         from smcimm.study.metrics_in_c import sliding_audit_of
 
@@ -139,7 +152,9 @@ def student_t_quantile(p: float, df: int) -> float:
         Degrees of freedom, >= 1.
     """
     if not 0.5 < p < 1.0 or int(df) != df or df < 1:
-        raise ValueError(f"student_t_quantile: expected 0.5 < p < 1 and an integer df >= 1, got {p!r}, {df!r}")
+        raise ValueError(
+            f"student_t_quantile: expected 0.5 < p < 1 and an integer df >= 1, got {p!r}, {df!r}"
+        )
     df = int(df)
     target = 2.0 * p - 1.0
     log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
@@ -172,11 +187,19 @@ def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
     values = np.asarray(ratios, dtype=float)
     mean = float(np.mean(values))
     if values.size < 2:
-        return {"mean": mean, "ci95": [mean, mean],
-                "ci_method": "single seed: no interval, ci95 = [ratio, ratio]"}
-    half_width = student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
-    return {"mean": mean, "ci95": [mean - half_width, mean + half_width],
-            "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})"}
+        return {
+            "mean": mean,
+            "ci95": [mean, mean],
+            "ci_method": "single seed: no interval, ci95 = [ratio, ratio]",
+        }
+    half_width = (
+        student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
+    )
+    return {
+        "mean": mean,
+        "ci95": [mean - half_width, mean + half_width],
+        "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})",
+    }
 
 
 def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
@@ -184,15 +207,17 @@ def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
     result: dict[str, Any] = {}
     for key, value in first.items():
         if isinstance(value, Mapping):
-            result[key] = {state: float(np.mean([s[controller][key][state] for s in per_seed]))
-                           for state in value}
+            result[key] = {
+                state: float(np.mean([s[controller][key][state] for s in per_seed])) for state in value
+            }
         else:
             result[key] = float(np.mean([s[controller][key] for s in per_seed]))
     return result
 
 
-def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: int,
-                      backend: str) -> dict[str, Any]:
+def aggregate_metrics(
+    per_seed: Sequence[Mapping], scenario_name: str, steps: int, backend: str
+) -> dict[str, Any]:
     """The ``metrics.json`` document.
 
     Parameters
@@ -220,8 +245,9 @@ def aggregate_metrics(per_seed: Sequence[Mapping], scenario_name: str, steps: in
         "seeds": len(per_seed),
         "backend": backend,
         "controllers": {name: _mean_of(per_seed, name) for name in CONTROLLERS},
-        "improvement": {state: improvement_interval([s["improvement"][state] for s in per_seed])
-                        for state in STATE_NAMES},
+        "improvement": {
+            state: improvement_interval([s["improvement"][state] for s in per_seed]) for state in STATE_NAMES
+        },
         "per_seed": list(per_seed),
         **_sliding_over_seeds(per_seed),
     }

@@ -25,16 +25,36 @@ Layouts (doubles; ``r`` plant modes, ``n_s`` switches):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from smcimm.study.sliding_audit import CONTROLLERS, gain_terms, trajectory_gain
 
-__all__ = ["SWITCH_WINDOW_S", "NEAR_3S", "AUDIT_OFFSETS", "MEASURE_OFFSETS", "AUDIT_SIZE", "HEAD", "PER_MODE", "fault_switch_steps", "RunMarks",
-           "run_marks", "audit_vector", "measures_size", "finite", "RunMeasures", "Timeseries", "measured_rollouts",
-           "controller_metrics_of", "sliding_audit_of", "seed_metrics_of", "study_measures_of"]
+__all__ = [
+    "SWITCH_WINDOW_S",
+    "NEAR_3S",
+    "AUDIT_OFFSETS",
+    "MEASURE_OFFSETS",
+    "AUDIT_SIZE",
+    "HEAD",
+    "PER_MODE",
+    "fault_switch_steps",
+    "RunMarks",
+    "run_marks",
+    "audit_vector",
+    "measures_size",
+    "finite",
+    "RunMeasures",
+    "Timeseries",
+    "measured_rollouts",
+    "controller_metrics_of",
+    "sliding_audit_of",
+    "seed_metrics_of",
+    "study_measures_of",
+]
 
 #: Window after each fault switch in which the peak tracking error is taken [s].
 SWITCH_WINDOW_S = 0.2
@@ -44,8 +64,18 @@ NEAR_3S = (2.8, 3.3)
 #: (``SMCIMM_A_<name>`` and ``SMCIMM_M_<name>`` in ``generated/smcimm_rollout.c``; a test compares).
 AUDIT_OFFSETS = {"C": 0, "CFT": 3, "EPSILON": 6, "HOLD_LIMIT": 7, "Y0": 8, "AUDITED": 11}
 #: ``MODES`` is where the per-mode blocks start; ``PER_MODE`` is not an offset but the length of one.
-MEASURE_OFFSETS = {"SQUARES": 0, "MAX_ABS": 3, "DU": 6, "CORRECT": 7, "NEAR_CORRECT": 8, "NORMAL_ERROR": 9,
-                   "ENTERED": 10, "MU_SUM": 11, "MODES": 12, "PER_MODE": 3}
+MEASURE_OFFSETS = {
+    "SQUARES": 0,
+    "MAX_ABS": 3,
+    "DU": 6,
+    "CORRECT": 7,
+    "NEAR_CORRECT": 8,
+    "NORMAL_ERROR": 9,
+    "ENTERED": 10,
+    "MU_SUM": 11,
+    "MODES": 12,
+    "PER_MODE": 3,
+}
 AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
 #: Measures before the per-mode blocks, and the length of one block.
 HEAD, PER_MODE = MEASURE_OFFSETS["MODES"], MEASURE_OFFSETS["PER_MODE"]
@@ -106,24 +136,29 @@ def run_marks(mode: np.ndarray, t: np.ndarray) -> RunMarks:
     switches = fault_switch_steps(mode)
     sample_time = float(t[1] - t[0])
     near = np.flatnonzero((t >= NEAR_3S[0]) & (t < NEAR_3S[1]))
-    return RunMarks(switches=switches.astype(np.int64), switch_modes=tuple(int(mode[k]) for k in switches),
-                    window=int(round(SWITCH_WINDOW_S / sample_time)),
-                    near=(int(near[0]), int(near[-1]) + 1) if near.size else (0, 0), steps=len(mode),
-                    first_mode=int(mode[0]))
+    return RunMarks(
+        switches=switches.astype(np.int64),
+        switch_modes=tuple(int(mode[k]) for k in switches),
+        window=int(round(SWITCH_WINDOW_S / sample_time)),
+        near=(int(near[0]), int(near[-1]) + 1) if near.size else (0, 0),
+        steps=len(mode),
+        first_mode=int(mode[0]),
+    )
 
 
-def audit_vector(tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool,
-                 hold_limit: float) -> np.ndarray:
+def audit_vector(
+    tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool, hold_limit: float
+) -> np.ndarray:
     """The audit constants of one controller: ``tuning`` as :func:`smcimm.study.sliding_audit.tuning_of` returns it,
     the IMM's initial estimate (the hold's start), whether the law's input is recorded, and the run's
     measurement validity bound ``z_limit`` (the hold's)."""
     C = np.asarray(tuning["sliding_surface"], dtype=float)
     C_Ft = gain_terms(C, tuning["F_tilde_max"], tuning["G_tilde_max"], tuning["u_max"], tuning["v_max"])[0]
     vector, a = np.full(AUDIT_SIZE, np.nan), AUDIT_OFFSETS
-    vector[a["C"]:a["C"] + 3] = C
-    vector[a["CFT"]:a["CFT"] + 3] = C_Ft
+    vector[a["C"] : a["C"] + 3] = C
+    vector[a["CFT"] : a["CFT"] + 3] = C_Ft
     vector[a["EPSILON"]], vector[a["HOLD_LIMIT"]] = float(tuning["epsilon"]), float(hold_limit)
-    vector[a["Y0"]:a["Y0"] + 3] = np.asarray(initial_estimate, dtype=float).reshape(3)
+    vector[a["Y0"] : a["Y0"] + 3] = np.asarray(initial_estimate, dtype=float).reshape(3)
     vector[a["AUDITED"]] = float(audited)
     return vector
 
@@ -160,8 +195,9 @@ class Timeseries(dict):
     measures: RunMeasures | None = None
 
 
-def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str, Any], hold_limit: float
-                      ) -> tuple[dict, RunMeasures | None] | None:
+def measured_rollouts(
+    runner, inputs, models, constants: dict, law: Mapping[str, Any], hold_limit: float
+) -> tuple[dict, RunMeasures | None] | None:
     """Both rollouts of a run and their measures, from a backend that accumulates them while it runs
     (``runner.measured_rollouts``: the compiled double backend), or None (the caller runs the rollouts).
 
@@ -193,8 +229,17 @@ def measured_rollouts(runner, inputs, models, constants: dict, law: Mapping[str,
     if result is None:
         return None
     values = {c: result[c][1] for c in result}
-    measures = (RunMeasures(steps=inputs.steps, n_modes=len(inputs.plant_coefficients), marks=marks,
-                            values=values, audited=audited) if all(finite(v) for v in values.values()) else None)
+    measures = (
+        RunMeasures(
+            steps=inputs.steps,
+            n_modes=len(inputs.plant_coefficients),
+            marks=marks,
+            values=values,
+            audited=audited,
+        )
+        if all(finite(v) for v in values.values())
+        else None
+    )
     return {c: result[c][0] for c in result}, measures
 
 
@@ -203,8 +248,15 @@ def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) 
     kept = constants.setdefault("gain", {})
     cached = kept.get(id(models))
     if cached is None or cached[0] is not models:
-        gain = trajectory_gain(desired[:-1], law["sliding_surface"], law["F_tilde_max"], law["G_tilde_max"],
-                               law["u_max"], law["v_max"], law["gain_offset"])
+        gain = trajectory_gain(
+            desired[:-1],
+            law["sliding_surface"],
+            law["F_tilde_max"],
+            law["G_tilde_max"],
+            law["u_max"],
+            law["v_max"],
+            law["gain_offset"],
+        )
         gain.setflags(write=False)
         kept.clear()
         cached = kept[id(models)] = (models, gain)
@@ -214,16 +266,18 @@ def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) 
 def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:
     """:func:`smcimm.study.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
-    return {"rmse": {s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
-            "max_abs": {s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
-            "du_rms": math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0}
+    return {
+        "rmse": {s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
+        "max_abs": {s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
+        "du_rms": math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
+    }
 
 
 def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[str, dict]:
     """:func:`smcimm.study.sliding_audit.sliding_audit` of the run."""
     out: dict[str, dict] = {key: {} for key in _AUDIT_KEYS}
     r, marks, n = measures.n_modes, measures.marks, measures.steps
-    audited_steps = marks.mode_steps(0, n - 1, r)                   # C w_k: k = 0..N-2
+    audited_steps = marks.mode_steps(0, n - 1, r)  # C w_k: k = 0..N-2
     for controller in CONTROLLERS:
         if not measures.audited[controller]:
             for key in out:
@@ -232,21 +286,27 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
         v = measures.values[controller]
         entered = int(v[_M["ENTERED"]])
         after = marks.mode_steps(entered, n, r) if entered >= 0 else [0] * r
-        blocks = v[HEAD:HEAD + PER_MODE * r].reshape(r, PER_MODE)
-        reach = v[HEAD + PER_MODE * r:][:len(marks.switches)]
+        blocks = v[HEAD : HEAD + PER_MODE * r].reshape(r, PER_MODE)
+        reach = v[HEAD + PER_MODE * r :][: len(marks.switches)]
         for key in out:
             out[key][controller] = {}
         for i, name in enumerate(mode_names):
             violations, in_layer, excursion = blocks[i]
-            out["violation_fraction"][controller][name] = (float(violations / audited_steps[i]) if audited_steps[i]
-                                                           else None)
+            out["violation_fraction"][controller][name] = (
+                float(violations / audited_steps[i]) if audited_steps[i] else None
+            )
             out["in_layer_fraction"][controller][name] = float(in_layer / after[i]) if after[i] else None
             out["max_excursion"][controller][name] = float(excursion) if after[i] else None
-            out["reaching_steps"][controller][name] = [None if steps < 0 else int(steps)
-                                                       for steps, mode in zip(reach, marks.switch_modes) if mode == i]
+            out["reaching_steps"][controller][name] = [
+                None if steps < 0 else int(steps)
+                for steps, mode in zip(reach, marks.switch_modes)
+                if mode == i
+            ]
         total_after = sum(after)
         out["violation_fraction"][controller]["all"] = float(blocks[:, 0].sum() / (n - 1))
-        out["in_layer_fraction"][controller]["all"] = float(blocks[:, 1].sum() / total_after) if total_after else None
+        out["in_layer_fraction"][controller]["all"] = (
+            float(blocks[:, 1].sum() / total_after) if total_after else None
+        )
         out["max_excursion"][controller]["all"] = float(blocks[:, 2].max()) if total_after else None
     return out
 
@@ -266,12 +326,15 @@ def study_measures_of(measures: RunMeasures, controller: str) -> dict[str, float
     the misclassified fraction near 3 s and the normal-probability error (``smcimm.study.sweep_metrics``)."""
     v, marks, r = measures.values[controller], measures.marks, measures.n_modes
     n_switches = len(marks.switches)
-    peaks = v[HEAD + PER_MODE * r + n_switches:].reshape(n_switches, 3)
-    row = {f"switch_peak_{s}": float(np.mean(list(peaks[:, i]))) if n_switches else float("nan")
-           for i, s in enumerate(_STATES)}
+    peaks = v[HEAD + PER_MODE * r + n_switches :].reshape(n_switches, 3)
+    row = {
+        f"switch_peak_{s}": float(np.mean(list(peaks[:, i]))) if n_switches else float("nan")
+        for i, s in enumerate(_STATES)
+    }
     if controller == "smc_imm":
         first, end = marks.near
-        row["misclassified_near_3s"] = (float(1.0 - v[_M["NEAR_CORRECT"]] / (end - first)) if end > first
-                                        else float("nan"))
+        row["misclassified_near_3s"] = (
+            float(1.0 - v[_M["NEAR_CORRECT"]] / (end - first)) if end > first else float("nan")
+        )
         row["normal_probability_mae"] = float(v[_M["NORMAL_ERROR"]] / measures.steps)
     return row

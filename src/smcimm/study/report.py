@@ -13,8 +13,8 @@ import numpy as np
 
 from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import provenance_markdown
-from smcimm.study.sweep_metrics import STATES
 from smcimm.study.statistics import ci95, format_stat, markdown_table, summarise
+from smcimm.study.sweep_metrics import STATES
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
 
@@ -23,8 +23,12 @@ REPORT_COMMAND = "python -m smcimm report (runs the missing cells of the sweep f
 MATRIX_COMMAND = "python -m codegen (pytest tests/test_linearise.py)"
 REFERENCE_VARIANT = "paper-default"
 # Printed values of (5.4)-(5.9) (third rows; the first two rows are reproduced exactly).
-_PRINTED = {"F1": (-41.0258, 0.6099), "F2": (-51.8627, 0.2226), "F3": (-73.5364, 0.6015),
-            "F_tilde_max": (8.6695, 0.3099)}
+_PRINTED = {
+    "F1": (-41.0258, 0.6099),
+    "F2": (-51.8627, 0.2226),
+    "F3": (-73.5364, 0.6015),
+    "F_tilde_max": (8.6695, 0.3099),
+}
 
 
 def matrix_claims() -> list[tuple[str, str, str, str, str]]:
@@ -34,20 +38,44 @@ def matrix_claims() -> list[tuple[str, str, str, str, str]]:
     from smcimm.io.variant_trees import relinearised_modes
 
     m = load_matrices()
-    ours = {"F1": m.F[0][2, 1:], "F2": m.F[1][2, 1:], "F3": m.F[2][2, 1:], "F_tilde_max": m.F_tilde_max[2, 1:]}
+    ours = {
+        "F1": m.F[0][2, 1:],
+        "F2": m.F[1][2, 1:],
+        "F3": m.F[2][2, 1:],
+        "F_tilde_max": m.F_tilde_max[2, 1:],
+    }
     rows = []
     for key, printed in _PRINTED.items():
         value = ours[key]
         holds = np.all(np.abs(value - printed) <= 0.5e-4)
-        rows.append((f"{key} third row ({'5.9' if key == 'F_tilde_max' else '5.' + str(3 + int(key[1]))})",
-                     f"{printed[0]}, {printed[1]}", f"{value[0]:.4f}, {value[1]:.4f}",
-                     "holds" if holds else "does not hold", MATRIX_COMMAND))
+        rows.append(
+            (
+                f"{key} third row ({'5.9' if key == 'F_tilde_max' else '5.' + str(3 + int(key[1]))})",
+                f"{printed[0]}, {printed[1]}",
+                f"{value[0]:.4f}, {value[1]:.4f}",
+                "holds" if holds else "does not hold",
+                MATRIX_COMMAND,
+            )
+        )
     tripled = relinearised_modes(load_parameters(), ("normal",), {"B": 3.0})[0][0]
-    rows.append(("friction fault = friction 'increased 3 times' gives (5.5)", "-51.8627, 0.2226",
-                 f"3 x B: {tripled[2, 1]:.4f}, {tripled[2, 2]:.4f}; 2 x B reproduces (5.5)", "does not hold",
-                 MATRIX_COMMAND))
-    rows.append(("G (5.7) from Table 1", "0.0135", f"{m.G[0][2]:.7f}", "does not hold (Dp = 6.8e-7 gives 0.01351)",
-                 MATRIX_COMMAND))
+    rows.append(
+        (
+            "friction fault = friction 'increased 3 times' gives (5.5)",
+            "-51.8627, 0.2226",
+            f"3 x B: {tripled[2, 1]:.4f}, {tripled[2, 2]:.4f}; 2 x B reproduces (5.5)",
+            "does not hold",
+            MATRIX_COMMAND,
+        )
+    )
+    rows.append(
+        (
+            "G (5.7) from Table 1",
+            "0.0135",
+            f"{m.G[0][2]:.7f}",
+            "does not hold (Dp = 6.8e-7 gives 0.01351)",
+            MATRIX_COMMAND,
+        )
+    )
     return rows
 
 
@@ -63,28 +91,58 @@ def simulation_claims(summary: dict) -> list[tuple[str, str, str, str, str]]:
     acc, near, mae = ref["mode_accuracy"], ref["misclassified_near_3s"], ref["normal_probability_mae"]
     smc_peak, imm_peak = ref["smc_switch_peak_position"], ref["smc_imm_switch_peak_position"]
     return [
-        ("Fig. 6: estimated normal-mode probability closely follows the truth", "qualitative",
-         f"mode accuracy {format_stat(acc)}, mean abs(mu_normal - truth) {format_stat(mae)} (n = {n})",
-         _verdict(acc[1] > 0.9), cmd),
-        ("Fig. 6: normal mode misclassified around 3 s", "qualitative",
-         f"misclassified fraction in 2.8-3.3 s {format_stat(near)} vs overall {1 - acc[0]:.3g}",
-         _verdict(near[1] > 2 * (1 - acc[0])), cmd),
-        ("Sec. 5.2: tracking accuracy improved 'nearly 4 times'", "about 4 (3.5-4)",
-         f"position RMSE ratio {format_stat(imp)}; velocity {format_stat(ref['improvement_velocity'])}; "
-         f"acceleration {format_stat(ref['improvement_acceleration'])}", _verdict(imp[2] >= 3.5 and imp[1] <= 4.0), cmd),
-        ("Sec. 6: tracking error 'reduced by over 4 times'", "> 4", f"position RMSE ratio {format_stat(imp)}",
-         _verdict(imp[1] > 4.0), cmd),
-        ("Sec. 5.2: error spikes at the faults considerably smaller with SMC-IMM", "qualitative",
-         f"peak position error in 0.2 s after a switch: SMC {format_stat(smc_peak)} m, SMC-IMM {format_stat(imm_peak)} m",
-         _verdict(imm_peak[2] < smc_peak[1]), cmd),
+        (
+            "Fig. 6: estimated normal-mode probability closely follows the truth",
+            "qualitative",
+            f"mode accuracy {format_stat(acc)}, mean abs(mu_normal - truth) {format_stat(mae)} (n = {n})",
+            _verdict(acc[1] > 0.9),
+            cmd,
+        ),
+        (
+            "Fig. 6: normal mode misclassified around 3 s",
+            "qualitative",
+            f"misclassified fraction in 2.8-3.3 s {format_stat(near)} vs overall {1 - acc[0]:.3g}",
+            _verdict(near[1] > 2 * (1 - acc[0])),
+            cmd,
+        ),
+        (
+            "Sec. 5.2: tracking accuracy improved 'nearly 4 times'",
+            "about 4 (3.5-4)",
+            f"position RMSE ratio {format_stat(imp)}; velocity {format_stat(ref['improvement_velocity'])}; "
+            f"acceleration {format_stat(ref['improvement_acceleration'])}",
+            _verdict(imp[2] >= 3.5 and imp[1] <= 4.0),
+            cmd,
+        ),
+        (
+            "Sec. 6: tracking error 'reduced by over 4 times'",
+            "> 4",
+            f"position RMSE ratio {format_stat(imp)}",
+            _verdict(imp[1] > 4.0),
+            cmd,
+        ),
+        (
+            "Sec. 5.2: error spikes at the faults considerably smaller with SMC-IMM",
+            "qualitative",
+            f"peak position error in 0.2 s after a switch: SMC {format_stat(smc_peak)} m, SMC-IMM {format_stat(imm_peak)} m",
+            _verdict(imm_peak[2] < smc_peak[1]),
+            cmd,
+        ),
     ]
 
 
 def _sensitivity_rows(summary: dict) -> list[tuple]:
     rows = []
     for name, s in summary.items():
-        rows.append((s["factor"], name, s["n"], *(format_stat(s[f"improvement_{state}"]) for state in STATES),
-                     format_stat(s["mode_accuracy"]), PLAUSIBILITY.get(s["factor"], "")))
+        rows.append(
+            (
+                s["factor"],
+                name,
+                s["n"],
+                *(format_stat(s[f"improvement_{state}"]) for state in STATES),
+                format_stat(s["mode_accuracy"]),
+                PLAUSIBILITY.get(s["factor"], ""),
+            )
+        )
     return rows
 
 
@@ -116,32 +174,36 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
 PLAUSIBILITY = {
     "reference": "our reading: every choice from the text where it speaks, the mildest assumption where not",
     "trajectory": "plausible: the paper shows the trajectory only as Figures 3-5; any smooth profile inside "
-                  "the stroke with low velocity near 3 s fits the text",
+    "the stroke with low velocity near 3 s fits the text",
     "modelling_error": "open: '20% modelling error ... for both controllers' names no parameter, place or sign",
     "controller_input": "less likely: Figure 2 feeds the measurement to the SMC; filtering is the paper's "
-                        "future work",
+    "future work",
     "transition": "plausible: the transition matrix is not given; 0.99-0.99999 are all common IMM priors",
     "epsilon": "plausible: epsilon is 'an arbitrary positive constant'",
     "u_max": "plausible but harmful: u_max is not given; 300 rad/s is a realistic pump limit but saturates "
-             "the noise-driven input",
+    "the noise-driven input",
     "v_max": "unlikely: v_max is 'the maximum noise amplitude', and the noise is not zero",
     "gain": "beyond the paper: the corrected sufficient gain (docs/stability.md) instead of (2.9)-(2.10)",
     "noise": "'additive' contradicts the printed T w_k of (5.1)-(5.3); R = 1e-8 contradicts the stated "
-             "R = 1e-6 I",
+    "R = 1e-6 I",
 }
 
 
 def _closest_to_four(summary: dict) -> str:
-    holds = [n for n, s in summary.items() if s["improvement_position"][1] <= 4.0 <= s["improvement_position"][2]]
+    holds = [
+        n for n, s in summary.items() if s["improvement_position"][1] <= 4.0 <= s["improvement_position"][2]
+    ]
     best = min(summary, key=lambda n: abs(summary[n]["improvement_position"][0] - 4.0))
-    text = (f"Readings whose 95% CI of the position improvement contains 4: "
-            f"{', '.join(holds) if holds else 'none'}. Closest mean: `{best}` "
-            f"({format_stat(summary[best]['improvement_position'])}); as a reading of the text it is "
-            f"{PLAUSIBILITY.get(summary[best]['factor'], 'not rated')}. The reference reading gives "
-            f"{format_stat(summary[REFERENCE_VARIANT]['improvement_position'])} in position, but only "
-            f"{format_stat(summary[REFERENCE_VARIANT]['improvement_velocity'])} in velocity and "
-            f"{format_stat(summary[REFERENCE_VARIANT]['improvement_acceleration'])} in acceleration: the paper's "
-            "factor is a position claim at best.")
+    text = (
+        f"Readings whose 95% CI of the position improvement contains 4: "
+        f"{', '.join(holds) if holds else 'none'}. Closest mean: `{best}` "
+        f"({format_stat(summary[best]['improvement_position'])}); as a reading of the text it is "
+        f"{PLAUSIBILITY.get(summary[best]['factor'], 'not rated')}. The reference reading gives "
+        f"{format_stat(summary[REFERENCE_VARIANT]['improvement_position'])} in position, but only "
+        f"{format_stat(summary[REFERENCE_VARIANT]['improvement_velocity'])} in velocity and "
+        f"{format_stat(summary[REFERENCE_VARIANT]['improvement_acceleration'])} in acceleration: the paper's "
+        "factor is a position claim at best."
+    )
     return text
 
 
@@ -152,9 +214,16 @@ def _beyond_rows(summary: dict) -> list[tuple]:
             continue
         s = summary[name]
         for prefix, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM")):
-            rows.append((name, label, *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES),
-                         format_stat(s[f"{prefix}_du_rms"]), format_stat(s[f"{prefix}_u_hf_rms"]),
-                         *(format_stat(s[f"{prefix}_switch_peak_{st}"]) for st in STATES)))
+            rows.append(
+                (
+                    name,
+                    label,
+                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES),
+                    format_stat(s[f"{prefix}_du_rms"]),
+                    format_stat(s[f"{prefix}_u_hf_rms"]),
+                    *(format_stat(s[f"{prefix}_switch_peak_{st}"]) for st in STATES),
+                )
+            )
     return rows
 
 
@@ -169,20 +238,48 @@ def _stability_section(summary: dict) -> str:
     for name, gain in ((REFERENCE_VARIANT, "paper (2.9)-(2.10)"), (CERTIFIED_VARIANT, "certified")):
         s = summary[name]
         for prefix, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM")):
-            rows.append((gain, label, s["n"], format_stat(s[f"{prefix}_violation_fraction"]),
-                         format_stat(s[f"{prefix}_in_layer_fraction"]), format_stat(s[f"{prefix}_max_excursion"]),
-                         *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES), format_stat(s[f"{prefix}_du_rms"]),
-                         format_stat(s[f"{prefix}_u_hf_rms"])))
-    intro = ("The sliding condition |C w_k| <= gamma_k (docs/stability.md) guarantees that |s| falls by 2 epsilon "
-             "per step outside the boundary layer |s| <= psi and stays inside it. The paper's gain (2.9)-(2.10) "
-             "counts the measurement noise once and omits the Coulomb term and the process noise; its model "
-             "bound F_tilde_max covers neither fault mode (`bound_coverage` in `generated/eha_matrices.json`). "
-             "The certified gain (`controller.gain = \"certified\"`, variant `gain-certified`) adds them. "
-             "Per run, over all steps: the fraction of steps with |C w_k| > gamma_k, the fraction of steps after "
-             "the first entry with |s_k| <= psi_k, and the largest |s_k| / psi_k (means over seeds).\n")
-    return intro + "\n" + markdown_table(("gain", "controller", "seeds", "abs(C w) > gamma", "in layer", "max abs(s)/psi",
-                                  "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
-                                  "u > 50 Hz RMS [rad/s]"), rows)
+            rows.append(
+                (
+                    gain,
+                    label,
+                    s["n"],
+                    format_stat(s[f"{prefix}_violation_fraction"]),
+                    format_stat(s[f"{prefix}_in_layer_fraction"]),
+                    format_stat(s[f"{prefix}_max_excursion"]),
+                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES),
+                    format_stat(s[f"{prefix}_du_rms"]),
+                    format_stat(s[f"{prefix}_u_hf_rms"]),
+                )
+            )
+    intro = (
+        "The sliding condition |C w_k| <= gamma_k (docs/stability.md) guarantees that |s| falls by 2 epsilon "
+        "per step outside the boundary layer |s| <= psi and stays inside it. The paper's gain (2.9)-(2.10) "
+        "counts the measurement noise once and omits the Coulomb term and the process noise; its model "
+        "bound F_tilde_max covers neither fault mode (`bound_coverage` in `generated/eha_matrices.json`). "
+        'The certified gain (`controller.gain = "certified"`, variant `gain-certified`) adds them. '
+        "Per run, over all steps: the fraction of steps with |C w_k| > gamma_k, the fraction of steps after "
+        "the first entry with |s_k| <= psi_k, and the largest |s_k| / psi_k (means over seeds).\n"
+    )
+    return (
+        intro
+        + "\n"
+        + markdown_table(
+            (
+                "gain",
+                "controller",
+                "seeds",
+                "abs(C w) > gamma",
+                "in layer",
+                "max abs(s)/psi",
+                "RMSE pos [m]",
+                "RMSE vel [m/s]",
+                "RMSE acc [m/s^2]",
+                "du RMS [rad/s]",
+                "u > 50 Hz RMS [rad/s]",
+            ),
+            rows,
+        )
+    )
 
 
 def _display(path: str | Path) -> str:
@@ -201,36 +298,66 @@ def _report_body(summary: dict, rows: list, results: str | Path, figure: str) ->
     paper and stability, from the ``summary`` of ``rows`` (``figure``: the sensitivity PNG relative to
     the report)."""
     claims = matrix_claims() + simulation_claims(summary)
-    return "\n".join([
-        "# Reproduction study\n",
-        f"Generated by `python -m smcimm report` from `{_display(results)}` ({len(rows)} runs), "
-        f"which `{SWEEP_COMMAND}` wrote. Do not edit by hand. Intervals are Student-t 95% confidence "
-        "intervals of the mean over seeds. The backend and horizon of the rows: "
-        f"{sorted({r['backend'] for r in rows})}, {sorted({int(r['steps']) for r in rows})} steps.\n",
-        "## Claims of the paper\n",
-        markdown_table(("claim", "paper", "measured", "verdict", "command"), claims),
-        "## Sensitivity of the improvement to the open choices\n",
-        "Each variant changes the reference reading (`model/eha/scenarios/paper.toml`) as listed in "
-        "`model/eha/sweeps/readings.toml`. Improvement = SMC RMSE / SMC-IMM RMSE.\n",
-        markdown_table(("open choice", "variant", "seeds", "position", "velocity", "acceleration", "mode accuracy",
-                "plausibility as a reading of the text"), _sensitivity_rows(summary)),
-        f"![sensitivity]({figure})\n",
-        "## Which reading gives about 4x\n",
-        _closest_to_four(summary) + "\n",
-        "## Beyond the paper\n",
-        "(a) SMC-IMM acting on the IMM's combined estimate (3.9) instead of the raw measurement "
-        "(`input-imm-estimate`); (b) chattering: RMS of the input increments and of the input above "
-        "50 Hz; (c) mean over fault switches of the peak tracking error in the 0.2 s after the switch.\n",
-        markdown_table(("variant", "controller", "RMSE pos [m]", "RMSE vel [m/s]", "RMSE acc [m/s^2]", "du RMS [rad/s]",
-                "u > 50 Hz RMS [rad/s]", "switch peak pos [m]", "switch peak vel [m/s]",
-                "switch peak acc [m/s^2]"), _beyond_rows(summary)),
-        "## Stability\n",
-        _stability_section(summary),
-    ])
+    return "\n".join(
+        [
+            "# Reproduction study\n",
+            f"Generated by `python -m smcimm report` from `{_display(results)}` ({len(rows)} runs), "
+            f"which `{SWEEP_COMMAND}` wrote. Do not edit by hand. Intervals are Student-t 95% confidence "
+            "intervals of the mean over seeds. The backend and horizon of the rows: "
+            f"{sorted({r['backend'] for r in rows})}, {sorted({int(r['steps']) for r in rows})} steps.\n",
+            "## Claims of the paper\n",
+            markdown_table(("claim", "paper", "measured", "verdict", "command"), claims),
+            "## Sensitivity of the improvement to the open choices\n",
+            "Each variant changes the reference reading (`model/eha/scenarios/paper.toml`) as listed in "
+            "`model/eha/sweeps/readings.toml`. Improvement = SMC RMSE / SMC-IMM RMSE.\n",
+            markdown_table(
+                (
+                    "open choice",
+                    "variant",
+                    "seeds",
+                    "position",
+                    "velocity",
+                    "acceleration",
+                    "mode accuracy",
+                    "plausibility as a reading of the text",
+                ),
+                _sensitivity_rows(summary),
+            ),
+            f"![sensitivity]({figure})\n",
+            "## Which reading gives about 4x\n",
+            _closest_to_four(summary) + "\n",
+            "## Beyond the paper\n",
+            "(a) SMC-IMM acting on the IMM's combined estimate (3.9) instead of the raw measurement "
+            "(`input-imm-estimate`); (b) chattering: RMS of the input increments and of the input above "
+            "50 Hz; (c) mean over fault switches of the peak tracking error in the 0.2 s after the switch.\n",
+            markdown_table(
+                (
+                    "variant",
+                    "controller",
+                    "RMSE pos [m]",
+                    "RMSE vel [m/s]",
+                    "RMSE acc [m/s^2]",
+                    "du RMS [rad/s]",
+                    "u > 50 Hz RMS [rad/s]",
+                    "switch peak pos [m]",
+                    "switch peak vel [m/s]",
+                    "switch peak acc [m/s^2]",
+                ),
+                _beyond_rows(summary),
+            ),
+            "## Stability\n",
+            _stability_section(summary),
+        ]
+    )
 
 
-def write_report(results: str | Path, out: str | Path, cells: set[str] | None = None,
-                 command: str = REPORT_COMMAND, error_grid=None) -> Path:
+def write_report(
+    results: str | Path,
+    out: str | Path,
+    cells: set[str] | None = None,
+    command: str = REPORT_COMMAND,
+    error_grid=None,
+) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
     Parameters

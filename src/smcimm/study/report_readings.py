@@ -30,11 +30,30 @@ from pathlib import Path
 import numpy as np
 
 from smcimm.io import resources
-from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, format_stat, markdown_table, summarise
+from smcimm.study.statistics import (
+    IMPROVEMENT_BAND,
+    MODE_ACCURACY_MIN,
+    format_stat,
+    markdown_table,
+    summarise,
+)
 
-__all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "DEFAULT_ERROR_GRID", "ErrorReading", "error_readings",
-           "claim_distance", "meets_improvement", "meets_mode_accuracy", "Verdict", "verdict", "verdict_text",
-           "worsening_factors", "linear_model_change", "error_section"]
+__all__ = [
+    "IMPROVEMENT_BAND",
+    "MODE_ACCURACY_MIN",
+    "DEFAULT_ERROR_GRID",
+    "ErrorReading",
+    "error_readings",
+    "claim_distance",
+    "meets_improvement",
+    "meets_mode_accuracy",
+    "Verdict",
+    "verdict",
+    "verdict_text",
+    "worsening_factors",
+    "linear_model_change",
+    "error_section",
+]
 
 DEFAULT_ERROR_GRID = resources.sweeps_dir() / "modelling_error.toml"
 _FIGURE = "modelling_error.png"
@@ -57,7 +76,7 @@ class ErrorReading:
     def label(self) -> str:
         """Short plot label, e.g. ``M 0.8`` or ``all``."""
         if len(self.factors) == 1:
-            (parameter, factor), = self.factors.items()
+            ((parameter, factor),) = self.factors.items()
             return f"{parameter} {factor:g}"
         return "all"
 
@@ -81,8 +100,14 @@ def error_readings(grid) -> list[ErrorReading]:
     readings = []
     for variant in grid.variants:
         error = apply_overrides(grid.base_data, variant.overrides, grid.path)["modelling_error"]
-        readings.append(ErrorReading(variant.name, str(error["where"]),
-                                     {k: float(v) for k, v in error["factors"].items()}, variant.cell))
+        readings.append(
+            ErrorReading(
+                variant.name,
+                str(error["where"]),
+                {k: float(v) for k, v in error["factors"].items()},
+                variant.cell,
+            )
+        )
     return readings
 
 
@@ -150,8 +175,9 @@ def verdict(summary: dict) -> Verdict:
     accuracy = tuple(n for n, s in summary.items() if meets_mode_accuracy(s["mode_accuracy"]))
     distances = {n: claim_distance(s["improvement_position"], s["mode_accuracy"]) for n, s in summary.items()}
     closest = min(distances, key=distances.get)
-    return Verdict(tuple(n for n in improvement if n in accuracy), improvement, accuracy, closest,
-                   distances[closest])
+    return Verdict(
+        tuple(n for n in improvement if n in accuracy), improvement, accuracy, closest, distances[closest]
+    )
 
 
 def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -> dict[str, float]:
@@ -175,7 +201,7 @@ def worsening_factors(readings: list[ErrorReading], summary: dict, where: str) -
     by_parameter: dict[str, list[tuple[float, float]]] = {}
     for reading in readings:
         if reading.where == where and len(reading.factors) == 1 and reading.name in summary:
-            (parameter, factor), = reading.factors.items()
+            ((parameter, factor),) = reading.factors.items()
             mean = summary[reading.name]["improvement_position"][0]
             by_parameter.setdefault(parameter, []).append((mean, factor))
     chosen = {}
@@ -229,7 +255,9 @@ def _misclassified_near_3s(s: dict) -> bool:
 
 def _claims_met(s: dict) -> str:
     met = (meets_improvement(s["improvement_position"]), meets_mode_accuracy(s["mode_accuracy"]))
-    return {(True, True): "both", (True, False): "improvement", (False, True): "mode accuracy"}.get(met, "neither")
+    return {(True, True): "both", (True, False): "improvement", (False, True): "mode accuracy"}.get(
+        met, "neither"
+    )
 
 
 def _factors_text(factors: dict) -> str:
@@ -243,11 +271,24 @@ def _table_rows(summary: dict, readings: list[ErrorReading], changes: dict[str, 
             continue
         s = summary[reading.name]
         acc = s["mode_accuracy"]
-        rows.append((f"`{reading.name}`", reading.where, _factors_text(reading.factors), s["n"],
-                     *(format_stat(s[f"improvement_{state}"]) for state in ("position", "velocity", "acceleration")),
-                     format_stat(acc), format_stat(s["misclassified_near_3s"]), format_stat((1 - acc[0], 1 - acc[2], 1 - acc[1])),
-                     f"{changes[reading.name]:.3f}", _claims_met(s),
-                     f"{claim_distance(s['improvement_position'], acc):.3f}"))
+        rows.append(
+            (
+                f"`{reading.name}`",
+                reading.where,
+                _factors_text(reading.factors),
+                s["n"],
+                *(
+                    format_stat(s[f"improvement_{state}"])
+                    for state in ("position", "velocity", "acceleration")
+                ),
+                format_stat(acc),
+                format_stat(s["misclassified_near_3s"]),
+                format_stat((1 - acc[0], 1 - acc[2], 1 - acc[1])),
+                f"{changes[reading.name]:.3f}",
+                _claims_met(s),
+                f"{claim_distance(s['improvement_position'], acc):.3f}",
+            )
+        )
     return rows
 
 
@@ -261,10 +302,12 @@ def _names(names) -> str:
 
 
 def _numbers(s: dict) -> str:
-    return (f"position improvement {format_stat(s['improvement_position'])}, velocity {format_stat(s['improvement_velocity'])}, "
-            f"acceleration {format_stat(s['improvement_acceleration'])}, mode accuracy {format_stat(s['mode_accuracy'])}, "
-            f"misclassified in 2.8-3.3 s {format_stat(s['misclassified_near_3s'])} against "
-            f"{1 - s['mode_accuracy'][0]:.3g} overall")
+    return (
+        f"position improvement {format_stat(s['improvement_position'])}, velocity {format_stat(s['improvement_velocity'])}, "
+        f"acceleration {format_stat(s['improvement_acceleration'])}, mode accuracy {format_stat(s['mode_accuracy'])}, "
+        f"misclassified in 2.8-3.3 s {format_stat(s['misclassified_near_3s'])} against "
+        f"{1 - s['mode_accuracy'][0]:.3g} overall"
+    )
 
 
 def verdict_text(summary: dict) -> str:
@@ -272,17 +315,24 @@ def verdict_text(summary: dict) -> str:
     :func:`smcimm.study.statistics.summarise` entry)."""
     judged = verdict(summary)
     if judged.meets_both:
-        head = (f"**{len(judged.meets_both)} of {len(summary)} readings meet both claims:** "
-                + "; ".join(f"`{n}` ({_numbers(summary[n])})" for n in judged.meets_both) + ".")
+        head = (
+            f"**{len(judged.meets_both)} of {len(summary)} readings meet both claims:** "
+            + "; ".join(f"`{n}` ({_numbers(summary[n])})" for n in judged.meets_both)
+            + "."
+        )
     else:
-        head = (f"**No reading meets both claims.** Closest to both: `{judged.closest}` "
-                f"({_numbers(summary[judged.closest])}; distance {judged.distance:.3f}).")
+        head = (
+            f"**No reading meets both claims.** Closest to both: `{judged.closest}` "
+            f"({_numbers(summary[judged.closest])}; distance {judged.distance:.3f})."
+        )
     near = [n for n, s in summary.items() if _misclassified_near_3s(s)]
-    return (f"{head} Within the improvement claim: {_names(judged.meets_improvement)}. Within the "
-            f"mode-accuracy claim: {_names(judged.meets_mode_accuracy)}. The normal mode is misclassified "
-            "mostly around 3 s, as Fig. 6 also reports (2.8-3.3 s fraction above twice the overall one, the "
-            f"rule of the claims table), in {len(near)} of {len(summary)} readings: {_names(near)}; among "
-            f"those meeting both claims: {_names([n for n in judged.meets_both if n in near])}.\n")
+    return (
+        f"{head} Within the improvement claim: {_names(judged.meets_improvement)}. Within the "
+        f"mode-accuracy claim: {_names(judged.meets_mode_accuracy)}. The normal mode is misclassified "
+        "mostly around 3 s, as Fig. 6 also reports (2.8-3.3 s fraction above twice the overall one, the "
+        f"rule of the claims table), in {len(near)} of {len(summary)} readings: {_names(near)}; among "
+        f"those meeting both claims: {_names([n for n in judged.meets_both if n in near])}.\n"
+    )
 
 
 def _change_text(summary: dict, changes: dict[str, float]) -> str:
@@ -293,10 +343,12 @@ def _change_text(summary: dict, changes: dict[str, float]) -> str:
     largest = max(changes[n] for n in meeting)
     changed = [n for n in summary if n not in meeting and changes[n] > 0.0]
     as_small = [n for n in changed if changes[n] <= largest * (1 + _TIE_RTOL)]
-    return ("Linear model change of the readings that meet both claims: "
-            + ", ".join(f"`{n}` {changes[n]:.3f}" for n in meeting)
-            + f"; of the {len(changed)} other readings that change the linear model, {len(as_small)} change it "
-            f"as little or less: {_names(as_small)}.\n")
+    return (
+        "Linear model change of the readings that meet both claims: "
+        + ", ".join(f"`{n}` {changes[n]:.3f}" for n in meeting)
+        + f"; of the {len(changed)} other readings that change the linear model, {len(as_small)} change it "
+        f"as little or less: {_names(as_small)}.\n"
+    )
 
 
 def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
@@ -305,11 +357,14 @@ def _worsening_text(summary: dict, readings: list[ErrorReading]) -> str:
         if len(reading.factors) < 2:
             continue
         computed = worsening_factors(readings, summary, reading.where)
-        differ = sorted(p for p in set(computed) | set(reading.factors)
-                        if computed.get(p) != reading.factors.get(p))
+        differ = sorted(
+            p for p in set(computed) | set(reading.factors) if computed.get(p) != reading.factors.get(p)
+        )
         state = "agree" if not differ else f"differ in {', '.join(differ)}"
-        lines.append(f"`{reading.name}` uses {_factors_text(reading.factors)}; the single-parameter readings "
-                     f"in the {reading.where} give {_factors_text(computed)}: {state}.")
+        lines.append(
+            f"`{reading.name}` uses {_factors_text(reading.factors)}; the single-parameter readings "
+            f"in the {reading.where} give {_factors_text(computed)}: {state}."
+        )
     return " ".join(lines)
 
 
@@ -326,7 +381,8 @@ def _method_text(grid, summary: dict, missing: list[str]) -> str:
         "the sign(x2) term of (5.3), which the linear models omit: in the controllers it changes nothing, "
         "so those two readings are the error-free case. "
         f"{len(summary)} readings x {_seeds_text(summary)} seeds (`{_GRID_COMMAND}`)"
-        + (f"; not yet run: {_names(missing)}" if missing else "") + ". Improvement = SMC RMSE / SMC-IMM "
+        + (f"; not yet run: {_names(missing)}" if missing else "")
+        + ". Improvement = SMC RMSE / SMC-IMM "
         "RMSE of each state. Linear model change: the largest relative change of the entries of the "
         "normal mode's F1[2, 1:] and G[2] (all the parameters reach) under the reading's factors.\n\n"
         f"The claims as tested: position improvement in [{low:g}, {high:g}], a band about 4 that holds both "
@@ -334,7 +390,8 @@ def _method_text(grid, summary: dict, missing: list[str]) -> str:
         f"{MODE_ACCURACY_MIN:g} for Fig. 6's 'closely follows'. A reading is within a claim when its 95% CI "
         "reaches the target. Distance: Euclidean norm of the two shortfalls of the CIs from the targets, "
         f"each as a fraction of the target ({0.5 * (low + high):g} and {MODE_ACCURACY_MIN:g}); 0 when both "
-        "claims are met.\n")
+        "claims are met.\n"
+    )
 
 
 def error_section(rows: list[dict], grid, out: str | Path) -> str:
@@ -367,10 +424,24 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         verdict_text(summary),
         _change_text(summary, changes),
         _worsening_text(summary, readings) + "\n",
-        markdown_table(("reading", "place", "factors", "seeds", "position", "velocity", "acceleration",
-                        "mode accuracy", "misclassified 2.8-3.3 s", "misclassified overall", "linear model change",
-                        "claims met", "distance"),
-                       _table_rows(summary, readings, changes)),
+        markdown_table(
+            (
+                "reading",
+                "place",
+                "factors",
+                "seeds",
+                "position",
+                "velocity",
+                "acceleration",
+                "mode accuracy",
+                "misclassified 2.8-3.3 s",
+                "misclassified overall",
+                "linear model change",
+                "claims met",
+                "distance",
+            ),
+            _table_rows(summary, readings, changes),
+        ),
         f"![modelling error]({figure.relative_to(Path(out).parent).as_posix()})\n",
     ]
     return "\n".join(parts)

@@ -12,13 +12,29 @@ tuning), so the audit of ``metrics.json`` can be checked against ``timeseries.np
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-__all__ = ["CONTROLLERS", "HOLD_LIMIT", "PROCESS_NOISE_SIGMAS", "certified_bounds", "gain_terms", "trajectory_gain",
-           "law_quantities", "controller_matrices", "realised_uncertainty", "held_measurement", "hold_limit_of", "tuning_of",
-           "run_quantities", "sliding_audit", "aggregate_sliding", "format_sliding_summary"]
+__all__ = [
+    "CONTROLLERS",
+    "HOLD_LIMIT",
+    "PROCESS_NOISE_SIGMAS",
+    "certified_bounds",
+    "gain_terms",
+    "trajectory_gain",
+    "law_quantities",
+    "controller_matrices",
+    "realised_uncertainty",
+    "held_measurement",
+    "hold_limit_of",
+    "tuning_of",
+    "run_quantities",
+    "sliding_audit",
+    "aggregate_sliding",
+    "format_sliding_summary",
+]
 
 
 #: Timeseries prefixes of the two controllers (``smcimm.study.metrics`` uses the same, from here).
@@ -30,8 +46,14 @@ HOLD_LIMIT = 1e6
 PROCESS_NOISE_SIGMAS = 3.0
 
 
-def certified_bounds(F: np.ndarray, G: np.ndarray, sliding_surface: np.ndarray, v_max: np.ndarray,
-                     coulomb_max: float, process_sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
+def certified_bounds(
+    F: np.ndarray,
+    G: np.ndarray,
+    sliding_surface: np.ndarray,
+    v_max: np.ndarray,
+    coulomb_max: float,
+    process_sigma: float,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """The corrected sufficient gain of docs/stability.md, in the law's form (F~, G~, offset).
 
     gamma* = C F* (|e| + |x_d|) + C G* u_max + C v_max + offset, with F* = max_{i,j} |F_i - F_j|,
@@ -61,8 +83,13 @@ def certified_bounds(F: np.ndarray, G: np.ndarray, sliding_surface: np.ndarray, 
     F_star = np.max(np.abs(F[:, None] - F[None, :]), axis=(0, 1))
     G_star = np.max(np.abs(G[:, None] - G[None, :]), axis=(0, 1))
     noise_at_k = np.max(np.abs(np.einsum("j,ijk->ik", C, F)), axis=0) @ v_max
-    offset = (float(C @ F_star @ v_max) + float(noise_at_k) + float((np.abs(C) - C) @ v_max)
-              + abs(float(C[2])) * float(coulomb_max) + PROCESS_NOISE_SIGMAS * float(process_sigma))
+    offset = (
+        float(C @ F_star @ v_max)
+        + float(noise_at_k)
+        + float((np.abs(C) - C) @ v_max)
+        + abs(float(C[2])) * float(coulomb_max)
+        + PROCESS_NOISE_SIGMAS * float(process_sigma)
+    )
     return F_star, G_star, offset
 
 
@@ -72,8 +99,13 @@ def _dot3(a: np.ndarray, b) -> np.ndarray:
     return a[..., 0] * b[0] + a[..., 1] * b[1] + a[..., 2] * b[2]
 
 
-def gain_terms(sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray, u_max: float,
-               v_max: np.ndarray) -> tuple[np.ndarray, float, float]:
+def gain_terms(
+    sliding_surface: np.ndarray,
+    F_tilde_max: np.ndarray,
+    G_tilde_max: np.ndarray,
+    u_max: float,
+    v_max: np.ndarray,
+) -> tuple[np.ndarray, float, float]:
     """The run-constant parts of gamma_k (2.10): C F~ (3,), (C G~) u_max and C v_max, left-to-right sums."""
     C, Ft = np.asarray(sliding_surface, dtype=float), np.asarray(F_tilde_max, dtype=float)
     C_Ft = np.array([C[0] * Ft[0, j] + C[1] * Ft[1, j] + C[2] * Ft[2, j] for j in range(3)])
@@ -81,8 +113,15 @@ def gain_terms(sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max
     return C_Ft, gain_u, float(_dot3(np.asarray(v_max, dtype=float), C))
 
 
-def trajectory_gain(xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,
-                    u_max: float, v_max: np.ndarray, gain_offset: float = 0.0) -> np.ndarray:
+def trajectory_gain(
+    xd_k: np.ndarray,
+    sliding_surface: np.ndarray,
+    F_tilde_max: np.ndarray,
+    G_tilde_max: np.ndarray,
+    u_max: float,
+    v_max: np.ndarray,
+    gain_offset: float = 0.0,
+) -> np.ndarray:
     """The part of gamma_k (2.10) that does not depend on the measurement, per step:
     ``|x_{d,k}| . C F~ + (C G~) u_max + C v_max + offset``, summed left to right (shape of ``xd_k`` without
     its last axis)."""
@@ -90,9 +129,18 @@ def trajectory_gain(xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: 
     return _dot3(np.abs(xd_k), C_Ft) + gain_u + gain_v + gain_offset
 
 
-def _sliding_quantities(y: np.ndarray, xd_k: np.ndarray, sliding_surface: np.ndarray, F_tilde_max: np.ndarray,
-                        G_tilde_max: np.ndarray, u_max: float, v_max: np.ndarray, epsilon: float,
-                        gain_offset: float = 0.0, gain: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def _sliding_quantities(
+    y: np.ndarray,
+    xd_k: np.ndarray,
+    sliding_surface: np.ndarray,
+    F_tilde_max: np.ndarray,
+    G_tilde_max: np.ndarray,
+    u_max: float,
+    v_max: np.ndarray,
+    epsilon: float,
+    gain_offset: float = 0.0,
+    gain: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """s, gamma, psi, K_c, sat of :func:`law_quantities` (what the audit needs: no model); ``gain``:
     :func:`trajectory_gain` of ``xd_k`` if already computed."""
     C = np.asarray(sliding_surface, dtype=float)
@@ -107,9 +155,20 @@ def _sliding_quantities(y: np.ndarray, xd_k: np.ndarray, sliding_surface: np.nda
     return {"s": s, "gamma": gamma, "psi": psi, "K_c": K_c, "sat": np.clip(s / psi, -1.0, 1.0)}
 
 
-def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: np.ndarray, G_hat: np.ndarray,
-                   sliding_surface: np.ndarray, F_tilde_max: np.ndarray, G_tilde_max: np.ndarray,
-                   u_max: float, v_max: np.ndarray, epsilon: float, gain_offset: float = 0.0) -> dict[str, np.ndarray]:
+def law_quantities(
+    y: np.ndarray,
+    xd_k: np.ndarray,
+    xd_next: np.ndarray,
+    F_hat: np.ndarray,
+    G_hat: np.ndarray,
+    sliding_surface: np.ndarray,
+    F_tilde_max: np.ndarray,
+    G_tilde_max: np.ndarray,
+    u_max: float,
+    v_max: np.ndarray,
+    epsilon: float,
+    gain_offset: float = 0.0,
+) -> dict[str, np.ndarray]:
     """The law's intermediate quantities for every step, vectorised.
 
     Parameters
@@ -132,7 +191,9 @@ def law_quantities(y: np.ndarray, xd_k: np.ndarray, xd_next: np.ndarray, F_hat: 
         The products with C and C F~ are left-to-right sums (:func:`gain_terms`) and gamma is
         ``|e_k| . C F~ + trajectory_gain``: the order of the measured C rollout's audit (``smcimm.study.metrics_in_c``).
     """
-    q = _sliding_quantities(y, xd_k, sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon, gain_offset)
+    q = _sliding_quantities(
+        y, xd_k, sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon, gain_offset
+    )
     C = np.asarray(sliding_surface, dtype=float)
     CF = np.einsum("j,...jk->...k", C, F_hat)
     CG = np.einsum("j,...j->...", C, G_hat)
@@ -162,7 +223,7 @@ def held_measurement(z: np.ndarray, initial: np.ndarray, z_limit: float = HOLD_L
     """y_k of the law: z_k where valid (finite, ``|z_i| <= z_limit``), else the last valid value
     (``initial`` before the first), component by component, as ``smcimm.control.hold_measurement``."""
     z = np.asarray(z, dtype=float)
-    valid = np.abs(z) <= z_limit                                  # False for NaN and inf
+    valid = np.abs(z) <= z_limit  # False for NaN and inf
     if valid.all():
         return z.copy()
     steps = np.arange(len(z))[:, None]
@@ -179,16 +240,20 @@ def hold_limit_of(timeseries: Mapping[str, np.ndarray]) -> float:
 
 def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """The law's tuning recorded in a timeseries (``tuning_*`` keys of ``smcimm.sim.simulate.simulate``)."""
-    return {"sliding_surface": np.asarray(timeseries["tuning_sliding_surface"], dtype=float),
-            "F_tilde_max": np.asarray(timeseries["tuning_F_tilde_max"], dtype=float),
-            "G_tilde_max": np.asarray(timeseries["tuning_G_tilde_max"], dtype=float),
-            "u_max": float(timeseries["tuning_u_max"]), "v_max": np.asarray(timeseries["tuning_v_max"], dtype=float),
-            "epsilon": float(timeseries["tuning_epsilon"]),
-            "gain_offset": float(timeseries.get("tuning_gain_offset", 0.0))}
+    return {
+        "sliding_surface": np.asarray(timeseries["tuning_sliding_surface"], dtype=float),
+        "F_tilde_max": np.asarray(timeseries["tuning_F_tilde_max"], dtype=float),
+        "G_tilde_max": np.asarray(timeseries["tuning_G_tilde_max"], dtype=float),
+        "u_max": float(timeseries["tuning_u_max"]),
+        "v_max": np.asarray(timeseries["tuning_v_max"], dtype=float),
+        "epsilon": float(timeseries["tuning_epsilon"]),
+        "gain_offset": float(timeseries.get("tuning_gain_offset", 0.0)),
+    }
 
 
-def run_quantities(timeseries: Mapping[str, np.ndarray], controller: str,
-                   law_input: bool = True) -> dict[str, np.ndarray] | None:
+def run_quantities(
+    timeseries: Mapping[str, np.ndarray], controller: str, law_input: bool = True
+) -> dict[str, np.ndarray] | None:
     """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
@@ -233,8 +298,9 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
     """
     modes = np.asarray(timeseries["mode"])
     switches = np.flatnonzero(np.diff(modes)) + 1
-    out: dict[str, dict] = {key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion",
-                                                 "reaching_steps")}
+    out: dict[str, dict] = {
+        key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion", "reaching_steps")
+    }
     for controller in CONTROLLERS:
         q = run_quantities(timeseries, controller, law_input=False)
         if q is None:
@@ -252,12 +318,17 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
             in_mode = modes == i if i is not None else np.ones(len(modes), dtype=bool)
             steps_w = in_mode[:-1]
             steps_s = in_mode & after
-            out["violation_fraction"][controller][name] = float(violation[steps_w].mean()) if steps_w.any() else None
-            out["in_layer_fraction"][controller][name] = (float((ratio[steps_s] <= 1.0).mean())
-                                                         if steps_s.any() else None)
+            out["violation_fraction"][controller][name] = (
+                float(violation[steps_w].mean()) if steps_w.any() else None
+            )
+            out["in_layer_fraction"][controller][name] = (
+                float((ratio[steps_s] <= 1.0).mean()) if steps_s.any() else None
+            )
             out["max_excursion"][controller][name] = float(ratio[steps_s].max()) if steps_s.any() else None
             if i is not None:
-                out["reaching_steps"][controller][name] = [r for k, r in zip(switches, reach) if modes[k] == i]
+                out["reaching_steps"][controller][name] = [
+                    r for k, r in zip(switches, reach) if modes[k] == i
+                ]
     return out
 
 
@@ -272,21 +343,41 @@ def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
     switch the largest reaching time (None if some seed never reached the layer)."""
     first = audits[0]
     out: dict[str, dict] = {}
-    for key, how in (("violation_fraction", np.mean), ("in_layer_fraction", np.mean), ("max_excursion", np.max)):
-        out[key] = {c: None if first[key][c] is None else
-                    {m: _combine([a[key][c][m] for a in audits], how) for m in first[key][c]} for c in first[key]}
+    for key, how in (
+        ("violation_fraction", np.mean),
+        ("in_layer_fraction", np.mean),
+        ("max_excursion", np.max),
+    ):
+        out[key] = {
+            c: None
+            if first[key][c] is None
+            else {m: _combine([a[key][c][m] for a in audits], how) for m in first[key][c]}
+            for c in first[key]
+        }
     reach = first["reaching_steps"]
-    out["reaching_steps"] = {c: None if reach[c] is None else {
-        m: [None if any(a["reaching_steps"][c][m][j] is None for a in audits)
-            else int(max(a["reaching_steps"][c][m][j] for a in audits)) for j in range(len(reach[c][m]))]
-        for m in reach[c]} for c in reach}
+    out["reaching_steps"] = {
+        c: None
+        if reach[c] is None
+        else {
+            m: [
+                None
+                if any(a["reaching_steps"][c][m][j] is None for a in audits)
+                else int(max(a["reaching_steps"][c][m][j] for a in audits))
+                for j in range(len(reach[c][m]))
+            ]
+            for m in reach[c]
+        }
+        for c in reach
+    }
     return out
 
 
 def format_sliding_summary(sliding: Mapping[str, dict]) -> str:
     """Lines for the ``reproduce`` summary: per controller and true mode, the audit's numbers."""
-    lines = ["sliding condition (docs/stability.md): |C w_k| > gamma_k / in layer |s_k| <= psi_k / "
-             "max |s_k|/psi_k / steps to reach the layer after switches into the mode"]
+    lines = [
+        "sliding condition (docs/stability.md): |C w_k| > gamma_k / in layer |s_k| <= psi_k / "
+        "max |s_k|/psi_k / steps to reach the layer after switches into the mode"
+    ]
     for controller, label in zip(CONTROLLERS, ("SMC", "SMC-IMM")):
         if sliding["violation_fraction"][controller] is None:
             lines.append(f"  {label}: not audited (the law's input is the unrecorded IMM estimate)")
@@ -297,7 +388,9 @@ def format_sliding_summary(sliding: Mapping[str, dict]) -> str:
             layer = sliding["in_layer_fraction"][controller][mode]
             excursion = sliding["max_excursion"][controller][mode]
             reach = sliding["reaching_steps"][controller].get(mode, "-")
-            lines.append(f"  {label:<8}{mode:<10} violated {100 * violation:6.2f} %   in layer "
-                         f"{'-' if layer is None else f'{100 * layer:6.2f} %'}   max excursion "
-                         f"{'-' if excursion is None else f'{excursion:6.3g}'}   reaching {reach}")
+            lines.append(
+                f"  {label:<8}{mode:<10} violated {100 * violation:6.2f} %   in layer "
+                f"{'-' if layer is None else f'{100 * layer:6.2f} %'}   max excursion "
+                f"{'-' if excursion is None else f'{excursion:6.3g}'}   reaching {reach}"
+            )
     return "\n".join(lines)

@@ -9,11 +9,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from smcimm.study.metrics_in_c import NEAR_3S, SWITCH_WINDOW_S, fault_switch_steps, sliding_audit_of, study_measures_of
-from smcimm.study.metrics import CONTROLLERS, STATE_NAMES as STATES, seed_metrics
+from smcimm.study.metrics import CONTROLLERS, seed_metrics
+from smcimm.study.metrics import STATE_NAMES as STATES
+from smcimm.study.metrics_in_c import (
+    NEAR_3S,
+    SWITCH_WINDOW_S,
+    fault_switch_steps,
+    sliding_audit_of,
+    study_measures_of,
+)
 
-__all__ = ["STATES", "CONTROLLERS", "SWITCH_WINDOW_S", "NEAR_3S", "fault_switch_steps", "high_frequency_rms",
-           "study_row"]
+__all__ = [
+    "STATES",
+    "CONTROLLERS",
+    "SWITCH_WINDOW_S",
+    "NEAR_3S",
+    "fault_switch_steps",
+    "high_frequency_rms",
+    "study_row",
+]
 #: Cut-off of the chattering measure [Hz]: the trajectory has no content there (period >= 1 s).
 HIGH_FREQUENCY_HZ = 50.0
 
@@ -29,9 +43,9 @@ def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIG
     """
     n = len(u)
     spectrum = np.fft.rfft(u - u.mean())
-    first = int(np.searchsorted(np.fft.rfftfreq(n, sample_time), cutoff_hz))   # first bin >= cutoff
-    last = n // 2 if n % 2 == 0 else len(spectrum)           # bins [1, last) appear twice in u
-    middle = spectrum[max(first, 1):last].view(np.float64)   # re, im interleaved
+    first = int(np.searchsorted(np.fft.rfftfreq(n, sample_time), cutoff_hz))  # first bin >= cutoff
+    last = n // 2 if n % 2 == 0 else len(spectrum)  # bins [1, last) appear twice in u
+    middle = spectrum[max(first, 1) : last].view(np.float64)  # re, im interleaved
     # einsum's own loop, not a BLAS dot: a threaded BLAS call on a busy machine costs many times the sum
     energy = 2.0 * float(np.einsum("i,i->", middle, middle))
     if first == 0:
@@ -45,14 +59,17 @@ def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np
     u = ts[f"{prefix}_u"]
     measures = getattr(ts, "measures", None)
     if measures is not None:
-        row = {f"{prefix}_{key}": value for key, value in study_measures_of(measures, prefix).items()
-               if key.startswith("switch_peak_")}
+        row = {
+            f"{prefix}_{key}": value
+            for key, value in study_measures_of(measures, prefix).items()
+            if key.startswith("switch_peak_")
+        }
     else:
         error = ts["xd"] - ts[f"{prefix}_x"]
         window = int(round(SWITCH_WINDOW_S / sample_time))
         row = {}
         for i, state in enumerate(STATES):
-            peaks = [np.abs(error[k:k + window, i]).max() for k in switches]
+            peaks = [np.abs(error[k : k + window, i]).max() for k in switches]
             row[f"{prefix}_switch_peak_{state}"] = float(np.mean(peaks)) if peaks else float("nan")
     row[f"{prefix}_u_hf_rms"] = high_frequency_rms(u, sample_time)
     return row
@@ -89,8 +106,13 @@ def study_row(ts: dict) -> dict[str, float]:
     row.update({f"improvement_{s}": v for s, v in headline["improvement"].items()})
     row["mode_accuracy"] = headline["smc_imm"]["mode_accuracy"]
     if getattr(ts, "measures", None) is not None:
-        row.update({key: value for key, value in study_measures_of(ts.measures, "smc_imm").items()
-                    if not key.startswith("switch_peak_")})
+        row.update(
+            {
+                key: value
+                for key, value in study_measures_of(ts.measures, "smc_imm").items()
+                if not key.startswith("switch_peak_")
+            }
+        )
     else:
         correct = np.argmax(ts["smc_imm_mu"], axis=1) == ts["mode"]
         near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])

@@ -8,23 +8,44 @@ import logging
 import signal
 import time
 
-__all__ = ["WORKER_ENVIRON", "CLUSTER_CONFIG", "WORKER_PRELOAD", "start_forkserver", "local_cluster", "close_quietly", "cpu_seconds"]
+__all__ = [
+    "WORKER_ENVIRON",
+    "CLUSTER_CONFIG",
+    "WORKER_PRELOAD",
+    "start_forkserver",
+    "local_cluster",
+    "close_quietly",
+    "cpu_seconds",
+]
 
 #: Environment of the LocalCluster's worker processes (read by glibc and the BLAS at start).
-WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 1 << 28, "MALLOC_MMAP_THRESHOLD_": 1 << 28, "OMP_NUM_THREADS": 1,
-                  "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+WORKER_ENVIRON = {
+    "MALLOC_TRIM_THRESHOLD_": 1 << 28,
+    "MALLOC_MMAP_THRESHOLD_": 1 << 28,
+    "OMP_NUM_THREADS": 1,
+    "MKL_NUM_THREADS": 1,
+    "OPENBLAS_NUM_THREADS": 1,
+}
 #: dask settings of the LocalCluster (its scheduler, nannies and workers). dask's defaults are made for
 #: the dashboard: a sampling profiler in every worker (every 10 ms), the event loops' tick (20 ms),
 #: the memory monitor (100 ms) and the system monitor (500 ms). Idle, those cost here 7 % of a core in
 #: the main process and 5 % in each worker; with these settings about 1 % and 0.4 %. Nothing the
 #: sweep needs is lost: a worker beyond its memory limit is still stopped, within a second.
-CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-                  "distributed.worker.memory.monitor-interval": "1s",
-                  "distributed.admin.system-monitor.interval": "5s"}
+CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
 #: Modules the forkserver imports before forking the workers, beside dask's own: a worker's first task
 #: then finds the simulation imported, and the imports run once, while this process starts the
 #: scheduler, instead of in every worker once the cluster is up.
-WORKER_PRELOAD = ("smcimm.sweep.runner", "smcimm.sim.simulate", "smcimm.study.sweep_metrics", "smcimm.sim.compiled")
+WORKER_PRELOAD = (
+    "smcimm.sweep.runner",
+    "smcimm.sim.simulate",
+    "smcimm.study.sweep_metrics",
+    "smcimm.sim.compiled",
+)
 
 
 def start_forkserver(environ: dict, preload: tuple[str, ...] = ()) -> None:
@@ -52,11 +73,13 @@ def start_forkserver(environ: dict, preload: tuple[str, ...] = ()) -> None:
     from distributed.utils import get_mp_context
 
     get_mp_context()  # sets the forkserver's preload (distributed and its dependencies) ...
-    if preload:       # ... to which ours are added (the same list, those packages now imported)
+    if preload:  # ... to which ours are added (the same list, those packages now imported)
         from distributed.versions import optional_packages, required_packages
 
         dask_packages = [p for p in (*required_packages, *optional_packages) if p in sys.modules]
-        multiprocessing.get_context("forkserver").set_forkserver_preload(["distributed", *dask_packages, *preload])
+        multiprocessing.get_context("forkserver").set_forkserver_preload(
+            ["distributed", *dask_packages, *preload]
+        )
     # The resource tracker (started with the forkserver) removes the semaphores of a cluster stopped
     # by Ctrl-C while it starts; its warning that it did so is noise on the command's stderr.
     environ = {**environ, "PYTHONWARNINGS": "ignore:resource_tracker:UserWarning"}
@@ -88,8 +111,13 @@ def local_cluster(workers: int):
     with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENVIRON, **CLUSTER_CONFIG}):
         # Workers' own logs only at CRITICAL: a task's error reaches the parent through its future, and
         # the heartbeat errors of workers outliving a scheduler closed by Ctrl-C are noise.
-        return LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0", processes=True,
-                            silence_logs=logging.CRITICAL)
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            dashboard_address=":0",
+            processes=True,
+            silence_logs=logging.CRITICAL,
+        )
 
 
 def cpu_seconds(client) -> dict:

@@ -9,15 +9,24 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import tomllib
+
 from model.errors import ModelInputError, read_toml
 from smcimm.io import resources
 
-__all__ = ["GridError", "Variant", "Grid", "load_grid", "apply_overrides", "variant_scenario", "DEFAULT_GRID_FILE"]
+__all__ = [
+    "GridError",
+    "Variant",
+    "Grid",
+    "load_grid",
+    "apply_overrides",
+    "variant_scenario",
+    "DEFAULT_GRID_FILE",
+]
 
 DEFAULT_GRID_FILE = resources.sweeps_dir() / "readings.toml"
 
@@ -69,7 +78,9 @@ def apply_overrides(data: dict, overrides: dict, path: Path, key_prefix: str = "
 
 
 def _cell_hash(base_source: bytes, overrides: dict, matrices_hash: str) -> str:
-    digest = hashlib.sha256(base_source + json.dumps(overrides, sort_keys=True).encode() + matrices_hash.encode())
+    digest = hashlib.sha256(
+        base_source + json.dumps(overrides, sort_keys=True).encode() + matrices_hash.encode()
+    )
     return digest.hexdigest()[:16]
 
 
@@ -80,8 +91,12 @@ def _variant(path: Path, index: int, entry: Any, base_source: bytes, matrices_ha
     overrides = entry.get("set", {})
     if not isinstance(overrides, dict):
         raise GridError(path, f"{key}.set", "a table of dotted scenario keys", overrides)
-    return Variant(str(entry["name"]), str(entry.get("factor", "other")), overrides,
-                   _cell_hash(base_source, overrides, matrices_hash))
+    return Variant(
+        str(entry["name"]),
+        str(entry.get("factor", "other")),
+        overrides,
+        _cell_hash(base_source, overrides, matrices_hash),
+    )
 
 
 def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
@@ -109,13 +124,16 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
         raise GridError(path, "base", "an existing scenario file", str(base_path)) from None
     base_data = tomllib.loads(base_source.decode("utf-8"))
     matrices = load_matrices()
-    variants = tuple(_variant(path, i, v, base_source, matrices.source_hash) for i, v in enumerate(data["variant"]))
+    variants = tuple(
+        _variant(path, i, v, base_source, matrices.source_hash) for i, v in enumerate(data["variant"])
+    )
     names = [v.name for v in variants]
     if len(set(names)) != len(names):
         raise GridError(path, "variant.name", "unique variant names", names)
     for i, variant in enumerate(variants):
-        parse_scenario(apply_overrides(base_data, variant.overrides, path, f"variant[{i}].set."), base_path,
-                       matrices)
+        parse_scenario(
+            apply_overrides(base_data, variant.overrides, path, f"variant[{i}].set."), base_path, matrices
+        )
     return Grid(path, str(data.get("name", path.stem)), base_path, base_data, seeds, variants)
 
 

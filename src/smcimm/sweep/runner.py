@@ -20,17 +20,44 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from smcimm.io import resources
 from smcimm.interrupt import Interrupted, deferred_interrupts
+from smcimm.io import resources
 from smcimm.io.provenance import sweep_columns
-from smcimm.sweep.cluster import (WORKER_ENVIRON, WORKER_PRELOAD, close_quietly, cpu_seconds, local_cluster,
-                                  start_forkserver)
-from smcimm.sweep.grid import (DEFAULT_GRID_FILE, Grid, GridError, Variant, apply_overrides, load_grid,
-                               variant_scenario as _variant_scenario)
-from smcimm.sweep.table import KEY_COLUMNS as _KEY_COLUMNS, ResultsTable, read_results
+from smcimm.sweep.cluster import (
+    WORKER_ENVIRON,
+    WORKER_PRELOAD,
+    close_quietly,
+    cpu_seconds,
+    local_cluster,
+    start_forkserver,
+)
+from smcimm.sweep.grid import (
+    DEFAULT_GRID_FILE,
+    Grid,
+    GridError,
+    Variant,
+    apply_overrides,
+    load_grid,
+)
+from smcimm.sweep.grid import variant_scenario as _variant_scenario
+from smcimm.sweep.table import KEY_COLUMNS as _KEY_COLUMNS
+from smcimm.sweep.table import ResultsTable, read_results
 
-__all__ = ["GridError", "Variant", "Grid", "Chunk", "load_grid", "apply_overrides", "run_chunk", "run_cells",
-           "variant_trees", "run_sweep", "plan_chunks", "read_results", "DEFAULT_GRID_FILE"]
+__all__ = [
+    "GridError",
+    "Variant",
+    "Grid",
+    "Chunk",
+    "load_grid",
+    "apply_overrides",
+    "run_chunk",
+    "run_cells",
+    "variant_trees",
+    "run_sweep",
+    "plan_chunks",
+    "read_results",
+    "DEFAULT_GRID_FILE",
+]
 
 
 #: Per-worker setup of the variants seen so far, keyed by (variant cell, backend, options, tree, build dir):
@@ -39,21 +66,36 @@ _WORKER_SETUP: dict[tuple, tuple] = {}
 _WORKER_SETUP_SIZE = 8
 
 
-def _worker_setup(base_data: dict, base_path: str, variant: Variant, backend: str, options: dict | None,
-                  generated_dir: str | None) -> tuple[tuple, bool]:
+def _worker_setup(
+    base_data: dict,
+    base_path: str,
+    variant: Variant,
+    backend: str,
+    options: dict | None,
+    generated_dir: str | None,
+) -> tuple[tuple, bool]:
     """((scenario, controller setup, backend instance), built now) of one variant: built once per worker
     process, then reused by its later chunks."""
     from smcimm.sim.simulate import controller_setup, get_backend
 
-    key = (variant.cell, base_path, backend, repr(sorted((options or {}).items())), generated_dir,
-           str(resources.build_dir()))
+    key = (
+        variant.cell,
+        base_path,
+        backend,
+        repr(sorted((options or {}).items())),
+        generated_dir,
+        str(resources.build_dir()),
+    )
     built = key not in _WORKER_SETUP
     if built:
         if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
             _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
         scenario = _variant_scenario(base_data, base_path, variant)
-        _WORKER_SETUP[key] = (scenario, controller_setup(scenario, generated_dir),
-                              get_backend(backend, **(options or {})))
+        _WORKER_SETUP[key] = (
+            scenario,
+            controller_setup(scenario, generated_dir),
+            get_backend(backend, **(options or {})),
+        )
     return _WORKER_SETUP[key], built
 
 
@@ -86,8 +128,15 @@ class Chunk:
     worker: str
 
 
-def run_chunk(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
-              options: dict | None = None, generated_dir: str | None = None) -> Chunk:
+def run_chunk(
+    base_data: dict,
+    base_path: str,
+    variant: Variant,
+    seeds: list[int],
+    backend: str,
+    options: dict | None = None,
+    generated_dir: str | None = None,
+) -> Chunk:
     """Run ``seeds`` of one variant (a dask task): its :class:`Chunk`. ``options`` go to the backend's
     factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
     ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
@@ -100,8 +149,9 @@ def run_chunk(base_data: dict, base_path: str, variant: Variant, seeds: list[int
     from smcimm.study.sweep_metrics import study_row
 
     start = time.perf_counter()
-    (scenario, models, runner), built = _worker_setup(base_data, base_path, variant, backend, options,
-                                                      generated_dir)
+    (scenario, models, runner), built = _worker_setup(
+        base_data, base_path, variant, backend, options, generated_dir
+    )
     setup = time.perf_counter() - start if built else 0.0
     key = (variant.cell, variant.name, variant.factor)
     names, rows, seed_wall, seed_cpu = None, [], 0.0, 0.0
@@ -113,15 +163,31 @@ def run_chunk(base_data: dict, base_path: str, variant: Variant, seeds: list[int
         if names is None:
             names = tuple(sorted(row))
         elif len(row) != len(names):
-            raise ValueError(f"variant {variant.name!r}, seed {seed}: study_row gave other measures than seed "
-                             f"{seeds[0]}'s: {sorted(row)}")
+            raise ValueError(
+                f"variant {variant.name!r}, seed {seed}: study_row gave other measures than seed "
+                f"{seeds[0]}'s: {sorted(row)}"
+            )
         rows.append((*key, seed, backend, scenario.time.steps, *(row[name] for name in names)))
-    return Chunk(_KEY_COLUMNS + (names or ()), rows, seed_wall, seed_cpu, time.perf_counter() - start, setup,
-                 f"{socket.gethostname()}:{os.getpid()}")
+    return Chunk(
+        _KEY_COLUMNS + (names or ()),
+        rows,
+        seed_wall,
+        seed_cpu,
+        time.perf_counter() - start,
+        setup,
+        f"{socket.gethostname()}:{os.getpid()}",
+    )
 
 
-def run_cells(base_data: dict, base_path: str, variant: Variant, seeds: list[int], backend: str,
-              options: dict | None = None, generated_dir: str | None = None) -> list[dict]:
+def run_cells(
+    base_data: dict,
+    base_path: str,
+    variant: Variant,
+    seeds: list[int],
+    backend: str,
+    options: dict | None = None,
+    generated_dir: str | None = None,
+) -> list[dict]:
     """The rows of :func:`run_chunk` as dicts (column -> value), one per seed."""
     chunk = run_chunk(base_data, base_path, variant, seeds, backend, options, generated_dir)
     return [dict(zip(chunk.fields, row)) for row in chunk.rows]
@@ -142,8 +208,9 @@ MIN_TASK_SECONDS = 0.25
 TAIL_TASKS = 2
 
 
-def plan_chunks(seed_lists: list[list[int]], seconds_per_seed: list[float],
-                workers: int) -> list[tuple[int, list[int]]]:
+def plan_chunks(
+    seed_lists: list[list[int]], seconds_per_seed: list[float], workers: int
+) -> list[tuple[int, list[int]]]:
     """Tasks (index into ``seed_lists``, seeds) covering every seed once, in the order they should run.
 
     A task holds :data:`TASK_SECONDS` of estimated work while much is left, then 1/(:data:`TAIL_TASKS` x
@@ -159,17 +226,20 @@ def plan_chunks(seed_lists: list[list[int]], seconds_per_seed: list[float],
         while start < len(seeds):
             seconds = min(TASK_SECONDS, max(MIN_TASK_SECONDS, work / share))
             size = max(1, min(math.ceil(seconds / max(cost, 1e-12)), math.ceil(seeds_left / share)))
-            tasks.append((index, seeds[start:start + size]))
+            tasks.append((index, seeds[start : start + size]))
             size = len(tasks[-1][1])
             start, work, seeds_left = start + size, work - size * cost, seeds_left - size
     return tasks
 
 
-def _todo(grid: Grid, seeds: int, done: set, chunk: int | None, workers: int,
-          backend: str) -> list[tuple[Variant, list[int]]]:
+def _todo(
+    grid: Grid, seeds: int, done: set, chunk: int | None, workers: int, backend: str
+) -> list[tuple[Variant, list[int]]]:
     missing = [[s for s in range(seeds) if (v.cell, s) not in done] for v in grid.variants]
     if chunk:
-        return [(v, m[i:i + chunk]) for v, m in zip(grid.variants, missing) for i in range(0, len(m), chunk)]
+        return [
+            (v, m[i : i + chunk]) for v, m in zip(grid.variants, missing) for i in range(0, len(m), chunk)
+        ]
     base_steps = grid.base_data.get("time", {}).get("steps", 0)
     per_step = SEED_SECONDS_PER_STEP.get(backend, SEED_SECONDS_PER_STEP["compiled"])
     costs = [max(v.overrides.get("time.steps", base_steps), 1) * per_step for v in grid.variants]
@@ -191,10 +261,20 @@ def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
     return trees
 
 
-def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, scheduler: str | None = None,
-              workers: int = 2, chunk: int | None = None, backend: str = "compiled", progress: bool = True,
-              max_tasks: int | None = None, backend_options: dict | None = None,
-              command: str = "smcimm.sweep.runner.run_sweep", timing: dict | None = None) -> int:
+def run_sweep(
+    grid: Grid,
+    results: str | Path,
+    seeds: int | None = None,
+    scheduler: str | None = None,
+    workers: int = 2,
+    chunk: int | None = None,
+    backend: str = "compiled",
+    progress: bool = True,
+    max_tasks: int | None = None,
+    backend_options: dict | None = None,
+    command: str = "smcimm.sweep.runner.run_sweep",
+    timing: dict | None = None,
+) -> int:
     """Run every missing (variant, seed) cell of ``grid`` on dask and append its rows to ``results``.
 
     Parameters
@@ -258,8 +338,9 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
             table.close()
         close_quietly(bar, client, cluster)
         kept = _kept_cells(grid, seeds, results)
-        raise Interrupted(f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume") \
-            from None
+        raise Interrupted(
+            f"{kept} of {len(grid.variants) * seeds} cells kept in {results}, rerun to resume"
+        ) from None
     table.close()
     bar.close()
     client.close()
@@ -268,8 +349,9 @@ def run_sweep(grid: Grid, results: str | Path, seeds: int | None = None, schedul
     return appended
 
 
-def _prepare(grid: Grid, tasks: list, results: Path, backend: str, backend_options: dict | None,
-             command: str) -> tuple[dict, dict]:
+def _prepare(
+    grid: Grid, tasks: list, results: Path, backend: str, backend_options: dict | None, command: str
+) -> tuple[dict, dict]:
     """The library built (or refused) and the variants' trees generated here, once, before the workers
     start; the results' directory; (trees, provenance columns)."""
     from smcimm.sim.simulate import get_backend
@@ -290,13 +372,19 @@ def _connect(scheduler: str | None, workers: int, progress: bool) -> tuple:
     from dask.distributed import Client
 
     if progress:
-        print(f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
-              " ...", file=sys.stderr, flush=True)
+        print(
+            f"smcimm: {'connecting to ' + scheduler if scheduler else f'starting {workers} dask worker(s)'}"
+            " ...",
+            file=sys.stderr,
+            flush=True,
+        )
     cluster = None if scheduler else local_cluster(workers)
     return cluster, Client(scheduler or cluster)
 
 
-def _run_tasks(client, grid: Grid, tasks: list, run: tuple, table: ResultsTable, bar, timing: dict | None) -> int:
+def _run_tasks(
+    client, grid: Grid, tasks: list, run: tuple, table: ResultsTable, bar, timing: dict | None
+) -> int:
     """Submit ``tasks`` and write each chunk's rows as it arrives (results gathered in the background;
     a finished chunk is released from its worker once written). ``run``: (backend, options, trees)."""
     from dask.distributed import as_completed
@@ -306,8 +394,20 @@ def _run_tasks(client, grid: Grid, tasks: list, run: tuple, table: ResultsTable,
         client.get_task_stream(count=1)  # installs the scheduler's record of task start/stop times
         cpu, thread = cpu_seconds(client), time.thread_time()
         since, timing["submitted"] = time.time(), time.perf_counter()
-    futures = [client.submit(run_chunk, grid.base_data, str(grid.base_path), variant, seed_list, backend,
-                             options, trees.get(variant.name), pure=False) for variant, seed_list in tasks]
+    futures = [
+        client.submit(
+            run_chunk,
+            grid.base_data,
+            str(grid.base_path),
+            variant,
+            seed_list,
+            backend,
+            options,
+            trees.get(variant.name),
+            pure=False,
+        )
+        for variant, seed_list in tasks
+    ]
     chunks, appended = as_completed(futures, with_results=True), 0
     futures.clear()
     stats = _ChunkStats()
@@ -344,7 +444,9 @@ class _ChunkStats:
 def _cpu_since(client, before: dict) -> dict:
     """CPU seconds of this process and of the workers (summed) since ``before`` (:func:`cpu_seconds`)."""
     after = cpu_seconds(client)
-    workers = sum(after["workers"][w] - before["workers"][w] for w in after["workers"] if w in before["workers"])
+    workers = sum(
+        after["workers"][w] - before["workers"][w] for w in after["workers"] if w in before["workers"]
+    )
     return {"main_cpu_seconds": after["main"] - before["main"], "worker_cpu_seconds": workers}
 
 
@@ -354,20 +456,31 @@ def _compute_seconds(client, since: float, until: float) -> dict:
     ``start_idle_seconds`` and ``end_idle_seconds`` (each worker's wait for its first task after
     ``since`` and after its last task before ``until``, summed), ``gap_seconds`` (a worker's wait
     between two of its tasks, summed) and ``workers`` of the cluster."""
-    parts = [(record["worker"], part["start"], part["stop"]) for record in client.get_task_stream(start=since)
-             for part in record.get("startstops", ()) if part.get("action") == "compute"]
+    parts = [
+        (record["worker"], part["start"], part["stop"])
+        for record in client.get_task_stream(start=since)
+        for part in record.get("startstops", ())
+        if part.get("action") == "compute"
+    ]
     spans: dict = {}
     for worker, start, stop in parts:
         spans.setdefault(worker, []).append((start, stop))
     spans = {worker: sorted(s) for worker, s in spans.items()}
-    return {"compute_seconds": sum(stop - start for _, start, stop in parts),
-            "start_idle_seconds": sum(s[0][0] - since for s in spans.values()),
-            "end_idle_seconds": sum(until - s[-1][1] for s in spans.values()),
-            "gap_seconds": sum(b[0] - a[1] for s in spans.values() for a, b in zip(s, s[1:])),
-            "workers": len(client.scheduler_info()["workers"])}
+    return {
+        "compute_seconds": sum(stop - start for _, start, stop in parts),
+        "start_idle_seconds": sum(s[0][0] - since for s in spans.values()),
+        "end_idle_seconds": sum(until - s[-1][1] for s in spans.values()),
+        "gap_seconds": sum(b[0] - a[1] for s in spans.values() for a, b in zip(s, s[1:])),
+        "workers": len(client.scheduler_info()["workers"]),
+    }
 
 
 def _kept_cells(grid: Grid, seeds: int, results: Path) -> int:
     cells = {v.cell for v in grid.variants}
-    return len({(row["cell"], int(row["seed"])) for row in read_results(results)
-                if row["cell"] in cells and int(row["seed"]) < seeds})
+    return len(
+        {
+            (row["cell"], int(row["seed"]))
+            for row in read_results(results)
+            if row["cell"] in cells and int(row["seed"]) < seeds
+        }
+    )

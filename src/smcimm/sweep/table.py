@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
 from operator import itemgetter
 from pathlib import Path
-from typing import Sequence
 
 from smcimm.io.provenance import CSV_COLUMNS
 
@@ -91,11 +91,14 @@ class ResultsTable:
 
     def _open(self, fields: tuple[str, ...]) -> None:
         self.close()
-        wanted = list(fields) + [k for k in CSV_COLUMNS if k in self.columns] + \
-            [k for k in self.columns if k not in CSV_COLUMNS]
+        wanted = (
+            list(fields)
+            + [k for k in CSV_COLUMNS if k in self.columns]
+            + [k for k in self.columns if k not in CSV_COLUMNS]
+        )
         header, new = _table_fields(self.path, wanted)
         source = {name: i for i, name in enumerate((*fields, *self.columns))}
-        blank = len(fields) + len(self.columns)              # the "" appended to every row
+        blank = len(fields) + len(self.columns)  # the "" appended to every row
         indices = [source.get(name, blank) for name in header]
         self._order = itemgetter(*indices) if len(indices) > 1 else (lambda row: (row[indices[0]],))
         self._handle = self.path.open("a", newline="")

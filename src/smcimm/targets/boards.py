@@ -38,10 +38,20 @@ class Board:
 
 
 BOARDS: dict[str, Board] = {
-    "cortex-m4f": Board("cortex-m4f", "mps2-an386",
-                        ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"),
-                        "mps2_an386.ld", 168_000_000, "single"),
-    "cortex-m7": Board("cortex-m7", "mps2-an500",
-                       ("-mcpu=cortex-m7", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv5-d16"),
-                       "mps2_an500.ld", 480_000_000, "double"),
+    "cortex-m4f": Board(
+        "cortex-m4f",
+        "mps2-an386",
+        ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"),
+        "mps2_an386.ld",
+        168_000_000,
+        "single",
+    ),
+    "cortex-m7": Board(
+        "cortex-m7",
+        "mps2-an500",
+        ("-mcpu=cortex-m7", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv5-d16"),
+        "mps2_an500.ld",
+        480_000_000,
+        "double",
+    ),
 }

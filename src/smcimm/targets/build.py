@@ -7,16 +7,34 @@ import os
 import re
 import shutil
 import subprocess
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 from smcimm.io import resources
 from smcimm.targets.boards import Board
 
-__all__ = ["TargetError", "ToolchainMissingError", "INSTALL_HINT", "ApiFiles", "PACKAGE_DIR",
-           "GENERATED_DIR", "COMMON_FLAGS", "OPTIMISATION_FLAGS", "HOST_FLAGS", "target_flags", "find_toolchain", "api_files", "compiler_version",
-           "cross_build", "host_build", "run_host", "object_sizes", "undefined_symbols", "generated_sources"]
+__all__ = [
+    "TargetError",
+    "ToolchainMissingError",
+    "INSTALL_HINT",
+    "ApiFiles",
+    "PACKAGE_DIR",
+    "GENERATED_DIR",
+    "COMMON_FLAGS",
+    "OPTIMISATION_FLAGS",
+    "HOST_FLAGS",
+    "target_flags",
+    "find_toolchain",
+    "api_files",
+    "compiler_version",
+    "cross_build",
+    "host_build",
+    "run_host",
+    "object_sizes",
+    "undefined_symbols",
+    "generated_sources",
+]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: The generated tree (:func:`smcimm.io.resources.generated_dir`: the checkout's generated/, or the installed
@@ -38,6 +56,8 @@ def target_flags(board: Board, opt: str) -> list[str]:
     """Compiler flags of every file of a firmware build for ``board`` at ``opt`` (as target.json
     records them)."""
     return [*board.cpu_flags, opt, *OPTIMISATION_FLAGS, *COMMON_FLAGS]
+
+
 _SUPPORT_SOURCES = ("startup.c", "stack_paint.c")
 
 
@@ -83,8 +103,10 @@ def find_toolchain() -> dict[str, str]:
     ToolchainMissingError
         One line naming what is missing and the apt-get command that installs it.
     """
-    tools = {name: shutil.which(name) for name in
-             ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")}
+    tools = {
+        name: shutil.which(name)
+        for name in ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")
+    }
     missing = [name for name, path in tools.items() if path is None]
     if not missing:
         specs = _run([tools["arm-none-eabi-gcc"], "-print-file-name=rdimon.specs"]).strip()
@@ -119,22 +141,35 @@ def _run(command: Sequence[str], cwd: Path | None = None, stderr_lines: list[str
         raise TargetError(f"cannot run {command[0]}: {exc}") from None
     if done.returncode != 0:
         first = (done.stderr.strip() or done.stdout.strip() or "no output").splitlines()
-        raise TargetError(f"{Path(str(command[0])).name} failed (exit {done.returncode}): "
-                          f"{' | '.join(first[:3])}")
+        raise TargetError(
+            f"{Path(str(command[0])).name} failed (exit {done.returncode}): {' | '.join(first[:3])}"
+        )
     if stderr_lines is not None:
         stderr_lines.extend(done.stderr.splitlines())
     return done.stdout
 
 
 def _driver_defines(api: ApiFiles, steps: int, trace: bool, paint: bool) -> list[str]:
-    return [f'-DDRIVER_API_HEADER="{api.header.name}"', f"-DDRIVER_API_PREFIX={api.prefix}",
-            f"-DDRIVER_REAL={api.real}",
-            f"-DDRIVER_STEPS={steps}", f"-DDRIVER_TRACE={int(trace)}", f"-DDRIVER_PAINT={int(paint)}",
-            *api.defines]
+    return [
+        f'-DDRIVER_API_HEADER="{api.header.name}"',
+        f"-DDRIVER_API_PREFIX={api.prefix}",
+        f"-DDRIVER_REAL={api.real}",
+        f"-DDRIVER_STEPS={steps}",
+        f"-DDRIVER_TRACE={int(trace)}",
+        f"-DDRIVER_PAINT={int(paint)}",
+        *api.defines,
+    ]
 
 
-def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, opt: str,
-                runs: dict[str, tuple[int, bool, bool]], warnings: list[str]) -> dict[str, Path]:
+def cross_build(
+    board: Board,
+    api: ApiFiles,
+    tools: dict[str, str],
+    work: Path,
+    opt: str,
+    runs: dict[str, tuple[int, bool, bool]],
+    warnings: list[str],
+) -> dict[str, Path]:
     """Compile the controller object once (with ``-fstack-usage``; its warnings appended to
     ``warnings``) and link it into one driver executable per entry of ``runs`` (name -> (steps, trace,
     paint)). The start-up, stack-painting and driver files are compiled with ``-Werror``.
@@ -148,8 +183,11 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
     flags = target_flags(board, opt)
     include = ["-I", str(api.header.parent), "-I", str(GENERATED_DIR), "-I", str(PACKAGE_DIR)]
     controller = work / "controller.o"
-    _run([gcc, *flags, *api.defines, "-fstack-usage", *include, "-c", api.source, "-o", controller], cwd=work,
-         stderr_lines=warnings)
+    _run(
+        [gcc, *flags, *api.defines, "-fstack-usage", *include, "-c", api.source, "-o", controller],
+        cwd=work,
+        stderr_lines=warnings,
+    )
     support = []
     for name in _SUPPORT_SOURCES:
         obj = work / (Path(name).stem + ".o")
@@ -158,11 +196,38 @@ def cross_build(board: Board, api: ApiFiles, tools: dict[str, str], work: Path, 
     built = {"controller": controller}
     for run, (steps, trace, paint) in runs.items():
         driver = work / f"driver_{run}.o"
-        _run([gcc, *flags, "-Werror", *include, *_driver_defines(api, steps, trace, paint), "-c",
-              PACKAGE_DIR / "driver.c", "-o", driver], cwd=work)
+        _run(
+            [
+                gcc,
+                *flags,
+                "-Werror",
+                *include,
+                *_driver_defines(api, steps, trace, paint),
+                "-c",
+                PACKAGE_DIR / "driver.c",
+                "-o",
+                driver,
+            ],
+            cwd=work,
+        )
         elf = work / f"driver_{run}.elf"
-        _run([gcc, *flags, "--specs=rdimon.specs", "-nostartfiles", "-T", PACKAGE_DIR / board.linker_script,
-              *support, driver, controller, "-lm", "-o", elf], cwd=work)
+        _run(
+            [
+                gcc,
+                *flags,
+                "--specs=rdimon.specs",
+                "-nostartfiles",
+                "-T",
+                PACKAGE_DIR / board.linker_script,
+                *support,
+                driver,
+                controller,
+                "-lm",
+                "-o",
+                elf,
+            ],
+            cwd=work,
+        )
         built[run] = elf
     return built
 
@@ -179,9 +244,24 @@ def host_build(api: ApiFiles, work: Path, steps: int, opt: str) -> tuple[Path, s
     if not compiler or not shutil.which(compiler):
         raise TargetError(f"no host C compiler found (CC={os.environ.get('CC')!r}) for the reference run")
     exe = work / "driver_host"
-    _run([compiler, opt, *HOST_FLAGS, "-I", str(api.header.parent), "-I",
-          str(GENERATED_DIR), *_driver_defines(api, steps, False, False), PACKAGE_DIR / "driver.c",
-          api.source, "-lm", "-o", exe], cwd=work)
+    _run(
+        [
+            compiler,
+            opt,
+            *HOST_FLAGS,
+            "-I",
+            str(api.header.parent),
+            "-I",
+            str(GENERATED_DIR),
+            *_driver_defines(api, steps, False, False),
+            PACKAGE_DIR / "driver.c",
+            api.source,
+            "-lm",
+            "-o",
+            exe,
+        ],
+        cwd=work,
+    )
     return exe, compiler
 
 
@@ -195,10 +275,25 @@ def generated_sources(board: Board, api: ApiFiles, tools: dict[str, str], opt: s
     relative to the directory that holds the generated tree (in a checkout: the checkout), from the
     compiler's ``-MM`` output."""
     files: set[str] = set()
-    for source, extra in ((api.source, list(api.defines)),
-                          (PACKAGE_DIR / "driver.c", [f'-DDRIVER_API_HEADER="{api.header.name}"'])):
-        deps = _run([tools["arm-none-eabi-gcc"], *board.cpu_flags, opt, "-std=c99", *extra, "-I",
-                     str(api.header.parent), "-I", str(GENERATED_DIR), "-MM", source])
+    for source, extra in (
+        (api.source, list(api.defines)),
+        (PACKAGE_DIR / "driver.c", [f'-DDRIVER_API_HEADER="{api.header.name}"']),
+    ):
+        deps = _run(
+            [
+                tools["arm-none-eabi-gcc"],
+                *board.cpu_flags,
+                opt,
+                "-std=c99",
+                *extra,
+                "-I",
+                str(api.header.parent),
+                "-I",
+                str(GENERATED_DIR),
+                "-MM",
+                source,
+            ]
+        )
         for token in deps.replace("\\\n", " ").split()[1:]:
             path = Path(token).resolve()
             if path.parent == GENERATED_DIR.resolve() or path.parent == api.header.parent.resolve():

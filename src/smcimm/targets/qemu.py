@@ -20,7 +20,8 @@ COUNTING_METHOD = (
     "every executed block logged, counted between the return of drv_mark_begin and the entry of "
     "drv_mark_end around the step's call (includes 7-9 instructions of the driver: argument set-up, the "
     "call, the result's store; instructions_by_function lists them as main). Instructions skipped by an IT block are counted (QEMU translates and runs them as "
-    "no-ops, the cores issue them); no cache, flash wait-state or pipeline effects: instructions, not cycles")
+    "no-ops, the cores issue them); no cache, flash wait-state or pipeline effects: instructions, not cycles"
+)
 _TRACE = re.compile(r"^Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")
 _TIMEOUT_S = 600
 
@@ -28,17 +29,33 @@ _TIMEOUT_S = 600
 def run_qemu(board: Board, elf: Path, trace_log: Path | None = None) -> str:
     """Run ``elf`` on ``board``'s QEMU machine; its semihosting stdout. With ``trace_log``, one
     instruction per block and every executed block logged to that file."""
-    command = ["qemu-system-arm", "-M", board.machine, "-nographic", "-monitor", "none", "-serial", "none",
-               "-semihosting-config", "enable=on,target=native", "-kernel", str(elf)]
+    command = [
+        "qemu-system-arm",
+        "-M",
+        board.machine,
+        "-nographic",
+        "-monitor",
+        "none",
+        "-serial",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+        "-kernel",
+        str(elf),
+    ]
     if trace_log is not None:
         command += ["-singlestep", "-d", "exec,nochain", "-D", str(trace_log)]
     try:
         done = subprocess.run(command, capture_output=True, text=True, timeout=_TIMEOUT_S, check=False)
     except subprocess.TimeoutExpired:
-        raise TargetError(f"qemu-system-arm -M {board.machine} did not finish {elf.name} in {_TIMEOUT_S} s") from None
+        raise TargetError(
+            f"qemu-system-arm -M {board.machine} did not finish {elf.name} in {_TIMEOUT_S} s"
+        ) from None
     if done.returncode != 0 or not done.stdout.rstrip().endswith("done"):
         tail = (done.stderr.strip() or done.stdout.strip()[-200:] or "no output").splitlines()[-1]
-        raise TargetError(f"{elf.name} on qemu-system-arm -M {board.machine} failed (exit {done.returncode}): {tail}")
+        raise TargetError(
+            f"{elf.name} on qemu-system-arm -M {board.machine} failed (exit {done.returncode}): {tail}"
+        )
     return done.stdout
 
 
@@ -62,9 +79,16 @@ def parse_driver_output(stdout: str, real: str, n_modes: int) -> dict:
     if not rows:
         raise TargetError("the driver printed no step")
     values = _bits_to_values([w for r in rows for w in r[3:]], real).reshape(len(rows), n_modes + 2)
-    return {"k": np.array([int(r[0]) for r in rows]), "mode": np.array([int(r[1]) for r in rows]),
-            "skipped": np.array([int(r[2]) for r in rows]), "u": values[:, 0], "mu": values[:, 1:-1],
-            "u_smc": values[:, -1], "marks": marks, "stack": stack}
+    return {
+        "k": np.array([int(r[0]) for r in rows]),
+        "mode": np.array([int(r[1]) for r in rows]),
+        "skipped": np.array([int(r[2]) for r in rows]),
+        "u": values[:, 0],
+        "mu": values[:, 1:-1],
+        "u_smc": values[:, -1],
+        "marks": marks,
+        "stack": stack,
+    }
 
 
 def count_marked_instructions(trace_log: Path, symbols: dict[str, tuple[int, int]]) -> list[tuple[int, dict]]:

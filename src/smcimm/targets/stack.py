@@ -55,8 +55,11 @@ def _ends_flow(mnemonic: str, operands: str) -> bool:
     """True for an unconditional return or branch, or a call as the last instruction (a call of a
     function that does not return): no fall-through into the next symbol."""
     base = mnemonic.split(".")[0]
-    return (base in ("b", "bx", "bl", "blx", "udf", "bkpt") or (base in ("pop", "ldmia", "ldm") and "pc" in operands)
-            or (base in ("ldr", "mov") and operands.startswith("pc")))
+    return (
+        base in ("b", "bx", "bl", "blx", "udf", "bkpt")
+        or (base in ("pop", "ldmia", "ldm") and "pc" in operands)
+        or (base in ("ldr", "mov") and operands.startswith("pc"))
+    )
 
 
 def disassembly_call_graph(objdump: str, elf: Path) -> tuple[dict[str, int], dict[str, set[str]], set[str]]:
@@ -73,8 +76,9 @@ def disassembly_call_graph(objdump: str, elf: Path) -> tuple[dict[str, int], dic
     indirect : set
         Functions with an indirect call (``blx rN``), whose callees are unknown.
     """
-    text = subprocess.run([objdump, "-d", "--no-show-raw-insn", str(elf)], capture_output=True, text=True,
-                          check=True).stdout
+    text = subprocess.run(
+        [objdump, "-d", "--no-show-raw-insn", str(elf)], capture_output=True, text=True, check=True
+    ).stdout
     frames: dict[str, int] = {}
     callees: dict[str, set[str]] = {}
     indirect: set[str] = set()
@@ -108,8 +112,12 @@ def disassembly_call_graph(objdump: str, elf: Path) -> tuple[dict[str, int], dic
     return frames, callees, indirect
 
 
-def worst_stack_path(root: str, frames: dict[str, int], callees: dict[str, set[str]],
-                     compiler_frames: dict[str, tuple[int, str]]) -> tuple[int, list[str]]:
+def worst_stack_path(
+    root: str,
+    frames: dict[str, int],
+    callees: dict[str, set[str]],
+    compiler_frames: dict[str, tuple[int, str]],
+) -> tuple[int, list[str]]:
     """Largest sum of frames over the call paths from ``root``; a function's frame is the compiler's
     (``-fstack-usage``) when it has one, else its disassembly's. Returns (bytes, path)."""
     memo: dict[str, tuple[int, list[str]]] = {}

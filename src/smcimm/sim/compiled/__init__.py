@@ -12,16 +12,42 @@
 """
 
 from smcimm.sim.compiled.backend import CompiledBackend, compiled_backend
-from smcimm.sim.compiled.library import (LibraryError, LibraryPolicy, LibraryRefusedError, build_library, library_for,
-                                     load_function)
+from smcimm.sim.compiled.library import (
+    LibraryError,
+    LibraryPolicy,
+    LibraryRefusedError,
+    build_library,
+    library_for,
+    load_function,
+)
 from smcimm.sim.compiled.rollout import ClosedLoopStream, ImmInit, RolloutError, Tuning, rollout_compiled
-from smcimm.sim.compiled.single import SingleClosedLoop, SinglePrecisionBackend, rollout_single, single_backend
+from smcimm.sim.compiled.single import (
+    SingleClosedLoop,
+    SinglePrecisionBackend,
+    rollout_single,
+    single_backend,
+)
 from smcimm.sim.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings
 
 __all__ = [
-    "ClosedLoopStream", "CompileError", "CompilerNotFoundError", "CompileSettings", "CompiledBackend", "ImmInit",
+    "ClosedLoopStream",
+    "CompileError",
+    "CompilerNotFoundError",
+    "CompileSettings",
+    "CompiledBackend",
+    "ImmInit",
     "LibraryError",
-    "LibraryPolicy", "LibraryRefusedError", "RolloutError", "Tuning", "build_library", "compiled_backend",
-    "library_for", "load_function", "rollout_compiled", "SingleClosedLoop", "SinglePrecisionBackend", "rollout_single",
+    "LibraryPolicy",
+    "LibraryRefusedError",
+    "RolloutError",
+    "Tuning",
+    "build_library",
+    "compiled_backend",
+    "library_for",
+    "load_function",
+    "rollout_compiled",
+    "SingleClosedLoop",
+    "SinglePrecisionBackend",
+    "rollout_single",
     "single_backend",
 ]

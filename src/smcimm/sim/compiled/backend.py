@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm.errors import BackendUnavailableError
 from smcimm.io import resources
+from smcimm.io.generated_manifest import load_manifest
+from smcimm.io.matrices import load_matrices
 from smcimm.sim.compiled.library import LibraryError, LibraryPolicy, library_for
 from smcimm.sim.compiled.measured import measured_function, measured_rollout
 from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_compiled, tuning_vector
 from smcimm.sim.compiled.toolchain import CompileError, CompileSettings
-from smcimm.errors import BackendUnavailableError
-from smcimm.io.generated_manifest import load_manifest
-from smcimm.io.matrices import load_matrices
 
 __all__ = ["CompiledBackend", "compiled_backend"]
 
@@ -48,12 +48,13 @@ class CompiledBackend:
     build_library = staticmethod(library_for)
     rollout_function = staticmethod(rollout_compiled)
 
-    def __init__(self, settings: CompileSettings | None = None, *,
-                 policy: LibraryPolicy = LibraryPolicy()) -> None:
+    def __init__(
+        self, settings: CompileSettings | None = None, *, policy: LibraryPolicy = LibraryPolicy()
+    ) -> None:
         self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
         self._libraries: dict[Path, str] = {}
-        self._checked: dict[tuple[Path, int], object] = {}   # setups checked (kept alive: ids stay unique)
-        self._prepared: dict[int, tuple] = {}                # measured rollouts' constants per setup
+        self._checked: dict[tuple[Path, int], object] = {}  # setups checked (kept alive: ids stay unique)
+        self._prepared: dict[int, tuple] = {}  # measured rollouts' constants per setup
 
     def library(self, generated_dir: str | Path | None = None) -> str:
         """The library of a generated tree (default generated/) under this backend's policy.
@@ -71,7 +72,11 @@ class CompiledBackend:
             try:
                 cached = str(self.build_library(directory, self.policy))
             except (CompileError, LibraryError) as exc:
-                unavailable = "compiled backend" if self.precision == "double" else f"{self.precision}-precision backend"
+                unavailable = (
+                    "compiled backend"
+                    if self.precision == "double"
+                    else f"{self.precision}-precision backend"
+                )
                 raise BackendUnavailableError(f"{unavailable} unavailable: {exc}") from exc
             self._libraries[directory] = cached
         return cached
@@ -85,24 +90,43 @@ class CompiledBackend:
             return
         tree = load_matrices(Path(directory) / "eha_matrices.json")
         if not (np.array_equal(tree.F, setup.F) and np.array_equal(tree.G, setup.G)):
-            raise ValueError(f"{directory}: its compiled controller has other mode models than the setup's F, G; "
-                             "pass the tree generated for them (controller_setup(scenario, generated_dir))")
-        offset = json.loads((Path(directory) / "eha_matrices.json").read_text(encoding="utf-8")).get("gain_offset", 0.0)
+            raise ValueError(
+                f"{directory}: its compiled controller has other mode models than the setup's F, G; "
+                "pass the tree generated for them (controller_setup(scenario, generated_dir))"
+            )
+        offset = json.loads((Path(directory) / "eha_matrices.json").read_text(encoding="utf-8")).get(
+            "gain_offset", 0.0
+        )
         smc = setup.smc
-        if not (np.array_equal(tree.F_tilde_max, smc.F_tilde_max) and np.array_equal(tree.G_tilde_max, smc.G_tilde_max)
-                and float(offset) == float(smc.gain_offset)):
-            raise ValueError(f"{directory}: its compiled controller has other gain bounds (F_tilde_max, G_tilde_max, "
-                             "gain_offset) than the setup's; for controller.gain = 'certified' pass the tree of "
-                             "smcimm.io.variant_trees.generate_variant(scenario)")
+        if not (
+            np.array_equal(tree.F_tilde_max, smc.F_tilde_max)
+            and np.array_equal(tree.G_tilde_max, smc.G_tilde_max)
+            and float(offset) == float(smc.gain_offset)
+        ):
+            raise ValueError(
+                f"{directory}: its compiled controller has other gain bounds (F_tilde_max, G_tilde_max, "
+                "gain_offset) than the setup's; for controller.gain = 'certified' pass the tree of "
+                "smcimm.io.variant_trees.generate_variant(scenario)"
+            )
         self._checked[key] = setup
 
     def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:
         self._check_models(setup)
         library = self.library(setup.generated_dir)
         imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
-        return self.rollout_function(controller, inputs.desired, inputs.process_noise, inputs.measurement_noise,
-                                     inputs.mode_index, inputs.plant_coefficients, inputs.initial_state, imm,
-                                     Tuning.from_setup(setup), generated_dir=setup.generated_dir, library=library)
+        return self.rollout_function(
+            controller,
+            inputs.desired,
+            inputs.process_noise,
+            inputs.measurement_noise,
+            inputs.mode_index,
+            inputs.plant_coefficients,
+            inputs.initial_state,
+            imm,
+            Tuning.from_setup(setup),
+            generated_dir=setup.generated_dir,
+            library=library,
+        )
 
     def measured_rollouts(self, inputs, setup, audits: dict, gain: np.ndarray, marks) -> dict | None:
         """Both controllers through the measured C rollout (:mod:`smcimm.sim.compiled.measured`):
@@ -117,22 +141,41 @@ class CompiledBackend:
             return None
         library, manifest, constants, states = prepared
         n = len(mode)
-        sequences = (np.ascontiguousarray(inputs.desired, dtype=float),
-                     np.ascontiguousarray(inputs.process_noise, dtype=float),
-                     np.ascontiguousarray(inputs.measurement_noise, dtype=float),
-                     np.ascontiguousarray(mode, dtype=np.int64))
+        sequences = (
+            np.ascontiguousarray(inputs.desired, dtype=float),
+            np.ascontiguousarray(inputs.process_noise, dtype=float),
+            np.ascontiguousarray(inputs.measurement_noise, dtype=float),
+            np.ascontiguousarray(mode, dtype=np.int64),
+        )
         if sequences[0].shape != (n + 1, 3) or sequences[1].shape != (n, 3) or sequences[2].shape != (n, 3):
-            raise ValueError(f"expected xd (N+1, 3), W, V (N, 3) for N = {n} modes; got {sequences[0].shape}, "
-                             f"{sequences[1].shape}, {sequences[2].shape}")
-        return {controller: measured_rollout(library, manifest, controller, states[controller], constants, sequences,
-                                             audits[controller], gain, marks)
-                for controller in ("smc", "smc_imm")}
+            raise ValueError(
+                f"expected xd (N+1, 3), W, V (N, 3) for N = {n} modes; got {sequences[0].shape}, "
+                f"{sequences[1].shape}, {sequences[2].shape}"
+            )
+        return {
+            controller: measured_rollout(
+                library,
+                manifest,
+                controller,
+                states[controller],
+                constants,
+                sequences,
+                audits[controller],
+                gain,
+                marks,
+            )
+            for controller in ("smc", "smc_imm")
+        }
 
     def _measured_setup(self, setup, inputs) -> tuple | None:
         """(library, manifest, (tuning vector, table), initial states) of a setup, kept for the next seed
         (the same setup, plant table and initial state and estimate); None if the library has no
         measured rollout."""
-        key = (inputs.plant_coefficients.tobytes(), inputs.initial_state.tobytes(), inputs.initial_estimate.tobytes())
+        key = (
+            inputs.plant_coefficients.tobytes(),
+            inputs.initial_state.tobytes(),
+            inputs.initial_estimate.tobytes(),
+        )
         kept = self._prepared.get(id(setup))
         if kept is not None and kept[0] is setup and kept[1] == key:
             return kept[2]
@@ -143,8 +186,10 @@ class CompiledBackend:
         manifest = load_manifest(setup.generated_dir)
         table = np.ascontiguousarray(inputs.plant_coefficients, dtype=float)
         if table.shape != (manifest.n_modes, manifest.plant_coefficients):
-            raise ValueError(f"plant_coefficients: expected shape ({manifest.n_modes}, {manifest.plant_coefficients}), "
-                             f"got {table.shape}")
+            raise ValueError(
+                f"plant_coefficients: expected shape ({manifest.n_modes}, {manifest.plant_coefficients}), "
+                f"got {table.shape}"
+            )
         constants = (tuning_vector(Tuning.from_setup(setup).values(manifest), manifest), table.reshape(-1))
         imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
         states = {c: closed_loop_state(manifest, c, inputs.initial_state, imm) for c in ("smc", "smc_imm")}

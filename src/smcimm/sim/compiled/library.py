@@ -27,19 +27,34 @@ import hashlib
 import re
 import sys
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import casadi as ca
 
 from smcimm.io import resources
-from smcimm.sim.compiled.toolchain import CompileError, CompilerNotFoundError, CompileSettings, compile_c, find_compiler
 from smcimm.io.generated_manifest import Manifest, check_current, load_manifest
 from smcimm.sim.compiled import build_cache
+from smcimm.sim.compiled.toolchain import (
+    CompileError,
+    CompilerNotFoundError,
+    CompileSettings,
+    compile_c,
+    find_compiler,
+)
 
-__all__ = ["LibraryError", "LibraryRefusedError", "LibraryPolicy", "library_hashes", "library_files",
-           "library_path", "build_library", "library_for", "load_function"]
+__all__ = [
+    "LibraryError",
+    "LibraryRefusedError",
+    "LibraryPolicy",
+    "library_hashes",
+    "library_files",
+    "library_path",
+    "build_library",
+    "library_for",
+    "load_function",
+]
 
 _HASH = re.compile(rb"Inputs (sha256:[0-9a-f]{64})")
 _LIBRARY_NAME = re.compile(r"^libsmcimm_([0-9a-f]{16})_([0-9a-f]{16})\.so$")
@@ -81,7 +96,7 @@ class LibraryPolicy:
 
 def _short(source_hash: str) -> str:
     """``sha256:<first 16 hex digits>``, the part a library's file name carries."""
-    return source_hash[:len("sha256:") + 16]
+    return source_hash[: len("sha256:") + 16]
 
 
 def library_hashes(build_dir: str | Path | None = None) -> list[str]:
@@ -104,19 +119,24 @@ def library_files(manifest: Manifest) -> dict[str, bytes]:
     return files
 
 
-def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None,
-                 flags: tuple[str, ...] = CompileSettings.host().flags) -> Path:
+def library_path(
+    files: Mapping[str, bytes],
+    build_dir: str | Path | None = None,
+    flags: tuple[str, ...] = CompileSettings.host().flags,
+) -> Path:
     """Where the library of ``files`` lives: ``libsmcimm_<source hash>_<digest>.so`` in ``build_dir``, the
     digest being of the sources and the compiler ``flags`` (default those of :class:`LibraryPolicy`)."""
     banner = next((content for name, content in sorted(files.items()) if name.endswith(".c")), b"")
     match = _HASH.search(banner)
     if match is None:
-        raise LibraryError("the library sources have no source-hash banner; regenerate with `python -m codegen`")
+        raise LibraryError(
+            "the library sources have no source-hash banner; regenerate with `python -m codegen`"
+        )
     digest = hashlib.sha256()
     for name in sorted(files):
         digest.update(name.encode() + b"\0" + files[name])
     digest.update(b"\0".join(flag.encode() for flag in flags))
-    source = match.group(1).decode()[len("sha256:"):]
+    source = match.group(1).decode()[len("sha256:") :]
     build_dir = Path(build_dir) if build_dir is not None else resources.build_dir()
     return build_dir / f"libsmcimm_{source[:16]}_{digest.hexdigest()[:16]}.so"
 
@@ -124,8 +144,11 @@ def library_path(files: Mapping[str, bytes], build_dir: str | Path | None = None
 def _compile(manifest: Manifest, files: Mapping[str, bytes], path: Path, settings: CompileSettings) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     find_compiler(settings)  # none: its error alone, no announcement of a compile that cannot run
-    print(f"smcimm: compiling the controller library (first use of these sources) into {path.parent} ...",
-          file=sys.stderr, flush=True)
+    print(
+        f"smcimm: compiling the controller library (first use of these sources) into {path.parent} ...",
+        file=sys.stderr,
+        flush=True,
+    )
     with tempfile.TemporaryDirectory(prefix=".sources-", dir=path.parent) as tmp:
         for name, content in files.items():
             (Path(tmp) / name).write_bytes(content)
@@ -143,8 +166,14 @@ def _compile(manifest: Manifest, files: Mapping[str, bytes], path: Path, setting
                 raise
             # A compiler that rejects the host flags (HOST_FLAGS): the portable build computes the
             # same numbers. It keeps the file name of the requested settings.
-            compile_c(sources, path, shared=True, flags=flags, include_dirs=[Path(tmp)],
-                      settings=settings.portable())
+            compile_c(
+                sources,
+                path,
+                shared=True,
+                flags=flags,
+                include_dirs=[Path(tmp)],
+                settings=settings.portable(),
+            )
     build_cache.prune(path)  # build/ bounded: this hash's libraries and a few recent others
 
 
@@ -187,13 +216,18 @@ def library_for(generated_dir: str | Path | None = None, policy: LibraryPolicy =
             f"--no-build: no controller library of the current sources in {policy.library_dir}: expected "
             f"{path.name} (source hash {_short(manifest.source_hash)}, flags "
             f"{' '.join(policy.settings.flags)}), found libraries of source hash: {found}; "
-            f"{hint}drop --no-build")
+            f"{hint}drop --no-build"
+        )
     _compile(manifest, files, path, policy.settings)
     return path
 
 
-def build_library(generated_dir: str | Path | None = None, build_dir: str | Path | None = None, *,
-                  settings: CompileSettings = CompileSettings.host()) -> Path:
+def build_library(
+    generated_dir: str | Path | None = None,
+    build_dir: str | Path | None = None,
+    *,
+    settings: CompileSettings = CompileSettings.host(),
+) -> Path:
     """Compile the library of a (current) generated tree, once: a library of the same content is reused.
 
     Parameters
@@ -216,9 +250,8 @@ def build_library(generated_dir: str | Path | None = None, build_dir: str | Path
     return library_for(generated_dir, policy)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_function(library: str, name: str) -> ca.Function:
     """``casadi.external(name, library)``, cached per (path, name) for this process."""
     build_cache.hold(library)  # in use: never pruned while this process runs
     return ca.external(name, str(library))
-

@@ -15,8 +15,8 @@ import threading
 
 import numpy as np
 
-from smcimm.sim.compiled.rollout import RolloutError, named_outputs, output_arrays
 from smcimm.io.generated_manifest import Manifest
+from smcimm.sim.compiled.rollout import RolloutError, named_outputs, output_arrays
 from smcimm.study.metrics_in_c import RunMarks, measures_size
 
 __all__ = ["SYMBOL", "measured_function", "measured_rollout"]
@@ -26,7 +26,7 @@ SYMBOL = "smcimm_measured_rollout"
 _SCRATCH = threading.local()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def measured_function(library: str):
     """The library's measured rollout (ctypes), or None if the library has none (an older tree)."""
     try:
@@ -50,8 +50,17 @@ def _pointer(array: np.ndarray | None) -> int | None:
     return None if array is None else array.ctypes.data
 
 
-def measured_rollout(library: str, manifest: Manifest, controller: str, state: np.ndarray, constants, sequences,
-                     audit: np.ndarray, gain: np.ndarray, marks: RunMarks) -> tuple[dict[str, np.ndarray], np.ndarray]:
+def measured_rollout(
+    library: str,
+    manifest: Manifest,
+    controller: str,
+    state: np.ndarray,
+    constants,
+    sequences,
+    audit: np.ndarray,
+    gain: np.ndarray,
+    marks: RunMarks,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Run one controller over the whole horizon; returns (logged outputs, measures).
 
     Parameters
@@ -83,17 +92,33 @@ def measured_rollout(library: str, manifest: Manifest, controller: str, state: n
     xd, W, V, mode = sequences
     n, r = len(mode), manifest.n_modes
     if gain.shape != (n,) or gain.dtype != np.float64 or not gain.flags.c_contiguous:
-        raise ValueError(f"gain: expected a contiguous float array of shape ({n},), got {gain.shape} {gain.dtype}")
-    arrays, z = output_arrays(n, manifest.output_rows(controller))     # x, u[, mu, skipped]
+        raise ValueError(
+            f"gain: expected a contiguous float array of shape ({n},), got {gain.shape} {gain.dtype}"
+        )
+    arrays, z = output_arrays(n, manifest.output_rows(controller))  # x, u[, mu, skipped]
     pointers = [_pointer(a) for a in arrays] + [None] * (4 - len(arrays))
     measures = np.empty(measures_size(r, len(marks.switches)))
     state_final = np.empty(manifest.state_size(controller))
-    marks_vector, scratch = marks.vector(), _scratch(n)          # referenced until the call returns
-    status = function(int(controller == "smc_imm"), n, _pointer(state), _pointer(tuning), _pointer(table),
-                      _pointer(xd), _pointer(W), _pointer(V), _pointer(mode),
-                      *pointers, _pointer(z),
-                      _pointer(state_final), _pointer(audit), _pointer(gain), _pointer(marks_vector),
-                      _pointer(measures), _pointer(scratch))
+    marks_vector, scratch = marks.vector(), _scratch(n)  # referenced until the call returns
+    status = function(
+        int(controller == "smc_imm"),
+        n,
+        _pointer(state),
+        _pointer(tuning),
+        _pointer(table),
+        _pointer(xd),
+        _pointer(W),
+        _pointer(V),
+        _pointer(mode),
+        *pointers,
+        _pointer(z),
+        _pointer(state_final),
+        _pointer(audit),
+        _pointer(gain),
+        _pointer(marks_vector),
+        _pointer(measures),
+        _pointer(scratch),
+    )
     if status != 0:
         raise RolloutError(f"{SYMBOL} ({controller}) failed: a mode index outside [0, {r}) or a failing step")
     return named_outputs(controller, arrays, z, r), measures

@@ -15,12 +15,22 @@ from typing import Any
 
 import numpy as np
 
-from smcimm.sim.compiled.library import library_for, load_function
 from smcimm.io.generated_manifest import Manifest, load_manifest
+from smcimm.sim.compiled.library import library_for, load_function
 
-__all__ = ["RolloutError", "Tuning", "ImmInit", "tuning_vector", "closed_loop_state", "rollout_arrays",
-           "output_arrays", "named_outputs",
-           "ClosedLoopStream", "rollout_compiled", "chunk_calls"]
+__all__ = [
+    "RolloutError",
+    "Tuning",
+    "ImmInit",
+    "tuning_vector",
+    "closed_loop_state",
+    "rollout_arrays",
+    "output_arrays",
+    "named_outputs",
+    "ClosedLoopStream",
+    "rollout_compiled",
+    "chunk_calls",
+]
 
 
 class RolloutError(RuntimeError):
@@ -64,23 +74,34 @@ class Tuning:
     def values(self, manifest: Manifest) -> dict[str, Any]:
         """Every field, None replaced by the manifest's default."""
         defaults = manifest.default_tuning
-        return {name: defaults[name] if getattr(self, name) is None else getattr(self, name)
-                for name in manifest.tuning_layout}
+        return {
+            name: defaults[name] if getattr(self, name) is None else getattr(self, name)
+            for name in manifest.tuning_layout
+        }
 
     def vector(self, manifest: Manifest | None = None) -> np.ndarray:
         """The packed tuning vector of ``manifest``'s layout (default: the generated tree's)."""
         return tuning_vector(self.values(manifest or load_manifest()), manifest or load_manifest())
 
     @classmethod
-    def from_setup(cls, setup) -> "Tuning":
+    def from_setup(cls, setup) -> Tuning:
         """From a ``smcimm.sim.simulate.ControllerSetup``."""
         if setup.smc.z_limit != setup.imm.z_limit:
-            raise ValueError("tuning: the compiled steps have one z_limit; the SMC and IMM configs differ "
-                             f"({setup.smc.z_limit!r} != {setup.imm.z_limit!r})")
-        return cls(epsilon=setup.smc.epsilon, u_max=setup.smc.u_max, v_max=np.array(setup.smc.v_max),
-                   mu_floor=setup.imm.mu_floor, use_estimate=setup.controller_input == "estimate",
-                   transition=np.array(setup.imm.transition), Q=np.array(setup.imm.Q),
-                   R=np.array(setup.imm.R), z_limit=setup.imm.z_limit)
+            raise ValueError(
+                "tuning: the compiled steps have one z_limit; the SMC and IMM configs differ "
+                f"({setup.smc.z_limit!r} != {setup.imm.z_limit!r})"
+            )
+        return cls(
+            epsilon=setup.smc.epsilon,
+            u_max=setup.smc.u_max,
+            v_max=np.array(setup.smc.v_max),
+            mu_floor=setup.imm.mu_floor,
+            use_estimate=setup.controller_input == "estimate",
+            transition=np.array(setup.imm.transition),
+            Q=np.array(setup.imm.Q),
+            R=np.array(setup.imm.R),
+            z_limit=setup.imm.z_limit,
+        )
 
 
 def tuning_vector(values: dict[str, Any], manifest: Manifest) -> np.ndarray:
@@ -97,10 +118,14 @@ def tuning_vector(values: dict[str, Any], manifest: Manifest) -> np.ndarray:
             value = 1.0 if value else 0.0
         v[layout[name]] = np.asarray(value, dtype=float).reshape(-1)
     z_limit, limit = values["z_limit"], manifest.max_z_limit
-    if not 0.0 < z_limit <= limit:          # first: names z_limit even if it is NaN
+    if not 0.0 < z_limit <= limit:  # first: names z_limit even if it is NaN
         raise ValueError(f"tuning: z_limit must be in (0, {limit:g}], got {z_limit!r}")
-    if (not np.isfinite(v).all() or values["epsilon"] <= 0 or values["u_max"] <= 0
-            or (v[layout["v_max"]] < 0).any()):
+    if (
+        not np.isfinite(v).all()
+        or values["epsilon"] <= 0
+        or values["u_max"] <= 0
+        or (v[layout["v_max"]] < 0).any()
+    ):
         raise ValueError("tuning: epsilon and u_max must be > 0, v_max >= 0, all finite")
     Pi = v[layout["transition"]].reshape(manifest.n_modes, manifest.n_modes)
     if not np.allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=1e-9) or (Pi < 0).any():
@@ -143,8 +168,10 @@ def rollout_arrays(xd, W, V, mode_index, n_plant: int) -> tuple[np.ndarray, ...]
     xd, W, V = (np.ascontiguousarray(a, dtype=float) for a in (xd, W, V))
     n = len(W)
     if xd.shape != (n + 1, 3) or W.shape != (n, 3) or V.shape != (n, 3) or np.shape(mode_index) != (n,):
-        raise ValueError(f"expected xd (N+1, 3), W, V (N, 3), mode_index (N,); got {xd.shape}, "
-                         f"{W.shape}, {V.shape}, {np.shape(mode_index)}")
+        raise ValueError(
+            f"expected xd (N+1, 3), W, V (N, 3), mode_index (N,); got {xd.shape}, "
+            f"{W.shape}, {V.shape}, {np.shape(mode_index)}"
+        )
     given = np.asarray(mode_index)
     mode = np.ascontiguousarray(given, dtype=float)
     # Integer input needs no integrality test (the pass over N that would cost most of this check).
@@ -161,13 +188,15 @@ def output_arrays(n: int, rows: tuple[int, ...]) -> tuple[list[np.ndarray], np.n
     block = np.empty(n * (sum(rows) + 3))
     views, start = [], 0
     for size in (*rows, 3):
-        view = block[start:start + n * size]
+        view = block[start : start + n * size]
         views.append(view.reshape(n, size) if size > 1 else view)
         start += n * size
     return views[:-1], views[-1]
 
 
-def named_outputs(controller: str, outputs: list[np.ndarray], z: np.ndarray, n_modes: int) -> dict[str, np.ndarray]:
+def named_outputs(
+    controller: str, outputs: list[np.ndarray], z: np.ndarray, n_modes: int
+) -> dict[str, np.ndarray]:
     """The rollout outputs of :func:`output_arrays` by name, as :func:`rollout_compiled` returns them:
     ``x``, ``z``, ``u``, and for SMC-IMM ``mu`` (n, r) for any r, one mode included, and ``skipped`` (bool)."""
     result = {"x": outputs[0], "z": z, "u": outputs[1]}
@@ -177,9 +206,15 @@ def named_outputs(controller: str, outputs: list[np.ndarray], z: np.ndarray, n_m
     return result
 
 
-def _run_chunks(manifest: Manifest, library: Path, controller: str, state: np.ndarray,
-                constants: tuple[np.ndarray, ...], sequences: tuple[np.ndarray, ...],
-                outputs: list[np.ndarray]) -> np.ndarray:
+def _run_chunks(
+    manifest: Manifest,
+    library: Path,
+    controller: str,
+    state: np.ndarray,
+    constants: tuple[np.ndarray, ...],
+    sequences: tuple[np.ndarray, ...],
+    outputs: list[np.ndarray],
+) -> np.ndarray:
     """Evaluate the chunk rollouts in place; returns the final closed-loop state."""
     xd, W, V, mode = sequences
     states = [np.array(state, dtype=float), np.empty_like(state, dtype=float)]
@@ -192,11 +227,20 @@ def _run_chunks(manifest: Manifest, library: Path, controller: str, state: np.nd
         for i, value in enumerate(constants, start=1):
             buffer.set_arg(i, memoryview(value))
         while n - k >= size:
-            for i, value in enumerate((states[0], None, None, xd[k:k + size + 1], W[k:k + size],
-                                       V[k:k + size], mode[k:k + size])):
+            for i, value in enumerate(
+                (
+                    states[0],
+                    None,
+                    None,
+                    xd[k : k + size + 1],
+                    W[k : k + size],
+                    V[k : k + size],
+                    mode[k : k + size],
+                )
+            ):
                 if value is not None:
                     buffer.set_arg(i, memoryview(value))
-            for i, value in enumerate([*(o[k:k + size] for o in outputs), states[1]]):
+            for i, value in enumerate([*(o[k : k + size] for o in outputs), states[1]]):
                 buffer.set_res(i, memoryview(value))
             evaluate()
             if buffer.ret() != 0:
@@ -228,8 +272,16 @@ class ClosedLoopStream:
         The library of that tree (default :func:`smcimm.sim.compiled.library.library_for`).
     """
 
-    def __init__(self, controller: str, plant_coefficients, x0, imm: ImmInit, tuning: Tuning = Tuning(),
-                 generated_dir: str | Path | None = None, library: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        controller: str,
+        plant_coefficients,
+        x0,
+        imm: ImmInit,
+        tuning: Tuning = Tuning(),
+        generated_dir: str | Path | None = None,
+        library: str | Path | None = None,
+    ) -> None:
         manifest = load_manifest(generated_dir)
         r, width = manifest.n_modes, manifest.plant_coefficients
         table = np.ascontiguousarray(plant_coefficients, dtype=float)
@@ -248,15 +300,26 @@ class ClosedLoopStream:
         sequences = rollout_arrays(xd, W, V, mode_index, r)
         n = len(sequences[3])
         outputs, z = output_arrays(n, manifest.output_rows(self.controller))
-        self.state = _run_chunks(manifest, self.library, self.controller, self.state, self._constants,
-                                 sequences, outputs)
+        self.state = _run_chunks(
+            manifest, self.library, self.controller, self.state, self._constants, sequences, outputs
+        )
         np.add(outputs[0], sequences[2], out=z)
         return named_outputs(self.controller, outputs, z, r)
 
 
-def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, x0, imm: ImmInit,
-                     tuning: Tuning = Tuning(), generated_dir: str | Path | None = None,
-                     library: str | Path | None = None) -> dict[str, np.ndarray]:
+def rollout_compiled(
+    controller: str,
+    xd,
+    W,
+    V,
+    mode_index,
+    plant_coefficients,
+    x0,
+    imm: ImmInit,
+    tuning: Tuning = Tuning(),
+    generated_dir: str | Path | None = None,
+    library: str | Path | None = None,
+) -> dict[str, np.ndarray]:
     """Run the N-step closed loop (plant (5.1)-(5.3) + controller) in compiled C.
 
     Parameters
@@ -287,8 +350,9 @@ def rollout_compiled(controller: str, xd, W, V, mode_index, plant_coefficients, 
         ``x`` (N, 3) state at step k, ``z`` (N, 3) = x + V, ``u`` (N,); SMC-IMM also ``mu`` (N, r)
         (``mu[0] = mu0``) and ``skipped`` (N,) bool (``skipped[0] = False``).
     """
-    return ClosedLoopStream(controller, plant_coefficients, x0, imm, tuning, generated_dir,
-                            library).advance(xd, W, V, mode_index)
+    return ClosedLoopStream(controller, plant_coefficients, x0, imm, tuning, generated_dir, library).advance(
+        xd, W, V, mode_index
+    )
 
 
 def chunk_calls(stream: ClosedLoopStream, xd, W, V, mode_index):
@@ -300,6 +364,8 @@ def chunk_calls(stream: ClosedLoopStream, xd, W, V, mode_index):
     state = stream.state.copy()
 
     def run() -> None:
-        _run_chunks(stream.manifest, stream.library, stream.controller, state, stream._constants, sequences, outputs)
+        _run_chunks(
+            stream.manifest, stream.library, stream.controller, state, stream._constants, sequences, outputs
+        )
 
     return run

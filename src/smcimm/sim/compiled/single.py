@@ -23,14 +23,28 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm.io.generated_manifest import Manifest, check_current, load_manifest
 from smcimm.sim.compiled.backend import CompiledBackend
 from smcimm.sim.compiled.library import LibraryError, LibraryPolicy, LibraryRefusedError
-from smcimm.sim.compiled.rollout import ImmInit, RolloutError, Tuning, closed_loop_state, rollout_arrays, tuning_vector
+from smcimm.sim.compiled.rollout import (
+    ImmInit,
+    RolloutError,
+    Tuning,
+    closed_loop_state,
+    rollout_arrays,
+    tuning_vector,
+)
 from smcimm.sim.compiled.toolchain import STRICT_FLAGS, CompileError, compile_c, find_compiler
-from smcimm.io.generated_manifest import Manifest, check_current, load_manifest
 
-__all__ = ["LOOP_SOURCE", "single_library_for", "single_tuning_vector", "SingleClosedLoop", "rollout_single",
-           "SinglePrecisionBackend", "single_backend"]
+__all__ = [
+    "LOOP_SOURCE",
+    "single_library_for",
+    "single_tuning_vector",
+    "SingleClosedLoop",
+    "rollout_single",
+    "SinglePrecisionBackend",
+    "single_backend",
+]
 
 #: The runtime's C loop around the float API (package data).
 LOOP_SOURCE = Path(__file__).resolve().parent / "c" / "f32_rollout.c"
@@ -43,11 +57,15 @@ def _embedded(manifest: Manifest) -> dict:
     try:
         return manifest.document["embedded"]["single"]
     except KeyError:
-        raise LibraryError(f"{manifest.directory}: the manifest lists no single-precision embedded API; "
-                           "run `python -m codegen`") from None
+        raise LibraryError(
+            f"{manifest.directory}: the manifest lists no single-precision embedded API; "
+            "run `python -m codegen`"
+        ) from None
 
 
-def single_library_for(generated_dir: str | Path | None = None, policy: LibraryPolicy = LibraryPolicy()) -> Path:
+def single_library_for(
+    generated_dir: str | Path | None = None, policy: LibraryPolicy = LibraryPolicy()
+) -> Path:
     """The library of the float API of a (current) generated tree and :data:`LOOP_SOURCE`, built when
     missing unless ``policy.build`` is False. Its name carries the tree's source hash and a digest of
     the sources and flags (a path never changes content).
@@ -65,25 +83,47 @@ def single_library_for(generated_dir: str | Path | None = None, policy: LibraryP
         raise LibraryError(f"{missing[0]}: missing; run `python -m codegen`")
     flags = [f for f in STRICT_FLAGS if f != "-O2"]
     digest = hashlib.sha256()
-    for path in [*sources, *(manifest.directory / n for n in _embedded(manifest)["files"] if n.endswith(".h"))]:
+    for path in [
+        *sources,
+        *(manifest.directory / n for n in _embedded(manifest)["files"] if n.endswith(".h")),
+    ]:
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     digest.update(b"\0".join(f.encode() for f in (*flags, *policy.settings.flags)))
-    source = manifest.source_hash[len("sha256:"):][:16]
+    source = manifest.source_hash[len("sha256:") :][:16]
     path = policy.library_dir / f"libsmcimm_f32_{source}_{digest.hexdigest()[:16]}.so"
     if path.is_file():
         return path
     if not policy.build:
-        raise LibraryRefusedError(f"--no-build: no single-precision library of the current sources in "
-                                  f"{policy.library_dir}: expected {path.name}; drop --no-build")
+        raise LibraryRefusedError(
+            f"--no-build: no single-precision library of the current sources in "
+            f"{policy.library_dir}: expected {path.name}; drop --no-build"
+        )
     find_compiler(policy.settings)
-    print(f"smcimm: compiling the single-precision closed loop into {path.parent} ...", file=sys.stderr, flush=True)
+    print(
+        f"smcimm: compiling the single-precision closed loop into {path.parent} ...",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
-        compile_c(sources, path, shared=True, flags=flags, include_dirs=[manifest.directory], settings=policy.settings)
+        compile_c(
+            sources,
+            path,
+            shared=True,
+            flags=flags,
+            include_dirs=[manifest.directory],
+            settings=policy.settings,
+        )
     except CompileError:
         if policy.settings.portable() == policy.settings:
             raise
-        compile_c(sources, path, shared=True, flags=flags, include_dirs=[manifest.directory],
-                  settings=policy.settings.portable())
+        compile_c(
+            sources,
+            path,
+            shared=True,
+            flags=flags,
+            include_dirs=[manifest.directory],
+            settings=policy.settings.portable(),
+        )
     return path
 
 
@@ -91,9 +131,21 @@ def _load(library: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(library))
     lib.smcimm_f32_loop_size.restype = ctypes.c_size_t
     lib.smcimm_f32_loop_init.argtypes = [ctypes.c_void_p, ctypes.c_int, *[_DOUBLE_P] * 5]
-    lib.smcimm_f32_loop_run.argtypes = [ctypes.c_void_p, ctypes.c_long, _DOUBLE_P, ctypes.c_int, _DOUBLE_P,
-                                        _DOUBLE_P, _DOUBLE_P, ctypes.POINTER(ctypes.c_int), _DOUBLE_P, _DOUBLE_P,
-                                        _DOUBLE_P, ctypes.POINTER(ctypes.c_uint8), _DOUBLE_P]
+    lib.smcimm_f32_loop_run.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_long,
+        _DOUBLE_P,
+        ctypes.c_int,
+        _DOUBLE_P,
+        _DOUBLE_P,
+        _DOUBLE_P,
+        ctypes.POINTER(ctypes.c_int),
+        _DOUBLE_P,
+        _DOUBLE_P,
+        _DOUBLE_P,
+        ctypes.POINTER(ctypes.c_uint8),
+        _DOUBLE_P,
+    ]
     return lib
 
 
@@ -102,7 +154,9 @@ def single_tuning_vector(tuning: Tuning, manifest: Manifest) -> np.ndarray:
     API's bound; raises ValueError if the manifest's layout is not the float struct's field order."""
     layout = manifest.tuning_layout
     if tuple(sorted(layout, key=lambda name: layout[name].start)) != _TUNING_ORDER:
-        raise ValueError(f"{manifest.directory}: tuning layout {tuple(layout)} is not the float API's {_TUNING_ORDER}")
+        raise ValueError(
+            f"{manifest.directory}: tuning layout {tuple(layout)} is not the float API's {_TUNING_ORDER}"
+        )
     values = tuning.values(manifest)
     values["z_limit"] = single_z_limit(values["z_limit"], manifest)
     return tuning_vector(values, manifest)
@@ -124,16 +178,26 @@ class SingleClosedLoop:
     :func:`single_library_for` of the tree. Consecutive :meth:`advance` calls are one rollout.
     """
 
-    def __init__(self, controller: str, plant_coefficients, x0, imm: ImmInit, tuning: Tuning = Tuning(),
-                 generated_dir: str | Path | None = None, library: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        controller: str,
+        plant_coefficients,
+        x0,
+        imm: ImmInit,
+        tuning: Tuning = Tuning(),
+        generated_dir: str | Path | None = None,
+        library: str | Path | None = None,
+    ) -> None:
         manifest = load_manifest(generated_dir)
         if controller not in ("smc", "smc_imm"):
             raise ValueError(f"controller must be 'smc' or 'smc_imm', got {controller!r}")
         table = np.ascontiguousarray(plant_coefficients, dtype=float)
         if table.ndim != 2 or table.shape[1] != manifest.plant_coefficients or len(table) < 1:
-            raise ValueError(f"plant_coefficients: expected shape (r, {manifest.plant_coefficients}), got {table.shape}")
+            raise ValueError(
+                f"plant_coefficients: expected shape (r, {manifest.plant_coefficients}), got {table.shape}"
+            )
         self.manifest, self.controller, self.table = manifest, controller, table
-        state = closed_loop_state(manifest, "smc_imm", x0, imm)   # validates mu0; its layout gives P0 and mu0
+        state = closed_loop_state(manifest, "smc_imm", x0, imm)  # validates mu0; its layout gives P0 and mu0
         self._lib = _load(Path(library) if library is not None else single_library_for(manifest.directory))
         self._buffer = ctypes.create_string_buffer(self._lib.smcimm_f32_loop_size())
         vector = single_tuning_vector(tuning, manifest)
@@ -141,8 +205,15 @@ class SingleClosedLoop:
         x0 = np.ascontiguousarray(np.asarray(x0, float).reshape(3))
         x0_est = np.ascontiguousarray(np.asarray(imm.x0_est, float).reshape(3))
         mu0 = np.ascontiguousarray(state[manifest.state_layout("smc_imm")["mu"]])
-        status = self._lib.smcimm_f32_loop_init(self._buffer, int(controller == "smc_imm"), _ptr(vector), _ptr(x0),
-                                                _ptr(x0_est), _ptr(P0), _ptr(mu0))
+        status = self._lib.smcimm_f32_loop_init(
+            self._buffer,
+            int(controller == "smc_imm"),
+            _ptr(vector),
+            _ptr(x0),
+            _ptr(x0_est),
+            _ptr(P0),
+            _ptr(mu0),
+        )
         if status:
             raise RolloutError(f"the float API rejected the tuning or initial state (status {status})")
 
@@ -155,10 +226,21 @@ class SingleClosedLoop:
         x, u = np.empty((n, 3)), np.empty(n)
         imm = self.controller == "smc_imm"
         mu, skipped = (np.empty((n, r)), np.zeros(n, dtype=np.uint8)) if imm else (None, None)
-        status = self._lib.smcimm_f32_loop_run(self._buffer, n, _ptr(self.table), len(self.table), _ptr(xd),
-                                               _ptr(W), _ptr(V), _ptr(modes, ctypes.POINTER(ctypes.c_int)),
-                                               _ptr(x), _ptr(u), _ptr(mu),
-                                               _ptr(skipped, ctypes.POINTER(ctypes.c_uint8)), None)
+        status = self._lib.smcimm_f32_loop_run(
+            self._buffer,
+            n,
+            _ptr(self.table),
+            len(self.table),
+            _ptr(xd),
+            _ptr(W),
+            _ptr(V),
+            _ptr(modes, ctypes.POINTER(ctypes.c_int)),
+            _ptr(x),
+            _ptr(u),
+            _ptr(mu),
+            _ptr(skipped, ctypes.POINTER(ctypes.c_uint8)),
+            None,
+        )
         if status:
             raise RolloutError(f"the single-precision closed loop failed (status {status})")
         result = {"x": x, "z": x + V, "u": u}
@@ -167,9 +249,19 @@ class SingleClosedLoop:
         return result
 
 
-def rollout_single(controller: str, xd, W, V, mode_index, plant_coefficients, x0, imm: ImmInit,
-                   tuning: Tuning = Tuning(), generated_dir: str | Path | None = None,
-                   library: str | Path | None = None) -> dict[str, np.ndarray]:
+def rollout_single(
+    controller: str,
+    xd,
+    W,
+    V,
+    mode_index,
+    plant_coefficients,
+    x0,
+    imm: ImmInit,
+    tuning: Tuning = Tuning(),
+    generated_dir: str | Path | None = None,
+    library: str | Path | None = None,
+) -> dict[str, np.ndarray]:
     """:func:`smcimm.sim.compiled.rollout.rollout_compiled` with the float32 controller of the firmware.
 
     Returns
@@ -178,8 +270,9 @@ def rollout_single(controller: str, xd, W, V, mode_index, plant_coefficients, x0
         ``x`` (N, 3), ``z`` (N, 3) = x + V (double), ``u`` (N,) (float values widened); SMC-IMM also
         ``mu`` (N, r) and ``skipped`` (N,) bool.
     """
-    return SingleClosedLoop(controller, plant_coefficients, x0, imm, tuning, generated_dir,
-                            library).advance(xd, W, V, mode_index)
+    return SingleClosedLoop(controller, plant_coefficients, x0, imm, tuning, generated_dir, library).advance(
+        xd, W, V, mode_index
+    )
 
 
 class SinglePrecisionBackend(CompiledBackend):

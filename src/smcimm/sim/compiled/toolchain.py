@@ -12,12 +12,19 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
-__all__ = ["CompileError", "CompilerNotFoundError", "CompileSettings", "find_compiler", "compile_c",
-           "STRICT_FLAGS", "HOST_FLAGS"]
+__all__ = [
+    "CompileError",
+    "CompilerNotFoundError",
+    "CompileSettings",
+    "find_compiler",
+    "compile_c",
+    "STRICT_FLAGS",
+    "HOST_FLAGS",
+]
 
 #: The warning contract of the C the project compiles itself (simulation library, rollout loops, example).
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
@@ -59,7 +66,7 @@ class CompileSettings:
     timeout: float = 300.0
 
     @classmethod
-    def host(cls, **changes) -> "CompileSettings":
+    def host(cls, **changes) -> CompileSettings:
         """Settings with :data:`HOST_FLAGS` (the default of the simulation library's build)."""
         return cls(extra_flags=HOST_FLAGS, **changes)
 
@@ -68,9 +75,11 @@ class CompileSettings:
         """Optimisation and extra flags: what, besides the sources, decides the compiled code."""
         return (self.optimisation, *self.extra_flags)
 
-    def portable(self) -> "CompileSettings":
+    def portable(self) -> CompileSettings:
         """The same settings without :data:`HOST_FLAGS`."""
-        return dataclasses.replace(self, extra_flags=tuple(f for f in self.extra_flags if f not in HOST_FLAGS))
+        return dataclasses.replace(
+            self, extra_flags=tuple(f for f in self.extra_flags if f not in HOST_FLAGS)
+        )
 
 
 def find_compiler(settings: CompileSettings = CompileSettings()) -> str:
@@ -87,13 +96,21 @@ def find_compiler(settings: CompileSettings = CompileSettings()) -> str:
             if path:
                 return path
     tried = ", ".join(c for c in candidates if c)
-    raise CompilerNotFoundError(f"no C compiler found (tried {tried}); install gcc or set CC. "
-                                "The reference backend (--backend reference) does not need one.")
+    raise CompilerNotFoundError(
+        f"no C compiler found (tried {tried}); install gcc or set CC. "
+        "The reference backend (--backend reference) does not need one."
+    )
 
 
-def compile_c(sources: Sequence[Path], output: Path, *, shared: bool = False,
-              flags: Sequence[str] = (), include_dirs: Sequence[Path] = (),
-              settings: CompileSettings = CompileSettings()) -> Path:
+def compile_c(
+    sources: Sequence[Path],
+    output: Path,
+    *,
+    shared: bool = False,
+    flags: Sequence[str] = (),
+    include_dirs: Sequence[Path] = (),
+    settings: CompileSettings = CompileSettings(),
+) -> Path:
     """Compile and link ``sources`` into ``output`` (an executable, or a shared library if ``shared``).
 
     Parameters
@@ -122,14 +139,25 @@ def compile_c(sources: Sequence[Path], output: Path, *, shared: bool = False,
     output.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{output.name}.", suffix=".tmp", dir=output.parent)
     os.close(fd)
-    command = [compiler, settings.optimisation, *flags, *settings.extra_flags,
-               *(f"-I{d}" for d in include_dirs), *(["-shared", "-fPIC"] if shared else []),
-               *(str(s) for s in sources), "-o", tmp_name, "-lm"]
+    command = [
+        compiler,
+        settings.optimisation,
+        *flags,
+        *settings.extra_flags,
+        *(f"-I{d}" for d in include_dirs),
+        *(["-shared", "-fPIC"] if shared else []),
+        *(str(s) for s in sources),
+        "-o",
+        tmp_name,
+        "-lm",
+    ]
     try:
         result = subprocess.run(command, capture_output=True, text=True, timeout=settings.timeout)
         if result.returncode != 0:
-            raise CompileError(f"C compile failed (exit {result.returncode}): {' '.join(command)}\n"
-                               f"{result.stderr.strip() or result.stdout.strip()}")
+            raise CompileError(
+                f"C compile failed (exit {result.returncode}): {' '.join(command)}\n"
+                f"{result.stderr.strip() or result.stdout.strip()}"
+            )
         os.chmod(tmp_name, 0o755)
         os.replace(tmp_name, output)
     except subprocess.TimeoutExpired as exc:
