@@ -1,7 +1,7 @@
 """Physics of the electrohydrostatic actuator (EHA): parameters as data, equations as pure functions.
 
-Nothing here runs at import. The equations in :mod:`model.eha.equations` are generic over the symbolic backend:
-pass ``sympy``, ``casadi`` or ``numpy`` as ``backend``.
+Nothing here runs at import. The equations in :mod:`model.eha.equations` are generic over the symbolic
+backend: pass ``sympy``, ``casadi`` or ``numpy`` as ``backend``.
 """
 
 from model.eha.equations import INPUT, STATE, coulomb_term, eha_step, smooth_step

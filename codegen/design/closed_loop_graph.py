@@ -206,9 +206,9 @@ def closed_loop_step_function(
     """Closed-loop step k (k >= 1 for SMC-IMM).
 
     ``(state, xd_k, xd_{k+1}, W_k, V_k, tuning, coefficients) -> (state_next, x_k, u_k[, mu_k, skipped_k])``;
-    the controller is the SX step of :mod:`codegen.design.controller_graph`, inlined. SMC-IMM: ``measurement`` as in
-    :func:`codegen.design.controller_graph.smc_imm_step_function`; the generated rollout loops test ``z = x + V`` in C
-    and call ``smc_imm_cl_step_valid`` or ``smc_imm_cl_step_held`` (default names).
+    the controller is the SX step of :mod:`codegen.design.controller_graph`, inlined. SMC-IMM: ``measurement``
+    as in :func:`codegen.design.controller_graph.smc_imm_step_function`; the generated rollout loops test ``z
+    = x + V`` in C and call ``smc_imm_cl_step_valid`` or ``smc_imm_cl_step_held`` (default names).
     """
     _check(controller)
     r = model.n_modes

@@ -1,9 +1,8 @@
 """CasADi SX graph of one IMM cycle (3.1)-(3.9): mixing, mode-matched Kalman filters with H = I,
 likelihoods and mode probabilities, and the combined estimate.
 
-Part of :mod:`codegen.design.controller_graph` (data layout and NaN policy are described there), written from the
-paper, independently of the numpy reference
-(``smcimm.control`` is never imported here).
+Part of :mod:`codegen.design.controller_graph` (data layout and NaN policy are described there), written from
+the paper, independently of the numpy reference (``smcimm.control`` is never imported here).
 """
 
 from __future__ import annotations
@@ -120,8 +119,8 @@ def imm_cycle(
     ``all_finite`` is a graph value (the step for any z: each filter's ``(x, P)`` is the update where it
     is 1 and the prediction, the skip branch, where it is 0, selected entry by entry), or the
     constant 1.0 (update only) or 0.0 (prediction only) of the specialised steps of
-    :data:`codegen.design.controller_graph.MEASUREMENTS`. The specialised graphs are the two branches of the selection, so for such a
-    measurement they give exactly the numbers of that step (tested bitwise).
+    :data:`codegen.design.controller_graph.MEASUREMENTS`. The specialised graphs are the two branches of the
+    selection, so for such a measurement they give exactly the numbers of that step (tested bitwise).
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i : r * (i + 1)] for i in range(r)]

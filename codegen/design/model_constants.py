@@ -1,7 +1,7 @@
 """The baked constants of the controller graphs: the model matrices of ``generated/eha_matrices.json``.
 
-Its own module so that the graph modules (:mod:`codegen.design.controller_graph`, :mod:`codegen.design.imm_graph`) both use
-it without importing each other.
+Its own module so that the graph modules (:mod:`codegen.design.controller_graph`,
+:mod:`codegen.design.imm_graph`) both use it without importing each other.
 """
 
 from __future__ import annotations

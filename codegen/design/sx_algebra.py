@@ -1,9 +1,9 @@
 """Scalar-level 3 x 3 linear algebra on lists of CasADi SX elements or Python floats.
 
-The controller graphs (:mod:`codegen.design.controller_graph`) are built entry by entry with these, so that exact
-zeros and ones of the baked-in constant matrices are folded away before CasADi sees them, symmetric
-results are computed once per upper-triangle entry and mirrored, and the summation order is fixed
-(left to right, the order numpy uses for length-3 vectors).
+The controller graphs (:mod:`codegen.design.controller_graph`) are built entry by entry with these, so that
+exact zeros and ones of the baked-in constant matrices are folded away before CasADi sees them, symmetric
+results are computed once per upper-triangle entry and mirrored, and the summation order is fixed (left to
+right, the order numpy uses for length-3 vectors).
 """
 
 from __future__ import annotations

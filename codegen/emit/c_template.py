@@ -1,4 +1,5 @@
-"""C templates: the ``.c``/``.h``/``.mk``/``.cmake`` files under ``codegen/emit/templates/``, filled in by name.
+"""C templates: the ``.c``/``.h``/``.mk``/``.cmake`` files under ``codegen/emit/templates/``, filled in by
+name.
 
 A template is C text with ``${name}`` placeholders (:class:`string.Template`; ``$$`` is a literal ``$``);
 the build-system fragments (``.mk``, ``.cmake``), whose languages use ``$`` themselves, take ``@name@``

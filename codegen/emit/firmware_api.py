@@ -4,12 +4,12 @@ generated file set.
 ``smcimm_embedded.h/.c`` (double) and ``smcimm_embedded_f32.h/.c`` (single, :mod:`codegen.emit.precision`):
 typed state structs, ``*_init`` and ``*_step``; C99, no heap, no mutable global state, only
 ``<math.h>``. Each ``.c`` file is the whole firmware controller: it holds the kernels of the four
-controller steps (CasADi's C reduced to static functions by :mod:`codegen.emit.firmware_kernels`, which the compiler
-inlines into the API functions, where the argument arrays are known and CasADi's per-element
-null-pointer tests fold away) and exports only its API. Each file compiles on its own with
-``-std=c99 -Wall -Wextra -Wpedantic -Werror -Wmissing-prototypes`` (the single one also with
-``-Wdouble-promotion -Wfloat-conversion``), with no pragma. ``smcimm.mk`` and ``smcimm.cmake`` list
-the firmware files and those flags for a Makefile or CMake build.
+controller steps (CasADi's C reduced to static functions by :mod:`codegen.emit.firmware_kernels`, which the
+compiler inlines into the API functions, where the argument arrays are known and CasADi's per-element
+null-pointer tests fold away) and exports only its API. Each file compiles on its own with ``-std=c99 -Wall
+-Wextra -Wpedantic -Werror -Wmissing-prototypes`` (the single one also with ``-Wdouble-promotion
+-Wfloat-conversion``), with no pragma. ``smcimm.mk`` and ``smcimm.cmake`` list the firmware files and those
+flags for a Makefile or CMake build.
 """
 
 from __future__ import annotations
@@ -122,7 +122,8 @@ def embedded_header(
 
 def precision_default_tuning(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> dict:
     """The default tuning of the API of ``precision``: :func:`codegen.design.tuning.default_tuning` with
-    ``z_limit`` capped at the precision's largest accepted value (:meth:`EmbeddedPrecision.default_z_limit`)."""
+    ``z_limit`` capped at the precision's largest accepted value
+    (:meth:`EmbeddedPrecision.default_z_limit`)."""
     tuning = default_tuning(n_modes)
     return {**tuning, "z_limit": precision.default_z_limit(tuning["z_limit"])}
 

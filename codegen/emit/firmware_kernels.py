@@ -22,9 +22,9 @@ embedded API needs only the kernels, so this module rewrites CasADi's output int
 The kernel bodies are CasADi's statements (:mod:`codegen.emit.kernel_rewrite` writes them in single
 assignment, merges CasADi's two-sided selections and, in the IMM cycles, reads far values again), so
 the double kernels compute what ``smcimm_step.c`` computes: bit for bit up to the sign of a zero when
-built with ``SMCIMM_LIBM_EXP``, within 1e-12 relative with the file's own ``exp`` (tested). :func:`single_precision` rewrites them for ``float``: see there.
-Every check raises :class:`FirmwareRewriteError`, so an unexpected CasADi output stops the generator
-instead of emitting wrong C.
+built with ``SMCIMM_LIBM_EXP``, within 1e-12 relative with the file's own ``exp`` (tested).
+:func:`single_precision` rewrites them for ``float``: see there. Every check raises
+:class:`FirmwareRewriteError`, so an unexpected CasADi output stops the generator instead of emitting wrong C.
 """
 
 from __future__ import annotations
@@ -278,8 +278,8 @@ MIRRORED_OUTPUTS = ("mu_next", "u")
 
 def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
     """A kernel's C as the embedded API compiles it: no null-array tests, two-sided selections merged,
-    values read again in the IMM cycles and :data:`MIRRORED_OUTPUTS` stored twice (:mod:`codegen.emit.kernel_rewrite`), ``exp`` as the
-    file's ``smcimm_exp``."""
+    values read again in the IMM cycles and :data:`MIRRORED_OUTPUTS` stored twice
+    (:mod:`codegen.emit.kernel_rewrite`), ``exp`` as the file's ``smcimm_exp``."""
     if kernel.name in BANKED_STEPS:
         mirrors = {
             function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)

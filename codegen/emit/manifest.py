@@ -7,8 +7,9 @@ rollouts, their entry-point names and chunk lengths, the limits the C enforces, 
 library's source files, and the digest of every generator input, so that a stale tree is detected
 without the generator (the runtime compares the recorded digests with the files).
 
-Also ``smcimm_step_private.h``: the private include of ``smcimm_step.c`` (:func:`codegen.emit.casadi_c.private_step_include`)
-as a file, for C programs built beside the library (the benchmark's plain C loop).
+Also ``smcimm_step_private.h``: the private include of ``smcimm_step.c``
+(:func:`codegen.emit.casadi_c.private_step_include`) as a file, for C programs built beside the library (the
+benchmark's plain C loop).
 """
 
 from __future__ import annotations

@@ -45,7 +45,8 @@ def matrices_document(parameters: ParameterSet, models: LinearModels, source_has
         },
         "sliding_surface": list(parameters.sliding_surface),
         "coulomb_bound": float(models.coulomb_bounds[0]),
-        # Whether F_tilde_max, G_tilde_max cover each mode's deviation from the nominal model (docs/stability.md).
+        # Whether F_tilde_max, G_tilde_max cover each mode's deviation from the nominal model
+        # (docs/stability.md).
         "bound_coverage": bound_coverage(models),
         "stroke": parameters.physical["stroke"],
         "source_hash": source_hash,

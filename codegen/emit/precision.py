@@ -65,8 +65,8 @@ class EmbeddedPrecision:
         return repr(float(value))
 
     def default_z_limit(self, scenario_z_limit: float) -> float:
-        """Default ``z_limit`` of this API: the scenario's (``model/eha/scenarios/paper.toml``, 1e6), capped at
-        :attr:`max_z_limit` where that is smaller (single: 5e2), so that the default tuning is accepted."""
+        """Default ``z_limit`` of this API: the scenario's (``model/eha/scenarios/paper.toml``, 1e6), capped
+        at :attr:`max_z_limit` where that is smaller (single: 5e2), so that the default tuning is accepted."""
         return min(float(scenario_z_limit), self.max_z_limit)
 
 

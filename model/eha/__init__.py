@@ -1,1 +1,2 @@
-"""The electrohydrostatic actuator of the paper: ``eha.toml`` (parameters) and :mod:`model.eha.equations.equations`."""
+"""The electrohydrostatic actuator of the paper: ``eha.toml`` (parameters) and
+:mod:`model.eha.equations.equations`."""

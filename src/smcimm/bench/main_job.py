@@ -104,5 +104,6 @@ def format_main_job(seconds: dict) -> str:
         f"main job (warm reproduce, wall): total {seconds['total']:.2f} s with the figures drawn beside the "
         f"seeds; alone: imports {seconds['imports']:.2f}, simulation {seconds['simulation']:.2f}, figures "
         f"{seconds['figures']:.2f}; "
-        f"target <= 2 x simulation + 1 s = {target:.2f} s: {'met' if seconds['total'] <= target else 'MISSED'}"
+        f"target <= 2 x simulation + 1 s = {target:.2f} s: "
+        f"{'met' if seconds['total'] <= target else 'MISSED'}"
     )

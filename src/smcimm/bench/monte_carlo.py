@@ -170,14 +170,17 @@ def _sweep_lines(result: dict) -> list[str]:
         result[f"sweep_{k}_seconds_per_seed"] * 1e3 for k in ("intrinsic", "worker", "in_worker")
     )
     return [
-        f"sweep, {result['sweep_seeds']} seeds on {workers} workers ({result['sweep_tasks']} tasks): {rate:.1f} "
-        f"runs/s, limit {limit:.1f} ({workers} / {intrinsic_ms:.1f} ms of C rollouts + noise per seed); "
+        f"sweep, {result['sweep_seeds']} seeds on {workers} workers ({result['sweep_tasks']} tasks): "
+        f"{rate:.1f} runs/s, limit {limit:.1f} ({workers} / {intrinsic_ms:.1f} ms of C rollouts + noise "
+        f"per seed); "
         f"target >= 0.85 of the limit: {rate / limit:.2f} ({ok})",
-        f"  a seed with its metrics: {alone_ms:.1f} ms alone, {in_worker_ms:.1f} ms in a worker; the workers' "
-        f"time in seeds {result['sweep_seed_fraction']:.3f}, the sweep's own overhead "
+        f"  a seed with its metrics: {alone_ms:.1f} ms alone, {in_worker_ms:.1f} ms in a worker; "
+        f"the workers' time in seeds {result['sweep_seed_fraction']:.3f}, the sweep's own overhead "
         f"{1 - result['sweep_seed_fraction']:.3f} of it (idle at start and end, scheduling, transfer, setup "
-        f"{result['sweep_setup_fraction']:.3f}, rows); CPU beside the seeds {result['sweep_own_cpu_fraction']:.3f} "
-        f"of the cores (this process {result['sweep_main_cpu_fraction']:.3f}); scheduling and transfer "
-        f"{result['sweep_chunk_overhead_fraction']:.3f} of a task's {result['sweep_task_seconds'] * 1e3:.0f} ms "
+        f"{result['sweep_setup_fraction']:.3f}, rows); CPU beside the seeds "
+        f"{result['sweep_own_cpu_fraction']:.3f} of the cores (this process "
+        f"{result['sweep_main_cpu_fraction']:.3f}); scheduling and transfer "
+        f"{result['sweep_chunk_overhead_fraction']:.3f} of a task's "
+        f"{result['sweep_task_seconds'] * 1e3:.0f} ms "
         f"(target < 0.05); setups built per worker: {result['sweep_setup_builds']}",
     ]

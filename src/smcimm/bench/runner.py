@@ -4,7 +4,8 @@
 closed-loop step of
 
 * ``reference``: :class:`smcimm.sim.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
-* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``smcimm.io.variant_trees.vm_rollout_function``:
+* ``casadi_vm``: the CasADi VM evaluating the rollout Function
+(``smcimm.io.variant_trees.vm_rollout_function``:
   the closed-loop step for any z, whose two branches are the C code's specialised steps, so the
   same numbers; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.sim.compiled.CompiledBackend` through ``casadi.external`` (input
@@ -14,12 +15,12 @@ closed-loop step of
   library's rollout has);
 
 the library and the plain C loop with the same compiler settings (default: -O2 and
-``smcimm.sim.compiled.toolchain.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop once
-more portably (``plain_c_portable``, -O2 only) to show what the host flags buy; and, with valgrind, the
-instruction count (callgrind) of one SMC-IMM and one SMC controller step of the embedded API (a driver
-calling the step once more vs not, after warm-up steps; binding at load time) at gcc -O2 for baseline
-x86-64 (the embedded target) and, on x86-64, for x86-64-v3 (AVX2: the same arithmetic in
-three-operand form, bit-identical results).
+``smcimm.sim.compiled.toolchain.HOST_FLAGS``, code for this CPU, bit-identical results), and the plain C loop
+once more portably (``plain_c_portable``, -O2 only) to show what the host flags buy; and, with valgrind, the
+instruction count (callgrind) of one SMC-IMM and one SMC controller step of the embedded API (a driver calling
+the step once more vs not, after warm-up steps; binding at load time) at gcc -O2 for baseline x86-64 (the
+embedded target) and, on x86-64, for x86-64-v3 (AVX2: the same arithmetic in three-operand form, bit-identical
+results).
 """
 
 from __future__ import annotations

@@ -79,8 +79,9 @@ def measure_sweep(
     dict
         ``sweep_runs_per_second``, ``sweep_limit_runs_per_second`` (``workers`` / intrinsic seconds per
         seed), ``sweep_fraction_of_limit``, ``sweep_intrinsic_seconds_per_seed`` [s] (the mean of its
-        measurements before and after the sweep), ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, alone in this process), and
-        :func:`sweep_split` of the sweep's timing; ``sweep_seeds``, ``sweep_workers``.
+        measurements before and after the sweep), ``sweep_worker_seconds_per_seed`` [s] (a seed with its
+        metrics, alone in this process), and :func:`sweep_split` of the sweep's timing; ``sweep_seeds``,
+        ``sweep_workers``.
     """
     from smcimm.io import resources
     from smcimm.sim.scenario import load_scenario

@@ -1,4 +1,5 @@
-"""Subcommands ``bench``, ``sweep`` and ``report`` of ``python -m smcimm`` (``reproduce`` is in :mod:`smcimm.cli.main`)."""
+"""Subcommands ``bench``, ``sweep`` and ``report`` of ``python -m smcimm`` (``reproduce`` is in
+:mod:`smcimm.cli.main`)."""
 
 from __future__ import annotations
 
@@ -67,8 +68,8 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
     """Options of ``smcimm.sim.simulate.get_backend(backend, **options)`` from the command line.
 
     With ``--scheduler`` (a dask cluster that may span other machines) the library is built portably
-    (-O2 without ``smcimm.sim.compiled.toolchain.HOST_FLAGS``): code for this machine's CPU could be illegal on a
-    worker's. The numbers are the same either way.
+    (-O2 without ``smcimm.sim.compiled.toolchain.HOST_FLAGS``): code for this machine's CPU could be illegal
+    on a worker's. The numbers are the same either way.
     """
     precision = getattr(args, "precision", "double")
     if backend != "compiled":

@@ -210,7 +210,8 @@ def imm_init(config: IMMConfig, x0, P0, mu0) -> IMMState:
         Initial covariance (shared or per mode), symmetric positive definite.
     mu0 : array_like, shape (r,)
         Initial mode probabilities, >= 0, summing to 1 (renormalised exactly). The floor is not
-        applied here: mu[0] = mu0 is what the controller uses at step 0 (closed-loop ordering, :mod:`smcimm.sim.simulate`).
+        applied here: mu[0] = mu0 is what the controller uses at step 0 (closed-loop ordering,
+        :mod:`smcimm.sim.simulate`).
 
     Returns
     -------

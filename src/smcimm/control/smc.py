@@ -11,7 +11,8 @@ Conventions
   state-dependent bound, so ``psi`` (boundary-layer thickness) and ``K_c`` (switching gain) are
   recomputed every step with ``K_c = psi + epsilon`` (the same sum with 2 epsilon instead of 1).
 * The controller never returns NaN: a NaN result of (2.5) is mapped to 0, then the input is
-  saturated to ``[-u_max, u_max]``. This is the only non-finite guard in the law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
+  saturated to ``[-u_max, u_max]``. This is the only non-finite guard in the law itself; non-finite
+  *measurements* are handled one level up by :func:`hold_measurement`.
 * Measurement validity bound ``z_limit``: a component with ``|z_i| > z_limit`` (default
   :data:`DEFAULT_Z_LIMIT` = 1e6 in SI units, far beyond any EHA state) is treated exactly like a
   non-finite one: held for the controller, and the IMM skips its update and flags the step. Without

@@ -54,8 +54,8 @@ def smc_imm_control(y, xd_k, xd_next, mu, F, G, config: SMCConfig) -> float:
     xd_next : array_like, shape (3,)
         Desired state x_{d,k+1}.
     mu : array_like, shape (r,)
-        Mode probabilities used at step k (closed-loop ordering of :mod:`smcimm.sim.simulate`: mu[k] from the IMM cycle
-        with z_k; mu[0] = mu0).
+        Mode probabilities used at step k (closed-loop ordering of :mod:`smcimm.sim.simulate`: mu[k] from the
+        IMM cycle with z_k; mu[0] = mu0).
     F : array_like, shape (r, 3, 3)
         Mode system matrices.
     G : array_like, shape (r, 3)

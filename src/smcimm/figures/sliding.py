@@ -1,4 +1,5 @@
-"""Figure of the sliding audit: s_k with its boundary layer +-psi_k around each fault switch, both controllers."""
+"""Figure of the sliding audit: s_k with its boundary layer +-psi_k around each fault switch, both
+controllers."""
 
 from __future__ import annotations
 

@@ -32,8 +32,8 @@ __all__ = [
     "write_file_atomically",
 ]
 
-#: The one default results directory of ``reproduce``, ``bench``, ``sweep`` and ``target``: the checkout's ``results/``
-#: wherever the command is run from (git-ignored), or ``./results`` outside a checkout.
+#: The one default results directory of ``reproduce``, ``bench``, ``sweep`` and ``target``: the checkout's
+#: ``results/`` wherever the command is run from (git-ignored), or ``./results`` outside a checkout.
 DEFAULT_RESULTS_DIR = resources.output_dir() / "results"
 _STALE_STAGING_S = 3600.0  # staging directories older than this are leftovers of a killed run [s]
 

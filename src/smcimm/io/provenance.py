@@ -102,7 +102,8 @@ def provenance(scenario, backend: str, command: str, precision: str = PRECISION)
     dict
         ``package_version``, ``generated_source_hash`` (the inputs hash of ``generated/eha_matrices.json``,
         whose matrices and compiled code the run used: the runtime refuses a stale tree, so it is also the
-        hash in the banners of the C that ran), ``scenario`` and ``parameters`` (each ``{"path", "sha256"}``), ``backend``, ``precision``, ``command``.
+        hash in the banners of the C that ran), ``scenario`` and ``parameters`` (each ``{"path", "sha256"}``),
+        ``backend``, ``precision``, ``command``.
     """
     return {
         "package_version": package_version(),

@@ -6,8 +6,9 @@ sympy. A scenario whose modelling error sits in the controller (``modelling_erro
 generated tree of its own: :func:`generate_variant` generates it (sympy, once) into the build
 directory and returns its path, which ``smcimm.sim.simulate.controller_setup`` and the compiled backend
 then use like generated/. The certified gain (``controller.gain = "certified"``) bakes other bounds
-into the C and is such a variant too (no sympy: only the constants differ). ``python -m smcimm reproduce`` and ``sweep`` call it when a scenario asks for
-it. The same module gives the report its re-linearisations and the benchmark the CasADi VM rollout.
+into the C and is such a variant too (no sympy: only the constants differ). ``python -m smcimm reproduce`` and
+``sweep`` call it when a scenario asks for it. The same module gives the report its re-linearisations and the
+benchmark the CasADi VM rollout.
 """
 
 from __future__ import annotations
@@ -170,7 +171,8 @@ def _variant_document(scenario, base, key: dict, digest: str) -> tuple[dict, dic
 
 def vm_rollout_function(generated_dir: str | Path | None, controller: str, n_steps: int):
     """The CasADi VM rollout of a generated tree's controller (the generator's
-    :func:`codegen.design.closed_loop_graph.vm_rollout_function` on the tree's matrices), for the benchmark."""
+    :func:`codegen.design.closed_loop_graph.vm_rollout_function` on the tree's matrices), for the
+    benchmark."""
     from codegen.design.closed_loop_graph import vm_rollout_function as build
     from codegen.design.controller_graph import ControllerConstants
 

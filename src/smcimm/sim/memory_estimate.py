@@ -43,7 +43,8 @@ def available_memory() -> int | None:
 
 
 def run_bytes(steps: int, n_modes: int = 3, backend: str = "compiled", runs: int = 1, kept: int = 0) -> int:
-    """Estimated peak bytes of ``runs`` concurrent runs of ``steps`` steps plus ``kept`` finished timeseries."""
+    """Estimated peak bytes of ``runs`` concurrent runs of ``steps`` steps plus ``kept`` finished
+    timeseries."""
     extra = _PER_EXTRA_MODE * max(0, n_modes - 3)
     peak = PEAK_BYTES_PER_STEP.get(backend, max(PEAK_BYTES_PER_STEP.values())) + extra
     return int(steps) * (runs * peak + kept * (KEPT_BYTES_PER_STEP + extra))

@@ -370,8 +370,8 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
 def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain`` for the controller's
     mode models F (r, 3, 3), G (r, 3): the generated bounds for "paper"; for "certified"
-    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term of
-    each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
+    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term
+    of each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
     covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
     :func:`smcimm.io.variant_trees.generate_variant`."""
     matrices = scenario.matrices
@@ -404,9 +404,9 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
     scenario : Scenario
     generated_dir : str or Path, optional
         The generated tree of the controllers' models; required when the scenario puts the modelling
-        error in the controller (``smcimm.io.variant_trees.generate_variant(scenario)``), otherwise generated/.
-        The compiled backend also needs the variant's tree for ``controller.gain = "certified"`` (its
-        bounds are baked into the C); the reference backend computes them without one.
+        error in the controller (``smcimm.io.variant_trees.generate_variant(scenario)``), otherwise
+        generated/. The compiled backend also needs the variant's tree for ``controller.gain = "certified"``
+        (its bounds are baked into the C); the reference backend computes them without one.
     """
     generated_dir = Path(generated_dir) if generated_dir is not None else None
     F, G = _mode_models(scenario, generated_dir)

@@ -2,11 +2,11 @@
 
 The compiled backend's ``smcimm_measured_rollout`` (``codegen/emit/templates/rollout_measured.c``) runs a
 controller over a whole horizon and accumulates, per step, what :mod:`smcimm.study.metrics`,
-:mod:`smcimm.study.sliding_audit` and :mod:`smcimm.study.sweep_metrics` compute from the logged arrays: sums of squared
-tracking errors (sequential per state, numpy's order for ``mean(axis=0)``), maxima, the pairwise sums of
-the squared input increments and of the normal-mode probability error (numpy's 1-D order), per-mode
-counts of the sliding audit (its law quantities in :func:`smcimm.study.sliding_audit.law_quantities`'s order) and the
-peaks after fault switches. The functions here turn those sums into the same dicts as the numpy
+:mod:`smcimm.study.sliding_audit` and :mod:`smcimm.study.sweep_metrics` compute from the logged arrays: sums
+of squared tracking errors (sequential per state, numpy's order for ``mean(axis=0)``), maxima, the pairwise
+sums of the squared input increments and of the normal-mode probability error (numpy's 1-D order), per-mode
+counts of the sliding audit (its law quantities in :func:`smcimm.study.sliding_audit.law_quantities`'s order)
+and the peaks after fault switches. The functions here turn those sums into the same dicts as the numpy
 functions, number for number; the numpy functions stay the reference and recompute any run from its
 ``timeseries.npz``.
 
@@ -149,9 +149,9 @@ def run_marks(mode: np.ndarray, t: np.ndarray) -> RunMarks:
 def audit_vector(
     tuning: Mapping[str, Any], initial_estimate: np.ndarray, audited: bool, hold_limit: float
 ) -> np.ndarray:
-    """The audit constants of one controller: ``tuning`` as :func:`smcimm.study.sliding_audit.tuning_of` returns it,
-    the IMM's initial estimate (the hold's start), whether the law's input is recorded, and the run's
-    measurement validity bound ``z_limit`` (the hold's)."""
+    """The audit constants of one controller: ``tuning`` as :func:`smcimm.study.sliding_audit.tuning_of`
+    returns it, the IMM's initial estimate (the hold's start), whether the law's input is recorded, and the
+    run's measurement validity bound ``z_limit`` (the hold's)."""
     C = np.asarray(tuning["sliding_surface"], dtype=float)
     C_Ft = gain_terms(C, tuning["F_tilde_max"], tuning["G_tilde_max"], tuning["u_max"], tuning["v_max"])[0]
     vector, a = np.full(AUDIT_SIZE, np.nan), AUDIT_OFFSETS
@@ -244,7 +244,8 @@ def measured_rollouts(
 
 
 def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
-    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d (read-only), kept per controller setup."""
+    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d (read-only), kept per controller
+    setup."""
     kept = constants.setdefault("gain", {})
     cached = kept.get(id(models))
     if cached is None or cached[0] is not models:

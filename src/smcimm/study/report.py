@@ -123,7 +123,8 @@ def simulation_claims(summary: dict) -> list[tuple[str, str, str, str, str]]:
         (
             "Sec. 5.2: error spikes at the faults considerably smaller with SMC-IMM",
             "qualitative",
-            f"peak position error in 0.2 s after a switch: SMC {format_stat(smc_peak)} m, SMC-IMM {format_stat(imm_peak)} m",
+            f"peak position error in 0.2 s after a switch: SMC {format_stat(smc_peak)} m, "
+            f"SMC-IMM {format_stat(imm_peak)} m",
             _verdict(imm_peak[2] < smc_peak[1]),
             cmd,
         ),
@@ -175,7 +176,8 @@ PLAUSIBILITY = {
     "reference": "our reading: every choice from the text where it speaks, the mildest assumption where not",
     "trajectory": "plausible: the paper shows the trajectory only as Figures 3-5; any smooth profile inside "
     "the stroke with low velocity near 3 s fits the text",
-    "modelling_error": "open: '20% modelling error ... for both controllers' names no parameter, place or sign",
+    "modelling_error": "open: '20% modelling error ... for both controllers' names no parameter, place "
+    "or sign",
     "controller_input": "less likely: Figure 2 feeds the measurement to the SMC; filtering is the paper's "
     "future work",
     "transition": "plausible: the transition matrix is not given; 0.99-0.99999 are all common IMM priors",

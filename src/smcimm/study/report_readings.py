@@ -303,8 +303,10 @@ def _names(names) -> str:
 
 def _numbers(s: dict) -> str:
     return (
-        f"position improvement {format_stat(s['improvement_position'])}, velocity {format_stat(s['improvement_velocity'])}, "
-        f"acceleration {format_stat(s['improvement_acceleration'])}, mode accuracy {format_stat(s['mode_accuracy'])}, "
+        f"position improvement {format_stat(s['improvement_position'])}, "
+        f"velocity {format_stat(s['improvement_velocity'])}, "
+        f"acceleration {format_stat(s['improvement_acceleration'])}, "
+        f"mode accuracy {format_stat(s['mode_accuracy'])}, "
         f"misclassified in 2.8-3.3 s {format_stat(s['misclassified_near_3s'])} against "
         f"{1 - s['mode_accuracy'][0]:.3g} overall"
     )

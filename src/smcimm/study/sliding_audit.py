@@ -2,7 +2,8 @@
 
 The law (2.5)-(2.10) (SMC) or (4.1)-(4.2) (SMC-IMM) drives the sliding variable by
 
-    s_{k+1} = s_k - K_c,k sat(s_k / psi_k) - C w_k,      K_c,k = gamma_k + 2 epsilon,  psi_k = gamma_k + epsilon,
+    s_{k+1} = s_k - K_c,k sat(s_k / psi_k) - C w_k,
+    K_c,k = gamma_k + 2 epsilon,  psi_k = gamma_k + epsilon,
 
 (``codegen.design.certificate`` derives it and splits C w_k into its terms; ``docs/stability.md`` proves that
 |C w_k| <= gamma_k makes |s| fall by 2 epsilon per step outside the layer |s| <= psi and keeps it
@@ -42,7 +43,8 @@ CONTROLLERS = ("smc", "smc_imm")
 #: Validity bound of the held measurement the audit recomputes for a timeseries that does not record
 #: its run's (``tuning_z_limit``): the scenarios' default ``z_limit``.
 HOLD_LIMIT = 1e6
-#: Process-noise multiple of sigma in the certified gain: |C w^p| <= 3 sigma with probability 99.73 % per step.
+#: Process-noise multiple of sigma in the certified gain: |C w^p| <= 3 sigma with probability 99.73 % per
+#: step.
 PROCESS_NOISE_SIGMAS = 3.0
 
 
@@ -189,7 +191,8 @@ def law_quantities(
         ``s`` (2.3), ``gamma`` (the uncertainty bound the gain claims: (2.10) minus epsilon), ``psi``
         (2.10), ``K_c`` (2.9), ``sat`` (2.8), ``u_law`` ((2.5) before the input saturation) [rad/s].
         The products with C and C F~ are left-to-right sums (:func:`gain_terms`) and gamma is
-        ``|e_k| . C F~ + trajectory_gain``: the order of the measured C rollout's audit (``smcimm.study.metrics_in_c``).
+        ``|e_k| . C F~ + trajectory_gain``: the order of the measured C rollout's audit
+        (``smcimm.study.metrics_in_c``).
     """
     q = _sliding_quantities(
         y, xd_k, sliding_surface, F_tilde_max, G_tilde_max, u_max, v_max, epsilon, gain_offset
@@ -257,9 +260,9 @@ def run_quantities(
     """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
-    initial estimate ``imm_x0``, with the run's validity bound, :func:`hold_limit_of`). Returns None for the SMC-IMM acting
-    on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input`` False:
-    without ``u_law`` (the audit needs no model).
+    initial estimate ``imm_x0``, with the run's validity bound, :func:`hold_limit_of`). Returns None for the
+    SMC-IMM acting on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input``
+    False: without ``u_law`` (the audit needs no model).
     """
     if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
         return None

@@ -1,6 +1,6 @@
-"""Statistics and formatting shared by the reports (:mod:`smcimm.study.report`, :mod:`smcimm.study.report_readings`):
-per-variant means with 95% confidence intervals, their text form, Markdown tables, and the thresholds
-of the paper's simulation claims."""
+"""Statistics and formatting shared by the reports (:mod:`smcimm.study.report`,
+:mod:`smcimm.study.report_readings`): per-variant means with 95% confidence intervals, their text form,
+Markdown tables, and the thresholds of the paper's simulation claims."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """Per-run measures of the reproduction study, beyond the headline RMSEs of ``metrics``.
 
 Every function takes the timeseries dict of :func:`smcimm.sim.simulate.simulate` and returns plain floats;
-one that carries its run's ``measures`` (the compiled backend, :mod:`smcimm.study.metrics_in_c`) gives the same
-numbers from them, and only the chattering measure (an FFT of u) passes over an array.
+one that carries its run's ``measures`` (the compiled backend, :mod:`smcimm.study.metrics_in_c`) gives the
+same numbers from them, and only the chattering measure (an FFT of u) passes over an array.
 """
 
 from __future__ import annotations
@@ -124,7 +124,8 @@ def study_row(ts: dict) -> dict[str, float]:
 
 def _sliding_measures(ts: dict) -> dict[str, float]:
     """``{..}_violation_fraction``, ``{..}_in_layer_fraction``, ``{..}_max_excursion`` over every step
-    (:func:`smcimm.study.sliding_audit.sliding_audit`, entry ``"all"``); NaN where the law's input is not recorded."""
+    (:func:`smcimm.study.sliding_audit.sliding_audit`, entry ``"all"``); NaN where the law's input is not
+    recorded."""
     if "tuning_epsilon" not in ts:
         return {}
     names = tuple(str(i) for i in range(len(ts["imm_F"])))

@@ -19,7 +19,8 @@ COUNTING_METHOD = (
     "QEMU 'qemu-system-arm -singlestep -d exec,nochain' trace: one translation block per instruction, "
     "every executed block logged, counted between the return of drv_mark_begin and the entry of "
     "drv_mark_end around the step's call (includes 7-9 instructions of the driver: argument set-up, the "
-    "call, the result's store; instructions_by_function lists them as main). Instructions skipped by an IT block are counted (QEMU translates and runs them as "
+    "call, the result's store; instructions_by_function lists them as main). Instructions skipped by an "
+    "IT block are counted (QEMU translates and runs them as "
     "no-ops, the cores issue them); no cache, flash wait-state or pipeline effects: instructions, not cycles"
 )
 _TRACE = re.compile(r"^Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")

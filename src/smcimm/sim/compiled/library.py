@@ -8,11 +8,12 @@ sources and compiler flags: ``casadi.external`` caches libraries by path, so a p
 different code.
 
 Policy. A tree that is not current (its manifest records other generator inputs than the files now
-present, :func:`smcimm.io.generated_manifest.check_current`) is never compiled: :class:`smcimm.io.generated_manifest.StaleGeneratedError`
-tells the user to run ``python -m codegen``. The library of a current tree is loaded if present, else
-compiled (``python -m smcimm build`` does it ahead), or, with ``LibraryPolicy(build=False)``
-(``--no-build``), refused naming the hashes found and expected. Nothing is generated here: a
-scenario variant's tree is generated explicitly (:func:`smcimm.io.variant_trees.generate_variant`).
+present, :func:`smcimm.io.generated_manifest.check_current`) is never compiled:
+:class:`smcimm.io.generated_manifest.StaleGeneratedError` tells the user to run ``python -m codegen``. The
+library of a current tree is loaded if present, else compiled (``python -m smcimm build`` does it ahead), or,
+with ``LibraryPolicy(build=False)`` (``--no-build``), refused naming the hashes found and expected. Nothing is
+generated here: a scenario variant's tree is generated explicitly
+(:func:`smcimm.io.variant_trees.generate_variant`).
 
 Builds are atomic (:func:`smcimm.sim.compiled.toolchain.compile_c`: a temporary file unique to the process
 in the same directory, then ``os.replace``): concurrent builders never expose a half-written library,

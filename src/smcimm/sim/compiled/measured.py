@@ -83,7 +83,8 @@ def measured_rollout(
     Returns
     -------
     outputs : dict of ndarray
-        ``x``, ``z``, ``u``[, ``mu``, ``skipped`` (bool)] as :func:`smcimm.sim.compiled.rollout.rollout_compiled`.
+        ``x``, ``z``, ``u``[, ``mu``, ``skipped`` (bool)] as
+        :func:`smcimm.sim.compiled.rollout.rollout_compiled`.
     measures : ndarray
         Layout of :mod:`smcimm.study.metrics_in_c`.
     """

@@ -198,7 +198,8 @@ def named_outputs(
     controller: str, outputs: list[np.ndarray], z: np.ndarray, n_modes: int
 ) -> dict[str, np.ndarray]:
     """The rollout outputs of :func:`output_arrays` by name, as :func:`rollout_compiled` returns them:
-    ``x``, ``z``, ``u``, and for SMC-IMM ``mu`` (n, r) for any r, one mode included, and ``skipped`` (bool)."""
+    ``x``, ``z``, ``u``, and for SMC-IMM ``mu`` (n, r) for any r, one mode included, and ``skipped``
+    (bool)."""
     result = {"x": outputs[0], "z": z, "u": outputs[1]}
     if controller == "smc_imm":
         result["mu"] = outputs[2].reshape(len(outputs[1]), n_modes)

@@ -72,7 +72,8 @@ def single_library_for(
 
     Raises
     ------
-    smcimm.io.generated_manifest.StaleGeneratedError, LibraryError, LibraryRefusedError, smcimm.sim.compiled.toolchain.CompileError
+    smcimm.io.generated_manifest.StaleGeneratedError, LibraryError, LibraryRefusedError,
+    smcimm.sim.compiled.toolchain.CompileError
     """
     manifest = load_manifest(generated_dir)
     check_current(manifest)
