@@ -3,7 +3,7 @@ sliding surface (5.8), the F_tilde_max rule that reproduces (5.9), and the print
 
 Tests marked ``paper`` compare with these values; ``conftest.py`` skips them when ``model/eha/eha.toml``
 or the generated matrices describe another model. The fault multipliers are this repository's reading
-of the text (friction x2, not the printed "3 times", is what reproduces (5.5); see the README).
+of the text (friction x2, not the printed "3 times", is what reproduces (5.5); see docs/experiment.md).
 """
 
 from __future__ import annotations

@@ -72,7 +72,7 @@ def toolchain():
 
 #: (board, --precision): each board's default, and the M4F's double build (software double).
 RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
-#: Limits set for each board's default build of the paper's controller (README, "Measured on the
+#: Limits set for each board's default build of the paper's controller (docs/firmware.md, "Measured on the
 #: targets"); another model (more modes, other structural zeros) has other counts.
 LIMITS = {
     "cortex-m4f": {
