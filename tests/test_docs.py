@@ -88,6 +88,15 @@ def test_readme_is_a_front_door_not_the_reference():
     assert "docs/index.md" in README.read_text("utf-8")
 
 
+def test_the_index_lists_every_page_once():
+    """docs/index.md is the map: one table row per page of docs/ (a new page without a row is found
+    by no one who starts at the README)."""
+    index = REPOSITORY / "docs" / "index.md"
+    rows = re.findall(r"^\| \[([^\]]+)\]\(\1\) \|", index.read_text("utf-8"), re.M)
+    pages = sorted(p.name for p in index.parent.glob("*.md") if p != index)
+    assert sorted(rows) == pages
+
+
 def test_readme_says_how_to_run_the_slow_tests():
     assert "`pytest -m slow`" in README.read_text("utf-8")
 
