@@ -1,6 +1,33 @@
-"""Layers: model <- codegen -> generated/ -> smcimm. The runtime's default path imports neither codegen
-nor sympy; no import cycles between modules (module- and function-level imports alike); no private
-name imported across modules; only ``smcimm.io.variant_trees`` (explicit tooling steps) reaches the generator."""
+"""Layers of the project's packages, lowest first (a module imports only from its own package or from a
+lower layer; packages of one layer do not import each other):
+
+=====  ===========================================================================================
+layer  packages (what they hold)
+=====  ===========================================================================================
+0      ``model`` (the parameter loader and the EHA's equations, scenarios, sweeps)
+1      ``codegen.design`` (linearisation, certificate, tuning, the CasADi graphs)
+2      ``codegen.emit`` (the C, the matrices text, the manifest, the tree's files)
+3      ``codegen`` (``python -m codegen``: cli, generate, settings, dependencies)
+4      ``smcimm.errors``, ``smcimm.interrupt``, ``smcimm.control`` (the numpy SMC/IMM reference),
+       ``smcimm.study`` (the measures of a run and the statistics over seeds): none imports the runtime
+5      ``smcimm.io`` (resources, generated tree, output paths, provenance)
+6      ``smcimm.sim`` (scenario, plant, backends; ``sim.variant_trees`` asks the generator for variants)
+7      ``smcimm.sweep``, ``smcimm.figures``, ``smcimm.targets``
+8      ``smcimm.report`` (REPRODUCTION.md), ``smcimm.bench``
+9      ``smcimm.cli``
+10     ``smcimm`` itself and ``smcimm.__main__``
+=====  ===========================================================================================
+
+The generated tree sits between the generator and the runtime: the runtime reads generated/ and,
+of all its modules, only ``smcimm.sim.variant_trees`` (explicit tooling steps) imports ``codegen``.
+The runtime's default path imports neither codegen nor sympy.
+
+Imports are counted at any depth, ``if TYPE_CHECKING:`` blocks included: no import cycle between
+modules, no private name imported across modules. An import inside a function carries a comment, on
+its line or the line above, saying why it is not at the module's top (an optional dependency, start-up
+time, the runtime's default path, the figure processes' one matplotlib import). No folder holds more
+than :data:`MAX_MODULES` modules (``__init__.py`` not counted).
+"""
 
 from __future__ import annotations
 
@@ -20,6 +47,26 @@ ROOTS = {
     "model": REPOSITORY / "model",
 }
 
+#: The layers of the module docstring, lowest first; a module belongs to the longest package named here
+#: that contains it.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("model",),
+    ("codegen.design",),
+    ("codegen.emit",),
+    ("codegen",),
+    ("smcimm.errors", "smcimm.interrupt", "smcimm.control", "smcimm.study"),
+    ("smcimm.io",),
+    ("smcimm.sim",),
+    ("smcimm.sweep", "smcimm.figures", "smcimm.targets"),
+    ("smcimm.report", "smcimm.bench"),
+    ("smcimm.cli",),
+    ("smcimm",),
+)
+#: The one runtime module that imports the generator.
+GENERATOR_DOOR = "smcimm.sim.variant_trees"
+#: Most modules in one folder.
+MAX_MODULES = 12
+
 
 def _modules() -> dict[str, Path]:
     modules = {}
@@ -32,28 +79,13 @@ def _modules() -> dict[str, Path]:
     return modules
 
 
-def _type_checking_blocks(tree: ast.AST) -> set[int]:
-    """ids of the nodes under ``if TYPE_CHECKING:``: imports for annotations only, never executed."""
-    skipped = set()
-    for node in ast.walk(tree):
-        if (
-            isinstance(node, ast.If)
-            and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING"
-        ):
-            skipped |= {id(child) for statement in node.body for child in ast.walk(statement)}
-    return skipped
-
-
 def _imports(name: str, path: Path, modules: dict[str, Path]) -> list[tuple[str, list[str], int]]:
-    """(imported module, imported names, line) of every executed import statement, at any depth
-    (module level and inside functions; not the annotation-only ``if TYPE_CHECKING:`` ones)."""
+    """(imported module, imported names, line) of every import statement, at any depth (module level,
+    inside functions, and the annotation-only ``if TYPE_CHECKING:`` ones)."""
     is_package = path.name == "__init__.py"
     found = []
     tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
-    skipped = _type_checking_blocks(tree)
     for node in ast.walk(tree):
-        if id(node) in skipped:
-            continue
         if isinstance(node, ast.Import):
             found += [(alias.name, [], node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -116,17 +148,86 @@ def _cycles(edges: dict[str, set[str]]) -> list[set[str]]:
     return components
 
 
-def test_the_cycle_finder_finds_a_cycle_and_a_private_import(tmp_path, monkeypatch):
-    """The checks below can fail: on a made-up package with a -> b -> a and a private import."""
+def _package(module: str) -> tuple[int, str]:
+    """(layer, package) of ``module``: the longest package of :data:`LAYERS` that contains it."""
+    owners = [
+        (len(package), layer, package)
+        for layer, packages in enumerate(LAYERS)
+        for package in packages
+        if module == package or module.startswith(package + ".")
+    ]
+    if not owners:
+        raise AssertionError(f"{module}: in no layer of LAYERS")
+    _, layer, package = max(owners)
+    return layer, package
+
+
+def _upward(edges: dict[str, set[str]]) -> list[str]:
+    """Imports of a module from a higher layer, or from another package of its own layer."""
+    wrong = []
+    for a, targets in sorted(edges.items()):
+        layer_a, package_a = _package(a)
+        for b in sorted(targets):
+            layer_b, package_b = _package(b)
+            if package_b != package_a and layer_b >= layer_a:
+                wrong.append(f"{a} (layer {layer_a}) -> {b} (layer {layer_b})")
+    return wrong
+
+
+def _uncommented_local_imports(paths) -> list[str]:
+    """Imports inside a function with no comment on their line or the line above."""
+    found = []
+    for path in paths:
+        lines = path.read_text(encoding="utf-8").splitlines()
+        tree = ast.parse("\n".join(lines), str(path))
+        functions = [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+        for node in {id(i): i for f in functions for i in ast.walk(f)}.values():
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                here, above = lines[node.lineno - 1], lines[node.lineno - 2] if node.lineno > 1 else ""
+                if "#" not in here and not above.lstrip().startswith("#"):
+                    found.append(f"{path}:{node.lineno}: {here.strip()}")
+    return found
+
+
+def _crowded_folders(paths) -> dict[str, int]:
+    """Folders holding more than :data:`MAX_MODULES` modules (``__init__.py`` not counted)."""
+    counts: dict[Path, int] = {}
+    for path in paths:
+        if path.name != "__init__.py":
+            counts[path.parent] = counts.get(path.parent, 0) + 1
+    return {str(folder): n for folder, n in sorted(counts.items()) if n > MAX_MODULES}
+
+
+def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_local_import(
+    tmp_path, monkeypatch
+):
+    """The checks below can fail: on a made-up package with a -> b -> a (b's import annotation-only),
+    a private import, a lower layer importing a higher one, an uncommented import in a function and
+    a crowded folder."""
     package = tmp_path / "toy"
     package.mkdir()
     (package / "__init__.py").write_text("")
     (package / "a.py").write_text("def f():\n    from toy.b import g\n")
-    (package / "b.py").write_text("from toy.a import _hidden\n")
+    (package / "b.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from toy.a import _hidden\n"
+    )
+    (package / "c.py").write_text("def f():\n    # the reason\n    import toy.a\n")
     monkeypatch.setitem(ROOTS, "toy", package)
+    top = len(LAYERS)
+    monkeypatch.setattr(sys.modules[__name__], "LAYERS", (*LAYERS, ("toy",), ("toy.b", "toy.c"), ("toy.a",)))
     edges, private = _graph()
     assert {"toy.a", "toy.b"} in _cycles(edges)
     assert any("_hidden from toy.a" in p for p in private)
+    assert [w for w in _upward(edges) if w.startswith("toy")] == [
+        f"toy.b (layer {top + 1}) -> toy.a (layer {top + 2})",
+        f"toy.c (layer {top + 1}) -> toy.a (layer {top + 2})",
+    ]
+    assert _uncommented_local_imports(sorted(package.glob("*.py"))) == [
+        f"{package / 'a.py'}:2: from toy.b import g"
+    ]
+    crowd = [package / f"m{i}.py" for i in range(MAX_MODULES + 1)]
+    assert _crowded_folders([package / "__init__.py", *crowd[:-1]]) == {}
+    assert _crowded_folders(crowd) == {str(package): MAX_MODULES + 1}
 
 
 def test_no_import_cycles():
@@ -138,18 +239,28 @@ def test_no_private_names_imported_across_modules():
 
 
 def test_layers_point_down():
-    """model imports neither codegen nor smcimm; codegen never imports smcimm; of the runtime, only
-    smcimm.io.variant_trees (explicit generation steps) imports codegen."""
+    """No module imports from a higher layer of :data:`LAYERS`, or from another package of its own."""
+    assert _upward(_graph()[0]) == []
+
+
+def test_only_the_generator_door_of_the_runtime_imports_codegen():
+    """model imports neither codegen nor smcimm (the layers); codegen never imports smcimm (the
+    layers); of the runtime, only :data:`GENERATOR_DOOR` (explicit generation steps) imports codegen."""
     edges = _graph()[0]
-    wrong = [
-        f"{a} -> {b}"
+    assert sorted(
+        a
         for a, targets in edges.items()
-        for b in targets
-        if (a.startswith("model") and not b.startswith("model"))
-        or (a.startswith("codegen") and b.startswith("smcimm"))
-        or (a.startswith("smcimm") and b.startswith("codegen") and a != "smcimm.io.variant_trees")
-    ]
-    assert wrong == []
+        if a.startswith("smcimm") and any(b.startswith("codegen") for b in targets)
+    ) == [GENERATOR_DOOR]
+
+
+def test_every_import_inside_a_function_says_why():
+    """An import inside a function has a comment on its line or the line above (why not at the top)."""
+    assert _uncommented_local_imports(_modules().values()) == []
+
+
+def test_no_folder_holds_more_than_twelve_modules():
+    assert _crowded_folders(_modules().values()) == {}
 
 
 _LOADED = """
@@ -175,8 +286,9 @@ def test_runtime_modules_import_neither_codegen_nor_sympy(tmp_path):
     assert (
         _loaded_after(
             "import smcimm, smcimm.sim.compiled, smcimm.sim.simulate, smcimm.cli.main, smcimm.sim.scenario, "
-            "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, smcimm.study.statistics, "
-            "smcimm.study.report_readings, smcimm.figures.readings, smcimm.targets, smcimm.targets.run",
+            "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.report.reproduction, "
+            "smcimm.study.statistics, smcimm.report.readings, smcimm.figures.readings, smcimm.targets, "
+            "smcimm.targets.run",
             tmp_path,
         )
         == []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from smcimm.figures.readings import scatter_figure
-from smcimm.study.report_readings import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
+from smcimm.report.readings import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 
 def _summary(**readings):

@@ -8,7 +8,7 @@ import pytest
 import tomllib
 
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
-from smcimm.study.report_readings import (
+from smcimm.report.readings import (
     DEFAULT_ERROR_GRID,
     ErrorReading,
     claim_distance,
@@ -218,7 +218,7 @@ def _mini_results(tmp_path):
 
 
 def test_report_writes_the_section_from_the_grid_rows(tmp_path):
-    from smcimm.study.report import write_report
+    from smcimm.report.reproduction import write_report
 
     grid, results = _mini_results(tmp_path)
     out = write_report(
@@ -259,7 +259,7 @@ def test_report_with_a_missing_error_grid_exits_2_and_writes_nothing(tmp_path, c
 
 
 def test_change_text_compares_the_readings_meeting_both_with_the_rest():
-    from smcimm.study.report_readings import _change_text
+    from smcimm.report.readings import _change_text
 
     summary = _summary(
         fits=((4.0, 3.9, 4.1), (0.95, 0.94, 0.96)),

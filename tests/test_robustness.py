@@ -869,7 +869,7 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
         case.fields["mu_floor"],
     )
     cbar, x0, P0 = _mix(case.mu, case.xs, case.Ps, config)
-    Pp = config.F @ P0 @ config._F_T + config.Q
+    Pp = config.F @ P0 @ config.F_T + config.Q
     S = Pp + config.R
     xp = np.einsum("jab,jb->ja", config.F, x0) + config.G * case.u_prev
     nu = case.z - xp
@@ -883,7 +883,7 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
         "q_competitive": float(q[competitive].max()),
         "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
         "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
-        "degenerate": bool(Pp.max() > config._degenerate_limit),
+        "degenerate": bool(Pp.max() > config.degenerate_limit),
     }
 
 

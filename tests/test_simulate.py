@@ -155,7 +155,7 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
     "section, key, value", [("controller", "input", "estimate"), ("modelling_error", "where", "controller")]
 )
 def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
-    from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))

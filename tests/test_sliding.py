@@ -164,7 +164,7 @@ def load_matrices_F():
 
 
 def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(tmp_path, monkeypatch):
-    from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup, simulate
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
@@ -202,7 +202,7 @@ def test_gain_is_a_checked_scenario_key():
 def test_report_has_the_stability_section(tmp_path):
     from test_sweep import _grid
 
-    from smcimm.study.report import write_report
+    from smcimm.report.reproduction import write_report
     from smcimm.sweep.runner import load_grid, run_sweep
 
     variants = (

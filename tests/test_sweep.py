@@ -82,7 +82,7 @@ def test_bad_variant_is_rejected_before_running(tmp_path, variants, key):
 
 @pytest.mark.paper_modes  # the report's claims table reads F1-F3 of the paper's three modes
 def test_report_from_results(tmp_path):
-    from smcimm.study.report import write_report
+    from smcimm.report.reproduction import write_report
 
     grid = load_grid(_grid(tmp_path, VARIANTS))
     results = tmp_path / "results.csv"

@@ -4,7 +4,7 @@
 closed-loop step of
 
 * ``reference``: :class:`smcimm.sim.simulate.ReferenceBackend` (slow: timed on ``reference_steps``);
-* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``smcimm.io.variant_trees.vm_rollout_function``:
+* ``casadi_vm``: the CasADi VM evaluating the rollout Function (``smcimm.sim.variant_trees.vm_rollout_function``:
   the closed-loop step for any z, whose two branches are the C code's specialised steps, so the
   same numbers; timed on ``vm_steps``);
 * ``compiled_rollout``: :class:`smcimm.sim.compiled.CompiledBackend` through ``casadi.external`` (input
@@ -86,7 +86,7 @@ def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
 
 
 def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
-    from smcimm.io.variant_trees import vm_rollout_function  # the CasADi graph: built by the generator
+    from smcimm.sim.variant_trees import vm_rollout_function  # the CasADi graph: built by the generator
 
     arrays, _ = _rollout_arrays(_truncate(inputs, n), models)
     args = [*arrays[:3], *(a.T for a in arrays[3:6]), arrays[6][None, :]]

@@ -338,7 +338,7 @@ def _check_sweep_memory(grid, workers: int, backend: str) -> None:
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``report``."""
-    from smcimm.study.report_readings import DEFAULT_ERROR_GRID
+    from smcimm.report.readings import DEFAULT_ERROR_GRID
     from smcimm.sweep.runner import DEFAULT_GRID_FILE
 
     parser.add_argument(
@@ -387,7 +387,7 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
 def report(args: argparse.Namespace) -> int:
     """Run the missing cells of the grid and of the modelling-error grid (resumable, so a complete table
     costs nothing), then write REPRODUCTION.md from the results table."""
-    from smcimm.study.report import write_report
+    from smcimm.report.reproduction import write_report
     from smcimm.sweep.runner import load_grid, run_sweep
 
     check_output_file(args.out, "--out")

@@ -121,7 +121,7 @@ def _run_seeds(
 ) -> tuple[list[dict], dict[str, np.ndarray]]:
     from tqdm import tqdm
 
-    from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup, simulate
     from smcimm.study.metrics import seed_metrics
 

@@ -109,6 +109,19 @@ class IMMConfig:
         Measurement validity bound: a cycle whose ``z`` has a component with ``|z_i| > z_limit``
         is prediction-only (as for a non-finite one); ``0 < z_limit <= MAX_Z_LIMIT`` (1e10).
 
+    Attributes
+    ----------
+    F_T : ndarray, shape (r, 3, 3)
+        F_j^T, for the prediction ``F P F^T``.
+    transition_T : ndarray, shape (r, r)
+        Pi^T, rows = TO mode j (the interaction step (3.1)-(3.2)).
+    dense : bool
+        Every p_ij > 0, so that cbar of (3.2) is > 0 whatever mu.
+    R_whitening, Q_whitening : smcimm.control.imm_degenerate.Whitening
+        Factors of R (the degenerate-regime update) and of Q (its prediction floor).
+    degenerate_limit : float
+        max(Pp) above which the cycle runs in the degenerate regime (module notes).
+
     Raises
     ------
     ValueError
@@ -122,12 +135,12 @@ class IMMConfig:
     transition: np.ndarray
     mu_floor: float = 1e-6
     z_limit: float = DEFAULT_Z_LIMIT
-    _F_T: np.ndarray = field(init=False, repr=False)  # F_j^T stack, for F P F^T
-    _transition_T: np.ndarray = field(init=False, repr=False)  # Pi^T, rows = TO mode j
-    _dense: bool = field(init=False, repr=False)  # all p_ij > 0, so cbar > 0 always
-    _R_white: Whitening = field(init=False, repr=False)  # for the degenerate-regime update
-    _Q_white: Whitening = field(init=False, repr=False)  # for the degenerate-regime prediction
-    _degenerate_limit: float = field(init=False, repr=False)  # max(Pp) that switches regime
+    F_T: np.ndarray = field(init=False, repr=False)  # F_j^T stack, for F P F^T
+    transition_T: np.ndarray = field(init=False, repr=False)  # Pi^T, rows = TO mode j
+    dense: bool = field(init=False, repr=False)  # all p_ij > 0, so cbar > 0 always
+    R_whitening: Whitening = field(init=False, repr=False)  # for the degenerate-regime update
+    Q_whitening: Whitening = field(init=False, repr=False)  # for the degenerate-regime prediction
+    degenerate_limit: float = field(init=False, repr=False)  # max(Pp) that switches regime
 
     def __post_init__(self) -> None:
         F = np.asarray(self.F)
@@ -155,12 +168,12 @@ class IMMConfig:
             array.setflags(write=False)
         smallest_noise = min(np.linalg.eigvalsh(values[name]).min() for name in ("R", "Q"))
         values.update(
-            _F_T=F_T,
-            _transition_T=Pi_T,
-            _dense=bool(np.all(values["transition"] > 0.0)),
-            _R_white=whitening(values["R"], values["Q"]),
-            _Q_white=whitening(values["Q"], values["Q"]),
-            _degenerate_limit=MAX_DYNAMIC_RANGE * float(smallest_noise),
+            F_T=F_T,
+            transition_T=Pi_T,
+            dense=bool(np.all(values["transition"] > 0.0)),
+            R_whitening=whitening(values["R"], values["Q"]),
+            Q_whitening=whitening(values["Q"], values["Q"]),
+            degenerate_limit=MAX_DYNAMIC_RANGE * float(smallest_noise),
         )
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -236,13 +249,13 @@ def _mix(mu: np.ndarray, x: np.ndarray, P: np.ndarray, config: IMMConfig):
     Returns ``cbar`` (r,) of (3.2), ``x0`` (r, 3) of (3.3) and ``P0`` (r, 3, 3) of (3.4), index j.
     """
     r = mu.shape[0]
-    cbar = config._transition_T @ mu  # (3.2): cbar_j = sum_i p_ij mu_i
-    if config._dense or cbar.min() > 0.0:
-        weights = config._transition_T * mu / cbar[:, None]  # (3.1): weights[j, i] = mu_{i|j}
+    cbar = config.transition_T @ mu  # (3.2): cbar_j = sum_i p_ij mu_i
+    if config.dense or cbar.min() > 0.0:
+        weights = config.transition_T * mu / cbar[:, None]  # (3.1): weights[j, i] = mu_{i|j}
     else:
         # Only with mu_floor = 0: mode j has zero prior probability and (3.1) is 0/0. Its filter
         # mixes with the unconditional probabilities instead (its weight in (3.7) is 0 anyway).
-        joint = config._transition_T * mu
+        joint = config.transition_T * mu
         joint[cbar <= 0.0] = mu
         weights = joint / joint.sum(axis=1, keepdims=True)
     x0 = weights @ x  # (3.3)
@@ -333,17 +346,19 @@ def imm_cycle(state: IMMState, u_prev: float, z, config: IMMConfig) -> tuple[IMM
     z = np.asarray(z, dtype=float)
     cbar, x0, P0 = _mix(state.mode_probabilities, state.estimates, state.covariances, config)
     xp = matvec(config.F, x0) + config.G * u_prev  # KF predict
-    Pp = config.F @ P0 @ config._F_T + config.Q
-    degenerate = Pp.max() > config._degenerate_limit  # see the module notes
+    Pp = config.F @ P0 @ config.F_T + config.Q
+    degenerate = Pp.max() > config.degenerate_limit  # see the module notes
     if degenerate:
-        Pp = reimpose_noise_floor(Pp, config)
+        Pp = reimpose_noise_floor(Pp, config.Q_whitening)
     z_limit = config.z_limit
     skipped = not all(measurement_valid(z_i, z_limit) for z_i in z.tolist())
     if skipped:
         x, P, log_lik = xp, Pp, None  # prediction only
     else:
-        update = update_whitened if degenerate else _update
-        x, P, log_lik = update(xp, Pp, z, config)
+        if degenerate:
+            x, P, log_lik = update_whitened(xp, Pp, z, config.R_whitening)
+        else:
+            x, P, log_lik = _update(xp, Pp, z, config)
         log_lik = log_lik.tolist()
     mu = _mode_probabilities(cbar.tolist(), log_lik, config.mu_floor)
     P = 0.5 * (P + P.transpose(0, 2, 1))

@@ -5,12 +5,9 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from smcimm.control.imm import IMMConfig
 
 __all__ = [
     "LOG_2PI_3",
@@ -20,7 +17,7 @@ __all__ = [
     "matvec",
     "update_whitened",
     "reimpose_noise_floor",
-]  # the helpers smcimm.control.imm shares
+]  # what smcimm.control.imm uses
 
 LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)  # the n log(2 pi) term of the Gaussian, n = 3
 # Above this max(Pp) / lambda_min(noise) the covariance-form update keeps < ~6 digits (eps * 1e10).
@@ -63,16 +60,18 @@ def _whitened_eig(P: np.ndarray, white: Whitening):
     return np.maximum(lam, white.floor), V, white.L @ V
 
 
-def update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMConfig):
-    """The same update as :func:`_update`, evaluated in R-whitened eigen-coordinates.
+def update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, white: Whitening):
+    """The IMM's mode-matched update (3.5)-(3.6), evaluated in R-whitened eigen-coordinates.
 
     With ``R = L L^T`` and ``L^-1 Pp L^-T = V diag(lam) V^T``: ``S = B diag(1 + lam) B^T``,
     ``K = B diag(g) B^-1`` with ``g = lam / (1 + lam)``, and ``K R = B diag(g) B^T`` (``R = N``,
     ``B^-1 N = B^T``). Every factor is bounded (``0 <= g < 1``), so this stays
     finite and positive definite whatever the dynamic range of Pp. Used only in the degenerate
-    regime (module notes); in normal operation it agrees with :func:`_update` to rounding.
+    regime (module notes); in normal operation it agrees with
+    :func:`smcimm.control.imm`'s covariance-form update to rounding. ``white`` is the
+    :class:`Whitening` of R (``IMMConfig.R_whitening``); returns the estimates (r, 3), covariances
+    ``K R`` (r, 3, 3) and logL (r,).
     """
-    white = config._R_white
     lam, V, B = _whitened_eig(Pp, white)
     c = matvec(V.transpose(0, 2, 1), (z - xp) @ white.L_inv.T)  # c = V^T L^-1 nu
     g = lam / (1.0 + lam)  # eigenvalues of the whitened gain
@@ -83,10 +82,11 @@ def update_whitened(xp: np.ndarray, Pp: np.ndarray, z: np.ndarray, config: IMMCo
     return x, P, log_lik
 
 
-def reimpose_noise_floor(Pp: np.ndarray, config: IMMConfig) -> np.ndarray:
+def reimpose_noise_floor(Pp: np.ndarray, white: Whitening) -> np.ndarray:
     """Degenerate regime: rebuild Pp with ``Pp >= Q`` (exact in theory, lost to rounding), and
     with eigenvalues >= max / MAX_DYNAMIC_RANGE, beyond which a float64 matrix is not reliably
-    positive definite. This only adds uncertainty (conservative), and only after gross outliers."""
-    lam, _, B = _whitened_eig(Pp, config._Q_white)  # floor 1: L_Q^-1 Pp L_Q^-T >= I
+    positive definite. This only adds uncertainty (conservative), and only after gross outliers.
+    ``white`` is the :class:`Whitening` of Q (``IMMConfig.Q_whitening``)."""
+    lam, _, B = _whitened_eig(Pp, white)  # floor 1: L_Q^-1 Pp L_Q^-T >= I
     lam = np.maximum(lam, lam.max(axis=1, keepdims=True) / MAX_DYNAMIC_RANGE)
     return (B * lam[:, None, :]) @ B.transpose(0, 2, 1)

@@ -116,6 +116,15 @@ class SMCConfig:
         Constant added to the bound of (2.9)-(2.10), >= 0: the terms of the certified gain that
         (2.9)-(2.10) lack (docs/stability.md); 0 is the paper's gain.
 
+    Attributes
+    ----------
+    C_floats : tuple of 3 float
+        C as Python floats (the per-step law runs on floats, module notes).
+    C_Ft_floats : tuple of 3 float
+        ``C @ F_tilde_max`` as Python floats.
+    psi_const : float
+        The error-independent part of psi (2.10): ``C Gt u_max + C v_max + gain_offset + epsilon``.
+
     Raises
     ------
     ValueError
@@ -136,9 +145,9 @@ class SMCConfig:
     epsilon: float
     z_limit: float = DEFAULT_Z_LIMIT
     gain_offset: float = 0.0
-    _C_floats: tuple = field(init=False, repr=False)  # C as Python floats
-    _C_Ft_floats: tuple = field(init=False, repr=False)  # C @ F_tilde_max as Python floats
-    _psi_const: float = field(init=False, repr=False)  # C Gt u_max + C v_max + epsilon
+    C_floats: tuple = field(init=False, repr=False)  # C as Python floats
+    C_Ft_floats: tuple = field(init=False, repr=False)  # C @ F_tilde_max as Python floats
+    psi_const: float = field(init=False, repr=False)  # C Gt u_max + C v_max + epsilon
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen dataclass: the normalised values are set once, here
@@ -173,9 +182,9 @@ class SMCConfig:
             ("epsilon", epsilon),
             ("z_limit", z_limit_value(self.z_limit)),
             ("gain_offset", gain_offset),
-            ("_C_floats", tuple(C.tolist())),
-            ("_C_Ft_floats", tuple(C_Ft.tolist())),
-            ("_psi_const", psi_const),
+            ("C_floats", tuple(C.tolist())),
+            ("C_Ft_floats", tuple(C_Ft.tolist())),
+            ("psi_const", psi_const),
         ):
             put(self, name, value)
 
@@ -228,11 +237,11 @@ def floats3(v) -> list[float]:
 
 def _psi(e: list[float], xd: list[float], config: SMCConfig) -> float:
     """psi of (2.10) on float lists (C Ft and the error-independent terms precomputed)."""
-    k1, k2, k3 = config._C_Ft_floats
+    k1, k2, k3 = config.C_Ft_floats
     return (
         (k1 * abs(e[0]) + k2 * abs(e[1]) + k3 * abs(e[2]))
         + (k1 * abs(xd[0]) + k2 * abs(xd[1]) + k3 * abs(xd[2]))
-        + config._psi_const
+        + config.psi_const
     )
 
 
@@ -248,7 +257,7 @@ def smc_law(
 
     ``y``, ``xd_k``, ``xd_next`` are float lists; see :func:`smc_control` for their meaning.
     """
-    c1, c2, c3 = config._C_floats
+    c1, c2, c3 = config.C_floats
     e = [xd_k[0] - y[0], xd_k[1] - y[1], xd_k[2] - y[2]]
     s = c1 * e[0] + c2 * e[1] + c3 * e[2]  # (2.3)
     (f11, f12, f13), (f21, f22, f23), (f31, f32, f33) = F_hat.tolist()

@@ -1,16 +1,12 @@
-"""The figure of the section "Where the 20% error sits" (:mod:`smcimm.study.report_readings`): position
+"""The figure of the section "Where the 20% error sits" (:mod:`smcimm.report.readings`): position
 improvement against mode accuracy, one point per modelling-error reading, the paper's claims shaded."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN
-
-if TYPE_CHECKING:
-    from smcimm.study.report_readings import ErrorReading
+from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 __all__ = ["scatter_figure", "scatter_plot"]
 

@@ -1,2 +1,2 @@
-"""Files of the runtime: where data lives, the generated tree (matrices, manifest, variant trees),
-output paths and provenance."""
+"""Files of the runtime: where data lives, the generated tree (matrices, manifest), output paths and
+provenance."""

@@ -1,1 +1,2 @@
-"""Simulation: the scenario, the reference trajectory, the plant and the closed-loop backends."""
+"""Simulation: the scenario, the reference trajectory, the plant, the closed-loop backends, and the
+controller variants a scenario can ask the generator for (:mod:`.variant_trees`)."""

@@ -355,7 +355,7 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
         if scenario.modelling_error.where == "controller":
             raise ValueError(
                 f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
-                "controller generated for it: pass generated_dir=smcimm.io.variant_trees.generate_variant"
+                "controller generated for it: pass generated_dir=smcimm.sim.variant_trees.generate_variant"
                 "(scenario)"
             )
         return np.array(matrices.F), np.array(matrices.G)
@@ -373,7 +373,7 @@ def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.nd
     :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term of
     each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
     covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
-    :func:`smcimm.io.variant_trees.generate_variant`."""
+    :func:`smcimm.sim.variant_trees.generate_variant`."""
     matrices = scenario.matrices
     if scenario.controller.gain == "paper":
         return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
@@ -404,7 +404,7 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
     scenario : Scenario
     generated_dir : str or Path, optional
         The generated tree of the controllers' models; required when the scenario puts the modelling
-        error in the controller (``smcimm.io.variant_trees.generate_variant(scenario)``), otherwise generated/.
+        error in the controller (``smcimm.sim.variant_trees.generate_variant(scenario)``), otherwise generated/.
         The compiled backend also needs the variant's tree for ``controller.gain = "certified"`` (its
         bounds are baked into the C); the reference backend computes them without one.
     """

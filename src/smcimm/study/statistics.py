@@ -1,19 +1,47 @@
-"""Statistics and formatting shared by the reports (:mod:`smcimm.study.report`, :mod:`smcimm.study.report_readings`):
-per-variant means with 95% confidence intervals, their text form, Markdown tables, and the thresholds
-of the paper's simulation claims."""
+"""Statistics and formatting shared by the reports (:mod:`smcimm.report.reproduction`, :mod:`smcimm.report.readings`)
+and their figures: per-variant means with 95% confidence intervals, their text form, Markdown tables,
+the thresholds of the paper's simulation claims and the record of a modelling-error reading."""
 
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import dataclass
 
 from smcimm.study.metrics import improvement_interval
 
-__all__ = ["IMPROVEMENT_BAND", "MODE_ACCURACY_MIN", "ci95", "summarise", "format_stat", "markdown_table"]
+__all__ = [
+    "IMPROVEMENT_BAND",
+    "MODE_ACCURACY_MIN",
+    "ErrorReading",
+    "ci95",
+    "summarise",
+    "format_stat",
+    "markdown_table",
+]
 
 #: Position improvement the paper claims: "nearly 4 times" (Sec. 5.2) and "over 4 times" (Sec. 6).
 IMPROVEMENT_BAND = (3.5, 4.5)
 #: Mode accuracy taken as Fig. 6's "closely follows".
 MODE_ACCURACY_MIN = 0.9
+
+
+@dataclass(frozen=True)
+class ErrorReading:
+    """One variant of the modelling-error grid (:func:`smcimm.report.readings.error_readings`): where
+    the factors act (``"plant"`` or ``"controller"``) and which they are (parameter -> factor)."""
+
+    name: str
+    where: str
+    factors: dict
+    cell: str
+
+    @property
+    def label(self) -> str:
+        """Short plot label, e.g. ``M 0.8`` or ``all``."""
+        if len(self.factors) == 1:
+            ((parameter, factor),) = self.factors.items()
+            return f"{parameter} {factor:g}"
+        return "all"
 
 
 def ci95(values) -> tuple[float, float, float]:

@@ -140,7 +140,7 @@ def run_chunk(
     """Run ``seeds`` of one variant (a dask task): its :class:`Chunk`. ``options`` go to the backend's
     factory (e.g. the compiled backend's ``policy``, so ``--no-build`` holds on workers);
     ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
-    (:func:`smcimm.io.variant_trees.generate_variant`, run before the tasks are submitted). The variant's
+    (:func:`smcimm.sim.variant_trees.generate_variant`, run before the tasks are submitted). The variant's
     scenario, controller setup and backend are kept by the worker for its next chunks."""
     import os
     import socket
@@ -249,8 +249,8 @@ def _todo(
 def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
     """Generated trees of the variants among ``names`` whose compiled controller differs from
     generated/'s (modelling error in the controller, certified gain): generated here, once, before any
-    task runs (``smcimm.io.variant_trees.generate_variant``)."""
-    from smcimm.io.variant_trees import generate_variant, needs_variant
+    task runs (``smcimm.sim.variant_trees.generate_variant``)."""
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
 
     trees = {}
     for variant in grid.variants:

@@ -4,7 +4,7 @@ Registered in ``smcimm.sim.simulate`` as ``"compiled"``. The factory resolves (b
 says ``--no-build``) the library of the generated tree up front; a missing compiler, a failing compile
 or a refused build raises :class:`smcimm.errors.BackendUnavailableError` carrying the message, and the
 reference backend is unaffected. A controller setup whose constants come from another generated tree
-(a scenario variant, :func:`smcimm.io.variant_trees.generate_variant`) runs that tree's library, resolved under
+(a scenario variant, :func:`smcimm.sim.variant_trees.generate_variant`) runs that tree's library, resolved under
 the same policy when first needed. :meth:`CompiledBackend.measured_rollouts` runs a seed's two closed
 loops through the measured rollout (:mod:`smcimm.sim.compiled.measured`), which accumulates the run's
 metrics as it goes; :func:`smcimm.sim.simulate.simulate` uses it.
@@ -106,7 +106,7 @@ class CompiledBackend:
             raise ValueError(
                 f"{directory}: its compiled controller has other gain bounds (F_tilde_max, G_tilde_max, "
                 "gain_offset) than the setup's; for controller.gain = 'certified' pass the tree of "
-                "smcimm.io.variant_trees.generate_variant(scenario)"
+                "smcimm.sim.variant_trees.generate_variant(scenario)"
             )
         self._checked[key] = setup
 

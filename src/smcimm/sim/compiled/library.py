@@ -12,7 +12,7 @@ present, :func:`smcimm.io.generated_manifest.check_current`) is never compiled: 
 tells the user to run ``python -m codegen``. The library of a current tree is loaded if present, else
 compiled (``python -m smcimm build`` does it ahead), or, with ``LibraryPolicy(build=False)``
 (``--no-build``), refused naming the hashes found and expected. Nothing is generated here: a
-scenario variant's tree is generated explicitly (:func:`smcimm.io.variant_trees.generate_variant`).
+scenario variant's tree is generated explicitly (:func:`smcimm.sim.variant_trees.generate_variant`).
 
 Builds are atomic (:func:`smcimm.sim.compiled.toolchain.compile_c`: a temporary file unique to the process
 in the same directory, then ``os.replace``): concurrent builders never expose a half-written library,
@@ -184,7 +184,7 @@ def library_for(generated_dir: str | Path | None = None, policy: LibraryPolicy =
     ----------
     generated_dir : str or Path, optional
         The tree (default :func:`smcimm.io.resources.generated_dir`; a variant's from
-        :func:`smcimm.io.variant_trees.generate_variant`).
+        :func:`smcimm.sim.variant_trees.generate_variant`).
     policy : LibraryPolicy
 
     Returns

@@ -270,6 +270,15 @@ class ClosedLoopStream:
         The generated tree whose controller runs (default generated/).
     library : str or Path, optional
         The library of that tree (default :func:`smcimm.sim.compiled.library.library_for`).
+
+    Attributes
+    ----------
+    manifest, controller, library
+        The tree's manifest, the controller and the library that runs it.
+    state : ndarray
+        The closed-loop state the next block starts from (:func:`closed_loop_state`).
+    constants : tuple of ndarray
+        The rollout's constant arguments: the tuning vector and the flattened plant table.
     """
 
     def __init__(
@@ -290,7 +299,7 @@ class ClosedLoopStream:
         self.manifest, self.controller = manifest, controller
         self.state = closed_loop_state(manifest, controller, x0, imm)
         self.library = Path(library if library is not None else library_for(manifest.directory))
-        self._constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
+        self.constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
 
     def advance(self, xd, W, V, mode_index) -> dict[str, np.ndarray]:
         """Run the next n steps; ``xd`` (n+1, 3), ``W``, ``V`` (n, 3), ``mode_index`` (n,) as in
@@ -301,7 +310,7 @@ class ClosedLoopStream:
         n = len(sequences[3])
         outputs, z = output_arrays(n, manifest.output_rows(self.controller))
         self.state = _run_chunks(
-            manifest, self.library, self.controller, self.state, self._constants, sequences, outputs
+            manifest, self.library, self.controller, self.state, self.constants, sequences, outputs
         )
         np.add(outputs[0], sequences[2], out=z)
         return named_outputs(self.controller, outputs, z, r)
@@ -340,7 +349,7 @@ def rollout_compiled(
     tuning : Tuning
     generated_dir : str or Path, optional
         The generated tree whose controller runs (default the generated/ tree; a variant's from
-        :func:`smcimm.io.variant_trees.generate_variant`).
+        :func:`smcimm.sim.variant_trees.generate_variant`).
     library : str or Path, optional
         The library of that tree (default :func:`smcimm.sim.compiled.library.library_for`).
 
@@ -365,7 +374,7 @@ def chunk_calls(stream: ClosedLoopStream, xd, W, V, mode_index):
 
     def run() -> None:
         _run_chunks(
-            stream.manifest, stream.library, stream.controller, state, stream._constants, sequences, outputs
+            stream.manifest, stream.library, stream.controller, state, stream.constants, sequences, outputs
         )
 
     return run

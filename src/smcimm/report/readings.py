@@ -33,6 +33,7 @@ from smcimm.io import resources
 from smcimm.study.statistics import (
     IMPROVEMENT_BAND,
     MODE_ACCURACY_MIN,
+    ErrorReading,
     format_stat,
     markdown_table,
     summarise,
@@ -61,24 +62,6 @@ _FIGURE = "modelling_error.png"
 #: runs summed in another order differ by a few ulp).
 _TIE_RTOL = 1e-9
 _GRID_COMMAND = "python -m smcimm sweep --grid model/eha/sweeps/modelling_error.toml --seeds 100"
-
-
-@dataclass(frozen=True)
-class ErrorReading:
-    """One variant of the modelling-error grid: where the factors act and which they are."""
-
-    name: str
-    where: str
-    factors: dict
-    cell: str
-
-    @property
-    def label(self) -> str:
-        """Short plot label, e.g. ``M 0.8`` or ``all``."""
-        if len(self.factors) == 1:
-            ((parameter, factor),) = self.factors.items()
-            return f"{parameter} {factor:g}"
-        return "all"
 
 
 def error_readings(grid) -> list[ErrorReading]:
@@ -227,7 +210,7 @@ def linear_model_change(factors: dict) -> float:
         entries the parameters reach) [-]; 0 for a parameter the linear model does not contain (B0).
     """
     from model import load_parameters
-    from smcimm.io.variant_trees import relinearised_modes
+    from smcimm.sim.variant_trees import relinearised_modes
 
     parameters = load_parameters()
     (F0,), (G0,) = relinearised_modes(parameters, ("normal",), {})

@@ -35,7 +35,7 @@ def matrix_claims() -> list[tuple[str, str, str, str, str]]:
     """Claims rows for (5.4)-(5.9): (claim, paper, measured, holds, command)."""
     from model import load_parameters
     from smcimm.io.matrices import load_matrices
-    from smcimm.io.variant_trees import relinearised_modes
+    from smcimm.sim.variant_trees import relinearised_modes
 
     m = load_matrices()
     ours = {
@@ -372,7 +372,7 @@ def write_report(
     command : str
         The command line, named in the report's provenance section.
     error_grid : smcimm.sweep.runner.Grid, optional
-        The modelling-error grid: adds the section of :func:`smcimm.study.report_readings.error_section`
+        The modelling-error grid: adds the section of :func:`smcimm.report.readings.error_section`
         (from its own cells' rows) and its figure.
 
     Returns
@@ -393,7 +393,7 @@ def write_report(
     _sensitivity_plot(summary, figure)
     text = _report_body(summary, rows, results, figure.relative_to(out.parent).as_posix())
     if error_grid is not None:
-        from smcimm.study.report_readings import error_section
+        from smcimm.report.readings import error_section
 
         text += "\n" + error_section(all_rows, error_grid, out)
     text += "\n" + provenance_markdown(all_rows, command)
