@@ -31,7 +31,7 @@ def test_noise_floor_restores_pp_above_q_and_bounds_the_dynamic_range():
     r = config.n_modes
     V = np.linalg.qr(rng.standard_normal((r, 3, 3)))[0]
     Pp = (V * np.array([1e14, 1e-6, -1e-9])[None, None, :]) @ V.transpose(0, 2, 1)
-    rebuilt = reimpose_noise_floor(Pp, config)
+    rebuilt = reimpose_noise_floor(Pp, config.Q_whitening)
     assert np.allclose(rebuilt, rebuilt.transpose(0, 2, 1), rtol=1e-12, atol=0)
     L_inv = np.linalg.inv(np.linalg.cholesky(config.Q))
     tolerance = 16 * np.finfo(float).eps * MAX_DYNAMIC_RANGE
@@ -47,7 +47,7 @@ def test_whitened_update_stays_finite_and_positive_definite_at_huge_range():
     r = config.n_modes
     Pp = np.stack([np.diag([1e12, 1e-6, 1e-6])] * r)
     xp, z = np.zeros((r, 3)), np.array([1.0, 1e-3, -1e-3])
-    x, P, log_lik = update_whitened(xp, Pp, z, config)
+    x, P, log_lik = update_whitened(xp, Pp, z, config.R_whitening)
     assert np.isfinite(x).all() and np.isfinite(log_lik).all()
     for Pj in P:
         assert np.linalg.eigvalsh(0.5 * (Pj + Pj.T)).min() > 0

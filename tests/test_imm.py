@@ -359,11 +359,12 @@ def test_long_absent_mode_returns_only_with_the_floor(mu_floor):
 def test_degenerate_regime_formulation_agrees_in_normal_operation():
     """The whitened eigen-form used after gross outliers is the same update: on ordinary data it
     reproduces the covariance-form (spec) update to rounding."""
-    from smcimm.control.imm import _update, update_whitened
+    from smcimm.control.imm import _update
+    from smcimm.control.imm_degenerate import update_whitened
 
     for config in (synthetic_config(), eha_config()):
         state = some_state(config, 5)
         *_, xp, Pp = loop_reference(state, 0.2, np.zeros(3), config)
         z = xp[min(1, config.n_modes - 1)] + 1e-3
-        for a, b in zip(_update(xp, Pp, z, config), update_whitened(xp, Pp, z, config)):
+        for a, b in zip(_update(xp, Pp, z, config), update_whitened(xp, Pp, z, config.R_whitening)):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(a).max())
