@@ -29,11 +29,14 @@ def test_x86_64_v3_gate_reads_the_cpu_flags(tmp_path):
 
 
 def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
-    import smcimm.sim.scenario
+    import smcimm.bench.per_seed
+    import smcimm.bench.runner
+    import smcimm.bench.sweep
 
     # The benchmark's default scenario (model/eha/scenarios/paper.toml) needs the paper's three modes;
     # here it runs on that scenario adapted to the generated modes.
-    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    for module in (smcimm.bench.per_seed, smcimm.bench.runner, smcimm.bench.sweep):  # where it loads one
+        monkeypatch.setattr(module, "load_scenario", lambda *args, **kwargs: model_scenario())
     from smcimm.sim.scenario import to_toml
 
     short = tmp_path / "short.toml"  # the main job, on a short horizon
@@ -48,7 +51,7 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
         main_job_scenario=short,
     )
     written = json.loads((tmp_path / "bench.json").read_text())
-    # The issue's format, plus the x86-64-v3 counts and the compiler flags of each measurement.
+    # The benchmark's keys, plus the x86-64-v3 counts and the compiler flags of each measurement.
     assert set(written) == {
         "per_step_seconds",
         "instructions_per_step",
@@ -108,12 +111,15 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
 
 def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     """Both keys, positive; the seed's whole cost includes its C rollouts and draws (>= their parts)."""
-    import smcimm.sim.scenario
+    import smcimm.bench.per_seed
+    import smcimm.bench.runner
+    import smcimm.bench.sweep
     from smcimm.bench.monte_carlo import format_per_seed
     from smcimm.bench.per_seed import per_seed_row
     from smcimm.sim.simulate import get_backend
 
-    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    for module in (smcimm.bench.per_seed, smcimm.bench.runner, smcimm.bench.sweep):  # where it loads one
+        monkeypatch.setattr(module, "load_scenario", lambda *args, **kwargs: model_scenario())
     row = per_seed_row(400, 1, get_backend("compiled"), repeats=2)
     assert set(row) == {"per_seed_seconds", "per_seed_c_seconds", "per_seed_split"}
     split = row["per_seed_split"]
@@ -125,11 +131,14 @@ def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
 def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
     """Each number over the runs: min <= median <= max, the median in the keys of one run; the table
     gives each row's range and whether every run met the target."""
-    import smcimm.sim.scenario
+    import smcimm.bench.per_seed
+    import smcimm.bench.runner
+    import smcimm.bench.sweep
     from smcimm.bench.monte_carlo import format_monte_carlo, monte_carlo_rows
     from smcimm.sim.simulate import get_backend
 
-    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    for module in (smcimm.bench.per_seed, smcimm.bench.runner, smcimm.bench.sweep):  # where it loads one
+        monkeypatch.setattr(module, "load_scenario", lambda *args, **kwargs: model_scenario())
     stages = []
     from smcimm.bench.per_seed import per_seed_row
 

@@ -311,8 +311,8 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
 def test_controller_side_variant_gets_its_own_tree_and_library(cmodel, library, tmp_path, monkeypatch):
     """generate_variant writes a tree with re-linearised F, G (bounds kept), reused while current; its
     library computes the law of those matrices; controller_setup refuses the scenario without it."""
-    from smcimm.sim.variant_trees import generate_variant
     from smcimm.sim.simulate import controller_setup
+    from smcimm.sim.variant_trees import generate_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     base = model_scenario()

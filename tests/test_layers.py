@@ -24,9 +24,9 @@ The runtime's default path imports neither codegen nor sympy.
 
 Imports are counted at any depth, ``if TYPE_CHECKING:`` blocks included: no import cycle between
 modules, no private name imported across modules. An import inside a function carries a comment, on
-its line or the line above, saying why it is not at the module's top (an optional dependency, start-up
-time, the runtime's default path, the figure processes' one matplotlib import). No folder holds more
-than :data:`MAX_MODULES` modules (``__init__.py`` not counted).
+its line or above the run of imports it belongs to, saying why it is not at the module's top (an
+optional dependency, start-up time, the runtime's default path, the figure processes' one matplotlib
+import). No folder holds more than :data:`MAX_MODULES` modules (``__init__.py`` not counted).
 """
 
 from __future__ import annotations
@@ -175,18 +175,34 @@ def _upward(edges: dict[str, set[str]]) -> list[str]:
 
 
 def _uncommented_local_imports(paths) -> list[str]:
-    """Imports inside a function with no comment on their line or the line above."""
+    """Imports inside a function with no comment on their line, nor on the line above them or above the
+    run of import statements they open or belong to."""
     found = []
     for path in paths:
         lines = path.read_text(encoding="utf-8").splitlines()
         tree = ast.parse("\n".join(lines), str(path))
         functions = [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
-        for node in {id(i): i for f in functions for i in ast.walk(f)}.values():
-            if isinstance(node, (ast.Import, ast.ImportFrom)):
-                here, above = lines[node.lineno - 1], lines[node.lineno - 2] if node.lineno > 1 else ""
+        blocks = {id(b): b for f in functions for n in ast.walk(f) for b in _statement_lists(n)}
+        for block in blocks.values():
+            first = None  # first import of the current run of consecutive imports
+            for statement in block:
+                if not isinstance(statement, (ast.Import, ast.ImportFrom)):
+                    first = None
+                    continue
+                first = first or statement
+                here = lines[statement.lineno - 1]
+                above = lines[first.lineno - 2] if first.lineno > 1 else ""
                 if "#" not in here and not above.lstrip().startswith("#"):
-                    found.append(f"{path}:{node.lineno}: {here.strip()}")
+                    found.append(f"{path}:{statement.lineno}: {here.strip()}")
     return found
+
+
+def _statement_lists(node: ast.AST) -> list[list[ast.stmt]]:
+    """The statement lists directly under ``node`` (body, else, finally, handlers' bodies)."""
+    lists = [getattr(node, name, None) for name in ("body", "orelse", "finalbody")]
+    lists += [handler.body for handler in getattr(node, "handlers", [])]
+    lists += [case.body for case in getattr(node, "cases", [])]
+    return [block for block in lists if isinstance(block, list) and block and isinstance(block[0], ast.stmt)]
 
 
 def _crowded_folders(paths) -> dict[str, int]:
@@ -202,8 +218,8 @@ def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_
     tmp_path, monkeypatch
 ):
     """The checks below can fail: on a made-up package with a -> b -> a (b's import annotation-only),
-    a private import, a lower layer importing a higher one, an uncommented import in a function and
-    a crowded folder."""
+    a private import, a lower layer importing a higher one and a peer, an uncommented import in a
+    function (c's two, under one comment, pass) and a crowded folder."""
     package = tmp_path / "toy"
     package.mkdir()
     (package / "__init__.py").write_text("")
@@ -211,7 +227,7 @@ def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_
     (package / "b.py").write_text(
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from toy.a import _hidden\n"
     )
-    (package / "c.py").write_text("def f():\n    # the reason\n    import toy.a\n")
+    (package / "c.py").write_text("def f():\n    # the reason\n    import toy.a\n    import toy.b\n")
     monkeypatch.setitem(ROOTS, "toy", package)
     top = len(LAYERS)
     monkeypatch.setattr(sys.modules[__name__], "LAYERS", (*LAYERS, ("toy",), ("toy.b", "toy.c"), ("toy.a",)))
@@ -221,6 +237,7 @@ def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_
     assert [w for w in _upward(edges) if w.startswith("toy")] == [
         f"toy.b (layer {top + 1}) -> toy.a (layer {top + 2})",
         f"toy.c (layer {top + 1}) -> toy.a (layer {top + 2})",
+        f"toy.c (layer {top + 1}) -> toy.b (layer {top + 1})",  # a peer of its own layer
     ]
     assert _uncommented_local_imports(sorted(package.glob("*.py"))) == [
         f"{package / 'a.py'}:2: from toy.b import g"

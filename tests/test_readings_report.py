@@ -7,7 +7,6 @@ import csv
 import pytest
 import tomllib
 
-from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 from smcimm.report.readings import (
     DEFAULT_ERROR_GRID,
     ErrorReading,
@@ -21,6 +20,7 @@ from smcimm.report.readings import (
     verdict_text,
     worsening_factors,
 )
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 from smcimm.sweep.runner import load_grid, run_cells, variant_trees
 
 PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}

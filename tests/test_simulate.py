@@ -155,8 +155,8 @@ def test_a_registered_backend_is_used(scenario, run, monkeypatch):
     "section, key, value", [("controller", "input", "estimate"), ("modelling_error", "where", "controller")]
 )
 def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
-    from smcimm.sim.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
     data = short_scenario_data(1000)

@@ -339,10 +339,13 @@ def test_no_build_refuses_a_missing_single_library(tmp_path, monkeypatch, capsys
 def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
     """``bench --precision single`` times the single rollout in the same run as the double one and
     records precision "single" in bench.json's provenance."""
-    import smcimm.sim.scenario
+    import smcimm.bench.per_seed
+    import smcimm.bench.runner
+    import smcimm.bench.sweep
     from smcimm.bench.runner import run_bench
 
-    monkeypatch.setattr(smcimm.sim.scenario, "load_scenario", lambda *args, **kwargs: model_scenario())
+    for module in (smcimm.bench.per_seed, smcimm.bench.runner, smcimm.bench.sweep):  # where it loads one
+        monkeypatch.setattr(module, "load_scenario", lambda *args, **kwargs: model_scenario())
     result = run_bench(
         steps=300,
         out_dir=tmp_path,

@@ -164,8 +164,8 @@ def load_matrices_F():
 
 
 def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(tmp_path, monkeypatch):
-    from smcimm.sim.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup, simulate
+    from smcimm.sim.variant_trees import generate_variant, needs_variant
 
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path))
 

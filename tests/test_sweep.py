@@ -259,13 +259,12 @@ def test_plan_spreads_few_seeds_over_the_workers():
 def test_worker_keeps_a_variants_setup_across_chunks(tmp_path, monkeypatch):
     """The second chunk of a variant reuses the first's scenario, controller setup and backend; its
     rows equal those of a fresh setup."""
-    import smcimm.sim.simulate
     from smcimm.sweep import runner as sweep
 
     grid = load_grid(_grid(tmp_path, VARIANTS))
     calls = []
-    original = smcimm.sim.simulate.controller_setup
-    monkeypatch.setattr(smcimm.sim.simulate, "controller_setup", lambda *a: calls.append(a) or original(*a))
+    original = sweep.controller_setup
+    monkeypatch.setattr(sweep, "controller_setup", lambda *a: calls.append(a) or original(*a))
     monkeypatch.setattr(sweep, "_WORKER_SETUP", {})
     args = (grid.base_data, str(grid.base_path), grid.variants[0])
     first = sweep.run_cells(*args, [0], "reference")

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from codegen.emit.firmware_kernels import float_literal
+
 __all__ = ["EmbeddedPrecision", "DOUBLE", "SINGLE", "PRECISIONS"]
 
 
@@ -59,8 +61,6 @@ class EmbeddedPrecision:
     def constant(self, value: float) -> str:
         """``value`` as a C constant of this precision (shortest round-trip text)."""
         if self.suffix:
-            from codegen.emit.firmware_kernels import float_literal
-
             return float_literal(repr(float(value)))
         return repr(float(value))
 

@@ -12,6 +12,7 @@ def main() -> int:
     """The command line, with Ctrl-C during the imports handled like Ctrl-C during a command."""
 
     def run() -> int:
+        # after the Ctrl-C handler is in place: numpy and CasADi load under it
         from smcimm.cli.main import main as cli_main
 
         return cli_main()

@@ -8,7 +8,7 @@ each phase alone, and once as the user runs it, seed 0's figures drawn by a seco
 other seeds run, which gives the total. The split:
 
 * ``imports``: interpreter start, module imports, argument parsing and exit (the process's wall time
-  minus the time inside the command) plus the imports the command does itself;
+  minus the time inside the command, which imports nothing itself);
 * ``simulation``: the seeds loop alone (simulations and per-seed metrics);
 * ``figures``: drawing and saving the PNGs alone;
 * ``total``: wall time of the job as the user runs it (figures overlapped), measured here.
@@ -50,7 +50,7 @@ def main_job_seconds(seeds: int = 20, scenario: str | Path | None = None, precis
     """
     inline, total = (_timed_job(seeds, scenario, precision, inline=flag) for flag in (True, False))
     return {
-        "imports": inline["process"] - inline["command"] + inline["imports"],
+        "imports": inline["process"] - inline["command"],
         "simulation": inline["simulation"],
         "figures": inline["figures"],
         "total": total["process"],

@@ -13,6 +13,7 @@ from __future__ import annotations
 import statistics
 
 from smcimm.bench.main_job import format_main_job, main_job_seconds, main_job_target
+from smcimm.bench.sweep import measure_sweep
 
 __all__ = ["monte_carlo_rows", "spread_of", "format_monte_carlo", "format_per_seed"]
 
@@ -22,8 +23,6 @@ _COUNTS = ("sweep_seeds", "sweep_workers", "sweep_tasks", "sweep_setup_builds")
 
 def _one_run(per_seed, sweep_seeds: int, main_job_seeds: int, main_job_scenario, precision: str) -> dict:
     """Every number of one run, flat: per-seed keys (and ``per_seed_split_*``), sweep keys, ``main_job_*``."""
-    from smcimm.bench.sweep import measure_sweep
-
     row = per_seed()
     sample = {
         "per_seed_seconds": row["per_seed_seconds"],

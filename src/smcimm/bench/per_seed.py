@@ -8,6 +8,11 @@ import time
 
 import numpy as np
 
+from smcimm.sim.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
+from smcimm.sim.scenario import load_scenario
+from smcimm.sim.simulate import controller_setup, rollout_inputs, simulate
+from smcimm.study.metrics import seed_metrics
+
 __all__ = ["per_seed_row", "best_time", "best_times_interleaved"]
 
 
@@ -40,11 +45,6 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     interleaved (:func:`best_times_interleaved`). Returned with ``"per_seed_split"`` (seconds of the
     parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
     """
-    from smcimm.sim.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
-    from smcimm.sim.scenario import load_scenario
-    from smcimm.sim.simulate import controller_setup, rollout_inputs, simulate
-    from smcimm.study.metrics import seed_metrics
-
     scenario = load_scenario()
     scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
     setup, names = controller_setup(scenario), scenario.matrices.mode_names

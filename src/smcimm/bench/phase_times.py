@@ -1,4 +1,4 @@
-"""Wall time of the phases of ``reproduce`` (imports, simulation, figures, other writes), for the benchmark.
+"""Wall time of the phases of ``reproduce`` (simulation, figures), for the benchmark.
 
 With the environment variable :data:`PHASE_TIMES_VARIABLE` set (to anything but empty), ``reproduce``
 prints one line to stderr, ``phase times [s]: {...}`` (JSON), that

@@ -39,7 +39,14 @@ from smcimm.bench.monte_carlo import format_monte_carlo, monte_carlo_rows
 from smcimm.bench.per_seed import best_time, per_seed_row
 from smcimm.io.generated_manifest import check_current, load_manifest
 from smcimm.io.output_paths import write_file_atomically
+from smcimm.io.provenance import provenance
+from smcimm.sim.compiled import CompiledBackend
+from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_arrays
+from smcimm.sim.compiled.single import SinglePrecisionBackend
 from smcimm.sim.compiled.toolchain import CompileSettings, compile_c
+from smcimm.sim.scenario import load_scenario
+from smcimm.sim.simulate import ReferenceBackend, controller_setup, rollout_inputs
+from smcimm.sim.variant_trees import vm_rollout_function
 
 __all__ = ["run_bench", "format_table"]
 
@@ -48,9 +55,6 @@ PLAIN_LOOP_SOURCE = Path(__file__).resolve().parent / "c" / "plain_loop.c"
 
 
 def _inputs(steps: int, seed: int):
-    from smcimm.sim.scenario import load_scenario
-    from smcimm.sim.simulate import controller_setup, rollout_inputs
-
     scenario = load_scenario()
     if scenario.time.steps < steps:
         scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
@@ -70,8 +74,6 @@ def _truncate(inputs, n: int):
 
 def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
     """The rollouts' inputs (state, tuning, table, xd, W, V, mode) as float arrays, and r."""
-    from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_arrays
-
     manifest = load_manifest()
     imm = ImmInit(inputs.initial_estimate, models.initial_covariance, models.mode_probabilities0)
     sequences = rollout_arrays(
@@ -86,8 +88,6 @@ def _rollout_arrays(inputs, models) -> tuple[list[np.ndarray], int]:
 
 
 def _vm_seconds(inputs, models, n: int, repeats: int) -> float:
-    from smcimm.sim.variant_trees import vm_rollout_function  # the CasADi graph: built by the generator
-
     arrays, _ = _rollout_arrays(_truncate(inputs, n), models)
     args = [*arrays[:3], *(a.T for a in arrays[3:6]), arrays[6][None, :]]
     function = vm_rollout_function(models.generated_dir, "smc_imm", n)
@@ -202,9 +202,6 @@ def run_bench(
         (max |u| difference between the compiled rollout and the plain C loop) and ``"check_portable"``
         (the same between the plain C loops with and without the host flags).
     """
-    from smcimm.io.provenance import provenance
-    from smcimm.sim.scenario import load_scenario
-
     stages = 7 + (precision == "single") + runs
     with tqdm(total=stages, desc="bench", unit="stage", file=sys.stderr, disable=not progress) as bar:
         stage = _stage_reporter(bar)
@@ -257,9 +254,6 @@ def _backend_times(
 ) -> tuple[dict, object, dict]:
     """Seconds per step of the numpy reference, the CasADi VM, the compiled rollout (and the single one);
     with the compiled backend and its SMC-IMM rollout's outputs."""
-    from smcimm.sim.compiled import CompiledBackend
-    from smcimm.sim.simulate import ReferenceBackend
-
     steps = len(inputs.mode_index)
     reference_input = _truncate(inputs, reference_steps)
     stage("numpy reference")
@@ -277,8 +271,6 @@ def _backend_times(
     compiled = backend.rollout_smc_imm(inputs, models)  # builds/loads the library once
     per_step["compiled_rollout"] = best_time(lambda: backend.rollout_smc_imm(inputs, models), repeats) / steps
     if precision == "single":
-        from smcimm.sim.compiled.single import SinglePrecisionBackend
-
         stage("single-precision rollout")
         single = SinglePrecisionBackend(settings)
         single.rollout_smc_imm(inputs, models)

@@ -18,14 +18,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from smcimm.io import resources
+from smcimm.sim.plant import draw_noise
+from smcimm.sim.scenario import load_scenario
+from smcimm.sim.simulate import controller_setup, get_backend, rollout_inputs, simulate
+from smcimm.study.sweep_metrics import study_row
+from smcimm.sweep.runner import load_grid, run_sweep
+
 __all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_sweep", "sweep_split"]
 
 
 def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
     """Median over ``seeds`` seeds of the time [s] of one seed's two C rollouts plus its noise draws."""
-    from smcimm.sim.plant import draw_noise
-    from smcimm.sim.simulate import controller_setup, rollout_inputs
-
     models = controller_setup(scenario)
     backend.rollout_smc_imm(rollout_inputs(scenario, 0), models)  # library loaded, caches warm
     times = []
@@ -42,9 +46,6 @@ def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
 def worker_seconds_per_seed(scenario, backend, seeds: int = 3) -> float:
     """Median over ``seeds`` seeds of the time [s] a worker spends on one seed in this process:
     :func:`smcimm.sim.simulate.simulate` and :func:`smcimm.study.sweep_metrics.study_row`, nothing of dask."""
-    from smcimm.sim.simulate import controller_setup, simulate
-    from smcimm.study.sweep_metrics import study_row
-
     models = controller_setup(scenario)
     times = []
     for seed in range(seeds):
@@ -82,11 +83,6 @@ def measure_sweep(
         measurements before and after the sweep), ``sweep_worker_seconds_per_seed`` [s] (a seed with its metrics, alone in this process), and
         :func:`sweep_split` of the sweep's timing; ``sweep_seeds``, ``sweep_workers``.
     """
-    from smcimm.io import resources
-    from smcimm.sim.scenario import load_scenario
-    from smcimm.sim.simulate import get_backend
-    from smcimm.sweep.runner import load_grid, run_sweep
-
     scenario_path = Path(scenario_path or resources.scenarios_dir() / "paper.toml").resolve()
     scenario, backend = load_scenario(scenario_path), get_backend("compiled", **(backend_options or {}))
     intrinsic_before = intrinsic_seconds_per_seed(scenario, backend)

@@ -9,7 +9,13 @@ from pathlib import Path
 
 from smcimm.io import resources
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, check_output_file
+from smcimm.io.provenance import PRECISION, PRECISIONS
+from smcimm.report.readings import DEFAULT_ERROR_GRID
+from smcimm.report.reproduction import write_report
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
+from smcimm.sim.scenario import ScenarioError
+from smcimm.sim.simulate import get_backend
+from smcimm.sweep.runner import DEFAULT_GRID_FILE, load_grid, read_results, run_sweep
 
 __all__ = [
     "DEFAULT_RESULTS",
@@ -51,8 +57,6 @@ def add_no_build_argument(parser: argparse.ArgumentParser) -> None:
 
 def add_precision_argument(parser: argparse.ArgumentParser) -> None:
     """``--precision`` (reproduce, bench, sweep): the controller's floating-point type."""
-    from smcimm.io.provenance import PRECISION, PRECISIONS
-
     parser.add_argument(
         "--precision",
         choices=PRECISIONS,
@@ -78,6 +82,7 @@ def backend_options(backend: str, args: argparse.Namespace) -> dict:
                 f"is double only), got --backend {backend}"
             )
         return {}
+    # CasADi: loaded only by the commands that build or run the compiled backend
     from smcimm.sim.compiled import LibraryPolicy
     from smcimm.sim.compiled.toolchain import CompileSettings
 
@@ -104,6 +109,7 @@ def add_build_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build(args: argparse.Namespace) -> int:
     """Compile the controller library of a current generated tree into the build directory; print its path."""
+    # CasADi: loaded only by the commands that build or run the compiled backend
     from smcimm.sim.compiled import CompileError, LibraryError, build_library
     from smcimm.sim.compiled.toolchain import CompileSettings
 
@@ -162,8 +168,8 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
 
 def bench(args: argparse.Namespace) -> int:
     """Measure reference, CasADi VM, compiled rollout and plain C side by side; print the table."""
+    # CasADi: loaded only by the command that runs the benchmark
     from smcimm.bench.runner import run_bench
-    from smcimm.sim.simulate import get_backend
 
     if args.steps < 1 or args.reference_steps < 1 or args.runs < 1:
         print(
@@ -209,8 +215,6 @@ def bench(args: argparse.Namespace) -> int:
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``sweep``."""
-    from smcimm.sweep.runner import DEFAULT_GRID_FILE
-
     parser.add_argument(
         "--grid",
         type=Path,
@@ -264,8 +268,6 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
 
 def sweep(args: argparse.Namespace) -> int:
     """Run the grid's missing cells, append them to the results table, print the wall time."""
-    from smcimm.sweep.runner import load_grid, run_sweep
-
     if args.seeds is not None and args.seeds < 1:
         print(f"smcimm sweep: error: --seeds: expected a positive integer, got {args.seeds}", file=sys.stderr)
         return 2
@@ -313,8 +315,6 @@ def sweep(args: argparse.Namespace) -> int:
 def _check_results_precision(results: Path, precision: str) -> None:
     """A results table holds one precision: resuming one precision's table with the other would take the
     other's rows as done (rows written before the column existed are double)."""
-    from smcimm.sweep.runner import read_results
-
     found = sorted({row.get("precision") or "double" for row in read_results(results)} - {precision})
     if found:
         raise CommandLineError(
@@ -325,8 +325,6 @@ def _check_results_precision(results: Path, precision: str) -> None:
 
 def _check_sweep_memory(grid, workers: int, backend: str) -> None:
     """``workers`` runs at once on this machine, of the grid's longest horizon."""
-    from smcimm.sim.scenario import ScenarioError
-
     base = grid.base_data.get("time", {}).get("steps", 0)
     steps = max([base, *(v.overrides.get("time.steps", base) for v in grid.variants)])
     problem = memory_problem(
@@ -338,9 +336,6 @@ def _check_sweep_memory(grid, workers: int, backend: str) -> None:
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``report``."""
-    from smcimm.report.readings import DEFAULT_ERROR_GRID
-    from smcimm.sweep.runner import DEFAULT_GRID_FILE
-
     parser.add_argument(
         "--results",
         type=Path,
@@ -387,9 +382,6 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
 def report(args: argparse.Namespace) -> int:
     """Run the missing cells of the grid and of the modelling-error grid (resumable, so a complete table
     costs nothing), then write REPRODUCTION.md from the results table."""
-    from smcimm.report.reproduction import write_report
-    from smcimm.sweep.runner import load_grid, run_sweep
-
     check_output_file(args.out, "--out")
     if not args.no_sweep:
         check_output_file(args.results, "--results")

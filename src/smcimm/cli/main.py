@@ -16,11 +16,29 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from model.errors import ModelInputError
+from smcimm.bench.phase_times import PhaseTimes
 from smcimm.cli import commands as subcommands
+from smcimm.cli import target as target_cli
+from smcimm.figures.background import BackgroundFigures
 from smcimm.interrupt import exit_on_interrupt
+from smcimm.io.matrices import MatricesError
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.io.provenance import command_line, package_version, provenance
+from smcimm.sim.memory_estimate import memory_problem, run_bytes
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
+from smcimm.sim.simulate import (
+    BackendUnavailableError,
+    available_backends,
+    controller_setup,
+    get_backend,
+    simulate,
+)
+from smcimm.sim.variant_trees import generate_variant, needs_variant
+from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, dump_metrics, seed_metrics
+from smcimm.study.sliding_audit import format_sliding_summary
 
 __all__ = [
     "SUBCOMMANDS",
@@ -47,9 +65,6 @@ def _positive_int(text: str) -> int:
 
 
 def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
-    from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
-    from smcimm.sim.simulate import available_backends
-
     parser.add_argument(
         "--scenario",
         type=Path,
@@ -88,8 +103,6 @@ def _improvement_text(entry: Mapping[str, Any]) -> str:
 
 def format_summary(metrics: Mapping[str, Any]) -> str:
     """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
-    from smcimm.study.metrics import STATE_NAMES
-
     units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
     smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
     lines = [
@@ -119,12 +132,6 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
 def _run_seeds(
     scenario, seeds: int, backend, on_first: Callable | None = None
 ) -> tuple[list[dict], dict[str, np.ndarray]]:
-    from tqdm import tqdm
-
-    from smcimm.sim.variant_trees import generate_variant, needs_variant
-    from smcimm.sim.simulate import controller_setup, simulate
-    from smcimm.study.metrics import seed_metrics
-
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
     per_seed, first = [], None
@@ -141,9 +148,6 @@ def _run_seeds(
 
 def _check_memory(scenario, seeds: int, backend: str) -> None:
     """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
-    from smcimm.sim.memory_estimate import memory_problem, run_bytes
-    from smcimm.sim.scenario import ScenarioError
-
     steps, kept = scenario.time.steps, int(seeds > 1)
     needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
     problem = memory_problem(
@@ -161,6 +165,7 @@ _FIGURE_SHARES = (((4, 5, 6, 7, 9), False), ((3, 8), True))
 def _prepare_figures() -> None:
     """The figure process's one-time work before seed 0 is done: matplotlib (never imported by the main
     process) and the first text and PNG."""
+    # matplotlib: imported by the figure processes only, never by the main process
     from smcimm.figures import sliding as sliding_figure  # noqa: F401 - imported once, inherited by the shares
     from smcimm.figures.canvas import warm_up
 
@@ -169,6 +174,7 @@ def _prepare_figures() -> None:
 
 def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
     """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name)."""
+    # matplotlib: imported by the figure processes only, never by the main process
     from smcimm.figures.paper import write_figures
     from smcimm.figures.sliding import write_sliding_figure
 
@@ -183,16 +189,7 @@ def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
 
 def reproduce(args: argparse.Namespace) -> int:
     """``reproduce``: run the seeds, print the summary, write metrics.json, timeseries.npz, figures."""
-    from smcimm.bench.phase_times import PhaseTimes
-
     times = PhaseTimes()
-    with times.phase("imports"):
-        from smcimm.figures.background import BackgroundFigures
-        from smcimm.sim.scenario import load_scenario
-        from smcimm.sim.simulate import get_backend
-        from smcimm.study.metrics import aggregate_metrics, dump_metrics
-        from smcimm.study.sliding_audit import format_sliding_summary
-
     # seed 0's figures: their process prepares (imports matplotlib) on the second core while this one
     # checks the input, sets up and runs seed 0; it and a second one it forks then draw about equal
     # shares while the other seeds run
@@ -268,12 +265,9 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
         subcommands.report,
         "write REPRODUCTION.md (claims of the paper vs measurements) from the sweep's results",
     ),
+    # bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets
+    "target": (target_cli.add_target_arguments, target_cli.target, target_cli.HELP),
 }
-
-# Bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets.
-from smcimm.cli import target as _target_cli  # noqa: E402
-
-SUBCOMMANDS["target"] = (_target_cli.add_target_arguments, _target_cli.target, _target_cli.HELP)
 
 
 class DefaultsHelpFormatter(argparse.HelpFormatter):
@@ -333,10 +327,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from model.errors import ModelInputError
-    from smcimm.io.matrices import MatricesError
-    from smcimm.sim.simulate import BackendUnavailableError
-
     try:
         return args.run(args)
     except (ModelInputError, MatricesError, BackendUnavailableError, CommandLineError) as exc:

@@ -6,7 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, check_output_dir
 from smcimm.targets.boards import BOARDS
+from smcimm.targets.build import TargetError
+from smcimm.targets.run import MIN_ACCURACY_STEPS, measure_target, write_target_json
 
 __all__ = ["add_target_arguments", "target"]
 
@@ -18,8 +21,6 @@ HELP = (
 
 
 def _step_count(text: str) -> int:
-    from smcimm.targets.run import MIN_ACCURACY_STEPS
-
     try:
         value = int(text)
     except ValueError:
@@ -63,10 +64,6 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
 
 def target(args: argparse.Namespace) -> int:
     """Run :func:`smcimm.targets.run.measure_target`, write target.json and print a summary."""
-    from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, check_output_dir
-    from smcimm.targets.build import TargetError
-    from smcimm.targets.run import measure_target, write_target_json
-
     out = check_output_dir(args.out if args.out is not None else DEFAULT_RESULTS_DIR / "target" / args.board)
     try:
         result = measure_target(args.board, opt=args.opt, steps=args.steps, precision=args.precision)

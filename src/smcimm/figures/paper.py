@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from tqdm import tqdm
 
 from smcimm.figures.canvas import save_png, sparse_ticks
 from smcimm.figures.envelope import envelope, figure_columns
@@ -180,9 +183,6 @@ def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
     r = ts["smc_imm_mu"].shape[1]
     fig = Figure(figsize=(8, 1.9 * r + 1.4), dpi=120)
     axes = fig.subplots(r, 1, sharex=True, squeeze=False)
@@ -307,8 +307,6 @@ def write_figures(
     list of Path
         The written files, in figure order.
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     paths = []
     figures = build_figures(timeseries, mode_names, sample_time, scenario, seed)

@@ -6,6 +6,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
+from matplotlib.patches import Rectangle
+
 from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 __all__ = ["scatter_figure", "scatter_plot"]
@@ -28,9 +31,6 @@ def _joined_labels(points: list[tuple[float, float, str]]) -> list[tuple[float, 
 def scatter_figure(summary: dict, readings: list[ErrorReading]):
     """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
     the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``, not managed by pyplot)."""
-    from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
-    from matplotlib.patches import Rectangle
-
     fig = Figure(figsize=(9, 6))
     ax = fig.subplots()
     low, high = IMPROVEMENT_BAND

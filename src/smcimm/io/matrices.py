@@ -128,6 +128,7 @@ def state_space(matrices: EHAMatrices | None = None) -> dict:
         Full-state output (C = I, D = 0), so ``poles()``, ``dcgain()``, ``control.ctrb`` and
         ``control.obsv`` apply directly.
     """
+    # python-control imports matplotlib and scipy (seconds): loaded only for the state-space models
     import control
 
     matrices = matrices if matrices is not None else load_matrices()

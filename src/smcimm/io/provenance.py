@@ -15,6 +15,9 @@ from pathlib import Path
 
 import tomllib
 
+from model.parameters import load_parameters
+from smcimm.io.matrices import load_matrices
+
 __all__ = [
     "PRECISION",
     "PRECISIONS",
@@ -130,9 +133,6 @@ def csv_columns(record: Mapping) -> dict[str, str]:
 def sweep_columns(base_scenario: str | Path, command: str, precision: str = PRECISION) -> dict[str, str]:
     """:data:`CSV_COLUMNS` of a sweep over variants of ``base_scenario`` (default parameters and matrices),
     run in ``precision``."""
-    from model.parameters import load_parameters
-    from smcimm.io.matrices import load_matrices
-
     parameters = load_parameters()
     return {
         "package_version": package_version(),

@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from model import load_parameters
 from smcimm.io import resources
+from smcimm.sim.variant_trees import relinearised_modes
 from smcimm.study.statistics import (
     IMPROVEMENT_BAND,
     MODE_ACCURACY_MIN,
@@ -38,6 +40,7 @@ from smcimm.study.statistics import (
     markdown_table,
     summarise,
 )
+from smcimm.sweep.runner import apply_overrides
 
 __all__ = [
     "IMPROVEMENT_BAND",
@@ -78,8 +81,6 @@ def error_readings(grid) -> list[ErrorReading]:
         In grid order; ``where`` and ``factors`` are the base scenario's ``modelling_error`` with the
         variant's overrides applied.
     """
-    from smcimm.sweep.runner import apply_overrides
-
     readings = []
     for variant in grid.variants:
         error = apply_overrides(grid.base_data, variant.overrides, grid.path)["modelling_error"]
@@ -209,9 +210,6 @@ def linear_model_change(factors: dict) -> float:
         Largest relative change of the entries of the normal mode's F1[2, 1:] and G[2] (the only
         entries the parameters reach) [-]; 0 for a parameter the linear model does not contain (B0).
     """
-    from model import load_parameters
-    from smcimm.sim.variant_trees import relinearised_modes
-
     parameters = load_parameters()
     (F0,), (G0,) = relinearised_modes(parameters, ("normal",), {})
     (F1,), (G1,) = relinearised_modes(parameters, ("normal",), factors)
@@ -390,6 +388,7 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
     out : path
         The report being written (the figure goes to ``reproduction/`` beside it).
     """
+    # matplotlib: loaded only when the section's figure is drawn (the CLI imports this module at start)
     from smcimm.figures.readings import scatter_plot
 
     readings = error_readings(grid)

@@ -11,10 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
+from model import load_parameters
+from smcimm.io import resources
+from smcimm.io.matrices import load_matrices
 from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import provenance_markdown
+from smcimm.report.readings import error_section
+from smcimm.sim.variant_trees import relinearised_modes
 from smcimm.study.statistics import ci95, format_stat, markdown_table, summarise
 from smcimm.study.sweep_metrics import STATES
+from smcimm.sweep.runner import read_results
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
 
@@ -33,10 +39,6 @@ _PRINTED = {
 
 def matrix_claims() -> list[tuple[str, str, str, str, str]]:
     """Claims rows for (5.4)-(5.9): (claim, paper, measured, holds, command)."""
-    from model import load_parameters
-    from smcimm.io.matrices import load_matrices
-    from smcimm.sim.variant_trees import relinearised_modes
-
     m = load_matrices()
     ours = {
         "F1": m.F[0][2, 1:],
@@ -147,6 +149,7 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
 
 
 def _sensitivity_plot(summary: dict, path: Path) -> None:
+    # matplotlib: loaded only when the report draws its figures (the CLI imports this module at start)
     from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 
     names = list(summary)
@@ -284,8 +287,6 @@ def _stability_section(summary: dict) -> str:
 
 def _display(path: str | Path) -> str:
     """``path`` relative to the checkout when inside it (no machine-specific prefixes in the report)."""
-    from smcimm.io import resources
-
     root = resources.output_dir()
     try:
         return Path(path).resolve().relative_to(root).as_posix()
@@ -380,8 +381,6 @@ def write_report(
     Path
         The written report.
     """
-    from smcimm.sweep.runner import read_results
-
     all_rows = read_results(results)
     rows = [r for r in all_rows if cells is None or r["cell"] in cells]
     summary = summarise(rows)
@@ -393,8 +392,6 @@ def write_report(
     _sensitivity_plot(summary, figure)
     text = _report_body(summary, rows, results, figure.relative_to(out.parent).as_posix())
     if error_grid is not None:
-        from smcimm.report.readings import error_section
-
         text += "\n" + error_section(all_rows, error_grid, out)
     text += "\n" + provenance_markdown(all_rows, command)
     write_file_atomically(out, text)

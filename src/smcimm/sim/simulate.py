@@ -24,6 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
+import model
 from smcimm.control import (
     IMMConfig,
     SMCConfig,
@@ -35,11 +36,12 @@ from smcimm.control import (
     smc_imm_control,
 )
 from smcimm.errors import BackendUnavailableError
-from smcimm.sim.plant import draw_noise, plant_step
+from smcimm.io.matrices import load_matrices
+from smcimm.sim.plant import draw_noise, noise_scale, plant_step
 from smcimm.sim.run_setup import run_constants
 from smcimm.sim.scenario import Scenario
 from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
-from smcimm.study.sliding_audit import hold_limit_of, tuning_of
+from smcimm.study.sliding_audit import certified_bounds, hold_limit_of, tuning_of
 
 __all__ = [
     "TIMESERIES_KEYS",
@@ -294,6 +296,7 @@ def _compiled(precision: str = "double", **options) -> Backend:
     ``smcimm.sim.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``).
     ``precision="single"``: the controller runs as the float32 embedded API
     (:class:`smcimm.sim.compiled.single.SinglePrecisionBackend`)."""
+    # CasADi: loaded only when a compiled backend is asked for
     from smcimm.sim.compiled import compiled_backend, single_backend
 
     if precision not in ("double", "single"):
@@ -348,8 +351,6 @@ def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
 
 def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
     """(F, G) of the controllers: the generated matrices, or those of the variant's generated tree."""
-    from smcimm.io.matrices import load_matrices
-
     matrices = scenario.matrices
     if generated_dir is None:
         if scenario.modelling_error.where == "controller":
@@ -377,9 +378,6 @@ def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.nd
     matrices = scenario.matrices
     if scenario.controller.gain == "paper":
         return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
-    import model
-    from smcimm.sim.plant import noise_scale
-    from smcimm.study.sliding_audit import certified_bounds
 
     coulomb = max(
         abs(

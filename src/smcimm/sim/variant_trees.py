@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from smcimm.io import resources
-from smcimm.io.generated_manifest import ManifestError, load_manifest, stale_inputs
+from smcimm.io.generated_manifest import ManifestError, check_current, load_manifest, stale_inputs
+from smcimm.sim.plant import noise_scale
+from smcimm.sim.simulate import gain_bounds
 
 __all__ = ["needs_variant", "variant_dir", "generate_variant", "relinearised_modes", "vm_rollout_function"]
 
@@ -38,8 +40,6 @@ def _variant_key(scenario) -> dict:
     if scenario.modelling_error.where == "controller":
         key["factors"] = dict(sorted(scenario.modelling_error.factors.items()))
     if scenario.controller.gain == "certified":
-        from smcimm.sim.plant import noise_scale
-
         key["gain"] = {
             "name": "certified",
             "v_max": [float(v) for v in scenario.controller.v_max],
@@ -67,8 +67,6 @@ def variant_dir(scenario, generated_dir: str | Path | None = None) -> Path:
 
 def _bounds_match(scenario, directory: Path) -> bool:
     """The tree's baked bounds are those :func:`smcimm.sim.simulate.gain_bounds` gives its F, G now."""
-    from smcimm.sim.simulate import gain_bounds
-
     document = json.loads((directory / "eha_matrices.json").read_text(encoding="utf-8"))
     F = np.array([m["F"] for m in document["modes"]], dtype=float)
     G = np.array([m["G"] for m in document["modes"]], dtype=float).reshape(len(F), 3)
@@ -83,6 +81,7 @@ def _bounds_match(scenario, directory: Path) -> bool:
 def relinearised_modes(parameters, mode_names, factors: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
     """F (r, 3, 3) and G (r, 3) of ``mode_names`` linearised with the parameters multiplied by ``factors``
     (the generator's :func:`codegen.design.linearise.linearise_mode`; sympy)."""
+    # the generator (sympy): only on this explicit step, never on the runtime's default path
     from codegen.design.linearise import linearise_mode
 
     pairs = [linearise_mode(parameters, name, dict(factors)) for name in mode_names]
@@ -115,8 +114,6 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
     smcimm.io.generated_manifest.StaleGeneratedError
         The base tree is stale (run ``python -m codegen``).
     """
-    from smcimm.io.generated_manifest import check_current
-
     base = load_manifest(generated_dir)
     check_current(base)
     target = variant_dir(scenario, base.directory)
@@ -125,6 +122,7 @@ def generate_variant(scenario, generated_dir: str | Path | None = None) -> Path:
             return target
     except ManifestError:
         pass
+    # the generator: only on this explicit step, never on the runtime's default path
     from codegen.emit.firmware_api import controller_outputs
     from codegen.emit.manifest import manifest_outputs
     from codegen.emit.matrices_text import render_json
@@ -146,8 +144,6 @@ def _variant_document(scenario, base, key: dict, digest: str) -> tuple[dict, dic
     """The variant's ``eha_matrices.json`` document (the base tree's, with the controller's
     re-linearised modes and/or certified bounds of ``key``, stamped with ``digest``) and its
     ``variant`` record."""
-    from smcimm.sim.simulate import gain_bounds
-
     document = json.loads((base.directory / "eha_matrices.json").read_text(encoding="utf-8"))
     variant = {"of": base.source_hash}
     if "factors" in key:
@@ -171,6 +167,7 @@ def _variant_document(scenario, base, key: dict, digest: str) -> tuple[dict, dic
 def vm_rollout_function(generated_dir: str | Path | None, controller: str, n_steps: int):
     """The CasADi VM rollout of a generated tree's controller (the generator's
     :func:`codegen.design.closed_loop_graph.vm_rollout_function` on the tree's matrices), for the benchmark."""
+    # the generator's CasADi graphs: only for the benchmark's VM rollout
     from codegen.design.closed_loop_graph import vm_rollout_function as build
     from codegen.design.controller_graph import ControllerConstants
 

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from smcimm.study.sliding_audit import CONTROLLERS
+from smcimm.study.metrics_in_c import seed_metrics_of, sliding_audit_of
+from smcimm.study.sliding_audit import CONTROLLERS, aggregate_sliding, sliding_audit
 
 __all__ = [
     "student_t_quantile",
@@ -90,8 +91,6 @@ def seed_metrics(
     audit = mode_names is not None and "tuning_epsilon" in timeseries
     measures = getattr(timeseries, "measures", None)
     if measures is not None:
-        from smcimm.study.metrics_in_c import seed_metrics_of
-
         result = seed_metrics_of(measures, seed)
     else:
         result = {"seed": int(seed)}
@@ -105,12 +104,8 @@ def seed_metrics(
         state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state]) for state in STATE_NAMES
     }
     if audit and measures is not None:
-        from smcimm.study.metrics_in_c import sliding_audit_of
-
         result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
     elif audit:
-        from smcimm.study.sliding_audit import sliding_audit
-
         result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
     return result
 
@@ -257,7 +252,6 @@ def _sliding_over_seeds(per_seed: Sequence[Mapping]) -> dict[str, Any]:
     """``{"sliding": aggregate}`` when every seed carries its audit, else nothing."""
     if not all("sliding" in s for s in per_seed):
         return {}
-    from smcimm.study.sliding_audit import aggregate_sliding
 
     return {"sliding": aggregate_sliding([s["sliding"] for s in per_seed])}
 

@@ -18,6 +18,7 @@ from smcimm.study.metrics_in_c import (
     sliding_audit_of,
     study_measures_of,
 )
+from smcimm.study.sliding_audit import sliding_audit
 
 __all__ = [
     "STATES",
@@ -131,8 +132,6 @@ def _sliding_measures(ts: dict) -> dict[str, float]:
     if getattr(ts, "measures", None) is not None:
         audit = sliding_audit_of(ts.measures, names)
     else:
-        from smcimm.study.sliding_audit import sliding_audit
-
         audit = sliding_audit(ts, names)
     row = {}
     for prefix in CONTROLLERS:

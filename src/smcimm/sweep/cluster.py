@@ -5,8 +5,13 @@ an existing scheduler; its shutdown after Ctrl-C; the CPU time its processes spe
 from __future__ import annotations
 
 import logging
+import multiprocessing.forkserver
+import os
 import signal
+import sys
+import threading
 import time
+import warnings
 
 __all__ = [
     "WORKER_ENVIRON",
@@ -60,20 +65,18 @@ def start_forkserver(environ: dict, preload: tuple[str, ...] = ()) -> None:
     forkserver already runs. Sets dask's ``distributed.worker.multiprocessing-method`` to
     ``forkserver`` for the rest of the process. The forkserver imports dask's packages and ``preload``.
     """
-    import multiprocessing.forkserver
-    import os
-    import sys
-    import threading
-
+    # dask: loaded only when a sweep starts its cluster (seconds), not by the CLI's other commands
     import dask
 
     if threading.current_thread() is not threading.main_thread():
         return
     dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})  # for this process
+    # dask: with the cluster
     from distributed.utils import get_mp_context
 
     get_mp_context()  # sets the forkserver's preload (distributed and its dependencies) ...
     if preload:  # ... to which ours are added (the same list, those packages now imported)
+        # dask: with the cluster
         from distributed.versions import optional_packages, required_packages
 
         dask_packages = [p for p in (*required_packages, *optional_packages) if p in sys.modules]
@@ -105,6 +108,7 @@ def local_cluster(workers: int):
     page-faulted back in by the next run: ~25 ms of system time per run here, about a quarter of it.
     Larger thresholds keep the memory in the process.
     """
+    # dask: loaded only when a sweep starts its cluster
     import dask
     from dask.distributed import LocalCluster
 
@@ -128,8 +132,6 @@ def cpu_seconds(client) -> dict:
 
 def close_quietly(bar, client, cluster) -> None:
     """Close the progress bar, client and cluster after Ctrl-C, with dask's shutdown logging off."""
-    import warnings
-
     if bar is not None:
         bar.close()
     for name in ("distributed", "tornado", "asyncio"):

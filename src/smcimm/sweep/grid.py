@@ -17,6 +17,8 @@ import tomllib
 
 from model.errors import ModelInputError, read_toml
 from smcimm.io import resources
+from smcimm.io.matrices import load_matrices
+from smcimm.sim.scenario import parse_scenario
 
 __all__ = [
     "GridError",
@@ -106,9 +108,6 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
     ------
     GridError, ScenarioError
     """
-    from smcimm.io.matrices import load_matrices
-    from smcimm.sim.scenario import parse_scenario
-
     path = Path(path)
     _, data = read_toml(path, GridError)
     unknown = set(data) - {"name", "base", "seeds", "variant"}
@@ -139,6 +138,4 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
 
 def variant_scenario(base_data: dict, base_path: str, variant: Variant):
     """The scenario of ``variant``: the base scenario's data with its overrides, parsed."""
-    from smcimm.sim.scenario import parse_scenario
-
     return parse_scenario(apply_overrides(base_data, variant.overrides, Path(base_path)), base_path)

@@ -14,15 +14,22 @@ cluster started by :mod:`smcimm.sweep.cluster`; here, the tasks: what a worker r
 from __future__ import annotations
 
 import math
+import os
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from tqdm import tqdm
+
 from smcimm.interrupt import Interrupted, deferred_interrupts
 from smcimm.io import resources
 from smcimm.io.provenance import sweep_columns
+from smcimm.sim.simulate import controller_setup, get_backend, simulate
+from smcimm.sim.variant_trees import generate_variant, needs_variant
+from smcimm.study.sweep_metrics import study_row
 from smcimm.sweep.cluster import (
     WORKER_ENVIRON,
     WORKER_PRELOAD,
@@ -76,8 +83,6 @@ def _worker_setup(
 ) -> tuple[tuple, bool]:
     """((scenario, controller setup, backend instance), built now) of one variant: built once per worker
     process, then reused by its later chunks."""
-    from smcimm.sim.simulate import controller_setup, get_backend
-
     key = (
         variant.cell,
         base_path,
@@ -142,12 +147,6 @@ def run_chunk(
     ``generated_dir`` is the variant's generated tree when its modelling error is in the controller
     (:func:`smcimm.sim.variant_trees.generate_variant`, run before the tasks are submitted). The variant's
     scenario, controller setup and backend are kept by the worker for its next chunks."""
-    import os
-    import socket
-
-    from smcimm.sim.simulate import simulate
-    from smcimm.study.sweep_metrics import study_row
-
     start = time.perf_counter()
     (scenario, models, runner), built = _worker_setup(
         base_data, base_path, variant, backend, options, generated_dir
@@ -250,8 +249,6 @@ def variant_trees(grid: Grid, names: set[str]) -> dict[str, str]:
     """Generated trees of the variants among ``names`` whose compiled controller differs from
     generated/'s (modelling error in the controller, certified gain): generated here, once, before any
     task runs (``smcimm.sim.variant_trees.generate_variant``)."""
-    from smcimm.sim.variant_trees import generate_variant, needs_variant
-
     trees = {}
     for variant in grid.variants:
         if variant.name in names:
@@ -328,7 +325,6 @@ def run_sweep(
         trees, columns = _prepare(grid, tasks, results, backend, backend_options, command)
         table = ResultsTable(results, columns)
         cluster, client = _connect(scheduler, workers, progress)
-        from tqdm import tqdm
 
         bar = tqdm(total=sum(len(s) for _, s in tasks), unit="run", disable=not progress)
         appended = _run_tasks(client, grid, tasks, (backend, backend_options, trees), table, bar, timing)
@@ -354,8 +350,6 @@ def _prepare(
 ) -> tuple[dict, dict]:
     """The library built (or refused) and the variants' trees generated here, once, before the workers
     start; the results' directory; (trees, provenance columns)."""
-    from smcimm.sim.simulate import get_backend
-
     runner = get_backend(backend, **(backend_options or {}))
     trees = variant_trees(grid, {variant.name for variant, _ in tasks})
     if backend == "compiled":
@@ -369,6 +363,7 @@ def _connect(scheduler: str | None, workers: int, progress: bool) -> tuple:
     """(LocalCluster or None, Client) of ``scheduler``, or of a new LocalCluster of ``workers``."""
     if scheduler is None:
         start_forkserver(WORKER_ENVIRON, WORKER_PRELOAD)
+    # dask: loaded only when a sweep connects to its cluster
     from dask.distributed import Client
 
     if progress:
@@ -387,6 +382,7 @@ def _run_tasks(
 ) -> int:
     """Submit ``tasks`` and write each chunk's rows as it arrives (results gathered in the background;
     a finished chunk is released from its worker once written). ``run``: (backend, options, trees)."""
+    # dask: loaded with the cluster
     from dask.distributed import as_completed
 
     backend, options, trees = run

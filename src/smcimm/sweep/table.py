@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from operator import itemgetter
 from pathlib import Path
 
+from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import CSV_COLUMNS
 
 __all__ = ["KEY_COLUMNS", "read_results", "ResultsTable"]
@@ -44,8 +45,6 @@ def _header(path: Path) -> list[str]:
 
 
 def _rewrite_with_columns(path: Path, fields: list[str]) -> None:
-    from smcimm.io.output_paths import write_file_atomically
-
     with path.open(newline="") as handle:
         old = list(csv.DictReader(handle))
     buffer = io.StringIO()
