@@ -1,7 +1,7 @@
 """Random controller-step cases and the numpy-reference answers (shared by the controller tests).
 
 Each case is one step input of the SMC / SMC-IMM step Functions: measurement, desired states, IMM
-state, previous input, hold vector and tuning. Categories cover the regimes the issue names:
+state, previous input, hold vector and tuning. Categories cover the regimes of the step:
 generic, saturated input, boundary layer (|s| <= psi), near-zero velocity, non-finite z.
 """
 

@@ -4,7 +4,7 @@ covariances and tunings, and property tests over random states.
 Backends: the numpy reference (``smcimm.control``; closed loop ``smcimm.sim.simulate.ReferenceBackend``) and
 the compiled C (``smcimm.sim.compiled``: the per-step functions ``smc_step`` / ``smc_imm_step`` of the shared
 library, called as in tests/test_compiled.py, and the closed-loop rollouts of ``CompiledBackend``). Every
-test checks both unless its docstring says otherwise. Sections follow the issue's list:
+test checks both unless its docstring says otherwise. Sections:
 
 1. log-domain likelihoods; 2. the mu floor (compiled; the reference's tests are in tests/test_imm.py);
 3. non-finite measurements; 4. input saturation; 5. extreme finite measurements and the measurement
@@ -406,11 +406,11 @@ def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode
 
 @needs_two_modes
 def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, steps, absent_mode_data):
-    """Regression test of a compiled-backend defect: with mu_floor = 0 and a sparse transition a mode's
-    prior cbar_j is exactly 0, and (3.1) was evaluated as 0/0, which made mu, xhat and that mode's
-    filter NaN for good (u then stuck at 0). Fixed as in the reference (codegen.design.controller_graph._mix): the
-    filter mixes with the unconditional mu. Without the floor the absent mode can never return (mu_1
-    exactly 0 forever), on both backends, which agree to 1e-8."""
+    """With mu_floor = 0 and a sparse transition a mode's prior cbar_j is exactly 0 and (3.1) is 0/0,
+    which would make mu, xhat and that mode's filter NaN for good (u then stuck at 0): the compiled step
+    (codegen.design.imm_graph._mix), as the reference, mixes that filter with the unconditional mu, and
+    everything stays finite. Without the floor the absent mode can never return (mu_1 exactly 0
+    forever), on both backends, which agree to 1e-8."""
     _, z, u = absent_mode_data
     got = run_steps(
         "compiled", steps, cmodel, z, u, mu_of(0.5, 0.5), transition=np.eye(R_MODES), mu_floor=0.0
@@ -992,14 +992,12 @@ def test_property_compiled_step_stays_valid_in_degenerate_regime(steps, case):
 @needs_two_modes
 @pytest.mark.parametrize("mu_floor", [0.0, 1e-6])
 def test_compiled_mu_stays_valid_when_det_s_is_not_positive(cmodel, steps, mu_floor):
-    """Regression test of a compiled-backend defect found by the degenerate-regime property test: the C
-    takes cbar_j / sqrt(det S_j) (then a log, at the time) with det by cofactors, and in the degenerate
-    regime rounding can
-    make det S_j <= 0 (or leave the covariance-form update with a slightly indefinite P, which the next
-    step turns into det S_j < 0). sqrt gave NaN and then, through C's NaN-ignoring fmax, every mu: NaN
-    (mu_floor = 0, xhat NaN too) or silently [1/3, 1/3, 1/3] whatever the data (mu_floor > 0). Fixed in
-    codegen.design.controller_graph.imm_cycle: a mode whose cbar_j / sqrt(det S_j) is not finite and positive has
-    likelihood 0 and takes no part in the shift of the exponents.
+    """The C takes cbar_j / sqrt(det S_j) with det by cofactors, and in the degenerate regime rounding
+    can make det S_j <= 0 (or leave the covariance-form update with a slightly indefinite P, which the
+    next step turns into det S_j < 0). sqrt then gives NaN, which through C's NaN-ignoring fmax would
+    make every mu NaN (mu_floor = 0, xhat NaN too) or silently [1/3, 1/3, 1/3] whatever the data
+    (mu_floor > 0). In codegen.design.imm_graph.imm_cycle a mode whose cbar_j / sqrt(det S_j) is not
+    finite and positive has likelihood 0 and takes no part in the shift of the exponents.
 
     Made deterministic with an indefinite P in mode 0 (eigenvalues -1, 0.01, 1: det S_0 < 0 exactly;
     outside the input contract, which is why the reference is not compared), transition = I (no mixing)

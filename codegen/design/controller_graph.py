@@ -15,15 +15,15 @@ Data layout (flat column vectors, shared by the Functions, the embedded C API an
 * ``tuning``: ``epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, Pi[r*r] (row-major, rows =
   from), Q[9], R[9]`` (row-major). ``use_estimate`` > 0.5 makes SMC-IMM act on the IMM combined estimate.
 
-NaN policy: a non-finite ``z_i`` is replaced by the held value; the IMM then takes the
-prediction-only branch (``x = xp``, ``P = Pp``, selected entry by entry over the update), and ``mu``
-takes ``cbar``. The embedded API and the rollout loops test z in C and call the step specialised to the
-branch (:data:`MEASUREMENTS`), which computes only that branch. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and
-inf; SX folds ``x == x`` to true, so that idiom is not used). Measurement validity bound: a
-finite component with ``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a
-non-finite one (held, prediction only, flagged); without it a glitch such as ``z = [1e300, 0, 0]``
-overflowed the covariances and left NaN estimates for good. A NaN control is replaced by 0 before the
-saturation (C99 ``fmin``/``fmax`` would ignore the NaN).
+NaN policy: a non-finite ``z_i`` is replaced by the held value; the IMM then takes the prediction-only branch
+(``x = xp``, ``P = Pp``, selected entry by entry over the update), and ``mu`` takes ``cbar``. The embedded API
+and the rollout loops test z in C and call the step specialised to the branch (:data:`MEASUREMENTS`), which
+computes only that branch. Finiteness is tested as ``fabs(x) < inf`` (false for NaN and inf; SX folds
+``x == x`` to true, so that idiom is not used). Measurement validity bound: a finite component with
+``fabs(z_i) > z_limit`` (tuning, default 1e6) is treated exactly like a non-finite one (held, prediction only,
+flagged), so that a glitch such as ``z = [1e300, 0, 0]`` never reaches the covariances, which it would
+overflow (NaN estimates for good). A NaN control is replaced by 0 before the saturation (C99 ``fmin``/``fmax``
+would ignore the NaN).
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """CasADi SX graph of one IMM cycle (3.1)-(3.9): mixing, mode-matched Kalman filters with H = I,
 likelihoods and mode probabilities, and the combined estimate.
 
-Part of :mod:`codegen.design.controller_graph` (data layout and NaN policy are described there), written from the
-paper, independently of the numpy reference
-(``smcimm.control`` is never imported here).
+Part of :mod:`codegen.design.controller_graph` (data layout and NaN policy are described there), written
+from the paper, independently of the numpy reference (``smcimm.control`` is never imported here).
 """
 
 from __future__ import annotations
@@ -49,8 +48,8 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
         terms = [_mul(Pi[i][j], mu[i]) for i in range(r)]
         cj = _dot([1.0] * r, terms)  # (3.2)
         # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
-        # zero prior probability): 0/0 there made mu, xhat and mode j's filter NaN for good. As in the
-        # reference, that filter then mixes with the unconditional mu (its weight in (3.7) is 0 anyway).
+        # zero prior probability), where 0/0 would make mu, xhat and mode j's filter NaN for good. As in
+        # the reference, that filter mixes with the unconditional mu instead (its weight in (3.7) is 0).
         w = [ca.if_else(cj > 0.0, terms[i] / cj, mu[i]) for i in range(1, r)]  # mu_ij, i > 0
         delta = [_dot(w, [dx[i][a] for i in range(1, r)]) for a in range(3)]
         x0.append([xs[0][a] + delta[a] for a in range(3)])  # (3.3)
@@ -120,8 +119,8 @@ def imm_cycle(
     ``all_finite`` is a graph value (the step for any z: each filter's ``(x, P)`` is the update where it
     is 1 and the prediction, the skip branch, where it is 0, selected entry by entry), or the
     constant 1.0 (update only) or 0.0 (prediction only) of the specialised steps of
-    :data:`codegen.design.controller_graph.MEASUREMENTS`. The specialised graphs are the two branches of the selection, so for such a
-    measurement they give exactly the numbers of that step (tested bitwise).
+    :data:`codegen.design.controller_graph.MEASUREMENTS`. The specialised graphs are the two branches of the
+    selection, so for such a measurement they give exactly the numbers of that step (tested bitwise).
     """
     r = model.n_modes
     Pi = [tun["transition"][r * i : r * (i + 1)] for i in range(r)]

@@ -23,7 +23,7 @@ Modelling / numerical choices
   measurement validity bound, default 1e6, see :mod:`smcimm.control.smc`), is skipped entirely:
   prediction only, the mode probabilities follow the Markov chain prediction ``cbar = Pi^T mu``
   (then the floor). The bound keeps a finite sensor glitch (``z ~ 1e300``) from overflowing the
-  covariances, which otherwise left NaN estimates for good (or raised LinAlgError from eigh).
+  covariances: an update with it would leave NaN estimates for good (or raise LinAlgError in eigh).
 * Degenerate regime: after gross outliers (``z ~ 1e8``) the mixing spread (3.4) can make ``Pp``
   1e20 times ``R``; float64 then keeps no correct digit in the directions ``R`` constrains (``S``
   singular or indefinite, ``Pp`` not PSD). Above ``max Pp / lambda_min(R, Q) = 1e10`` (or if

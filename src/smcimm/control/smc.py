@@ -11,12 +11,14 @@ Conventions
   state-dependent bound, so ``psi`` (boundary-layer thickness) and ``K_c`` (switching gain) are
   recomputed every step with ``K_c = psi + epsilon`` (the same sum with 2 epsilon instead of 1).
 * The controller never returns NaN: a NaN result of (2.5) is mapped to 0, then the input is
-  saturated to ``[-u_max, u_max]``. This is the only non-finite guard in the law itself; non-finite *measurements* are handled one level up by :func:`hold_measurement`.
+  saturated to ``[-u_max, u_max]``. This is the only non-finite guard in the law itself; non-finite
+  *measurements* are handled one level up by :func:`hold_measurement`.
 * Measurement validity bound ``z_limit``: a component with ``|z_i| > z_limit`` (default
   :data:`DEFAULT_Z_LIMIT` = 1e6 in SI units, far beyond any EHA state) is treated exactly like a
-  non-finite one: held for the controller, and the IMM skips its update and flags the step. Without
-  it a finite glitch such as ``z = [1e300, 0, 0]`` overflowed the IMM's covariances (NaN estimates
-  for good in the compiled step from ~1e100, a LinAlgError or NaN in the reference from ~1e154).
+  non-finite one: held for the controller, and the IMM skips its update and flags the step. The
+  bound keeps a finite glitch such as ``z = [1e300, 0, 0]`` out of the IMM's covariances, which it
+  would overflow (NaN estimates for good in the compiled step from ~1e100; a LinAlgError or NaN in
+  the reference from ~1e154).
 * Arithmetic on 3-vectors is done on Python floats: one numpy call on a 3-vector costs more than
   the whole scalar expression, and the experiment calls the law 160,000 times.
 """
@@ -147,7 +149,7 @@ class SMCConfig:
     gain_offset: float = 0.0
     C_floats: tuple = field(init=False, repr=False)  # C as Python floats
     C_Ft_floats: tuple = field(init=False, repr=False)  # C @ F_tilde_max as Python floats
-    psi_const: float = field(init=False, repr=False)  # C Gt u_max + C v_max + epsilon
+    psi_const: float = field(init=False, repr=False)  # C Gt u_max + C v_max + gain_offset + epsilon
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen dataclass: the normalised values are set once, here
