@@ -27,7 +27,7 @@ class _DefaultsFormatter(argparse.HelpFormatter):
         text = action.help or ""
         if "(default" in text or action.default is argparse.SUPPRESS or not action.option_strings:
             return text
-        if isinstance(action, argparse._StoreTrueAction):
+        if action.nargs == 0 and isinstance(action.const, bool):  # store_true / store_false
             return f"{text} (default: off)"
         return f"{text} (default: %(default)s)"
 

@@ -27,6 +27,7 @@ modules, no private name imported across modules. An import inside a function ca
 its line or above the run of imports it belongs to, saying why it is not at the module's top (an
 optional dependency, start-up time, the runtime's default path, the figure processes' one matplotlib
 import). No folder holds more than :data:`MAX_MODULES` modules (``__init__.py`` not counted).
+pyproject.toml installs every package, and each of its package-data patterns matches a file.
 """
 
 from __future__ import annotations
@@ -214,6 +215,30 @@ def _crowded_folders(paths) -> dict[str, int]:
     return {str(folder): n for folder, n in sorted(counts.items()) if n > MAX_MODULES}
 
 
+def _packaging_problems(setuptools: dict, root: Path) -> list[str]:
+    """Packages (folders with an ``__init__.py`` under :data:`ROOTS`) missing from ``[tool.setuptools]``'s
+    ``packages``, listed packages with no folder, and ``package-data`` patterns that match no file (paths
+    from ``package-dir``, relative to ``root``)."""
+    dirs = setuptools["package-dir"]
+
+    def folder(package: str) -> Path:
+        head = max(
+            (k for k in dirs if k and (package == k or package.startswith(k + "."))), key=len, default=""
+        )
+        rest = package[len(head) :].lstrip(".").split(".") if package != head else []
+        return root.joinpath(dirs[head], *[part for part in rest if part])
+
+    listed = set(setuptools["packages"])
+    found = {n for n, path in _modules().items() if path.name == "__init__.py"}
+    problems = [f"{n}: a package, not in [tool.setuptools] packages" for n in sorted(found - listed)]
+    problems += [f"{n}: in packages, no such folder" for n in sorted(listed) if not folder(n).is_dir()]
+    for package, patterns in setuptools.get("package-data", {}).items():
+        for pattern in patterns:
+            if not any(folder(package).glob(pattern)):
+                problems.append(f"package-data {package}: {pattern} matches no file")
+    return problems
+
+
 def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_local_import(
     tmp_path, monkeypatch
 ):
@@ -241,6 +266,15 @@ def test_the_checks_find_a_cycle_a_private_import_an_upward_import_and_a_silent_
     ]
     assert _uncommented_local_imports(sorted(package.glob("*.py"))) == [
         f"{package / 'a.py'}:2: from toy.b import g"
+    ]
+    setuptools = {"package-dir": {"": "src", "toy": str(package)}, "packages": ["toy", "toy.gone"]}
+    setuptools["package-data"] = {"toy": ["*.py", "*.c"]}
+    (package / "inner").mkdir()
+    (package / "inner" / "__init__.py").write_text("")
+    assert [p for p in _packaging_problems(setuptools, REPOSITORY) if "toy" in p] == [
+        "toy.inner: a package, not in [tool.setuptools] packages",
+        "toy.gone: in packages, no such folder",
+        "package-data toy: *.c matches no file",
     ]
     crowd = [package / f"m{i}.py" for i in range(MAX_MODULES + 1)]
     assert _crowded_folders([package / "__init__.py", *crowd[:-1]]) == {}
@@ -274,6 +308,14 @@ def test_only_the_generator_door_of_the_runtime_imports_codegen():
 def test_every_import_inside_a_function_says_why():
     """An import inside a function has a comment on its line or the line above (why not at the top)."""
     assert _uncommented_local_imports(_modules().values()) == []
+
+
+def test_pyproject_lists_every_package_and_its_data():
+    """Every package of the tree is installed (``[tool.setuptools] packages``) with its data files."""
+    setuptools = tomllib.loads((REPOSITORY / "pyproject.toml").read_text(encoding="utf-8"))["tool"][
+        "setuptools"
+    ]
+    assert _packaging_problems(setuptools, REPOSITORY) == []
 
 
 def test_no_folder_holds_more_than_twelve_modules():
