@@ -1,16 +1,15 @@
-"""The figure of the section "Where the 20% error sits" (:mod:`smcimm.study.report_readings`): position
+"""The figure of the section "Where the 20% error sits" (:mod:`smcimm.report.readings`): position
 improvement against mode accuracy, one point per modelling-error reading, the paper's claims shaded."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN
+from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
+from matplotlib.patches import Rectangle
 
-if TYPE_CHECKING:
-    from smcimm.study.report_readings import ErrorReading
+from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 __all__ = ["scatter_figure", "scatter_plot"]
 
@@ -32,9 +31,6 @@ def _joined_labels(points: list[tuple[float, float, str]]) -> list[tuple[float, 
 def scatter_figure(summary: dict, readings: list[ErrorReading]):
     """Position improvement (log axis) against mode accuracy, one point (mean, 95% CI) per reading,
     the paper's claims as a shaded rectangle (a ``matplotlib.figure.Figure``, not managed by pyplot)."""
-    from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
-    from matplotlib.patches import Rectangle
-
     fig = Figure(figsize=(9, 6))
     ax = fig.subplots()
     low, high = IMPROVEMENT_BAND

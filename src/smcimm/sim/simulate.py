@@ -24,6 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
+import model
 from smcimm.control import (
     IMMConfig,
     SMCConfig,
@@ -35,11 +36,12 @@ from smcimm.control import (
     smc_imm_control,
 )
 from smcimm.errors import BackendUnavailableError
-from smcimm.sim.plant import draw_noise, plant_step
+from smcimm.io.matrices import load_matrices
+from smcimm.sim.plant import draw_noise, noise_scale, plant_step
 from smcimm.sim.run_setup import run_constants
 from smcimm.sim.scenario import Scenario
 from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
-from smcimm.study.sliding_audit import hold_limit_of, tuning_of
+from smcimm.study.sliding_audit import certified_bounds, hold_limit_of, tuning_of
 
 __all__ = [
     "TIMESERIES_KEYS",
@@ -294,6 +296,7 @@ def _compiled(precision: str = "double", **options) -> Backend:
     ``smcimm.sim.compiled.LibraryPolicy`` (e.g. ``LibraryPolicy(build=False)`` for ``--no-build``).
     ``precision="single"``: the controller runs as the float32 embedded API
     (:class:`smcimm.sim.compiled.single.SinglePrecisionBackend`)."""
+    # CasADi: loaded only when a compiled backend is asked for
     from smcimm.sim.compiled import compiled_backend, single_backend
 
     if precision not in ("double", "single"):
@@ -348,14 +351,12 @@ def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
 
 def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
     """(F, G) of the controllers: the generated matrices, or those of the variant's generated tree."""
-    from smcimm.io.matrices import load_matrices
-
     matrices = scenario.matrices
     if generated_dir is None:
         if scenario.modelling_error.where == "controller":
             raise ValueError(
                 f"scenario {scenario.name!r}: modelling_error.where = 'controller' needs the "
-                "controller generated for it: pass generated_dir=smcimm.io.variant_trees.generate_variant"
+                "controller generated for it: pass generated_dir=smcimm.sim.variant_trees.generate_variant"
                 "(scenario)"
             )
         return np.array(matrices.F), np.array(matrices.G)
@@ -373,13 +374,10 @@ def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.nd
     :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term
     of each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
     covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
-    :func:`smcimm.io.variant_trees.generate_variant`."""
+    :func:`smcimm.sim.variant_trees.generate_variant`."""
     matrices = scenario.matrices
     if scenario.controller.gain == "paper":
         return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
-    import model
-    from smcimm.sim.plant import noise_scale
-    from smcimm.study.sliding_audit import certified_bounds
 
     coulomb = max(
         abs(
@@ -403,10 +401,10 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
     ----------
     scenario : Scenario
     generated_dir : str or Path, optional
-        The generated tree of the controllers' models; required when the scenario puts the modelling
-        error in the controller (``smcimm.io.variant_trees.generate_variant(scenario)``), otherwise
-        generated/. The compiled backend also needs the variant's tree for ``controller.gain = "certified"``
-        (its bounds are baked into the C); the reference backend computes them without one.
+        The generated tree of the controllers' models; required when the scenario puts the modelling error in
+        the controller (``smcimm.sim.variant_trees.generate_variant(scenario)``), otherwise generated/. The
+        compiled backend also needs the variant's tree for ``controller.gain = "certified"`` (its bounds are
+        baked into the C); the reference backend computes them without one.
     """
     generated_dir = Path(generated_dir) if generated_dir is not None else None
     F, G = _mode_models(scenario, generated_dir)

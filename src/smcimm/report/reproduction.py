@@ -11,10 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
+from model import load_parameters
+from smcimm.io import resources
+from smcimm.io.matrices import load_matrices
 from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import provenance_markdown
+from smcimm.report.readings import error_section
+from smcimm.sim.variant_trees import relinearised_modes
 from smcimm.study.statistics import ci95, format_stat, markdown_table, summarise
 from smcimm.study.sweep_metrics import STATES
+from smcimm.sweep.runner import read_results
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
 
@@ -33,10 +39,6 @@ _PRINTED = {
 
 def matrix_claims() -> list[tuple[str, str, str, str, str]]:
     """Claims rows for (5.4)-(5.9): (claim, paper, measured, holds, command)."""
-    from model import load_parameters
-    from smcimm.io.matrices import load_matrices
-    from smcimm.io.variant_trees import relinearised_modes
-
     m = load_matrices()
     ours = {
         "F1": m.F[0][2, 1:],
@@ -148,6 +150,7 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
 
 
 def _sensitivity_plot(summary: dict, path: Path) -> None:
+    # matplotlib: loaded only when the report draws its figures (the CLI imports this module at start)
     from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 
     names = list(summary)
@@ -286,8 +289,6 @@ def _stability_section(summary: dict) -> str:
 
 def _display(path: str | Path) -> str:
     """``path`` relative to the checkout when inside it (no machine-specific prefixes in the report)."""
-    from smcimm.io import resources
-
     root = resources.output_dir()
     try:
         return Path(path).resolve().relative_to(root).as_posix()
@@ -374,7 +375,7 @@ def write_report(
     command : str
         The command line, named in the report's provenance section.
     error_grid : smcimm.sweep.runner.Grid, optional
-        The modelling-error grid: adds the section of :func:`smcimm.study.report_readings.error_section`
+        The modelling-error grid: adds the section of :func:`smcimm.report.readings.error_section`
         (from its own cells' rows) and its figure.
 
     Returns
@@ -382,8 +383,6 @@ def write_report(
     Path
         The written report.
     """
-    from smcimm.sweep.runner import read_results
-
     all_rows = read_results(results)
     rows = [r for r in all_rows if cells is None or r["cell"] in cells]
     summary = summarise(rows)
@@ -395,8 +394,6 @@ def write_report(
     _sensitivity_plot(summary, figure)
     text = _report_body(summary, rows, results, figure.relative_to(out.parent).as_posix())
     if error_grid is not None:
-        from smcimm.study.report_readings import error_section
-
         text += "\n" + error_section(all_rows, error_grid, out)
     text += "\n" + provenance_markdown(all_rows, command)
     write_file_atomically(out, text)
