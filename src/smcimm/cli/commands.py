@@ -18,6 +18,8 @@ __all__ = [
     "build",
     "add_no_build_argument",
     "add_precision_argument",
+    "add_figure_arguments",
+    "figure_options",
     "backend_options",
     "add_bench_arguments",
     "bench",
@@ -61,6 +63,49 @@ def add_precision_argument(parser: argparse.ArgumentParser) -> None:
         "API a Cortex-M4F runs, generated/smcimm_embedded_f32.c, around the double plant; "
         "needs --backend compiled)",
     )
+
+
+def _dpi(text: str) -> int:
+    """``--dpi``: an integer in :data:`smcimm.figures.options.DPI_RANGE`."""
+    from smcimm.figures.options import DPI_RANGE
+
+    low, high = DPI_RANGE
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not low <= value <= high:
+        raise argparse.ArgumentTypeError(
+            f"expected dots per inch, an integer from {low} to {high}, got {text!r}"
+        )
+    return value
+
+
+def add_figure_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--dpi`` (every command that draws figures: reproduce, report)."""
+    from smcimm.figures.options import DEFAULT_DPI, FORMATS
+
+    parser.add_argument(
+        "--format",
+        choices=FORMATS,
+        default=FORMATS[0],
+        dest="figure_format",
+        help="file format of the figures: png, or the vector pdf or svg for reports",
+    )
+    parser.add_argument(
+        "--dpi",
+        type=_dpi,
+        default=DEFAULT_DPI,
+        help="resolution of the figures [dots per inch]: a PNG's pixels; in every format the "
+        "resolution the long traces are decimated to",
+    )
+
+
+def figure_options(args: argparse.Namespace):
+    """The :class:`smcimm.figures.options.FigureOptions` of ``--format`` and ``--dpi``."""
+    from smcimm.figures.options import FigureOptions
+
+    return FigureOptions(getattr(args, "figure_format", "png"), getattr(args, "dpi", FigureOptions.dpi))
 
 
 def backend_options(backend: str, args: argparse.Namespace) -> dict:
@@ -382,6 +427,7 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="do not run missing cells; report only what the results table holds",
     )
+    add_figure_arguments(parser)
 
 
 def report(args: argparse.Namespace) -> int:
@@ -411,6 +457,7 @@ def report(args: argparse.Namespace) -> int:
         cells={v.cell for v in grid.variants},
         command=_command(args),
         error_grid=error_grid,
+        figures=figure_options(args),
     )
     print(f"wrote {written}")
     return 0

@@ -1,5 +1,5 @@
 """Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]
-[--no-build]``.
+[--no-build] [--format png|pdf|svg] [--dpi N]``.
 
 Subcommands are registered in :data:`SUBCOMMANDS` (name -> (add_arguments, run)); ``bench``, ``sweep``
 and ``report`` can be added the same way. Exit status: 0 on success, 2 on bad input (invalid scenario,
@@ -79,6 +79,7 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     )
     subcommands.add_no_build_argument(parser)
     subcommands.add_precision_argument(parser)
+    subcommands.add_figure_arguments(parser)
 
 
 def _improvement_text(entry: Mapping[str, Any]) -> str:
@@ -168,17 +169,17 @@ def _prepare_figures() -> None:
 
 
 def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
-    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name)."""
+    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name,
+    :class:`~smcimm.figures.options.FigureOptions`)."""
     from smcimm.figures.paper import write_figures
     from smcimm.figures.sliding import write_sliding_figure
 
-    timeseries, names, sample_time, scenario = data
+    timeseries, names, sample_time, scenario, options = data
     numbers, sliding = _FIGURE_SHARES[share]
-    write_figures(
-        timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0, numbers=numbers
-    )
+    style = {"scenario": scenario, "seed": 0, "fmt": options.fmt, "dpi": options.dpi}
+    write_figures(timeseries, names, directory, sample_time, progress=False, numbers=numbers, **style)
     if sliding:
-        write_sliding_figure(timeseries, names, directory, sample_time, scenario=scenario, seed=0)
+        write_sliding_figure(timeseries, names, directory, sample_time, **style)
 
 
 def reproduce(args: argparse.Namespace) -> int:
@@ -205,12 +206,13 @@ def reproduce(args: argparse.Namespace) -> int:
         _check_memory(scenario, args.seeds, args.backend)
         backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
         names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
+        options = subcommands.figure_options(args)
         with times.phase("simulation"):
             per_seed, first = _run_seeds(
                 scenario,
                 args.seeds,
                 backend,
-                on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name)),
+                on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name, options)),
             )
         metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
         metrics["provenance"] = provenance(

@@ -1,6 +1,8 @@
 """What the figures of ``reproduce`` share: rendering and writing them, their ticks, and warming up
 (the report's figures are drawn once per report and use matplotlib's own ``savefig``).
 
+* :func:`save_figure` writes a figure in one of :data:`FORMATS`: PNG through :func:`save_png`, the
+  vector formats (PDF, SVG, for reports) through matplotlib's ``savefig``.
 * :func:`save_png` renders a figure with Agg and writes it as an 8-bit RGB PNG (:func:`png_bytes`):
   the figures are opaque (white face), so their alpha channel carries nothing; without it, every
   row filtered against the one above and zlib at level :data:`PNG_COMPRESS_LEVEL`, the files are
@@ -26,13 +28,52 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-__all__ = ["PNG_COMPRESS_LEVEL", "TICK_BINS", "save_png", "png_bytes", "sparse_ticks", "warm_up"]
+from smcimm.figures.options import DEFAULT_DPI, DPI_RANGE, FORMATS, FigureOptions
+
+__all__ = [
+    "FORMATS",
+    "DEFAULT_DPI",
+    "DPI_RANGE",
+    "FigureOptions",
+    "PNG_COMPRESS_LEVEL",
+    "TICK_BINS",
+    "figure_path",
+    "save_figure",
+    "save_png",
+    "png_bytes",
+    "sparse_ticks",
+    "warm_up",
+]
 
 #: zlib level of the PNGs (0-9): 3 is within 10 % of the size of level 6 at about half its time.
 PNG_COMPRESS_LEVEL = 3
 #: Most intervals between ticks across an axis's limits (x, y) by default; matplotlib's own choice is
 #: about one per three label heights: 9-10 on the time axes of these figures.
 TICK_BINS = (5, 9)
+
+
+def figure_path(path: str | Path, fmt: str) -> Path:
+    """``path`` with the suffix of format ``fmt`` (one of :data:`FORMATS`)."""
+    return Path(path).with_suffix(f".{fmt}")
+
+
+def save_figure(fig: Figure, path: str | Path, fmt: str = "png") -> Path:
+    """Write ``fig`` to ``path`` with its suffix replaced by ``fmt`` (:data:`FORMATS`); the path written.
+
+    PNG: :func:`save_png` at the figure's dpi. PDF, SVG: matplotlib's vector backends (fonts embedded in
+    the PDF), no creation date and (SVG) element ids from a fixed salt rather than random ones, so that
+    the same figure writes the same file.
+    """
+    from matplotlib import rc_context
+
+    FigureOptions(fmt)  # checks the format
+    target = figure_path(path, fmt)
+    if fmt == "png":
+        return save_png(fig, target)
+    metadata = {"CreationDate": None} if fmt == "pdf" else {"Date": None}
+    with rc_context({"svg.hashsalt": "smcimm"}):
+        fig.savefig(target, format=fmt, metadata=metadata)
+    return target
 
 
 def save_png(fig: Figure, path: Path | BinaryIO) -> Path | BinaryIO:

@@ -1,4 +1,5 @@
-"""Decimation of long traces to what a figure can show: a min/max envelope per pixel column.
+"""Decimation of long traces to what a figure can show (a min/max envelope per pixel column), and the
+windowed statistics the figures draw of noisy per-step traces (moving average, windowed RMS).
 
 A line of 80,000 samples drawn into a few hundred pixel columns costs the renderer every segment but
 shows, per column, only the vertical span from the smallest to the largest value. Keeping exactly
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["envelope", "figure_columns"]
+__all__ = ["envelope", "figure_columns", "moving_average", "windowed_rms", "windowed_max"]
 
 
 def figure_columns(fig) -> int:
@@ -59,3 +60,43 @@ def envelope(t: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np
     high = np.where(inside, values, -np.inf).argmax(axis=1)
     picked = (starts[:, None] + np.sort(np.column_stack((low, high)), axis=1)).ravel()
     return t[picked], y[picked]
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average over ``window`` samples (shorter windows at the ends).
+
+    Sample i averages ``values[i - window + 1 + h : i + h + 1]``, h = (window - 1) // 2, clipped to the
+    series (the alignment of ``np.convolve(..., mode="same")``), from a running sum: O(n), not O(n window).
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,)
+    window : int
+        Samples per average (>= 1).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    n = len(values)
+    sums = np.concatenate(([0.0], np.cumsum(values, dtype=float)))
+    centre = np.arange(n)
+    low = np.clip(centre - (window - 1 - (window - 1) // 2), 0, n)
+    high = np.clip(centre + (window - 1) // 2 + 1, 0, n)
+    return (sums[high] - sums[low]) / (high - low)
+
+
+def windowed_rms(values: np.ndarray, window: int) -> np.ndarray:
+    """Centred root mean square over ``window`` samples, aligned as :func:`moving_average`; shape (n,)."""
+    return np.sqrt(np.maximum(moving_average(np.square(values, dtype=float), window), 0.0))
+
+
+def windowed_max(values: np.ndarray, window: int) -> np.ndarray:
+    """Centred running maximum over ``window`` samples, aligned as :func:`moving_average` (shorter
+    windows at the ends); shape (n,). O(n window): for the few thousand samples of a zoomed panel."""
+    n = len(values)
+    if n == 0:
+        return np.asarray(values, dtype=float)
+    before = window - 1 - (window - 1) // 2
+    padded = np.pad(np.asarray(values, dtype=float), (before, window - 1 - before), constant_values=-np.inf)
+    return np.lib.stride_tricks.sliding_window_view(padded, window).max(axis=1)

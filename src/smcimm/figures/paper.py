@@ -1,16 +1,20 @@
-"""PNG figures matching Figures 3-9 of the paper, drawn from one seed's timeseries (matplotlib, Agg).
+"""Figures 3-9 of the paper, drawn from one seed's timeseries (matplotlib, Agg or a vector backend).
 
 * Figures 3-5: desired position, velocity, acceleration.
 * Figure 6: true and estimated (IMM, (3.7)) probability of every mode, one panel per mode, the
-  intervals where that mode is the true one shaded.
+  estimate as its moving average over :data:`SMOOTHING_WINDOW_S` (the per-step estimate jumps between
+  0 and 1 from one step to the next; its range per pixel column would paint the panel full); a last
+  panel the fraction of steps misclassified (argmax mu not the true mode) over the same window.
 * Figures 7-9: position [mm], velocity [mm/s] and acceleration [m/s^2] tracking error e = x_d - x
-  (true state), SMC and SMC-IMM in separate panels on shared axes (overlaid, the noise-driven traces
-  hide each other).
+  (true state), SMC and SMC-IMM overlaid on one axes per reading (:data:`ERROR_PANELS`): the error
+  itself where it is smooth (position), its moving average where noise hides its slow part (velocity),
+  its RMS over :data:`RMS_WINDOW_S` where noise dominates (velocity, acceleration), and the ratio of
+  the controllers' RMS per interval of constant true mode (the paper's "improvement", Sec. 5.2).
 
 Every title names the scenario and the seed; fault intervals (true mode other than the nominal first
-one) are shaded and labelled on Figures 3-5 and 7-9. Traces are decimated to what the PNG shows, the
-min/max envelope per pixel column (spikes stay): the noisy per-step ones drawn as the band from
-minimum to maximum, the smooth ones as lines through it. Legends sit outside the axes.
+one) are shaded and labelled, in a strip left free above the data. Traces are decimated to what the
+figure shows, the min/max envelope per pixel column at the figure's dpi (spikes stay). Legends sit
+below the axes and name only artists drawn in them.
 """
 
 from __future__ import annotations
@@ -20,30 +24,48 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
+from matplotlib.figure import Figure  # no pyplot: figures are only written to files
 
-from smcimm.figures.canvas import save_png, sparse_ticks
-from smcimm.figures.envelope import envelope, figure_columns
+from smcimm.figures.canvas import DEFAULT_DPI, save_figure, sparse_ticks
+from smcimm.figures.captions import CAPTIONS
+from smcimm.figures.envelope import envelope, figure_columns, moving_average, windowed_rms
 
-__all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
+__all__ = [
+    "FIGURE_FILES",
+    "ERROR_UNITS",
+    "ERROR_PANELS",
+    "SMOOTHING_WINDOW_S",
+    "RMS_WINDOW_S",
+    "mode_intervals",
+    "interval_rms_ratios",
+    "build_figures",
+    "write_figures",
+]
 
-#: Figure number of the paper -> file name.
+#: Figure number of the paper -> file name (PNG; the suffix follows the format written).
 FIGURE_FILES = {
-    3: "fig3_desired_position.png",
-    4: "fig4_desired_velocity.png",
-    5: "fig5_desired_acceleration.png",
-    6: "fig6_mode_probabilities.png",
-    7: "fig7_position_error.png",
-    8: "fig8_velocity_error.png",
-    9: "fig9_acceleration_error.png",
+    number: f"{caption.stem}.png" for number, caption in CAPTIONS.items() if isinstance(number, int)
 }
 _STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
 #: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
 ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
-_SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step traces (Figures 6-9)
+#: Panels of the error figures, top to bottom: "error" (e per step), "average" (its moving average over
+#: SMOOTHING_WINDOW_S), "rms" (its RMS over RMS_WINDOW_S), "ratio" (SMC RMS / SMC-IMM RMS per interval
+#: of constant true mode). The position error is smooth: per step it is its own average. The velocity
+#: error is a slow part under measurement-driven noise of about the same RMS: both are shown. The
+#: acceleration error is that noise, zero-mean: its average is flat, its RMS is the reading.
+ERROR_PANELS = {
+    "position": ("error", "ratio"),
+    "velocity": ("average", "rms", "ratio"),
+    "acceleration": ("rms", "ratio"),
+}
+SMOOTHING_WINDOW_S = 0.05  # [s] moving average of the per-step traces (Figures 6, 8)
+RMS_WINDOW_S = 0.1  # [s] windowed RMS of the errors (Figures 8, 9)
 _COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
 _CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))
+#: Fraction of an axes' height left free above the data for the fault labels.
+_LABEL_STRIP = 0.14
 
 
 def mode_intervals(t: np.ndarray, mode: np.ndarray, sample_time: float) -> list[tuple[int, float, float]]:
@@ -54,8 +76,22 @@ def mode_intervals(t: np.ndarray, mode: np.ndarray, sample_time: float) -> list[
     return [(int(mode[s]), float(t[s]), float(t[e - 1] + sample_time)) for s, e in zip(starts, ends)]
 
 
+def interval_rms_ratios(errors_smc: np.ndarray, errors_imm: np.ndarray, mode: np.ndarray) -> np.ndarray:
+    """SMC RMS / SMC-IMM RMS of the error over each run of constant true mode (:func:`mode_intervals`
+    order); shape (runs,). NaN where the SMC-IMM's RMS is zero."""
+    changes = np.flatnonzero(np.diff(mode)) + 1
+    bounds = np.concatenate(([0], changes, [len(mode)]))
+    ratios = []
+    for start, end in zip(bounds[:-1], bounds[1:]):
+        smc = np.sqrt(np.mean(np.square(errors_smc[start:end])))
+        imm = np.sqrt(np.mean(np.square(errors_imm[start:end])))
+        ratios.append(smc / imm if imm > 0 else np.nan)
+    return np.array(ratios)
+
+
 def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) -> None:
-    """Shade (and label at the top of the axes) every non-nominal interval."""
+    """Shade every non-nominal interval; label it (``label``) in the strip above the data
+    (:func:`_label_strip`)."""
     for index, start, end in intervals:
         if index == 0:
             continue
@@ -64,7 +100,7 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
         if label:
             ax.text(
                 0.5 * (start + end),
-                0.98,
+                1.0 - 0.2 * _LABEL_STRIP,
                 f"{mode_names[index]} fault",
                 transform=ax.get_xaxis_transform(),
                 ha="center",
@@ -74,27 +110,11 @@ def _shade_faults(ax, intervals, mode_names: Sequence[str], label: bool = True) 
             )
 
 
-def _band(ax, t: np.ndarray, y: np.ndarray, colour: str, alpha: float, label: str | None = None):
-    """Draw a noisy per-step trace as the band its dense line paints: per pixel column, from its minimum
-    to its maximum sample (:func:`~smcimm.figures.envelope.envelope`, spikes included), one filled polygon.
-
-    Agg fills that polygon (two edges per scan line) many times faster than it strokes the zigzag of
-    the envelope through the band (every segment crosses it). A series too short to decimate is drawn
-    as its line.
-    """
-    te, ye = envelope(t, y, figure_columns(ax.figure))
-    if len(te) == len(t):
-        return ax.plot(te, ye, color=colour, alpha=alpha, linewidth=0.8, label=label)
-    pairs = ye.reshape(-1, 2)
-    return ax.fill_between(
-        te.reshape(-1, 2).mean(axis=1),
-        pairs.min(axis=1),
-        pairs.max(axis=1),
-        color=colour,
-        alpha=alpha,
-        linewidth=0,
-        label=label,
-    )
+def _label_strip(ax) -> None:
+    """Raise the top of the y limits so that the data fill the axes below a strip of :data:`_LABEL_STRIP`
+    of its height: the fault labels in it touch no trace."""
+    low, high = ax.get_ylim()
+    ax.set_ylim(low, low + (high - low) / (1.0 - _LABEL_STRIP))
 
 
 def _trace(ax, t: np.ndarray, y: np.ndarray, **style):
@@ -117,26 +137,22 @@ def _style(ax, ylabel: str) -> None:
 
 #: Fixed margins instead of ``tight_layout``, which lays every text out once more to measure it (about
 #: half of a figure's drawing time): wide enough for the y labels of the traces drawn here.
-_MARGINS = {"left": 0.1, "right": 0.98}
+_MARGINS = {"left": 0.11, "right": 0.98}
+#: Height of one legend row below the x label [in].
+_LEGEND_ROW_IN = 0.2
 
 
-#: Height of a two-row legend below the x label [in].
-_LEGEND_ROWS_IN = 0.35
-
-
-def _corner_legend(ax, side: str, **style) -> None:
-    """The legend of ``ax`` in the bottom ``side`` ("left" or "right") corner of its figure, beside and
-    below the x label: outside every axes, it hides no data and needs no search for a free place."""
-    fig = ax.figure
-    x = _MARGINS[side]
-    ax.legend(
-        loc=f"lower {side}",
-        bbox_to_anchor=(x, 0.0),
-        bbox_transform=fig.transFigure,
-        frameon=False,
-        borderaxespad=0.2,
-        **style,
-    )
+def _figure_legend(fig, axes, ncol: int) -> int:
+    """One legend below every axes of ``fig``, of the labelled artists of ``axes`` in drawing order (each
+    entry is an artist drawn); the number of its rows."""
+    handles = [
+        artist
+        for ax in axes
+        for artist in (*ax.collections, *ax.patches, *ax.lines)
+        if not (artist.get_label() or "_").startswith("_")
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=8, frameon=False, borderaxespad=0.3)
+    return -(-len(handles) // ncol)
 
 
 def _top(fig, title_lines: int) -> float:
@@ -144,100 +160,173 @@ def _top(fig, title_lines: int) -> float:
     return 1.0 - (0.12 + 0.2 * title_lines) / fig.get_figheight()
 
 
-def _bottom(fig, extra_inches: float = 0.0) -> float:
-    """Bottom of the axes [figure fraction] above the x tick labels and the x label (and ``extra_inches``
-    for a figure legend below them)."""
-    return (0.5 + extra_inches) / fig.get_figheight()
+def _suptitle(fig, text: str) -> None:
+    """The title of a figure of several axes, its top 0.05 in below the figure's (:func:`_top` leaves
+    room for it at any figure height)."""
+    fig.suptitle(text, y=1.0 - 0.05 / fig.get_figheight(), va="top")
 
 
-def _desired_figure(ts, intervals, names, number: int, column: int, caption: str):
+def _bottom(fig, legend_rows: int = 0) -> float:
+    """Bottom of the axes [figure fraction] above the x tick labels and the x label (and a figure legend
+    of ``legend_rows`` rows below them)."""
+    return (0.5 + 0.1 * bool(legend_rows) + _LEGEND_ROW_IN * legend_rows) / fig.get_figheight()
+
+
+def _window(seconds: float, sample_time: float) -> tuple[int, str]:
+    """Samples of a window of ``seconds`` (at least one) and its length as text ("50 ms")."""
+    samples = max(1, int(round(seconds / sample_time)))
+    return samples, f"{1e3 * samples * sample_time:g} ms"
+
+
+def _desired_figure(ts, intervals, names, number: int, column: int, caption: str, dpi: float):
     state, unit = _STATES[column]
-    fig = Figure(figsize=(8, 4), dpi=120)
+    fig = Figure(figsize=(8, 4), dpi=dpi)
     ax = fig.subplots()
     # at a fixed height (above the axes: no tick labels on top), not placed by measuring the axes
-    ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}", y=1.0)
+    ax.set_title(f"{CAPTIONS[number].title}\n{caption}", y=1.0)
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
     _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
+    _label_strip(ax)
     _shade_faults(ax, intervals, names)
-    _corner_legend(ax, "right", fontsize=8)
-    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig))
+    rows = _figure_legend(fig, [ax], ncol=1)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, rows))
     return fig
 
 
-def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average over ``window`` samples (shorter windows at the ends).
-
-    Sample i averages ``values[i - window + 1 + h : i + h + 1]``, h = (window - 1) // 2, clipped to the
-    series (the alignment of ``np.convolve(..., mode="same")``), from a running sum: O(n), not O(n window).
-    """
-    n = len(values)
-    sums = np.concatenate(([0.0], np.cumsum(values, dtype=float)))
-    centre = np.arange(n)
-    low = np.clip(centre - (window - 1 - (window - 1) // 2), 0, n)
-    high = np.clip(centre + (window - 1) // 2 + 1, 0, n)
-    return (sums[high] - sums[low]) / (high - low)
-
-
-def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    r = ts["smc_imm_mu"].shape[1]
-    fig = Figure(figsize=(8, 1.9 * r + 1.4), dpi=120)
-    axes = fig.subplots(r, 1, sharex=True, squeeze=False)
+def _probability_figure(ts, intervals, names, sample_time: float, caption: str, dpi: float):
+    mu, mode, t = ts["smc_imm_mu"], np.asarray(ts["mode"]), ts["t"]
+    r = mu.shape[1]
+    window, length = _window(SMOOTHING_WINDOW_S, sample_time)
+    fig = Figure(figsize=(8, 1.5 * r + 1.1 + 2.0), dpi=dpi)
+    axes = fig.subplots(r + 1, 1, sharex=True, squeeze=False, gridspec_kw={"height_ratios": [1] * r + [0.8]})
     axes = axes[:, 0]
-    fig.suptitle(f"Figure 6: true and estimated mode probabilities (IMM)\n{caption}")
-    window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
-    average = f"estimated, {1e3 * window * sample_time:g} ms moving average"
-    for j, ax in enumerate(axes):
-        estimated = ts["smc_imm_mu"][:, j]
-        for index, start, end in intervals:
-            if index == j:
-                ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
-        _band(ax, ts["t"], estimated, "tab:blue", 0.15)
-        _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
-        _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
-        ax.set_ylim(-0.05, 1.1)
-        _style(ax, f"μ {names[j]} [-]")
-    axes[-1].set_xlabel("Time [s]")
-    # Legend proxies at full opacity: the per-step trace is faint on purpose, its entry must not be.
-    handles = [
-        Patch(color="tab:green", alpha=0.18, label="true mode (shaded)"),
-        Patch(color="tab:blue", alpha=0.5, label="estimated, per step"),
-        Line2D([], [], color="tab:blue", linewidth=1.2, label=average),
-        Line2D([], [], color="black", linewidth=1.0, label="true (0 or 1)"),
-    ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, 0.3), hspace=0.15)
-    return fig
-
-
-def _error_figure(ts, intervals, names, number: int, column: int, caption: str, sample_time: float):
-    state = _STATES[column][0]
-    unit, scale = ERROR_UNITS[state]
-    window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
-    fig = Figure(figsize=(8, 5.6 + _LEGEND_ROWS_IN), dpi=120)
-    axes = fig.subplots(2, 1, sharex=True, sharey=True)
-    fig.suptitle(f"Figure {number}: {state} tracking error, SMC and SMC-IMM\n{caption}")
-    for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
-        error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
-        rms = float(np.sqrt(np.mean(error**2)))
-        _band(ax, ts["t"], error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
+    _suptitle(fig, f"{CAPTIONS[6].title}\n{caption}")
+    for j, ax in enumerate(axes[:r]):
+        first = j == 0
+        shaded = [(start, end) for index, start, end in intervals if index == j]
+        for i, (start, end) in enumerate(shaded):
+            label = "true mode (shaded)" if first and i == 0 else None
+            ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0, label=label)
         _trace(
             ax,
-            ts["t"],
-            _moving_average(error, window),
+            t,
+            (mode == j).astype(float),
             color="black",
             linewidth=1.0,
-            label=f"{label}, {1e3 * window * sample_time:g} ms moving average",
+            label="true μ (0 or 1)" if first else None,
         )
-        ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
+        _trace(
+            ax,
+            t,
+            moving_average(mu[:, j], window),
+            color="tab:blue",
+            linewidth=1.4,
+            label=f"estimated μ (3.7), mean over {length}" if first else None,
+        )
+        ax.set_ylim(-0.05, 1.1)
+        _style(ax, f"μ {names[j]} [-]")
+    ax = axes[-1]
+    wrong = (mu.argmax(axis=1) != mode).astype(float)
+    _trace(
+        ax,
+        t,
+        moving_average(wrong, window),
+        color="tab:red",
+        linewidth=1.2,
+        label=f"misclassified (argmax μ ≠ true mode), fraction over {length}; "
+        f"whole run {100 * wrong.mean():.1f} %",
+    )
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_yticks([0.0, 0.5, 1.0])
+    _label_strip(ax)
+    _shade_faults(ax, intervals, names)
+    ax.set_ylabel("misclassified [-]")
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel("Time [s]")
+    rows = _figure_legend(fig, axes, ncol=2)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, rows), hspace=0.15)
+    return fig
+
+
+def _ratio_panel(ax, errors: dict, mode: np.ndarray, intervals) -> None:
+    """SMC RMS / SMC-IMM RMS per interval of constant true mode (a step each, its value written on it)
+    and over the whole run (dashed)."""
+    ratios = interval_rms_ratios(errors["smc"], errors["smc_imm"], mode)
+    edges = [intervals[0][1], *(end for _, _, end in intervals)]
+    whole = float(np.sqrt(np.mean(errors["smc"] ** 2)) / np.sqrt(np.mean(errors["smc_imm"] ** 2)))
+    ax.stairs(
+        ratios,
+        edges,
+        baseline=None,
+        color="black",
+        linewidth=1.4,
+        label="RMS ratio SMC / SMC-IMM per interval",
+    )
+    ax.axhline(
+        whole, color="tab:gray", linewidth=1.0, linestyle="--", label=f"RMS ratio, whole run: {whole:.3g}"
+    )
+    ax.axhline(1.0, color="black", linewidth=0.5, linestyle=":")
+    for ratio, (_, start, end) in zip(ratios, intervals):
+        if np.isfinite(ratio):
+            ax.annotate(
+                f"{ratio:.3g}",
+                (0.5 * (start + end), ratio),
+                xytext=(0, 3),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+    finite = ratios[np.isfinite(ratios)]
+    low, high = min([1.0, whole, *finite]), max([1.0, whole, *finite])
+    pad = 0.3 * max(high - low, 0.1)  # room for the values written on the steps
+    ax.set_ylim(low - pad, high + pad)
+
+
+def _error_figure(
+    ts, intervals, names, number: int, column: int, caption: str, sample_time: float, dpi: float
+):
+    state = _STATES[column][0]
+    unit, scale = ERROR_UNITS[state]
+    panels = ERROR_PANELS[state]
+    t, mode = ts["t"], np.asarray(ts["mode"])
+    average, average_length = _window(SMOOTHING_WINDOW_S, sample_time)
+    rms_window, rms_length = _window(RMS_WINDOW_S, sample_time)
+    errors = {
+        prefix: scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column]) for prefix, _, _ in _CONTROLLERS
+    }
+    heights = [0.7 if panel == "ratio" else 1.0 for panel in panels]
+    fig = Figure(figsize=(8, 2.0 * sum(heights) + 1.9), dpi=dpi)
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False, gridspec_kw={"height_ratios": heights})
+    axes = axes[:, 0]
+    _suptitle(fig, f"{CAPTIONS[number].title}\n{caption}")
+    statistics = {
+        "error": (lambda e: e, f"$e$ [{unit}]"),
+        "average": (lambda e: moving_average(e, average), f"$e$, mean over\n{average_length} [{unit}]"),
+        "rms": (lambda e: windowed_rms(e, rms_window), f"$e$, RMS over\n{rms_length} [{unit}]"),
+    }
+    labelled = False
+    for ax, panel in zip(axes, panels):
+        if panel == "ratio":
+            _ratio_panel(ax, errors, mode, intervals)
+            _style(ax, "RMS ratio\nSMC / SMC-IMM [-]")
+        else:
+            statistic, ylabel = statistics[panel]
+            for prefix, label, colour in _CONTROLLERS:
+                rms = float(np.sqrt(np.mean(errors[prefix] ** 2)))
+                legend = f"{label} (RMS of $e$ over the run {rms:.3g} {unit})" if not labelled else None
+                _trace(ax, t, statistic(errors[prefix]), color=colour, linewidth=1.0, label=legend)
+            labelled = True
+            if panel != "rms":
+                ax.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
+            _style(ax, ylabel)
+        if ax is axes[0]:
+            _label_strip(ax)
         _shade_faults(ax, intervals, names, label=ax is axes[0])
-        _style(ax, f"{label}: $x_d - x$ [{unit}]")
-        _corner_legend(ax, "left" if ax is axes[0] else "right", fontsize=7)
     axes[-1].set_xlabel("Time [s]")
-    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, _LEGEND_ROWS_IN), hspace=0.1)
+    rows = _figure_legend(fig, axes, ncol=2)
+    fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig, rows), hspace=0.12)
     return fig
 
 
@@ -247,8 +336,14 @@ def build_figures(
     sample_time: float,
     scenario: str = "",
     seed: int = 0,
+    dpi: float = DEFAULT_DPI,
 ) -> dict:
     """The figures as matplotlib ``Figure`` objects (figure number -> thunk building it).
+
+    Parameters
+    ----------
+    dpi : float
+        Resolution of the figures [dots per inch]: of a PNG, and of the decimation of long traces.
 
     Returns
     -------
@@ -259,13 +354,13 @@ def build_figures(
     caption = f"scenario {scenario or '(unnamed)'}, seed {seed}"
     ts, names = timeseries, mode_names
     figures = {
-        n: (lambda n=n, c=c: _desired_figure(ts, intervals, names, n, c, caption))
+        n: (lambda n=n, c=c: _desired_figure(ts, intervals, names, n, c, caption, dpi))
         for n, c in ((3, 0), (4, 1), (5, 2))
     }
-    figures[6] = lambda: _probability_figure(ts, intervals, names, sample_time, caption)
+    figures[6] = lambda: _probability_figure(ts, intervals, names, sample_time, caption, dpi)
     figures.update(
         {
-            n: (lambda n=n, c=c: _error_figure(ts, intervals, names, n, c, caption, sample_time))
+            n: (lambda n=n, c=c: _error_figure(ts, intervals, names, n, c, caption, sample_time, dpi))
             for n, c in ((7, 0), (8, 1), (9, 2))
         }
     )
@@ -281,8 +376,10 @@ def write_figures(
     scenario: str = "",
     seed: int = 0,
     numbers: Sequence[int] | None = None,
+    fmt: str = "png",
+    dpi: float = DEFAULT_DPI,
 ) -> list[Path]:
-    """Write Figures 3-9 as PNGs into ``out_dir`` (:data:`FIGURE_FILES`).
+    """Write Figures 3-9 into ``out_dir`` (:data:`FIGURE_FILES`, suffix ``fmt``).
 
     Parameters
     ----------
@@ -301,6 +398,10 @@ def write_figures(
     seed : int
     numbers : sequence of int, optional
         Only these figures (keys of :data:`FIGURE_FILES`); default all.
+    fmt : str
+        File format, one of :data:`smcimm.figures.canvas.FORMATS`.
+    dpi : float
+        Resolution [dots per inch] (:func:`build_figures`).
 
     Returns
     -------
@@ -311,11 +412,11 @@ def write_figures(
 
     out = Path(out_dir)
     paths = []
-    figures = build_figures(timeseries, mode_names, sample_time, scenario, seed)
+    figures = build_figures(timeseries, mode_names, sample_time, scenario, seed, dpi=dpi)
     if numbers is not None:
         figures = {number: figures[number] for number in numbers}
     with tqdm(figures.items(), desc="figures", unit="fig", file=sys.stderr, disable=not progress) as bar:
         for number, build in bar:
             fig = build()
-            paths.append(save_png(fig, out / FIGURE_FILES[number]))
+            paths.append(save_figure(fig, out / FIGURE_FILES[number], fmt))
     return paths

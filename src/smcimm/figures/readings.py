@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from smcimm.figures.options import FigureOptions
 from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN
 
 if TYPE_CHECKING:
@@ -81,6 +82,13 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
     return fig
 
 
-def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> None:
-    """:func:`scatter_figure` saved as a PNG at ``path``."""
-    scatter_figure(summary, readings).savefig(path, dpi=120)
+def scatter_plot(
+    summary: dict, readings: list[ErrorReading], path: Path, options: FigureOptions = FigureOptions()
+) -> Path:
+    """:func:`scatter_figure` saved at ``path`` (its suffix replaced by ``options.fmt``) at ``options.dpi``;
+    the path written."""
+    from smcimm.figures.canvas import save_figure
+
+    fig = scatter_figure(summary, readings)
+    fig.set_dpi(options.dpi)
+    return save_figure(fig, path, options.fmt)

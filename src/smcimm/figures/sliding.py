@@ -1,4 +1,14 @@
-"""Figure of the sliding audit: s_k with its boundary layer +-psi_k around each fault switch, both controllers."""
+"""Figure of the sliding audit: s_k against its boundary layer +-psi_k around each fault switch, both
+controllers.
+
+Inside the layer the law (2.10) nearly cancels s_k every step (s_{k+1} ~ -C w_k, docs/stability.md): per
+step s_k is the measurement-driven part of the lumped uncertainty, white noise filling most of the layer,
+and drawn per step it shows nothing else. The figure therefore draws, per switch (one column each) and
+on the layer's scale (s_k / psi_k, the edges at +-1), two statistics of the per-step trace that a fault
+moves: the largest |s_k| / psi_k over :data:`MAX_WINDOW_S` (does s_k leave the layer, and when?), and
+the mean of s_k / psi_k over :data:`MEAN_WINDOW_S` (the part of the uncertainty the law's model does
+not hold, which the fault shifts and the mode estimate removes). Both controllers share each axes.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +16,30 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file (Agg canvas)
+from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 
-from smcimm.figures.canvas import save_png, sparse_ticks
+from smcimm.figures.canvas import DEFAULT_DPI, save_figure, sparse_ticks
+from smcimm.figures.captions import CAPTIONS
+from smcimm.figures.envelope import moving_average, windowed_max
 from smcimm.study.sliding_audit import run_quantities
 
-__all__ = ["SLIDING_FIGURE_FILE", "write_sliding_figure"]
+__all__ = [
+    "SLIDING_FIGURE_FILE",
+    "WINDOW_S",
+    "MAX_WINDOW_S",
+    "MEAN_WINDOW_S",
+    "sliding_figure",
+    "write_sliding_figure",
+]
 
-SLIDING_FIGURE_FILE = "sliding_layer_at_switches.png"
-#: Window drawn around each switch [s]: a little before, most after (the reaching phase).
-_WINDOW_S = (-0.002, 0.012)
+SLIDING_FIGURE_FILE = f"{CAPTIONS['sliding'].stem}.png"
+#: Window drawn around each switch [s]: a little before, most after (the mean settles in about 0.2 s).
+WINDOW_S = (-0.05, 0.25)
+#: Running maximum of |s_k| / psi_k [s]: a few pixel columns of a panel, so single excursions show.
+MAX_WINDOW_S = 0.005
+#: Moving average of s_k / psi_k [s]: long against the per-step noise, short against the settling.
+MEAN_WINDOW_S = 0.02
+_CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))
 
 
 def write_sliding_figure(
@@ -25,8 +49,26 @@ def write_sliding_figure(
     sample_time: float,
     scenario: str | None = None,
     seed: int | None = None,
+    fmt: str = "png",
+    dpi: float = DEFAULT_DPI,
 ) -> Path:
-    """Write :data:`SLIDING_FIGURE_FILE`: one column per fault switch, one row per controller.
+    """Write :func:`sliding_figure` to :data:`SLIDING_FIGURE_FILE` in ``out_dir`` (suffix ``fmt``, one of
+    :data:`smcimm.figures.canvas.FORMATS`); the path written."""
+    fig = sliding_figure(timeseries, mode_names, sample_time, scenario, seed, dpi)
+    return save_figure(fig, Path(out_dir) / SLIDING_FIGURE_FILE, fmt)
+
+
+def sliding_figure(
+    timeseries: Mapping[str, np.ndarray],
+    mode_names: Sequence[str],
+    sample_time: float,
+    scenario: str | None = None,
+    seed: int | None = None,
+    dpi: float = DEFAULT_DPI,
+) -> Figure:
+    """The figure of the sliding audit: one column per fault switch, two rows on the layer's scale
+    (s_k / psi_k): the running maximum of |s_k| / psi_k against the layer's edge 1 (with the fraction
+    of steps outside after the switch), and the moving average of s_k / psi_k; both controllers in each.
 
     Parameters
     ----------
@@ -34,84 +76,117 @@ def write_sliding_figure(
         :func:`smcimm.sim.simulate.simulate` output (with the recorded tuning).
     mode_names : sequence of str
         Names of the modes, for the titles.
-    out_dir : str or Path
-        Existing directory.
     sample_time : float
         T [s].
     scenario, seed : optional
         Named in the title.
+    dpi : float
+        Resolution [dots per inch] of a PNG.
 
     Returns
     -------
-    Path
+    matplotlib.figure.Figure
     """
     mode = np.asarray(timeseries["mode"])
     switches = np.flatnonzero(np.diff(mode)) + 1
     t = np.asarray(timeseries["t"])
-    rows = [
-        (name, label, run_quantities(timeseries, name))
-        for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))
-    ]
+    max_window = max(1, int(round(MAX_WINDOW_S / sample_time)))
+    mean_window = max(1, int(round(MEAN_WINDOW_S / sample_time)))
+    max_length = f"{1e3 * max_window * sample_time:g} ms"
+    mean_length = f"{1e3 * mean_window * sample_time:g} ms"
+    drawn, missing = [], []  # (label, colour, s_k / psi_k) of the controllers whose law input is recorded
+    for name, label, colour in _CONTROLLERS:
+        q = run_quantities(timeseries, name)
+        if q is None:
+            missing.append(label)
+        else:
+            drawn.append((label, colour, q["s"] / q["psi"]))
     columns = max(len(switches), 1)
-    fig = Figure(figsize=(3.2 * columns, 5.5), dpi=120)
-    # one scale per controller (row), labelled once: the switches compare at a glance, and the inner
-    # panels lay out no y tick labels
+    fig = Figure(figsize=(3.2 * columns + 0.5, 5.6), dpi=dpi)
+    # one scale per row, labelled once: the switches compare at a glance
     axes = fig.subplots(2, columns, squeeze=False, sharex="col", sharey="row")
-    before, after = (int(round(w / sample_time)) for w in _WINDOW_S)
+    before, after = (int(round(w / sample_time)) for w in WINDOW_S)
+    peak, shift = 1.0, 0.1  # the rows' scales: at least the layer's edge, and a tenth of the layer
     for j, k in enumerate(switches if len(switches) else [0]):
         window = slice(max(k + before, 0), min(k + after, len(t)))
-        for i, (_, label, q) in enumerate(rows):
-            ax = axes[i][j]
-            if q is None:
-                ax.text(0.5, 0.5, "law input not recorded", transform=ax.transAxes, ha="center")
-                continue
-            ax.fill_between(
-                t[window],
-                -q["psi"][window],
-                q["psi"][window],
-                color="tab:blue",
-                alpha=0.2,
-                linewidth=0,
-                label="$\\pm\\psi_k$",
-            )
-            ax.plot(t[window], q["s"][window], color="black", linewidth=0.6, label="$s_k$")
-            ax.axvline(t[k], color="tab:red", linewidth=0.8)
-            ax.grid(True, alpha=0.3)
-            sparse_ticks(ax, bins=(4, 9))  # narrow columns: three time labels
-            if j == 0:
-                ax.set_ylabel(f"{label}: $s_k$ [m/s²]")
-            if i == 0:
-                ax.set_title(
-                    f"{mode_names[mode[k - 1]]} -> {mode_names[mode[k]]} at {t[k]:g} s"
-                    if len(switches)
-                    else "no fault switch",
-                    fontsize=9,
-                    y=1.0,
+        tw = t[window]
+        top, bottom = axes[0][j], axes[1][j]
+        outside = []
+        for label, colour, ratio in drawn:
+            # the statistics of the whole run, cut to the window: no edge effect at the window's ends
+            largest = windowed_max(np.abs(ratio[window]), max_window)
+            mean = moving_average(ratio, mean_window)[window]
+            top.plot(tw, largest, color=colour, linewidth=1.0, label=label if j == 0 else None)
+            bottom.plot(tw, mean, color=colour, linewidth=1.4)
+            peak, shift = max(peak, float(largest.max())), max(shift, float(np.abs(mean).max()))
+            after_switch = ratio[window][tw >= t[k]]
+            share = 100.0 * float(np.mean(np.abs(after_switch) > 1.0)) if after_switch.size else 0.0
+            outside.append(f"{label} {share:.1f} %")
+        top.axhline(
+            1.0,
+            color="tab:green",
+            linewidth=1.4,
+            label="layer edge $|s_k| = \\psi_k$ (2.10)" if j == 0 else None,
+        )
+        bottom.axhline(0.0, color="black", linewidth=0.5, linestyle=":")
+        top.text(
+            0.02,
+            0.97,
+            "outside after the switch:\n" + ", ".join(outside + [f"{m} not recorded" for m in missing]),
+            transform=top.transAxes,
+            ha="left",
+            va="top",
+            fontsize=8,
+            bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.5},
+        )
+        for ax in (top, bottom):
+            if len(switches):
+                ax.axvline(
+                    t[k],
+                    color="black",
+                    linewidth=0.8,
+                    linestyle="--",
+                    label="fault switch" if j == 0 and ax is top else None,
                 )
-            if i == 1:
-                ax.set_xlabel("Time [s]")
-    # in the top left corner of the figure, outside every axes: it hides no data
-    axes[0][0].legend(
-        fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0), bbox_transform=fig.transFigure, frameon=False
+            ax.grid(True, alpha=0.3)
+            sparse_ticks(ax, bins=(3, 6))  # narrow columns: a few time labels
+        bottom.set_xlabel("Time [s]")
+        top.set_title(
+            f"{mode_names[mode[k - 1]]} → {mode_names[mode[k]]} at {t[k]:g} s"
+            if len(switches)
+            else "no fault switch",
+            fontsize=10,
+            y=1.0,
+        )
+    axes[0][0].set_ylim(0.0, 1.35 * peak)  # a strip above the data for the text
+    axes[1][0].set_ylim(-1.15 * shift, 1.15 * shift)
+    axes[0][0].set_ylabel(f"largest $|s_k| / \\psi_k$\nover {max_length} [-]")
+    axes[1][0].set_ylabel(f"mean of $s_k / \\psi_k$\nover {mean_length} [-]")
+    handles = [
+        artist for ax in axes[0] for artist in ax.lines if not (artist.get_label() or "_").startswith("_")
+    ]
+    fig.legend(
+        handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False, borderaxespad=0.3
     )
     caption = ", ".join(
         part
         for part in (f"scenario {scenario}" if scenario else "", f"seed {seed}" if seed is not None else "")
         if part
     )
+    height = fig.get_figheight()
     fig.suptitle(
-        "Sliding variable and boundary layer (2.3), (2.10) around the fault switches"
-        + (f"\n{caption}" if caption else ""),
-        fontsize=10,
+        CAPTIONS["sliding"].title + (f"\n{caption}" if caption else ""),
+        fontsize=11,
+        y=1.0 - 0.05 / height,
+        va="top",
     )
     # fixed margins: tight_layout would lay every text out once more to measure it
     fig.subplots_adjust(
-        left=0.8 / fig.get_figwidth(),
-        right=0.99,
-        top=1.0 - 0.75 / fig.get_figheight(),
-        bottom=0.5 / fig.get_figheight(),
-        wspace=0.3,
-        hspace=0.15,
+        left=0.95 / fig.get_figwidth(),
+        right=1.0 - 0.15 / fig.get_figwidth(),
+        top=1.0 - 0.85 / height,
+        bottom=0.9 / height,
+        wspace=0.12,
+        hspace=0.12,
     )
-    path = Path(out_dir) / SLIDING_FIGURE_FILE
-    return save_png(fig, path)
+    return fig

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smcimm.figures.options import FigureOptions
 from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import provenance_markdown
 from smcimm.study.statistics import ci95, format_stat, markdown_table, summarise
@@ -146,7 +147,7 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
     return rows
 
 
-def _sensitivity_plot(summary: dict, path: Path) -> None:
+def _sensitivity_plot(summary: dict, path: Path, figures: FigureOptions) -> None:
     from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 
     names = list(summary)
@@ -165,7 +166,7 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     ax.legend(loc="lower right")
     fig.tight_layout()
     image = io.BytesIO()
-    fig.savefig(image, dpi=120, format="png")
+    fig.savefig(image, dpi=figures.dpi, format=figures.fmt)
     write_file_atomically(path, image.getvalue())
 
 
@@ -357,6 +358,7 @@ def write_report(
     cells: set[str] | None = None,
     command: str = REPORT_COMMAND,
     error_grid=None,
+    figures: FigureOptions = FigureOptions(),
 ) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
@@ -374,6 +376,8 @@ def write_report(
     error_grid : smcimm.sweep.runner.Grid, optional
         The modelling-error grid: adds the section of :func:`smcimm.study.report_readings.error_section`
         (from its own cells' rows) and its figure.
+    figures : smcimm.figures.options.FigureOptions
+        Format (the suffix of the figures' files) and resolution of the figures.
 
     Returns
     -------
@@ -388,14 +392,14 @@ def write_report(
     if REFERENCE_VARIANT not in summary:
         raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")
     out = Path(out)
-    figure = out.parent / "reproduction" / "sensitivity.png"
+    figure = out.parent / "reproduction" / f"sensitivity.{figures.fmt}"
     figure.parent.mkdir(parents=True, exist_ok=True)
-    _sensitivity_plot(summary, figure)
+    _sensitivity_plot(summary, figure, figures)
     text = _report_body(summary, rows, results, figure.relative_to(out.parent).as_posix())
     if error_grid is not None:
         from smcimm.study.report_readings import error_section
 
-        text += "\n" + error_section(all_rows, error_grid, out)
+        text += "\n" + error_section(all_rows, error_grid, out, figures)
     text += "\n" + provenance_markdown(all_rows, command)
     write_file_atomically(out, text)
     return out

@@ -394,7 +394,7 @@ def _method_text(grid, summary: dict, missing: list[str]) -> str:
     )
 
 
-def error_section(rows: list[dict], grid, out: str | Path) -> str:
+def error_section(rows: list[dict], grid, out: str | Path, figures=None) -> str:
     """The markdown of the section, and its figure ``reproduction/modelling_error.png`` beside ``out``.
 
     Parameters
@@ -406,8 +406,13 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
         The modelling-error grid.
     out : path
         The report being written (the figure goes to ``reproduction/`` beside it).
+    figures : smcimm.figures.options.FigureOptions, optional
+        Format and resolution of the figure (default PNG at the default dpi).
     """
+    from smcimm.figures.options import FigureOptions
     from smcimm.figures.readings import scatter_plot
+
+    figures = figures or FigureOptions()
 
     readings = error_readings(grid)
     summary = _summary_by_reading(rows, readings)
@@ -415,9 +420,9 @@ def error_section(rows: list[dict], grid, out: str | Path) -> str:
     title = "## Where the 20% error sits\n"
     if not summary:
         return f"{title}\nNo rows of `{grid.path.name}` in the results table; run `{_GRID_COMMAND}`.\n"
-    figure = Path(out).parent / "reproduction" / _FIGURE
+    figure = (Path(out).parent / "reproduction" / _FIGURE).with_suffix(f".{figures.fmt}")
     figure.parent.mkdir(parents=True, exist_ok=True)
-    scatter_plot(summary, readings, figure)
+    scatter_plot(summary, readings, figure, figures)
     parts = [
         title,
         _method_text(grid, summary, [r.name for r in readings if r.name not in summary]),
