@@ -15,7 +15,7 @@ from smcimm.figures.paper import FIGURE_FILES, write_figures
 #: The first bytes of a file of each format (an SVG from matplotlib starts with its XML declaration).
 HEADERS = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-", "svg": b"<?xml"}
 #: The commands that draw figures.
-DRAWING = ("reproduce", "report")
+DRAWING = ("reproduce", "report", "gallery")
 
 
 def _check_file(path, fmt: str) -> None:

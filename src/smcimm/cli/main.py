@@ -277,6 +277,11 @@ from smcimm.cli import target as _target_cli  # noqa: E402
 
 SUBCOMMANDS["target"] = (_target_cli.add_target_arguments, _target_cli.target, _target_cli.HELP)
 
+# The figure gallery (docs/gallery.md): implemented in smcimm.cli.gallery.
+from smcimm.cli import gallery as _gallery_cli  # noqa: E402
+
+SUBCOMMANDS["gallery"] = (_gallery_cli.add_gallery_arguments, _gallery_cli.gallery, _gallery_cli.HELP)
+
 
 class DefaultsHelpFormatter(argparse.HelpFormatter):
     """Every option's help ends with its default: ``(default: X)``, or ``(default: off)`` for a flag,
