@@ -137,6 +137,10 @@ def test_report_writes_its_figure_in_the_format_and_links_it(tmp_path):
     run_sweep(grid, results, chunk=4, backend="reference", progress=False)
     out = tmp_path / "REPRODUCTION.md"
     write_report(results, out, cells={v.cell for v in grid.variants}, figures=FigureOptions(fmt, 60))
-    _check_file(tmp_path / "reproduction" / f"sensitivity.{fmt}", fmt)
+    figure = tmp_path / "reproduction" / f"sensitivity.{fmt}"
+    _check_file(figure, fmt)
+    first = figure.read_bytes()
+    write_report(results, out, cells={v.cell for v in grid.variants}, figures=FigureOptions(fmt, 60))
+    assert figure.read_bytes() == first  # the same report, the same figure file
     assert f"(reproduction/sensitivity.{fmt})" in out.read_text()
     assert not (tmp_path / "reproduction" / "sensitivity.png").exists()

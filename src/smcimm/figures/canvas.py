@@ -37,6 +37,7 @@ __all__ = [
     "FigureOptions",
     "PNG_COMPRESS_LEVEL",
     "TICK_BINS",
+    "figure_bytes",
     "figure_path",
     "save_figure",
     "save_png",
@@ -57,22 +58,32 @@ def figure_path(path: str | Path, fmt: str) -> Path:
     return Path(path).with_suffix(f".{fmt}")
 
 
-def save_figure(fig: Figure, path: str | Path, fmt: str = "png") -> Path:
-    """Write ``fig`` to ``path`` with its suffix replaced by ``fmt`` (:data:`FORMATS`); the path written.
+def figure_bytes(fig: Figure, fmt: str = "png") -> bytes:
+    """The file of ``fig`` in format ``fmt`` (:data:`FORMATS`) at the figure's dpi.
 
-    PNG: :func:`save_png` at the figure's dpi. PDF, SVG: matplotlib's vector backends (fonts embedded in
-    the PDF), no creation date and (SVG) element ids from a fixed salt rather than random ones, so that
-    the same figure writes the same file.
+    PNG: :func:`png_bytes` of the Agg rendering. PDF, SVG: matplotlib's vector backends (fonts embedded
+    in the PDF), no creation date and (SVG) element ids from a fixed salt rather than random ones, so
+    that the same figure gives the same bytes.
     """
     from matplotlib import rc_context
 
     FigureOptions(fmt)  # checks the format
-    target = figure_path(path, fmt)
     if fmt == "png":
-        return save_png(fig, target)
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        return png_bytes(np.asarray(canvas.buffer_rgba()), fig.dpi)
+    image = io.BytesIO()
     metadata = {"CreationDate": None} if fmt == "pdf" else {"Date": None}
     with rc_context({"svg.hashsalt": "smcimm"}):
-        fig.savefig(target, format=fmt, metadata=metadata)
+        fig.savefig(image, format=fmt, metadata=metadata)
+    return image.getvalue()
+
+
+def save_figure(fig: Figure, path: str | Path, fmt: str = "png") -> Path:
+    """Write :func:`figure_bytes` of ``fig`` to ``path`` with its suffix replaced by ``fmt``
+    (:data:`FORMATS`); the path written."""
+    target = figure_path(path, fmt)
+    target.write_bytes(figure_bytes(fig, fmt))
     return target
 
 

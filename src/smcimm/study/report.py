@@ -6,7 +6,6 @@ report and its figures. Numbers come only from those two sources; each claims ro
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +149,8 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
 def _sensitivity_plot(summary: dict, path: Path, figures: FigureOptions) -> None:
     from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 
+    from smcimm.figures.canvas import figure_bytes
+
     names = list(summary)
     means = np.array([summary[n]["improvement_position"][0] for n in names])
     lo = means - np.array([summary[n]["improvement_position"][1] for n in names])
@@ -165,9 +166,8 @@ def _sensitivity_plot(summary: dict, path: Path, figures: FigureOptions) -> None
     ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    image = io.BytesIO()
-    fig.savefig(image, dpi=figures.dpi, format=figures.fmt)
-    write_file_atomically(path, image.getvalue())
+    fig.set_dpi(figures.dpi)
+    write_file_atomically(path, figure_bytes(fig, figures.fmt))
 
 
 #: How plausible each open choice's variants are as readings of the paper's text (our judgement, given
