@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
+from matplotlib.lines import Line2D
 from test_cli import _write_scenario
 
 from smcimm.figures.captions import CAPTIONS
@@ -67,17 +68,18 @@ def _pixels(fig) -> np.ndarray:
 
 
 def _colour(artist) -> tuple:
-    if hasattr(artist, "get_color") and not hasattr(artist, "get_facecolor"):
-        return to_rgba(artist.get_color())[:3]
-    edge = artist.get_edgecolor()
-    face = np.atleast_2d(artist.get_facecolor())[0]
-    colour = face if face[3] > 0 else np.atleast_2d(edge)[0]
+    """RGB of a line, else of a filled artist's face, else of its edge."""
+    if isinstance(artist, Line2D):
+        return tuple(np.round(to_rgba(artist.get_color())[:3], 6))
+    face = np.atleast_2d(artist.get_facecolor())
+    colour = face[0] if face.size and face[0][3] > 0 else np.atleast_2d(artist.get_edgecolor())[0]
     return tuple(np.round(colour[:3], 6))
 
 
 def _check_legend_and_artists(fig) -> None:
-    """Every legend entry names exactly one visible artist of the axes, of the swatch's colour; and every
-    data artist of the axes (line, collection, patch, text) changes the rendered image: none is hidden."""
+    """Every legend entry (of the figure or an axes) names exactly one visible artist or container of the
+    axes, of the swatch's colour; and every data artist of the axes (line, collection, patch, text)
+    changes the rendered image: none is hidden by the others."""
     FigureCanvasAgg(fig)
     artists = [
         artist
@@ -85,18 +87,41 @@ def _check_legend_and_artists(fig) -> None:
         for artist in (*ax.lines, *ax.collections, *ax.patches, *ax.texts)
         if artist.get_visible()
     ]
-    for legend in fig.legends:
+    containers = [c for ax in fig.axes for c in ax.containers]
+    legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes if ax.get_legend() is not None)]
+    assert legends
+    for legend in legends:
         for text, handle in zip(legend.get_texts(), legend.legend_handles):
-            named = [a for a in artists if a.get_label() == text.get_text()]
+            named = [a for a in (*artists, *containers) if a.get_label() == text.get_text()]
             assert len(named) == 1, text.get_text()
-            assert _colour(named[0]) == _colour(handle), text.get_text()
-            assert named[0].get_alpha() is None or named[0].get_alpha() > 0.1, text.get_text()
+            drawn = named[0].lines[0] if named[0] in containers else named[0]
+            assert drawn.get_visible() and (drawn.get_alpha() is None or drawn.get_alpha() > 0.1)
+            assert _colour(drawn) == _colour(handle), text.get_text()
     everything = _pixels(fig)
     for artist in artists:
         artist.set_visible(False)
         without = _pixels(fig)
         artist.set_visible(True)
         assert not np.array_equal(without, everything), f"hidden: {artist!r} {artist.get_label()!r}"
+
+
+def test_modelling_error_figure_legend_and_artists():
+    from smcimm.figures.readings import scatter_figure
+    from smcimm.study.report_readings import ErrorReading
+
+    readings = [
+        ErrorReading("a", "plant", {"M": 0.8}, "c1"),
+        ErrorReading("b", "controller", {"B": 1.2}, "c2"),
+        ErrorReading("c", "plant", {"M": 0.8, "B": 1.2}, "c3"),
+    ]
+    summary = {
+        "a": {"improvement_position": (2.0, 1.9, 2.1), "mode_accuracy": (0.5, 0.49, 0.51)},
+        "b": {"improvement_position": (4.0, 3.9, 4.1), "mode_accuracy": (0.95, 0.94, 0.96)},
+        "c": {"improvement_position": (1.5, 1.4, 1.6), "mode_accuracy": (0.4, 0.39, 0.41)},
+    }
+    fig = scatter_figure(summary, readings)
+    fig.set_dpi(60)
+    _check_legend_and_artists(fig)
 
 
 @pytest.mark.parametrize("number", sorted(FIGURE_FILES))
