@@ -92,9 +92,9 @@ CAPTIONS = {
         "sliding_layer_at_switches",
         "Sliding variable $s_k$ and boundary layer $\\pm\\psi_k$ around the fault switches",
         "Does the sliding variable leave the boundary layer when a fault switches on or off (2.10)?",
-        "No more than elsewhere: about 1 % of steps lie outside the layer, before a switch as after it; "
-        "the fault shows as a shift of the mean of s_k (up to 0.3 ψ for the SMC), which the SMC-IMM "
-        "keeps within 0.1 ψ.",
+        "No more than elsewhere: about 1 % of steps lie outside the layer after each switch, as over the "
+        "whole run; the fault shows as a shift of the mean of s_k (up to 0.3 ψ for the SMC), which the "
+        "SMC-IMM keeps within 0.1 ψ.",
     ),
 }
 

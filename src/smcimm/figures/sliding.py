@@ -68,7 +68,8 @@ def sliding_figure(
 ) -> Figure:
     """The figure of the sliding audit: one column per fault switch, two rows on the layer's scale
     (s_k / psi_k): the running maximum of |s_k| / psi_k against the layer's edge 1 (with the fraction
-    of steps outside after the switch), and the moving average of s_k / psi_k; both controllers in each.
+    of steps outside after the switch and over the run), and the moving average of s_k / psi_k; both
+    controllers in each.
 
     Parameters
     ----------
@@ -113,7 +114,8 @@ def sliding_figure(
         top, bottom = axes[0][j], axes[1][j]
         outside = []
         for label, colour, ratio in drawn:
-            # the statistics of the whole run, cut to the window: no edge effect at the window's ends
+            # the mean of the whole run cut to the window (no shorter averages at the window's ends); the
+            # running maximum of the window alone (it costs samples x window)
             largest = windowed_max(np.abs(ratio[window]), max_window)
             mean = moving_average(ratio, mean_window)[window]
             top.plot(tw, largest, color=colour, linewidth=1.0, label=label if j == 0 else None)
@@ -121,7 +123,8 @@ def sliding_figure(
             peak, shift = max(peak, float(largest.max())), max(shift, float(np.abs(mean).max()))
             after_switch = ratio[window][tw >= t[k]]
             share = 100.0 * float(np.mean(np.abs(after_switch) > 1.0)) if after_switch.size else 0.0
-            outside.append(f"{label} {share:.1f} %")
+            whole = 100.0 * float(np.mean(np.abs(ratio) > 1.0))
+            outside.append(f"{label} {share:.1f} % ({whole:.1f} %)")
         top.axhline(
             1.0,
             color="tab:green",
@@ -132,7 +135,8 @@ def sliding_figure(
         top.text(
             0.02,
             0.97,
-            "outside after the switch:\n" + ", ".join(outside + [f"{m} not recorded" for m in missing]),
+            "steps outside after the switch (whole run):\n"
+            + ", ".join(outside + [f"{m} not recorded" for m in missing]),
             transform=top.transAxes,
             ha="left",
             va="top",
