@@ -144,3 +144,19 @@ def test_report_writes_its_figure_in_the_format_and_links_it(tmp_path):
     assert figure.read_bytes() == first  # the same report, the same figure file
     assert f"(reproduction/sensitivity.{fmt})" in out.read_text()
     assert not (tmp_path / "reproduction" / "sensitivity.png").exists()
+
+
+def test_reproduce_writes_every_figure_in_the_format(tmp_path):
+    """Through the figure processes of reproduce: every figure under the format's suffix, no PNG."""
+    from test_cli import _write_scenario
+
+    from smcimm.figures.sliding import SLIDING_FIGURE_FILE
+
+    scenario = _write_scenario(tmp_path / "short.toml")
+    out = tmp_path / "results"
+    args = ["reproduce", "--scenario", scenario, "--seeds", "1", "--out", str(out), "--backend", "reference"]
+    assert main([*args, "--format", "svg", "--dpi", "40"]) == 0
+    names = [*FIGURE_FILES.values(), SLIDING_FIGURE_FILE]
+    for name in names:
+        _check_file(out / name.replace(".png", ".svg"), "svg")
+    assert not list(out.glob("*.png"))
