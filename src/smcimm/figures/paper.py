@@ -11,10 +11,11 @@
   its RMS over :data:`RMS_WINDOW_S` where noise dominates (velocity, acceleration), and the ratio of
   the controllers' RMS per interval of constant true mode (the paper's "improvement", Sec. 5.2).
 
-Every title names the scenario and the seed; fault intervals (true mode other than the nominal first
-one) are shaded and labelled, in a strip left free above the data. Traces are decimated to what the
-figure shows, the min/max envelope per pixel column at the figure's dpi (spikes stay). Legends sit
-below the axes and name only artists drawn in them.
+Every title is the figure's title in :mod:`smcimm.figures.captions` (where the question the figure
+answers and its reading are, for the gallery) and names the scenario and the seed; fault intervals
+(true mode other than the nominal first one) are shaded and labelled, in a strip left free above the
+data. Traces are decimated to what the figure shows, the min/max envelope per pixel column at the
+figure's dpi (spikes stay). Legends sit below the axes and name only artists drawn in them.
 """
 
 from __future__ import annotations
