@@ -58,7 +58,7 @@ def gallery_markdown(fmt: str = "png", scenario: str = "paper", seed: int = 0) -
     lines = [
         "# Figure gallery",
         "",
-        f"<!-- written by `{GALLERY_COMMAND}` from smcimm/figures/captions.py: edit the captions there -->",
+        f"<!-- written by `{GALLERY_COMMAND}` from src/smcimm/figures/captions.py: edit the captions there -->",
         "",
         "Every figure the commands draw, the question of a reader of the paper it answers, and how to "
         f"read the answer off it. The figures of `reproduce` are of scenario `{scenario}`, seed {seed} "
