@@ -1,5 +1,5 @@
 """Command line: ``python -m smcimm reproduce [--scenario FILE] [--seeds N] [--out DIR] [--backend NAME]
-[--no-build]``.
+[--no-build] [--format png|pdf|svg] [--dpi N]``.
 
 Subcommands are registered in :data:`SUBCOMMANDS` (name -> (add_arguments, run)); ``bench``, ``sweep``
 and ``report`` can be added the same way. Exit status: 0 on success, 2 on bad input (invalid scenario,
@@ -21,6 +21,7 @@ from tqdm import tqdm
 from model.errors import ModelInputError
 from smcimm.bench.phase_times import PhaseTimes
 from smcimm.cli import commands as subcommands
+from smcimm.cli import gallery as gallery_cli
 from smcimm.cli import target as target_cli
 from smcimm.figures.background import BackgroundFigures
 from smcimm.interrupt import exit_on_interrupt
@@ -94,6 +95,7 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     )
     subcommands.add_no_build_argument(parser)
     subcommands.add_precision_argument(parser)
+    subcommands.add_figure_arguments(parser)
 
 
 def _improvement_text(entry: Mapping[str, Any]) -> str:
@@ -173,18 +175,18 @@ def _prepare_figures() -> None:
 
 
 def _draw_figure_share(directory: Path, share: int, data: tuple) -> None:
-    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name)."""
+    """Share ``share`` of :data:`_FIGURE_SHARES` of ``data`` = (timeseries, mode names, T, scenario name,
+    :class:`~smcimm.figures.options.FigureOptions`)."""
     # matplotlib: imported by the figure processes only, never by the main process
     from smcimm.figures.paper import write_figures
     from smcimm.figures.sliding import write_sliding_figure
 
-    timeseries, names, sample_time, scenario = data
+    timeseries, names, sample_time, scenario, options = data
     numbers, sliding = _FIGURE_SHARES[share]
-    write_figures(
-        timeseries, names, directory, sample_time, progress=False, scenario=scenario, seed=0, numbers=numbers
-    )
+    style = {"scenario": scenario, "seed": 0, "fmt": options.fmt, "dpi": options.dpi}
+    write_figures(timeseries, names, directory, sample_time, progress=False, numbers=numbers, **style)
     if sliding:
-        write_sliding_figure(timeseries, names, directory, sample_time, scenario=scenario, seed=0)
+        write_sliding_figure(timeseries, names, directory, sample_time, **style)
 
 
 def reproduce(args: argparse.Namespace) -> int:
@@ -202,12 +204,13 @@ def reproduce(args: argparse.Namespace) -> int:
         _check_memory(scenario, args.seeds, args.backend)
         backend = get_backend(args.backend, **subcommands.backend_options(args.backend, args))
         names, sample_time = scenario.matrices.mode_names, scenario.time.sample_time
+        options = subcommands.figure_options(args)
         with times.phase("simulation"):
             per_seed, first = _run_seeds(
                 scenario,
                 args.seeds,
                 backend,
-                on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name)),
+                on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name, options)),
             )
         metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
         metrics["provenance"] = provenance(
@@ -267,6 +270,8 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     ),
     # bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets
     "target": (target_cli.add_target_arguments, target_cli.target, target_cli.HELP),
+    # the figure gallery (docs/gallery.md): implemented in smcimm.cli.gallery
+    "gallery": (gallery_cli.add_gallery_arguments, gallery_cli.gallery, gallery_cli.HELP),
 }
 
 

@@ -9,6 +9,8 @@ from pathlib import Path
 from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
 from matplotlib.patches import Rectangle
 
+from smcimm.figures.canvas import save_figure
+from smcimm.figures.options import FigureOptions
 from smcimm.study.statistics import IMPROVEMENT_BAND, MODE_ACCURACY_MIN, ErrorReading
 
 __all__ = ["scatter_figure", "scatter_plot"]
@@ -77,6 +79,12 @@ def scatter_figure(summary: dict, readings: list[ErrorReading]):
     return fig
 
 
-def scatter_plot(summary: dict, readings: list[ErrorReading], path: Path) -> None:
-    """:func:`scatter_figure` saved as a PNG at ``path``."""
-    scatter_figure(summary, readings).savefig(path, dpi=120)
+def scatter_plot(
+    summary: dict, readings: list[ErrorReading], path: Path, options: FigureOptions = FigureOptions()
+) -> Path:
+    """:func:`scatter_figure` saved at ``path`` (its suffix replaced by ``options.fmt``) at ``options.dpi``;
+    the path written."""
+
+    fig = scatter_figure(summary, readings)
+    fig.set_dpi(options.dpi)
+    return save_figure(fig, path, options.fmt)

@@ -6,12 +6,12 @@ report and its figures. Numbers come only from those two sources; each claims ro
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from model import load_parameters
+from smcimm.figures.options import FigureOptions
 from smcimm.io import resources
 from smcimm.io.matrices import load_matrices
 from smcimm.io.output_paths import write_file_atomically
@@ -149,9 +149,11 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
     return rows
 
 
-def _sensitivity_plot(summary: dict, path: Path) -> None:
+def _sensitivity_plot(summary: dict, path: Path, figures: FigureOptions) -> None:
     # matplotlib: loaded only when the report draws its figures (the CLI imports this module at start)
     from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
+
+    from smcimm.figures.canvas import figure_bytes
 
     names = list(summary)
     means = np.array([summary[n]["improvement_position"][0] for n in names])
@@ -168,9 +170,8 @@ def _sensitivity_plot(summary: dict, path: Path) -> None:
     ax.set_xlabel("position RMSE ratio SMC / SMC-IMM (mean, 95% CI) [-]")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    image = io.BytesIO()
-    fig.savefig(image, dpi=120, format="png")
-    write_file_atomically(path, image.getvalue())
+    fig.set_dpi(figures.dpi)
+    write_file_atomically(path, figure_bytes(fig, figures.fmt))
 
 
 #: How plausible each open choice's variants are as readings of the paper's text (our judgement, given
@@ -360,6 +361,7 @@ def write_report(
     cells: set[str] | None = None,
     command: str = REPORT_COMMAND,
     error_grid=None,
+    figures: FigureOptions = FigureOptions(),
 ) -> Path:
     """Write REPRODUCTION.md (and ``reproduction/sensitivity.png`` beside it) from a results table.
 
@@ -377,6 +379,8 @@ def write_report(
     error_grid : smcimm.sweep.runner.Grid, optional
         The modelling-error grid: adds the section of :func:`smcimm.report.readings.error_section`
         (from its own cells' rows) and its figure.
+    figures : smcimm.figures.options.FigureOptions
+        Format (the suffix of the figures' files) and resolution of the figures.
 
     Returns
     -------
@@ -389,12 +393,12 @@ def write_report(
     if REFERENCE_VARIANT not in summary:
         raise ValueError(f"{results}: no rows of variant {REFERENCE_VARIANT!r}; run the sweep first")
     out = Path(out)
-    figure = out.parent / "reproduction" / "sensitivity.png"
+    figure = out.parent / "reproduction" / f"sensitivity.{figures.fmt}"
     figure.parent.mkdir(parents=True, exist_ok=True)
-    _sensitivity_plot(summary, figure)
+    _sensitivity_plot(summary, figure, figures)
     text = _report_body(summary, rows, results, figure.relative_to(out.parent).as_posix())
     if error_grid is not None:
-        text += "\n" + error_section(all_rows, error_grid, out)
+        text += "\n" + error_section(all_rows, error_grid, out, figures)
     text += "\n" + provenance_markdown(all_rows, command)
     write_file_atomically(out, text)
     return out
