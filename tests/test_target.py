@@ -1,5 +1,5 @@
 """Bare-metal targets (python -m smcimm target cortex-m4f|cortex-m7): the embedded API built with
-arm-none-eabi-gcc and newlib, run on QEMU, and the measurements in target.json.
+arm-none-eabi-gcc and newlib, run on QEMU, and the measurements in target-PRECISION.json.
 
 Without the toolchain these tests are skipped outside CI and fail in CI (``.ci/run`` installs it)."""
 
@@ -17,6 +17,7 @@ import pytest
 from smcimm.cli.main import main
 from smcimm.targets import BOARDS, INSTALL_HINT
 from smcimm.targets.build import api_files
+from smcimm.targets.run import target_json_name
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")
@@ -85,14 +86,30 @@ LIMITS = {
 }
 
 
+def _built_precision(board: str, requested: str | None) -> str:
+    """The API a run builds: the requested or the board's precision, double if generated/ lacks it."""
+    wanted = requested or BOARDS[board].precision
+    return wanted if api_files(wanted) is not None else "double"
+
+
+@pytest.fixture(scope="module")
+def board_dirs(tmp_path_factory):
+    """One output directory per board, shared by its runs (as results/target/BOARD is)."""
+    return {board: tmp_path_factory.mktemp(board) for board in BOARDS}
+
+
 @pytest.fixture(scope="module", params=RUNS, ids=lambda run: "-".join(filter(None, run)))
-def measured(request, toolchain, tmp_path_factory):
+def measured(request, toolchain, board_dirs):
     board, precision = request.param
-    out = tmp_path_factory.mktemp(board)
+    out = board_dirs[board]
+    name = target_json_name(_built_precision(board, precision))
+    others = {p.name: p.read_bytes() for p in out.iterdir() if p.name != name}
     extra = ["--precision", precision] if precision else []
     assert main(["target", board, "--out", str(out), "--steps", str(STEPS), *extra]) == 0
-    result = json.loads((out / "target.json").read_text())
-    result["_requested_precision"] = precision
+    # the run wrote its own precision's file and left the other precision's run alone
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != name} == others
+    result = json.loads((out / name).read_text())
+    result["_requested_precision"], result["_file"] = precision, name
     return result
 
 
@@ -104,9 +121,9 @@ def test_target_json_has_every_measurement(measured):
 
 
 def test_precision_follows_the_generated_tree(measured):
-    wanted = measured["_requested_precision"] or BOARDS[measured["target"]].precision
-    expected = wanted if api_files(wanted) is not None else "double"
+    expected = _built_precision(measured["target"], measured["_requested_precision"])
     assert measured["precision"] == expected
+    assert measured["_file"] == f"target-{expected}.json"
 
 
 def test_sources_are_the_generated_firmware_files(measured):
@@ -189,3 +206,49 @@ def test_without_the_toolchain_one_line_and_exit_2(tmp_path):
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and INSTALL_HINT in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def _fake_measurement(name, opt="-O2", steps=2400, precision=None, **_):
+    """What :func:`smcimm.targets.run.measure_target` returns, as far as the command reads it."""
+    return {
+        "target": name,
+        "precision": precision or BOARDS[name].precision,
+        "compiler_flags": [opt],
+        "instructions_per_step": {"smc_imm_valid": 3, "smc_imm_held": 2, "smc": 1},
+        "max_abs_error_vs_host": {"u": 0.0, "mu": 0.0},
+        "step_us_at_clock": 1.0,
+        "clock_hz": 25e6,
+        "budget_fraction": 0.01,
+        "text_bytes": 1,
+        "stack_bytes": 1,
+        "stack_bytes_painted": {"smc_imm": 1},
+        "steps": steps,
+    }
+
+
+def test_each_precision_has_its_own_file_name():
+    names = {precision: target_json_name(precision) for precision in ("single", "double")}
+    assert names == {"single": "target-single.json", "double": "target-double.json"}
+
+
+def test_runs_of_both_precisions_leave_both_files(tmp_path, monkeypatch, capsys):
+    """`target cortex-m4f` then `--precision double` (no toolchain needed: the measurement is faked)."""
+    import smcimm.targets.run as target_run
+
+    monkeypatch.setattr(target_run, "measure_target", _fake_measurement)
+    out = tmp_path / "cortex-m4f"
+    assert main(["target", "cortex-m4f", "--out", str(out)]) == 0
+    single = (out / "target-single.json").read_bytes()
+    assert main(["target", "cortex-m4f", "--out", str(out), "--precision", "double"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["target-double.json", "target-single.json"]
+    assert (out / "target-single.json").read_bytes() == single  # not overwritten
+    assert json.loads((out / "target-double.json").read_text())["precision"] == "double"
+    # a second run of one precision replaces its own file only
+    assert main(["target", "cortex-m4f", "--out", str(out), "--steps", "3000"]) == 0
+    assert json.loads((out / "target-single.json").read_text())["steps"] == 3000
+    assert json.loads((out / "target-double.json").read_text())["steps"] == 2400
+    assert f"wrote {out / 'target-double.json'}" in capsys.readouterr().out
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out / "target-single.json").stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left

@@ -13,7 +13,7 @@ __all__ = ["add_target_arguments", "target"]
 _EXIT_BAD_INPUT = 2
 HELP = (
     "cross-compile the embedded API and a closed-loop driver, run it on QEMU (Cortex-M4F or -M7), "
-    "write instructions, sizes, stack and accuracy to target.json"
+    "write instructions, sizes, stack and accuracy to target-PRECISION.json"
 )
 
 
@@ -38,8 +38,10 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help="output directory for target.json (default: results/target/BOARD in the "
-        "checkout's results/ wherever the command runs, like reproduce, bench and sweep)",
+        help="output directory of target-PRECISION.json, PRECISION the API built: target-single.json "
+        "and target-double.json sit side by side, a run replaces only its own (default: "
+        "results/target/BOARD in the checkout's results/ wherever the command runs, like reproduce, "
+        "bench and sweep)",
     )
     parser.add_argument(
         "--opt",
@@ -57,12 +59,12 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
         "--steps",
         type=_step_count,
         default=2400,
-        help="closed-loop steps of the accuracy run (>= 2000; default 2400)",
+        help="closed-loop steps of the accuracy run (>= 2000)",
     )
 
 
 def target(args: argparse.Namespace) -> int:
-    """Run :func:`smcimm.targets.run.measure_target`, write target.json and print a summary."""
+    """Run :func:`smcimm.targets.run.measure_target`, write target-PRECISION.json and print a summary."""
     from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, check_output_dir
     from smcimm.targets.build import TargetError
     from smcimm.targets.run import measure_target, write_target_json

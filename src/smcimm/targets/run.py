@@ -1,9 +1,8 @@
-"""``python -m smcimm target BOARD``: build, run on QEMU, measure, write ``target.json``."""
+"""``python -m smcimm target BOARD``: build, run on QEMU, measure, write ``target-PRECISION.json``."""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import tempfile
 from pathlib import Path
@@ -11,10 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from smcimm.io.generated_manifest import load_manifest
+from smcimm.io.output_paths import write_file_atomically
 from smcimm.targets import build, qemu, stack
 from smcimm.targets.boards import BOARDS, Board
 
-__all__ = ["measure_target", "write_target_json", "MIN_ACCURACY_STEPS"]
+__all__ = ["measure_target", "target_json_name", "write_target_json", "MIN_ACCURACY_STEPS"]
 
 MIN_ACCURACY_STEPS = 2000
 _KINDS = ("smc_imm_valid", "smc_imm_held", "smc")
@@ -136,7 +136,7 @@ def measure_target(
     Returns
     -------
     dict
-        The content of ``target.json``.
+        The content of ``target-PRECISION.json`` (:func:`write_target_json`).
     """
     board = BOARDS[name]
     tools = build.find_toolchain()
@@ -177,7 +177,7 @@ def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_ste
 
 
 def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, m: dict) -> dict:
-    """The content of target.json from the measurements ``m`` of :func:`_build_and_run`."""
+    """The content of target-PRECISION.json from the measurements ``m`` of :func:`_build_and_run`."""
     sample_time = load_manifest(build.GENERATED_DIR).sample_time
     step_us = m["counts"]["smc_imm_valid"] / board.clock_hz * 1e6
     return {
@@ -212,13 +212,16 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
     }
 
 
+def target_json_name(precision: str) -> str:
+    """File name of a target run's measurements: ``target-single.json`` or ``target-double.json``, so
+    that the runs of both embedded APIs on one board sit side by side in its directory."""
+    return f"target-{precision}.json"
+
+
 def write_target_json(result: dict, out: Path) -> Path:
-    """Write ``out/target.json`` atomically (temp file, then rename)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".target.json.", dir=out)
-    with os.fdopen(fd, "w") as handle:
-        json.dump(result, handle, indent=2)
-        handle.write("\n")
-    os.replace(tmp, out / "target.json")
-    return out / "target.json"
+    """Write ``out/target-PRECISION.json`` (:func:`target_json_name` of ``result["precision"]``)
+    atomically (temp file, then rename, with the umask's permissions); the other precision's file is
+    left alone."""
+    return write_file_atomically(
+        Path(out) / target_json_name(result["precision"]), json.dumps(result, indent=2) + "\n"
+    )
