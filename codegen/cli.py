@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.dependencies import ERROR_PREFIX, missing_dependency
+from codegen.dependencies import ERROR_PREFIX, WARNING_PREFIX, missing_dependency
 from codegen.emit.tree import OutputDirError, check_out_dir, check_tree, write_tree
 from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
@@ -117,7 +117,7 @@ def run(settings: GenerateSettings) -> int:
         print(f"wrote {len(files)} files to {settings.out_dir}")
         warning = format_coverage_warning(document["bound_coverage"])
         if warning:  # a design-time finding, not an error: exit status 0
-            print(warning, file=sys.stderr)
+            print(f"{WARNING_PREFIX} {warning}", file=sys.stderr)
     return 0
 
 

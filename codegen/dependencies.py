@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["DEPENDENCIES", "ERROR_PREFIX", "missing_dependency"]
+__all__ = ["DEPENDENCIES", "ERROR_PREFIX", "WARNING_PREFIX", "missing_dependency"]
 
 #: Prefix of every error message of the generator (one line each): ``codegen: error: <message>``.
 ERROR_PREFIX = "codegen: error:"
+#: Prefix of every warning of the generator (one line each, exit status unchanged):
+#: ``codegen: warning: <message>``.
+WARNING_PREFIX = "codegen: warning:"
 
 #: Top-level names of the packages the generator and the model import (in pyproject.toml's dependencies).
 DEPENDENCIES = frozenset({"casadi", "numpy", "sympy"})

@@ -144,7 +144,10 @@ def test_codegen_warns_naming_an_uncovered_user_mode(tmp_path, default_params_te
     assert main(["--params", str(params), "--out", str(tmp_path / "gen")]) == 0  # a warning, not an error
     err = [line for line in capsys.readouterr().err.splitlines() if line]
     assert (
-        len(err) == 1 and err[0].startswith("warning: ") and "combined" in err[0] and "leakage" in err[0]
+        len(err) == 1
+        and err[0].startswith("codegen: warning: ")
+        and "combined" in err[0]
+        and "leakage" in err[0]
     ), err
     document = json.loads((tmp_path / "gen" / "eha_matrices.json").read_text())
     F = {m["name"]: np.array(m["F"]) for m in document["modes"]}

@@ -294,7 +294,8 @@ def bound_coverage(models: LinearModels) -> list[dict[str, Any]]:
 
 
 def format_coverage_warning(coverage: list[dict[str, Any]]) -> str | None:
-    """One warning line naming every uncovered mode with its worst ratio and entry, or None."""
+    """One warning line naming every uncovered mode with its worst ratio and entry, or None (without the
+    ``codegen: warning:`` prefix, which the command line adds)."""
     uncovered = [c for c in coverage if not c["covered"]]
     if not uncovered:
         return None
@@ -304,6 +305,6 @@ def format_coverage_warning(coverage: list[dict[str, Any]]) -> str | None:
         for c in uncovered
     )
     return (
-        f"warning: F_tilde_max/G_tilde_max do not cover the deviation from the nominal model of mode(s) "
+        f"F_tilde_max/G_tilde_max do not cover the deviation from the nominal model of mode(s) "
         f"{detail}; the sliding condition (2.9)-(2.10) is not guaranteed in them (docs/stability.md)"
     )
