@@ -17,7 +17,7 @@ from codegen.settings import DEFAULT_OUT_DIR, GenerateSettings
 from model.errors import ModelInputError
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
 
-__all__ = ["ERROR_PREFIX", "parse_args", "main"]
+__all__ = ["ERROR_PREFIX", "WARNING_PREFIX", "parse_args", "range_warnings", "main"]
 
 
 class _DefaultsFormatter(argparse.HelpFormatter):
@@ -70,7 +70,8 @@ def parse_args(argv: list[str] | None = None) -> GenerateSettings:
     parser.add_argument(
         "--quiet",
         action="store_true",
-        help="do not print the matrices, nor the warning about modes the bounds do not cover",
+        help="do not print the matrices, nor the warning about modes the bounds do not cover (the "
+        "warnings about parameters outside their plausible ranges are printed)",
     )
     parser.add_argument(
         "--debug",
@@ -89,6 +90,17 @@ def _print_models(models, document: dict) -> None:
     print(f"coulomb_bound = {document['coulomb_bound']:.6g} m/s^2   source {document['source_hash']}")
 
 
+def range_warnings(parameters) -> list[str]:
+    """One ``codegen: warning:`` line per physical parameter outside its plausible range (its
+    ``plausible`` in the parameter file): file, parameter, value, unit and range."""
+    return [
+        f"{WARNING_PREFIX} {parameters.path}: parameters.{r.name} = {r.value:g} {r.unit} is outside its "
+        f"plausible range [{r.low:g}, {r.high:g}] {r.unit} (parameters.{r.name}.plausible); is the value "
+        f"in {r.unit}?"
+        for r in parameters.out_of_range()
+    ]
+
+
 def run(settings: GenerateSettings) -> int:
     """Generate or check according to ``settings``; returns the exit status."""
     # here, so that a failing import is reported by main()
@@ -98,6 +110,8 @@ def run(settings: GenerateSettings) -> int:
     if not settings.check:
         check_out_dir(settings.out_dir)
     parameters = load_parameters(settings.params)
+    for line in range_warnings(parameters):  # about the input: printed even with --quiet and --check
+        print(line, file=sys.stderr)
     files, models, document = build_outputs(parameters)
     if settings.check:
         problems = check_tree(files, settings.out_dir)

@@ -1,22 +1,27 @@
 """Load and validate the EHA parameter file (``model/eha/eha.toml``).
 
 Validation is strict: a missing or unknown key, a wrong unit, a non-numeric or non-finite value, a
-non-positive physical parameter or a non-positive fault multiplier raises :class:`ParameterError`,
-whose one-line message names the file, the key and what was expected.
+non-positive physical parameter, a non-positive fault multiplier, a mode name that is not an identifier,
+a reference to a mode the file does not define or a malformed plausible range raises
+:class:`ParameterError`, whose one-line message names the file, the key and what was expected. A value
+outside its plausible range (a parameter's ``plausible = [low, high]``) is allowed:
+:meth:`ParameterSet.out_of_range` lists it for the generator to warn about.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
+import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 from model.errors import ParameterError, read_toml
 
-__all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_parameters"]
+__all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "OutOfRange", "ParameterSet", "load_parameters"]
 
 DEFAULT_PARAMETER_FILE = Path(__file__).resolve().parent / "eha" / "eha.toml"
 
@@ -36,7 +41,32 @@ PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType(
     }
 )
 _TOP_KEYS = ("sample_time", "parameters", "modes", "linearisation", "controller", "bounds")
+#: A mode name: it names the mode in the generated C and JSON and in the scenarios' fault schedules.
+_MODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _BOUND_RULES = ("mode_deviation", "max_deviation")
+
+
+@dataclass(frozen=True)
+class OutOfRange:
+    """A physical parameter outside the plausible range its file declares (its ``plausible``).
+
+    Attributes
+    ----------
+    name : str
+        Key of ``[parameters]``.
+    value : float
+        Its value, in ``unit``.
+    unit : str
+        Its unit (:data:`PHYSICAL_SCHEMA`).
+    low, high : float
+        The range ``[low, high]``, in ``unit``.
+    """
+
+    name: str
+    value: float
+    unit: str
+    low: float
+    high: float
 
 
 @dataclass(frozen=True)
@@ -61,6 +91,9 @@ class ParameterSet:
         C of (2.3)/(5.8).
     bound_rule, bound_mode, bound_factor : str, str or None, float
         The F_tilde_max rule (see ``model/eha/eha.toml``).
+    ranges : Mapping[str, tuple of 2 floats]
+        Plausible range ``(low, high)`` of the physical parameters that declare one (``plausible``), in
+        their units.
     """
 
     path: Path
@@ -73,6 +106,15 @@ class ParameterSet:
     bound_rule: str
     bound_mode: str | None
     bound_factor: float
+    ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: MappingProxyType({}))
+
+    def out_of_range(self) -> tuple[OutOfRange, ...]:
+        """The physical parameters outside their plausible range, in :data:`PHYSICAL_SCHEMA` order."""
+        return tuple(
+            OutOfRange(name, self.physical[name], PHYSICAL_SCHEMA[name][0], low, high)
+            for name, (low, high) in self.ranges.items()
+            if not low <= self.physical[name] <= high
+        )
 
     @property
     def mode_names(self) -> tuple[str, ...]:
@@ -115,11 +157,26 @@ def _table(path: Path, key: str, value: Any, allowed: tuple[str, ...] | None, re
     return value
 
 
-def _quantity(path: Path, key: str, entry: Any, unit: str, kind: str) -> float:
-    entry = _table(path, key, entry, ("value", "unit", "description"), ("value", "unit"))
+def _quantity(path: Path, key: str, entry: Any, unit: str, kind: str, extra: tuple[str, ...] = ()) -> float:
+    entry = _table(path, key, entry, ("value", "unit", *extra, "description"), ("value", "unit"))
     if entry["unit"] != unit:
         raise ParameterError(path, f"{key}.unit", f"unit {unit!r}", entry["unit"])
     return _number(path, f"{key}.value", entry["value"], kind)
+
+
+def _plausible(path: Path, name: str, entry: dict) -> tuple[float, float] | None:
+    """The range ``plausible = [low, high]`` of parameter ``name`` (0 <= low < high, in its unit), or None
+    if it declares none."""
+    if "plausible" not in entry:
+        return None  # no range declared: the value is not checked
+    key, value = f"parameters.{name}.plausible", entry["plausible"]
+    expected = f"a range [low, high] in {PHYSICAL_SCHEMA[name][0]} with 0 <= low < high"
+    if not isinstance(value, list) or len(value) != 2:
+        raise ParameterError(path, key, expected, value)
+    low, high = (_number(path, f"{key}[{i}]", v, "non-negative") for i, v in enumerate(value))
+    if not low < high:
+        raise ParameterError(path, key, expected, value)
+    return low, high
 
 
 def _vector(path: Path, key: str, value: Any) -> tuple[float, float, float]:
@@ -134,6 +191,10 @@ def _modes(path: Path, modes: Any) -> tuple[tuple[str, Mapping[str, float]], ...
         raise ParameterError(path, "modes", "at least one mode (the first is nominal)")
     result = []
     for name, multipliers in modes.items():
+        if not _MODE_NAME.fullmatch(name):
+            raise ParameterError(
+                path, f"modes.{name}", "a mode name of letters, digits and '_', not starting with a digit"
+            )
         multipliers = _table(path, f"modes.{name}", multipliers, tuple(PHYSICAL_SCHEMA))
         checked = {k: _number(path, f"modes.{name}.{k}", v, "positive") for k, v in multipliers.items()}
         result.append((name, MappingProxyType(checked)))
@@ -148,10 +209,22 @@ def _bounds(path: Path, bounds: Any, mode_names: tuple[str, ...]) -> tuple[str, 
     factor = _number(path, "bounds.factor", bounds["factor"], "positive")
     mode = bounds.get("mode")
     if rule == "mode_deviation" and mode not in mode_names[1:]:
-        raise ParameterError(path, "bounds.mode", f"a non-nominal mode ({', '.join(mode_names[1:])})", mode)
+        raise ParameterError(path, "bounds.mode", _mode_expected(mode, mode_names), mode)
     if rule == "max_deviation" and mode is not None:
         raise ParameterError(path, "bounds.mode", "no mode with rule 'max_deviation'", mode)
     return rule, mode, factor
+
+
+def _mode_expected(name: Any, mode_names: tuple[str, ...]) -> str:
+    """What ``bounds.mode`` expects: a non-nominal mode of [modes], and the one ``name`` is near, if any
+    (the typo may be in the reference or in that mode's table)."""
+    text = f"a non-nominal mode (not the first) of [modes]: {', '.join(mode_names[1:]) or 'none defined'}"
+    if name == mode_names[0]:
+        return text + f"; '{name}' is the nominal mode"
+    close = difflib.get_close_matches(name, mode_names[1:], n=1) if isinstance(name, str) else []
+    if close:
+        text += f"; did you mean '{close[0]}'? (a typo here or in the table [modes.{close[0]}])"
+    return text
 
 
 def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
@@ -177,8 +250,10 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
     params = _table(path, "parameters", data["parameters"], tuple(PHYSICAL_SCHEMA), tuple(PHYSICAL_SCHEMA))
     physical = {
-        k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k]) for k in PHYSICAL_SCHEMA
+        k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k], ("plausible",))
+        for k in PHYSICAL_SCHEMA
     }
+    ranges = {k: r for k in PHYSICAL_SCHEMA if (r := _plausible(path, k, params[k])) is not None}
     modes = _modes(path, data["modes"])
     lin = _table(path, "linearisation", data["linearisation"], ("operating_point",), ("operating_point",))
     point = _vector(path, "linearisation.operating_point", lin["operating_point"])
@@ -193,5 +268,15 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
     return ParameterSet(
-        path, source, sample_time, MappingProxyType(physical), modes, point, surface, rule, mode, factor
+        path,
+        source,
+        sample_time,
+        MappingProxyType(physical),
+        modes,
+        point,
+        surface,
+        rule,
+        mode,
+        factor,
+        MappingProxyType(ranges),
     )

@@ -112,10 +112,35 @@ def _bound_mode(mode: str):
     return mutate
 
 
+def _mode_table_typo(text: str) -> str:
+    """Misspell the last mode's table name (two letters swapped) while bounds.mode still names it."""
+    name = re.findall(r"^\[modes\.(\w+)\]", text, flags=re.M)[-1]
+    typo = name[0] + name[2] + name[1] + name[3:] if len(name) > 2 else name + "x"
+    text = re.sub(rf"^\[modes\.{name}\]", f"[modes.{typo}]", text, flags=re.M)
+    return _bound_mode(name)(text)
+
+
+def _with_plausible(name: str, value: str):
+    """Set (or add) the ``plausible`` range of parameter ``name`` to the TOML text ``value``."""
+
+    def edit(match: re.Match) -> str:
+        entry = re.sub(r",\s*plausible\s*=\s*\[[^\]]*\]", "", match.group(0))
+        return re.sub(
+            r'unit\s*=\s*"[^"]*"', lambda unit: f"{unit.group(0)}, plausible = {value}", entry, count=1
+        )
+
+    def mutate(text: str) -> str:
+        new, count = re.subn(rf"^{re.escape(name)}\s*=\s*\{{.*$", edit, text, flags=re.M)
+        assert count == 1, name
+        return new
+
+    return mutate
+
+
 # Every mutation is written against the structure of the parameter file, not its values, so the
 # cases hold for any model the file describes (any parameters, 1 to 8 modes).
 BAD_INPUTS = {
-    "missing key": (_sub(r"^M\s*=.*\n", ""), "parameters.M"),
+    "missing key": (_sub(r"^M\s*=\s*\{.*\n", ""), "parameters.M"),
     "unknown parameter": (
         lambda t: t.replace("[parameters]\n", '[parameters]\nC_d = { value = 1.0, unit = "-" }\n'),
         "parameters.C_d",
@@ -150,6 +175,23 @@ BAD_INPUTS = {
     # friction x1000: F33 = 1 - T (1000 B / M + ...) is far below -1 for any EHA near Table 1.
     "unstable discretisation (a friction x1000 mode)": (_append("[modes.wear]\nB = 1000.0\n"), "modes.wear"),
     "not TOML": (lambda t: t + "\n[[[", "(file)"),
+    "TOML syntax: a malformed number": (lambda t: _bad(t, "M", "7.3.76"), "parameters.M.value"),
+    "TOML syntax: a key set twice": (_sub(r"^(factor\s*=.*)$", "\\1\nfactor = 1.0"), "bounds.factor"),
+    "mode table name misspelt": (_mode_table_typo, "bounds.mode"),
+    "bound mode misspelt": (lambda t: _bound_mode("friciton")(t), "bounds.mode"),
+    "bound mode is the nominal one": (
+        lambda t: _bound_mode(re.search(r"^\[modes\.(\w+)\]", t, flags=re.M).group(1))(t),
+        "bounds.mode",
+    ),
+    "mode name not an identifier": (_append('[modes."wear out"]\nB = 2.0\n'), "modes.wear out"),
+    "plausible misspelt": (_sub(r"^(M\s*=.*)plausible =", "\\1plausibel ="), "parameters.M.plausibel"),
+    "range of one number": (_with_plausible("M", "[0.1]"), "parameters.M.plausible"),
+    "range not an array": (_with_plausible("M", "1000.0"), "parameters.M.plausible"),
+    "range reversed": (_with_plausible("M", "[1000.0, 0.1]"), "parameters.M.plausible"),
+    "range empty": (_with_plausible("M", "[1.0, 1.0]"), "parameters.M.plausible"),
+    "range not numbers": (_with_plausible("M", '["0.1", 1000.0]'), "parameters.M.plausible[0]"),
+    "range below zero": (_with_plausible("B", "[-1.0, 1.0e7]"), "parameters.B.plausible[0]"),
+    "range infinite": (_with_plausible("B", "[0.0, inf]"), "parameters.B.plausible[1]"),
 }
 
 
@@ -170,6 +212,23 @@ def test_bad_input_one_line_error_exit_2_nothing_written(
     assert str(params) in err and f"key '{key}'" in err and "expected" in err, err
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen", "params.toml"]
+
+
+def test_a_failing_run_leaves_the_committed_generated_untouched(default_params_text, write_params, capsys):
+    """With the default --out (the checkout's generated/): bad input is refused before anything there
+    is written, moved or staged."""
+    before = _snapshot(DEFAULT_OUT_DIR)
+
+    def siblings():  # the tree, its staging directories and its backup
+        return sorted(p.name for p in DEFAULT_OUT_DIR.parent.iterdir() if DEFAULT_OUT_DIR.name in p.name)
+
+    names = siblings()
+    for case in ("TOML syntax: a malformed number", "bound mode misspelt", "range reversed"):
+        mutate, key = BAD_INPUTS[case]
+        assert main(["--params", str(write_params(mutate(default_params_text)))]) == 2
+        assert f"key '{key}'" in capsys.readouterr().err
+    assert _snapshot(DEFAULT_OUT_DIR) == before
+    assert siblings() == names
 
 
 def test_missing_parameter_file_exit_2(tmp_path, capsys):

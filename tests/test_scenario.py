@@ -255,7 +255,9 @@ def test_unreadable_and_malformed_files(tmp_path):
         load_scenario(tmp_path / "missing.toml")
     broken = tmp_path / "broken.toml"
     broken.write_text("name = [unclosed\n")
-    with pytest.raises(ScenarioError, match=r"broken.toml: key '\(file\)': expected valid TOML"):
+    with pytest.raises(
+        ScenarioError, match=r"broken.toml, line 1, column \d+: key 'name': expected valid TOML"
+    ):
         load_scenario(broken)
 
 

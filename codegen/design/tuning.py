@@ -18,8 +18,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
+from model.errors import ModelInputError, read_toml
 from model.parameters import DEFAULT_PARAMETER_FILE
 
 __all__ = ["DEFAULT_TUNING_FILE", "TuningDefaultsError", "default_transition", "default_tuning"]
@@ -28,13 +27,14 @@ __all__ = ["DEFAULT_TUNING_FILE", "TuningDefaultsError", "default_transition", "
 DEFAULT_TUNING_FILE = DEFAULT_PARAMETER_FILE.parent / "scenarios" / "paper.toml"
 
 
-class TuningDefaultsError(ValueError):
-    """The scenario file does not hold a usable default tuning (names the file and the key)."""
+class TuningDefaultsError(ModelInputError):
+    """The scenario file does not hold a usable default tuning (one line naming the file, the key and
+    what was expected): bad input, exit status 2 of the generator."""
 
 
 def _number(path: Path, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise TuningDefaultsError(f"{path}: key {key!r}: expected a finite number, got {value!r}")
+        raise TuningDefaultsError(path, key, "a finite number", value)
     return float(value)
 
 
@@ -44,7 +44,7 @@ def _matrix(path: Path, key: str, value: Any, rows: int, cols: int) -> list[list
         or len(value) != rows
         or any(not isinstance(row, list) or len(row) != cols for row in value)
     ):
-        raise TuningDefaultsError(f"{path}: key {key!r}: expected a {rows} x {cols} array, got {value!r}")
+        raise TuningDefaultsError(path, key, f"a {rows} x {cols} array", value)
     return [[_number(path, key, v) for v in row] for row in value]
 
 
@@ -58,14 +58,14 @@ def _stay(path: Path, value: Any) -> float:
         diagonal = {v for v in (row[i] for i, row in enumerate(_matrix(path, "imm.transition", value, n, n)))}
         if len(diagonal) != 1:
             raise TuningDefaultsError(
-                f"{path}: key 'imm.transition': expected one stay probability on the "
-                f"diagonal to derive another mode count's default, got {value!r}"
+                path,
+                "imm.transition",
+                "one stay probability on the diagonal to derive another mode count's default",
+                value,
             )
         stay = diagonal.pop()
     if not 0.0 < stay <= 1.0:
-        raise TuningDefaultsError(
-            f"{path}: key 'imm.transition': expected a stay probability in (0, 1], got {stay!r}"
-        )
+        raise TuningDefaultsError(path, "imm.transition", "a stay probability in (0, 1]", stay)
     return stay
 
 
@@ -102,26 +102,26 @@ def default_tuning(n_modes: int, path: str | Path = DEFAULT_TUNING_FILE) -> dict
     Raises
     ------
     TuningDefaultsError
-        Unreadable file, missing key or wrong shape.
+        Unreadable file or TOML syntax error (with its line and column), missing key or wrong shape.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-        controller, imm = data["controller"], data["imm"]
-        return {
-            "epsilon": _number(path, "controller.epsilon", controller["epsilon"]),
-            "u_max": _number(path, "controller.u_max_rad_s", controller["u_max_rad_s"]),
-            "v_max": _matrix(path, "controller.v_max", [controller["v_max"]], 1, 3)[0],
-            "mu_floor": _number(path, "imm.mu_floor", imm["mu_floor"]),
-            "use_estimate": controller["input"] == "estimate",
-            "z_limit": _number(path, "controller.z_limit", controller["z_limit"]),
-            "transition": default_transition(n_modes, imm["transition"], path),
-            "Q": _matrix(path, "imm.process_noise_covariance", imm["process_noise_covariance"], 3, 3),
-            "R": _matrix(path, "imm.measurement_noise_covariance", imm["measurement_noise_covariance"], 3, 3),
-        }
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise TuningDefaultsError(f"{path}: expected a readable TOML scenario file ({exc})") from None
-    except (KeyError, TypeError) as exc:
-        raise TuningDefaultsError(
-            f"{path}: expected the default tuning in [controller] and [imm], missing {exc}"
-        ) from None
+    _, data = read_toml(path, TuningDefaultsError)
+
+    def get(dotted: str) -> Any:
+        table, name = dotted.split(".")
+        section = data.get(table)
+        if not isinstance(section, dict) or name not in section:
+            raise TuningDefaultsError(path, dotted, "a value of the default tuning (key is missing)")
+        return section[name]
+
+    return {
+        "epsilon": _number(path, "controller.epsilon", get("controller.epsilon")),
+        "u_max": _number(path, "controller.u_max_rad_s", get("controller.u_max_rad_s")),
+        "v_max": _matrix(path, "controller.v_max", [get("controller.v_max")], 1, 3)[0],
+        "mu_floor": _number(path, "imm.mu_floor", get("imm.mu_floor")),
+        "use_estimate": get("controller.input") == "estimate",
+        "z_limit": _number(path, "controller.z_limit", get("controller.z_limit")),
+        "transition": default_transition(n_modes, get("imm.transition"), path),
+        "Q": _matrix(path, "imm.process_noise_covariance", get("imm.process_noise_covariance"), 3, 3),
+        "R": _matrix(path, "imm.measurement_noise_covariance", get("imm.measurement_noise_covariance"), 3, 3),
+    }

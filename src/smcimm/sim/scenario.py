@@ -8,6 +8,7 @@ checked against the generated matrices, parameter names and the stroke against `
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -172,7 +173,9 @@ def _faults(read: _Reader, data: Any, time: TimeGrid, mode_names: tuple[str, ...
     for i, entry in enumerate(data):
         key = f"faults[{i}]"
         entry = read.table(key, entry, ("mode", "start", "end"))
-        mode = read.choice(f"{key}.mode", entry["mode"], mode_names)
+        mode = entry["mode"]
+        if mode not in mode_names:
+            raise read.fail(f"{key}.mode", _fault_mode_expected(mode, mode_names), mode)
         start = read.number(f"{key}.start", entry["start"])
         end = read.number(f"{key}.end", entry["end"])
         if not math.isclose(start, previous_end, rel_tol=1e-12, abs_tol=1e-12):
@@ -187,6 +190,16 @@ def _faults(read: _Reader, data: Any, time: TimeGrid, mode_names: tuple[str, ...
     if not math.isclose(previous_end, time.horizon, rel_tol=1e-12):
         raise read.fail(f"faults[{len(data) - 1}].end", f"the horizon end {time.horizon!r} s", previous_end)
     return tuple(intervals)
+
+
+def _fault_mode_expected(name: Any, mode_names: tuple[str, ...]) -> str:
+    """What a fault's mode expects: a mode of the generated matrices, and the one ``name`` is near, if any
+    (the typo may be here or in the parameter file the matrices were generated from)."""
+    text = f"a mode of the generated matrices ([modes] of the parameter file): {', '.join(mode_names)}"
+    close = difflib.get_close_matches(name, mode_names, n=1) if isinstance(name, str) else []
+    if close:
+        text += f"; did you mean '{close[0]}'? (a typo here or in the parameter file's [modes.{close[0]}])"
+    return text
 
 
 def _plant(read: _Reader, data: Any) -> PlantSettings:

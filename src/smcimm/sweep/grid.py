@@ -13,9 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
-from model.errors import ModelInputError, read_toml
+from model.errors import ModelInputError, parse_toml, read_toml
 from smcimm.io import resources
 
 __all__ = [
@@ -108,6 +106,7 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
     """
     from smcimm.io.matrices import load_matrices
     from smcimm.sim.scenario import parse_scenario
+    from smcimm.sim.scenario_types import ScenarioError
 
     path = Path(path)
     _, data = read_toml(path, GridError)
@@ -122,7 +121,7 @@ def load_grid(path: str | Path = DEFAULT_GRID_FILE) -> Grid:
         base_source = base_path.read_bytes()
     except OSError:
         raise GridError(path, "base", "an existing scenario file", str(base_path)) from None
-    base_data = tomllib.loads(base_source.decode("utf-8"))
+    base_data = parse_toml(base_path, base_source, ScenarioError)
     matrices = load_matrices()
     variants = tuple(
         _variant(path, i, v, base_source, matrices.source_hash) for i, v in enumerate(data["variant"])
