@@ -220,6 +220,17 @@ def test_reproduce_with_a_misspelt_fault_mode_or_a_syntax_error_exits_2_and_keep
     assert (out / "metrics.json").read_text() == "previous"
 
 
+def test_other_misspelt_choices_of_a_scenario_name_the_nearest_option():
+    data = scenario_data()
+    data["controller"]["gain"] = "certifed"
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "s.toml")
+    assert info.value.key == "controller.gain"
+    assert str(info.value).endswith(
+        "expected one of 'paper', 'certified'; did you mean 'certified'?, got 'certifed'"
+    )
+
+
 # --------------------------------------------------------------------------------------------------
 # plausible ranges
 

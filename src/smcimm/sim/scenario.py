@@ -89,7 +89,9 @@ class _Reader:
 
     def choice(self, key: str, value: Any, options: tuple[str, ...]) -> str:
         if value not in options:
-            raise self.fail(key, f"one of {', '.join(repr(o) for o in options)}", value)
+            expected = f"one of {', '.join(repr(o) for o in options)}"
+            close = difflib.get_close_matches(value, options, n=1) if isinstance(value, str) else []
+            raise self.fail(key, expected + (f"; did you mean {close[0]!r}?" if close else ""), value)
         return value
 
     def array(self, key: str, value: Any, shape: tuple[int, ...], lower: float | None = None) -> np.ndarray:
