@@ -16,7 +16,15 @@ from typing import Any
 
 from model.errors import ParameterError, read_toml
 
-__all__ = ["DEFAULT_PARAMETER_FILE", "PHYSICAL_SCHEMA", "ParameterSet", "load_parameters"]
+__all__ = [
+    "DEFAULT_PARAMETER_FILE",
+    "PHYSICAL_SCHEMA",
+    "STATE_UNITS",
+    "INPUT_UNIT",
+    "Variable",
+    "ParameterSet",
+    "load_parameters",
+]
 
 DEFAULT_PARAMETER_FILE = Path(__file__).resolve().parent / "eha" / "eha.toml"
 
@@ -35,8 +43,31 @@ PHYSICAL_SCHEMA: Mapping[str, tuple[str, str]] = MappingProxyType(
         "L": ("N m/s", "non-negative"),
     }
 )
-_TOP_KEYS = ("sample_time", "parameters", "modes", "linearisation", "controller", "bounds")
+#: SI units of the state x1, x2, x3 and of the input u that the equations (5.1)-(5.3) are written in
+#: (``model/eha/equations.py``); the ``[states]`` and ``[input]`` tables must declare these.
+STATE_UNITS = ("m", "m/s", "m/s^2")
+INPUT_UNIT = "rad/s"
+_TOP_KEYS = (
+    "sample_time",
+    "states",
+    "input",
+    "parameters",
+    "modes",
+    "linearisation",
+    "controller",
+    "bounds",
+)
 _BOUND_RULES = ("mode_deviation", "max_deviation")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A state or the input of the model: its name (the key of metrics and figures), SI unit and
+    description, as ``model/eha/eha.toml`` declares them."""
+
+    name: str
+    unit: str
+    description: str
 
 
 @dataclass(frozen=True)
@@ -51,6 +82,10 @@ class ParameterSet:
         The file's bytes (hashed into the generated files' banners).
     sample_time : float
         T [s].
+    states : tuple of 3 Variable
+        x1, x2, x3 in state order (``[states]``; units :data:`STATE_UNITS`).
+    input : Variable
+        u (``[input]``; unit :data:`INPUT_UNIT`).
     physical : Mapping[str, float]
         Table 1 values in SI units.
     modes : tuple of (str, Mapping[str, float])
@@ -66,6 +101,8 @@ class ParameterSet:
     path: Path
     source: bytes
     sample_time: float
+    states: tuple[Variable, Variable, Variable]
+    input: Variable
     physical: Mapping[str, float]
     modes: tuple[tuple[str, Mapping[str, float]], ...]
     operating_point: tuple[float, float, float]
@@ -140,6 +177,22 @@ def _modes(path: Path, modes: Any) -> tuple[tuple[str, Mapping[str, float]], ...
     return tuple(result)
 
 
+def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tuple[Variable, ...]:
+    """The ``[states]`` or ``[input]`` table: ``name = {unit, description}`` in order, with ``units``."""
+    table = _table(path, key, value, None)
+    if len(table) != len(units):
+        raise ParameterError(path, key, f"{len(units)} entries (name = {{unit, description}})", list(table))
+    variables = []
+    for (name, entry), unit in zip(table.items(), units):
+        entry = _table(path, f"{key}.{name}", entry, ("unit", "description"), ("unit", "description"))
+        if entry["unit"] != unit:
+            raise ParameterError(path, f"{key}.{name}.unit", f"unit {unit!r}", entry["unit"])
+        if not isinstance(entry["description"], str):
+            raise ParameterError(path, f"{key}.{name}.description", "a string", entry["description"])
+        variables.append(Variable(name, unit, entry["description"]))
+    return tuple(variables)
+
+
 def _bounds(path: Path, bounds: Any, mode_names: tuple[str, ...]) -> tuple[str, str | None, float]:
     bounds = _table(path, "bounds", bounds, ("rule", "mode", "factor"), ("rule", "factor"))
     rule = bounds["rule"]
@@ -175,6 +228,8 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     source, data = read_toml(path, ParameterError)
     _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
+    states = _variables(path, "states", data["states"], STATE_UNITS)
+    (input_,) = _variables(path, "input", data["input"], (INPUT_UNIT,))
     params = _table(path, "parameters", data["parameters"], tuple(PHYSICAL_SCHEMA), tuple(PHYSICAL_SCHEMA))
     physical = {
         k: _quantity(path, f"parameters.{k}", params[k], *PHYSICAL_SCHEMA[k]) for k in PHYSICAL_SCHEMA
@@ -193,5 +248,16 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
     return ParameterSet(
-        path, source, sample_time, MappingProxyType(physical), modes, point, surface, rule, mode, factor
+        path,
+        source,
+        sample_time,
+        states,
+        input_,
+        MappingProxyType(physical),
+        modes,
+        point,
+        surface,
+        rule,
+        mode,
+        factor,
     )

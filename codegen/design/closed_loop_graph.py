@@ -1,10 +1,10 @@
 """The plant step (5.1)-(5.3) and the closed-loop steps as CasADi Functions, plus a VM rollout.
 
-Plant: one row of the per-mode coefficient table of :mod:`smcimm.sim.plant` (layout ``COEFFICIENT_NAMES``:
-``x_{k+1} = A x_k + b u_k - (k0 + k1 x2 x3 + k2 x2^2) sign(x2) e_3``), a runtime input, so
-modelling-error variants need no recompilation. The table is read from ``model.eha_step`` by
-``smcimm.sim.plant.plant_coefficients``; the tests check this graph against ``model.eha_step`` with the
-``casadi`` backend. The arithmetic order is the one of ``smcimm.sim.plant.plant_step``.
+Plant: ``model.coefficient_step`` on symbols, with one row of the per-mode coefficient table
+(``model.step_coefficients``, layout ``model.COEFFICIENT_NAMES``) a runtime input, so modelling-error
+variants need no recompilation. The numpy reference evaluates the same function on floats
+(``smcimm.sim.plant.plant_step``), so the operation order is one; the tests check this graph against
+``model.eha_step`` with the ``casadi`` backend.
 
 Closed-loop conventions: ``z[k] = x[k] + v[k]``; ``u[k]`` is applied at
 step k; ``mu[k]`` is what SMC-IMM used at step k (``mu[0] = mu0``: :func:`closed_loop_first_function`
@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from codegen.design import controller_graph as ctl
+from model import COEFFICIENT_NAMES, coefficient_step
 
 __all__ = [
     "CONTROLLERS",
@@ -51,8 +52,8 @@ __all__ = [
 ]
 
 CONTROLLERS = ("smc", "smc_imm")
-#: Length of one plant-table row (``smcimm.sim.plant.COEFFICIENT_NAMES``).
-N_COEFFICIENTS = 15
+#: Length of one plant-table row (``model.COEFFICIENT_NAMES``).
+N_COEFFICIENTS = len(COEFFICIENT_NAMES)
 
 
 #: Row-major upper-triangle entries of a symmetric 3 x 3 matrix, the order the state stores them in.
@@ -113,13 +114,8 @@ def _check(controller: str) -> None:
 
 
 def _plant(x: list[Any], u: Any, c: Any) -> list[Any]:
-    """``smcimm.sim.plant.plant_step`` on symbols (same operation order)."""
-    friction = -(c[12] + c[13] * x[1] * x[2] + c[14] * x[1] * x[1]) * ca.sign(x[1])
-    return [
-        c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[9] * u,
-        c[3] * x[0] + c[4] * x[1] + c[5] * x[2] + c[10] * u,
-        c[6] * x[0] + c[7] * x[1] + c[8] * x[2] + c[11] * u + friction,
-    ]
+    """``model.coefficient_step`` on symbols."""
+    return coefficient_step(c, x[0], x[1], x[2], u, ca)
 
 
 def plant_step_function(name: str = "eha_plant_step") -> ca.Function:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from model import coulomb_term, eha_step
+from model import coulomb_bound, eha_step
 from model.errors import ParameterError
 from model.parameters import PHYSICAL_SCHEMA, ParameterSet
 
@@ -102,13 +102,6 @@ def linearise_mode(
     return F, G
 
 
-def _coulomb_bound(parameters: ParameterSet, mode: str) -> float:
-    """Half the jump of the sign(x2) term across x2 = 0 at x3 = 0: T beta_e L B0 / (M V0) for B2 = 0."""
-    values = parameters.mode_parameters(mode)
-    above = coulomb_term([0.0, 1.0, 0.0], values | {"B2": 0.0}, np)  # sign(+) with the x2 terms removed
-    return float(abs(above))
-
-
 def uncertainty_bounds(
     parameters: ParameterSet, F: np.ndarray, G: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -191,5 +184,5 @@ def linearise(parameters: ParameterSet) -> LinearModels:
     C = np.array(parameters.sliding_surface)
     _check_sliding_surface(parameters, C, G)
     F_tilde_max, G_tilde_max = uncertainty_bounds(parameters, F, G)
-    coulomb = np.array([_coulomb_bound(parameters, n) for n in parameters.mode_names])
+    coulomb = np.array([coulomb_bound(parameters.mode_parameters(n)) for n in parameters.mode_names])
     return LinearModels(parameters.mode_names, F, G, F_tilde_max, G_tilde_max, coulomb, C)

@@ -24,6 +24,7 @@ from codegen.emit.cflags import C_STANDARD, EMBEDDED_WARNINGS, GCC_OPTIMISATION,
 from codegen.emit.example import example_text
 from codegen.emit.fast_exp import fast_exp_source
 from codegen.emit.firmware_kernels import firmware_kernels
+from codegen.emit.plant_c import PLANT_HEADER, plant_header
 from codegen.emit.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
 from codegen.emit.tree import banner
 
@@ -232,6 +233,7 @@ def generated_files(model: ctl.ControllerConstants, source_hash: str, sample_tim
         texts[header] = embedded_header(model, sample_time, precision)
         texts[source] = embedded_source(model, precision)
     texts[EXAMPLE_SOURCE] = example_source()
+    texts[PLANT_HEADER] = plant_header()
     files = {name: (banner(source_hash) + text).encode("utf-8") for name, text in texts.items()}
     for name, text in build_fragments().items():
         files[name] = (banner(source_hash, comment="#") + text).encode("utf-8")

@@ -22,8 +22,10 @@ from codegen.design.tuning import default_tuning
 from codegen.emit import casadi_c as cgen
 from codegen.emit.firmware_api import MAX_Z_LIMIT, firmware_files, precision_default_tuning
 from codegen.emit.matrices_text import render_json
+from codegen.emit.plant_c import PLANT_FUNCTION, PLANT_HEADER
 from codegen.emit.precision import PRECISIONS
 from codegen.emit.tree import banner, banner_line
+from model import COEFFICIENT_NAMES
 from model.parameters import DEFAULT_PARAMETER_FILE
 
 __all__ = [
@@ -85,6 +87,8 @@ def _closed_loop(n_modes: int) -> dict:
         }
     return {
         "plant_coefficients": cl.N_COEFFICIENTS,
+        "plant_coefficient_names": list(COEFFICIENT_NAMES),
+        "plant_step": {"header": PLANT_HEADER, "function": PLANT_FUNCTION},
         "covariance_upper": [list(p) for p in cl.UPPER],
         "rollout_inputs": ["state", "tuning", "table", "xd", "W", "V", "mode"],
         "chunks": list(cgen.ROLLOUT_CHUNKS),

@@ -9,7 +9,6 @@ import numpy as np
 from codegen.design.certificate import bound_coverage
 from codegen.design.linearise import LinearModels
 from codegen.emit.tree import banner, banner_line
-from model import INPUT, STATE
 from model.parameters import ParameterSet
 
 __all__ = ["matrices_document", "render_json", "render_header"]
@@ -24,8 +23,10 @@ def matrices_document(parameters: ParameterSet, models: LinearModels, source_has
     return {
         "_do_not_edit": banner_line(source_hash),
         "sample_time": parameters.sample_time,
-        "state": list(STATE),
-        "input": INPUT,
+        "state": [v.name for v in parameters.states],
+        "state_units": [v.unit for v in parameters.states],
+        "input": parameters.input.name,
+        "input_unit": parameters.input.unit,
         "modes": [
             {
                 "name": name,
@@ -68,6 +69,11 @@ def _c_array(name: str, values: np.ndarray) -> str:
     return f"static const double {name}{dims} = {body(values)};\n"
 
 
+def _variables(names: list[str], units: list[str]) -> str:
+    """``position [m], velocity [m/s]``: names with their units, as the header's comment lists them."""
+    return ", ".join(f"{name} [{unit}]" for name, unit in zip(names, units))
+
+
 def render_header(document: dict) -> bytes:
     """``eha_matrices.h``: the same constants as C99 ``static const double`` arrays."""
     modes = document["modes"]
@@ -77,7 +83,8 @@ def render_header(document: dict) -> bytes:
         banner(document["source_hash"]),
         "#ifndef SMCIMM_EHA_MATRICES_H\n#define SMCIMM_EHA_MATRICES_H\n\n",
         "/* Per-mode linearised EHA models x[k+1] = F x[k] + G u[k], paper (5.4)-(5.9). */\n",
-        "/* State: position [m], velocity [m/s], acceleration [m/s^2]; input: pump speed [rad/s]. */\n\n",
+        f"/* State: {_variables(document['state'], document['state_units'])}; "
+        f"input: {_variables([document['input']], [document['input_unit']])}. */\n\n",
         f"#define EHA_N_MODES {len(modes)}\n#define EHA_N_STATES 3\n",
         "".join(f"#define EHA_MODE_{m['name'].upper()} {i}\n" for i, m in enumerate(modes)),
         f'#define EHA_SOURCE_HASH "{document["source_hash"]}"\n\n',

@@ -121,6 +121,12 @@ class Manifest:
         return int(self.document["closed_loop"]["plant_coefficients"])
 
     @property
+    def plant_header(self) -> str:
+        """Header of the plant step in C (``smcimm_plant_step``), for the closed loops the runtime
+        builds around another controller (the single-precision one)."""
+        return str(self.document["closed_loop"]["plant_step"]["header"])
+
+    @property
     def covariance_upper(self) -> tuple[tuple[int, int], ...]:
         """Order of the stored upper-triangle entries of a covariance in the SMC-IMM state."""
         return tuple((int(a), int(b)) for a, b in self.document["closed_loop"]["covariance_upper"])

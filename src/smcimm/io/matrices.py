@@ -6,15 +6,25 @@ The matrices are never typed by hand anywhere else: every consumer reads them th
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from model.parameters import Variable
 from smcimm.io import resources
 
-__all__ = ["DEFAULT_MATRICES_FILE", "EHAMatrices", "MatricesError", "load_matrices", "state_space"]
+__all__ = [
+    "DEFAULT_MATRICES_FILE",
+    "EHAMatrices",
+    "MatricesError",
+    "load_matrices",
+    "plant_states",
+    "state_names",
+    "state_space",
+]
 
 #: The generated tree's matrices (:func:`smcimm.io.resources.generated_dir`).
 DEFAULT_MATRICES_FILE = resources.generated_dir() / "eha_matrices.json"
@@ -32,6 +42,10 @@ class EHAMatrices:
     ----------
     sample_time : float
         T [s].
+    states : tuple of 3 model.Variable
+        Name, SI unit and description of x1, x2, x3 (the ``[states]`` table of ``model/eha/eha.toml``).
+    input : model.Variable
+        The same of the input u.
     mode_names : tuple of str
         r mode names; index 0 is the nominal model.
     F : ndarray, shape (r, 3, 3)
@@ -53,6 +67,8 @@ class EHAMatrices:
     """
 
     sample_time: float
+    states: tuple[Variable, Variable, Variable]
+    input: Variable
     mode_names: tuple[str, ...]
     F: np.ndarray
     G: np.ndarray
@@ -78,6 +94,13 @@ def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarr
     return value
 
 
+def _variables(names: list, units: list, count: int) -> tuple[Variable, ...]:
+    """``model.Variable`` of each of ``count`` names and units (the JSON records no descriptions)."""
+    if not (len(names) == len(units) == count) or not all(isinstance(v, str) for v in (*names, *units)):
+        raise TypeError(f"names {names!r}, units {units!r}: expected {count} strings each")
+    return tuple(Variable(str(name), str(unit), "") for name, unit in zip(names, units))
+
+
 def load_matrices(path: str | Path | None = None) -> EHAMatrices:
     """Load ``eha_matrices.json``.
 
@@ -95,6 +118,8 @@ def load_matrices(path: str | Path | None = None) -> EHAMatrices:
         data = json.loads(path.read_text(encoding="utf-8"))
         modes = data["modes"]
         names = tuple(m["name"] for m in modes)
+        states = _variables(data["state"], data["state_units"], 3)
+        (input_,) = _variables([data["input"]], [data["input_unit"]], 1)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise MatricesError(f"{path}: expected the JSON written by `python -m codegen` ({exc})") from None
     r = len(names)
@@ -102,6 +127,8 @@ def load_matrices(path: str | Path | None = None) -> EHAMatrices:
     G = _array({"G": [m["G"] for m in modes]}, "G", (r, 3), path)
     return EHAMatrices(
         sample_time=float(data["sample_time"]),
+        states=states,
+        input=input_,
         mode_names=names,
         F=F,
         G=G,
@@ -112,6 +139,18 @@ def load_matrices(path: str | Path | None = None) -> EHAMatrices:
         stroke=float(data["stroke"]),
         source_hash=str(data["source_hash"]),
     )
+
+
+@functools.cache
+def plant_states() -> tuple[Variable, Variable, Variable]:
+    """The states (name, unit) of the generated tree's plant, read once: the names every metric and
+    figure keys its per-state values by."""
+    return load_matrices().states
+
+
+def state_names() -> tuple[str, ...]:
+    """Names of :func:`plant_states`, in state order (``("position", "velocity", "acceleration")``)."""
+    return tuple(state.name for state in plant_states())
 
 
 def state_space(matrices: EHAMatrices | None = None) -> dict:

@@ -1,10 +1,9 @@
 """The simulated plant: the nonlinear EHA (5.1)-(5.3), its fault schedule and its noise.
 
-The equations are written once, in :func:`model.eha_step`. For speed the closed loop does not call it
-every step: :func:`plant_coefficients` reads, per mode, the linear map of ``model.smooth_step`` (exact:
-evaluated on unit vectors) and the three coefficients of the friction polynomial of
-``model.coulomb_term``, then checks the resulting plain-float step :func:`plant_step` against
-``model.eha_step`` (numpy backend) at test states, so a change of the model that this form cannot
+The equations are written once, in :mod:`model.eha.equations`. For speed the closed loop does not call
+``model.eha_step`` every step but its coefficient form ``model.coefficient_step`` with one row per mode of
+:func:`coefficient_table` (``model.step_coefficients``); :func:`plant_coefficients` checks that form
+against ``model.eha_step`` (numpy backend) at test states, so a change of the model that this form cannot
 represent fails loudly instead of silently simulating the wrong plant.
 """
 
@@ -26,25 +25,8 @@ __all__ = [
     "draw_noise",
 ]
 
-#: Layout of one row of the plant coefficient table: x_{k+1} = A x_k + b u_k + c(x_k) e_3 with
-#: A = [[a11..a13], [a21..a23], [a31..a33]] and the friction term c(x) = -(k0 + k1 x2 x3 + k2 x2^2) sign(x2).
-COEFFICIENT_NAMES = (
-    "a11",
-    "a12",
-    "a13",
-    "a21",
-    "a22",
-    "a23",
-    "a31",
-    "a32",
-    "a33",
-    "b1",
-    "b2",
-    "b3",
-    "k0",
-    "k1",
-    "k2",
-)
+#: Layout of one row of the plant coefficient table (``model.COEFFICIENT_NAMES``).
+COEFFICIENT_NAMES = model.COEFFICIENT_NAMES
 _CHECK_STATES = ((0.07, 0.08, -0.3), (0.02, -0.05, 1.5), (0.1, 1e-3, 0.0), (0.05, 0.0, 2.0))
 _CHECK_INPUTS = (250.0, -40.0, 0.0, 1000.0)
 
@@ -79,21 +61,7 @@ def plant_coefficients(p: dict[str, float]) -> tuple[float, ...]:
     RuntimeError
         If :func:`plant_step` with these coefficients disagrees with ``model.eha_step`` (relative 1e-12).
     """
-    basis = np.eye(3)
-    columns = [model.smooth_step(list(basis[j]), 0.0, p) for j in range(3)]
-    a = [float(columns[j][i]) for i in range(3) for j in range(3)]
-    b = [float(v) for v in model.smooth_step([0.0, 0.0, 0.0], 1.0, p)]
-
-    def friction_magnitude(x2: float, x3: float) -> float:  # k0 + k1 x2 x3 + k2 x2^2 for x2 > 0
-        return -float(model.coulomb_term([0.0, x2, x3], p, np))
-
-    at_1_0, at_2_0, at_1_1 = (
-        friction_magnitude(1.0, 0.0),
-        friction_magnitude(2.0, 0.0),
-        friction_magnitude(1.0, 1.0),
-    )
-    k2 = (at_2_0 - at_1_0) / 3.0
-    coefficients = (*a, *b, at_1_0 - k2, at_1_1 - at_1_0, k2)
+    coefficients = model.step_coefficients(p)
     _check_against_model(coefficients, p)
     return coefficients
 
@@ -128,8 +96,8 @@ def coefficient_table(scenario: Scenario) -> np.ndarray:
     return np.array(rows, dtype=float)
 
 
-def plant_step(c, x1: float, x2: float, x3: float, u: float) -> tuple[float, float, float]:
-    """One noise-free plant step (5.1)-(5.3) in plain float arithmetic.
+def plant_step(c, x1: float, x2: float, x3: float, u: float) -> list[float]:
+    """One noise-free plant step (5.1)-(5.3) in plain float arithmetic (``model.coefficient_step``).
 
     Parameters
     ----------
@@ -142,17 +110,10 @@ def plant_step(c, x1: float, x2: float, x3: float, u: float) -> tuple[float, flo
 
     Returns
     -------
-    tuple of 3 floats
+    list of 3 floats
         State at step k+1 (without noise).
     """
-    a11, a12, a13, a21, a22, a23, a31, a32, a33, b1, b2, b3, k0, k1, k2 = c
-    sign = 1.0 if x2 > 0.0 else -1.0 if x2 < 0.0 else x2 * 0.0  # = numpy.sign, NaN propagates
-    friction = -(k0 + k1 * x2 * x3 + k2 * x2 * x2) * sign
-    return (
-        a11 * x1 + a12 * x2 + a13 * x3 + b1 * u,
-        a21 * x1 + a22 * x2 + a23 * x3 + b2 * u,
-        a31 * x1 + a32 * x2 + a33 * x3 + b3 * u + friction,
-    )
+    return model.coefficient_step(c, x1, x2, x3, u, model.FLOAT)
 
 
 def mode_sequence(faults: tuple[FaultInterval, ...], time: TimeGrid) -> np.ndarray:

@@ -370,9 +370,9 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
 def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain`` for the controller's
     mode models F (r, 3, 3), G (r, 3): the generated bounds for "paper"; for "certified"
-    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term of
-    each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
-    covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
+    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the largest
+    Coulomb bound of the modes (``model.coulomb_bound``) and the IMM's process-noise covariance. The
+    compiled controller bakes these constants: a certified scenario runs the tree of
     :func:`smcimm.io.variant_trees.generate_variant`."""
     matrices = scenario.matrices
     if scenario.controller.gain == "paper":
@@ -381,16 +381,8 @@ def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.nd
     from smcimm.sim.plant import noise_scale
     from smcimm.study.sliding_audit import certified_bounds
 
-    coulomb = max(
-        abs(
-            float(
-                model.coulomb_term(
-                    [0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name) | {"B2": 0.0}, np
-                )
-            )
-        )
-        for name in matrices.mode_names
-    )
+    parameters = scenario.parameters
+    coulomb = max(model.coulomb_bound(parameters.mode_parameters(name)) for name in matrices.mode_names)
     C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
     sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
     return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)

@@ -2,7 +2,8 @@
 
 The controller runs as ``generated/smcimm_embedded_f32.c``, the exact file a Cortex-M4F compiles
 (every controller operation in IEEE-754 binary32); the plant (5.1)-(5.3) stays in double, with the
-double rollout's coefficient table and operation order (it is the simulated physics, not firmware).
+double rollout's coefficient table and statements (``generated/smcimm_plant.h``, emitted from the same
+CasADi graph; it is the simulated physics, not firmware).
 The loop is C (``c/f32_rollout.c``, shipped with this package), compiled once with
 :mod:`smcimm.sim.compiled.toolchain` into ``<build dir>/libsmcimm_f32_<source hash>_<digest>.so`` and
 called with ctypes on numpy arrays: no Python per step. Outputs have the shapes and dtypes of the
@@ -83,10 +84,8 @@ def single_library_for(
         raise LibraryError(f"{missing[0]}: missing; run `python -m codegen`")
     flags = [f for f in STRICT_FLAGS if f != "-O2"]
     digest = hashlib.sha256()
-    for path in [
-        *sources,
-        *(manifest.directory / n for n in _embedded(manifest)["files"] if n.endswith(".h")),
-    ]:
+    headers = [n for n in _embedded(manifest)["files"] if n.endswith(".h")] + [manifest.plant_header]
+    for path in [*sources, *(manifest.directory / n for n in headers)]:
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     digest.update(b"\0".join(f.encode() for f in (*flags, *policy.settings.flags)))
     source = manifest.source_hash[len("sha256:") :][:16]

@@ -5,8 +5,9 @@
  * float range becomes inf and is held like any non-finite entry); the controller step runs in float
  * exactly as on the MCU; its u_k is widened to double (exact) and the plant (5.1)-(5.3) advances in
  * double: x_(k+1) = A x_k + b u_k + c(x_k) e_3 + W_k, with one row of the plant coefficient table
- * (smcimm.sim.plant.COEFFICIENT_NAMES) and the operation order of smcimm.sim.plant.plant_step, as the double
- * rollout. The plant is the physics being simulated, not the firmware: it keeps double precision.
+ * (model.COEFFICIENT_NAMES) and the generated step of smcimm_plant.h (emitted from the CasADi graph the
+ * double rollouts inline, model.coefficient_step). The plant is the physics being simulated, not the
+ * firmware: it keeps double precision.
  *
  * The tuning arrives as the double tuning vector of the manifest's layout (epsilon, u_max,
  * v_max[3], mu_floor, use_estimate, z_limit, transition[r*r], Q[9], R[9]) and is rounded to float
@@ -15,8 +16,7 @@
 #include <stddef.h>
 
 #include "smcimm_embedded_f32.h"
-
-#define SMCIMM_LOOP_N_COEFFICIENTS 15
+#include "smcimm_plant.h"
 
 typedef struct {
     int controller;                 /* 0 SMC, 1 SMC-IMM */
@@ -81,12 +81,14 @@ int smcimm_f32_loop_run(void *buffer, long n, const double *table, int n_plant, 
     int i;
     for (k = 0; k < n; ++k) {
         const double *c, *v = V + 3 * k, *w = W + 3 * k;
+        const double *plant_arg[3];
+        double *plant_res[1];
         float z[3], d[3], d_next[3];
         smcimm_f32_output out;
-        double u, sign, friction, x1, x2, x3;
+        double u, x_next[3];
         int status;
         if (mode[k] < 0 || mode[k] >= n_plant) return -1;
-        c = table + SMCIMM_LOOP_N_COEFFICIENTS * mode[k];
+        c = table + SMCIMM_PLANT_N_COEFFICIENTS * mode[k];
         for (i = 0; i < 3; ++i) {
             z[i] = (float)(x[i] + v[i]);
             d[i] = (float)xd[3 * k + i];
@@ -102,12 +104,12 @@ int smcimm_f32_loop_run(void *buffer, long n, const double *table, int n_plant, 
             for (i = 0; i < SMCIMM_N_MODES; ++i) mu_out[SMCIMM_N_MODES * k + i] = (double)out.mu[i];
             skipped_out[k] = (unsigned char)(out.measurement_skipped != 0);
         }
-        x1 = x[0]; x2 = x[1]; x3 = x[2];
-        sign = x2 > 0.0 ? 1.0 : x2 < 0.0 ? -1.0 : x2 * 0.0;
-        friction = -(c[12] + c[13] * x2 * x3 + c[14] * x2 * x2) * sign;
-        x[0] = c[0] * x1 + c[1] * x2 + c[2] * x3 + c[9] * u + w[0];
-        x[1] = c[3] * x1 + c[4] * x2 + c[5] * x3 + c[10] * u + w[1];
-        x[2] = c[6] * x1 + c[7] * x2 + c[8] * x3 + c[11] * u + friction + w[2];
+        plant_arg[0] = x;
+        plant_arg[1] = &u;
+        plant_arg[2] = c;
+        plant_res[0] = x_next;
+        smcimm_plant_step(plant_arg, plant_res);
+        for (i = 0; i < 3; ++i) x[i] = x_next[i] + w[i];
     }
     if (x_final)
         for (i = 0; i < 3; ++i) x_final[i] = x[i];
