@@ -45,3 +45,14 @@ def test_controller_metrics_are_the_plain_formulas_bit_for_bit():
     nan_case = controller_metrics(xd, x, u)
     assert np.isnan(nan_case["max_abs"]["velocity"]) and np.isnan(nan_case["rmse"]["velocity"])
     assert nan_case["max_abs"]["position"] == got["max_abs"]["position"]
+
+
+def test_state_names_are_the_plants():
+    """Metrics key their per-state values by the names the parameter file declares ([states])."""
+    from model.parameters import load_parameters
+    from smcimm.io.matrices import plant_states
+    from smcimm.study.metrics import STATE_NAMES
+
+    declared = load_parameters().states
+    assert STATE_NAMES == tuple(v.name for v in declared)
+    assert [(v.name, v.unit) for v in plant_states()] == [(v.name, v.unit) for v in declared]

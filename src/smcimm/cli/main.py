@@ -88,17 +88,17 @@ def _improvement_text(entry: Mapping[str, Any]) -> str:
 
 def format_summary(metrics: Mapping[str, Any]) -> str:
     """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
-    from smcimm.study.metrics import STATE_NAMES
+    from smcimm.io.matrices import plant_states
 
-    units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
     smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
     lines = [
         f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
         f"backend {metrics['backend']}",
         f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]",
     ]
-    for state in STATE_NAMES:
-        label = f"{state} [{units[state]}]"
+    for variable in plant_states():
+        state = variable.name
+        label = f"{state} [{variable.unit}]"
         lines.append(
             f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
             f"{_improvement_text(metrics['improvement'][state])}"

@@ -24,6 +24,7 @@ from matplotlib.figure import Figure  # no pyplot: figures are only written to f
 
 from smcimm.figures.canvas import save_png, sparse_ticks
 from smcimm.figures.envelope import envelope, figure_columns
+from smcimm.io.matrices import plant_states
 
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
@@ -37,9 +38,9 @@ FIGURE_FILES = {
     8: "fig8_velocity_error.png",
     9: "fig9_acceleration_error.png",
 }
-_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
-#: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
-ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
+#: Error figures, by the plant's SI unit of the state: (unit label, scale from SI). Millimetres where the
+#: SI values need four decimals.
+ERROR_UNITS = {"m": ("mm", 1e3), "m/s": ("mm/s", 1e3), "m/s^2": ("m/s²", 1.0)}
 _SMOOTHING_WINDOW_S = 0.05  # [s] moving average drawn over the per-step traces (Figures 6-9)
 _COLUMN_STROKE_PX = 2.0  # [px] narrowest stroke of a decimated trace
 _FAULT_COLOURS = ("tab:orange", "tab:purple", "tab:green", "tab:brown", "tab:pink")
@@ -150,8 +151,15 @@ def _bottom(fig, extra_inches: float = 0.0) -> float:
     return (0.5 + extra_inches) / fig.get_figheight()
 
 
+def _state(column: int) -> tuple[str, str]:
+    """(name, SI unit) of state ``column`` as the plant declares them (``io.matrices.plant_states``)."""
+    variable = plant_states()[column]
+    return variable.name, variable.unit
+
+
 def _desired_figure(ts, intervals, names, number: int, column: int, caption: str):
-    state, unit = _STATES[column]
+    state, unit = _state(column)
+    unit = unit.replace("^2", "²")
     fig = Figure(figsize=(8, 4), dpi=120)
     ax = fig.subplots()
     # at a fixed height (above the axes: no tick labels on top), not placed by measuring the axes
@@ -214,8 +222,8 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
 
 
 def _error_figure(ts, intervals, names, number: int, column: int, caption: str, sample_time: float):
-    state = _STATES[column][0]
-    unit, scale = ERROR_UNITS[state]
+    state, si_unit = _state(column)
+    unit, scale = ERROR_UNITS[si_unit]
     window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
     fig = Figure(figsize=(8, 5.6 + _LEGEND_ROWS_IN), dpi=120)
     axes = fig.subplots(2, 1, sharex=True, sharey=True)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from smcimm.io.matrices import state_names
 from smcimm.study.sliding_audit import CONTROLLERS
 
 __all__ = [
@@ -32,8 +33,9 @@ __all__ = [
     "dump_metrics",
 ]
 
-#: Names of the three states / error components, in state order.
-STATE_NAMES = ("position", "velocity", "acceleration")
+#: Names of the three states / error components, in state order: the plant's (the ``[states]`` table of
+#: ``model/eha/eha.toml``, as the generated ``eha_matrices.json`` records it).
+STATE_NAMES = state_names()
 
 
 def _per_state(values: np.ndarray) -> dict[str, float]:

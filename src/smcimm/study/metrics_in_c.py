@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from smcimm.io.matrices import state_names
 from smcimm.study.sliding_audit import CONTROLLERS, gain_terms, trajectory_gain
 
 __all__ = [
@@ -79,7 +80,7 @@ MEASURE_OFFSETS = {
 AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
 #: Measures before the per-mode blocks, and the length of one block.
 HEAD, PER_MODE = MEASURE_OFFSETS["MODES"], MEASURE_OFFSETS["PER_MODE"]
-_STATES = ("position", "velocity", "acceleration")
+_STATES = state_names()
 _M = MEASURE_OFFSETS
 #: The sums a non-finite x, u or mu makes non-finite: squares (3), du^2, normal-probability error, mu.
 _SUMS = (_M["SQUARES"], _M["SQUARES"] + 1, _M["SQUARES"] + 2, _M["DU"], _M["NORMAL_ERROR"], _M["MU_SUM"])
