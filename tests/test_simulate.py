@@ -223,3 +223,35 @@ def test_t_interval_over_seeds():
     half = 4.302652729911275 * 1.0 / math.sqrt(3)  # t_{0.975, 2} * s / sqrt(n), s = 1
     assert result["mean"] == pytest.approx(4.0)
     assert result["ci95"] == pytest.approx([4.0 - half, 4.0 + half])
+
+
+def test_run_setup_is_a_pure_record(scenario):
+    """Two builds are equal records (not one kept object); the gain is the law's along x_d, what the
+    measured rollouts would compute from the recorded tuning; passing the record changes no result."""
+    from smcimm.sim.run_setup import run_setup
+    from smcimm.study.sliding_audit import trajectory_gain, tuning_of
+
+    setup = controller_setup(scenario)
+    first, second = run_setup(scenario, setup), run_setup(scenario, setup)
+    assert first is not second
+    for field in dataclasses.fields(first):
+        a, b = getattr(first, field.name), getattr(second, field.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+            assert not a.flags.writeable
+    assert run_setup(scenario).gain is None
+    run = simulate(scenario, 0, setup=setup)
+    law = tuning_of(run)
+    expected = trajectory_gain(
+        scenario.desired_states[:-1],
+        law["sliding_surface"],
+        law["F_tilde_max"],
+        law["G_tilde_max"],
+        law["u_max"],
+        law["v_max"],
+        law["gain_offset"],
+    )
+    np.testing.assert_array_equal(first.gain, expected)  # bit for bit: the same values, the same order
+    again = simulate(scenario, 0, setup=setup, run=first)
+    for key in TIMESERIES_KEYS:
+        np.testing.assert_array_equal(again[key], run[key])

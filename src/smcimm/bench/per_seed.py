@@ -41,6 +41,7 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     parts: draws, C rollouts, simulate, metrics), which stays out of ``bench.json``.
     """
     from smcimm.sim.compiled.rollout import ClosedLoopStream, ImmInit, Tuning, chunk_calls
+    from smcimm.sim.run_setup import run_setup
     from smcimm.sim.scenario import load_scenario
     from smcimm.sim.simulate import controller_setup, rollout_inputs, simulate
     from smcimm.study.metrics import seed_metrics
@@ -48,7 +49,8 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
     scenario = load_scenario()
     scenario = dataclasses.replace(scenario, time=dataclasses.replace(scenario.time, steps=steps))
     setup, names = controller_setup(scenario), scenario.matrices.mode_names
-    inputs = rollout_inputs(scenario, seed)
+    run = run_setup(scenario, setup)
+    inputs = rollout_inputs(scenario, seed, run)
     imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
     calls = [
         chunk_calls(
@@ -78,14 +80,14 @@ def per_seed_row(steps: int, seed: int, backend, repeats: int = 5) -> dict:
         for call in calls:
             call()
 
-    timeseries = simulate(scenario, seed, backend, setup)  # warm: library loaded
+    timeseries = simulate(scenario, seed, backend, setup, run)  # warm: library loaded
     times = best_times_interleaved(
         {
             "draws": draws,
             "c_rollouts": rollouts,
-            "simulate": lambda: simulate(scenario, seed, backend, setup),
+            "simulate": lambda: simulate(scenario, seed, backend, setup, run),
             "metrics": lambda: seed_metrics(timeseries, seed, names),
-            "total": lambda: seed_metrics(simulate(scenario, seed, backend, setup), seed, names),
+            "total": lambda: seed_metrics(simulate(scenario, seed, backend, setup, run), seed, names),
         },
         repeats,
     )

@@ -24,13 +24,15 @@ __all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_swe
 def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
     """Median over ``seeds`` seeds of the time [s] of one seed's two C rollouts plus its noise draws."""
     from smcimm.sim.plant import draw_noise
+    from smcimm.sim.run_setup import run_setup
     from smcimm.sim.simulate import controller_setup, rollout_inputs
 
     models = controller_setup(scenario)
-    backend.rollout_smc_imm(rollout_inputs(scenario, 0), models)  # library loaded, caches warm
+    run = run_setup(scenario)
+    backend.rollout_smc_imm(rollout_inputs(scenario, 0, run), models)  # library loaded, caches warm
     times = []
     for seed in range(seeds):
-        inputs = rollout_inputs(scenario, seed)
+        inputs = rollout_inputs(scenario, seed, run)
         start = time.perf_counter()
         draw_noise(scenario, seed)
         backend.rollout_smc(inputs, models)
@@ -42,14 +44,16 @@ def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
 def worker_seconds_per_seed(scenario, backend, seeds: int = 3) -> float:
     """Median over ``seeds`` seeds of the time [s] a worker spends on one seed in this process:
     :func:`smcimm.sim.simulate.simulate` and :func:`smcimm.study.sweep_metrics.study_row`, nothing of dask."""
+    from smcimm.sim.run_setup import run_setup
     from smcimm.sim.simulate import controller_setup, simulate
     from smcimm.study.sweep_metrics import study_row
 
     models = controller_setup(scenario)
+    run = run_setup(scenario, models)
     times = []
     for seed in range(seeds):
         start = time.perf_counter()
-        study_row(simulate(scenario, seed, backend, models))
+        study_row(simulate(scenario, seed, backend, models, run))
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 

@@ -122,15 +122,17 @@ def _run_seeds(
     from tqdm import tqdm
 
     from smcimm.io.variant_trees import generate_variant, needs_variant
+    from smcimm.sim.run_setup import run_setup
     from smcimm.sim.simulate import controller_setup, simulate
     from smcimm.study.metrics import seed_metrics
 
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
+    run = run_setup(scenario, setup)
     per_seed, first = [], None
     with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
         for seed in bar:
-            timeseries = simulate(scenario, seed, backend=backend, setup=setup)
+            timeseries = simulate(scenario, seed, backend=backend, setup=setup, run=run)
             per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
             if first is None:
                 first = timeseries

@@ -1,43 +1,108 @@
-"""What every seed of a scenario shares, computed once per scenario and kept: the mode sequence, the
-plant table, the times t_k (read-only arrays, shared by the scenario's runs), the measures' marks and
-the initial state and estimate."""
+"""What every seed of a scenario shares (:class:`RunSetup`): the mode sequence, the plant table, the times
+t_k, the measures' marks, the initial state and estimate, and the gain terms along x_d.
+
+:func:`run_setup` builds it from the scenario (and the controller setup) without keeping anything: a
+caller running several seeds builds it once and passes it to each
+(``smcimm.sim.simulate.simulate(..., run=...)``).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from smcimm.sim.plant import coefficient_table, mode_sequence
 from smcimm.sim.scenario import Scenario
-from smcimm.study.metrics_in_c import run_marks
+from smcimm.study.metrics_in_c import RunMarks, run_marks
+from smcimm.study.sliding_audit import trajectory_gain
 
-__all__ = ["run_constants"]
+if TYPE_CHECKING:
+    from smcimm.sim.simulate import ControllerSetup
 
-#: Seed-independent arrays of recently run scenarios, by identity (the scenario kept alive with them).
-_KEPT: dict[int, tuple[Scenario, dict]] = {}
-_KEPT_SIZE = 8
+__all__ = ["RunSetup", "run_setup"]
 
 
-def run_constants(scenario: Scenario) -> dict:
-    """What every seed of ``scenario`` shares, computed once: the mode sequence, the plant table, the
-    times t_k, the measures' marks (read-only arrays) and the initial state and estimate."""
-    cached = _KEPT.get(id(scenario))
-    if cached is not None and cached[0] is scenario:
-        return cached[1]
+@dataclass(frozen=True, eq=False)
+class RunSetup:
+    """The seed-independent part of a scenario's runs (:func:`run_setup`); its arrays are read-only.
+
+    Attributes
+    ----------
+    mode : ndarray of int64, shape (N,)
+        True plant mode index of step k (:func:`smcimm.sim.plant.mode_sequence`).
+    table : ndarray, shape (r, 15)
+        Plant coefficients per mode (:func:`smcimm.sim.plant.coefficient_table`, layout
+        ``model.COEFFICIENT_NAMES``).
+    t : ndarray, shape (N,)
+        t_k = k T [s].
+    marks : smcimm.study.metrics_in_c.RunMarks or None
+        The steps the run's measures refer to (None for N < 2).
+    initial_state : ndarray, shape (3,)
+        x_0 of the plant [m, m/s, m/s^2] (the scenario's, else x_{d,0}).
+    initial_estimate : ndarray, shape (3,)
+        x0_est of the IMM and the initial hold vector (the scenario's, else x_{d,0}).
+    gain : ndarray, shape (N,) or None
+        :func:`smcimm.study.sliding_audit.trajectory_gain` of x_{d,0..N-1} under the controller setup's
+        law, which the measured rollouts need; None when built without a controller setup.
+    """
+
+    mode: np.ndarray
+    table: np.ndarray
+    t: np.ndarray
+    marks: RunMarks | None
+    initial_state: np.ndarray
+    initial_estimate: np.ndarray
+    gain: np.ndarray | None
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def law_gain(desired: np.ndarray, setup: ControllerSetup) -> np.ndarray:
+    """:func:`smcimm.study.sliding_audit.trajectory_gain` of ``desired[:-1]`` (x_{d,0..N-1}, (N+1, 3))
+    under the SMC law of ``setup`` (read-only), with the law's values as the timeseries records them."""
+    smc = setup.smc
+    return _read_only(
+        trajectory_gain(
+            desired[:-1],
+            np.asarray(smc.sliding_surface, dtype=float),
+            np.asarray(smc.F_tilde_max, dtype=float),
+            np.asarray(smc.G_tilde_max, dtype=float),
+            float(smc.u_max),
+            np.asarray(smc.v_max, dtype=float),
+            float(smc.gain_offset),
+        )
+    )
+
+
+def run_setup(scenario: Scenario, setup: ControllerSetup | None = None) -> RunSetup:
+    """What every seed of ``scenario`` shares (a new record each call: nothing is kept).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    setup : smcimm.sim.simulate.ControllerSetup, optional
+        The controllers' setup of the runs: without it :attr:`RunSetup.gain` is None.
+    """
     desired = scenario.desired_states
-    mode, table = mode_sequence(scenario.faults, scenario.time), coefficient_table(scenario)
-    t = np.arange(scenario.time.steps) * scenario.time.sample_time
-    for array in (mode, table, t):
-        array.setflags(write=False)
+    steps = scenario.time.steps
+    mode = _read_only(mode_sequence(scenario.faults, scenario.time))
+    t = _read_only(np.arange(steps) * scenario.time.sample_time)
     initial_state, initial_estimate = scenario.plant.initial_state, scenario.imm.initial_estimate
-    constants = {
-        "mode": mode,
-        "table": table,
-        "t": t,
-        "marks": run_marks(mode, t) if len(t) >= 2 else None,
-        "x0": desired[0].copy() if initial_state is None else np.array(initial_state, dtype=float),
-        "x0_est": desired[0].copy() if initial_estimate is None else np.array(initial_estimate, dtype=float),
-    }
-    if len(_KEPT) >= _KEPT_SIZE:
-        _KEPT.pop(next(iter(_KEPT)))
-    _KEPT[id(scenario)] = (scenario, constants)
-    return constants
+    return RunSetup(
+        mode=mode,
+        table=_read_only(coefficient_table(scenario)),
+        t=t,
+        marks=run_marks(mode, t) if steps >= 2 else None,
+        initial_state=_read_only(
+            desired[0].copy() if initial_state is None else np.array(initial_state, dtype=float)
+        ),
+        initial_estimate=_read_only(
+            desired[0].copy() if initial_estimate is None else np.array(initial_estimate, dtype=float)
+        ),
+        gain=law_gain(desired, setup) if setup is not None else None,
+    )

@@ -36,7 +36,7 @@ from smcimm.control import (
 )
 from smcimm.errors import BackendUnavailableError
 from smcimm.sim.plant import draw_noise, plant_step
-from smcimm.sim.run_setup import run_constants
+from smcimm.sim.run_setup import RunSetup, run_setup
 from smcimm.sim.scenario import Scenario
 from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
 from smcimm.study.sliding_audit import hold_limit_of, tuning_of
@@ -330,19 +330,20 @@ def get_backend(name: str, **options) -> Backend:
     return _BACKENDS[name](**options)
 
 
-def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
-    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run (the arrays
-    that do not depend on the seed are shared by the scenario's runs, read-only)."""
-    constants = run_constants(scenario)
+def rollout_inputs(scenario: Scenario, seed: int, run: RunSetup | None = None) -> RolloutInputs:
+    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run; ``run``:
+    :func:`smcimm.sim.run_setup.run_setup` (scenario), passed in to share its read-only arrays across
+    seeds (built here without it)."""
+    run = run if run is not None else run_setup(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
     return RolloutInputs(
         desired=scenario.desired_states,
         process_noise=process_noise,
         measurement_noise=measurement_noise,
-        mode_index=constants["mode"],
-        plant_coefficients=constants["table"],
-        initial_state=constants["x0"].copy(),
-        initial_estimate=constants["x0_est"].copy(),
+        mode_index=run.mode,
+        plant_coefficients=run.table,
+        initial_state=run.initial_state.copy(),
+        initial_estimate=run.initial_estimate.copy(),
     )
 
 
@@ -436,7 +437,11 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
 
 
 def simulate(
-    scenario: Scenario, seed: int, backend: str | Backend = "reference", setup: ControllerSetup | None = None
+    scenario: Scenario,
+    seed: int,
+    backend: str | Backend = "reference",
+    setup: ControllerSetup | None = None,
+    run: RunSetup | None = None,
 ) -> dict[str, np.ndarray]:
     """Run both controllers on identical noise and return the timeseries.
 
@@ -449,6 +454,8 @@ def simulate(
         A name of :func:`available_backends`, or a backend instance (built once by the caller).
     setup : ControllerSetup, optional
         :func:`controller_setup` (scenario), passed in to reuse it across seeds.
+    run : smcimm.sim.run_setup.RunSetup, optional
+        :func:`smcimm.sim.run_setup.run_setup` (scenario, setup), passed in to reuse it across seeds.
 
     Returns
     -------
@@ -469,12 +476,12 @@ def simulate(
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
-    inputs = rollout_inputs(scenario, seed)
+    run = run if run is not None else run_setup(scenario, models)
+    inputs = rollout_inputs(scenario, seed, run)
     n = inputs.steps
-    constants = run_constants(scenario)
-    t = constants["t"]
+    t = run.t
     tuning = _tuning_record(models, getattr(runner, "hold_limit", lambda setup: setup.smc.z_limit)(models))
-    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning), hold_limit_of(tuning))
+    measured = measured_rollouts(runner, inputs, models, run, tuning_of(tuning), hold_limit_of(tuning))
     if measured is not None:
         smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
     else:

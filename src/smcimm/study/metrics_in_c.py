@@ -197,7 +197,7 @@ class Timeseries(dict):
 
 
 def measured_rollouts(
-    runner, inputs, models, constants: dict, law: Mapping[str, Any], hold_limit: float
+    runner, inputs, models, run, law: Mapping[str, Any], hold_limit: float
 ) -> tuple[dict, RunMeasures | None] | None:
     """Both rollouts of a run and their measures, from a backend that accumulates them while it runs
     (``runner.measured_rollouts``: the compiled double backend), or None (the caller runs the rollouts).
@@ -207,9 +207,9 @@ def measured_rollouts(
     runner : smcimm.sim.simulate.Backend
     inputs : smcimm.sim.simulate.RolloutInputs
     models : smcimm.sim.simulate.ControllerSetup
-    constants : dict
-        The scenario's run constants (``marks``: :class:`RunMarks`, None for N < 2), where the gain
-        terms are kept per setup.
+    run : smcimm.sim.run_setup.RunSetup
+        What the scenario's runs share: the marks (None for N < 2) and the gain terms along x_d of
+        ``models``' law (computed from ``law`` here when the record has none).
     law : dict
         :func:`smcimm.study.sliding_audit.tuning_of` of the run's tuning.
     hold_limit : float
@@ -221,12 +221,13 @@ def measured_rollouts(
     (outputs per controller, measures) or None
         The measures are None for a run with a non-finite x, u or mu (numpy's metrics then, on the logs).
     """
-    rollouts, marks = getattr(runner, "measured_rollouts", None), constants["marks"]
+    rollouts, marks = getattr(runner, "measured_rollouts", None), run.marks
     if rollouts is None or marks is None:
         return None
     audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
     audits = {c: audit_vector(law, inputs.initial_estimate, audited[c], hold_limit) for c in audited}
-    result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
+    gain = run.gain if run.gain is not None else _gain(inputs.desired, law)
+    result = rollouts(inputs, models, audits, gain, marks)
     if result is None:
         return None
     values = {c: result[c][1] for c in result}
@@ -244,24 +245,17 @@ def measured_rollouts(
     return {c: result[c][0] for c in result}, measures
 
 
-def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
-    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d (read-only), kept per controller setup."""
-    kept = constants.setdefault("gain", {})
-    cached = kept.get(id(models))
-    if cached is None or cached[0] is not models:
-        gain = trajectory_gain(
-            desired[:-1],
-            law["sliding_surface"],
-            law["F_tilde_max"],
-            law["G_tilde_max"],
-            law["u_max"],
-            law["v_max"],
-            law["gain_offset"],
-        )
-        gain.setflags(write=False)
-        kept.clear()
-        cached = kept[id(models)] = (models, gain)
-    return cached[1]
+def _gain(desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
+    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d under ``law``."""
+    return trajectory_gain(
+        desired[:-1],
+        law["sliding_surface"],
+        law["F_tilde_max"],
+        law["G_tilde_max"],
+        law["u_max"],
+        law["v_max"],
+        law["gain_offset"],
+    )
 
 
 def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:

@@ -74,8 +74,9 @@ def _worker_setup(
     options: dict | None,
     generated_dir: str | None,
 ) -> tuple[tuple, bool]:
-    """((scenario, controller setup, backend instance), built now) of one variant: built once per worker
-    process, then reused by its later chunks."""
+    """((scenario, controller setup, run setup, backend instance), built now) of one variant: built once
+    per worker process, then reused by its later chunks."""
+    from smcimm.sim.run_setup import run_setup
     from smcimm.sim.simulate import controller_setup, get_backend
 
     key = (
@@ -91,9 +92,11 @@ def _worker_setup(
         if len(_WORKER_SETUP) >= _WORKER_SETUP_SIZE:
             _WORKER_SETUP.pop(next(iter(_WORKER_SETUP)))
         scenario = _variant_scenario(base_data, base_path, variant)
+        models = controller_setup(scenario, generated_dir)
         _WORKER_SETUP[key] = (
             scenario,
-            controller_setup(scenario, generated_dir),
+            models,
+            run_setup(scenario, models),
             get_backend(backend, **(options or {})),
         )
     return _WORKER_SETUP[key], built
@@ -149,7 +152,7 @@ def run_chunk(
     from smcimm.study.sweep_metrics import study_row
 
     start = time.perf_counter()
-    (scenario, models, runner), built = _worker_setup(
+    (scenario, models, run, runner), built = _worker_setup(
         base_data, base_path, variant, backend, options, generated_dir
     )
     setup = time.perf_counter() - start if built else 0.0
@@ -157,7 +160,7 @@ def run_chunk(
     names, rows, seed_wall, seed_cpu = None, [], 0.0, 0.0
     for seed in seeds:
         wall, cpu = time.perf_counter(), time.thread_time()
-        row = study_row(simulate(scenario, seed, runner, models))
+        row = study_row(simulate(scenario, seed, runner, models, run))
         seed_cpu += time.thread_time() - cpu
         seed_wall += time.perf_counter() - wall
         if names is None:
