@@ -255,3 +255,27 @@ def test_run_setup_is_a_pure_record(scenario):
     again = simulate(scenario, 0, setup=setup, run=first)
     for key in TIMESERIES_KEYS:
         np.testing.assert_array_equal(again[key], run[key])
+
+
+def test_timeseries_file_is_the_records_fields(run, tmp_path):
+    """save writes what ``numpy.savez`` of the keys wrote (same bytes); load gives the arrays back and
+    names a missing key in its one-line error."""
+    from smcimm.sim.timeseries import Timeseries, TimeseriesFileError
+
+    path, plain = tmp_path / "timeseries.npz", tmp_path / "plain.npz"
+    run.save(path)
+    np.savez(plain, **{key: run[key] for key in TIMESERIES_KEYS})
+    assert path.read_bytes() == plain.read_bytes()
+    with np.load(path) as data:
+        assert tuple(data.files) == TIMESERIES_KEYS
+    loaded = Timeseries.load(path)
+    assert loaded.measures is None
+    for key in TIMESERIES_KEYS:
+        np.testing.assert_array_equal(loaded[key], run[key])
+        assert loaded[key].dtype == run[key].dtype
+    np.savez(plain, **{key: run[key] for key in TIMESERIES_KEYS if key != "imm_P0"})
+    with pytest.raises(TimeseriesFileError, match="plain.npz: key 'imm_P0'"):
+        Timeseries.load(plain)
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(TimeseriesFileError, match="text.npz: expected a timeseries"):
+        Timeseries.load(tmp_path / "text.npz")

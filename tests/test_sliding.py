@@ -10,6 +10,7 @@ from test_cli import _write_scenario
 
 from smcimm.cli.main import main
 from smcimm.figures.sliding import SLIDING_FIGURE_FILE
+from smcimm.sim.timeseries import Timeseries
 from smcimm.study.sliding_audit import (
     aggregate_sliding,
     held_measurement,
@@ -58,8 +59,7 @@ def test_reproduce_writes_the_audit_and_its_figure(reproduced, capsys):
 
 def test_audit_agrees_with_a_recomputation_from_timeseries_npz(reproduced):
     metrics = json.loads((reproduced / "metrics.json").read_text())
-    with np.load(reproduced / "timeseries.npz") as data:
-        ts = {key: data[key] for key in data.files}
+    ts = Timeseries.load(reproduced / "timeseries.npz")
     assert sliding_audit(ts, MODES) == metrics["per_seed"][0]["sliding"]
     # Independently of smcimm.study.sliding_audit: s_k, psi_k of (2.3), (2.10) from y = z, xd and the recorded tuning.
     C, Ft, eps = ts["tuning_sliding_surface"], ts["tuning_F_tilde_max"], float(ts["tuning_epsilon"])

@@ -13,14 +13,15 @@ import argparse
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from smcimm.cli import commands as subcommands
 from smcimm.interrupt import exit_on_interrupt
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.io.provenance import command_line, package_version, provenance
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = [
     "SUBCOMMANDS",
@@ -118,7 +119,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
 
 def _run_seeds(
     scenario, seeds: int, backend, on_first: Callable | None = None
-) -> tuple[list[dict], dict[str, np.ndarray]]:
+) -> tuple[list[dict], Timeseries]:
     from tqdm import tqdm
 
     from smcimm.io.variant_trees import generate_variant, needs_variant
@@ -230,7 +231,7 @@ def reproduce(args: argparse.Namespace) -> int:
             args.out,
             {
                 "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
-                "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+                "timeseries.npz": lambda d: first.save(d / "timeseries.npz"),
                 "figures": collect_figures,
             },
         )

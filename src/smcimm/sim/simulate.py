@@ -38,7 +38,8 @@ from smcimm.errors import BackendUnavailableError
 from smcimm.sim.plant import draw_noise, plant_step
 from smcimm.sim.run_setup import RunSetup, run_setup
 from smcimm.sim.scenario import Scenario
-from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
+from smcimm.sim.timeseries import TIMESERIES_KEYS, Timeseries
+from smcimm.study.metrics_in_c import measured_rollouts
 from smcimm.study.sliding_audit import hold_limit_of, tuning_of
 
 __all__ = [
@@ -56,44 +57,6 @@ __all__ = [
     "controller_setup",
     "simulate",
 ]
-
-#: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
-TIMESERIES_KEYS = (
-    "t",
-    "mode",
-    "xd",
-    "smc_x",
-    "smc_z",
-    "smc_u",
-    "smc_imm_x",
-    "smc_imm_z",
-    "smc_imm_u",
-    "smc_imm_mu",
-    "smc_imm_skipped",
-    "imm_F",
-    "imm_G",
-    "imm_Q",
-    "imm_R",
-    "imm_transition",
-    "imm_mu0",
-    "imm_x0",
-    "imm_P0",
-    "xd_final",
-    *(
-        f"tuning_{name}"
-        for name in (
-            "sliding_surface",
-            "F_tilde_max",
-            "G_tilde_max",
-            "u_max",
-            "v_max",
-            "epsilon",
-            "use_estimate",
-            "gain_offset",
-            "z_limit",
-        )
-    ),
-)
 
 
 @dataclass(frozen=True, eq=False)
@@ -442,7 +405,7 @@ def simulate(
     backend: str | Backend = "reference",
     setup: ControllerSetup | None = None,
     run: RunSetup | None = None,
-) -> dict[str, np.ndarray]:
+) -> Timeseries:
     """Run both controllers on identical noise and return the timeseries.
 
     Parameters
@@ -459,20 +422,11 @@ def simulate(
 
     Returns
     -------
-    Timeseries
-        A dict of exactly :data:`TIMESERIES_KEYS` (with ``measures``: the run's metrics as the compiled
-        backend accumulated them, :mod:`smcimm.study.metrics_in_c`; None from other backends): ``t`` (N,) [s];
-        ``mode`` (N,) true mode index; ``xd`` (N, 3) (these three read-only and shared by the scenario's
-        runs, ``xd`` a view of its ``desired_states``);
-        ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
-        ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
-        ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
-        ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
-        ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
-        ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
-        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
-        ``tuning_gain_offset`` (0 for the paper's gain), ``tuning_z_limit`` (the measurement validity
-        bound), so that s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.study.sliding_audit`).
+    smcimm.sim.timeseries.Timeseries
+        The run (fields and shapes there), with ``measures``: the run's metrics as the compiled
+        backend accumulated them (:mod:`smcimm.study.metrics_in_c`; None from other backends). ``t``,
+        ``mode`` and ``xd`` are read-only and shared by the scenario's runs (``xd`` a view of its
+        ``desired_states``).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
@@ -487,33 +441,30 @@ def simulate(
     else:
         smc = runner.rollout_smc(inputs, models)
         smc_imm = runner.rollout_smc_imm(inputs, models)
-    timeseries = Timeseries(
-        {
-            "t": t,
-            "mode": inputs.mode_index,
-            "xd": inputs.desired[:n],
-            "smc_x": smc["x"],
-            "smc_z": smc["z"],
-            "smc_u": smc["u"],
-            "smc_imm_x": smc_imm["x"],
-            "smc_imm_z": smc_imm["z"],
-            "smc_imm_u": smc_imm["u"],
-            "smc_imm_mu": smc_imm["mu"],
-            "smc_imm_skipped": smc_imm["skipped"],
-            "imm_F": np.array(models.imm.F),
-            "imm_G": np.array(models.imm.G),
-            "imm_Q": np.array(models.imm.Q),
-            "imm_R": np.array(models.imm.R),
-            "imm_transition": np.array(models.imm.transition),
-            "imm_mu0": np.array(models.mode_probabilities0),
-            "imm_x0": inputs.initial_estimate.copy(),
-            "imm_P0": np.array(models.initial_covariance),
-            "xd_final": inputs.desired[n].copy(),
-            **tuning,
-        }
+    return Timeseries(
+        t=t,
+        mode=inputs.mode_index,
+        xd=inputs.desired[:n],
+        smc_x=smc["x"],
+        smc_z=smc["z"],
+        smc_u=smc["u"],
+        smc_imm_x=smc_imm["x"],
+        smc_imm_z=smc_imm["z"],
+        smc_imm_u=smc_imm["u"],
+        smc_imm_mu=smc_imm["mu"],
+        smc_imm_skipped=smc_imm["skipped"],
+        imm_F=np.array(models.imm.F),
+        imm_G=np.array(models.imm.G),
+        imm_Q=np.array(models.imm.Q),
+        imm_R=np.array(models.imm.R),
+        imm_transition=np.array(models.imm.transition),
+        imm_mu0=np.array(models.mode_probabilities0),
+        imm_x0=inputs.initial_estimate.copy(),
+        imm_P0=np.array(models.initial_covariance),
+        xd_final=inputs.desired[n].copy(),
+        **tuning,
+        measures=measured[1] if measured is not None else None,
     )
-    timeseries.measures = measured[1] if measured is not None else None
-    return timeseries
 
 
 def _tuning_record(models: ControllerSetup, z_limit: float) -> dict[str, np.ndarray]:

@@ -78,9 +78,9 @@ def seed_metrics(
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
-    the sliding condition, :func:`smcimm.study.sliding_audit.sliding_audit`. A timeseries that carries its run's
-    ``measures`` (:class:`smcimm.study.metrics_in_c.Timeseries` of the compiled backend) gives the same numbers
-    from them (:func:`smcimm.study.metrics_in_c.seed_metrics_of`, :func:`smcimm.study.metrics_in_c.sliding_audit_of`),
+    the sliding condition, :func:`smcimm.study.sliding_audit.sliding_audit`. A timeseries that carries its
+    run's ``measures`` (:class:`smcimm.sim.timeseries.Timeseries` of the compiled backend) gives the same
+    numbers from them (:func:`smcimm.study.metrics_in_c.seed_metrics_of`, :func:`smcimm.study.metrics_in_c.sliding_audit_of`),
     without passes over the arrays.
 
     Returns

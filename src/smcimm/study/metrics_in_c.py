@@ -49,7 +49,6 @@ __all__ = [
     "measures_size",
     "finite",
     "RunMeasures",
-    "Timeseries",
     "measured_rollouts",
     "controller_metrics_of",
     "sliding_audit_of",
@@ -185,15 +184,6 @@ class RunMeasures:
     marks: RunMarks
     values: Mapping[str, np.ndarray]
     audited: Mapping[str, bool]
-
-
-class Timeseries(dict):
-    """The timeseries dict of :func:`smcimm.sim.simulate.simulate`, with ``measures`` (:class:`RunMeasures`
-    or None) of the run as simulated, which :func:`smcimm.study.metrics.seed_metrics` and
-    :func:`smcimm.study.sweep_metrics.study_row` use instead of passes over the arrays (a copy, ``dict(ts)``,
-    has none; arrays changed afterwards are not re-measured)."""
-
-    measures: RunMeasures | None = None
 
 
 def measured_rollouts(
