@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -21,7 +22,7 @@ from smcimm.sim.simulate import (
     rollout_inputs,
     simulate,
 )
-from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
+from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, dump_metrics, seed_metrics
 
 STEPS = 3000
 
@@ -172,7 +173,7 @@ def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
     assert np.all(np.isfinite(variant["smc_imm_x"]))
 
 
-def test_metrics_schema(run):
+def test_metrics_schema(run, tmp_path):
     per_seed = [seed_metrics(run, 0), seed_metrics(run, 1)]
     metrics = aggregate_metrics(per_seed, "short", STEPS, "reference")
     assert list(metrics) == [
@@ -202,8 +203,15 @@ def test_metrics_schema(run):
         ratio = per_seed[0]["smc"]["rmse"][state] / per_seed[0]["smc_imm"]["rmse"][state]
         assert entry["mean"] == pytest.approx(ratio) and entry["ci95"] == pytest.approx([ratio, ratio])
         assert "Student t" in entry["ci_method"]
+    # metrics.json: the records' fields in order (None left out), the interval as a list
+    dump_metrics(metrics, tmp_path / "m.json")
+    written = json.loads((tmp_path / "m.json").read_text())
+    assert list(written["per_seed"][0]) == ["seed", "smc", "smc_imm", "improvement"]
+    assert list(written["controllers"]["smc_imm"]) == ["rmse", "max_abs", "du_rms", "mode_accuracy"]
+    assert list(written["improvement"]["position"]) == ["mean", "ci95", "ci_method"]
+    assert written["improvement"]["position"]["ci95"] == list(metrics.improvement["position"].ci95)
     single = aggregate_metrics(per_seed[:1], "short", STEPS, "reference")["improvement"]["position"]
-    assert single["ci95"] == [single["mean"]] * 2 and "single seed" in single["ci_method"]
+    assert single.ci95 == (single.mean, single.mean) and "single seed" in single.ci_method
 
 
 def test_metrics_values(run):

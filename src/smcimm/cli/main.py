@@ -10,10 +10,11 @@ written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from smcimm.cli import commands as subcommands
 from smcimm.interrupt import exit_on_interrupt
@@ -22,6 +23,7 @@ from smcimm.io.provenance import command_line, package_version, provenance
 
 if TYPE_CHECKING:
     from smcimm.sim.timeseries import Timeseries
+    from smcimm.study.metrics import ImprovementInterval, RunMetrics
 
 __all__ = [
     "SUBCOMMANDS",
@@ -82,33 +84,34 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     subcommands.add_precision_argument(parser)
 
 
-def _improvement_text(entry: Mapping[str, Any]) -> str:
-    low, high = entry["ci95"]
-    return f"{entry['mean']:.3f} [{low:.3f}, {high:.3f}]"
+def _improvement_text(entry: ImprovementInterval) -> str:
+    low, high = entry.ci95
+    return f"{entry.mean:.3f} [{low:.3f}, {high:.3f}]"
 
 
-def format_summary(metrics: Mapping[str, Any]) -> str:
+def format_summary(metrics: RunMetrics) -> str:
     """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
     from smcimm.io.matrices import plant_states
 
-    smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
+    smc, smc_imm = metrics.controllers["smc"], metrics.controllers["smc_imm"]
     lines = [
-        f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
-        f"backend {metrics['backend']}",
+        f"scenario {metrics.scenario}: {metrics.steps} steps, {metrics.seeds} seed(s), "
+        f"backend {metrics.backend}",
         f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]",
     ]
     for variable in plant_states():
         state = variable.name
         label = f"{state} [{variable.unit}]"
         lines.append(
-            f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
-            f"{_improvement_text(metrics['improvement'][state])}"
+            f"{label:<26}{smc.rmse[state]:>12.4e}{smc_imm.rmse[state]:>12.4e}   "
+            f"{_improvement_text(metrics.improvement[state])}"
         )
-    lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
-    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
-    lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
-    if "provenance" in metrics:
-        record = metrics["provenance"]
+    lines.append(f"{'du_rms [rad/s]':<26}{smc.du_rms:>12.4e}{smc_imm.du_rms:>12.4e}")
+    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm.mode_accuracy:.2f} %")
+    first_state = next(iter(metrics.improvement))
+    lines.append(f"CI method: {metrics.improvement[first_state].ci_method}")
+    if metrics.provenance is not None:
+        record = metrics.provenance
         lines.append(
             f"model: generated {record['generated_source_hash'][:23]}, parameters "
             f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
@@ -215,12 +218,14 @@ def reproduce(args: argparse.Namespace) -> int:
                 backend,
                 on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name)),
             )
-        metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
-        metrics["provenance"] = provenance(
-            scenario,
-            args.backend,
-            getattr(args, "command_line", "python -m smcimm"),
-            precision=getattr(args, "precision", "double"),
+        metrics = dataclasses.replace(
+            aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend),
+            provenance=provenance(
+                scenario,
+                args.backend,
+                getattr(args, "command_line", "python -m smcimm"),
+                precision=getattr(args, "precision", "double"),
+            ),
         )
 
         def collect_figures(d):
@@ -238,7 +243,7 @@ def reproduce(args: argparse.Namespace) -> int:
     finally:
         figures.close()
     print(format_summary(metrics))
-    print(format_sliding_summary(metrics["sliding"]))
+    print(format_sliding_summary(metrics.sliding))
     print(f"wrote {len(written)} files to {args.out}")
     times.report()
     return 0

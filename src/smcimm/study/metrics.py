@@ -10,10 +10,12 @@ t-interval over the per-seed ratios.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,10 @@ __all__ = [
     "student_t_quantile",
     "STATE_NAMES",
     "CONTROLLERS",
+    "ControllerMetrics",
+    "SeedMetrics",
+    "ImprovementInterval",
+    "RunMetrics",
     "controller_metrics",
     "seed_metrics",
     "improvement_interval",
@@ -42,7 +48,121 @@ def _per_state(values: np.ndarray) -> dict[str, float]:
     return {name: float(value) for name, value in zip(STATE_NAMES, values)}
 
 
-def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+class _Record(Mapping):
+    """A frozen record that is also a read-only mapping of its fields (in field order, a field that is
+    None left out): the mapping is what ``metrics.json`` holds (:func:`dump_metrics`), so the file keeps
+    its keys and their order, and a reader of the file and of a run see the same structure."""
+
+    __slots__ = ()
+
+    def _keys(self) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(self) if getattr(self, f.name) is not None)
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._keys():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerMetrics(_Record):
+    """Tracking metrics of one controller (:func:`controller_metrics`), or their means over seeds.
+
+    Attributes
+    ----------
+    rmse, max_abs : Mapping[str, float]
+        RMS and maximum of |e| = |x_d - x| per state (:data:`STATE_NAMES`) [m, m/s, m/s^2].
+    du_rms : float
+        RMS of the input increments u_k - u_{k-1} [rad/s].
+    mode_accuracy : float or None
+        SMC-IMM only: fraction of steps whose most probable mode is the true one.
+    """
+
+    rmse: Mapping[str, float]
+    max_abs: Mapping[str, float]
+    du_rms: float
+    mode_accuracy: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class SeedMetrics(_Record):
+    """Metrics of one seed (:func:`seed_metrics`).
+
+    Attributes
+    ----------
+    seed : int
+    smc, smc_imm : ControllerMetrics
+    improvement : Mapping[str, float]
+        SMC rmse / SMC-IMM rmse per state (inf for a zero SMC-IMM rmse).
+    sliding : dict or None
+        :func:`smcimm.study.sliding_audit.sliding_audit` of the run, when audited.
+    """
+
+    seed: int
+    smc: ControllerMetrics
+    smc_imm: ControllerMetrics
+    improvement: Mapping[str, float]
+    sliding: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ImprovementInterval(_Record):
+    """Mean of per-seed improvement ratios and its 95% interval (:func:`improvement_interval`).
+
+    Attributes
+    ----------
+    mean : float
+    ci95 : tuple of 2 floats
+        [lo, hi].
+    ci_method : str
+        How the interval was computed.
+    """
+
+    mean: float
+    ci95: tuple[float, float]
+    ci_method: str
+
+
+@dataclass(frozen=True, eq=False)
+class RunMetrics(_Record):
+    """The ``metrics.json`` document (:func:`aggregate_metrics`; written by :func:`dump_metrics`).
+
+    Attributes
+    ----------
+    scenario : str
+    steps : int
+        N of the runs.
+    seeds : int
+    backend : str
+    controllers : Mapping[str, ControllerMetrics]
+        Means over seeds per controller (:data:`CONTROLLERS`).
+    improvement : Mapping[str, ImprovementInterval]
+        Per state.
+    per_seed : tuple of SeedMetrics
+    sliding : dict or None
+        :func:`smcimm.study.sliding_audit.aggregate_sliding` when every seed carries its audit.
+    provenance : dict or None
+        :func:`smcimm.io.provenance.provenance` of the run (``reproduce`` adds it).
+    """
+
+    scenario: str
+    steps: int
+    seeds: int
+    backend: str
+    controllers: Mapping[str, ControllerMetrics]
+    improvement: Mapping[str, ImprovementInterval]
+    per_seed: tuple[SeedMetrics, ...]
+    sliding: Mapping[str, Any] | None = None
+    provenance: Mapping[str, Any] | None = None
+
+
+def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> ControllerMetrics:
     """RMSE, max |e| per state and du_rms of one controller run.
 
     Parameters
@@ -54,8 +174,8 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
 
     Returns
     -------
-    dict
-        ``{"rmse": {position, velocity, acceleration}, "max_abs": {...}, "du_rms": float [rad/s]}``.
+    ControllerMetrics
+        Without ``mode_accuracy``.
     """
     # One temporary, overwritten in place: |e| (max per column, a strided 1-D pass each), then e^2 (= |e|^2
     # exactly), summed over axis 0 as ``np.mean(error**2, axis=0)`` sums it.
@@ -65,16 +185,16 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
     np.square(error, out=error)
     increments = np.diff(u)
     np.square(increments, out=increments)
-    return {
-        "rmse": _per_state(np.sqrt(np.mean(error, axis=0))),
-        "max_abs": _per_state(max_abs),
-        "du_rms": float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
-    }
+    return ControllerMetrics(
+        rmse=_per_state(np.sqrt(np.mean(error, axis=0))),
+        max_abs=_per_state(max_abs),
+        du_rms=float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
+    )
 
 
 def seed_metrics(
     timeseries: Mapping[str, np.ndarray], seed: int, mode_names: Sequence[str] | None = None
-) -> dict[str, Any]:
+) -> SeedMetrics:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
@@ -85,36 +205,38 @@ def seed_metrics(
 
     Returns
     -------
-    dict
-        ``{"seed", "smc": controller_metrics, "smc_imm": controller_metrics + "mode_accuracy",
-        "improvement": {state: SMC rmse / SMC-IMM rmse}}``.
+    SeedMetrics
     """
     audit = mode_names is not None and "tuning_epsilon" in timeseries
     measures = getattr(timeseries, "measures", None)
     if measures is not None:
         from smcimm.study.metrics_in_c import seed_metrics_of
 
-        result = seed_metrics_of(measures, seed)
+        smc, smc_imm = seed_metrics_of(measures)
     else:
-        result = {"seed": int(seed)}
-        for name in CONTROLLERS:
-            result[name] = controller_metrics(
-                timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"]
-            )
+        smc, smc_imm = (
+            controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
+            for name in CONTROLLERS
+        )
         estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
-        result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
-    result["improvement"] = {
-        state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state]) for state in STATE_NAMES
-    }
+        accuracy = float(np.mean(estimated_mode == timeseries["mode"]))
+        smc_imm = dataclasses.replace(smc_imm, mode_accuracy=accuracy)
+    sliding = None
     if audit and measures is not None:
         from smcimm.study.metrics_in_c import sliding_audit_of
 
-        result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
+        sliding = sliding_audit_of(measures, tuple(mode_names))
     elif audit:
         from smcimm.study.sliding_audit import sliding_audit
 
-        result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
-    return result
+        sliding = sliding_audit(timeseries, tuple(mode_names))
+    return SeedMetrics(
+        seed=int(seed),
+        smc=smc,
+        smc_imm=smc_imm,
+        improvement={state: _ratio(smc.rmse[state], smc_imm.rmse[state]) for state in STATE_NAMES},
+        sliding=sliding,
+    )
 
 
 def _ratio(numerator: float, denominator: float) -> float:
@@ -172,7 +294,7 @@ def student_t_quantile(p: float, df: int) -> float:
     return t
 
 
-def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
+def improvement_interval(ratios: Sequence[float]) -> ImprovementInterval:
     """Mean of the per-seed improvement ratios and its 95% confidence interval.
 
     Parameters
@@ -182,49 +304,49 @@ def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
 
     Returns
     -------
-    dict
-        ``{"mean", "ci95": [lo, hi], "ci_method"}``: Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
+    ImprovementInterval
+        Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
         for n >= 2; for n = 1 the degenerate ``[ratio, ratio]`` (``ci_method`` says so).
     """
     values = np.asarray(ratios, dtype=float)
     mean = float(np.mean(values))
     if values.size < 2:
-        return {
-            "mean": mean,
-            "ci95": [mean, mean],
-            "ci_method": "single seed: no interval, ci95 = [ratio, ratio]",
-        }
+        return ImprovementInterval(mean, (mean, mean), "single seed: no interval, ci95 = [ratio, ratio]")
     half_width = (
         student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
     )
-    return {
-        "mean": mean,
-        "ci95": [mean - half_width, mean + half_width],
-        "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})",
-    }
+    return ImprovementInterval(
+        mean,
+        (mean - half_width, mean + half_width),
+        f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})",
+    )
 
 
-def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
-    first = per_seed[0][controller]
-    result: dict[str, Any] = {}
-    for key, value in first.items():
-        if isinstance(value, Mapping):
-            result[key] = {
-                state: float(np.mean([s[controller][key][state] for s in per_seed])) for state in value
-            }
-        else:
-            result[key] = float(np.mean([s[controller][key] for s in per_seed]))
-    return result
+def _mean_of(per_seed: Sequence[SeedMetrics], controller: str) -> ControllerMetrics:
+    runs = [getattr(s, controller) for s in per_seed]
+
+    def mean(values) -> float:
+        return float(np.mean(list(values)))
+
+    def per_state(key: str) -> dict[str, float]:
+        return {state: mean(getattr(r, key)[state] for r in runs) for state in getattr(runs[0], key)}
+
+    return ControllerMetrics(
+        rmse=per_state("rmse"),
+        max_abs=per_state("max_abs"),
+        du_rms=mean(r.du_rms for r in runs),
+        mode_accuracy=mean(r.mode_accuracy for r in runs) if runs[0].mode_accuracy is not None else None,
+    )
 
 
 def aggregate_metrics(
-    per_seed: Sequence[Mapping], scenario_name: str, steps: int, backend: str
-) -> dict[str, Any]:
+    per_seed: Sequence[SeedMetrics], scenario_name: str, steps: int, backend: str
+) -> RunMetrics:
     """The ``metrics.json`` document.
 
     Parameters
     ----------
-    per_seed : sequence of dict
+    per_seed : sequence of SeedMetrics
         :func:`seed_metrics` of each seed (at least one).
     scenario_name : str
     steps : int
@@ -233,35 +355,32 @@ def aggregate_metrics(
 
     Returns
     -------
-    dict
-        ``{"scenario", "steps", "seeds", "backend", "controllers": {"smc": {rmse, max_abs, du_rms},
-        "smc_imm": {..., mode_accuracy}} (means over seeds), "improvement": {state: {mean, ci95,
-        ci_method}}, "per_seed": [...]}``, and ``"sliding"``
-        (:func:`smcimm.study.sliding_audit.aggregate_sliding`) when the seeds carry the audit.
+    RunMetrics
+        Without ``provenance``.
     """
     if not per_seed:
         raise ValueError("aggregate_metrics needs at least one seed")
-    return {
-        "scenario": scenario_name,
-        "steps": int(steps),
-        "seeds": len(per_seed),
-        "backend": backend,
-        "controllers": {name: _mean_of(per_seed, name) for name in CONTROLLERS},
-        "improvement": {
-            state: improvement_interval([s["improvement"][state] for s in per_seed]) for state in STATE_NAMES
+    return RunMetrics(
+        scenario=scenario_name,
+        steps=int(steps),
+        seeds=len(per_seed),
+        backend=backend,
+        controllers={name: _mean_of(per_seed, name) for name in CONTROLLERS},
+        improvement={
+            state: improvement_interval([s.improvement[state] for s in per_seed]) for state in STATE_NAMES
         },
-        "per_seed": list(per_seed),
-        **_sliding_over_seeds(per_seed),
-    }
+        per_seed=tuple(per_seed),
+        sliding=_sliding_over_seeds(per_seed),
+    )
 
 
-def _sliding_over_seeds(per_seed: Sequence[Mapping]) -> dict[str, Any]:
-    """``{"sliding": aggregate}`` when every seed carries its audit, else nothing."""
-    if not all("sliding" in s for s in per_seed):
-        return {}
+def _sliding_over_seeds(per_seed: Sequence[SeedMetrics]) -> dict[str, Any] | None:
+    """The aggregate audit when every seed carries its audit, else None."""
+    if not all(s.sliding is not None for s in per_seed):
+        return None
     from smcimm.study.sliding_audit import aggregate_sliding
 
-    return {"sliding": aggregate_sliding([s["sliding"] for s in per_seed])}
+    return aggregate_sliding([s.sliding for s in per_seed])
 
 
 def _json_safe(value: Any) -> Any:
@@ -274,7 +393,7 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def dump_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
-    """Write ``metrics`` as strict JSON (non-finite numbers become ``null``), indented."""
+def dump_metrics(metrics: RunMetrics, path: str | Path) -> None:
+    """Write ``metrics`` as strict JSON (its mapping; non-finite numbers become ``null``), indented."""
     text = json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
     Path(path).write_text(text + "\n", encoding="utf-8")

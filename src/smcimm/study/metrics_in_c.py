@@ -24,6 +24,7 @@ Layouts (doubles; ``r`` plant modes, ``n_s`` switches):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from smcimm.io.matrices import state_names
+from smcimm.study.metrics import ControllerMetrics
 from smcimm.study.sliding_audit import CONTROLLERS, gain_terms, trajectory_gain
 
 __all__ = [
@@ -248,14 +250,14 @@ def _gain(desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
     )
 
 
-def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:
+def controller_metrics_of(measures: RunMeasures, controller: str) -> ControllerMetrics:
     """:func:`smcimm.study.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
-    return {
-        "rmse": {s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
-        "max_abs": {s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
-        "du_rms": math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
-    }
+    return ControllerMetrics(
+        rmse={s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
+        max_abs={s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
+        du_rms=math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
+    )
 
 
 def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[str, dict]:
@@ -296,14 +298,12 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
     return out
 
 
-def seed_metrics_of(measures: RunMeasures, seed: int) -> dict[str, Any]:
-    """The seed and per-controller part of :func:`smcimm.study.metrics.seed_metrics` (which adds the
-    improvement ratios and the sliding audit)."""
-    result: dict[str, Any] = {"seed": int(seed)}
-    for name in CONTROLLERS:
-        result[name] = controller_metrics_of(measures, name)
-    result["smc_imm"]["mode_accuracy"] = float(measures.values["smc_imm"][_M["CORRECT"]] / measures.steps)
-    return result
+def seed_metrics_of(measures: RunMeasures) -> tuple[ControllerMetrics, ControllerMetrics]:
+    """The per-controller part of :func:`smcimm.study.metrics.seed_metrics` (which adds the seed, the
+    improvement ratios and the sliding audit): SMC's and SMC-IMM's (with ``mode_accuracy``)."""
+    smc, smc_imm = (controller_metrics_of(measures, name) for name in CONTROLLERS)
+    accuracy = float(measures.values["smc_imm"][_M["CORRECT"]] / measures.steps)
+    return smc, dataclasses.replace(smc_imm, mode_accuracy=accuracy)
 
 
 def study_measures_of(measures: RunMeasures, controller: str) -> dict[str, float]:

@@ -19,7 +19,7 @@ MODE_ACCURACY_MIN = 0.9
 def ci95(values) -> tuple[float, float, float]:
     """Mean and Student-t 95% confidence interval of the mean over seeds (:mod:`smcimm.study.metrics`)."""
     interval = improvement_interval(values)
-    return interval["mean"], interval["ci95"][0], interval["ci95"][1]
+    return interval.mean, interval.ci95[0], interval.ci95[1]
 
 
 def summarise(rows: list[dict]) -> dict[str, dict[str, tuple[float, float, float]]]:

@@ -100,11 +100,12 @@ def study_row(ts: dict) -> dict[str, float]:
     headline = seed_metrics(ts, seed=0)
     row: dict[str, float] = {}
     for prefix in CONTROLLERS:
-        row.update({f"{prefix}_rmse_{s}": v for s, v in headline[prefix]["rmse"].items()})
-        row[f"{prefix}_du_rms"] = headline[prefix]["du_rms"]
+        controller = getattr(headline, prefix)
+        row.update({f"{prefix}_rmse_{s}": v for s, v in controller.rmse.items()})
+        row[f"{prefix}_du_rms"] = controller.du_rms
         row.update(_controller_measures(ts, prefix, sample_time, switches))
-    row.update({f"improvement_{s}": v for s, v in headline["improvement"].items()})
-    row["mode_accuracy"] = headline["smc_imm"]["mode_accuracy"]
+    row.update({f"improvement_{s}": v for s, v in headline.improvement.items()})
+    row["mode_accuracy"] = headline.smc_imm.mode_accuracy
     if getattr(ts, "measures", None) is not None:
         row.update(
             {
