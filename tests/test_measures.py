@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 
@@ -21,6 +22,7 @@ from smcimm.study.metrics_in_c import (
     finite,
     run_marks,
 )
+from smcimm.study.sliding_audit import HOLD_LIMIT
 from smcimm.study.sweep_metrics import high_frequency_rms, study_row
 
 
@@ -54,7 +56,7 @@ def _same(a, b) -> bool:
 def _both(run) -> tuple[dict, dict]:
     """(the run's metrics from its measures, numpy's from its arrays)."""
     assert run.measures is not None
-    plain = dict(run)  # the arrays alone: numpy's functions
+    plain = dataclasses.replace(run, measures=None)  # the arrays alone: numpy's functions
     names = mode_names()
     return (
         {"seed": seed_metrics(run, 3, names), "study": study_row(run)},
@@ -159,8 +161,9 @@ def test_the_audit_holds_readings_beyond_the_runs_own_z_limit(compiled, monkeypa
     assert float(run["tuning_z_limit"]) == 10.0 and run["smc_imm_skipped"].sum() == 3
     measured, numpy_ = _both(run)
     assert _same(measured, numpy_)
-    unrecorded = {k: v for k, v in run.items() if k != "tuning_z_limit"}
-    assert not _same(seed_metrics(unrecorded, 3, mode_names())["sliding"], measured["seed"]["sliding"])
+    # audited with the default bound instead of the run's, the held readings differ
+    default = dataclasses.replace(run, measures=None, tuning_z_limit=np.array(HOLD_LIMIT))
+    assert not _same(seed_metrics(default, 3, mode_names())["sliding"], measured["seed"]["sliding"])
 
 
 def test_a_run_with_a_non_finite_state_is_measured_by_numpy(compiled, monkeypatch):

@@ -17,11 +17,28 @@ import numpy as np
 if TYPE_CHECKING:
     from smcimm.study.metrics_in_c import RunMeasures
 
-__all__ = ["TIMESERIES_KEYS", "TimeseriesFileError", "Timeseries"]
+__all__ = ["TIMESERIES_KEYS", "TimeseriesFileError", "ControllerLog", "Timeseries"]
 
 
 class TimeseriesFileError(ValueError):
     """A timeseries file is missing, unreadable or lacks a key (one line: the file and the key)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerLog:
+    """One controller's arrays of a run (:meth:`Timeseries.log`).
+
+    Attributes
+    ----------
+    x, z : ndarray, shape (N, 3)
+        True state x_k and measurement z_k [m, m/s, m/s^2].
+    u : ndarray, shape (N,)
+        Applied input u_k [rad/s].
+    """
+
+    x: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,6 +151,12 @@ class Timeseries(Mapping):
 
     def __len__(self) -> int:
         return len(TIMESERIES_KEYS)
+
+    def log(self, controller: str) -> ControllerLog:
+        """The arrays of ``controller`` ("smc" or "smc_imm"): its ``<controller>_x``, ``_z``, ``_u``."""
+        if controller not in ("smc", "smc_imm"):
+            raise ValueError(f"controller {controller!r}: expected 'smc' or 'smc_imm'")
+        return ControllerLog(*(getattr(self, f"{controller}_{name}") for name in ("x", "z", "u")))
 
     def save(self, path: str | Path) -> None:
         """Write ``timeseries.npz``: one array per key (:data:`TIMESERIES_KEYS`, in that order)."""

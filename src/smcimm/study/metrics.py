@@ -17,12 +17,15 @@ import sys
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from smcimm.io.matrices import state_names
 from smcimm.study.sliding_audit import CONTROLLERS
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = [
     "student_t_quantile",
@@ -192,9 +195,7 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> Controll
     )
 
 
-def seed_metrics(
-    timeseries: Mapping[str, np.ndarray], seed: int, mode_names: Sequence[str] | None = None
-) -> SeedMetrics:
+def seed_metrics(timeseries: Timeseries, seed: int, mode_names: Sequence[str] | None = None) -> SeedMetrics:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
@@ -207,19 +208,17 @@ def seed_metrics(
     -------
     SeedMetrics
     """
-    audit = mode_names is not None and "tuning_epsilon" in timeseries
-    measures = getattr(timeseries, "measures", None)
+    audit = mode_names is not None
+    measures = timeseries.measures
     if measures is not None:
         from smcimm.study.metrics_in_c import seed_metrics_of
 
         smc, smc_imm = seed_metrics_of(measures)
     else:
-        smc, smc_imm = (
-            controller_metrics(timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"])
-            for name in CONTROLLERS
-        )
-        estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
-        accuracy = float(np.mean(estimated_mode == timeseries["mode"]))
+        logs = [timeseries.log(name) for name in CONTROLLERS]
+        smc, smc_imm = (controller_metrics(timeseries.xd, log.x, log.u) for log in logs)
+        estimated_mode = np.argmax(timeseries.smc_imm_mu, axis=1)
+        accuracy = float(np.mean(estimated_mode == timeseries.mode))
         smc_imm = dataclasses.replace(smc_imm, mode_accuracy=accuracy)
     sliding = None
     if audit and measures is not None:

@@ -1,11 +1,13 @@
 """Per-run measures of the reproduction study, beyond the headline RMSEs of ``metrics``.
 
-Every function takes the timeseries dict of :func:`smcimm.sim.simulate.simulate` and returns plain floats;
+Every function takes the timeseries of :func:`smcimm.sim.simulate.simulate` and returns plain floats;
 one that carries its run's ``measures`` (the compiled backend, :mod:`smcimm.study.metrics_in_c`) gives the same
 numbers from them, and only the chattering measure (an FFT of u) passes over an array.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +20,9 @@ from smcimm.study.metrics_in_c import (
     sliding_audit_of,
     study_measures_of,
 )
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = [
     "STATES",
@@ -55,9 +60,10 @@ def high_frequency_rms(u: np.ndarray, sample_time: float, cutoff_hz: float = HIG
     return float(np.sqrt(energy / n / n))
 
 
-def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np.ndarray) -> dict:
-    u = ts[f"{prefix}_u"]
-    measures = getattr(ts, "measures", None)
+def _controller_measures(ts: Timeseries, prefix: str, sample_time: float, switches: np.ndarray) -> dict:
+    log = ts.log(prefix)
+    u = log.u
+    measures = ts.measures
     if measures is not None:
         row = {
             f"{prefix}_{key}": value
@@ -65,7 +71,7 @@ def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np
             if key.startswith("switch_peak_")
         }
     else:
-        error = ts["xd"] - ts[f"{prefix}_x"]
+        error = ts.xd - log.x
         window = int(round(SWITCH_WINDOW_S / sample_time))
         row = {}
         for i, state in enumerate(STATES):
@@ -75,14 +81,13 @@ def _controller_measures(ts: dict, prefix: str, sample_time: float, switches: np
     return row
 
 
-def study_row(ts: dict) -> dict[str, float]:
+def study_row(ts: Timeseries) -> dict[str, float]:
     """All measures of one run, as a flat row.
 
     Parameters
     ----------
-    ts : dict
-        Timeseries of :func:`smcimm.sim.simulate.simulate` (``t``, ``mode``, ``xd``, ``*_x``, ``*_u``,
-        ``smc_imm_mu``).
+    ts : smcimm.sim.timeseries.Timeseries
+        Of :func:`smcimm.sim.simulate.simulate`; its ``measures`` when it carries them.
 
     Returns
     -------
@@ -95,8 +100,8 @@ def study_row(ts: dict) -> dict[str, float]:
         ``normal_probability_mae`` (mean |mu_normal - [true mode is normal]|); ``{..}_violation_fraction``,
         ``{..}_in_layer_fraction``, ``{..}_max_excursion`` of the sliding audit over the whole run.
     """
-    sample_time = float(ts["t"][1] - ts["t"][0])
-    switches = fault_switch_steps(ts["mode"])
+    sample_time = float(ts.t[1] - ts.t[0])
+    switches = fault_switch_steps(ts.mode)
     headline = seed_metrics(ts, seed=0)
     row: dict[str, float] = {}
     for prefix in CONTROLLERS:
@@ -106,7 +111,7 @@ def study_row(ts: dict) -> dict[str, float]:
         row.update(_controller_measures(ts, prefix, sample_time, switches))
     row.update({f"improvement_{s}": v for s, v in headline.improvement.items()})
     row["mode_accuracy"] = headline.smc_imm.mode_accuracy
-    if getattr(ts, "measures", None) is not None:
+    if ts.measures is not None:
         row.update(
             {
                 key: value
@@ -115,21 +120,19 @@ def study_row(ts: dict) -> dict[str, float]:
             }
         )
     else:
-        correct = np.argmax(ts["smc_imm_mu"], axis=1) == ts["mode"]
-        near = (ts["t"] >= NEAR_3S[0]) & (ts["t"] < NEAR_3S[1])
+        correct = np.argmax(ts.smc_imm_mu, axis=1) == ts.mode
+        near = (ts.t >= NEAR_3S[0]) & (ts.t < NEAR_3S[1])
         row["misclassified_near_3s"] = float(1.0 - correct[near].mean()) if near.any() else float("nan")
-        row["normal_probability_mae"] = float(np.mean(np.abs(ts["smc_imm_mu"][:, 0] - (ts["mode"] == 0))))
+        row["normal_probability_mae"] = float(np.mean(np.abs(ts.smc_imm_mu[:, 0] - (ts.mode == 0))))
     row.update(_sliding_measures(ts))
     return row
 
 
-def _sliding_measures(ts: dict) -> dict[str, float]:
+def _sliding_measures(ts: Timeseries) -> dict[str, float]:
     """``{..}_violation_fraction``, ``{..}_in_layer_fraction``, ``{..}_max_excursion`` over every step
     (:func:`smcimm.study.sliding_audit.sliding_audit`, entry ``"all"``); NaN where the law's input is not recorded."""
-    if "tuning_epsilon" not in ts:
-        return {}
-    names = tuple(str(i) for i in range(len(ts["imm_F"])))
-    if getattr(ts, "measures", None) is not None:
+    names = tuple(str(i) for i in range(len(ts.imm_F)))
+    if ts.measures is not None:
         audit = sliding_audit_of(ts.measures, names)
     else:
         from smcimm.study.sliding_audit import sliding_audit
