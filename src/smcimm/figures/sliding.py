@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file (Agg canvas)
 
 from smcimm.figures.canvas import save_png, sparse_ticks
 from smcimm.study.sliding_audit import run_quantities
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = ["SLIDING_FIGURE_FILE", "write_sliding_figure"]
 
@@ -19,7 +23,7 @@ _WINDOW_S = (-0.002, 0.012)
 
 
 def write_sliding_figure(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     out_dir: str | Path,
     sample_time: float,
@@ -30,8 +34,8 @@ def write_sliding_figure(
 
     Parameters
     ----------
-    timeseries : mapping
-        :func:`smcimm.sim.simulate.simulate` output (with the recorded tuning).
+    timeseries : smcimm.sim.timeseries.Timeseries
+        :func:`smcimm.sim.simulate.simulate` output.
     mode_names : sequence of str
         Names of the modes, for the titles.
     out_dir : str or Path
@@ -45,9 +49,9 @@ def write_sliding_figure(
     -------
     Path
     """
-    mode = np.asarray(timeseries["mode"])
+    mode = np.asarray(timeseries.mode)
     switches = np.flatnonzero(np.diff(mode)) + 1
-    t = np.asarray(timeseries["t"])
+    t = np.asarray(timeseries.t)
     rows = [
         (name, label, run_quantities(timeseries, name))
         for name, label in (("smc", "SMC"), ("smc_imm", "SMC-IMM"))

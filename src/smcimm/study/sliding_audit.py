@@ -13,9 +13,12 @@ tuning), so the audit of ``metrics.json`` can be checked against ``timeseries.np
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = [
     "CONTROLLERS",
@@ -252,24 +255,24 @@ def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def run_quantities(
-    timeseries: Mapping[str, np.ndarray], controller: str, law_input: bool = True
+    timeseries: Timeseries, controller: str, law_input: bool = True
 ) -> dict[str, np.ndarray] | None:
-    """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
+    """:func:`law_quantities` of one controller of a recorded run (a run, or ``timeseries.npz`` loaded).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
     initial estimate ``imm_x0``, with the run's validity bound, :func:`hold_limit_of`). Returns None for the SMC-IMM acting
     on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input`` False:
     without ``u_law`` (the audit needs no model).
     """
-    if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
+    if controller == "smc_imm" and float(timeseries.tuning_use_estimate) > 0.5:
         return None
-    y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"], hold_limit_of(timeseries))
-    xd = np.asarray(timeseries["xd"], dtype=float)
+    y = held_measurement(timeseries.log(controller).z, timeseries.imm_x0, hold_limit_of(timeseries))
+    xd = np.asarray(timeseries.xd, dtype=float)
     if not law_input:
         return _sliding_quantities(y, xd, **tuning_of(timeseries))
-    xd_next = np.vstack([xd[1:], np.asarray(timeseries["xd_final"], dtype=float)[None, :]])
-    mu = np.asarray(timeseries["smc_imm_mu"], dtype=float) if controller == "smc_imm" else None
-    F_hat, G_hat = controller_matrices(np.asarray(timeseries["imm_F"]), np.asarray(timeseries["imm_G"]), mu)
+    xd_next = np.vstack([xd[1:], np.asarray(timeseries.xd_final, dtype=float)[None, :]])
+    mu = np.asarray(timeseries.smc_imm_mu, dtype=float) if controller == "smc_imm" else None
+    F_hat, G_hat = controller_matrices(np.asarray(timeseries.imm_F), np.asarray(timeseries.imm_G), mu)
     return law_quantities(y, xd, xd_next, F_hat, G_hat, **tuning_of(timeseries))
 
 
@@ -283,7 +286,7 @@ def _reaching_steps(s: np.ndarray, psi: np.ndarray, switches: np.ndarray) -> lis
     return result
 
 
-def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, ...]) -> dict[str, dict]:
+def sliding_audit(timeseries: Timeseries, mode_names: tuple[str, ...]) -> dict[str, dict]:
     """The sliding audit of one run: per controller and per true mode.
 
     Returns
@@ -296,7 +299,7 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
         |s_k| <= psi_k; None if never]}}``. A controller whose law input is not recorded
         (:func:`run_quantities` None) has None in place of its dicts.
     """
-    modes = np.asarray(timeseries["mode"])
+    modes = np.asarray(timeseries.mode)
     switches = np.flatnonzero(np.diff(modes)) + 1
     out: dict[str, dict] = {
         key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion", "reaching_steps")
