@@ -8,17 +8,19 @@ import pytest
 
 from smcimm.figures.envelope import envelope, figure_columns
 from smcimm.figures.paper import FIGURE_FILES, build_figures, mode_intervals, write_figures
+from smcimm.sim.timeseries import TIMESERIES_KEYS, Timeseries
 
 T = 1e-4
 
 
-def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> dict:
+def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> Timeseries:
+    """A run with what the figures draw (the other fields empty)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * T
     mode = np.minimum((np.arange(n) * (r + 1)) // n, r - 1)  # modes 0, 1, ..., r-1 in turn (0 twice)
     xd = np.column_stack([0.07 + 0.05 * np.sin(t), 0.05 * np.cos(t), -0.05 * np.sin(t)])
     mu = rng.random((n, r))
-    return {
+    drawn = {
         "t": t,
         "mode": mode,
         "xd": xd,
@@ -26,6 +28,7 @@ def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> dict:
         "smc_imm_x": xd + 2e-4 * rng.standard_normal((n, 3)),
         "smc_imm_mu": mu / mu.sum(axis=1, keepdims=True),
     }
+    return Timeseries(**{key: drawn.get(key, np.empty(0)) for key in TIMESERIES_KEYS})
 
 
 def _names(r: int) -> tuple[str, ...]:

@@ -16,8 +16,9 @@ minimum to maximum, the smooth ones as lines through it. Legends sit outside the
 from __future__ import annotations
 
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files (Agg canvas)
@@ -25,6 +26,9 @@ from matplotlib.figure import Figure  # no pyplot: figures are only written to f
 from smcimm.figures.canvas import save_png, sparse_ticks
 from smcimm.figures.envelope import envelope, figure_columns
 from smcimm.io.matrices import plant_states
+
+if TYPE_CHECKING:
+    from smcimm.sim.timeseries import Timeseries
 
 __all__ = ["FIGURE_FILES", "ERROR_UNITS", "mode_intervals", "build_figures", "write_figures"]
 
@@ -166,7 +170,7 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
     ax.set_title(f"Figure {number}: desired EHA {state} trajectory\n{caption}", y=1.0)
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
-    _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
+    _trace(ax, ts.t, ts.xd[:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _shade_faults(ax, intervals, names)
     _corner_legend(ax, "right", fontsize=8)
     fig.subplots_adjust(**_MARGINS, top=_top(fig, 2), bottom=_bottom(fig))
@@ -191,7 +195,7 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    r = ts["smc_imm_mu"].shape[1]
+    r = ts.smc_imm_mu.shape[1]
     fig = Figure(figsize=(8, 1.9 * r + 1.4), dpi=120)
     axes = fig.subplots(r, 1, sharex=True, squeeze=False)
     axes = axes[:, 0]
@@ -199,13 +203,13 @@ def _probability_figure(ts, intervals, names, sample_time: float, caption: str):
     window = max(1, int(round(_SMOOTHING_WINDOW_S / sample_time)))
     average = f"estimated, {1e3 * window * sample_time:g} ms moving average"
     for j, ax in enumerate(axes):
-        estimated = ts["smc_imm_mu"][:, j]
+        estimated = ts.smc_imm_mu[:, j]
         for index, start, end in intervals:
             if index == j:
                 ax.axvspan(start, end, color="tab:green", alpha=0.18, linewidth=0)
-        _band(ax, ts["t"], estimated, "tab:blue", 0.15)
-        _trace(ax, ts["t"], _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
-        _trace(ax, ts["t"], (ts["mode"] == j).astype(float), color="black", linewidth=1.0)
+        _band(ax, ts.t, estimated, "tab:blue", 0.15)
+        _trace(ax, ts.t, _moving_average(estimated, window), color="tab:blue", linewidth=1.2)
+        _trace(ax, ts.t, (ts.mode == j).astype(float), color="black", linewidth=1.0)
         ax.set_ylim(-0.05, 1.1)
         _style(ax, f"μ {names[j]} [-]")
     axes[-1].set_xlabel("Time [s]")
@@ -229,12 +233,12 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
     axes = fig.subplots(2, 1, sharex=True, sharey=True)
     fig.suptitle(f"Figure {number}: {state} tracking error, SMC and SMC-IMM\n{caption}")
     for ax, (prefix, label, colour) in zip(axes, _CONTROLLERS):
-        error = scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column])
+        error = scale * (ts.xd[:, column] - ts.log(prefix).x[:, column])
         rms = float(np.sqrt(np.mean(error**2)))
-        _band(ax, ts["t"], error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
+        _band(ax, ts.t, error, colour, 0.6, label=f"{label}, per step (RMS {rms:.3g} {unit})")
         _trace(
             ax,
-            ts["t"],
+            ts.t,
             _moving_average(error, window),
             color="black",
             linewidth=1.0,
@@ -250,7 +254,7 @@ def _error_figure(ts, intervals, names, number: int, column: int, caption: str, 
 
 
 def build_figures(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     sample_time: float,
     scenario: str = "",
@@ -263,7 +267,7 @@ def build_figures(
     dict of int -> callable() -> matplotlib.figure.Figure
         In :data:`FIGURE_FILES` order; each call draws one figure (the caller closes it).
     """
-    intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
+    intervals = mode_intervals(timeseries.t, timeseries.mode, sample_time)
     caption = f"scenario {scenario or '(unnamed)'}, seed {seed}"
     ts, names = timeseries, mode_names
     figures = {
@@ -281,7 +285,7 @@ def build_figures(
 
 
 def write_figures(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     out_dir: str | Path,
     sample_time: float,
@@ -294,8 +298,8 @@ def write_figures(
 
     Parameters
     ----------
-    timeseries : mapping
-        :func:`smcimm.sim.simulate.simulate` output (keys t, mode, xd, smc_x, smc_imm_x, smc_imm_mu).
+    timeseries : smcimm.sim.timeseries.Timeseries
+        :func:`smcimm.sim.simulate.simulate` output (drawn: t, mode, xd, smc_x, smc_imm_x, smc_imm_mu).
     mode_names : sequence of str
         Names of the r modes (index 0 nominal), for the labels.
     out_dir : str or Path
