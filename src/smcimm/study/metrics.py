@@ -14,7 +14,7 @@ import dataclasses
 import json
 import math
 import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from smcimm.io.matrices import state_names
-from smcimm.study.sliding_audit import CONTROLLERS
+from smcimm.study.record import MappingRecord
+from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit
 
 if TYPE_CHECKING:
     from smcimm.sim.timeseries import Timeseries
@@ -51,30 +52,8 @@ def _per_state(values: np.ndarray) -> dict[str, float]:
     return {name: float(value) for name, value in zip(STATE_NAMES, values)}
 
 
-class _Record(Mapping):
-    """A frozen record that is also a read-only mapping of its fields (in field order, a field that is
-    None left out): the mapping is what ``metrics.json`` holds (:func:`dump_metrics`), so the file keeps
-    its keys and their order, and a reader of the file and of a run see the same structure."""
-
-    __slots__ = ()
-
-    def _keys(self) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(self) if getattr(self, f.name) is not None)
-
-    def __getitem__(self, key: str) -> Any:
-        if key not in self._keys():
-            raise KeyError(key)
-        return getattr(self, key)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._keys())
-
-    def __len__(self) -> int:
-        return len(self._keys())
-
-
 @dataclass(frozen=True, eq=False)
-class ControllerMetrics(_Record):
+class ControllerMetrics(MappingRecord):
     """Tracking metrics of one controller (:func:`controller_metrics`), or their means over seeds.
 
     Attributes
@@ -94,7 +73,7 @@ class ControllerMetrics(_Record):
 
 
 @dataclass(frozen=True, eq=False)
-class SeedMetrics(_Record):
+class SeedMetrics(MappingRecord):
     """Metrics of one seed (:func:`seed_metrics`).
 
     Attributes
@@ -103,7 +82,7 @@ class SeedMetrics(_Record):
     smc, smc_imm : ControllerMetrics
     improvement : Mapping[str, float]
         SMC rmse / SMC-IMM rmse per state (inf for a zero SMC-IMM rmse).
-    sliding : dict or None
+    sliding : smcimm.study.sliding_audit.SlidingAudit or None
         :func:`smcimm.study.sliding_audit.sliding_audit` of the run, when audited.
     """
 
@@ -111,11 +90,11 @@ class SeedMetrics(_Record):
     smc: ControllerMetrics
     smc_imm: ControllerMetrics
     improvement: Mapping[str, float]
-    sliding: Mapping[str, Any] | None = None
+    sliding: SlidingAudit | None = None
 
 
 @dataclass(frozen=True, eq=False)
-class ImprovementInterval(_Record):
+class ImprovementInterval(MappingRecord):
     """Mean of per-seed improvement ratios and its 95% interval (:func:`improvement_interval`).
 
     Attributes
@@ -133,7 +112,7 @@ class ImprovementInterval(_Record):
 
 
 @dataclass(frozen=True, eq=False)
-class RunMetrics(_Record):
+class RunMetrics(MappingRecord):
     """The ``metrics.json`` document (:func:`aggregate_metrics`; written by :func:`dump_metrics`).
 
     Attributes
@@ -148,7 +127,7 @@ class RunMetrics(_Record):
     improvement : Mapping[str, ImprovementInterval]
         Per state.
     per_seed : tuple of SeedMetrics
-    sliding : dict or None
+    sliding : smcimm.study.sliding_audit.SlidingAudit or None
         :func:`smcimm.study.sliding_audit.aggregate_sliding` when every seed carries its audit.
     provenance : dict or None
         :func:`smcimm.io.provenance.provenance` of the run (``reproduce`` adds it).
@@ -161,7 +140,7 @@ class RunMetrics(_Record):
     controllers: Mapping[str, ControllerMetrics]
     improvement: Mapping[str, ImprovementInterval]
     per_seed: tuple[SeedMetrics, ...]
-    sliding: Mapping[str, Any] | None = None
+    sliding: SlidingAudit | None = None
     provenance: Mapping[str, Any] | None = None
 
 
@@ -373,7 +352,7 @@ def aggregate_metrics(
     )
 
 
-def _sliding_over_seeds(per_seed: Sequence[SeedMetrics]) -> dict[str, Any] | None:
+def _sliding_over_seeds(per_seed: Sequence[SeedMetrics]) -> SlidingAudit | None:
     """The aggregate audit when every seed carries its audit, else None."""
     if not all(s.sliding is not None for s in per_seed):
         return None

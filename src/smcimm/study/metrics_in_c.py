@@ -34,7 +34,7 @@ import numpy as np
 
 from smcimm.io.matrices import state_names
 from smcimm.study.metrics import ControllerMetrics
-from smcimm.study.sliding_audit import CONTROLLERS, gain_terms, trajectory_gain
+from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit, gain_terms, trajectory_gain
 
 __all__ = [
     "SWITCH_WINDOW_S",
@@ -260,7 +260,7 @@ def controller_metrics_of(measures: RunMeasures, controller: str) -> ControllerM
     )
 
 
-def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[str, dict]:
+def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> SlidingAudit:
     """:func:`smcimm.study.sliding_audit.sliding_audit` of the run."""
     out: dict[str, dict] = {key: {} for key in _AUDIT_KEYS}
     r, marks, n = measures.n_modes, measures.marks, measures.steps
@@ -295,7 +295,7 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
             float(blocks[:, 1].sum() / total_after) if total_after else None
         )
         out["max_excursion"][controller]["all"] = float(blocks[:, 2].max()) if total_after else None
-    return out
+    return SlidingAudit(**out)
 
 
 def seed_metrics_of(measures: RunMeasures) -> tuple[ControllerMetrics, ControllerMetrics]:

@@ -13,9 +13,12 @@ tuning), so the audit of ``metrics.json`` can be checked against ``timeseries.np
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from smcimm.study.record import MappingRecord
 
 if TYPE_CHECKING:
     from smcimm.sim.timeseries import Timeseries
@@ -286,12 +289,33 @@ def _reaching_steps(s: np.ndarray, psi: np.ndarray, switches: np.ndarray) -> lis
     return result
 
 
-def sliding_audit(timeseries: Timeseries, mode_names: tuple[str, ...]) -> dict[str, dict]:
+@dataclass(frozen=True, eq=False)
+class SlidingAudit(MappingRecord):
+    """The sliding audit of a run (:func:`sliding_audit`) or over seeds (:func:`aggregate_sliding`).
+
+    Each attribute is ``{controller: {mode or "all": value}}``, a controller None where its law's
+    input is not recorded, a value None for a mode with no steps (see :func:`sliding_audit`).
+
+    Attributes
+    ----------
+    violation_fraction, in_layer_fraction, max_excursion : Mapping
+        Fractions of steps, and max |s_k| / psi_k.
+    reaching_steps : Mapping
+        ``{controller: {mode: [steps per switch into the mode, None if never]}}`` (no "all").
+    """
+
+    violation_fraction: Mapping[str, Mapping[str, float | None] | None]
+    in_layer_fraction: Mapping[str, Mapping[str, float | None] | None]
+    max_excursion: Mapping[str, Mapping[str, float | None] | None]
+    reaching_steps: Mapping[str, Mapping[str, list[int | None]] | None]
+
+
+def sliding_audit(timeseries: Timeseries, mode_names: tuple[str, ...]) -> SlidingAudit:
     """The sliding audit of one run: per controller and per true mode.
 
     Returns
     -------
-    dict
+    SlidingAudit
         ``violation_fraction`` (steps with |C w_k| > gamma_k), ``in_layer_fraction`` (steps after the
         first entry with |s_k| <= psi_k), ``max_excursion`` (max |s_k| / psi_k, after the first entry),
         each ``{controller: {mode: value, "all": value over every step}}`` (None for a mode with no
@@ -332,7 +356,7 @@ def sliding_audit(timeseries: Timeseries, mode_names: tuple[str, ...]) -> dict[s
                 out["reaching_steps"][controller][name] = [
                     r for k, r in zip(switches, reach) if modes[k] == i
                 ]
-    return out
+    return SlidingAudit(**out)
 
 
 def _combine(values: list, how) -> Any:
@@ -341,7 +365,7 @@ def _combine(values: list, how) -> Any:
     return float(how(values))
 
 
-def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
+def aggregate_sliding(audits: list[SlidingAudit]) -> SlidingAudit:
     """:func:`sliding_audit` over seeds: mean violation and in-layer fractions, max excursion, and per
     switch the largest reaching time (None if some seed never reached the layer)."""
     first = audits[0]
@@ -372,25 +396,25 @@ def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
         }
         for c in reach
     }
-    return out
+    return SlidingAudit(**out)
 
 
-def format_sliding_summary(sliding: Mapping[str, dict]) -> str:
+def format_sliding_summary(sliding: SlidingAudit) -> str:
     """Lines for the ``reproduce`` summary: per controller and true mode, the audit's numbers."""
     lines = [
         "sliding condition (docs/stability.md): |C w_k| > gamma_k / in layer |s_k| <= psi_k / "
         "max |s_k|/psi_k / steps to reach the layer after switches into the mode"
     ]
     for controller, label in zip(CONTROLLERS, ("SMC", "SMC-IMM")):
-        if sliding["violation_fraction"][controller] is None:
+        if sliding.violation_fraction[controller] is None:
             lines.append(f"  {label}: not audited (the law's input is the unrecorded IMM estimate)")
             continue
-        for mode, violation in sliding["violation_fraction"][controller].items():
+        for mode, violation in sliding.violation_fraction[controller].items():
             if violation is None:
                 continue
-            layer = sliding["in_layer_fraction"][controller][mode]
-            excursion = sliding["max_excursion"][controller][mode]
-            reach = sliding["reaching_steps"][controller].get(mode, "-")
+            layer = sliding.in_layer_fraction[controller][mode]
+            excursion = sliding.max_excursion[controller][mode]
+            reach = sliding.reaching_steps[controller].get(mode, "-")
             lines.append(
                 f"  {label:<8}{mode:<10} violated {100 * violation:6.2f} %   in layer "
                 f"{'-' if layer is None else f'{100 * layer:6.2f} %'}   max excursion "
