@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from smcimm.io.matrices import state_names
-from smcimm.study.metrics import ControllerMetrics
+from smcimm.study.metric_records import ControllerMetrics
 from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit, gain_terms, trajectory_gain
 
 __all__ = [
