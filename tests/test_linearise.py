@@ -60,6 +60,16 @@ def test_coulomb_bound(models):
         assert bound == pytest.approx(expected, rel=1e-14, abs=1e-300)
 
 
+def test_coulomb_bound_is_computed_in_one_place(models):
+    """The generator's bounds are model.coulomb_bound's, which the certified gain of the simulation uses."""
+    import model
+
+    parameters = load_parameters()
+    assert list(models.coulomb_bounds) == [
+        model.coulomb_bound(parameters.mode_parameters(name)) for name in models.mode_names
+    ]
+
+
 @pytest.mark.paper
 def test_coulomb_bound_is_the_papers(models):
     assert models.coulomb_bounds[0] == pytest.approx(0.00948, abs=5e-6)
