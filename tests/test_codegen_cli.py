@@ -141,6 +141,12 @@ BAD_INPUTS = {
         _sub(r"^operating_point\s*=.*$", "operating_point = [0.0, 0.0, 0.0]"),
         "linearisation.operating_point[1]",
     ),
+    "state unit not the equations'": (
+        _sub(r'(?<=^velocity)(\s*= \{ unit = )"m/s"', r'\1"mm/s"'),
+        "states.velocity.unit",
+    ),
+    "missing state": (_sub(r"^acceleration\s*=.*\n", ""), "states"),
+    "input without unit": (_sub(r'^(pump_speed\s*=) \{ unit = "rad/s",', r"\1 {"), "input.pump_speed.unit"),
     "bad bound rule": (_sub(r"^rule\s*=.*$", 'rule = "guess"'), "bounds.rule"),
     "bound mode unknown": (_bound_mode("no_such_mode"), "bounds.mode"),
     "C G = 0": (
