@@ -22,17 +22,19 @@ from smcimm.figures.paper import (
     write_figures,
 )
 from smcimm.figures.sliding import sliding_figure
+from smcimm.study.timeseries import TIMESERIES_KEYS, Timeseries
 
 T = 1e-4
 
 
-def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> dict:
+def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> Timeseries:
+    """A run with what the figures draw (the other fields empty)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * T
     mode = np.minimum((np.arange(n) * (r + 1)) // n, r - 1)  # modes 0, 1, ..., r-1 in turn (the last twice)
     xd = np.column_stack([0.07 + 0.05 * np.sin(t), 0.05 * np.cos(t), -0.05 * np.sin(t)])
     mu = rng.random((n, r))
-    return {
+    drawn = {
         "t": t,
         "mode": mode,
         "xd": xd,
@@ -40,6 +42,7 @@ def _timeseries(n: int = 3000, r: int = 3, seed: int = 1) -> dict:
         "smc_imm_x": xd + 2e-4 * rng.standard_normal((n, 3)),
         "smc_imm_mu": mu / mu.sum(axis=1, keepdims=True),
     }
+    return Timeseries(**{key: drawn.get(key, np.empty(0)) for key in TIMESERIES_KEYS})
 
 
 def _names(r: int) -> tuple[str, ...]:
@@ -204,8 +207,7 @@ def test_error_figures_overlay_the_controllers_with_the_statistic_that_shows_the
 ):
     ts = _timeseries()
     fig = _draw(number, ts)
-    state = ("position", "velocity", "acceleration")[column]
-    panels = ERROR_PANELS[state]
+    panels = ERROR_PANELS[("m", "m/s", "m/s^2")[column]]  # keyed by the plant's SI unit of the state
     assert len(fig.axes) == len(panels)
     errors = {p: scale * (ts["xd"][:, column] - ts[f"{p}_x"][:, column]) for p in ("smc", "smc_imm")}
     statistics = {
@@ -233,7 +235,7 @@ def test_error_figures_overlay_the_controllers_with_the_statistic_that_shows_the
 
 def test_acceleration_error_is_drawn_as_its_windowed_rms_not_the_noise_band():
     """The acceleration error is zero-mean noise: its mean says nothing, its RMS is the reading."""
-    assert ERROR_PANELS["acceleration"] == ("rms", "ratio")
+    assert ERROR_PANELS["m/s^2"] == ("rms", "ratio")
 
 
 def test_long_traces_are_drawn_decimated_with_their_extremes():

@@ -8,14 +8,15 @@ layer  packages (what they hold)
 1      ``codegen.design`` (linearisation, certificate, tuning, the CasADi graphs)
 2      ``codegen.emit`` (the C, the matrices text, the manifest, the tree's files)
 3      ``codegen`` (``python -m codegen``: cli, generate, settings, dependencies)
-4      ``smcimm.errors``, ``smcimm.interrupt``, ``smcimm.control`` (the numpy SMC/IMM reference),
-       ``smcimm.study`` (the measures of a run and the statistics over seeds): none imports the runtime
-5      ``smcimm.io`` (resources, generated tree, output paths, provenance)
-6      ``smcimm.sim`` (scenario, plant, backends; ``sim.variant_trees`` asks the generator for variants)
-7      ``smcimm.sweep``, ``smcimm.figures``, ``smcimm.targets``
-8      ``smcimm.report`` (REPRODUCTION.md), ``smcimm.bench``
-9      ``smcimm.cli``
-10     ``smcimm`` itself and ``smcimm.__main__``
+4      ``smcimm.errors``, ``smcimm.interrupt``, ``smcimm.control`` (the numpy SMC/IMM reference)
+5      ``smcimm.io`` (resources, generated tree and the plant's names and units, output paths, provenance)
+6      ``smcimm.study`` (the timeseries record of a run, its measures, the statistics over seeds): none
+       imports the runtime
+7      ``smcimm.sim`` (scenario, plant, backends; ``sim.variant_trees`` asks the generator for variants)
+8      ``smcimm.sweep``, ``smcimm.figures``, ``smcimm.targets``
+9      ``smcimm.report`` (REPRODUCTION.md), ``smcimm.bench``
+10     ``smcimm.cli``
+11     ``smcimm`` itself and ``smcimm.__main__``
 =====  ===========================================================================================
 
 The generated tree sits between the generator and the runtime: the runtime reads generated/ and,
@@ -55,8 +56,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("codegen.design",),
     ("codegen.emit",),
     ("codegen",),
-    ("smcimm.errors", "smcimm.interrupt", "smcimm.control", "smcimm.study"),
+    ("smcimm.errors", "smcimm.interrupt", "smcimm.control"),
     ("smcimm.io",),
+    ("smcimm.study",),
     ("smcimm.sim",),
     ("smcimm.sweep", "smcimm.figures", "smcimm.targets"),
     ("smcimm.report", "smcimm.bench"),

@@ -28,7 +28,8 @@ def test_t_quantile_rejects_bad_arguments(p, df):
 
 def test_controller_metrics_are_the_plain_formulas_bit_for_bit():
     """The in-place pass gives exactly the numbers of the plain expressions (same sums, same order)."""
-    from smcimm.study.metrics import STATE_NAMES, controller_metrics
+    from smcimm.io.matrices import state_names
+    from smcimm.study.metrics import controller_metrics
 
     rng = np.random.default_rng(11)
     xd, x, u = (
@@ -38,10 +39,20 @@ def test_controller_metrics_are_the_plain_formulas_bit_for_bit():
     )
     error = xd - x
     got = controller_metrics(xd, x, u)
-    assert [got["rmse"][s] for s in STATE_NAMES] == list(np.sqrt(np.mean(error**2, axis=0)))
-    assert [got["max_abs"][s] for s in STATE_NAMES] == list(np.max(np.abs(error), axis=0))
+    assert [got["rmse"][s] for s in state_names()] == list(np.sqrt(np.mean(error**2, axis=0)))
+    assert [got["max_abs"][s] for s in state_names()] == list(np.max(np.abs(error), axis=0))
     assert got["du_rms"] == float(np.sqrt(np.mean(np.diff(u) ** 2)))
     x[5, 1] = np.nan  # NaN propagates to that state's numbers only
     nan_case = controller_metrics(xd, x, u)
     assert np.isnan(nan_case["max_abs"]["velocity"]) and np.isnan(nan_case["rmse"]["velocity"])
     assert nan_case["max_abs"]["position"] == got["max_abs"]["position"]
+
+
+def test_state_names_are_the_plants():
+    """Metrics key their per-state values by the names the parameter file declares ([states])."""
+    from model.parameters import load_parameters
+    from smcimm.io.matrices import plant_states, state_names
+
+    declared = load_parameters().states
+    assert state_names() == tuple(v.name for v in declared)
+    assert [(v.name, v.unit) for v in plant_states()] == [(v.name, v.unit) for v in declared]

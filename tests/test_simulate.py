@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from conftest import mode_names, scenario_data
 
 from smcimm.control import imm_cycle, imm_init, smc_control, smc_imm_control
+from smcimm.io.matrices import state_names
 from smcimm.sim.plant import coefficient_table, draw_noise, plant_step
 from smcimm.sim.scenario import parse_scenario
 from smcimm.sim.simulate import (
@@ -21,7 +23,7 @@ from smcimm.sim.simulate import (
     rollout_inputs,
     simulate,
 )
-from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, seed_metrics
+from smcimm.study.metrics import aggregate_metrics, dump_metrics, seed_metrics
 
 STEPS = 3000
 
@@ -172,7 +174,7 @@ def test_scenario_variants_run(section, key, value, run, tmp_path, monkeypatch):
     assert np.all(np.isfinite(variant["smc_imm_x"]))
 
 
-def test_metrics_schema(run):
+def test_metrics_schema(run, tmp_path):
     per_seed = [seed_metrics(run, 0), seed_metrics(run, 1)]
     metrics = aggregate_metrics(per_seed, "short", STEPS, "reference")
     assert list(metrics) == [
@@ -192,18 +194,25 @@ def test_metrics_schema(run):
     )
     for name in ("smc", "smc_imm"):
         entry = metrics["controllers"][name]
-        assert set(entry["rmse"]) == set(entry["max_abs"]) == set(STATE_NAMES)
+        assert set(entry["rmse"]) == set(entry["max_abs"]) == set(state_names())
         assert entry["du_rms"] > 0
     assert set(metrics["controllers"]["smc_imm"]) == {"rmse", "max_abs", "du_rms", "mode_accuracy"}
     assert set(metrics["controllers"]["smc"]) == {"rmse", "max_abs", "du_rms"}
     assert 0.0 <= metrics["controllers"]["smc_imm"]["mode_accuracy"] <= 1.0
-    for state in STATE_NAMES:
+    for state in state_names():
         entry = metrics["improvement"][state]
         ratio = per_seed[0]["smc"]["rmse"][state] / per_seed[0]["smc_imm"]["rmse"][state]
         assert entry["mean"] == pytest.approx(ratio) and entry["ci95"] == pytest.approx([ratio, ratio])
         assert "Student t" in entry["ci_method"]
+    # metrics.json: the records' fields in order (None left out), the interval as a list
+    dump_metrics(metrics, tmp_path / "m.json")
+    written = json.loads((tmp_path / "m.json").read_text())
+    assert list(written["per_seed"][0]) == ["seed", "smc", "smc_imm", "improvement"]
+    assert list(written["controllers"]["smc_imm"]) == ["rmse", "max_abs", "du_rms", "mode_accuracy"]
+    assert list(written["improvement"]["position"]) == ["mean", "ci95", "ci_method"]
+    assert written["improvement"]["position"]["ci95"] == list(metrics.improvement["position"].ci95)
     single = aggregate_metrics(per_seed[:1], "short", STEPS, "reference")["improvement"]["position"]
-    assert single["ci95"] == [single["mean"]] * 2 and "single seed" in single["ci_method"]
+    assert single.ci95 == (single.mean, single.mean) and "single seed" in single.ci_method
 
 
 def test_metrics_values(run):
@@ -223,3 +232,59 @@ def test_t_interval_over_seeds():
     half = 4.302652729911275 * 1.0 / math.sqrt(3)  # t_{0.975, 2} * s / sqrt(n), s = 1
     assert result["mean"] == pytest.approx(4.0)
     assert result["ci95"] == pytest.approx([4.0 - half, 4.0 + half])
+
+
+def test_run_setup_is_a_pure_record(scenario):
+    """Two builds are equal records (not one kept object); the gain is the law's along x_d, what the
+    measured rollouts would compute from the recorded tuning; passing the record changes no result."""
+    from smcimm.sim.run_setup import run_setup
+    from smcimm.study.sliding_audit import trajectory_gain, tuning_of
+
+    setup = controller_setup(scenario)
+    first, second = run_setup(scenario, setup), run_setup(scenario, setup)
+    assert first is not second
+    for field in dataclasses.fields(first):
+        a, b = getattr(first, field.name), getattr(second, field.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+            assert not a.flags.writeable
+    assert run_setup(scenario).gain is None
+    run = simulate(scenario, 0, setup=setup)
+    law = tuning_of(run)
+    expected = trajectory_gain(
+        scenario.desired_states[:-1],
+        law["sliding_surface"],
+        law["F_tilde_max"],
+        law["G_tilde_max"],
+        law["u_max"],
+        law["v_max"],
+        law["gain_offset"],
+    )
+    np.testing.assert_array_equal(first.gain, expected)  # bit for bit: the same values, the same order
+    again = simulate(scenario, 0, setup=setup, run=first)
+    for key in TIMESERIES_KEYS:
+        np.testing.assert_array_equal(again[key], run[key])
+
+
+def test_timeseries_file_is_the_records_fields(run, tmp_path):
+    """save writes what ``numpy.savez`` of the keys wrote (same bytes); load gives the arrays back and
+    names a missing key in its one-line error."""
+    from smcimm.study.timeseries import Timeseries, TimeseriesFileError
+
+    path, plain = tmp_path / "timeseries.npz", tmp_path / "plain.npz"
+    run.save(path)
+    np.savez(plain, **{key: run[key] for key in TIMESERIES_KEYS})
+    assert path.read_bytes() == plain.read_bytes()
+    with np.load(path) as data:
+        assert tuple(data.files) == TIMESERIES_KEYS
+    loaded = Timeseries.load(path)
+    assert loaded.measures is None
+    for key in TIMESERIES_KEYS:
+        np.testing.assert_array_equal(loaded[key], run[key])
+        assert loaded[key].dtype == run[key].dtype
+    np.savez(plain, **{key: run[key] for key in TIMESERIES_KEYS if key != "imm_P0"})
+    with pytest.raises(TimeseriesFileError, match="plain.npz: key 'imm_P0'"):
+        Timeseries.load(plain)
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(TimeseriesFileError, match="text.npz: expected a timeseries"):
+        Timeseries.load(tmp_path / "text.npz")

@@ -233,9 +233,9 @@ def test_each_precision_has_its_own_file_name():
 
 def test_runs_of_both_precisions_leave_both_files(tmp_path, monkeypatch, capsys):
     """`target cortex-m4f` then `--precision double` (no toolchain needed: the measurement is faked)."""
-    import smcimm.targets.run as target_run
+    import smcimm.cli.target as target_cli
 
-    monkeypatch.setattr(target_run, "measure_target", _fake_measurement)
+    monkeypatch.setattr(target_cli, "measure_target", _fake_measurement)  # where the command looks it up
     out = tmp_path / "cortex-m4f"
     assert main(["target", "cortex-m4f", "--out", str(out)]) == 0
     single = (out / "target-single.json").read_bytes()

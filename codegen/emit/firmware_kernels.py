@@ -25,6 +25,14 @@ the double kernels compute what ``smcimm_step.c`` computes: bit for bit up to th
 built with ``SMCIMM_LIBM_EXP``, within 1e-12 relative with the file's own ``exp`` (tested).
 :func:`single_precision` rewrites them for ``float``: see there. Every check raises
 :class:`FirmwareRewriteError`, so an unexpected CasADi output stops the generator instead of emitting wrong C.
+
+The plant step has a kernel too (:func:`plant_header`, ``smcimm_plant.h``): the kernel of
+:func:`codegen.design.closed_loop_graph.plant_step_function` (``model.coefficient_step`` on symbols),
+reduced the same way to a ``static`` function without null-array tests, in ``double`` and with its own
+names, so that it can be included beside the float firmware API (whose ``casadi_real`` is ``float``). The
+single-precision closed loop of the simulation (``smcimm/sim/compiled/c/f32_rollout.c``) includes it; the
+double rollouts inline the same graph through the closed-loop steps, so both precisions advance the plant
+with the same statements.
 """
 
 from __future__ import annotations
@@ -37,13 +45,18 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
 from codegen.emit.c_template import render
 from codegen.emit.casadi_c import in_place_pairs
 from codegen.emit.kernel_rewrite import check_reads_before_writes, merged_kernel, reload_inputs
+from model import COEFFICIENT_NAMES
 
 __all__ = [
     "FIRMWARE_STEPS",
+    "PLANT_HEADER",
+    "PLANT_FUNCTION",
+    "plant_header",
     "FirmwareRewriteError",
     "Kernel",
     "firmware_step_functions",
@@ -306,3 +319,27 @@ def firmware_kernels(model: ctl.ControllerConstants, precision: str = "double") 
     if precision != "double":
         raise ValueError(f"precision: expected 'double' or 'single', got {precision!r}")
     return "\n".join(helpers) + "\n" + text, kernels
+
+
+PLANT_HEADER = "smcimm_plant.h"
+#: The C function of the header: ``int smcimm_plant_step(const double **arg, double **res)``.
+PLANT_FUNCTION = "smcimm_plant_step"
+#: CasADi's names in the kernel and the header's own.
+_RENAMES = {"casadi_real": "double", "casadi_sign": "smcimm_plant_sign"}
+
+
+def plant_header() -> str:
+    """Text of :data:`PLANT_HEADER` (without banner)."""
+    function = cl.plant_step_function()
+    helpers, (kernel,) = extract_kernels(casadi_text([function]), [function])
+    text = merged_kernel(kernel.text).replace(kernel_name(function.name()), PLANT_FUNCTION)
+    helpers_text = "\n".join(helpers)
+    for old, new in _RENAMES.items():
+        text, helpers_text = (re.sub(rf"\b{old}\b", new, t) for t in (text, helpers_text))
+    return render(
+        PLANT_HEADER,
+        coefficients=", ".join(COEFFICIENT_NAMES),
+        n_coefficients=len(COEFFICIENT_NAMES),
+        helpers=helpers_text.rstrip("\n"),
+        kernel=text,
+    )

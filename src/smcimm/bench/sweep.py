@@ -20,6 +20,7 @@ from pathlib import Path
 
 from smcimm.io import resources
 from smcimm.sim.plant import draw_noise
+from smcimm.sim.run_setup import run_setup
 from smcimm.sim.scenario import load_scenario
 from smcimm.sim.simulate import controller_setup, get_backend, rollout_inputs, simulate
 from smcimm.study.sweep_metrics import study_row
@@ -31,10 +32,11 @@ __all__ = ["intrinsic_seconds_per_seed", "worker_seconds_per_seed", "measure_swe
 def intrinsic_seconds_per_seed(scenario, backend, seeds: int = 5) -> float:
     """Median over ``seeds`` seeds of the time [s] of one seed's two C rollouts plus its noise draws."""
     models = controller_setup(scenario)
-    backend.rollout_smc_imm(rollout_inputs(scenario, 0), models)  # library loaded, caches warm
+    run = run_setup(scenario)
+    backend.rollout_smc_imm(rollout_inputs(scenario, 0, run), models)  # library loaded, caches warm
     times = []
     for seed in range(seeds):
-        inputs = rollout_inputs(scenario, seed)
+        inputs = rollout_inputs(scenario, seed, run)
         start = time.perf_counter()
         draw_noise(scenario, seed)
         backend.rollout_smc(inputs, models)
@@ -47,10 +49,11 @@ def worker_seconds_per_seed(scenario, backend, seeds: int = 3) -> float:
     """Median over ``seeds`` seeds of the time [s] a worker spends on one seed in this process:
     :func:`smcimm.sim.simulate.simulate` and :func:`smcimm.study.sweep_metrics.study_row`, nothing of dask."""
     models = controller_setup(scenario)
+    run = run_setup(scenario, models)
     times = []
     for seed in range(seeds):
         start = time.perf_counter()
-        study_row(simulate(scenario, seed, backend, models))
+        study_row(simulate(scenario, seed, backend, models, run))
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 

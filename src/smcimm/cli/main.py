@@ -10,12 +10,12 @@ written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-import numpy as np
 from tqdm import tqdm
 
 from model.errors import ModelInputError
@@ -25,10 +25,11 @@ from smcimm.cli import gallery as gallery_cli
 from smcimm.cli import target as target_cli
 from smcimm.figures.background import BackgroundFigures
 from smcimm.interrupt import exit_on_interrupt
-from smcimm.io.matrices import MatricesError
+from smcimm.io.matrices import MatricesError, plant_states
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_output_dir, write_outputs
 from smcimm.io.provenance import command_line, package_version, provenance
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
+from smcimm.sim.run_setup import run_setup
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
 from smcimm.sim.simulate import (
     BackendUnavailableError,
@@ -38,8 +39,12 @@ from smcimm.sim.simulate import (
     simulate,
 )
 from smcimm.sim.variant_trees import generate_variant, needs_variant
-from smcimm.study.metrics import STATE_NAMES, aggregate_metrics, dump_metrics, seed_metrics
+from smcimm.study.metrics import aggregate_metrics, dump_metrics, seed_metrics
 from smcimm.study.sliding_audit import format_sliding_summary
+
+if TYPE_CHECKING:
+    from smcimm.study.metrics import ImprovementInterval, RunMetrics
+    from smcimm.study.timeseries import Timeseries
 
 __all__ = [
     "SUBCOMMANDS",
@@ -98,31 +103,32 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     subcommands.add_figure_arguments(parser)
 
 
-def _improvement_text(entry: Mapping[str, Any]) -> str:
-    low, high = entry["ci95"]
-    return f"{entry['mean']:.3f} [{low:.3f}, {high:.3f}]"
+def _improvement_text(entry: ImprovementInterval) -> str:
+    low, high = entry.ci95
+    return f"{entry.mean:.3f} [{low:.3f}, {high:.3f}]"
 
 
-def format_summary(metrics: Mapping[str, Any]) -> str:
+def format_summary(metrics: RunMetrics) -> str:
     """Human-readable table of ``metrics.json``: RMSEs of both controllers, improvement, mode accuracy."""
-    units = {"position": "m", "velocity": "m/s", "acceleration": "m/s^2"}
-    smc, smc_imm = metrics["controllers"]["smc"], metrics["controllers"]["smc_imm"]
+    smc, smc_imm = metrics.controllers["smc"], metrics.controllers["smc_imm"]
     lines = [
-        f"scenario {metrics['scenario']}: {metrics['steps']} steps, {metrics['seeds']} seed(s), "
-        f"backend {metrics['backend']}",
+        f"scenario {metrics.scenario}: {metrics.steps} steps, {metrics.seeds} seed(s), "
+        f"backend {metrics.backend}",
         f"{'RMSE of e = xd - x':<26}{'SMC':>12}{'SMC-IMM':>12}   improvement SMC/SMC-IMM [95% CI]",
     ]
-    for state in STATE_NAMES:
-        label = f"{state} [{units[state]}]"
+    for variable in plant_states():
+        state = variable.name
+        label = f"{state} [{variable.unit}]"
         lines.append(
-            f"{label:<26}{smc['rmse'][state]:>12.4e}{smc_imm['rmse'][state]:>12.4e}   "
-            f"{_improvement_text(metrics['improvement'][state])}"
+            f"{label:<26}{smc.rmse[state]:>12.4e}{smc_imm.rmse[state]:>12.4e}   "
+            f"{_improvement_text(metrics.improvement[state])}"
         )
-    lines.append(f"{'du_rms [rad/s]':<26}{smc['du_rms']:>12.4e}{smc_imm['du_rms']:>12.4e}")
-    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm['mode_accuracy']:.2f} %")
-    lines.append(f"CI method: {metrics['improvement']['position']['ci_method']}")
-    if "provenance" in metrics:
-        record = metrics["provenance"]
+    lines.append(f"{'du_rms [rad/s]':<26}{smc.du_rms:>12.4e}{smc_imm.du_rms:>12.4e}")
+    lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm.mode_accuracy:.2f} %")
+    first_state = next(iter(metrics.improvement))
+    lines.append(f"CI method: {metrics.improvement[first_state].ci_method}")
+    if metrics.provenance is not None:
+        record = metrics.provenance
         lines.append(
             f"model: generated {record['generated_source_hash'][:23]}, parameters "
             f"{record['parameters']['sha256'][:23]}, scenario {record['scenario']['sha256'][:23]}, "
@@ -133,13 +139,14 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
 
 def _run_seeds(
     scenario, seeds: int, backend, on_first: Callable | None = None
-) -> tuple[list[dict], dict[str, np.ndarray]]:
+) -> tuple[list[dict], Timeseries]:
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
+    run = run_setup(scenario, setup)
     per_seed, first = [], None
     with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
         for seed in bar:
-            timeseries = simulate(scenario, seed, backend=backend, setup=setup)
+            timeseries = simulate(scenario, seed, backend=backend, setup=setup, run=run)
             per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
             if first is None:
                 first = timeseries
@@ -212,12 +219,14 @@ def reproduce(args: argparse.Namespace) -> int:
                 backend,
                 on_first=lambda ts: figures.start((ts, names, sample_time, scenario.name, options)),
             )
-        metrics = aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend)
-        metrics["provenance"] = provenance(
-            scenario,
-            args.backend,
-            getattr(args, "command_line", "python -m smcimm"),
-            precision=getattr(args, "precision", "double"),
+        metrics = dataclasses.replace(
+            aggregate_metrics(per_seed, scenario.name, scenario.time.steps, args.backend),
+            provenance=provenance(
+                scenario,
+                args.backend,
+                getattr(args, "command_line", "python -m smcimm"),
+                precision=getattr(args, "precision", "double"),
+            ),
         )
 
         def collect_figures(d):
@@ -228,14 +237,14 @@ def reproduce(args: argparse.Namespace) -> int:
             args.out,
             {
                 "metrics.json": lambda d: dump_metrics(metrics, d / "metrics.json"),
-                "timeseries.npz": lambda d: np.savez(d / "timeseries.npz", **first),
+                "timeseries.npz": lambda d: first.save(d / "timeseries.npz"),
                 "figures": collect_figures,
             },
         )
     finally:
         figures.close()
     print(format_summary(metrics))
-    print(format_sliding_summary(metrics["sliding"]))
+    print(format_sliding_summary(metrics.sliding))
     print(f"wrote {len(written)} files to {args.out}")
     times.report()
     return 0

@@ -21,8 +21,9 @@ figure's dpi (spikes stay). Legends sit below the axes and name only artists dra
 from __future__ import annotations
 
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: figures are only written to files
@@ -31,6 +32,10 @@ from tqdm import tqdm
 from smcimm.figures.canvas import DEFAULT_DPI, save_figure, sparse_ticks
 from smcimm.figures.captions import CAPTIONS
 from smcimm.figures.envelope import envelope, figure_columns, moving_average, windowed_rms
+from smcimm.io.matrices import plant_states
+
+if TYPE_CHECKING:
+    from smcimm.study.timeseries import Timeseries
 
 __all__ = [
     "FIGURE_FILES",
@@ -48,18 +53,18 @@ __all__ = [
 FIGURE_FILES = {
     number: f"{caption.stem}.png" for number, caption in CAPTIONS.items() if isinstance(number, int)
 }
-_STATES = (("position", "m"), ("velocity", "m/s"), ("acceleration", "m/s²"))
-#: Error figures: (unit label, scale from SI). Millimetres where the SI values need four decimals.
-ERROR_UNITS = {"position": ("mm", 1e3), "velocity": ("mm/s", 1e3), "acceleration": ("m/s²", 1.0)}
-#: Panels of the error figures, top to bottom: "error" (e per step), "average" (its moving average over
-#: SMOOTHING_WINDOW_S), "rms" (its RMS over RMS_WINDOW_S), "ratio" (SMC RMS / SMC-IMM RMS per interval
-#: of constant true mode). The position error is smooth: per step it is its own average. The velocity
-#: error is a slow part under measurement-driven noise of about the same RMS: both are shown. The
-#: acceleration error is that noise, zero-mean: its average is flat, its RMS is the reading.
+#: Error figures, by the plant's SI unit of the state: (unit label, scale from SI). Millimetres where the
+#: SI values need four decimals.
+ERROR_UNITS = {"m": ("mm", 1e3), "m/s": ("mm/s", 1e3), "m/s^2": ("m/s²", 1.0)}
+#: Panels of the error figures, by the plant's SI unit of the state, top to bottom: "error" (e per step),
+#: "average" (its moving average over SMOOTHING_WINDOW_S), "rms" (its RMS over RMS_WINDOW_S), "ratio" (SMC RMS
+#: / SMC-IMM RMS per interval of constant true mode). The position error is smooth: per step it is its own
+#: average. The velocity error is a slow part under measurement-driven noise of about the same RMS: both are
+#: shown. The acceleration error is that noise, zero-mean: its average is flat, its RMS is the reading.
 ERROR_PANELS = {
-    "position": ("error", "ratio"),
-    "velocity": ("average", "rms", "ratio"),
-    "acceleration": ("rms", "ratio"),
+    "m": ("error", "ratio"),
+    "m/s": ("average", "rms", "ratio"),
+    "m/s^2": ("rms", "ratio"),
 }
 SMOOTHING_WINDOW_S = 0.05  # [s] moving average of the per-step traces (Figures 6, 8)
 RMS_WINDOW_S = 0.1  # [s] windowed RMS of the errors (Figures 8, 9)
@@ -180,15 +185,22 @@ def _window(seconds: float, sample_time: float) -> tuple[int, str]:
     return samples, f"{1e3 * samples * sample_time:g} ms"
 
 
+def _state(column: int) -> tuple[str, str]:
+    """(name, SI unit) of state ``column`` as the plant declares them (``io.matrices.plant_states``)."""
+    variable = plant_states()[column]
+    return variable.name, variable.unit
+
+
 def _desired_figure(ts, intervals, names, number: int, column: int, caption: str, dpi: float):
-    state, unit = _STATES[column]
+    state, unit = _state(column)
+    unit = unit.replace("^2", "²")
     fig = Figure(figsize=(8, 4), dpi=dpi)
     ax = fig.subplots()
     # at a fixed height (above the axes: no tick labels on top), not placed by measuring the axes
     ax.set_title(f"{CAPTIONS[number].title}\n{caption}", y=1.0)
     ax.set_xlabel("Time [s]")
     _style(ax, f"Desired {state} [{unit}]")
-    _trace(ax, ts["t"], ts["xd"][:, column], color="black", linewidth=1.2, label="desired $x_d$")
+    _trace(ax, ts.t, ts.xd[:, column], color="black", linewidth=1.2, label="desired $x_d$")
     _label_strip(ax)
     _shade_faults(ax, intervals, names)
     rows = _figure_legend(fig, [ax], ncol=1)
@@ -197,7 +209,7 @@ def _desired_figure(ts, intervals, names, number: int, column: int, caption: str
 
 
 def _probability_figure(ts, intervals, names, sample_time: float, caption: str, dpi: float):
-    mu, mode, t = ts["smc_imm_mu"], np.asarray(ts["mode"]), ts["t"]
+    mu, mode, t = ts.smc_imm_mu, np.asarray(ts.mode), ts.t
     r = mu.shape[1]
     window, length = _window(SMOOTHING_WINDOW_S, sample_time)
     fig = Figure(figsize=(8, 1.5 * r + 1.1 + 2.0), dpi=dpi)
@@ -289,14 +301,14 @@ def _ratio_panel(ax, errors: dict, mode: np.ndarray, intervals) -> None:
 def _error_figure(
     ts, intervals, names, number: int, column: int, caption: str, sample_time: float, dpi: float
 ):
-    state = _STATES[column][0]
-    unit, scale = ERROR_UNITS[state]
-    panels = ERROR_PANELS[state]
-    t, mode = ts["t"], np.asarray(ts["mode"])
+    state, si_unit = _state(column)
+    unit, scale = ERROR_UNITS[si_unit]
+    panels = ERROR_PANELS[si_unit]
+    t, mode = ts.t, np.asarray(ts.mode)
     average, average_length = _window(SMOOTHING_WINDOW_S, sample_time)
     rms_window, rms_length = _window(RMS_WINDOW_S, sample_time)
     errors = {
-        prefix: scale * (ts["xd"][:, column] - ts[f"{prefix}_x"][:, column]) for prefix, _, _ in _CONTROLLERS
+        prefix: scale * (ts.xd[:, column] - ts.log(prefix).x[:, column]) for prefix, _, _ in _CONTROLLERS
     }
     heights = [0.7 if panel == "ratio" else 1.0 for panel in panels]
     fig = Figure(figsize=(8, 2.0 * sum(heights) + 1.9), dpi=dpi)
@@ -333,7 +345,7 @@ def _error_figure(
 
 
 def build_figures(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     sample_time: float,
     scenario: str = "",
@@ -352,7 +364,7 @@ def build_figures(
     dict of int -> callable() -> matplotlib.figure.Figure
         In :data:`FIGURE_FILES` order; each call draws one figure (the caller closes it).
     """
-    intervals = mode_intervals(timeseries["t"], timeseries["mode"], sample_time)
+    intervals = mode_intervals(timeseries.t, timeseries.mode, sample_time)
     caption = f"scenario {scenario or '(unnamed)'}, seed {seed}"
     ts, names = timeseries, mode_names
     figures = {
@@ -370,7 +382,7 @@ def build_figures(
 
 
 def write_figures(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     out_dir: str | Path,
     sample_time: float,
@@ -385,8 +397,8 @@ def write_figures(
 
     Parameters
     ----------
-    timeseries : mapping
-        :func:`smcimm.sim.simulate.simulate` output (keys t, mode, xd, smc_x, smc_imm_x, smc_imm_mu).
+    timeseries : smcimm.study.timeseries.Timeseries
+        :func:`smcimm.sim.simulate.simulate` output (drawn: t, mode, xd, smc_x, smc_imm_x, smc_imm_mu).
     mode_names : sequence of str
         Names of the r modes (index 0 nominal), for the labels.
     out_dir : str or Path

@@ -12,8 +12,9 @@ not hold, which the fault shifts and the mode estimate removes). Both controller
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: the figure is only written to a file
@@ -22,6 +23,9 @@ from smcimm.figures.canvas import DEFAULT_DPI, save_figure, sparse_ticks
 from smcimm.figures.captions import CAPTIONS
 from smcimm.figures.envelope import moving_average, windowed_max
 from smcimm.study.sliding_audit import run_quantities
+
+if TYPE_CHECKING:
+    from smcimm.study.timeseries import Timeseries
 
 __all__ = [
     "SLIDING_FIGURE_FILE",
@@ -43,7 +47,7 @@ _CONTROLLERS = (("smc", "SMC", "tab:red"), ("smc_imm", "SMC-IMM", "tab:blue"))
 
 
 def write_sliding_figure(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     out_dir: str | Path,
     sample_time: float,
@@ -59,7 +63,7 @@ def write_sliding_figure(
 
 
 def sliding_figure(
-    timeseries: Mapping[str, np.ndarray],
+    timeseries: Timeseries,
     mode_names: Sequence[str],
     sample_time: float,
     scenario: str | None = None,
@@ -73,8 +77,8 @@ def sliding_figure(
 
     Parameters
     ----------
-    timeseries : mapping
-        :func:`smcimm.sim.simulate.simulate` output (with the recorded tuning).
+    timeseries : smcimm.study.timeseries.Timeseries
+        :func:`smcimm.sim.simulate.simulate` output.
     mode_names : sequence of str
         Names of the modes, for the titles.
     sample_time : float
@@ -88,9 +92,9 @@ def sliding_figure(
     -------
     matplotlib.figure.Figure
     """
-    mode = np.asarray(timeseries["mode"])
+    mode = np.asarray(timeseries.mode)
     switches = np.flatnonzero(np.diff(mode)) + 1
-    t = np.asarray(timeseries["t"])
+    t = np.asarray(timeseries.t)
     max_window = max(1, int(round(MAX_WINDOW_S / sample_time)))
     mean_window = max(1, int(round(MEAN_WINDOW_S / sample_time)))
     max_length = f"{1e3 * max_window * sample_time:g} ms"

@@ -13,13 +13,12 @@ import numpy as np
 from model import load_parameters
 from smcimm.figures.options import FigureOptions
 from smcimm.io import resources
-from smcimm.io.matrices import load_matrices
+from smcimm.io.matrices import load_matrices, state_names
 from smcimm.io.output_paths import write_file_atomically
 from smcimm.io.provenance import provenance_markdown
 from smcimm.report.readings import error_section
 from smcimm.sim.variant_trees import relinearised_modes
 from smcimm.study.statistics import ci95, format_stat, markdown_table, summarise
-from smcimm.study.sweep_metrics import STATES
 from smcimm.sweep.runner import read_results
 
 __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
@@ -141,7 +140,7 @@ def _sensitivity_rows(summary: dict) -> list[tuple]:
                 s["factor"],
                 name,
                 s["n"],
-                *(format_stat(s[f"improvement_{state}"]) for state in STATES),
+                *(format_stat(s[f"improvement_{state}"]) for state in state_names()),
                 format_stat(s["mode_accuracy"]),
                 PLAUSIBILITY.get(s["factor"], ""),
             )
@@ -224,10 +223,10 @@ def _beyond_rows(summary: dict) -> list[tuple]:
                 (
                     name,
                     label,
-                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES),
+                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in state_names()),
                     format_stat(s[f"{prefix}_du_rms"]),
                     format_stat(s[f"{prefix}_u_hf_rms"]),
-                    *(format_stat(s[f"{prefix}_switch_peak_{st}"]) for st in STATES),
+                    *(format_stat(s[f"{prefix}_switch_peak_{st}"]) for st in state_names()),
                 )
             )
     return rows
@@ -252,7 +251,7 @@ def _stability_section(summary: dict) -> str:
                     format_stat(s[f"{prefix}_violation_fraction"]),
                     format_stat(s[f"{prefix}_in_layer_fraction"]),
                     format_stat(s[f"{prefix}_max_excursion"]),
-                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in STATES),
+                    *(format_stat(s[f"{prefix}_rmse_{st}"]) for st in state_names()),
                     format_stat(s[f"{prefix}_du_rms"]),
                     format_stat(s[f"{prefix}_u_hf_rms"]),
                 )

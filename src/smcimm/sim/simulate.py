@@ -38,10 +38,11 @@ from smcimm.control import (
 from smcimm.errors import BackendUnavailableError
 from smcimm.io.matrices import load_matrices
 from smcimm.sim.plant import draw_noise, noise_scale, plant_step
-from smcimm.sim.run_setup import run_constants
+from smcimm.sim.run_setup import ControllerSetup, RunSetup, run_setup
 from smcimm.sim.scenario import Scenario
-from smcimm.study.metrics_in_c import Timeseries, measured_rollouts
+from smcimm.study.metrics_in_c import measured_rollouts
 from smcimm.study.sliding_audit import certified_bounds, hold_limit_of, tuning_of
+from smcimm.study.timeseries import TIMESERIES_KEYS, Timeseries
 
 __all__ = [
     "TIMESERIES_KEYS",
@@ -58,44 +59,6 @@ __all__ = [
     "controller_setup",
     "simulate",
 ]
-
-#: Keys of the dict returned by :func:`simulate` (and of ``timeseries.npz``).
-TIMESERIES_KEYS = (
-    "t",
-    "mode",
-    "xd",
-    "smc_x",
-    "smc_z",
-    "smc_u",
-    "smc_imm_x",
-    "smc_imm_z",
-    "smc_imm_u",
-    "smc_imm_mu",
-    "smc_imm_skipped",
-    "imm_F",
-    "imm_G",
-    "imm_Q",
-    "imm_R",
-    "imm_transition",
-    "imm_mu0",
-    "imm_x0",
-    "imm_P0",
-    "xd_final",
-    *(
-        f"tuning_{name}"
-        for name in (
-            "sliding_surface",
-            "F_tilde_max",
-            "G_tilde_max",
-            "u_max",
-            "v_max",
-            "epsilon",
-            "use_estimate",
-            "gain_offset",
-            "z_limit",
-        )
-    ),
-)
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,39 +95,6 @@ class RolloutInputs:
     def steps(self) -> int:
         """N."""
         return len(self.mode_index)
-
-
-@dataclass(frozen=True, eq=False)
-class ControllerSetup:
-    """Controller-side configuration of a scenario, identical for every seed: the SMC law's parameters,
-    the mode models and IMM settings, and the generated tree the compiled controller is built from.
-
-    Attributes
-    ----------
-    smc : SMCConfig
-        Law parameters (2.9)-(2.10), shared by SMC and SMC-IMM.
-    F, G : ndarray, shapes (r, 3, 3) and (r, 3)
-        Mode models of the IMM and SMC-IMM; the standard SMC uses F[0], G[0] (nominal).
-    imm : IMMConfig
-    initial_covariance : ndarray, shape (3, 3)
-        P_0 of every mode filter.
-    mode_probabilities0 : ndarray, shape (r,)
-        mu_0.
-    controller_input : str
-        "measurement" or "estimate" (SMC-IMM only).
-    generated_dir : Path or None
-        The generated tree whose compiled controller has ``F``, ``G`` baked in (None: generated/; a
-        variant's tree for a controller-side modelling error).
-    """
-
-    smc: SMCConfig
-    F: np.ndarray
-    G: np.ndarray
-    imm: IMMConfig
-    initial_covariance: np.ndarray
-    mode_probabilities0: np.ndarray
-    controller_input: str
-    generated_dir: Path | None = None
 
 
 class Backend(Protocol):
@@ -333,19 +263,20 @@ def get_backend(name: str, **options) -> Backend:
     return _BACKENDS[name](**options)
 
 
-def rollout_inputs(scenario: Scenario, seed: int) -> RolloutInputs:
-    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run (the arrays
-    that do not depend on the seed are shared by the scenario's runs, read-only)."""
-    constants = run_constants(scenario)
+def rollout_inputs(scenario: Scenario, seed: int, run: RunSetup | None = None) -> RolloutInputs:
+    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run; ``run``:
+    :func:`smcimm.sim.run_setup.run_setup` (scenario), passed in to share its read-only arrays across
+    seeds (built here without it)."""
+    run = run if run is not None else run_setup(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
     return RolloutInputs(
         desired=scenario.desired_states,
         process_noise=process_noise,
         measurement_noise=measurement_noise,
-        mode_index=constants["mode"],
-        plant_coefficients=constants["table"],
-        initial_state=constants["x0"].copy(),
-        initial_estimate=constants["x0_est"].copy(),
+        mode_index=run.mode,
+        plant_coefficients=run.table,
+        initial_state=run.initial_state.copy(),
+        initial_estimate=run.initial_estimate.copy(),
     )
 
 
@@ -371,24 +302,16 @@ def _mode_models(scenario: Scenario, generated_dir: Path | None) -> tuple[np.nda
 def gain_bounds(scenario: Scenario, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(F_tilde_max, G_tilde_max, gain offset) of the scenario's ``controller.gain`` for the controller's
     mode models F (r, 3, 3), G (r, 3): the generated bounds for "paper"; for "certified"
-    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the Coulomb term
-    of each mode (``model.coulomb_term`` at x2 > 0 with B2's terms removed) and the IMM's process-noise
-    covariance. The compiled controller bakes these constants: a certified scenario runs the tree of
+    :func:`smcimm.study.sliding_audit.certified_bounds` from the controller's models, v_max, the largest
+    Coulomb bound of the modes (``model.coulomb_bound``) and the IMM's process-noise covariance. The
+    compiled controller bakes these constants: a certified scenario runs the tree of
     :func:`smcimm.sim.variant_trees.generate_variant`."""
     matrices = scenario.matrices
     if scenario.controller.gain == "paper":
         return matrices.F_tilde_max, matrices.G_tilde_max, 0.0
 
-    coulomb = max(
-        abs(
-            float(
-                model.coulomb_term(
-                    [0.0, 1.0, 0.0], scenario.parameters.mode_parameters(name) | {"B2": 0.0}, np
-                )
-            )
-        )
-        for name in matrices.mode_names
-    )
+    parameters = scenario.parameters
+    coulomb = max(model.coulomb_bound(parameters.mode_parameters(name)) for name in matrices.mode_names)
     C, Q = matrices.sliding_surface, scenario.imm.process_noise_covariance
     sigma = noise_scale(scenario) * float(np.sqrt(C @ Q @ C))
     return certified_bounds(F, G, C, scenario.controller.v_max, coulomb, sigma)
@@ -442,8 +365,12 @@ def controller_setup(scenario: Scenario, generated_dir: str | Path | None = None
 
 
 def simulate(
-    scenario: Scenario, seed: int, backend: str | Backend = "reference", setup: ControllerSetup | None = None
-) -> dict[str, np.ndarray]:
+    scenario: Scenario,
+    seed: int,
+    backend: str | Backend = "reference",
+    setup: ControllerSetup | None = None,
+    run: RunSetup | None = None,
+) -> Timeseries:
     """Run both controllers on identical noise and return the timeseries.
 
     Parameters
@@ -455,64 +382,54 @@ def simulate(
         A name of :func:`available_backends`, or a backend instance (built once by the caller).
     setup : ControllerSetup, optional
         :func:`controller_setup` (scenario), passed in to reuse it across seeds.
+    run : smcimm.sim.run_setup.RunSetup, optional
+        :func:`smcimm.sim.run_setup.run_setup` (scenario, setup), passed in to reuse it across seeds.
 
     Returns
     -------
-    Timeseries
-        A dict of exactly :data:`TIMESERIES_KEYS` (with ``measures``: the run's metrics as the compiled
-        backend accumulated them, :mod:`smcimm.study.metrics_in_c`; None from other backends): ``t`` (N,) [s];
-        ``mode`` (N,) true mode index; ``xd`` (N, 3) (these three read-only and shared by the scenario's
-        runs, ``xd`` a view of its ``desired_states``);
-        ``smc_x``, ``smc_z``, ``smc_imm_x``, ``smc_imm_z`` (N, 3) true state and measurement;
-        ``smc_u``, ``smc_imm_u`` (N,) [rad/s]; ``smc_imm_mu`` (N, r), mu[0] = mu0;
-        ``smc_imm_skipped`` (N,) bool; the IMM configuration ``imm_F`` (r, 3, 3), ``imm_G`` (r, 3),
-        ``imm_Q``, ``imm_R``, ``imm_P0`` (3, 3), ``imm_transition`` (r, r), ``imm_mu0`` (r,),
-        ``imm_x0`` (3,); ``xd_final`` x_{d,N} (3,) and the law's tuning ``tuning_sliding_surface`` (3,),
-        ``tuning_F_tilde_max`` (3, 3), ``tuning_G_tilde_max`` (3,), ``tuning_u_max``, ``tuning_v_max`` (3,),
-        ``tuning_epsilon``, ``tuning_use_estimate`` (1.0 if SMC-IMM acts on the IMM estimate),
-        ``tuning_gain_offset`` (0 for the paper's gain), ``tuning_z_limit`` (the measurement validity
-        bound), so that s_k and psi_k of (2.3), (2.10) can be recomputed (:mod:`smcimm.study.sliding_audit`).
+    smcimm.study.timeseries.Timeseries
+        The run (fields and shapes there), with ``measures``: the run's metrics as the compiled
+        backend accumulated them (:mod:`smcimm.study.metrics_in_c`; None from other backends). ``t``,
+        ``mode`` and ``xd`` are read-only and shared by the scenario's runs (``xd`` a view of its
+        ``desired_states``).
     """
     runner = get_backend(backend) if isinstance(backend, str) else backend
     models = setup if setup is not None else controller_setup(scenario)
-    inputs = rollout_inputs(scenario, seed)
+    run = run if run is not None else run_setup(scenario, models)
+    inputs = rollout_inputs(scenario, seed, run)
     n = inputs.steps
-    constants = run_constants(scenario)
-    t = constants["t"]
+    t = run.t
     tuning = _tuning_record(models, getattr(runner, "hold_limit", lambda setup: setup.smc.z_limit)(models))
-    measured = measured_rollouts(runner, inputs, models, constants, tuning_of(tuning), hold_limit_of(tuning))
+    measured = measured_rollouts(runner, inputs, models, run, tuning_of(tuning), hold_limit_of(tuning))
     if measured is not None:
         smc, smc_imm = measured[0]["smc"], measured[0]["smc_imm"]
     else:
         smc = runner.rollout_smc(inputs, models)
         smc_imm = runner.rollout_smc_imm(inputs, models)
-    timeseries = Timeseries(
-        {
-            "t": t,
-            "mode": inputs.mode_index,
-            "xd": inputs.desired[:n],
-            "smc_x": smc["x"],
-            "smc_z": smc["z"],
-            "smc_u": smc["u"],
-            "smc_imm_x": smc_imm["x"],
-            "smc_imm_z": smc_imm["z"],
-            "smc_imm_u": smc_imm["u"],
-            "smc_imm_mu": smc_imm["mu"],
-            "smc_imm_skipped": smc_imm["skipped"],
-            "imm_F": np.array(models.imm.F),
-            "imm_G": np.array(models.imm.G),
-            "imm_Q": np.array(models.imm.Q),
-            "imm_R": np.array(models.imm.R),
-            "imm_transition": np.array(models.imm.transition),
-            "imm_mu0": np.array(models.mode_probabilities0),
-            "imm_x0": inputs.initial_estimate.copy(),
-            "imm_P0": np.array(models.initial_covariance),
-            "xd_final": inputs.desired[n].copy(),
-            **tuning,
-        }
+    return Timeseries(
+        t=t,
+        mode=inputs.mode_index,
+        xd=inputs.desired[:n],
+        smc_x=smc["x"],
+        smc_z=smc["z"],
+        smc_u=smc["u"],
+        smc_imm_x=smc_imm["x"],
+        smc_imm_z=smc_imm["z"],
+        smc_imm_u=smc_imm["u"],
+        smc_imm_mu=smc_imm["mu"],
+        smc_imm_skipped=smc_imm["skipped"],
+        imm_F=np.array(models.imm.F),
+        imm_G=np.array(models.imm.G),
+        imm_Q=np.array(models.imm.Q),
+        imm_R=np.array(models.imm.R),
+        imm_transition=np.array(models.imm.transition),
+        imm_mu0=np.array(models.mode_probabilities0),
+        imm_x0=inputs.initial_estimate.copy(),
+        imm_P0=np.array(models.initial_covariance),
+        xd_final=inputs.desired[n].copy(),
+        **tuning,
+        measures=measured[1] if measured is not None else None,
     )
-    timeseries.measures = measured[1] if measured is not None else None
-    return timeseries
 
 
 def _tuning_record(models: ControllerSetup, z_limit: float) -> dict[str, np.ndarray]:

@@ -10,22 +10,31 @@ t-interval over the per-seed ratios.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from smcimm.io.matrices import state_names
+from smcimm.study.metric_records import ControllerMetrics, ImprovementInterval, RunMetrics, SeedMetrics
 from smcimm.study.metrics_in_c import seed_metrics_of, sliding_audit_of
-from smcimm.study.sliding_audit import CONTROLLERS, aggregate_sliding, sliding_audit
+from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit, aggregate_sliding, sliding_audit
+
+if TYPE_CHECKING:
+    from smcimm.study.timeseries import Timeseries
 
 __all__ = [
     "student_t_quantile",
-    "STATE_NAMES",
     "CONTROLLERS",
+    "ControllerMetrics",
+    "SeedMetrics",
+    "ImprovementInterval",
+    "RunMetrics",
     "controller_metrics",
     "seed_metrics",
     "improvement_interval",
@@ -33,15 +42,12 @@ __all__ = [
     "dump_metrics",
 ]
 
-#: Names of the three states / error components, in state order.
-STATE_NAMES = ("position", "velocity", "acceleration")
-
 
 def _per_state(values: np.ndarray) -> dict[str, float]:
-    return {name: float(value) for name, value in zip(STATE_NAMES, values)}
+    return {name: float(value) for name, value in zip(state_names(), values)}
 
 
-def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> ControllerMetrics:
     """RMSE, max |e| per state and du_rms of one controller run.
 
     Parameters
@@ -53,8 +59,8 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
 
     Returns
     -------
-    dict
-        ``{"rmse": {position, velocity, acceleration}, "max_abs": {...}, "du_rms": float [rad/s]}``.
+    ControllerMetrics
+        Without ``mode_accuracy``.
     """
     # One temporary, overwritten in place: |e| (max per column, a strided 1-D pass each), then e^2 (= |e|^2
     # exactly), summed over axis 0 as ``np.mean(error**2, axis=0)`` sums it.
@@ -64,50 +70,48 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> dict[str
     np.square(error, out=error)
     increments = np.diff(u)
     np.square(increments, out=increments)
-    return {
-        "rmse": _per_state(np.sqrt(np.mean(error, axis=0))),
-        "max_abs": _per_state(max_abs),
-        "du_rms": float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
-    }
+    return ControllerMetrics(
+        rmse=_per_state(np.sqrt(np.mean(error, axis=0))),
+        max_abs=_per_state(max_abs),
+        du_rms=float(np.sqrt(np.mean(increments))) if increments.size else 0.0,
+    )
 
 
-def seed_metrics(
-    timeseries: Mapping[str, np.ndarray], seed: int, mode_names: Sequence[str] | None = None
-) -> dict[str, Any]:
+def seed_metrics(timeseries: Timeseries, seed: int, mode_names: Sequence[str] | None = None) -> SeedMetrics:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
     the sliding condition, :func:`smcimm.study.sliding_audit.sliding_audit`. A timeseries that carries its
-    run's ``measures`` (:class:`smcimm.study.metrics_in_c.Timeseries` of the compiled backend) gives the same
+    run's ``measures`` (:class:`smcimm.study.timeseries.Timeseries` of the compiled backend) gives the same
     numbers from them (:func:`smcimm.study.metrics_in_c.seed_metrics_of`,
     :func:`smcimm.study.metrics_in_c.sliding_audit_of`), without passes over the arrays.
 
     Returns
     -------
-    dict
-        ``{"seed", "smc": controller_metrics, "smc_imm": controller_metrics + "mode_accuracy",
-        "improvement": {state: SMC rmse / SMC-IMM rmse}}``.
+    SeedMetrics
     """
-    audit = mode_names is not None and "tuning_epsilon" in timeseries
-    measures = getattr(timeseries, "measures", None)
+    audit = mode_names is not None
+    measures = timeseries.measures
     if measures is not None:
-        result = seed_metrics_of(measures, seed)
+        smc, smc_imm = seed_metrics_of(measures)
     else:
-        result = {"seed": int(seed)}
-        for name in CONTROLLERS:
-            result[name] = controller_metrics(
-                timeseries["xd"], timeseries[f"{name}_x"], timeseries[f"{name}_u"]
-            )
-        estimated_mode = np.argmax(timeseries["smc_imm_mu"], axis=1)
-        result["smc_imm"]["mode_accuracy"] = float(np.mean(estimated_mode == timeseries["mode"]))
-    result["improvement"] = {
-        state: _ratio(result["smc"]["rmse"][state], result["smc_imm"]["rmse"][state]) for state in STATE_NAMES
-    }
+        logs = [timeseries.log(name) for name in CONTROLLERS]
+        smc, smc_imm = (controller_metrics(timeseries.xd, log.x, log.u) for log in logs)
+        estimated_mode = np.argmax(timeseries.smc_imm_mu, axis=1)
+        accuracy = float(np.mean(estimated_mode == timeseries.mode))
+        smc_imm = dataclasses.replace(smc_imm, mode_accuracy=accuracy)
+    sliding = None
     if audit and measures is not None:
-        result["sliding"] = sliding_audit_of(measures, tuple(mode_names))
+        sliding = sliding_audit_of(measures, tuple(mode_names))
     elif audit:
-        result["sliding"] = sliding_audit(timeseries, tuple(mode_names))
-    return result
+        sliding = sliding_audit(timeseries, tuple(mode_names))
+    return SeedMetrics(
+        seed=int(seed),
+        smc=smc,
+        smc_imm=smc_imm,
+        improvement={state: _ratio(smc.rmse[state], smc_imm.rmse[state]) for state in state_names()},
+        sliding=sliding,
+    )
 
 
 def _ratio(numerator: float, denominator: float) -> float:
@@ -165,7 +169,7 @@ def student_t_quantile(p: float, df: int) -> float:
     return t
 
 
-def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
+def improvement_interval(ratios: Sequence[float]) -> ImprovementInterval:
     """Mean of the per-seed improvement ratios and its 95% confidence interval.
 
     Parameters
@@ -175,49 +179,49 @@ def improvement_interval(ratios: Sequence[float]) -> dict[str, Any]:
 
     Returns
     -------
-    dict
-        ``{"mean", "ci95": [lo, hi], "ci_method"}``: Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
+    ImprovementInterval
+        Student-t interval ``mean +- t_{0.975, n-1} s/sqrt(n)``
         for n >= 2; for n = 1 the degenerate ``[ratio, ratio]`` (``ci_method`` says so).
     """
     values = np.asarray(ratios, dtype=float)
     mean = float(np.mean(values))
     if values.size < 2:
-        return {
-            "mean": mean,
-            "ci95": [mean, mean],
-            "ci_method": "single seed: no interval, ci95 = [ratio, ratio]",
-        }
+        return ImprovementInterval(mean, (mean, mean), "single seed: no interval, ci95 = [ratio, ratio]")
     half_width = (
         student_t_quantile(0.975, values.size - 1) * float(np.std(values, ddof=1)) / math.sqrt(values.size)
     )
-    return {
-        "mean": mean,
-        "ci95": [mean - half_width, mean + half_width],
-        "ci_method": f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})",
-    }
+    return ImprovementInterval(
+        mean,
+        (mean - half_width, mean + half_width),
+        f"Student t interval over {values.size} per-seed ratios (df = {values.size - 1})",
+    )
 
 
-def _mean_of(per_seed: Sequence[Mapping], controller: str) -> dict[str, Any]:
-    first = per_seed[0][controller]
-    result: dict[str, Any] = {}
-    for key, value in first.items():
-        if isinstance(value, Mapping):
-            result[key] = {
-                state: float(np.mean([s[controller][key][state] for s in per_seed])) for state in value
-            }
-        else:
-            result[key] = float(np.mean([s[controller][key] for s in per_seed]))
-    return result
+def _mean_of(per_seed: Sequence[SeedMetrics], controller: str) -> ControllerMetrics:
+    runs = [getattr(s, controller) for s in per_seed]
+
+    def mean(values) -> float:
+        return float(np.mean(list(values)))
+
+    def per_state(key: str) -> dict[str, float]:
+        return {state: mean(getattr(r, key)[state] for r in runs) for state in getattr(runs[0], key)}
+
+    return ControllerMetrics(
+        rmse=per_state("rmse"),
+        max_abs=per_state("max_abs"),
+        du_rms=mean(r.du_rms for r in runs),
+        mode_accuracy=mean(r.mode_accuracy for r in runs) if runs[0].mode_accuracy is not None else None,
+    )
 
 
 def aggregate_metrics(
-    per_seed: Sequence[Mapping], scenario_name: str, steps: int, backend: str
-) -> dict[str, Any]:
+    per_seed: Sequence[SeedMetrics], scenario_name: str, steps: int, backend: str
+) -> RunMetrics:
     """The ``metrics.json`` document.
 
     Parameters
     ----------
-    per_seed : sequence of dict
+    per_seed : sequence of SeedMetrics
         :func:`seed_metrics` of each seed (at least one).
     scenario_name : str
     steps : int
@@ -226,34 +230,31 @@ def aggregate_metrics(
 
     Returns
     -------
-    dict
-        ``{"scenario", "steps", "seeds", "backend", "controllers": {"smc": {rmse, max_abs, du_rms},
-        "smc_imm": {..., mode_accuracy}} (means over seeds), "improvement": {state: {mean, ci95,
-        ci_method}}, "per_seed": [...]}``, and ``"sliding"``
-        (:func:`smcimm.study.sliding_audit.aggregate_sliding`) when the seeds carry the audit.
+    RunMetrics
+        Without ``provenance``.
     """
     if not per_seed:
         raise ValueError("aggregate_metrics needs at least one seed")
-    return {
-        "scenario": scenario_name,
-        "steps": int(steps),
-        "seeds": len(per_seed),
-        "backend": backend,
-        "controllers": {name: _mean_of(per_seed, name) for name in CONTROLLERS},
-        "improvement": {
-            state: improvement_interval([s["improvement"][state] for s in per_seed]) for state in STATE_NAMES
+    return RunMetrics(
+        scenario=scenario_name,
+        steps=int(steps),
+        seeds=len(per_seed),
+        backend=backend,
+        controllers={name: _mean_of(per_seed, name) for name in CONTROLLERS},
+        improvement={
+            state: improvement_interval([s.improvement[state] for s in per_seed]) for state in state_names()
         },
-        "per_seed": list(per_seed),
-        **_sliding_over_seeds(per_seed),
-    }
+        per_seed=tuple(per_seed),
+        sliding=_sliding_over_seeds(per_seed),
+    )
 
 
-def _sliding_over_seeds(per_seed: Sequence[Mapping]) -> dict[str, Any]:
-    """``{"sliding": aggregate}`` when every seed carries its audit, else nothing."""
-    if not all("sliding" in s for s in per_seed):
-        return {}
+def _sliding_over_seeds(per_seed: Sequence[SeedMetrics]) -> SlidingAudit | None:
+    """The aggregate audit when every seed carries its audit, else None."""
+    if not all(s.sliding is not None for s in per_seed):
+        return None
 
-    return {"sliding": aggregate_sliding([s["sliding"] for s in per_seed])}
+    return aggregate_sliding([s.sliding for s in per_seed])
 
 
 def _json_safe(value: Any) -> Any:
@@ -266,7 +267,7 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def dump_metrics(metrics: Mapping[str, Any], path: str | Path) -> None:
-    """Write ``metrics`` as strict JSON (non-finite numbers become ``null``), indented."""
+def dump_metrics(metrics: RunMetrics, path: str | Path) -> None:
+    """Write ``metrics`` as strict JSON (its mapping; non-finite numbers become ``null``), indented."""
     text = json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
     Path(path).write_text(text + "\n", encoding="utf-8")

@@ -24,14 +24,17 @@ Layouts (doubles; ``r`` plant modes, ``n_s`` switches):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from smcimm.study.sliding_audit import CONTROLLERS, gain_terms, trajectory_gain
+from smcimm.io.matrices import state_names
+from smcimm.study.metric_records import ControllerMetrics
+from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit, gain_terms, trajectory_gain
+from smcimm.study.timeseries import RunMarks, RunMeasures
 
 __all__ = [
     "SWITCH_WINDOW_S",
@@ -48,7 +51,6 @@ __all__ = [
     "measures_size",
     "finite",
     "RunMeasures",
-    "Timeseries",
     "measured_rollouts",
     "controller_metrics_of",
     "sliding_audit_of",
@@ -79,7 +81,7 @@ MEASURE_OFFSETS = {
 AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
 #: Measures before the per-mode blocks, and the length of one block.
 HEAD, PER_MODE = MEASURE_OFFSETS["MODES"], MEASURE_OFFSETS["PER_MODE"]
-_STATES = ("position", "velocity", "acceleration")
+_STATES = state_names()
 _M = MEASURE_OFFSETS
 #: The sums a non-finite x, u or mu makes non-finite: squares (3), du^2, normal-probability error, mu.
 _SUMS = (_M["SQUARES"], _M["SQUARES"] + 1, _M["SQUARES"] + 2, _M["DU"], _M["NORMAL_ERROR"], _M["MU_SUM"])
@@ -89,46 +91,6 @@ _AUDIT_KEYS = ("violation_fraction", "in_layer_fraction", "max_excursion", "reac
 def fault_switch_steps(mode: np.ndarray) -> np.ndarray:
     """Steps k at which the true mode changes (mode[k] != mode[k-1])."""
     return np.flatnonzero(np.diff(mode) != 0) + 1
-
-
-@dataclass(frozen=True, eq=False)
-class RunMarks:
-    """Steps of a run that its measures refer to (the same for every seed of a scenario).
-
-    Attributes
-    ----------
-    switches : ndarray of int64
-        :func:`fault_switch_steps`.
-    switch_modes : tuple of int
-        The mode each switch enters.
-    window : int
-        Steps of the peak window after a switch (``SWITCH_WINDOW_S``).
-    near : tuple of int
-        [first, end) steps of t in ``NEAR_3S``.
-    steps : int
-        N.
-    first_mode : int
-        The true mode at k = 0.
-    """
-
-    switches: np.ndarray
-    switch_modes: tuple[int, ...]
-    window: int
-    near: tuple[int, int]
-    steps: int
-    first_mode: int
-
-    def vector(self) -> np.ndarray:
-        """The marks as the C rollout reads them."""
-        return np.array([len(self.switches), self.window, *self.near, *self.switches], dtype=np.int64)
-
-    def mode_steps(self, first: int, end: int, n_modes: int) -> list[int]:
-        """Steps k in [first, end) of each true mode (from the switches: no pass over the sequence)."""
-        starts, modes = (0, *(int(k) for k in self.switches)), (self.first_mode, *self.switch_modes)
-        counts = [0] * n_modes
-        for start, stop, mode in zip(starts, (*starts[1:], self.steps), modes):
-            counts[mode] += max(0, min(stop, end) - max(start, first))
-        return counts
 
 
 def run_marks(mode: np.ndarray, t: np.ndarray) -> RunMarks:
@@ -174,29 +136,8 @@ def finite(values: np.ndarray) -> bool:
     return bool(np.isfinite(values[list(_SUMS)]).all())
 
 
-@dataclass(frozen=True, eq=False)
-class RunMeasures:
-    """The measures of one run: ``values[controller]`` (layout above) over ``steps`` steps, ``n_modes``
-    plant modes, ``audited[controller]`` False where the law's input is not recorded."""
-
-    steps: int
-    n_modes: int
-    marks: RunMarks
-    values: Mapping[str, np.ndarray]
-    audited: Mapping[str, bool]
-
-
-class Timeseries(dict):
-    """The timeseries dict of :func:`smcimm.sim.simulate.simulate`, with ``measures`` (:class:`RunMeasures`
-    or None) of the run as simulated, which :func:`smcimm.study.metrics.seed_metrics` and
-    :func:`smcimm.study.sweep_metrics.study_row` use instead of passes over the arrays (a copy, ``dict(ts)``,
-    has none; arrays changed afterwards are not re-measured)."""
-
-    measures: RunMeasures | None = None
-
-
 def measured_rollouts(
-    runner, inputs, models, constants: dict, law: Mapping[str, Any], hold_limit: float
+    runner, inputs, models, run, law: Mapping[str, Any], hold_limit: float
 ) -> tuple[dict, RunMeasures | None] | None:
     """Both rollouts of a run and their measures, from a backend that accumulates them while it runs
     (``runner.measured_rollouts``: the compiled double backend), or None (the caller runs the rollouts).
@@ -205,10 +146,10 @@ def measured_rollouts(
     ----------
     runner : smcimm.sim.simulate.Backend
     inputs : smcimm.sim.simulate.RolloutInputs
-    models : smcimm.sim.simulate.ControllerSetup
-    constants : dict
-        The scenario's run constants (``marks``: :class:`RunMarks`, None for N < 2), where the gain
-        terms are kept per setup.
+    models : smcimm.sim.run_setup.ControllerSetup
+    run : smcimm.sim.run_setup.RunSetup
+        What the scenario's runs share: the marks (None for N < 2) and the gain terms along x_d of
+        ``models``' law (computed from ``law`` here when the record has none).
     law : dict
         :func:`smcimm.study.sliding_audit.tuning_of` of the run's tuning.
     hold_limit : float
@@ -220,12 +161,13 @@ def measured_rollouts(
     (outputs per controller, measures) or None
         The measures are None for a run with a non-finite x, u or mu (numpy's metrics then, on the logs).
     """
-    rollouts, marks = getattr(runner, "measured_rollouts", None), constants["marks"]
+    rollouts, marks = getattr(runner, "measured_rollouts", None), run.marks
     if rollouts is None or marks is None:
         return None
     audited = {"smc": True, "smc_imm": models.controller_input != "estimate"}
     audits = {c: audit_vector(law, inputs.initial_estimate, audited[c], hold_limit) for c in audited}
-    result = rollouts(inputs, models, audits, _gain(constants, models, inputs.desired, law), marks)
+    gain = run.gain if run.gain is not None else _gain(inputs.desired, law)
+    result = rollouts(inputs, models, audits, gain, marks)
     if result is None:
         return None
     values = {c: result[c][1] for c in result}
@@ -243,38 +185,30 @@ def measured_rollouts(
     return {c: result[c][0] for c in result}, measures
 
 
-def _gain(constants: dict, models, desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
-    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d (read-only), kept per controller
-    setup."""
-    kept = constants.setdefault("gain", {})
-    cached = kept.get(id(models))
-    if cached is None or cached[0] is not models:
-        gain = trajectory_gain(
-            desired[:-1],
-            law["sliding_surface"],
-            law["F_tilde_max"],
-            law["G_tilde_max"],
-            law["u_max"],
-            law["v_max"],
-            law["gain_offset"],
-        )
-        gain.setflags(write=False)
-        kept.clear()
-        cached = kept[id(models)] = (models, gain)
-    return cached[1]
+def _gain(desired: np.ndarray, law: Mapping[str, Any]) -> np.ndarray:
+    """:func:`smcimm.study.sliding_audit.trajectory_gain` of the run's x_d under ``law``."""
+    return trajectory_gain(
+        desired[:-1],
+        law["sliding_surface"],
+        law["F_tilde_max"],
+        law["G_tilde_max"],
+        law["u_max"],
+        law["v_max"],
+        law["gain_offset"],
+    )
 
 
-def controller_metrics_of(measures: RunMeasures, controller: str) -> dict[str, Any]:
+def controller_metrics_of(measures: RunMeasures, controller: str) -> ControllerMetrics:
     """:func:`smcimm.study.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
-    return {
-        "rmse": {s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
-        "max_abs": {s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
-        "du_rms": math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
-    }
+    return ControllerMetrics(
+        rmse={s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
+        max_abs={s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
+        du_rms=math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
+    )
 
 
-def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[str, dict]:
+def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> SlidingAudit:
     """:func:`smcimm.study.sliding_audit.sliding_audit` of the run."""
     out: dict[str, dict] = {key: {} for key in _AUDIT_KEYS}
     r, marks, n = measures.n_modes, measures.marks, measures.steps
@@ -309,17 +243,15 @@ def sliding_audit_of(measures: RunMeasures, mode_names: Sequence[str]) -> dict[s
             float(blocks[:, 1].sum() / total_after) if total_after else None
         )
         out["max_excursion"][controller]["all"] = float(blocks[:, 2].max()) if total_after else None
-    return out
+    return SlidingAudit(**out)
 
 
-def seed_metrics_of(measures: RunMeasures, seed: int) -> dict[str, Any]:
-    """The seed and per-controller part of :func:`smcimm.study.metrics.seed_metrics` (which adds the
-    improvement ratios and the sliding audit)."""
-    result: dict[str, Any] = {"seed": int(seed)}
-    for name in CONTROLLERS:
-        result[name] = controller_metrics_of(measures, name)
-    result["smc_imm"]["mode_accuracy"] = float(measures.values["smc_imm"][_M["CORRECT"]] / measures.steps)
-    return result
+def seed_metrics_of(measures: RunMeasures) -> tuple[ControllerMetrics, ControllerMetrics]:
+    """The per-controller part of :func:`smcimm.study.metrics.seed_metrics` (which adds the seed, the
+    improvement ratios and the sliding audit): SMC's and SMC-IMM's (with ``mode_accuracy``)."""
+    smc, smc_imm = (controller_metrics_of(measures, name) for name in CONTROLLERS)
+    accuracy = float(measures.values["smc_imm"][_M["CORRECT"]] / measures.steps)
+    return smc, dataclasses.replace(smc_imm, mode_accuracy=accuracy)
 
 
 def study_measures_of(measures: RunMeasures, controller: str) -> dict[str, float]:

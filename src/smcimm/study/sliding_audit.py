@@ -14,9 +14,15 @@ tuning), so the audit of ``metrics.json`` can be checked against ``timeseries.np
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from smcimm.study.record import MappingRecord
+
+if TYPE_CHECKING:
+    from smcimm.study.timeseries import Timeseries
 
 __all__ = [
     "CONTROLLERS",
@@ -255,24 +261,24 @@ def tuning_of(timeseries: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def run_quantities(
-    timeseries: Mapping[str, np.ndarray], controller: str, law_input: bool = True
+    timeseries: Timeseries, controller: str, law_input: bool = True
 ) -> dict[str, np.ndarray] | None:
-    """:func:`law_quantities` of one controller of a recorded run (``timeseries.npz`` keys).
+    """:func:`law_quantities` of one controller of a recorded run (a run, or ``timeseries.npz`` loaded).
 
     The law acts on the held measurement y_k (:func:`held_measurement` of ``<controller>_z``, from the
     initial estimate ``imm_x0``, with the run's validity bound, :func:`hold_limit_of`). Returns None for the
     SMC-IMM acting on the IMM estimate (``tuning_use_estimate``), which a run does not record. ``law_input``
     False: without ``u_law`` (the audit needs no model).
     """
-    if controller == "smc_imm" and float(timeseries["tuning_use_estimate"]) > 0.5:
+    if controller == "smc_imm" and float(timeseries.tuning_use_estimate) > 0.5:
         return None
-    y = held_measurement(timeseries[f"{controller}_z"], timeseries["imm_x0"], hold_limit_of(timeseries))
-    xd = np.asarray(timeseries["xd"], dtype=float)
+    y = held_measurement(timeseries.log(controller).z, timeseries.imm_x0, hold_limit_of(timeseries))
+    xd = np.asarray(timeseries.xd, dtype=float)
     if not law_input:
         return _sliding_quantities(y, xd, **tuning_of(timeseries))
-    xd_next = np.vstack([xd[1:], np.asarray(timeseries["xd_final"], dtype=float)[None, :]])
-    mu = np.asarray(timeseries["smc_imm_mu"], dtype=float) if controller == "smc_imm" else None
-    F_hat, G_hat = controller_matrices(np.asarray(timeseries["imm_F"]), np.asarray(timeseries["imm_G"]), mu)
+    xd_next = np.vstack([xd[1:], np.asarray(timeseries.xd_final, dtype=float)[None, :]])
+    mu = np.asarray(timeseries.smc_imm_mu, dtype=float) if controller == "smc_imm" else None
+    F_hat, G_hat = controller_matrices(np.asarray(timeseries.imm_F), np.asarray(timeseries.imm_G), mu)
     return law_quantities(y, xd, xd_next, F_hat, G_hat, **tuning_of(timeseries))
 
 
@@ -286,12 +292,33 @@ def _reaching_steps(s: np.ndarray, psi: np.ndarray, switches: np.ndarray) -> lis
     return result
 
 
-def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, ...]) -> dict[str, dict]:
+@dataclass(frozen=True, eq=False)
+class SlidingAudit(MappingRecord):
+    """The sliding audit of a run (:func:`sliding_audit`) or over seeds (:func:`aggregate_sliding`).
+
+    Each attribute is ``{controller: {mode or "all": value}}``, a controller None where its law's
+    input is not recorded, a value None for a mode with no steps (see :func:`sliding_audit`).
+
+    Attributes
+    ----------
+    violation_fraction, in_layer_fraction, max_excursion : Mapping
+        Fractions of steps, and max |s_k| / psi_k.
+    reaching_steps : Mapping
+        ``{controller: {mode: [steps per switch into the mode, None if never]}}`` (no "all").
+    """
+
+    violation_fraction: Mapping[str, Mapping[str, float | None] | None]
+    in_layer_fraction: Mapping[str, Mapping[str, float | None] | None]
+    max_excursion: Mapping[str, Mapping[str, float | None] | None]
+    reaching_steps: Mapping[str, Mapping[str, list[int | None]] | None]
+
+
+def sliding_audit(timeseries: Timeseries, mode_names: tuple[str, ...]) -> SlidingAudit:
     """The sliding audit of one run: per controller and per true mode.
 
     Returns
     -------
-    dict
+    SlidingAudit
         ``violation_fraction`` (steps with |C w_k| > gamma_k), ``in_layer_fraction`` (steps after the
         first entry with |s_k| <= psi_k), ``max_excursion`` (max |s_k| / psi_k, after the first entry),
         each ``{controller: {mode: value, "all": value over every step}}`` (None for a mode with no
@@ -299,7 +326,7 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
         |s_k| <= psi_k; None if never]}}``. A controller whose law input is not recorded
         (:func:`run_quantities` None) has None in place of its dicts.
     """
-    modes = np.asarray(timeseries["mode"])
+    modes = np.asarray(timeseries.mode)
     switches = np.flatnonzero(np.diff(modes)) + 1
     out: dict[str, dict] = {
         key: {} for key in ("violation_fraction", "in_layer_fraction", "max_excursion", "reaching_steps")
@@ -332,7 +359,7 @@ def sliding_audit(timeseries: Mapping[str, np.ndarray], mode_names: tuple[str, .
                 out["reaching_steps"][controller][name] = [
                     r for k, r in zip(switches, reach) if modes[k] == i
                 ]
-    return out
+    return SlidingAudit(**out)
 
 
 def _combine(values: list, how) -> Any:
@@ -341,7 +368,7 @@ def _combine(values: list, how) -> Any:
     return float(how(values))
 
 
-def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
+def aggregate_sliding(audits: list[SlidingAudit]) -> SlidingAudit:
     """:func:`sliding_audit` over seeds: mean violation and in-layer fractions, max excursion, and per
     switch the largest reaching time (None if some seed never reached the layer)."""
     first = audits[0]
@@ -372,25 +399,25 @@ def aggregate_sliding(audits: list[Mapping[str, dict]]) -> dict[str, dict]:
         }
         for c in reach
     }
-    return out
+    return SlidingAudit(**out)
 
 
-def format_sliding_summary(sliding: Mapping[str, dict]) -> str:
+def format_sliding_summary(sliding: SlidingAudit) -> str:
     """Lines for the ``reproduce`` summary: per controller and true mode, the audit's numbers."""
     lines = [
         "sliding condition (docs/stability.md): |C w_k| > gamma_k / in layer |s_k| <= psi_k / "
         "max |s_k|/psi_k / steps to reach the layer after switches into the mode"
     ]
     for controller, label in zip(CONTROLLERS, ("SMC", "SMC-IMM")):
-        if sliding["violation_fraction"][controller] is None:
+        if sliding.violation_fraction[controller] is None:
             lines.append(f"  {label}: not audited (the law's input is the unrecorded IMM estimate)")
             continue
-        for mode, violation in sliding["violation_fraction"][controller].items():
+        for mode, violation in sliding.violation_fraction[controller].items():
             if violation is None:
                 continue
-            layer = sliding["in_layer_fraction"][controller][mode]
-            excursion = sliding["max_excursion"][controller][mode]
-            reach = sliding["reaching_steps"][controller].get(mode, "-")
+            layer = sliding.in_layer_fraction[controller][mode]
+            excursion = sliding.max_excursion[controller][mode]
+            reach = sliding.reaching_steps[controller].get(mode, "-")
             lines.append(
                 f"  {label:<8}{mode:<10} violated {100 * violation:6.2f} %   in layer "
                 f"{'-' if layer is None else f'{100 * layer:6.2f} %'}   max excursion "

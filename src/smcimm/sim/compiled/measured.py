@@ -17,7 +17,8 @@ import numpy as np
 
 from smcimm.io.generated_manifest import Manifest
 from smcimm.sim.compiled.rollout import RolloutError, named_outputs, output_arrays
-from smcimm.study.metrics_in_c import RunMarks, measures_size
+from smcimm.study.metrics_in_c import measures_size
+from smcimm.study.timeseries import RunMarks
 
 __all__ = ["SYMBOL", "measured_function", "measured_rollout"]
 

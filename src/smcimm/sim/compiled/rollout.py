@@ -85,7 +85,7 @@ class Tuning:
 
     @classmethod
     def from_setup(cls, setup) -> Tuning:
-        """From a ``smcimm.sim.simulate.ControllerSetup``."""
+        """From a ``smcimm.sim.run_setup.ControllerSetup``."""
         if setup.smc.z_limit != setup.imm.z_limit:
             raise ValueError(
                 "tuning: the compiled steps have one z_limit; the SMC and IMM configs differ "
