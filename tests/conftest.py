@@ -7,6 +7,10 @@ from :func:`scenario_data`, which adapts ``model/eha/scenarios/paper.toml`` to t
 
 Hypothesis profiles: ``HYPOTHESIS_PROFILE=ci`` (what ``.ci/run`` uses) derandomises every property
 test, so a CI failure replays exactly; the example counts are those written at each test.
+
+Compiled libraries: the session builds into its own temporary directory (``$SMCIMM_BUILD_DIR``, set
+here before any test and removed at the end; pytest-xdist workers share the controller's), never into
+the checkout's ``build/``, so a test run neither evicts nor adds to the user's libraries.
 """
 
 from __future__ import annotations
@@ -14,16 +18,21 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
+import tempfile
 from pathlib import Path
 
-import paper_values
 import pytest
 import tomllib
 from hypothesis import HealthCheck, settings
 
 from model.parameters import DEFAULT_PARAMETER_FILE, load_parameters
+from smcimm.io.resources import BUILD_DIR_VARIABLE
+from tests import paper_values
 
 REPOSITORY = Path(__file__).resolve().parents[1]
+#: The session's build directory and the value of ``$SMCIMM_BUILD_DIR`` it replaced (None: unset).
+_SESSION_BUILD = pytest.StashKey[tuple[Path, str | None]]()
 
 settings.register_profile(
     "ci",
@@ -75,6 +84,10 @@ def paper_modes_difference() -> str | None:
 
 
 def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # a pytest-xdist worker inherits its controller's directory
+        directory = Path(tempfile.mkdtemp(prefix="smcimm-test-build-"))
+        config.stash[_SESSION_BUILD] = (directory, os.environ.get(BUILD_DIR_VARIABLE))
+        os.environ[BUILD_DIR_VARIABLE] = str(directory)
     config.addinivalue_line(
         "markers",
         "paper: compares with the paper's printed numbers; skipped when "
@@ -85,6 +98,16 @@ def pytest_configure(config):
         "paper_modes: needs the paper's three modes (the 3-mode scenario "
         "file model/eha/scenarios/paper.toml); skipped otherwise",
     )
+
+
+def pytest_unconfigure(config):
+    if _SESSION_BUILD in config.stash:
+        directory, previous = config.stash[_SESSION_BUILD]
+        shutil.rmtree(directory, ignore_errors=True)
+        if previous is None:
+            os.environ.pop(BUILD_DIR_VARIABLE, None)
+        else:
+            os.environ[BUILD_DIR_VARIABLE] = previous
 
 
 def pytest_collection_modifyitems(config, items):

@@ -17,8 +17,8 @@ import pytest
 import tomllib
 
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from tests.conftest import REPOSITORY
 
-REPOSITORY = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not hasattr(os, "killpg"), reason="POSIX process groups")
 
 

@@ -1,6 +1,7 @@
 """Layers: model <- codegen -> generated/ -> smcimm. The runtime's default path imports neither codegen
 nor sympy; no import cycles between modules (module- and function-level imports alike); no private
-name imported across modules; only ``smcimm.io.variant_trees`` (explicit tooling steps) reaches the generator."""
+name imported across modules; only ``smcimm.io.variant_trees`` (explicit tooling steps) reaches the
+generator."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import pytest
 import tomllib
-from conftest import REPOSITORY
+
+from tests.conftest import REPOSITORY
 
 ROOTS = {
     "smcimm": REPOSITORY / "src" / "smcimm",
@@ -175,7 +177,8 @@ def test_runtime_modules_import_neither_codegen_nor_sympy(tmp_path):
     assert (
         _loaded_after(
             "import smcimm, smcimm.sim.compiled, smcimm.sim.simulate, smcimm.cli.main, smcimm.sim.scenario, "
-            "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, smcimm.study.statistics, "
+            "smcimm.study.metrics, smcimm.figures.paper, smcimm.sweep.runner, smcimm.study.report, "
+            "smcimm.study.statistics, "
             "smcimm.study.report_readings, smcimm.figures.readings, smcimm.targets, smcimm.targets.run",
             tmp_path,
         )
