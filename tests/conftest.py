@@ -218,3 +218,15 @@ def write_params(tmp_path):
         return path
 
     return write
+
+
+@pytest.fixture
+def without_figures(monkeypatch):
+    """``reproduce`` without drawing its figures (the background figure process still starts and is
+    collected): for tests of what else it writes and prints, where matplotlib's drawing (seconds per run)
+    is not the claim. The figures themselves: tests/cli/test_cli_main.py::test_reproduce_writes_every_file,
+    tests/study/test_sliding_audit.py and tests/figures/."""
+    import smcimm.cli.main as cli_main
+
+    monkeypatch.setattr(cli_main, "_prepare_figures", lambda: None)
+    monkeypatch.setattr(cli_main, "_draw_figure_share", lambda directory, share, data: None)

@@ -28,6 +28,7 @@ def test_x86_64_v3_gate_reads_the_cpu_flags(tmp_path):
     assert not cpu_runs_x86_64_v3(short) and not cpu_runs_x86_64_v3(tmp_path / "missing")
 
 
+@pytest.mark.slow  # a whole bench run (main job, reference and VM timings)
 def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     import smcimm.sim.scenario
 

@@ -83,7 +83,7 @@ def test_timeseries_npz_is_the_first_seed(reproduced):
         assert np.sqrt(np.mean(error**2)) == pytest.approx(metrics["per_seed"][0]["smc"]["rmse"]["position"])
 
 
-def test_summary_is_printed(tmp_path, capsys):
+def test_summary_is_printed(tmp_path, capsys, without_figures):
     scenario = _write_scenario(tmp_path / "short.toml")
     assert main(["reproduce", "--scenario", scenario, "--seeds", "1", "--out", str(tmp_path / "out")]) == 0
     captured = capsys.readouterr()
@@ -103,7 +103,7 @@ def test_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
-def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatch, capsys):
+def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatch, capsys, without_figures):
     monkeypatch.setenv("SMCIMM_BUILD_DIR", str(tmp_path / "empty-build"))  # nothing built yet
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("PATH", str(tmp_path))  # no cc, gcc or clang either
@@ -113,7 +113,8 @@ def test_missing_compiler_exits_2_and_reference_still_works(tmp_path, monkeypatc
     error = capsys.readouterr().err.strip()
     assert len(error.splitlines()) == 1 and "no C compiler found" in error and "--backend reference" in error
     assert not out.exists()
-    assert main(["reproduce", "--backend", "reference", "--scenario", scenario, "--out", str(out)]) == 0
+    argv = ["reproduce", "--backend", "reference", "--seeds", "1", "--scenario", scenario, "--out", str(out)]
+    assert main(argv) == 0  # one seed: the numpy reference runs 2,000 steps in a second or two
     assert (out / "metrics.json").exists()
 
 

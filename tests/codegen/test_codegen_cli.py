@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -23,6 +25,13 @@ def _snapshot(directory):
         for p in sorted(directory.rglob("*"))
         if p.is_file()
     }
+
+
+def _copy_of_generated(tmp_path):
+    """``tmp_path/gen``: a copy of generated/, which is what `python -m codegen` writes (the two tests
+    below check that), as the previous tree a failing run must leave as it was (a copy: no regeneration
+    per case)."""
+    return Path(shutil.copytree(DEFAULT_OUT_DIR, tmp_path / "gen"))
 
 
 def test_committed_generated_tree_passes_check():
@@ -46,8 +55,7 @@ def test_reruns_are_byte_identical_and_carry_banner(tmp_path):
 
 
 def test_check_reports_modified_missing_and_unexpected_files(tmp_path, capsys):
-    out = tmp_path / "gen"
-    assert main(["--out", str(out), "--quiet"]) == 0
+    out = _copy_of_generated(tmp_path)
     (out / "eha_matrices.h").write_text("// edited by hand\n")
     (out / "stray.txt").write_text("x")
     (out / "eha_matrices.json").unlink()
@@ -161,8 +169,7 @@ def test_bad_input_one_line_error_exit_2_nothing_written(
     mutated = mutate(default_params_text)
     assert mutated != default_params_text, case
     params = write_params(mutated)
-    out = tmp_path / "gen"
-    assert main(["--out", str(out), "--quiet"]) == 0
+    out = _copy_of_generated(tmp_path)
     before = _snapshot(out)
     assert main(["--params", str(params), "--out", str(out)]) == 2
     err = capsys.readouterr().err

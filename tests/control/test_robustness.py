@@ -751,6 +751,7 @@ def _fault_scenario(tmp_path, T: float, friction_B: float, leakage_L: float, ste
     ],
     ids=["leakage_x20_T1e-4", "friction_x10_leakage_x20_T2e-5"],
 )
+@pytest.mark.slow  # regenerates and compiles a tree per case; 20,000-step rollouts
 def test_extreme_faults_keep_everything_finite(tmp_path, T, friction_B, leakage_L, steps, agreement):
     """Extreme faults keep every quantity finite, on both backends (the compiled one on the tree generated
     from the modified parameter file, which supports another sample time: T only enters F, G and the

@@ -38,7 +38,9 @@ def _reproduce(tmp_path, name: str, scenario: str) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
-def test_two_runs_with_different_parameters_say_which_model_each_came_from(tmp_path, monkeypatch):
+def test_two_runs_with_different_parameters_say_which_model_each_came_from(
+    tmp_path, monkeypatch, without_figures
+):
     scenario = _short_scenario(tmp_path / "short.toml")
     first = _reproduce(tmp_path, "default", scenario)["provenance"]
     changed = tmp_path / "eha_M9.toml"
@@ -61,7 +63,7 @@ def test_two_runs_with_different_parameters_say_which_model_each_came_from(tmp_p
         assert record["command"].startswith("python -m smcimm reproduce --scenario ")
 
 
-def test_a_changed_scenario_changes_its_hash(tmp_path):
+def test_a_changed_scenario_changes_its_hash(tmp_path, without_figures):
     a = _reproduce(tmp_path, "a", _short_scenario(tmp_path / "a.toml"))["provenance"]
     b = _reproduce(tmp_path, "b", _short_scenario(tmp_path / "b.toml", epsilon=0.02))["provenance"]
     assert a["scenario"]["sha256"] != b["scenario"]["sha256"]

@@ -76,6 +76,7 @@ def _assert_finite(run: dict[str, np.ndarray], keys: tuple[str, ...]) -> None:
         assert np.isfinite(run[key]).all(), key
 
 
+@pytest.mark.slow  # 10^7 steps
 def test_soak_10_million_steps_compiled():
     """10^7 steps of SMC-IMM and of the standard SMC in compiled C, with the fault mode switching every
     0.5 s through every mode: no NaN or Inf anywhere in x, z, u, mu; mu >= 0 and sum(mu) = 1 within

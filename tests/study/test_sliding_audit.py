@@ -164,6 +164,7 @@ def load_matrices_F():
     return load_matrices().F
 
 
+@pytest.mark.slow  # generates and compiles a variant tree
 def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(tmp_path, monkeypatch):
     from smcimm.io.variant_trees import generate_variant, needs_variant
     from smcimm.sim.simulate import controller_setup, simulate

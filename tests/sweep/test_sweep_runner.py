@@ -126,6 +126,7 @@ def test_external_scheduler_gets_a_portable_library():
     assert backend_options("reference", argparse.Namespace(scheduler="tcp://x:1")) == {}
 
 
+@pytest.mark.slow  # generates and compiles a variant tree
 def test_controller_side_error_variant_runs_on_its_generated_tree(tmp_path, monkeypatch):
     """A variant with modelling_error.where = "controller" is generated once, before the tasks, and its
     compiled rows equal the reference's (the workers run that tree's library, not generated/'s)."""
@@ -167,6 +168,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow  # starts a dask cluster of worker processes
 def test_sweep_runs_on_an_existing_cluster(tmp_path):
     """`sweep --scheduler ADDRESS` on a cluster started separately (its own process, 2 worker processes):
     the same code path as the LocalCluster's writes every cell's row, once. (The portable library

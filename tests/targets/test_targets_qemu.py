@@ -69,8 +69,11 @@ def toolchain():
         pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT})")
 
 
-#: (board, --precision): each board's default, and the M4F's double build (software double).
-RUNS = [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
+#: (board, --precision): each board's default, and the M4F's double build (software double; slow: the
+#: longest of the QEMU runs, and the default builds already cover the command).
+RUNS = [(board, None) for board in sorted(BOARDS)] + [
+    pytest.param(("cortex-m4f", "double"), marks=pytest.mark.slow)
+]
 #: Limits set for each board's default build of the paper's controller (README, "Measured on the
 #: targets"); another model (more modes, other structural zeros) has other counts.
 LIMITS = {

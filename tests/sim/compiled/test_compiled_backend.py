@@ -308,6 +308,7 @@ def test_rollout_rejects_bad_inputs(cmodel, library):
     assert np.array_equal(as_float["z"], as_int["z"], equal_nan=True) and as_int["u"].shape == (10,)
 
 
+@pytest.mark.slow  # generates and compiles a variant tree
 def test_controller_side_variant_gets_its_own_tree_and_library(cmodel, library, tmp_path, monkeypatch):
     """generate_variant writes a tree with re-linearised F, G (bounds kept), reused while current; its
     library computes the law of those matrices; controller_setup refuses the scenario without it."""

@@ -3,8 +3,9 @@ records other generator inputs than the files present) is an error, never compil
 a missing library; builds are atomic under concurrency and killed compiles; a generation killed
 midway leaves the previous tree intact.
 
-One real compile in this file (the concurrent-build fixture, a few builder processes at once); every
-other test copies that library into its own build directory, or uses a fake compiler script.
+The library of the current tree comes from the session's build directory (compiled once per session);
+every test copies it into its own build directory, or uses a fake compiler script. The concurrent-build
+test (a few builder processes compiling at once) runs with ``-m slow``.
 """
 
 from __future__ import annotations
@@ -204,11 +205,11 @@ def concurrent_build(gen_current, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def built(concurrent_build) -> Path:
-    """The library of the current sources (built once, by the concurrent builders)."""
-    build, results, _, _ = concurrent_build
-    assert all(rc == 0 for _, _, rc in results), results
-    return Path(results[0][0].strip())
+def built(gen_current) -> Path:
+    """The library of the current sources, in the session's build directory: the library of generated/
+    that the rest of the suite loads, so compiled once per session (the concurrent builders above compile
+    their own, in the slow run)."""
+    return build_library(generated_dir=gen_current, build_dir=resources.build_dir())
 
 
 def _build_dir_with(tmp_path: Path, *libraries: tuple[Path, str]) -> Path:
@@ -483,6 +484,7 @@ def test_cli_no_build_or_stale_exits_2_and_writes_nothing(
 # --- 2. concurrent builds and killed compiles never leave a half-written library ---
 
 
+@pytest.mark.slow  # three real compiles at once
 def test_concurrent_builds_leave_one_complete_library(concurrent_build, gen_current):
     build, results, (read_out, read_err, read_rc), runs = concurrent_build
     assert [rc for _, _, rc in results] == [0] * BUILDERS, results
@@ -610,7 +612,14 @@ def _killed_codegen(tmp_path: Path, out: Path, kill_at: str) -> subprocess.Compl
     )
 
 
-@pytest.mark.parametrize("kill_at", ["write:4", "replace:1"], ids=["half-staged", "staged-not-swapped"])
+@pytest.mark.parametrize(
+    "kill_at",
+    [
+        pytest.param("write:4", id="half-staged"),
+        # slow: a second killed generation in a subprocess; the window between the renames is below
+        pytest.param("replace:1", id="staged-not-swapped", marks=pytest.mark.slow),
+    ],
+)
 def test_generation_killed_midway_leaves_previous_tree_and_next_run_recovers(kill_at, current, tmp_path):
     work = tmp_path / "work"
     out = work / "gen"

@@ -334,6 +334,7 @@ def test_no_build_refuses_a_missing_single_library(tmp_path, monkeypatch, capsys
     assert "--no-build" in err and len(err.splitlines()) == 1 and not out.exists()
 
 
+@pytest.mark.slow  # a bench run of both precisions
 def test_bench_single_row_beside_the_double_rollout(tmp_path, monkeypatch):
     """``bench --precision single`` times the single rollout in the same run as the double one and
     records precision "single" in bench.json's provenance."""
