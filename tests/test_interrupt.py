@@ -85,6 +85,7 @@ def _assert_clean(err: str) -> None:
     assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Error" not in err, err
 
 
+@pytest.mark.slow  # a sweep in a subprocess, interrupted after its first rows
 def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     _short_scenario(tmp_path / "short.toml")
     (tmp_path / "grid.toml").write_text(

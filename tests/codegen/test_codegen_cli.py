@@ -201,8 +201,7 @@ def test_module_entry_point_help_documents_every_option():
 def test_run_killed_between_renames_is_recovered(tmp_path):
     """A crash after `DIR -> .DIR.previous` but before `staging -> DIR` leaves the old tree aside;
     --check still sees it and the next run restores and replaces it."""
-    out = tmp_path / "gen"
-    assert main(["--out", str(out), "--quiet"]) == 0
+    out = _copy_of_generated(tmp_path)
     before = _snapshot(out)
     out.rename(tmp_path / ".gen.previous")
     assert main(["--out", str(out), "--check"]) == 0
@@ -309,4 +308,4 @@ def test_a_closed_stdout_ends_the_command_with_status_1_and_the_tree_written(tmp
     stderr = process.stderr.read().decode()
     assert process.wait(timeout=300) == 1, stderr
     assert stderr == ""
-    assert check_tree(build_outputs(load_parameters())[0], out) == []
+    assert _snapshot(out) == _snapshot(DEFAULT_OUT_DIR)  # what the sources produce (tests above)
