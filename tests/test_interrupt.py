@@ -124,6 +124,7 @@ def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.toml", "short.toml", "sweep.csv"]
 
 
+@pytest.mark.slow  # reproduce in a subprocess, interrupted mid-run (bench's interrupt stays in the quick run)
 def test_reproduce_interrupted_writes_nothing(tmp_path):
     _short_scenario(tmp_path / "short.toml")
     process = _start(

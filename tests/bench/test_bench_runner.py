@@ -107,6 +107,7 @@ def test_run_bench_writes_bench_json(tmp_path, monkeypatch):
     assert "target: compiled >= 500x reference" in result["table"]
 
 
+@pytest.mark.slow  # timed runs of a seed
 def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     """Both keys, positive; the seed's whole cost includes its C rollouts and draws (>= their parts)."""
     import smcimm.sim.scenario

@@ -13,6 +13,7 @@ from smcimm.sim.scenario import to_toml
 from tests.conftest import scenario_data
 
 
+@pytest.mark.slow  # a timed sweep
 def test_measure_sweep_reports_rate_and_limit(tmp_path):
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")

@@ -385,6 +385,7 @@ def absent_mode_data(cmodel):
 
 
 @needs_two_modes
+@pytest.mark.slow  # 10,200 steps on both backends, the reference's in Python
 def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode_data):
     """Guards the documented floor (mu_floor = 1e-6, scenario key imm.mu_floor) on the COMPILED step:
     with transition = I (no a-priori switching) and 10,000 steps of normal-mode data, mu_friction stays
@@ -405,6 +406,7 @@ def test_long_absent_mode_returns_on_compiled_backend(cmodel, steps, absent_mode
 
 
 @needs_two_modes
+@pytest.mark.slow  # 10,200 steps on both backends, the reference's in Python
 def test_without_floor_zero_prior_mode_is_not_nan_on_compiled_backend(cmodel, steps, absent_mode_data):
     """Regression test of a compiled-backend defect: with mu_floor = 0 and a sparse transition a mode's
     prior cbar_j is exactly 0, and (3.1) was evaluated as 0/0, which made mu, xhat and that mode's

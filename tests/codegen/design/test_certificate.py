@@ -131,6 +131,7 @@ def test_paper_model_bound_coverage_in_the_committed_json():
     }
 
 
+@pytest.mark.slow  # three generations of user models
 def test_codegen_warns_naming_an_uncovered_user_mode(tmp_path, default_params_text, capsys):
     import json
 
