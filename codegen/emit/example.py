@@ -3,7 +3,7 @@
 Its plant is the linear model of the generated matrices (``eha_matrices.h``): mode 0 until
 :data:`FAULT_STEP`, then mode 1; the measurement is the true state except for a lost velocity
 measurement (NaN) at :data:`NAN_STEP`. The desired trajectory is a ramp. Every printed number uses
-``%.17g`` so that the test (tests/test_embedded_c.py) can compare it exactly with Python.
+``%.17g`` so that the test (tests/codegen/emit/test_firmware_api.py) can compare it exactly with Python.
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ class ExpSettings:
     zero_exponent : int
         That half subnormal is ``2^-zero_exponent``.
     max_ulp : float
-        Largest error over the fast range, in ulps of the result, as ``tests/test_firmware_exp.py``
+        Largest error over the fast range, in ulps of the result, as ``tests/codegen/emit/test_fast_exp.py``
         measures it on a dense grid.
     uint : str
         The C unsigned type of the precision's width.

@@ -28,7 +28,7 @@ from codegen.emit.precision import DOUBLE, PRECISIONS, SINGLE, EmbeddedPrecision
 from codegen.emit.tree import banner
 
 #: Largest accepted z_limit of the double API (the numpy reference's ``smcimm.control.smc.MAX_Z_LIMIT``,
-#: not imported: the two implementations are independent; tests/test_robustness.py checks they agree).
+#: not imported: the two implementations are independent; tests/control/test_robustness.py checks they agree).
 MAX_Z_LIMIT = DOUBLE.max_z_limit
 
 __all__ = [

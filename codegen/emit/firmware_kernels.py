@@ -199,8 +199,8 @@ def inline_min_max(helpers: list[str]) -> list[str]:
 
     The replacements (template ``smcimm_embedded_minmax.c``) return what C99 ``fmax``/``fmin`` return
     for every pair of arguments: a NaN is ignored, and a tie gives ``y``, as newlib's and glibc's
-    x86-64 implementations do (tests/test_firmware.py compares them with the host's libm on every
-    pair of special values). Only the sign of a zero tie (+0 against -0) is left to the
+    x86-64 implementations do (tests/codegen/emit/test_firmware_kernels.py compares them with the host's
+    libm on every pair of special values). Only the sign of a zero tie (+0 against -0) is left to the
     implementation by C99; the kernels pass such a tie only as ``fmax(mu_i, mu_floor)`` with
     ``mu_i = +0`` and a tuning ``mu_floor = -0``, where newlib and glibc x86-64 give ``y`` too.
 

@@ -81,7 +81,7 @@ DOUBLE = EmbeddedPrecision(
     max_z_limit=1e10,
     max_z_limit_reason=(
         "The bound of the numpy reference: glitches up to it leave the filters finite and "
-        "recoverable (tests/test_robustness.py); far above it the squares in the "
+        "recoverable (tests/control/test_robustness.py); far above it the squares in the "
         "covariances overflow binary64."
     ),
     row_tolerance="1e-9",
@@ -106,7 +106,7 @@ SINGLE = EmbeddedPrecision(
         "do not carry that range, and where the float filters break down depends on the "
         "last bits of the tuning. With the default tuning a one-sample glitch in every "
         "component leaves them finite up to about 7e2 and not from about 8.5e2 "
-        "(tests/test_embedded_f32.py); 5e2, of either sign in any component, keeps a "
+        "(tests/codegen/emit/test_firmware_api_f32.py); 5e2, of either sign in any component, keeps a "
         "margin below that. 5e2 [m, m/s, m/s^2] is far beyond any physical state of "
         "the actuator."
     ),

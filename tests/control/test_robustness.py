@@ -3,13 +3,14 @@ covariances and tunings, and property tests over random states.
 
 Backends: the numpy reference (``smcimm.control``; closed loop ``smcimm.sim.simulate.ReferenceBackend``) and
 the compiled C (``smcimm.sim.compiled``: the per-step functions ``smc_step`` / ``smc_imm_step`` of the shared
-library, called as in tests/test_compiled.py, and the closed-loop rollouts of ``CompiledBackend``). Every
-test checks both unless its docstring says otherwise. Sections follow the issue's list:
+library, called as in tests/sim/compiled/test_compiled_backend.py, and the closed-loop rollouts of
+``CompiledBackend``). Every test checks both unless its docstring says otherwise. Sections follow the
+issue's list:
 
-1. log-domain likelihoods; 2. the mu floor (compiled; the reference's tests are in tests/test_imm.py);
+1. log-domain likelihoods; 2. the mu floor (compiled; the reference's tests are in tests/control/test_imm.py);
 3. non-finite measurements; 4. input saturation; 5. extreme finite measurements and the measurement
 validity bound ``z_limit``; 7. extreme faults; 8. hypothesis property tests of the compiled step against
-the reference. (6, the 10^7-step soak, is tests/test_soak.py.)
+the reference. (6, the 10^7-step soak, is tests/sim/test_simulate_soak.py.)
 """
 
 from __future__ import annotations
@@ -374,7 +375,7 @@ def test_far_innovations_in_closed_loop_keep_mu_valid(paper):
 
 
 # --------------------------------------------------------------------------------------------------
-# 2. the mu floor (reference: tests/test_imm.py::test_long_absent_mode_returns_only_with_the_floor)
+# 2. the mu floor (reference: tests/control/test_imm.py::test_long_absent_mode_returns_only_with_the_floor)
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ pytestmark = [
 
 #: The generated code against the numpy reference, the backends against each other, the scenario
 #: format, the plant, simulation and IMM (the soak, the robustness section, the artifact and sweep
-#: machinery run in the main suite; they use the same fixtures).
+#: machinery run in the quick and slow runs of the main suite; they use the same fixtures).
 CONSISTENCY_TESTS = (
     "codegen/test_codegen_cli.py",
     "codegen/design/test_linearise.py",

@@ -179,7 +179,8 @@ def test_certified_gain_is_the_same_in_both_backends_and_removes_the_violations(
         simulate(scenario, 4, "compiled")
     reference, compiled = simulate(scenario, 4, "reference"), simulate(scenario, 4, "compiled", setup=setup)
     for key in ("smc_u", "smc_imm_u"):
-        # as tests/test_compiled.py: relative 1e-10 of the input range (different summation orders)
+        # as tests/sim/compiled/test_compiled_backend.py: relative 1e-10 of the input range (different
+        # summation orders)
         np.testing.assert_allclose(compiled[key], reference[key], rtol=0, atol=1e-10 * 1000.0 * 50)
     certified = sliding_audit(compiled, MODES)
     paper = sliding_audit(simulate(_short_scenario("paper"), 4, "compiled"), MODES)

@@ -6,7 +6,7 @@
  * ${libm} is called, so that underflow to subnormals and NaN are the library's, except below
  * ${zero_below}, where exp(x) < 2^-${zero_exponent} (half the smallest subnormal) and the result is 0, as the
  * library's. Error within ${max_ulp} ulp over the fast range, measured against the host C library's
- * exp in double and the double exp of the argument in single (tests/test_firmware_exp.py).
+ * exp in double and the double exp of the argument in single (tests/codegen/emit/test_fast_exp.py).
  * x > 0 is outside its domain (correct up to ${fast_bound}, not beyond): the filters call it with
  * x = -(d_i - min_j d_j)/2, which is <= 0 or NaN for any distances d (fmin ignores a NaN). Define
  * SMCIMM_LIBM_EXP to call the C library's ${libm} instead (the results are then bit for bit those of

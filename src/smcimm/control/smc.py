@@ -46,8 +46,8 @@ __all__ = [
 
 #: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
 DEFAULT_Z_LIMIT = 1e6
-#: Largest accepted ``z_limit``: glitches up to this size are shown (tests/test_robustness.py) to leave
-#: both backends finite and recoverable; far above it the covariances' squares overflow float64.
+#: Largest accepted ``z_limit``: glitches up to this size are shown (tests/control/test_robustness.py) to
+#: leave both backends finite and recoverable; far above it the covariances' squares overflow float64.
 MAX_Z_LIMIT = 1e10
 
 

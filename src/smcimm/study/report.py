@@ -20,7 +20,7 @@ __all__ = ["ci95", "summarise", "matrix_claims", "write_report"]
 
 SWEEP_COMMAND = "python -m smcimm sweep --grid model/eha/sweeps/readings.toml --seeds 100"
 REPORT_COMMAND = "python -m smcimm report (runs the missing cells of the sweep first)"
-MATRIX_COMMAND = "python -m codegen (pytest tests/test_linearise.py)"
+MATRIX_COMMAND = "python -m codegen (pytest tests/codegen/design/test_linearise.py)"
 REFERENCE_VARIANT = "paper-default"
 # Printed values of (5.4)-(5.9) (third rows; the first two rows are reproduced exactly).
 _PRINTED = {

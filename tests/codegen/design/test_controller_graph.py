@@ -1,8 +1,8 @@
 """The CasADi graphs of codegen.design.controller_graph / codegen.design.closed_loop_graph in the CasADi VM
 (no C compiler needed).
 
-The compiled code is tested in test_compiled.py (the NaN policy in particular: SX may fold
-expressions such as ``x == x``, so only the compiled code is authoritative there).
+The compiled code is tested in tests/sim/compiled/test_compiled_backend.py (the NaN policy in particular:
+SX may fold expressions such as ``x == x``, so only the compiled code is authoritative there).
 """
 
 from __future__ import annotations

@@ -133,7 +133,7 @@ int main(int argc, char **argv) {
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory) -> Path:
     """The closed-loop driver, linking the double and the single API (from generated/, which
-    tests/test_embedded_c.py checks is current)."""
+    tests/codegen/emit/test_firmware_api.py checks is current)."""
     directory = tmp_path_factory.mktemp("f32")
     (directory / "driver.c").write_text(_DRIVER)
     return compile_c(

@@ -8,7 +8,8 @@ Both compile the same file with -std=c99 (no floating-point contraction) and cal
 the comparison is exact (np.array_equal), not within a tolerance.
 
 Tolerance of the distribution checks: the API normalises r = 3 float probabilities; their sum is 1
-within a few roundings of float: MU_SUM_TOLERANCE = 8 FLT_EPSILON (as tests/test_embedded_f32.py).
+within a few roundings of float: MU_SUM_TOLERANCE = 8 FLT_EPSILON (as
+tests/codegen/emit/test_firmware_api_f32.py).
 """
 
 from __future__ import annotations
@@ -237,8 +238,8 @@ def test_reproduce_single_precision_end_to_end(tmp_path, capsys):
 @pytest.mark.slow
 def test_soak_10_million_steps_single_precision():
     """10^7 steps of SMC-IMM with the float32 controller (one continuous loop in blocks of 10^6, the
-    fault mode switching every 0.5 s through every mode, as tests/test_soak.py for double): no NaN or
-    inf in x, z, u, mu; mu >= 0 and sum(mu) = 1 within MU_SUM_TOLERANCE at every step; |u| <= u_max;
+    fault mode switching every 0.5 s through every mode, as tests/sim/test_simulate_soak.py for double): no
+    NaN or inf in x, z, u, mu; mu >= 0 and sum(mu) = 1 within MU_SUM_TOLERANCE at every step; |u| <= u_max;
     position error below 5 mm at every step."""
     from smcimm.sim.plant import noise_scale
     from tests.sim.test_simulate_soak import BLOCK, SWITCH_STEPS, block_scenario
