@@ -124,6 +124,7 @@ def test_per_seed_row_times_the_seed_and_its_c_work(monkeypatch):
     assert "target <= 1.15x" in format_per_seed(row)
 
 
+@pytest.mark.slow  # timed Monte Carlo runs
 def test_monte_carlo_rows_report_the_spread_of_their_runs(monkeypatch):
     """Each number over the runs: min <= median <= max, the median in the keys of one run; the table
     gives each row's range and whether every run met the target."""

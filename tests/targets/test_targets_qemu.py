@@ -69,10 +69,11 @@ def toolchain():
         pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT})")
 
 
-#: (board, --precision): each board's default, and the M4F's double build (software double; slow: the
-#: longest of the QEMU runs, and the default builds already cover the command).
-RUNS = [(board, None) for board in sorted(BOARDS)] + [
-    pytest.param(("cortex-m4f", "double"), marks=pytest.mark.slow)
+#: (board, --precision): each board's default, and the M4F's double build (software double). The quick
+#: run builds and runs the M4F's default; the other runs are slow (a QEMU build and run each).
+RUNS = [
+    run if run == ("cortex-m4f", None) else pytest.param(run, marks=pytest.mark.slow)
+    for run in [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
 ]
 #: Limits set for each board's default build of the paper's controller (README, "Measured on the
 #: targets"); another model (more modes, other structural zeros) has other counts.

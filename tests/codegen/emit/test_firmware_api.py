@@ -172,6 +172,7 @@ def test_makefile_fragment_builds_the_example_and_both_apis(sources, tmp_path):
     assert len(result.stdout.splitlines()) >= 2 * example.STEPS
 
 
+@pytest.mark.slow  # a CMake configure and build
 def test_cmake_fragment_builds_both_apis(sources, tmp_path):
     if shutil.which("cmake") is None:
         pytest.skip("no cmake")
@@ -196,6 +197,7 @@ def test_cmake_fragment_builds_both_apis(sources, tmp_path):
     assert len(result.stdout.splitlines()) >= 2 * example.STEPS
 
 
+@pytest.mark.slow  # CasADi's whole file compiled with every warning
 def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
     """No CodeGenerator option removes the unused iw/w/mem parameters; nothing else is reported."""
     compile_c(

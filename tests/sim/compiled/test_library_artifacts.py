@@ -638,6 +638,7 @@ def test_generation_killed_midway_leaves_previous_tree_and_next_run_recovers(kil
     assert sorted(p for p in work.iterdir() if p != out) == leftovers  # nothing new left beside it
 
 
+@pytest.mark.slow  # a killed generation in a subprocess (in-process: tests/codegen/test_codegen_cli.py)
 def test_generation_killed_between_the_renames_keeps_previous_tree_aside_and_next_run_recovers(
     current, tmp_path
 ):

@@ -270,6 +270,7 @@ def test_soak_10_million_steps_single_precision():
     assert right / SOAK_STEPS > 0.5
 
 
+@pytest.mark.slow  # two sweeps of single-precision rows
 def test_sweep_single_precision_rows_and_one_precision_per_table(tmp_path, capsys):
     """``sweep`` on the single backend writes rows with precision "single"; resuming that table in
     double is refused (exit 2, the table unchanged), since its rows would count as done."""
