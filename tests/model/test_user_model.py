@@ -137,4 +137,5 @@ def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name
     for test in paper_tests:
         assert test in skipped and reason in skipped[test], (test, skipped.get(test))
     ran = re.search(r"(\d+) passed", run.stdout)
-    assert ran is not None and int(ran.group(1)) > 150, run.stdout[-500:]  # 235 tests in all
+    # 248 on the paper's model: the quick tests of those files (the copy's pyproject has -m 'not slow')
+    assert ran is not None and int(ran.group(1)) > 150, run.stdout[-500:]
