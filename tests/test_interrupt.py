@@ -17,8 +17,8 @@ import pytest
 import tomllib
 
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from tests.conftest import REPOSITORY
 
-REPOSITORY = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not hasattr(os, "killpg"), reason="POSIX process groups")
 
 
@@ -85,6 +85,7 @@ def _assert_clean(err: str) -> None:
     assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Error" not in err, err
 
 
+@pytest.mark.slow  # a sweep in a subprocess, interrupted after its first rows
 def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     _short_scenario(tmp_path / "short.toml")
     (tmp_path / "grid.toml").write_text(
@@ -123,6 +124,7 @@ def test_sweep_interrupted_keeps_whole_rows_and_says_how_many(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.toml", "short.toml", "sweep.csv"]
 
 
+@pytest.mark.slow  # reproduce in a subprocess, interrupted mid-run (bench's interrupt stays in the quick run)
 def test_reproduce_interrupted_writes_nothing(tmp_path):
     _short_scenario(tmp_path / "short.toml")
     process = _start(

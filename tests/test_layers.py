@@ -41,7 +41,8 @@ from pathlib import Path
 
 import pytest
 import tomllib
-from conftest import REPOSITORY
+
+from tests.conftest import REPOSITORY
 
 ROOTS = {
     "smcimm": REPOSITORY / "src" / "smcimm",
