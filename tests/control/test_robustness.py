@@ -932,6 +932,7 @@ def test_property_compiled_step_matches_reference_well_conditioned(steps, case):
         assert abs(u[0]) <= case.fields["u_max"]
 
 
+@pytest.mark.slow  # the well-conditioned property test stays in the quick run
 @PROPERTY_SETTINGS
 @given(case=step_inputs("ill"))
 def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):

@@ -44,7 +44,7 @@ def test_every_figure_drawn_has_one_caption_with_a_question_and_a_one_line_readi
         assert f"**Reading.** {caption.reading}\n" in text and f"*{caption.question}*" in text
 
 
-@pytest.mark.parametrize("fmt", ["png", "svg"])
+@pytest.mark.parametrize("fmt", ["png", pytest.param("svg", marks=pytest.mark.slow)])  # svg: slow run
 def test_gallery_command_writes_the_images_and_the_markdown(tmp_path, fmt):
     from smcimm.sim.scenario import load_scenario
 
