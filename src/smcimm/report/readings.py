@@ -32,6 +32,7 @@ import numpy as np
 from model import load_parameters
 from smcimm.figures.options import FigureOptions
 from smcimm.io import resources
+from smcimm.io.matrices import state_names
 from smcimm.sim.variant_trees import relinearised_modes
 from smcimm.study.statistics import (
     IMPROVEMENT_BAND,
@@ -259,10 +260,7 @@ def _table_rows(summary: dict, readings: list[ErrorReading], changes: dict[str, 
                 reading.where,
                 _factors_text(reading.factors),
                 s["n"],
-                *(
-                    format_stat(s[f"improvement_{state}"])
-                    for state in ("position", "velocity", "acceleration")
-                ),
+                *(format_stat(s[f"improvement_{state}"]) for state in state_names()),
                 format_stat(acc),
                 format_stat(s["misclassified_near_3s"]),
                 format_stat((1 - acc[0], 1 - acc[2], 1 - acc[1])),
@@ -419,9 +417,7 @@ def error_section(rows: list[dict], grid, out: str | Path, figures=None) -> str:
                 "place",
                 "factors",
                 "seeds",
-                "position",
-                "velocity",
-                "acceleration",
+                *state_names(),
                 "mode accuracy",
                 "misclassified 2.8-3.3 s",
                 "misclassified overall",

@@ -81,7 +81,6 @@ MEASURE_OFFSETS = {
 AUDIT_SIZE = AUDIT_OFFSETS["AUDITED"] + 1
 #: Measures before the per-mode blocks, and the length of one block.
 HEAD, PER_MODE = MEASURE_OFFSETS["MODES"], MEASURE_OFFSETS["PER_MODE"]
-_STATES = state_names()
 _M = MEASURE_OFFSETS
 #: The sums a non-finite x, u or mu makes non-finite: squares (3), du^2, normal-probability error, mu.
 _SUMS = (_M["SQUARES"], _M["SQUARES"] + 1, _M["SQUARES"] + 2, _M["DU"], _M["NORMAL_ERROR"], _M["MU_SUM"])
@@ -202,8 +201,8 @@ def controller_metrics_of(measures: RunMeasures, controller: str) -> ControllerM
     """:func:`smcimm.study.metrics.controller_metrics` of one controller."""
     v, n = measures.values[controller], measures.steps
     return ControllerMetrics(
-        rmse={s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(_STATES)},
-        max_abs={s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(_STATES)},
+        rmse={s: math.sqrt(v[_M["SQUARES"] + i] / n) for i, s in enumerate(state_names())},
+        max_abs={s: float(v[_M["MAX_ABS"] + i]) for i, s in enumerate(state_names())},
         du_rms=math.sqrt(v[_M["DU"]] / (n - 1)) if n > 1 else 0.0,
     )
 
@@ -262,7 +261,7 @@ def study_measures_of(measures: RunMeasures, controller: str) -> dict[str, float
     peaks = v[HEAD + PER_MODE * r + n_switches :].reshape(n_switches, 3)
     row = {
         f"switch_peak_{s}": float(np.mean(list(peaks[:, i]))) if n_switches else float("nan")
-        for i, s in enumerate(_STATES)
+        for i, s in enumerate(state_names())
     }
     if controller == "smc_imm":
         first, end = marks.near
