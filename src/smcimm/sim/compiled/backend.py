@@ -53,8 +53,9 @@ class CompiledBackend:
     ) -> None:
         self.policy = policy if settings is None else dataclasses.replace(policy, settings=settings)
         self._libraries: dict[Path, str] = {}
-        self._checked: dict[tuple[Path, int], object] = {}  # setups checked (kept alive: ids stay unique)
-        self._prepared: dict[int, tuple] = {}  # measured rollouts' constants per setup
+        # keyed by the setup itself (a frozen record compared by identity, eq=False), kept alive by the key
+        self._checked: set[tuple[Path, object]] = set()  # (tree, setup) pairs whose models were checked
+        self._prepared: dict[object, tuple] = {}  # measured rollouts' constants per setup
 
     def library(self, generated_dir: str | Path | None = None) -> str:
         """The library of a generated tree (default generated/) under this backend's policy.
@@ -85,7 +86,7 @@ class CompiledBackend:
         """The setup's F, G and gain bounds are the tree's baked ones (else the C would silently run
         other models or another gain)."""
         directory = setup.generated_dir if setup.generated_dir is not None else resources.generated_dir()
-        key = (Path(directory), id(setup))
+        key = (Path(directory), setup)
         if key in self._checked:
             return
         tree = load_matrices(Path(directory) / "eha_matrices.json")
@@ -108,7 +109,7 @@ class CompiledBackend:
                 "gain_offset) than the setup's; for controller.gain = 'certified' pass the tree of "
                 "smcimm.sim.variant_trees.generate_variant(scenario)"
             )
-        self._checked[key] = setup
+        self._checked.add(key)
 
     def _run(self, controller: str, inputs, setup) -> dict[str, np.ndarray]:
         self._check_models(setup)
@@ -176,9 +177,9 @@ class CompiledBackend:
             inputs.initial_state.tobytes(),
             inputs.initial_estimate.tobytes(),
         )
-        kept = self._prepared.get(id(setup))
-        if kept is not None and kept[0] is setup and kept[1] == key:
-            return kept[2]
+        kept = self._prepared.get(setup)
+        if kept is not None and kept[0] == key:
+            return kept[1]
         self._check_models(setup)
         library = self.library(setup.generated_dir)
         if measured_function(library) is None:
@@ -195,8 +196,8 @@ class CompiledBackend:
         states = {c: closed_loop_state(manifest, c, inputs.initial_state, imm) for c in ("smc", "smc_imm")}
         if len(self._prepared) >= 8:
             self._prepared.pop(next(iter(self._prepared)))
-        self._prepared[id(setup)] = (setup, key, (library, manifest, constants, states))
-        return self._prepared[id(setup)][2]
+        self._prepared[setup] = (key, (library, manifest, constants, states))
+        return self._prepared[setup][1]
 
     def rollout_smc(self, inputs, setup) -> dict[str, np.ndarray]:
         """Standard SMC closed loop: keys ``x`` (N, 3), ``z`` (N, 3), ``u`` (N,)."""
