@@ -15,6 +15,7 @@ call and accumulates the run's metrics as it goes (``smcimm.study.metrics_in_c``
 
 from __future__ import annotations
 
+import re
 import tempfile
 from pathlib import Path
 
@@ -36,15 +37,18 @@ __all__ = [
     "private_step_include",
     "rollout_source",
     "rollout_name",
+    "explicit_truth_tests",
+    "mark_unused_parameters",
 ]
 
 STEP_FILE = "smcimm_step"
 ROLLOUT_FILE = "smcimm_rollout"
 #: Chunk lengths of the compiled rollouts (a horizon is split into its decimal digits).
 ROLLOUT_CHUNKS = (10000, 1000, 100, 10, 1)
-#: CasADi CodeGenerator options. No option makes CasADi's file pass ``-Wextra -Werror``: the entry
-#: points keep unused ``iw``, ``w`` and ``mem`` parameters (see codegen.emit.firmware_api for how the
-#: embedded translation unit includes it warning-free).
+#: CasADi CodeGenerator options. No option makes CasADi's file pass ``-Wextra -Wconversion -Werror``:
+#: the kernels and entry points keep unused ``iw``, ``w`` and ``mem`` parameters, and the kernels test
+#: doubles for truth; :func:`casadi_sources` rewrites both (:func:`mark_unused_parameters`,
+#: :func:`explicit_truth_tests`).
 CODEGEN_OPTIONS = {"with_header": True, "with_export": True, "casadi_real": "double"}
 
 
@@ -100,8 +104,72 @@ def check_in_place(function: ca.Function, pairs: tuple[tuple[str, str], ...]) ->
             )
 
 
+#: A double local of CasADi's SX C (``a12``) or of the rewritten firmware kernels (``v12``, ``l3``).
+_DOUBLE_LOCAL = r"[alv]\d+"
+#: CasADi's logical operations and selection on double locals, and their explicit comparisons.
+_TRUTH_TESTS = (
+    (re.compile(rf"\(({_DOUBLE_LOCAL})(&&|\|\|)({_DOUBLE_LOCAL})\)"), r"(\1!=0\2\3!=0)"),
+    (re.compile(rf"\(!({_DOUBLE_LOCAL})\)"), r"(\1==0)"),
+    (re.compile(rf"\(({_DOUBLE_LOCAL})\?"), r"(\1!=0?"),
+)
+
+
+def explicit_truth_tests(text: str) -> str:
+    """CasADi's C with each double used as a truth value compared with zero instead.
+
+    CasADi writes ``and``, ``or``, ``not`` and ``if_else_zero`` of SX values as ``(a&&b)``, ``(a||b)``,
+    ``(!a)`` and ``(a?b:0)`` on double locals, which Clang's -Wfloat-conversion reports (a double
+    converted to a truth value). They become ``(a!=0&&b!=0)``, ``(a!=0||b!=0)``, ``(a==0)`` and
+    ``(a!=0?b:0)``: the same operations by definition (C99 6.5.3.3, 6.5.13-15: the operands "compare
+    unequal to 0"; ``!E`` is ``(0==E)``), NaN included (NaN != 0 is true), so the same bits. Only
+    double locals are rewritten, never CasADi's pointer tests (``arg[i]? arg[i][j] : 0``).
+    """
+    for pattern, replacement in _TRUTH_TESTS:
+        text = pattern.sub(replacement, text)
+    return text
+
+
+#: The first line of a top-level function definition in CasADi's file: its name and parameters.
+_DEFINITION = re.compile(r"^(?:[A-Za-z_][\w*]*[ *]+)+([A-Za-z_]\w*)\(([^()]*)\) ?\{")
+
+
+def mark_unused_parameters(text: str) -> str:
+    """CasADi's C with ``(void)p;`` at the start of each function for each parameter ``p`` its body
+    never names (the kernels' ``iw``, ``w``, ``mem``; the ``mem`` of ``_release``): what -Wextra's
+    -Wunused-parameter asks of a parameter a fixed signature keeps. A definition is its first line up
+    to the line where its braces balance (CasADi's file holds no braces in strings or comments)."""
+    lines, out, k = text.split("\n"), [], 0
+    while k < len(lines):
+        match = _DEFINITION.match(lines[k])
+        if not match or match.group(1) in {"if", "for", "while", "switch"}:
+            out.append(lines[k])
+            k += 1
+            continue
+        end, depth = k, 0
+        while True:
+            if not lines[end].lstrip().startswith("#"):
+                depth += lines[end].count("{") - lines[end].count("}")
+            if depth == 0:
+                break
+            end += 1
+        head, *rest = lines[k : end + 1]
+        body = "\n".join([head.split("{", 1)[1], *rest])
+        parameters = [p for p in match.group(2).split(",") if p.strip() not in ("", "void")]
+        names = [p.split()[-1].lstrip("*") for p in parameters]
+        unused = [n for n in names if not re.search(rf"\b{n}\b", body)]
+        if unused and head.rstrip().endswith("{"):
+            out += [head, "  " + " ".join(f"(void){n};" for n in unused), *rest]
+        else:
+            out += lines[k : end + 1]
+        k = end + 1
+    return "\n".join(out)
+
+
 def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
-    """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free.
+    """CodeGenerator output (``smcimm_step.c`` and ``.h``) as text; deterministic, path-free. The source
+    with its unused parameters marked and its truth tests explicit (:func:`mark_unused_parameters`,
+    :func:`explicit_truth_tests`: the same operations), so that it compiles warning-free under
+    ``codegen.emit.cflags.STRICT_WARNINGS``.
 
     Checks :func:`in_place_pairs` on every Function it emits (``RuntimeError`` if an aliasing would be
     wrong).
@@ -120,6 +188,8 @@ def casadi_sources(model: ctl.ControllerConstants) -> dict[str, str]:
     for name, text in texts.items():
         if tmp in text:
             raise RuntimeError(f"CasADi wrote the temporary path into {name}")
+    source = f"{STEP_FILE}.c"
+    texts[source] = explicit_truth_tests(mark_unused_parameters(texts[source]))
     return texts
 
 

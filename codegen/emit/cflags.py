@@ -7,12 +7,20 @@ The generator's own copy: ``codegen`` never imports the runtime, whose compile h
 
 from __future__ import annotations
 
-__all__ = ["C_STANDARD", "EMBEDDED_WARNINGS", "SINGLE_WARNINGS", "GCC_OPTIMISATION"]
+__all__ = ["C_STANDARD", "STRICT_WARNINGS", "EMBEDDED_WARNINGS", "SINGLE_WARNINGS", "GCC_OPTIMISATION"]
 
 #: ISO C99: no FMA contraction unless asked, and the standard the generated C is written to.
 C_STANDARD = "-std=c99"
-#: Warnings every firmware file (the embedded API, either precision) passes on its own, with -std=c99.
-EMBEDDED_WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wmissing-prototypes")
+#: Warnings every generated C file and header passes on its own with -std=c99, under GCC and Clang
+#: (tests/codegen/emit/test_strict_warnings.py): CasADi's simulation file ``smcimm_step.c`` and the
+#: rollouts too, once codegen.emit.casadi_c has marked CasADi's unused parameters and made its truth
+#: tests explicit. -Wconversion: no implicit conversion changes a value (Clang's -Wfloat-conversion
+#: part of it reports a double used as a truth value); -Wshadow: no local hides another name.
+STRICT_WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Werror")
+#: Warnings every firmware file (the embedded API, either precision, and the example) passes besides:
+#: every function with external linkage has a prototype (CasADi's simulation file does not: its
+#: helpers and API are declared in no header it includes).
+EMBEDDED_WARNINGS = (*STRICT_WARNINGS, "-Wmissing-prototypes")
 #: Warnings the single-precision API passes besides: no float is promoted to double, no implicit
 #: conversion loses precision (so no double operation is compiled in).
 SINGLE_WARNINGS = (*EMBEDDED_WARNINGS, "-Wdouble-promotion", "-Wfloat-conversion")

@@ -48,7 +48,7 @@ import numpy as np
 from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
 from codegen.emit.c_template import render
-from codegen.emit.casadi_c import in_place_pairs
+from codegen.emit.casadi_c import explicit_truth_tests, in_place_pairs
 from codegen.emit.kernel_rewrite import check_reads_before_writes, merged_kernel, reload_inputs
 from model import COEFFICIENT_NAMES
 
@@ -292,7 +292,8 @@ MIRRORED_OUTPUTS = ("mu_next", "u")
 def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
     """A kernel's C as the embedded API compiles it: no null-array tests, two-sided selections merged,
     values read again in the IMM cycles and :data:`MIRRORED_OUTPUTS` stored twice
-    (:mod:`codegen.emit.kernel_rewrite`), ``exp`` as the file's ``smcimm_exp``."""
+    (:mod:`codegen.emit.kernel_rewrite`), ``exp`` as the file's ``smcimm_exp``, doubles used as truth
+    values compared with zero (:func:`codegen.emit.casadi_c.explicit_truth_tests`: the same operations)."""
     if kernel.name in BANKED_STEPS:
         mirrors = {
             function.name_out().index(name): kernel.n_out + k for k, name in enumerate(MIRRORED_OUTPUTS)
@@ -304,7 +305,7 @@ def _kernel_text(kernel: Kernel, function: ca.Function) -> str:
         check_reads_before_writes(
             text, [(function.index_out(o), function.index_in(i)) for o, i in pairs], kernel.name
         )
-    return re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text)
+    return explicit_truth_tests(re.sub(r"(?<![\w])exp\(", "smcimm_exp(", text))
 
 
 def firmware_kernels(model: ctl.ControllerConstants, precision: str = "double") -> tuple[str, list[Kernel]]:
@@ -332,8 +333,11 @@ def plant_header() -> str:
     """Text of :data:`PLANT_HEADER` (without banner)."""
     function = cl.plant_step_function()
     helpers, (kernel,) = extract_kernels(casadi_text([function]), [function])
-    text = merged_kernel(kernel.text).replace(kernel_name(function.name()), PLANT_FUNCTION)
-    helpers_text = "\n".join(helpers)
+    text = explicit_truth_tests(merged_kernel(kernel.text))
+    text = text.replace(kernel_name(function.name()), PLANT_FUNCTION)
+    # static inline: a file that includes the header and calls neither is not warned of unused functions.
+    text = text.replace("static int ", "static inline int ", 1)
+    helpers_text = "\n".join(h.replace("static ", "static inline ", 1) for h in helpers)
     for old, new in _RENAMES.items():
         text, helpers_text = (re.sub(rf"\b{old}\b", new, t) for t in (text, helpers_text))
     return render(

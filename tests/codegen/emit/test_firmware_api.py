@@ -197,29 +197,6 @@ def test_cmake_fragment_builds_both_apis(sources, tmp_path):
     assert len(result.stdout.splitlines()) >= 2 * example.STEPS
 
 
-@pytest.mark.slow  # CasADi's whole file compiled with every warning
-def test_casadi_file_only_warns_about_unused_parameters(sources, tmp_path):
-    """No CodeGenerator option removes the unused iw/w/mem parameters; nothing else is reported."""
-    compile_c(
-        [sources / "smcimm_step.c"], tmp_path / "s.o", flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"]
-    )
-    result = subprocess.run(
-        [
-            "cc",
-            *STRICT_FLAGS,
-            "-Wno-error",
-            "-c",
-            str(sources / "smcimm_step.c"),
-            "-o",
-            str(tmp_path / "s2.o"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    warnings = [line for line in result.stderr.splitlines() if "warning:" in line]
-    assert warnings and all("[-Wunused-parameter]" in line for line in warnings)
-
-
 def test_embedded_code_uses_only_math_h_and_no_mutable_globals(sources):
     """<math.h>, and <stdint.h> (a freestanding header: types only) for the exp's bit fields."""
     for name in (
@@ -248,9 +225,7 @@ def test_embedded_file_links_beside_the_casadi_file(sources, tmp_path):
         "int main(void) { smcimm_tuning t; smcimm_default_tuning(&t);\n"
         "  return smc_step_n_in() == 5 && t.u_max > 0 ? 0 : 1; }\n"
     )
-    step_object = compile_c(
-        [sources / "smcimm_step.c"], tmp_path / "step.o", flags=[*STRICT_FLAGS, "-Wno-unused-parameter", "-c"]
-    )
+    step_object = compile_c([sources / "smcimm_step.c"], tmp_path / "step.o", flags=[*STRICT_FLAGS, "-c"])
     exe = compile_c(
         [driver, sources / "smcimm_embedded.c", step_object],
         tmp_path / "both",
