@@ -123,10 +123,12 @@ def library_files(manifest: Manifest) -> dict[str, bytes]:
 def library_path(
     files: Mapping[str, bytes],
     build_dir: str | Path | None = None,
-    flags: tuple[str, ...] = CompileSettings.host().flags,
+    flags: tuple[str, ...] | None = None,
 ) -> Path:
     """Where the library of ``files`` lives: ``libsmcimm_<source hash>_<digest>.so`` in ``build_dir``, the
-    digest being of the sources and the compiler ``flags`` (default those of :class:`LibraryPolicy`)."""
+    digest being of the sources and the compiler ``flags`` (default those of :class:`LibraryPolicy`, read
+    at the call: they include the sanitizers of ``$SMCIMM_SANITIZE``)."""
+    flags = CompileSettings.host().flags if flags is None else flags
     banner = next((content for name, content in sorted(files.items()) if name.endswith(".c")), b"")
     match = _HASH.search(banner)
     if match is None:

@@ -3,6 +3,14 @@
 Every output is written to a temporary file beside its target and renamed into place, so a failed or
 interrupted compile never leaves a half-written library (``casadi.external`` caches libraries by path:
 a path must never change content while a process may have it loaded).
+
+Sanitizers: with ``SMCIMM_SANITIZE=1`` in the environment every compile adds :func:`sanitizer_flags`,
+AddressSanitizer and UndefinedBehaviorSanitizer in an executable, UndefinedBehaviorSanitizer alone in a
+shared library, each aborting at its first report (``.ci/run`` runs the C-level tests so, with GCC).
+A shared library is loaded into Python (ctypes, ``casadi.external``), where ASan's runtime would have to
+be the process's first library (an ``LD_PRELOAD`` of libasan under the interpreter, CasADi and numpy,
+and their leaks reported); GCC's UBSan runtime is linked into the library and works loaded late.
+Clang links no UBSan runtime into a shared library: use GCC (``CC=gcc``) for a sanitized library.
 """
 
 from __future__ import annotations
@@ -24,6 +32,8 @@ __all__ = [
     "compile_c",
     "STRICT_FLAGS",
     "HOST_FLAGS",
+    "SANITIZE_VARIABLE",
+    "sanitizer_flags",
 ]
 
 #: The warning contract of the C the project compiles itself (simulation library, rollout loops, example).
@@ -34,6 +44,26 @@ STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2")
 #: with -std=c99, which turns floating-point contraction (FMA) off, and -O2 never reassociates.
 #: What it buys on x86-64 with AVX is the three-operand encoding (fewer register copies).
 HOST_FLAGS = ("-march=native", "-mtune=generic")
+#: Environment variable: ``1`` compiles everything with :func:`sanitizer_flags` (module docstring).
+SANITIZE_VARIABLE = "SMCIMM_SANITIZE"
+#: -fno-sanitize-recover=all: the first report aborts the program (a failing exit, not a line on stderr
+#: that a passing test would ignore); a frame pointer for ASan's stack traces.
+_EXECUTABLE_SANITIZERS = (
+    "-fsanitize=address,undefined",
+    "-fno-sanitize-recover=all",
+    "-fno-omit-frame-pointer",
+)
+_SHARED_SANITIZERS = ("-fsanitize=undefined", "-fno-sanitize-recover=all")
+
+
+def sanitizer_flags(shared: bool = False) -> tuple[str, ...]:
+    """The sanitizer flags of a compile under ``$SMCIMM_SANITIZE`` (none when unset, empty or ``0``):
+    ASan and UBSan for an executable, UBSan for a ``shared`` library (module docstring). The
+    sanitizers change no floating-point result: neither instruments floating-point arithmetic
+    (float-divide-by-zero and float-cast-overflow are not part of -fsanitize=undefined)."""
+    if os.environ.get(SANITIZE_VARIABLE, "") in ("", "0"):
+        return ()
+    return _SHARED_SANITIZERS if shared else _EXECUTABLE_SANITIZERS
 
 
 class CompileError(RuntimeError):
@@ -72,8 +102,10 @@ class CompileSettings:
 
     @property
     def flags(self) -> tuple[str, ...]:
-        """Optimisation and extra flags: what, besides the sources, decides the compiled code."""
-        return (self.optimisation, *self.extra_flags)
+        """Optimisation and extra flags, and a shared library's sanitizers under ``$SMCIMM_SANITIZE``:
+        what, besides the sources, decides the compiled library (so a sanitized library has a path of
+        its own)."""
+        return (self.optimisation, *self.extra_flags, *sanitizer_flags(shared=True))
 
     def portable(self) -> CompileSettings:
         """The same settings without :data:`HOST_FLAGS`."""
@@ -144,6 +176,7 @@ def compile_c(
         settings.optimisation,
         *flags,
         *settings.extra_flags,
+        *sanitizer_flags(shared),
         *(f"-I{d}" for d in include_dirs),
         *(["-shared", "-fPIC"] if shared else []),
         *(str(s) for s in sources),
