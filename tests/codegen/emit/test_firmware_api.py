@@ -132,10 +132,14 @@ def test_firmware_files_compile_alone_strict_and_export_only_the_api(sources, tm
 
 
 def test_matrices_header_and_example_compile_alone_strict(sources, tmp_path):
+    # The header in a file that includes it, as it is used: Clang reports an unused static inline
+    # function of the main file, never one of an included header.
+    (tmp_path / "m.c").write_text('#include "eha_matrices.h"\n')
     compile_c(
-        [sources / "eha_matrices.h"],
+        [tmp_path / "m.c"],
         tmp_path / "m.o",
-        flags=["-std=c99", *EMBEDDED_WARNINGS, "-x", "c", "-c"],
+        flags=["-std=c99", *EMBEDDED_WARNINGS, "-c"],
+        include_dirs=[sources],
     )
     compile_c(
         [sources / "example_main.c"],

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import re
 import subprocess
+from pathlib import Path
 from string import Template
 
 import numpy as np
 import pytest
 
 from codegen.emit import firmware_kernels as fw
-from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
+from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c, find_compiler
 from tests.controller_cases import default_constants
 
 
@@ -169,7 +170,10 @@ def test_inline_min_max_returns_what_libm_returns_for_every_pair_of_special_valu
         tmp_path / "minmax",
         flags=[
             *STRICT_FLAGS[:-1],
+            # The float variant's values include double extremes, out of float's range on purpose
+            # (GCC's -Woverflow, Clang's -Wliteral-range).
             "-Wno-overflow",
+            *(["-Wno-literal-range"] if "clang" in Path(find_compiler()).name else []),
             f"-DREAL={real}",
             f"-DLIBM_MAX={fmax}",
             f"-DLIBM_MIN={fmin}",

@@ -182,7 +182,9 @@ def compile_c(
         *(str(s) for s in sources),
         "-o",
         tmp_name,
-        "-lm",
+        # libm when linking only: Clang reports a linker input of a compile-only (-c) run, an error
+        # under -Werror.
+        *([] if "-c" in flags else ["-lm"]),
     ]
     try:
         result = subprocess.run(command, capture_output=True, text=True, timeout=settings.timeout)
