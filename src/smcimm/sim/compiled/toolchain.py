@@ -8,8 +8,9 @@ Sanitizers: with ``SMCIMM_SANITIZE=1`` in the environment every compile adds :fu
 AddressSanitizer and UndefinedBehaviorSanitizer in an executable, UndefinedBehaviorSanitizer alone in a
 shared library, each aborting at its first report (``.ci/run`` runs the C-level tests so, with GCC).
 A shared library is loaded into Python (ctypes, ``casadi.external``), where ASan's runtime would have to
-be the process's first library (an ``LD_PRELOAD`` of libasan under the interpreter, CasADi and numpy,
-and their leaks reported); GCC's UBSan runtime is linked into the library and works loaded late.
+be the process's first library, an ``LD_PRELOAD`` of libasan under the interpreter; and then CasADi's
+first plugin load aborts the process (CasADi opens its plugins with ``RTLD_DEEPBIND``, which ASan's
+runtime refuses). GCC's UBSan runtime is linked into the library and works loaded late.
 Clang links no UBSan runtime into a shared library: use GCC (``CC=gcc``) for a sanitized library.
 """
 
