@@ -251,7 +251,10 @@ def reload_inputs(
     for s in statements:
         emitter.emit(s)
     declared = sorted(set(emitter.names), key=lambda n: (n[0], int(n[1:])))
+    # One declaration per statement (MISRA C:2012's checker reads a declarator list as the comma
+    # operator, rule 12.3); six to a line. The same locals in the same order: the same object code.
     declarations = [
-        "  casadi_real " + ", ".join(declared[i : i + 12]) + ";" for i in range(0, len(declared), 12)
+        "  " + " ".join(f"casadi_real {name};" for name in declared[i : i + 6])
+        for i in range(0, len(declared), 6)
     ]
     return "\n".join([*head, *declarations, *emitter.out, tail]) + "\n"

@@ -46,7 +46,8 @@ static int smcimm_finite(${real} v) { return ${fabs}(v) <= SMCIMM_REAL_MAX; }
 
 /* M: row-major 3x3; finite, exactly symmetric, positive diagonal. */
 static int smcimm_symmetric(const ${real} *M) {
-    int i, j;
+    int i;
+    int j;
     for (i = 0; i < 3; ++i) {
         if (!(M[4 * i] > 0.0${f})) return 0;
         for (j = 0; j < 3; ++j) if (M[3 * i + j] != M[3 * j + i] || !smcimm_finite(M[3 * i + j])) return 0;
@@ -56,12 +57,16 @@ static int smcimm_symmetric(const ${real} *M) {
 ${extra_checks}
 /* Validate and pack the tuning in the layout of the generated steps' tuning vector. */
 static int smcimm_pack(const ${api}_tuning *t, ${real} v[SMCIMM_N_TUNING]) {
-    int i, j, n = 0;
+    int i;
+    int j;
+    int n = 0;
     ${real} row;
     if (!t || !(t->epsilon > 0.0${f}) || !(t->u_max > 0.0${f}) || !smcimm_finite(t->epsilon)
         || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0${f}) || !(t->mu_floor * SMCIMM_N_MODES < 1.0${f})
         || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])${extra_conditions}
-        || !(t->z_limit > 0.0${f}) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) return SMCIMM_EINVAL;
+        || !(t->z_limit > 0.0${f}) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) {
+        return SMCIMM_EINVAL;
+    }
     v[n++] = t->epsilon;
     v[n++] = t->u_max;
     for (i = 0; i < 3; ++i) {
@@ -99,16 +104,17 @@ int ${api}_smc_step(${api}_smc_state *s, const ${real} z[3], const ${real} xd[3]
                     ${api}_output *out) {
     const casadi_real *arg[SMCIMM_SMC_N_ARG];
     casadi_real *res[SMCIMM_SMC_N_RES];
-    ${real} u, y[3];
+    ${real} u;
+    ${real} y[3];
     int i;
     if (!s || !z || !xd || !xd_next || !out) return SMCIMM_EINVAL;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->y_hold; arg[4] = s->tuning;
     res[0] = &u; res[1] = y;
-    if (smcimm_kernel_smc_step(arg, res)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_step(arg, res) != 0) return SMCIMM_ESTEP;
     out->u = u;
     out->measurement_skipped = 0;
     for (i = 0; i < 3; ++i) {
-        if (!(${fabs}(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) out->measurement_skipped = 1;  /* NaN too */
+        if (!(${fabs}(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) { out->measurement_skipped = 1; }  /* NaN too */
         s->y_hold[i] = out->xhat[i] = y[i];
     }
     for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0${f} : 0.0${f};
@@ -117,10 +123,13 @@ int ${api}_smc_step(${api}_smc_state *s, const ${real} z[3], const ${real} xd[3]
 
 int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x0_est[3],
                     const ${real} P0[9], const ${real} mu0[SMCIMM_N_MODES]) {
-    int i, a, b;
+    int i;
+    int a;
+    int b;
     ${real} total = 0.0${f};
-    if (!s || !x0_est || !P0 || !mu0 || smcimm_pack(t, s->tuning) != SMCIMM_OK || !smcimm_symmetric(P0))
+    if (!s || !x0_est || !P0 || !mu0 || smcimm_pack(t, s->tuning) != SMCIMM_OK || !smcimm_symmetric(P0)) {
         return SMCIMM_EINVAL;
+    }
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         if (!(mu0[i] >= 0.0${f}) || !smcimm_finite(mu0[i])) return SMCIMM_EINVAL;
         total += mu0[i];
@@ -134,7 +143,7 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
             for (b = 0; b < 3; ++b) s->bank[0].P[i][a][b] = P0[3 * a + b];
         }
     }
-    for (a = 0; a < 3; ++a) s->bank[0].y_hold[a] = x0_est[a];
+    for (a = 0; a < 3; ++a) { s->bank[0].y_hold[a] = x0_est[a]; }
     s->bank[0].u_prev = 0.0${f};
     s->current = 0;
     s->started = 0;
@@ -178,7 +187,7 @@ SMCIMM_NOINLINE static int smcimm_imm_valid_step(${api}_imm_state *s, const ${re
     casadi_real *res[SMCIMM_CYCLE_N_RES + 2];
     ${real} skipped;
     smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
-    if (smcimm_kernel_smc_imm_step_valid(arg, res)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_imm_step_valid(arg, res) != 0) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 0;
     return SMCIMM_OK;
@@ -191,7 +200,7 @@ SMCIMM_NOINLINE static int smcimm_imm_held_step(${api}_imm_state *s, const ${rea
     casadi_real *res[SMCIMM_CYCLE_N_RES + 2];
     ${real} skipped;
     smcimm_imm_io(s, z, xd, xd_next, out, &skipped, arg, res);
-    if (smcimm_kernel_smc_imm_step_held(arg, res)) return SMCIMM_ESTEP;
+    if (smcimm_kernel_smc_imm_step_held(arg, res) != 0) return SMCIMM_ESTEP;
     s->current ^= 1;
     out->measurement_skipped = 1;
     return SMCIMM_OK;
@@ -209,8 +218,8 @@ SMCIMM_NOINLINE static int smcimm_imm_first_step(${api}_imm_state *s, const ${re
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = b->mu; arg[4] = &b->x[0][0];
     arg[5] = b->y_hold; arg[6] = s->tuning;
     res[0] = &out->u; res[1] = b->y_hold; res[2] = out->xhat;
-    if (smcimm_kernel_smc_imm_first(arg, res)) return SMCIMM_ESTEP;
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = b->mu[i];
+    if (smcimm_kernel_smc_imm_first(arg, res) != 0) return SMCIMM_ESTEP;
+    for (i = 0; i < SMCIMM_N_MODES; ++i) { out->mu[i] = b->mu[i]; }
     b->u_prev = out->u;
     out->measurement_skipped = 0;
     s->started = 1;

@@ -22,8 +22,11 @@ static const ${uint} smcimm_exp_table[${size}] = {
 };
 
 SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
-    smcimm_exp_word t, y;
-    ${real} kd, r, q;
+    smcimm_exp_word t;
+    smcimm_exp_word y;
+    ${real} kd;
+    ${real} r;
+    ${real} q;
     unsigned j;
     /* x = 0, the mode of the smallest distance in every step: 1, the value the path below gives */
     if (x == 0.0${f}) return 1.0${f};
