@@ -129,7 +129,8 @@ def _polynomial(precision: EmbeddedPrecision, degree: int) -> str:
     coefficients = [_rounded(Decimal(1) / math.factorial(n), precision) for n in range(2, degree + 1)]
     poly = c(coefficients[-1])
     for coefficient in reversed(coefficients[:-1]):
-        poly = f"{c(coefficient)} + r * ({poly})" if "+" in poly else f"{c(coefficient)} + r * {poly}"
+        # Every product parenthesised (MISRA C:2012 rule 12.1): the same expression as without.
+        poly = f"{c(coefficient)} + (r * ({poly}))" if "+" in poly else f"{c(coefficient)} + (r * {poly})"
     return poly
 
 

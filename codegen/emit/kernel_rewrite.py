@@ -252,7 +252,7 @@ def reload_inputs(
         emitter.emit(s)
     declared = sorted(set(emitter.names), key=lambda n: (n[0], int(n[1:])))
     # One declaration per statement (MISRA C:2012's checker reads a declarator list as the comma
-    # operator, rule 12.3); six to a line. The same locals in the same order: the same object code.
+    # operator, rule 12.3); six to a line, the same locals in the same order.
     declarations = [
         "  " + " ".join(f"casadi_real {name};" for name in declared[i : i + 6])
         for i in range(0, len(declared), 6)

@@ -50,7 +50,7 @@ static int smcimm_symmetric(const ${real} *M) {
     int j;
     for (i = 0; i < 3; ++i) {
         if (!(M[4 * i] > 0.0${f})) return 0;
-        for (j = 0; j < 3; ++j) if (M[3 * i + j] != M[3 * j + i] || !smcimm_finite(M[3 * i + j])) return 0;
+        for (j = 0; j < 3; ++j) if ((M[(3 * i) + j] != M[(3 * j) + i]) || !smcimm_finite(M[(3 * i) + j])) return 0;
     }
     return 1;
 }
@@ -62,7 +62,7 @@ static int smcimm_pack(const ${api}_tuning *t, ${real} v[SMCIMM_N_TUNING]) {
     int n = 0;
     ${real} row;
     if (!t || !(t->epsilon > 0.0${f}) || !(t->u_max > 0.0${f}) || !smcimm_finite(t->epsilon)
-        || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0${f}) || !(t->mu_floor * SMCIMM_N_MODES < 1.0${f})
+        || !smcimm_finite(t->u_max) || !(t->mu_floor >= 0.0${f}) || !((t->mu_floor * SMCIMM_N_MODES) < 1.0${f})
         || !smcimm_symmetric(&t->Q[0][0]) || !smcimm_symmetric(&t->R[0][0])${extra_conditions}
         || !(t->z_limit > 0.0${f}) || !(t->z_limit <= SMCIMM_MAX_Z_LIMIT)) {
         return SMCIMM_EINVAL;
@@ -117,7 +117,7 @@ int ${api}_smc_step(${api}_smc_state *s, const ${real} z[3], const ${real} xd[3]
         if (!(${fabs}(z[i]) <= s->tuning[SMCIMM_Z_LIMIT_INDEX])) { out->measurement_skipped = 1; }  /* NaN too */
         s->y_hold[i] = out->xhat[i] = y[i];
     }
-    for (i = 0; i < SMCIMM_N_MODES; ++i) out->mu[i] = i == 0 ? 1.0${f} : 0.0${f};
+    for (i = 0; i < SMCIMM_N_MODES; ++i) { out->mu[i] = (i == 0) ? 1.0${f} : 0.0${f}; }
     return SMCIMM_OK;
 }
 
@@ -140,7 +140,7 @@ int ${api}_imm_init(${api}_imm_state *s, const ${api}_tuning *t, const ${real} x
         s->bank[0].mu[i] = mu0[i] / total;
         for (a = 0; a < 3; ++a) {
             s->bank[0].x[i][a] = x0_est[a];
-            for (b = 0; b < 3; ++b) s->bank[0].P[i][a][b] = P0[3 * a + b];
+            for (b = 0; b < 3; ++b) { s->bank[0].P[i][a][b] = P0[(3 * a) + b]; }
         }
     }
     for (a = 0; a < 3; ++a) { s->bank[0].y_hold[a] = x0_est[a]; }
@@ -165,11 +165,11 @@ static void smcimm_imm_io(${api}_imm_state *s, const ${real} z[3], const ${real}
     arg[5] = &from->P[0][0][0]; arg[6] = &from->u_prev; arg[7] = from->y_hold; arg[8] = s->tuning;
     for (i = 0; i < SMCIMM_N_MODES; ++i) {
         res[2 * i] = to->x[i];
-        res[2 * i + 1] = &to->P[i][0][0];
+        res[(2 * i) + 1] = &to->P[i][0][0];
     }
-    res[2 * SMCIMM_N_MODES] = to->mu; res[2 * SMCIMM_N_MODES + 1] = out->xhat;
-    res[2 * SMCIMM_N_MODES + 2] = &out->u; res[2 * SMCIMM_N_MODES + 3] = to->y_hold;
-    res[2 * SMCIMM_N_MODES + 4] = skipped;
+    res[2 * SMCIMM_N_MODES] = to->mu; res[(2 * SMCIMM_N_MODES) + 1] = out->xhat;
+    res[(2 * SMCIMM_N_MODES) + 2] = &out->u; res[(2 * SMCIMM_N_MODES) + 3] = to->y_hold;
+    res[(2 * SMCIMM_N_MODES) + 4] = skipped;
     res[SMCIMM_CYCLE_N_RES] = out->mu; res[SMCIMM_CYCLE_N_RES + 1] = &to->u_prev;
 }
 
@@ -236,7 +236,8 @@ int ${api}_imm_step(${api}_imm_state *s, const ${real} z[3], const ${real} xd[3]
      * no masking of the prediction-only branch, and the held step is taken otherwise; both give
      * exactly the numbers of the generated smc_imm_step (tested). NaN fails the test, and so does inf
      * (z_limit <= SMCIMM_MAX_Z_LIMIT, checked by the init function). */
-    if (${fabs}(z[0]) <= limit && ${fabs}(z[1]) <= limit && ${fabs}(z[2]) <= limit)  /* unrolled */
+    if ((${fabs}(z[0]) <= limit) && (${fabs}(z[1]) <= limit) && (${fabs}(z[2]) <= limit)) {  /* unrolled */
         return smcimm_imm_valid_step(s, z, xd, xd_next, out);
+    }
     return smcimm_imm_held_step(s, z, xd, xd_next, out);
 }

@@ -30,18 +30,18 @@ SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     unsigned j;
     /* x = 0, the mode of the smallest distance in every step: 1, the value the path below gives */
     if (x == 0.0${f}) return 1.0${f};
-    if (!(x >= -${fast_bound})) return x < ${zero_below} ? 0.0${f} : ${libm}(x);
+    if (!(x >= -${fast_bound})) return (x < ${zero_below}) ? 0.0${f} : ${libm}(x);
     /* k = round(x N / ln2): adding the shift constant 1.5 * 2^${shift_exponent} leaves k in the low bits of
      * t (t's bits are the constant's plus k; the constant's low ${zero_bits} bits are 0) */
-    t.value = x * ${n_over_ln2} + ${shift};
+    t.value = (x * ${n_over_ln2}) + ${shift};
     kd = t.value - ${shift};
     j = (unsigned)(t.bits & ${mask}u);
     /* r = x - k ln2/N in two parts (ln2/N = hi + lo, k * hi exact) */
-    r = (x - kd * ${ln2_hi}) - kd * ${ln2_lo};
-    q = r + r * r * (${poly});
+    r = (x - (kd * ${ln2_hi})) - (kd * ${ln2_lo});
+    q = r + ((r * r) * (${poly}));
     /* 2^m 2^(j/N): (k - j) / N = m added to the exponent field of 2^(j/N) (unsigned: wraps for m < 0;
      * the shift constant's bits are shifted out) */
     y.bits = smcimm_exp_table[j] + ((t.bits - j) << ${exponent_shift});
-    return y.value + y.value * q;
+    return y.value + (y.value * q);
 }
 #endif
