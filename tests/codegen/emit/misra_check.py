@@ -218,8 +218,14 @@ def run_cppcheck(directory: Path, files: tuple[str, ...] = FIRMWARE) -> tuple[st
 
 def findings_of(directory: Path = REPOSITORY / "generated") -> tuple[list[Finding], float]:
     """cppcheck's findings over the firmware in ``directory`` and the wall time [s] of the runs."""
+
+    def read() -> dict[str, str]:
+        return {p.name: p.read_text("utf-8") for p in directory.glob("smcimm_embedded*.[ch]")}
+
+    sources = read()
     output, seconds = run_cppcheck(directory)
-    sources = {p.name: p.read_text("utf-8") for p in directory.glob("smcimm_embedded*.[ch]")}
+    if read() != sources:  # regenerated meanwhile: cppcheck may have read a half-written file
+        raise SystemExit(f"{directory}: the firmware files changed during the check; run it again")
     return parse(output, sources), seconds
 
 
