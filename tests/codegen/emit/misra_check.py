@@ -18,6 +18,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -223,9 +224,13 @@ def findings_of(directory: Path = REPOSITORY / "generated") -> tuple[list[Findin
         return {p.name: p.read_text("utf-8") for p in directory.glob("smcimm_embedded*.[ch]")}
 
     sources = read()
-    output, seconds = run_cppcheck(directory)
-    if read() != sources:  # regenerated meanwhile: cppcheck may have read a half-written file
-        raise SystemExit(f"{directory}: the firmware files changed during the check; run it again")
+    # cppcheck analyses a copy taken in one read: its addon writes .dump and .ctu-info files beside the
+    # sources, which would leave generated/ with files the generator did not write (codegen --check
+    # fails), and a regeneration during the run cannot mix two versions of a file.
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, text in sources.items():
+            (Path(tmp) / name).write_text(text, "utf-8")
+        output, seconds = run_cppcheck(Path(tmp))
     return parse(output, sources), seconds
 
 
