@@ -125,6 +125,7 @@ def test_reports_modelling_error_figure_in_every_format(tmp_path, fmt):
     _check_file(path, fmt)
 
 
+@pytest.mark.slow  # a sweep and a report; the formats stay in the quick run through the paper figures
 def test_report_writes_its_figure_in_the_format_and_links_it(tmp_path):
     fmt = "svg"  # a vector format the markdown renders
     from smcimm.report.reproduction import write_report

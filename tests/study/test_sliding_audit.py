@@ -202,6 +202,7 @@ def test_gain_is_a_checked_scenario_key():
         _short_scenario("robust")
 
 
+@pytest.mark.slow  # a sweep and a report; the report stays in the quick run through tests/report
 def test_report_has_the_stability_section(tmp_path):
     from smcimm.report.reproduction import write_report
     from smcimm.sweep.runner import load_grid, run_sweep
