@@ -15,8 +15,8 @@ from smcimm.io.provenance import PRECISION, PRECISIONS
 from smcimm.report.readings import DEFAULT_ERROR_GRID
 from smcimm.report.reproduction import write_report
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
-from smcimm.sim.scenario import ScenarioError
-from smcimm.sim.simulate import get_backend
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, ScenarioError
+from smcimm.sim.simulate import available_backends, get_backend
 from smcimm.sweep.runner import DEFAULT_GRID_FILE, load_grid, read_results, run_sweep
 
 __all__ = [
@@ -46,6 +46,27 @@ DEFAULT_REPORT = _ROOT / "REPRODUCTION.md"
 def _command(args: argparse.Namespace) -> str:
     """The command line of this run (set by :func:`smcimm.cli.main.main`), for the results' provenance."""
     return getattr(args, "command_line", f"python -m smcimm {args.command}")
+
+
+def add_scenario_argument(parser: argparse.ArgumentParser) -> None:
+    """``--scenario FILE`` (reproduce, gallery)."""
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=DEFAULT_SCENARIO_FILE,
+        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)",
+    )
+
+
+def add_backend_argument(parser: argparse.ArgumentParser) -> None:
+    """``--backend`` (reproduce, gallery): the registered simulation backends."""
+    parser.add_argument(
+        "--backend",
+        choices=available_backends(),
+        default="compiled",
+        help="simulation backend: the generated C (compiled on first use) or the numpy "
+        "reference (default: compiled)",
+    )
 
 
 def add_no_build_argument(parser: argparse.ArgumentParser) -> None:

@@ -9,8 +9,8 @@ from pathlib import Path
 from smcimm.cli import commands as subcommands
 from smcimm.io import resources
 from smcimm.io.output_paths import check_output_dir
-from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from smcimm.sim.simulate import available_backends, controller_setup, get_backend, simulate
+from smcimm.sim.scenario import load_scenario
+from smcimm.sim.simulate import controller_setup, get_backend, simulate
 from smcimm.sim.variant_trees import generate_variant, needs_variant
 
 __all__ = ["HELP", "DEFAULT_DOCS", "add_gallery_arguments", "gallery"]
@@ -24,12 +24,7 @@ DEFAULT_DOCS = resources.output_dir() / "docs"
 
 def add_gallery_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``python -m smcimm gallery``."""
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=DEFAULT_SCENARIO_FILE,
-        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)",
-    )
+    subcommands.add_scenario_argument(parser)
     parser.add_argument(
         "--out",
         type=Path,
@@ -37,13 +32,7 @@ def add_gallery_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="documentation directory: gallery.md and the images in gallery/ (default: %(default)s)",
     )
-    parser.add_argument(
-        "--backend",
-        choices=available_backends(),
-        default="compiled",
-        help="simulation backend: the generated C (compiled on first use) or the numpy "
-        "reference (default: compiled)",
-    )
+    subcommands.add_backend_argument(parser)
     subcommands.add_no_build_argument(parser)
     subcommands.add_figure_arguments(parser)
 

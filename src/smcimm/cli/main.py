@@ -30,10 +30,9 @@ from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, CommandLineError, check_
 from smcimm.io.provenance import command_line, package_version, provenance
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.sim.run_setup import run_setup
-from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
+from smcimm.sim.scenario import ScenarioError, load_scenario
 from smcimm.sim.simulate import (
     BackendUnavailableError,
-    available_backends,
     controller_setup,
     get_backend,
     simulate,
@@ -71,12 +70,7 @@ def _positive_int(text: str) -> int:
 
 
 def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--scenario",
-        type=Path,
-        default=DEFAULT_SCENARIO_FILE,
-        help="scenario TOML file (default: model/eha/scenarios/paper.toml of the checkout)",
-    )
+    subcommands.add_scenario_argument(parser)
     parser.add_argument(
         "--seeds",
         type=_positive_int,
@@ -91,13 +85,7 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
         help="output directory (default: %(default)s, the checkout's results/ wherever the "
         "command runs, like bench and sweep)",
     )
-    parser.add_argument(
-        "--backend",
-        choices=available_backends(),
-        default="compiled",
-        help="simulation backend: the generated C (compiled on first use) or the numpy "
-        "reference (default: compiled)",
-    )
+    subcommands.add_backend_argument(parser)
     subcommands.add_no_build_argument(parser)
     subcommands.add_precision_argument(parser)
     subcommands.add_figure_arguments(parser)
