@@ -221,17 +221,16 @@ class Timeseries(Mapping):
             The file cannot be read as ``.npz``, or a key is missing.
         """
         try:
-            with np.load(path) as data:
-                missing = [key for key in TIMESERIES_KEYS if key not in data.files]
-                if missing:
-                    raise TimeseriesFileError(
-                        f"{path}: key '{missing[0]}': expected an array (key is missing)"
-                    )
-                return cls(**{key: data[key] for key in TIMESERIES_KEYS})
+            data = np.load(path)
         except (OSError, ValueError) as exc:
-            if isinstance(exc, TimeseriesFileError):
-                raise
             raise TimeseriesFileError(f"{path}: expected a timeseries .npz ({exc})") from None
+        if not hasattr(data, "files"):  # a .npy file: one array, not an archive of keys
+            raise TimeseriesFileError(f"{path}: expected a timeseries .npz (got a single array)")
+        with data:
+            missing = [key for key in TIMESERIES_KEYS if key not in data.files]
+            if missing:
+                raise TimeseriesFileError(f"{path}: key '{missing[0]}': expected an array (key is missing)")
+            return cls(**{key: data[key] for key in TIMESERIES_KEYS})
 
 
 #: The keys of ``timeseries.npz`` (and of the mapping :class:`Timeseries`), in file order.
