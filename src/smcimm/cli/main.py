@@ -22,6 +22,7 @@ from model.errors import ModelInputError
 from smcimm.bench.phase_times import PhaseTimes
 from smcimm.cli import commands as subcommands
 from smcimm.cli import gallery as gallery_cli
+from smcimm.cli import soak as soak_cli
 from smcimm.cli import target as target_cli
 from smcimm.figures.background import BackgroundFigures
 from smcimm.interrupt import exit_on_interrupt
@@ -267,6 +268,8 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     ),
     # bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets
     "target": (target_cli.add_target_arguments, target_cli.target, target_cli.HELP),
+    # the firmware soak on QEMU (faults and state corruptions): implemented in smcimm.targets.soak
+    "soak": (soak_cli.add_soak_arguments, soak_cli.soak, soak_cli.HELP),
     # the figure gallery (docs/gallery.md): implemented in smcimm.cli.gallery
     "gallery": (gallery_cli.add_gallery_arguments, gallery_cli.gallery, gallery_cli.HELP),
 }
