@@ -109,3 +109,9 @@ def test_short_soak_on_the_m4f(toolchain, tmp_path, capsys):
     ]
     assert host["corruptions"] == result["corruptions_injected"]
     assert f"wrote {out / 'soak.json'}" in capsys.readouterr().out
+
+
+def test_watchdog_zero_never_reinitialises(tmp_path):
+    _host_compiler_or_skip()
+    parsed = parse_soak_output(host_soak(MIN_STEPS, 1, tmp_path, watchdog_steps=0))
+    assert parsed["params"]["watchdog_steps"] == 0 and parsed["counts"]["watchdog_reinits"] == 0

@@ -9,7 +9,7 @@ from pathlib import Path
 from smcimm.io.output_paths import DEFAULT_RESULTS_DIR, check_output_dir
 from smcimm.targets.boards import BOARDS
 from smcimm.targets.build import TargetError
-from smcimm.targets.soak import MAX_STEPS, MIN_STEPS, run_soak, write_soak_json
+from smcimm.targets.soak import DEFAULT_WATCHDOG_STEPS, MAX_STEPS, MIN_STEPS, run_soak, write_soak_json
 
 __all__ = ["add_soak_arguments", "soak"]
 
@@ -40,13 +40,20 @@ def add_soak_arguments(parser: argparse.ArgumentParser) -> None:
         "--steps",
         type=_integer_in(MIN_STEPS, MAX_STEPS),
         default=1_000_000,
-        help=f"closed-loop steps, {MIN_STEPS} to {MAX_STEPS} (one QEMU run within its 600 s limit)",
+        help=f"closed-loop steps, {MIN_STEPS} to {MAX_STEPS} (one QEMU run, within its 600 s limit)",
     )
     parser.add_argument(
         "--seed",
         type=_integer_in(0, 2**32 - 1),
         default=1,
         help="seed of the driver's generator (faults, corruptions, noise, plant modes): same seed, same run",
+    )
+    parser.add_argument(
+        "--watchdog-steps",
+        type=_integer_in(0, MAX_STEPS),
+        default=DEFAULT_WATCHDOG_STEPS,
+        help="steps of a non-finite IMM estimate after which the driver re-initialises the IMM state, "
+        "as an application's watchdog would (0: never)",
     )
     parser.add_argument(
         "--out",
@@ -71,7 +78,14 @@ def soak(args: argparse.Namespace) -> int:
     missing toolchain."""
     out = check_output_dir(args.out if args.out is not None else DEFAULT_RESULTS_DIR / "soak" / args.board)
     try:
-        result = run_soak(args.board, args.steps, args.seed, opt=args.opt, precision=args.precision)
+        result = run_soak(
+            args.board,
+            args.steps,
+            args.seed,
+            opt=args.opt,
+            precision=args.precision,
+            watchdog_steps=args.watchdog_steps,
+        )
     except TargetError as exc:
         print(f"smcimm soak: error: {str(exc).replace(chr(10), ' ')}", file=sys.stderr)
         return _EXIT_BAD_INPUT

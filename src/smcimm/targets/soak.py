@@ -27,6 +27,7 @@ from smcimm.targets.boards import BOARDS, Board
 __all__ = [
     "MIN_STEPS",
     "MAX_STEPS",
+    "DEFAULT_WATCHDOG_STEPS",
     "SOAK_JSON",
     "DRIVER_SOURCE",
     "run_soak",
@@ -38,10 +39,13 @@ __all__ = [
 #: Fewest steps of a soak: a few corruption windows (the driver's window is 2000 steps).
 MIN_STEPS = 10_000
 #: Most steps of one soak: one QEMU run must finish within :func:`smcimm.targets.qemu.run_qemu`'s
-#: 600 s limit; the M4F runs about 60,000 soak steps per second on one core of the 2-core machine
-#: the soak was measured on, so 10 million steps leave a margin of about 3.
-MAX_STEPS = 10_000_000
+#: 600 s limit; the M4F ran 58,000 soak steps per second on an idle core of the 2-core machine the
+#: soak was measured on and 16,800 to 19,000 under ``nice`` while it was shared, so 5 million steps leave a
+#: margin of 2 at the slower rate.
+MAX_STEPS = 5_000_000
 SOAK_JSON = "soak.json"
+#: Steps of a non-finite IMM estimate after which the driver re-initialises the state (0.2 s at T).
+DEFAULT_WATCHDOG_STEPS = 2000
 DRIVER_SOURCE = build.PACKAGE_DIR / "soak_driver.c"
 _NOMINAL_STEPS = 2400  # the nominal driver's run, as ``target`` runs it by default
 _ENTRIES = ("imm_step", "smc_step")  # after the API's prefix
@@ -69,8 +73,11 @@ def _has_filter_reset(api: build.ApiFiles) -> bool:
     return bool(_FILTER_RESET.search(api.header.read_text()))
 
 
-def _defines(api: build.ApiFiles, steps: int, seed: int, paint: bool, print_rng: int = 0) -> list[str]:
+def _defines(
+    api: build.ApiFiles, steps: int, seed: int, paint: bool, watchdog: int, print_rng: int = 0
+) -> list[str]:
     return [
+        f"-DSOAK_WATCHDOG_STEPS={watchdog}",
         f'-DDRIVER_API_HEADER="{api.header.name}"',
         f"-DDRIVER_API_PREFIX={api.prefix}",
         f"-DDRIVER_REAL={api.real}",
@@ -97,7 +104,14 @@ def _compile(command: list, cwd: Path) -> None:
 
 
 def _soak_elf(
-    board: Board, api: build.ApiFiles, tools: dict[str, str], work: Path, opt: str, steps: int, seed: int
+    board: Board,
+    api: build.ApiFiles,
+    tools: dict[str, str],
+    work: Path,
+    opt: str,
+    steps: int,
+    seed: int,
+    watchdog: int,
 ) -> Path:
     """The soak driver compiled with ``-Werror`` and linked with the controller and start-up objects
     :func:`smcimm.targets.build.cross_build` left in ``work``."""
@@ -106,7 +120,17 @@ def _soak_elf(
     include = ["-I", str(api.header.parent), "-I", str(build.GENERATED_DIR), "-I", str(build.PACKAGE_DIR)]
     obj, elf = work / "soak_driver.o", work / "soak.elf"
     _compile(
-        [gcc, *flags, "-Werror", *include, *_defines(api, steps, seed, True), "-c", DRIVER_SOURCE, "-o", obj],
+        [
+            gcc,
+            *flags,
+            "-Werror",
+            *include,
+            *_defines(api, steps, seed, True, watchdog),
+            "-c",
+            DRIVER_SOURCE,
+            "-o",
+            obj,
+        ],
         work,
     )
     _compile(
@@ -218,12 +242,13 @@ def _findings(parsed: dict) -> list[str]:
                     f"u = {first['value']:.9g}); charged to the corruption active then: "
                     + ", ".join(f"{cls} {v[_VIOLATION_INDEX[name]]}" for cls, v in charged.items())
                 )
-    if c["oob_write"]:
-        first = _first(parsed, "oob_write", "int")
+    if c["oob_write"] or c["oob_index_kept"]:
+        first = _first(parsed, "oob_write" if c["oob_write"] else "oob_index_kept", "int")
         findings.append(
-            f"`current` out of range made the IMM step write outside its state {c['oob_write']} times "
-            f"(first at step {first['step']}, current = {first['value']}): the driver's guards caught it "
-            "and it re-initialised the state"
+            f"`current` out of range: of {c['oob_executed_in_arena']} IMM steps run with it inside the "
+            f"driver's guards, {c['oob_write']} wrote over a guard and {c['oob_index_kept']} left it out "
+            f"of range (first at step {first['step']}, current = {first['value']}); the driver "
+            "re-initialised the state"
         )
     if c["oob_outside_arena"]:
         first = _first(parsed, "oob_outside_arena", "int")
@@ -287,6 +312,7 @@ def _result(
             "episodes": c["bank_nonfinite_episodes"],
             "episodes_recovered_by_firmware": c["bank_nonfinite_recovered"],
             "episodes_ended_by_watchdog": c["watchdog_reinits"],
+            "episodes_ended_by_reinit_after_oob": c["bank_nonfinite_ended_by_oob_reinit"],
             "episodes_by_corruption": {cls: n for cls, n in parsed["episodes"].items() if n},
             "longest_episode_steps": c["bank_nonfinite_longest"],
             "watchdog_steps": parsed["params"]["watchdog_steps"],
@@ -294,12 +320,14 @@ def _result(
             "filter_resets": c["filter_resets"] if _has_filter_reset(api) else None,
             "definition": "bank_nonfinite: some mu, x, P, y_hold or u_prev of the live bank non-finite after "
             "the step; an episode lasts until the bank is finite again (recovered by the firmware) or the "
-            "driver re-initialises it after watchdog_steps steps (an application's watchdog)",
+            "driver re-initialises it: after watchdog_steps steps (an application's watchdog; 0: never) or "
+            "after a step with `current` out of range",
         },
         "current_out_of_range": {
             "steps": c["current_out_of_range_steps"],
             "executed_in_guarded_area": c["oob_executed_in_arena"],
-            "wrote_outside_state": c["oob_write"],
+            "wrote_over_guard": c["oob_write"],
+            "index_still_out_of_range_after_step": c["oob_index_kept"],
             "handled_by_firmware": c["oob_handled_by_firmware"],
             "beyond_guards_masked": c["oob_outside_arena"],
             "first": _first(parsed, "current_out_of_range_steps", "int"),
@@ -332,7 +360,13 @@ def _result(
 
 
 def run_soak(
-    name: str, steps: int, seed: int, opt: str = "-O2", precision: str | None = None, work: Path | None = None
+    name: str,
+    steps: int,
+    seed: int,
+    opt: str = "-O2",
+    precision: str | None = None,
+    work: Path | None = None,
+    watchdog_steps: int = DEFAULT_WATCHDOG_STEPS,
 ) -> dict:
     """Build the controller, the nominal driver and the soak driver for ``name``, run both on QEMU.
 
@@ -350,6 +384,10 @@ def run_soak(
         The embedded API; None: the board's (single on the M4F).
     work : Path or None
         Parent of the temporary build directory.
+    watchdog_steps : int
+        Steps of a non-finite IMM estimate after which the driver re-initialises the IMM state, as an
+        application's watchdog would (0: never; the estimate's episodes then last as the firmware
+        makes them).
 
     Returns
     -------
@@ -360,6 +398,10 @@ def run_soak(
         raise build.TargetError(f"steps: expected an integer in [{MIN_STEPS}, {MAX_STEPS}], got {steps}")
     if not 0 <= seed < 2**32:
         raise build.TargetError(f"seed: expected an integer in [0, 2**32 - 1], got {seed}")
+    if not 0 <= watchdog_steps <= MAX_STEPS:
+        raise build.TargetError(
+            f"watchdog steps: expected an integer in [0, {MAX_STEPS}], got {watchdog_steps}"
+        )
     board = BOARDS[name]
     tools = build.find_toolchain()
     api = _choose_api(board, precision)
@@ -370,7 +412,7 @@ def run_soak(
         )
         n_modes = load_manifest(build.GENERATED_DIR).n_modes
         nominal = qemu.parse_driver_output(qemu.run_qemu(board, built["nominal"]), api.real, n_modes)["stack"]
-        elf = _soak_elf(board, api, tools, work_dir, opt, steps, seed)
+        elf = _soak_elf(board, api, tools, work_dir, opt, steps, seed, watchdog_steps)
         bound = _static_bound(tools, elf, work_dir, api.prefix)
         start = time.perf_counter()
         stdout = qemu.run_qemu(board, elf)
@@ -378,7 +420,14 @@ def run_soak(
     return _result(board, api, tools, opt, parse_soak_output(stdout), bound, nominal, seconds)
 
 
-def host_soak(steps: int, seed: int, work: Path, precision: str = "single", print_rng: int = 0) -> str:
+def host_soak(
+    steps: int,
+    seed: int,
+    work: Path,
+    precision: str = "single",
+    print_rng: int = 0,
+    watchdog_steps: int = DEFAULT_WATCHDOG_STEPS,
+) -> str:
     """stdout of the soak driver compiled for the host (``$CC``, else cc or gcc; no stack painting):
     the same generator, faults and corruptions as on the target, for tests and for a quick look."""
     api = build.api_files(precision)
@@ -400,7 +449,7 @@ def host_soak(steps: int, seed: int, work: Path, precision: str = "single", prin
             str(api.header.parent),
             "-I",
             str(build.GENERATED_DIR),
-            *_defines(api, steps, seed, False, print_rng),
+            *_defines(api, steps, seed, False, watchdog_steps, print_rng),
             DRIVER_SOURCE,
             api.source,
             "-lm",

@@ -19,7 +19,8 @@
  * and write a bank outside the state. The IMM state sits between two painted guard areas: before a
  * step with `current` out of range, the driver computes the addresses the step would use (as the
  * firmware computes them); if both banks lie inside the guarded area the step runs and the driver
- * reports what it wrote outside the state (finding oob_write); otherwise the step would touch memory
+ * reports a write over a guard (oob_write) and an index still out of range after the step
+ * (oob_index_kept), then re-initialises the state; otherwise the step would touch memory
  * the driver cannot protect, and the driver reports it (finding oob_outside_arena) and masks `current`
  * to its low bit instead of running the step with it. A firmware that checks `current` itself
  * leaves the guards intact and `current` in range: counted as oob_handled_by_firmware.
@@ -34,6 +35,8 @@
  *   DRIVER_API_HEADER, DRIVER_API_PREFIX, DRIVER_REAL   the API, as for driver.c
  *   SOAK_STEPS           closed-loop steps
  *   SOAK_SEED            seed of the generator (unsigned 32-bit)
+ *   SOAK_WATCHDOG_STEPS  steps of a non-finite estimate after which the driver re-initialises the
+ *                        IMM state (0: never)
  *   SOAK_PAINT           1: measure each step's stack by painting (bare-metal targets only)
  *   SOAK_FILTER_RESET    1: the API's output has a filter_reset flag (the firmware re-initialised a
  *                        corrupted filter): counted as filter_resets
@@ -86,7 +89,9 @@ typedef DRIVER_REAL real;
 #define FAULT_MAX_STEPS 400        /* longest sensor-fault episode [steps] */
 #define CORRUPT_PER_STEP 0.001     /* chance per step, outside a window, of a state corruption */
 #define SOAK_WINDOW_STEPS 2000     /* a corruption's window: violations are charged to it [steps] */
-#define SOAK_WATCHDOG_STEPS 2000   /* non-finite estimate this long: the driver re-initialises [steps] */
+#ifndef SOAK_WATCHDOG_STEPS
+#define SOAK_WATCHDOG_STEPS 2000 /* non-finite estimate this long: the driver re-initialises [steps] */
+#endif
 #define MODE_MIN_STEPS 2000        /* shortest dwell of the plant in one mode [steps] */
 #define GUARD_WORDS 512u           /* guard area on each side of the IMM state: 2 KB */
 #define GUARD_PATTERN 0xA5C3A5C3u
@@ -121,16 +126,16 @@ static real symmetric(void) { return (real)2 * uniform() - (real)1; } /* [-1, 1)
 /* ---- counters ---- */
 enum {
     C_IMM_RC, C_SMC_RC, C_U_IMM_NONFINITE, C_U_IMM_OVER, C_U_SMC_NONFINITE, C_U_SMC_OVER,
-    C_XHAT_NONFINITE, C_BANK_NONFINITE, C_EPISODES, C_EPISODES_RECOVERED, C_EPISODE_LONGEST,
-    C_WATCHDOG, C_CURRENT_OOR, C_OOB_IN_ARENA, C_OOB_WRITE, C_OOB_HANDLED, C_OOB_OUTSIDE,
+    C_XHAT_NONFINITE, C_BANK_NONFINITE, C_EPISODES, C_EPISODES_RECOVERED, C_EPISODES_REINIT, C_EPISODE_LONGEST,
+    C_WATCHDOG, C_CURRENT_OOR, C_OOB_IN_ARENA, C_OOB_WRITE, C_OOB_KEPT, C_OOB_HANDLED, C_OOB_OUTSIDE,
     C_REINIT_AFTER_OOB, C_TUNING_IMM, C_TUNING_SMC, C_PLANT_RESETS, C_SKIPPED, C_FILTER_RESETS,
     C_PAINT_EXCEEDED, N_COUNTS
 };
 static const char *const count_names[N_COUNTS] = {
     "imm_step_errors", "smc_step_errors", "u_imm_nonfinite", "u_imm_over_u_max", "u_smc_nonfinite",
     "u_smc_over_u_max", "xhat_nonfinite_steps", "bank_nonfinite_steps", "bank_nonfinite_episodes",
-    "bank_nonfinite_recovered", "bank_nonfinite_longest", "watchdog_reinits", "current_out_of_range_steps",
-    "oob_executed_in_arena", "oob_write", "oob_handled_by_firmware", "oob_outside_arena",
+    "bank_nonfinite_recovered", "bank_nonfinite_ended_by_oob_reinit", "bank_nonfinite_longest", "watchdog_reinits", "current_out_of_range_steps",
+    "oob_executed_in_arena", "oob_write", "oob_index_kept", "oob_handled_by_firmware", "oob_outside_arena",
     "reinits_after_oob", "tuning_restores_imm", "tuning_restores_smc", "plant_resets",
     "measurement_skipped_steps", "filter_resets", "paint_window_exceeded"};
 static unsigned long counts[N_COUNTS];
@@ -452,7 +457,7 @@ int main(void) {
     real mu0[SMCIMM_N_MODES] = {1};
     real u_max;
     long k, next_switch = 0, window_end = -1, nonfinite_run = 0;
-    int a, b, m, rc, mode = 0, charged = CLASS_NONE, oob, current_before;
+    int a, b, m, rc, mode = 0, charged = CLASS_NONE, oob, current_before, reinit;
 
     pcg_seed((uint64_t)SOAK_SEED, 54u);
 #if SOAK_PRINT_RNG
@@ -492,6 +497,7 @@ int main(void) {
 
         /* SMC-IMM */
         current_before = arena.imm.current;
+        reinit = 0;
         oob = current_before != 0 && current_before != 1;
         if (oob) {
             count(C_CURRENT_OOR, k, (uint32_t)arena.imm.current);
@@ -510,11 +516,15 @@ int main(void) {
             out_imm.u = 0;
         }
         if (oob) {
-            if (!guards_intact() || (arena.imm.current != 0 && arena.imm.current != 1)) {
-                count(C_OOB_WRITE, k, (uint32_t)current_before);
+            a = !guards_intact();
+            b = arena.imm.current != 0 && arena.imm.current != 1;
+            if (a) count(C_OOB_WRITE, k, (uint32_t)current_before);
+            if (b) count(C_OOB_KEPT, k, (uint32_t)current_before);
+            if (a || b) {
                 paint_guards();
                 (void)API(imm_init)(&arena.imm, &tuning, xd, P0, mu0);
                 count(C_REINIT_AFTER_OOB, k, 0u);
+                reinit = 1;
             } else {
                 count(C_OOB_HANDLED, k, (uint32_t)current_before);
             }
@@ -533,13 +543,13 @@ int main(void) {
                 episodes_by[charged]++;
             }
             if ((unsigned long)nonfinite_run > counts[C_EPISODE_LONGEST]) counts[C_EPISODE_LONGEST] = (unsigned long)nonfinite_run;
-            if (nonfinite_run >= SOAK_WATCHDOG_STEPS) {
+            if (SOAK_WATCHDOG_STEPS > 0 && nonfinite_run >= SOAK_WATCHDOG_STEPS) {
                 (void)API(imm_init)(&arena.imm, &tuning, xd, P0, mu0);
                 count(C_WATCHDOG, k, 0u);
                 nonfinite_run = 0;
             }
         } else if (nonfinite_run > 0) {
-            count(C_EPISODES_RECOVERED, k, (uint32_t)nonfinite_run);
+            count(reinit ? C_EPISODES_REINIT : C_EPISODES_RECOVERED, k, (uint32_t)nonfinite_run);
             nonfinite_run = 0;
         }
 
