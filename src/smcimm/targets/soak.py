@@ -40,9 +40,9 @@ __all__ = [
 MIN_STEPS = 10_000
 #: Most steps of one soak: one QEMU run must finish within :func:`smcimm.targets.qemu.run_qemu`'s
 #: 600 s limit; the M4F ran 58,000 soak steps per second on an idle core of the 2-core machine the
-#: soak was measured on and 16,800 to 19,000 under ``nice`` while it was shared, so 5 million steps leave a
-#: margin of 2 at the slower rate.
-MAX_STEPS = 5_000_000
+#: soak was measured on and 13,600 to 19,000 under ``nice`` while it was shared, so 3 million steps
+#: leave a margin of 2.7 at the slowest rate.
+MAX_STEPS = 3_000_000
 SOAK_JSON = "soak.json"
 #: Steps of a non-finite IMM estimate after which the driver re-initialises the state (0.2 s at T).
 DEFAULT_WATCHDOG_STEPS = 2000
