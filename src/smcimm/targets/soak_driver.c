@@ -2,11 +2,12 @@
  * step, each on its own linear EHA plant (the generated mode matrices in the API's real type; the
  * plant's mode switches at random), run entirely on the target, under randomised sensor faults and
  * corruptions of the controllers' live state, drawn from a seeded PCG32 generator (reproducible: the
- * same seed gives the same run on every target and on the host).
+ * same seed draws the same faults and corruptions on every target and on the host; no draw depends on
+ * a computed value).
  *
  * Per step the driver checks what the firmware contract promises: u finite and |u| <= u_max (the
  * default tuning's, not a corrupted copy), the step's return code; it counts steps whose IMM estimate
- * (out.xhat, the live bank's mu, x and P) is non-finite and how long that lasts; and it measures the
+ * (out.xhat; the live bank's mu, x, P, y_hold, u_prev) is non-finite and how long that lasts; and it measures the
  * stack of every step by painting (the deepest word written below the caller's sp).
  *
  * Sensor faults (per step, each channel, as episodes): NaN, +inf, -inf, +-1e30, a denormal, stuck at
@@ -341,7 +342,7 @@ static void corrupt_real(real *p) {
     }
 }
 
-static int corrupt(long k) {
+static int corrupt(void) {
     int target = (int)below(N_TARGETS);
     API(imm_state) *imm = &arena.imm;
     int live = imm->current & 1;
@@ -370,7 +371,6 @@ static int corrupt(long k) {
     case T_IMM_BYTE: ((unsigned char *)imm)[below((uint32_t)sizeof *imm)] = (unsigned char)pcg32(); break;
     default: ((unsigned char *)&smc)[below((uint32_t)sizeof smc)] = (unsigned char)pcg32(); break;
     }
-    (void)k;
     return target;
 }
 
@@ -491,7 +491,7 @@ int main(void) {
         }
         start_faults(x_imm, x_smc);
         if (k > window_end && uniform() < (real)CORRUPT_PER_STEP) {
-            charged = corrupt(k);
+            charged = corrupt();
             window_end = k + SOAK_WINDOW_STEPS;
         }
 
