@@ -22,6 +22,7 @@ from model.errors import ModelInputError
 from smcimm.bench.phase_times import PhaseTimes
 from smcimm.cli import commands as subcommands
 from smcimm.cli import gallery as gallery_cli
+from smcimm.cli import pil as pil_cli
 from smcimm.cli import target as target_cli
 from smcimm.figures.background import BackgroundFigures
 from smcimm.interrupt import exit_on_interrupt
@@ -267,6 +268,8 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     ),
     # bare-metal targets (Cortex-M4F, Cortex-M7 on QEMU): implemented in smcimm.targets
     "target": (target_cli.add_target_arguments, target_cli.target, target_cli.HELP),
+    # processor in the loop (the scenario's run with the firmware step on QEMU): smcimm.targets.pil
+    "pil": (pil_cli.add_pil_arguments, pil_cli.pil, pil_cli.HELP),
     # the figure gallery (docs/gallery.md): implemented in smcimm.cli.gallery
     "gallery": (gallery_cli.add_gallery_arguments, gallery_cli.gallery, gallery_cli.HELP),
 }

@@ -49,6 +49,10 @@ __all__ = [
     "HOST_EXP",
     "qemu_version",
     "run_pil",
+    "build_driver",
+    "build_plugin",
+    "run_driver",
+    "plugin_argument",
     "pil_inputs",
     "compare_runs",
     "instruction_statistics",
@@ -132,11 +136,25 @@ def _checked(command, cwd: Path | None = None) -> str:
     return done.stdout
 
 
-def _build_driver(
+def build_driver(
     board: Board, api: build.ApiFiles, tools: dict, work: Path, opt: str, block: int, libm_exp: bool
 ) -> Path:
-    """The PIL driver, the controller and the start-up linked for ``board`` (flags of
-    :func:`smcimm.targets.build.target_flags`)."""
+    """The PIL driver, the controller and the start-up linked for ``board``: ``work/pil.elf``.
+
+    Parameters
+    ----------
+    board, api, tools
+        The board, the embedded API (:func:`smcimm.targets.build.api_files`) and the toolchain
+        (:func:`smcimm.targets.build.find_toolchain`).
+    work : Path
+        Build directory.
+    opt : str
+        Optimisation flag; the other flags are :func:`smcimm.targets.build.target_flags`'.
+    block : int
+        Steps per semihosting exchange (the driver's ``DRIVER_BLOCK``).
+    libm_exp : bool
+        Define ``SMCIMM_LIBM_EXP`` (the C library's exp in the firmware).
+    """
     gcc = tools["arm-none-eabi-gcc"]
     flags = build.target_flags(board, opt)
     defines = [*api.defines, *(["-DSMCIMM_LIBM_EXP"] if libm_exp else [])]
@@ -206,7 +224,7 @@ def _host_driver_outputs(
     return np.fromfile(host / "pil_out.bin", dtype=dtype), compiler
 
 
-def _build_plugin(work: Path) -> tuple[Path | None, str | None]:
+def build_plugin(work: Path) -> tuple[Path | None, str | None]:
     """The instruction-counting plugin built with the host C compiler; (None, reason) if it cannot be."""
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
@@ -218,14 +236,19 @@ def _build_plugin(work: Path) -> tuple[Path | None, str | None]:
     return plugin, None
 
 
-def _symbols(tools: dict, elf: Path) -> dict[str, int]:
+def plugin_argument(plugin: Path, tools: dict, elf: Path, work: Path) -> str:
+    """The ``-plugin`` argument counting ``elf``'s marked steps: the markers' addresses (``nm``, Thumb
+    bit cleared) and the output files ``work/counts.bin``, ``work/paths.bin``."""
     nm = Path(tools["arm-none-eabi-gcc"]).with_name("arm-none-eabi-nm")
     symbols = {}
     for line in _checked([nm, elf]).splitlines():
         fields = line.split()
         if len(fields) == 3:
             symbols[fields[2]] = int(fields[0], 16) & ~1
-    return symbols
+    return (
+        f"{plugin},begin={symbols['drv_mark_begin']:x},end={symbols['drv_mark_end']:x},"
+        f"counts={work / 'counts.bin'},paths={work / 'paths.bin'}"
+    )
 
 
 def qemu_version() -> str:
@@ -286,7 +309,7 @@ def _imm_init(inputs, setup) -> ImmInit:
     return ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
 
 
-def _run_qemu(board: Board, elf: Path, work: Path, plugin_args: str | None) -> float:
+def run_driver(board: Board, elf: Path, work: Path, plugin_args: str | None) -> float:
     """Run the driver in ``work`` (its semihosting files there); the wall time of QEMU [s]."""
     command = [
         "qemu-system-arm",
@@ -462,22 +485,14 @@ def run_pil(
     with tempfile.TemporaryDirectory(prefix=f"smcimm-pil-{board_name}-", dir=work) as tmp:
         tmp = Path(tmp)
         build_started = time.perf_counter()
-        elf = _build_driver(board, api, tools, tmp, opt, block, libm_exp)
-        plugin, plugin_problem = (
-            _build_plugin(tmp) if count else (None, "counting not asked for (--no-count)")
-        )
+        elf = build_driver(board, api, tools, tmp, opt, block, libm_exp)
+        plugin, plugin_problem = build_plugin(tmp) if count else (None, "counting not asked for (--no-count)")
         build_wall = time.perf_counter() - build_started
         with open(tmp / "pil_in.bin", "wb") as f:
             f.write(header)
             f.write(records.tobytes())
-        plugin_args = None
-        if plugin is not None:
-            symbols = _symbols(tools, elf)
-            plugin_args = (
-                f"{plugin},begin={symbols['drv_mark_begin']:x},end={symbols['drv_mark_end']:x},"
-                f"counts={tmp / 'counts.bin'},paths={tmp / 'paths.bin'}"
-            )
-        qemu_wall = _run_qemu(board, elf, tmp, plugin_args)
+        plugin_args = None if plugin is None else plugin_argument(plugin, tools, elf, tmp)
+        qemu_wall = run_driver(board, elf, tmp, plugin_args)
         out = np.fromfile(tmp / "pil_out.bin", dtype=output_dtype(r))
         if len(out) != n:
             raise build.TargetError(f"the target wrote {len(out)} steps of {n}")
