@@ -155,6 +155,7 @@ def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tm
     assert set(pil["max_abs_difference"].values()) == {0}
     assert pil["qemu_version"].startswith("QEMU emulator version")
     assert document["backend"] == f"pil:{board}" and document["provenance"]["precision"] == pil["precision"]
+    assert (out / "pil.elf").read_bytes()[:4] == b"\x7fELF"
     with np.load(out / "instructions.npz") as counts:
         instructions = counts["instructions"]
         assert instructions.shape == (STEPS, 2) and counts["paths"].shape == (STEPS, 2)

@@ -19,6 +19,7 @@ blocks of each distinct path.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import os
 import shutil
@@ -106,12 +107,15 @@ class PilResult:
         Index of each call's executed block sequence in ``path_blocks``.
     path_blocks : list of ndarray or None
         Per distinct path, (blocks, 2) uint32: block start address, instructions in the block.
+    elf : bytes
+        The driver executable that ran (its disassembly gives each block's instructions).
     """
 
     metrics: dict
     instructions: np.ndarray | None
     paths: np.ndarray | None
     path_blocks: list | None
+    elf: bytes
 
 
 def _run(command, cwd: Path | None = None, timeout: float | None = None) -> subprocess.CompletedProcess:
@@ -504,6 +508,7 @@ def run_pil(
                 raise build.TargetError(f"the plugin counted {len(raw)} step calls, expected {2 * n}")
             instructions, paths = raw[:, 0].reshape(n, 2), raw[:, 1].reshape(n, 2)
             path_blocks = read_paths(tmp / "paths.bin")
+        elf_bytes = elf.read_bytes()
     target = {
         "smc_x": out["x_smc"],
         "smc_u": out["u_smc"],
@@ -560,7 +565,7 @@ def run_pil(
     }
     pil["wall_time_s"]["total"] = time.perf_counter() - started
     document["pil"] = pil
-    return PilResult(document, instructions, paths, path_blocks)
+    return PilResult(document, instructions, paths, path_blocks, elf_bytes)
 
 
 def _plain(value):
@@ -599,28 +604,27 @@ def _target_timeseries(host, target: dict, inputs, n: int):
 
 
 def write_pil_outputs(result: PilResult, out: Path) -> list[Path]:
-    """Write ``metrics.json`` and, with counts, ``instructions.npz`` (``instructions`` (N, 2) uint32,
-    ``paths`` (N, 2) uint32, ``path_blocks_offsets`` (P+1,), ``path_blocks`` (blocks, 2): path p is
-    rows offsets[p]:offsets[p+1]; column 0 of the (N, 2) arrays is the SMC-IMM call, column 1 the
-    SMC call) into ``out``, each atomically."""
+    """Write into ``out``, each file atomically: ``metrics.json``; ``pil.elf``, the driver that ran;
+    with counts, ``instructions.npz``: ``instructions`` (N, 2) uint32, ``paths`` (N, 2) uint32 (column
+    0 the SMC-IMM call, column 1 the SMC call), ``path_blocks_offsets`` (P+1,) and ``path_blocks``
+    (blocks, 2) uint32 (block start address, instructions): path p is rows offsets[p]:offsets[p+1]."""
     out = Path(out)
     written = [
         write_file_atomically(
             out / "metrics.json", json.dumps(result.metrics, indent=2, allow_nan=False) + "\n"
-        )
+        ),
+        write_file_atomically(out / "pil.elf", result.elf),
     ]
     if result.instructions is not None:
         offsets = np.cumsum([0, *(len(p) for p in result.path_blocks)])
         blocks = np.concatenate(result.path_blocks) if result.path_blocks else np.zeros((0, 2), np.uint32)
-        with tempfile.NamedTemporaryFile(dir=out, suffix=".npz", delete=False) as tmp:
-            np.savez(
-                tmp,
-                instructions=result.instructions,
-                paths=result.paths,
-                path_blocks_offsets=offsets,
-                path_blocks=blocks,
-            )
-        target = out / "instructions.npz"
-        os.replace(tmp.name, target)
-        written.append(target)
+        archive = io.BytesIO()
+        np.savez(
+            archive,
+            instructions=result.instructions,
+            paths=result.paths,
+            path_blocks_offsets=offsets,
+            path_blocks=blocks,
+        )
+        written.append(write_file_atomically(out / "instructions.npz", archive.getvalue()))
     return written
