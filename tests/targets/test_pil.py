@@ -16,6 +16,7 @@ import sys
 import numpy as np
 import pytest
 
+import smcimm.sim.simulate as simulate_module
 from smcimm.cli.main import main
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from smcimm.targets import BOARDS, INSTALL_HINT
@@ -212,3 +213,27 @@ def test_plugin_counts_equal_the_single_step_trace(toolchain, tmp_path, monkeypa
     traced = [count for count, _ in count_marked_instructions(tmp_path / "trace.log", symbols)]
     assert len(traced) == len(counted) == 2 * steps
     assert traced == counted.tolist()
+
+
+@pytest.mark.slow
+def test_invalid_measurements_are_held_alike_on_target_and_host(toolchain, tmp_path, monkeypatch):  # noqa: F811
+    """NaN, inf, a glitch above the single API's z_limit and a value beyond the float range in the
+    measurement noise: the held steps are bit for bit the host's too, and counted as held."""
+    original = simulate_module.draw_noise
+
+    def glitched(scenario, seed):
+        process, measurement = original(scenario, seed)
+        measurement = measurement.copy()
+        measurement[100, 1] = np.nan
+        measurement[200, 0] = np.inf
+        measurement[300, 2] = 1e3  # above the single API's z_limit (500), below the double's
+        measurement[400, 1] = 1e39  # beyond the float range: inf for the single API
+        measurement[401:404, :] = np.nan
+        return process, measurement
+
+    monkeypatch.setattr(simulate_module, "draw_noise", glitched)
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE)
+    result = pil_module.run_pil("cortex-m4f", scenario, steps=STEPS, work=tmp_path)
+    pil = result.metrics["pil"]
+    assert pil["bit_identical"] is True and pil["host_build_bit_identical"] is True
+    assert pil["instructions_per_step"]["smc_imm_held"]["steps"] == 7

@@ -38,6 +38,7 @@ from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state, tuni
 from smcimm.sim.compiled.single import single_tuning_vector
 from smcimm.sim.run_setup import run_setup
 from smcimm.sim.simulate import controller_setup, get_backend, rollout_inputs, simulate
+from smcimm.sim.variant_trees import needs_variant
 from smcimm.study.metrics import aggregate_metrics, seed_metrics
 from smcimm.targets import build
 from smcimm.targets.boards import BOARDS, Board
@@ -69,6 +70,18 @@ INPUT_DTYPE = np.dtype(
 #: Steps per semihosting exchange. One: every step reads its inputs and writes its outputs with a
 #: SYS_READ and a SYS_WRITE of its own (measured: docs/pil.md).
 DEFAULT_BLOCK = 1
+#: Rows of the plant coefficient table the driver holds (its PIL_MAX_PLANT).
+MAX_PLANT_ROWS = 8
+#: The driver's failure codes (its "error CODE STEP" line).
+_DRIVER_ERRORS = {
+    3: "cannot open pil_in.bin or pil_out.bin through semihosting",
+    4: "pil_in.bin's header or constants do not match the build (modes, tuning size, real type)",
+    5: "the firmware's init rejected the tuning or the initial state",
+    6: "pil_in.bin ends before the last step",
+    7: "a mode index outside the plant table",
+    8: "a firmware step returned an error",
+    9: "cannot write pil_out.bin",
+}
 #: The exp of the host backend of each precision (:func:`run_pil`'s default ``exp``).
 HOST_EXP = {"single": "own", "double": "libm"}
 _TIMEOUT_S = 900
@@ -198,7 +211,7 @@ def _host_driver_outputs(
         raise build.TargetError("no host C compiler found for the host build of the PIL driver")
     host = work / "host"
     host.mkdir()
-    os.link(work / "pil_in.bin", host / "pil_in.bin")
+    shutil.copyfile(work / "pil_in.bin", host / "pil_in.bin")
     exe = host / "pil_host"
     _checked(
         [
@@ -284,6 +297,10 @@ def pil_inputs(scenario, seed: int, precision: str, steps: int) -> tuple[bytes, 
     state = closed_loop_state(manifest, "smc_imm", inputs.initial_state, _imm_init(inputs, setup))
     mu0 = state[manifest.state_layout("smc_imm")["mu"]]
     table = np.ascontiguousarray(inputs.plant_coefficients, dtype="<f8")
+    if len(table) > MAX_PLANT_ROWS:
+        raise build.TargetError(
+            f"{scenario.path}: {len(table)} plant modes; the PIL driver holds at most {MAX_PLANT_ROWS}"
+        )
     real_bytes = 4 if precision == "single" else 8
     head = np.array(
         [_MAGIC, steps, manifest.n_modes, manifest.tuning_size, len(table), table.shape[1], real_bytes, 0],
@@ -336,6 +353,10 @@ def run_driver(board: Board, elf: Path, work: Path, plugin_args: str | None) -> 
     wall = time.perf_counter() - start
     if done.returncode != 0 or not done.stdout.rstrip().endswith("done"):
         tail = (done.stderr.strip() or done.stdout.strip()[-200:] or "no output").splitlines()[-1]
+        fields = tail.split()
+        if fields[:1] == ["error"] and len(fields) == 3 and fields[1].isdigit():
+            step = "" if fields[2] == "-1" else f" at step {fields[2]}"
+            tail = f"{_DRIVER_ERRORS.get(int(fields[1]), 'error ' + fields[1])}{step}"
         raise build.TargetError(
             f"{elf.name} on qemu-system-arm -M {board.machine} failed (exit {done.returncode}): {tail}"
         )
@@ -416,6 +437,71 @@ def instruction_statistics(counts: np.ndarray, kinds: np.ndarray) -> dict:
     }
 
 
+def _run_on_target(
+    board: Board,
+    api: build.ApiFiles,
+    tools: dict,
+    input_file: bytes,
+    n: int,
+    r: int,
+    opt: str,
+    block: int,
+    libm_exp: bool,
+    count: bool,
+    work: Path | None,
+) -> dict:
+    """Build the driver (and the plugin), run it on QEMU and the same C on the host, in a temporary
+    directory under ``work``.
+
+    Returns
+    -------
+    dict
+        ``out`` (n,) of :func:`output_dtype`, the target's; ``host_build``, the same from the host
+        build, and ``host_compiler``; ``instructions``, ``paths`` (n, 2) and ``path_blocks`` (None
+        without counts) and ``plugin_problem`` (why not, else None); ``elf`` (bytes); ``qemu_wall``,
+        ``build_wall`` [s].
+    """
+    with tempfile.TemporaryDirectory(prefix=f"smcimm-pil-{board.name}-", dir=work) as tmp:
+        tmp = Path(tmp)
+        build_started = time.perf_counter()
+        elf = build_driver(board, api, tools, tmp, opt, block, libm_exp)
+        plugin, plugin_problem = build_plugin(tmp) if count else (None, "counting not asked for (--no-count)")
+        build_wall = time.perf_counter() - build_started
+        (tmp / "pil_in.bin").write_bytes(input_file)
+        plugin_args = None if plugin is None else plugin_argument(plugin, tools, elf, tmp)
+        try:
+            qemu_wall = run_driver(board, elf, tmp, plugin_args)
+        except build.TargetError as exc:
+            # a QEMU built without plugin support: the run without counts
+            if plugin_args is None or "plugin" not in str(exc).lower():
+                raise
+            plugin, plugin_problem = None, f"qemu-system-arm did not load the plugin: {exc}"
+            qemu_wall = run_driver(board, elf, tmp, None)
+        out = np.fromfile(tmp / "pil_out.bin", dtype=output_dtype(r))
+        if len(out) != n:
+            raise build.TargetError(f"the target wrote {len(out)} steps of {n}")
+        host_build, host_compiler = _host_driver_outputs(api, tmp, opt, block, libm_exp, output_dtype(r))
+        instructions = paths = path_blocks = None
+        if plugin is not None:
+            raw = np.fromfile(tmp / "counts.bin", dtype="<u4").reshape(-1, 2)
+            if len(raw) != 2 * n:
+                raise build.TargetError(f"the plugin counted {len(raw)} step calls, expected {2 * n}")
+            instructions, paths = raw[:, 0].reshape(n, 2), raw[:, 1].reshape(n, 2)
+            path_blocks = read_paths(tmp / "paths.bin")
+        return {
+            "out": out,
+            "host_build": host_build,
+            "host_compiler": host_compiler,
+            "instructions": instructions,
+            "paths": paths,
+            "path_blocks": path_blocks,
+            "plugin_problem": plugin_problem,
+            "elf": elf.read_bytes(),
+            "qemu_wall": qemu_wall,
+            "build_wall": build_wall,
+        }
+
+
 def run_pil(
     board_name: str,
     scenario,
@@ -471,7 +557,7 @@ def run_pil(
         raise build.TargetError(
             f"{build.GENERATED_DIR}: no {precision}-precision embedded API; run python -m codegen"
         )
-    if scenario.modelling_error.where == "controller" or scenario.controller.gain != "paper":
+    if needs_variant(scenario):
         raise build.TargetError(
             f"{scenario.path}: the firmware is the generated tree's controller; a scenario whose "
             "controller needs a variant tree (modelling_error.where = 'controller' or controller.gain "
@@ -486,29 +572,10 @@ def run_pil(
     host = simulate(scenario, seed, backend=backend, setup=context["setup"], run=context["run"])
     host_wall = time.perf_counter() - host_started
     r = host.smc_imm_mu.shape[1]
-    with tempfile.TemporaryDirectory(prefix=f"smcimm-pil-{board_name}-", dir=work) as tmp:
-        tmp = Path(tmp)
-        build_started = time.perf_counter()
-        elf = build_driver(board, api, tools, tmp, opt, block, libm_exp)
-        plugin, plugin_problem = build_plugin(tmp) if count else (None, "counting not asked for (--no-count)")
-        build_wall = time.perf_counter() - build_started
-        with open(tmp / "pil_in.bin", "wb") as f:
-            f.write(header)
-            f.write(records.tobytes())
-        plugin_args = None if plugin is None else plugin_argument(plugin, tools, elf, tmp)
-        qemu_wall = run_driver(board, elf, tmp, plugin_args)
-        out = np.fromfile(tmp / "pil_out.bin", dtype=output_dtype(r))
-        if len(out) != n:
-            raise build.TargetError(f"the target wrote {len(out)} steps of {n}")
-        same_c, host_compiler = _host_driver_outputs(api, tmp, opt, block, libm_exp, output_dtype(r))
-        instructions = paths = path_blocks = None
-        if plugin is not None:
-            raw = np.fromfile(tmp / "counts.bin", dtype="<u4").reshape(-1, 2)
-            if len(raw) != 2 * n:
-                raise build.TargetError(f"the plugin counted {len(raw)} step calls, expected {2 * n}")
-            instructions, paths = raw[:, 0].reshape(n, 2), raw[:, 1].reshape(n, 2)
-            path_blocks = read_paths(tmp / "paths.bin")
-        elf_bytes = elf.read_bytes()
+    ran = _run_on_target(
+        board, api, tools, header + records.tobytes(), n, r, opt, block, libm_exp, count, work
+    )
+    out, instructions, path_blocks = ran["out"], ran["instructions"], ran["path_blocks"]
     target = {
         "smc_x": out["x_smc"],
         "smc_u": out["u_smc"],
@@ -544,28 +611,28 @@ def run_pil(
         "bit_identical": comparison["bit_identical"],
         "max_abs_difference": comparison["max_abs_difference"],
         "first_differing_step": comparison["first_differing_step"],
-        "host_build_bit_identical": same_c.tobytes() == out.tobytes(),
-        "host_build": f"the same driver and controller compiled with {host_compiler} {opt} "
+        "host_build_bit_identical": ran["host_build"].tobytes() == out.tobytes(),
+        "host_build": f"the same driver and controller compiled with {ran['host_compiler']} {opt} "
         f"{' '.join(build.HOST_FLAGS)} for the host, run on the same input file",
         "exchange": f"{block} step(s) per semihosting SYS_READ of inputs and SYS_WRITE of outputs",
         "plant": "on the target, double (generated/smcimm_plant.h)",
         "instructions_per_step": None
         if instructions is None
         else instruction_statistics(instructions, kinds),
-        "instruction_counting": plugin_problem
+        "instruction_counting": ran["plugin_problem"]
         or "QEMU TCG plugin (insn_plugin.c): executed blocks' instructions between drv_mark_begin and "
         "drv_mark_end around each step call (includes the call's argument set-up and result store)",
         "distinct_paths": None if path_blocks is None else len(path_blocks),
         "wall_time_s": {
             "total": None,
-            "qemu": qemu_wall,
+            "qemu": ran["qemu_wall"],
             "host_backend": host_wall,
-            "build": build_wall,
+            "build": ran["build_wall"],
         },
     }
     pil["wall_time_s"]["total"] = time.perf_counter() - started
     document["pil"] = pil
-    return PilResult(document, instructions, paths, path_blocks, elf_bytes)
+    return PilResult(document, instructions, ran["paths"], path_blocks, ran["elf"])
 
 
 def _plain(value):
