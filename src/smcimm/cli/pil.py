@@ -73,7 +73,8 @@ def add_pil_arguments(parser: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help="output directory of metrics.json and instructions.npz (default: results/pil/BOARD-PRECISION "
+        help="output directory of metrics.json, instructions.npz and pil.elf (default: "
+        "results/pil/BOARD-PRECISION "
         "in the checkout's results/ wherever the command runs)",
     )
 
@@ -111,11 +112,12 @@ def pil(args: argparse.Namespace) -> int:
         return _EXIT_BAD_INPUT
     written = write_pil_outputs(result, out)
     p = result.metrics["pil"]
+    differing = ", ".join(f"{key} {value:.3g}" for key, value in p["max_abs_difference"].items() if value)
     verdict = (
         "bit-identical to the host backend"
         if p["bit_identical"]
-        else f"differs from the host backend from step {p['first_differing_step']} (max |du| "
-        f"{p['max_abs_difference']['smc_imm_u']:.3g} rad/s)"
+        else f"differs from the host backend from step {p['first_differing_step']} (max |difference|: "
+        f"{differing or 'only in the sign of a zero'})"
     )
     print(
         f"{p['board']} ({p['precision']}, exp {'libm' if 'LIBM' in p['exp'] else 'own'}): {p['steps']} steps "
