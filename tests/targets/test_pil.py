@@ -166,6 +166,9 @@ def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tm
             for call in (0, 1):
                 p = counts["paths"][step, call]
                 assert blocks[offsets[p] : offsets[p + 1], 1].sum() == instructions[step, call]
+    loaded, paths, path_blocks = pil_module.load_instructions(out / "instructions.npz")
+    assert np.array_equal(loaded, instructions) and len(path_blocks) == pil["distinct_paths"]
+    assert all(path_blocks[p][:, 1].sum() == loaded[k, 0] for k, p in enumerate(paths[:50, 0]))
     valid = pil["instructions_per_step"]["smc_imm_valid"]
     assert valid["steps"] == STEPS - 1 and valid["min"] <= valid["mean"] <= valid["p99"] <= valid["max"]
 

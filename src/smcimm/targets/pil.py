@@ -60,6 +60,7 @@ __all__ = [
     "instruction_statistics",
     "read_paths",
     "write_pil_outputs",
+    "load_instructions",
 ]
 
 _MAGIC = 0x4C495053
@@ -695,3 +696,22 @@ def write_pil_outputs(result: PilResult, out: Path) -> list[Path]:
         )
         written.append(write_file_atomically(out / "instructions.npz", archive.getvalue()))
     return written
+
+
+def load_instructions(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Read an ``instructions.npz`` of :func:`write_pil_outputs`.
+
+    Returns
+    -------
+    instructions, paths : ndarray of uint32, shape (N, 2)
+        Per step, the SMC-IMM (column 0) and SMC (column 1) call's instructions and path index.
+    path_blocks : list of ndarray of uint32, shape (blocks, 2)
+        Per path, its executed blocks in order: start address, instructions.
+    """
+    with np.load(path) as data:
+        offsets, blocks = data["path_blocks_offsets"], data["path_blocks"]
+        return (
+            data["instructions"],
+            data["paths"],
+            [blocks[offsets[p] : offsets[p + 1]] for p in range(len(offsets) - 1)],
+        )
