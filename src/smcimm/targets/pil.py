@@ -1,6 +1,6 @@
 """Processor in the loop: the paper's experiment with the firmware step on the emulated MCU.
 
-``python -m smcimm pil BOARD`` draws seed 0's inputs of the scenario (trajectory, noise, fault
+``python -m smcimm pil BOARD`` draws one seed's inputs of the scenario (trajectory, noise, fault
 schedule) on the host exactly as :func:`smcimm.sim.simulate.simulate` does, writes them to a file
 that the PIL driver (``pil_driver.c``, package data) reads through semihosting on QEMU's board, and
 reads the target's per-step outputs back: plant state, input and mode probabilities of both closed
@@ -63,7 +63,10 @@ __all__ = [
     "load_instructions",
 ]
 
+#: First word of the driver's input file ("SPIL"), its PIL_MAGIC.
 _MAGIC = 0x4C495053
+#: Field order of the API's tuning struct, in which the driver unpacks the packed tuning vector.
+_TUNING_ORDER = ("epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R")
 #: One step's inputs as the driver reads them (``struct pil_input``): x_(d,k+1), v_k, w_k, mode_k.
 INPUT_DTYPE = np.dtype(
     [("xd_next", "<f8", 3), ("v", "<f8", 3), ("w", "<f8", 3), ("mode", "<i4"), ("pad", "<i4")]
@@ -154,6 +157,11 @@ def _checked(command, cwd: Path | None = None) -> str:
     return done.stdout
 
 
+def _host_compiler() -> str | None:
+    """The host C compiler, as the ``target`` command's host build finds it: ``$CC``, else cc or gcc."""
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
 def build_driver(
     board: Board, api: build.ApiFiles, tools: dict, work: Path, opt: str, block: int, libm_exp: bool
 ) -> Path:
@@ -207,7 +215,7 @@ def _host_driver_outputs(
     """The same driver and controller built with the host C compiler (flags of the ``target``
     command's host reference, :data:`smcimm.targets.build.HOST_FLAGS`) and run on the same input file:
     (the outputs of the same C on the host, the compiler)."""
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    compiler = _host_compiler()
     if not compiler:
         raise build.TargetError("no host C compiler found for the host build of the PIL driver")
     host = work / "host"
@@ -244,7 +252,7 @@ def _host_driver_outputs(
 
 def build_plugin(work: Path) -> tuple[Path | None, str | None]:
     """The instruction-counting plugin built with the host C compiler; (None, reason) if it cannot be."""
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    compiler = _host_compiler()
     if not compiler:
         return None, "no host C compiler for the QEMU plugin"
     plugin = work / "insn_plugin.so"
@@ -290,6 +298,11 @@ def pil_inputs(scenario, seed: int, precision: str, steps: int) -> tuple[bytes, 
     run = run_setup(scenario, setup)
     inputs = rollout_inputs(scenario, seed, run)
     manifest = load_manifest(setup.generated_dir)
+    layout = manifest.tuning_layout
+    if tuple(sorted(layout, key=lambda name: layout[name].start)) != _TUNING_ORDER:
+        raise build.TargetError(
+            f"{manifest.directory}: tuning layout {tuple(layout)} is not the API struct's {_TUNING_ORDER}"
+        )
     tuning = Tuning.from_setup(setup)
     if precision == "single":
         vector = single_tuning_vector(tuning, manifest)
