@@ -21,14 +21,23 @@ from smcimm.cli.main import main
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from smcimm.targets import BOARDS, INSTALL_HINT
 from smcimm.targets import pil as pil_module
-from smcimm.targets.build import api_files, find_toolchain
+from smcimm.targets.build import ToolchainMissingError, api_files, find_toolchain
 from smcimm.targets.qemu import count_marked_instructions, run_qemu
 from tests.conftest import REPOSITORY
-from tests.targets.test_targets_qemu import toolchain  # noqa: F401 - the fixture, shared
 
 #: A short run: 2,000 steps (0.2 s of the experiment) cover the first step, valid steps and the
 #: start of the closed loop's transients; the whole horizon is the command's default.
 STEPS = 2000
+
+
+@pytest.fixture(scope="module")
+def toolchain():
+    try:
+        find_toolchain()
+    except ToolchainMissingError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI without the toolchain: {exc}")
+        pytest.skip(str(exc))
 
 
 # ---------------------------------------------------------------- argument errors (no toolchain)
@@ -143,7 +152,7 @@ def test_records_have_the_driver_layout():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("board", sorted(BOARDS))
-def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tmp_path, capsys):  # noqa: F811
+def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["pil", board, "--steps", str(STEPS), "--out", str(out)]) == 0
     assert "bit-identical to the host backend" in capsys.readouterr().out
@@ -174,7 +183,7 @@ def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tm
 
 
 @pytest.mark.slow
-def test_the_shipped_double_exp_differs_from_the_host_backend_only_in_last_bits(toolchain, tmp_path):  # noqa: F811
+def test_the_shipped_double_exp_differs_from_the_host_backend_only_in_last_bits(toolchain, tmp_path):
     """The double firmware's own exp (within 1 ulp of glibc's) against CasADi's step with glibc's exp;
     the same C on the host is still bit for bit the target's."""
     scenario = load_scenario(DEFAULT_SCENARIO_FILE)
@@ -188,7 +197,7 @@ def test_the_shipped_double_exp_differs_from_the_host_backend_only_in_last_bits(
 
 
 @pytest.mark.slow
-def test_plugin_counts_equal_the_single_step_trace(toolchain, tmp_path, monkeypatch):  # noqa: F811
+def test_plugin_counts_equal_the_single_step_trace(toolchain, tmp_path, monkeypatch):
     """The plugin's per-step counts against the target command's method (one instruction per block,
     every block logged) on the same driver, over a window of steps."""
     board = BOARDS["cortex-m4f"]
@@ -219,7 +228,7 @@ def test_plugin_counts_equal_the_single_step_trace(toolchain, tmp_path, monkeypa
 
 
 @pytest.mark.slow
-def test_invalid_measurements_are_held_alike_on_target_and_host(toolchain, tmp_path, monkeypatch):  # noqa: F811
+def test_invalid_measurements_are_held_alike_on_target_and_host(toolchain, tmp_path, monkeypatch):
     """NaN, inf, a glitch above the single API's z_limit and a value beyond the float range in the
     measurement noise: the held steps are bit for bit the host's too, and counted as held."""
     original = simulate_module.draw_noise
