@@ -31,6 +31,7 @@ from smcimm.io.provenance import command_line, package_version, provenance
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.sim.run_setup import run_setup
 from smcimm.sim.scenario import ScenarioError, load_scenario
+from smcimm.sim.sensor_faults import fault_windows
 from smcimm.sim.simulate import (
     BackendUnavailableError,
     controller_setup,
@@ -115,6 +116,7 @@ def format_summary(metrics: RunMetrics) -> str:
     lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm.mode_accuracy:.2f} %")
     first_state = next(iter(metrics.improvement))
     lines.append(f"CI method: {metrics.improvement[first_state].ci_method}")
+    lines.extend(_sensor_fault_lines(metrics))
     if metrics.provenance is not None:
         record = metrics.provenance
         lines.append(
@@ -125,17 +127,41 @@ def format_summary(metrics: RunMetrics) -> str:
     return "\n".join(lines)
 
 
+def _sensor_fault_lines(metrics: RunMetrics) -> list[str]:
+    """Per sensor fault: held steps, the faulty channel's RMSE during and after it, and the IMM's rate of
+    taking it for a plant fault (means over seeds)."""
+    lines = []
+    for fault in metrics.sensor_faults or ():
+        channel, smc, imm = fault.channel, fault.smc, fault.smc_imm
+        taken = imm.plant_fault_taken_during
+        lines.append(
+            f"sensor fault {fault.fault} ({fault.steps} steps): held {smc.held_steps:.0f} / "
+            f"{imm.held_steps:.0f} (SMC / SMC-IMM); {channel} RMSE during {smc.rmse_during[channel]:.3e} / "
+            f"{imm.rmse_during[channel]:.3e}, after "
+            + (f"{smc.rmse_after[channel]:.3e} / {imm.rmse_after[channel]:.3e}" if smc.rmse_after else "-")
+            + "; taken for a plant fault "
+            + (
+                f"{100 * taken:.1f} % (before: {100 * imm.plant_fault_taken_before:.1f} %)"
+                if taken is not None and imm.plant_fault_taken_before is not None
+                else "-"
+            )
+        )
+    return lines
+
+
 def _run_seeds(
     scenario, seeds: int, backend, on_first: Callable | None = None
 ) -> tuple[list[dict], Timeseries]:
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
     run = run_setup(scenario, setup)
-    per_seed, first = [], None
+    per_seed, first, windows = [], None, fault_windows(scenario)
     with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
         for seed in bar:
             timeseries = simulate(scenario, seed, backend=backend, setup=setup, run=run)
-            per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
+            per_seed.append(
+                seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names, sensor_faults=windows)
+            )
             if first is None:
                 first = timeseries
                 if on_first is not None:

@@ -8,6 +8,7 @@ checked against the generated matrices, parameter names and the stroke against `
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 from collections.abc import Mapping
@@ -24,6 +25,7 @@ from smcimm.io import resources
 from smcimm.io.matrices import EHAMatrices, load_matrices
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.sim.scenario_types import (
+    SENSOR_FAULT_KINDS,
     ControllerSettings,
     FaultInterval,
     IMMSettings,
@@ -31,6 +33,7 @@ from smcimm.sim.scenario_types import (
     PlantSettings,
     Scenario,
     ScenarioError,
+    SensorFault,
     TimeGrid,
 )
 from smcimm.sim.trajectory import SHAPES, DesiredTrajectory, desired_trajectory
@@ -44,7 +47,9 @@ __all__ = [
     "ModellingError",
     "ControllerSettings",
     "IMMSettings",
+    "SensorFault",
     "Scenario",
+    "fault_step",
     "load_scenario",
     "parse_scenario",
     "to_toml",
@@ -54,6 +59,17 @@ DEFAULT_SCENARIO_FILE = resources.scenarios_dir() / "paper.toml"
 _PROBABILITY_TOLERANCE = 1e-9
 _SECTIONS = ("name", "time", "trajectory", "faults", "plant", "modelling_error", "controller", "imm")
 _COVARIANCES = ("process_noise_covariance", "measurement_noise_covariance")
+#: Top-level keys a scenario may leave out: the base it extends, the faults of its sensors.
+_OPTIONAL = ("extends", "sensor_faults")
+_EXTENDS_DEPTH = 8
+#: The keys of a sensor fault beside channel, kind, start and end, per kind.
+_SENSOR_FAULT_KEYS = {
+    "dropout": ("value",),
+    "stuck": ("value",),
+    "spike": ("amplitude", "period_s", "times_s"),
+    "bias": ("offset",),
+    "drift": ("rate_per_s",),
+}
 
 
 class _Reader:
@@ -314,6 +330,162 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
     )
 
 
+def _merged(base: dict, derived: Mapping[str, Any]) -> dict:
+    """``base`` with ``derived``'s keys on top: a table merges key by key (at any depth), any other value
+    (a list included: ``faults``, ``sensor_faults``) replaces the base's."""
+    merged = dict(base)
+    for key, value in derived.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _merged(dict(merged[key]), value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _base_path(read: _Reader, name: Any) -> Path:
+    """The file an ``extends`` names: a path relative to the extending file's folder (``.toml`` may be
+    left out), else a bundled scenario of that name (``model/eha/scenarios``)."""
+    if not isinstance(name, str) or not name:
+        raise read.fail("extends", "the name or path of the scenario this one extends (a string)", name)
+    candidates = [read.path.parent / name, read.path.parent / f"{name}.toml"]
+    if "/" not in name:
+        candidates.append(resources.scenarios_dir() / f"{name}.toml")
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise read.fail("extends", f"an existing scenario file (looked for {candidates[1]})", name)
+
+
+def _extended(read: _Reader, data: dict, source: bytes, chain: tuple[Path, ...] = ()) -> tuple[dict, bytes]:
+    """Resolve ``extends``: the base scenario's content with ``data``'s keys on top (:func:`_merged`), and
+    the sources of the chain (this file's bytes, then each base's after a NUL byte: the provenance hash
+    changes when a base does). A base may extend another (at most 8 deep, no cycle)."""
+    if "extends" not in data:
+        return data, source
+    path = _base_path(read, data.pop("extends"))
+    if path.resolve() in chain or len(chain) >= _EXTENDS_DEPTH:
+        raise read.fail("extends", f"a chain of at most {_EXTENDS_DEPTH} bases without a cycle", str(path))
+    base_source, base = read_toml(path, ScenarioError)
+    base, base_source = _extended(_Reader(path), dict(base), base_source, (*chain, read.path.resolve()))
+    return _merged(base, data), source + b"\0" + base_source
+
+
+def fault_step(t: float, sample_time: float) -> int:
+    """The first step k with t_k = k T >= t, t within 1e-9 steps of a step rounded to it: the rounding of
+    the plant's fault schedule (``smcimm.sim.plant.mode_sequence``), so 0.5 s is step 5000."""
+    steps = t / sample_time
+    nearest = round(steps)
+    return int(nearest) if abs(steps - nearest) <= 1e-9 * max(1.0, abs(steps)) else int(math.ceil(steps))
+
+
+def _sensor_fault_parameters(read: _Reader, key: str, kind: str, entry: dict, limit: float) -> dict:
+    """The kind's parameters of one sensor fault (fields of :class:`SensorFault`)."""
+    if kind == "dropout":
+        value = entry["value"]
+        options = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+        return {"value": options[read.choice(f"{key}.value", value, tuple(options))]}
+    if kind == "stuck":
+        value = entry["value"]
+        if value == "last":
+            return {"value": None}
+        if isinstance(value, str):
+            raise read.fail(f"{key}.value", '"last" (the last measured value) or a number', value)
+        number = read.number(f"{key}.value", value)
+        if abs(number) > limit:
+            raise read.fail(
+                f"{key}.value",
+                f"a valid reading, |value| <= controller.z_limit = {limit:g} "
+                '(an invalid one: kind = "dropout")',
+                number,
+            )
+        return {"value": number}
+    if kind in ("bias", "drift"):
+        name, field = ("offset", "offset") if kind == "bias" else ("rate_per_s", "rate")
+        number = read.number(f"{key}.{name}", entry[name])
+        if number == 0.0:
+            raise read.fail(f"{key}.{name}", "a non-zero number (a fault that changes the reading)", number)
+        return {field: number}
+    amplitude = read.number(f"{key}.amplitude", entry["amplitude"])
+    if amplitude == 0.0:
+        raise read.fail(f"{key}.amplitude", "a non-zero number (a fault that changes the reading)", amplitude)
+    return {"amplitude": amplitude}
+
+
+def _spike_times(read: _Reader, key: str, entry: dict, start: float, end: float) -> tuple[float, ...]:
+    """The spikes' times: every ``period_s`` from ``start``, or the list ``times_s`` (increasing, in
+    [start, end)); exactly one of the two keys."""
+    given = [name for name in ("period_s", "times_s") if name in entry]
+    if len(given) != 1:
+        raise read.fail(key, "exactly one of period_s (a spike every period from start) and times_s", given)
+    if given[0] == "period_s":
+        period = read.number(f"{key}.period_s", entry["period_s"], 0.0, strict=True)
+        count = math.ceil((end - start) / period - 1e-9)
+        return tuple(start + j * period for j in range(max(count, 1)))
+    times = entry["times_s"]
+    if not isinstance(times, list) or not times:
+        raise read.fail(f"{key}.times_s", "a non-empty list of times [s]", times)
+    values = [read.number(f"{key}.times_s[{j}]", t) for j, t in enumerate(times)]
+    for j, t in enumerate(values):
+        if not start <= t < end or (j and t <= values[j - 1]):
+            raise read.fail(
+                f"{key}.times_s[{j}]", f"increasing times in [start, end) = [{start!r}, {end!r}) s", t
+            )
+    return tuple(values)
+
+
+def _sensor_fault(read: _Reader, key: str, entry: Any, time: TimeGrid, channels: tuple, limit: float):
+    """One ``[[sensor_faults]]`` table: channel, kind, [start, end) inside the horizon (at least one step)
+    and the kind's parameters."""
+    if not isinstance(entry, dict):
+        raise read.fail(key, "a table {channel, kind, start, end, ...}", entry)
+    if "kind" not in entry:
+        raise read.fail(f"{key}.kind", f"a value (key is missing): one of {', '.join(SENSOR_FAULT_KINDS)}")
+    kind = read.choice(f"{key}.kind", entry["kind"], SENSOR_FAULT_KINDS)
+    optional = ("period_s", "times_s") if kind == "spike" else ()
+    keys = ("channel", "kind", "start", "end", *_SENSOR_FAULT_KEYS[kind])
+    read.table(key, {name: None for name in optional if name not in entry} | entry, keys)
+    channel = read.choice(f"{key}.channel", entry["channel"], channels)
+    start = read.number(f"{key}.start", entry["start"], 0.0)
+    end = read.number(f"{key}.end", entry["end"])
+    if end <= start:
+        raise read.fail(f"{key}.end", f"a time after start = {start!r} s", end)
+    if end > time.horizon * (1 + 1e-12):
+        raise read.fail(f"{key}.end", f"a time inside the horizon [0, {time.horizon!r}] s", end)
+    first, last = (fault_step(t, time.sample_time) for t in (start, end))
+    if first >= min(last, time.steps):
+        raise read.fail(
+            key, f"an interval holding at least one step (T = {time.sample_time!r} s)", [start, end]
+        )
+    fields = _sensor_fault_parameters(read, key, kind, entry, limit)
+    if kind == "stuck" and fields["value"] is None and first == 0:
+        raise read.fail(
+            f"{key}.start", 'a start after the first step (value = "last" needs a reading before it)', start
+        )
+    if kind == "spike":
+        fields["spike_times"] = _spike_times(read, key, entry, start, end)
+    return SensorFault(channel, channels.index(channel), kind, start, end, **fields)
+
+
+def _sensor_faults(read: _Reader, data: Any, time: TimeGrid, channels: tuple, limit: float) -> tuple:
+    """The ``[[sensor_faults]]`` array (none: an empty tuple); two faults of one channel must not overlap."""
+    if not isinstance(data, list):
+        raise read.fail("sensor_faults", "an array of tables ([[sensor_faults]])", data)
+    faults = tuple(
+        _sensor_fault(read, f"sensor_faults[{i}]", entry, time, channels, limit)
+        for i, entry in enumerate(data)
+    )
+    for i, fault in enumerate(faults):
+        for j, other in enumerate(faults[:i]):
+            if other.channel == fault.channel and fault.start < other.end and other.start < fault.end:
+                raise read.fail(
+                    f"sensor_faults[{i}]",
+                    f"no overlap with sensor_faults[{j}] on {fault.channel} "
+                    f"([{other.start!r}, {other.end!r}) s)",
+                    [fault.start, fault.end],
+                )
+    return faults
+
+
 def parse_scenario(
     data: Mapping[str, Any],
     path: str | Path,
@@ -326,7 +498,10 @@ def parse_scenario(
     Parameters
     ----------
     data : mapping
-        The TOML content, keys as in ``model/eha/scenarios/paper.toml``.
+        The TOML content, keys as in ``model/eha/scenarios/paper.toml``; optionally ``extends`` (a base
+        scenario whose content this one's keys override, table by table: a file next to ``path``, or a
+        bundled scenario's name) and ``sensor_faults`` (an array of {channel, kind, start, end, ...}
+        tables, ``model/eha/scenarios/sensor_dropout.toml`` and its siblings; :class:`SensorFault`).
     path : str or Path
         File named in error messages.
     matrices : EHAMatrices, optional
@@ -334,7 +509,7 @@ def parse_scenario(
     parameters : model.ParameterSet, optional
         Defaults to :func:`model.load_parameters` ().
     source : bytes, optional
-        The file's bytes, kept for provenance.
+        The file's bytes, kept for provenance (followed by each extended base's, NUL-separated).
 
     Returns
     -------
@@ -348,11 +523,12 @@ def parse_scenario(
     read = _Reader(Path(path))
     matrices = matrices if matrices is not None else load_matrices()
     parameters = parameters if parameters is not None else model.load_parameters()
-    data = read.table("", dict(data), _SECTIONS)
+    data, source = _extended(read, dict(data), source)
+    data = read.table("", {"extends": None, "sensor_faults": []} | data, (*_SECTIONS, *_OPTIONAL))
     if not isinstance(data["name"], str) or not data["name"]:
         raise read.fail("name", "a non-empty string", data["name"])
     time = _time(read, data["time"], matrices)
-    return Scenario(
+    scenario = Scenario(
         name=data["name"],
         path=Path(path),
         source=source,
@@ -366,6 +542,9 @@ def parse_scenario(
         matrices=matrices,
         parameters=parameters,
     )
+    channels = tuple(state.name for state in matrices.states)
+    faults = _sensor_faults(read, data["sensor_faults"], time, channels, scenario.controller.z_limit)
+    return dataclasses.replace(scenario, sensor_faults=faults) if faults else scenario
 
 
 def load_scenario(

@@ -22,8 +22,13 @@ __all__ = [
     "ModellingError",
     "ControllerSettings",
     "IMMSettings",
+    "SENSOR_FAULT_KINDS",
+    "SensorFault",
     "Scenario",
 ]
+
+#: The sensor faults a scenario may put on a measured channel (:class:`SensorFault`).
+SENSOR_FAULT_KINDS = ("dropout", "stuck", "spike", "bias", "drift")
 
 
 class ScenarioError(ModelInputError):
@@ -109,8 +114,58 @@ class IMMSettings:
 
 
 @dataclass(frozen=True)
+class SensorFault:
+    """A fault of one measured channel on [start, end) seconds, applied to z_k = x_k + v_k after the noise.
+
+    Attributes
+    ----------
+    channel : str
+        The state measured (a name of ``model/eha/eha.toml`` [states]); ``channel_index`` its index in x.
+    kind : str
+        One of :data:`SENSOR_FAULT_KINDS`:
+
+        - ``"dropout"``: z_i = ``value`` (NaN or inf: an invalid reading, which both laws hold and the IMM
+          skips, as the firmware does);
+        - ``"stuck"``: z_i frozen at ``value``, or at the last measured z_i before ``start`` if ``value``
+          is None; a valid reading, which the controllers use;
+        - ``"spike"``: ``amplitude`` added to z_i at the steps of ``spike_times`` (one sample each);
+        - ``"bias"``: ``offset`` added to z_i;
+        - ``"drift"``: ``rate`` (t - start) added to z_i.
+    start, end : float
+        The fault's interval [s].
+    value : float or None
+        dropout: NaN or +-inf; stuck: the frozen reading [channel unit] (None: the last measured one).
+    amplitude : float
+        spike: added at each spike [channel unit].
+    spike_times : tuple of float
+        spike: times of the spikes in [start, end) [s].
+    offset : float
+        bias: the step [channel unit].
+    rate : float
+        drift: [channel unit / s].
+    """
+
+    channel: str
+    channel_index: int
+    kind: str
+    start: float
+    end: float
+    value: float | None = None
+    amplitude: float = 0.0
+    spike_times: tuple[float, ...] = ()
+    offset: float = 0.0
+    rate: float = 0.0
+
+    @property
+    def label(self) -> str:
+        """``kind:channel@start`` (the fault's key in ``metrics.json``)."""
+        return f"{self.kind}:{self.channel}@{self.start:g}s"
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """A validated scenario, with the matrices and parameters it was validated against."""
+    """A validated scenario, with the matrices and parameters it was validated against, and the faults of
+    its sensors (:class:`SensorFault`; none in the paper's experiment)."""
 
     name: str
     path: Path
@@ -124,6 +179,7 @@ class Scenario:
     imm: IMMSettings
     matrices: EHAMatrices = field(repr=False, compare=False)
     parameters: model.ParameterSet = field(repr=False, compare=False)
+    sensor_faults: tuple[SensorFault, ...] = ()
 
     @cached_property
     def desired_states(self) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Loop ordering, for k = 0..N-1::
 
-    z[k]  = x[k] + v[k]
+    z[k]  = x[k] + v[k]      (v: the noise with the scenario's sensor faults, smcimm.sim.sensor_faults)
     SMC-IMM only, k >= 1:  (IMM state, skipped[k]) = imm_cycle(IMM state, u[k-1], z[k]);  mu[k] = its mu
     y[k]  = hold_measurement(z[k], y_hold);  y_hold = y[k]      (the IMM estimate (3.9) if input = "estimate")
     u[k]  = smc_control(y[k], xd[k], xd[k+1], F_1, G_1)  or  smc_imm_control(..., mu[k], F, G)
@@ -40,6 +40,7 @@ from smcimm.io.matrices import load_matrices
 from smcimm.sim.plant import draw_noise, noise_scale, plant_step
 from smcimm.sim.run_setup import ControllerSetup, RunSetup, run_setup
 from smcimm.sim.scenario import Scenario
+from smcimm.sim.sensor_faults import StuckWindow, faulted_noise, stuck_noise, stuck_windows
 from smcimm.study.metrics_in_c import measured_rollouts
 from smcimm.study.sliding_audit import certified_bounds, hold_limit_of, tuning_of
 from smcimm.study.timeseries import TIMESERIES_KEYS, Timeseries
@@ -72,7 +73,8 @@ class RolloutInputs:
     process_noise : ndarray, shape (N, 3)
         Scaled w_k added to x_{k+1} (``noise_scale * W``).
     measurement_noise : ndarray, shape (N, 3)
-        v_k, z_k = x_k + v_k.
+        v_k, z_k = x_k + v_k: the noise with the scenario's dropout, spike, bias and drift faults added
+        (:func:`smcimm.sim.sensor_faults.faulted_noise`).
     mode_index : ndarray of int, shape (N,)
         True plant mode of step k (row of ``plant_coefficients``).
     plant_coefficients : ndarray, shape (r, 15)
@@ -81,6 +83,9 @@ class RolloutInputs:
         x_0 of the plant.
     initial_estimate : ndarray, shape (3,)
         x0_est: IMM initial estimate, initial hold vector of both controllers.
+    stuck : tuple of smcimm.sim.sensor_faults.StuckWindow
+        Stuck sensors, which a rollout applies as it runs (their readings follow the loop):
+        v_{k,i} = c - x_{k,i} on a window's steps (:func:`smcimm.sim.sensor_faults.stuck_noise`).
     """
 
     desired: np.ndarray
@@ -90,6 +95,7 @@ class RolloutInputs:
     plant_coefficients: np.ndarray
     initial_state: np.ndarray
     initial_estimate: np.ndarray
+    stuck: tuple[StuckWindow, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -143,16 +149,30 @@ def _rollout_smc_reference(inputs: RolloutInputs, models: ControllerSetup) -> di
     x1, x2, x3 = (float(value) for value in inputs.initial_state)
     y_hold = inputs.initial_estimate
     states, inputs_applied = [], []
+    stuck, held, last_z = inputs.stuck, {}, None
     for k in range(inputs.steps):
         states.append((x1, x2, x3))
-        _, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, config.z_limit)
+        v = measurement_noise[k]
+        if stuck:
+            stuck_noise(stuck, k, (x1, x2, x3), v, last_z, held)
+            last_z = (x1 + v[0], x2 + v[1], x3 + v[2])
+        _, y_hold = _measure(x1, x2, x3, v, y_hold, config.z_limit)
         u = smc_control(y_hold, xd[k], xd[k + 1], F, G, config)
         inputs_applied.append(u)
         x1, x2, x3 = plant_step(rows[modes[k]], x1, x2, x3, u)
         w = process_noise[k]
         x1, x2, x3 = x1 + w[0], x2 + w[1], x3 + w[2]
     x = np.array(states).reshape(-1, 3)
-    return {"x": x, "z": x + inputs.measurement_noise, "u": np.array(inputs_applied, dtype=float)}
+    return {
+        "x": x,
+        "z": x + _noise_applied(inputs, measurement_noise),
+        "u": np.array(inputs_applied, dtype=float),
+    }
+
+
+def _noise_applied(inputs: RolloutInputs, rows: list) -> np.ndarray:
+    """The noise the rollout added, (N, 3): the inputs', or with stuck sensors the rows it corrected."""
+    return np.array(rows, dtype=float).reshape(-1, 3) if inputs.stuck else inputs.measurement_noise
 
 
 def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -> dict[str, np.ndarray]:
@@ -166,9 +186,14 @@ def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -
     y_hold, y, u = inputs.initial_estimate, inputs.initial_estimate, 0.0
     states, inputs_applied, probabilities = [], [], []
     skipped = np.zeros(inputs.steps, dtype=bool)
+    stuck, held, last_z = inputs.stuck, {}, None
     for k in range(inputs.steps):
         states.append((x1, x2, x3))
-        z, y_hold = _measure(x1, x2, x3, measurement_noise[k], y_hold, models.smc.z_limit)
+        v = measurement_noise[k]
+        if stuck:
+            stuck_noise(stuck, k, (x1, x2, x3), v, last_z, held)
+            last_z = (x1 + v[0], x2 + v[1], x3 + v[2])
+        z, y_hold = _measure(x1, x2, x3, v, y_hold, models.smc.z_limit)
         if k > 0:
             state, skipped[k] = imm_cycle(state, u, z, models.imm)
             y = imm_combine(state)[0] if use_estimate else y_hold
@@ -184,7 +209,7 @@ def _rollout_smc_imm_reference(inputs: RolloutInputs, models: ControllerSetup) -
     x = np.array(states).reshape(-1, 3)
     return {
         "x": x,
-        "z": x + inputs.measurement_noise,
+        "z": x + _noise_applied(inputs, measurement_noise),
         "u": np.array(inputs_applied, dtype=float),
         "mu": np.array(probabilities).reshape(inputs.steps, -1),
         "skipped": skipped,
@@ -264,11 +289,13 @@ def get_backend(name: str, **options) -> Backend:
 
 
 def rollout_inputs(scenario: Scenario, seed: int, run: RunSetup | None = None) -> RolloutInputs:
-    """Trajectory, noise (drawn from ``seed``), mode sequence and plant table of one run; ``run``:
-    :func:`smcimm.sim.run_setup.run_setup` (scenario), passed in to share its read-only arrays across
-    seeds (built here without it)."""
+    """Trajectory, noise (drawn from ``seed``, with the scenario's sensor faults), mode sequence and plant
+    table of one run; ``run``: :func:`smcimm.sim.run_setup.run_setup` (scenario), passed in to share its
+    read-only arrays across seeds (built here without it)."""
     run = run if run is not None else run_setup(scenario)
     process_noise, measurement_noise = draw_noise(scenario, seed)
+    if scenario.sensor_faults:
+        measurement_noise = faulted_noise(scenario, measurement_noise)
     return RolloutInputs(
         desired=scenario.desired_states,
         process_noise=process_noise,
@@ -277,6 +304,7 @@ def rollout_inputs(scenario: Scenario, seed: int, run: RunSetup | None = None) -
         plant_coefficients=run.table,
         initial_state=run.initial_state.copy(),
         initial_estimate=run.initial_estimate.copy(),
+        stuck=stuck_windows(scenario),
     )
 
 

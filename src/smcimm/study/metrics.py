@@ -5,7 +5,9 @@ Per seed and controller, on the TRUE state (not the measurement): the tracking e
 input increments ``u_k - u_{k-1}`` (a smoothness measure, the paper's "smoother controller motion"),
 and for SMC-IMM the fraction of steps whose most probable mode is the true one. Over seeds: means,
 and the improvement ratio SMC rmse / SMC-IMM rmse (the paper's "nearly 4 times") with a 95%
-t-interval over the per-seed ratios.
+t-interval over the per-seed ratios. A scenario with sensor faults adds, per fault, what each controller
+did through it (:func:`sensor_fault_metrics`): held measurements, the tracking error before, during and
+after it, and how often the IMM took it for a plant fault.
 """
 
 from __future__ import annotations
@@ -21,7 +23,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from smcimm.io.matrices import state_names
-from smcimm.study.metric_records import ControllerMetrics, ImprovementInterval, RunMetrics, SeedMetrics
+from smcimm.study.metric_records import (
+    ControllerMetrics,
+    ImprovementInterval,
+    RunMetrics,
+    SeedMetrics,
+    SensorFaultControllerMetrics,
+    SensorFaultMetrics,
+    SensorFaultWindow,
+)
 from smcimm.study.metrics_in_c import seed_metrics_of, sliding_audit_of
 from smcimm.study.sliding_audit import CONTROLLERS, SlidingAudit, aggregate_sliding, sliding_audit
 
@@ -36,6 +46,7 @@ __all__ = [
     "ImprovementInterval",
     "RunMetrics",
     "controller_metrics",
+    "sensor_fault_metrics",
     "seed_metrics",
     "improvement_interval",
     "aggregate_metrics",
@@ -77,7 +88,89 @@ def controller_metrics(xd: np.ndarray, x: np.ndarray, u: np.ndarray) -> Controll
     )
 
 
-def seed_metrics(timeseries: Timeseries, seed: int, mode_names: Sequence[str] | None = None) -> SeedMetrics:
+def _rmse(xd: np.ndarray, x: np.ndarray) -> dict[str, float] | None:
+    """RMS of x_d - x per state over the rows given (None for none)."""
+    return _per_state(np.sqrt(np.mean(np.square(xd - x), axis=0))) if len(x) else None
+
+
+def _plant_fault_taken(estimated: np.ndarray, mode: np.ndarray) -> float | None:
+    """Of the steps whose true mode is the first (nominal), the fraction estimated as another mode."""
+    nominal = mode == 0
+    return float(np.mean(estimated[nominal] != 0)) if nominal.any() else None
+
+
+def _fault_controller(
+    timeseries: Timeseries, controller: str, window: SensorFaultWindow, estimated: np.ndarray | None
+) -> SensorFaultControllerMetrics:
+    log = timeseries.log(controller)
+    before, during, after = (
+        slice(window.before_first, window.first),
+        slice(window.first, window.stop),
+        slice(window.stop, window.after_stop),
+    )
+    xd, limit = timeseries.xd, float(timeseries.tuning_z_limit)
+    with np.errstate(invalid="ignore"):  # NaN readings compare false: invalid, as the controllers test them
+        valid = np.all(np.abs(log.z[during]) <= limit, axis=1)
+    metrics = {
+        "held_steps": float(np.count_nonzero(~valid)),
+        "rmse_before": _rmse(xd[before], log.x[before]),
+        "rmse_during": _rmse(xd[during], log.x[during]),
+        "rmse_after": _rmse(xd[after], log.x[after]),
+        "max_abs_during": _per_state(np.max(np.abs(xd[during] - log.x[during]), axis=0)),
+    }
+    if estimated is not None:
+        mode = timeseries.mode
+        metrics.update(
+            imm_skipped_steps=float(np.count_nonzero(timeseries.smc_imm_skipped[during])),
+            mode_accuracy_during=float(np.mean(estimated[during] == mode[during])),
+            plant_fault_taken_before=_plant_fault_taken(estimated[before], mode[before]),
+            plant_fault_taken_during=_plant_fault_taken(estimated[during], mode[during]),
+            plant_fault_taken_after=_plant_fault_taken(estimated[after], mode[after]),
+        )
+    return SensorFaultControllerMetrics(**metrics)
+
+
+def sensor_fault_metrics(
+    timeseries: Timeseries, windows: Sequence[SensorFaultWindow]
+) -> tuple[SensorFaultMetrics, ...]:
+    """What both controllers of one run did through each sensor fault.
+
+    Parameters
+    ----------
+    timeseries : Timeseries
+        The run (its logged x, z, mu and skipped flags; the IMM's most probable mode is argmax mu).
+    windows : sequence of SensorFaultWindow
+        ``smcimm.sim.sensor_faults.fault_windows`` (scenario).
+
+    Returns
+    -------
+    tuple of SensorFaultMetrics
+        One per window, in order.
+    """
+    estimated = np.argmax(timeseries.smc_imm_mu, axis=1) if windows else None
+    return tuple(
+        SensorFaultMetrics(
+            fault=window.fault,
+            channel=window.channel,
+            kind=window.kind,
+            start=window.start,
+            end=window.end,
+            steps=window.stop - window.first,
+            steps_before=window.first - window.before_first,
+            steps_after=window.after_stop - window.stop,
+            smc=_fault_controller(timeseries, "smc", window, None),
+            smc_imm=_fault_controller(timeseries, "smc_imm", window, estimated),
+        )
+        for window in windows
+    )
+
+
+def seed_metrics(
+    timeseries: Timeseries,
+    seed: int,
+    mode_names: Sequence[str] | None = None,
+    sensor_faults: Sequence[SensorFaultWindow] = (),
+) -> SeedMetrics:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
     With ``mode_names`` (the matrices' modes) and the recorded tuning, also ``"sliding"``: the audit of
@@ -111,6 +204,7 @@ def seed_metrics(timeseries: Timeseries, seed: int, mode_names: Sequence[str] | 
         smc_imm=smc_imm,
         improvement={state: _ratio(smc.rmse[state], smc_imm.rmse[state]) for state in state_names()},
         sliding=sliding,
+        sensor_faults=sensor_fault_metrics(timeseries, sensor_faults) if sensor_faults else None,
     )
 
 
@@ -214,6 +308,34 @@ def _mean_of(per_seed: Sequence[SeedMetrics], controller: str) -> ControllerMetr
     )
 
 
+def _mean_value(values: list) -> Any:
+    """The mean over seeds of one field: per state for a mapping, None if any seed's is None."""
+    if any(value is None for value in values):
+        return None
+    if isinstance(values[0], Mapping):
+        return {key: float(np.mean([value[key] for value in values])) for key in values[0]}
+    return float(np.mean(values))
+
+
+def _sensor_faults_over_seeds(per_seed: Sequence[SeedMetrics]) -> tuple[SensorFaultMetrics, ...] | None:
+    """Per sensor fault, every controller field's mean over seeds (None when the seeds have none)."""
+    if per_seed[0].sensor_faults is None:
+        return None
+    faults = []
+    for i, fault in enumerate(per_seed[0].sensor_faults):
+        means = {}
+        for controller in CONTROLLERS:
+            runs = [getattr(seed.sensor_faults[i], controller) for seed in per_seed]
+            means[controller] = SensorFaultControllerMetrics(
+                **{
+                    f.name: _mean_value([getattr(run, f.name) for run in runs])
+                    for f in dataclasses.fields(runs[0])
+                }
+            )
+        faults.append(dataclasses.replace(fault, **means))
+    return tuple(faults)
+
+
 def aggregate_metrics(
     per_seed: Sequence[SeedMetrics], scenario_name: str, steps: int, backend: str
 ) -> RunMetrics:
@@ -246,6 +368,7 @@ def aggregate_metrics(
         },
         per_seed=tuple(per_seed),
         sliding=_sliding_over_seeds(per_seed),
+        sensor_faults=_sensor_faults_over_seeds(per_seed),
     )
 
 

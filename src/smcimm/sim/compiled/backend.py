@@ -22,9 +22,17 @@ from smcimm.errors import BackendUnavailableError
 from smcimm.io import resources
 from smcimm.io.generated_manifest import load_manifest
 from smcimm.io.matrices import load_matrices
+from smcimm.sim.compiled.faulted import rollout_stuck
 from smcimm.sim.compiled.library import LibraryError, LibraryPolicy, library_for
 from smcimm.sim.compiled.measured import measured_function, measured_rollout
-from smcimm.sim.compiled.rollout import ImmInit, Tuning, closed_loop_state, rollout_compiled, tuning_vector
+from smcimm.sim.compiled.rollout import (
+    ClosedLoopStream,
+    ImmInit,
+    Tuning,
+    closed_loop_state,
+    rollout_compiled,
+    tuning_vector,
+)
 from smcimm.sim.compiled.toolchain import CompileError, CompileSettings
 
 __all__ = ["CompiledBackend", "compiled_backend"]
@@ -47,6 +55,8 @@ class CompiledBackend:
     #: How a generated tree becomes a library, and how a rollout runs on it (overridden per precision).
     build_library = staticmethod(library_for)
     rollout_function = staticmethod(rollout_compiled)
+    #: The closed loop run block after block, for inputs with stuck sensors (:mod:`.faulted`).
+    stream_class = ClosedLoopStream
 
     def __init__(
         self, settings: CompileSettings | None = None, *, policy: LibraryPolicy = LibraryPolicy()
@@ -115,6 +125,17 @@ class CompiledBackend:
         self._check_models(setup)
         library = self.library(setup.generated_dir)
         imm = ImmInit(inputs.initial_estimate, setup.initial_covariance, setup.mode_probabilities0)
+        if getattr(inputs, "stuck", ()):
+            stream = self.stream_class(
+                controller,
+                inputs.plant_coefficients,
+                inputs.initial_state,
+                imm,
+                Tuning.from_setup(setup),
+                generated_dir=setup.generated_dir,
+                library=library,
+            )
+            return rollout_stuck(stream, inputs)
         return self.rollout_function(
             controller,
             inputs.desired,
@@ -133,9 +154,12 @@ class CompiledBackend:
         """Both controllers through the measured C rollout (:mod:`smcimm.sim.compiled.measured`):
         ``{controller: (outputs, measures)}``, outputs as :meth:`rollout_smc` / :meth:`rollout_smc_imm`
         return them; None where it does not apply (another precision, a non-integer mode sequence, a
-        library without it), and the caller runs the rollouts and numpy's metrics."""
+        library without it, inputs with a stuck sensor), and the caller runs the rollouts and numpy's
+        metrics."""
         mode = inputs.mode_index
         if self.precision != "double" or not np.issubdtype(mode.dtype, np.integer):
+            return None
+        if getattr(inputs, "stuck", ()):  # a stuck sensor's readings follow the loop: run block by block
             return None
         prepared = self._measured_setup(setup, inputs)
         if prepared is None:

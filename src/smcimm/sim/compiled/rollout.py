@@ -302,6 +302,10 @@ class ClosedLoopStream:
         self.library = Path(library if library is not None else library_for(manifest.directory))
         self.constants = (tuning_vector(tuning.values(manifest), manifest), table.reshape(-1))
 
+    def plant_state(self) -> np.ndarray:
+        """x_k of the plant at the next step [m, m/s, m/s^2] (a copy)."""
+        return self.state[self.manifest.state_layout(self.controller)["x"]].copy()
+
     def advance(self, xd, W, V, mode_index) -> dict[str, np.ndarray]:
         """Run the next n steps; ``xd`` (n+1, 3), ``W``, ``V`` (n, 3), ``mode_index`` (n,) as in
         :func:`rollout_compiled`, whose outputs it returns for these steps."""

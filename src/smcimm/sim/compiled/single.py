@@ -216,6 +216,11 @@ class SingleClosedLoop:
         )
         if status:
             raise RolloutError(f"the float API rejected the tuning or initial state (status {status})")
+        self._x = x0.copy()  # the plant state after the last block (the loop writes it at each run's end)
+
+    def plant_state(self) -> np.ndarray:
+        """x_k of the plant at the next step [m, m/s, m/s^2] (a copy)."""
+        return self._x.copy()
 
     def advance(self, xd, W, V, mode_index) -> dict[str, np.ndarray]:
         """Run the next n steps; inputs and outputs as :func:`rollout_single`."""
@@ -239,7 +244,7 @@ class SingleClosedLoop:
             _ptr(u),
             _ptr(mu),
             _ptr(skipped, ctypes.POINTER(ctypes.c_uint8)),
-            None,
+            _ptr(self._x),
         )
         if status:
             raise RolloutError(f"the single-precision closed loop failed (status {status})")
@@ -281,6 +286,7 @@ class SinglePrecisionBackend(CompiledBackend):
     precision = "single"
     build_library = staticmethod(single_library_for)
     rollout_function = staticmethod(rollout_single)
+    stream_class = SingleClosedLoop
 
     def hold_limit(self, setup) -> float:
         """The measurement validity bound the float API applies (:func:`single_z_limit`)."""
