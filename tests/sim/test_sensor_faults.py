@@ -171,9 +171,9 @@ def test_bundled_sensor_fault_scenarios_extend_the_paper(kind):
     # everything but the name, the file and the fault is the paper's
     same = {"name": paper.name, "path": paper.path, "source": paper.source, "sensor_faults": ()}
     assert repr(dataclasses.replace(scenario, **same)) == repr(paper)
-    # the fault and the 0.5 s before and after it lie in the nominal mode, before the friction fault
+    # the fault and the 0.5 s after it lie in the nominal mode, before the friction fault
     (window,) = fault_windows(scenario)
-    assert scenario.faults[0].mode_index == 0 and window.before_first >= 0
+    assert scenario.faults[0].mode_index == 0
     assert window.after_stop * scenario.time.sample_time <= scenario.faults[0].end + 1e-12
 
 

@@ -31,7 +31,7 @@ from smcimm.io.provenance import command_line, package_version, provenance
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.sim.run_setup import run_setup
 from smcimm.sim.scenario import ScenarioError, load_scenario
-from smcimm.sim.sensor_faults import fault_windows
+from smcimm.sim.sensor_faults import fault_free, fault_windows
 from smcimm.sim.simulate import (
     BackendUnavailableError,
     controller_setup,
@@ -127,24 +127,31 @@ def format_summary(metrics: RunMetrics) -> str:
     return "\n".join(lines)
 
 
+def _channel_pair(records: tuple, key: str, channel: str) -> str | None:
+    """``key``'s value on ``channel`` of each record, "a / b" (None if a record lacks it)."""
+    values = [getattr(record, key) if record is not None else None for record in records]
+    return None if None in values else " / ".join(f"{value[channel]:.3e}" for value in values)
+
+
 def _sensor_fault_lines(metrics: RunMetrics) -> list[str]:
-    """Per sensor fault: held steps, the faulty channel's RMSE during and after it, and the IMM's rate of
-    taking it for a plant fault (means over seeds)."""
+    """Per sensor fault (means over seeds): held steps; the faulty channel's RMSE of SMC / SMC-IMM during
+    and after it; how often the IMM took it for a plant fault; each against the fault-free run."""
     lines = []
     for fault in metrics.sensor_faults or ():
         channel, smc, imm = fault.channel, fault.smc, fault.smc_imm
+        errors = []
+        for key in ("rmse_during", "rmse_after"):
+            text = _channel_pair((smc, imm), key, channel) or "-"
+            clean = _channel_pair((smc.fault_free, imm.fault_free), key, channel)
+            errors.append(text + (f" (fault-free {clean})" if clean else ""))
         taken = imm.plant_fault_taken_during
+        taken_text = "-" if taken is None else f"{100 * taken:.1f} %"
+        if taken is not None and imm.fault_free is not None:
+            taken_text += f" (fault-free {100 * imm.fault_free.plant_fault_taken_during:.1f} %)"
         lines.append(
             f"sensor fault {fault.fault} ({fault.steps} steps): held {smc.held_steps:.0f} / "
-            f"{imm.held_steps:.0f} (SMC / SMC-IMM); {channel} RMSE during {smc.rmse_during[channel]:.3e} / "
-            f"{imm.rmse_during[channel]:.3e}, after "
-            + (f"{smc.rmse_after[channel]:.3e} / {imm.rmse_after[channel]:.3e}" if smc.rmse_after else "-")
-            + "; taken for a plant fault "
-            + (
-                f"{100 * taken:.1f} % (before: {100 * imm.plant_fault_taken_before:.1f} %)"
-                if taken is not None and imm.plant_fault_taken_before is not None
-                else "-"
-            )
+            f"{imm.held_steps:.0f}; {channel} RMSE SMC / SMC-IMM during {errors[0]}, after {errors[1]}; "
+            f"SMC-IMM took it for a plant fault {taken_text}"
         )
     return lines
 
@@ -156,11 +163,15 @@ def _run_seeds(
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
     run = run_setup(scenario, setup)
     per_seed, first, windows = [], None, fault_windows(scenario)
+    # with sensor faults, each seed also runs without them: the reference of the faults' metrics
+    reference = fault_free(scenario) if windows else None
     with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
         for seed in bar:
             timeseries = simulate(scenario, seed, backend=backend, setup=setup, run=run)
+            clean = simulate(reference, seed, backend=backend, setup=setup, run=run) if reference else None
+            names = scenario.matrices.mode_names
             per_seed.append(
-                seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names, sensor_faults=windows)
+                seed_metrics(timeseries, seed, mode_names=names, sensor_faults=windows, fault_free=clean)
             )
             if first is None:
                 first = timeseries

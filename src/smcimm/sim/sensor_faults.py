@@ -18,6 +18,7 @@ without faults (one addition x_k + v'_k of the same doubles, in Python or in C):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,12 +26,19 @@ import numpy as np
 from smcimm.sim.scenario import Scenario, SensorFault, fault_step
 from smcimm.study.metric_records import SensorFaultWindow
 
-__all__ = ["AFTER_FAULT_S", "StuckWindow", "faulted_noise", "stuck_windows", "fault_windows", "stuck_noise"]
+__all__ = [
+    "AFTER_FAULT_S",
+    "StuckWindow",
+    "faulted_noise",
+    "stuck_windows",
+    "stuck_noise",
+    "fault_windows",
+    "fault_free",
+]
 
-#: Length of the intervals after and before a sensor fault whose tracking error ``metrics.json`` reports
-#: [s] (the one before: the same run's reference): long against the closed loop's recovery from a
-#: measurement step (tens of ms, measured in the sensor-fault scenarios), short enough to end before the
-#: paper schedule's friction fault at 1.5 s for a fault ending by 1.0 s.
+#: Length of the interval after a sensor fault whose tracking error ``metrics.json`` reports [s]: long
+#: against the closed loop's recovery from a measurement step, short enough to end before the paper
+#: schedule's friction fault at 1.5 s for a fault ending by 1.0 s.
 AFTER_FAULT_S = 0.5
 
 
@@ -116,8 +124,8 @@ def stuck_noise(windows: tuple[StuckWindow, ...], k: int, x, noise_row, last_z, 
 
 
 def fault_windows(scenario: Scenario) -> tuple[SensorFaultWindow, ...]:
-    """Each sensor fault's steps, those of the :data:`AFTER_FAULT_S` after it and as many before it (both
-    clipped to the horizon), for the metrics."""
+    """Each sensor fault's steps and those of the :data:`AFTER_FAULT_S` after it (clipped to the
+    horizon), for the metrics."""
     time, windows = scenario.time, []
     margin = fault_step(AFTER_FAULT_S, time.sample_time)
     for fault in scenario.sensor_faults:
@@ -132,7 +140,12 @@ def fault_windows(scenario: Scenario) -> tuple[SensorFaultWindow, ...]:
                 first,
                 end,
                 min(end + margin, time.steps),
-                max(first - margin, 0),
             )
         )
     return tuple(windows)
+
+
+def fault_free(scenario: Scenario) -> Scenario:
+    """The scenario without its sensor faults: the reference run of the metrics' ``fault_free`` entries
+    (the same noise, plant, controllers and seeds)."""
+    return dataclasses.replace(scenario, sensor_faults=())

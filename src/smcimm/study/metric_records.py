@@ -61,9 +61,6 @@ class SensorFaultWindow:
         Its steps [first, stop).
     after_stop : int
         End of the steps after it, [stop, after_stop) (clipped to the horizon).
-    before_first : int
-        Start of the steps before it, [before_first, first), as many as after it (clipped at 0): the same
-        run's reference for the fault's numbers.
     """
 
     fault: str
@@ -74,7 +71,6 @@ class SensorFaultWindow:
     first: int
     stop: int
     after_stop: int
-    before_first: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,31 +83,33 @@ class SensorFaultControllerMetrics(MappingRecord):
     held_steps : float
         Fault steps whose measurement is invalid (a non-finite component or one beyond z_limit): the law
         acts on its last valid reading.
-    rmse_before, rmse_during, rmse_after : Mapping[str, float]
-        RMS of e = x_d - x per state on the steps before, during and after the fault (before, after: None
-        when there are none) [m, m/s, m/s^2].
+    rmse_during, rmse_after : Mapping[str, float]
+        RMS of e = x_d - x per state on the steps during and after the fault (after: None when there are
+        none) [m, m/s, m/s^2].
     max_abs_during : Mapping[str, float]
         Max |e| per state during the fault.
     imm_skipped_steps : float or None
         SMC-IMM: fault steps whose IMM update was skipped.
     mode_accuracy_during : float or None
         SMC-IMM: fraction of the fault steps whose most probable mode is the true one.
-    plant_fault_taken_before, plant_fault_taken_during, plant_fault_taken_after : float or None
-        SMC-IMM: of the steps before, during and after the fault in which the plant is in its first
-        (nominal) mode, the fraction whose most probable mode is a fault mode: a sensor fault taken for a
-        plant fault (during), against the same run's rate without it (before); None without such steps.
+    plant_fault_taken_during, plant_fault_taken_after : float or None
+        SMC-IMM: of the steps during (after) the fault in which the plant is in its first (nominal) mode,
+        the fraction whose most probable mode is a fault mode: a sensor fault taken for a plant fault,
+        to be read against ``fault_free``'s; None without such steps.
+    fault_free : SensorFaultControllerMetrics or None
+        The same numbers over the same steps of the same seed run without the scenario's sensor faults
+        (what the fault changed; None where not run).
     """
 
     held_steps: float
-    rmse_before: Mapping[str, float] | None
     rmse_during: Mapping[str, float]
     rmse_after: Mapping[str, float] | None
     max_abs_during: Mapping[str, float]
     imm_skipped_steps: float | None = None
     mode_accuracy_during: float | None = None
-    plant_fault_taken_before: float | None = None
     plant_fault_taken_during: float | None = None
     plant_fault_taken_after: float | None = None
+    fault_free: SensorFaultControllerMetrics | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,8 +121,8 @@ class SensorFaultMetrics(MappingRecord):
     fault, channel, kind : str
     start, end : float
         As :class:`SensorFaultWindow` [s].
-    steps, steps_before, steps_after : int
-        Steps during, before and after the fault.
+    steps, steps_after : int
+        Steps during and after the fault.
     smc, smc_imm : SensorFaultControllerMetrics
     """
 
@@ -134,7 +132,6 @@ class SensorFaultMetrics(MappingRecord):
     start: float
     end: float
     steps: int
-    steps_before: int
     steps_after: int
     smc: SensorFaultControllerMetrics
     smc_imm: SensorFaultControllerMetrics

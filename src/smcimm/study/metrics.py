@@ -100,38 +100,34 @@ def _plant_fault_taken(estimated: np.ndarray, mode: np.ndarray) -> float | None:
 
 
 def _fault_controller(
-    timeseries: Timeseries, controller: str, window: SensorFaultWindow, estimated: np.ndarray | None
+    timeseries: Timeseries, controller: str, window: SensorFaultWindow
 ) -> SensorFaultControllerMetrics:
     log = timeseries.log(controller)
-    before, during, after = (
-        slice(window.before_first, window.first),
-        slice(window.first, window.stop),
-        slice(window.stop, window.after_stop),
-    )
+    during, after = slice(window.first, window.stop), slice(window.stop, window.after_stop)
     xd, limit = timeseries.xd, float(timeseries.tuning_z_limit)
     with np.errstate(invalid="ignore"):  # NaN readings compare false: invalid, as the controllers test them
         valid = np.all(np.abs(log.z[during]) <= limit, axis=1)
     metrics = {
         "held_steps": float(np.count_nonzero(~valid)),
-        "rmse_before": _rmse(xd[before], log.x[before]),
         "rmse_during": _rmse(xd[during], log.x[during]),
         "rmse_after": _rmse(xd[after], log.x[after]),
         "max_abs_during": _per_state(np.max(np.abs(xd[during] - log.x[during]), axis=0)),
     }
-    if estimated is not None:
+    if controller == "smc_imm":
         mode = timeseries.mode
+        estimated = np.argmax(timeseries.smc_imm_mu[window.first : window.after_stop], axis=1)
+        inside, behind = estimated[: window.stop - window.first], estimated[window.stop - window.first :]
         metrics.update(
             imm_skipped_steps=float(np.count_nonzero(timeseries.smc_imm_skipped[during])),
-            mode_accuracy_during=float(np.mean(estimated[during] == mode[during])),
-            plant_fault_taken_before=_plant_fault_taken(estimated[before], mode[before]),
-            plant_fault_taken_during=_plant_fault_taken(estimated[during], mode[during]),
-            plant_fault_taken_after=_plant_fault_taken(estimated[after], mode[after]),
+            mode_accuracy_during=float(np.mean(inside == mode[during])),
+            plant_fault_taken_during=_plant_fault_taken(inside, mode[during]),
+            plant_fault_taken_after=_plant_fault_taken(behind, mode[after]),
         )
     return SensorFaultControllerMetrics(**metrics)
 
 
 def sensor_fault_metrics(
-    timeseries: Timeseries, windows: Sequence[SensorFaultWindow]
+    timeseries: Timeseries, windows: Sequence[SensorFaultWindow], fault_free: Timeseries | None = None
 ) -> tuple[SensorFaultMetrics, ...]:
     """What both controllers of one run did through each sensor fault.
 
@@ -141,13 +137,22 @@ def sensor_fault_metrics(
         The run (its logged x, z, mu and skipped flags; the IMM's most probable mode is argmax mu).
     windows : sequence of SensorFaultWindow
         ``smcimm.sim.sensor_faults.fault_windows`` (scenario).
+    fault_free : Timeseries, optional
+        The same seed run without the sensor faults: each controller's numbers over the same steps
+        become its ``fault_free`` entry.
 
     Returns
     -------
     tuple of SensorFaultMetrics
         One per window, in order.
     """
-    estimated = np.argmax(timeseries.smc_imm_mu, axis=1) if windows else None
+
+    def controller(name: str, window: SensorFaultWindow) -> SensorFaultControllerMetrics:
+        metrics = _fault_controller(timeseries, name, window)
+        if fault_free is None:
+            return metrics
+        return dataclasses.replace(metrics, fault_free=_fault_controller(fault_free, name, window))
+
     return tuple(
         SensorFaultMetrics(
             fault=window.fault,
@@ -156,10 +161,9 @@ def sensor_fault_metrics(
             start=window.start,
             end=window.end,
             steps=window.stop - window.first,
-            steps_before=window.first - window.before_first,
             steps_after=window.after_stop - window.stop,
-            smc=_fault_controller(timeseries, "smc", window, None),
-            smc_imm=_fault_controller(timeseries, "smc_imm", window, estimated),
+            smc=controller("smc", window),
+            smc_imm=controller("smc_imm", window),
         )
         for window in windows
     )
@@ -170,6 +174,7 @@ def seed_metrics(
     seed: int,
     mode_names: Sequence[str] | None = None,
     sensor_faults: Sequence[SensorFaultWindow] = (),
+    fault_free: Timeseries | None = None,
 ) -> SeedMetrics:
     """Metrics of one seed's :func:`smcimm.sim.simulate.simulate` output.
 
@@ -204,7 +209,7 @@ def seed_metrics(
         smc_imm=smc_imm,
         improvement={state: _ratio(smc.rmse[state], smc_imm.rmse[state]) for state in state_names()},
         sliding=sliding,
-        sensor_faults=sensor_fault_metrics(timeseries, sensor_faults) if sensor_faults else None,
+        sensor_faults=sensor_fault_metrics(timeseries, sensor_faults, fault_free) if sensor_faults else None,
     )
 
 
@@ -309,9 +314,15 @@ def _mean_of(per_seed: Sequence[SeedMetrics], controller: str) -> ControllerMetr
 
 
 def _mean_value(values: list) -> Any:
-    """The mean over seeds of one field: per state for a mapping, None if any seed's is None."""
+    """The mean over seeds of one field: per state for a mapping, field by field for a record, None if
+    any seed's is None."""
     if any(value is None for value in values):
         return None
+    if isinstance(values[0], SensorFaultControllerMetrics):
+        fields = dataclasses.fields(values[0])
+        return SensorFaultControllerMetrics(
+            **{f.name: _mean_value([getattr(value, f.name) for value in values]) for f in fields}
+        )
     if isinstance(values[0], Mapping):
         return {key: float(np.mean([value[key] for value in values])) for key in values[0]}
     return float(np.mean(values))
@@ -321,19 +332,13 @@ def _sensor_faults_over_seeds(per_seed: Sequence[SeedMetrics]) -> tuple[SensorFa
     """Per sensor fault, every controller field's mean over seeds (None when the seeds have none)."""
     if per_seed[0].sensor_faults is None:
         return None
-    faults = []
-    for i, fault in enumerate(per_seed[0].sensor_faults):
-        means = {}
-        for controller in CONTROLLERS:
-            runs = [getattr(seed.sensor_faults[i], controller) for seed in per_seed]
-            means[controller] = SensorFaultControllerMetrics(
-                **{
-                    f.name: _mean_value([getattr(run, f.name) for run in runs])
-                    for f in dataclasses.fields(runs[0])
-                }
-            )
-        faults.append(dataclasses.replace(fault, **means))
-    return tuple(faults)
+    return tuple(
+        dataclasses.replace(
+            fault,
+            **{c: _mean_value([getattr(seed.sensor_faults[i], c) for seed in per_seed]) for c in CONTROLLERS},
+        )
+        for i, fault in enumerate(per_seed[0].sensor_faults)
+    )
 
 
 def aggregate_metrics(
