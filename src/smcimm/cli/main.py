@@ -181,12 +181,12 @@ def _run_seeds(
 
 
 def _check_memory(scenario, seeds: int, backend: str) -> None:
-    """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
-    steps, kept = scenario.time.steps, int(seeds > 1)
-    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
-    problem = memory_problem(
-        steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else "")
-    )
+    """One run at a time (two with sensor faults: the seed's fault-free run beside it), and seed 0's
+    timeseries kept for the figures while the others run."""
+    steps, kept, runs = scenario.time.steps, int(seeds > 1), 1 + bool(scenario.sensor_faults)
+    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=runs, kept=kept)
+    what = f"one {backend} run" if runs == 1 else f"a {backend} run and its fault-free one"
+    problem = memory_problem(steps, needed, what + (" and seed 0's timeseries" if kept else ""))
     if problem:
         raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
