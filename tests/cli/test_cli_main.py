@@ -162,3 +162,27 @@ def test_module_entry_point_and_subcommands():
         [sys.executable, "-m", "smcimm", "reproduce", "--help"], capture_output=True, text=True, check=False
     )
     assert result.returncode == 0 and "--backend" in result.stdout
+
+
+def test_reproduce_with_sensor_faults_reports_each_against_its_fault_free_run(
+    tmp_path, capsys, without_figures
+):
+    """A scenario extending a short base with a sensor fault: the summary line and the metrics block,
+    each fault's numbers beside those of the same seeds run without it."""
+    _write_scenario(tmp_path / "short.toml")
+    faulty = tmp_path / "faulty.toml"
+    faulty.write_text(
+        'extends = "short"\nname = "short + dropout"\n[[sensor_faults]]\nchannel = "position"\n'
+        'kind = "dropout"\nstart = 0.02\nend = 0.03\nvalue = "nan"\n',
+        encoding="utf-8",
+    )
+    out = tmp_path / "out"
+    assert main(["reproduce", "--scenario", str(faulty), "--seeds", "2", "--out", str(out)]) == 0
+    assert "sensor fault dropout:position@0.02s (100 steps): held 100 / 100" in capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert list(metrics)[-3:] == ["sliding", "sensor_faults", "provenance"]
+    (fault,) = metrics["sensor_faults"]
+    assert (fault["steps"], fault["smc_imm"]["imm_skipped_steps"]) == (100, 100.0)
+    assert fault["smc_imm"]["fault_free"]["held_steps"] == 0.0
+    assert fault["smc_imm"]["plant_fault_taken_during"] is not None
+    assert [len(seed["sensor_faults"]) for seed in metrics["per_seed"]] == [1, 1]
