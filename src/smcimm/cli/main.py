@@ -33,6 +33,7 @@ from smcimm.io.provenance import command_line, package_version, provenance
 from smcimm.sim.memory_estimate import memory_problem, run_bytes
 from smcimm.sim.run_setup import run_setup
 from smcimm.sim.scenario import ScenarioError, load_scenario
+from smcimm.sim.sensor_faults import fault_free, fault_windows
 from smcimm.sim.simulate import (
     BackendUnavailableError,
     controller_setup,
@@ -117,6 +118,7 @@ def format_summary(metrics: RunMetrics) -> str:
     lines.append(f"SMC-IMM mode accuracy (argmax mu == true mode): {100 * smc_imm.mode_accuracy:.2f} %")
     first_state = next(iter(metrics.improvement))
     lines.append(f"CI method: {metrics.improvement[first_state].ci_method}")
+    lines.extend(_sensor_fault_lines(metrics))
     if metrics.provenance is not None:
         record = metrics.provenance
         lines.append(
@@ -127,17 +129,52 @@ def format_summary(metrics: RunMetrics) -> str:
     return "\n".join(lines)
 
 
+def _channel_pair(records: tuple, key: str, channel: str) -> str | None:
+    """``key``'s value on ``channel`` of each record, "a / b" (None if a record lacks it)."""
+    values = [getattr(record, key) if record is not None else None for record in records]
+    return None if None in values else " / ".join(f"{value[channel]:.3e}" for value in values)
+
+
+def _sensor_fault_lines(metrics: RunMetrics) -> list[str]:
+    """Per sensor fault (means over seeds): held steps; the faulty channel's RMSE of SMC / SMC-IMM during
+    and after it; how often the IMM took it for a plant fault; each against the fault-free run."""
+    lines = []
+    for fault in metrics.sensor_faults or ():
+        channel, smc, imm = fault.channel, fault.smc, fault.smc_imm
+        errors = []
+        for key in ("rmse_during", "rmse_after"):
+            text = _channel_pair((smc, imm), key, channel) or "-"
+            clean = _channel_pair((smc.fault_free, imm.fault_free), key, channel)
+            errors.append(text + (f" (fault-free {clean})" if clean else ""))
+        taken = imm.plant_fault_taken_during
+        taken_text = "-" if taken is None else f"{100 * taken:.1f} %"
+        if taken is not None and imm.fault_free is not None:
+            taken_text += f" (fault-free {100 * imm.fault_free.plant_fault_taken_during:.1f} %)"
+        lines.append(
+            f"sensor fault {fault.fault} ({fault.steps} steps): held {smc.held_steps:.0f} / "
+            f"{imm.held_steps:.0f}; {channel} RMSE SMC / SMC-IMM during {errors[0]}, after {errors[1]}; "
+            f"SMC-IMM took it for a plant fault {taken_text}"
+        )
+    return lines
+
+
 def _run_seeds(
     scenario, seeds: int, backend, on_first: Callable | None = None
 ) -> tuple[list[dict], Timeseries]:
     # A controller-side modelling error needs the controller generated for it: an explicit step.
     setup = controller_setup(scenario, generate_variant(scenario) if needs_variant(scenario) else None)
     run = run_setup(scenario, setup)
-    per_seed, first = [], None
+    per_seed, first, windows = [], None, fault_windows(scenario)
+    # with sensor faults, each seed also runs without them: the reference of the faults' metrics
+    reference = fault_free(scenario) if windows else None
     with tqdm(range(seeds), desc="seeds", unit="seed", file=sys.stderr) as bar:  # closed before any message
         for seed in bar:
             timeseries = simulate(scenario, seed, backend=backend, setup=setup, run=run)
-            per_seed.append(seed_metrics(timeseries, seed, mode_names=scenario.matrices.mode_names))
+            clean = simulate(reference, seed, backend=backend, setup=setup, run=run) if reference else None
+            names = scenario.matrices.mode_names
+            per_seed.append(
+                seed_metrics(timeseries, seed, mode_names=names, sensor_faults=windows, fault_free=clean)
+            )
             if first is None:
                 first = timeseries
                 if on_first is not None:
@@ -146,12 +183,12 @@ def _run_seeds(
 
 
 def _check_memory(scenario, seeds: int, backend: str) -> None:
-    """One run at a time, and seed 0's timeseries kept for the figures while the others run."""
-    steps, kept = scenario.time.steps, int(seeds > 1)
-    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=1, kept=kept)
-    problem = memory_problem(
-        steps, needed, f"one {backend} run" + (" and seed 0's timeseries" if kept else "")
-    )
+    """One run at a time (two with sensor faults: the seed's fault-free run beside it), and seed 0's
+    timeseries kept for the figures while the others run."""
+    steps, kept, runs = scenario.time.steps, int(seeds > 1), 1 + bool(scenario.sensor_faults)
+    needed = run_bytes(steps, scenario.matrices.n_modes, backend, runs=runs, kept=kept)
+    what = f"one {backend} run" if runs == 1 else f"a {backend} run and its fault-free one"
+    problem = memory_problem(steps, needed, what + (" and seed 0's timeseries" if kept else ""))
     if problem:
         raise ScenarioError(scenario.path, "time.steps", problem, steps)
 
