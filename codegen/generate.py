@@ -11,6 +11,7 @@ import sympy
 import model
 from codegen.design.linearise import LinearModels, linearise
 from codegen.design.tuning import DEFAULT_TUNING_FILE
+from codegen.emit.example import board_outputs
 from codegen.emit.firmware_api import controller_outputs
 from codegen.emit.manifest import manifest_outputs
 from codegen.emit.matrices_text import matrices_document, render_header, render_json
@@ -93,5 +94,6 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
         "eha_matrices.h": render_header(document),
     }
     files.update(controller_outputs(document, digest))
+    files.update(board_outputs(digest, float(document["sample_time"])))
     files.update(manifest_outputs(document, files, source_items(parameters), INPUT_PATTERNS))
     return files, models, document

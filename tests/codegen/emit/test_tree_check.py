@@ -20,7 +20,7 @@ def test_check_names_the_changed_matrix_entries_with_old_and_new_values(
     heavier = write_params(set_parameter(default_params_text, "M", repr(1.2 * mass)))
     assert main(["--params", str(heavier), "--out", str(out), "--check"]) == 1
     err = capsys.readouterr().err
-    assert f"out of date ({len(list(out.iterdir()))} file(s))" in err
+    assert f"out of date ({sum(p.is_file() for p in out.rglob('*'))} file(s))" in err
     assert "first difference at line" not in err
     line = next(x.strip() for x in err.splitlines() if re.match(r"\s*modes\[\w+\]\.F\[2\]\[1\]:", x))
     mode = line[len("modes[") : line.index("]")]
