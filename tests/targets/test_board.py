@@ -12,6 +12,7 @@ A CMake build and a QEMU run take about 10 s on this machine's shared cores: the
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -22,7 +23,7 @@ import subprocess
 import pytest
 
 from codegen.design.tuning import default_tuning
-from codegen.emit.example import BOARD_DIR
+from codegen.emit.example import BOARD_DIR, INITIAL_STATE
 from smcimm.targets import INSTALL_HINT
 from tests.conftest import REPOSITORY
 
@@ -133,6 +134,77 @@ def test_systick_measures_the_step_in_emulated_instructions(report):
     assert 500 < mean_instructions <= max_instructions < 3000
     # Instructions, not cycles, so no budget claim: but on QEMU's clock the loop kept its period.
     assert int(report["steps"]["overruns"]) == 0
+
+
+#: The board's loop (main.c's SysTick_Handler without the timing) for the host: the same API, plant stub,
+#: desired ramp and initial state, printing the last u's bits and the FNV-1a hash of every u's bits.
+HOST_LOOP = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "board_io.h"
+#include "smcimm_embedded_f32.h"
+
+static void desired(uint32_t k, float xd[3]) {
+    xd[0] = 0.07f + 0.01f * ((float)k * SAMPLE_TIME);
+    xd[1] = 0.01f;
+    xd[2] = 0.0f;
+}
+
+int main(void) {
+    static const float x0[3] = {X0};
+    static const float P0[9] = {1e-6f, 0.0f, 0.0f, 0.0f, 1e-6f, 0.0f, 0.0f, 0.0f, 1e-6f};
+    float mu0[SMCIMM_N_MODES] = {1.0f};
+    float xd[3], xd_next[3], z[3], u = 0.0f;
+    uint32_t k, bits = 0, hash = 2166136261UL;
+    int i;
+    smcimm_f32_tuning tuning;
+    smcimm_f32_imm_state controller;
+    smcimm_f32_output out;
+    smcimm_f32_default_tuning(&tuning);
+    desired(0U, xd);
+    if (smcimm_f32_imm_init(&controller, &tuning, xd, P0, mu0) != SMCIMM_OK) return 1;
+    board_io_init(x0);
+    for (k = 0U; k < TICKS; ++k) {
+        desired(k, xd);
+        desired(k + 1U, xd_next);
+        board_read_measurement(k, z);
+        u = smcimm_f32_imm_step(&controller, z, xd, xd_next, &out) == SMCIMM_OK ? out.u : 0.0f;
+        board_write_actuator(k, u);
+        memcpy(&bits, &u, sizeof bits);
+        for (i = 0; i < 4; ++i) hash = (hash ^ ((bits >> (8 * i)) & 0xFFU)) * 16777619UL;
+    }
+    printf("0x%08lx 0x%08lx\n", (unsigned long)bits, (unsigned long)hash);
+    return 0;
+}
+"""
+
+
+def test_every_u_equals_the_host_build_of_the_same_loop(report, tmp_path):
+    # -std=c99 on both (no contraction into FMA), the API's own exp: the M4F's single-precision
+    # arithmetic and the host's SSE give the same bits, step for step (the FNV-1a hash covers all 1,000).
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None and os.environ.get("CI"):
+        pytest.fail("CI without a host C compiler (.ci/run installs gcc)")
+    if compiler is None:
+        pytest.skip("no host C compiler")
+    sample_time = json.loads((REPOSITORY / "generated" / "eha_matrices.json").read_text())["sample_time"]
+    source = tmp_path / "host_loop.c"
+    source.write_text(
+        HOST_LOOP.replace("SAMPLE_TIME", f"{sample_time!r}f")
+        .replace("X0", ", ".join(f"{v!r}f" for v in INITIAL_STATE))
+        .replace("TICKS", f"{TICKS}U")
+    )
+    program = tmp_path / "host_loop"
+    generated = REPOSITORY / "generated"
+    build = [compiler, "-std=c99", "-O2", f"-I{generated}", f"-I{BOARD}", str(source)]
+    build += [str(generated / "smcimm_embedded_f32.c"), str(BOARD / "plant_sim.c"), "-lm", "-o", str(program)]
+    subprocess.run(build, check=True, capture_output=True)
+    host_bits, host_hash = subprocess.run(
+        [str(program)], check=True, capture_output=True, text=True
+    ).stdout.split()
+    assert (report["steps"]["u_last_bits"], report["steps"]["u_fnv1a"]) == (host_bits, host_hash)
 
 
 def test_without_icount_the_run_still_completes(elf):

@@ -1,7 +1,7 @@
 # The STM32F405/407 board example: the single-precision SMC-IMM firmware (smcimm_f32 of
 # ../../smcimm.cmake) in a SysTick control loop at @tick_hz@ Hz, timed by the DWT cycle counter.
 #   cmake -S generated/board/stm32f4 -B build/board \
-#         -DCMAKE_TOOLCHAIN_FILE=generated/board/stm32f4/arm-none-eabi-cortex-m4f.cmake
+#         -DCMAKE_TOOLCHAIN_FILE=$PWD/generated/board/stm32f4/arm-none-eabi-cortex-m4f.cmake
 #   cmake --build build/board          # build/board/smcimm_board.elf, .bin and .hex
 #   -DBOARD_TICKS=N: steps before the report (default @default_ticks@; 0: run for ever)
 # Replace plant_sim.c (the simulated plant behind board_io.h) by the board's ADC/encoder read and
@@ -37,12 +37,13 @@ target_include_directories(smcimm_board PRIVATE "${BOARD_DIR}" "${SMCIMM_DIR}")
 set_target_properties(smcimm_board PROPERTIES
   C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF SUFFIX ".elf"
   LINK_DEPENDS "${BOARD_LINKER_SCRIPT}")
-target_link_options(smcimm_board PRIVATE "-T${BOARD_LINKER_SCRIPT}" "-Wl,-Map=$<TARGET_FILE_DIR:smcimm_board>/smcimm_board.map")
+set(BOARD_IMAGE "$<TARGET_FILE_DIR:smcimm_board>/smcimm_board")
+target_link_options(smcimm_board PRIVATE "-T${BOARD_LINKER_SCRIPT}" "-Wl,-Map=${BOARD_IMAGE}.map")
 target_link_libraries(smcimm_board PRIVATE smcimm_f32)
 
 # Images for a flasher (st-flash write smcimm_board.bin 0x08000000, or the .hex), and the sizes.
 add_custom_command(TARGET smcimm_board POST_BUILD
-  COMMAND ${CMAKE_OBJCOPY} -O binary $<TARGET_FILE:smcimm_board> $<TARGET_FILE_DIR:smcimm_board>/smcimm_board.bin
-  COMMAND ${CMAKE_OBJCOPY} -O ihex $<TARGET_FILE:smcimm_board> $<TARGET_FILE_DIR:smcimm_board>/smcimm_board.hex
+  COMMAND ${CMAKE_OBJCOPY} -O binary $<TARGET_FILE:smcimm_board> ${BOARD_IMAGE}.bin
+  COMMAND ${CMAKE_OBJCOPY} -O ihex $<TARGET_FILE:smcimm_board> ${BOARD_IMAGE}.hex
   COMMAND ${CMAKE_SIZE} $<TARGET_FILE:smcimm_board>
   VERBATIM)

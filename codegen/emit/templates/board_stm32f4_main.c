@@ -11,12 +11,12 @@
  * (default ${default_ticks}; -DBOARD_TICKS=N, 0 for ever) SysTick stops and main reports over semihosting
  * (semihosting.h), one "key=value ..." line per measurement, and exits.
  *
- * Cycles: DWT->CYCCNT counts core clock cycles, so "step_cycles" is what the controller costs on this
- * silicon at this clock and these wait states (the budget is one tick, HCLK * T = ${tick_clocks}
- * cycles at 168 MHz). Where CYCCNT is absent (Cortex-M0/M0+, CTRL.NOCYCCNT) or does not advance (an emulator:
- * QEMU models no cycles), the report says so and gives no cycle numbers; "step_systick" then still
- * measures the step in SysTick clocks (HCLK, from SysTick->VAL), which on QEMU follow QEMU's virtual
- * clock, not the silicon's cycles. */
+ * Cycles: DWT->CYCCNT counts core clock cycles, so "step_cycles" is what the controller costs on
+ * this silicon at this clock and these wait states (the budget is one tick, HCLK * T = ${tick_clocks}
+ * cycles at 168 MHz). Where CYCCNT is absent (Cortex-M0/M0+, CTRL.NOCYCCNT) or does not advance (an
+ * emulator: QEMU models no cycles), the report says so and gives no cycle numbers; "step_systick"
+ * still measures the step in SysTick clocks (HCLK, from SysTick->VAL), which on QEMU follow QEMU's
+ * virtual clock, not the silicon's cycles. */
 #include <math.h>
 #include <stdint.h>
 
@@ -51,6 +51,9 @@ static board_stat step_cycles, isr_cycles, step_systick, tick_latency;
 static volatile uint32_t steps_done;
 static volatile uint32_t overruns, step_errors, nonfinite_u;
 static volatile float u_last;
+/* FNV-1a over the bits of every u_k: one number that a host build of the same loop reproduces only
+ * if every step's arithmetic is the same (tests/targets/test_board.py compares them). */
+static volatile uint32_t u_hash = 2166136261UL;
 static volatile int finished;
 
 /* The control interrupt: startup.c's vector table names it (a weak default there, this definition
@@ -64,6 +67,17 @@ static void stat_add(board_stat *s, uint32_t sample) {
     s->n += 1U;
 }
 
+static uint32_t fnv1a(uint32_t hash, float value) {
+    union {
+        float f;
+        uint32_t u;
+    } bits;
+    int i;
+    bits.f = value;
+    for (i = 0; i < 4; ++i) hash = (hash ^ ((bits.u >> (8 * i)) & 0xFFU)) * 16777619UL;
+    return hash;
+}
+
 /* The desired state at step k, the ramp of example_main.c: 0.07 m + 0.01 m/s * t. */
 static void desired(uint32_t k, float xd[3]) {
     xd[0] = 0.07f + 0.01f * ((float)k * BOARD_SAMPLE_TIME);
@@ -74,13 +88,14 @@ static void desired(uint32_t k, float xd[3]) {
 /* 168 MHz from the HSI (16 MHz, on every board, no crystal assumed): PLL M = 16, N = 336, P = 2
  * (VCO 336 MHz), Q = 7 (48 MHz for USB); AHB /1, APB1 /4 (42 MHz), APB2 /2 (84 MHz); flash 5 wait
  * states with prefetch and the ART caches, set before the clock rises (RM0090 3.5.1: 5 WS at
- * 150-168 MHz and 2.7-3.6 V). The F405/407 reset in voltage scale 1, which 168 MHz needs. Returns 1
- * when the PLL is the system clock, 0 when a ready flag never came (QEMU models no RCC: there the
- * core runs at its fixed 168 MHz anyway; on silicon the clock stays at 16 MHz and the loop runs
- * at 16/168 of its rate: the report says so). */
+ * 150-168 MHz and 2.7-3.6 V). The F405/407 come out of reset in voltage scale 1, which 168 MHz
+ * needs. Returns 1 when the PLL is the system clock, 0 when a ready flag never came (QEMU models no
+ * RCC: there the core runs at its fixed 168 MHz anyway; on silicon the clock stays at 16 MHz and
+ * the loop runs at 16/168 of its rate: the report says so). */
 static int clock_init(void) {
     uint32_t polls;
-    FLASH->ACR = (FLASH->ACR & ~FLASH_ACR_LATENCY_Msk) | 5UL | FLASH_ACR_PRFTEN | FLASH_ACR_ICEN | FLASH_ACR_DCEN;
+    FLASH->ACR = (FLASH->ACR & ~FLASH_ACR_LATENCY_Msk) | 5UL | FLASH_ACR_PRFTEN | FLASH_ACR_ICEN
+                 | FLASH_ACR_DCEN;
     /* PLLM [5:0], PLLN [14:6], PLLP [17:16] (00: /2), PLLSRC [22] (0: HSI), PLLQ [27:24]; the
      * reserved bits keep their reset value, as RM0090 7.3.2 asks. */
     RCC->PLLCFGR = (RCC->PLLCFGR & ~0x0F437FFFUL) | 16UL | (336UL << 6) | (0UL << 16) | (7UL << 24);
@@ -153,6 +168,7 @@ void SysTick_Handler(void) {
     c3 = DWT->CYCCNT;
     if (!isfinite(u)) nonfinite_u += 1U;
     u_last = u;
+    u_hash = fnv1a(u_hash, u);
     stat_add(&step_cycles, c2 - c1);
     stat_add(&isr_cycles, c3 - c0);
     stat_add(&step_systick, systick_elapsed(v1, v2, wrapped));
@@ -160,7 +176,7 @@ void SysTick_Handler(void) {
     /* The next tick came before this one's work was done: the loop missed its deadline. */
     if ((SCB->ICSR & SCB_ICSR_PENDSTSET_Msk) != 0U) overruns += 1U;
     steps_done = k + 1U;
-    if (BOARD_TICKS != 0UL && k + 1U >= BOARD_TICKS) {
+    if (BOARD_TICKS != 0UL && k + 1U == BOARD_TICKS) {
         SysTick->CTRL = 0U;
         finished = 1;
     }
@@ -277,6 +293,8 @@ static void report(int pll_locked, board_dwt dwt) {
     put_u64(nonfinite_u);
     put_text(" u_last=");
     put_float(u_last);
+    put_text(" u_fnv1a=");
+    put_hex32(u_hash);
     flush_line();
     if (dwt == DWT_COUNTING && step_cycles.n != 0U && step_cycles.max != 0U) {
         put_text("dwt=counting");

@@ -41,7 +41,7 @@ void board_write_actuator(uint32_t k, float u) {
     float next[3];
     int a;
     for (a = 0; a < 3; ++a)
-        next[a] = plant_F[m][a][0] * plant_x[0] + plant_F[m][a][1] * plant_x[1] + plant_F[m][a][2] * plant_x[2]
-                  + plant_G[m][a] * u;
+        next[a] = plant_F[m][a][0] * plant_x[0] + plant_F[m][a][1] * plant_x[1]
+                  + plant_F[m][a][2] * plant_x[2] + plant_G[m][a] * u;
     for (a = 0; a < 3; ++a) plant_x[a] = next[a];
 }

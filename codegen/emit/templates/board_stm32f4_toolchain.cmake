@@ -1,6 +1,8 @@
 # CMake toolchain file: GNU Arm Embedded (arm-none-eabi-gcc, newlib) for a Cortex-M4F with its
 # single-precision FPU in hard-float ABI (STM32F4). Use:
-#   cmake -S generated/board/stm32f4 -B build/board -DCMAKE_TOOLCHAIN_FILE=generated/board/stm32f4/arm-none-eabi-cortex-m4f.cmake
+#   cmake -S generated/board/stm32f4 -B build/board \
+#         -DCMAKE_TOOLCHAIN_FILE=$PWD/generated/board/stm32f4/arm-none-eabi-cortex-m4f.cmake
+# (an absolute path: CMake looks for a relative one in the build directory)
 # The compiler is looked up on PATH (or set ARM_NONE_EABI_PREFIX to e.g. /opt/gcc-arm/bin/arm-none-eabi-).
 # The CPU flags go into every compile and link line, so the driver picks newlib's matching multilib
 # (thumb/v7e-m+fp/hard): -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard.
