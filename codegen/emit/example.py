@@ -89,7 +89,7 @@ _SYSTICK_MAX_CLOCKS = 1 << 24
 #: Generated name -> (template name, the placeholders it takes). CMake's file name does not end in
 #: ``.cmake``, which selects the ``@name@`` placeholders; the template's does.
 _TEMPLATES = {
-    "CMakeLists.txt": ("board_stm32f4_CMakeLists.cmake", ("tick_hz", "default_ticks")),
+    "CMakeLists.txt": ("board_stm32f4_CMakeLists.cmake", ("tick_hz", "tick_clocks", "default_ticks")),
     "arm-none-eabi-cortex-m4f.cmake": ("board_stm32f4_toolchain.cmake", ()),
     "stm32f405.ld": ("board_stm32f4.ld", ()),
     "startup.c": ("board_stm32f4_startup.c", ("n_irq", "last_irq", "irq_declarations", "irq_entries")),

@@ -31,7 +31,7 @@ pytestmark = pytest.mark.slow
 
 BOARD = REPOSITORY / "generated" / BOARD_DIR
 TOOLCHAIN_FILE = BOARD / "arm-none-eabi-cortex-m4f.cmake"
-TOOLS = ("cmake", "arm-none-eabi-gcc", "arm-none-eabi-objcopy", "qemu-system-arm")
+TOOLS = ("cmake", "arm-none-eabi-gcc", "arm-none-eabi-objcopy", "arm-none-eabi-readelf", "qemu-system-arm")
 TICKS = 1000
 #: QEMU's instruction clock: 2^ICOUNT_SHIFT ns per instruction.
 ICOUNT_SHIFT = 3
@@ -50,30 +50,30 @@ def _missing() -> list[str]:
     return missing
 
 
-@pytest.fixture(scope="module")
-def elf(tmp_path_factory):
-    """The example built for 1,000 ticks, in a build directory outside generated/."""
-    missing = _missing()
-    if missing and os.environ.get("CI"):
-        pytest.fail(f"CI without {', '.join(missing)}: .ci/run installs them ({INSTALL_HINT}, cmake)")
-    if missing:
-        pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT}, cmake)")
-    build = tmp_path_factory.mktemp("board")
+def _build(build, *options: str):
+    """Configure and build the example in ``build`` (outside generated/); its ELF."""
     for command in (
-        [
-            "cmake",
-            "-S",
-            str(BOARD),
-            "-B",
-            str(build),
-            f"-DCMAKE_TOOLCHAIN_FILE={TOOLCHAIN_FILE}",
-            f"-DBOARD_TICKS={TICKS}",
-        ],
+        ["cmake", "-S", str(BOARD), "-B", str(build), f"-DCMAKE_TOOLCHAIN_FILE={TOOLCHAIN_FILE}", *options],
         ["cmake", "--build", str(build)],
     ):
         done = subprocess.run(command, capture_output=True, text=True, check=False)
         assert done.returncode == 0, f"{' '.join(command)}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
     return build / "smcimm_board.elf"
+
+
+@pytest.fixture(scope="module")
+def tools():
+    missing = _missing()
+    if missing and os.environ.get("CI"):
+        pytest.fail(f"CI without {', '.join(missing)}: .ci/run installs them ({INSTALL_HINT}, cmake)")
+    if missing:
+        pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT}, cmake)")
+
+
+@pytest.fixture(scope="module")
+def elf(tools, tmp_path_factory):
+    """The example built for 1,000 ticks."""
+    return _build(tmp_path_factory.mktemp("board"), f"-DBOARD_TICKS={TICKS}")
 
 
 def _run(elf, *icount: str) -> str:
@@ -84,8 +84,7 @@ def _run(elf, *icount: str) -> str:
     return done.stdout
 
 
-@pytest.fixture(scope="module")
-def report(elf) -> dict[str, dict[str, str]]:
+def _report(elf) -> dict[str, dict[str, str]]:
     """The example's report under QEMU's instruction clock: first word of each line -> its key=value pairs."""
     out = _run(elf, "-icount", f"shift={ICOUNT_SHIFT},sleep=off")
     lines = {}
@@ -94,6 +93,11 @@ def report(elf) -> dict[str, dict[str, str]]:
         lines[line.split("=", 1)[0].split()[0]] = pairs | {"_line": line}
     print(out)  # what QEMU allowed, in the test log (-s)
     return lines
+
+
+@pytest.fixture(scope="module")
+def report(elf) -> dict[str, dict[str, str]]:
+    return _report(elf)
 
 
 def test_build_has_the_vector_table_at_flash_and_the_hard_float_abi(elf):
@@ -205,6 +209,22 @@ def test_every_u_equals_the_host_build_of_the_same_loop(report, tmp_path):
         [str(program)], check=True, capture_output=True, text=True
     ).stdout.split()
     assert (report["steps"]["u_last_bits"], report["steps"]["u_fnv1a"]) == (host_bits, host_hash)
+
+
+#: A SysTick period shorter than the step (about 1,930 clocks on QEMU's instruction clock).
+SHORT_TICK_CLOCKS = 1500
+
+
+def test_a_step_longer_than_the_period_is_an_overrun_and_still_timed(tools, report, tmp_path):
+    short = _report(_build(tmp_path, f"-DBOARD_TICKS={TICKS}", f"-DBOARD_TICK_CLOCKS={SHORT_TICK_CLOCKS}"))
+    assert short["board"]["tick_clocks"] == str(SHORT_TICK_CLOCKS)
+    # Every step with an IMM cycle misses its deadline (the first, without one, fits); all still run,
+    # back to back, with the same u.
+    assert int(short["steps"]["steps"]) == TICKS and int(short["steps"]["overruns"]) == TICKS - 1
+    assert short["steps"]["u_fnv1a"] == report["steps"]["u_fnv1a"]
+    # SysTick cannot time a step during which it reloaded: those are left out and counted.
+    assert int(short["step_systick_unmeasured"]["step_systick_unmeasured"]) == TICKS - 1
+    assert int(report["step_systick_unmeasured"]["step_systick_unmeasured"]) == 0
 
 
 def test_without_icount_the_run_still_completes(elf):

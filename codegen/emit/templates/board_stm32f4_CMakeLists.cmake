@@ -4,6 +4,7 @@
 #         -DCMAKE_TOOLCHAIN_FILE=$PWD/generated/board/stm32f4/arm-none-eabi-cortex-m4f.cmake
 #   cmake --build build/board          # build/board/smcimm_board.elf, .bin and .hex
 #   -DBOARD_TICKS=N: steps before the report (default @default_ticks@; 0: run for ever)
+#   -DBOARD_TICK_CLOCKS=N: the SysTick period in core clocks (default HCLK * T = @tick_clocks@)
 # Replace plant_sim.c (the simulated plant behind board_io.h) by the board's ADC/encoder read and
 # actuator write. The build directory must lie outside generated/ (`python -m codegen --check`
 # reports any file it does not write there).
@@ -15,6 +16,7 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "build type" FORCE)
 endif()
 set(BOARD_TICKS "@default_ticks@" CACHE STRING "control steps before the report (0: for ever)")
+set(BOARD_TICK_CLOCKS "@tick_clocks@" CACHE STRING "SysTick period in core clocks (HCLK * T)")
 
 # newlib's libm, linked as -lm so that the compiler driver picks the multilib of the CPU flags (a
 # path found by find_library would be one multilib for every CPU).
@@ -32,7 +34,7 @@ target_compile_options(smcimm_board PRIVATE ${SMCIMM_F32_WARNINGS})
 if(CMAKE_C_COMPILER_ID STREQUAL "GNU")
   target_compile_options(smcimm_board PRIVATE ${SMCIMM_GCC_OPTIONS})
 endif()
-target_compile_definitions(smcimm_board PRIVATE BOARD_TICKS=${BOARD_TICKS}UL)
+target_compile_definitions(smcimm_board PRIVATE BOARD_TICKS=${BOARD_TICKS}UL BOARD_TICK_CLOCKS=${BOARD_TICK_CLOCKS}UL)
 target_include_directories(smcimm_board PRIVATE "${BOARD_DIR}" "${SMCIMM_DIR}")
 set_target_properties(smcimm_board PROPERTIES
   C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF SUFFIX ".elf"

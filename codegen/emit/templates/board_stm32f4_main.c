@@ -30,8 +30,12 @@
 #endif
 /* HCLK after clock_init [Hz]: the SysTick reload and the budget assume it. */
 #define BOARD_HCLK_HZ 168000000UL
-#define BOARD_TICK_HZ ${tick_hz}UL /* 1/T, rounded (reported only) */
-#define BOARD_TICK_CLOCKS ${tick_clocks}UL /* HCLK * T: the SysTick period, the budget of one step */
+#define BOARD_TICK_HZ (BOARD_HCLK_HZ / BOARD_TICK_CLOCKS) /* 1/T, rounded down (reported only) */
+/* The SysTick period in core clocks, the budget of one step: HCLK * T (-DBOARD_TICK_CLOCKS=N for
+ * another period, e.g. to see overruns; at most 2^24). */
+#ifndef BOARD_TICK_CLOCKS
+#define BOARD_TICK_CLOCKS ${tick_clocks}UL
+#endif
 #define BOARD_SAMPLE_TIME ${sample_time_f} /* T [s] */
 /* Polls of a clock-ready flag before clock_init gives up (a locked PLL takes about 100 us, under
  * 2,000 polls at 16 MHz). */
@@ -49,7 +53,7 @@ typedef enum { DWT_COUNTING, DWT_NOT_COUNTING, DWT_ABSENT } board_dwt;
 static ${api}_imm_state controller;
 static board_stat step_cycles, isr_cycles, step_systick, tick_latency;
 static volatile uint32_t steps_done;
-static volatile uint32_t overruns, step_errors, nonfinite_u;
+static volatile uint32_t overruns, step_errors, nonfinite_u, systick_unmeasured;
 static volatile float u_last;
 /* FNV-1a over the bits of every u_k: one number that a host build of the same loop reproduces only
  * if every step's arithmetic is the same (tests/targets/test_board.py compares them). */
@@ -134,12 +138,6 @@ static void systick_start(void) {
     SysTick->CTRL = SysTick_CTRL_CLKSOURCE_Msk | SysTick_CTRL_TICKINT_Msk | SysTick_CTRL_ENABLE_Msk;
 }
 
-/* SysTick clocks elapsed from VAL reading `from` to `to` within the tick being handled: VAL counts
- * down and reloads; a reload between the two readings is the pending tick (at most one counted). */
-static uint32_t systick_elapsed(uint32_t from, uint32_t to, int wrapped) {
-    return wrapped ? from + BOARD_TICK_CLOCKS - to : from - to;
-}
-
 void SysTick_Handler(void) {
     const uint32_t c0 = DWT->CYCCNT;
     const uint32_t v0 = SysTick->VAL;
@@ -147,12 +145,15 @@ void SysTick_Handler(void) {
     const uint32_t k = steps_done;
     float z[3], xd[3], xd_next[3], u;
     ${api}_output out;
-    int wrapped;
+    int reloaded;
 
     if (finished) return;
     desired(k, xd);
     desired(k + 1U, xd_next);
     board_read_measurement(k, z);
+    /* Reading CTRL clears COUNTFLAG; read again after the step, it says whether VAL reloaded in
+     * between, when v1 - v2 is not the step's time (one bit: it cannot say how often). */
+    (void)SysTick->CTRL;
     c1 = DWT->CYCCNT;
     v1 = SysTick->VAL;
     if (${api}_imm_step(&controller, z, xd, xd_next, &out) == SMCIMM_OK) {
@@ -163,7 +164,7 @@ void SysTick_Handler(void) {
     }
     c2 = DWT->CYCCNT;
     v2 = SysTick->VAL;
-    wrapped = (SCB->ICSR & SCB_ICSR_PENDSTSET_Msk) != 0U;
+    reloaded = (SysTick->CTRL & SysTick_CTRL_COUNTFLAG_Msk) != 0U;
     board_write_actuator(k, u);
     c3 = DWT->CYCCNT;
     if (!isfinite(u)) nonfinite_u += 1U;
@@ -171,7 +172,11 @@ void SysTick_Handler(void) {
     u_hash = fnv1a(u_hash, u);
     stat_add(&step_cycles, c2 - c1);
     stat_add(&isr_cycles, c3 - c0);
-    stat_add(&step_systick, systick_elapsed(v1, v2, wrapped));
+    if (reloaded) {
+        systick_unmeasured += 1U; /* the next tick came during the step: an overrun, counted below */
+    } else {
+        stat_add(&step_systick, v1 - v2);
+    }
     stat_add(&tick_latency, BOARD_TICK_CLOCKS - 1UL - v0);
     /* The next tick came before this one's work was done: the loop missed its deadline. */
     if ((SCB->ICSR & SCB_ICSR_PENDSTSET_Msk) != 0U) overruns += 1U;
@@ -263,6 +268,11 @@ static void flush_line(void) {
 
 static void put_stat(const char *name, const board_stat *s) {
     put_text(name);
+    if (s->n == 0U) {
+        put_text(" none");
+        flush_line();
+        return;
+    }
     put_text(" min=");
     put_u64(s->min);
     put_text(" mean=");
@@ -308,6 +318,10 @@ static void report(int pll_locked, board_dwt dwt) {
         flush_line();
     }
     put_stat("step_systick", &step_systick);
+    put_text("step_systick_unmeasured=");
+    put_u64(systick_unmeasured);
+    put_text(" (steps during which SysTick reloaded: overruns)");
+    flush_line();
     put_stat("tick_latency_systick", &tick_latency);
 }
 

@@ -20,6 +20,7 @@ typedef struct {
 #define SysTick_CTRL_ENABLE_Msk (1UL << 0)
 #define SysTick_CTRL_TICKINT_Msk (1UL << 1)   /* the wrap raises the SysTick exception */
 #define SysTick_CTRL_CLKSOURCE_Msk (1UL << 2) /* 1: the processor clock (HCLK); 0: HCLK/8 on STM32F4 */
+#define SysTick_CTRL_COUNTFLAG_Msk (1UL << 16) /* counted to 0 since CTRL was last read; reading clears it */
 #define SysTick_LOAD_RELOAD_Msk 0x00FFFFFFUL
 
 /* System control block, 0xE000ED00 (ARMv7-M B3.2.2); the CPACR at offset 0x88 (0xE000ED88). */
