@@ -102,7 +102,7 @@ static int clock_init(void) {
                  | FLASH_ACR_DCEN;
     /* PLLM [5:0], PLLN [14:6], PLLP [17:16] (00: /2), PLLSRC [22] (0: HSI), PLLQ [27:24]; the
      * reserved bits keep their reset value, as RM0090 7.3.2 asks. */
-    RCC->PLLCFGR = (RCC->PLLCFGR & ~0x0F437FFFUL) | 16UL | (336UL << 6) | (0UL << 16) | (7UL << 24);
+    RCC->PLLCFGR = (RCC->PLLCFGR & ~0x0F437FFFUL) | 16UL | (336UL << 6) | (7UL << 24); /* PLLP, PLLSRC 0 */
     /* HPRE [7:4] = 0 (/1), PPRE1 [12:10] = 101 (/4), PPRE2 [15:13] = 100 (/2). */
     RCC->CFGR = (RCC->CFGR & ~0xFCF0UL) | (5UL << 10) | (4UL << 13);
     RCC->CR |= RCC_CR_PLLON;

@@ -10,8 +10,9 @@
 #include "registers.h"
 #include "semihosting.h"
 
-/* Linker-script symbols (stm32f405.ld): addresses only, never read as objects. */
-extern uint32_t __data_load, __data_start, __data_end, __bss_start, __bss_end, __stack_top;
+/* Linker-script symbols (stm32f405.ld): addresses only. The sections' lengths are taken as
+ * differences of addresses (integers), since ISO C compares pointers only within one object. */
+extern uint32_t __data_load[], __data_start[], __data_end[], __bss_start[], __bss_end[], __stack_top[];
 extern int main(void);
 
 void Reset_Handler(void);
@@ -34,7 +35,7 @@ ${irq_declarations}
 /* Addresses as integers: ISO C has no conversion between object and function pointers. The section
  * is placed first in flash (0x08000000), where the STM32F4 boots from (BOOT0 low), aliased at 0. */
 __attribute__((section(".isr_vector"), used)) static const uintptr_t vector_table[16U + N_IRQ] = {
-    (uintptr_t)&__stack_top, /* initial main stack pointer */
+    (uintptr_t)__stack_top, /* initial main stack pointer */
     (uintptr_t)Reset_Handler,
     (uintptr_t)NMI_Handler,
     (uintptr_t)HardFault_Handler,
@@ -52,14 +53,15 @@ ${irq_entries}
 };
 
 void Reset_Handler(void) {
-    uint32_t *src;
-    uint32_t *dst;
+    const uintptr_t data_words = ((uintptr_t)__data_end - (uintptr_t)__data_start) / 4U;
+    const uintptr_t bss_words = ((uintptr_t)__bss_end - (uintptr_t)__bss_start) / 4U;
+    uintptr_t i;
     /* CP10 and CP11 full access (CPACR bits 20-23): the FPU. The compiler emits no FP instruction
      * before this (the function has no float), and DSB/ISB make the access take effect first. */
     SCB->CPACR |= SCB_CPACR_CP10_CP11_Msk;
     __asm volatile("dsb\n\tisb" ::: "memory");
-    for (src = &__data_load, dst = &__data_start; dst < &__data_end;) *dst++ = *src++;
-    for (dst = &__bss_start; dst < &__bss_end;) *dst++ = 0U;
+    for (i = 0U; i < data_words; ++i) __data_start[i] = __data_load[i];
+    for (i = 0U; i < bss_words; ++i) __bss_start[i] = 0U;
     (void)main();
     for (;;) {
         __asm volatile("wfi");
