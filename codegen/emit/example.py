@@ -98,7 +98,9 @@ _TEMPLATES = {
         ("header", "api", "tick_hz", "tick_clocks", "sample_time_f", "default_ticks", "x0_0", "x0_1", "x0_2"),
     ),
     "registers.h": ("board_stm32f4_registers.h", ()),
-    "semihosting.h": ("board_stm32f4_semihosting.h", ()),
+    "report.h": ("board_stm32f4_report.h", ()),
+    "report_semihosting.c": ("board_stm32f4_report_semihosting.c", ()),
+    "report_uart.c": ("board_stm32f4_report_uart.c", ()),
     "board_io.h": ("board_stm32f4_io.h", ("sample_time",)),
     "plant_sim.c": ("board_stm32f4_plant_sim.c", ()),
 }

@@ -7,8 +7,8 @@ DWT cycle counter (CYCCNT reads 0): the example must say so instead of printing 
 ``-icount shift=3,sleep=off`` QEMU's clock advances 2^3 ns per instruction and jumps over idle time, so
 SysTick, and the example's SysTick-measured step, count instructions deterministically.
 
-A CMake build and a QEMU run take about 10 s on this machine's shared cores: the tests are slow
-(``.ci/run`` runs them). Without the tools they are skipped outside CI and fail in CI."""
+Each CMake build and QEMU run takes about 10 s on this machine's shared cores (three builds: the default,
+a period shorter than the step, the UART report): the tests are slow (``.ci/run`` runs them). Without the tools they are skipped outside CI and fail in CI."""
 
 from __future__ import annotations
 
@@ -84,19 +84,21 @@ def _run(elf, *icount: str) -> str:
     return done.stdout
 
 
-def _report(elf) -> dict[str, dict[str, str]]:
-    """The example's report under QEMU's instruction clock: first word of each line -> its key=value pairs."""
+def _report(elf) -> dict:
+    """The example's report under QEMU's instruction clock: first word of each line -> its key=value
+    pairs (and "_line", the line); "_text": the whole report."""
     out = _run(elf, "-icount", f"shift={ICOUNT_SHIFT},sleep=off")
-    lines = {}
+    lines: dict = {}
     for line in out.splitlines():
         pairs = dict(re.findall(r"(\w+)=(\S+)", line))
         lines[line.split("=", 1)[0].split()[0]] = pairs | {"_line": line}
     print(out)  # what QEMU allowed, in the test log (-s)
+    lines["_text"] = out
     return lines
 
 
 @pytest.fixture(scope="module")
-def report(elf) -> dict[str, dict[str, str]]:
+def report(elf) -> dict:
     return _report(elf)
 
 
@@ -113,6 +115,7 @@ def test_runs_every_tick_with_finite_u(report):
     steps = report["steps"]
     assert int(steps["steps"]) == TICKS
     assert int(steps["errors"]) == 0 and int(steps["nonfinite_u"]) == 0
+    assert report["end"]["status"] == "0"
     u = struct.unpack("<f", struct.pack("<I", int(steps["u_last_bits"], 16)))[0]
     assert math.isfinite(u) and abs(u) <= U_MAX
     assert float(steps["u_last"]) == pytest.approx(u, abs=1e-6)  # the printed value is the bits' value
@@ -225,6 +228,24 @@ def test_a_step_longer_than_the_period_is_an_overrun_and_still_timed(tools, repo
     # SysTick cannot time a step during which it reloaded: those are left out and counted.
     assert int(short["step_systick_unmeasured"]["step_systick_unmeasured"]) == TICKS - 1
     assert int(report["step_systick_unmeasured"]["step_systick_unmeasured"]) == 0
+
+
+def test_the_uart_report_is_the_semihosting_report(tools, report, tmp_path):
+    # -DBOARD_REPORT=uart: the same report on USART1 (QEMU's first serial port), for a board without a
+    # debugger; the program then idles for ever, so QEMU is stopped once the last line is out.
+    elf = _build(tmp_path, f"-DBOARD_TICKS={TICKS}", "-DBOARD_REPORT=uart")
+    command = ["qemu-system-arm", "-M", "netduinoplus2", "-display", "none", "-monitor", "none"]
+    command += ["-serial", "stdio", "-icount", f"shift={ICOUNT_SHIFT},sleep=off", "-kernel", str(elf)]
+    lines = []
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as qemu:
+        try:
+            for line in qemu.stdout:
+                lines.append(line.rstrip("\n"))
+                if line.startswith("end "):
+                    break
+        finally:
+            qemu.kill()
+    assert lines == report["_text"].splitlines()
 
 
 def test_without_icount_the_run_still_completes(elf):

@@ -8,8 +8,8 @@
  * and sleeps. SysTick_Handler is the control interrupt: read z_k, one ${api}_imm_step, write u_k,
  * and record the step's cycles, the whole handler's cycles and whether the next tick arrived before
  * the handler finished (an overrun: SysTick pending again at its end). After BOARD_TICKS steps
- * (default ${default_ticks}; -DBOARD_TICKS=N, 0 for ever) SysTick stops and main reports over semihosting
- * (semihosting.h), one "key=value ..." line per measurement, and exits.
+ * (default ${default_ticks}; -DBOARD_TICKS=N, 0 for ever) SysTick stops and main reports (report.h:
+ * semihosting or a UART), one "key=value ..." line per measurement, and exits.
  *
  * Cycles: DWT->CYCCNT counts core clock cycles, so "step_cycles" is what the controller costs on
  * this silicon at this clock and these wait states (the budget is one tick, HCLK * T = ${tick_clocks}
@@ -22,7 +22,7 @@
 
 #include "board_io.h"
 #include "registers.h"
-#include "semihosting.h"
+#include "report.h"
 #include "${header}"
 
 #ifndef BOARD_TICKS
@@ -30,6 +30,7 @@
 #endif
 /* HCLK after clock_init [Hz]: the SysTick reload and the budget assume it. */
 #define BOARD_HCLK_HZ 168000000UL
+#define BOARD_HSI_HZ 16000000UL /* the reset clock, where clock_init fails */
 #define BOARD_TICK_HZ (BOARD_HCLK_HZ / BOARD_TICK_CLOCKS) /* 1/T, rounded down (reported only) */
 /* The SysTick period in core clocks, the budget of one step: HCLK * T (-DBOARD_TICK_CLOCKS=N for
  * another period, e.g. to see overruns; at most 2^24). */
@@ -261,7 +262,7 @@ static void put_float(float value) {
 
 static void flush_line(void) {
     put_text("\n");
-    semihosting_write(line);
+    report_write(line);
     line_len = 0U;
     line[0] = '\0';
 }
@@ -331,21 +332,26 @@ int main(void) {
     float mu0[SMCIMM_N_MODES] = {1.0f};
     ${api}_tuning tuning;
     float xd[3];
+    int status;
     const int pll_locked = clock_init();
     const board_dwt dwt = dwt_init();
+
+    report_start(pll_locked ? BOARD_HCLK_HZ : BOARD_HSI_HZ);
 
     ${api}_default_tuning(&tuning);
     desired(0U, xd);
     /* The initial estimate is the desired state at 0, as in example_main.c; the plant starts at x0. */
     if (${api}_imm_init(&controller, &tuning, xd, P0, mu0) != SMCIMM_OK) {
-        semihosting_write("board: ${api}_imm_init failed\n");
-        semihosting_exit(SEMIHOSTING_ADP_STOPPED_RUNTIME_ERROR);
+        report_write("board: ${api}_imm_init failed\n");
+        report_exit(1);
     }
     board_io_init(x0);
     systick_start();
     while (!finished) __asm volatile("wfi");
     report(pll_locked, dwt);
-    semihosting_exit(step_errors == 0U && nonfinite_u == 0U ? SEMIHOSTING_ADP_STOPPED_APPLICATION_EXIT
-                                                            : SEMIHOSTING_ADP_STOPPED_RUNTIME_ERROR);
-    return 0;
+    status = step_errors == 0U && nonfinite_u == 0U ? 0 : 1;
+    put_text("end status=");
+    put_u64((uint64_t)status);
+    flush_line();
+    report_exit(status);
 }

@@ -4,8 +4,8 @@
  * (core_cm4.h, stm32f4xx.h), so that code written against this header moves to a vendor's CMSIS
  * headers unchanged. Addresses and bits: ARMv7-M Architecture Reference Manual (ARM DDI 0403E, B3.2
  * System Control Space, C1.6 Debug register support, C1.8 DWT), Cortex-M4 Technical Reference Manual
- * (ARM DDI 0439B), STM32F405/407 reference manual RM0090 (section 7 RCC, section 3 flash interface).
- * Only the registers and bits used are defined; a vendor header defines them all. */
+ * (ARM DDI 0439B), STM32F405/407 reference manual RM0090 (sections 3 flash interface, 7 RCC,
+ * 8 GPIO, 30 USART). Only the registers and bits used are defined; a vendor header defines them all. */
 #include <stdint.h>
 
 /* SysTick, 0xE000E010 (ARMv7-M B3.3): a 24-bit down-counter that reloads from LOAD and raises the
@@ -80,6 +80,10 @@ typedef struct {
     volatile uint32_t CR;      /* 0x00 clock control */
     volatile uint32_t PLLCFGR; /* 0x04 PLL configuration */
     volatile uint32_t CFGR;    /* 0x08 clock configuration */
+    uint32_t RESERVED0[9];     /* 0x0C .. 0x2C: interrupts, resets */
+    volatile uint32_t AHB1ENR; /* 0x30 AHB1 peripheral clock enable */
+    uint32_t RESERVED1[4];     /* 0x34 .. 0x40 */
+    volatile uint32_t APB2ENR; /* 0x44 APB2 peripheral clock enable */
 } RCC_Type;
 #define RCC ((RCC_Type *)0x40023800UL)
 #define RCC_CR_PLLON (1UL << 24)
@@ -87,6 +91,35 @@ typedef struct {
 #define RCC_CFGR_SW_PLL 0x2UL              /* SW[1:0]: system clock = PLL */
 #define RCC_CFGR_SWS_Msk (0x3UL << 2)
 #define RCC_CFGR_SWS_PLL (0x2UL << 2)
+#define RCC_AHB1ENR_GPIOAEN (1UL << 0)
+#define RCC_APB2ENR_USART1EN (1UL << 4)
+
+/* STM32F4 GPIO port A, 0x40020000 (RM0090 8.4): MODER 2 bits per pin (10: alternate function), AFR[0]
+ * pins 0-7 and AFR[1] pins 8-15, 4 bits per pin. */
+typedef struct {
+    volatile uint32_t MODER;   /* 0x00 */
+    volatile uint32_t OTYPER;  /* 0x04 */
+    volatile uint32_t OSPEEDR; /* 0x08 */
+    volatile uint32_t PUPDR;   /* 0x0C */
+    volatile uint32_t IDR;     /* 0x10 */
+    volatile uint32_t ODR;     /* 0x14 */
+    volatile uint32_t BSRR;    /* 0x18 */
+    volatile uint32_t LCKR;    /* 0x1C */
+    volatile uint32_t AFR[2];  /* 0x20, 0x24 */
+} GPIO_Type;
+#define GPIOA ((GPIO_Type *)0x40020000UL)
+
+/* STM32F4 USART1, 0x40011000 (RM0090 30.6). */
+typedef struct {
+    volatile uint32_t SR;  /* 0x00 status */
+    volatile uint32_t DR;  /* 0x04 data */
+    volatile uint32_t BRR; /* 0x08 baud rate */
+    volatile uint32_t CR1; /* 0x0C control 1 */
+} USART_Type;
+#define USART1 ((USART_Type *)0x40011000UL)
+#define USART_SR_TXE (1UL << 7) /* the data register can take the next character */
+#define USART_CR1_TE (1UL << 3)
+#define USART_CR1_UE (1UL << 13)
 
 /* STM32F4 flash interface, 0x40023C00 (RM0090 3.9): ACR holds the wait states (LATENCY) and the ART
  * accelerator (instruction and data caches, prefetch). */

@@ -1,14 +1,14 @@
 /* Start-up of the STM32F405/407 board example: the vector table (the 16 Cortex-M4 entries and the
  * part's ${n_irq} interrupts, RM0090 table 61), and Reset_Handler: the FPU enabled through CPACR
  * (0xE000ED88) before any floating-point instruction, .data copied from flash to SRAM, .bss zeroed,
- * then main(). Every handler the program does not define is Default_Handler, which reports through
- * semihosting and stops (a weak alias: defining a function of the same name, as main.c does for
+ * then main(). Every handler the program does not define is Default_Handler, which reports (report.h)
+ * and stops (a weak alias: defining a function of the same name, as main.c does for
  * SysTick_Handler, replaces it). No C library initialisation: the example calls no stdio and has
  * no constructors. */
 #include <stdint.h>
 
 #include "registers.h"
-#include "semihosting.h"
+#include "report.h"
 
 /* Linker-script symbols (stm32f405.ld): addresses only. The sections' lengths are taken as
  * differences of addresses (integers), since ISO C compares pointers only within one object. */
@@ -71,8 +71,6 @@ void Reset_Handler(void) {
 void Default_Handler(void) {
     /* An unexpected exception (a fault, or an interrupt without a handler): say so and stop, with
      * QEMU's exit status 1. Without a debugger the BKPT locks the core up, which a watchdog resets. */
-    semihosting_write("board: unexpected exception (fault or unhandled interrupt)\n");
-    semihosting_exit(SEMIHOSTING_ADP_STOPPED_RUNTIME_ERROR);
-    for (;;) {
-    }
+    report_write("board: unexpected exception (fault or unhandled interrupt)\n");
+    report_exit(1);
 }
