@@ -7,8 +7,9 @@ DWT cycle counter (CYCCNT reads 0): the example must say so instead of printing 
 ``-icount shift=3,sleep=off`` QEMU's clock advances 2^3 ns per instruction and jumps over idle time, so
 SysTick, and the example's SysTick-measured step, count instructions deterministically.
 
-Each CMake build and QEMU run takes about 10 s on this machine's shared cores (three builds: the default,
-a period shorter than the step, the UART report): the tests are slow (``.ci/run`` runs them). Without the tools they are skipped outside CI and fail in CI."""
+Each CMake build and QEMU run takes about 10 s on this machine's shared cores (three builds: the
+default, a period shorter than the step, the UART report): the tests are slow (``.ci/run`` runs them).
+Without the tools they are skipped outside CI and fail in CI."""
 
 from __future__ import annotations
 
