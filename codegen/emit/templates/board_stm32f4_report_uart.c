@@ -13,7 +13,7 @@
 #define REPORT_POLLS 1000000UL
 
 void report_start(unsigned long hclk_hz) {
-    const unsigned long apb2_hz = hclk_hz > 16000000UL ? hclk_hz / 2UL : hclk_hz; /* HSI: APB2 /1 */
+    const unsigned long apb2_hz = hclk_hz / 2UL; /* clock_init sets APB2 to HCLK / 2, PLL or not */
     RCC->AHB1ENR |= RCC_AHB1ENR_GPIOAEN;
     RCC->APB2ENR |= RCC_APB2ENR_USART1EN;
     (void)RCC->APB2ENR; /* the clock reaches the peripheral before its first access */
