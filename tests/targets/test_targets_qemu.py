@@ -16,12 +16,20 @@ import pytest
 from smcimm.cli.main import main
 from smcimm.targets import BOARDS, INSTALL_HINT
 from smcimm.targets.build import api_files
-from smcimm.targets.run import target_json_name
+from smcimm.targets.run import SOFTWARE_DOUBLE_TRACE_STEPS, target_json_name
 from tests.conftest import REPOSITORY
 
 TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump", "qemu-system-arm")
-STEPS = 2000
+#: the run's steps, every one traced (statistics over at least 2,400 steps)
+STEPS = 2400
 KEYS = {
+    "traced_steps",
+    "instructions_per_step_stats",
+    "cycles_per_step",
+    "us_per_step",
+    "timing_model",
+    "step_cycles_range",
+    "limits",
     "target",
     "precision",
     "compiler",
@@ -70,23 +78,14 @@ def toolchain():
         pytest.skip(f"{', '.join(missing)} not installed ({INSTALL_HINT})")
 
 
-#: (board, --precision): each board's default, and the M4F's double build (software double). The quick
-#: run builds and runs the M4F's default; the other runs are slow (a QEMU build and run each).
+#: (board, --precision): each board's default, the M7's single-precision build and the M4F's double
+#: build (software double). Every run is slow (a QEMU build and a traced run of 2,400 steps each); the
+#: timing model itself is tested quickly on hand-written sequences (test_timing.py).
 RUNS = [
-    run if run == ("cortex-m4f", None) else pytest.param(run, marks=pytest.mark.slow)
-    for run in [(board, None) for board in sorted(BOARDS)] + [("cortex-m4f", "double")]
+    pytest.param(run, marks=pytest.mark.slow)
+    for run in [(board, None) for board in sorted(BOARDS)]
+    + [("cortex-m7", "single"), ("cortex-m4f", "double")]
 ]
-#: Limits set for each board's default build of the paper's controller (docs/firmware.md, "Measured on the
-#: targets"); another model (more modes, other structural zeros) has other counts.
-LIMITS = {
-    "cortex-m4f": {
-        "smc_imm_valid": 1500,
-        "budget_fraction": 0.10,
-        "stack_bytes": 768,
-        "text_bytes": 16 * 1024,
-    },
-    "cortex-m7": {"smc_imm_valid": 1300, "stack_bytes": 1024},
-}
 
 
 def _built_precision(board: str, requested: str | None) -> str:
@@ -105,7 +104,7 @@ def board_dirs(tmp_path_factory):
 def measured(request, toolchain, board_dirs):
     board, precision = request.param
     out = board_dirs[board]
-    name = target_json_name(_built_precision(board, precision))
+    name = target_json_name(_built_precision(board, precision), board)
     others = {p.name: p.read_bytes() for p in out.iterdir() if p.name != name}
     extra = ["--precision", precision] if precision else []
     assert main(["target", board, "--out", str(out), "--steps", str(STEPS), *extra]) == 0
@@ -126,7 +125,7 @@ def test_target_json_has_every_measurement(measured):
 def test_precision_follows_the_generated_tree(measured):
     expected = _built_precision(measured["target"], measured["_requested_precision"])
     assert measured["precision"] == expected
-    assert measured["_file"] == f"target-{expected}.json"
+    assert measured["_file"] == f"target-{measured['target']}-{expected}.json"
 
 
 def test_sources_are_the_generated_firmware_files(measured):
@@ -176,19 +175,41 @@ def test_target_matches_the_host_build(measured):
         assert err["u_relative"] <= SINGLE_U_RTOL and err["mu"] <= SINGLE_MU_ATOL
 
 
+def test_every_step_is_traced_and_its_statistics_are_ordered(measured):
+    software_double = measured["precision"] == "double" and not BOARDS[measured["target"]].fpu_double
+    steps = SOFTWARE_DOUBLE_TRACE_STEPS if software_double else STEPS
+    assert measured["traced_steps"] == 2 * steps  # an SMC-IMM and an SMC step per closed-loop step
+    stats = measured["instructions_per_step_stats"]
+    assert stats["smc_imm_valid"]["steps"] + stats["smc_imm_held"]["steps"] == steps - 1  # and the first
+    for kind, readings in measured["cycles_per_step"].items():
+        assert measured["instructions_per_step"][kind] == stats[kind]["max"]
+        for reading in readings.values():
+            assert reading["mean"] <= reading["p99"] <= reading["max"]
+        assert readings["low"]["max"] <= readings["high"]["max"]
+        # at most two instructions issue per cycle (one on the M4)
+        width = measured["timing_model"]["issue_width"]
+        assert readings["low"]["mean"] >= stats[kind]["mean"] / width
+        if "flash_low" in readings:  # wait states only add cycles
+            assert readings["flash_low"]["max"] >= readings["low"]["max"]
+            assert readings["flash_high"]["max"] >= readings["high"]["max"]
+
+
 @pytest.mark.paper
 def test_default_builds_meet_their_limits(measured):
     if measured["_requested_precision"] is not None:
         pytest.skip("the limits are set for the board's default precision")
-    limits = LIMITS[measured["target"]]
-    values = {**measured["instructions_per_step"], **measured}
-    assert {name: values[name] for name in limits} == {
-        name: min(values[name], limit) for name, limit in limits.items()
-    }
+    limits = measured["limits"]
+    assert {name: check["limit"] for name, check in limits.items()} == BOARDS[measured["target"]].limits
+    assert (
+        limits["cycles_smc_imm_valid"]["value"] == measured["cycles_per_step"]["smc_imm_valid"]["high"]["max"]
+    )
+    assert [name for name, check in limits.items() if not check["met"]] == []
 
 
 def test_budget_is_the_valid_step_at_the_clock(measured):
-    step_s = measured["instructions_per_step"]["smc_imm_valid"] / measured["clock_hz"]
+    worst = measured["cycles_per_step"]["smc_imm_valid"]
+    assert measured["step_cycles_range"] == [worst["low"]["max"], worst["high"]["max"]]
+    step_s = worst["high"]["max"] / measured["clock_hz"]
     assert measured["step_us_at_clock"] == pytest.approx(step_s * 1e6, rel=1e-12)
     sample_time = json.loads((REPOSITORY / "generated" / "eha_matrices.json").read_text())["sample_time"]
     assert measured["budget_fraction"] == pytest.approx(step_s / sample_time, rel=1e-12)
@@ -218,6 +239,14 @@ def _fake_measurement(name, opt="-O2", steps=2400, precision=None, **_):
         "precision": precision or BOARDS[name].precision,
         "compiler_flags": [opt],
         "instructions_per_step": {"smc_imm_valid": 3, "smc_imm_held": 2, "smc": 1},
+        "cycles_per_step": {
+            kind: {name: {"mean": 1.0, "p99": 1.0, "max": 1} for name in ("low", "high")}
+            for kind in ("smc_imm_valid", "smc_imm_held", "smc")
+        },
+        "traced_steps": 2 * steps,
+        "step_cycles_range": [1, 1],
+        "step_us_range": [1.0, 1.0],
+        "limits": {"budget_fraction": {"limit": 0.1, "value": 0.01, "met": True}},
         "max_abs_error_vs_host": {"u": 0.0, "mu": 0.0},
         "step_us_at_clock": 1.0,
         "clock_hz": 25e6,
@@ -229,9 +258,10 @@ def _fake_measurement(name, opt="-O2", steps=2400, precision=None, **_):
     }
 
 
-def test_each_precision_has_its_own_file_name():
-    names = {precision: target_json_name(precision) for precision in ("single", "double")}
-    assert names == {"single": "target-single.json", "double": "target-double.json"}
+def test_each_target_and_precision_has_its_own_file_name():
+    names = {(p, b): target_json_name(p, b) for p in ("single", "double") for b in BOARDS}
+    assert names[("single", "cortex-m4f")] == "target-cortex-m4f-single.json"
+    assert len(set(names.values())) == len(names)
 
 
 def test_runs_of_both_precisions_leave_both_files(tmp_path, monkeypatch, capsys):
@@ -241,17 +271,22 @@ def test_runs_of_both_precisions_leave_both_files(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(target_cli, "measure_target", _fake_measurement)  # where the command looks it up
     out = tmp_path / "cortex-m4f"
     assert main(["target", "cortex-m4f", "--out", str(out)]) == 0
-    single = (out / "target-single.json").read_bytes()
+    single = (out / "target-cortex-m4f-single.json").read_bytes()
     assert main(["target", "cortex-m4f", "--out", str(out), "--precision", "double"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["target-double.json", "target-single.json"]
-    assert (out / "target-single.json").read_bytes() == single  # not overwritten
-    assert json.loads((out / "target-double.json").read_text())["precision"] == "double"
+    assert sorted(p.name for p in out.iterdir()) == [
+        "target-cortex-m4f-double.json",
+        "target-cortex-m4f-single.json",
+    ]
+    assert (out / "target-cortex-m4f-single.json").read_bytes() == single  # not overwritten
+    assert json.loads((out / "target-cortex-m4f-double.json").read_text())["precision"] == "double"
     # a second run of one precision replaces its own file only
     assert main(["target", "cortex-m4f", "--out", str(out), "--steps", "3000"]) == 0
-    assert json.loads((out / "target-single.json").read_text())["steps"] == 3000
-    assert json.loads((out / "target-double.json").read_text())["steps"] == 2400
-    assert f"wrote {out / 'target-double.json'}" in capsys.readouterr().out
+    assert json.loads((out / "target-cortex-m4f-single.json").read_text())["steps"] == 3000
+    assert json.loads((out / "target-cortex-m4f-double.json").read_text())["steps"] == 2400
+    assert f"wrote {out / 'target-cortex-m4f-double.json'}" in capsys.readouterr().out
     umask = os.umask(0)
     os.umask(umask)
-    assert (out / "target-single.json").stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
+    assert (
+        out / "target-cortex-m4f-single.json"
+    ).stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left

@@ -16,7 +16,8 @@ __all__ = ["add_target_arguments", "target"]
 _EXIT_BAD_INPUT = 2
 HELP = (
     "cross-compile the embedded API and a closed-loop driver, run it on QEMU (Cortex-M4F or -M7), "
-    "write instructions, sizes, stack and accuracy to target-PRECISION.json"
+    "trace every step, write instructions and cycles (mean, p99, max), sizes, stack and accuracy to "
+    "target-BOARD-PRECISION.json"
 )
 
 
@@ -39,8 +40,8 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         default=None,
-        help="output directory of target-PRECISION.json, PRECISION the API built: target-single.json "
-        "and target-double.json sit side by side, a run replaces only its own (default: "
+        help="output directory of target-BOARD-PRECISION.json, PRECISION the API built: every board's "
+        "and precision's file sits side by side, a run replaces only its own (default: "
         "results/target/BOARD in the checkout's results/ wherever the command runs, like reproduce, "
         "bench and sweep)",
     )
@@ -60,7 +61,8 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
         "--steps",
         type=_step_count,
         default=2400,
-        help="closed-loop steps of the accuracy run (>= 2000)",
+        help="closed-loop steps of the accuracy run, every one of them traced for instructions and "
+        "cycles (>= 2000)",
     )
 
 
@@ -74,13 +76,27 @@ def target(args: argparse.Namespace) -> int:
         return _EXIT_BAD_INPUT
     path = write_target_json(result, out)
     counts, err = result["instructions_per_step"], result["max_abs_error_vs_host"]
+    cycles = result["cycles_per_step"]
+    low, high = result["step_cycles_range"]
     print(
-        f"{result['target']} ({result['precision']}, {' '.join(result['compiler_flags'])}): "
-        f"SMC-IMM {counts['smc_imm_valid']} instructions per valid step (held {counts['smc_imm_held']}), "
-        f"SMC {counts['smc']}; {result['step_us_at_clock']:.2f} us at {result['clock_hz'] / 1e6:g} MHz "
-        f"= {result['budget_fraction']:.3f} of T; text {result['text_bytes']} B, stack "
+        f"{result['target']} ({result['precision']}, {' '.join(result['compiler_flags'])}), "
+        f"{result['traced_steps']} steps traced, worst of each:"
+    )
+    for kind, label in (("smc_imm_valid", "SMC-IMM valid"), ("smc_imm_held", "SMC-IMM held"), ("smc", "SMC")):
+        c = cycles[kind]
+        flash = f", flash {c['flash_low']['max']}-{c['flash_high']['max']}" if "flash_low" in c else ""
+        print(
+            f"  {label}: {counts[kind]} instructions, {c['low']['max']}-{c['high']['max']} cycles "
+            f"(mean {c['low']['mean']:.0f}-{c['high']['mean']:.0f}){flash}"
+        )
+    unmet = [name for name, check in result.get("limits", {}).items() if not check["met"]]
+    print(
+        f"  valid step {low}-{high} cycles = {result['step_us_range'][0]:.2f}-"
+        f"{result['step_us_range'][1]:.2f} us at {result['clock_hz'] / 1e6:g} MHz = "
+        f"{result['budget_fraction']:.3f} of T; text {result['text_bytes']} B, stack "
         f"{result['stack_bytes']} B (painted {max(result['stack_bytes_painted'].values())} B); "
-        f"vs host: u {err['u']:.3g}, mu {err['mu']:.3g}"
+        f"vs host: u {err['u']:.3g}, mu {err['mu']:.3g}; limits "
+        + (f"exceeded: {', '.join(unmet)}" if unmet else "met")
     )
     print(f"wrote {path}")
     return 0

@@ -1,8 +1,9 @@
-"""The emulated boards: QEMU machine, compiler flags, clock and the precision each target prefers."""
+"""The emulated boards: QEMU machine, compiler flags, clock, timing model and memory assumptions, the
+precision each target prefers and the limits its default build is checked against."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 __all__ = ["Board", "BOARDS"]
 
@@ -22,11 +23,24 @@ class Board:
     linker_script : str
         File name of the board's linker script (package data).
     clock_hz : int
-        Core clock of the class of MCU the target stands for; the step time assumes one instruction
-        per cycle.
+        Core clock of the class of MCU the target stands for (microseconds and the fraction of T are
+        the step's cycles at this clock).
     precision : str
         ``"single"`` or ``"double"``: the embedded API's precision this target is built with when the
         generated tree has it (the M4F's FPU is single-precision only).
+    core : str
+        Timing model of :data:`smcimm.targets.timing.CORES`.
+    memory : str
+        The memory assumption of the cycle counts at 0 wait states.
+    flash_wait_states : int or None
+        Flash wait states of the second reading (fetch through the ART accelerator,
+        :class:`smcimm.targets.timing.ArtFlash`); None: none reported.
+    fpu_double : bool
+        The FPU has double-precision arithmetic (else the double API runs it in software).
+    limits : dict
+        Limits of the default build on the worst step of the run: ``cycles_smc_imm_valid`` (the high
+        reading at 0 wait states), ``budget_fraction`` (that step's time over T), ``stack_bytes``,
+        ``text_bytes``; checked in target.json and by the tests.
     """
 
     name: str
@@ -35,6 +49,11 @@ class Board:
     linker_script: str
     clock_hz: int
     precision: str
+    core: str = "cortex-m4"
+    memory: str = ""
+    flash_wait_states: int | None = None
+    fpu_double: bool = False
+    limits: dict[str, float] = field(default_factory=dict)
 
 
 BOARDS: dict[str, Board] = {
@@ -45,6 +64,15 @@ BOARDS: dict[str, Board] = {
         "mps2_an386.ld",
         168_000_000,
         "single",
+        core="cortex-m4",
+        memory="code and data at 0 wait states (SRAM, or every flash fetch an ART cache hit)",
+        flash_wait_states=5,
+        limits={
+            "cycles_smc_imm_valid": 3000,
+            "budget_fraction": 0.20,
+            "stack_bytes": 768,
+            "text_bytes": 16384,
+        },
     ),
     "cortex-m7": Board(
         "cortex-m7",
@@ -53,5 +81,9 @@ BOARDS: dict[str, Board] = {
         "mps2_an500.ld",
         480_000_000,
         "double",
+        core="cortex-m7",
+        memory="code in ITCM or hitting the I-cache, data in DTCM or hitting the D-cache (0 wait states)",
+        fpu_double=True,
+        limits={"cycles_smc_imm_valid": 4700, "budget_fraction": 0.10, "stack_bytes": 1024},
     ),
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import tempfile
 from pathlib import Path
@@ -11,14 +12,24 @@ import numpy as np
 
 from smcimm.io.generated_manifest import load_manifest
 from smcimm.io.output_paths import write_file_atomically
-from smcimm.targets import build, qemu, stack
+from smcimm.targets import build, qemu, stack, timing
 from smcimm.targets.boards import BOARDS, Board
 
-__all__ = ["measure_target", "target_json_name", "write_target_json", "MIN_ACCURACY_STEPS"]
+__all__ = [
+    "measure_target",
+    "target_json_name",
+    "write_target_json",
+    "MIN_ACCURACY_STEPS",
+    "SOFTWARE_DOUBLE_TRACE_STEPS",
+]
 
 MIN_ACCURACY_STEPS = 2000
 _KINDS = ("smc_imm_valid", "smc_imm_held", "smc")
 _STEP_ENTRIES = ("imm_step", "smc_step")  # after the API's prefix
+#: Steps traced by default when the double API runs in software (about 77,000 instructions per step,
+#: each step its own path through the library's soft-float routines: the trace and the cycle model of
+#: a whole run take tens of minutes there, for a build that does not fit the sample period anyway).
+SOFTWARE_DOUBLE_TRACE_STEPS = 24
 
 
 def _choose_api(board: Board, precision: str | None) -> build.ApiFiles:
@@ -49,25 +60,107 @@ def _symbols(tools: dict[str, str], elf: Path) -> dict[str, tuple[int, int]]:
     return symbols
 
 
-def _instruction_counts(board, tools, elf, work, api, n_modes) -> tuple[dict, dict]:
-    log = work / "trace.log"
-    stdout = qemu.run_qemu(board, elf, trace_log=log)
-    kinds = qemu.parse_driver_output(stdout, api.real, n_modes)["marks"]
-    counts = qemu.count_marked_instructions(log, _symbols(tools, elf))
-    log.unlink()
-    if len(counts) != len(kinds):
-        raise build.TargetError(f"trace of {elf.name}: {len(counts)} counted steps, {len(kinds)} marked")
-    samples = {
-        kind: [c for (c, _), k in zip(counts, kinds) if k == kind] for kind in (*_KINDS, "smc_imm_first")
+_BRANCH_TO_SYMBOL = re.compile(r"^\s*[0-9a-f]+:\s+(?:b|bl|blx|cbz|cbnz)\S*\s.*<([^>+]+)>\s*$")
+_FUNCTION_HEAD = re.compile(r"^[0-9a-f]+ <([^>]+)>:$")
+
+
+def _step_closure(tools, elf: Path, entries: list[str]) -> set[str]:
+    """``entries`` and every function they reach by a call or a branch (conditional ones too) to a
+    function's start, from the ELF's disassembly."""
+    text = subprocess.run(
+        [tools["arm-none-eabi-objdump"], "-d", "--no-show-raw-insn", str(elf)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    targets: dict[str, set[str]] = {}
+    current = None
+    for line in text.splitlines():
+        head = _FUNCTION_HEAD.match(line)
+        if head:
+            current = head.group(1)
+            targets.setdefault(current, set())
+            continue
+        branch = _BRANCH_TO_SYMBOL.match(line)
+        if branch and current is not None and branch.group(1) != current:
+            targets[current].add(branch.group(1))
+    reached, todo = set(), list(entries)
+    while todo:
+        name = todo.pop()
+        if name not in reached:
+            reached.add(name)
+            todo.extend(targets.get(name, ()))
+    return reached
+
+
+def _stats(values: list[int]) -> dict:
+    """Mean, 99th percentile (nearest rank) and maximum of one kind's steps."""
+    array = np.asarray(values, dtype=float)
+    return {
+        "mean": float(array.mean()),
+        "p99": float(np.percentile(array, 99, method="higher")),
+        "max": int(array.max()),
+        "steps": int(array.size),
     }
-    missing = [kind for kind in _KINDS if not samples[kind]]
+
+
+def _readings(board: Board) -> dict[str, tuple[int, int | None]]:
+    """Name -> (bound, flash wait states) of every cycle reading of ``board``."""
+    readings = {"low": (0, None), "high": (1, None)}
+    if board.flash_wait_states is not None:
+        readings |= {"flash_low": (0, board.flash_wait_states), "flash_high": (1, board.flash_wait_states)}
+    return readings
+
+
+def _traced_steps(board, tools, elf, work, api, n_modes) -> dict:
+    """Instructions and cycles of every marked step of the traced run, by kind of step."""
+    symbols = _symbols(tools, elf)
+    entries = [api.prefix + name for name in _STEP_ENTRIES]
+    functions = _step_closure(tools, elf, entries) | {"drv_mark_begin", "drv_mark_end"}
+    ranges = sorted(symbols[name] for name in functions if name in symbols and symbols[name][1] > 0)
+    core = timing.CORES[board.core]
+    readings = _readings(board)
+    memo: dict[tuple[int, ...], dict] = {}
+    paths: list[tuple[int, ...]] = []
+    stdout, blocks = qemu.trace_marked_steps(
+        board, elf, ranges, symbols["drv_mark_begin"][0], symbols["drv_mark_end"][0], paths.append, work
+    )
+    for path in set(paths):
+        sequence = blocks.sequence(path)
+        by_function: dict[str, int] = {}
+        for pc in path:
+            name, instructions = blocks.blocks[pc]
+            by_function[name] = by_function.get(name, 0) + len(instructions)
+        memo[path] = {
+            "instructions": len(sequence),
+            "by_function": by_function,
+            **{
+                name: timing.cycles(sequence, core, bound, timing.ArtFlash(ws) if ws is not None else None)
+                for name, (bound, ws) in readings.items()
+            },
+        }
+    kinds = qemu.parse_driver_output(stdout, api.real, n_modes)["marks"]
+    if len(paths) != len(kinds):
+        raise build.TargetError(f"trace of {elf.name}: {len(paths)} traced steps, {len(kinds)} marked")
+    steps = {
+        kind: [memo[p] for p, k in zip(paths, kinds) if k == kind] for kind in (*_KINDS, "smc_imm_first")
+    }
+    missing = [kind for kind in _KINDS if not steps[kind]]
     if missing:
         raise build.TargetError(f"trace of {elf.name}: no {', '.join(missing)} step traced")
-    worst = {
-        kind: max((c for c, k in zip(counts, kinds) if k == kind), key=lambda c: c[0]) for kind in _KINDS
+    worst = {kind: max(steps[kind], key=lambda m: m["high"]) for kind in _KINDS}
+    return {
+        "instructions": {kind: _stats([m["instructions"] for m in steps[kind]]) for kind in _KINDS},
+        "cycles": {
+            kind: {name: _stats([m[name] for m in steps[kind]]) for name in readings} for kind in _KINDS
+        },
+        "by_function": {
+            kind: dict(sorted(worst[kind]["by_function"].items(), key=lambda item: -item[1]))
+            for kind in _KINDS
+        },
+        "distinct_paths": {kind: len({id(m) for m in steps[kind]}) for kind in _KINDS},
+        "traced_steps": len(paths),
     }
-    by_function = {kind: dict(sorted(worst[kind][1].items(), key=lambda item: -item[1])) for kind in _KINDS}
-    return {kind: worst[kind][0] for kind in _KINDS}, {"samples": samples, "by_function": by_function}
 
 
 def _errors(target: dict, host: dict) -> dict:
@@ -111,7 +204,7 @@ def measure_target(
     name: str,
     opt: str = "-O2",
     steps: int = 2400,
-    trace_steps: int = 8,
+    trace_steps: int | None = None,
     precision: str | None = None,
     work: Path | None = None,
 ) -> dict:
@@ -125,8 +218,10 @@ def measure_target(
         Optimisation flag of every build (``-O2``, ``-O3``, ``-Os``).
     steps : int
         Closed-loop steps of the accuracy run (>= 2000).
-    trace_steps : int
-        Steps of the traced run (instructions are counted on these; >= 8 covers every kind of step).
+    trace_steps : int or None
+        Steps of the traced run (instructions and cycles are measured on every one of them; >= 8
+        covers every kind of step); None: ``steps``, the accuracy run's closed loop traced whole
+        (:data:`SOFTWARE_DOUBLE_TRACE_STEPS` for the double API on an FPU without double).
     precision : {"single", "double"} or None
         The embedded API to build; None: the board's (:attr:`Board.precision`), double when
         ``generated/`` has no single-precision API.
@@ -142,6 +237,9 @@ def measure_target(
     tools = build.find_toolchain()
     api = _choose_api(board, precision)
     with tempfile.TemporaryDirectory(prefix=f"smcimm-target-{name}-", dir=work) as tmp:
+        if trace_steps is None:
+            software = api.precision == "double" and not board.fpu_double
+            trace_steps = SOFTWARE_DOUBLE_TRACE_STEPS if software else steps
         measured = _build_and_run(board, api, tools, Path(tmp), opt, steps, trace_steps)
     return _result(board, api, tools, opt, measured)
 
@@ -161,26 +259,85 @@ def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_ste
     target_run = qemu.parse_driver_output(qemu.run_qemu(board, built["accuracy"]), api.real, n_modes)
     host_exe, host_compiler = build.host_build(api, tmp, steps, opt)
     host_run = qemu.parse_driver_output(build.run_host(host_exe), api.real, n_modes)
-    counts, samples = _instruction_counts(board, tools, built["trace"], tmp, api, n_modes)
+    traced = _traced_steps(board, tools, built["trace"], tmp, api, n_modes)
     sizes = build.object_sizes(tools, built["controller"])
     sizes["controller_undefined_symbols"] = build.undefined_symbols(tools, built["controller"])
     return {
         "target_run": target_run,
         "host_run": host_run,
         "host_compiler": host_compiler,
-        "counts": counts,
-        "samples": samples,
+        "traced": traced,
         "sizes": sizes,
         "stack": _stack(tools, built["accuracy"], tmp, api.prefix),
         "warnings": [line for line in warnings if "warning:" in line],
     }
 
 
-def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, m: dict) -> dict:
-    """The content of target-PRECISION.json from the measurements ``m`` of :func:`_build_and_run`."""
-    sample_time = load_manifest(build.GENERATED_DIR).sample_time
-    step_us = m["counts"]["smc_imm_valid"] / board.clock_hz * 1e6
+def _timing_model(board: Board) -> dict:
+    core = timing.CORES[board.core]
+    readings = {
+        "low": "optimistic: " + _LOW[board.core],
+        "high": "pessimistic: " + _HIGH[board.core],
+    }
+    if board.flash_wait_states is not None:
+        readings["flash_low"] = (
+            f"low, instructions fetched from flash at {board.flash_wait_states} wait states through an "
+            "ART accelerator (64 lines of 128 bits, least recently used out, sequential prefetch: one "
+            f"line per {board.flash_wait_states + 1} cycles; a taken branch to an uncached line waits "
+            f"{board.flash_wait_states + 1} cycles)"
+        )
+        readings["flash_high"] = "high, fetched as flash_low"
     return {
+        "core": core.name,
+        "issue_width": core.width,
+        "sources": list(core.sources),
+        "memory": board.memory,
+        "readings": readings,
+        "not_modelled": "data loads from flash (literal pools and constant tables at 0 wait states), "
+        "bus contention, write-buffer stalls, interrupts; skipped IT-block instructions timed as executed",
+        "documentation": "docs/targets.md",
+    }
+
+
+_LOW = {
+    "cortex-m4": "a single load or store after another one takes 1 cycle, taken branches 1+1, IT folded, "
+    "integer instructions run under VDIV/VSQRT (14 cycles, the FPU busy)",
+    "cortex-m7": "LLVM's ARMScheduleM7.td where it and GCC's cortex-m7.md differ: two loads per cycle, "
+    "ALU latency 1, F64 add 3, mul 6, MAC 10, the FP pipe busy 1 cycle per F64 multiply, 4 per F64 "
+    "divide, 5 per F32 divide; every branch predicted (0 extra cycles)",
+}
+_HIGH = {
+    "cortex-m4": "no load or store pipelining, taken branches 1+3, IT 1 cycle, VDIV/VSQRT hold the "
+    "pipeline 14 cycles",
+    "cortex-m7": "GCC's cortex-m7.md where it is slower: one load/store unit, ALU latency 2, F64 add 4, "
+    "mul 7, MAC 11, the FP pipe busy 3 cycles per F64 multiply, 4 per MAC, 31 per F64 divide, 16 per "
+    "F32 divide; every taken branch mispredicted (6 cycles, LLVM's forward-branch cost)",
+}
+
+
+def _limits(board: Board, values: dict) -> dict:
+    """Each of the board's limits against the run's value (the worst step)."""
+    return {
+        name: {"limit": limit, "value": values[name], "met": bool(values[name] <= limit)}
+        for name, limit in board.limits.items()
+    }
+
+
+def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, m: dict) -> dict:
+    """The content of target-BOARD-PRECISION.json from the measurements ``m`` of :func:`_build_and_run`."""
+    sample_time = load_manifest(build.GENERATED_DIR).sample_time
+    traced = m["traced"]
+    cycles = traced["cycles"]
+    worst_low, worst_high = (cycles["smc_imm_valid"][name]["max"] for name in ("low", "high"))
+    step_us = worst_high / board.clock_hz * 1e6
+
+    def microseconds(kind: str) -> dict:
+        return {
+            name: {stat: cycles[kind][name][stat] / board.clock_hz * 1e6 for stat in ("mean", "p99", "max")}
+            for name in cycles[kind]
+        }
+
+    result = {
         "target": board.name,
         "machine": f"qemu-system-arm -M {board.machine}",
         "precision": api.precision,
@@ -189,10 +346,15 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
         "link_flags": ["--specs=rdimon.specs", "-nostartfiles", "-T", board.linker_script, "-lm"],
         "sources": build.generated_sources(board, api, tools, opt),
         "controller_warnings": m["warnings"],
-        "instructions_per_step": m["counts"],
-        "instructions_per_step_samples": m["samples"]["samples"],
-        "instructions_by_function": m["samples"]["by_function"],
-        "instruction_counting": qemu.COUNTING_METHOD,
+        "traced_steps": traced["traced_steps"],
+        "instructions_per_step": {kind: s["max"] for kind, s in traced["instructions"].items()},
+        "instructions_per_step_stats": traced["instructions"],
+        "instructions_by_function": traced["by_function"],
+        "distinct_paths": traced["distinct_paths"],
+        "instruction_counting": qemu.TRACING_METHOD,
+        "cycles_per_step": cycles,
+        "us_per_step": {kind: microseconds(kind) for kind in cycles},
+        "timing_model": _timing_model(board),
         **m["sizes"],
         "sizes_of": f"{api.source.name} compiled alone (arm-none-eabi-size; libm and libgcc not included)",
         **m["stack"],
@@ -205,23 +367,33 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
         f"{' '.join(build.HOST_FLAGS)} -lm "
         f"({build.compiler_version(m['host_compiler'])})",
         "clock_hz": board.clock_hz,
+        "step_cycles_range": [worst_low, worst_high],
         "step_us_at_clock": step_us,
-        "step_time_assumption": "one instruction per cycle at clock_hz (instructions_per_step.smc_imm_valid)",
+        "step_us_range": [worst_low / board.clock_hz * 1e6, step_us],
+        "step_time_assumption": "the worst valid SMC-IMM step of the traced run, the high reading of "
+        "cycles_per_step at 0 wait states, at clock_hz (step_us_range: its low and high readings)",
         "sample_time_s": sample_time,
         "budget_fraction": step_us * 1e-6 / sample_time,
     }
+    values = {
+        "cycles_smc_imm_valid": worst_high,
+        "budget_fraction": result["budget_fraction"],
+        "stack_bytes": result["stack_bytes"],
+        "text_bytes": result["text_bytes"],
+    }
+    result["limits"] = _limits(board, values)
+    return result
 
 
-def target_json_name(precision: str) -> str:
-    """File name of a target run's measurements: ``target-single.json`` or ``target-double.json``, so
-    that the runs of both embedded APIs on one board sit side by side in its directory."""
-    return f"target-{precision}.json"
+def target_json_name(precision: str, target: str) -> str:
+    """File name of a target run's measurements, ``target-BOARD-PRECISION.json`` (for example
+    ``target-cortex-m4f-single.json``), so that the runs of every board and embedded API sit side by
+    side in one directory and none overwrites another."""
+    return f"target-{target}-{precision}.json"
 
 
 def write_target_json(result: dict, out: Path) -> Path:
-    """Write ``out/target-PRECISION.json`` (:func:`target_json_name` of ``result["precision"]``)
-    atomically (temp file, then rename, with the umask's permissions); the other precision's file is
-    left alone."""
-    return write_file_atomically(
-        Path(out) / target_json_name(result["precision"]), json.dumps(result, indent=2) + "\n"
-    )
+    """Write ``out/target-BOARD-PRECISION.json`` (:func:`target_json_name`) atomically (temp file, then
+    rename, with the umask's permissions); the other boards' and precisions' files are left alone."""
+    name = target_json_name(result["precision"], result["target"])
+    return write_file_atomically(Path(out) / name, json.dumps(result, indent=2) + "\n")
