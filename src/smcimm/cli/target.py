@@ -67,7 +67,7 @@ def add_target_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def target(args: argparse.Namespace) -> int:
-    """Run :func:`smcimm.targets.run.measure_target`, write target-PRECISION.json and print a summary."""
+    """Run :func:`smcimm.targets.run.measure_target`, write target-BOARD-PRECISION.json, print a summary."""
     out = check_output_dir(args.out if args.out is not None else DEFAULT_RESULTS_DIR / "target" / args.board)
     try:
         result = measure_target(args.board, opt=args.opt, steps=args.steps, precision=args.precision)

@@ -1,4 +1,4 @@
-"""``python -m smcimm target BOARD``: build, run on QEMU, measure, write ``target-PRECISION.json``."""
+"""``python -m smcimm target BOARD``: build, run on QEMU, measure, write ``target-BOARD-PRECISION.json``."""
 
 from __future__ import annotations
 
@@ -231,7 +231,7 @@ def measure_target(
     Returns
     -------
     dict
-        The content of ``target-PRECISION.json`` (:func:`write_target_json`).
+        The content of ``target-BOARD-PRECISION.json`` (:func:`write_target_json`).
     """
     board = BOARDS[name]
     tools = build.find_toolchain()
@@ -381,7 +381,8 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
         "stack_bytes": result["stack_bytes"],
         "text_bytes": result["text_bytes"],
     }
-    result["limits"] = _limits(board, values)
+    # the board's limits are set for its default precision
+    result["limits"] = _limits(board, values) if api.precision == board.precision else {}
     return result
 
 
