@@ -184,7 +184,8 @@ def test_every_step_is_traced_and_its_statistics_are_ordered(measured):
     for kind, readings in measured["cycles_per_step"].items():
         assert measured["instructions_per_step"][kind] == stats[kind]["max"]
         for reading in readings.values():
-            assert reading["mean"] <= reading["p99"] <= reading["max"]
+            assert reading["min"] <= reading["mean"] <= reading["max"]
+            assert reading["min"] <= reading["p99"] <= reading["max"]
         assert readings["low"]["max"] <= readings["high"]["max"]
         # at most two instructions issue per cycle (one on the M4)
         width = measured["timing_model"]["issue_width"]

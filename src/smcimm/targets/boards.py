@@ -68,8 +68,8 @@ BOARDS: dict[str, Board] = {
         memory="code and data at 0 wait states (SRAM, or every flash fetch an ART cache hit)",
         flash_wait_states=5,
         limits={
-            "cycles_smc_imm_valid": 3000,
-            "budget_fraction": 0.20,
+            "cycles_smc_imm_valid": 2800,
+            "budget_fraction": 0.17,
             "stack_bytes": 768,
             "text_bytes": 16384,
         },

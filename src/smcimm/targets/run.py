@@ -94,9 +94,10 @@ def _step_closure(tools, elf: Path, entries: list[str]) -> set[str]:
 
 
 def _stats(values: list[int]) -> dict:
-    """Mean, 99th percentile (nearest rank) and maximum of one kind's steps."""
+    """Mean, 99th percentile (nearest rank), minimum and maximum of one kind's steps."""
     array = np.asarray(values, dtype=float)
     return {
+        "min": int(array.min()),
         "mean": float(array.mean()),
         "p99": float(np.percentile(array, 99, method="higher")),
         "max": int(array.max()),

@@ -240,7 +240,7 @@ _M4 = Core(
         "vstore64": Timing((3, 3), (3, 3)),
         "vldm": Timing((1, 1), (2, 2), per_word=1),
         "vstm": Timing((1, 1), (1, 1), per_word=1),
-        "vmov": Timing((1, 1), (2, 2), units=("fpu",)),
+        "vmov": Timing((1, 1), (1, 2), units=("fpu",)),
         "vmov_pair": Timing((2, 2), (2, 2), units=("fpu",)),
         "vmrs": Timing(units=("fpu",)),
         "fadd": _fp((1, 1)),
