@@ -603,6 +603,7 @@ def cycles(
             start = max(earliest, next_issue)
             group_cycle, group_count, group_units = start, 1, uses
         group_open = core.width > 1 and issue <= 1 and not timing.single
+        # the next group starts after this instruction's issue cycles (a folded IT on the M4: none)
         next_issue = max(next_issue, start + max(issue, 1 if core.width > 1 or issue else 0))
         if timing.units and timing.busy[bound] > 1:
             unit_free[timing.units[0]] = start + timing.busy[bound]
