@@ -2,9 +2,11 @@
 constants, per precision.
 
 ``exp(x) = 2^m 2^(j/N) exp(r)`` with ``k = round(N x / ln2) = N m + j``, ``r = x - k ln2/N``:
-a table of the N values ``2^(j/N)`` correctly rounded to the precision, the Taylor polynomial of
-``exp(r) - 1`` to the degree where its truncation is below an ulp for ``|r| <= ln2/(2N)``, and
-``2^m`` added to the exponent bits. Constants are exact decimal expansions rounded once to the
+a table of the N values ``2^(j/N) 2^S`` correctly rounded to the precision, the Taylor polynomial of
+``exp(r) - 1`` to the degree where its truncation is below an ulp for ``|r| <= ln2/(2N)``, ``2^m``
+added to the exponent bits and the product by ``2^-S`` last, so that every intermediate is a normal
+number and only the result meets the subnormal grid. The argument is clamped below (a select) where
+the result rounds to 0: the same instructions for every argument, NaN included. Constants are exact decimal expansions rounded once to the
 precision (``decimal`` at 40 digits). The settings of each precision are one :class:`ExpSettings`.
 """
 
@@ -35,48 +37,66 @@ class ExpSettings:
         N, the entries of the table of ``2^(j/N)`` (a power of two).
     degree : int
         Degree of the Taylor polynomial of ``exp(r) - 1``, ``|r| <= ln2/(2N)``.
-    fast_bound : float
-        The fast range is ``-fast_bound <= x <= 0``: the result and its correction term
-        ``2^m 2^(j/N) q`` normal numbers, but for the smallest q.
+    scale : int
+        S: the table holds ``2^(j/N) 2^S`` and the result is multiplied by ``2^-S``, so that
+        ``2^(m + S) 2^(j/N)`` is a normal number for every m down to the clamp.
     zero_below : float
-        Below it, ``exp(x)`` is under half the smallest subnormal and correctly rounded exp gives +0.
+        The clamp: arguments below it are replaced by it (a select). ``exp(zero_below)`` is under half
+        the smallest subnormal, so the result there is +0, as correctly rounded exp gives.
     zero_exponent : int
         That half subnormal is ``2^-zero_exponent``.
     max_ulp : float
-        Largest error over the fast range, in ulps of the result, as ``tests/codegen/emit/test_fast_exp.py``
-        measures it on a dense grid.
+        Largest error where the result is a normal number, in ulps of the result, as
+        ``tests/codegen/emit/test_fast_exp.py`` measures it on a dense grid.
+    max_subnormal_ulp : float
+        Largest error where the result is subnormal, in units of the smallest subnormal (the same test).
     uint : str
         The C unsigned type of the precision's width.
     mantissa_bits : int
         Stored mantissa bits of the precision.
     libm : str
-        The C library's exp of the precision, called outside the fast range.
+        The C library's exp of the precision (``-DSMCIMM_LIBM_EXP``).
     """
 
     table_size: int
     degree: int
-    fast_bound: float
+    scale: int
     zero_below: float
     zero_exponent: int
     max_ulp: float
+    max_subnormal_ulp: float
     uint: str
     mantissa_bits: int
     libm: str
 
+    @property
+    def normal_bound(self) -> float:
+        """ln of the smallest normal number: the result is normal for ``x >= normal_bound``."""
+        return (-1022.0 if self.mantissa_bits == 52 else -126.0) * math.log(2.0)
+
+    @property
+    def positive_bound(self) -> float:
+        """Largest x > 0 (outside the domain) still correct: ``2^(m + S)`` must stay finite and
+        ``k ln2/N`` exact in its high part (``|x| <= -zero_below``)."""
+        max_exponent = 1023 if self.mantissa_bits == 52 else 127
+        return min(-self.zero_below, (max_exponent - self.scale - 1) * math.log(2.0))
+
 
 #: Double: N = 64 and degree 5 (one product and one constant fewer per call than N = 32 needs, for
 #: 256 bytes more of table); the error against the host C library's exp (itself within about 0.5
-#: ulp of the exact value). Single: N = 32 and degree 3; the fast range stops at -80, as from about
-#: -86.5 the correction term is subnormal and the error reached 1.25 ulp; the error against the
-#: double exp of the float argument. Zero below: ln 2^-1075 = -745.13, ln 2^-150 = -103.97.
+#: ulp of the exact value). Single: N = 32 and degree 3; the error against the double exp of the float
+#: argument. S = 64 in both: the clamp's m is -1076 (double) and -151 (single), so 2^(m + S) is
+#: normal with 10 (double) and 61 (single) binades to spare, and the product y q of the polynomial's
+#: correction stays normal but for the smallest q. Clamp: ln 2^-1075 = -745.13, ln 2^-150 = -103.97.
 EXP_SETTINGS = {
     "double": ExpSettings(
         table_size=64,
         degree=5,
-        fast_bound=704.0,
+        scale=64,
         zero_below=-745.2,
         zero_exponent=1075,
         max_ulp=1.0,
+        max_subnormal_ulp=1.5,
         uint="uint64_t",
         mantissa_bits=52,
         libm="exp",
@@ -84,10 +104,11 @@ EXP_SETTINGS = {
     "single": ExpSettings(
         table_size=32,
         degree=3,
-        fast_bound=80.0,
+        scale=64,
         zero_below=-104.0,
         zero_exponent=150,
-        max_ulp=1.02,
+        max_ulp=1.04,
+        max_subnormal_ulp=1.5,
         uint="uint32_t",
         mantissa_bits=23,
         libm="expf",
@@ -96,11 +117,12 @@ EXP_SETTINGS = {
 
 
 def exp_table(precision: EmbeddedPrecision) -> list[float]:
-    """``2^(j/N)``, j = 0..N-1 (N = the precision's ``table_size``), correctly rounded to ``precision``
-    (as Python floats)."""
+    """``2^(j/N) 2^S``, j = 0..N-1 (N = the precision's ``table_size``, S its ``scale``), correctly
+    rounded to ``precision`` (as Python floats)."""
     getcontext().prec = _DIGITS
-    size = EXP_SETTINGS[precision.name].table_size
-    values = [Decimal(2) ** (Decimal(j) / size) for j in range(size)]
+    settings = EXP_SETTINGS[precision.name]
+    size = settings.table_size
+    values = [Decimal(2) ** (Decimal(j) / size + settings.scale) for j in range(size)]
     if precision.name == "single":
         return [float(np.float32(str(v))) for v in values]
     return [float(v) for v in values]
@@ -111,10 +133,10 @@ def _rounded(value: Decimal, precision: EmbeddedPrecision) -> float:
 
 
 def _split_ln2(precision: EmbeddedPrecision, settings: ExpSettings) -> tuple[float, float]:
-    """ln2/N = hi + lo with hi's low bits zero, so that k * hi is exact for |k| <= N fast_bound/ln2 + 1."""
+    """ln2/N = hi + lo with hi's low bits zero, so that k * hi is exact for |k| <= N |zero_below|/ln2 + 1."""
     getcontext().prec = _DIGITS
     ln2_n = Decimal(2).ln() / settings.table_size
-    k_bits = math.ceil(math.log2(settings.table_size * settings.fast_bound / math.log(2) + 2))
+    k_bits = math.ceil(math.log2(settings.table_size * -settings.zero_below / math.log(2) + 2))
     keep = settings.mantissa_bits + 1 - k_bits
     exponent = math.floor(math.log2(float(ln2_n)))
     quantum = Fraction(2) ** (exponent - keep + 1)
@@ -165,7 +187,8 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
         degree=settings.degree,
         poly=_polynomial(precision, settings.degree),
         truncation=f"{r_max ** (settings.degree + 1) / math.factorial(settings.degree + 1):.0e}",
-        fast_bound=c(settings.fast_bound),
+        scale=settings.scale,
+        unscale=c(2.0**-settings.scale),
         libm=settings.libm,
         shift_exponent=mantissa_bits,
         n_over_ln2=c(_rounded(size / Decimal(2).ln(), precision)),
@@ -175,7 +198,9 @@ def fast_exp_source(precision: EmbeddedPrecision) -> str:
         ln2_lo=c(lo),
         exponent_shift=mantissa_bits - index_bits,
         max_ulp=settings.max_ulp,
-        f=precision.suffix,
+        max_subnormal_ulp=settings.max_subnormal_ulp,
+        normal_bound=f"{settings.normal_bound:.2f}",
+        positive_bound=f"{settings.positive_bound:.0f}",
         zero_below=c(settings.zero_below),
         zero_exponent=settings.zero_exponent,
     )
