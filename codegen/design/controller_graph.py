@@ -42,6 +42,8 @@ from codegen.design.sx_algebra import dot as _dot
 from codegen.design.sx_algebra import elements as _list
 from codegen.design.sx_algebra import is_const as _is_const
 from codegen.design.sx_algebra import mul as _mul
+from codegen.design.sx_algebra import reciprocal as _reciprocal
+from codegen.design.sx_algebra import times_reciprocal as _times_reciprocal
 
 __all__ = [
     "FUNCTION_OPTIONS",
@@ -115,7 +117,10 @@ def smc_law(
     xd, xd_next = _list(xd), _list(xd_next)
     e = [xd[i] - y[i] for i in range(3)]
     s = _dot(C, e)  # (2.3)
-    u_eq = (_dot(C, xd_next) - _dot(c_f, y)) / cg  # (2.6)
+    # 1 / (C G_hat) once: a constant where C G is the same in every mode (folded here), else one
+    # reciprocal for the law's three divisions by it.
+    inv_cg = _reciprocal(cg)
+    u_eq = _times_reciprocal(_dot(C, xd_next) - _dot(c_f, y), inv_cg)  # (2.6)
     gamma = _add(
         _add(
             _add(_dot(c_ft, [ca.fabs(v) for v in e]), _dot(c_ft, [ca.fabs(v) for v in xd])), _mul(c_gt, u_max)
@@ -127,7 +132,7 @@ def smc_law(
     psi = gamma + eps  # (2.10)
     k_c = psi + eps  # (2.9)
     sat = ca.fmin(ca.fmax(s / psi, -1.0), 1.0)  # (2.8)
-    u = (u_eq - s / cg) + k_c * sat / cg  # (2.5)
+    u = (u_eq - _times_reciprocal(s, inv_cg)) + _times_reciprocal(k_c * sat, inv_cg)  # (2.5)
     return ca.if_else(u <= ca.inf, ca.fmin(ca.fmax(u, -u_max), u_max), 0.0)
 
 

@@ -17,13 +17,17 @@ from codegen.design.sx_algebra import add as _add
 from codegen.design.sx_algebra import const as _const
 from codegen.design.sx_algebra import dot as _dot
 from codegen.design.sx_algebra import is_const as _is_const
+from codegen.design.sx_algebra import ldl_factor as _ldl_factor
+from codegen.design.sx_algebra import ldl_quad as _ldl_quad
+from codegen.design.sx_algebra import ldl_solve as _ldl_solve
 from codegen.design.sx_algebra import matmul as _matmul
 from codegen.design.sx_algebra import matvec as _matvec
 from codegen.design.sx_algebra import mul as _mul
+from codegen.design.sx_algebra import reciprocal as _reciprocal
 from codegen.design.sx_algebra import sym_abt as _sym_abt
 from codegen.design.sx_algebra import sym_add as _sym_add
 from codegen.design.sx_algebra import sym_from_flat as _sym_from_flat
-from codegen.design.sx_algebra import sym_quad as _sym_quad
+from codegen.design.sx_algebra import times_reciprocal as _times_reciprocal
 
 __all__ = ["imm_cycle", "combined_estimate"]
 
@@ -50,7 +54,9 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
         # (3.1). cbar_j = 0 is possible only with mu_floor = 0 and a sparse transition (a mode with
         # zero prior probability), where 0/0 would make mu, xhat and mode j's filter NaN for good. As in
         # the reference, that filter mixes with the unconditional mu instead (its weight in (3.7) is 0).
-        w = [ca.if_else(cj > 0.0, terms[i] / cj, mu[i]) for i in range(1, r)]  # mu_ij, i > 0
+        # One reciprocal of cbar_j for its r - 1 weights.
+        inv_cj = _reciprocal(cj)
+        w = [ca.if_else(cj > 0.0, _times_reciprocal(terms[i], inv_cj), mu[i]) for i in range(1, r)]  # mu_ij
         delta = [_dot(w, [dx[i][a] for i in range(1, r)]) for a in range(3)]
         x0.append([xs[0][a] + delta[a] for a in range(3)])  # (3.3)
         spread = _sym_abt([[v] for v in delta], [[v] for v in delta])
@@ -64,31 +70,25 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
     return cbar, x0, P0
 
 
-def _update(xp, Pp, y, R):
+def _update(xp, Pp, y, R, R_pivots=None):
     """Kalman update with H = I; returns ``(x, P, q, det S)``.
 
-    ``P = K R``, which equals ``(I - K) Pp`` for H = I (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike
-    it, has no cancellation when ``K -> I`` (``Pp >> R``); its upper triangle is computed and mirrored.
-    ``q = nu^T S^-1 nu``. CasADi writes ``cof * (1/det)`` as ``cof / det`` (six divisions, not one and six
-    products).
+    ``S = Pp + R`` (m x m, m = 3 measured states) is factorised once, ``S = L D L^T``
+    (:func:`codegen.design.sx_algebra.ldl_factor`, generic in m): m reciprocals of its pivots are the
+    update's only divisions. The gain's rows are ``K_c = S^-1 Pp_c`` (``K = Pp S^-1``, both symmetric),
+    by forward and back substitution; ``q = nu^T S^-1 nu = sum_i z_i^2 / d_i`` with ``L z = nu``;
+    ``det S`` the product of the pivots. ``P = K R``, which equals ``(I - K) Pp`` for H = I
+    (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike it, has no cancellation when ``K -> I``
+    (``Pp >> R``); its upper triangle is computed and mirrored.
     """
+    m = len(xp)
     S = _sym_add(Pp, R)
-    a, b, c, d, e, f = S[0][0], S[0][1], S[0][2], S[1][1], S[1][2], S[2][2]
-    cof = {
-        (0, 0): d * f - e * e,
-        (0, 1): c * e - b * f,
-        (0, 2): b * e - c * d,
-        (1, 1): a * f - c * c,
-        (1, 2): b * c - a * e,
-        (2, 2): a * d - b * b,
-    }
-    det = a * cof[(0, 0)] + b * cof[(0, 1)] + c * cof[(0, 2)]
-    scale = 1.0 / det
-    S_inv = [[cof[(min(i, k), max(i, k))] * scale for k in range(3)] for i in range(3)]
-    nu = [y[i] - xp[i] for i in range(3)]
-    K = _matmul(Pp, S_inv)
-    x = [xp[i] + _dot(K[i], nu) for i in range(3)]
-    return x, _sym_abt(K, R), _sym_quad(S_inv, nu), det
+    factor = _ldl_factor(S, R_pivots)
+    RS = [_ldl_solve(factor, [R[c][a] for a in range(m)]) for c in range(m)]
+    K = [[(1.0 if a == c else 0.0) - RS[c][a] for a in range(m)] for c in range(m)]
+    nu = [y[i] - xp[i] for i in range(m)]
+    x = [xp[i] + _dot(K[i], nu) for i in range(m)]
+    return x, _sym_abt(K, R), _ldl_quad(factor, nu), factor.determinant
 
 
 def _select(condition: Any, x: list[Any], P: list[list[Any]], xp: list[Any], Pp: list[list[Any]]):
@@ -133,6 +133,8 @@ def imm_cycle(
     )
     xs_new, Ps_new, prefactor, q = [], [], [], []
     skip_only = _is_const(all_finite, 0.0)
+    # R's LDL^T pivots, once per step: lower bounds of every S_j's (S_j = Pp_j + R, see _update).
+    R_pivots = None if skip_only else _ldl_factor(R).pivots
     for j in range(r):
         F = _const(model.F[j])
         xp = [_add(v, _mul(float(model.G[j][a]), u_prev)) for a, v in enumerate(_matvec(F, x0[j]))]
@@ -141,7 +143,7 @@ def imm_cycle(
             xs_new.append(xp)
             Ps_new.append(Pp)
             continue
-        x, P, q_j, det = _update(xp, Pp, y, R)
+        x, P, q_j, det = _update(xp, Pp, y, R, R_pivots)
         if not _is_const(all_finite, 1.0):
             x, P = _select(all_finite, x, P, xp, Pp)
         xs_new.append(x)
@@ -150,9 +152,9 @@ def imm_cycle(
         # 1 / sqrt(FLT_TRUE_MIN) ~ 2.7e22 in the single-precision kernels (both finite), so it needs no
         # log; the embedded single API also bounds det R below (SMCIMM_MIN_DET_R). It is
         # not finite only where cond(S_j) exceeds float64 (max Pp > ~1e10 lambda_min(R); the reference
-        # switches to whitened eigen-coordinates there) and rounding makes the cofactor det S_j <= 0
-        # (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the shift below, nor
-        # does a mode with cbar_j = 0 (possible only with mu_floor = 0).
+        # switches to whitened eigen-coordinates there) and rounding makes det S_j (the product of
+        # the pivots) <= 0 (NaN) or 0 (inf): such a mode gets likelihood 0 and takes no part in the
+        # shift below, nor does a mode with cbar_j = 0 (possible only with mu_floor = 0).
         rho = cbar[j] / ca.sqrt(det)
         # 0 < rho < inf in one comparison: |rho| - rho is 0 for a finite rho >= 0 (2|rho| > rho for a
         # negative one) and NaN for an infinite or NaN one, and rho > 0 fails for rho = 0 and NaN.
@@ -178,14 +180,16 @@ def imm_cycle(
     total = _dot([1.0] * r, terms)
     # Markov prediction cbar when skipped, or when no mode has a usable likelihood (total = 0).
     use = total > 0.0 if _is_const(all_finite, 1.0) else ca.logic_and(all_finite, total > 0.0)
-    mu_pre = [ca.if_else(use, terms[j] / total, cbar[j]) for j in range(r)]  # (3.7)-(3.8)
+    inv_total = _reciprocal(total)
+    # (3.7)-(3.8)
+    mu_pre = [ca.if_else(use, _times_reciprocal(terms[j], inv_total), cbar[j]) for j in range(r)]
     return _normalised([ca.fmax(m, floor) for m in mu_pre]), xs_new, Ps_new
 
 
 def _normalised(values: list[Any]) -> list[Any]:
-    """``values / sum(values)``: the renormalisation after the floor of ``mu``."""
-    total = _dot([1.0] * len(values), values)
-    return [v / total for v in values]
+    """``values / sum(values)``: the renormalisation after the floor of ``mu`` (one reciprocal)."""
+    inv_total = _reciprocal(_dot([1.0] * len(values), values))
+    return [_times_reciprocal(v, inv_total) for v in values]
 
 
 def combined_estimate(mu: Sequence[Any], xs: Sequence[Sequence[Any]]) -> list[Any]:
