@@ -6,8 +6,9 @@ a table of the N values ``2^(j/N) 2^S`` correctly rounded to the precision, the 
 ``exp(r) - 1`` to the degree where its truncation is below an ulp for ``|r| <= ln2/(2N)``, ``2^m``
 added to the exponent bits and the product by ``2^-S`` last, so that every intermediate is a normal
 number and only the result meets the subnormal grid. The argument is clamped below (a select) where
-the result rounds to 0: the same instructions for every argument, NaN included. Constants are exact decimal expansions rounded once to the
-precision (``decimal`` at 40 digits). The settings of each precision are one :class:`ExpSettings`.
+the result rounds to 0: the same instructions for every argument, NaN included. Constants are exact
+decimal expansions rounded once to the precision (``decimal`` at 40 digits). The settings of each
+precision are one :class:`ExpSettings`.
 """
 
 from __future__ import annotations

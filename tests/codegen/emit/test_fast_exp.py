@@ -40,7 +40,8 @@ int main(void) {
     }
     for (i = 0; i <= GRID; ++i) {
         double x = %(double_normal)r + (%(double_clamp)r - 2.0 - %(double_normal)r) * (double)i / GRID;
-        float xf = (float)(%(single_normal)r + (%(single_clamp)r - 2.0 - %(single_normal)r) * (double)i / GRID);
+        double xs = %(single_normal)r + (%(single_clamp)r - 2.0 - %(single_normal)r) * (double)i / GRID;
+        float xf = (float)xs;
         /* x86-64 long double: 64-bit significand and a wider exponent, so expl is normal here */
         long double ref = expl((long double)x);
         double ref_f = exp((double)xf);
