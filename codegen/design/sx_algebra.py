@@ -121,9 +121,10 @@ def _sub(a: Any, b: Any) -> Any:
     return a if is_const(b, 0.0) else a - b
 
 
-def _fmax(a: Any, b: Any) -> Any:
-    """C99 ``fmax`` (a NaN argument is ignored), folded for two Python numbers."""
-    return max(float(a), float(b)) if is_const(a) and is_const(b) else ca.fmax(a, b)
+def _floored(a: Any, b: Any) -> Any:
+    """``a`` where ``a > b``, else ``b`` (so ``b`` for a NaN ``a``): one compare and select, folded for two
+    Python numbers (C99 ``fmax``'s value but for the sign of a zero tie, without its NaN tests)."""
+    return max(float(a), float(b)) if is_const(a) and is_const(b) else ca.if_else(a > b, a, b)
 
 
 def reciprocal(v: Any) -> Any:
@@ -182,7 +183,8 @@ def ldl_factor(S: Sequence[Sequence[Any]], pivot_floor: Sequence[Any] | None = N
     callers test the pivots' product.
 
     ``pivot_floor`` (length m), if given, are lower bounds of the exact pivots: the reciprocals are
-    those of ``fmax(d_j, floor_j)`` (``pivots`` stay the computed ``d_j``). For ``S = P + R`` with P
+    those of ``d_j`` floored at ``floor_j`` (a NaN ``d_j`` too; ``pivots`` stay the computed ``d_j``).
+    For ``S = P + R`` with P
     positive semi-definite, R's own pivots are such bounds (the j-th pivot is ``1 / [(S_1..j)^-1]_jj``
     and ``S >= R`` in the Loewner order), so the floor changes nothing in exact arithmetic; where
     rounding has destroyed S's smaller pivots (cond(S) beyond the precision) it keeps the
@@ -198,7 +200,7 @@ def ldl_factor(S: Sequence[Sequence[Any]], pivot_floor: Sequence[Any] | None = N
         for k in range(j):
             d = _sub(d, mul(lower[j][k], unscaled[j][k]))
         pivots.append(d)
-        inverse.append(reciprocal(d if pivot_floor is None else _fmax(d, pivot_floor[j])))
+        inverse.append(reciprocal(d if pivot_floor is None else _floored(d, pivot_floor[j])))
         for i in range(j + 1, m):
             w = S[min(i, j)][max(i, j)]
             for k in range(j):

@@ -24,6 +24,8 @@ static const ${uint} smcimm_exp_table[${size}] = {
 };
 
 SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
+    volatile ${real} low = ${zero_below};
+    ${real} bound;
     smcimm_exp_word t;
     smcimm_exp_word y;
     ${real} xc;
@@ -31,8 +33,12 @@ SMCIMM_INLINE static ${real} smcimm_exp(${real} x) {
     ${real} r;
     ${real} q;
     unsigned j;
-    /* a select, not a branch (the compare is false for NaN, which stays) */
-    xc = (x < ${zero_below}) ? ${zero_below} : x;
+    /* The clamp, a select (the comparison is false for NaN, which stays). Its bound is read from a
+     * volatile local, one store and one load: with a constant bound the compiler branches on the
+     * comparison and folds the rest for the constant argument, and the instruction count would
+     * depend on x. */
+    bound = low;
+    xc = (x < bound) ? bound : x;
     /* k = round(x N / ln2): adding the shift constant 1.5 * 2^${shift_exponent} leaves k in the low bits of
      * t (t's bits are the constant's plus k; the constant's low ${zero_bits} bits are 0) */
     t.value = (xc * ${n_over_ln2}) + ${shift};
