@@ -73,13 +73,17 @@ def _mix(mu: list[Any], xs: list[list[Any]], Ps: list[list[list[Any]]], Pi: list
 def _update(xp, Pp, y, R, R_pivots=None):
     """Kalman update with H = I; returns ``(x, P, q, det S)``.
 
-    ``S = Pp + R`` (m x m, m = 3 measured states) is factorised once, ``S = L D L^T``
+    ``S = Pp + R`` (m x m, m measured states) is factorised once, ``S = L D L^T``
     (:func:`codegen.design.sx_algebra.ldl_factor`, generic in m): m reciprocals of its pivots are the
-    update's only divisions. The gain's rows are ``K_c = S^-1 Pp_c`` (``K = Pp S^-1``, both symmetric),
-    by forward and back substitution; ``q = nu^T S^-1 nu = sum_i z_i^2 / d_i`` with ``L z = nu``;
-    ``det S`` the product of the pivots. ``P = K R``, which equals ``(I - K) Pp`` for H = I
-    (``Pp S^-1 R = Pp S^-1 (S - Pp)``) and, unlike it, has no cancellation when ``K -> I``
-    (``Pp >> R``); its upper triangle is computed and mirrored.
+    update's only divisions, each of its pivot floored at R's (``R_pivots``, lower bounds of S's).
+    The gain ``K = Pp S^-1 = I - R S^-1`` (``S - Pp = R``), the rows of ``R S^-1`` (``S^-1 R_c``, both
+    symmetric) by forward and back substitution; ``q = nu^T S^-1 nu = sum_i z_i^2 / d_i`` with
+    ``L z = nu``; ``det S`` the product of the pivots. ``P = K R``, which equals ``(I - K) Pp`` for H = I
+    and, unlike it, has no cancellation when ``K -> I`` (``Pp >> R``); its upper triangle is computed
+    and mirrored. Where rounding has destroyed S (cond(S) beyond the precision, after an accepted
+    glitch), ``I - R S^-1`` stays bounded and P near R, where ``Pp S^-1`` left a covariance with negative
+    eigenvalues that grew to NaN (and so did ``R - (R S^-1) R`` for P:
+    ``tests/control/test_robustness.py::test_largest_allowed_z_limit_accepts_glitches_without_poisoning``).
     """
     m = len(xp)
     S = _sym_add(Pp, R)
