@@ -68,7 +68,9 @@ def expected_u(y, xd_k, xd_next) -> tuple[float, float]:
 @pytest.mark.parametrize(
     "changes, message",
     [
-        ({"sliding_surface": [1.0, 2.0]}, "sliding_surface: expected shape"),
+        ({"sliding_surface": [[1.0, 2.0]]}, "sliding_surface: expected shape"),
+        ({"sliding_surface": np.ones(9)}, r"sliding_surface: expected shape \(n,\) with 1 <= n <= 8"),
+        ({"sliding_surface": [1.0, 2.0]}, r"F_tilde_max: expected shape \(2, 2\)"),  # sizes disagree
         ({"F_tilde_max": np.zeros(3)}, "F_tilde_max: expected shape"),
         ({"G_tilde_max": [0.0, np.nan, 0.0]}, "G_tilde_max: all entries must be finite"),
         ({"v_max": [0.0, -1e-3, 0.0]}, "v_max: uncertainty/noise bounds must be >= 0"),
