@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smcimm.control import IMMConfig, IMMState, imm_combine, imm_cycle, imm_init
+from smcimm.control import imm as imm_module
 from smcimm.control.imm import _update_general
 from smcimm.control.imm_degenerate import update_whitened_general
 from smcimm.io.matrices import load_matrices
@@ -363,3 +364,73 @@ def test_full_state_cycles_are_bit_identical_to_the_3_state_code(model, explicit
         for new, old in zip(imm_combine(state), legacy_imm_combine(mu, x, P)):
             assert _bits(new) == _bits(old), f"combine, cycle {k}"
     assert degenerate_seen  # the outliers did reach the degenerate regime
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_gross_outliers_with_per_mode_noise_stay_finite_and_recover(partial, monkeypatch):
+    """Per-mode Q and R, full or partial measurement: gross outliers (1e8, inside a raised z_limit)
+    drive the cycle into the degenerate regime; every cycle keeps mu a distribution and the
+    covariances symmetric positive definite, and ordinary measurements bring the estimate back."""
+    rng = np.random.default_rng(21)
+    n, r = 4, 3
+    m = 2 if partial else n
+    F = np.stack([random_F(rng, n, True) for _ in range(r)])
+    config = IMMConfig(
+        F,
+        rng.standard_normal((r, n)),
+        np.stack([spd(rng, n, 1e-6, 1e-4) for _ in range(r)]),
+        np.stack([spd(rng, m, 1e-6, 1e-4) for _ in range(r)]),
+        np.full((r, r), 0.1) + 0.7 * np.eye(r),
+        mu_floor=1e-6,
+        z_limit=1e9,
+        H=random_H(rng, m, n) if partial else None,
+    )
+    state = imm_init(config, np.zeros(n), 1e-2 * np.eye(n), np.full(r, 1 / r))
+    calls = []
+    name = "update_whitened_general" if partial else "update_whitened"
+    whitened = getattr(imm_module, name)
+    monkeypatch.setattr(imm_module, name, lambda *args: calls.append(1) or whitened(*args))
+    for k in range(80):
+        z = (-1.0) ** k * 1e8 * np.ones(m) if k in (10, 11, 12) else np.zeros(m)
+        state, skipped = imm_cycle(state, 0.0, z, config)
+        assert not skipped
+        mu = state.mode_probabilities
+        assert np.isfinite(mu).all() and abs(mu.sum() - 1.0) <= 1e-12
+        assert np.isfinite(state.estimates).all()
+        P = state.covariances
+        assert np.array_equal(P, P.transpose(0, 2, 1))
+        np.linalg.cholesky(P)
+    assert calls  # the degenerate regime was reached
+    assert np.abs(imm_combine(state)[0]).max() < 1e-3  # back near the (zero) measurements
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_per_mode_whitened_updates_agree_with_the_covariance_form(partial):
+    """With one R per mode the whitening factors are stacks; the whitened forms still agree with the
+    covariance forms on ordinary data (to eps cond, as above)."""
+    from smcimm.control.imm import _update
+    from smcimm.control.imm_degenerate import update_whitened
+
+    rng = np.random.default_rng(8)
+    n, r = 3, 2
+    m = 2 if partial else n
+    config = IMMConfig(
+        np.stack([random_F(rng, n, True) for _ in range(r)]),
+        np.ones((r, n)),
+        spd(rng, n),
+        np.stack([spd(rng, m) for _ in range(r)]),
+        np.full((r, r), 0.5),
+        H=random_H(rng, m, n) if partial else None,
+    )
+    A = rng.standard_normal((r, n, n))
+    Pp = A @ A.transpose(0, 2, 1) + config.Q
+    xp, z = rng.standard_normal((r, n)), rng.standard_normal(m)
+    if partial:
+        a = _update_general(xp, Pp, z, config)
+        b = update_whitened_general(xp, Pp, z, config.H, config.R_whitening, config.Q_whitening)
+    else:
+        a = _update(xp, Pp, z, config)
+        b = update_whitened(xp, Pp, z, config.R_whitening)
+    cond = max(np.linalg.cond(P) for P in Pp) * max(np.linalg.cond(R) for R in config.R)
+    for got, want in zip(b, a):
+        np.testing.assert_allclose(got, want, rtol=0, atol=64 * n * EPS * cond * max(1.0, np.abs(want).max()))
