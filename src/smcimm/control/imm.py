@@ -76,7 +76,7 @@ __all__ = [
     "mode_matched_filters",
 ]
 
-#: Largest number of modes r (the generated C and the firmware are sized up to it).
+#: Largest number of modes r accepted: 1 to 8 (the nominal mode and up to 7 fault modes).
 MAX_MODES = 8
 
 

@@ -54,12 +54,11 @@ __all__ = [
     "z_limit_value",
     "frozen_array",
     "floats",
-    "floats3",
     "smc_law",
     "sized_floats",
 ]
 
-#: Largest number of states n (the generated C and the firmware are sized up to it).
+#: Largest number of states n accepted: plants of 1 to 8 states, one input.
 MAX_STATES = 8
 
 #: Default measurement validity bound [SI units of each state]: |z_i| above it is treated as non-finite.
@@ -279,9 +278,6 @@ def boundary_layer(error, xd_k, config: SMCConfig) -> float:
 def floats(v) -> list[float]:
     """A vector as a list of Python floats (see the module notes)."""
     return np.asarray(v, dtype=float).tolist()
-
-
-floats3 = floats  # the name from when the law was fixed at 3 states
 
 
 def sized_floats(v, name: str, config: SMCConfig) -> list[float]:
