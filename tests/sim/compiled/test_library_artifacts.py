@@ -573,7 +573,7 @@ if _spec:
 
         def _write_bytes(self, data):
             result = _write(self, data)
-            if self.parent.name.startswith(f".{_target}.tmp-"):
+            if any(d.name.startswith(f".{_target}.tmp-") for d in self.parents):  # subfolders too
                 _tick()
             return result
 
