@@ -146,11 +146,11 @@ def test_the_euler_step_at_T_follows_a_fine_rk4_over_10_ms(mode):
     Euler step at T against RK4 at T / 100 (whose own error is ~1e-10 here), every sample of 10 ms.
 
     Bound: the largest error of each state is below 3 % of the largest value that state takes.
-    The step excites the electrical pole (-967 1/s; -1467 1/s with R x 1.5) fully, the worst case for
+    The step excites the electrical pole (-967 1/s; -1478 1/s with R x 1.5) fully, the worst case for
     Euler: its per-step error on that mode is (lambda T)^2 / 2 ~ 0.5 % (1 % with R x 1.5), and the
     current's error (2.0 % nominal, 2.8 % with R x 1.5) is the sum of these over the transient; angle
     and speed stay within 0.2 %. Stability: |1 + lambda T| < 1 for
-    every eigenvalue lambda of A (checked below) holds with a 20x margin.
+    every eigenvalue lambda of A (checked below) holds with a 20x margin (13x with R x 1.5).
     """
     p = _mode(mode)
     A, _ = _hand_A_B(p)
@@ -264,3 +264,27 @@ def test_how_far_apart_the_modes_are():
     # The Coulomb jump the bearing fault adds to the speed per step: T (3 tau_c - tau_c) / J [rad/s].
     added = equations.coulomb_bound(_mode("bearing_friction")) - equations.coulomb_bound(p)
     assert added == pytest.approx(4.0e-3, rel=1e-9)
+
+
+def test_the_poles_and_time_constants_the_toml_quotes():
+    """The figures of dcservo.toml's comments and docs/dcservo.md: the continuous poles (nominal
+    0, -33.2, -966.9 1/s; winding fault 0, -21.7, -1478.4 1/s), the Euler pole of the electrical mode
+    against exp(lambda T), and the mechanical time constant. Relative 1e-3: the figures are printed to
+    three or four digits."""
+    poles = {}
+    for mode in ("normal", "winding_resistance"):
+        A, _ = _hand_A_B(_mode(mode))
+        poles[mode] = np.sort(np.linalg.eigvals(np.array(A, dtype=float)).real)
+    assert poles["normal"] == pytest.approx([-966.9, -33.20, 0.0], rel=1e-3, abs=1e-9)
+    assert poles["winding_resistance"] == pytest.approx([-1478.4, -21.75, 0.0], rel=1e-3, abs=1e-9)
+    fast = poles["normal"][0]
+    assert 1 + fast * T == pytest.approx(0.9033, rel=1e-4)
+    assert math.exp(fast * T) == pytest.approx(0.9078, rel=1e-4)
+    assert 2 / abs(fast) == pytest.approx(2.07e-3, rel=1e-3)
+    assert 2 / abs(poles["winding_resistance"][0]) == pytest.approx(1.35e-3, rel=1e-2)
+    p = _mode("normal")
+    assert p["J"] * p["R"] / (p["K_t"] * p["K_e"]) == pytest.approx(31.25e-3, rel=1e-12)
+    assert p["L"] / p["R"] == pytest.approx(10 * T, rel=1e-12)
+    assert _mode("winding_resistance")["L"] / _mode("winding_resistance")["R"] == pytest.approx(
+        6.67 * T, rel=1e-3
+    )
