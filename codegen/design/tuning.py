@@ -6,10 +6,13 @@ into the embedded C's ``smcimm_default_tuning`` and ``smcimm_f32_default_tuning`
 API takes the same values as float constants, with ``z_limit`` capped at its largest accepted value,
 :meth:`codegen.emit.precision.EmbeddedPrecision.default_z_limit`). Nothing else types them.
 
-The transition matrix of a model with another number of modes than the file's: the file's stay
-probability (its diagonal, which must then be one value) on the diagonal and the rest of each row
-spread evenly over the other modes, the scenario format's ``{ stay = p }``; ``[[1.0]]`` for one mode.
-The file may also give ``transition = { stay = p }`` itself.
+The transition matrix is sized from the plant's modes: the file writes ``transition = { stay = p }``
+(:mod:`model.mode_prior`, the same function the runtime's scenario loader uses, so the generated C's
+default and the simulation's matrix are the same bits), and a fault mode added to the parameter file
+needs no edit here. A written-out matrix is used as it is when it is r x r; a matrix of another size
+gives its stay probability (its diagonal, which must then be one value) to the same rule. A per-mode
+table ``{ stay = { MODE = p } }`` is for scenario files: the generated default takes one stay
+probability for every mode.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from model import mode_prior
 from model.errors import ModelInputError, read_toml
 from model.parameters import DEFAULT_PARAMETER_FILE
 
@@ -52,18 +56,29 @@ def _stay(path: Path, value: Any) -> float:
     """The stay probability of the file's transition: ``{ stay = p }`` or a square matrix with one
     value on its diagonal."""
     if isinstance(value, dict):
-        stay = _number(path, "imm.transition.stay", value.get("stay"))
-    else:
-        n = len(value) if isinstance(value, list) else 0
-        diagonal = {v for v in (row[i] for i, row in enumerate(_matrix(path, "imm.transition", value, n, n)))}
-        if len(diagonal) != 1:
+        if isinstance(value.get("stay"), dict):
             raise TuningDefaultsError(
                 path,
-                "imm.transition",
-                "one stay probability on the diagonal to derive another mode count's default",
-                value,
+                "imm.transition.stay",
+                "one stay probability for every mode (a per-mode table is for scenario files; the "
+                "generated default tuning takes one number)",
+                value["stay"],
             )
-        stay = diagonal.pop()
+
+        def fail(key: str, expected: str, got: object = ...) -> TuningDefaultsError:
+            return TuningDefaultsError(path, key, expected, got)
+
+        return mode_prior.stay_probabilities(fail, "imm.transition", value, ("nominal",))[0]
+    n = len(value) if isinstance(value, list) else 0
+    diagonal = {v for v in (row[i] for i, row in enumerate(_matrix(path, "imm.transition", value, n, n)))}
+    if len(diagonal) != 1:
+        raise TuningDefaultsError(
+            path,
+            "imm.transition",
+            "one stay probability on the diagonal to derive another mode count's default",
+            value,
+        )
+    stay = diagonal.pop()
     if not 0.0 < stay <= 1.0:
         raise TuningDefaultsError(path, "imm.transition", "a stay probability in (0, 1]", stay)
     return stay
@@ -71,15 +86,11 @@ def _stay(path: Path, value: Any) -> float:
 
 def default_transition(n_modes: int, value: Any, path: Path = DEFAULT_TUNING_FILE) -> list[list[float]]:
     """The default r x r transition from the file's ``imm.transition``: the matrix itself when it is
-    r x r, else the stay probability p on the diagonal and (1 - p) / (r - 1) elsewhere ([[1.0]] for
-    r = 1)."""
+    r x r, else the stay probability p on the diagonal and (1 - p) / (r - 1) elsewhere
+    (:func:`model.mode_prior.stay_transition`; [[1.0]] for r = 1)."""
     if isinstance(value, list) and len(value) == n_modes:
         return _matrix(path, "imm.transition", value, n_modes, n_modes)
-    stay = _stay(path, value)
-    if n_modes == 1:
-        return [[1.0]]
-    other = (1.0 - stay) / (n_modes - 1)
-    return [[stay if i == j else other for j in range(n_modes)] for i in range(n_modes)]
+    return mode_prior.stay_transition([_stay(path, value)] * n_modes)
 
 
 def default_tuning(n_modes: int, path: str | Path = DEFAULT_TUNING_FILE) -> dict[str, Any]:

@@ -172,7 +172,8 @@ def _on_the_layer(multiple: float):
 @pytest.mark.parametrize("controller", ["smc", "smc_imm"])
 def test_just_outside_the_bound_the_inequalities_fail(backend, controller, request):
     law = _reference_law if backend == "reference" else request.getfixturevalue("compiled_law")
-    mu = np.array([0.2, 0.3, 0.5])[:R] / np.array([0.2, 0.3, 0.5])[:R].sum()
+    weights = np.array([0.2, 0.3, 0.5, 0.7, 1.1, 1.3, 1.7, 1.9])[:R]  # any of 1 to 8 modes
+    mu = weights / weights.sum()
     direction = np.array([0.0, 0.0, 1.0])
     # Invariance: s_k on the layer's edge, C w_k = +fraction gamma_k pushes s_{k+1} = -eps - C w_k outwards.
     y, xd, xd_next = _on_the_layer(1.0 - 1e-9)

@@ -49,7 +49,9 @@ def test_default_tuning_has_one_source():
         controller["z_limit"],
         imm["mu_floor"],
     )
-    assert defaults["v_max"] == controller["v_max"] and defaults["transition"] == imm["transition"]
+    # the transition as the scenario loader sizes it from the generated modes (the same function)
+    transition = load_scenario().imm.transition.tolist()
+    assert defaults["v_max"] == controller["v_max"] and defaults["transition"] == transition
     assert (
         defaults["Q"] == imm["process_noise_covariance"]
         and defaults["R"] == imm["measurement_noise_covariance"]
@@ -91,9 +93,11 @@ def test_single_precision_defaults_are_the_same_values_as_floats_with_its_own_z_
     assert embedded["double"]["max_z_limit"] == manifest.max_z_limit
 
 
-def test_default_transition_of_another_mode_count_keeps_the_stay_probability(tmp_path):
-    """paper.toml's 3 x 3 transition serves any r: its stay probability on the diagonal, the rest of each
-    row spread evenly ([[1.0]] for one mode); a matrix without one stay probability is refused."""
+def test_default_transition_is_sized_from_the_modes(tmp_path):
+    """paper.toml's ``{ stay = p }`` serves any r: p on the diagonal, the rest of each row spread evenly
+    ([[1.0]] for one mode), the paper's 0.0005 exactly for three; a written-out matrix of another size
+    gives its one stay probability, and is refused without one; a per-mode table is refused (the
+    generated default takes one number)."""
     import pytest
 
     from codegen.design.tuning import (
@@ -103,15 +107,26 @@ def test_default_transition_of_another_mode_count_keeps_the_stay_probability(tmp
         default_tuning,
     )
 
-    paper = tomllib.loads(DEFAULT_TUNING_FILE.read_text(encoding="utf-8"))["imm"]["transition"]
-    stay = paper[0][0]
+    stay = tomllib.loads(DEFAULT_TUNING_FILE.read_text(encoding="utf-8"))["imm"]["transition"]["stay"]
     assert default_tuning(1)["transition"] == [[1.0]]
-    assert default_tuning(len(paper))["transition"] == paper
+    assert default_tuning(3)["transition"] == [
+        [stay if i == j else 0.0005 for j in range(3)] for i in range(3)
+    ]
     for r in (2, 4, 8):
         Pi = np.array(default_tuning(r)["transition"])
         assert Pi.shape == (r, r) and np.all(np.diag(Pi) == stay)
         np.testing.assert_allclose(Pi.sum(axis=1), 1.0, rtol=0, atol=4 * r * np.finfo(float).eps)
-        assert np.all(Pi[~np.eye(r, dtype=bool)] == (1.0 - stay) / (r - 1))
-    assert default_transition(4, {"stay": 0.9})[0] == [0.9, *[(1.0 - 0.9) / 3] * 3]
+        # the decimal (1 - p) / (r - 1): the binary 1 - p carries up to eps / (1 - p) relative error
+        np.testing.assert_allclose(
+            Pi[~np.eye(r, dtype=bool)], (1.0 - stay) / (r - 1), rtol=2 * np.finfo(float).eps / (1 - stay)
+        )
+    written = [[0.9, 0.05, 0.05], [0.05, 0.9, 0.05], [0.05, 0.05, 0.9]]
+    assert default_transition(3, written) == written
+    assert default_transition(2, written) == [[0.9, 0.1], [0.1, 0.9]]
+    assert default_transition(4, {"stay": 0.9})[0] == [0.9, *[0.1 / 3] * 3]
     with pytest.raises(TuningDefaultsError, match="imm.transition"):
         default_transition(3, [[0.9, 0.1], [0.2, 0.8]], tmp_path / "s.toml")
+    with pytest.raises(TuningDefaultsError, match="imm.transition.stay.*per-mode"):
+        default_transition(3, {"stay": {"normal": 0.9}}, tmp_path / "s.toml")
+    with pytest.raises(TuningDefaultsError, match="imm.transition.stay"):
+        default_transition(3, {"stay": 1.5}, tmp_path / "s.toml")

@@ -15,6 +15,7 @@ from smcimm.cli.main import main
 from smcimm.io.output_paths import OutputPathError, check_output_dir, check_output_file, write_outputs
 from smcimm.sim.memory_estimate import available_memory, format_bytes, memory_problem, run_bytes
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
+from tests.conftest import mode_names
 
 
 @pytest.fixture
@@ -98,7 +99,7 @@ def test_a_horizon_beyond_memory_is_one_line_naming_the_bytes(steps, tmp_path, c
     scenario = _scenario_with_steps(tmp_path / "long.toml", steps)
     assert main(["reproduce", "--scenario", scenario, "--out", str(tmp_path / "out")]) == 2
     error = _one_line_error(capsys, "long.toml", "time.steps", "fit in memory", "available")
-    assert format_bytes(run_bytes(steps)) in error
+    assert format_bytes(run_bytes(steps, len(mode_names()))) in error
     assert not (tmp_path / "out").exists()
 
 

@@ -43,6 +43,15 @@ CONSISTENCY_TESTS = (
     "control/test_imm.py",
     "control/test_smc_imm.py",
     "control/test_imm_degenerate.py",
+    # tests that once held the paper's sizes or values unmarked: the default tuning's one source, the
+    # single-precision API's closed loop, the theorem's inequalities, the sliding audit, the readings
+    # grid, the bound coverage
+    "io/test_generated_manifest.py",
+    "codegen/emit/test_firmware_api_f32.py",
+    "control/test_stability_theorem.py",
+    "study/test_sliding_audit.py",
+    "report/test_report_readings.py",
+    "codegen/design/test_certificate.py",
 )
 IGNORED = shutil.ignore_patterns(
     ".git",
@@ -59,9 +68,14 @@ IGNORED = shutil.ignore_patterns(
 )
 
 
-def _heavier_mass_and_combined_fault(text: str) -> str:
-    """M = 9.0 kg and a fourth mode with the friction and the leakage fault together."""
-    text = set_parameter(text, "M", "9.0")
+def _heavier_mass(text: str) -> str:
+    """M = 9.0 kg: the paper's modes, other matrices."""
+    return set_parameter(text, "M", "9.0")
+
+
+def _combined_fault(text: str) -> str:
+    """A fourth mode with the friction and the leakage fault together: one table, no other edit (the
+    scenario's IMM prior is sized from the modes)."""
     return re.sub(
         r"^(\[linearisation\])", "[modes.combined]\nB = 2.0\nL = 4.0\n\n\\1", text, count=1, flags=re.M
     )
@@ -80,11 +94,8 @@ def _one_mode(text: str) -> str:
 
 
 USER_MODELS = {
-    "M9_and_combined_mode": (
-        _heavier_mass_and_combined_fault,
-        4,
-        "parameters differ from the paper's Table 1",
-    ),
+    "M9": (_heavier_mass, 3, "parameters differ from the paper's Table 1"),
+    "combined_mode": (_combined_fault, 4, "modes differ from the paper's"),
     "one_mode": (_one_mode, 1, "modes differ from the paper's"),
 }
 
@@ -119,10 +130,22 @@ def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name
 
     tests = [f"tests/{t}" for t in CONSISTENCY_TESTS]
     listed = _run(
-        ["-m", "pytest", "-q", "--collect-only", "-p", "no:cacheprovider", "-m", "paper", *tests], copy, 600
+        [
+            "-m",
+            "pytest",
+            "-q",
+            "--collect-only",
+            "-p",
+            "no:cacheprovider",
+            "-m",
+            "paper and not slow",
+            *tests,
+        ],
+        copy,
+        600,
     )
     paper_tests = {line.strip() for line in listed.stdout.splitlines() if "::" in line}
-    assert len(paper_tests) >= 8, listed.stdout
+    assert len(paper_tests) >= 10, listed.stdout
     report = tmp_path / "report.xml"
     run = _run(
         ["-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", f"--junitxml={report}", *tests], copy, 1800
@@ -137,5 +160,5 @@ def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name
     for test in paper_tests:
         assert test in skipped and reason in skipped[test], (test, skipped.get(test))
     ran = re.search(r"(\d+) passed", run.stdout)
-    # 248 on the paper's model: the quick tests of those files (the copy's pyproject has -m 'not slow')
-    assert ran is not None and int(ran.group(1)) > 150, run.stdout[-500:]
+    # 335 on the paper's model: the quick tests of those files (the copy's pyproject has -m 'not slow')
+    assert ran is not None and int(ran.group(1)) > 200, run.stdout[-500:]

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import copy
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
 import tomllib
 
-from model import load_parameters
+from model import load_parameters, mode_prior
 from model.errors import ModelInputError
 from smcimm.sim.scenario import ScenarioError, load_scenario, parse_scenario, to_toml
 from smcimm.sim.trajectory import DesiredTrajectory, desired_trajectory
@@ -76,7 +77,9 @@ def test_compact_transition_and_first_mode(paper_data, stay):
             parse_scenario(data, "compact.toml")
         return
     imm = parse_scenario(data, "compact.toml").imm
-    expected = np.full((R, R), (1 - stay) / (R - 1)) if R > 1 else np.ones((1, 1))
+    # off the diagonal: (1 - p) / (r - 1) of the decimal p as written, rounded once
+    other = float((1 - Fraction(str(stay))) / (R - 1)) if R > 1 else 1.0
+    expected = np.full((R, R), other)
     np.fill_diagonal(expected, stay if R > 1 else 1.0)
     np.testing.assert_array_equal(imm.transition, expected)
     np.testing.assert_allclose(imm.transition.sum(axis=1), 1.0, rtol=0, atol=R * np.finfo(float).eps)
@@ -96,6 +99,71 @@ def test_compact_transition_and_first_mode(paper_data, stay):
 def test_invalid_compact_transition(paper_data, value, key):
     data = copy.deepcopy(paper_data)
     data["imm"]["transition"] = value
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "bad.toml")
+    assert info.value.key == key and "\n" not in str(info.value)
+
+
+def test_stay_form_gives_the_written_matrix_bit_for_bit(paper_data):
+    """``{ stay = 0.999 }`` with three modes is the matrix with 0.0005 written out, to the bit: the
+    off-diagonal entries come from the decimal 0.999 (binary arithmetic gives 0.0005000000000000004)."""
+    written = [[0.999 if i == j else 0.0005 for j in range(3)] for i in range(3)]
+    assert mode_prior.stay_transition([0.999] * 3) == written
+    assert (1.0 - 0.999) / 2 != 0.0005  # the rounding the decimal computation avoids
+    data = copy.deepcopy(paper_data)
+    data["imm"]["transition"] = {"stay": 0.999}
+    if R == 3:
+        assert parse_scenario(data, "compact.toml").imm.transition.tolist() == written
+
+
+def test_stay_per_mode_and_named_initial_mode(paper_data):
+    """``{ stay = { MODE = p } }``: row i has p_i on its diagonal, (1 - p_i) / (r - 1) elsewhere;
+    ``mode_probabilities0`` as a mode name or a table of some modes (the others 0)."""
+    names = mode_names()
+    data = copy.deepcopy(paper_data)
+    stays = {name: 0.999 - 0.001 * i for i, name in enumerate(names)}
+    data["imm"]["transition"] = {"stay": stays}
+    data["imm"]["mode_probabilities0"] = names[-1]
+    imm = parse_scenario(data, "per-mode.toml").imm
+    if R > 1:
+        np.testing.assert_array_equal(np.diag(imm.transition), list(stays.values()))
+        for i, p in enumerate(stays.values()):
+            others = np.delete(imm.transition[i], i)
+            np.testing.assert_array_equal(others, float((1 - Fraction(str(p))) / (R - 1)))
+    np.testing.assert_array_equal(imm.mode_probabilities0, np.eye(R)[R - 1])
+    data["imm"]["mode_probabilities0"] = {names[0]: 1.0}
+    np.testing.assert_array_equal(parse_scenario(data, "t.toml").imm.mode_probabilities0, np.eye(1, R)[0])
+
+
+def _first(value, first: str):
+    """``value`` with the key FIRST, at any depth, renamed to the nominal mode ``first``."""
+    if not isinstance(value, dict):
+        return value
+    return {(first if k == "FIRST" else k): _first(v, first) for k, v in value.items()}
+
+
+@pytest.mark.parametrize(
+    "transition, mu0, key",
+    [
+        ({"stay": {"nosuchmode": 0.99}}, "first mode", "imm.transition.stay.nosuchmode"),
+        ({"stay": {"FIRST": 1.5}}, "first mode", "imm.transition.stay.FIRST"),
+        ({"stay": {}}, "first mode", "imm.transition.stay.FIRST"),
+        ({"stay": 0.999}, "nosuchmode", "imm.mode_probabilities0"),
+        ({"stay": 0.999}, {"nosuchmode": 1.0}, "imm.mode_probabilities0.nosuchmode"),
+        ({"stay": 0.999}, {"FIRST": 0.5}, "imm.mode_probabilities0"),
+        ({"stay": 0.999}, {"FIRST": -0.5}, "imm.mode_probabilities0.FIRST"),
+    ],
+)
+def test_invalid_per_mode_prior(paper_data, transition, mu0, key):
+    """Unknown mode names, a probability outside [0, 1], a mode without a stay probability and a mu0
+    not summing to 1 are one-line errors naming the key (FIRST: the nominal mode's name)."""
+    first = mode_names()[0]
+    data = copy.deepcopy(paper_data)
+    data["imm"]["transition"], data["imm"]["mode_probabilities0"] = (
+        _first(transition, first),
+        _first(mu0, first),
+    )
+    key = key.replace("FIRST", first)
     with pytest.raises(ScenarioError) as info:
         parse_scenario(data, "bad.toml")
     assert info.value.key == key and "\n" not in str(info.value)

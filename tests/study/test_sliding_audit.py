@@ -20,8 +20,9 @@ from smcimm.study.sliding_audit import (
 )
 from smcimm.study.timeseries import Timeseries
 from tests.cli.test_cli_main import _write_scenario
+from tests.conftest import mode_names
 
-MODES = ("normal", "friction", "leakage")
+MODES = mode_names()  # the generated modes, index 0 nominal
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +54,8 @@ def test_reproduce_writes_the_audit_and_its_figure(reproduced, capsys):
         assert set(sliding[key]) == {"smc", "smc_imm"}
         assert all(set(sliding[key][c]) == {*MODES, "all"} for c in sliding[key])
     assert all(set(sliding["reaching_steps"][c]) == set(MODES) for c in ("smc", "smc_imm"))
-    assert len(sliding["reaching_steps"]["smc"]["friction"]) == 1  # one switch into each fault mode
+    # one switch into each fault mode (the schedule visits every mode once)
+    assert all(len(sliding["reaching_steps"]["smc"][mode]) == 1 for mode in MODES[1:])
     assert 0.0 < sliding["violation_fraction"]["smc"]["all"] < 0.5  # the paper's gain is violated, rarely
     assert (reproduced / SLIDING_FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -139,6 +141,7 @@ def _short_scenario(gain: str, steps: int = 3000):
     return parse_scenario(data, f"{gain}.toml")
 
 
+@pytest.mark.paper  # the paper's F1-F3 in the certified bound's terms
 def test_certified_bounds_of_the_paper_model():
     from smcimm.sim.simulate import controller_setup
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 import model
+from model import mode_prior
 from model.errors import read_toml
 from smcimm.control.smc import MAX_Z_LIMIT
 from smcimm.io import resources
@@ -244,28 +245,21 @@ def _controller(read: _Reader, data: Any) -> ControllerSettings:
     )
 
 
-def _stay_transition(read: _Reader, value: dict, r: int) -> np.ndarray:
-    """The compact form ``{ stay = p }``: p on the diagonal, (1 - p) / (r - 1) elsewhere ([[1]] if r = 1)."""
-    value = read.table("imm.transition", value, ("stay",))
-    stay = read.number("imm.transition.stay", value["stay"], 0.0, strict=True)
-    if stay > 1.0:
-        raise read.fail("imm.transition.stay", "a probability in (0, 1]", stay)
-    if r == 1:
-        return np.ones((1, 1))
-    matrix = np.full((r, r), (1.0 - stay) / (r - 1))
-    np.fill_diagonal(matrix, stay)
-    return matrix
-
-
-def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
+def _transition(read: _Reader, value: Any, mode_names: tuple[str, ...]) -> np.ndarray:
+    """Pi from ``imm.transition``: ``{ stay = p }``, ``{ stay = { MODE = p, ... } }`` (sized from the
+    plant's modes, :func:`model.mode_prior.stay_transition`) or an r x r array."""
+    r = len(mode_names)
     if isinstance(value, dict):
-        matrix = _stay_transition(read, value, r)
+        stays = mode_prior.stay_probabilities(read.fail, "imm.transition", value, mode_names)
+        matrix = np.array(mode_prior.stay_transition(stays), dtype=float)
         matrix.setflags(write=False)
+        rows = matrix.tolist()
     else:
         matrix = read.array("imm.transition", value, (r, r), lower=0.0)
+        rows = value
     for i, row in enumerate(matrix):
         if abs(row.sum() - 1.0) > _PROBABILITY_TOLERANCE:
-            raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", value[i])
+            raise read.fail(f"imm.transition[{i}]", "a row summing to 1 (within 1e-9)", rows[i])
     for j, column in enumerate(matrix.T):
         if column.sum() <= 0.0:
             raise read.fail(
@@ -274,7 +268,21 @@ def _transition(read: _Reader, value: Any, r: int) -> np.ndarray:
     return matrix
 
 
-def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
+def _mode_probabilities0(read: _Reader, value: Any, mode_names: tuple[str, ...]) -> np.ndarray:
+    """mu_0 from ``imm.mode_probabilities0``: a mode name, ``"first mode"``, ``{ MODE = p, ... }`` (the
+    others 0) or a list of r numbers; entries summing to 1."""
+    key = "imm.mode_probabilities0"
+    named = mode_prior.named_probabilities(read.fail, key, value, mode_names)
+    if named is None:
+        return read.probability_vector(key, value, len(mode_names))
+    if abs(math.fsum(named) - 1.0) > _PROBABILITY_TOLERANCE:
+        raise read.fail(key, "entries summing to 1 (within 1e-9)", value)
+    mu0 = np.array(named, dtype=float)
+    mu0.setflags(write=False)
+    return mu0
+
+
+def _imm(read: _Reader, data: Any, mode_names: tuple[str, ...]) -> IMMSettings:
     keys = (
         *_COVARIANCES,
         "transition",
@@ -284,12 +292,9 @@ def _imm(read: _Reader, data: Any, r: int) -> IMMSettings:
         "mu_floor",
     )
     data = read.table("imm", data, keys)
-    transition = _transition(read, data["transition"], r)
-    if data["mode_probabilities0"] == "first mode":
-        mu0 = np.eye(1, r)[0]
-        mu0.setflags(write=False)
-    else:
-        mu0 = read.probability_vector("imm.mode_probabilities0", data["mode_probabilities0"], r)
+    r = len(mode_names)
+    transition = _transition(read, data["transition"], mode_names)
+    mu0 = _mode_probabilities0(read, data["mode_probabilities0"], mode_names)
     if np.min(mu0 @ transition) <= 0.0:
         raise read.fail(
             "imm.mode_probabilities0",
@@ -362,7 +367,7 @@ def parse_scenario(
         plant=_plant(read, data["plant"]),
         modelling_error=_modelling_error(read, data["modelling_error"], tuple(parameters.physical)),
         controller=_controller(read, data["controller"]),
-        imm=_imm(read, data["imm"], matrices.n_modes),
+        imm=_imm(read, data["imm"], matrices.mode_names),
         matrices=matrices,
         parameters=parameters,
     )

@@ -107,6 +107,7 @@ def test_recursion_matches_the_simulated_closed_loop(closed_loop, controller):
     assert np.mean(np.abs(terms["noise_k"])) > np.mean(np.abs(terms["coulomb"]))
 
 
+@pytest.mark.paper  # the coverage ratios of the paper's F1-F3 and (5.9)
 def test_paper_model_bound_coverage_in_the_committed_json():
     import json
 
@@ -132,6 +133,7 @@ def test_paper_model_bound_coverage_in_the_committed_json():
 
 
 @pytest.mark.slow  # three generations of user models
+@pytest.mark.paper  # adds a mode to the paper's parameters and checks its deviation from the paper's F1
 def test_codegen_warns_naming_an_uncovered_user_mode(tmp_path, default_params_text, capsys):
     import json
 

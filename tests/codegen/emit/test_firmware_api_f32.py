@@ -22,6 +22,7 @@ from codegen.emit.cflags import SINGLE_WARNINGS
 from codegen.emit.precision import SINGLE
 from smcimm.io.matrices import DEFAULT_MATRICES_FILE
 from smcimm.sim.compiled.toolchain import STRICT_FLAGS, compile_c
+from tests.conftest import mode_names
 
 GENERATED = DEFAULT_MATRICES_FILE.parent
 pytestmark = pytest.mark.skipif(
@@ -100,7 +101,7 @@ int main(int argc, char **argv) {
     if (smcimm_imm_init(&sd, &td, xd_, P0, mu0) || smcimm_f32_imm_init(&sf, &tf, xf0, P0f, mu0f)) return 1;
     for (k = 0; k < STEPS; ++k) {
         double noise[3];
-        mode = k < FAULT_STEP ? 0 : 1;
+        mode = k < FAULT_STEP || SMCIMM_N_MODES == 1 ? 0 : 1; /* one mode: no fault to switch to */
         desired(k, xd_); desired(k + 1, xdn);
         for (a = 0; a < 3; ++a) {
             seed = seed * 6364136223846793005UL + 1442695040888963407UL;
@@ -149,15 +150,16 @@ def _run(driver: Path, *args: object) -> dict[str, np.ndarray]:
         [str(driver), *map(str, args)], capture_output=True, text=True, check=True, timeout=120
     )
     d = np.loadtxt(result.stdout.splitlines())
+    r = len(mode_names())  # the driver prints SMCIMM_N_MODES probabilities per API
     return {
         "u": d[:, 1],
         "u_f32": d[:, 2],
         "skipped": d[:, 3],
         "skipped_f32": d[:, 4],
-        "mu": d[:, 5:8],
-        "mu_f32": d[:, 8:11],
-        "finite_f32": d[:, 11],
-        "finite": d[:, 12],
+        "mu": d[:, 5 : 5 + r],
+        "mu_f32": d[:, 5 + r : 5 + 2 * r],
+        "finite_f32": d[:, 5 + 2 * r],
+        "finite": d[:, 6 + 2 * r],
     }
 
 
@@ -184,7 +186,8 @@ def test_closed_loop_beside_the_double_api(driver):
     assert (mu >= 0).all() and np.abs(mu.sum(axis=1) - 1).max() <= MU_SUM_TOLERANCE
     assert np.abs(run["u_f32"] - run["u"]).max() <= U_TOLERANCE
     assert np.abs(mu - run["mu"]).max() <= MU_TOLERANCE
-    assert mu[-1].argmax() == run["mu"][-1].argmax() == 1  # both detect the fault
+    fault = min(1, len(mode_names()) - 1)
+    assert mu[-1].argmax() == run["mu"][-1].argmax() == fault  # both detect the fault
     assert np.abs(run["u"]).max() > 100  # the comparison is not trivial
 
 

@@ -41,7 +41,7 @@ from smcimm.sim.compiled.library import (
     load_function,
 )
 from smcimm.sim.compiled.toolchain import CompileError, CompileSettings
-from tests.conftest import REPOSITORY, model_scenario, scenario_data
+from tests.conftest import REPOSITORY, mode_names, model_scenario, scenario_data
 
 LIBRARY_SOURCES = ("smcimm_step.c", "smcimm_step.h", "smcimm_rollout.c")
 
@@ -289,7 +289,7 @@ def test_current_library_present_is_loaded_without_compiling(
     assert path == directory / built.name
     assert capsys.readouterr().err == ""
     out = _short_rollout(gen_current, path)
-    assert np.isfinite(out["u"]).all() and out["mu"].shape == (111, 3)
+    assert np.isfinite(out["u"]).all() and out["mu"].shape == (111, len(mode_names()))
 
 
 @pytest.mark.parametrize("build", [True, False], ids=["default", "no-build"])
