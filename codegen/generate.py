@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
 import casadi
+import numpy as np
 import sympy
 
 import model
@@ -69,6 +71,33 @@ def source_hash(parameters: ParameterSet) -> str:
     return "sha256:" + digest.hexdigest()
 
 
+def _with_surface_design(document: dict, models: LinearModels, sample_time: float) -> dict:
+    """``document`` with ``sliding_surface_design`` after ``sliding_surface`` when C was designed: the
+    requested continuous-time poles [rad/s] (complex ones as ``[re, im]``), their forward-Euler images
+    ``1 + T p``, the eigenvalues of the discrete sliding dynamics on the nominal mode (computed, not
+    eigenvalues, so the file does not depend on the LAPACK build; ``tests/codegen/design/test_surface.py``
+    checks the eigenvalues) and the method. A given C adds nothing (the EHA's document is unchanged)."""
+    design = models.surface_design
+    if design is None:
+        return document
+
+    def pair(p: complex) -> list[float]:
+        return [float(np.real(p)), float(np.imag(p))]
+
+    record = {
+        "poles_rad_s": [pair(p) for p in design.poles_rad_s],
+        "discrete_poles": [pair(1.0 + sample_time * p) for p in design.poles_rad_s],
+        "method": f"regular form (Edwards and Spurgeon), control.{design.method} on mode "
+        f"'{models.mode_names[0]}', C G = |G| on that mode",
+    }
+    out = {}
+    for key, value in document.items():
+        out[key] = value
+        if key == "sliding_surface":
+            out["sliding_surface_design"] = record
+    return out
+
+
 def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearModels, dict]:
     """Every file of ``generated/`` for one parameter set.
 
@@ -87,7 +116,11 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
     """
     digest = source_hash(parameters)
     models = linearise(parameters)
-    document = matrices_document(parameters, models, digest)
+    if models.surface_design is not None:  # the designed C is written where a given C would be
+        parameters = dataclasses.replace(parameters, sliding_surface=tuple(models.sliding_surface.tolist()))
+    document = _with_surface_design(
+        matrices_document(parameters, models, digest), models, parameters.sample_time
+    )
     files = {
         "eha_matrices.json": render_json(document),
         "eha_matrices.h": render_header(document),

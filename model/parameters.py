@@ -123,13 +123,18 @@ class ParameterSet:
         Fault modes in file order, name -> parameter multipliers; the first is the nominal model.
     operating_point : tuple of 3 floats
         Linearisation point [m, m/s, m/s^2], velocity non-zero.
-    sliding_surface : tuple of 3 floats
-        C of (2.3)/(5.8).
+    sliding_surface : tuple of 3 floats or None
+        C of (2.3)/(5.8) as written (``[controller] sliding_surface``); None when the file gives
+        ``sliding_poles_rad_s`` instead and the generator designs C (``codegen.design.surface``).
     bound_rule, bound_mode, bound_factor : str, str or None, float
         The F_tilde_max rule (see ``model/eha/eha.toml``).
     ranges : Mapping[str, tuple of 2 floats]
         Plausible range ``(low, high)`` of the physical parameters that declare one (``plausible``), in
         their units.
+    sliding_poles : tuple of n - 1 complex or float, or None
+        The desired continuous-time poles of the sliding dynamics [rad/s]
+        (``[controller] sliding_poles_rad_s``; a table ``{re, im}`` gives the pair re +- j im), or None
+        when C is given.
     """
 
     path: Path
@@ -140,11 +145,12 @@ class ParameterSet:
     physical: Mapping[str, float]
     modes: tuple[tuple[str, Mapping[str, float]], ...]
     operating_point: tuple[float, float, float]
-    sliding_surface: tuple[float, float, float]
+    sliding_surface: tuple[float, float, float] | None
     bound_rule: str
     bound_mode: str | None
     bound_factor: float
     ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: MappingProxyType({}))
+    sliding_poles: tuple[complex | float, ...] | None = None
 
     def out_of_range(self) -> tuple[OutOfRange, ...]:
         """The physical parameters outside their plausible range, in :data:`PHYSICAL_SCHEMA` order."""
@@ -255,6 +261,57 @@ def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tupl
     return tuple(variables)
 
 
+def _surface(
+    path: Path, controller: Any, n: int, sample_time: float
+) -> tuple[tuple[float, ...] | None, tuple[complex | float, ...] | None]:
+    """``[controller]``: the sliding surface C (n numbers) or the n - 1 desired continuous-time poles
+    of the sliding dynamics [rad/s], exactly one of the two. A pole must be stable in continuous time
+    (negative real part) and in the forward-Euler discretisation (|1 + T p| < 1), where the sliding
+    dynamics of the discrete model have their eigenvalues (``codegen.design.surface``)."""
+    keys = ("sliding_surface", "sliding_poles_rad_s")
+    controller = _table(path, "controller", controller, keys)
+    given = [k for k in keys if k in controller]
+    if len(given) != 1:
+        raise ParameterError(
+            path,
+            "controller",
+            f"exactly one of sliding_surface ({n} numbers: C) or sliding_poles_rad_s ({n - 1} poles of the "
+            "sliding dynamics)",
+            given,
+        )
+    if given[0] == "sliding_surface":
+        return _vector(path, "controller.sliding_surface", controller["sliding_surface"]), None
+    key, value = "controller.sliding_poles_rad_s", controller["sliding_poles_rad_s"]
+    expected = f"a list of {n - 1} poles [rad/s] (numbers, or {{re, im}} for the pair re +- j im)"
+    if not isinstance(value, list):
+        raise ParameterError(path, key, expected, value)
+    poles: list[complex | float] = []
+    for i, entry in enumerate(value):
+        if isinstance(entry, dict):
+            entry = _table(path, f"{key}[{i}]", entry, ("re", "im"), ("re", "im"))
+            re_, im = (_number(path, f"{key}[{i}].{k}", entry[k]) for k in ("re", "im"))
+            if im == 0.0:
+                raise ParameterError(path, f"{key}[{i}].im", "a non-zero imaginary part (or a number)", im)
+            poles += [complex(re_, abs(im)), complex(re_, -abs(im))]
+        else:
+            poles.append(_number(path, f"{key}[{i}]", entry))
+        for pole in poles[-2:] if isinstance(entry, dict) else poles[-1:]:
+            if not pole.real < 0.0:
+                raise ParameterError(path, f"{key}[{i}]", "a stable pole (negative real part, rad/s)", entry)
+            if not abs(1.0 + sample_time * pole) < 1.0:
+                raise ParameterError(
+                    path,
+                    f"{key}[{i}]",
+                    f"a pole whose forward-Euler image 1 + T p lies inside the unit circle (T = "
+                    f"{sample_time:g} s: |1 + T p| = {abs(1.0 + sample_time * pole):.6g}; p faster than "
+                    f"{2.0 / sample_time:g} rad/s is not)",
+                    entry,
+                )
+    if len(poles) != n - 1:
+        raise ParameterError(path, key, expected + f" ({len(poles)} given)", value)
+    return None, tuple(poles)
+
+
 def _bounds(path: Path, bounds: Any, mode_names: tuple[str, ...]) -> tuple[str, str | None, float]:
     bounds = _table(path, "bounds", bounds, ("rule", "mode", "factor"), ("rule", "factor"))
     rule = bounds["rule"]
@@ -320,8 +377,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
             "a non-zero velocity (sign(x2) is not differentiable at 0)",
             point[1],
         )
-    ctrl = _table(path, "controller", data["controller"], ("sliding_surface",), ("sliding_surface",))
-    surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
+    surface, poles = _surface(path, data["controller"], len(states), sample_time)
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
     return ParameterSet(
         path,
@@ -337,4 +393,5 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         mode,
         factor,
         MappingProxyType(ranges),
+        poles,
     )

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
+from codegen.design.surface import SurfaceDesign, SurfaceDesignError, design_surface
 from model import coulomb_bound, eha_step
 from model.errors import ParameterError
 from model.parameters import PHYSICAL_SCHEMA, ParameterSet
@@ -37,7 +38,10 @@ class LinearModels:
     coulomb_bounds : ndarray, shape (r,)
         Half the jump of the sign(x2) term at x2 = 0, on x3 [m/s^2], per mode.
     sliding_surface : ndarray, shape (3,)
-        C of (5.8).
+        C of (5.8): the file's, or designed from its ``sliding_poles_rad_s``.
+    surface_design : SurfaceDesign or None
+        The design of C (:func:`codegen.design.surface.design_surface` on the nominal mode), None when
+        the file gives C.
     """
 
     mode_names: tuple[str, ...]
@@ -47,6 +51,7 @@ class LinearModels:
     G_tilde_max: np.ndarray
     coulomb_bounds: np.ndarray
     sliding_surface: np.ndarray
+    surface_design: SurfaceDesign | None = None
 
 
 def symbolic_step() -> tuple[sympy.Matrix, sympy.Matrix, sympy.Symbol, dict[str, sympy.Symbol]]:
@@ -131,6 +136,13 @@ def uncertainty_bounds(
     return parameters.bound_factor * dF, parameters.bound_factor * dG
 
 
+def _surface_key(parameters: ParameterSet) -> str:
+    """The key C comes from: the surface as written, or the poles it was designed from."""
+    return (
+        "controller.sliding_surface" if parameters.sliding_poles is None else "controller.sliding_poles_rad_s"
+    )
+
+
 def _check_sliding_surface(parameters: ParameterSet, C: np.ndarray, G: np.ndarray) -> None:
     """C G must be non-zero with one sign in every mode, so that any mixture G_mu keeps C G_mu != 0."""
     cg = G @ C
@@ -138,9 +150,22 @@ def _check_sliding_surface(parameters: ParameterSet, C: np.ndarray, G: np.ndarra
         detail = ", ".join(f"{n}: {v:.6g}" for n, v in zip(parameters.mode_names, cg))
         raise ParameterError(
             parameters.path,
-            "controller.sliding_surface",
-            f"C G non-zero and of one sign in every mode (C G = {detail})",
+            _surface_key(parameters),
+            f"C G non-zero and of one sign in every mode (C G = {detail}; C = {C.tolist()})",
         )
+
+
+def _sliding_surface(parameters: ParameterSet, F: np.ndarray, G: np.ndarray) -> tuple:
+    """C and its design: the file's C, or the one designed on the nominal mode from its poles."""
+    if parameters.sliding_poles is None:
+        return np.array(parameters.sliding_surface), None
+    try:
+        design = design_surface(F[0], G[0], parameters.sample_time, parameters.sliding_poles)
+    except SurfaceDesignError as exc:
+        raise ParameterError(
+            parameters.path, "controller.sliding_poles_rad_s", f"poles the surface design can place ({exc})"
+        ) from None
+    return design.sliding_surface, design
 
 
 def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
@@ -181,8 +206,8 @@ def linearise(parameters: ParameterSet) -> LinearModels:
     F = np.stack([m[0] for m in models])
     G = np.stack([m[1] for m in models])
     _check_discretisation(parameters, F)
-    C = np.array(parameters.sliding_surface)
+    C, design = _sliding_surface(parameters, F, G)
     _check_sliding_surface(parameters, C, G)
     F_tilde_max, G_tilde_max = uncertainty_bounds(parameters, F, G)
     coulomb = np.array([coulomb_bound(parameters.mode_parameters(n)) for n in parameters.mode_names])
-    return LinearModels(parameters.mode_names, F, G, F_tilde_max, G_tilde_max, coulomb, C)
+    return LinearModels(parameters.mode_names, F, G, F_tilde_max, G_tilde_max, coulomb, C, design)
