@@ -71,6 +71,23 @@ def source_hash(parameters: ParameterSet) -> str:
     return "sha256:" + digest.hexdigest()
 
 
+def _with_mode_values(document: dict, parameters: ParameterSet) -> dict:
+    """``document`` with ``values`` (SI) after ``multipliers`` in each mode that sets parameter values;
+    a model whose modes only multiply (the EHA's) is unchanged."""
+    if not parameters.mode_values:
+        return document
+    modes = []
+    for mode in document["modes"]:
+        values = parameters.mode_values.get(mode["name"])
+        entry = {}
+        for key, value in mode.items():
+            entry[key] = value
+            if key == "multipliers" and values:
+                entry["values"] = dict(values)
+        modes.append(entry)
+    return {**document, "modes": modes}
+
+
 def _with_surface_design(document: dict, models: LinearModels, sample_time: float) -> dict:
     """``document`` with ``sliding_surface_design`` after ``sliding_surface`` when C was designed: the
     requested continuous-time poles [rad/s] (complex ones as ``[re, im]``), their forward-Euler images
@@ -119,7 +136,9 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
     if models.surface_design is not None:  # the designed C is written where a given C would be
         parameters = dataclasses.replace(parameters, sliding_surface=tuple(models.sliding_surface.tolist()))
     document = _with_surface_design(
-        matrices_document(parameters, models, digest), models, parameters.sample_time
+        _with_mode_values(matrices_document(parameters, models, digest), parameters),
+        models,
+        parameters.sample_time,
     )
     files = {
         "eha_matrices.json": render_json(document),

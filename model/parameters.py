@@ -120,7 +120,8 @@ class ParameterSet:
     physical : Mapping[str, float]
         Table 1 values in SI units.
     modes : tuple of (str, Mapping[str, float])
-        Fault modes in file order, name -> parameter multipliers; the first is the nominal model.
+        Fault modes in file order, name -> parameter multipliers; the first is the nominal model (the
+        values a mode sets are in ``mode_values``).
     operating_point : tuple of 3 floats
         Linearisation point [m, m/s, m/s^2], velocity non-zero.
     sliding_surface : tuple of 3 floats or None
@@ -135,6 +136,9 @@ class ParameterSet:
         The desired continuous-time poles of the sliding dynamics [rad/s]
         (``[controller] sliding_poles_rad_s``; a table ``{re, im}`` gives the pair re +- j im), or None
         when C is given.
+    mode_values : Mapping[str, Mapping[str, float]]
+        Per mode that sets any, the parameter values it sets (``B2 = { value = ..., unit = ... }`` in
+        its table), in SI units; they replace the value, where a multiplier scales it.
     """
 
     path: Path
@@ -151,6 +155,7 @@ class ParameterSet:
     bound_factor: float
     ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: MappingProxyType({}))
     sliding_poles: tuple[complex | float, ...] | None = None
+    mode_values: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
 
     def out_of_range(self) -> tuple[OutOfRange, ...]:
         """The physical parameters outside their plausible range, in :data:`PHYSICAL_SCHEMA` order."""
@@ -166,9 +171,10 @@ class ParameterSet:
         return tuple(name for name, _ in self.modes)
 
     def mode_parameters(self, mode: str) -> dict[str, float]:
-        """Physical parameters of ``mode`` (multipliers applied) plus ``T`` [s]."""
+        """Physical parameters of ``mode`` (multipliers applied, values it sets in place) plus ``T`` [s]."""
         multipliers = dict(self.modes)[mode]
         values = {k: v * multipliers.get(k, 1.0) for k, v in self.physical.items()}
+        values.update(self.mode_values.get(mode, {}))
         values["T"] = self.sample_time
         return values
 
@@ -223,26 +229,46 @@ def _plausible(path: Path, name: str, entry: dict) -> tuple[float, float] | None
     return low, high
 
 
-def _vector(path: Path, key: str, value: Any) -> tuple[float, float, float]:
-    if not isinstance(value, list) or len(value) != 3:
-        raise ParameterError(path, key, "a list of 3 numbers", value)
+def _vector(path: Path, key: str, value: Any, states: tuple[Variable, ...]) -> tuple[float, ...]:
+    """A list of one number per state (``[states]`` fixes the size)."""
+    if not isinstance(value, list) or len(value) != len(states):
+        names = ", ".join(f"{v.name} {v.unit}" for v in states)
+        expected = f"a list of {len(states)} numbers, one per state of [states] ({names})"
+        raise ParameterError(path, key, expected, value)
     return tuple(_number(path, f"{key}[{i}]", v) for i, v in enumerate(value))
 
 
-def _modes(path: Path, modes: Any) -> tuple[tuple[str, Mapping[str, float]], ...]:
+def _modes(
+    path: Path, modes: Any
+) -> tuple[tuple[tuple[str, Mapping[str, float]], ...], Mapping[str, Mapping[str, float]]]:
+    """``[modes]``: per mode, the multipliers (``B = 2.0``: a positive number) and the values
+    (``B2 = { value = 40.0, unit = "N s/m" }``: in the parameter's unit, bounded like it) it sets, a
+    parameter either multiplied or set, not both (TOML allows one entry per key)."""
     modes = _table(path, "modes", modes, None)
     if not modes:
         raise ParameterError(path, "modes", "at least one mode (the first is nominal)")
-    result = []
-    for name, multipliers in modes.items():
+    result, values = [], {}
+    for name, entries in modes.items():
         if not _MODE_NAME.fullmatch(name):
             raise ParameterError(
                 path, f"modes.{name}", "a mode name of letters, digits and '_', not starting with a digit"
             )
-        multipliers = _table(path, f"modes.{name}", multipliers, tuple(PHYSICAL_SCHEMA))
-        checked = {k: _number(path, f"modes.{name}.{k}", v, "positive") for k, v in multipliers.items()}
-        result.append((name, MappingProxyType(checked)))
-    return tuple(result)
+        entries = _table(path, f"modes.{name}", entries, tuple(PHYSICAL_SCHEMA))
+        multipliers, set_values = {}, {}
+        for k, v in entries.items():
+            key = f"modes.{name}.{k}"
+            if isinstance(v, dict):
+                set_values[k] = _quantity(path, key, v, *PHYSICAL_SCHEMA[k])
+            else:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    unit = PHYSICAL_SCHEMA[k][0]
+                    expected = f"a multiplier (a positive number) or a value {{ value, unit = {unit!r} }}"
+                    raise ParameterError(path, key, expected, v)
+                multipliers[k] = _number(path, key, v, "positive")
+        result.append((name, MappingProxyType(multipliers)))
+        if set_values:
+            values[name] = MappingProxyType(set_values)
+    return tuple(result), MappingProxyType(values)
 
 
 def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tuple[Variable, ...]:
@@ -262,12 +288,13 @@ def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tupl
 
 
 def _surface(
-    path: Path, controller: Any, n: int, sample_time: float
+    path: Path, controller: Any, states: tuple[Variable, ...], sample_time: float
 ) -> tuple[tuple[float, ...] | None, tuple[complex | float, ...] | None]:
     """``[controller]``: the sliding surface C (n numbers) or the n - 1 desired continuous-time poles
     of the sliding dynamics [rad/s], exactly one of the two. A pole must be stable in continuous time
     (negative real part) and in the forward-Euler discretisation (|1 + T p| < 1), where the sliding
     dynamics of the discrete model have their eigenvalues (``codegen.design.surface``)."""
+    n = len(states)
     keys = ("sliding_surface", "sliding_poles_rad_s")
     controller = _table(path, "controller", controller, keys)
     given = [k for k in keys if k in controller]
@@ -280,7 +307,7 @@ def _surface(
             given,
         )
     if given[0] == "sliding_surface":
-        return _vector(path, "controller.sliding_surface", controller["sliding_surface"]), None
+        return _vector(path, "controller.sliding_surface", controller["sliding_surface"], states), None
     key, value = "controller.sliding_poles_rad_s", controller["sliding_poles_rad_s"]
     expected = f"a list of {n - 1} poles [rad/s] (numbers, or {{re, im}} for the pair re +- j im)"
     if not isinstance(value, list):
@@ -367,9 +394,9 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         for k in PHYSICAL_SCHEMA
     }
     ranges = {k: r for k in PHYSICAL_SCHEMA if (r := _plausible(path, k, params[k])) is not None}
-    modes = _modes(path, data["modes"])
+    modes, mode_values = _modes(path, data["modes"])
     lin = _table(path, "linearisation", data["linearisation"], ("operating_point",), ("operating_point",))
-    point = _vector(path, "linearisation.operating_point", lin["operating_point"])
+    point = _vector(path, "linearisation.operating_point", lin["operating_point"], states)
     if point[1] == 0.0:
         raise ParameterError(
             path,
@@ -377,7 +404,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
             "a non-zero velocity (sign(x2) is not differentiable at 0)",
             point[1],
         )
-    surface, poles = _surface(path, data["controller"], len(states), sample_time)
+    surface, poles = _surface(path, data["controller"], states, sample_time)
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
     return ParameterSet(
         path,
@@ -394,4 +421,5 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         factor,
         MappingProxyType(ranges),
         poles,
+        mode_values,
     )

@@ -62,7 +62,8 @@ def paper_model_difference() -> str | None:
         return "parameters differ from the paper's Table 1"
     modes = {name: dict(multipliers) for name, multipliers in parameters.modes}
     if (
-        list(modes) != list(paper_values.MODES)
+        parameters.mode_values  # a mode setting a value (the paper's multiply)
+        or list(modes) != list(paper_values.MODES)
         or load_matrices().mode_names != tuple(paper_values.MODES)
         or any(
             set(modes[n]) != set(m) or any(_differs(modes[n][k], v) for k, v in m.items())
@@ -71,7 +72,7 @@ def paper_model_difference() -> str | None:
     ):
         return "modes differ from the paper's"
     if (
-        parameters.sliding_surface != paper_values.SLIDING_SURFACE
+        parameters.sliding_surface != paper_values.SLIDING_SURFACE  # None when designed from poles
         or (parameters.bound_rule, parameters.bound_mode, parameters.bound_factor) != paper_values.BOUND_RULE
     ):
         return "sliding surface or F_tilde_max rule differ from the paper's (5.8)-(5.9)"

@@ -168,6 +168,25 @@ def _sliding_surface(parameters: ParameterSet, F: np.ndarray, G: np.ndarray) -> 
     return design.sliding_surface, design
 
 
+def _mode_key(parameters: ParameterSet, name: str) -> str:
+    """The key a mode's model comes from: its table if it changes a parameter, else ``parameters``."""
+    changes = dict(parameters.modes)[name] or parameters.mode_values.get(name)
+    return f"modes.{name}" if changes else "parameters"
+
+
+def _check_input(parameters: ParameterSet, G: np.ndarray) -> None:
+    """Every mode's step must depend on the input (G = df/du not zero at the operating point): an SMC
+    acts through G only, and the law divides by C G."""
+    for name, G_mode in zip(parameters.mode_names, G):
+        if not np.any(G_mode):
+            raise ParameterError(
+                parameters.path,
+                _mode_key(parameters, name),
+                f"equations whose step depends on the input {parameters.input.name} in mode '{name}' "
+                f"(G = df/du = 0 at linearisation.operating_point; model/eha/equations.py)",
+            )
+
+
 def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
     """Each mode's forward-Euler model must be stable: spectral radius of its velocity-acceleration
     block below 1. Otherwise (5.1)-(5.3) at this T is a numerical artefact (e.g. friction x10 at
@@ -175,7 +194,7 @@ def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
     for name, F_mode in zip(parameters.mode_names, F):
         radius = float(np.max(np.abs(np.linalg.eigvals(F_mode[1:, 1:]))))
         if not radius < 1.0:
-            key = f"modes.{name}" if dict(parameters.modes)[name] else "parameters"
+            key = _mode_key(parameters, name)
             raise ParameterError(
                 parameters.path,
                 key,
@@ -199,12 +218,14 @@ def linearise(parameters: ParameterSet) -> LinearModels:
     Raises
     ------
     ParameterError
-        If C G = 0 (or changes sign) for some mode: the SMC law (2.5) divides by C G; or if a mode's
-        forward-Euler discretisation is unstable.
+        If a mode's step does not depend on the input (G = 0); if C G = 0 (or changes sign) for some
+        mode: the SMC law (2.5) divides by C G; if a mode's forward-Euler discretisation is unstable;
+        if the surface's poles cannot be placed.
     """
     models = [linearise_mode(parameters, name) for name in parameters.mode_names]
     F = np.stack([m[0] for m in models])
     G = np.stack([m[1] for m in models])
+    _check_input(parameters, G)
     _check_discretisation(parameters, F)
     C, design = _sliding_surface(parameters, F, G)
     _check_sliding_surface(parameters, C, G)

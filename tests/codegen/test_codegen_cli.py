@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -9,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from codegen.cli import main
@@ -206,6 +208,32 @@ BAD_INPUTS = {
     "range not numbers": (_with_plausible("M", '["0.1", 1000.0]'), "parameters.M.plausible[0]"),
     "range below zero": (_with_plausible("B", "[-1.0, 1.0e7]"), "parameters.B.plausible[0]"),
     "range infinite": (_with_plausible("B", "[0.0, inf]"), "parameters.B.plausible[1]"),
+    "operating point of 2 entries for 3 states": (
+        _sub(r"^operating_point\s*=.*$", "operating_point = [0.0, 1.0e-3]"),
+        "linearisation.operating_point",
+    ),
+    "sliding surface of 4 entries for 3 states": (
+        _sub(r"^sliding_surface\s*=.*$", "sliding_surface = [2500.0, 100.0, 1.0, 1.0]"),
+        "controller.sliding_surface",
+    ),
+    "mode value in the wrong unit": (
+        _append('[modes.wear]\nB = { value = 1.0, unit = "kg" }\n'),
+        "modes.wear.B.unit",
+    ),
+    "mode value negative": (
+        _append('[modes.wear]\nB = { value = -1.0, unit = "N s/m" }\n'),
+        "modes.wear.B.value",
+    ),
+    "mode value of a positive parameter zero": (
+        _append('[modes.wear]\nM = { value = 0.0, unit = "kg" }\n'),
+        "modes.wear.M.value",
+    ),
+    "mode value of an unknown parameter": (
+        _append('[modes.wear]\nBx = { value = 1.0, unit = "N s/m" }\n'),
+        "modes.wear.Bx",
+    ),
+    "mode value without a unit": (_append("[modes.wear]\nB = { value = 1.0 }\n"), "modes.wear.B.unit"),
+    "mode multiplier a string": (_append('[modes.wear]\nB = "double"\n'), "modes.wear.B"),
 }
 
 
@@ -225,6 +253,43 @@ def test_bad_input_one_line_error_exit_2_nothing_written(
     assert str(params) in err and f"key '{key}'" in err and "expected" in err, err
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen", "params.toml"]
+
+
+def test_a_mode_may_set_a_value_instead_of_a_multiplier(tmp_path, default_params_text, write_params):
+    """``B = { value = 2 B, unit }`` in one mode and ``B = 2.0`` in another give the same F and G bit for
+    bit, and the JSON records the value where it records the multipliers."""
+    B = load_parameters().physical["B"]
+    params = write_params(
+        default_params_text
+        + f'\n[modes.twice_B]\nB = 2.0\n\n[modes.B_set]\nB = {{ value = {2.0 * B!r}, unit = "N s/m" }}\n'
+    )
+    assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--quiet"]) == 0
+    modes = {m["name"]: m for m in json.loads((tmp_path / "gen" / "eha_matrices.json").read_text())["modes"]}
+    assert modes["twice_B"]["F"] == modes["B_set"]["F"] and modes["twice_B"]["G"] == modes["B_set"]["G"]
+    assert modes["B_set"]["multipliers"] == {} and modes["B_set"]["values"] == {"B": 2.0 * B}
+    assert "values" not in modes["twice_B"]
+
+
+def test_equations_that_do_not_depend_on_the_input_are_refused(
+    tmp_path, default_params_text, write_params, monkeypatch, capsys
+):
+    """G = df/du = 0 in a mode (as a plant whose input term vanishes at the operating point would give):
+    one line naming the mode's key, exit 2, nothing written."""
+    import codegen.design.linearise as lin
+
+    real = lin.linearise_mode
+    last = load_parameters().mode_names[-1]
+
+    def no_input_in_last_mode(parameters, mode, factors=None):
+        F, G = real(parameters, mode, factors)
+        return F, (np.zeros_like(G) if mode == last else G)
+
+    monkeypatch.setattr(lin, "linearise_mode", no_input_in_last_mode)
+    params = write_params(default_params_text)
+    assert main(["--params", str(params), "--out", str(tmp_path / "gen")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "depends on the input" in err and f"mode '{last}'" in err, err
+    assert not (tmp_path / "gen").exists()
 
 
 def test_a_failing_run_leaves_the_committed_generated_untouched(default_params_text, write_params, capsys):
