@@ -71,6 +71,22 @@ def source_hash(parameters: ParameterSet) -> str:
     return "sha256:" + digest.hexdigest()
 
 
+def _with_measurement(document: dict, parameters: ParameterSet) -> dict:
+    """``document`` with the measurement z = H x + v after the input: ``measurement`` (output names),
+    ``measurement_units`` and ``H`` (m x n)."""
+    measurement = parameters.measurement
+    if measurement is None:
+        return document
+    out = {}
+    for key, value in document.items():
+        out[key] = value
+        if key == "input_unit":
+            out["measurement"] = list(measurement.names)
+            out["measurement_units"] = list(measurement.units)
+            out["H"] = [list(row) for row in measurement.H]
+    return out
+
+
 def _with_mode_values(document: dict, parameters: ParameterSet) -> dict:
     """``document`` with ``values`` (SI) after ``multipliers`` in each mode that sets parameter values;
     a model whose modes only multiply (the EHA's) is unchanged."""
@@ -136,7 +152,9 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
     if models.surface_design is not None:  # the designed C is written where a given C would be
         parameters = dataclasses.replace(parameters, sliding_surface=tuple(models.sliding_surface.tolist()))
     document = _with_surface_design(
-        _with_mode_values(matrices_document(parameters, models, digest), parameters),
+        _with_measurement(
+            _with_mode_values(matrices_document(parameters, models, digest), parameters), parameters
+        ),
         models,
         parameters.sample_time,
     )

@@ -20,6 +20,7 @@ from types import MappingProxyType
 from typing import Any
 
 from model.errors import ParameterError, read_toml
+from model.measurement import Measurement, parse_measurement
 
 __all__ = [
     "DEFAULT_PARAMETER_FILE",
@@ -63,6 +64,8 @@ _TOP_KEYS = (
     "controller",
     "bounds",
 )
+#: Optional top-level tables: ``[measurement]`` (absent: every state measured, H = I).
+_OPTIONAL_KEYS = ("measurement",)
 #: A mode name: it names the mode in the generated C and JSON and in the scenarios' fault schedules.
 _MODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _BOUND_RULES = ("mode_deviation", "max_deviation")
@@ -139,6 +142,9 @@ class ParameterSet:
     mode_values : Mapping[str, Mapping[str, float]]
         Per mode that sets any, the parameter values it sets (``B2 = { value = ..., unit = ... }`` in
         its table), in SI units; they replace the value, where a multiplier scales it.
+    measurement : Measurement
+        z = H x + v (``[measurement]``, :mod:`model.measurement`); every state when the table is
+        absent (H = I, the EHA's).
     """
 
     path: Path
@@ -156,6 +162,7 @@ class ParameterSet:
     ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: MappingProxyType({}))
     sliding_poles: tuple[complex | float, ...] | None = None
     mode_values: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
+    measurement: Measurement | None = None
 
     def out_of_range(self) -> tuple[OutOfRange, ...]:
         """The physical parameters outside their plausible range, in :data:`PHYSICAL_SCHEMA` order."""
@@ -384,7 +391,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     """
     path = Path(path)
     source, data = read_toml(path, ParameterError)
-    _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
+    _table(path, "", data, _TOP_KEYS + _OPTIONAL_KEYS, _TOP_KEYS)
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
     states = _variables(path, "states", data["states"], STATE_UNITS)
     (input_,) = _variables(path, "input", data["input"], (INPUT_UNIT,))
@@ -422,4 +429,5 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         MappingProxyType(ranges),
         poles,
         mode_values,
+        parse_measurement(path, data.get("measurement"), states),
     )

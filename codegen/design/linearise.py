@@ -187,6 +187,48 @@ def _check_input(parameters: ParameterSet, G: np.ndarray) -> None:
             )
 
 
+def _check_observable(parameters: ParameterSet, F: np.ndarray) -> None:
+    """(F_i, H) observable in every mode: the filters estimate the whole state from z. Tested on the
+    pair ((F_i - I) / T, H), observable exactly when (F_i, H) is, whose observability matrix is not
+    near-singular merely because F_i is near I at a small T."""
+    measurement = parameters.measurement
+    if measurement is None:
+        return
+    H = np.array(measurement.H)
+    n = F.shape[1]
+    for name, F_mode in zip(parameters.mode_names, F):
+        A = (F_mode - np.eye(n)) / parameters.sample_time
+        blocks, block = [], H
+        for _ in range(n):
+            blocks.append(block)
+            block = block @ A
+        rank = int(np.linalg.matrix_rank(np.vstack(blocks)))
+        if rank < n:
+            raise ParameterError(
+                parameters.path,
+                "measurement",
+                f"a measurement of {', '.join(measurement.names)} that observes every state in every mode "
+                f"((F, H) observable; mode '{name}': rank {rank} of {n})",
+            )
+
+
+def _check_full_state(parameters: ParameterSet) -> None:
+    """The generated controller, the numpy reference and the firmware API take the whole state as
+    z (H = I); a valid partial measurement is refused here, after its own checks, until they estimate
+    the state from fewer sensors."""
+    measurement = parameters.measurement
+    n = len(parameters.states)
+    if measurement is not None and measurement.H != tuple(
+        tuple(1.0 if i == j else 0.0 for j in range(n)) for i in range(n)
+    ):
+        raise ParameterError(
+            parameters.path,
+            "measurement",
+            "every state measured in state order (H = I): the generated controller does not yet act on a "
+            f"partial measurement ({', '.join(measurement.names)})",
+        )
+
+
 def _check_discretisation(parameters: ParameterSet, F: np.ndarray) -> None:
     """Each mode's forward-Euler model must be stable: spectral radius of its velocity-acceleration
     block below 1. Otherwise (5.1)-(5.3) at this T is a numerical artefact (e.g. friction x10 at
@@ -227,6 +269,8 @@ def linearise(parameters: ParameterSet) -> LinearModels:
     G = np.stack([m[1] for m in models])
     _check_input(parameters, G)
     _check_discretisation(parameters, F)
+    _check_observable(parameters, F)
+    _check_full_state(parameters)
     C, design = _sliding_surface(parameters, F, G)
     _check_sliding_surface(parameters, C, G)
     F_tilde_max, G_tilde_max = uncertainty_bounds(parameters, F, G)
