@@ -52,6 +52,9 @@ CONSISTENCY_TESTS = (
     "study/test_sliding_audit.py",
     "report/test_report_readings.py",
     "codegen/design/test_certificate.py",
+    # the plant file's designed surface and measurement, on the user's model
+    "codegen/design/test_surface.py",
+    "model/test_measurement.py",
 )
 IGNORED = shutil.ignore_patterns(
     ".git",
@@ -160,5 +163,5 @@ def test_consistency_tests_pass_on_a_user_model_and_paper_tests_are_skipped(name
     for test in paper_tests:
         assert test in skipped and reason in skipped[test], (test, skipped.get(test))
     ran = re.search(r"(\d+) passed", run.stdout)
-    # 335 on the paper's model: the quick tests of those files (the copy's pyproject has -m 'not slow')
+    # 376 on the paper's model: the quick tests of those files (the copy's pyproject has -m 'not slow')
     assert ran is not None and int(ran.group(1)) > 200, run.stdout[-500:]

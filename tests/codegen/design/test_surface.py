@@ -82,23 +82,36 @@ def _plants(draw):
 @settings(max_examples=60, deadline=None)
 @given(plant=_plants())
 def test_the_sliding_dynamics_have_the_requested_poles(plant):
-    """For random plants: the discrete sliding dynamics' eigenvalues are 1 + T p (the plant's
-    forward-Euler discretisation) and C G = |G|. Tolerance: distinct poles at least ~0.01 apart in z
-    (T = 10 ms, poles 2-60 rad/s) under well-conditioned random matrices; 1e-6 in z (1e-4 rad/s) allows
-    the placement's and eig's rounding (the regular form and the reduced system are conditioned like the
-    random A: about 1e3 eps relative) with a margin for the clustered draws."""
+    """For random plants: each requested pole p is an eigenvalue of the designed sliding dynamics
+    S = A11 - A12 M (the regular form of (F - I) / T, G / T with M read back from C) to a backward
+    error of 1e-9 of the matrix's scale: sigma_min(S - p I) <= 1e-9 (|A11| + |A12| |M|), which the
+    placement's rounding and C's 12-digit rounding (1e-12 relative) meet with margin however the poles
+    cluster. The eigenvalues of the discrete sliding dynamics (sliding_eigenvalues) are then 1 + T p
+    only to a forward error of condition x backward error, and random non-normal S have eigenvalue
+    condition numbers past 1e6: 1e-2 in z, a check against gross errors where the poles are 0.1 apart
+    (the accurate comparison is the EHA's, test_the_papers_surface_is_the_double_pole_at_minus_50).
+    C G = |G|."""
     F, G, T, poles = plant
     design = design_surface(F, G, T, poles)
     assert design.method == "place"
-    z = np.sort_complex(sliding_eigenvalues(F, G, design.sliding_surface))
-    expected = np.sort_complex(1.0 + T * np.array(poles, dtype=complex))
-    # C is rounded to 12 digits (the design's reproducibility): C G = |G| to 1e-12 of the sum of the
-    # magnitudes of its terms, which may cancel
     C = design.sliding_surface
+    # C is rounded to 12 digits: C G = |G| to 1e-11 of the sum of the magnitudes of its terms
     assert abs(float(C @ G) - float(np.linalg.norm(G))) <= 1e-11 * float(np.abs(C) @ np.abs(G))
-    if len(expected) > 1 and np.min(np.abs(np.diff(expected))) < 1e-3:
-        return  # two poles too close for eig to tell apart at this tolerance
-    np.testing.assert_allclose(z, expected, rtol=0, atol=1e-6)
+    n = F.shape[0]
+    A, B = (F - np.eye(n)) / T, G / T
+    Tr = regular_form(B)
+    Ar, Cr = Tr @ A @ Tr.T, C @ Tr.T
+    M = Cr[: n - 1] / Cr[n - 1]
+    A11, A12 = Ar[: n - 1, : n - 1], Ar[: n - 1, n - 1]
+    S = A11 - np.outer(A12, M)
+    scale = np.linalg.norm(A11, 2) + np.linalg.norm(A12) * np.linalg.norm(M)
+    for pole in poles:
+        smallest = np.linalg.svd(S - pole * np.eye(n - 1), compute_uv=False)[-1]
+        assert smallest <= 1e-9 * scale, (pole, smallest, scale)
+    z = np.sort_complex(sliding_eigenvalues(F, G, C))
+    expected = np.sort_complex(1.0 + T * np.array(poles, dtype=complex))
+    if len(expected) == 1 or np.min(np.abs(np.diff(expected))) >= 1e-1:
+        np.testing.assert_allclose(z, expected, rtol=0, atol=1e-2)
 
 
 def test_regular_form_puts_the_input_on_the_last_axis():
