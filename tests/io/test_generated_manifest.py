@@ -15,8 +15,9 @@ from codegen.emit.firmware_api import MAX_Z_LIMIT
 from codegen.emit.precision import SINGLE
 from smcimm.io.generated_manifest import load_manifest
 from smcimm.sim.compiled import Tuning
-from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
 from smcimm.sim.simulate import controller_setup
+from tests.conftest import model_scenario
 
 
 def test_layouts_are_the_generators():
@@ -49,15 +50,16 @@ def test_default_tuning_has_one_source():
         controller["z_limit"],
         imm["mu_floor"],
     )
-    # the transition as the scenario loader sizes it from the generated modes (the same function)
-    transition = load_scenario().imm.transition.tolist()
+    # the transition as the scenario loader sizes it from the generated modes (the same function);
+    # model_scenario: paper.toml with its schedule adapted to the generated modes, its prior as written
+    transition = model_scenario().imm.transition.tolist()
     assert defaults["v_max"] == controller["v_max"] and defaults["transition"] == transition
     assert (
         defaults["Q"] == imm["process_noise_covariance"]
         and defaults["R"] == imm["measurement_noise_covariance"]
     )
     assert defaults["use_estimate"] == (controller["input"] == "estimate")
-    paper = Tuning.from_setup(controller_setup(load_scenario())).vector(manifest)
+    paper = Tuning.from_setup(controller_setup(model_scenario())).vector(manifest)
     assert np.array_equal(Tuning().vector(manifest), paper)
     layout = manifest.tuning_layout
     # smcimm_tuning's field order: epsilon, u_max, v_max[3], mu_floor, use_estimate, z_limit, transition, Q, R

@@ -22,6 +22,15 @@ from smcimm.report.readings import (
 )
 from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, to_toml
 from smcimm.sweep.runner import load_grid, run_cells, variant_trees
+from tests.conftest import mode_names
+
+# The grids' base scenario is model/eha/scenarios/paper.toml as written: its fault schedule must name
+# modes the model has (a model without the friction or leakage mode needs a schedule of its own).
+_SCHEDULED = {f["mode"] for f in tomllib.loads(DEFAULT_SCENARIO_FILE.read_text(encoding="utf-8"))["faults"]}
+pytestmark = pytest.mark.skipif(
+    not _SCHEDULED <= set(mode_names()),
+    reason="the paper scenario's fault schedule names modes the model does not have",
+)
 
 PARAMETERS = {"A", "Dp", "M", "V0", "beta_e", "B", "B0", "L"}
 

@@ -230,7 +230,7 @@ int main(void) {
     smcimm_f32_default_tuning(&t);
     t.transition[0][0] += 1e-5f;                                     /* row sum 1 + 1e-5 */
     fails += smcimm_f32_imm_init(&s, &t, x0, P0, mu0) == SMCIMM_EINVAL;
-    t.transition[0][0] -= 1e-5f; t.transition[0][1] += 2e-7f;        /* within float rounding */
+    t.transition[0][0] -= 1e-5f; t.transition[0][SMCIMM_N_MODES > 1] += 2e-7f; /* within float rounding */
     fails += smcimm_f32_imm_init(&s, &t, x0, P0, mu0) == SMCIMM_OK;
     smcimm_f32_default_tuning(&t);
     t.Q[1][1] = INFINITY;                                            /* FLT_MAX test rejects inf */
