@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
 import casadi
+import numpy as np
 import sympy
 
 import model
@@ -70,6 +72,66 @@ def source_hash(parameters: ParameterSet) -> str:
     return "sha256:" + digest.hexdigest()
 
 
+def _with_measurement(document: dict, parameters: ParameterSet) -> dict:
+    """``document`` with the measurement z = H x + v after the input: ``measurement`` (output names),
+    ``measurement_units`` and ``H`` (m x n)."""
+    measurement = parameters.measurement
+    if measurement is None:
+        return document
+    out = {}
+    for key, value in document.items():
+        out[key] = value
+        if key == "input_unit":
+            out["measurement"] = list(measurement.names)
+            out["measurement_units"] = list(measurement.units)
+            out["H"] = [list(row) for row in measurement.H]
+    return out
+
+
+def _with_mode_values(document: dict, parameters: ParameterSet) -> dict:
+    """``document`` with ``values`` (SI) after ``multipliers`` in each mode that sets parameter values;
+    a model whose modes only multiply (the EHA's) is unchanged."""
+    if not parameters.mode_values:
+        return document
+    modes = []
+    for mode in document["modes"]:
+        values = parameters.mode_values.get(mode["name"])
+        entry = {}
+        for key, value in mode.items():
+            entry[key] = value
+            if key == "multipliers" and values:
+                entry["values"] = dict(values)
+        modes.append(entry)
+    return {**document, "modes": modes}
+
+
+def _with_surface_design(document: dict, models: LinearModels, sample_time: float) -> dict:
+    """``document`` with ``sliding_surface_design`` after ``sliding_surface`` when C was designed: the
+    requested continuous-time poles [rad/s] (complex ones as ``[re, im]``), their forward-Euler images
+    ``1 + T p``, the eigenvalues of the discrete sliding dynamics on the nominal mode (computed, not
+    eigenvalues, so the file does not depend on the LAPACK build; ``tests/codegen/design/test_surface.py``
+    checks the eigenvalues) and the method. A given C adds nothing (the EHA's document is unchanged)."""
+    design = models.surface_design
+    if design is None:
+        return document
+
+    def pair(p: complex) -> list[float]:
+        return [float(np.real(p)), float(np.imag(p))]
+
+    record = {
+        "poles_rad_s": [pair(p) for p in design.poles_rad_s],
+        "discrete_poles": [pair(1.0 + sample_time * p) for p in design.poles_rad_s],
+        "method": f"regular form (Edwards and Spurgeon), control.{design.method} on mode "
+        f"'{models.mode_names[0]}', C G = |G| on that mode",
+    }
+    out = {}
+    for key, value in document.items():
+        out[key] = value
+        if key == "sliding_surface":
+            out["sliding_surface_design"] = record
+    return out
+
+
 def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearModels, dict]:
     """Every file of ``generated/`` for one parameter set.
 
@@ -88,7 +150,15 @@ def build_outputs(parameters: ParameterSet) -> tuple[dict[str, bytes], LinearMod
     """
     digest = source_hash(parameters)
     models = linearise(parameters)
-    document = matrices_document(parameters, models, digest)
+    if models.surface_design is not None:  # the designed C is written where a given C would be
+        parameters = dataclasses.replace(parameters, sliding_surface=tuple(models.sliding_surface.tolist()))
+    document = _with_surface_design(
+        _with_measurement(
+            _with_mode_values(matrices_document(parameters, models, digest), parameters), parameters
+        ),
+        models,
+        parameters.sample_time,
+    )
     files = {
         "eha_matrices.json": render_json(document),
         "eha_matrices.h": render_header(document),

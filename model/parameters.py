@@ -20,6 +20,7 @@ from types import MappingProxyType
 from typing import Any
 
 from model.errors import ParameterError, read_toml
+from model.measurement import Measurement, parse_measurement
 
 __all__ = [
     "DEFAULT_PARAMETER_FILE",
@@ -63,6 +64,8 @@ _TOP_KEYS = (
     "controller",
     "bounds",
 )
+#: Optional top-level tables: ``[measurement]`` (absent: every state measured, H = I).
+_OPTIONAL_KEYS = ("measurement",)
 #: A mode name: it names the mode in the generated C and JSON and in the scenarios' fault schedules.
 _MODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _BOUND_RULES = ("mode_deviation", "max_deviation")
@@ -120,16 +123,28 @@ class ParameterSet:
     physical : Mapping[str, float]
         Table 1 values in SI units.
     modes : tuple of (str, Mapping[str, float])
-        Fault modes in file order, name -> parameter multipliers; the first is the nominal model.
+        Fault modes in file order, name -> parameter multipliers; the first is the nominal model (the
+        values a mode sets are in ``mode_values``).
     operating_point : tuple of 3 floats
         Linearisation point [m, m/s, m/s^2], velocity non-zero.
-    sliding_surface : tuple of 3 floats
-        C of (2.3)/(5.8).
+    sliding_surface : tuple of 3 floats or None
+        C of (2.3)/(5.8) as written (``[controller] sliding_surface``); None when the file gives
+        ``sliding_poles_rad_s`` instead and the generator designs C (``codegen.design.surface``).
     bound_rule, bound_mode, bound_factor : str, str or None, float
         The F_tilde_max rule (see ``model/eha/eha.toml``).
     ranges : Mapping[str, tuple of 2 floats]
         Plausible range ``(low, high)`` of the physical parameters that declare one (``plausible``), in
         their units.
+    sliding_poles : tuple of n - 1 complex or float, or None
+        The desired continuous-time poles of the sliding dynamics [rad/s]
+        (``[controller] sliding_poles_rad_s``; a table ``{re, im}`` gives the pair re +- j im), or None
+        when C is given.
+    mode_values : Mapping[str, Mapping[str, float]]
+        Per mode that sets any, the parameter values it sets (``B2 = { value = ..., unit = ... }`` in
+        its table), in SI units; they replace the value, where a multiplier scales it.
+    measurement : Measurement
+        z = H x + v (``[measurement]``, :mod:`model.measurement`); every state when the table is
+        absent (H = I, the EHA's).
     """
 
     path: Path
@@ -140,11 +155,14 @@ class ParameterSet:
     physical: Mapping[str, float]
     modes: tuple[tuple[str, Mapping[str, float]], ...]
     operating_point: tuple[float, float, float]
-    sliding_surface: tuple[float, float, float]
+    sliding_surface: tuple[float, float, float] | None
     bound_rule: str
     bound_mode: str | None
     bound_factor: float
     ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: MappingProxyType({}))
+    sliding_poles: tuple[complex | float, ...] | None = None
+    mode_values: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
+    measurement: Measurement | None = None
 
     def out_of_range(self) -> tuple[OutOfRange, ...]:
         """The physical parameters outside their plausible range, in :data:`PHYSICAL_SCHEMA` order."""
@@ -160,9 +178,10 @@ class ParameterSet:
         return tuple(name for name, _ in self.modes)
 
     def mode_parameters(self, mode: str) -> dict[str, float]:
-        """Physical parameters of ``mode`` (multipliers applied) plus ``T`` [s]."""
+        """Physical parameters of ``mode`` (multipliers applied, values it sets in place) plus ``T`` [s]."""
         multipliers = dict(self.modes)[mode]
         values = {k: v * multipliers.get(k, 1.0) for k, v in self.physical.items()}
+        values.update(self.mode_values.get(mode, {}))
         values["T"] = self.sample_time
         return values
 
@@ -217,26 +236,46 @@ def _plausible(path: Path, name: str, entry: dict) -> tuple[float, float] | None
     return low, high
 
 
-def _vector(path: Path, key: str, value: Any) -> tuple[float, float, float]:
-    if not isinstance(value, list) or len(value) != 3:
-        raise ParameterError(path, key, "a list of 3 numbers", value)
+def _vector(path: Path, key: str, value: Any, states: tuple[Variable, ...]) -> tuple[float, ...]:
+    """A list of one number per state (``[states]`` fixes the size)."""
+    if not isinstance(value, list) or len(value) != len(states):
+        names = ", ".join(f"{v.name} {v.unit}" for v in states)
+        expected = f"a list of {len(states)} numbers, one per state of [states] ({names})"
+        raise ParameterError(path, key, expected, value)
     return tuple(_number(path, f"{key}[{i}]", v) for i, v in enumerate(value))
 
 
-def _modes(path: Path, modes: Any) -> tuple[tuple[str, Mapping[str, float]], ...]:
+def _modes(
+    path: Path, modes: Any
+) -> tuple[tuple[tuple[str, Mapping[str, float]], ...], Mapping[str, Mapping[str, float]]]:
+    """``[modes]``: per mode, the multipliers (``B = 2.0``: a positive number) and the values
+    (``B2 = { value = 40.0, unit = "N s/m" }``: in the parameter's unit, bounded like it) it sets, a
+    parameter either multiplied or set, not both (TOML allows one entry per key)."""
     modes = _table(path, "modes", modes, None)
     if not modes:
         raise ParameterError(path, "modes", "at least one mode (the first is nominal)")
-    result = []
-    for name, multipliers in modes.items():
+    result, values = [], {}
+    for name, entries in modes.items():
         if not _MODE_NAME.fullmatch(name):
             raise ParameterError(
                 path, f"modes.{name}", "a mode name of letters, digits and '_', not starting with a digit"
             )
-        multipliers = _table(path, f"modes.{name}", multipliers, tuple(PHYSICAL_SCHEMA))
-        checked = {k: _number(path, f"modes.{name}.{k}", v, "positive") for k, v in multipliers.items()}
-        result.append((name, MappingProxyType(checked)))
-    return tuple(result)
+        entries = _table(path, f"modes.{name}", entries, tuple(PHYSICAL_SCHEMA))
+        multipliers, set_values = {}, {}
+        for k, v in entries.items():
+            key = f"modes.{name}.{k}"
+            if isinstance(v, dict):
+                set_values[k] = _quantity(path, key, v, *PHYSICAL_SCHEMA[k])
+            else:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    unit = PHYSICAL_SCHEMA[k][0]
+                    expected = f"a multiplier (a positive number) or a value {{ value, unit = {unit!r} }}"
+                    raise ParameterError(path, key, expected, v)
+                multipliers[k] = _number(path, key, v, "positive")
+        result.append((name, MappingProxyType(multipliers)))
+        if set_values:
+            values[name] = MappingProxyType(set_values)
+    return tuple(result), MappingProxyType(values)
 
 
 def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tuple[Variable, ...]:
@@ -253,6 +292,58 @@ def _variables(path: Path, key: str, value: Any, units: tuple[str, ...]) -> tupl
             raise ParameterError(path, f"{key}.{name}.description", "a string", entry["description"])
         variables.append(Variable(name, unit, entry["description"]))
     return tuple(variables)
+
+
+def _surface(
+    path: Path, controller: Any, states: tuple[Variable, ...], sample_time: float
+) -> tuple[tuple[float, ...] | None, tuple[complex | float, ...] | None]:
+    """``[controller]``: the sliding surface C (n numbers) or the n - 1 desired continuous-time poles
+    of the sliding dynamics [rad/s], exactly one of the two. A pole must be stable in continuous time
+    (negative real part) and in the forward-Euler discretisation (|1 + T p| < 1), where the sliding
+    dynamics of the discrete model have their eigenvalues (``codegen.design.surface``)."""
+    n = len(states)
+    keys = ("sliding_surface", "sliding_poles_rad_s")
+    controller = _table(path, "controller", controller, keys)
+    given = [k for k in keys if k in controller]
+    if len(given) != 1:
+        raise ParameterError(
+            path,
+            "controller",
+            f"exactly one of sliding_surface ({n} numbers: C) or sliding_poles_rad_s ({n - 1} poles of the "
+            "sliding dynamics)",
+            given,
+        )
+    if given[0] == "sliding_surface":
+        return _vector(path, "controller.sliding_surface", controller["sliding_surface"], states), None
+    key, value = "controller.sliding_poles_rad_s", controller["sliding_poles_rad_s"]
+    expected = f"a list of {n - 1} poles [rad/s] (numbers, or {{re, im}} for the pair re +- j im)"
+    if not isinstance(value, list):
+        raise ParameterError(path, key, expected, value)
+    poles: list[complex | float] = []
+    for i, entry in enumerate(value):
+        if isinstance(entry, dict):
+            entry = _table(path, f"{key}[{i}]", entry, ("re", "im"), ("re", "im"))
+            re_, im = (_number(path, f"{key}[{i}].{k}", entry[k]) for k in ("re", "im"))
+            if im == 0.0:
+                raise ParameterError(path, f"{key}[{i}].im", "a non-zero imaginary part (or a number)", im)
+            poles += [complex(re_, abs(im)), complex(re_, -abs(im))]
+        else:
+            poles.append(_number(path, f"{key}[{i}]", entry))
+        for pole in poles[-2:] if isinstance(entry, dict) else poles[-1:]:
+            if not pole.real < 0.0:
+                raise ParameterError(path, f"{key}[{i}]", "a stable pole (negative real part, rad/s)", entry)
+            if not abs(1.0 + sample_time * pole) < 1.0:
+                raise ParameterError(
+                    path,
+                    f"{key}[{i}]",
+                    f"a pole whose forward-Euler image 1 + T p lies inside the unit circle (T = "
+                    f"{sample_time:g} s: |1 + T p| = {abs(1.0 + sample_time * pole):.6g}; p faster than "
+                    f"{2.0 / sample_time:g} rad/s is not)",
+                    entry,
+                )
+    if len(poles) != n - 1:
+        raise ParameterError(path, key, expected + f" ({len(poles)} given)", value)
+    return None, tuple(poles)
 
 
 def _bounds(path: Path, bounds: Any, mode_names: tuple[str, ...]) -> tuple[str, str | None, float]:
@@ -300,7 +391,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
     """
     path = Path(path)
     source, data = read_toml(path, ParameterError)
-    _table(path, "", data, _TOP_KEYS, _TOP_KEYS)
+    _table(path, "", data, _TOP_KEYS + _OPTIONAL_KEYS, _TOP_KEYS)
     sample_time = _quantity(path, "sample_time", data["sample_time"], "s", "positive")
     states = _variables(path, "states", data["states"], STATE_UNITS)
     (input_,) = _variables(path, "input", data["input"], (INPUT_UNIT,))
@@ -310,9 +401,9 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         for k in PHYSICAL_SCHEMA
     }
     ranges = {k: r for k in PHYSICAL_SCHEMA if (r := _plausible(path, k, params[k])) is not None}
-    modes = _modes(path, data["modes"])
+    modes, mode_values = _modes(path, data["modes"])
     lin = _table(path, "linearisation", data["linearisation"], ("operating_point",), ("operating_point",))
-    point = _vector(path, "linearisation.operating_point", lin["operating_point"])
+    point = _vector(path, "linearisation.operating_point", lin["operating_point"], states)
     if point[1] == 0.0:
         raise ParameterError(
             path,
@@ -320,8 +411,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
             "a non-zero velocity (sign(x2) is not differentiable at 0)",
             point[1],
         )
-    ctrl = _table(path, "controller", data["controller"], ("sliding_surface",), ("sliding_surface",))
-    surface = _vector(path, "controller.sliding_surface", ctrl["sliding_surface"])
+    surface, poles = _surface(path, data["controller"], states, sample_time)
     rule, mode, factor = _bounds(path, data["bounds"], tuple(n for n, _ in modes))
     return ParameterSet(
         path,
@@ -337,4 +427,7 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETER_FILE) -> ParameterSet:
         mode,
         factor,
         MappingProxyType(ranges),
+        poles,
+        mode_values,
+        parse_measurement(path, data.get("measurement"), states),
     )
