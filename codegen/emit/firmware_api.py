@@ -117,6 +117,7 @@ def embedded_header(
         default_z_limit=_short(precision_default_tuning(model.n_modes, precision)["z_limit"]),
         z_limit_note=_z_limit_note(model.n_modes, precision),
         limits_note=limits,
+        mu_tolerance_text=precision.row_tolerance.rstrip("f"),
     )
 
 
@@ -149,17 +150,54 @@ def default_tuning_body(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> 
     return "\n    ".join(lines)
 
 
+def _tuning_indices(n_modes: int) -> str:
+    """``#define SMCIMM_<FIELD>_INDEX`` of every field but z_limit (defined beside its bound) of the packed
+    tuning vector (:func:`codegen.design.controller_graph.tuning_layout`): where the firmware reads them."""
+    layout = ctl.tuning_layout(n_modes)
+    return "\n".join(
+        f"#define SMCIMM_{name.upper()}_INDEX {s.start} /* first entry of {name} in the packed tuning */"
+        for name, s in layout.items()
+        if name != "z_limit"
+    )
+
+
+def health_terms(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> str:
+    """The statements of the firmware's health check (``smcimm_imm_healthy``) that sum its terms, written
+    out (no loop: the check runs at every step, and a loop over the modes costs its counter and
+    addressing on a Cortex-M).
+
+    ``total`` is the sum of the mode probabilities; ``bad`` the sum of ``|mu_j| - mu_j`` (0 iff
+    ``mu_j >= 0``), ``v * 0`` over ``y_hold`` (0 iff finite) and ``|d| - d`` over the diagonal entries
+    ``d = P_j[a][a]`` (0 iff finite and ``>= 0``). Every term is +-0 when its test passes and positive or
+    NaN otherwise, so ``bad`` is 0 iff every test passes. (The diagonal is tested for ``>= 0`` rather
+    than ``> 0``: each of the 9 entries costs an instruction less on a Cortex-M4F, and a zero variance
+    is no numerical hazard, since every division is by det(P + R) >= det R.)
+    """
+    f, fabs = precision.suffix, precision.fabs
+    mu = [f"b->mu[{j}]" for j in range(n_modes)]
+    lines = [f"total = {' + '.join(mu)};"]
+    lines.append("bad = " + " + ".join(f"({fabs}({m}) - {m})" for m in mu) + ";")
+    held = [f"b->y_hold[{a}]" for a in range(3)]
+    lines.append("bad += " + " + ".join(f"({v} * 0.0{f})" for v in held) + ";")
+    for j in range(n_modes):
+        for a in range(3):
+            d = f"b->P[{j}][{a}][{a}]"
+            lines.append(f"bad += {fabs}({d}) - {d};")
+    return "\n    ".join(lines)
+
+
 def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision = DOUBLE) -> str:
     """Text of ``smcimm_embedded.c`` or ``smcimm_embedded_f32.c`` (without banner)."""
     kernels_text, kernels = firmware_kernels(model, precision.name)
     sizes = {k.name: (k.n_in, k.n_out) for k in kernels}
     if sizes["smc_imm_step_valid"] != sizes["smc_imm_step_held"]:
         raise RuntimeError("the valid and held SMC-IMM steps must share their argument layout")
-    extra_defines = extra_checks = extra_conditions = ""
+    extra_defines = extra_checks = extra_conditions = packed_extra_conditions = ""
     if precision.min_det_r:
         extra_defines = render("det_r_guard.h", min_det_r=precision.min_det_r)
         extra_checks = render("det3.c", real=precision.real)
         extra_conditions = "\n        || !(smcimm_det3(&t->R[0][0]) >= SMCIMM_MIN_DET_R)"
+        packed_extra_conditions = "\n        || !(smcimm_det3(&v[SMCIMM_R_INDEX]) >= SMCIMM_MIN_DET_R)"
     return render(
         "smcimm_embedded.c",
         header=f"{precision.stem}.h",
@@ -169,6 +207,8 @@ def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision
         fabs=precision.fabs,
         precision_note=_wrapped(precision.note, "/* "),
         z_limit_index=ctl.tuning_layout(model.n_modes)["z_limit"].start,
+        tuning_indices=_tuning_indices(model.n_modes),
+        packed_extra_conditions=packed_extra_conditions,
         max_z_limit=precision.constant(precision.max_z_limit),
         max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
         default_tuning=default_tuning_body(model.n_modes, precision),
@@ -187,6 +227,7 @@ def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision
         cycle_n_arg=sizes["smc_imm_step_valid"][0],
         cycle_n_res=sizes["smc_imm_step_valid"][1],
         fast_exp=fast_exp_source(precision),
+        health_terms=health_terms(model.n_modes, precision),
         kernels=kernels_text,
     )
 

@@ -368,6 +368,7 @@ int main(void) {
             || fread(&s.bank[c].u_prev, sizeof(double), 1, stdin) != 1
             || fread(s.bank[c].y_hold, sizeof(double), 3, stdin) != 3
             || fread(s.tuning, sizeof(double), SMCIMM_N_TUNING, stdin) != SMCIMM_N_TUNING) return 2;
+        s.u_max_neg = -s.tuning[1]; /* the health check's copy of u_max (packed second) */
         s.current = c;
         c ^= 1;
         s.started = 1;
