@@ -4,11 +4,12 @@ precision after the other (one process at a time: the machine is shared).
 
 Run as ``python -m tests.codegen.emit.fuzz_run --runs N --precision both`` from the repository (``.ci/run``
 runs ``--max-time 15``, docs/fuzzing.md gives the long run). ``--runs`` and ``--max-time`` are per
-precision. Each precision's corpus grows in ``WORK/corpus-PRECISION`` (``--work``, default
-``build/fuzz``), seeded with the kept inputs of ``tests/codegen/emit/fuzz/corpus/PRECISION`` (every input
-that found a bug, replayed by ``tests/codegen/emit/test_fuzz.py``). An input that breaks the contract is
-written to ``WORK/crash-*`` and the run exits 1; ``--trace FILE`` replays one input with the harness's
-step log on stderr. A missing clang or libFuzzer is exit 2.
+precision; libFuzzer's output goes to ``WORK/fuzz-PRECISION.log`` as it runs. Each precision's corpus
+grows in ``WORK/corpus-PRECISION`` (``--work``, default ``build/fuzz``), seeded with the kept inputs of
+``tests/codegen/emit/fuzz/corpus/PRECISION`` (every input that found a bug, replayed by
+``tests/codegen/emit/test_fuzz.py``). An input that breaks the contract is written to ``WORK/crash-*``
+and the run exits 1; ``--trace FILE`` replays one input with the harness's step log on stderr. A
+missing clang or libFuzzer is exit 2.
 
 One summary line per precision: inputs run, seconds, inputs per second, libFuzzer's ``cov`` (edges
 covered) and ``ft`` (features) at the end, the corpus size.
@@ -112,17 +113,18 @@ def run(precision: str, work: Path, *, runs: int | None, max_time: float | None)
         str(corpus),
         *([str(seeds)] if seeds.is_dir() else []),
     ]
+    log = work / f"fuzz-{precision}.log"  # libFuzzer's progress lines, as they come
     start = time.monotonic()
-    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    with log.open("w") as stream:
+        done = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT, check=False)
     seconds = time.monotonic() - start
-    stats = _STATS.findall(done.stderr)
-    executed = re.search(r"stat::number_of_executed_units:\s*(\d+)", done.stderr)
+    output = log.read_text(errors="replace")
+    stats = _STATS.findall(output)
+    executed = re.search(r"stat::number_of_executed_units:\s*(\d+)", output)
     n, cov, ft, corp = (int(v) for v in stats[-1]) if stats else (0, 0, 0, 0)
     crashes = tuple(sorted(set(work.glob("crash-*")) - before))
     if done.returncode != 0 and not crashes:
-        raise RuntimeError(
-            f"the {precision} fuzz run failed (exit {done.returncode}):\n{done.stderr[-3000:]}"
-        )
+        raise RuntimeError(f"the {precision} fuzz run failed (exit {done.returncode}):\n{output[-3000:]}")
     return FuzzResult(precision, int(executed.group(1)) if executed else n, seconds, cov, ft, corp, crashes)
 
 
