@@ -104,7 +104,7 @@ static int smcimm_packed_valid(const ${real} v[SMCIMM_N_TUNING]) {
     ${real} row;
     if (!(v[SMCIMM_EPSILON_INDEX] > 0.0${f}) || !(v[SMCIMM_U_MAX_INDEX] > 0.0${f}) || !smcimm_finite(v[SMCIMM_EPSILON_INDEX])
         || !smcimm_finite(v[SMCIMM_U_MAX_INDEX]) || !(v[SMCIMM_MU_FLOOR_INDEX] >= 0.0${f})
-        || !((v[SMCIMM_MU_FLOOR_INDEX] * SMCIMM_N_MODES) < 1.0${f})
+        || !((v[SMCIMM_MU_FLOOR_INDEX] * (${real})SMCIMM_N_MODES) < 1.0${f})
         || (!(v[SMCIMM_USE_ESTIMATE_INDEX] == 0.0${f}) && !(v[SMCIMM_USE_ESTIMATE_INDEX] == 1.0${f}))
         || !(v[SMCIMM_Z_LIMIT_INDEX] > 0.0${f}) || !(v[SMCIMM_Z_LIMIT_INDEX] <= SMCIMM_MAX_Z_LIMIT)
         || !smcimm_symmetric(&v[SMCIMM_Q_INDEX]) || !smcimm_symmetric(&v[SMCIMM_R_INDEX])${packed_extra_conditions}) {
@@ -179,7 +179,7 @@ SMCIMM_NOINLINE static int smcimm_smc_law(${api}_smc_state *s, const ${real} z[3
                           ${api}_output *out) {
     const casadi_real *arg[SMCIMM_SMC_N_ARG];
     casadi_real *res[SMCIMM_SMC_N_RES];
-    ${real} u;
+    ${real} u = 0.0${f};  /* written by the kernel (cppcheck does not follow res) */
     ${real} y[3];
     int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->y_hold; arg[4] = s->tuning;
@@ -322,21 +322,28 @@ static int smcimm_imm_diagnose(const ${api}_imm_state *s) {
     int j;
     int a;
     int c;
-    if (((unsigned)s->current > 1u) || ((unsigned)s->started > 1u)) return SMCIMM_RESET_FLAGS;
-    if (!((s->tuning[SMCIMM_U_MAX_INDEX] + s->u_max_neg) == 0.0${f})) reason |= SMCIMM_RESET_TUNING;
-    b = &s->bank[s->current];
-    for (a = 0; a < 3; ++a) if (!smcimm_finite(b->y_hold[a])) reason |= SMCIMM_RESET_ESTIMATE;
-    if (!smcimm_finite(b->u_prev)) reason |= SMCIMM_RESET_ESTIMATE;
-    for (j = 0; j < SMCIMM_N_MODES; ++j) {
-        if (!(b->mu[j] >= 0.0${f}) || !smcimm_finite(b->mu[j])) reason |= SMCIMM_RESET_MU;
-        total += b->mu[j];
+    if (((unsigned)s->current > 1u) || ((unsigned)s->started > 1u)) {
+        reason = SMCIMM_RESET_FLAGS;
+    } else {
+        if (!((s->tuning[SMCIMM_U_MAX_INDEX] + s->u_max_neg) == 0.0${f})) { reason |= SMCIMM_RESET_TUNING; }
+        b = &s->bank[s->current];
         for (a = 0; a < 3; ++a) {
-            if (!smcimm_finite(b->x[j][a])) reason |= SMCIMM_RESET_ESTIMATE;
-            if (!(b->P[j][a][a] >= 0.0${f})) reason |= SMCIMM_RESET_COVARIANCE;
-            for (c = 0; c < 3; ++c) if (!smcimm_finite(b->P[j][a][c])) reason |= SMCIMM_RESET_COVARIANCE;
+            if (!smcimm_finite(b->y_hold[a])) { reason |= SMCIMM_RESET_ESTIMATE; }
         }
+        if (!smcimm_finite(b->u_prev)) { reason |= SMCIMM_RESET_ESTIMATE; }
+        for (j = 0; j < SMCIMM_N_MODES; ++j) {
+            if (!(b->mu[j] >= 0.0${f}) || !smcimm_finite(b->mu[j])) { reason |= SMCIMM_RESET_MU; }
+            total += b->mu[j];
+            for (a = 0; a < 3; ++a) {
+                if (!smcimm_finite(b->x[j][a])) { reason |= SMCIMM_RESET_ESTIMATE; }
+                if (!(b->P[j][a][a] >= 0.0${f})) { reason |= SMCIMM_RESET_COVARIANCE; }
+                for (c = 0; c < 3; ++c) {
+                    if (!smcimm_finite(b->P[j][a][c])) { reason |= SMCIMM_RESET_COVARIANCE; }
+                }
+            }
+        }
+        if (!(${fabs}(total - 1.0${f}) <= SMCIMM_MU_TOLERANCE)) { reason |= SMCIMM_RESET_MU; }
     }
-    if (!(${fabs}(total - 1.0${f}) <= SMCIMM_MU_TOLERANCE)) reason |= SMCIMM_RESET_MU;
     return reason;
 }
 

@@ -21,8 +21,9 @@
  * Contract of every *_step call that returns SMCIMM_OK or SMCIMM_ESTATE, whatever the inputs (any z,
  * xd, xd_next, NaN and inf included) and whatever the bytes of the state (a state written by its init
  * function, then corrupted in memory anywhere):
- *   - out->u is finite and |out->u| <= the u_max given to the init function; out->xhat and out->mu
- *     are finite;
+ *   - out->u is finite and |out->u| <= the u_max given to the init function (or the value that a
+ *     corruption wrote over both u_max and u_max_neg, the one case of a valid state it cannot tell);
+ *     out->xhat and out->mu are finite;
  *   - no access outside the state, the inputs and out (current, started: any int value);
  *   - SMC-IMM: at the start of each step a health check of the IMM state it reads, bank[current]:
  *     current and started in {0, 1}; u_max + u_max_neg == 0 (its negated copy); every mu_j >= 0 with
@@ -62,7 +63,6 @@ extern "C" {
 #define SMCIMM_EINVAL 1 /* invalid argument (null pointer, non-finite or out-of-range setting) */
 #define SMCIMM_ESTEP 2  /* the generated step reported an error */
 #define SMCIMM_ESTATE 3 /* corrupted tuning or init values in the state: safe output; call the init again */
-#define SMCIMM_N_STATES 3 /* entries of a state vector [m, m/s, m/s^2] */
 /* Bits of out->filter_reset: what the health checks found (0: no reset). */
 #define SMCIMM_RESET_FLAGS 1      /* current or started not 0 or 1 */
 #define SMCIMM_RESET_MU 2         /* a mode probability negative or non-finite, or their sum not 1 */

@@ -11,7 +11,8 @@
  * heap at their exact size, so that ASan sees any access outside them. Every violation of the
  * contract is a __builtin_trap (libFuzzer saves the input):
  *   - the step returns SMCIMM_OK or SMCIMM_ESTATE (init: SMCIMM_OK or SMCIMM_EINVAL);
- *   - u finite, |u| <= the init's u_max; xhat and mu finite; SMCIMM_ESTATE gives u = 0 and a reason;
+ *   - u finite, |u| <= the init's u_max (or the value a corruption wrote over both u_max and
+ *     u_max_neg); xhat and mu finite; SMCIMM_ESTATE gives u = 0 and a reason;
  *   - after the step current in {0, 1} and started in {0, 1, 2};
  *   - a state that breaks a rule of the health check before a step (the harness's own reading of
  *     the header's rule, on an unchanged tuning) gives out.filter_reset != 0 in that step: the
@@ -174,7 +175,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     real x0[3] = {0, 0, 0};
     real P0[9] = {(real)1e-6, 0, 0, 0, (real)1e-6, 0, 0, 0, (real)1e-6};
     real mu0[N];
-    real u_max, tuning_at_init[SMCIMM_N_TUNING];
+    real u_max, bound, tuning_at_init[SMCIMM_N_TUNING];
     real z[3], xd[3], xd_next[3];
     API(imm_state) *imm = NULL;
     API(smc_state) *smc = NULL;
@@ -233,6 +234,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
                                  imm ? sizeof *imm : sizeof *smc, imm, smc);
         }
         memset(out, 0xA5, sizeof *out);
+        bound = u_max;  /* unless a corruption wrote one valid value over both u_max and its copy */
+        {
+            const real *packed = imm ? imm->tuning : smc->tuning;
+            real negated = imm ? imm->u_max_neg : smc->u_max_neg;
+            if (packed[U_MAX_INDEX] + negated == (real)0 && packed[U_MAX_INDEX] > u_max) bound = packed[U_MAX_INDEX];
+        }
         if (imm) {
             int tuning_kept = memcmp(tuning_at_init, imm->tuning, sizeof tuning_at_init) == 0;
             expect = tuning_kept && must_reset(imm, z);
@@ -256,7 +263,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
                 (double)out->xhat[2], out->filter_reset, expect, corrupted, sane_inputs);
 #endif
         CHECK(status == SMCIMM_OK || status == SMCIMM_ESTATE);
-        CHECK(is_finite(out->u) && fabs((double)out->u) <= (double)u_max);
+        CHECK(is_finite(out->u) && fabs((double)out->u) <= (double)bound);
         for (i = 0; i < 3; ++i) CHECK(is_finite(out->xhat[i]));
         for (i = 0; i < N; ++i) CHECK(is_finite(out->mu[i]));
         CHECK(out->measurement_skipped == 0 || out->measurement_skipped == 1);
