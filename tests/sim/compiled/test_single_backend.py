@@ -70,6 +70,10 @@ def _structs(r: int, n_tuning: int):
             ("bank", Bank32 * 2),
             ("current", ctypes.c_int),
             ("started", ctypes.c_int),
+            ("x0", ctypes.c_float * 3),
+            ("P0", ctypes.c_float * 9),
+            ("mu0", ctypes.c_float * r),
+            ("u_max_neg", ctypes.c_float),
         ]
 
     class Output32(ctypes.Structure):
@@ -78,6 +82,7 @@ def _structs(r: int, n_tuning: int):
             ("xhat", ctypes.c_float * 3),
             ("mu", ctypes.c_float * r),
             ("measurement_skipped", ctypes.c_int),
+            ("filter_reset", ctypes.c_int),
         ]
 
     return Tuning32, State32, Output32
