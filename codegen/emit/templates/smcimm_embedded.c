@@ -179,8 +179,8 @@ SMCIMM_NOINLINE static int smcimm_smc_law(${api}_smc_state *s, const ${real} z[3
                           ${api}_output *out) {
     const casadi_real *arg[SMCIMM_SMC_N_ARG];
     casadi_real *res[SMCIMM_SMC_N_RES];
-    ${real} u = 0.0${f};  /* written by the kernel (cppcheck does not follow res) */
-    ${real} y[3];
+    ${real} u = 0.0${f};  /* u and y are written by the kernel (cppcheck does not follow res) */
+    ${real} y[3] = {0.0${f}, 0.0${f}, 0.0${f}};
     int i;
     arg[0] = z; arg[1] = xd; arg[2] = xd_next; arg[3] = s->y_hold; arg[4] = s->tuning;
     res[0] = &u; res[1] = y;
