@@ -195,6 +195,17 @@ def test_every_step_is_traced_and_its_statistics_are_ordered(measured):
             assert readings["flash_high"]["max"] >= readings["high"]["max"]
 
 
+def test_valid_step_instruction_count_is_bounded(measured):
+    """A valid step runs no data-dependent library path: its instruction count over the run varies by at
+    most 2 % (what is left is the compare-and-select helpers' NaN tests and the law's saturation). The
+    software double on a single-precision FPU runs the C library's double arithmetic, whose paths
+    depend on the operands: not held to it."""
+    if measured["precision"] == "double" and not BOARDS[measured["target"]].fpu_double:
+        pytest.skip("software double arithmetic: the library's paths depend on the operands")
+    valid = measured["instructions_per_step_stats"]["smc_imm_valid"]
+    assert valid["max"] <= 1.02 * valid["min"], valid
+
+
 @pytest.mark.paper
 def test_default_builds_meet_their_limits(measured):
     if measured["_requested_precision"] is not None:
