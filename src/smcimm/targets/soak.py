@@ -254,8 +254,14 @@ def _findings(parsed: dict) -> list[str]:
         first = _first(parsed, "oob_outside_arena", "int")
         findings.append(
             f"`current` out of range {c['oob_outside_arena']} times with banks beyond the driver's guards "
-            f"(first at step {first['step']}, current = {first['value']}): the step would access memory "
-            "outside the state; the driver masked `current` instead of running it"
+            f"(first at step {first['step']}, current = {first['value']}): the driver masked `current` "
+            "instead of running the step, as it cannot guard memory that far"
+            + (
+                f" (the {c['oob_handled_by_firmware']} inside the guards were all handled by the firmware, "
+                "none writing outside the state)"
+                if c["oob_handled_by_firmware"] and not c["oob_write"]
+                else ""
+            )
         )
     for name in ("imm_step_errors", "smc_step_errors"):
         if c[name]:
@@ -304,6 +310,9 @@ def _result(
             cls: dict(zip(names, v)) for cls, v in parsed["violations"].items() if any(v)
         },
         "step_errors": {"smc_imm": c["imm_step_errors"], "smc": c["smc_step_errors"]},
+        # a step that returned SMCIMM_ESTATE, after which the driver ran init as the header tells an
+        # application to
+        "reinits_after_estate": {"smc_imm": c["estate_reinits_imm"], "smc": c["estate_reinits_smc"]},
         "findings": _findings(parsed),
         "estimate": {
             "xhat_nonfinite_steps": c["xhat_nonfinite_steps"],
@@ -312,7 +321,7 @@ def _result(
             "episodes": c["bank_nonfinite_episodes"],
             "episodes_recovered_by_firmware": c["bank_nonfinite_recovered"],
             "episodes_ended_by_watchdog": c["watchdog_reinits"],
-            "episodes_ended_by_reinit_after_oob": c["bank_nonfinite_ended_by_oob_reinit"],
+            "episodes_ended_by_driver_reinit": c["bank_nonfinite_ended_by_driver_reinit"],
             "episodes_by_corruption": {cls: n for cls, n in parsed["episodes"].items() if n},
             "longest_episode_steps": c["bank_nonfinite_longest"],
             "watchdog_steps": parsed["params"]["watchdog_steps"],
@@ -320,8 +329,8 @@ def _result(
             "filter_resets": c["filter_resets"] if _has_filter_reset(api) else None,
             "definition": "bank_nonfinite: some mu, x, P, y_hold or u_prev of the live bank non-finite after "
             "the step; an episode lasts until the bank is finite again (recovered by the firmware) or the "
-            "driver re-initialises it: after watchdog_steps steps (an application's watchdog; 0: never) or "
-            "after a step with `current` out of range",
+            "driver re-initialises it: after watchdog_steps steps (an application's watchdog; 0: never), "
+            "after a step with `current` out of range, or after a step that returned SMCIMM_ESTATE",
         },
         "current_out_of_range": {
             "steps": c["current_out_of_range_steps"],

@@ -130,15 +130,16 @@ enum {
     C_XHAT_NONFINITE, C_BANK_NONFINITE, C_EPISODES, C_EPISODES_RECOVERED, C_EPISODES_REINIT, C_EPISODE_LONGEST,
     C_WATCHDOG, C_CURRENT_OOR, C_OOB_IN_ARENA, C_OOB_WRITE, C_OOB_KEPT, C_OOB_HANDLED, C_OOB_OUTSIDE,
     C_REINIT_AFTER_OOB, C_TUNING_IMM, C_TUNING_SMC, C_PLANT_RESETS, C_SKIPPED, C_FILTER_RESETS,
-    C_PAINT_EXCEEDED, N_COUNTS
+    C_PAINT_EXCEEDED, C_ESTATE_REINIT_IMM, C_ESTATE_REINIT_SMC, N_COUNTS
 };
 static const char *const count_names[N_COUNTS] = {
     "imm_step_errors", "smc_step_errors", "u_imm_nonfinite", "u_imm_over_u_max", "u_smc_nonfinite",
     "u_smc_over_u_max", "xhat_nonfinite_steps", "bank_nonfinite_steps", "bank_nonfinite_episodes",
-    "bank_nonfinite_recovered", "bank_nonfinite_ended_by_oob_reinit", "bank_nonfinite_longest", "watchdog_reinits", "current_out_of_range_steps",
+    "bank_nonfinite_recovered", "bank_nonfinite_ended_by_driver_reinit", "bank_nonfinite_longest", "watchdog_reinits", "current_out_of_range_steps",
     "oob_executed_in_arena", "oob_write", "oob_index_kept", "oob_handled_by_firmware", "oob_outside_arena",
     "reinits_after_oob", "tuning_restores_imm", "tuning_restores_smc", "plant_resets",
-    "measurement_skipped_steps", "filter_resets", "paint_window_exceeded"};
+    "measurement_skipped_steps", "filter_resets", "paint_window_exceeded", "estate_reinits_imm",
+    "estate_reinits_smc"};
 static unsigned long counts[N_COUNTS];
 static long first_step[N_COUNTS];
 static uint32_t first_value[N_COUNTS];
@@ -515,6 +516,16 @@ int main(void) {
             count(C_IMM_RC, k, (uint32_t)rc);
             out_imm.u = 0;
         }
+#if defined(SMCIMM_ESTATE)
+        /* The header's rule for the application: a step that returns SMCIMM_ESTATE (the state's own
+         * settings are corrupted, u = 0 is the safe output) keeps doing so until the next init; the
+         * driver re-initialises from its own copy of the tuning, as an application would. */
+        if (rc == SMCIMM_ESTATE) {
+            (void)API(imm_init)(&arena.imm, &tuning, xd, P0, mu0);
+            count(C_ESTATE_REINIT_IMM, k, 0u);
+            reinit = 1;
+        }
+#endif
         if (oob) {
             a = !guards_intact();
             b = arena.imm.current != 0 && arena.imm.current != 1;
@@ -560,6 +571,12 @@ int main(void) {
             count(C_SMC_RC, k, (uint32_t)rc);
             out_smc.u = 0;
         }
+#if defined(SMCIMM_ESTATE)
+        if (rc == SMCIMM_ESTATE) {
+            (void)API(smc_init)(&smc, &tuning, xd);
+            count(C_ESTATE_REINIT_SMC, k, 0u);
+        }
+#endif
         check_u(out_smc.u, u_max, 1, k, charged);
 
         end_fault_step();
