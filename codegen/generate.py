@@ -11,8 +11,8 @@ import numpy as np
 import sympy
 
 import model
+from codegen.design import tuning as tuning_defaults
 from codegen.design.linearise import LinearModels, linearise
-from codegen.design.tuning import DEFAULT_TUNING_FILE
 from codegen.emit.example import board_outputs
 from codegen.emit.firmware_api import controller_outputs
 from codegen.emit.manifest import manifest_outputs
@@ -39,7 +39,7 @@ def input_files() -> list[tuple[str, bytes]]:
             for f in sorted(root.glob(glob))
             if f.is_file()
         ]
-    tuning = DEFAULT_TUNING_FILE
+    tuning = tuning_defaults.DEFAULT_TUNING_FILE  # looked up when called, as default_tuning reads it
     return files + [(f"model/eha/scenarios/{tuning.name}", tuning.read_bytes())]
 
 

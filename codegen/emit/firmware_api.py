@@ -15,6 +15,7 @@ flags for a Makefile or CMake build.
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Sequence
 
 from codegen.design import controller_graph as ctl
 from codegen.design.tuning import default_tuning
@@ -72,11 +73,11 @@ def firmware_files(precision: EmbeddedPrecision = DOUBLE) -> tuple[str, str]:
     return f"{precision.stem}.c", f"{precision.stem}.h"
 
 
-def _z_limit_note(n_modes: int, precision: EmbeddedPrecision) -> str:
+def _z_limit_note(mode_names: Sequence[str], precision: EmbeddedPrecision) -> str:
     """Why this API's default z_limit differs from the scenario's, if it does."""
     scenario, default = (
-        default_tuning(n_modes)["z_limit"],
-        precision_default_tuning(n_modes, precision)["z_limit"],
+        default_tuning(mode_names)["z_limit"],
+        precision_default_tuning(mode_names, precision)["z_limit"],
     )
     return (
         ""
@@ -91,7 +92,7 @@ def embedded_header(
     """Text of ``smcimm_embedded.h`` or ``smcimm_embedded_f32.h`` (without banner)."""
     limits = ""
     if precision.min_det_r:
-        R = default_tuning(model.n_modes)["R"]
+        R = default_tuning(model.mode_names)["R"]
         det_r = (
             R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1])
             - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
@@ -114,26 +115,26 @@ def embedded_header(
         modes=", ".join(model.mode_names),
         files=", ".join(firmware_files(precision)),
         max_z_limit=_short(precision.max_z_limit),
-        default_z_limit=_short(precision_default_tuning(model.n_modes, precision)["z_limit"]),
-        z_limit_note=_z_limit_note(model.n_modes, precision),
+        default_z_limit=_short(precision_default_tuning(model.mode_names, precision)["z_limit"]),
+        z_limit_note=_z_limit_note(model.mode_names, precision),
         limits_note=limits,
         mu_tolerance_text=precision.row_tolerance.rstrip("f"),
     )
 
 
-def precision_default_tuning(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> dict:
-    """The default tuning of the API of ``precision``: :func:`codegen.design.tuning.default_tuning` with
-    ``z_limit`` capped at the precision's largest accepted value
+def precision_default_tuning(modes: int | Sequence[str], precision: EmbeddedPrecision = DOUBLE) -> dict:
+    """The default tuning of the API of ``precision``: :func:`codegen.design.tuning.default_tuning` of
+    ``modes`` (the mode names, or r) with ``z_limit`` capped at the precision's largest accepted value
     (:meth:`EmbeddedPrecision.default_z_limit`)."""
-    tuning = default_tuning(n_modes)
+    tuning = default_tuning(modes)
     return {**tuning, "z_limit": precision.default_z_limit(tuning["z_limit"])}
 
 
-def default_tuning_body(n_modes: int, precision: EmbeddedPrecision = DOUBLE) -> str:
+def default_tuning_body(modes: int | Sequence[str], precision: EmbeddedPrecision = DOUBLE) -> str:
     """The statements of ``*_default_tuning``: one assignment per field of the tuning struct (a row of
     a matrix per line) with :func:`precision_default_tuning`, in constants of ``precision``. Plain
     stores of constants, so no ``memcpy`` is linked in (a struct copy would call it)."""
-    t = precision_default_tuning(n_modes, precision)
+    t = precision_default_tuning(modes, precision)
     c = precision.constant
     lines = [f"t->{name} = {c(t[name])};" for name in ("epsilon", "u_max")]
     lines.append(" ".join(f"t->v_max[{i}] = {c(v)};" for i, v in enumerate(t["v_max"])))
@@ -211,7 +212,7 @@ def embedded_source(model: ctl.ControllerConstants, precision: EmbeddedPrecision
         packed_extra_conditions=packed_extra_conditions,
         max_z_limit=precision.constant(precision.max_z_limit),
         max_z_limit_reason=_wrapped(precision.max_z_limit_reason, "/* Largest accepted z_limit. "),
-        default_tuning=default_tuning_body(model.n_modes, precision),
+        default_tuning=default_tuning_body(model.mode_names, precision),
         real_max=precision.real_max,
         row_tolerance=precision.row_tolerance,
         row_tolerance_reason=_wrapped(

@@ -2,7 +2,9 @@
 
 The runtime (``smcimm``) never imports the generator. Everything it needs to drive the compiled
 library is in this file: the mode names, the state, tuning and per-step layouts of the closed-loop
-rollouts, their entry-point names and chunk lengths, the limits the C enforces, the default tuning
+rollouts, their entry-point names and chunk lengths, the limits the C enforces, the plant the C was
+generated for (``plant``: state, input and measurement names and units, the measurement matrix H and
+the sliding surface C with its design record when C was designed from poles), the default tuning
 (the double API's and the runtime's; ``embedded`` gives each firmware API's z_limit bounds), the
 library's source files, and the digest of every generator input, so that a stale tree is detected
 without the generator (the runtime compares the recorded digests with the files).
@@ -73,6 +75,26 @@ def _inputs(items: Sequence[tuple[str, bytes]], patterns: Sequence[str]) -> dict
     }
 
 
+def _plant(document: dict) -> dict:
+    """The plant the tree was generated for, copied from the matrices contract: states, input, the
+    measurement z = H x + v (H m x n, each output named and with its unit) and the sliding surface C
+    (1 x n, s = C e) with ``sliding_surface_design`` (the requested poles [rad/s] as ``[re, im]``,
+    their forward-Euler images ``1 + T p`` and the method; None for a C given in the file)."""
+    return {
+        "state": list(document["state"]),
+        "state_units": list(document["state_units"]),
+        "input": document["input"],
+        "input_unit": document["input_unit"],
+        "measurement": {
+            "names": list(document["measurement"]),
+            "units": list(document["measurement_units"]),
+            "H": [list(row) for row in document["H"]],
+        },
+        "sliding_surface": list(document["sliding_surface"]),
+        "sliding_surface_design": document.get("sliding_surface_design"),
+    }
+
+
 def _closed_loop(n_modes: int) -> dict:
     controllers = {}
     for controller in cl.CONTROLLERS:
@@ -97,7 +119,7 @@ def _closed_loop(n_modes: int) -> dict:
     }
 
 
-def _embedded(n_modes: int) -> dict:
+def _embedded(mode_names: Sequence[str]) -> dict:
     """The firmware APIs of the tree: files, C type, and the z_limit bounds of each precision (the
     single-precision API caps the scenario's default z_limit at its largest accepted value)."""
     return {
@@ -106,7 +128,7 @@ def _embedded(n_modes: int) -> dict:
             "real": p.real,
             "files": list(firmware_files(p)),
             "max_z_limit": p.max_z_limit,
-            "default_z_limit": precision_default_tuning(n_modes, p)["z_limit"],
+            "default_z_limit": precision_default_tuning(mode_names, p)["z_limit"],
         }
         for p in PRECISIONS
     }
@@ -134,7 +156,8 @@ def manifest_document(
     variant : dict, optional
         For a tree generated for a scenario variant: what it differs in (recorded as given).
     """
-    n_modes = len(document["modes"])
+    mode_names = [m["name"] for m in document["modes"]]
+    n_modes = len(mode_names)
     source_hash = document["source_hash"]
     return {
         "_do_not_edit": banner_line(source_hash),
@@ -143,11 +166,12 @@ def manifest_document(
         "inputs": _inputs(items, patterns),
         "variant": variant,
         "sample_time": document["sample_time"],
-        "modes": [m["name"] for m in document["modes"]],
+        "modes": mode_names,
+        "plant": _plant(document),
         "limits": {"max_z_limit": MAX_Z_LIMIT},
         "tuning": {"size": ctl.tuning_size(n_modes), "layout": _slices(ctl.tuning_layout(n_modes))},
-        "default_tuning": default_tuning(n_modes),
-        "embedded": _embedded(n_modes),
+        "default_tuning": default_tuning(mode_names),
+        "embedded": _embedded(mode_names),
         "closed_loop": _closed_loop(n_modes),
         "library": {
             "sources": list(LIBRARY_SOURCES),

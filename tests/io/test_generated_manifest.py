@@ -3,21 +3,28 @@ has one source (model/eha/scenarios/paper.toml) for the manifest, the runtime an
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
+import pytest
 import tomllib
 
+from codegen.cli import main
 from codegen.design import closed_loop_graph as cl
 from codegen.design import controller_graph as ctl
+from codegen.design import tuning
 from codegen.emit import casadi_c as cgen
 from codegen.emit.firmware_api import MAX_Z_LIMIT
 from codegen.emit.precision import SINGLE
+from codegen.emit.tree import write_tree
+from codegen.generate import build_outputs
+from model import load_parameters
 from smcimm.io.generated_manifest import load_manifest
 from smcimm.sim.compiled import Tuning
-from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE
+from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, parse_scenario
 from smcimm.sim.simulate import controller_setup
-from tests.conftest import model_scenario
+from tests.conftest import model_scenario, scenario_data
 
 
 def test_layouts_are_the_generators():
@@ -98,10 +105,8 @@ def test_single_precision_defaults_are_the_same_values_as_floats_with_its_own_z_
 def test_default_transition_is_sized_from_the_modes(tmp_path):
     """paper.toml's ``{ stay = p }`` serves any r: p on the diagonal, the rest of each row spread evenly
     ([[1.0]] for one mode), the paper's 0.0005 exactly for three; a written-out matrix of another size
-    gives its one stay probability, and is refused without one; a per-mode table is refused (the
-    generated default takes one number)."""
-    import pytest
-
+    gives its one stay probability, and is refused without one; a per-mode table gives each row its
+    mode's stay probability, and must name every mode and only modes of the plant."""
     from codegen.design.tuning import (
         DEFAULT_TUNING_FILE,
         TuningDefaultsError,
@@ -128,7 +133,106 @@ def test_default_transition_is_sized_from_the_modes(tmp_path):
     assert default_transition(4, {"stay": 0.9})[0] == [0.9, *[0.1 / 3] * 3]
     with pytest.raises(TuningDefaultsError, match="imm.transition"):
         default_transition(3, [[0.9, 0.1], [0.2, 0.8]], tmp_path / "s.toml")
-    with pytest.raises(TuningDefaultsError, match="imm.transition.stay.*per-mode"):
-        default_transition(3, {"stay": {"normal": 0.9}}, tmp_path / "s.toml")
-    with pytest.raises(TuningDefaultsError, match="imm.transition.stay"):
+    with pytest.raises(TuningDefaultsError, match=r"key 'imm.transition.stay': expected a probability"):
         default_transition(3, {"stay": 1.5}, tmp_path / "s.toml")
+    names = ("normal", "friction", "leakage")
+    per_mode = {"stay": {"normal": 0.999, "friction": 0.998, "leakage": 0.9}}
+    assert default_transition(names, per_mode) == [
+        [0.999, 0.0005, 0.0005],
+        [0.001, 0.998, 0.001],
+        [0.05, 0.05, 0.9],
+    ]
+    with pytest.raises(TuningDefaultsError, match=r"key 'imm.transition.stay.friciton': .*did you mean"):
+        default_transition(names, {"stay": {**per_mode["stay"], "friciton": 0.9}}, tmp_path / "s.toml")
+    with pytest.raises(TuningDefaultsError, match=r"key 'imm.transition.stay.leakage': expected a stay"):
+        default_transition(names, {"stay": {"normal": 0.9, "friction": 0.9}}, tmp_path / "s.toml")
+    with pytest.raises(TuningDefaultsError, match=r"key 'imm.transition.stay.normal': expected a prob"):
+        default_transition(names, {"stay": {**per_mode["stay"], "normal": 0.0}}, tmp_path / "s.toml")
+    with pytest.raises(ValueError, match="mode names"):  # a count cannot resolve the table's names
+        default_transition(3, per_mode)
+
+
+def test_a_per_mode_stay_table_is_one_source_too(tmp_path, monkeypatch):
+    """paper.toml's transition as ``{ stay = { MODE = p_i } }`` (a temporary copy, one p_i per mode of
+    the model): the generator accepts it, and the manifest's default, the scenario loader's matrix
+    and the embedded C's smcimm_default_tuning are the same bits (row i: p_i, then (1 - p_i) / (r - 1))."""
+    names = load_parameters().mode_names
+    stays = {name: [0.999, 0.998, 0.9995, 0.99][j % 4] for j, name in enumerate(names)}
+    table = ", ".join(f"{name} = {p!r}" for name, p in stays.items())
+    text, count = re.subn(
+        r"^transition\s*=.*$",
+        f"transition = {{ stay = {{ {table} }} }}",
+        tuning.DEFAULT_TUNING_FILE.read_text(encoding="utf-8"),
+        flags=re.M,
+    )
+    assert count == 1
+    copy = tmp_path / "paper.toml"
+    copy.write_text(text, encoding="utf-8")
+    monkeypatch.setattr(tuning, "DEFAULT_TUNING_FILE", copy)
+    files, _, _ = build_outputs(load_parameters())
+    write_tree(files, tmp_path / "gen")
+    manifest = load_manifest(tmp_path / "gen")
+    data = scenario_data()
+    data["imm"]["transition"] = tomllib.loads(text)["imm"]["transition"]
+    transition = parse_scenario(data, copy).imm.transition
+    assert manifest.default_tuning["transition"] == transition.tolist()
+    assert [transition[j, j] for j in range(len(names))] == list(stays.values())
+    layout = manifest.tuning_layout
+    vector = Tuning.from_setup(controller_setup(parse_scenario(data, copy))).vector(manifest)
+    order = ["epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R"]
+    assert _initialiser(manifest, "smcimm_embedded.c") == [
+        float(v) for name in order for v in vector[layout[name]]
+    ]
+    assert np.array_equal(vector[layout["transition"]], transition.ravel())
+
+
+def test_the_plant_block_is_the_matrices_contract():
+    """The manifest's measurement H (names, units) and sliding surface C are eha_matrices.json's, read
+    as frozen records; the committed tree's C is given in the file, so it has no design record."""
+    manifest = load_manifest()
+    document = json.loads((manifest.directory / "eha_matrices.json").read_text(encoding="utf-8"))
+    assert [list(row) for row in manifest.measurement.H] == document["H"]
+    assert list(manifest.measurement.names) == document["measurement"]
+    assert list(manifest.measurement.units) == document["measurement_units"]
+    assert list(manifest.sliding_surface.C) == document["sliding_surface"]
+    assert manifest.sliding_surface.design is None and "sliding_surface_design" not in document
+
+
+@pytest.mark.parametrize(
+    "stay, key",
+    [
+        ("1.5", "imm.transition.stay"),
+        ("0.0", "imm.transition.stay"),
+        ("{ NAMES, no_such_mode = 0.9 }", "imm.transition.stay.no_such_mode"),
+        ("{ FIRST = 0.9 }", "imm.transition.stay.SECOND"),
+        ("{ NAMES, FIRST = 1.5 }", "imm.transition.stay.FIRST"),
+    ],
+)
+def test_a_bad_stay_in_the_tuning_file_is_a_one_line_error_of_the_generator(
+    stay, key, tmp_path, monkeypatch, capsys
+):
+    """paper.toml's transition (a temporary copy) with a stay probability outside (0, 1], a per-mode
+    table naming a mode the plant does not have or missing one of its modes: `python -m codegen` exits 2
+    with one line naming the file and key, and writes nothing."""
+    names = load_parameters().mode_names
+    if len(names) < 2 and "SECOND" in key:
+        pytest.skip("one mode: no second mode to leave out")
+    first, second = names[0], names[min(1, len(names) - 1)]
+    every = ", ".join(f"{name} = 0.999" for name in names[1:])
+    value = stay.replace("NAMES, FIRST", every + ", " + first if every else first)
+    value = value.replace("NAMES", ", ".join(f"{name} = 0.999" for name in names)).replace("FIRST", first)
+    key = key.replace("FIRST", first).replace("SECOND", second)
+    text, count = re.subn(
+        r"^transition\s*=.*$",
+        f"transition = {{ stay = {value} }}",
+        tuning.DEFAULT_TUNING_FILE.read_text(encoding="utf-8"),
+        flags=re.M,
+    )
+    assert count == 1
+    copy = tmp_path / "paper.toml"
+    copy.write_text(text, encoding="utf-8")
+    monkeypatch.setattr(tuning, "DEFAULT_TUNING_FILE", copy)
+    assert main(["--out", str(tmp_path / "gen"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(copy) in err and f"key '{key}'" in err and "expected" in err, err
+    assert not (tmp_path / "gen").exists()

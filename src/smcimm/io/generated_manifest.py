@@ -1,7 +1,8 @@
 """The manifest of a generated tree (``smcimm_manifest.json``, written by ``python -m codegen``).
 
 It tells the runtime everything it needs to drive the compiled C without importing the generator:
-mode names, the tuning and closed-loop state layouts, the rollouts' per-step outputs, entry points and
+mode names, the plant's measurement H and sliding surface C (with C's design record when it was designed
+from poles), the tuning and closed-loop state layouts, the rollouts' per-step outputs, entry points and
 chunk lengths, the limits the C enforces, the default tuning, the library's source files, and the
 digest of every generator input. :func:`check_current` compares those digests with the files now
 present (model/, codegen/, the parameter and scenario files, the casadi and sympy versions): a tree
@@ -27,6 +28,9 @@ __all__ = [
     "ManifestError",
     "StaleGeneratedError",
     "Manifest",
+    "MeasurementRecord",
+    "SurfaceDesignRecord",
+    "SlidingSurfaceRecord",
     "load_manifest",
     "stale_inputs",
     "check_current",
@@ -49,6 +53,82 @@ def _slices(layout: Mapping[str, Any]) -> dict[str, slice]:
     return {name: slice(int(start), int(stop)) for name, (start, stop) in layout.items()}
 
 
+@dataclass(frozen=True)
+class MeasurementRecord:
+    """The measurement z = H x + v the C was generated for.
+
+    Attributes
+    ----------
+    H : tuple of m tuples of n floats
+        The measurement matrix (the identity when every state is measured).
+    names : tuple of m str
+        Each output's name.
+    units : tuple of m str
+        Each output's unit.
+    """
+
+    H: tuple[tuple[float, ...], ...]
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class SurfaceDesignRecord:
+    """How a designed sliding surface was computed (the plant's TOML gave poles, not C).
+
+    Attributes
+    ----------
+    poles_rad_s : tuple of complex
+        The requested continuous-time poles of the sliding dynamics [rad/s] (n - 1 of them).
+    discrete_poles : tuple of complex
+        Their forward-Euler images 1 + T p.
+    method : str
+        The design method, as the generator names it.
+    """
+
+    poles_rad_s: tuple[complex, ...]
+    discrete_poles: tuple[complex, ...]
+    method: str
+
+
+@dataclass(frozen=True)
+class SlidingSurfaceRecord:
+    """The sliding surface s = C e of the generated controller.
+
+    Attributes
+    ----------
+    C : tuple of n floats
+        The surface row, given in the TOML or designed.
+    design : SurfaceDesignRecord or None
+        The design record of a designed C; None for a C the TOML gave.
+    """
+
+    C: tuple[float, ...]
+    design: SurfaceDesignRecord | None
+
+
+def _complex(pairs: Any) -> tuple[complex, ...]:
+    return tuple(complex(float(re), float(im)) for re, im in pairs)
+
+
+def _measurement(plant: Mapping[str, Any]) -> MeasurementRecord:
+    m = plant["measurement"]
+    H = tuple(tuple(float(v) for v in row) for row in m["H"])
+    return MeasurementRecord(H, tuple(str(n) for n in m["names"]), tuple(str(u) for u in m["units"]))
+
+
+def _surface(plant: Mapping[str, Any]) -> SlidingSurfaceRecord:
+    design = plant["sliding_surface_design"]
+    record = (
+        None
+        if design is None
+        else SurfaceDesignRecord(
+            _complex(design["poles_rad_s"]), _complex(design["discrete_poles"]), str(design["method"])
+        )
+    )
+    return SlidingSurfaceRecord(tuple(float(c) for c in plant["sliding_surface"]), record)
+
+
 @dataclass(frozen=True, eq=False)
 class Manifest:
     """A generated tree's manifest.
@@ -69,6 +149,10 @@ class Manifest:
         Fields of the packed tuning vector (length ``tuning_size``).
     default_tuning : dict
         The default of every tuning field (from ``model/eha/scenarios/paper.toml``).
+    measurement : MeasurementRecord
+        The plant's measurement H (m x n) with the outputs' names and units.
+    sliding_surface : SlidingSurfaceRecord
+        C (n,) and, for a designed C, its poles and method.
     document : dict
         The whole manifest (closed-loop layouts, library files, input digests, variant).
     """
@@ -81,6 +165,8 @@ class Manifest:
     tuning_size: int
     tuning_layout: dict[str, slice]
     default_tuning: dict[str, Any]
+    measurement: MeasurementRecord
+    sliding_surface: SlidingSurfaceRecord
     document: dict
 
     @property
@@ -178,6 +264,8 @@ def _load(path: Path, mtime_ns: int) -> Manifest:
             int(tuning["size"]),
             _slices(tuning["layout"]),
             dict(document["default_tuning"]),
+            _measurement(document["plant"]),
+            _surface(document["plant"]),
             document,
         )
     except (KeyError, TypeError, ValueError) as exc:

@@ -21,6 +21,7 @@ from codegen.design.surface import (
 )
 from model.errors import ParameterError
 from model.parameters import load_parameters
+from smcimm.io.generated_manifest import load_manifest
 from smcimm.io.matrices import load_matrices
 
 EPS = float(np.finfo(float).eps)
@@ -148,7 +149,8 @@ def _poles_file(text: str, poles: str) -> str:
 
 def test_a_file_with_poles_generates_the_designed_surface(tmp_path, default_params_text, write_params):
     """``sliding_poles_rad_s = [-50.0, -50.0]``: eha_matrices.json holds the designed C (the paper's)
-    and the design (poles, their forward-Euler images, method); a given C writes no design."""
+    and the design (poles, their forward-Euler images, method), and so does the manifest the runtime
+    reads (its ``plant`` block, read as ``Manifest.sliding_surface``); a given C writes no design."""
     params = write_params(_poles_file(default_params_text, "[-50.0, -50.0]"))
     assert load_parameters(params).sliding_surface is None
     assert main(["--params", str(params), "--out", str(tmp_path / "gen"), "--quiet"]) == 0
@@ -159,6 +161,12 @@ def test_a_file_with_poles_generates_the_designed_surface(tmp_path, default_para
     T = document["sample_time"]
     assert design["discrete_poles"] == [[1.0 - 50.0 * T, 0.0]] * 2 and "acker" in design["method"]
     assert "sliding_surface_design" not in json.loads(load_matrices_text())
+    surface = load_manifest(tmp_path / "gen").sliding_surface
+    assert list(surface.C) == document["sliding_surface"]  # the same bits as the matrices contract
+    assert surface.design is not None and surface.design.method == design["method"]
+    assert surface.design.poles_rad_s == (-50.0 + 0j, -50.0 + 0j)
+    assert surface.design.discrete_poles == (complex(1.0 - 50.0 * T, 0.0),) * 2
+    assert load_manifest().sliding_surface.design is None  # the committed tree: C given in the file
 
 
 def load_matrices_text() -> str:
@@ -174,6 +182,9 @@ def test_a_complex_pair_is_written_as_re_im(tmp_path, default_params_text, write
     document = json.loads((tmp_path / "gen" / "eha_matrices.json").read_text())
     # (s + 40)^2 + 30^2 = s^2 + 80 s + 2500
     np.testing.assert_allclose(document["sliding_surface"], [2500.0, 80.0, 1.0], rtol=1e-12)
+    surface = load_manifest(tmp_path / "gen").sliding_surface
+    assert list(surface.C) == document["sliding_surface"]
+    assert surface.design.poles_rad_s == (complex(-40, 30), complex(-40, -30))
 
 
 @pytest.mark.parametrize(
