@@ -68,6 +68,7 @@ def test_check_reports_modified_missing_and_unexpected_files(tmp_path, capsys):
     assert "unexpected: stray.txt" in err
 
 
+@pytest.mark.slow  # two generations in subprocesses, about 7 s; the in-process ones stay quick
 def test_other_parameter_file_regenerates_other_matrices(tmp_path, default_params_text, write_params):
     changed_B = repr(1.05 * load_parameters().physical["B"] + 1.0)  # differs from the file's B
     params = write_params(set_parameter(default_params_text, "B", changed_B))
@@ -363,6 +364,7 @@ def _tree_bytes(directory) -> dict[str, bytes]:
     }
 
 
+@pytest.mark.slow  # a generation in a subprocess per case, about 4 s each
 @pytest.mark.parametrize("debug", [False, True])
 def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, debug):
     """A copy of the checkout (model/, codegen/, generated/) with an import that fails inside the graph
@@ -400,6 +402,7 @@ def test_a_broken_generator_exits_1_and_leaves_generated_untouched(tmp_path, deb
     assert sorted(p.name for p in tmp_path.iterdir()) == ["codegen", "generated", "model"]
 
 
+@pytest.mark.slow  # a subprocess per package, about 4 s
 @pytest.mark.parametrize("package", ["casadi", "numpy"])
 def test_a_python_without_the_generators_packages_is_told_how_to_install_them(tmp_path, package):
     """casadi (imported by the generator's run) or numpy (imported with the command line) missing: one
@@ -424,6 +427,7 @@ def test_a_python_without_the_generators_packages_is_told_how_to_install_them(tm
     )
 
 
+@pytest.mark.slow  # a generation in a subprocess, about 4.5 s
 def test_a_closed_stdout_ends_the_command_with_status_1_and_the_tree_written(tmp_path):
     """``python -m codegen | head``: the reader closes the pipe before the matrices are printed; the tree
     is written before any output, and nothing is said about a failing generator."""

@@ -32,6 +32,7 @@ def test_generator_is_pcg32(tmp_path):
     assert words == PCG32_SEED42_STREAM54
 
 
+@pytest.mark.slow  # three host soaks, about 4 s
 def test_host_soak_is_a_function_of_its_seed(tmp_path):
     _host_compiler_or_skip()
     first, again = (parse_soak_output(host_soak(20_000, 7, tmp_path)) for _ in range(2))

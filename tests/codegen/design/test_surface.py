@@ -175,6 +175,7 @@ def load_matrices_text() -> str:
     return DEFAULT_MATRICES_FILE.read_text()
 
 
+@pytest.mark.slow  # a generation from a temp copy, about 2.5 s (the real pair's stays quick)
 def test_a_complex_pair_is_written_as_re_im(tmp_path, default_params_text, write_params):
     params = write_params(_poles_file(default_params_text, "[{ re = -40.0, im = 30.0 }]"))
     assert load_parameters(params).sliding_poles == (complex(-40, 30), complex(-40, -30))

@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 import re
 
+import pytest
+
 from codegen.cli import main
 from codegen.emit.tree import describe_difference
 from tests.conftest import set_parameter
 
 
+@pytest.mark.slow  # two generations, about 5.5 s
 def test_check_names_the_changed_matrix_entries_with_old_and_new_values(
     tmp_path, default_params_text, write_params, capsys
 ):
