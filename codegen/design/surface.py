@@ -29,7 +29,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 __all__ = ["SurfaceDesignError", "SurfaceDesign", "regular_form", "design_surface", "sliding_eigenvalues"]
@@ -120,6 +119,10 @@ def design_surface(
         raise SurfaceDesignError(f"{n - 1} poles for {n} states (the sliding dynamics have order n - 1)")
     if n == 1:  # one state: s = C x, no sliding dynamics to place
         return SurfaceDesign(np.ones(1) * np.sign(B[0]), (), "none")
+    # python-control imports scipy.signal and matplotlib (about 2.7 s): only a designed surface pays it,
+    # not every generation of a plant that gives C
+    import control
+
     Tr = regular_form(B)
     Ar = Tr @ A @ Tr.T
     A11, A12 = Ar[: n - 1, : n - 1], Ar[: n - 1, n - 1 :]
