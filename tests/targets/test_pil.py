@@ -155,7 +155,8 @@ def test_records_have_the_driver_layout():
 def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["pil", board, "--steps", str(STEPS), "--out", str(out)]) == 0
-    assert "bit-identical to the host backend" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "bit-identical to the host backend" in printed
     document = json.loads((out / "metrics.json").read_text())
     pil = document["pil"]
     assert pil["board"] == board and pil["precision"] == BOARDS[board].precision
@@ -180,6 +181,27 @@ def test_short_pil_run_is_bit_identical_to_the_host_backend(board, toolchain, tm
     assert all(path_blocks[p][:, 1].sum() == loaded[k, 0] for k, p in enumerate(paths[:50, 0]))
     valid = pil["instructions_per_step"]["smc_imm_valid"]
     assert valid["steps"] == STEPS - 1 and valid["min"] <= valid["mean"] <= valid["p99"] <= valid["max"]
+    # cycles: every kind and reading, low <= high; the board's cycle and budget limits on the worst step
+    cycles = pil["cycles_per_step"]
+    assert set(cycles) == {"smc_imm_first", "smc_imm_valid", "smc"}
+    readings = {"low", "high"} | ({"flash_low", "flash_high"} if BOARDS[board].flash_wait_states else set())
+    for kind, by_reading in cycles.items():
+        assert set(by_reading) == readings
+        for stats in by_reading.values():
+            assert 0 < stats["min"] <= stats["mean"] <= stats["p99"] <= stats["max"]
+            assert stats["steps"] == (1 if kind == "smc_imm_first" else STEPS if kind == "smc" else STEPS - 1)
+        assert by_reading["low"]["max"] <= by_reading["high"]["max"]
+        assert by_reading["low"]["mean"] <= by_reading["high"]["mean"]
+    assert pil["step_cycles_range"] == [
+        cycles["smc_imm_valid"]["low"]["max"],
+        cycles["smc_imm_valid"]["high"]["max"],
+    ]
+    assert pil["budget_fraction"] == pytest.approx(
+        pil["step_cycles_range"][1] / pil["clock_hz"] / pil["sample_time_s"], rel=1e-12
+    )
+    assert set(pil["limits"]) == {"cycles_smc_imm_valid", "budget_fraction"}
+    assert all(limit["met"] for limit in pil["limits"].values()), pil["limits"]
+    assert "SMC-IMM valid step cycles" in printed
 
 
 @pytest.mark.slow

@@ -133,6 +133,20 @@ def pil(args: argparse.Namespace) -> int:
                 f"instructions over {valid['steps']} steps; SMC max {counts['smc']['max']}; "
                 f"{p['distinct_paths']} distinct paths"
             )
+        cycles = p.get("cycles_per_step", {}).get("smc_imm_valid")
+        if cycles is not None:
+            low, high = p["step_cycles_range"]
+            limits = "; ".join(
+                f"{name} <= {limit['limit']:g}: {'met' if limit['met'] else 'NOT met'}"
+                for name, limit in p["limits"].items()
+            )
+            print(
+                f"SMC-IMM valid step cycles: mean {cycles['low']['mean']:.0f}-{cycles['high']['mean']:.0f}, "
+                f"p99 {cycles['low']['p99']:.0f}-{cycles['high']['p99']:.0f}, max {low}-{high} "
+                f"({p['step_us_range'][0]:.2f}-{p['step_us_range'][1]:.2f} us at "
+                f"{p['clock_hz'] / 1e6:g} MHz, {p['budget_fraction']:.3f} T)"
+                + (f"; {limits}" if limits else "")
+            )
     else:
         print(f"instructions not counted: {p['instruction_counting']}")
     print(f"wall time {p['wall_time_s']['total']:.1f} s (QEMU {p['wall_time_s']['qemu']:.1f} s)")

@@ -42,6 +42,7 @@ from smcimm.sim.variant_trees import needs_variant
 from smcimm.study.metrics import aggregate_metrics, seed_metrics
 from smcimm.targets import build
 from smcimm.targets.boards import BOARDS, Board
+from smcimm.targets.pil_cycles import disassemble, pil_cycles
 
 __all__ = [
     "PilResult",
@@ -473,7 +474,8 @@ def _run_on_target(
         ``out`` (n,) of :func:`output_dtype`, the target's; ``host_build``, the same from the host
         build, and ``host_compiler``; ``instructions``, ``paths`` (n, 2) and ``path_blocks`` (None
         without counts) and ``plugin_problem`` (why not, else None); ``elf`` (bytes); ``qemu_wall``,
-        ``build_wall`` [s].
+        ``build_wall`` [s]; ``code``, the ELF's instructions by address
+        (:func:`smcimm.targets.pil_cycles.disassemble`; None without counts).
     """
     with tempfile.TemporaryDirectory(prefix=f"smcimm-pil-{board.name}-", dir=work) as tmp:
         tmp = Path(tmp)
@@ -495,13 +497,14 @@ def _run_on_target(
         if len(out) != n:
             raise build.TargetError(f"the target wrote {len(out)} steps of {n}")
         host_build, host_compiler = _host_driver_outputs(api, tmp, opt, block, libm_exp, output_dtype(r))
-        instructions = paths = path_blocks = None
+        instructions = paths = path_blocks = code = None
         if plugin is not None:
             raw = np.fromfile(tmp / "counts.bin", dtype="<u4").reshape(-1, 2)
             if len(raw) != 2 * n:
                 raise build.TargetError(f"the plugin counted {len(raw)} step calls, expected {2 * n}")
             instructions, paths = raw[:, 0].reshape(n, 2), raw[:, 1].reshape(n, 2)
             path_blocks = read_paths(tmp / "paths.bin")
+            code = disassemble(tools["arm-none-eabi-objdump"], elf)
         return {
             "out": out,
             "host_build": host_build,
@@ -509,6 +512,7 @@ def _run_on_target(
             "instructions": instructions,
             "paths": paths,
             "path_blocks": path_blocks,
+            "code": code,
             "plugin_problem": plugin_problem,
             "elf": elf.read_bytes(),
             "qemu_wall": qemu_wall,
@@ -644,6 +648,9 @@ def run_pil(
             "build": ran["build_wall"],
         },
     }
+    if instructions is not None:
+        sample_time = load_manifest(context["setup"].generated_dir).sample_time
+        pil |= pil_cycles(board, ran["code"], ran["paths"], path_blocks, kinds, sample_time, precision)
     pil["wall_time_s"]["total"] = time.perf_counter() - started
     document["pil"] = pil
     return PilResult(document, instructions, ran["paths"], path_blocks, ran["elf"])
