@@ -17,7 +17,7 @@ from smcimm.sim.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from smcimm.targets import BOARDS, pil_cycles, qemu, timing
 from smcimm.targets import pil as pil_module
 from smcimm.targets.build import TargetError, ToolchainMissingError, api_files, find_toolchain
-from smcimm.targets.run import _readings
+from smcimm.targets.run import cycle_readings
 
 #: Condition suffixes of an instruction in an IT block.
 CONDITIONS = set("eq ne cs hs cc lo mi pl vs vc hi ls ge lt gt le".split())
@@ -169,6 +169,6 @@ def test_pil_cycles_equal_the_target_commands_timing_of_the_same_run(
                     decoded, sources=tuple(r for r in decoded.sources if r != "cpsr")
                 )
             assert decoded == reference, (mine, qemus)
-        for name, (bound, ws) in _readings(board).items():
+        for name, (bound, ws) in cycle_readings(board).items():
             fetch = timing.ArtFlash(ws) if ws is not None else None
             assert timed[p][name] == timing.cycles(theirs, core, bound, fetch)

@@ -21,7 +21,7 @@ from smcimm.targets import timing
 from smcimm.targets.boards import Board
 from smcimm.targets.build import TargetError
 from smcimm.targets.qemu import TracedBlocks
-from smcimm.targets.run import _readings, _stats, _timing_model
+from smcimm.targets.run import cycle_readings, step_statistics, timing_model
 
 __all__ = ["disassemble", "path_sequences", "time_paths", "cycle_statistics", "pil_cycles", "KINDS"]
 
@@ -100,7 +100,7 @@ def time_paths(
     return [
         {
             name: timing.cycles(sequence, core, bound, timing.ArtFlash(ws) if ws is not None else None)
-            for name, (bound, ws) in _readings(board).items()
+            for name, (bound, ws) in cycle_readings(board).items()
         }
         for sequence in path_sequences(path_blocks, code)
     ]
@@ -125,7 +125,7 @@ def cycle_statistics(paths: np.ndarray, kinds: np.ndarray, path_cycles: list[dic
     groups = {kind: paths[kinds == kind, 0] for kind in KINDS[:3]}
     groups["smc"] = paths[:, 1]
     return {
-        kind: {name: _stats(table[name][ids].tolist()) for name in readings}
+        kind: {name: step_statistics(table[name][ids].tolist()) for name in readings}
         for kind, ids in groups.items()
         if len(ids)
     }
@@ -184,7 +184,7 @@ def pil_cycles(
         "step_us_range": [worst_low / clock * 1e6, worst_high / clock * 1e6],
         "budget_fraction": fraction,
         "limits": limits,
-        "timing_model": _timing_model(board),
+        "timing_model": timing_model(board),
         "timed_paths": len(path_cycles),
         "cycles_method": "each distinct executed path of the run (the plugin's blocks between the "
         "markers, the call's argument set-up and result store included) timed once by the target "

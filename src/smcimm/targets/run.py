@@ -17,6 +17,9 @@ from smcimm.targets.boards import BOARDS, Board
 
 __all__ = [
     "measure_target",
+    "cycle_readings",
+    "step_statistics",
+    "timing_model",
     "target_json_name",
     "write_target_json",
     "MIN_ACCURACY_STEPS",
@@ -93,7 +96,7 @@ def _step_closure(tools, elf: Path, entries: list[str]) -> set[str]:
     return reached
 
 
-def _stats(values: list[int]) -> dict:
+def step_statistics(values: list[int]) -> dict:
     """Mean, 99th percentile (nearest rank), minimum and maximum of one kind's steps."""
     array = np.asarray(values, dtype=float)
     return {
@@ -105,7 +108,7 @@ def _stats(values: list[int]) -> dict:
     }
 
 
-def _readings(board: Board) -> dict[str, tuple[int, int | None]]:
+def cycle_readings(board: Board) -> dict[str, tuple[int, int | None]]:
     """Name -> (bound, flash wait states) of every cycle reading of ``board``."""
     readings = {"low": (0, None), "high": (1, None)}
     if board.flash_wait_states is not None:
@@ -120,7 +123,7 @@ def _traced_steps(board, tools, elf, work, api, n_modes) -> dict:
     functions = _step_closure(tools, elf, entries) | {"drv_mark_begin", "drv_mark_end"}
     ranges = sorted(symbols[name] for name in functions if name in symbols and symbols[name][1] > 0)
     core = timing.CORES[board.core]
-    readings = _readings(board)
+    readings = cycle_readings(board)
     memo: dict[tuple[int, ...], dict] = {}
     paths: list[tuple[int, ...]] = []
     stdout, blocks = qemu.trace_marked_steps(
@@ -151,9 +154,10 @@ def _traced_steps(board, tools, elf, work, api, n_modes) -> dict:
         raise build.TargetError(f"trace of {elf.name}: no {', '.join(missing)} step traced")
     worst = {kind: max(steps[kind], key=lambda m: m["high"]) for kind in _KINDS}
     return {
-        "instructions": {kind: _stats([m["instructions"] for m in steps[kind]]) for kind in _KINDS},
+        "instructions": {kind: step_statistics([m["instructions"] for m in steps[kind]]) for kind in _KINDS},
         "cycles": {
-            kind: {name: _stats([m[name] for m in steps[kind]]) for name in readings} for kind in _KINDS
+            kind: {name: step_statistics([m[name] for m in steps[kind]]) for name in readings}
+            for kind in _KINDS
         },
         "by_function": {
             kind: dict(sorted(worst[kind]["by_function"].items(), key=lambda item: -item[1]))
@@ -274,7 +278,7 @@ def _build_and_run(board, api, tools, tmp: Path, opt: str, steps: int, trace_ste
     }
 
 
-def _timing_model(board: Board) -> dict:
+def timing_model(board: Board) -> dict:
     core = timing.CORES[board.core]
     readings = {
         "low": "optimistic: " + _LOW[board.core],
@@ -355,7 +359,7 @@ def _result(board: Board, api: build.ApiFiles, tools: dict[str, str], opt: str, 
         "instruction_counting": qemu.TRACING_METHOD,
         "cycles_per_step": cycles,
         "us_per_step": {kind: microseconds(kind) for kind in cycles},
-        "timing_model": _timing_model(board),
+        "timing_model": timing_model(board),
         **m["sizes"],
         "sizes_of": f"{api.source.name} compiled alone (arm-none-eabi-size; libm and libgcc not included)",
         **m["stack"],
