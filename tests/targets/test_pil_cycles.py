@@ -89,6 +89,23 @@ def test_each_step_gets_its_paths_cycles(tmp_path):
         pil_cycles.cycle_statistics(overflow, kinds, timed)
 
 
+def test_limits_on_the_worst_valid_step_at_the_default_precision_only():
+    code = {0x100: _instruction(0x100, 2, "mov r0, r1"), 0x102: _instruction(0x102, 2, "bx lr")}
+    blocks = [np.array([[0x100, 2]], np.uint32)]
+    board = BOARDS["cortex-m4f"]
+    paths = np.zeros((3, 2), np.uint32)
+    kinds = np.array(["smc_imm_first", "smc_imm_valid", "smc_imm_valid"])
+    block = pil_cycles.pil_cycles(board, code, paths, blocks, kinds, 1e-4, "single")
+    high = block["cycles_per_step"]["smc_imm_valid"]["high"]["max"]
+    assert block["step_cycles_range"][1] == high and block["limits"]["cycles_smc_imm_valid"]["met"]
+    assert block["budget_fraction"] == pytest.approx(high / board.clock_hz / 1e-4)
+    assert set(block["limits"]) == {"cycles_smc_imm_valid", "budget_fraction"}  # no stack nor text
+    assert pil_cycles.pil_cycles(board, code, paths, blocks, kinds, 1e-4, "double")["limits"] == {}
+    # the first step alone: nothing to check
+    first = pil_cycles.pil_cycles(board, code, paths[:1], blocks, kinds[:1], 1e-4, "single")
+    assert first["step_cycles_range"] is None and first["limits"] == {}
+
+
 def test_objdump_operands_are_read_as_qemus():
     assert pil_cycles._qemu_form("r0, 326c <smcimm_f32_imm_step+0x70>") == "r0, 326c"
     assert pil_cycles._qemu_form("r7, [r0, #488]\t@ 0x1e8") == "r7, [r0, #488]"

@@ -133,7 +133,7 @@ def pil(args: argparse.Namespace) -> int:
                 f"instructions over {valid['steps']} steps; SMC max {counts['smc']['max']}; "
                 f"{p['distinct_paths']} distinct paths"
             )
-        cycles = p.get("cycles_per_step", {}).get("smc_imm_valid")
+        cycles = (p.get("cycles_per_step") or {}).get("smc_imm_valid")
         if cycles is not None:
             low, high = p["step_cycles_range"]
             limits = "; ".join(

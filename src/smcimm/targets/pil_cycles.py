@@ -149,16 +149,20 @@ def pil_cycles(
     dict
         ``cycles_per_step`` (kind -> reading -> stats), ``us_per_step`` (kind -> reading -> mean, p99,
         max at ``clock_hz``), ``clock_hz``, ``sample_time_s``, ``step_cycles_range`` and
-        ``step_us_range`` (the worst valid step's low and high at 0 wait states), ``budget_fraction``
-        (its high over T), ``limits`` (the board's cycle and budget limits on it, at the board's
-        default precision; empty otherwise), ``timing_model``, ``timed_paths``, ``cycles_method``.
+        ``step_us_range`` (the worst valid step's low and high at 0 wait states; None without a valid
+        step), ``budget_fraction`` (its high over T), ``limits`` (the board's cycle and budget limits
+        on it, at the board's default precision; empty otherwise), ``timing_model``, ``timed_paths``,
+        ``cycles_method``.
     """
     path_cycles = time_paths(path_blocks, code, board)
     cycles = cycle_statistics(paths, kinds, path_cycles)
     clock = board.clock_hz
-    worst_low, worst_high = (cycles["smc_imm_valid"][name]["max"] for name in ("low", "high"))
-    fraction = worst_high / clock / sample_time
-    values = {"cycles_smc_imm_valid": worst_high, "budget_fraction": fraction}
+    if "smc_imm_valid" not in cycles:  # a run of the first step alone: no valid step to check
+        worst, fraction, values = None, None, {}
+    else:
+        worst = [cycles["smc_imm_valid"][name]["max"] for name in ("low", "high")]
+        fraction = worst[1] / clock / sample_time
+        values = {"cycles_smc_imm_valid": worst[1], "budget_fraction": fraction}
     # the board's limits are set for its default precision; stack and text are the target command's
     limits = (
         {
@@ -180,8 +184,8 @@ def pil_cycles(
         },
         "clock_hz": clock,
         "sample_time_s": sample_time,
-        "step_cycles_range": [worst_low, worst_high],
-        "step_us_range": [worst_low / clock * 1e6, worst_high / clock * 1e6],
+        "step_cycles_range": worst,
+        "step_us_range": None if worst is None else [value / clock * 1e6 for value in worst],
         "budget_fraction": fraction,
         "limits": limits,
         "timing_model": timing_model(board),
