@@ -95,7 +95,10 @@ def test_short_soak_on_the_m4f(toolchain, tmp_path, capsys):
     result = json.loads((out / "soak.json").read_text())
     assert code == (0 if result["passed"] else 1)
     assert result["steps"] == 20_000 and result["seed"] == 3 and result["precision"] == "single"
-    assert result["u_finite"] and result["step_errors"] == {"smc_imm": 0, "smc": 0}
+    # a step returns an error only for a corrupted tuning (SMCIMM_ESTATE), and the driver re-initialises it
+    assert result["u_finite"] and result["u_within_u_max"]
+    assert result["step_errors"] == result["reinits_after_estate"]
+    assert result["estimate"]["bank_nonfinite_steps"] == 0  # the firmware re-initialised every corruption
     stack = result["stack"]
     assert stack["within_bound"] and stack["paint_window_exceeded"] == 0
     for entry in ("imm_step", "smc_step"):
