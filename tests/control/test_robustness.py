@@ -864,7 +864,8 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
     """kappa = max_j cond(S_j), q = max_j nu_j^T S_j^-1 nu_j (and the same over the competitive modes,
     logL_j within 40 of the best: the others' mu are exp(-40) relative or at the floor, so their
     logL errors do not show), nu/x = max_j |nu_j|_inf / |x_next|_inf
-    (the estimates' normwise scale), Pp/P = |Pp|_inf / |P_next|_inf, and whether the reference takes its
+    (the estimates' normwise scale), Pp/P = |Pp|_inf / |P_next|_inf, R/P = |R|_inf / |P_next|_inf, and
+    whether the reference takes its
     degenerate-regime (whitened eigen-coordinates) branch."""
     config = IMMConfig(
         cmodel.F,
@@ -889,6 +890,7 @@ def _conditioning(case: Case, cmodel, expected: dict) -> dict[str, float]:
         "q_competitive": float(q[competitive].max()),
         "nu_over_x": float(np.abs(nu).max() / max(np.abs(expected["xs_next"]).max(), 1e-300)),
         "pp_over_p": float(np.abs(Pp).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
+        "r_over_p": float(np.abs(config.R).max() / max(np.abs(expected["Ps_next"]).max(), 1e-300)),
         "degenerate": bool(Pp.max() > config.degenerate_limit),
     }
 
@@ -939,11 +941,13 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     """Compiled = reference on ill-conditioned and near-singular inputs (P condition up to 1e8, R and Q
     down to 1e-12 with P as small, innovations up to 1e6 sigma), to an error model, not 1e-10.
 
-    Tolerance and its reason: the C inverts S_j = Pp_j + R by cofactors / determinant, the reference by
-    LU, so the gains K = Pp S^-1 differ by forward errors ~ eps kappa |K|, kappa = max_j cond(S_j) (up
-    to ~1e12 here). Then (normwise relative unless said): estimates and xhat
-    <= 1e3 eps kappa (1 + |nu| / |x|) (the gain error multiplies the innovation nu); covariances
-    <= 1e3 eps kappa (1 + |Pp| / |P|) (P = K R carries the gain's error, and P << Pp when Pp >> R);
+    Tolerance and its reason: the C factorises S_j = Pp_j + R as L D L^T, the reference by LU, so the
+    gains differ by forward errors ~ eps kappa |K|, kappa = max_j cond(S_j) (up to ~1e12 here). Then
+    (normwise relative unless said): estimates and xhat <= 1e3 eps kappa (1 + |nu| / |x|) (the gain error
+    multiplies the innovation nu); covariances <= 1e3 eps kappa (1 + |Pp| / |P| + |R| / |P|) (P carries
+    the gain's error, P << Pp when Pp >> R; and the C forms P = R - (R S^-1) R, which cancels to P << R
+    when Pp << R: an error of eps kappa |R| in the difference, the |R| / |P| term; its coefficient is the
+    covariance one, not re-fitted: the example that showed the term had a ratio of 0.86);
     mu (absolute) <= 1e-12 + 300 eps kappa (1 + q) and u (relative to :func:`law_scale`)
     <= 1e-11 + 10 eps kappa (1 + q) (mu depends on differences of Mahalanobis terms of size
     q = max_j nu^T S^-1 nu; u on mu). Every bound is at least 1e-10. The coefficients are 8-17x the
@@ -965,7 +969,7 @@ def test_property_compiled_step_matches_reference_ill_conditioned(steps, case):
     tolerances = {
         "xs_next": estimates,
         "xhat": estimates,
-        "Ps_next": 1e3 * scale * (1 + info["pp_over_p"]),
+        "Ps_next": 1e3 * scale * (1 + info["pp_over_p"] + info["r_over_p"]),
         "mu_next": 1e-12 + 300 * scale * (1 + info["q"]),
         "u": 1e-11 + 10 * scale * (1 + info["q"]),
     }

@@ -176,7 +176,9 @@ def test_a_per_mode_stay_table_is_one_source_too(tmp_path, monkeypatch):
     data["imm"]["transition"] = tomllib.loads(text)["imm"]["transition"]
     transition = parse_scenario(data, copy).imm.transition
     assert manifest.default_tuning["transition"] == transition.tolist()
-    assert [transition[j, j] for j in range(len(names))] == list(stays.values())
+    # one mode: nowhere to switch to, the matrix is [[1]] whatever the stay (model.mode_prior)
+    expected = list(stays.values()) if len(names) > 1 else [1.0]
+    assert [transition[j, j] for j in range(len(names))] == expected
     layout = manifest.tuning_layout
     vector = Tuning.from_setup(controller_setup(parse_scenario(data, copy))).vector(manifest)
     order = ["epsilon", "u_max", "v_max", "mu_floor", "use_estimate", "z_limit", "transition", "Q", "R"]
