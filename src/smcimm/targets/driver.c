@@ -22,16 +22,8 @@
 
 #include "eha_matrices.h"
 #include DRIVER_API_HEADER
+#include "driver_common.h"
 
-#ifndef DRIVER_API_PREFIX
-#define DRIVER_API_PREFIX smcimm_
-#endif
-#define DRIVER_CAT2(a, b) a##b
-#define DRIVER_CAT(a, b) DRIVER_CAT2(a, b)
-#define API(name) DRIVER_CAT(DRIVER_API_PREFIX, name)
-#ifndef DRIVER_REAL
-#define DRIVER_REAL double
-#endif
 #ifndef DRIVER_STEPS
 #define DRIVER_STEPS 2400
 #endif
@@ -44,10 +36,6 @@
 #if DRIVER_PAINT
 #include "stack_paint.h"
 #endif
-
-typedef DRIVER_REAL real;
-
-#define SEGMENT_STEPS 2000 /* one stroke of the desired trajectory */
 
 enum { KIND_SMC_IMM_FIRST, KIND_SMC_IMM_VALID, KIND_SMC_IMM_HELD, KIND_SMC };
 static const char *const kind_names[] = {"smc_imm_first", "smc_imm_valid", "smc_imm_held", "smc"};
@@ -67,17 +55,6 @@ static real noise(void) {
     return (real)(int32_t)rng_state * (real)(1.7320508075688772e-3 / 2147483648.0);
 }
 
-/* Smooth strokes of 0.02 m (cubic smoothstep) back and forth about 0.0717 m. */
-static void desired(int k, real xd[3]) {
-    int seg = k / SEGMENT_STEPS;
-    real tseg = (real)SEGMENT_STEPS * (real)EHA_SAMPLE_TIME;
-    real s = (real)(k - seg * SEGMENT_STEPS) / (real)SEGMENT_STEPS;
-    real h = (seg % 2 == 0) ? (real)0.02 : (real)-0.02;
-    real base = (seg % 2 == 0) ? (real)0.0617 : (real)0.0817;
-    xd[0] = base + h * s * s * ((real)3 - (real)2 * s);
-    xd[1] = h * (real)6 * s * ((real)1 - s) / tseg;
-    xd[2] = h * ((real)6 - (real)12 * s) / (tseg * tseg);
-}
 
 static int mode_at(int k) {
     if (k < DRIVER_STEPS / 4) return 0;
@@ -157,13 +134,13 @@ int main(void) {
             for (b = 0; b < 3; ++b) F[m][a][b] = (real)EHA_F[m][a][b];
         }
     API(default_tuning)(&tuning);
-    desired(0, xd);
+    driver_desired(0, xd);
     for (a = 0; a < 3; ++a) x_imm[a] = x_smc[a] = xd[a];
     if (API(smc_init)(&smc, &tuning, xd) != SMCIMM_OK) return 1;
     if (API(imm_init)(&imm, &tuning, xd, P0, mu0) != SMCIMM_OK) return 1;
     for (k = 0; k < DRIVER_STEPS; ++k) {
-        desired(k, xd);
-        desired(k + 1, xd_next);
+        driver_desired(k, xd);
+        driver_desired(k + 1, xd_next);
         measure(k, x_imm, z);
         kind = k == 0 ? KIND_SMC_IMM_FIRST : (finite_all(z) ? KIND_SMC_IMM_VALID : KIND_SMC_IMM_HELD);
         MEASURED(kind, API(imm_step)(&imm, z, xd, xd_next, &out_imm));

@@ -40,7 +40,7 @@ from smcimm.sim.run_setup import run_setup
 from smcimm.sim.simulate import controller_setup, get_backend, rollout_inputs, simulate
 from smcimm.sim.variant_trees import needs_variant
 from smcimm.study.metrics import aggregate_metrics, seed_metrics
-from smcimm.targets import build
+from smcimm.targets import build, qemu
 from smcimm.targets.boards import BOARDS, Board
 from smcimm.targets.pil_cycles import disassemble, pil_cycles
 
@@ -347,20 +347,7 @@ def _imm_init(inputs, setup) -> ImmInit:
 
 def run_driver(board: Board, elf: Path, work: Path, plugin_args: str | None) -> float:
     """Run the driver in ``work`` (its semihosting files there); the wall time of QEMU [s]."""
-    command = [
-        "qemu-system-arm",
-        "-M",
-        board.machine,
-        "-nographic",
-        "-monitor",
-        "none",
-        "-serial",
-        "none",
-        "-semihosting-config",
-        "enable=on,target=native",
-        "-kernel",
-        elf,
-    ]
+    command = qemu.qemu_command(board, elf)
     if plugin_args is not None:
         command += ["-plugin", plugin_args]
     start = time.perf_counter()

@@ -31,21 +31,11 @@
 
 #include "smcimm_plant.h"
 #include DRIVER_API_HEADER
+#include "driver_common.h"
 
-#ifndef DRIVER_API_PREFIX
-#define DRIVER_API_PREFIX smcimm_
-#endif
-#define DRIVER_CAT2(a, b) a##b
-#define DRIVER_CAT(a, b) DRIVER_CAT2(a, b)
-#define API(name) DRIVER_CAT(DRIVER_API_PREFIX, name)
-#ifndef DRIVER_REAL
-#define DRIVER_REAL double
-#endif
 #ifndef DRIVER_BLOCK
 #define DRIVER_BLOCK 1
 #endif
-
-typedef DRIVER_REAL real;
 
 #define PIL_MAGIC 0x4c495053u /* "SPIL" little-endian */
 #define PIL_MAX_PLANT 8       /* rows of the plant table the driver holds */

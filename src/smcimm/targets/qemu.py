@@ -48,7 +48,8 @@ _TRACE = re.compile(r"^Trace \d+: \S+ \[[0-9a-f]+/([0-9a-f]+)/")
 _TIMEOUT_S = 600
 
 
-def _command(board: Board, elf: Path) -> list[str]:
+def qemu_command(board: Board, elf: Path) -> list[str]:
+    """QEMU's command line for ``elf`` on ``board``: no display, no monitor, no serial, semihosting."""
     return [
         "qemu-system-arm",
         "-M",
@@ -76,7 +77,7 @@ def _check_done(board: Board, elf: Path, returncode: int, stdout: str, stderr: s
 def run_qemu(board: Board, elf: Path, trace_log: Path | None = None) -> str:
     """Run ``elf`` on ``board``'s QEMU machine; its semihosting stdout. With ``trace_log``, one
     instruction per block and every executed block logged to that file."""
-    command = _command(board, elf)
+    command = qemu_command(board, elf)
     if trace_log is not None:
         command += ["-singlestep", "-d", "exec,nochain", "-D", str(trace_log)]
     try:
@@ -236,7 +237,7 @@ def trace_marked_steps(
     thread = threading.Thread(target=reader, daemon=True)
     thread.start()
     dfilter = ",".join(f"{address:#x}+{size:#x}" for address, size in ranges)
-    command = [*_command(board, elf), "-d", "in_asm,exec,nochain", "-dfilter", dfilter, "-D", str(fifo)]
+    command = [*qemu_command(board, elf), "-d", "in_asm,exec,nochain", "-dfilter", dfilter, "-D", str(fifo)]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         stdout, stderr = process.communicate(timeout=_TIMEOUT_S)

@@ -54,16 +54,8 @@
 
 #include "eha_matrices.h"
 #include DRIVER_API_HEADER
+#include "driver_common.h"
 
-#ifndef DRIVER_API_PREFIX
-#define DRIVER_API_PREFIX smcimm_
-#endif
-#define SOAK_CAT2(a, b) a##b
-#define SOAK_CAT(a, b) SOAK_CAT2(a, b)
-#define API(name) SOAK_CAT(DRIVER_API_PREFIX, name)
-#ifndef DRIVER_REAL
-#define DRIVER_REAL double
-#endif
 #ifndef SOAK_STEPS
 #define SOAK_STEPS 20000
 #endif
@@ -83,9 +75,6 @@
 #include "stack_paint.h"
 #endif
 
-typedef DRIVER_REAL real;
-
-#define SEGMENT_STEPS 2000         /* one stroke of the desired trajectory */
 #define FAULT_ONSET_PER_STEP 0.0003 /* chance per step and channel that a sensor fault starts */
 #define FAULT_MAX_STEPS 400        /* longest sensor-fault episode [steps] */
 #define CORRUPT_PER_STEP 0.001     /* chance per step, outside a window, of a state corruption */
@@ -238,18 +227,6 @@ static int bank_finite(const API(imm_bank) *b) {
 
 /* ---- plant and trajectory ---- */
 static real F[SMCIMM_N_MODES][3][3], G[SMCIMM_N_MODES][3];
-
-/* Smooth strokes of 0.02 m (cubic smoothstep) back and forth about 0.0717 m, as in driver.c. */
-static void desired(long k, real xd[3]) {
-    long seg = k / SEGMENT_STEPS;
-    real tseg = (real)SEGMENT_STEPS * (real)EHA_SAMPLE_TIME;
-    real s = (real)(k - seg * SEGMENT_STEPS) / (real)SEGMENT_STEPS;
-    real h = (seg % 2 == 0) ? (real)0.02 : (real)-0.02;
-    real base = (seg % 2 == 0) ? (real)0.0617 : (real)0.0817;
-    xd[0] = base + h * s * s * ((real)3 - (real)2 * s);
-    xd[1] = h * (real)6 * s * ((real)1 - s) / tseg;
-    xd[2] = h * ((real)6 - (real)12 * s) / (tseg * tseg);
-}
 
 static void plant(int mode, real x[3], real u) {
     real next[3];
@@ -473,7 +450,7 @@ int main(void) {
         }
     API(default_tuning)(&tuning);
     u_max = tuning.u_max;
-    desired(0, xd);
+    driver_desired(0, xd);
     for (a = 0; a < 3; ++a) x_imm[a] = x_smc[a] = xd[a];
     paint_guards();
     if (API(smc_init)(&smc, &tuning, xd) != SMCIMM_OK) return 1;
@@ -484,8 +461,8 @@ int main(void) {
     paint_window();
 #endif
     for (k = 0; k < SOAK_STEPS; ++k) {
-        desired(k, xd);
-        desired(k + 1, xd_next);
+        driver_desired(k, xd);
+        driver_desired(k + 1, xd_next);
         if (k >= next_switch) {
             mode = (int)below(SMCIMM_N_MODES);
             next_switch = k + MODE_MIN_STEPS + (long)below(10u * MODE_MIN_STEPS);
